@@ -1,0 +1,109 @@
+"""Pure Pursuit path tracking via odometry, section 3.4, eqs. (22)-(35).
+
+:func:`odometry_step` is (31)-(34); :func:`curvature` is the control law (29);
+:class:`PurePursuit` ties them to the reference path with a Look Ahead Distance
+(LAD) and produces the wheel-speed references (35).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.path import Path
+
+
+@dataclass(frozen=True)
+class Pose:
+    x: float
+    y: float
+    theta: float
+
+    def xy(self) -> np.ndarray:
+        return np.array([self.x, self.y])
+
+
+def body_velocity(w_r: float, w_l: float, r: float, l: float) -> tuple[float, float]:
+    """Eq. (31): (v_R, omega_R) from the wheel speeds, with R + l/2 ~ r the wheel radius."""
+    v_r, v_l = w_r * r, w_l * r
+    return (v_r + v_l) / 2.0, (v_r - v_l) / l
+
+
+def odometry_step(pose: Pose, w_r: float, w_l: float, r: float, l: float, dt: float) -> Pose:
+    """Eqs. (32)-(34), with the step dt (the paper's NT)."""
+    v, om = body_velocity(w_r, w_l, r, l)
+    th = pose.theta + om * dt
+    return Pose(pose.x + v * dt * math.cos(th), pose.y + v * dt * math.sin(th), th)
+
+
+def curvature(pose: Pose, target: np.ndarray) -> float:
+    """Eq. (29): k-bar = 2 [(y_ref - y) cos(theta) - (x_ref - x) sin(theta)] / L^2."""
+    dx = float(target[0]) - pose.x
+    dy = float(target[1]) - pose.y
+    L2 = dx * dx + dy * dy
+    if L2 <= 1e-18:
+        return 0.0
+    return 2.0 * (dy * math.cos(pose.theta) - dx * math.sin(pose.theta)) / L2
+
+
+@dataclass(frozen=True)
+class PursuitOutput:
+    w_r_ref: float
+    w_l_ref: float
+    progress: float
+    target: np.ndarray
+    done: bool
+
+
+class PurePursuit:
+    """The main loop of Fig. 4: odometry pose -> target at LAD -> k-bar -> (35).
+
+    ``progress`` is the arc length of the path already covered; it only grows, and
+    the nearest-point search looks at most ``lad + search_slack`` ahead, so the
+    tracker never cuts a corner by locking onto a later side. The target point
+    lies one LAD beyond the progress, on the extension of the last segment past
+    the end, so the steering stays calm at the end; the robot is done, and the
+    references become zero, once the progress is within ``goal_tolerance`` of the end.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        lad: float,
+        v_ref: float,
+        wheel_radius: float,
+        axle_length: float,
+        goal_tolerance: float,
+        search_slack: float = 0.05,
+        max_curvature: float | None = None,
+    ) -> None:
+        for name, v in (("lad", lad), ("v_ref", v_ref), ("wheel_radius", wheel_radius),
+                        ("axle_length", axle_length), ("goal_tolerance", goal_tolerance)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"pure pursuit: {name} must be > 0 (got {v})")
+        self.path = path
+        self.lad = lad
+        self.v_ref = v_ref
+        self.r = wheel_radius
+        self.l = axle_length
+        self.goal_tolerance = goal_tolerance
+        self.search_slack = search_slack
+        self.max_curvature = max_curvature
+
+    def step(self, pose: Pose, progress: float) -> PursuitOutput:
+        s = self.path.project(pose.xy(), progress, progress + self.lad + self.search_slack)
+        s = max(s, progress)
+        if s >= self.path.length - self.goal_tolerance:
+            return PursuitOutput(0.0, 0.0, s, self.path.end.copy(), True)
+        target = self.path.point_at(s + self.lad)
+        k = curvature(pose, target)
+        if self.max_curvature is not None:
+            k = max(-self.max_curvature, min(self.max_curvature, k))
+        omega = self.v_ref * k  # eq. (30)
+        b = self.l / 2.0
+        # Eq. (35), with b the half axle so that it agrees with (25).
+        return PursuitOutput(
+            (self.v_ref + omega * b) / self.r, (self.v_ref - omega * b) / self.r, s, target, False
+        )

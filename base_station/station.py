@@ -1,0 +1,368 @@
+"""The base station as a sans-IO protocol object (Fig. 1, right; section 2.2 (i)-(vii)).
+
+``receive_datagram(data, now_ns)`` takes a measurement datagram and returns the
+control datagrams to send (zero or one). It never reads a clock or a socket.
+
+On a measurement y_k with report (which packet the actuator played since when):
+
+1. the multiplicity m = k - k_ls (16), N-bar = m N;
+2. the actuator's applied inputs over the gap are rebuilt from the report and
+   the packets this station sent (the filter must know what was applied);
+3. TVDRKF prediction (20) over the gap with those inputs, then correction (17)
+   with K(N-bar);
+4. the odometry (31)-(34), Pure Pursuit (29)-(35) and the controller are replayed
+   over the gap from the last committed sample with the better estimates, and
+   committed at k;
+5. the plan: for the h sensing periods k..k+h-1, Pure Pursuit on the predicted
+   odometry, the dual-rate controller (Fig. 5), disturbance compensation with the
+   predicted d-hat at every T slot, and TVDRKF prediction with the planned inputs;
+6. the controller trigger (15) decides whether the packet of hN actions is sent.
+
+Without the filter (scenarios a, b, c, c_net) the measured y is used directly,
+packets hold only the N actions of the current period and nothing is replayed.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from base_station.dual_rate import ControllerState, make_controller
+from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
+from base_station.trigger import ControllerTrigger
+from base_station.tvdrkf import TVDRKF
+from common.system import System, measurement_cov
+from common.wire import ControlPacket, Decoder, Measurement, encode
+from sensor_node.actuator_buffer import LOG_LEN, applied_action
+
+
+@dataclass
+class Committed:
+    """What is final at sample k: the odometry pose, Pure Pursuit progress, controller state."""
+
+    k: int
+    pose: Pose
+    progress: float
+    ctrl: ControllerState
+    x: np.ndarray | None  # filter state x(k|k) (fast slot kN)
+    done: bool
+
+
+@dataclass
+class StepRecord:
+    """Per-measurement trace of the base station."""
+
+    k: int
+    t_ns: int  # arrival time
+    m: int
+    y: tuple[float, float]
+    y_hat: tuple[float, float]
+    d_hat: float
+    pose: tuple[float, float, float]
+    target: tuple[float, float]
+    y_ref: tuple[float, float]
+    u_first: tuple[float, float]
+    sent: bool
+    input_gap: bool
+    done: bool
+
+
+@dataclass
+class StationStats:
+    received: int = 0
+    stale: int = 0
+    sent: int = 0
+    input_gaps: int = 0
+
+
+@dataclass
+class _Switches:
+    """Known actuator switches: first slot -> packet kp, from the reports."""
+
+    slots: list[int] = field(default_factory=list)
+    kps: list[int] = field(default_factory=list)
+
+    def add(self, kp: int, first: int) -> None:
+        i = bisect.bisect_left(self.slots, first)
+        if i < len(self.slots) and self.slots[i] == first:
+            self.kps[i] = kp
+        else:
+            self.slots.insert(i, first)
+            self.kps.insert(i, kp)
+
+    def in_force(self, slot: int) -> int | None:
+        i = bisect.bisect_right(self.slots, slot) - 1
+        return self.kps[i] if i >= 0 else None
+
+    def prune(self, before_slot: int) -> None:
+        """Drop switches that can no longer matter (keep the one in force at before_slot)."""
+        i = bisect.bisect_right(self.slots, before_slot) - 1
+        if i > 0:
+            del self.slots[:i]
+            del self.kps[:i]
+
+
+class BaseStation:
+    def __init__(self, system: System, robot: str = "ugv1") -> None:
+        sc = system.scenario
+        cfg = system.cfg
+        self.system = system
+        self.robot = robot
+        self.N = system.N
+        self.h = system.h
+        self.T = system.T
+        self.use_filter = sc.filter
+        self.u_max = cfg["plant"]["u_max"]
+        self.dry_policy = cfg["packet"]["dry_policy"]
+        self.r = cfg["robot"]["wheel_radius"]
+        self.l = cfg["robot"]["axle_length"]
+        pp = cfg["pure_pursuit"]
+        self.pursuit = PurePursuit(
+            system.path, pp["lad"], pp["v_ref"], self.r, self.l, pp["goal_tolerance"],
+            pp["search_slack"],
+        )
+        self.controller = make_controller(system.design, sc.control, self.N)
+        self.kf: TVDRKF | None = None
+        if self.use_filter:
+            fc = cfg["filter"]
+            self.kf = TVDRKF(
+                system.model, measurement_cov(system), W=system.model.W * fc["W_scale"],
+                q_motor=fc["q_motor"],
+            )
+        tr = cfg["trigger"]
+        self.trigger = ControllerTrigger(
+            tr["delta_c"], tr["sigma_c"], tr["max_age"], enabled=sc.event_triggered
+        )
+        self.decoder = Decoder(Measurement, robot=robot)
+        self.committed: Committed | None = None
+        self.sent: dict[int, np.ndarray] = {}
+        self.switches = _Switches()
+        self.seq = 0
+        self.stats = StationStats()
+        self.steps: list[StepRecord] = []
+        # Final odometry pose at every sample index (replayed samples included): J1, J2.
+        self.odometry: dict[int, tuple[float, float, float]] = {}
+        # d-hat at every fast slot, as finally estimated (for the disturbance plot/metric).
+        self.d_hat: dict[int, float] = {}
+        self.done_k: int | None = None
+        # The cached gains K(N-bar) for N-bar up to the horizon are computed now, not
+        # on the first long gap, so the receive path has no latency spike.
+        if self.kf is not None:
+            for m in range(1, self.h + 1):
+                self.kf.gain(m * self.N)
+
+    # -- the receive path --------------------------------------------------------
+    def receive_datagram(self, data: bytes, now_ns: int) -> list[bytes]:
+        msg = self.decoder.decode(data, now_ns)
+        if msg is None:
+            return []
+        assert isinstance(msg, Measurement)
+        pkt = self.handle_measurement(msg, now_ns)
+        return [encode(pkt)] if pkt is not None else []
+
+    def handle_measurement(self, msg: Measurement, now_ns: int) -> ControlPacket | None:
+        self.stats.received += 1
+        k = msg.k
+        if self.committed is not None and k <= self.committed.k:
+            # Out of order (older than what is already committed): nothing to learn.
+            self.stats.stale += 1
+            return None
+        for kp, first in msg.log:
+            self.switches.add(kp, first)
+        y = np.asarray(msg.w, dtype=float)
+        if self.use_filter:
+            plan, u_first, info = self._step_filter(k, y, msg)
+        else:
+            plan, u_first, info = self._step_direct(k, y)
+        c = self.committed
+        assert c is not None
+        actuator_kp = self.switches.in_force(k * self.N)
+        age = None if actuator_kp is None else k - actuator_kp
+        send = self.trigger.decide(u_first, age)
+        pkt = None
+        if send:
+            self.sent[k] = plan
+            pkt = ControlPacket.from_array(self.robot, self.seq, k, now_ns, plan, self.N)
+            self.seq += 1
+            self.stats.sent += 1
+        self._prune(k)
+        self.steps.append(StepRecord(
+            k=k, t_ns=now_ns, m=info["m"], y=(float(y[0]), float(y[1])),
+            y_hat=info["y_hat"], d_hat=info["d_hat"], pose=(c.pose.x, c.pose.y, c.pose.theta),
+            target=info["target"], y_ref=info["y_ref"],
+            u_first=(float(u_first[0]), float(u_first[1])), sent=send,
+            input_gap=info["gap"], done=c.done,
+        ))
+        return pkt
+
+    # -- helpers -------------------------------------------------------------------
+    def _advance(
+        self, k: int, y_hat: np.ndarray, pose: Pose, progress: float, ctrl: ControllerState,
+        done: bool, fast_speeds: np.ndarray | None = None,
+    ) -> tuple[Pose, float, ControllerState, np.ndarray, object, bool]:
+        """One sensing period at sample k: odometry, Pure Pursuit, controller (Fig. 4, 5)."""
+        if k > 0:
+            if fast_speeds is not None:
+                # Fast-rate odometry: (32)-(34) at T with the filter's T-rate speeds.
+                for w in fast_speeds:
+                    pose = odometry_step(pose, w[0], w[1], self.r, self.l, self.T)
+            else:
+                pose = odometry_step(pose, y_hat[0], y_hat[1], self.r, self.l, self.T * self.N)
+        if done:
+            out = None
+            y_ref = np.zeros(2)
+        else:
+            out = self.pursuit.step(pose, progress)
+            progress = out.progress
+            done = out.done
+            y_ref = np.array([out.w_r_ref, out.w_l_ref])
+        actions, ctrl = self.controller.step(ctrl, y_ref - y_hat)
+        return pose, progress, ctrl, actions, (out, y_ref), done
+
+    def _initial(self, k: int) -> Committed:
+        x0, y0, th0 = self.system.pose0
+        return Committed(k=-1, pose=Pose(x0, y0, th0), progress=0.0,
+                         ctrl=self.controller.initial_state(), x=None, done=False)
+
+    def _record_pose(self, k: int, pose: Pose) -> None:
+        self.odometry[k] = (pose.x, pose.y, pose.theta)
+
+    def _step_direct(self, k: int, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+        """No filter: y-hat = y, the N actions of this period only, no replay."""
+        prev = self.committed or self._initial(k)
+        pose = prev.pose
+        if prev.k >= 0 and k - prev.k > 1:
+            # Measurements were lost: the odometry still has to cover the elapsed
+            # time, so it integrates the last speed over the missing periods (hold).
+            last = self._last_y if hasattr(self, "_last_y") else np.zeros(2)
+            for _ in range(k - prev.k - 1):
+                pose = odometry_step(pose, last[0], last[1], self.r, self.l, self.T * self.N)
+        pose, progress, ctrl, actions, (out, y_ref), done = self._advance(
+            k, y, pose, prev.progress, prev.ctrl, prev.done
+        )
+        self._last_y = y
+        plan = np.clip(actions, -self.u_max, self.u_max)
+        self.committed = Committed(k, pose, progress, ctrl, None, done)
+        self._record_pose(k, pose)
+        if done and self.done_k is None:
+            self.done_k = k
+        return plan, plan[0], self._info(k - prev.k if prev.k >= 0 else 0, y, 0.0, out, y_ref,
+                                          False)
+
+    def _info(self, m: int, y_hat: np.ndarray, d_hat: float, out: object, y_ref: np.ndarray,
+              gap: bool) -> dict:
+        target = (float("nan"), float("nan")) if out is None else (
+            float(out.target[0]), float(out.target[1]))
+        return {"m": m, "y_hat": (float(y_hat[0]), float(y_hat[1])), "d_hat": float(d_hat),
+                "target": target, "y_ref": (float(y_ref[0]), float(y_ref[1])), "gap": gap}
+
+    def _applied_inputs(self, s0: int, s1: int, truncated: bool) -> tuple[np.ndarray, bool]:
+        """The actuator's inputs at slots s0..s1-1, rebuilt from the reports.
+
+        Returns (inputs, gap). ``gap`` is True when some slot's packet is unknown:
+        the report was truncated (its log is bounded) or names a packet this station
+        no longer has. Such slots use the station's best guess, the newest packet it
+        sent for an earlier sample. Slots before any known switch had no packet: 0 V.
+        """
+        out = np.zeros((s1 - s0, 2))
+        gap = truncated
+        for i, s in enumerate(range(s0, s1)):
+            kp = self.switches.in_force(s)
+            if kp is not None and kp not in self.sent:
+                gap = True
+                older = [q for q in self.sent if q * self.N < s]
+                kp = max(older) if older else None
+            acts = self.sent.get(kp) if kp is not None else None
+            out[i], _, _ = applied_action(acts, kp, s, self.N, self.dry_policy)
+        return out, gap
+
+    def _step_filter(
+        self, k: int, y: np.ndarray, msg: Measurement
+    ) -> tuple[np.ndarray, np.ndarray, dict]:
+        kf = self.kf
+        assert kf is not None
+        N, h = self.N, self.h
+        prev = self.committed
+        gap = False
+        if prev is None or prev.x is None:
+            # First measurement: wheel states from y, disturbance unknown (zero mean).
+            # The robot has not moved yet (the actuator applies 0 V before any packet).
+            base = self._initial(k)
+            x = np.zeros(kf.model.n)
+            x[:2] = y
+            m = 0
+            pose, progress, ctrl, actions, (out, y_ref), done = self._advance(
+                0, y, base.pose, base.progress, base.ctrl, base.done
+            )
+        else:
+            m = k - prev.k  # eq. (16)
+            Nbar = m * N
+            # A full log whose oldest switch is after the gap's start may have lost some.
+            truncated = (len(msg.log) >= LOG_LEN and msg.log[0][1] > prev.k * N)
+            u_app, gap = self._applied_inputs(prev.k * N, k * N, truncated)
+            xs = kf.predict(prev.x, u_app)  # eq. (20) with the applied inputs
+            mask = None
+            if gap:
+                # Unknown inputs must not be read as disturbance: correct only the motors.
+                mask = np.zeros(kf.model.n)
+                mask[:2] = 1.0
+                self.stats.input_gaps += 1
+            x = kf.correct(xs[-1], y, Nbar, mask)  # eq. (17)
+            xs[-1] = x
+            d_gap = kf.disturbance(xs)
+            for i in range(Nbar + 1):
+                self.d_hat[prev.k * N + i] = float(d_gap[0, i])
+            speeds = xs[:, :2]
+            pose, progress, ctrl, done = prev.pose, prev.progress, prev.ctrl, prev.done
+            for j in range(prev.k + 1, k + 1):
+                i = (j - prev.k) * N
+                pose, progress, ctrl, actions, (out, y_ref), done = self._advance(
+                    j, speeds[i], pose, progress, ctrl, done, speeds[i - N + 1:i + 1]
+                )
+                if j < k:
+                    self._record_pose(j, pose)
+                    if done and self.done_k is None:
+                        self.done_k = j
+        self._record_pose(k, pose)
+        if done and self.done_k is None:
+            self.done_k = k
+        self.committed = Committed(k, pose, progress, ctrl.copy(), x.copy(), done)
+        # -- the plan: h sensing periods of N actions, (20) forward --------------------
+        A, Cbar = kf.model.A, kf.model.Cbar
+        d_pred = np.empty(h * N)
+        xd = x.copy()
+        for i in range(h * N):
+            # The disturbance states evolve on their own, so d-hat needs no inputs.
+            d_pred[i] = float(Cbar[0] @ xd)
+            xd = A @ xd
+        plan = np.empty((h * N, 2))
+        plan[:N] = np.clip(actions - d_pred[:N, None], -self.u_max, self.u_max)
+        xp = x
+        cur = (pose, progress, ctrl, done)
+        for j in range(1, h):
+            xs_f = kf.predict(xp, plan[(j - 1) * N:j * N])
+            xp = xs_f[-1]
+            c_pose, c_prog, c_ctrl, c_done = cur
+            c_pose, c_prog, c_ctrl, acts, _, c_done = self._advance(
+                k + j, xp[:2], c_pose, c_prog, c_ctrl, c_done, xs_f[1:, :2]
+            )
+            cur = (c_pose, c_prog, c_ctrl, c_done)
+            plan[j * N:(j + 1) * N] = np.clip(
+                acts - d_pred[j * N:(j + 1) * N, None], -self.u_max, self.u_max
+            )
+        return plan, plan[0], self._info(m, kf.output(x), float(d_pred[0]), out, y_ref, gap)
+
+    def _prune(self, k: int) -> None:
+        """Forget packets and switches that can no longer affect a reconstruction."""
+        c = self.committed
+        if c is None:
+            return
+        s = c.k * self.N
+        self.switches.prune(s)
+        keep = self.switches.in_force(s)
+        floor = keep if keep is not None else c.k
+        for q in [q for q in self.sent if q < floor]:
+            del self.sent[q]

@@ -1,0 +1,117 @@
+"""Time-varying dual-rate Kalman filter (TVDRKF), section 3.3, eqs. (16)-(21).
+
+The filter works on the augmented model (10) at the fast period T. A correction
+happens only when a measurement reaches the base station; between corrections
+the state is predicted open loop with the inputs that the actuator applied.
+
+* multiplicity (16): m = k - k_ls, N-bar = m N;
+* correction (17) with the gain K(N-bar) of (18)-(19);
+* prediction (20) over hN fast steps;
+* outputs and disturbance (21): y-hat = C x-hat, d-hat = C-bar x-hat (the paper
+  prints C for both; the disturbance needs C-bar, see docs/paper-map.md).
+
+K(N-bar) is the fixed point of the recursion (18) for a constant N-bar, i.e. the
+stationary Kalman gain of the system lifted over N-bar fast periods, obtained with
+python-control's ``dlqe`` and cached per N-bar.
+"""
+
+from __future__ import annotations
+
+import control as ct
+import numpy as np
+
+from common.models import AugmentedModel
+
+
+class TVDRKF:
+    """Eqs. (16)-(21) for the two-wheel augmented model.
+
+    ``V`` is the measurement-noise covariance (2x2). ``W`` is the filter's design
+    value of Cov(w~) (it may differ from the true one: a tuning knob).
+    ``q_motor`` adds white process noise on each motor state, which covers what
+    the model does not (saturation, unmodelled inputs).
+    """
+
+    def __init__(
+        self, model: AugmentedModel, V: np.ndarray, W: float | None = None, q_motor: float = 0.0
+    ) -> None:
+        self.model = model
+        self.V = np.atleast_2d(np.asarray(V, dtype=float))
+        if self.V.shape != (model.C.shape[0],) * 2:
+            raise ValueError(f"V must be {model.C.shape[0]}x{model.C.shape[0]}")
+        self.W = model.W if W is None else float(W)
+        self.q_motor = float(q_motor)
+        self._gains: dict[int, np.ndarray] = {}
+        self._covs: dict[int, np.ndarray] = {}
+
+    def lifted_We(self, Nbar: int) -> np.ndarray:
+        """W_e of (19) for the filter's W, plus the motor process noise over N-bar steps."""
+        A = self.model.A
+        n = self.model.n
+        Q = self.W * (self.model.Bw @ self.model.Bw.T)
+        nw = self.model.C.shape[0]
+        Q[:nw, :nw] += self.q_motor * np.eye(nw)
+        We = np.zeros((n, n))
+        P = np.eye(n)
+        for _ in range(Nbar):
+            We += P @ Q @ P.T
+            P = A @ P
+        return We
+
+    def gain(self, Nbar: int) -> np.ndarray:
+        """K(N-bar) of (18): stationary filter gain for measurements every N-bar fast periods."""
+        Nbar = int(Nbar)
+        K = self._gains.get(Nbar)
+        if K is None:
+            if Nbar < 1:
+                raise ValueError(f"N-bar must be >= 1 (got {Nbar})")
+            A_N = np.linalg.matrix_power(self.model.A, Nbar)
+            We = self.lifted_We(Nbar)
+            n = self.model.n
+            C = self.model.C
+            # dlqe solves the Riccati equation (18) at its fixed point; M is the a-priori covariance.
+            _, M, _ = ct.dlqe(A_N, np.eye(n), C, We, self.V)
+            M = np.asarray(M)
+            K = M @ C.T @ np.linalg.inv(C @ M @ C.T + self.V)
+            self._gains[Nbar] = K
+            self._covs[Nbar] = M
+        return K
+
+    def prior_cov(self, Nbar: int) -> np.ndarray:
+        """M of (18) (a-priori covariance) for N-bar."""
+        self.gain(Nbar)
+        return self._covs[int(Nbar)]
+
+    def correct(
+        self, x_prior: np.ndarray, y: np.ndarray, Nbar: int, mask: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Eq. (17): x(k|k) = x(k|k-N-bar) + K(N-bar) [y_k - C x(k|k-N-bar)].
+
+        ``mask`` (0/1 per state) restricts the update to some states; the base
+        station uses it when it cannot tell which inputs were applied, so that an
+        input error is not mistaken for disturbance.
+        """
+        K = self.gain(Nbar)
+        innov = np.asarray(y, dtype=float) - self.model.C @ x_prior
+        dx = K @ innov
+        if mask is not None:
+            dx = dx * mask
+        return x_prior + dx
+
+    def predict(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Eq. (20): states x(k+l|k), l = 0..L, for the fast-rate inputs u (L x 2)."""
+        A, B = self.model.A, self.model.B
+        u = np.asarray(u, dtype=float)
+        out = np.empty((u.shape[0] + 1, x.shape[0]))
+        out[0] = x
+        for i in range(u.shape[0]):
+            out[i + 1] = A @ out[i] + B @ u[i]
+        return out
+
+    def output(self, x: np.ndarray) -> np.ndarray:
+        """Eq. (21), first line: the estimated wheel speeds C x."""
+        return self.model.C @ x
+
+    def disturbance(self, x: np.ndarray) -> np.ndarray:
+        """Eq. (21), second line (with C-bar): the estimated disturbance, volts."""
+        return self.model.Cbar @ np.asarray(x).T

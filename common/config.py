@@ -1,0 +1,241 @@
+"""Configuration: the defaults in ``defaults.toml``, a user file merged over them,
+and the scenario presets of section 5.2.
+
+The defaults define the schema: a user file may only name keys that exist there
+(new scenarios excepted), with values of the same type. Every error names the
+file, the key and what was expected, so a typo never silently does nothing.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+SCENARIO_KEYS = {
+    "description": str,
+    "control": str,
+    "filter": bool,
+    "event_triggered": bool,
+    "noise": bool,
+    "disturbance": bool,
+    "network": bool,
+}
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is invalid; the message says where and why."""
+
+
+def load_defaults() -> dict[str, Any]:
+    text = resources.files("common").joinpath("defaults.toml").read_text()
+    return tomllib.loads(text)
+
+
+def _type_name(v: Any) -> str:
+    return type(v).__name__
+
+
+def _check_value(where: str, default: Any, value: Any) -> Any:
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if isinstance(default, list):
+        if not isinstance(value, list) or len(value) != len(default):
+            raise ConfigError(f"{where}: expected a list of {len(default)} items, got {value!r}")
+        return [_check_value(f"{where}[{i}]", d, v) for i, (d, v) in enumerate(zip(default, value))]
+    raise ConfigError(f"{where}: unsupported value {value!r}")
+
+
+def _merge(where: str, base: dict[str, Any], over: dict[str, Any]) -> None:
+    for key, value in over.items():
+        path = f"{where}.{key}" if where else key
+        if key not in base:
+            known = ", ".join(sorted(base))
+            raise ConfigError(f"unknown key '{path}' (known here: {known})")
+        if isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{path}: expected a table, got {value!r}")
+            _merge(path, base[key], value)
+        else:
+            base[key] = _check_value(path, base[key], value)
+
+
+def _get_dotted(cfg: dict[str, Any], dotted: str) -> tuple[dict[str, Any], str]:
+    parts = dotted.split(".")
+    node = cfg
+    for p in parts[:-1]:
+        if p not in node or not isinstance(node[p], dict) or p == "scenarios":
+            raise ConfigError(f"scenario override '{dotted}': no section '{p}'")
+        node = node[p]
+    if parts[-1] not in node or isinstance(node[parts[-1]], dict):
+        raise ConfigError(f"scenario override '{dotted}': no such key")
+    return node, parts[-1]
+
+
+def _check_scenarios(cfg: dict[str, Any], source: str) -> None:
+    for name, sc in cfg["scenarios"].items():
+        if not isinstance(sc, dict):
+            raise ConfigError(f"{source}: scenarios.{name} must be a table")
+        for key, v in sc.items():
+            where = f"{source}: scenarios.{name}.{key}"
+            if key in SCENARIO_KEYS:
+                if not isinstance(v, SCENARIO_KEYS[key]):
+                    raise ConfigError(f"{where}: expected {SCENARIO_KEYS[key].__name__}")
+            elif "." in key:
+                node, leaf = _get_dotted(cfg, key)
+                _check_value(where, node[leaf], v)
+            else:
+                raise ConfigError(
+                    f"{where}: unknown scenario key (known: {', '.join(SCENARIO_KEYS)}, "
+                    "or a dotted override such as \"timing.N\")"
+                )
+        missing = [k for k in SCENARIO_KEYS if k not in sc]
+        if missing:
+            raise ConfigError(f"{source}: scenarios.{name} lacks {', '.join(missing)}")
+        if sc["control"] not in ("single_rate", "dual_rate"):
+            raise ConfigError(f"{source}: scenarios.{name}.control must be single_rate|dual_rate")
+
+
+def load_config(path: str | Path | None = None) -> dict[str, Any]:
+    """Defaults merged with the TOML file at ``path`` (if given), validated."""
+    cfg = load_defaults()
+    source = "defaults.toml"
+    if path is not None:
+        p = Path(path)
+        source = str(p)
+        try:
+            user = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file not found: {p}") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+        user_sc = user.pop("scenarios", {})
+        try:
+            _merge("", cfg, user)
+        except ConfigError as e:
+            raise ConfigError(f"{p}: {e}") from None
+        if not isinstance(user_sc, dict):
+            raise ConfigError(f"{p}: scenarios must be a table")
+        for name, sc in user_sc.items():
+            if name in cfg["scenarios"] and isinstance(sc, dict):
+                cfg["scenarios"][name].update(sc)
+            else:
+                cfg["scenarios"][name] = sc
+    _check_scenarios(cfg, source)
+    validate(cfg, source)
+    return cfg
+
+
+def _require(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+def validate(cfg: dict[str, Any], source: str = "config") -> None:
+    """Range checks that the type schema cannot express."""
+    t, pl, rb = cfg["timing"], cfg["plant"], cfg["robot"]
+    _require(t["T"] > 0, f"{source}: timing.T must be > 0")
+    _require(t["N"] >= 1, f"{source}: timing.N must be >= 1")
+    _require(pl["tau"] > 0 and pl["K"] != 0, f"{source}: plant.tau must be > 0 and plant.K != 0")
+    _require(pl["u_max"] > 0, f"{source}: plant.u_max must be > 0")
+    _require(rb["wheel_radius"] > 0 and rb["axle_length"] > 0, f"{source}: robot sizes must be > 0")
+    _require(rb["substeps"] >= 1, f"{source}: robot.substeps must be >= 1")
+    _require(cfg["noise"]["std"] >= 0, f"{source}: noise.std must be >= 0")
+    _require(cfg["disturbance"]["rms"] >= 0, f"{source}: disturbance.rms must be >= 0")
+    _require(cfg["packet"]["h"] >= 1, f"{source}: packet.h must be >= 1")
+    _require(cfg["packet"]["dry_policy"] in ("hold", "zero"),
+             f"{source}: packet.dry_policy must be hold|zero")
+    for d in ("sc", "ca"):
+        n = cfg["network"][d]
+        _require(0 <= n["loss"] < 1, f"{source}: network.{d}.loss must be in [0, 1) (eqs. 3-4)")
+        _require(n["eta"] >= 0 and n["phi"] >= 0, f"{source}: network.{d}.eta/phi must be >= 0")
+        _require(n["cap"] > n["eta"], f"{source}: network.{d}.cap must be > eta")
+    tr = cfg["trigger"]
+    for k in ("delta_s", "sigma_s", "delta_c", "sigma_c"):
+        _require(tr[k] >= 0, f"{source}: trigger.{k} must be >= 0")
+    _require(tr["max_silent"] >= 1 and tr["max_age"] >= 1,
+             f"{source}: trigger.max_silent and max_age must be >= 1")
+    _require(cfg["run"]["t_max"] > 0, f"{source}: run.t_max must be > 0")
+    _require(cfg["run"]["cost_period"] > 0, f"{source}: run.cost_period must be > 0")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named preset resolved against the configuration."""
+
+    name: str
+    description: str
+    control: str
+    filter: bool
+    event_triggered: bool
+    noise: bool
+    disturbance: bool
+    network: bool
+    cfg: dict[str, Any]  # the configuration with the scenario's overrides applied
+
+
+def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
+    if name not in cfg["scenarios"]:
+        raise ConfigError(
+            f"unknown scenario {name!r} (known: {', '.join(sorted(cfg['scenarios']))})"
+        )
+    sc = cfg["scenarios"][name]
+    eff = copy.deepcopy(cfg)
+    for key, v in sc.items():
+        if "." in key:
+            node, leaf = _get_dotted(eff, key)
+            node[leaf] = _check_value(f"scenarios.{name}.{key}", node[leaf], v)
+    validate(eff, f"scenario {name}")
+    return Scenario(
+        name=name, cfg=eff, **{k: sc[k] for k in SCENARIO_KEYS},
+    )
+
+
+def dump_toml(cfg: dict[str, Any]) -> str:
+    """A TOML rendering of a configuration (for `wsn-ugv config`)."""
+
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+
+    lines: list[str] = []
+
+    def section(prefix: str, d: dict[str, Any]) -> None:
+        scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
+        if scalars:
+            lines.append(f"[{prefix}]")
+            for k, v in scalars.items():
+                key = f'"{k}"' if "." in k else k
+                lines.append(f"{key} = {val(v)}")
+            lines.append("")
+        for k, v in d.items():
+            if isinstance(v, dict):
+                section(f"{prefix}.{k}" if prefix else k, v)
+
+    section("", cfg)
+    return "\n".join(lines)

@@ -1,0 +1,118 @@
+"""The reference path: a polyline with arc-length parametrisation.
+
+Section 5.1: "the reference to be followed includes a sequence of four right
+angles". The default is a square traversed once, starting in the middle of its
+first side (so the robot starts on the path, aligned with it) and ending there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Path:
+    """A polyline through ``points`` (K x 2, metres), with cumulative arc length ``s``."""
+
+    points: np.ndarray
+    s: np.ndarray
+
+    @classmethod
+    def from_points(cls, pts: np.ndarray | list) -> Path:
+        p = np.asarray(pts, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
+            raise ValueError("a path needs at least two (x, y) points")
+        if not np.all(np.isfinite(p)):
+            raise ValueError("path points must be finite")
+        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        if np.any(seg <= 0):
+            raise ValueError("path has repeated consecutive points")
+        return cls(points=p, s=np.concatenate([[0.0], np.cumsum(seg)]))
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.points[0]
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.points[-1]
+
+    def heading_at_start(self) -> float:
+        d = self.points[1] - self.points[0]
+        return float(np.arctan2(d[1], d[0]))
+
+    def point_at(self, s: float, extend: bool = True) -> np.ndarray:
+        """Point at arc length s; beyond the end, on the extension of the last segment."""
+        if s <= 0:
+            i = 0
+        elif s >= self.length:
+            i = len(self.s) - 2
+            if not extend:
+                return self.end.copy()
+        else:
+            i = int(np.searchsorted(self.s, s, side="right") - 1)
+        a, b = self.points[i], self.points[i + 1]
+        L = self.s[i + 1] - self.s[i]
+        return a + (b - a) * ((s - self.s[i]) / L)
+
+    def project(self, p: np.ndarray, s_min: float = 0.0, s_max: float | None = None) -> float:
+        """Arc length of the point of the path nearest to p, searched within [s_min, s_max].
+
+        The window keeps Pure Pursuit's progress monotone, so that the nearest point
+        never jumps to a later side of the path across a corner.
+        """
+        s_max = self.length if s_max is None else min(s_max, self.length)
+        best_s, best_d = s_min, np.inf
+        for i in range(len(self.s) - 1):
+            s0, s1 = self.s[i], self.s[i + 1]
+            if s1 < s_min or s0 > s_max:
+                continue
+            a, b = self.points[i], self.points[i + 1]
+            ab = b - a
+            t = float(np.dot(p - a, ab) / np.dot(ab, ab))
+            lo = max(0.0, (s_min - s0) / (s1 - s0))
+            hi = min(1.0, (s_max - s0) / (s1 - s0))
+            t = min(max(t, lo), hi)
+            q = a + t * ab
+            d = float(np.hypot(*(p - q)))
+            if d < best_d:
+                best_d, best_s = d, s0 + t * (s1 - s0)
+        return best_s
+
+    def distance(self, xy: np.ndarray) -> np.ndarray:
+        """Distance of each point (M x 2) to the polyline: the inner min of (40)-(41)."""
+        xy = np.atleast_2d(np.asarray(xy, dtype=float))
+        a = self.points[:-1][None, :, :]
+        ab = np.diff(self.points, axis=0)[None, :, :]
+        ap = xy[:, None, :] - a
+        t = np.clip(np.sum(ap * ab, axis=2) / np.sum(ab * ab, axis=2), 0.0, 1.0)
+        q = a + t[..., None] * ab
+        return np.min(np.linalg.norm(xy[:, None, :] - q, axis=2), axis=1)
+
+
+def make_path(kind: str, size: float, origin: tuple[float, float] = (0.0, 0.0)) -> Path:
+    """Named paths of four right angles.
+
+    * ``square``: a square of side ``size``, starting and ending at the middle of its
+      first side, four corners in between;
+    * ``staircase``: an open path of five segments of length ``size`` with four
+      alternating right-angle turns.
+    """
+    if not size > 0:
+        raise ValueError(f"path size must be > 0 (got {size})")
+    ox, oy = origin
+    if kind == "square":
+        h = size / 2
+        pts = [(0, 0), (h, 0), (h, size), (-h, size), (-h, 0), (0, 0)]
+    elif kind == "staircase":
+        pts = [(0, 0), (size, 0), (size, size), (2 * size, size), (2 * size, 2 * size),
+               (3 * size, 2 * size)]
+    else:
+        raise ValueError(f"unknown path kind {kind!r} (square, staircase)")
+    return Path.from_points([(ox + x, oy + y) for x, y in pts])

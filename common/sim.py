@@ -1,0 +1,224 @@
+"""Deterministic discrete-event runner in virtual time.
+
+It wires the sans-IO sensor node, the two network links (the same ``netem.Link``
+the UDP proxy uses) and the sans-IO base station together in memory. Real
+encoded datagrams cross the links, so the wire codec is exercised too.
+
+Event order at one instant: sensing (0), network releases and base-station
+sends (1), actuation (2). With a zero-delay network (scenarios a, b, c) a
+measurement taken at kNT is answered before the actuation at kNT, which is
+what the paper's delay-free loops assume. Time is integer nanoseconds, so delays
+are continuous (not rounded to T) and a run is bit-for-bit deterministic.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from base_station.station import BaseStation
+from common.config import Scenario
+from common.costs import Costs, cost_indexes
+from common.system import T_NS_PER_S, System, build_system
+from netem.delay import ShiftedExponentialDelay
+from netem.link import Link
+from netem.loss import BernoulliLoss
+from sensor_node.node import SensorNode
+
+PRIO_SAMPLE, PRIO_NET, PRIO_ACT = 0, 1, 2
+
+
+def make_links(system: System, seed: int) -> tuple[Link, Link]:
+    """The sensor-to-controller and controller-to-actuator links of a scenario."""
+    net = system.cfg["network"]
+    links = []
+    for stream, d in enumerate(("sc", "ca")):
+        if system.scenario.network:
+            c = net[d]
+            delay = ShiftedExponentialDelay(c["eta"], c["phi"], c["cap"])
+            loss = BernoulliLoss(c["loss"])
+        else:
+            delay, loss = None, None
+        links.append(Link(d, delay, loss, seed=seed, stream=stream))
+    return links[0], links[1]
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    seed: int
+    completed: bool
+    reached: bool  # the base station declared the path end
+    t_done: float | None
+    costs: Costs
+    costs_true: Costs
+    packets: dict[str, dict[str, int]]
+    disturbance_rms_error_ratio: float | None
+    lateness_ns: list[int] = field(default_factory=list)
+    node: SensorNode | None = None
+    station: BaseStation | None = None
+    links: tuple[Link, Link] | None = None
+    system: System | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON of `wsn-ugv simulate --json` (keys as documented in the README)."""
+        c, ct_ = self.costs, self.costs_true
+        return {
+            "scenario": self.scenario,
+            "seed": self.seed,
+            "J1": c.J1, "J2": c.J2, "J3": c.J3, "J4": c.J4,
+            "J1_true": ct_.J1, "J2_true": ct_.J2,
+            "completed": self.completed,
+            "reached_end": self.reached,
+            "t_done": self.t_done,
+            "l": c.l,
+            "NoT": c.NoT, "NoT_TTC": c.NoT_TTC,
+            "packets": self.packets,
+            "disturbance_rms_error_ratio": self.disturbance_rms_error_ratio,
+            "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
+        }
+
+
+class VirtualRunner:
+    """Runs one scenario in virtual time."""
+
+    def __init__(self, system: System, seed: int, robot: str = "ugv1") -> None:
+        self.system = system
+        self.seed = seed
+        self.node = SensorNode(system, seed, robot)
+        self.station = BaseStation(system, robot)
+        self.sc_link, self.ca_link = make_links(system, seed)
+        self.compute_ns = (
+            round(system.cfg["network"]["compute_delay"] * T_NS_PER_S)
+            if system.scenario.network else 0
+        )
+        self._q: list[tuple[int, int, int, Callable[[int], None]]] = []
+        self._n = 0
+        self.now = 0
+        self.sc_sends: list[int] = []
+        self.ca_sends: list[int] = []
+
+    def _at(self, t: int, prio: int, fn: Callable[[int], None]) -> None:
+        heapq.heappush(self._q, (t, prio, self._n, fn))
+        self._n += 1
+
+    # -- the wiring ---------------------------------------------------------------
+    def _slot(self, t: int) -> None:
+        data = self.node.sample(t)
+        if data is not None:
+            self.sc_sends.append(t)
+            rec = self.sc_link.receive_datagram(data, t)
+            if not rec.dropped:
+                self._at(rec.t_out_ns, PRIO_NET, self._release_sc)
+        self._at(t, PRIO_ACT, self._actuate)
+
+    def _actuate(self, t: int) -> None:
+        self.node.actuate(t)
+        self._at(self.node.get_timer(), PRIO_SAMPLE, self._slot)
+
+    def _release_sc(self, t: int) -> None:
+        for _, data in self.sc_link.handle_timer(t):
+            for out in self.station.receive_datagram(data, t):
+                self._at(t + self.compute_ns, PRIO_NET, lambda tt, out=out: self._send_ca(tt, out))
+
+    def _send_ca(self, t: int, data: bytes) -> None:
+        self.ca_sends.append(t)
+        rec = self.ca_link.receive_datagram(data, t)
+        if not rec.dropped:
+            self._at(rec.t_out_ns, PRIO_NET, self._release_ca)
+
+    def _release_ca(self, t: int) -> None:
+        for _, data in self.ca_link.handle_timer(t):
+            self.node.receive_datagram(data, t)
+
+    # -- running ----------------------------------------------------------------------
+    def run(self) -> RunResult:
+        cfg = self.system.cfg["run"]
+        t_max = round(cfg["t_max"] * T_NS_PER_S)
+        after = round(cfg["t_after_done"] * T_NS_PER_S)
+        stop_at = t_max
+        self._at(0, PRIO_SAMPLE, self._slot)
+        period_ns = self.system.N * self.system.T_ns
+        while self._q:
+            t, _, _, fn = heapq.heappop(self._q)
+            if t >= stop_at:
+                break
+            self.now = t
+            fn(t)
+            if self.station.done_k is not None and stop_at == t_max:
+                stop_at = min(t_max, self.station.done_k * period_ns + after)
+        return collect(self.system, self.seed, self.node, self.station,
+                       (self.sc_link, self.ca_link), self.sc_sends, self.ca_sends,
+                       self.now)
+
+
+def _packets(link: Link, sent: int) -> dict[str, int]:
+    recs = link.records
+    dropped = sum(1 for r in recs if r.dropped)
+    st = link.stats()
+    return {"sent": sent, "dropped": dropped, "delivered": sent - dropped - st.get("pending", 0),
+            "reordered": st.get("reordered", 0)}
+
+
+def collect(
+    system: System, seed: int, node: SensorNode, station: BaseStation, links: tuple[Link, Link],
+    sc_sends: list[int], ca_sends: list[int], t_end_ns: int,
+) -> RunResult:
+    """Turn the traces of one run into the cost indexes and counters (shared by all shells)."""
+    cfg = system.cfg
+    period = cfg["run"]["cost_period"]
+    Tk = system.T * system.N
+    t_done = None if station.done_k is None else station.done_k * Tk
+    odo_k = sorted(station.odometry)
+    odo_t = np.array([k * Tk for k in odo_k])
+    odo_p = np.array([station.odometry[k] for k in odo_k]) if odo_k else np.zeros((0, 3))
+    slots = node.slots
+    true_t = np.array([s.slot * system.T for s in slots])
+    true_p = np.array([s.pose for s in slots]) if slots else np.zeros((0, 3))
+    send_t = np.array(sc_sends + ca_sends, dtype=float) / T_NS_PER_S
+    t_end = t_end_ns / T_NS_PER_S
+    if len(odo_t) == 0:
+        odo_t, odo_p = np.zeros(1), np.array([system.pose0])
+    costs = cost_indexes(system.path, odo_t, odo_p, t_done, period, send_t, system.T, t_end)
+    costs_true = cost_indexes(system.path, true_t, true_p, t_done, period, send_t, system.T, t_end)
+    end = system.path.end
+    final = np.array(node.truth()[:2])
+    reached = t_done is not None
+    completed = reached and float(np.hypot(*(final - end))) <= cfg["run"]["end_tolerance"]
+    ratio = None
+    if system.scenario.filter and system.scenario.disturbance:
+        ratio = disturbance_error_ratio(node, station, system, t_skip=2.0)
+    lateness = [s.now_ns - s.t_ns for s in slots]
+    return RunResult(
+        scenario=system.scenario.name, seed=seed, completed=completed, reached=reached,
+        t_done=t_done, costs=costs, costs_true=costs_true,
+        packets={"sc": _packets(links[0], len(sc_sends)), "ca": _packets(links[1], len(ca_sends))},
+        disturbance_rms_error_ratio=ratio, lateness_ns=lateness, node=node, station=station,
+        links=links, system=system,
+    )
+
+
+def disturbance_error_ratio(
+    node: SensorNode, station: BaseStation, system: System, t_skip: float
+) -> float | None:
+    """RMS(d-hat - d) / RMS(d) over the fast slots after t_skip, d-hat as finally estimated."""
+    skip = round(t_skip / system.T)
+    d_true = {s.slot: s.d for s in node.slots if s.slot >= skip}
+    common = [s for s in sorted(station.d_hat) if s in d_true]
+    if not common:
+        return None
+    d = np.array([d_true[s] for s in common])
+    dh = np.array([station.d_hat[s] for s in common])
+    rms_d = float(np.sqrt(np.mean(d * d)))
+    if rms_d == 0:
+        return None
+    return float(np.sqrt(np.mean((dh - d) ** 2)) / rms_d)
+
+
+def simulate(scenario: Scenario, seed: int) -> RunResult:
+    """One run of a scenario in virtual time."""
+    return VirtualRunner(build_system(scenario), seed).run()

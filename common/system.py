@@ -1,0 +1,83 @@
+"""Build the models and designs of a scenario once, for every shell to share.
+
+Both the virtual-time runner and the wall-clock processes call
+:func:`build_system`, so they run the same models, controller and filter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from base_station.dual_rate import ControllerDesign, design_controller
+from common.config import Scenario
+from common.models import (
+    AugmentedModel,
+    DisturbanceModel,
+    MotorModel,
+    augmented_model,
+    disturbance_model,
+    motor_model,
+)
+from common.path import Path, make_path
+
+T_NS_PER_S = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class System:
+    scenario: Scenario
+    T: float
+    N: int
+    T_ns: int
+    motor: MotorModel
+    disturbance: DisturbanceModel
+    model: AugmentedModel
+    design: ControllerDesign
+    path: Path
+    h: int  # packet horizon in sensing periods (1 without packet-based control)
+
+    @property
+    def cfg(self) -> dict:
+        return self.scenario.cfg
+
+    @property
+    def pose0(self) -> tuple[float, float, float]:
+        x, y = self.path.start
+        return float(x), float(y), self.path.heading_at_start()
+
+
+def disturbance_W_for_rms(dist_cfg: dict, T: float) -> float:
+    """Cov(w~) giving the configured stationary RMS of d (the Lyapunov solution is linear in W)."""
+    unit = disturbance_model(dist_cfg["Ad"], dist_cfg["Bd"], dist_cfg["Cd"], 1.0, T)
+    return (dist_cfg["rms"] / unit.stationary_rms()) ** 2
+
+
+def build_system(scenario: Scenario) -> System:
+    cfg = scenario.cfg
+    T = cfg["timing"]["T"]
+    N = cfg["timing"]["N"]
+    T_ns = round(T * T_NS_PER_S)
+    if abs(T_ns / T_NS_PER_S - T) > 1e-12:
+        raise ValueError(f"timing.T = {T} is not a whole number of nanoseconds")
+    motor = motor_model(cfg["plant"]["K"], cfg["plant"]["tau"], T)
+    dc = cfg["disturbance"]
+    W = disturbance_W_for_rms(dc, T)
+    dist = disturbance_model(dc["Ad"], dc["Bd"], dc["Cd"], W, T)
+    model = augmented_model(motor, dist)
+    design = design_controller(
+        motor, cfg["controller"]["Kp"], cfg["controller"]["Ti"], N, cfg["controller"]["g2_design"]
+    )
+    path = make_path(cfg["path"]["kind"], cfg["path"]["size"])
+    h = cfg["packet"]["h"] if scenario.filter else 1
+    return System(
+        scenario=scenario, T=T, N=N, T_ns=T_ns, motor=motor, disturbance=dist, model=model,
+        design=design, path=path, h=h,
+    )
+
+
+def measurement_cov(system: System) -> np.ndarray:
+    """V = Cov(v) for the filter: the configured encoder noise (a floor keeps it invertible)."""
+    std = max(system.cfg["noise"]["std"], 1e-4)
+    return std**2 * np.eye(2)

@@ -1,0 +1,172 @@
+"""The sensor node as a sans-IO protocol object (Fig. 1, left).
+
+It owns the true plant, the sensor trigger and the actuator buffer, and is
+driven from outside with the time passed in:
+
+* ``get_timer()`` -- the next slot deadline (ns, on the node's own clock, slot s at
+  ``t0_ns + s T``);
+* ``sample(now_ns)`` -- at a slot that starts a sensing period, take y_k, run the
+  trigger (13) and return the measurement datagram (or None);
+* ``actuate(now_ns)`` -- play the actuator buffer's action for the slot (ZOH) and
+  advance the plant one T;
+* ``receive_datagram(data, now_ns)`` -- a control packet arrived.
+
+``handle_timer(now_ns)`` does ``sample`` then ``actuate``, for shells with no
+zero-delay network. The node never reads a clock or touches a socket.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.system import System
+from common.wire import ControlPacket, Decoder, Measurement, encode
+from sensor_node.actuator_buffer import ActuatorBuffer, Applied
+from sensor_node.plant import UGVPlant
+from sensor_node.trigger import SensorTrigger
+
+
+@dataclass
+class SlotRecord:
+    """Per-slot trace of the sensor node."""
+
+    slot: int
+    t_ns: int  # nominal slot time
+    now_ns: int  # when the shell actually ran it (lateness = now - t)
+    u: tuple[float, float]
+    kp: int | None
+    entry: int | None
+    dry: bool
+    w: tuple[float, float]  # true wheel speeds at the slot start
+    d: float
+    pose: tuple[float, float, float]
+
+
+@dataclass
+class SampleRecord:
+    k: int
+    t_ns: int
+    y: tuple[float, float]
+    sent: bool
+    seq: int | None
+
+
+@dataclass
+class SensorStats:
+    sent: int = 0
+    control_received: int = 0
+    control_stale: int = 0
+    rtt_ns: list[int] = field(default_factory=list)
+
+
+class SensorNode:
+    def __init__(
+        self, system: System, seed: int, robot: str = "ugv1", t0_ns: int = 0
+    ) -> None:
+        sc = system.scenario
+        cfg = system.cfg
+        self.system = system
+        self.robot = robot
+        self.N = system.N
+        self.T_ns = system.T_ns
+        self.t0_ns = t0_ns
+        ss = np.random.SeedSequence([seed, 1])
+        rng_noise, rng_dist = (np.random.default_rng(s) for s in ss.spawn(2))
+        self.plant = UGVPlant(
+            system.motor, system.disturbance, cfg["robot"]["wheel_radius"],
+            cfg["robot"]["axle_length"], system.pose0, rng_noise, rng_dist,
+            noise_std=cfg["noise"]["std"] if sc.noise else 0.0,
+            disturbance=sc.disturbance, substeps=cfg["robot"]["substeps"],
+        )
+        tr = cfg["trigger"]
+        self.trigger = SensorTrigger(
+            tr["delta_s"], tr["sigma_s"], tr["max_silent"], enabled=sc.event_triggered
+        )
+        self.buffer = ActuatorBuffer(self.N, cfg["plant"]["u_max"], cfg["packet"]["dry_policy"])
+        self.decoder = Decoder(ControlPacket, robot=robot)
+        self.slot = 0
+        self.seq = 0
+        self.ack = -1
+        self._send_time: dict[int, int] = {}
+        self.stats = SensorStats()
+        self.slots: list[SlotRecord] = []
+        self.samples: list[SampleRecord] = []
+
+    # -- timing ---------------------------------------------------------------
+    def slot_time(self, slot: int) -> int:
+        return self.t0_ns + slot * self.T_ns
+
+    def get_timer(self) -> int:
+        return self.slot_time(self.slot)
+
+    @property
+    def sampling_slot(self) -> bool:
+        return self.slot % self.N == 0
+
+    # -- events -----------------------------------------------------------------
+    def sample(self, now_ns: int) -> bytes | None:
+        """Sensing at kNT: y_k, the trigger (13) and, if it fires, the measurement."""
+        if not self.sampling_slot:
+            return None
+        k = self.slot // self.N
+        y = self.plant.measure()
+        send = self.trigger.decide(k, y)
+        seq = None
+        data = None
+        if send:
+            seq = self.seq
+            self.seq += 1
+            # The log tells the base station which packets were played since the
+            # last sample it is known to have answered (see docs/design.md).
+            since = max(self.ack, 0) * self.N
+            msg = Measurement(
+                robot=self.robot, seq=seq, k=k, t_ns=now_ns, w=(float(y[0]), float(y[1])),
+                ack=self.ack, log=self.buffer.report_log(since), dry_slots=self.buffer.dry_slots,
+            )
+            data = encode(msg)
+            self._send_time[k] = now_ns
+            self.stats.sent += 1
+        self.samples.append(SampleRecord(k, self.slot_time(self.slot), (float(y[0]), float(y[1])),
+                                         send, seq))
+        return data
+
+    def actuate(self, now_ns: int) -> Applied:
+        """Play this slot's action under ZOH and advance the plant one T."""
+        applied = self.buffer.act(self.slot)
+        truth = self.plant.sample()
+        self.slots.append(SlotRecord(
+            slot=self.slot, t_ns=self.slot_time(self.slot), now_ns=now_ns,
+            u=(float(applied.u[0]), float(applied.u[1])), kp=applied.kp, entry=applied.entry,
+            dry=applied.dry, w=(float(truth.w[0]), float(truth.w[1])), d=truth.d, pose=truth.pose,
+        ))
+        self.plant.step(applied.u)
+        self.slot += 1
+        return applied
+
+    def handle_timer(self, now_ns: int) -> list[bytes]:
+        data = self.sample(now_ns)
+        self.actuate(now_ns)
+        return [data] if data is not None else []
+
+    def receive_datagram(self, data: bytes, now_ns: int) -> ControlPacket | None:
+        msg = self.decoder.decode(data, now_ns)
+        if msg is None:
+            return None
+        assert isinstance(msg, ControlPacket)
+        self.stats.control_received += 1
+        if not self.buffer.offer(msg.k, msg.array()):
+            self.stats.control_stale += 1
+            return msg
+        self.ack = max(self.ack, msg.k)
+        # Round-trip delay (1), measured on the node's own clock (section 2.1).
+        t_sent = self._send_time.pop(msg.k, None)
+        if t_sent is not None:
+            self.stats.rtt_ns.append(now_ns - t_sent)
+        for old in [k for k in self._send_time if k < msg.k]:
+            del self._send_time[old]
+        return msg
+
+    def truth(self) -> tuple[float, float, float]:
+        return self.plant.x, self.plant.y, self.plant.theta

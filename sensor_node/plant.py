@@ -1,0 +1,119 @@
+"""The robot on the sensor node: two DC wheel motors, disturbance, noise, true pose.
+
+* Motors: eq. (5) per wheel at period T (the exact ZOH discretization of (44),
+  which is exact here because the actuator holds each action over T).
+* Disturbance: eq. (7), one signal d shared by both motors (section 2.2 (v)),
+  entering through B_p like the input; its state starts from the stationary
+  distribution so that every seed sees a disturbance of typical size.
+* Measurement noise v_k: white Gaussian on each wheel speed (encoder quantisation).
+* True pose: the differential-drive kinematics (22)-(25) integrated on a fine
+  step, with the wheel speeds evolving exactly (first-order response) inside T.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.models import DisturbanceModel, MotorModel
+
+
+@dataclass(frozen=True)
+class PlantSample:
+    """Truth at one fast slot, for traces and costs."""
+
+    t: float
+    w: np.ndarray  # true wheel speeds (r, l), rad/s
+    d: float  # disturbance, V
+    pose: tuple[float, float, float]
+
+
+class UGVPlant:
+    """The true plant, stepped one fast period T at a time."""
+
+    def __init__(
+        self,
+        motor: MotorModel,
+        dist: DisturbanceModel,
+        wheel_radius: float,
+        axle_length: float,
+        pose0: tuple[float, float, float],
+        rng_noise: np.random.Generator,
+        rng_disturbance: np.random.Generator,
+        noise_std: float,
+        disturbance: bool,
+        substeps: int = 20,
+    ) -> None:
+        if substeps < 1:
+            raise ValueError("substeps must be >= 1")
+        self.motor = motor
+        self.dist = dist
+        self.r = wheel_radius
+        self.l = axle_length
+        # Separate streams: switching the noise off leaves the disturbance unchanged.
+        self.rng_noise = rng_noise
+        self.rng_dist = rng_disturbance
+        self.noise_std = float(noise_std)
+        self.disturbance_on = disturbance
+        self.substeps = substeps
+        self.a_sub, self.b_sub = motor.substep(motor.T / substeps)
+        self.w = np.zeros(2)
+        self.x, self.y, self.theta = (float(v) for v in pose0)
+        self.t = 0.0
+        self.slot = 0
+        nd = dist.Ad.shape[0]
+        if disturbance:
+            P = dist.stationary_cov()
+            self.xd = rng_disturbance.multivariate_normal(np.zeros(nd), P)
+        else:
+            self.xd = np.zeros(nd)
+        self._sqrtW = math.sqrt(dist.W)
+
+    @property
+    def d(self) -> float:
+        """The disturbance d_k = C_d x_d,k in volts (0 when switched off)."""
+        return float(self.dist.Cd[0] @ self.xd) if self.disturbance_on else 0.0
+
+    def measure(self) -> np.ndarray:
+        """y_k = C_p x_p,k + v_k, eq. (5)."""
+        if self.noise_std > 0:
+            return self.w + self.rng_noise.normal(0.0, self.noise_std, size=2)
+        return self.w.copy()
+
+    def step(self, u: np.ndarray) -> None:
+        """Apply u (held over T) and advance one fast period."""
+        uu = np.asarray(u, dtype=float) + self.d
+        a, b = self.a_sub, self.b_sub
+        h = self.motor.T / self.substeps
+        w = self.w
+        x, y, th = self.x, self.y, self.theta
+        r, half = self.r, self.l
+        for _ in range(self.substeps):
+            w_next = a * w + b * uu
+            # Trapezoid on the speeds, exact arc for the pose over the substep.
+            wr = 0.5 * (w[0] + w_next[0])
+            wl = 0.5 * (w[1] + w_next[1])
+            v = r * (wr + wl) / 2.0
+            om = r * (wr - wl) / half
+            dth = om * h
+            if abs(dth) < 1e-9:
+                x += v * h * math.cos(th + dth / 2)
+                y += v * h * math.sin(th + dth / 2)
+            else:
+                rad = v / om
+                x += rad * (math.sin(th + dth) - math.sin(th))
+                y -= rad * (math.cos(th + dth) - math.cos(th))
+            th += dth
+            w = w_next
+        self.w = w
+        self.x, self.y, self.theta = x, y, th
+        if self.disturbance_on:
+            w_tilde = self.rng_dist.normal(0.0, self._sqrtW)
+            self.xd = self.dist.Ad @ self.xd + self.dist.Bd[:, 0] * w_tilde
+        self.slot += 1
+        self.t = self.slot * self.motor.T
+
+    def sample(self) -> PlantSample:
+        return PlantSample(self.t, self.w.copy(), self.d, (self.x, self.y, self.theta))
