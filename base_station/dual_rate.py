@@ -133,24 +133,56 @@ class DualRateController:
     ``step(state, e)`` consumes one NT-period error vector (right, left) and
     returns the N fast-rate actions (N x 2) and the next state. It does not add
     the disturbance compensation: the base station does, with d-hat per T slot.
+
+    One NT period of G1 -> hold -> G2 is linear in (state, e), so it is folded
+    into one matrix product; ``step_reference`` runs the three blocks one sample
+    at a time and the tests check that both agree.
     """
 
-    def __init__(self, G1: ct.TransferFunction | float, G2: ct.TransferFunction | float, N: int) -> None:
+    def __init__(
+        self, G1: ct.TransferFunction | float, G2: ct.TransferFunction | float, N: int
+    ) -> None:
         self.N = int(N)
         self._g1 = DiscreteFilter(G1)
         self._g2 = DiscreteFilter(G2)
+        self._n1 = self._g1.A.shape[0]
+        self._n2 = self._g2.A.shape[0]
+        self._fold()
+
+    def _fold(self) -> None:
+        # Columns: unit impulses in each state entry and in e (per channel the maps
+        # are identical, so one channel suffices).
+        n1, n2 = self._n1, self._n2
+        dim = n1 + n2 + 1
+        self._Phi = np.zeros((n1 + n2, dim))
+        self._Psi = np.zeros((self.N, dim))
+        for j in range(dim):
+            v = np.zeros(dim)
+            v[j] = 1.0
+            st = ControllerState(v[:n1, None].copy(), v[n1:n1 + n2, None].copy())
+            out, nxt = self.step_reference(st, v[dim - 1:], n_ch=1)
+            self._Phi[:, j] = np.concatenate([nxt.g1[:, 0], nxt.g2[:, 0]])
+            self._Psi[:, j] = out[:, 0]
 
     def initial_state(self) -> ControllerState:
         return ControllerState(self._g1.zero_state(), self._g2.zero_state())
 
-    def step(self, state: ControllerState, e: np.ndarray) -> tuple[np.ndarray, ControllerState]:
+    def step_reference(
+        self, state: ControllerState, e: np.ndarray, n_ch: int = 2
+    ) -> tuple[np.ndarray, ControllerState]:
+        """G1, hold, G2 sample by sample (the definition; ``step`` is its folded form)."""
         u1, g1 = self._g1.step(state.g1, np.asarray(e, dtype=float))
         g2 = state.g2
-        out = np.empty((self.N, 2))
+        out = np.empty((self.N, n_ch))
         # The hold (36) repeats u1 over the N fast slots of the period.
         for i in range(self.N):
             out[i], g2 = self._g2.step(g2, u1)
         return out, ControllerState(g1, g2)
+
+    def step(self, state: ControllerState, e: np.ndarray) -> tuple[np.ndarray, ControllerState]:
+        z = np.vstack([state.g1, state.g2, np.asarray(e, dtype=float)[None, :]])
+        nxt = self._Phi @ z
+        return self._Psi @ z, ControllerState(nxt[:self._n1], nxt[self._n1:])
 
 
 def make_controller(design: ControllerDesign, mode: str, N: int) -> DualRateController:

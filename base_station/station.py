@@ -125,12 +125,16 @@ class BaseStation:
             pp["search_slack"],
         )
         self.controller = make_controller(system.design, sc.control, self.N)
+        odo = pp["odometry_step"]
+        if odo not in ("T", "NT"):
+            raise ValueError(f"pure_pursuit.odometry_step must be 'T' or 'NT' (got {odo!r})")
+        self.fast_odometry = odo == "T"
         self.kf: TVDRKF | None = None
         if self.use_filter:
             fc = cfg["filter"]
             self.kf = TVDRKF(
                 system.model, measurement_cov(system), W=system.model.W * fc["W_scale"],
-                q_motor=fc["q_motor"],
+                q_motor=fc["q_motor"], cache=system.gain_cache,
             )
         tr = cfg["trigger"]
         self.trigger = ControllerTrigger(
@@ -205,7 +209,7 @@ class BaseStation:
     ) -> tuple[Pose, float, ControllerState, np.ndarray, object, bool]:
         """One sensing period at sample k: odometry, Pure Pursuit, controller (Fig. 4, 5)."""
         if k > 0:
-            if fast_speeds is not None:
+            if fast_speeds is not None and self.fast_odometry:
                 # Fast-rate odometry: (32)-(34) at T with the filter's T-rate speeds.
                 for w in fast_speeds:
                     pose = odometry_step(pose, w[0], w[1], self.r, self.l, self.T)

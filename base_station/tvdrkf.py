@@ -33,7 +33,8 @@ class TVDRKF:
     """
 
     def __init__(
-        self, model: AugmentedModel, V: np.ndarray, W: float | None = None, q_motor: float = 0.0
+        self, model: AugmentedModel, V: np.ndarray, W: float | None = None, q_motor: float = 0.0,
+        cache: dict | None = None,
     ) -> None:
         self.model = model
         self.V = np.atleast_2d(np.asarray(V, dtype=float))
@@ -41,8 +42,11 @@ class TVDRKF:
             raise ValueError(f"V must be {model.C.shape[0]}x{model.C.shape[0]}")
         self.W = model.W if W is None else float(W)
         self.q_motor = float(q_motor)
-        self._gains: dict[int, np.ndarray] = {}
-        self._covs: dict[int, np.ndarray] = {}
+        # A shared cache must be keyed on everything the gains depend on.
+        key = (self.W, self.q_motor, self.V.tobytes())
+        store = {} if cache is None else cache.setdefault(key, {})
+        self._gains: dict[int, np.ndarray] = store.setdefault("K", {})
+        self._covs: dict[int, np.ndarray] = store.setdefault("M", {})
 
     def lifted_We(self, Nbar: int) -> np.ndarray:
         """W_e of (19) for the filter's W, plus the motor process noise over N-bar steps."""

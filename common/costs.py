@@ -4,14 +4,17 @@ Conventions (stated because the paper leaves them open):
 
 * Poses are taken every ``period`` seconds (the paper's NT = 0.2 s, in every
   scenario, so that single-rate control at T is summed over the same instants),
-  for k = 1..l, where l NT is the first sampling instant at or after the path end
-  was reached. J3 = l NT (42).
+  at t0 + k NT for k = 1..l. t0 is the start of the sensing period in which the
+  robot received its first command (the mission start: 0 without a network;
+  over a lossy network the first packets can be lost, and the robot waits at
+  rest), and t0 + l NT is the first sampling instant at or after the path end was
+  reached. J3 = l NT (42). The start-up wait is reported separately (t_start).
 * The inner min over the reference points k' of (40)-(41) is the distance to the
   reference polyline, i.e. the limit of an infinitely dense kinematic reference:
   this keeps the sampling of the reference out of the index.
 * Distances are reported in millimetres (the magnitudes of Table 1 suggest it).
 * J4 (43): NoT counts datagrams *put on the network* in both directions (sensor
-  to controller and controller to actuator) at times t < J3, whether or not the
+  to controller and controller to actuator) at t0 <= t < t0 + J3, whether or not the
   network then drops them: the energy is spent on transmission. NoT_TTC is what
   the time-triggered single-rate loop at T sends over the same time: one
   measurement and one control packet per T, i.e. 2 J3 / T. Scenario b is 100% by
@@ -41,11 +44,16 @@ class Costs:
     NoT_TTC: int
 
 
-def horizon(t_done: float | None, period: float) -> int | None:
-    """l: the number of periods needed to reach the final point (None if never)."""
-    if t_done is None:
-        return None
-    return max(1, math.ceil(t_done / period - 1e-9))
+def horizon(t_done: float, t0: float, period: float) -> int:
+    """l: the number of periods from t0 needed to reach the final point."""
+    return max(1, math.ceil((t_done - t0) / period - 1e-9))
+
+
+def mission_start(t_start: float | None, period: float) -> float:
+    """t0: the start of the sensing period in which the first command was applied."""
+    if t_start is None:
+        return 0.0
+    return math.floor(t_start / period + 1e-9) * period
 
 
 def path_errors(path: Path, xy: np.ndarray) -> np.ndarray:
@@ -69,15 +77,17 @@ def j4(not_eec: int, J3: float, T: float) -> tuple[float, int]:
     return (100.0 * not_eec / not_ttc if not_ttc else float("nan")), not_ttc
 
 
-def sample_poses(times: np.ndarray, poses: np.ndarray, period: float, l: int) -> np.ndarray:
-    """The poses at t = k period, k = 1..l, from a time-stamped pose trace.
+def sample_poses(
+    times: np.ndarray, poses: np.ndarray, period: float, l: int, t0: float = 0.0
+) -> np.ndarray:
+    """The poses at t = t0 + k period, k = 1..l, from a time-stamped pose trace.
 
     Each instant takes the latest pose at or before it, so a trace at T, NT or
     any multiple of the period gives the same instants.
     """
     times = np.asarray(times, dtype=float)
     poses = np.asarray(poses, dtype=float)
-    want = period * np.arange(1, l + 1)
+    want = t0 + period * np.arange(1, l + 1)
     idx = np.searchsorted(times, want + 1e-9, side="right") - 1
     idx = np.clip(idx, 0, len(times) - 1)
     return poses[idx, :2]
@@ -85,14 +95,15 @@ def sample_poses(times: np.ndarray, poses: np.ndarray, period: float, l: int) ->
 
 def cost_indexes(
     path: Path, times: np.ndarray, poses: np.ndarray, t_done: float | None, period: float,
-    send_times: np.ndarray, T: float, t_end: float,
+    send_times: np.ndarray, T: float, t_end: float, t_start: float | None = None,
 ) -> Costs:
     """J1-J4 for one run. Without completion, l covers the whole run (t_end)."""
-    l = horizon(t_done if t_done is not None else t_end, period)
-    assert l is not None
-    xy = sample_poses(times, poses, period, l)
+    t0 = mission_start(t_start, period)
+    l = horizon(t_done if t_done is not None else t_end, t0, period)
+    xy = sample_poses(times, poses, period, l, t0)
     J1, J2 = j1_j2(path, xy)
-    J3 = l * period
-    not_eec = int(np.sum(np.asarray(send_times) < J3 - 1e-9))
+    J3 = round(l * period, 9)
+    st = np.asarray(send_times, dtype=float)
+    not_eec = int(np.sum((st >= t0 - 1e-9) & (st < t0 + J3 - 1e-9)))
     J4, not_ttc = j4(not_eec, J3, T)
     return Costs(J1=J1, J2=J2, J3=J3, J4=J4, l=l, NoT=not_eec, NoT_TTC=not_ttc)

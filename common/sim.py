@@ -54,6 +54,7 @@ class RunResult:
     completed: bool
     reached: bool  # the base station declared the path end
     t_done: float | None
+    t_start: float | None  # first command applied (the start-up wait over the network)
     costs: Costs
     costs_true: Costs
     packets: dict[str, dict[str, int]]
@@ -75,6 +76,7 @@ class RunResult:
             "completed": self.completed,
             "reached_end": self.reached,
             "t_done": self.t_done,
+            "t_start": self.t_start,
             "l": c.l,
             "NoT": c.NoT, "NoT_TTC": c.NoT_TTC,
             "packets": self.packets,
@@ -183,8 +185,12 @@ def collect(
     t_end = t_end_ns / T_NS_PER_S
     if len(odo_t) == 0:
         odo_t, odo_p = np.zeros(1), np.array([system.pose0])
-    costs = cost_indexes(system.path, odo_t, odo_p, t_done, period, send_t, system.T, t_end)
-    costs_true = cost_indexes(system.path, true_t, true_p, t_done, period, send_t, system.T, t_end)
+    ts = node.t_start_ns
+    t_start = None if ts is None else ts / T_NS_PER_S
+    costs = cost_indexes(system.path, odo_t, odo_p, t_done, period, send_t, system.T, t_end,
+                         t_start)
+    costs_true = cost_indexes(system.path, true_t, true_p, t_done, period, send_t, system.T,
+                              t_end, t_start)
     end = system.path.end
     final = np.array(node.truth()[:2])
     reached = t_done is not None
@@ -195,7 +201,7 @@ def collect(
     lateness = [s.now_ns - s.t_ns for s in slots]
     return RunResult(
         scenario=system.scenario.name, seed=seed, completed=completed, reached=reached,
-        t_done=t_done, costs=costs, costs_true=costs_true,
+        t_done=t_done, t_start=t_start, costs=costs, costs_true=costs_true,
         packets={"sc": _packets(links[0], len(sc_sends)), "ca": _packets(links[1], len(ca_sends))},
         disturbance_rms_error_ratio=ratio, lateness_ns=lateness, node=node, station=station,
         links=links, system=system,

@@ -6,7 +6,7 @@ Both the virtual-time runner and the wall-clock processes call
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,6 +37,9 @@ class System:
     design: ControllerDesign
     path: Path
     h: int  # packet horizon in sensing periods (1 without packet-based control)
+    # K(N-bar) and M(N-bar) of the TVDRKF, shared by every run of this system: the
+    # Riccati solutions depend only on the models, not on the seed.
+    gain_cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def cfg(self) -> dict:

@@ -112,7 +112,8 @@ class SensorNode:
             return None
         k = self.slot // self.N
         y = self.plant.measure()
-        send = self.trigger.decide(k, y)
+        # Until the first control packet arrives every sample is sent (bootstrap).
+        send = self.trigger.decide(k, y, force=self.buffer.newest_kp is None)
         seq = None
         data = None
         if send:
@@ -167,6 +168,14 @@ class SensorNode:
         for old in [k for k in self._send_time if k < msg.k]:
             del self._send_time[old]
         return msg
+
+    @property
+    def t_start_ns(self) -> int | None:
+        """When the first control action was applied: the start of the mission."""
+        for s in self.slots:
+            if s.kp is not None:
+                return s.t_ns
+        return None
 
     def truth(self) -> tuple[float, float, float]:
         return self.plant.x, self.plant.y, self.plant.theta

@@ -59,6 +59,7 @@ class UGVPlant:
         self.disturbance_on = disturbance
         self.substeps = substeps
         self.a_sub, self.b_sub = motor.substep(motor.T / substeps)
+        self._a_pow = self.a_sub ** np.arange(substeps + 1)
         self.w = np.zeros(2)
         self.x, self.y, self.theta = (float(v) for v in pose0)
         self.t = 0.0
@@ -85,30 +86,29 @@ class UGVPlant:
     def step(self, u: np.ndarray) -> None:
         """Apply u (held over T) and advance one fast period."""
         uu = np.asarray(u, dtype=float) + self.d
-        a, b = self.a_sub, self.b_sub
-        h = self.motor.T / self.substeps
-        w = self.w
-        x, y, th = self.x, self.y, self.theta
-        r, half = self.r, self.l
-        for _ in range(self.substeps):
-            w_next = a * w + b * uu
-            # Trapezoid on the speeds, exact arc for the pose over the substep.
-            wr = 0.5 * (w[0] + w_next[0])
-            wl = 0.5 * (w[1] + w_next[1])
-            v = r * (wr + wl) / 2.0
-            om = r * (wr - wl) / half
-            dth = om * h
-            if abs(dth) < 1e-9:
-                x += v * h * math.cos(th + dth / 2)
-                y += v * h * math.sin(th + dth / 2)
-            else:
-                rad = v / om
-                x += rad * (math.sin(th + dth) - math.sin(th))
-                y -= rad * (math.cos(th + dth) - math.cos(th))
-            th += dth
-            w = w_next
-        self.w = w
-        self.x, self.y, self.theta = x, y, th
+        n = self.substeps
+        h = self.motor.T / n
+        # Inside T the speeds follow the exact first-order response (ZOH input):
+        # w_j = a^j w_0 + (1 - a^j) w_ss, j = 0..n.
+        aj = self._a_pow
+        w_ss = self.b_sub / (1.0 - self.a_sub) * uu
+        ws = aj[:, None] * self.w[None, :] + (1.0 - aj)[:, None] * w_ss[None, :]
+        # Trapezoid on the speeds over each substep, exact arc for the pose.
+        wm = 0.5 * (ws[1:] + ws[:-1])
+        v = self.r * (wm[:, 0] + wm[:, 1]) / 2.0
+        om = self.r * (wm[:, 0] - wm[:, 1]) / self.l
+        dth = om * h
+        th0 = self.theta + np.concatenate([[0.0], np.cumsum(dth)[:-1]])
+        th1 = th0 + dth
+        small = np.abs(dth) < 1e-9
+        safe = np.where(small, 1.0, dth)
+        # Exact arc: dx = (v/om)(sin th1 - sin th0); its small-angle limit is v h cos(mid).
+        dx = np.where(small, v * h * np.cos(th0 + dth / 2), v * h * (np.sin(th1) - np.sin(th0)) / safe)
+        dy = np.where(small, v * h * np.sin(th0 + dth / 2), -v * h * (np.cos(th1) - np.cos(th0)) / safe)
+        self.x += float(np.sum(dx))
+        self.y += float(np.sum(dy))
+        self.theta = float(th1[-1])
+        self.w = ws[-1].copy()
         if self.disturbance_on:
             w_tilde = self.rng_dist.normal(0.0, self._sqrtW)
             self.xd = self.dist.Ad @ self.xd + self.dist.Bd[:, 0] * w_tilde

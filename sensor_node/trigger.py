@@ -35,10 +35,14 @@ class SensorTrigger:
         self.y_bar: np.ndarray | None = None
         self.k_last: int | None = None
 
-    def decide(self, k: int, y: np.ndarray) -> bool:
-        """beta_k for sample k with measurement y; updates y-bar as (12) says."""
+    def decide(self, k: int, y: np.ndarray, force: bool = False) -> bool:
+        """beta_k for sample k with measurement y; updates y-bar as (12) says.
+
+        ``force`` sends regardless (the node uses it while it has no control packet
+        yet: a robot at rest would otherwise stay silent for max_silent periods).
+        """
         y = np.asarray(y, dtype=float)
-        if self.y_bar is None or not self.enabled:
+        if self.y_bar is None or not self.enabled or force:
             send = True
         elif self.max_silent is not None and k - self.k_last >= self.max_silent:
             send = True

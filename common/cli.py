@@ -1,0 +1,360 @@
+"""The `wsn-ugv` command line.
+
+Subcommands: simulate, table1, design, config (virtual time); the wall-clock
+processes and the demo are mounted here too when their modules are present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.config import ConfigError, dump_toml, load_config, resolve_scenario
+
+SCENARIOS = ("a", "b", "c", "c_net", "d", "e")
+TABLE_KEYS = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
+
+
+def _write_json(path: str, obj: Any) -> None:
+    p = Path(path)
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, allow_nan=False, default=_json_default) + "\n")
+    tmp.replace(p)  # atomic: a reader never sees half a file
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def _clean(x: Any) -> Any:
+    """NaN/inf are not JSON: report them as null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_clean(v) for v in x]
+    return x
+
+
+# -- simulate -----------------------------------------------------------------------
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from common.sim import simulate
+
+    cfg = load_config(args.config)
+    seed = cfg["run"]["seed"] if args.seed is None else args.seed
+    sc = resolve_scenario(cfg, args.scenario)
+    res = simulate(sc, seed)
+    s = _clean(res.summary())
+    if args.trace:
+        from common.traces import write_run_traces
+
+        write_run_traces(res, args.trace)
+    print(f"scenario {sc.name}: {sc.description}")
+    print(f"seed {seed}   completed: {'yes' if s['completed'] else 'NO'}"
+          f"   (path end reached at t = {s['t_done']} s)" if s["t_done"] is not None else
+          f"seed {seed}   completed: NO (path end not reached within run.t_max)")
+    print(f"  J1 = {_fmt(s['J1'])} mm   J2 = {_fmt(s['J2'])} mm   (odometry pose, as the paper)")
+    print(f"  J1_true = {_fmt(s['J1_true'])} mm   J2_true = {_fmt(s['J2_true'])} mm   (true pose)")
+    print(f"  J3 = {_fmt(s['J3'])} s   J4 = {_fmt(s['J4'])} %   (NoT {s['NoT']} of {s['NoT_TTC']})")
+    for d, name in (("sc", "sensor->controller"), ("ca", "controller->actuator")):
+        p = s["packets"][d]
+        print(f"  {name:21s} sent {p['sent']:4d}  dropped {p['dropped']:4d}  "
+              f"delivered {p['delivered']:4d}  reordered {p['reordered']}")
+    r = s["disturbance_rms_error_ratio"]
+    if r is not None:
+        print(f"  disturbance estimate: RMS(d_hat - d)/RMS(d) = {r:.3f} (after 2 s)")
+    if args.json:
+        _write_json(args.json, s)
+    return 0
+
+
+def _fmt(v: float | None, nd: int = 2) -> str:
+    return "n/a" if v is None else f"{v:.{nd}f}"
+
+
+# -- table1 --------------------------------------------------------------------------
+def _one_run(job: tuple[str | None, str, int]) -> dict[str, Any]:
+    from common.sim import simulate
+
+    config, name, seed = job
+    cfg = load_config(config)
+    return simulate(resolve_scenario(cfg, name), seed).summary()
+
+
+def interval(values: list[float], level: float = 0.95) -> dict[str, float | None]:
+    """Mean and the t-based confidence interval of the mean."""
+    from scipy import stats
+
+    x = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if len(x) == 0:
+        return {"mean": None, "lo": None, "hi": None, "n": 0}
+    m = float(np.mean(x))
+    if len(x) < 2:
+        return {"mean": m, "lo": m, "hi": m, "n": 1}
+    half = float(stats.t.ppf(0.5 + level / 2, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x)))
+    return {"mean": m, "lo": m - half, "hi": m + half, "n": int(len(x))}
+
+
+def table1(config: str | None, runs: int, scenarios: tuple[str, ...] = SCENARIOS,
+           seed0: int = 1, jobs: int | None = None,
+           progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """R seeds per scenario; the means and 95% intervals of every index."""
+    from common import paper
+
+    cfg = load_config(config)
+    for s in scenarios:
+        resolve_scenario(cfg, s)  # fail early on an unknown name
+    work = [(config, s, seed0 + i) for s in scenarios for i in range(runs)]
+    results: dict[str, list[dict[str, Any]]] = {s: [] for s in scenarios}
+    jobs = jobs or min(len(work), os.cpu_count() or 1)
+    done = 0
+    if jobs <= 1:
+        it = map(_one_run, work)
+        for job, r in zip(work, it):
+            results[job[1]].append(r)
+            done += 1
+            if progress:
+                progress(done, len(work))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            for job, r in zip(work, ex.map(_one_run, work, chunksize=2)):
+                results[job[1]].append(r)
+                done += 1
+                if progress:
+                    progress(done, len(work))
+    out: dict[str, Any] = {"scenarios": {}, "paper": paper.TABLE1, "runs": runs,
+                           "seeds": [seed0, seed0 + runs - 1],
+                           "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"}}
+    for s in scenarios:
+        rs = results[s]
+        row: dict[str, Any] = {k: interval([r[k] for r in rs]) for k in TABLE_KEYS}
+        row["completed"] = sum(1 for r in rs if r["completed"]) / len(rs)
+        ratios = [r["disturbance_rms_error_ratio"] for r in rs]
+        row["disturbance_rms_error_ratio"] = (
+            interval(ratios) if any(v is not None for v in ratios) else None)
+        out["scenarios"][s] = row
+    return _clean(out)
+
+
+def render_table(t: dict[str, Any], markdown: bool = False) -> str:
+    sc = list(t["scenarios"])
+    paper = t["paper"]
+    lines = []
+    head = ["index"] + sc
+    rows = []
+    for k in TABLE_KEYS:
+        cells = [k]
+        for s in sc:
+            v = t["scenarios"][s][k]
+            if v["mean"] is None:
+                cells.append("n/a")
+                continue
+            nd = 1 if k in ("J1", "J1_true", "J3", "J4") else 2
+            cell = f"{v['mean']:.{nd}f} [{v['lo']:.{nd}f}, {v['hi']:.{nd}f}]"
+            if k in paper.get(s, {}):
+                cell += f" (paper {paper[s][k]:g})"
+            cells.append(cell)
+        rows.append(cells)
+    rows.append(["completed"] + [f"{t['scenarios'][s]['completed'] * 100:.0f}%" for s in sc])
+    if markdown:
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "---|" * len(head))
+        for r in rows:
+            lines.append("| " + " | ".join(r) + " |")
+        lines.append("")
+        lines.append(f"Means over {t['runs']} seeds with 95% t-intervals of the mean; "
+                     "J1, J2 in mm (J1, J2 on the base station's odometry pose, the *_true "
+                     "ones on the robot's true pose), J3 in s, J4 in %. Paper values in "
+                     "parentheses (Table 1; c_net is not in the paper).")
+    else:
+        widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
+        lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths)))
+        for r in rows:
+            lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths)))
+    return "\n".join(lines)
+
+
+def cmd_table1(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    scen = tuple(args.scenarios.split(",")) if args.scenarios else SCENARIOS
+    bar = tqdm(total=args.runs * len(scen), desc="table1", unit="run", file=sys.stderr,
+               disable=args.quiet)
+
+    def progress(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+
+    t = table1(args.config, args.runs, scen, args.seed, args.jobs, progress)
+    bar.close()
+    print(render_table(t))
+    if args.json:
+        _write_json(args.json, t)
+    if args.markdown:
+        Path(args.markdown).write_text(render_table(t, markdown=True) + "\n")
+    return 0
+
+
+# -- design --------------------------------------------------------------------------
+def design_report(config: str | None, scenario: str = "e") -> dict[str, Any]:
+    from base_station.dual_rate import tf_coeffs
+    from base_station.tvdrkf import TVDRKF
+    from common import paper
+    from common.system import build_system, measurement_cov
+
+    cfg = load_config(config)
+    system = build_system(resolve_scenario(cfg, scenario))
+    d = system.design
+    fc = system.cfg["filter"]
+    kf = TVDRKF(system.model, measurement_cov(system), W=system.model.W * fc["W_scale"],
+                q_motor=fc["q_motor"])
+    h = system.cfg["packet"]["h"]
+    gains = {str(m * system.N): kf.gain(m * system.N).tolist() for m in range(1, h + 1)}
+    return {
+        "Gr_NT": tf_coeffs(d.Gr_NT), "Gr_T": tf_coeffs(d.Gr_T),
+        "G1": tf_coeffs(d.G1), "G2": tf_coeffs(d.G2),
+        "G2_eq38": tf_coeffs(d.G2_eq38), "G2_eq39": tf_coeffs(d.G2_eq39),
+        "g2_design": d.g2_design,
+        "M_s": tf_coeffs(d.M_s),
+        "gains": gains,
+        "gain_state": ["x_p,r (rad/s)", "x_p,l (rad/s)", "x_d1 (V, scaled)", "x_d2 = d (V)"],
+        "Nbar_max": h * system.N,
+        "paper": paper.COEFFS,
+        "disturbance": {"W": system.model.W, "rms_V": system.disturbance.stationary_rms()},
+    }
+
+
+def _poly(c: list[float], var: str = "z") -> str:
+    n = len(c) - 1
+    terms = []
+    for i, a in enumerate(c):
+        p = n - i
+        mono = "" if p == 0 else (var if p == 1 else f"{var}^{p}")
+        terms.append(f"{a:+.4g}{(' ' + mono) if mono else ''}")
+    return " ".join(terms)
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    r = design_report(args.config)
+    if args.json:
+        print(json.dumps(r, indent=2))
+        return 0
+    print("Controllers derived with python-control (descending powers of z, monic den):")
+    names = [("Gr_NT", "(46) single rate at NT"), ("Gr_T", "(47) single rate at T"),
+             ("G1", "(48) slow subcontroller"), ("G2", f"(49) fast subcontroller, {r['g2_design']}"),
+             ("G2_eq38", "    G2 by (38), model matching"),
+             ("G2_eq39", "    G2 by (39), ripple-free")]
+    for key, label in names:
+        c = r[key]
+        print(f"  {key:8s} {label}")
+        print(f"           ours : ({_poly(c['num'])}) / ({_poly(c['den'])})")
+        pk = key if key in r["paper"] else None
+        if pk:
+            p = r["paper"][pk]
+            print(f"           paper: ({_poly(p['num'])}) / ({_poly(p['den'])})")
+    print("\nTVDRKF gains K(N-bar), (18), states", ", ".join(r["gain_state"]))
+    for nb, K in r["gains"].items():
+        rows = "; ".join("[" + ", ".join(f"{v:8.4f}" for v in row) + "]" for row in K)
+        print(f"  N-bar = {nb:>3s}: {rows}")
+    return 0
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    print(dump_toml(cfg))
+    return 0
+
+
+# -- main -------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="wsn-ugv",
+        description="Energy-efficient UGV control over a WSN: virtual-time simulation and "
+                    "real-time emulation (PETC, TVDRKF, dual-rate and packet-based control).",
+    )
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("simulate", help="one run of a scenario in virtual time; prints J1-J4")
+    s.add_argument("--scenario", required=True, help="a, b, c, c_net, d, e (or one of your config)")
+    s.add_argument("--seed", type=int, default=None, help="random seed (default: run.seed)")
+    s.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    s.add_argument("--json", default=None, metavar="OUT", help="write the summary as JSON")
+    s.add_argument("--trace", default=None, metavar="DIR",
+                   help="write per-step and per-packet traces (CSV) into DIR")
+    s.set_defaults(fn=cmd_simulate)
+
+    t = sub.add_parser("table1", help="Table 1: R seeds per scenario, means and 95%% intervals")
+    t.add_argument("--runs", type=int, default=20, help="seeds per scenario (default 20)")
+    t.add_argument("--seed", type=int, default=1, help="first seed (default 1)")
+    t.add_argument("--config", default=None)
+    t.add_argument("--scenarios", default=None, help="comma-separated subset (default all)")
+    t.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    t.add_argument("--json", default=None, metavar="OUT")
+    t.add_argument("--markdown", default=None, metavar="OUT")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(fn=cmd_table1)
+
+    d = sub.add_parser("design", help="controller and filter design beside (46)-(49)")
+    d.add_argument("--config", default=None)
+    d.add_argument("--json", action="store_true", help="print the design as JSON")
+    d.set_defaults(fn=cmd_design)
+
+    c = sub.add_parser("config", help="print the merged configuration (defaults + --config)")
+    c.add_argument("--config", default=None)
+    c.set_defaults(fn=cmd_config)
+
+    _mount_optional(sub)
+    return p
+
+
+def _mount_optional(sub: argparse._SubParsersAction) -> None:
+    """Mount the wall-clock commands whose modules define add_arguments/run."""
+    import importlib
+
+    mounts = [
+        ("netem", "netem.proxy", "the netem-style UDP proxy (delay and loss per direction)"),
+        ("netem-ctl", "netem.ctl", "reconfigure a running netem proxy"),
+        ("sensor", "sensor_node.process", "the sensor node process (wall clock)"),
+        ("base", "base_station.process", "the base station process (wall clock)"),
+        ("demo", "common.demo", "run the three processes on loopback and the path once"),
+    ]
+    for name, mod, help_ in mounts:
+        try:
+            m = importlib.import_module(mod)
+        except ImportError:
+            continue
+        if not (hasattr(m, "add_arguments") and hasattr(m, "run")):
+            continue
+        sp = sub.add_parser(name, help=help_)
+        m.add_arguments(sp)
+        sp.set_defaults(fn=m.run)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        rc = args.fn(args)
+    except ConfigError as e:
+        print(f"wsn-ugv: configuration error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

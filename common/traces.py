@@ -1,0 +1,70 @@
+"""Per-step and per-packet traces of a run, as CSV, so any run can be explained afterwards.
+
+Files written into the run folder:
+
+* ``sensor_slots.csv``  -- every fast slot at the actuator: the action played, which
+  packet (kp) and entry, whether the buffer was dry, the true wheel speeds, the
+  disturbance and the true pose; ``now_ns - t_ns`` is the actuation lateness;
+* ``sensor_samples.csv`` -- every sensing instant kNT: y_k and whether the trigger sent it;
+* ``base_steps.csv``    -- every measurement the base station processed: m, y-hat,
+  d-hat, odometry pose, Pure Pursuit target and references, the first action, sent;
+* ``odometry.csv``      -- the base station's final odometry pose at every sample k;
+* ``netem_sc.csv`` / ``netem_ca.csv`` -- the per-packet network trace
+  (``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped``).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict, fields
+from pathlib import Path
+from typing import Any
+
+from netem.trace import write_trace_csv
+
+
+def _flatten(rec: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in asdict(rec).items():
+        if isinstance(v, tuple):
+            names = {"pose": ("x", "y", "theta"), "target": ("x", "y")}.get(k)
+            for i, x in enumerate(v):
+                suffix = names[i] if names else ("r", "l")[i] if len(v) == 2 else str(i)
+                out[f"{k}_{suffix}"] = "" if x is None else x
+        else:
+            out[k] = "" if v is None else v
+    return out
+
+
+def write_records(path: Path, records: list[Any], cls: type) -> None:
+    """A list of dataclass records as CSV (a header even when empty)."""
+    rows = [_flatten(r) for r in records]
+    if rows:
+        header = list(rows[0])
+    else:
+        header = [f.name for f in fields(cls)]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=header)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def write_run_traces(result: Any, folder: str | Path) -> Path:
+    from base_station.station import StepRecord
+    from sensor_node.node import SampleRecord, SlotRecord
+
+    d = Path(folder)
+    d.mkdir(parents=True, exist_ok=True)
+    node, station = result.node, result.station
+    write_records(d / "sensor_slots.csv", node.slots, SlotRecord)
+    write_records(d / "sensor_samples.csv", node.samples, SampleRecord)
+    write_records(d / "base_steps.csv", station.steps, StepRecord)
+    with open(d / "odometry.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["k", "x", "y", "theta"])
+        for k in sorted(station.odometry):
+            w.writerow([k, *station.odometry[k]])
+    if result.links is not None:
+        for link in result.links:
+            write_trace_csv(d / f"netem_{link.direction}.csv", link.records)
+    return d
