@@ -166,59 +166,108 @@ def _packets(link: Link, sent: int) -> dict[str, int]:
             "reordered": st.get("reordered", 0)}
 
 
+@dataclass
+class RunData:
+    """What one run leaves behind, as plain data, whichever shell ran it.
+
+    The virtual runner builds it from the sans-IO objects; the wall-clock demo
+    builds it from the processes' summaries. :func:`summarize_run` turns it into
+    the indexes, so both modes compute them with the same code. Times are seconds
+    on the sensor node's timeline (slot 0 at t = 0).
+    """
+
+    odometry: dict[int, tuple[float, float, float]]  # base station's final pose per sample k
+    done_k: int | None  # sample at which the base station reached the path end
+    d_hat: dict[int, float]  # final disturbance estimate per fast slot
+    slot: np.ndarray  # fast-slot indices of the truth trace
+    true_pose: np.ndarray  # (S, 3) true pose at each slot start
+    true_d: np.ndarray  # (S,) true disturbance at each slot
+    final_xy: tuple[float, float]  # true position when the run ended
+    t_start: float | None  # first command applied
+    sc_sends: np.ndarray  # measurement send times
+    ca_sends: np.ndarray  # control send times
+    t_end: float
+
+    @classmethod
+    def from_objects(cls, node: SensorNode, station: BaseStation, sc_sends: list[int],
+                     ca_sends: list[int], t_end_ns: int) -> RunData:
+        slots = node.slots
+        ts = node.t_start_ns
+        return cls(
+            odometry=dict(station.odometry), done_k=station.done_k, d_hat=dict(station.d_hat),
+            slot=np.array([x.slot for x in slots], dtype=int),
+            true_pose=np.array([x.pose for x in slots]) if slots else np.zeros((0, 3)),
+            true_d=np.array([x.d for x in slots]),
+            final_xy=tuple(node.truth()[:2]),
+            t_start=None if ts is None else (ts - node.t0_ns) / T_NS_PER_S,
+            sc_sends=np.array(sc_sends, dtype=float) / T_NS_PER_S,
+            ca_sends=np.array(ca_sends, dtype=float) / T_NS_PER_S,
+            t_end=t_end_ns / T_NS_PER_S,
+        )
+
+
+@dataclass(frozen=True)
+class RunStats:
+    costs: Costs
+    costs_true: Costs
+    completed: bool
+    reached: bool
+    t_done: float | None
+    disturbance_rms_error_ratio: float | None
+
+
+def summarize_run(system: System, data: RunData) -> RunStats:
+    """J1-J4 on both poses, completion and the disturbance metric, for any shell."""
+    cfg = system.cfg
+    period = cfg["run"]["cost_period"]
+    Tk = system.T * system.N
+    t_done = None if data.done_k is None else data.done_k * Tk
+    odo_k = sorted(data.odometry)
+    if odo_k:
+        odo_t = np.array([k * Tk for k in odo_k])
+        odo_p = np.array([data.odometry[k] for k in odo_k])
+    else:
+        odo_t, odo_p = np.zeros(1), np.array([system.pose0])
+    true_t = data.slot * system.T
+    send_t = np.concatenate([data.sc_sends, data.ca_sends])
+    args = (t_done, period, send_t, system.T, data.t_end, data.t_start)
+    costs = cost_indexes(system.path, odo_t, odo_p, *args)
+    costs_true = cost_indexes(system.path, true_t, data.true_pose, *args)
+    reached = t_done is not None
+    err = float(np.hypot(*(np.asarray(data.final_xy) - system.path.end)))
+    completed = reached and err <= cfg["run"]["end_tolerance"]
+    ratio = None
+    if system.scenario.filter and system.scenario.disturbance:
+        ratio = disturbance_error_ratio(data, system, t_skip=2.0)
+    return RunStats(costs, costs_true, completed, reached, t_done, ratio)
+
+
 def collect(
     system: System, seed: int, node: SensorNode, station: BaseStation, links: tuple[Link, Link],
     sc_sends: list[int], ca_sends: list[int], t_end_ns: int,
 ) -> RunResult:
-    """Turn the traces of one run into the cost indexes and counters (shared by all shells)."""
-    cfg = system.cfg
-    period = cfg["run"]["cost_period"]
-    Tk = system.T * system.N
-    t_done = None if station.done_k is None else station.done_k * Tk
-    odo_k = sorted(station.odometry)
-    odo_t = np.array([k * Tk for k in odo_k])
-    odo_p = np.array([station.odometry[k] for k in odo_k]) if odo_k else np.zeros((0, 3))
-    slots = node.slots
-    true_t = np.array([s.slot * system.T for s in slots])
-    true_p = np.array([s.pose for s in slots]) if slots else np.zeros((0, 3))
-    send_t = np.array(sc_sends + ca_sends, dtype=float) / T_NS_PER_S
-    t_end = t_end_ns / T_NS_PER_S
-    if len(odo_t) == 0:
-        odo_t, odo_p = np.zeros(1), np.array([system.pose0])
-    ts = node.t_start_ns
-    t_start = None if ts is None else ts / T_NS_PER_S
-    costs = cost_indexes(system.path, odo_t, odo_p, t_done, period, send_t, system.T, t_end,
-                         t_start)
-    costs_true = cost_indexes(system.path, true_t, true_p, t_done, period, send_t, system.T,
-                              t_end, t_start)
-    end = system.path.end
-    final = np.array(node.truth()[:2])
-    reached = t_done is not None
-    completed = reached and float(np.hypot(*(final - end))) <= cfg["run"]["end_tolerance"]
-    ratio = None
-    if system.scenario.filter and system.scenario.disturbance:
-        ratio = disturbance_error_ratio(node, station, system, t_skip=2.0)
-    lateness = [s.now_ns - s.t_ns for s in slots]
+    """The virtual runner's result: the shared statistics plus the objects for traces."""
+    data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
+    st = summarize_run(system, data)
     return RunResult(
-        scenario=system.scenario.name, seed=seed, completed=completed, reached=reached,
-        t_done=t_done, t_start=t_start, costs=costs, costs_true=costs_true,
+        scenario=system.scenario.name, seed=seed, completed=st.completed, reached=st.reached,
+        t_done=st.t_done, t_start=data.t_start, costs=st.costs, costs_true=st.costs_true,
         packets={"sc": _packets(links[0], len(sc_sends)), "ca": _packets(links[1], len(ca_sends))},
-        disturbance_rms_error_ratio=ratio, lateness_ns=lateness, node=node, station=station,
+        disturbance_rms_error_ratio=st.disturbance_rms_error_ratio,
+        lateness_ns=[x.now_ns - x.t_ns for x in node.slots], node=node, station=station,
         links=links, system=system,
     )
 
 
-def disturbance_error_ratio(
-    node: SensorNode, station: BaseStation, system: System, t_skip: float
-) -> float | None:
+def disturbance_error_ratio(data: RunData, system: System, t_skip: float) -> float | None:
     """RMS(d-hat - d) / RMS(d) over the fast slots after t_skip, d-hat as finally estimated."""
     skip = round(t_skip / system.T)
-    d_true = {s.slot: s.d for s in node.slots if s.slot >= skip}
-    common = [s for s in sorted(station.d_hat) if s in d_true]
+    d_true = {int(s): float(d) for s, d in zip(data.slot, data.true_d, strict=True) if s >= skip}
+    common = [s for s in sorted(data.d_hat) if s in d_true]
     if not common:
         return None
     d = np.array([d_true[s] for s in common])
-    dh = np.array([station.d_hat[s] for s in common])
+    dh = np.array([data.d_hat[s] for s in common])
     rms_d = float(np.sqrt(np.mean(d * d)))
     if rms_d == 0:
         return None

@@ -1,0 +1,5 @@
+import sys
+
+from base_station.process import main
+
+sys.exit(main())

@@ -1,0 +1,231 @@
+"""`wsn-ugv sensor`: the sensor node as an asyncio process on the wall clock.
+
+The shell owns the UDP socket and the clock; the :class:`SensorNode` owns
+everything else. Slot s is due at ``start + s T`` on CLOCK_MONOTONIC (absolute
+deadlines, so lateness never accumulates). The shell waits on a timerfd armed
+with the absolute deadline and spins the last ``--spin-ms`` (the default loop
+wakes ~1 ms late); just before each actuation it drains the socket, so a packet
+that arrived before the instant is in the buffer when the instant comes.
+
+Traces stream to ``--out`` (one flushed CSV row per slot and per sample), and a
+summary JSON is written on exit (SIGINT/SIGTERM, ``--duration`` or a stop file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import gc
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import fields
+from pathlib import Path
+
+
+from common.config import ConfigError, load_config, resolve_scenario
+from common.rtclock import DeadlineTimer, StallMonitor
+from common.shell import (
+    CsvStream,
+    addr_str,
+    bind_addr,
+    dest_addr,
+    drain,
+    flatten,
+    percentiles_ms,
+    send,
+    udp_socket,
+    write_json_atomic,
+)
+from common.system import build_system
+from sensor_node.node import SampleRecord, SensorNode, SlotRecord
+
+DEFAULT_LISTEN = "127.0.0.1:47100"
+DEFAULT_PEER = "127.0.0.1:47101"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--listen", type=bind_addr, default=bind_addr(DEFAULT_LISTEN),
+                   help=f"address for control packets (default {DEFAULT_LISTEN})")
+    p.add_argument("--peer", type=dest_addr, default=dest_addr(DEFAULT_PEER),
+                   help=f"where measurements go: the netem proxy or the base station "
+                        f"(default {DEFAULT_PEER})")
+    p.add_argument("--scenario", default="e", help="scenario preset (default e)")
+    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: run.seed)")
+    p.add_argument("--robot", default="ugv1", help="robot id (default ugv1)")
+    p.add_argument("--out", default=None, help="folder for traces and sensor_summary.json")
+    p.add_argument("--start-ns", type=int, default=None,
+                   help="CLOCK_MONOTONIC time of slot 0 (default: ready + --start-delay)")
+    p.add_argument("--start-delay", type=float, default=0.5,
+                   help="seconds from start-up to slot 0 when --start-ns is not given "
+                        "(default 0.5)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many seconds from slot 0 (default run.t_max + 5)")
+    p.add_argument("--spin-ms", type=float, default=1.5,
+                   help="busy-wait the last this many ms before each slot (default 1.5)")
+    p.add_argument("--transport", choices=["udp"], default="udp")
+
+
+class SensorProcess:
+    def __init__(self, args: argparse.Namespace) -> None:
+        cfg = load_config(args.config)
+        self.scenario = resolve_scenario(cfg, args.scenario)
+        self.system = build_system(self.scenario)
+        self.seed = cfg["run"]["seed"] if args.seed is None else args.seed
+        self.args = args
+        self.out = Path(args.out) if args.out else None
+        self.sends_ns: list[int] = []
+
+    async def run(self) -> int:
+        args = self.args
+        loop = asyncio.get_running_loop()
+        sock = udp_socket(args.listen)
+        now = time.monotonic_ns()
+        start = args.start_ns if args.start_ns is not None else now + int(args.start_delay * 1e9)
+        if start < now:
+            print(f"sensor: error: --start-ns is {(now - start) / 1e6:.1f} ms in the past",
+                  file=sys.stderr)
+            sock.close()
+            return 2
+        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start)
+        self.node = node
+        duration = args.duration if args.duration is not None else (
+            self.system.cfg["run"]["t_max"] + 5.0)
+        end_ns = start + int(duration * 1e9)
+        spin_ns = int(args.spin_ms * 1e6)
+        slots_csv = samples_csv = None
+        if self.out:
+            slots_csv = CsvStream(self.out / "sensor_slots.csv",
+                                  list(flatten(_blank(SlotRecord))))
+            samples_csv = CsvStream(self.out / "sensor_samples.csv",
+                                    list(flatten(_blank(SampleRecord))))
+        stop = asyncio.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+
+        def on_readable() -> None:
+            now = time.monotonic_ns()
+            for data in drain(sock):
+                node.receive_datagram(data, now)
+
+        loop.add_reader(sock.fileno(), on_readable)
+        timer = DeadlineTimer(loop)
+        monitor = StallMonitor(period_s=0.01, threshold_ms=5.0)
+        monitor.start()
+        # Start-up garbage is long-lived; a full collection mid-run costs ~20 ms.
+        gc.collect()
+        gc.freeze()
+        ready = {"listen": addr_str(sock.getsockname()), "peer": addr_str(args.peer),
+                 "start_ns": start, "pid": os.getpid(), "timer": timer.backend}
+        print("sensor: ready " + json.dumps(ready), file=sys.stderr, flush=True)
+        n_samples = 0
+        try:
+            while not stop.is_set():
+                deadline = node.get_timer()
+                if deadline >= end_ns:
+                    break
+                sleeper = asyncio.ensure_future(timer.sleep_until(deadline, spin_ns))
+                stopper = asyncio.ensure_future(stop.wait())
+                done, _ = await asyncio.wait({sleeper, stopper},
+                                             return_when=asyncio.FIRST_COMPLETED)
+                stopper.cancel()
+                if sleeper not in done:
+                    sleeper.cancel()
+                    break
+                now = sleeper.result()
+                data = node.sample(now)
+                if data is not None:
+                    send(sock, data, args.peer)
+                    self.sends_ns.append(now)
+                # Packets that arrived before this instant must be in the buffer now.
+                for d in drain(sock):
+                    node.receive_datagram(d, now)
+                node.actuate(now)
+                if slots_csv:
+                    slots_csv.write(flatten(node.slots[-1]))
+                    while n_samples < len(node.samples):
+                        samples_csv.write(flatten(node.samples[n_samples]))
+                        n_samples += 1
+        finally:
+            loop.remove_reader(sock.fileno())
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(sig)
+            monitor.stop()
+            timer.close()
+            sock.close()
+            if slots_csv:
+                slots_csv.close()
+                samples_csv.close()
+        summary = self.summary(start, monitor)
+        if self.out:
+            write_json_atomic(self.out / "sensor_summary.json", summary)
+        lat = summary["lateness_ms"]
+        print(f"sensor: {len(node.slots)} slots, lateness p50 {lat['p50']:.3f} ms "
+              f"p99 {lat['p99']:.3f} ms max {lat['max']:.3f} ms; "
+              f"{summary['stalls']['stalls']} host stalls > 5 ms; "
+              f"rejected {sum(summary['rejected'].values())} datagrams", file=sys.stderr)
+        return 0
+
+    def summary(self, start: int, monitor: StallMonitor) -> dict:
+        node = self.node
+        slots = node.slots
+        late = [s.now_ns - s.t_ns for s in slots]
+        ts = node.t_start_ns
+        return {
+            "process": "sensor",
+            "scenario": self.scenario.name,
+            "seed": self.seed,
+            "robot": node.robot,
+            "start_ns": start,
+            "slots": len(slots),
+            "lateness_ms": percentiles_ms(late),
+            "stalls": monitor.summary(),
+            "rtt_ms": percentiles_ms(node.stats.rtt_ns),
+            "sent": node.stats.sent,
+            "control_received": node.stats.control_received,
+            "control_stale": node.stats.control_stale,
+            "dry_slots": node.buffer.dry_slots,
+            "superseded": node.buffer.superseded,
+            "rejected": dict(node.decoder.rejected),
+            "t_start": None if ts is None else (ts - start) / 1e9,
+            "sends": [(t - start) / 1e9 for t in self.sends_ns],
+            "truth": {
+                "slot": [s.slot for s in slots],
+                "pose": [list(s.pose) for s in slots],
+                "d": [s.d for s in slots],
+                "final_xy": list(node.truth()[:2]),
+            },
+            "listen": addr_str(self.args.listen),
+        }
+
+
+def _blank(cls: type) -> object:
+    """An instance with placeholder values, to read the CSV header off flatten()."""
+    vals = {}
+    for f in fields(cls):
+        vals[f.name] = (0.0, 0.0, 0.0) if f.name == "pose" else (
+            (0.0, 0.0) if f.name in ("u", "w", "y") else 0)
+    return cls(**vals)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        proc = SensorProcess(args)
+    except (ConfigError, ValueError) as e:
+        print(f"sensor: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(proc.run())
+    except OSError as e:
+        print(f"sensor: error: {e}", file=sys.stderr)
+        return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sensor_node", description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
