@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/wsn-ugv simulate --scenario e
+	$(BIN)/wsn-ugv demo --scenario e
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -117,7 +117,7 @@ class Malformed(threading.Thread):
         self.period = 1.0 / rate
         self.rng = np.random.default_rng([seed, 99])
         self.sent = 0
-        self._stop = threading.Event()
+        self._halt = threading.Event()
 
     def _payload(self) -> bytes:
         import msgpack
@@ -139,7 +139,7 @@ class Malformed(threading.Thread):
     def run(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         nxt = time.monotonic()
-        while not self._stop.is_set():
+        while not self._halt.is_set():
             for p in self.ports:
                 try:
                     s.sendto(self._payload(), ("127.0.0.1", p))
@@ -147,11 +147,11 @@ class Malformed(threading.Thread):
                 except OSError:
                     pass
             nxt += self.period
-            self._stop.wait(max(0.0, nxt - time.monotonic()))
+            self._halt.wait(max(0.0, nxt - time.monotonic()))
         s.close()
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
         self.join(timeout=2)
 
 
@@ -243,11 +243,14 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         failures.append("interrupted")
     finally:
-        if fuzz is not None:
-            fuzz.stop()
+        # Whatever happened, no child is left behind.
         codes = {}
-        for ch in reversed(children):
-            codes[ch.name] = ch.stop()
+        try:
+            if fuzz is not None:
+                fuzz.stop()
+        finally:
+            for ch in reversed(children):
+                codes[ch.name] = ch.stop()
     for name, code in codes.items():
         if code not in (0, None):
             failures.append(f"{name} exited with {code} (see {out / (name + '.log')})")

@@ -1,0 +1,10 @@
+"""Network emulation of the WSN of the seed paper, section 2.1.
+
+* :mod:`netem.delay` -- eq. (2), shifted exponential delay (optionally truncated);
+* :mod:`netem.loss` -- eqs. (3)-(4), Bernoulli dropouts;
+* :mod:`netem.link` -- one direction, sans-IO (time in, releases out), seeded;
+* :mod:`netem.trace` -- CSV traces of the per-datagram fate;
+* :mod:`netem.proxy` / ``python -m netem`` -- the wall-clock UDP proxy around Links;
+* :mod:`netem.ctl` / ``python -m netem.ctl`` -- live reconfiguration of a running proxy;
+* :mod:`netem.probe` -- a loopback load generator and delay meter (tests, benchmark).
+"""

@@ -1,0 +1,167 @@
+"""Benchmark the wall-clock netem proxy's own added error on loopback.
+
+For each rate and timer configuration, a proxy subprocess (``python -m netem``) relays a
+probe's datagrams (eta=20 ms, phi=10 ms, no loss, so every datagram is measured) and reports
+its added error = actual send time - scheduled release (from its --stats JSON).  The probe
+also measures the end-to-end error: its one-way delay (kernel receive timestamp - send time)
+minus the delay the proxy sampled (from the --trace CSV, joined by sequence number), which
+adds the loopback and socket-read latencies the proxy cannot see.
+
+Configurations (same run, same machine):
+  asyncio         loop.call_at release timer, no advance (the plain-asyncio baseline)
+  timerfd         one absolute timerfd, no advance
+  timerfd+auto    timerfd with the learnt timer advance (the proxy's default)
+  timerfd+auto+rt the same under SCHED_FIFO 10 (--rt-priority; needs root)
+
+Usage: .venv/bin/python benchmarks/bench_netem.py [--rates 200,2000,10000] [--duration 5]
+       [--json benchmarks/results/netem.json]
+"""
+
+import argparse
+import csv
+import json
+import os
+import platform
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from common.rtclock import summarize_ns  # noqa: E402
+from netem.probe import open_probe_socket, run_probe  # noqa: E402
+
+CONFIGS = {
+    "asyncio": ["--timer", "asyncio", "--timer-advance", "0"],
+    "timerfd": ["--timer", "timerfd", "--timer-advance", "0"],
+    "timerfd+auto": ["--timer", "timerfd", "--timer-advance", "auto"],
+    "timerfd+auto+rt": ["--timer", "timerfd", "--timer-advance", "auto", "--rt-priority", "10"],
+}
+
+
+def start_proxy(args):
+    p = subprocess.Popen([sys.executable, "-m", "netem", *args], cwd=ROOT,
+                         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if select.select([p.stderr], [], [], 1.0)[0]:
+            line = p.stderr.readline()
+            if line.startswith("netem: ready "):
+                return p, json.loads(line[len("netem: ready "):])
+            if not line and p.poll() is not None:
+                break
+    p.kill()
+    raise RuntimeError(f"proxy did not start: {p.stderr.read()}")
+
+
+def one_run(rate, config, duration, eta, phi, seed, tmp):
+    sock = open_probe_socket()
+    stats_path, trace_path = Path(tmp) / "stats.json", Path(tmp) / "trace.csv"
+    args = ["--listen", "127.0.0.1:0", "--forward", "{}:{}".format(*sock.getsockname()),
+            "--eta", str(eta), "--phi", str(phi), "--loss", "0", "--seed", str(seed),
+            "--stats", str(stats_path), "--trace", str(trace_path), "--quiet",
+            *CONFIGS[config]]
+    p, ready = start_proxy(args)
+    host, port = ready["links"]["sc"]["in"].rsplit(":", 1)
+    n = int(rate * duration)
+    res = run_probe(sock, (host, int(port)), n=n, rate_hz=rate, linger_s=1.0)
+    sock.close()
+    p.send_signal(signal.SIGTERM)
+    p.communicate(timeout=60)
+    st = json.loads(stats_path.read_text())
+    sampled = np.full(n, -1, dtype=np.int64)
+    with open(trace_path, newline="") as f:
+        for row in csv.DictReader(f):
+            if row["delay_ns"]:
+                sampled[int(row["seq"])] = int(row["delay_ns"])
+    # Link seq = probe seq only if nothing was lost before the proxy read it.
+    drops = sum(st.get("kernel_rx_drops", {}).values())
+    ok = res.received & (sampled >= 0)
+    e2e = (res.recv_ns[ok] - res.send_ns[ok]) - sampled[ok] if drops == 0 else np.array([])
+    mon = st.get("stall_monitor", {})
+    return {
+        "rate_hz": rate,
+        "config": config,
+        "timer": st["timer"],
+        "n_sent": n,
+        "n_received": int(res.received.sum()),
+        "kernel_rx_drops": drops,
+        "added_error_us": st["added_error_us"],
+        "added_error_excl_stalls_us": st.get("added_error_excl_stalls_us"),
+        "sends_in_stalls": st.get("sends_in_stalls"),
+        "advance_us": st["advance_us"],
+        "timer_wake_latency_us": st["timer_wake_latency_us"],
+        "end_to_end_error_us": summarize_ns(e2e),
+        "stalls": mon.get("stalls"),
+        "stall_max_ms": mon.get("stall_max_ms"),
+        "stall_kinds": mon.get("by_kind"),
+        "rt_priority": st.get("rt_priority"),
+        "proxy_runqueue_wait_ms": st.get("runqueue_wait_ms"),
+        "host_steal_ms": st.get("host_steal_ms"),
+        "proxy_cpu_s": st.get("cpu_s"),
+        "proxy_uptime_s": st.get("uptime_s"),
+    }
+
+
+def fmt(s):
+    if not s or not s.get("n"):
+        return "        -"
+    return f"{s['p50']:7.1f} {s['p99']:8.1f} {s['max']:8.1f}"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rates", default="200,2000,10000",
+                    help="datagrams per second, comma-separated")
+    ap.add_argument("--duration", type=float, default=5.0, help="seconds per run (default 5)")
+    ap.add_argument("--configs", default=",".join(CONFIGS),
+                    help=f"comma-separated subset of {','.join(CONFIGS)}")
+    ap.add_argument("--eta", type=float, default=0.02)
+    ap.add_argument("--phi", type=float, default=0.01)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "netem.json"))
+    a = ap.parse_args()
+    rates = [float(r) for r in a.rates.split(",")]
+    configs = a.configs.split(",")
+    for c in configs:
+        if c not in CONFIGS:
+            ap.error(f"unknown config {c!r}")
+    results = []
+    print(f"{'rate/s':>7} {'config':>15} | proxy added error us: {'p50':>5} {'p99':>8} "
+          f"{'max':>8} | end-to-end us: {'p50':>5} {'p99':>8} {'max':>8} | stalls cpu% runq-ms")
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in rates:
+            # Interleave configurations so slow drifts of the host hit all of them alike.
+            for config in configs:
+                r = one_run(rate, config, a.duration, a.eta, a.phi, a.seed, tmp)
+                results.append(r)
+                cpu = 100 * r["proxy_cpu_s"] / r["proxy_uptime_s"] if r["proxy_uptime_s"] else 0
+                print(f"{rate:7.0f} {config:>15} | {'':22}{fmt(r['added_error_us'])} | "
+                      f"{'':15}{fmt(r['end_to_end_error_us'])} | {r['stalls']:6d} {cpu:4.0f} "
+                      f"{r['proxy_runqueue_wait_ms'] or 0:7.1f}",
+                      flush=True)
+    out = {
+        "benchmark": "netem proxy added error (actual - scheduled send), loopback",
+        "units": "us",
+        "model": {"eta_s": a.eta, "phi_s": a.phi, "loss": 0.0, "seed": a.seed},
+        "duration_s_per_run": a.duration,
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                    "python": platform.python_version()},
+        "time_unix": time.time(),
+        "results": results,
+    }
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps(out, indent=1))
+    print(f"wrote {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,159 @@
+"""Argument types and limits shared by ``netem`` and ``netem-ctl``.
+
+Standard library only, so that ``netem-ctl`` starts fast (the proxy itself needs scipy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import math
+import re
+
+__all__ = [
+    "parse_addr", "DEFAULT_HOST", "MAX_DATAGRAM", "MAX_SECONDS", "MAX_ADVANCE_NS",
+    "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
+    "prob_arg", "seed_arg", "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
+]
+
+DEFAULT_HOST = "127.0.0.1"
+# The largest UDP datagram is 65507 bytes over IPv4; read with room to spare.
+MAX_DATAGRAM = 65535
+MAX_SECONDS = 3600.0
+MAX_ADVANCE_NS = 5_000_000
+_NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+
+
+def parse_addr(text: str, *, allow_port0: bool = True) -> tuple[str, int]:
+    """Parse ``HOST:PORT`` (IPv4 literal or ``localhost``), ``:PORT`` or ``PORT``.
+
+    A missing host means 127.0.0.1.  Port 0 (an ephemeral port) is only valid for sockets the
+    proxy binds, not for destinations.
+    """
+    s = text.strip()
+    host, sep, port_s = s.rpartition(":")
+    if not sep:
+        host, port_s = "", s
+    host = host or DEFAULT_HOST
+    if host == "localhost":
+        host = DEFAULT_HOST
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        raise ValueError(
+            f"invalid address {text!r}: host must be an IPv4 address such as 127.0.0.1"
+        ) from None
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise ValueError(f"invalid address {text!r}: port must be an integer") from None
+    lo = 0 if allow_port0 else 1
+    if not lo <= port <= 65535:
+        raise ValueError(f"invalid address {text!r}: port must be in {lo}..65535")
+    return host, port
+
+
+def bind_addr_arg(text: str) -> tuple[str, int]:
+    try:
+        return parse_addr(text, allow_port0=True)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def dest_addr_arg(text: str) -> tuple[str, int]:
+    try:
+        return parse_addr(text, allow_port0=False)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def seconds_arg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not math.isfinite(v) or not 0.0 <= v <= MAX_SECONDS:
+        raise argparse.ArgumentTypeError(f"{text!r}: seconds must be in [0, {MAX_SECONDS:g}]")
+    return v
+
+
+def cap_arg(text: str) -> float | str:
+    if text.strip().lower() in ("none", "off", ""):
+        return "none"
+    v = seconds_arg(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: the cap must be > 0 seconds (or 'none')")
+    return v
+
+
+def prob_arg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a probability") from None
+    if not math.isfinite(v) or not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: loss probability must be in [0, 1) (eqs. (3)-(4))"
+        )
+    return v
+
+
+def seed_arg(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer seed") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: the seed must be >= 0")
+    return v
+
+
+def name_arg(text: str) -> str:
+    if not _NAME_RE.match(text) or text in ("both", "all"):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: a direction name is 1-32 characters of [A-Za-z0-9_-], not both/all"
+        )
+    return text
+
+
+def advance_arg(text: str) -> str | int:
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: use 'auto' or microseconds") from None
+    if not math.isfinite(v) or not 0 <= v <= MAX_ADVANCE_NS / 1e3:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: the timer advance must be in [0, {MAX_ADVANCE_NS / 1e3:g}] us"
+        )
+    return int(v * 1e3)
+
+
+def rt_priority_arg(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer priority") from None
+    if not 1 <= v <= 99:
+        raise argparse.ArgumentTypeError(f"{text!r}: SCHED_FIFO priorities are 1..99")
+    return v
+
+
+def threshold_ms_arg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of ms") from None
+    if not math.isfinite(v) or not 0.05 <= v <= 10_000:
+        raise argparse.ArgumentTypeError(f"{text!r}: the threshold must be in [0.05, 10000] ms")
+    return v
+
+
+def positive_seconds_arg(text: str) -> float:
+    v = seconds_arg(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be > 0 seconds")
+    return v
+
+

@@ -1,0 +1,146 @@
+"""The real-time emulator, run the way a user runs it: `wsn-ugv demo` on loopback.
+
+These run on the wall clock (about 25 s each), so there are only two demo runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.config import load_config, resolve_scenario
+from common.sim import simulate
+
+pytestmark = pytest.mark.wallclock
+
+SUMMARY_KEYS = {"completed", "J1", "J2", "J3", "J4", "packets", "rejected", "lateness_ms",
+                "rtt_ms", "addresses"}
+# A seed whose virtual-time J1, J2 and J4 all lie in the middle of the 20-seed range
+# (rank >= 7 from either end), so that the agreement test is not at the mercy of one
+# packet crossing a slot boundary a millisecond differently on the wall clock.
+CENTRAL_SEED = 6
+
+
+def _demo(tmp_path: Path, *extra: str, port_base: int) -> tuple[int, dict, str]:
+    out = tmp_path / "run"
+    copy = tmp_path / "copy.json"
+    p = subprocess.run(
+        [sys.executable, "-m", "common.cli", "demo", "--out", str(out), "--json", str(copy),
+         "--port-base", str(port_base), *extra],
+        capture_output=True, text=True, timeout=150,
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert json.loads(copy.read_text()) == summary
+    return p.returncode, summary, p.stdout + p.stderr
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_demo_e_agrees_with_virtual_time(tmp_path):
+    cfg = load_config()
+    sc = resolve_scenario(cfg, "e")
+    virtual = [simulate(sc, s).summary() for s in range(1, 21)]
+    rc, s, log = _demo(tmp_path, "--scenario", "e", "--seed", str(CENTRAL_SEED),
+                       port_base=47400)
+    assert rc == 0, log
+    assert SUMMARY_KEYS <= set(s)
+    assert s["completed"] is True
+    for k in ("J1", "J2", "J4"):
+        lo = min(v[k] for v in virtual)
+        hi = max(v[k] for v in virtual)
+        assert lo <= s[k] <= hi, f"{k} = {s[k]} outside the virtual range [{lo}, {hi}]"
+    # Every actuation instant's lateness was recorded, and deadlines are absolute.
+    run = tmp_path / "run"
+    sensor = json.loads((run / "sensor_summary.json").read_text())
+    assert s["lateness_ms"]["n"] == sensor["slots"] > 200
+    assert s["lateness_ms"]["p50"] < 1.0
+    # The round trip (1) measured by the sensor fits the configured network:
+    # at least eta_sc + eta_ca, at most the caps plus the computation time.
+    net = cfg["network"]
+    assert net["sc"]["eta"] + net["ca"]["eta"] <= s["rtt_ms"]["p50"] / 1e3
+    assert s["rtt_ms"]["max"] / 1e3 < net["sc"]["cap"] + net["ca"]["cap"] + 0.02
+    for d in ("sc", "ca"):
+        p = s["packets"][d]
+        assert p["sent"] == p["delivered"] + p["dropped"]
+    # The traces are complete: one row per slot, one per packet through the proxy.
+    slots = (run / "sensor_slots.csv").read_text().splitlines()
+    assert len(slots) == sensor["slots"] + 1
+    netem = (run / "netem.csv").read_text().splitlines()
+    assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+    assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
+    # No process is left behind.
+    for name in ("sensor_summary.json", "base_summary.json"):
+        assert (run / name).exists()
+    for log_name in ("sensor.log", "base.log", "netem.log"):
+        text = (run / log_name).read_text()
+        ready = [ln for ln in text.splitlines() if ": ready " in ln]
+        pid = json.loads(ready[0].split("ready ", 1)[1])["pid"]
+        assert _gone(pid)
+
+
+def test_demo_keeps_timing_and_completes_under_malformed_input(tmp_path):
+    rc, s, log = _demo(tmp_path, "--scenario", "d", "--seed", "2", "--malformed", "40",
+                       port_base=47420)
+    assert rc == 0, log
+    assert s["completed"] is True
+    assert s["malformed_sent"] > 1000
+    # Both endpoints saw garbage and rejected it without stopping.
+    assert s["rejected"]["sensor"] > 100
+    assert s["rejected"]["base"] > 100
+    # Loose bound (the tight figures are in the benchmark): the loop kept its slots.
+    assert s["lateness_ms"]["p99"] < 10.0
+    assert 45.0 <= s["J4"] <= 50.0
+
+
+@pytest.mark.parametrize("module", ["sensor_node", "base_station"])
+def test_process_exits_cleanly_on_sigterm(tmp_path, module):
+    port = 47440 if module == "sensor_node" else 47442
+    p = subprocess.Popen(
+        [sys.executable, "-m", module, "--listen", f"127.0.0.1:{port}", "--peer",
+         f"127.0.0.1:{port + 1}", "--out", str(tmp_path)],
+        stderr=subprocess.PIPE, text=True,
+    )
+    t_end = time.monotonic() + 30
+    line = ""
+    while time.monotonic() < t_end:
+        line = p.stderr.readline()
+        if ": ready " in line:
+            break
+    assert ": ready " in line
+    time.sleep(1.2)
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(10) == 0
+    name = "sensor_summary.json" if module == "sensor_node" else "base_summary.json"
+    summary = json.loads((tmp_path / name).read_text())
+    if module == "sensor_node":
+        rows = (tmp_path / "sensor_slots.csv").read_text().splitlines()
+        assert len(rows) - 1 == summary["slots"] >= 5
+        lat = np.array([float(r.split(",")[2]) - float(r.split(",")[1]) for r in rows[1:]])
+        assert np.all(lat >= 0)
+    else:
+        assert summary["reason"] == "signal"
+
+
+def test_bad_flags_give_a_clear_error():
+    p = subprocess.run([sys.executable, "-m", "common.cli", "demo", "--port-base", "80"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert "port-base" in p.stderr
+    p = subprocess.run([sys.executable, "-m", "sensor_node", "--listen", "nowhere:1"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert "invalid address" in p.stderr

@@ -1,0 +1,158 @@
+"""common.rtclock: absolute-deadline timers and the stall monitor (short wall-clock runs)."""
+
+import asyncio
+import sys
+import time
+
+import pytest
+
+from common.rtclock import (
+    AbsTimer,
+    DeadlineTimer,
+    StallMonitor,
+    set_timer_slack,
+    summarize_ns,
+    timerfd_available,
+)
+
+MS = 1_000_000
+BACKENDS = ["asyncio"] + (["timerfd"] if timerfd_available() else [])
+
+
+def test_summarize_ns():
+    s = summarize_ns([1000, 2000, 3000])
+    assert (s["n"], s["p50"], s["max"], s["min"]) == (3, 2.0, 3.0, 1.0)
+    assert summarize_ns([])["n"] == 0
+
+
+def test_backend_validation():
+    async def main():
+        with pytest.raises(ValueError, match="backend"):
+            AbsTimer(lambda: None, backend="epoll")
+
+    asyncio.run(main())
+
+
+@pytest.mark.wallclock
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_deadline_timer_fires_in_order_and_records_lateness(backend):
+    async def main():
+        t = DeadlineTimer(backend=backend)
+        assert t.backend == backend
+        base = time.monotonic_ns() + 5 * MS
+        order = []
+
+        async def sleeper(i, deadline):
+            woke = await t.sleep_until(deadline)
+            order.append(i)
+            return woke, deadline
+
+        # Deadlines given out of order: they must complete in deadline order, never early.
+        offsets = [7, 1, 5, 3, 9, 2]
+        res = await asyncio.gather(*(sleeper(i, base + o * MS) for i, o in enumerate(offsets)))
+        assert order == sorted(range(len(offsets)), key=lambda i: offsets[i])
+        assert all(woke >= deadline for woke, deadline in res)
+        # Sequential absolute deadlines (the periodic use), with and without a final spin.
+        d = time.monotonic_ns()
+        for k in range(20):
+            d += 3 * MS
+            woke = await t.sleep_until(d, spin_ns=1 * MS if k % 2 else 0)
+            assert woke >= d
+        # A deadline in the past returns at once.
+        assert await t.sleep_until(0) >= 0
+        assert len(t.lateness_ns) == 27
+        s = t.lateness_summary()
+        assert s["n"] == 27 and s["min"] >= 0
+        assert s["p50"] < 20_000  # us; a very loose bound, only catches a broken timer
+        t.close()
+
+    asyncio.run(main())
+
+
+@pytest.mark.wallclock
+def test_deadline_timer_cancel_and_close():
+    async def main():
+        t = DeadlineTimer()
+        far = asyncio.ensure_future(t.sleep_until(time.monotonic_ns() + 10_000 * MS))
+        near = asyncio.ensure_future(t.sleep_until(time.monotonic_ns() + 2 * MS))
+        await asyncio.sleep(0)
+        far.cancel()
+        assert await near > 0
+        with pytest.raises(asyncio.CancelledError):
+            await far
+        pending = asyncio.ensure_future(t.sleep_until(time.monotonic_ns() + 10_000 * MS))
+        await asyncio.sleep(0)
+        t.close()
+        with pytest.raises(asyncio.CancelledError):
+            await pending
+        with pytest.raises(ValueError):
+            await t.sleep_until(0, spin_ns=-1)
+
+    asyncio.run(main())
+
+
+@pytest.mark.wallclock
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_abs_timer_rearm_and_disarm(backend):
+    async def main():
+        fired = []
+        timer = AbsTimer(lambda: fired.append(time.monotonic_ns()), backend=backend)
+        now = time.monotonic_ns()
+        timer.arm(now + 500 * MS)
+        timer.arm(now + 3 * MS)  # re-arming replaces the deadline
+        await asyncio.sleep(0.05)
+        assert len(fired) == 1 and fired[0] >= now + 3 * MS
+        timer.arm(time.monotonic_ns() + 3 * MS)
+        timer.disarm()
+        await asyncio.sleep(0.02)
+        assert len(fired) == 1
+        timer.close()
+        timer.close()
+        with pytest.raises(RuntimeError):
+            timer.arm(0)
+
+    asyncio.run(main())
+
+
+@pytest.mark.wallclock
+def test_stall_monitor_records_lateness_and_detects_a_blocked_loop():
+    async def main():
+        mon = StallMonitor(period_s=0.005, threshold_ms=5.0)
+        mon.start()
+        await asyncio.sleep(0.05)
+        t_end = time.monotonic_ns() + 30 * MS
+        while time.monotonic_ns() < t_end:  # hog the loop thread for 30 ms
+            pass
+        await asyncio.sleep(0.03)
+        mon.stop()
+        return mon
+
+    mon = asyncio.run(main())
+    s = mon.summary()
+    assert s["ticks"] >= 5 and len(mon.lateness_ns) == s["ticks"]
+    assert s["stalls"] >= 1
+    busy = [st for st in mon.stalls if st.lateness_ns >= 20 * MS]
+    assert busy and busy[0].kind == "busy"
+    assert mon.overlaps(busy[0].end_ns - 1, busy[0].end_ns + 1)
+    assert not mon.overlaps(0, 1)
+    assert s["tick_lateness_ms"]["p50"] < 20
+
+
+def test_stall_monitor_validation():
+    with pytest.raises(ValueError):
+        StallMonitor(period_s=0)
+    with pytest.raises(ValueError):
+        StallMonitor(threshold_ms=-1)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl is Linux-only")
+def test_set_timer_slack():
+    # /proc/self is the main thread, which is the one pytest runs tests in.
+    with open("/proc/self/timerslack_ns") as f:
+        old = int(f.read())
+    try:
+        assert set_timer_slack(1) is True
+        with open("/proc/self/timerslack_ns") as f:
+            assert int(f.read()) == 1
+    finally:
+        set_timer_slack(old)

@@ -1,0 +1,302 @@
+"""The wall-clock netem proxy, measured from the outside on loopback."""
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from netem.__main__ import main as netem_main
+from netem.ctl import main as ctl_main
+from netem.ctl import request
+from netem.probe import open_probe_socket, run_probe
+from netem.trace import TRACE_HEADER
+
+from .conftest import ROOT, run_ctl
+
+# With a fixed seed the sampled delays are fixed too (for seed 1 they alone give KS p = 0.97
+# against eq. (2)), so what the test measures is the distortion the wall clock adds.
+ETA, PHI, LOSS, SEED = 0.02, 0.01, 0.1, 1
+
+
+# On 2 shared cores the proxy otherwise waits in the run queue behind the probe for up to a
+# few ms now and then (p99 0.25-1.1 ms measured); SCHED_FIFO removes that (p99 ~0.2 ms).
+RT = ("--rt-priority", 10) if os.geteuid() == 0 else ()
+
+
+def hp(addr):
+    return "{}:{}".format(*addr)
+
+
+def _read_trace(path):
+    with open(path, newline="") as f:
+        header = f.readline().rstrip("\n")
+        rows = list(csv.DictReader(f, fieldnames=header.split(",")))
+    return header, rows
+
+
+def _fidelity_run(netem_proxy, tmp_path, attempt):
+    sock = open_probe_socket()
+    trace, stats = tmp_path / f"trace{attempt}.csv", tmp_path / f"stats{attempt}.json"
+    pp = netem_proxy(
+        "--listen", "127.0.0.1:0", "--forward", hp(sock.getsockname()),
+        "--eta", ETA, "--phi", PHI, "--loss", LOSS, "--seed", SEED,
+        "--trace", trace, "--stats", stats, *RT,
+    )
+    res = run_probe(sock, pp.addr(), n=2000, rate_hz=200, linger_s=1.0)
+    sock.close()
+    assert pp.stop(signal.SIGTERM) == 0, pp.stderr_tail
+    return res, json.loads(stats.read_text()), trace, pp.stderr_tail
+
+
+@pytest.mark.wallclock
+def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
+    """2000 datagrams at 200/s through eta=20 ms, phi=10 ms, p=0.1 (eqs. (2)-(3))."""
+    dist = scipy.stats.expon(loc=ETA, scale=PHI)
+    for attempt in range(2):
+        res, st, trace, stderr = _fidelity_run(netem_proxy, tmp_path, attempt)
+        d = res.delays_s
+        ks = scipy.stats.kstest(d, dist.cdf)
+        mean_err = abs(d.mean() - dist.mean()) / dist.mean()
+        stalls = st["stall_monitor"]["stalls"]
+        print(f"attempt {attempt}: KS D={ks.statistic:.4f} p={ks.pvalue:.3f}, mean "
+              f"{d.mean() * 1e3:.3f} ms ({mean_err:.2%}), added error {st['added_error_us']}, "
+              f"stalls {stalls} {st['stall_monitor']['by_kind']}")
+        # A host stall (5-110 ms on these VMs) can spoil a run; only then try once more.
+        if (ks.pvalue >= 0.01 and mean_err <= 0.03) or stalls == 0:
+            break
+    assert ks.pvalue >= 0.01
+    assert mean_err <= 0.03
+
+    # Loss: eqs. (3)-(4), within the binomial 99% interval; every loss is the model's.
+    lo, hi = scipy.stats.binom.interval(0.99, 2000, LOSS)
+    assert lo <= res.lost <= hi
+    assert st["kernel_rx_drops"] == {k: 0 for k in st["kernel_rx_drops"]}
+    link = st["links"]["sc"]
+    assert link["received"] == 2000 and link["dropped"] == res.lost
+    assert res.duplicates == 0 and res.foreign == 0
+
+    # The proxy's own added error (actual - scheduled send), stalls reported separately.
+    err = st["added_error_us"]
+    if st["sends_in_stalls"]:
+        assert st["sends_in_stalls"] < 0.05 * err["n"]
+        err = st["added_error_excl_stalls_us"]
+    assert err["p99"] <= 1000.0
+    assert "added error us" in stderr
+
+    # Trace: exact header, one row per datagram, flushed and closed by SIGTERM.
+    header, rows = _read_trace(trace)
+    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+    assert sorted(int(r["seq"]) for r in rows) == list(range(2000))
+    assert all(r["direction"] == "sc" for r in rows)
+    dropped = [r for r in rows if r["dropped"] == "1"]
+    assert len(dropped) == res.lost
+    assert all(r["t_out_ns"] == "" and r["delay_ns"] == "" for r in dropped)
+    sent = [r for r in rows if r["dropped"] == "0"]
+    sampled = np.array([int(r["delay_ns"]) for r in sent]) / 1e9
+    added = np.array([int(r["t_out_ns"]) - int(r["t_in_ns"]) - int(r["delay_ns"]) for r in sent])
+    assert np.percentile(added, 50) == pytest.approx(err["p50"] * 1e3, abs=5e3)
+    assert scipy.stats.kstest(sampled, dist.cdf).pvalue >= 0.01
+    # Seed-independent view of the proxy's distortion: measured vs sampled delays.
+    assert scipy.stats.ks_2samp(d, sampled).pvalue >= 0.01
+
+
+@pytest.mark.wallclock
+def test_live_reconfiguration_control_and_shutdown(netem_proxy, tmp_path):
+    sock = open_probe_socket()
+    trace, stats = tmp_path / "trace.csv", tmp_path / "stats.json"
+    pp = netem_proxy(
+        "--listen", ":0", "--forward", hp(sock.getsockname()), "--eta", 0.005,
+        "--phi", 0, "--loss", 0, "--seed", 3, "--control", "127.0.0.1:0",
+        "--trace", trace, "--stats", stats,
+    )
+    before = run_probe(sock, pp.addr(), n=100, rate_hz=500, linger_s=0.5)
+    assert before.lost == 0
+    assert np.median(before.delays_s) == pytest.approx(0.005, abs=0.002)
+
+    ctl = hp(pp.control)
+    r = run_ctl("--control", ctl, "--direction", "sc", "--eta", 0.04, "--loss", 0.5)
+    assert r.returncode == 0, r.stderr
+    reply = json.loads(r.stdout)
+    assert reply["ok"] and reply["from_seq"] == {"sc": 100}
+    assert reply["config"]["sc"]["eta"] == 0.04 and reply["config"]["sc"]["loss"] == 0.5
+
+    after = run_probe(sock, pp.addr(), n=400, rate_hz=500, linger_s=0.5)
+    lo, hi = scipy.stats.binom.interval(0.99, 400, 0.5)
+    assert lo <= after.lost <= hi
+    assert np.median(after.delays_s) == pytest.approx(0.04, abs=0.002)
+    assert after.delays_s.min() > 0.035
+
+    # Written continuously: the rows are in the file while the proxy still runs.
+    assert len(_read_trace(trace)[1]) == 500
+
+    # Stats over the control endpoint, via netem-ctl and directly.
+    r = run_ctl("--control", ctl, "--stats")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)["stats"]["links"]["sc"]
+    assert s["received"] == 500 and s["dropped"] == after.lost
+    # Bad requests get an error reply and change nothing.
+    ctl_addr = pp.control
+    for bad in ({"cmd": "set", "eta": -1}, {"cmd": "set", "loss": 1.0},
+                {"cmd": "set", "direction": "xx", "loss": 0.1}, {"cmd": "nope"}, [1, 2],
+                {"cmd": "set", "cap": 0.01}, {"cmd": "set", "eta": "0.1"},
+                {"cmd": "set", "bogus": 1}):
+        rep = request(ctl_addr, bad)
+        assert rep["ok"] is False and rep["error"], bad
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as c:
+        c.settimeout(2)
+        c.sendto(b"\xff{not json", ctl_addr)
+        assert json.loads(c.recv(65535))["ok"] is False
+    cfg = request(ctl_addr, {"cmd": "config"})["config"]["sc"]
+    assert (cfg["eta"], cfg["phi"], cfg["loss"], cfg["cap"]) == (0.04, 0.0, 0.5, None)
+    r = run_ctl("--control", ctl, "--loss", 1.5)
+    assert r.returncode == 2 and "loss probability must be in [0, 1)" in r.stderr
+
+    # Never crash on odd datagrams: empty and maximal ones are forwarded as they are.
+    assert request(ctl_addr, {"cmd": "set", "eta": 0, "phi": 0, "loss": 0})["ok"]
+    sock.setblocking(True)
+    sock.settimeout(5)
+    for payload in (b"", b"x" * 65507):
+        sock.sendto(payload, pp.addr())
+        assert sock.recv(65535) == payload
+
+    # Pending datagrams at shutdown: SIGINT exits 0 at once and traces them as unsent.
+    assert request(ctl_addr, {"cmd": "set", "eta": 30})["ok"]
+    for i in range(5):
+        sock.sendto(b"late%d" % i, pp.addr())
+    time.sleep(0.2)
+    t0 = time.monotonic()
+    assert pp.stop(signal.SIGINT) == 0
+    assert time.monotonic() - t0 < 10
+    sock.close()
+    header, rows = _read_trace(trace)
+    assert header == TRACE_HEADER and len(rows) == 507
+    pending = [r for r in rows if r["t_out_ns"] == "" and r["dropped"] == "0"]
+    assert len(pending) == 5 and all(r["delay_ns"] == "30000000000" for r in pending)
+    st = json.loads(stats.read_text())
+    assert st["pending_at_exit"] == 5 and st["links"]["sc"]["received"] == 507
+
+
+@pytest.mark.wallclock
+def test_two_direction_mode(netem_proxy, tmp_path):
+    sensor, base = open_probe_socket(), open_probe_socket()
+    trace = tmp_path / "t.csv"
+    pp = netem_proxy(
+        "--sensor-side", "127.0.0.1:0", "--base-side", "127.0.0.1:0",
+        "--sensor", hp(sensor.getsockname()), "--base", hp(base.getsockname()),
+        "--sc-eta", 0.002, "--ca-eta", 0.012, "--phi", 0.001, "--ca-loss", 0.3, "--seed", 5,
+        "--trace", trace,
+    )
+    # The sensor sends to the sensor side; the proxy forwards from the base side to base.
+    sensor_side, base_side = pp.addr("sc", "in"), pp.addr("ca", "in")
+    assert pp.addr("sc", "out") == base_side and pp.addr("ca", "out") == sensor_side
+    sc = _relay(sensor, base, sensor_side, 100)
+    ca = _relay(base, sensor, base_side, 100)
+    assert pp.stop() == 0
+    assert sc.lost == 0 and 0.002 <= np.median(sc.delays_s) < 0.006
+    assert 10 <= ca.lost <= 50 and 0.012 <= np.median(ca.delays_s) < 0.016
+    rows = _read_trace(trace)[1]
+    assert {r["direction"] for r in rows} == {"sc", "ca"} and len(rows) == 200
+
+
+def _relay(src, dst, proxy_addr, n):
+    """Send n numbered datagrams from src via the proxy; timestamp them as dst gets them."""
+    send_ns = np.full(n, -1, np.int64)
+    recv_ns = np.full(n, -1, np.int64)
+
+    def receive():
+        dst.settimeout(0.5)
+        while True:
+            try:
+                data = dst.recv(100)
+            except TimeoutError:
+                return
+            recv_ns[int.from_bytes(data[:8], "big")] = time.monotonic_ns()
+
+    rx = threading.Thread(target=receive)
+    rx.start()
+    for i in range(n):
+        send_ns[i] = time.monotonic_ns()
+        src.sendto(i.to_bytes(8, "big"), proxy_addr)
+        time.sleep(0.002)
+    rx.join()
+    ok = recv_ns >= 0
+    return SimpleNamespace(lost=int((~ok).sum()), delays_s=(recv_ns[ok] - send_ns[ok]) / 1e9)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        ([], "no mode given"),
+        (["--listen", "1.2.3:9000", "--forward", ":9001"], "host must be an IPv4 address"),
+        (["--listen", ":70000", "--forward", ":9001"], "port must be in 0..65535"),
+        (["--listen", ":9000", "--forward", ":0"], "port must be in 1..65535"),
+        (["--listen", ":9000", "--forward", ":x"], "port must be an integer"),
+        (["--listen", ":9000"], "needs both --listen and --forward"),
+        (["--listen", ":9000", "--forward", ":9000"], "would loop"),
+        (["--listen", ":9000", "--forward", ":9001", "--loss", "1"], "in [0, 1)"),
+        (["--listen", ":9000", "--forward", ":9001", "--eta", "-0.1"], "seconds must be in"),
+        (["--listen", ":9000", "--forward", ":9001", "--phi", "nan"], "seconds must be in"),
+        (["--listen", ":9000", "--forward", ":9001", "--eta", "0.2", "--cap", "0.1"],
+         "cap_s must be greater than eta_s"),
+        (["--listen", ":9000", "--forward", ":9001", "--seed", "-3"], "seed must be >= 0"),
+        (["--listen", ":9000", "--forward", ":9001", "--sc-loss", "0.1"],
+         "two-direction mode"),
+        (["--listen", ":9000", "--forward", ":9001", "--sensor", ":9002"], "choose one mode"),
+        (["--sensor-side", ":9000", "--base-side", ":9001"],
+         "needs --sensor, --base"),
+        (["--sensor-side", ":9000", "--base-side", ":9000", "--sensor", ":1", "--base", ":2"],
+         "must be different sockets"),
+        (["--listen", ":9000", "--forward", ":9001", "--timer", "epoll"], "invalid choice"),
+        (["--listen", ":9000", "--forward", ":9001", "--direction", "a,b"], "direction name"),
+        (["--listen", ":9000", "--forward", ":9001", "--timer-advance", "x"], "'auto' or"),
+    ],
+)
+def test_bad_flags_exit_2(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        netem_main(argv)
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        ([], "--control"),
+        (["--control", "127.0.0.1:0"], "port must be in 1..65535"),
+        (["--control", ":9100", "--loss", "2"], "in [0, 1)"),
+        (["--control", ":9100", "--cap", "-1"], "seconds must be in"),
+    ],
+)
+def test_ctl_bad_flags_exit_2(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        ctl_main(argv)
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_bad_flags_exit_code_of_the_process():
+    r = subprocess.run(
+        [sys.executable, "-m", "netem", "--listen", ":9000", "--forward", ":9001", "--loss",
+         "-1"], cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )
+    assert r.returncode == 2
+    assert "usage:" in r.stderr and "loss probability must be in [0, 1)" in r.stderr
+
+
+def test_ctl_timeout_is_an_error(capsys):
+    # A bound socket that never answers.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        rc = ctl_main(["--control", hp(s.getsockname()), "--stats", "--timeout", "0.2"])
+    assert rc == 1
+    assert "no reply" in capsys.readouterr().err
