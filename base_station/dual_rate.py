@@ -79,8 +79,15 @@ def design_controller(
     G2_eq39 = _monic(Gr_T / (1 + Gr_T * Gp_z))
     G2 = G2_eq39 if g2_design == "eq39" else G2_eq38
     return ControllerDesign(
-        C_s=C_s, M_s=M_s, Gr_NT=Gr_NT, Gr_T=Gr_T, G1=G1, G2=G2,
-        G2_eq38=G2_eq38, G2_eq39=G2_eq39, g2_design=g2_design,
+        C_s=C_s,
+        M_s=M_s,
+        Gr_NT=Gr_NT,
+        Gr_T=Gr_T,
+        G1=G1,
+        G2=G2,
+        G2_eq38=G2_eq38,
+        G2_eq39=G2_eq39,
+        g2_design=g2_design,
     )
 
 
@@ -159,8 +166,8 @@ class DualRateController:
         for j in range(dim):
             v = np.zeros(dim)
             v[j] = 1.0
-            st = ControllerState(v[:n1, None].copy(), v[n1:n1 + n2, None].copy())
-            out, nxt = self.step_reference(st, v[dim - 1:], n_ch=1)
+            st = ControllerState(v[:n1, None].copy(), v[n1 : n1 + n2, None].copy())
+            out, nxt = self.step_reference(st, v[dim - 1 :], n_ch=1)
             self._Phi[:, j] = np.concatenate([nxt.g1[:, 0], nxt.g2[:, 0]])
             self._Psi[:, j] = out[:, 0]
 
@@ -182,7 +189,7 @@ class DualRateController:
     def step(self, state: ControllerState, e: np.ndarray) -> tuple[np.ndarray, ControllerState]:
         z = np.vstack([state.g1, state.g2, np.asarray(e, dtype=float)[None, :]])
         nxt = self._Phi @ z
-        return self._Psi @ z, ControllerState(nxt[:self._n1], nxt[self._n1:])
+        return self._Psi @ z, ControllerState(nxt[: self._n1], nxt[self._n1 :])
 
 
 def make_controller(design: ControllerDesign, mode: str, N: int) -> DualRateController:

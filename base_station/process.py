@@ -41,19 +41,35 @@ DEFAULT_PEER = "127.0.0.1:47102"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--listen", type=bind_addr, default=bind_addr(DEFAULT_LISTEN),
-                   help=f"address for measurements (default {DEFAULT_LISTEN})")
-    p.add_argument("--peer", type=dest_addr, default=dest_addr(DEFAULT_PEER),
-                   help=f"where control packets go: the netem proxy or the sensor node "
-                        f"(default {DEFAULT_PEER})")
+    p.add_argument(
+        "--listen",
+        type=bind_addr,
+        default=bind_addr(DEFAULT_LISTEN),
+        help=f"address for measurements (default {DEFAULT_LISTEN})",
+    )
+    p.add_argument(
+        "--peer",
+        type=dest_addr,
+        default=dest_addr(DEFAULT_PEER),
+        help=f"where control packets go: the netem proxy or the sensor node "
+        f"(default {DEFAULT_PEER})",
+    )
     p.add_argument("--scenario", default="e", help="scenario preset (default e)")
     p.add_argument("--config", default=None, help="TOML file merged over the defaults")
     p.add_argument("--robot", default="ugv1", help="robot id (default ugv1)")
     p.add_argument("--out", default=None, help="folder for base_steps.csv, base_summary.json")
-    p.add_argument("--duration", type=float, default=None,
-                   help="give up after this many seconds (default run.t_max + 10)")
-    p.add_argument("--linger", type=float, default=None,
-                   help="seconds to go on after the path end (default run.t_after_done)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="give up after this many seconds (default run.t_max + 10)",
+    )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=None,
+        help="seconds to go on after the path end (default run.t_after_done)",
+    )
     p.add_argument("--transport", choices=["udp"], default="udp")
 
 
@@ -111,8 +127,11 @@ class BaseProcess:
         gc.collect()
         gc.freeze()
         t_begin = time.monotonic_ns()
-        ready = {"listen": addr_str(sock.getsockname()), "peer": addr_str(args.peer),
-                 "pid": os.getpid()}
+        ready = {
+            "listen": addr_str(sock.getsockname()),
+            "peer": addr_str(args.peer),
+            "pid": os.getpid(),
+        }
         print("base: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         reason = "signal"
         try:
@@ -132,9 +151,11 @@ class BaseProcess:
         if self.out:
             write_json_atomic(self.out / "base_summary.json", summary)
         st = self.station.stats
-        print(f"base: stopped ({reason}); {st.received} measurements, {st.sent} packets sent, "
-              f"rejected {sum(self.station.decoder.rejected.values())} datagrams",
-              file=sys.stderr)
+        print(
+            f"base: stopped ({reason}); {st.received} measurements, {st.sent} packets sent, "
+            f"rejected {sum(self.station.decoder.rejected.values())} datagrams",
+            file=sys.stderr,
+        )
         return 0
 
     def summary(self, reason: str, t_begin: int) -> dict:
@@ -159,9 +180,21 @@ class BaseProcess:
 
 
 def _blank_step() -> StepRecord:
-    return StepRecord(k=0, t_ns=0, m=0, y=(0.0, 0.0), y_hat=(0.0, 0.0), d_hat=0.0,
-                      pose=(0.0, 0.0, 0.0), target=(0.0, 0.0), y_ref=(0.0, 0.0),
-                      u_first=(0.0, 0.0), sent=False, input_gap=False, done=False)
+    return StepRecord(
+        k=0,
+        t_ns=0,
+        m=0,
+        y=(0.0, 0.0),
+        y_hat=(0.0, 0.0),
+        d_hat=0.0,
+        pose=(0.0, 0.0, 0.0),
+        target=(0.0, 0.0),
+        y_ref=(0.0, 0.0),
+        u_first=(0.0, 0.0),
+        sent=False,
+        input_gap=False,
+        done=False,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -178,7 +211,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m base_station",
-                                description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m base_station", description=__doc__.split("\n")[0])
     add_arguments(p)
     return run(p.parse_args(argv))

@@ -79,8 +79,13 @@ class PurePursuit:
         search_slack: float = 0.05,
         max_curvature: float | None = None,
     ) -> None:
-        for name, v in (("lad", lad), ("v_ref", v_ref), ("wheel_radius", wheel_radius),
-                        ("axle_length", axle_length), ("goal_tolerance", goal_tolerance)):
+        for name, v in (
+            ("lad", lad),
+            ("v_ref", v_ref),
+            ("wheel_radius", wheel_radius),
+            ("axle_length", axle_length),
+            ("goal_tolerance", goal_tolerance),
+        ):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"pure pursuit: {name} must be > 0 (got {v})")
         self.path = path

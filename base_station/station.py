@@ -25,7 +25,6 @@ packets hold only the N actions of the current period and nothing is replayed.
 from __future__ import annotations
 
 import bisect
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -121,7 +120,12 @@ class BaseStation:
         self.l = cfg["robot"]["axle_length"]
         pp = cfg["pure_pursuit"]
         self.pursuit = PurePursuit(
-            system.path, pp["lad"], pp["v_ref"], self.r, self.l, pp["goal_tolerance"],
+            system.path,
+            pp["lad"],
+            pp["v_ref"],
+            self.r,
+            self.l,
+            pp["goal_tolerance"],
             pp["search_slack"],
         )
         self.controller = make_controller(system.design, sc.control, self.N)
@@ -133,8 +137,11 @@ class BaseStation:
         if self.use_filter:
             fc = cfg["filter"]
             self.kf = TVDRKF(
-                system.model, measurement_cov(system), W=system.model.W * fc["W_scale"],
-                q_motor=fc["q_motor"], cache=system.gain_cache,
+                system.model,
+                measurement_cov(system),
+                W=system.model.W * fc["W_scale"],
+                q_motor=fc["q_motor"],
+                cache=system.gain_cache,
             )
         tr = cfg["trigger"]
         self.trigger = ControllerTrigger(
@@ -193,19 +200,35 @@ class BaseStation:
             self.seq += 1
             self.stats.sent += 1
         self._prune(k)
-        self.steps.append(StepRecord(
-            k=k, t_ns=now_ns, m=info["m"], y=(float(y[0]), float(y[1])),
-            y_hat=info["y_hat"], d_hat=info["d_hat"], pose=(c.pose.x, c.pose.y, c.pose.theta),
-            target=info["target"], y_ref=info["y_ref"],
-            u_first=(float(u_first[0]), float(u_first[1])), sent=send,
-            input_gap=info["gap"], done=c.done,
-        ))
+        self.steps.append(
+            StepRecord(
+                k=k,
+                t_ns=now_ns,
+                m=info["m"],
+                y=(float(y[0]), float(y[1])),
+                y_hat=info["y_hat"],
+                d_hat=info["d_hat"],
+                pose=(c.pose.x, c.pose.y, c.pose.theta),
+                target=info["target"],
+                y_ref=info["y_ref"],
+                u_first=(float(u_first[0]), float(u_first[1])),
+                sent=send,
+                input_gap=info["gap"],
+                done=c.done,
+            )
+        )
         return pkt
 
     # -- helpers -------------------------------------------------------------------
     def _advance(
-        self, k: int, y_hat: np.ndarray, pose: Pose, progress: float, ctrl: ControllerState,
-        done: bool, fast_speeds: np.ndarray | None = None,
+        self,
+        k: int,
+        y_hat: np.ndarray,
+        pose: Pose,
+        progress: float,
+        ctrl: ControllerState,
+        done: bool,
+        fast_speeds: np.ndarray | None = None,
     ) -> tuple[Pose, float, ControllerState, np.ndarray, object, bool]:
         """One sensing period at sample k: odometry, Pure Pursuit, controller (Fig. 4, 5)."""
         if k > 0:
@@ -228,8 +251,14 @@ class BaseStation:
 
     def _initial(self, k: int) -> Committed:
         x0, y0, th0 = self.system.pose0
-        return Committed(k=-1, pose=Pose(x0, y0, th0), progress=0.0,
-                         ctrl=self.controller.initial_state(), x=None, done=False)
+        return Committed(
+            k=-1,
+            pose=Pose(x0, y0, th0),
+            progress=0.0,
+            ctrl=self.controller.initial_state(),
+            x=None,
+            done=False,
+        )
 
     def _record_pose(self, k: int, pose: Pose) -> None:
         self.odometry[k] = (pose.x, pose.y, pose.theta)
@@ -253,15 +282,28 @@ class BaseStation:
         self._record_pose(k, pose)
         if done and self.done_k is None:
             self.done_k = k
-        return plan, plan[0], self._info(k - prev.k if prev.k >= 0 else 0, y, 0.0, out, y_ref,
-                                          False)
+        return (
+            plan,
+            plan[0],
+            self._info(k - prev.k if prev.k >= 0 else 0, y, 0.0, out, y_ref, False),
+        )
 
-    def _info(self, m: int, y_hat: np.ndarray, d_hat: float, out: object, y_ref: np.ndarray,
-              gap: bool) -> dict:
-        target = (float("nan"), float("nan")) if out is None else (
-            float(out.target[0]), float(out.target[1]))
-        return {"m": m, "y_hat": (float(y_hat[0]), float(y_hat[1])), "d_hat": float(d_hat),
-                "target": target, "y_ref": (float(y_ref[0]), float(y_ref[1])), "gap": gap}
+    def _info(
+        self, m: int, y_hat: np.ndarray, d_hat: float, out: object, y_ref: np.ndarray, gap: bool
+    ) -> dict:
+        target = (
+            (float("nan"), float("nan"))
+            if out is None
+            else (float(out.target[0]), float(out.target[1]))
+        )
+        return {
+            "m": m,
+            "y_hat": (float(y_hat[0]), float(y_hat[1])),
+            "d_hat": float(d_hat),
+            "target": target,
+            "y_ref": (float(y_ref[0]), float(y_ref[1])),
+            "gap": gap,
+        }
 
     def _applied_inputs(self, s0: int, s1: int, truncated: bool) -> tuple[np.ndarray, bool]:
         """The actuator's inputs at slots s0..s1-1, rebuilt from the reports.
@@ -305,7 +347,7 @@ class BaseStation:
             m = k - prev.k  # eq. (16)
             Nbar = m * N
             # A full log whose oldest switch is after the gap's start may have lost some.
-            truncated = (len(msg.log) >= LOG_LEN and msg.log[0][1] > prev.k * N)
+            truncated = len(msg.log) >= LOG_LEN and msg.log[0][1] > prev.k * N
             u_app, gap = self._applied_inputs(prev.k * N, k * N, truncated)
             xs = kf.predict(prev.x, u_app)  # eq. (20) with the applied inputs
             mask = None
@@ -324,7 +366,7 @@ class BaseStation:
             for j in range(prev.k + 1, k + 1):
                 i = (j - prev.k) * N
                 pose, progress, ctrl, actions, (out, y_ref), done = self._advance(
-                    j, speeds[i], pose, progress, ctrl, done, speeds[i - N + 1:i + 1]
+                    j, speeds[i], pose, progress, ctrl, done, speeds[i - N + 1 : i + 1]
                 )
                 if j < k:
                     self._record_pose(j, pose)
@@ -347,15 +389,15 @@ class BaseStation:
         xp = x
         cur = (pose, progress, ctrl, done)
         for j in range(1, h):
-            xs_f = kf.predict(xp, plan[(j - 1) * N:j * N])
+            xs_f = kf.predict(xp, plan[(j - 1) * N : j * N])
             xp = xs_f[-1]
             c_pose, c_prog, c_ctrl, c_done = cur
             c_pose, c_prog, c_ctrl, acts, _, c_done = self._advance(
                 k + j, xp[:2], c_pose, c_prog, c_ctrl, c_done, xs_f[1:, :2]
             )
             cur = (c_pose, c_prog, c_ctrl, c_done)
-            plan[j * N:(j + 1) * N] = np.clip(
-                acts - d_pred[j * N:(j + 1) * N, None], -self.u_max, self.u_max
+            plan[j * N : (j + 1) * N] = np.clip(
+                acts - d_pred[j * N : (j + 1) * N, None], -self.u_max, self.u_max
             )
         return plan, plan[0], self._info(m, kf.output(x), float(d_pred[0]), out, y_ref, gap)
 

@@ -33,7 +33,11 @@ class TVDRKF:
     """
 
     def __init__(
-        self, model: AugmentedModel, V: np.ndarray, W: float | None = None, q_motor: float = 0.0,
+        self,
+        model: AugmentedModel,
+        V: np.ndarray,
+        W: float | None = None,
+        q_motor: float = 0.0,
         cache: dict | None = None,
     ) -> None:
         self.model = model
@@ -73,7 +77,8 @@ class TVDRKF:
             We = self.lifted_We(Nbar)
             n = self.model.n
             C = self.model.C
-            # dlqe solves the Riccati equation (18) at its fixed point; M is the a-priori covariance.
+            # dlqe solves the Riccati equation (18) at its fixed point; M is the a-priori
+            # covariance.
             _, M, _ = ct.dlqe(A_N, np.eye(n), C, We, self.V)
             M = np.asarray(M)
             K = M @ C.T @ np.linalg.inv(C @ M @ C.T + self.V)

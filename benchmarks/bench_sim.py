@@ -34,8 +34,11 @@ def time_scenario(name: str, seeds: int) -> dict:
         t = time.perf_counter()
         r.run()
         ts.append(time.perf_counter() - t)
-    return {"median_ms": 1e3 * statistics.median(ts),
-            "p99_ms": 1e3 * float(np.percentile(ts, 99)), "runs": seeds}
+    return {
+        "median_ms": 1e3 * statistics.median(ts),
+        "p99_ms": 1e3 * float(np.percentile(ts, 99)),
+        "runs": seeds,
+    }
 
 
 def main() -> int:
@@ -47,18 +50,23 @@ def main() -> int:
     out: dict = {"scenarios": {}, "cpu_count": os.cpu_count()}
     for name in ("b", "a", "c", "c_net", "d", "e"):
         out["scenarios"][name] = r = time_scenario(name, a.seeds)
-        print(f"scenario {name:5s}: one run median {r['median_ms']:6.1f} ms, "
-              f"p99 {r['p99_ms']:6.1f} ms")
+        print(
+            f"scenario {name:5s}: one run median {r['median_ms']:6.1f} ms, "
+            f"p99 {r['p99_ms']:6.1f} ms"
+        )
     base = out["scenarios"]["b"]["median_ms"]
-    for name, r in out["scenarios"].items():
+    for r in out["scenarios"].values():
         r["vs_b"] = r["median_ms"] / base
-    print("relative to scenario b (baseline): " + ", ".join(
-        f"{n} {r['vs_b']:.2f}x" for n, r in out["scenarios"].items()))
+    print(
+        "relative to scenario b (baseline): "
+        + ", ".join(f"{n} {r['vs_b']:.2f}x" for n, r in out["scenarios"].items())
+    )
     if not a.no_table1:
         exe = Path(sys.executable).with_name("wsn-ugv")
         t = time.perf_counter()
-        subprocess.run([str(exe), "table1", "--runs", "20", "--quiet"], check=True,
-                       stdout=subprocess.DEVNULL)
+        subprocess.run(
+            [str(exe), "table1", "--runs", "20", "--quiet"], check=True, stdout=subprocess.DEVNULL
+        )
         out["table1_runs20_s"] = time.perf_counter() - t
         print(f"table1 --runs 20: {out['table1_runs20_s']:.1f} s (wall, incl. start-up)")
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)

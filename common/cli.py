@@ -64,16 +64,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         write_run_traces(res, args.trace)
     print(f"scenario {sc.name}: {sc.description}")
-    print(f"seed {seed}   completed: {'yes' if s['completed'] else 'NO'}"
-          f"   (path end reached at t = {s['t_done']} s)" if s["t_done"] is not None else
-          f"seed {seed}   completed: NO (path end not reached within run.t_max)")
+    print(
+        f"seed {seed}   completed: {'yes' if s['completed'] else 'NO'}"
+        f"   (path end reached at t = {s['t_done']} s)"
+        if s["t_done"] is not None
+        else f"seed {seed}   completed: NO (path end not reached within run.t_max)"
+    )
     print(f"  J1 = {_fmt(s['J1'])} mm   J2 = {_fmt(s['J2'])} mm   (odometry pose, as the paper)")
     print(f"  J1_true = {_fmt(s['J1_true'])} mm   J2_true = {_fmt(s['J2_true'])} mm   (true pose)")
     print(f"  J3 = {_fmt(s['J3'])} s   J4 = {_fmt(s['J4'])} %   (NoT {s['NoT']} of {s['NoT_TTC']})")
     for d, name in (("sc", "sensor->controller"), ("ca", "controller->actuator")):
         p = s["packets"][d]
-        print(f"  {name:21s} sent {p['sent']:4d}  dropped {p['dropped']:4d}  "
-              f"delivered {p['delivered']:4d}  reordered {p['reordered']}")
+        print(
+            f"  {name:21s} sent {p['sent']:4d}  dropped {p['dropped']:4d}  "
+            f"delivered {p['delivered']:4d}  reordered {p['reordered']}"
+        )
     r = s["disturbance_rms_error_ratio"]
     if r is not None:
         print(f"  disturbance estimate: RMS(d_hat - d)/RMS(d) = {r:.3f} (after 2 s)")
@@ -109,9 +114,14 @@ def interval(values: list[float], level: float = 0.95) -> dict[str, float | None
     return {"mean": m, "lo": m - half, "hi": m + half, "n": int(len(x))}
 
 
-def table1(config: str | None, runs: int, scenarios: tuple[str, ...] = SCENARIOS,
-           seed0: int = 1, jobs: int | None = None,
-           progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+def table1(
+    config: str | None,
+    runs: int,
+    scenarios: tuple[str, ...] = SCENARIOS,
+    seed0: int = 1,
+    jobs: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
     """R seeds per scenario; the means and 95% intervals of every index."""
     from common import paper
 
@@ -124,28 +134,33 @@ def table1(config: str | None, runs: int, scenarios: tuple[str, ...] = SCENARIOS
     done = 0
     if jobs <= 1:
         it = map(_one_run, work)
-        for job, r in zip(work, it):
+        for job, r in zip(work, it, strict=True):
             results[job[1]].append(r)
             done += 1
             if progress:
                 progress(done, len(work))
     else:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
-            for job, r in zip(work, ex.map(_one_run, work, chunksize=2)):
+            for job, r in zip(work, ex.map(_one_run, work, chunksize=2), strict=True):
                 results[job[1]].append(r)
                 done += 1
                 if progress:
                     progress(done, len(work))
-    out: dict[str, Any] = {"scenarios": {}, "paper": paper.TABLE1, "runs": runs,
-                           "seeds": [seed0, seed0 + runs - 1],
-                           "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"}}
+    out: dict[str, Any] = {
+        "scenarios": {},
+        "paper": paper.TABLE1,
+        "runs": runs,
+        "seeds": [seed0, seed0 + runs - 1],
+        "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
+    }
     for s in scenarios:
         rs = results[s]
         row: dict[str, Any] = {k: interval([r[k] for r in rs]) for k in TABLE_KEYS}
         row["completed"] = sum(1 for r in rs if r["completed"]) / len(rs)
         ratios = [r["disturbance_rms_error_ratio"] for r in rs]
         row["disturbance_rms_error_ratio"] = (
-            interval(ratios) if any(v is not None for v in ratios) else None)
+            interval(ratios) if any(v is not None for v in ratios) else None
+        )
         out["scenarios"][s] = row
     return _clean(out)
 
@@ -176,15 +191,17 @@ def render_table(t: dict[str, Any], markdown: bool = False) -> str:
         for r in rows:
             lines.append("| " + " | ".join(r) + " |")
         lines.append("")
-        lines.append(f"Means over {t['runs']} seeds with 95% t-intervals of the mean; "
-                     "J1, J2 in mm (J1, J2 on the base station's odometry pose, the *_true "
-                     "ones on the robot's true pose), J3 in s, J4 in %. Paper values in "
-                     "parentheses (Table 1; c_net is not in the paper).")
+        lines.append(
+            f"Means over {t['runs']} seeds with 95% t-intervals of the mean; "
+            "J1, J2 in mm (J1, J2 on the base station's odometry pose, the *_true "
+            "ones on the robot's true pose), J3 in s, J4 in %. Paper values in "
+            "parentheses (Table 1; c_net is not in the paper)."
+        )
     else:
         widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
-        lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths)))
+        lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)))
         for r in rows:
-            lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths)))
+            lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))
     return "\n".join(lines)
 
 
@@ -192,8 +209,9 @@ def cmd_table1(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     scen = tuple(args.scenarios.split(",")) if args.scenarios else SCENARIOS
-    bar = tqdm(total=args.runs * len(scen), desc="table1", unit="run", file=sys.stderr,
-               disable=args.quiet)
+    bar = tqdm(
+        total=args.runs * len(scen), desc="table1", unit="run", file=sys.stderr, disable=args.quiet
+    )
 
     def progress(done: int, total: int) -> None:
         bar.update(done - bar.n)
@@ -219,14 +237,21 @@ def design_report(config: str | None, scenario: str = "e") -> dict[str, Any]:
     system = build_system(resolve_scenario(cfg, scenario))
     d = system.design
     fc = system.cfg["filter"]
-    kf = TVDRKF(system.model, measurement_cov(system), W=system.model.W * fc["W_scale"],
-                q_motor=fc["q_motor"])
+    kf = TVDRKF(
+        system.model,
+        measurement_cov(system),
+        W=system.model.W * fc["W_scale"],
+        q_motor=fc["q_motor"],
+    )
     h = system.cfg["packet"]["h"]
     gains = {str(m * system.N): kf.gain(m * system.N).tolist() for m in range(1, h + 1)}
     return {
-        "Gr_NT": tf_coeffs(d.Gr_NT), "Gr_T": tf_coeffs(d.Gr_T),
-        "G1": tf_coeffs(d.G1), "G2": tf_coeffs(d.G2),
-        "G2_eq38": tf_coeffs(d.G2_eq38), "G2_eq39": tf_coeffs(d.G2_eq39),
+        "Gr_NT": tf_coeffs(d.Gr_NT),
+        "Gr_T": tf_coeffs(d.Gr_T),
+        "G1": tf_coeffs(d.G1),
+        "G2": tf_coeffs(d.G2),
+        "G2_eq38": tf_coeffs(d.G2_eq38),
+        "G2_eq39": tf_coeffs(d.G2_eq39),
         "g2_design": d.g2_design,
         "M_s": tf_coeffs(d.M_s),
         "gains": gains,
@@ -253,10 +278,14 @@ def cmd_design(args: argparse.Namespace) -> int:
         print(json.dumps(r, indent=2))
         return 0
     print("Controllers derived with python-control (descending powers of z, monic den):")
-    names = [("Gr_NT", "(46) single rate at NT"), ("Gr_T", "(47) single rate at T"),
-             ("G1", "(48) slow subcontroller"), ("G2", f"(49) fast subcontroller, {r['g2_design']}"),
-             ("G2_eq38", "    G2 by (38), model matching"),
-             ("G2_eq39", "    G2 by (39), ripple-free")]
+    names = [
+        ("Gr_NT", "(46) single rate at NT"),
+        ("Gr_T", "(47) single rate at T"),
+        ("G1", "(48) slow subcontroller"),
+        ("G2", f"(49) fast subcontroller, {r['g2_design']}"),
+        ("G2_eq38", "    G2 by (38), model matching"),
+        ("G2_eq39", "    G2 by (39), ripple-free"),
+    ]
     for key, label in names:
         c = r[key]
         print(f"  {key:8s} {label}")
@@ -283,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="wsn-ugv",
         description="Energy-efficient UGV control over a WSN: virtual-time simulation and "
-                    "real-time emulation (PETC, TVDRKF, dual-rate and packet-based control).",
+        "real-time emulation (PETC, TVDRKF, dual-rate and packet-based control).",
     )
     sub = p.add_subparsers(dest="cmd", required=True)
 
@@ -292,8 +321,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=None, help="random seed (default: run.seed)")
     s.add_argument("--config", default=None, help="TOML file merged over the defaults")
     s.add_argument("--json", default=None, metavar="OUT", help="write the summary as JSON")
-    s.add_argument("--trace", default=None, metavar="DIR",
-                   help="write per-step and per-packet traces (CSV) into DIR")
+    s.add_argument(
+        "--trace",
+        default=None,
+        metavar="DIR",
+        help="write per-step and per-packet traces (CSV) into DIR",
+    )
     s.set_defaults(fn=cmd_simulate)
 
     t = sub.add_parser("table1", help="Table 1: R seeds per scenario, means and 95%% intervals")

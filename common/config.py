@@ -62,7 +62,10 @@ def _check_value(where: str, default: Any, value: Any) -> Any:
     if isinstance(default, list):
         if not isinstance(value, list) or len(value) != len(default):
             raise ConfigError(f"{where}: expected a list of {len(default)} items, got {value!r}")
-        return [_check_value(f"{where}[{i}]", d, v) for i, (d, v) in enumerate(zip(default, value))]
+        return [
+            _check_value(f"{where}[{i}]", d, v)
+            for i, (d, v) in enumerate(zip(default, value, strict=True))
+        ]
     raise ConfigError(f"{where}: unsupported value {value!r}")
 
 
@@ -107,7 +110,7 @@ def _check_scenarios(cfg: dict[str, Any], source: str) -> None:
             else:
                 raise ConfigError(
                     f"{where}: unknown scenario key (known: {', '.join(SCENARIO_KEYS)}, "
-                    "or a dotted override such as \"timing.N\")"
+                    'or a dotted override such as "timing.N")'
                 )
         missing = [k for k in SCENARIO_KEYS if k not in sc]
         if missing:
@@ -163,8 +166,10 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
     _require(cfg["noise"]["std"] >= 0, f"{source}: noise.std must be >= 0")
     _require(cfg["disturbance"]["rms"] >= 0, f"{source}: disturbance.rms must be >= 0")
     _require(cfg["packet"]["h"] >= 1, f"{source}: packet.h must be >= 1")
-    _require(cfg["packet"]["dry_policy"] in ("hold", "zero"),
-             f"{source}: packet.dry_policy must be hold|zero")
+    _require(
+        cfg["packet"]["dry_policy"] in ("hold", "zero"),
+        f"{source}: packet.dry_policy must be hold|zero",
+    )
     for d in ("sc", "ca"):
         n = cfg["network"][d]
         _require(0 <= n["loss"] < 1, f"{source}: network.{d}.loss must be in [0, 1) (eqs. 3-4)")
@@ -173,8 +178,10 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
     tr = cfg["trigger"]
     for k in ("delta_s", "sigma_s", "delta_c", "sigma_c"):
         _require(tr[k] >= 0, f"{source}: trigger.{k} must be >= 0")
-    _require(tr["max_silent"] >= 1 and tr["max_age"] >= 1,
-             f"{source}: trigger.max_silent and max_age must be >= 1")
+    _require(
+        tr["max_silent"] >= 1 and tr["max_age"] >= 1,
+        f"{source}: trigger.max_silent and max_age must be >= 1",
+    )
     _require(cfg["run"]["t_max"] > 0, f"{source}: run.t_max must be > 0")
     _require(cfg["run"]["cost_period"] > 0, f"{source}: run.cost_period must be > 0")
 
@@ -207,7 +214,9 @@ def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
             node[leaf] = _check_value(f"scenarios.{name}.{key}", node[leaf], v)
     validate(eff, f"scenario {name}")
     return Scenario(
-        name=name, cfg=eff, **{k: sc[k] for k in SCENARIO_KEYS},
+        name=name,
+        cfg=eff,
+        **{k: sc[k] for k in SCENARIO_KEYS},
     )
 
 

@@ -94,8 +94,15 @@ def sample_poses(
 
 
 def cost_indexes(
-    path: Path, times: np.ndarray, poses: np.ndarray, t_done: float | None, period: float,
-    send_times: np.ndarray, T: float, t_end: float, t_start: float | None = None,
+    path: Path,
+    times: np.ndarray,
+    poses: np.ndarray,
+    t_done: float | None,
+    period: float,
+    send_times: np.ndarray,
+    T: float,
+    t_end: float,
+    t_start: float | None = None,
 ) -> Costs:
     """J1-J4 for one run. Without completion, l covers the whole run (t_end)."""
     t0 = mission_start(t_start, period)

@@ -42,18 +42,33 @@ STOP_TIMEOUT_S = 10.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="e", help="d or e (or any scenario with a network; "
-                                                   "default e)")
+    p.add_argument(
+        "--scenario", default="e", help="d or e (or any scenario with a network; default e)"
+    )
     p.add_argument("--out", default=None, help="run folder (default runs/demo-<time>-<scenario>)")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the summary here")
-    p.add_argument("--port-base", type=int, default=47100, metavar="N",
-                   help="ports N..N+4 on 127.0.0.1 (default 47100)")
+    p.add_argument(
+        "--port-base",
+        type=int,
+        default=47100,
+        metavar="N",
+        help="ports N..N+4 on 127.0.0.1 (default 47100)",
+    )
     p.add_argument("--config", default=None, help="TOML file merged over the defaults")
     p.add_argument("--seed", type=int, default=None, help="seed (default: run.seed)")
-    p.add_argument("--malformed", type=float, default=0.0, metavar="RATE",
-                   help="malformed datagrams per second sent to every port during the run")
-    p.add_argument("--timeout", type=float, default=None,
-                   help="give up after this many seconds (default run.t_max + 20)")
+    p.add_argument(
+        "--malformed",
+        type=float,
+        default=0.0,
+        metavar="RATE",
+        help="malformed datagrams per second sent to every port during the run",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="give up after this many seconds (default run.t_max + 20)",
+    )
     p.add_argument("--transport", choices=["udp"], default="udp")
 
 
@@ -69,8 +84,14 @@ class Child:
         self._log = open(log, "w", buffering=1)
         self._log.write("$ " + " ".join(argv) + "\n")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.PIPE, text=True,
-                                     env=env, start_new_session=True)
+        self.proc = subprocess.Popen(
+            argv,
+            stdout=self._log,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            start_new_session=True,
+        )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -128,12 +149,29 @@ class Malformed(threading.Thread):
         if kind == 1:  # valid msgpack, wrong shape
             return msgpack.packb({"v": 1, "t": "meas", "id": "ugv1", "seq": "x"})
         if kind == 2:  # NaN in the payload
-            return msgpack.packb({"v": 1, "t": "meas", "id": "ugv1", "seq": 1, "k": 1, "ts": 1,
-                                  "p": {"w": [float("nan"), 0.0], "ack": -1, "log": [],
-                                        "n": 0}})
+            return msgpack.packb(
+                {
+                    "v": 1,
+                    "t": "meas",
+                    "id": "ugv1",
+                    "seq": 1,
+                    "k": 1,
+                    "ts": 1,
+                    "p": {"w": [float("nan"), 0.0], "ack": -1, "log": [], "n": 0},
+                }
+            )
         if kind == 3:  # truncated control packet
-            return msgpack.packb({"v": 1, "t": "ctrl", "id": "ugv1", "seq": 1, "k": 1,
-                                  "ts": 1, "p": {"u": [[1.0, 2.0]] * 40, "N": 2}})[:37]
+            return msgpack.packb(
+                {
+                    "v": 1,
+                    "t": "ctrl",
+                    "id": "ugv1",
+                    "seq": 1,
+                    "k": 1,
+                    "ts": 1,
+                    "p": {"u": [[1.0, 2.0]] * 40, "N": 2},
+                }
+            )[:37]
         return b"\xc1" * 1400  # msgpack's never-used byte, a full datagram of it
 
     def run(self) -> None:
@@ -162,16 +200,21 @@ def _load(path: Path) -> dict[str, Any] | None:
         return None
 
 
-def _packets(netem: dict[str, Any] | None, sensor: dict[str, Any] | None,
-             base: dict[str, Any] | None) -> dict[str, dict[str, int | None]]:
+def _packets(
+    netem: dict[str, Any] | None, sensor: dict[str, Any] | None, base: dict[str, Any] | None
+) -> dict[str, dict[str, int | None]]:
     out: dict[str, dict[str, int | None]] = {}
     links = (netem or {}).get("links", {})
     sent = {"sc": (sensor or {}).get("sent"), "ca": (base or {}).get("sent")}
     for d in ("sc", "ca"):
         ln = links.get(d, {})
-        out[d] = {"sent": sent[d], "received_by_proxy": ln.get("received"),
-                  "delivered": ln.get("delivered"), "dropped": ln.get("dropped"),
-                  "reordered": ln.get("reordered")}
+        out[d] = {
+            "sent": sent[d],
+            "received_by_proxy": ln.get("received"),
+            "delivered": ln.get("delivered"),
+            "dropped": ln.get("dropped"),
+            "reordered": ln.get("reordered"),
+        }
     return out
 
 
@@ -190,26 +233,67 @@ def run(args: argparse.Namespace) -> int:
         return 2
     system = build_system(sc)
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
-    out = Path(args.out) if args.out else Path(
-        "runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}-{sc.name}"
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}-{sc.name}"
+    )
     out.mkdir(parents=True, exist_ok=True)
     N = args.port_base
-    addr = {"sensor": f"127.0.0.1:{N}", "netem_sensor_side": f"127.0.0.1:{N + 1}",
-            "netem_base_side": f"127.0.0.1:{N + 2}", "base": f"127.0.0.1:{N + 3}",
-            "netem_control": f"127.0.0.1:{N + 4}"}
+    addr = {
+        "sensor": f"127.0.0.1:{N}",
+        "netem_sensor_side": f"127.0.0.1:{N + 1}",
+        "netem_base_side": f"127.0.0.1:{N + 2}",
+        "base": f"127.0.0.1:{N + 3}",
+        "netem_control": f"127.0.0.1:{N + 4}",
+    }
     net = system.cfg["network"]
     py = sys.executable
     common_args = ["--scenario", sc.name] + (["--config", args.config] if args.config else [])
-    netem_argv = [py, "-m", "netem", "--sensor-side", addr["netem_sensor_side"],
-                  "--base-side", addr["netem_base_side"], "--sensor", addr["sensor"],
-                  "--base", addr["base"], "--seed", str(seed), "--control", addr["netem_control"],
-                  "--trace", str(out / "netem.csv"), "--stats", str(out / "netem_stats.json")]
+    netem_argv = [
+        py,
+        "-m",
+        "netem",
+        "--sensor-side",
+        addr["netem_sensor_side"],
+        "--base-side",
+        addr["netem_base_side"],
+        "--sensor",
+        addr["sensor"],
+        "--base",
+        addr["base"],
+        "--seed",
+        str(seed),
+        "--control",
+        addr["netem_control"],
+        "--trace",
+        str(out / "netem.csv"),
+        "--stats",
+        str(out / "netem_stats.json"),
+    ]
     for d in ("sc", "ca"):
         c = net[d]
-        netem_argv += [f"--{d}-eta", repr(c["eta"]), f"--{d}-phi", repr(c["phi"]),
-                       f"--{d}-cap", repr(c["cap"]), f"--{d}-loss", repr(c["loss"])]
-    base_argv = [py, "-m", "base_station", "--listen", addr["base"], "--peer",
-                 addr["netem_base_side"], "--out", str(out)] + common_args
+        netem_argv += [
+            f"--{d}-eta",
+            repr(c["eta"]),
+            f"--{d}-phi",
+            repr(c["phi"]),
+            f"--{d}-cap",
+            repr(c["cap"]),
+            f"--{d}-loss",
+            repr(c["loss"]),
+        ]
+    base_argv = [
+        py,
+        "-m",
+        "base_station",
+        "--listen",
+        addr["base"],
+        "--peer",
+        addr["netem_base_side"],
+        "--out",
+        str(out),
+    ] + common_args
     timeout = args.timeout if args.timeout is not None else cfg["run"]["t_max"] + 20.0
     children: list[Child] = []
     fuzz: Malformed | None = None
@@ -221,15 +305,30 @@ def run(args: argparse.Namespace) -> int:
             children.append(ch)
             if not ch.wait_ready(READY_TIMEOUT_S):
                 raise RuntimeError(f"{name} did not start (see {ch.log_path})")
-        sensor_argv = [py, "-m", "sensor_node", "--listen", addr["sensor"], "--peer",
-                       addr["netem_sensor_side"], "--out", str(out), "--seed", str(seed),
-                       "--duration", str(cfg["run"]["t_max"] + 5.0)] + common_args
+        sensor_argv = [
+            py,
+            "-m",
+            "sensor_node",
+            "--listen",
+            addr["sensor"],
+            "--peer",
+            addr["netem_sensor_side"],
+            "--out",
+            str(out),
+            "--seed",
+            str(seed),
+            "--duration",
+            str(cfg["run"]["t_max"] + 5.0),
+        ] + common_args
         sensor = Child("sensor", sensor_argv, out / "sensor.log")
         children.append(sensor)
         if not sensor.wait_ready(READY_TIMEOUT_S):
             raise RuntimeError(f"sensor did not start (see {sensor.log_path})")
-        print(f"demo: scenario {sc.name}, seed {seed}, running on ports {N}..{N + 4}; "
-              f"run folder {out}", file=sys.stderr)
+        print(
+            f"demo: scenario {sc.name}, seed {seed}, running on ports {N}..{N + 4}; "
+            f"run folder {out}",
+            file=sys.stderr,
+        )
         if args.malformed > 0:
             fuzz = Malformed([N, N + 1, N + 2, N + 3], args.malformed, seed)
             fuzz.start()
@@ -262,15 +361,27 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary["ok"] else 1
 
 
-def build_summary(system: Any, out: Path, seed: int, addr: dict[str, str],
-                  codes: dict[str, int], failures: list[str], fuzz: Malformed | None,
-                  t_wall0: float) -> dict[str, Any]:
+def build_summary(
+    system: Any,
+    out: Path,
+    seed: int,
+    addr: dict[str, str],
+    codes: dict[str, int],
+    failures: list[str],
+    fuzz: Malformed | None,
+    t_wall0: float,
+) -> dict[str, Any]:
     sensor = _load(out / "sensor_summary.json")
     base = _load(out / "base_summary.json")
     netem = _load(out / "netem_stats.json")
-    summary: dict[str, Any] = {"scenario": system.scenario.name, "seed": seed,
-                               "transport": "udp", "addresses": addr, "exit_codes": codes,
-                               "wall_time_s": time.time() - t_wall0}
+    summary: dict[str, Any] = {
+        "scenario": system.scenario.name,
+        "seed": seed,
+        "transport": "udp",
+        "addresses": addr,
+        "exit_codes": codes,
+        "wall_time_s": time.time() - t_wall0,
+    }
     if sensor is None or base is None:
         failures.append("a process left no summary")
         summary.update({"completed": False, "ok": False, "failures": failures})
@@ -279,35 +390,53 @@ def build_summary(system: Any, out: Path, seed: int, addr: dict[str, str],
     truth = sensor["truth"]
     data = RunData(
         odometry={int(k): tuple(v) for k, v in base["odometry"].items()},
-        done_k=base["done_k"], d_hat={int(k): v for k, v in base["d_hat"].items()},
-        slot=np.array(truth["slot"], dtype=int), true_pose=np.array(truth["pose"]),
-        true_d=np.array(truth["d"]), final_xy=tuple(truth["final_xy"]),
-        t_start=sensor["t_start"], sc_sends=np.array(sensor["sends"]),
+        done_k=base["done_k"],
+        d_hat={int(k): v for k, v in base["d_hat"].items()},
+        slot=np.array(truth["slot"], dtype=int),
+        true_pose=np.array(truth["pose"]),
+        true_d=np.array(truth["d"]),
+        final_xy=tuple(truth["final_xy"]),
+        t_start=sensor["t_start"],
+        sc_sends=np.array(sensor["sends"]),
         ca_sends=(np.array(base["sends_ns"], dtype=float) - start) / 1e9,
         t_end=sensor["slots"] * system.T,
     )
     st = summarize_run(system, data)
     c, ct_ = st.costs, st.costs_true
-    summary.update({
-        "completed": st.completed, "reached_end": st.reached, "t_start": data.t_start,
-        "t_done": st.t_done,
-        "J1": c.J1, "J2": c.J2, "J3": c.J3, "J4": c.J4, "J1_true": ct_.J1, "J2_true": ct_.J2,
-        "NoT": c.NoT, "NoT_TTC": c.NoT_TTC,
-        "disturbance_rms_error_ratio": st.disturbance_rms_error_ratio,
-        "packets": _packets(netem, sensor, base),
-        "rejected": {"sensor": sum(sensor["rejected"].values()),
-                     "base": sum(base["rejected"].values()),
-                     "by_reason": {"sensor": sensor["rejected"], "base": base["rejected"]}},
-        "malformed_sent": fuzz.sent if fuzz else 0,
-        "lateness_ms": sensor["lateness_ms"],
-        "rtt_ms": sensor["rtt_ms"],
-        "stalls": {"sensor": _stall_brief(sensor.get("stalls")),
-                   "netem": _stall_brief((netem or {}).get("stall_monitor"))},
-        "netem_added_error_us": (netem or {}).get("added_error_us"),
-        "base_compute_ms": base.get("compute_ms"),
-        "dry_slots": sensor.get("dry_slots"),
-        "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
-    })
+    summary.update(
+        {
+            "completed": st.completed,
+            "reached_end": st.reached,
+            "t_start": data.t_start,
+            "t_done": st.t_done,
+            "J1": c.J1,
+            "J2": c.J2,
+            "J3": c.J3,
+            "J4": c.J4,
+            "J1_true": ct_.J1,
+            "J2_true": ct_.J2,
+            "NoT": c.NoT,
+            "NoT_TTC": c.NoT_TTC,
+            "disturbance_rms_error_ratio": st.disturbance_rms_error_ratio,
+            "packets": _packets(netem, sensor, base),
+            "rejected": {
+                "sensor": sum(sensor["rejected"].values()),
+                "base": sum(base["rejected"].values()),
+                "by_reason": {"sensor": sensor["rejected"], "base": base["rejected"]},
+            },
+            "malformed_sent": fuzz.sent if fuzz else 0,
+            "lateness_ms": sensor["lateness_ms"],
+            "rtt_ms": sensor["rtt_ms"],
+            "stalls": {
+                "sensor": _stall_brief(sensor.get("stalls")),
+                "netem": _stall_brief((netem or {}).get("stall_monitor")),
+            },
+            "netem_added_error_us": (netem or {}).get("added_error_us"),
+            "base_compute_ms": base.get("compute_ms"),
+            "dry_slots": sensor.get("dry_slots"),
+            "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
+        }
+    )
     if not st.completed:
         failures.append("the robot did not complete the path")
     summary["failures"] = failures
@@ -327,18 +456,26 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
 
     print(f"demo: scenario {s['scenario']} {'completed' if s.get('completed') else 'FAILED'}")
     if "J1" in s:
-        print(f"  J1 = {f(s['J1'])} mm  J2 = {f(s['J2'])} mm  J3 = {f(s['J3'])} s  "
-              f"J4 = {f(s['J4'])} %   (true pose: J1 = {f(s['J1_true'])}, "
-              f"J2 = {f(s['J2_true'])} mm)")
+        print(
+            f"  J1 = {f(s['J1'])} mm  J2 = {f(s['J2'])} mm  J3 = {f(s['J3'])} s  "
+            f"J4 = {f(s['J4'])} %   (true pose: J1 = {f(s['J1_true'])}, "
+            f"J2 = {f(s['J2_true'])} mm)"
+        )
         lat, rtt = s["lateness_ms"], s["rtt_ms"]
-        print(f"  actuation lateness p50 {f(lat['p50'], 3)} p99 {f(lat['p99'], 3)} "
-              f"max {f(lat['max'], 3)} ms; rtt p50 {f(rtt['p50'], 1)} p99 {f(rtt['p99'], 1)} "
-              f"max {f(rtt['max'], 1)} ms")
+        print(
+            f"  actuation lateness p50 {f(lat['p50'], 3)} p99 {f(lat['p99'], 3)} "
+            f"max {f(lat['max'], 3)} ms; rtt p50 {f(rtt['p50'], 1)} p99 {f(rtt['p99'], 1)} "
+            f"max {f(rtt['max'], 1)} ms"
+        )
         for d, p in s["packets"].items():
-            print(f"  {d}: sent {p['sent']} delivered {p['delivered']} dropped {p['dropped']} "
-                  f"reordered {p['reordered']}")
-        print(f"  rejected malformed datagrams: sensor {s['rejected']['sensor']}, "
-              f"base {s['rejected']['base']} (sent {s['malformed_sent']})")
+            print(
+                f"  {d}: sent {p['sent']} delivered {p['delivered']} dropped {p['dropped']} "
+                f"reordered {p['reordered']}"
+            )
+        print(
+            f"  rejected malformed datagrams: sensor {s['rejected']['sensor']}, "
+            f"base {s['rejected']['base']} (sent {s['malformed_sent']})"
+        )
     for msg in s.get("failures", []):
         print(f"  failure: {msg}")
     print(f"  run folder: {out}  (summary.json)")

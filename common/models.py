@@ -61,7 +61,9 @@ class MotorModel:
 def motor_model(K: float, tau: float, T: float) -> MotorModel:
     """Build eq. (44) and discretize it at T under ZOH, eqs. (5)-(6)."""
     if not (np.isfinite(K) and np.isfinite(tau) and tau > 0 and T > 0):
-        raise ValueError(f"motor model needs finite K, tau > 0 and T > 0 (got K={K}, tau={tau}, T={T})")
+        raise ValueError(
+            f"motor model needs finite K, tau > 0 and T > 0 (got K={K}, tau={tau}, T={T})"
+        )
     Gp_s = ct.tf([K], [tau, 1.0])
     ss_c = ct.tf2ss(Gp_s)
     # Similarity transform x' = C x makes C' = 1 (the state is the wheel speed).
@@ -112,7 +114,9 @@ def disturbance_model(Ad: list, Bd: list, Cd: list, W: float, T: float) -> Distu
     B = np.asarray(Bd, dtype=float).reshape(-1, 1)
     C = np.asarray(Cd, dtype=float).reshape(1, -1)
     if A.shape != (B.shape[0], B.shape[0]) or C.shape[1] != A.shape[0]:
-        raise ValueError(f"disturbance matrices do not fit: Ad {A.shape}, Bd {B.shape}, Cd {C.shape}")
+        raise ValueError(
+            f"disturbance matrices do not fit: Ad {A.shape}, Bd {B.shape}, Cd {C.shape}"
+        )
     if not W >= 0:
         raise ValueError(f"disturbance noise variance W must be >= 0 (got {W})")
     if max(abs(np.linalg.eigvals(A))) >= 1.0:

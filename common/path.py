@@ -111,8 +111,14 @@ def make_path(kind: str, size: float, origin: tuple[float, float] = (0.0, 0.0)) 
         h = size / 2
         pts = [(0, 0), (h, 0), (h, size), (-h, size), (-h, 0), (0, 0)]
     elif kind == "staircase":
-        pts = [(0, 0), (size, 0), (size, size), (2 * size, size), (2 * size, 2 * size),
-               (3 * size, 2 * size)]
+        pts = [
+            (0, 0),
+            (size, 0),
+            (size, size),
+            (2 * size, size),
+            (2 * size, 2 * size),
+            (3 * size, 2 * size),
+        ]
     else:
         raise ValueError(f"unknown path kind {kind!r} (square, staircase)")
     return Path.from_points([(ox + x, oy + y) for x, y in pts])

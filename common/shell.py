@@ -144,5 +144,9 @@ def percentiles_ms(values_ns: Any) -> dict[str, float | None]:
     v = np.asarray(list(values_ns), dtype=float)
     if len(v) == 0:
         return {"p50": None, "p99": None, "max": None, "n": 0}
-    return {"p50": float(np.percentile(v, 50)) / 1e6, "p99": float(np.percentile(v, 99)) / 1e6,
-            "max": float(v.max()) / 1e6, "n": int(len(v))}
+    return {
+        "p50": float(np.percentile(v, 50)) / 1e6,
+        "p99": float(np.percentile(v, 99)) / 1e6,
+        "max": float(v.max()) / 1e6,
+        "n": int(len(v)),
+    }

@@ -71,14 +71,19 @@ class RunResult:
         return {
             "scenario": self.scenario,
             "seed": self.seed,
-            "J1": c.J1, "J2": c.J2, "J3": c.J3, "J4": c.J4,
-            "J1_true": ct_.J1, "J2_true": ct_.J2,
+            "J1": c.J1,
+            "J2": c.J2,
+            "J3": c.J3,
+            "J4": c.J4,
+            "J1_true": ct_.J1,
+            "J2_true": ct_.J2,
             "completed": self.completed,
             "reached_end": self.reached,
             "t_done": self.t_done,
             "t_start": self.t_start,
             "l": c.l,
-            "NoT": c.NoT, "NoT_TTC": c.NoT_TTC,
+            "NoT": c.NoT,
+            "NoT_TTC": c.NoT_TTC,
             "packets": self.packets,
             "disturbance_rms_error_ratio": self.disturbance_rms_error_ratio,
             "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
@@ -96,7 +101,8 @@ class VirtualRunner:
         self.sc_link, self.ca_link = make_links(system, seed)
         self.compute_ns = (
             round(system.cfg["network"]["compute_delay"] * T_NS_PER_S)
-            if system.scenario.network else 0
+            if system.scenario.network
+            else 0
         )
         self._q: list[tuple[int, int, int, Callable[[int], None]]] = []
         self._n = 0
@@ -153,17 +159,28 @@ class VirtualRunner:
             fn(t)
             if self.station.done_k is not None and stop_at == t_max:
                 stop_at = min(t_max, self.station.done_k * period_ns + after)
-        return collect(self.system, self.seed, self.node, self.station,
-                       (self.sc_link, self.ca_link), self.sc_sends, self.ca_sends,
-                       self.now)
+        return collect(
+            self.system,
+            self.seed,
+            self.node,
+            self.station,
+            (self.sc_link, self.ca_link),
+            self.sc_sends,
+            self.ca_sends,
+            self.now,
+        )
 
 
 def _packets(link: Link, sent: int) -> dict[str, int]:
     recs = link.records
     dropped = sum(1 for r in recs if r.dropped)
     st = link.stats()
-    return {"sent": sent, "dropped": dropped, "delivered": sent - dropped - st.get("pending", 0),
-            "reordered": st.get("reordered", 0)}
+    return {
+        "sent": sent,
+        "dropped": dropped,
+        "delivered": sent - dropped - st.get("pending", 0),
+        "reordered": st.get("reordered", 0),
+    }
 
 
 @dataclass
@@ -189,12 +206,20 @@ class RunData:
     t_end: float
 
     @classmethod
-    def from_objects(cls, node: SensorNode, station: BaseStation, sc_sends: list[int],
-                     ca_sends: list[int], t_end_ns: int) -> RunData:
+    def from_objects(
+        cls,
+        node: SensorNode,
+        station: BaseStation,
+        sc_sends: list[int],
+        ca_sends: list[int],
+        t_end_ns: int,
+    ) -> RunData:
         slots = node.slots
         ts = node.t_start_ns
         return cls(
-            odometry=dict(station.odometry), done_k=station.done_k, d_hat=dict(station.d_hat),
+            odometry=dict(station.odometry),
+            done_k=station.done_k,
+            d_hat=dict(station.d_hat),
             slot=np.array([x.slot for x in slots], dtype=int),
             true_pose=np.array([x.pose for x in slots]) if slots else np.zeros((0, 3)),
             true_d=np.array([x.d for x in slots]),
@@ -243,19 +268,34 @@ def summarize_run(system: System, data: RunData) -> RunStats:
 
 
 def collect(
-    system: System, seed: int, node: SensorNode, station: BaseStation, links: tuple[Link, Link],
-    sc_sends: list[int], ca_sends: list[int], t_end_ns: int,
+    system: System,
+    seed: int,
+    node: SensorNode,
+    station: BaseStation,
+    links: tuple[Link, Link],
+    sc_sends: list[int],
+    ca_sends: list[int],
+    t_end_ns: int,
 ) -> RunResult:
     """The virtual runner's result: the shared statistics plus the objects for traces."""
     data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
     st = summarize_run(system, data)
     return RunResult(
-        scenario=system.scenario.name, seed=seed, completed=st.completed, reached=st.reached,
-        t_done=st.t_done, t_start=data.t_start, costs=st.costs, costs_true=st.costs_true,
+        scenario=system.scenario.name,
+        seed=seed,
+        completed=st.completed,
+        reached=st.reached,
+        t_done=st.t_done,
+        t_start=data.t_start,
+        costs=st.costs,
+        costs_true=st.costs_true,
         packets={"sc": _packets(links[0], len(sc_sends)), "ca": _packets(links[1], len(ca_sends))},
         disturbance_rms_error_ratio=st.disturbance_rms_error_ratio,
-        lateness_ns=[x.now_ns - x.t_ns for x in node.slots], node=node, station=station,
-        links=links, system=system,
+        lateness_ns=[x.now_ns - x.t_ns for x in node.slots],
+        node=node,
+        station=station,
+        links=links,
+        system=system,
     )
 
 

@@ -75,8 +75,16 @@ def build_system(scenario: Scenario) -> System:
     path = make_path(cfg["path"]["kind"], cfg["path"]["size"])
     h = cfg["packet"]["h"] if scenario.filter else 1
     return System(
-        scenario=scenario, T=T, N=N, T_ns=T_ns, motor=motor, disturbance=dist, model=model,
-        design=design, path=path, h=h,
+        scenario=scenario,
+        T=T,
+        N=N,
+        T_ns=T_ns,
+        motor=motor,
+        disturbance=dist,
+        model=model,
+        design=design,
+        path=path,
+        h=h,
     )
 
 

@@ -16,29 +16,17 @@ Files written into the run folder:
 from __future__ import annotations
 
 import csv
-from dataclasses import asdict, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+from common.shell import flatten
 from netem.trace import write_trace_csv
-
-
-def _flatten(rec: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in asdict(rec).items():
-        if isinstance(v, tuple):
-            names = {"pose": ("x", "y", "theta"), "target": ("x", "y")}.get(k)
-            for i, x in enumerate(v):
-                suffix = names[i] if names else ("r", "l")[i] if len(v) == 2 else str(i)
-                out[f"{k}_{suffix}"] = "" if x is None else x
-        else:
-            out[k] = "" if v is None else v
-    return out
 
 
 def write_records(path: Path, records: list[Any], cls: type) -> None:
     """A list of dataclass records as CSV (a header even when empty)."""
-    rows = [_flatten(r) for r in records]
+    rows = [flatten(r) for r in records]
     if rows:
         header = list(rows[0])
     else:

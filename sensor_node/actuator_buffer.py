@@ -64,7 +64,9 @@ def applied_action(
 class ActuatorBuffer:
     """Holds the newest control packet and plays it slot by slot."""
 
-    def __init__(self, N: int, u_max: float, dry_policy: str = "hold", log_len: int = LOG_LEN) -> None:
+    def __init__(
+        self, N: int, u_max: float, dry_policy: str = "hold", log_len: int = LOG_LEN
+    ) -> None:
         if dry_policy not in ("hold", "zero"):
             raise ValueError(f"dry_policy must be 'hold' or 'zero' (got {dry_policy!r})")
         self.N = int(N)

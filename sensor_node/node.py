@@ -62,9 +62,7 @@ class SensorStats:
 
 
 class SensorNode:
-    def __init__(
-        self, system: System, seed: int, robot: str = "ugv1", t0_ns: int = 0
-    ) -> None:
+    def __init__(self, system: System, seed: int, robot: str = "ugv1", t0_ns: int = 0) -> None:
         sc = system.scenario
         cfg = system.cfg
         self.system = system
@@ -75,10 +73,16 @@ class SensorNode:
         ss = np.random.SeedSequence([seed, 1])
         rng_noise, rng_dist = (np.random.default_rng(s) for s in ss.spawn(2))
         self.plant = UGVPlant(
-            system.motor, system.disturbance, cfg["robot"]["wheel_radius"],
-            cfg["robot"]["axle_length"], system.pose0, rng_noise, rng_dist,
+            system.motor,
+            system.disturbance,
+            cfg["robot"]["wheel_radius"],
+            cfg["robot"]["axle_length"],
+            system.pose0,
+            rng_noise,
+            rng_dist,
             noise_std=cfg["noise"]["std"] if sc.noise else 0.0,
-            disturbance=sc.disturbance, substeps=cfg["robot"]["substeps"],
+            disturbance=sc.disturbance,
+            substeps=cfg["robot"]["substeps"],
         )
         tr = cfg["trigger"]
         self.trigger = SensorTrigger(
@@ -123,25 +127,41 @@ class SensorNode:
             # last sample it is known to have answered (see docs/design.md).
             since = max(self.ack, 0) * self.N
             msg = Measurement(
-                robot=self.robot, seq=seq, k=k, t_ns=now_ns, w=(float(y[0]), float(y[1])),
-                ack=self.ack, log=self.buffer.report_log(since), dry_slots=self.buffer.dry_slots,
+                robot=self.robot,
+                seq=seq,
+                k=k,
+                t_ns=now_ns,
+                w=(float(y[0]), float(y[1])),
+                ack=self.ack,
+                log=self.buffer.report_log(since),
+                dry_slots=self.buffer.dry_slots,
             )
             data = encode(msg)
             self._send_time[k] = now_ns
             self.stats.sent += 1
-        self.samples.append(SampleRecord(k, self.slot_time(self.slot), (float(y[0]), float(y[1])),
-                                         send, seq))
+        self.samples.append(
+            SampleRecord(k, self.slot_time(self.slot), (float(y[0]), float(y[1])), send, seq)
+        )
         return data
 
     def actuate(self, now_ns: int) -> Applied:
         """Play this slot's action under ZOH and advance the plant one T."""
         applied = self.buffer.act(self.slot)
         truth = self.plant.sample()
-        self.slots.append(SlotRecord(
-            slot=self.slot, t_ns=self.slot_time(self.slot), now_ns=now_ns,
-            u=(float(applied.u[0]), float(applied.u[1])), kp=applied.kp, entry=applied.entry,
-            dry=applied.dry, w=(float(truth.w[0]), float(truth.w[1])), d=truth.d, pose=truth.pose,
-        ))
+        self.slots.append(
+            SlotRecord(
+                slot=self.slot,
+                t_ns=self.slot_time(self.slot),
+                now_ns=now_ns,
+                u=(float(applied.u[0]), float(applied.u[1])),
+                kp=applied.kp,
+                entry=applied.entry,
+                dry=applied.dry,
+                w=(float(truth.w[0]), float(truth.w[1])),
+                d=truth.d,
+                pose=truth.pose,
+            )
+        )
         self.plant.step(applied.u)
         self.slot += 1
         return applied

@@ -103,8 +103,12 @@ class UGVPlant:
         small = np.abs(dth) < 1e-9
         safe = np.where(small, 1.0, dth)
         # Exact arc: dx = (v/om)(sin th1 - sin th0); its small-angle limit is v h cos(mid).
-        dx = np.where(small, v * h * np.cos(th0 + dth / 2), v * h * (np.sin(th1) - np.sin(th0)) / safe)
-        dy = np.where(small, v * h * np.sin(th0 + dth / 2), -v * h * (np.cos(th1) - np.cos(th0)) / safe)
+        dx = np.where(
+            small, v * h * np.cos(th0 + dth / 2), v * h * (np.sin(th1) - np.sin(th0)) / safe
+        )
+        dy = np.where(
+            small, v * h * np.sin(th0 + dth / 2), -v * h * (np.cos(th1) - np.cos(th0)) / safe
+        )
         self.x += float(np.sum(dx))
         self.y += float(np.sum(dy))
         self.theta = float(th1[-1])

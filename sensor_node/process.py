@@ -24,7 +24,6 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
-
 from common.config import ConfigError, load_config, resolve_scenario
 from common.rtclock import DeadlineTimer, StallMonitor
 from common.shell import (
@@ -47,25 +46,47 @@ DEFAULT_PEER = "127.0.0.1:47101"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--listen", type=bind_addr, default=bind_addr(DEFAULT_LISTEN),
-                   help=f"address for control packets (default {DEFAULT_LISTEN})")
-    p.add_argument("--peer", type=dest_addr, default=dest_addr(DEFAULT_PEER),
-                   help=f"where measurements go: the netem proxy or the base station "
-                        f"(default {DEFAULT_PEER})")
+    p.add_argument(
+        "--listen",
+        type=bind_addr,
+        default=bind_addr(DEFAULT_LISTEN),
+        help=f"address for control packets (default {DEFAULT_LISTEN})",
+    )
+    p.add_argument(
+        "--peer",
+        type=dest_addr,
+        default=dest_addr(DEFAULT_PEER),
+        help=f"where measurements go: the netem proxy or the base station (default {DEFAULT_PEER})",
+    )
     p.add_argument("--scenario", default="e", help="scenario preset (default e)")
     p.add_argument("--config", default=None, help="TOML file merged over the defaults")
     p.add_argument("--seed", type=int, default=None, help="seed (default: run.seed)")
     p.add_argument("--robot", default="ugv1", help="robot id (default ugv1)")
     p.add_argument("--out", default=None, help="folder for traces and sensor_summary.json")
-    p.add_argument("--start-ns", type=int, default=None,
-                   help="CLOCK_MONOTONIC time of slot 0 (default: ready + --start-delay)")
-    p.add_argument("--start-delay", type=float, default=0.5,
-                   help="seconds from start-up to slot 0 when --start-ns is not given "
-                        "(default 0.5)")
-    p.add_argument("--duration", type=float, default=None,
-                   help="stop after this many seconds from slot 0 (default run.t_max + 5)")
-    p.add_argument("--spin-ms", type=float, default=1.5,
-                   help="busy-wait the last this many ms before each slot (default 1.5)")
+    p.add_argument(
+        "--start-ns",
+        type=int,
+        default=None,
+        help="CLOCK_MONOTONIC time of slot 0 (default: ready + --start-delay)",
+    )
+    p.add_argument(
+        "--start-delay",
+        type=float,
+        default=0.5,
+        help="seconds from start-up to slot 0 when --start-ns is not given (default 0.5)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="stop after this many seconds from slot 0 (default run.t_max + 5)",
+    )
+    p.add_argument(
+        "--spin-ms",
+        type=float,
+        default=1.5,
+        help="busy-wait the last this many ms before each slot (default 1.5)",
+    )
     p.add_argument("--transport", choices=["udp"], default="udp")
 
 
@@ -86,22 +107,25 @@ class SensorProcess:
         now = time.monotonic_ns()
         start = args.start_ns if args.start_ns is not None else now + int(args.start_delay * 1e9)
         if start < now:
-            print(f"sensor: error: --start-ns is {(now - start) / 1e6:.1f} ms in the past",
-                  file=sys.stderr)
+            print(
+                f"sensor: error: --start-ns is {(now - start) / 1e6:.1f} ms in the past",
+                file=sys.stderr,
+            )
             sock.close()
             return 2
         node = SensorNode(self.system, self.seed, args.robot, t0_ns=start)
         self.node = node
-        duration = args.duration if args.duration is not None else (
-            self.system.cfg["run"]["t_max"] + 5.0)
+        duration = (
+            args.duration if args.duration is not None else (self.system.cfg["run"]["t_max"] + 5.0)
+        )
         end_ns = start + int(duration * 1e9)
         spin_ns = int(args.spin_ms * 1e6)
         slots_csv = samples_csv = None
         if self.out:
-            slots_csv = CsvStream(self.out / "sensor_slots.csv",
-                                  list(flatten(_blank(SlotRecord))))
-            samples_csv = CsvStream(self.out / "sensor_samples.csv",
-                                    list(flatten(_blank(SampleRecord))))
+            slots_csv = CsvStream(self.out / "sensor_slots.csv", list(flatten(_blank(SlotRecord))))
+            samples_csv = CsvStream(
+                self.out / "sensor_samples.csv", list(flatten(_blank(SampleRecord)))
+            )
         stop = asyncio.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
@@ -118,8 +142,13 @@ class SensorProcess:
         # Start-up garbage is long-lived; a full collection mid-run costs ~20 ms.
         gc.collect()
         gc.freeze()
-        ready = {"listen": addr_str(sock.getsockname()), "peer": addr_str(args.peer),
-                 "start_ns": start, "pid": os.getpid(), "timer": timer.backend}
+        ready = {
+            "listen": addr_str(sock.getsockname()),
+            "peer": addr_str(args.peer),
+            "start_ns": start,
+            "pid": os.getpid(),
+            "timer": timer.backend,
+        }
         print("sensor: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         n_samples = 0
         try:
@@ -129,8 +158,9 @@ class SensorProcess:
                     break
                 sleeper = asyncio.ensure_future(timer.sleep_until(deadline, spin_ns))
                 stopper = asyncio.ensure_future(stop.wait())
-                done, _ = await asyncio.wait({sleeper, stopper},
-                                             return_when=asyncio.FIRST_COMPLETED)
+                done, _ = await asyncio.wait(
+                    {sleeper, stopper}, return_when=asyncio.FIRST_COMPLETED
+                )
                 stopper.cancel()
                 if sleeper not in done:
                     sleeper.cancel()
@@ -163,10 +193,13 @@ class SensorProcess:
         if self.out:
             write_json_atomic(self.out / "sensor_summary.json", summary)
         lat = summary["lateness_ms"]
-        print(f"sensor: {len(node.slots)} slots, lateness p50 {lat['p50']:.3f} ms "
-              f"p99 {lat['p99']:.3f} ms max {lat['max']:.3f} ms; "
-              f"{summary['stalls']['stalls']} host stalls > 5 ms; "
-              f"rejected {sum(summary['rejected'].values())} datagrams", file=sys.stderr)
+        print(
+            f"sensor: {len(node.slots)} slots, lateness p50 {lat['p50']:.3f} ms "
+            f"p99 {lat['p99']:.3f} ms max {lat['max']:.3f} ms; "
+            f"{summary['stalls']['stalls']} host stalls > 5 ms; "
+            f"rejected {sum(summary['rejected'].values())} datagrams",
+            file=sys.stderr,
+        )
         return 0
 
     def summary(self, start: int, monitor: StallMonitor) -> dict:
@@ -206,8 +239,11 @@ def _blank(cls: type) -> object:
     """An instance with placeholder values, to read the CSV header off flatten()."""
     vals = {}
     for f in fields(cls):
-        vals[f.name] = (0.0, 0.0, 0.0) if f.name == "pose" else (
-            (0.0, 0.0) if f.name in ("u", "w", "y") else 0)
+        vals[f.name] = (
+            (0.0, 0.0, 0.0)
+            if f.name == "pose"
+            else ((0.0, 0.0) if f.name in ("u", "w", "y") else 0)
+        )
     return cls(**vals)
 
 
@@ -228,4 +264,3 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sensor_node", description=__doc__.split("\n")[0])
     add_arguments(p)
     return run(p.parse_args(argv))
-
