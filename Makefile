@@ -28,6 +28,8 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py
+	$(BIN)/python benchmarks/bench_netem.py
+	if [ -f benchmarks/bench_viz.py ]; then $(BIN)/python benchmarks/bench_viz.py; fi
 
 table1: $(STAMP)
 	$(BIN)/wsn-ugv table1 --runs 20

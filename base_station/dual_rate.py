@@ -62,6 +62,8 @@ def design_controller(
     motor: MotorModel, Kp: float, Ti: float, N: int, g2_design: str = "eq39"
 ) -> ControllerDesign:
     """Derive (46)-(49) from G_p(s) and the PI (45): u = Kp (e + 1/Ti int e)."""
+    if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
+        raise ValueError(f"N must be an integer >= 1 (got {N!r})")
     if Kp <= 0 or Ti <= 0:
         raise ValueError(f"PI gains must be positive (Kp={Kp}, Ti={Ti})")
     if g2_design not in ("eq38", "eq39"):
@@ -149,6 +151,8 @@ class DualRateController:
     def __init__(
         self, G1: ct.TransferFunction | float, G2: ct.TransferFunction | float, N: int
     ) -> None:
+        if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
+            raise ValueError(f"N must be an integer >= 1 (got {N!r})")
         self.N = int(N)
         self._g1 = DiscreteFilter(G1)
         self._g2 = DiscreteFilter(G2)

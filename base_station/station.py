@@ -409,6 +409,9 @@ class BaseStation:
         s = c.k * self.N
         self.switches.prune(s)
         keep = self.switches.in_force(s)
-        floor = keep if keep is not None else c.k
-        for q in [q for q in self.sent if q < floor]:
+        if keep is None:
+            # No switch known yet: any packet sent so far may still be waiting in the
+            # actuator (it shows up in the next measurement's log), so keep them all.
+            return
+        for q in [q for q in self.sent if q < keep]:
             del self.sent[q]

@@ -47,7 +47,14 @@ class TVDRKF:
         self.W = model.W if W is None else float(W)
         self.q_motor = float(q_motor)
         # A shared cache must be keyed on everything the gains depend on.
-        key = (self.W, self.q_motor, self.V.tobytes())
+        key = (
+            self.W,
+            self.q_motor,
+            self.V.tobytes(),
+            model.A.tobytes(),
+            model.Bw.tobytes(),
+            model.C.tobytes(),
+        )
         store = {} if cache is None else cache.setdefault(key, {})
         self._gains: dict[int, np.ndarray] = store.setdefault("K", {})
         self._covs: dict[int, np.ndarray] = store.setdefault("M", {})
@@ -68,6 +75,8 @@ class TVDRKF:
 
     def gain(self, Nbar: int) -> np.ndarray:
         """K(N-bar) of (18): stationary filter gain for measurements every N-bar fast periods."""
+        if isinstance(Nbar, bool) or int(Nbar) != Nbar:
+            raise ValueError(f"N-bar must be a whole number of fast periods (got {Nbar!r})")
         Nbar = int(Nbar)
         K = self._gains.get(Nbar)
         if K is None:

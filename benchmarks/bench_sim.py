@@ -41,6 +41,47 @@ def time_scenario(name: str, seeds: int) -> dict:
     }
 
 
+def time_codec(n: int = 20000) -> dict:
+    """encode+decode of a 40-row control packet, against plain msgpack as the baseline."""
+    import msgpack
+
+    from common.wire import ControlPacket, decode, encode
+
+    u = np.random.default_rng(1).normal(size=(40, 2))
+    pkt = ControlPacket.from_array("ugv1", 7, 1000, 10**18, u, 2)
+    raw = {
+        "v": 1,
+        "t": "ctrl",
+        "id": "ugv1",
+        "seq": 7,
+        "k": 1000,
+        "ts": 10**18,
+        "p": {"u": u.tolist(), "N": 2},
+    }
+
+    def per_call(fn) -> list[float]:
+        out = []
+        for _ in range(n // 100):
+            t = time.perf_counter()
+            for _ in range(100):
+                fn()
+            out.append((time.perf_counter() - t) / 100)
+        return out
+
+    ours = per_call(lambda: decode(encode(pkt), ControlPacket))
+    base = per_call(lambda: msgpack.unpackb(msgpack.packb(raw)))
+    return {
+        "wire_us": {
+            "median": 1e6 * statistics.median(ours),
+            "p99": 1e6 * float(np.percentile(ours, 99)),
+        },
+        "plain_msgpack_us": {
+            "median": 1e6 * statistics.median(base),
+            "p99": 1e6 * float(np.percentile(base, 99)),
+        },
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=30)
@@ -60,6 +101,12 @@ def main() -> int:
     print(
         "relative to scenario b (baseline): "
         + ", ".join(f"{n} {r['vs_b']:.2f}x" for n, r in out["scenarios"].items())
+    )
+    out["codec"] = c = time_codec()
+    print(
+        f"wire codec, 40-row control packet encode+decode: median {c['wire_us']['median']:.1f}"
+        f" us, p99 {c['wire_us']['p99']:.1f} us (plain msgpack without validation: "
+        f"{c['plain_msgpack_us']['median']:.1f} us)"
     )
     if not a.no_table1:
         exe = Path(sys.executable).with_name("wsn-ugv")

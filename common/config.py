@@ -182,6 +182,32 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         tr["max_silent"] >= 1 and tr["max_age"] >= 1,
         f"{source}: trigger.max_silent and max_age must be >= 1",
     )
+    _require(
+        cfg["controller"]["g2_design"] in ("eq38", "eq39"),
+        f"{source}: controller.g2_design must be eq38|eq39",
+    )
+    _require(
+        cfg["controller"]["Kp"] > 0 and cfg["controller"]["Ti"] > 0,
+        f"{source}: controller.Kp and controller.Ti must be > 0",
+    )
+    pp = cfg["pure_pursuit"]
+    _require(
+        pp["odometry_step"] in ("T", "NT"), f"{source}: pure_pursuit.odometry_step must be T|NT"
+    )
+    for k in ("v_ref", "lad", "goal_tolerance"):
+        _require(pp[k] > 0, f"{source}: pure_pursuit.{k} must be > 0")
+    _require(pp["search_slack"] >= 0, f"{source}: pure_pursuit.search_slack must be >= 0")
+    _require(
+        cfg["path"]["kind"] in ("square", "staircase"),
+        f"{source}: path.kind must be square|staircase",
+    )
+    _require(cfg["path"]["size"] > 0, f"{source}: path.size must be > 0")
+    _require(cfg["network"]["compute_delay"] >= 0, f"{source}: network.compute_delay must be >= 0")
+    fc = cfg["filter"]
+    _require(
+        fc["W_scale"] > 0 and fc["q_motor"] >= 0,
+        f"{source}: filter.W_scale must be > 0 and filter.q_motor >= 0",
+    )
     _require(cfg["run"]["t_max"] > 0, f"{source}: run.t_max must be > 0")
     _require(cfg["run"]["cost_period"] > 0, f"{source}: run.cost_period must be > 0")
 
@@ -234,6 +260,9 @@ def dump_toml(cfg: dict[str, Any]) -> str:
 
     lines: list[str] = []
 
+    def name(k: str) -> str:
+        return f'"{k}"' if not k.replace("_", "").replace("-", "").isalnum() else k
+
     def section(prefix: str, d: dict[str, Any]) -> None:
         scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
         if scalars:
@@ -244,7 +273,7 @@ def dump_toml(cfg: dict[str, Any]) -> str:
             lines.append("")
         for k, v in d.items():
             if isinstance(v, dict):
-                section(f"{prefix}.{k}" if prefix else k, v)
+                section(f"{prefix}.{name(k)}" if prefix else name(k), v)
 
     section("", cfg)
     return "\n".join(lines)

@@ -1,0 +1,167 @@
+"""The `wsn-ugv` command line: simulate, table1, design and the error paths."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+SUMMARY_KEYS = {"J1", "J2", "J3", "J4", "J1_true", "J2_true", "completed", "packets",
+                "disturbance_rms_error_ratio"}
+# Also in the summary (common/sim.py RunResult.summary): run identification and details.
+EXTRA_KEYS = {"scenario", "seed", "reached_end", "t_done", "t_start", "l", "NoT", "NoT_TTC",
+              "units"}
+
+
+def _check_summary(s, scenario):
+    assert set(s) == SUMMARY_KEYS | EXTRA_KEYS
+    for k in ("J1", "J2", "J3", "J4", "J1_true", "J2_true"):
+        assert isinstance(s[k], float) and s[k] >= 0.0, k
+    assert isinstance(s["completed"], bool)
+    assert set(s["packets"]) == {"sc", "ca"}
+    for d in ("sc", "ca"):
+        p = s["packets"][d]
+        assert {"sent", "dropped", "delivered"} <= set(p)
+        assert all(isinstance(p[k], int) for k in ("sent", "dropped", "delivered"))
+        assert p["dropped"] + p["delivered"] <= p["sent"]
+    assert s["scenario"] == scenario
+
+
+def test_simulate_writes_the_documented_json(tmp_path, capsys):
+    out = tmp_path / "sub" / "e3.json"
+    assert main(["simulate", "--scenario", "e", "--seed", "3", "--json", str(out)]) == 0
+    s = json.loads(out.read_text())
+    _check_summary(s, "e")
+    assert s["seed"] == 3 and s["completed"] is True
+    assert isinstance(s["disturbance_rms_error_ratio"], float)
+    assert 0.0 < s["disturbance_rms_error_ratio"] < 1.0
+    assert s["J4"] < 50.0  # event-triggered: fewer sends than time-triggered dual rate
+    text = capsys.readouterr().out
+    assert "J1 =" in text and "J4 =" in text
+
+
+def test_simulate_b_has_no_disturbance_ratio(tmp_path):
+    out = tmp_path / "b.json"
+    assert main(["simulate", "--scenario", "b", "--seed", "1", "--json", str(out)]) == 0
+    s = json.loads(out.read_text())
+    _check_summary(s, "b")
+    assert s["disturbance_rms_error_ratio"] is None
+    assert s["J4"] == 100.0
+    assert s["packets"]["sc"]["dropped"] == 0
+
+
+def test_simulate_as_a_subprocess(tmp_path):
+    out = tmp_path / "e.json"
+    cp = subprocess.run(
+        [sys.executable, "-m", "common.cli", "simulate", "--scenario", "e", "--seed", "3",
+         "--json", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )
+    assert cp.returncode == 0, cp.stderr
+    s = json.loads(out.read_text())
+    _check_summary(s, "e")
+    # The same run in-process gives the same numbers (determinism across processes).
+    out2 = tmp_path / "e2.json"
+    main(["simulate", "--scenario", "e", "--seed", "3", "--json", str(out2)])
+    assert json.loads(out2.read_text()) == s
+
+
+def test_table1(tmp_path, capsys):
+    js, md = tmp_path / "t.json", tmp_path / "t.md"
+    rc = main(["table1", "--runs", "2", "--scenarios", "b,e", "--json", str(js),
+               "--markdown", str(md), "--quiet"])
+    assert rc == 0
+    t = json.loads(js.read_text())
+    assert set(t["scenarios"]) == {"b", "e"}
+    for name in ("b", "e"):
+        row = t["scenarios"][name]
+        for k in ("J1", "J2", "J3", "J4"):
+            iv = row[k]
+            assert {"mean", "lo", "hi"} <= set(iv)
+            assert iv["lo"] <= iv["mean"] <= iv["hi"]
+        assert row["completed"] == 1.0
+    # b is deterministic: a zero-width interval at exactly 100 %.
+    b4 = t["scenarios"]["b"]["J4"]
+    assert b4["mean"] == b4["lo"] == b4["hi"] == 100.0
+    assert t["scenarios"]["e"]["J4"]["mean"] < 50.0
+    assert t["paper"]["e"]["J4"] == 26.13 and t["paper"]["b"]["J1"] == 1043.4
+    text = md.read_text()
+    lines = text.splitlines()
+    assert lines[0].startswith("| index | b | e |")
+    assert lines[1].startswith("|---|")
+    assert any(line.startswith("| J4 |") and "(paper 100)" in line for line in lines)
+    assert any(line.startswith("| completed | 100% | 100% |") for line in lines)
+    assert "J4" in capsys.readouterr().out
+
+
+def test_design_json(capsys):
+    assert main(["design", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    for k in ("G1", "G2", "Gr_NT", "Gr_T"):
+        assert set(r[k]) == {"num", "den"}
+        assert r[k]["den"][0] == 1.0
+    # (46)-(47) are exact integers in the paper.
+    assert r["Gr_NT"]["num"] == pytest.approx([6.0, 4.0]) and r["Gr_NT"]["den"] == [1.0, -1.0]
+    assert r["Gr_T"]["num"] == pytest.approx([6.0, -1.0])
+    assert r["g2_design"] == "eq39" and r["G2"] == r["G2_eq39"]
+    gains = r["gains"]
+    assert set(gains) == {str(2 * m) for m in range(1, 21)}
+    for K in gains.values():
+        assert len(K) == 4 and all(len(row) == 2 for row in K)
+
+
+def test_unknown_config_key_exits_2_naming_it(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[trigger]\ndelta_z = 0.1\n")
+    rc = main(["simulate", "--scenario", "e", "--config", str(cfg)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "trigger.delta_z" in err and "configuration error" in err
+
+
+@pytest.mark.parametrize("text, key", [
+    ('[controller]\ng2_design = "eq40"\n', "controller.g2_design"),
+    ('[pure_pursuit]\nodometry_step = "X"\n', "pure_pursuit.odometry_step"),
+    ('[path]\nkind = "circle"\n', "path.kind"),
+    ("[pure_pursuit]\nlad = 0.0\n", "pure_pursuit.lad"),
+])
+def test_bad_config_values_exit_2_naming_the_key(tmp_path, capsys, text, key):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    rc = main(["simulate", "--scenario", "d", "--config", str(cfg)])
+    assert rc == 2
+    assert key in capsys.readouterr().err
+
+
+def test_unknown_scenario_exits_nonzero(capsys):
+    rc = main(["simulate", "--scenario", "zz"])
+    assert rc != 0
+    err = capsys.readouterr().err
+    assert "unknown scenario 'zz'" in err and "known:" in err
+
+
+def test_table1_unknown_scenario_fails_early(capsys):
+    assert main(["table1", "--runs", "1", "--scenarios", "b,zz", "--quiet"]) != 0
+    assert "zz" in capsys.readouterr().err
+
+
+def test_config_prints_the_merged_toml(tmp_path, capsys):
+    import tomllib
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[plant]\nu_max = 9.0\n")
+    assert main(["config", "--config", str(cfg)]) == 0
+    merged = tomllib.loads(capsys.readouterr().out)
+    assert merged["plant"]["u_max"] == 9.0 and merged["plant"]["K"] == 0.1276
+
+
+def test_missing_subcommand_is_a_usage_error():
+    with pytest.raises(SystemExit) as ei:
+        main([])
+    assert ei.value.code == 2

@@ -1,0 +1,112 @@
+"""The virtual-time runner end to end: determinism and the shape of Table 1 (section 5.2)."""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+
+import numpy as np
+import pytest
+
+from common.config import load_config, resolve_scenario
+from common.sim import VirtualRunner, simulate
+from common.system import build_system
+
+SEEDS = (1, 2, 3)
+
+
+@functools.cache
+def _system(name):
+    return build_system(resolve_scenario(load_config(), name))
+
+
+@functools.cache
+def run(name, seed):
+    return VirtualRunner(_system(name), seed).run()
+
+
+def mean(name, key, true=False):
+    return float(np.mean([getattr(run(name, s).costs_true if true else run(name, s).costs, key)
+                          for s in SEEDS]))
+
+
+def test_same_seed_same_summary_bit_for_bit():
+    sc = resolve_scenario(load_config(), "e")
+    a = json.dumps(simulate(sc, 5).summary(), sort_keys=True)
+    b = json.dumps(simulate(sc, 5).summary(), sort_keys=True)
+    assert a == b
+
+
+@pytest.mark.parametrize("name", ["d", "e"])
+def test_different_seeds_differ(name):
+    s1, s2 = run(name, 1).summary(), run(name, 2).summary()
+    assert s1["J1"] != s2["J1"] and s1["packets"] != s2["packets"]
+    assert s1["disturbance_rms_error_ratio"] != s2["disturbance_rms_error_ratio"]
+
+
+@pytest.mark.parametrize("name, J4", [("a", 50.0), ("b", 100.0), ("c", 50.0)])
+def test_time_triggered_traffic(name, J4):
+    r = run(name, 1)
+    assert r.costs.J4 == J4
+    # Without a network nothing is lost: sends per T are exact.
+    assert r.packets["sc"]["dropped"] == 0 and r.packets["ca"]["dropped"] == 0
+
+
+@pytest.mark.parametrize("name", ["a", "b", "c"])
+def test_ideal_scenarios_complete(name):
+    r = run(name, 1)
+    assert r.completed and r.reached
+    assert r.disturbance_rms_error_ratio is None
+    # The true robot stays close to the square (a few cm in the corners at most).
+    assert r.costs_true.J2 < 60.0
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_scenario_d_completes_and_estimates_the_disturbance(seed):
+    r = run("d", seed)
+    assert r.completed
+    assert r.disturbance_rms_error_ratio is not None
+    assert r.disturbance_rms_error_ratio <= 0.4
+
+
+def test_scenario_e_saves_traffic():
+    assert mean("e", "J4") <= 30.0
+    assert mean("e", "J4") < 0.75 * mean("d", "J4")
+    for s in SEEDS:
+        assert run("e", s).completed
+
+
+def test_without_filter_the_lossy_network_hurts():
+    """c_net (no TVDRKF, no packets) tracks clearly worse than d with noise AND disturbance."""
+    assert mean("c_net", "J2", true=True) > 1.3 * mean("d", "J2", true=True)
+
+
+def test_J3_of_b_to_e_agree():
+    j3 = {n: mean(n, "J3") for n in ("b", "c", "d", "e")}
+    assert max(j3.values()) - min(j3.values()) <= 0.2 + 1e-9, j3
+
+
+def test_disturbance_is_honest_against_the_measurement_noise():
+    """In d the disturbance's effect on the wheel speed, K d, is at least the noise std."""
+    r = run("d", 1)
+    cfg = r.system.cfg
+    d = np.array([s.d for s in r.node.slots])
+    assert math.sqrt(np.mean((cfg["plant"]["K"] * d) ** 2)) >= cfg["noise"]["std"]
+    # ... and the measurements really carry noise of that size.
+    y = np.array([smp.y for smp in r.node.samples])
+    w = np.array([r.node.slots[smp.k * r.system.N].w for smp in r.node.samples])
+    assert np.std(y - w) == pytest.approx(cfg["noise"]["std"], rel=0.15)
+
+
+def test_summary_is_consistent_with_the_run():
+    r = run("d", 1)
+    s = r.summary()
+    assert s["J3"] == pytest.approx(s["l"] * 0.2)
+    for d in ("sc", "ca"):
+        p = s["packets"][d]
+        assert p["sent"] == p["dropped"] + p["delivered"] + r.links[0 if d == "sc" else 1]\
+            .stats()["pending"]
+    # Loss rates near the configured p_sc = 0.1 and p_ca = 0.3 (binomial, ~100 trials each).
+    assert s["packets"]["sc"]["dropped"] / s["packets"]["sc"]["sent"] < 0.25
+    assert 0.1 < s["packets"]["ca"]["dropped"] / s["packets"]["ca"]["sent"] < 0.5

@@ -1,0 +1,196 @@
+"""The actuator's packet buffer (packet-based control, section 2.2 (vii))."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sensor_node.actuator_buffer import ActuatorBuffer, applied_action
+
+N = 2
+
+
+def pkt(kp, L=6, base=0.0):
+    """Actions whose value encodes (kp, entry): row i = (base + 10 kp + i, -(base + 10 kp + i))."""
+    v = base + 10.0 * kp + np.arange(L, dtype=float)
+    return np.stack([v, -v], axis=1) / 10.0
+
+
+def test_plays_entry_slot_minus_kp_N_under_zoh():
+    buf = ActuatorBuffer(N, u_max=12.0)
+    a = pkt(3)
+    assert buf.offer(3, a)
+    for slot in range(6, 12):
+        ap = buf.act(slot)
+        np.testing.assert_array_equal(ap.u, a[slot - 3 * N])
+        assert ap.kp == 3 and ap.entry == slot - 6 and not ap.dry
+
+
+def test_a_late_packet_starts_at_the_entry_for_the_current_slot():
+    buf = ActuatorBuffer(N, u_max=12.0)
+    a = pkt(3)
+    buf.offer(3, a)
+    ap = buf.act(7)  # arrived after slot 6: entry 1, never entry 0
+    np.testing.assert_array_equal(ap.u, a[1])
+    assert ap.entry == 1
+
+
+def test_before_any_packet_zero_volts():
+    buf = ActuatorBuffer(N, u_max=12.0)
+    for s in range(3):
+        ap = buf.act(s)
+        np.testing.assert_array_equal(ap.u, [0.0, 0.0])
+        assert ap.kp is None and ap.entry is None and not ap.dry
+    assert buf.dry_slots == 0
+
+
+def test_newer_replaces_older_and_equal_are_stale():
+    buf = ActuatorBuffer(N, u_max=12.0)
+    buf.offer(2, pkt(2))
+    buf.act(4)
+    b = pkt(5)
+    assert buf.offer(5, b)
+    np.testing.assert_array_equal(buf.act(10).u, b[0])
+    assert buf.offer(4, pkt(4)) is False  # older: a reordered packet
+    assert buf.offer(5, pkt(5, base=3.0)) is False  # equal: a duplicate
+    assert buf.stale == 2
+    ap = buf.act(11)
+    np.testing.assert_array_equal(ap.u, b[1])  # never rolled back
+    assert ap.kp == 5
+    assert buf.accepted == 2
+
+
+def test_two_packets_between_slots_newer_wins_older_superseded():
+    buf = ActuatorBuffer(N, u_max=12.0)
+    buf.offer(3, pkt(3))
+    buf.offer(4, pkt(4))
+    assert buf.superseded == 1 and buf.stale == 0
+    ap = buf.act(8)
+    assert ap.kp == 4
+    np.testing.assert_array_equal(ap.u, pkt(4)[0])
+    assert list(buf.log) == [(4, 8)]  # packet 3 never played
+
+
+def test_an_older_packet_is_stale_against_a_pending_newer_one():
+    buf = ActuatorBuffer(N, u_max=12.0)
+    buf.offer(4, pkt(4))
+    assert buf.offer(3, pkt(3)) is False
+    assert buf.stale == 1 and buf.superseded == 0
+    assert buf.act(8).kp == 4
+
+
+def test_dry_hold_keeps_the_last_entry_and_counts():
+    buf = ActuatorBuffer(N, u_max=12.0, dry_policy="hold")
+    a = pkt(0, L=4)
+    buf.offer(0, a)
+    for s in range(4):
+        assert not buf.act(s).dry
+    for s in range(4, 7):
+        ap = buf.act(s)
+        assert ap.dry and ap.entry == 3
+        np.testing.assert_array_equal(ap.u, a[3])
+    assert buf.dry_slots == 3
+
+
+def test_dry_zero_applies_zero_volts():
+    buf = ActuatorBuffer(N, u_max=12.0, dry_policy="zero")
+    a = pkt(1, L=4)
+    buf.offer(1, a)
+    np.testing.assert_array_equal(buf.act(5).u, a[3])
+    ap = buf.act(6)
+    assert ap.dry
+    np.testing.assert_array_equal(ap.u, [0.0, 0.0])
+    assert buf.dry_slots == 1
+
+
+def test_actions_are_clipped_to_u_max():
+    buf = ActuatorBuffer(N, u_max=12.0)
+    buf.offer(0, np.array([[20.0, -15.0], [11.0, -11.5], [-100.0, 12.0]]))
+    np.testing.assert_array_equal(buf.act(0).u, [12.0, -12.0])
+    np.testing.assert_array_equal(buf.act(1).u, [11.0, -11.5])
+    np.testing.assert_array_equal(buf.act(2).u, [-12.0, 12.0])
+
+
+def test_report_log_includes_the_switch_in_force():
+    buf = ActuatorBuffer(N, u_max=12.0)
+    buf.offer(0, pkt(0, L=20))
+    for s in range(5):  # packet 0 from slot 0
+        buf.act(s)
+    buf.offer(2, pkt(2, L=20))  # arrives after slot 4: first played at slot 5
+    for s in range(5, 9):
+        buf.act(s)
+    buf.offer(4, pkt(4, L=20))
+    buf.act(9)
+    assert list(buf.log) == [(0, 0), (2, 5), (4, 9)]
+    assert buf.report_log(10) == ((4, 9),)
+    assert buf.report_log(9) == ((4, 9),)
+    assert buf.report_log(6) == ((2, 5), (4, 9))  # packet 2 was in force at slot 6
+    assert buf.report_log(5) == ((2, 5), (4, 9))
+    assert buf.report_log(4) == ((0, 0), (2, 5), (4, 9))
+    assert buf.report_log(0) == ((0, 0), (2, 5), (4, 9))
+
+
+def test_report_log_is_bounded():
+    buf = ActuatorBuffer(N, u_max=12.0, log_len=4)
+    for kp in range(10):
+        buf.offer(kp, pkt(kp))
+        buf.act(kp * N)
+    assert buf.report_log(0) == tuple((kp, kp * N) for kp in range(6, 10))
+
+
+def test_report_log_is_empty_before_any_switch():
+    buf = ActuatorBuffer(N, u_max=12.0)
+    buf.act(0)
+    assert buf.report_log(0) == ()
+
+
+@pytest.mark.parametrize("policy", ["hold", "zero"])
+def test_applied_action_is_what_the_actuator_plays(policy):
+    """The base station rebuilds the inputs with applied_action from (kp, actions) only."""
+    rng = np.random.default_rng(1)
+    buf = ActuatorBuffer(N, u_max=12.0, dry_policy=policy)
+    sent: dict[int, np.ndarray] = {}
+    for slot in range(60):
+        if slot % N == 1 and rng.random() < 0.3:
+            kp = slot // N
+            a = rng.uniform(-14.0, 14.0, size=(6, 2))
+            buf.offer(kp, a)
+            sent[kp] = np.clip(a, -12.0, 12.0)
+        ap = buf.act(slot)
+        acts = sent.get(ap.kp) if ap.kp is not None else None
+        u, entry, dry = applied_action(acts, ap.kp, slot, N, policy)
+        np.testing.assert_array_equal(u, ap.u)
+        assert (entry, dry) == (ap.entry, ap.dry)
+    assert buf.dry_slots > 0  # the sequence exercised the dry case
+
+
+def test_applied_action_by_hand():
+    a = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    u, e, dry = applied_action(a, 2, 5, 2)
+    np.testing.assert_array_equal(u, [3.0, 4.0])
+    assert (e, dry) == (1, False)
+    u, e, dry = applied_action(a, 2, 9, 2)
+    np.testing.assert_array_equal(u, [5.0, 6.0])
+    assert (e, dry) == (2, True)
+    u, e, dry = applied_action(a, 2, 9, 2, "zero")
+    np.testing.assert_array_equal(u, [0.0, 0.0])
+    assert dry
+    u, e, dry = applied_action(None, None, 9, 2)
+    np.testing.assert_array_equal(u, [0.0, 0.0])
+    assert (e, dry) == (None, False)
+    # A packet "from the future" (clock mismatch) plays its first entry.
+    u, e, _ = applied_action(a, 5, 9, 2)
+    np.testing.assert_array_equal(u, [1.0, 2.0])
+    assert e == 0
+
+
+def test_applied_action_returns_a_copy():
+    a = np.array([[1.0, 2.0]])
+    u, _, _ = applied_action(a, 0, 0, 2)
+    u[0] = 99.0
+    assert a[0, 0] == 1.0
+
+
+def test_invalid_dry_policy_raises():
+    with pytest.raises(ValueError):
+        ActuatorBuffer(N, u_max=12.0, dry_policy="coast")
