@@ -8,7 +8,10 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import math
+import os
 import re
+import socket
+import time
 
 __all__ = [
     "parse_addr", "DEFAULT_HOST", "MAX_DATAGRAM", "MAX_SECONDS", "MAX_ADVANCE_NS",
@@ -22,13 +25,18 @@ MAX_DATAGRAM = 65535
 MAX_SECONDS = 3600.0
 MAX_ADVANCE_NS = 5_000_000
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+_HOST_RE = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+                      r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
 
 
 def parse_addr(text: str, *, allow_port0: bool = True) -> tuple[str, int]:
-    """Parse ``HOST:PORT`` (IPv4 literal or ``localhost``), ``:PORT`` or ``PORT``.
+    """Parse ``HOST:PORT``, ``:PORT`` or ``PORT`` into an IPv4 address and a port.
 
-    A missing host means 127.0.0.1.  Port 0 (an ephemeral port) is only valid for sockets the
-    proxy binds, not for destinations.
+    A missing host means 127.0.0.1. HOST may be an IPv4 literal or a host name, which
+    is resolved now through the system resolver (``/etc/hosts`` first), so service
+    names work in docker compose and in network namespaces with their own hosts file.
+    Port 0 (an ephemeral port) is only valid for sockets that are bound, not for
+    destinations.
     """
     s = text.strip()
     host, sep, port_s = s.rpartition(":")
@@ -38,19 +46,43 @@ def parse_addr(text: str, *, allow_port0: bool = True) -> tuple[str, int]:
     if host == "localhost":
         host = DEFAULT_HOST
     try:
-        ipaddress.IPv4Address(host)
-    except ValueError:
-        raise ValueError(
-            f"invalid address {text!r}: host must be an IPv4 address such as 127.0.0.1"
-        ) from None
-    try:
         port = int(port_s)
     except ValueError:
         raise ValueError(f"invalid address {text!r}: port must be an integer") from None
     lo = 0 if allow_port0 else 1
     if not lo <= port <= 65535:
         raise ValueError(f"invalid address {text!r}: port must be in {lo}..65535")
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        # An all-numeric name is a malformed IPv4 literal, not a host name (the
+        # resolver would read "1.2.3" as 1.2.0.3).
+        if not _HOST_RE.match(host) or host.replace(".", "").isdigit():
+            raise ValueError(
+                f"invalid address {text!r}: host must be an IPv4 address such as 127.0.0.1 "
+                "or a host name"
+            ) from None
+        host = _resolve(host, text)
     return host, port
+
+
+def _resolve(host: str, text: str) -> str:
+    """The host's IPv4 address. WSN_UGV_RESOLVE_TIMEOUT (seconds, default 0) keeps
+    retrying, for containers that start before their peers' names exist in DNS."""
+    try:
+        patience = float(os.environ.get("WSN_UGV_RESOLVE_TIMEOUT", "0"))
+    except ValueError:
+        patience = 0.0
+    deadline = time.monotonic() + max(0.0, patience)
+    while True:
+        try:
+            return socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+        except (socket.gaierror, UnicodeError, IndexError):
+            if time.monotonic() >= deadline:
+                raise ValueError(
+                    f"invalid address {text!r}: cannot resolve host {host!r}"
+                ) from None
+            time.sleep(0.25)
 
 
 def bind_addr_arg(text: str) -> tuple[str, int]:
