@@ -35,6 +35,7 @@ from common.shell import (
     write_json_atomic,
 )
 from common.system import build_system
+from common.viz import add_rerun_arguments, sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"
@@ -71,6 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="seconds to go on after the path end (default run.t_after_done)",
     )
     p.add_argument("--transport", choices=["udp"], default="udp")
+    add_rerun_arguments(p)
 
 
 class BaseProcess:
@@ -84,6 +86,7 @@ class BaseProcess:
         self.sends_ns: list[int] = []
         self.compute_ns: list[int] = []
         self.done_at: int | None = None
+        self.sink = sink_from_args(args, "base", self.system.path.points, n=self.system.N)
 
     def handle(self, data: bytes, now: int, sock: object, steps_csv: CsvStream | None) -> None:
         st = self.station
@@ -93,8 +96,12 @@ class BaseProcess:
             send(sock, pkt, self.args.peer)  # type: ignore[arg-type]
             self.sends_ns.append(time.monotonic_ns())
         self.compute_ns.append(time.monotonic_ns() - now)
-        if steps_csv is not None:
-            for rec in st.steps[n:]:
+        for rec in st.steps[n:]:
+            self.sink.log_step(rec.k, rec.t_ns, rec.y_hat, rec.y_ref, rec.d_hat, rec.pose,
+                               rec.sent, rec.m)
+            if rec.sent:
+                self.sink.log_packet(now, "ca", "sent", st.seq - 1)
+            if steps_csv is not None:
                 steps_csv.write(flatten(rec))
         if st.done_k is not None and self.done_at is None:
             self.done_at = now
@@ -145,6 +152,7 @@ class BaseProcess:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
             sock.close()
+            self.sink.close()
             if steps_csv:
                 steps_csv.close()
         summary = self.summary(reason, t_begin)
@@ -176,6 +184,7 @@ class BaseProcess:
             "odometry": {str(k): list(v) for k, v in st.odometry.items()},
             "d_hat": {str(k): v for k, v in st.d_hat.items()},
             "listen": addr_str(self.args.listen),
+            "rerun": self.sink.stats,
         }
 
 

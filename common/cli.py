@@ -349,6 +349,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--config", default=None)
     c.set_defaults(fn=cmd_config)
 
+    from common.demo import add_summarize_arguments, run_summarize
+
+    sm = sub.add_parser("summarize", help="summary.json of a run folder made by the processes")
+    add_summarize_arguments(sm)
+    sm.set_defaults(fn=run_summarize)
+
     _mount_optional(sub)
     return p
 

@@ -36,6 +36,15 @@ from common.config import ConfigError, load_config, resolve_scenario
 from common.shell import write_json_atomic
 from common.sim import RunData, summarize_run
 from common.system import build_system
+from common.viz import (
+    RerunArgError,
+    RerunSink,
+    add_rerun_arguments,
+    new_recording_id,
+    open_hint,
+    parse_rerun,
+    spawn_viewer,
+)
 
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
@@ -70,6 +79,46 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="give up after this many seconds (default run.t_max + 20)",
     )
     p.add_argument("--transport", choices=["udp"], default="udp")
+    add_rerun_arguments(p)
+
+
+ROLES = ("netem", "base", "sensor")
+
+
+def rerun_plan(values: list[str] | None, bind: str, out: Path, recording_id: str
+               ) -> tuple[dict[str, list[str]], RerunSink | None, list[Path], str]:
+    """The --rerun flags of each child for the demo's --rerun, and what the demo itself hosts.
+
+    save (the default): every process saves OUT/<role>.rrd; connect URL: every process
+    streams to URL; spawn: the demo starts a viewer on 127.0.0.1 and every process streams
+    to it; serve: the demo hosts a gRPC server on 127.0.0.1 (and sends the blueprint) and
+    every process streams to it; off: nothing.
+    """
+    values = list(values or ["save"])
+    rid = ["--rerun-recording-id", recording_id]
+    host: RerunSink | None = None
+    if values[0] == "save":
+        # For the demo, save takes a folder (default: the run folder), one file per process.
+        if len(values) > 2:
+            raise RerunArgError("demo: --rerun save takes at most one folder")
+        folder = Path(values[1]) if len(values) == 2 else out
+        files = [folder / f"{r}.rrd" for r in ROLES]
+        flags = {r: ["--rerun", "save", str(folder / f"{r}.rrd")] + rid for r in ROLES}
+        return flags, None, files, f"open the recording with: {open_hint(files)}"
+    spec = parse_rerun(values, bind)
+    if spec.mode == "off":
+        return {r: ["--rerun", "off"] for r in ROLES}, None, [], "live view off"
+    if spec.mode == "connect":
+        url = spec.url
+    elif spec.mode == "spawn":
+        port = spec.port("demo")
+        spawn_viewer(port, spec.bind)
+        url = f"rerun+http://{spec.bind}:{port}/proxy"
+    else:  # serve
+        host = RerunSink(spec, "demo", recording_id)
+        url = host.url
+    flags = {r: ["--rerun", "connect", url] + rid for r in ROLES}
+    return flags, host, [], f"live view: rerun {url}"
 
 
 class Child:
@@ -239,6 +288,13 @@ def run(args: argparse.Namespace) -> int:
         else Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}-{sc.name}"
     )
     out.mkdir(parents=True, exist_ok=True)
+    recording_id = args.rerun_recording_id or new_recording_id()
+    try:
+        rr_flags, rr_host, rr_files, rr_hint = rerun_plan(args.rerun, args.rerun_bind, out,
+                                                          recording_id)
+    except (RerunArgError, OSError) as e:
+        print(f"demo: error: --rerun: {e}", file=sys.stderr)
+        return 2
     N = args.port_base
     addr = {
         "sensor": f"127.0.0.1:{N}",
@@ -270,6 +326,7 @@ def run(args: argparse.Namespace) -> int:
         str(out / "netem.csv"),
         "--stats",
         str(out / "netem_stats.json"),
+        *rr_flags["netem"],
     ]
     for d in ("sc", "ca"):
         c = net[d]
@@ -293,7 +350,7 @@ def run(args: argparse.Namespace) -> int:
         addr["netem_base_side"],
         "--out",
         str(out),
-    ] + common_args
+    ] + common_args + rr_flags["base"]
     timeout = args.timeout if args.timeout is not None else cfg["run"]["t_max"] + 20.0
     children: list[Child] = []
     fuzz: Malformed | None = None
@@ -319,7 +376,7 @@ def run(args: argparse.Namespace) -> int:
             str(seed),
             "--duration",
             str(cfg["run"]["t_max"] + 5.0),
-        ] + common_args
+        ] + common_args + rr_flags["sensor"]
         sensor = Child("sensor", sensor_argv, out / "sensor.log")
         children.append(sensor)
         if not sensor.wait_ready(READY_TIMEOUT_S):
@@ -350,10 +407,14 @@ def run(args: argparse.Namespace) -> int:
         finally:
             for ch in reversed(children):
                 codes[ch.name] = ch.stop()
+            if rr_host is not None:
+                rr_host.close()
     for name, code in codes.items():
         if code not in (0, None):
             failures.append(f"{name} exited with {code} (see {out / (name + '.log')})")
     summary = build_summary(system, out, seed, addr, codes, failures, fuzz, t_wall0)
+    summary["rerun"] = {"recording_id": recording_id, "files": [str(f) for f in rr_files],
+                        "hint": rr_hint}
     write_json_atomic(out / "summary.json", summary)
     if args.json:
         write_json_atomic(args.json, summary)
@@ -444,6 +505,35 @@ def build_summary(
     return summary
 
 
+def add_summarize_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("folder", help="a run folder with sensor_summary.json and base_summary.json")
+    p.add_argument("--scenario", default="e")
+    p.add_argument("--config", default=None)
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the summary here")
+
+
+def run_summarize(args: argparse.Namespace) -> int:
+    """`wsn-ugv summarize DIR`: summary.json for a run made by separate processes."""
+    try:
+        cfg = load_config(args.config)
+        system = build_system(resolve_scenario(cfg, args.scenario))
+    except ConfigError as e:
+        print(f"summarize: error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.folder)
+    sensor = _load(out / "sensor_summary.json") or {}
+    base = _load(out / "base_summary.json") or {}
+    addr = {"sensor": sensor.get("listen"), "base": base.get("listen")}
+    summary = build_summary(system, out, sensor.get("seed", cfg["run"]["seed"]), addr, {}, [],
+                            None, time.time())
+    summary.pop("wall_time_s", None)
+    write_json_atomic(out / "summary.json", summary)
+    if args.json:
+        write_json_atomic(args.json, summary)
+    print_summary(summary, out)
+    return 0 if summary["ok"] else 1
+
+
 def _stall_brief(m: dict[str, Any] | None) -> dict[str, Any] | None:
     if not m:
         return None
@@ -479,3 +569,5 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
     for msg in s.get("failures", []):
         print(f"  failure: {msg}")
     print(f"  run folder: {out}  (summary.json)")
+    if s.get("rerun", {}).get("hint"):
+        print(f"  {s['rerun']['hint']}")

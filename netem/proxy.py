@@ -181,6 +181,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="exit cleanly after S seconds (default: run until SIGINT/SIGTERM)")
     out.add_argument("--quiet", action="store_true",
                      help="only the ready line and errors on stderr, no summary")
+    from common.viz import add_rerun_arguments
+
+    add_rerun_arguments(parser)
     parser.set_defaults(_netem_parser=parser)
 
 
@@ -250,8 +253,11 @@ class NetemProxy:
         stall_monitor: bool = True,
         advance: str | int = "auto",
         stall_threshold_ms: float = 5.0,
+        sink: Any = None,
     ) -> None:
         self.links = links
+        # A RerunSink (common.viz) for packet events; enqueueing costs about a microsecond.
+        self.sink = sink
         self.by_name = {spec.link.direction: spec for spec in links}
         self.trace = trace
         self.control_sock = control_sock
@@ -328,6 +334,9 @@ class NetemProxy:
             if rec.dropped:
                 dropped.append(rec)
         self._rearm()
+        if self.sink is not None:
+            for rec in dropped:
+                self.sink.log_packet(rec.t_in_ns, rec.direction, "dropped", rec.seq)
         if self.trace is not None and dropped:
             for rec in dropped:
                 self.trace.write(rec)
@@ -403,6 +412,9 @@ class NetemProxy:
         self._learn_advance(woke, self.actual_ns[n_before] if sent else None)
         self._armed_ns = None
         self._rearm()
+        if self.sink is not None:
+            for rec in sent:
+                self.sink.log_packet(rec.t_out_ns, rec.direction, "delivered", rec.seq)
         # Trace after sending so disk writes never delay a release in the same batch.
         if self.trace is not None and sent:
             for rec in sent:
@@ -770,6 +782,9 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
             print(f"netem: warning: cannot use SCHED_FIFO {args.rt_priority}: {e}",
                   file=sys.stderr)
 
+    from common.viz import sink_from_args
+
+    sink = sink_from_args(args, "netem")
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
@@ -782,6 +797,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
             stall_monitor=args.stall_monitor,
             advance=args.timer_advance,
             stall_threshold_ms=args.stall_threshold_ms,
+            sink=sink,
         )
         # Startup garbage is long-lived: keep the collector from re-scanning it mid-run (a full
         # collection with scipy loaded takes ~20 ms, so do it before anything is timed).
@@ -820,6 +836,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
             proxy.close()
         elif trace is not None:
             trace.close()
+        sink.close()
     st = _clean_nan(proxy.stats())
     st["argv"] = sys.argv
     st["rt_priority"] = rt

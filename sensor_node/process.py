@@ -39,6 +39,7 @@ from common.shell import (
     write_json_atomic,
 )
 from common.system import build_system
+from common.viz import add_rerun_arguments, sink_from_args
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 
 DEFAULT_LISTEN = "127.0.0.1:47100"
@@ -88,6 +89,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="busy-wait the last this many ms before each slot (default 1.5)",
     )
     p.add_argument("--transport", choices=["udp"], default="udp")
+    add_rerun_arguments(p)
 
 
 class SensorProcess:
@@ -130,10 +132,13 @@ class SensorProcess:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
 
+        sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
+        self.sink = sink
+
         def on_readable() -> None:
             now = time.monotonic_ns()
             for data in drain(sock):
-                node.receive_datagram(data, now)
+                self._receive(data, now)
 
         loop.add_reader(sock.fileno(), on_readable)
         timer = DeadlineTimer(loop)
@@ -170,15 +175,25 @@ class SensorProcess:
                 if data is not None:
                     send(sock, data, args.peer)
                     self.sends_ns.append(now)
+                    sink.log_packet(now, "sc", "sent", node.seq - 1)
                 # Packets that arrived before this instant must be in the buffer now.
                 for d in drain(sock):
-                    node.receive_datagram(d, now)
+                    self._receive(d, now)
                 node.actuate(now)
+                rec = node.slots[-1]
+                depth = 0
+                if rec.kp is not None and node.buffer.actions is not None:
+                    depth = max(0, node.buffer.actions.shape[0] - 1 - rec.entry)
+                sink.log_slot(rec.slot, rec.t_ns, rec.u, rec.w, rec.d, rec.pose, depth, rec.dry,
+                              now - rec.t_ns)
                 if slots_csv:
-                    slots_csv.write(flatten(node.slots[-1]))
-                    while n_samples < len(node.samples):
-                        samples_csv.write(flatten(node.samples[n_samples]))
-                        n_samples += 1
+                    slots_csv.write(flatten(rec))
+                while n_samples < len(node.samples):
+                    smp = node.samples[n_samples]
+                    sink.log_sample(smp.k, smp.t_ns, smp.y, smp.sent)
+                    if samples_csv:
+                        samples_csv.write(flatten(smp))
+                    n_samples += 1
         finally:
             loop.remove_reader(sock.fileno())
             for sig in (signal.SIGINT, signal.SIGTERM):
@@ -186,6 +201,7 @@ class SensorProcess:
             monitor.stop()
             timer.close()
             sock.close()
+            sink.close()
             if slots_csv:
                 slots_csv.close()
                 samples_csv.close()
@@ -201,6 +217,18 @@ class SensorProcess:
             file=sys.stderr,
         )
         return 0
+
+    def _receive(self, data: bytes, now: int) -> None:
+        """A datagram arrived: hand it to the node; log the packet event and the RTT."""
+        node = self.node
+        n_rtt, n_stale = len(node.stats.rtt_ns), node.stats.control_stale
+        msg = node.receive_datagram(data, now)
+        if msg is None:
+            return
+        late = node.stats.control_stale > n_stale
+        self.sink.log_packet(now, "ca", "late" if late else "delivered", msg.seq)
+        if len(node.stats.rtt_ns) > n_rtt:
+            self.sink.log_rtt(now, msg.k, node.stats.rtt_ns[-1])
 
     def summary(self, start: int, monitor: StallMonitor) -> dict:
         node = self.node
@@ -232,6 +260,7 @@ class SensorProcess:
                 "final_xy": list(node.truth()[:2]),
             },
             "listen": addr_str(self.args.listen),
+            "rerun": self.sink.stats,
         }
 
 

@@ -82,6 +82,35 @@ def test_demo_e_agrees_with_virtual_time(tmp_path):
     netem = (run / "netem.csv").read_text().splitlines()
     assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
     assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
+    # The live view, read back with rerun's own API: the trajectory and every series,
+    # each with one sample per event that produced it.
+    from common.viz import read_rrd
+
+    files = [Path(f) for f in s["rerun"]["files"]]
+    assert {f.name for f in files} == {"sensor.rrd", "base.rrd", "netem.rrd"}
+    rrd = read_rrd(files)
+    base = json.loads((run / "base_summary.json").read_text())
+    n_slots, n_samples = sensor["slots"], len(
+        (run / "sensor_samples.csv").read_text().splitlines()) - 1
+    expect = {
+        "world/true": n_slots, "world/robot": n_slots, "world/odometry": base["received"]
+        - base["stale"], "speed/right/true": n_slots, "speed/left/true": n_slots,
+        "speed/right/measured": n_samples, "speed/left/measured": n_samples,
+        "speed/right/estimated": base["received"] - base["stale"],
+        "speed/right/reference": base["received"] - base["stale"],
+        "disturbance/true": n_slots, "disturbance/estimate": base["received"] - base["stale"],
+        "voltage/right": n_slots, "voltage/left": n_slots, "actuator/buffer_depth": n_slots,
+        "timing/lateness_ms": n_slots, "network/rtt_ms": s["rtt_ms"]["n"],
+        "events/sensor_trigger": sensor["sent"], "events/controller_trigger": base["sent"],
+    }
+    for path, n in expect.items():
+        assert rrd[path]["n"] == n, (path, rrd[path]["n"], n)
+    true_xy = np.array(rrd["world/true"]["values"]["Points2D:positions"], dtype=float)
+    want = np.array(sensor["truth"]["pose"])[:, :2]
+    assert np.allclose(true_xy, want, atol=1e-5)
+    assert rrd["world/reference"]["static_rows"] >= 1
+    # Logging never delayed the loop: every enqueue was fast and nothing was dropped.
+    assert sensor["rerun"]["dropped_queue_full"] == 0
     # No process is left behind.
     for name in ("sensor_summary.json", "base_summary.json"):
         assert (run / name).exists()

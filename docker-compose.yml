@@ -1,0 +1,66 @@
+# Live demo: `docker compose up`, then open http://localhost:9090 in a browser.
+#
+# Four services, one image (Dockerfile): the netem proxy between the sensor node
+# and the base station, and a Rerun web viewer that both stream to. Parameters
+# are environment variables with the defaults below, e.g.
+#   SCENARIO=d CA_LOSS=0.5 SEED=7 docker compose up
+# Traces and summaries go to ./runs/compose; `docker compose run --rm summarize`
+# (or `wsn-ugv summarize runs/compose` on the host) writes summary.json there.
+#
+# Inside the containers the services bind 0.0.0.0 (that is what lets them talk
+# across the compose network); only the viewer is published, on 127.0.0.1.
+
+x-image: &image
+  build: .
+  image: wsn-ugv:latest
+  volumes:
+    - ./runs/compose:/runs
+  environment: &env
+    WSN_UGV_RESOLVE_TIMEOUT: "30"
+
+services:
+  netem:
+    <<: *image
+    command: >-
+      wsn-ugv netem --transport ${TRANSPORT:-udp}
+      --sensor-side 0.0.0.0:47101 --base-side 0.0.0.0:47102
+      --sensor sensor_node:47100 --base base_station:47103
+      --sc-eta ${SC_ETA:-0.015} --sc-phi ${SC_PHI:-0.025} --sc-cap ${SC_CAP:-0.095}
+      --sc-loss ${SC_LOSS:-0.1}
+      --ca-eta ${CA_ETA:-0.015} --ca-phi ${CA_PHI:-0.025} --ca-cap ${CA_CAP:-0.095}
+      --ca-loss ${CA_LOSS:-0.3}
+      --seed ${SEED:-1} --control 0.0.0.0:47104
+      --trace /runs/netem.csv --stats /runs/netem_stats.json
+      --duration ${DURATION:-40}
+
+  base_station:
+    <<: *image
+    depends_on: [netem]
+    command: >-
+      wsn-ugv base --transport ${TRANSPORT:-udp}
+      --listen 0.0.0.0:47103 --peer netem:47102
+      --scenario ${SCENARIO:-e} --out /runs
+      --rerun ${RERUN:-connect rerun+http://rerun:9876/proxy}
+
+  sensor_node:
+    <<: *image
+    depends_on: [netem, base_station]
+    command: >-
+      wsn-ugv sensor --transport ${TRANSPORT:-udp}
+      --listen 0.0.0.0:47100 --peer netem:47101
+      --scenario ${SCENARIO:-e} --seed ${SEED:-1} --out /runs
+      --start-delay 3 --duration ${DURATION:-40}
+      --rerun ${RERUN:-connect rerun+http://rerun:9876/proxy}
+
+  rerun:
+    <<: *image
+    command: >-
+      rerun --serve-web --bind 0.0.0.0 --port 9876 --web-viewer-port 9090
+    ports:
+      - "127.0.0.1:9090:9090"
+      - "127.0.0.1:9876:9876"
+
+  summarize:
+    <<: *image
+    profiles: [tools]
+    command: wsn-ugv summarize /runs --scenario ${SCENARIO:-e}
