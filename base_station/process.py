@@ -24,17 +24,14 @@ from base_station.station import BaseStation, StepRecord
 from common.config import ConfigError, load_config, resolve_scenario
 from common.shell import (
     CsvStream,
-    addr_str,
     bind_addr,
     dest_addr,
-    drain,
     flatten,
     percentiles_ms,
-    send,
-    udp_socket,
     write_json_atomic,
 )
 from common.system import build_system
+from common.transport import Transport, add_zenoh_arguments, make_transport
 from common.viz import add_rerun_arguments, sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47103"
@@ -71,7 +68,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="seconds to go on after the path end (default run.t_after_done)",
     )
-    p.add_argument("--transport", choices=["udp"], default="udp")
+    p.add_argument(
+        "--transport",
+        choices=["udp", "zenoh"],
+        default="udp",
+        help="udp (--listen/--peer) or zenoh (keys wsn/ugv/<robot>/...; default udp)",
+    )
+    add_zenoh_arguments(p, raw_flag=True)
     add_rerun_arguments(p)
 
 
@@ -88,17 +91,20 @@ class BaseProcess:
         self.done_at: int | None = None
         self.sink = sink_from_args(args, "base", self.system.path.points, n=self.system.N)
 
-    def handle(self, data: bytes, now: int, sock: object, steps_csv: CsvStream | None) -> None:
+    def handle(
+        self, data: bytes, now: int, transport: Transport, steps_csv: CsvStream | None
+    ) -> None:
         st = self.station
         n = len(st.steps)
         out = st.receive_datagram(data, now)
         for pkt in out:
-            send(sock, pkt, self.args.peer)  # type: ignore[arg-type]
+            transport.send(pkt)
             self.sends_ns.append(time.monotonic_ns())
         self.compute_ns.append(time.monotonic_ns() - now)
         for rec in st.steps[n:]:
-            self.sink.log_step(rec.k, rec.t_ns, rec.y_hat, rec.y_ref, rec.d_hat, rec.pose,
-                               rec.sent, rec.m)
+            self.sink.log_step(
+                rec.k, rec.t_ns, rec.y_hat, rec.y_ref, rec.d_hat, rec.pose, rec.sent, rec.m
+            )
             if rec.sent:
                 self.sink.log_packet(now, "ca", "sent", st.seq - 1)
             if steps_csv is not None:
@@ -112,7 +118,8 @@ class BaseProcess:
         cfg = self.system.cfg["run"]
         duration = args.duration if args.duration is not None else cfg["t_max"] + 10.0
         linger = args.linger if args.linger is not None else cfg["t_after_done"]
-        sock = udp_socket(args.listen)
+        transport = make_transport(args, "base")
+        self.transport = transport
         steps_csv = None
         if self.out:
             steps_csv = CsvStream(self.out / "base_steps.csv", list(flatten(_blank_step())))
@@ -122,23 +129,18 @@ class BaseProcess:
 
         lingering = False
 
-        def on_readable() -> None:
+        def on_datagram(data: bytes, t_arrival: int) -> None:
             nonlocal lingering
-            for data in drain(sock):
-                self.handle(data, time.monotonic_ns(), sock, steps_csv)
+            self.handle(data, t_arrival, transport, steps_csv)
             if self.done_at is not None and not lingering:
                 lingering = True
                 loop.call_later(linger, stop.set)
 
-        loop.add_reader(sock.fileno(), on_readable)
+        transport.start(loop, on_datagram)
         gc.collect()
         gc.freeze()
         t_begin = time.monotonic_ns()
-        ready = {
-            "listen": addr_str(sock.getsockname()),
-            "peer": addr_str(args.peer),
-            "pid": os.getpid(),
-        }
+        ready = {"listen": transport.local, "transport": transport.info(), "pid": os.getpid()}
         print("base: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         reason = "signal"
         try:
@@ -148,10 +150,9 @@ class BaseProcess:
         except TimeoutError:
             reason = "duration"
         finally:
-            loop.remove_reader(sock.fileno())
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
-            sock.close()
+            transport.close()
             self.sink.close()
             if steps_csv:
                 steps_csv.close()
@@ -183,7 +184,8 @@ class BaseProcess:
             "sends_ns": self.sends_ns,
             "odometry": {str(k): list(v) for k, v in st.odometry.items()},
             "d_hat": {str(k): v for k, v in st.d_hat.items()},
-            "listen": addr_str(self.args.listen),
+            "listen": self.transport.local,
+            "transport": self.transport.info(),
             "rerun": self.sink.stats,
         }
 

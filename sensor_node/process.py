@@ -1,10 +1,11 @@
 """`wsn-ugv sensor`: the sensor node as an asyncio process on the wall clock.
 
-The shell owns the UDP socket and the clock; the :class:`SensorNode` owns
+The shell owns the transport (a UDP socket or a Zenoh session, common/transport.py)
+and the clock; the :class:`SensorNode` owns
 everything else. Slot s is due at ``start + s T`` on CLOCK_MONOTONIC (absolute
 deadlines, so lateness never accumulates). The shell waits on a timerfd armed
 with the absolute deadline and spins the last ``--spin-ms`` (the default loop
-wakes ~1 ms late); just before each actuation it drains the socket, so a packet
+wakes ~1 ms late); just before each actuation it drains the transport, so a packet
 that arrived before the instant is in the buffer when the instant comes.
 
 Traces stream to ``--out`` (one flushed CSV row per slot and per sample), and a
@@ -28,17 +29,14 @@ from common.config import ConfigError, load_config, resolve_scenario
 from common.rtclock import DeadlineTimer, StallMonitor
 from common.shell import (
     CsvStream,
-    addr_str,
     bind_addr,
     dest_addr,
-    drain,
     flatten,
     percentiles_ms,
-    send,
-    udp_socket,
     write_json_atomic,
 )
 from common.system import build_system
+from common.transport import add_zenoh_arguments, make_transport
 from common.viz import add_rerun_arguments, sink_from_args
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 
@@ -88,7 +86,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=1.5,
         help="busy-wait the last this many ms before each slot (default 1.5)",
     )
-    p.add_argument("--transport", choices=["udp"], default="udp")
+    p.add_argument(
+        "--transport",
+        choices=["udp", "zenoh"],
+        default="udp",
+        help="udp (--listen/--peer) or zenoh (keys wsn/ugv/<robot>/...; default udp)",
+    )
+    add_zenoh_arguments(p, raw_flag=True)
     add_rerun_arguments(p)
 
 
@@ -105,7 +109,8 @@ class SensorProcess:
     async def run(self) -> int:
         args = self.args
         loop = asyncio.get_running_loop()
-        sock = udp_socket(args.listen)
+        transport = make_transport(args, "sensor")
+        self.transport = transport
         now = time.monotonic_ns()
         start = args.start_ns if args.start_ns is not None else now + int(args.start_delay * 1e9)
         if start < now:
@@ -113,7 +118,7 @@ class SensorProcess:
                 f"sensor: error: --start-ns is {(now - start) / 1e6:.1f} ms in the past",
                 file=sys.stderr,
             )
-            sock.close()
+            transport.close()
             return 2
         node = SensorNode(self.system, self.seed, args.robot, t0_ns=start)
         self.node = node
@@ -131,16 +136,9 @@ class SensorProcess:
         stop = asyncio.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
-
         sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
         self.sink = sink
-
-        def on_readable() -> None:
-            now = time.monotonic_ns()
-            for data in drain(sock):
-                self._receive(data, now)
-
-        loop.add_reader(sock.fileno(), on_readable)
+        transport.start(loop, self._receive)
         timer = DeadlineTimer(loop)
         monitor = StallMonitor(period_s=0.01, threshold_ms=5.0)
         monitor.start()
@@ -148,8 +146,8 @@ class SensorProcess:
         gc.collect()
         gc.freeze()
         ready = {
-            "listen": addr_str(sock.getsockname()),
-            "peer": addr_str(args.peer),
+            "listen": transport.local,
+            "transport": transport.info(),
             "start_ns": start,
             "pid": os.getpid(),
             "timer": timer.backend,
@@ -173,19 +171,29 @@ class SensorProcess:
                 now = sleeper.result()
                 data = node.sample(now)
                 if data is not None:
-                    send(sock, data, args.peer)
+                    transport.send(data)
                     self.sends_ns.append(now)
                     sink.log_packet(now, "sc", "sent", node.seq - 1)
-                # Packets that arrived before this instant must be in the buffer now.
-                for d in drain(sock):
-                    self._receive(d, now)
+                # Packets that arrived before this instant must be in the buffer now
+                # (the loop was blocked while spinning, so the transport still holds them).
+                for d, t_arrival in transport.drain():
+                    self._receive(d, t_arrival)
                 node.actuate(now)
                 rec = node.slots[-1]
                 depth = 0
                 if rec.kp is not None and node.buffer.actions is not None:
                     depth = max(0, node.buffer.actions.shape[0] - 1 - rec.entry)
-                sink.log_slot(rec.slot, rec.t_ns, rec.u, rec.w, rec.d, rec.pose, depth, rec.dry,
-                              now - rec.t_ns)
+                sink.log_slot(
+                    rec.slot,
+                    rec.t_ns,
+                    rec.u,
+                    rec.w,
+                    rec.d,
+                    rec.pose,
+                    depth,
+                    rec.dry,
+                    now - rec.t_ns,
+                )
                 if slots_csv:
                     slots_csv.write(flatten(rec))
                 while n_samples < len(node.samples):
@@ -195,12 +203,11 @@ class SensorProcess:
                         samples_csv.write(flatten(smp))
                     n_samples += 1
         finally:
-            loop.remove_reader(sock.fileno())
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
             monitor.stop()
             timer.close()
-            sock.close()
+            transport.close()
             sink.close()
             if slots_csv:
                 slots_csv.close()
@@ -259,7 +266,8 @@ class SensorProcess:
                 "d": [s.d for s in slots],
                 "final_xy": list(node.truth()[:2]),
             },
-            "listen": addr_str(self.args.listen),
+            "listen": self.transport.local,
+            "transport": self.transport.info(),
             "rerun": self.sink.stats,
         }
 
