@@ -78,15 +78,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="give up after this many seconds (default run.t_max + 20)",
     )
-    p.add_argument("--transport", choices=["udp"], default="udp")
+    p.add_argument(
+        "--transport",
+        choices=["udp", "zenoh"],
+        default="udp",
+        help="udp (default) or zenoh: peers on tcp/127.0.0.1:N+5..N+7, the keys "
+        "wsn/ugv/ugv1/raw/* relayed by the netem proxy to wsn/ugv/ugv1/*",
+    )
     add_rerun_arguments(p)
 
 
 ROLES = ("netem", "base", "sensor")
 
 
-def rerun_plan(values: list[str] | None, bind: str, out: Path, recording_id: str
-               ) -> tuple[dict[str, list[str]], RerunSink | None, list[Path], str]:
+def rerun_plan(
+    values: list[str] | None, bind: str, out: Path, recording_id: str
+) -> tuple[dict[str, list[str]], RerunSink | None, list[Path], str]:
     """The --rerun flags of each child for the demo's --rerun, and what the demo itself hosts.
 
     save (the default): every process saves OUT/<role>.rrd; connect URL: every process
@@ -119,6 +126,52 @@ def rerun_plan(values: list[str] | None, bind: str, out: Path, recording_id: str
         url = host.url
     flags = {r: ["--rerun", "connect", url] + rid for r in ROLES}
     return flags, host, [], f"live view: rerun {url}"
+
+
+def transport_plan(transport: str, N: int) -> tuple[dict[str, str], dict[str, list[str]]]:
+    """Each process's addresses and flags, all on 127.0.0.1 from port N."""
+    lo = "127.0.0.1"
+    addr = {"netem_control": f"{lo}:{N + 4}"}
+    if transport == "udp":
+        addr.update(
+            sensor=f"{lo}:{N}",
+            netem_sensor_side=f"{lo}:{N + 1}",
+            netem_base_side=f"{lo}:{N + 2}",
+            base=f"{lo}:{N + 3}",
+        )
+        flags = {
+            "netem": [
+                "--sensor-side",
+                addr["netem_sensor_side"],
+                "--base-side",
+                addr["netem_base_side"],
+                "--sensor",
+                addr["sensor"],
+                "--base",
+                addr["base"],
+            ],
+            "base": ["--listen", addr["base"], "--peer", addr["netem_base_side"]],
+            "sensor": ["--listen", addr["sensor"], "--peer", addr["netem_sensor_side"]],
+        }
+        return addr, flags
+    relay, base, sensor = (f"tcp/{lo}:{N + i}" for i in (5, 6, 7))
+    addr.update(netem=relay, base=base, sensor=sensor)
+    z = ["--transport", "zenoh"]
+    flags = {
+        "netem": z + ["--zenoh-listen", relay],
+        "base": z + ["--zenoh-raw", "--zenoh-listen", base, "--zenoh-connect", relay],
+        "sensor": z
+        + [
+            "--zenoh-raw",
+            "--zenoh-listen",
+            sensor,
+            "--zenoh-connect",
+            relay,
+            "--zenoh-connect",
+            base,
+        ],
+    }
+    return addr, flags
 
 
 class Child:
@@ -290,34 +343,30 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     recording_id = args.rerun_recording_id or new_recording_id()
     try:
-        rr_flags, rr_host, rr_files, rr_hint = rerun_plan(args.rerun, args.rerun_bind, out,
-                                                          recording_id)
+        rr_flags, rr_host, rr_files, rr_hint = rerun_plan(
+            args.rerun, args.rerun_bind, out, recording_id
+        )
     except (RerunArgError, OSError) as e:
         print(f"demo: error: --rerun: {e}", file=sys.stderr)
         return 2
+    if args.malformed > 0 and args.transport != "udp":
+        print("demo: --malformed sends UDP datagrams; use it with --transport udp", file=sys.stderr)
+        return 2
     N = args.port_base
-    addr = {
-        "sensor": f"127.0.0.1:{N}",
-        "netem_sensor_side": f"127.0.0.1:{N + 1}",
-        "netem_base_side": f"127.0.0.1:{N + 2}",
-        "base": f"127.0.0.1:{N + 3}",
-        "netem_control": f"127.0.0.1:{N + 4}",
-    }
+    addr, flags = transport_plan(args.transport, N)
     net = system.cfg["network"]
     py = sys.executable
     common_args = ["--scenario", sc.name] + (["--config", args.config] if args.config else [])
+    model = []
+    for d in ("sc", "ca"):
+        c = net[d]
+        for key in ("eta", "phi", "cap", "loss"):
+            model += [f"--{d}-{key}", repr(c[key])]
     netem_argv = [
         py,
         "-m",
         "netem",
-        "--sensor-side",
-        addr["netem_sensor_side"],
-        "--base-side",
-        addr["netem_base_side"],
-        "--sensor",
-        addr["sensor"],
-        "--base",
-        addr["base"],
+        *flags["netem"],
         "--seed",
         str(seed),
         "--control",
@@ -326,31 +375,33 @@ def run(args: argparse.Namespace) -> int:
         str(out / "netem.csv"),
         "--stats",
         str(out / "netem_stats.json"),
+        *model,
         *rr_flags["netem"],
     ]
-    for d in ("sc", "ca"):
-        c = net[d]
-        netem_argv += [
-            f"--{d}-eta",
-            repr(c["eta"]),
-            f"--{d}-phi",
-            repr(c["phi"]),
-            f"--{d}-cap",
-            repr(c["cap"]),
-            f"--{d}-loss",
-            repr(c["loss"]),
-        ]
     base_argv = [
         py,
         "-m",
         "base_station",
-        "--listen",
-        addr["base"],
-        "--peer",
-        addr["netem_base_side"],
+        *flags["base"],
         "--out",
         str(out),
-    ] + common_args + rr_flags["base"]
+        *common_args,
+        *rr_flags["base"],
+    ]
+    sensor_argv = [
+        py,
+        "-m",
+        "sensor_node",
+        *flags["sensor"],
+        "--out",
+        str(out),
+        "--seed",
+        str(seed),
+        "--duration",
+        str(cfg["run"]["t_max"] + 5.0),
+        *common_args,
+        *rr_flags["sensor"],
+    ]
     timeout = args.timeout if args.timeout is not None else cfg["run"]["t_max"] + 20.0
     children: list[Child] = []
     fuzz: Malformed | None = None
@@ -362,28 +413,13 @@ def run(args: argparse.Namespace) -> int:
             children.append(ch)
             if not ch.wait_ready(READY_TIMEOUT_S):
                 raise RuntimeError(f"{name} did not start (see {ch.log_path})")
-        sensor_argv = [
-            py,
-            "-m",
-            "sensor_node",
-            "--listen",
-            addr["sensor"],
-            "--peer",
-            addr["netem_sensor_side"],
-            "--out",
-            str(out),
-            "--seed",
-            str(seed),
-            "--duration",
-            str(cfg["run"]["t_max"] + 5.0),
-        ] + common_args + rr_flags["sensor"]
         sensor = Child("sensor", sensor_argv, out / "sensor.log")
         children.append(sensor)
         if not sensor.wait_ready(READY_TIMEOUT_S):
             raise RuntimeError(f"sensor did not start (see {sensor.log_path})")
         print(
-            f"demo: scenario {sc.name}, seed {seed}, running on ports {N}..{N + 4}; "
-            f"run folder {out}",
+            f"demo: scenario {sc.name}, seed {seed}, {args.transport} on 127.0.0.1 ports "
+            f"{N}..{N + (7 if args.transport == 'zenoh' else 4)}; run folder {out}; {rr_hint}",
             file=sys.stderr,
         )
         if args.malformed > 0:
@@ -413,8 +449,11 @@ def run(args: argparse.Namespace) -> int:
         if code not in (0, None):
             failures.append(f"{name} exited with {code} (see {out / (name + '.log')})")
     summary = build_summary(system, out, seed, addr, codes, failures, fuzz, t_wall0)
-    summary["rerun"] = {"recording_id": recording_id, "files": [str(f) for f in rr_files],
-                        "hint": rr_hint}
+    summary["rerun"] = {
+        "recording_id": recording_id,
+        "files": [str(f) for f in rr_files],
+        "hint": rr_hint,
+    }
     write_json_atomic(out / "summary.json", summary)
     if args.json:
         write_json_atomic(args.json, summary)
@@ -438,7 +477,7 @@ def build_summary(
     summary: dict[str, Any] = {
         "scenario": system.scenario.name,
         "seed": seed,
-        "transport": "udp",
+        "transport": ((sensor or {}).get("transport") or {}).get("transport", "udp"),
         "addresses": addr,
         "exit_codes": codes,
         "wall_time_s": time.time() - t_wall0,
@@ -524,8 +563,9 @@ def run_summarize(args: argparse.Namespace) -> int:
     sensor = _load(out / "sensor_summary.json") or {}
     base = _load(out / "base_summary.json") or {}
     addr = {"sensor": sensor.get("listen"), "base": base.get("listen")}
-    summary = build_summary(system, out, sensor.get("seed", cfg["run"]["seed"]), addr, {}, [],
-                            None, time.time())
+    summary = build_summary(
+        system, out, sensor.get("seed", cfg["run"]["seed"]), addr, {}, [], None, time.time()
+    )
     summary.pop("wall_time_s", None)
     write_json_atomic(out / "summary.json", summary)
     if args.json:

@@ -184,6 +184,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from common.viz import add_rerun_arguments
 
     add_rerun_arguments(parser)
+    tr = parser.add_argument_group(
+        "transport",
+        "udp (default): the modes above. zenoh: relay wsn/ugv/<robot>/raw/{measurement,control}\n"
+        "to wsn/ugv/<robot>/{measurement,control} through the same models (netem/zenoh_relay.py).",
+    )
+    tr.add_argument("--transport", choices=("udp", "zenoh"), default="udp",
+                    help="what to relay: UDP datagrams or Zenoh samples (default udp)")
+    from netem.zenoh_relay import add_arguments as add_relay_arguments
+
+    add_relay_arguments(parser, with_model_flags=False)
     parser.set_defaults(_netem_parser=parser)
 
 
@@ -855,6 +865,10 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Run the proxy for parsed ``args`` (see :func:`add_arguments`); return the exit code."""
+    if getattr(args, "transport", "udp") == "zenoh":
+        from netem.zenoh_relay import run as run_relay
+
+        return run_relay(args)
     try:
         plan = _build_specs(args)
         for *_, prefix in plan[1]:
