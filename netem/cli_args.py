@@ -25,8 +25,9 @@ MAX_DATAGRAM = 65535
 MAX_SECONDS = 3600.0
 MAX_ADVANCE_NS = 5_000_000
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
-_HOST_RE = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
-                      r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+# Host names: RFC 1123 labels, plus '_' (docker compose service names use it).
+_HOST_RE = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9_]([A-Za-z0-9_-]{0,61}[A-Za-z0-9_])?"
+                      r"(\.[A-Za-z0-9_]([A-Za-z0-9_-]{0,61}[A-Za-z0-9_])?)*$")
 
 
 def parse_addr(text: str, *, allow_port0: bool = True) -> tuple[str, int]:

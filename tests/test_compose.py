@@ -206,3 +206,7 @@ def test_compose_services_complete_the_path_in_namespaces(tmp_path):
     sensor = json.loads((runs / "sensor_summary.json").read_text())
     assert sensor["listen"].startswith("0.0.0.0")
     assert sensor["control_received"] > 20
+    # Both streamed to the Rerun web viewer service without an error.
+    base = json.loads((runs / "base_summary.json").read_text())
+    for st in (sensor["rerun"], base["rerun"]):
+        assert st["logged"] > 0 and st["errors"] == 0, st
