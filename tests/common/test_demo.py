@@ -121,6 +121,28 @@ def test_demo_e_agrees_with_virtual_time(tmp_path):
         assert _gone(pid)
 
 
+def test_demo_over_zenoh_meets_the_same_acceptance(tmp_path):
+    cfg = load_config()
+    sc = resolve_scenario(cfg, "e")
+    virtual = [simulate(sc, s).summary() for s in range(1, 21)]
+    rc, s, log = _demo(tmp_path, "--scenario", "e", "--seed", str(CENTRAL_SEED),
+                       "--transport", "zenoh", "--rerun", "off", port_base=47460)
+    assert rc == 0, log
+    assert s["transport"] == "zenoh"
+    assert s["completed"] is True
+    for k in ("J1", "J2", "J4"):
+        lo = min(v[k] for v in virtual)
+        hi = max(v[k] for v in virtual)
+        assert lo <= s[k] <= hi, f"{k} = {s[k]} outside the virtual range [{lo}, {hi}]"
+    assert s["lateness_ms"]["p50"] < 1.0
+    for d in ("sc", "ca"):
+        p = s["packets"][d]
+        assert p["sent"] == p["delivered"] + p["dropped"]
+    netem = (tmp_path / "run" / "netem.csv").read_text().splitlines()
+    assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+    assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
+
+
 def test_demo_keeps_timing_and_completes_under_malformed_input(tmp_path):
     rc, s, log = _demo(tmp_path, "--scenario", "d", "--seed", "2", "--malformed", "40",
                        port_base=47420)
