@@ -175,10 +175,19 @@ class SensorProcess:
                     self.sends_ns.append(now)
                     sink.log_packet(now, "sc", "sent", node.seq - 1)
                 # Packets that arrived before this instant must be in the buffer now
-                # (the loop was blocked while spinning, so the transport still holds them).
+                # (the loop was blocked while spinning, so the transport still holds them);
+                # one that arrived after it is for the next slot, as in virtual time.
+                later = []
                 for d, t_arrival in transport.drain():
+                    if t_arrival <= deadline:
+                        self._receive(d, t_arrival)
+                    else:
+                        later.append((d, t_arrival))
+                # Lateness is measured at the actual actuation, after the drain.
+                t_act = time.monotonic_ns()
+                node.actuate(t_act)
+                for d, t_arrival in later:
                     self._receive(d, t_arrival)
-                node.actuate(now)
                 rec = node.slots[-1]
                 depth = 0
                 if rec.kp is not None and node.buffer.actions is not None:
@@ -192,7 +201,7 @@ class SensorProcess:
                     rec.pose,
                     depth,
                     rec.dry,
-                    now - rec.t_ns,
+                    t_act - rec.t_ns,
                 )
                 if slots_csv:
                     slots_csv.write(flatten(rec))

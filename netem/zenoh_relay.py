@@ -1,0 +1,436 @@
+"""The netem proxy for Zenoh: a relay from the raw keys to the impaired keys of one robot.
+
+The sensor node and the base station publish to ``wsn/ugv/<id>/raw/measurement`` and
+``wsn/ugv/<id>/raw/control`` (``--transport zenoh --zenoh-raw``); this relay subscribes to
+both, stamps each sample on arrival (``time.monotonic_ns()`` on zenoh's callback thread),
+feeds it to the same sans-IO :class:`netem.link.Link` as the UDP proxy (eq. (2) delay, eqs.
+(3)-(4) Bernoulli loss; ``sc`` = stream 0 for measurements, ``ca`` = stream 1 for control,
+``SeedSequence([seed, stream, 0|1])``) and republishes it at its release time to
+``wsn/ugv/<id>/measurement`` or ``wsn/ugv/<id>/control``, the keys the receivers subscribe to.
+
+Everything after the arrival is :class:`netem.proxy.NetemProxy` itself: the one re-armed
+timerfd (:class:`common.rtclock.AbsTimer`) with the learnt ``--timer-advance``, the added-error
+accounting (actual publish time - scheduled release), the stall monitor, the UDP ``--control``
+endpoint (``netem-ctl`` works unchanged), the trace (header
+``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped``) and the ``--stats`` JSON.  Only the
+ports differ: a Zenoh subscriber in and a Zenoh publisher (express, drop on congestion) out.
+
+What the receivers see is the model's delay plus the relay's added error plus one Zenoh hop
+(relay -> receiver, ~0.1-0.3 ms on loopback); the hop sender -> relay happens before
+``t_in_ns`` and is not part of the emulated delay.
+
+``python -m netem.zenoh_relay --robot ugv1 --sc-eta 0.02 --sc-phi 0.01 --sc-loss 0.1 ...``, or
+``wsn-ugv netem --transport zenoh ...``.  It prints ``netem: ready {json}`` on stderr when it
+is ready; SIGINT/SIGTERM flush the trace, print and write the statistics, close the Zenoh
+session and exit 0.  Zenoh endpoints: see :mod:`common.transport` (default: peer, listening on
+tcp/127.0.0.1:47447, multicast scouting off).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import gc
+import json
+import os
+import signal
+import sys
+from functools import partial
+from typing import Any
+
+from common.transport import (
+    ZenohSettings,
+    ZenohTransport,
+    add_zenoh_arguments,
+    close_at_shutdown,
+    open_session,
+    robot_keys,
+    settings_from_args,
+    validate_robot_id,
+)
+from netem.cli_args import (
+    advance_arg,
+    bind_addr_arg,
+    cap_arg,
+    positive_seconds_arg,
+    prob_arg,
+    rt_priority_arg,
+    seconds_arg,
+    seed_arg,
+    threshold_ms_arg,
+)
+from netem.delay import ShiftedExponentialDelay
+from netem.link import Link
+from netem.loss import BernoulliLoss
+from netem.proxy import (
+    STREAMS,
+    LinkSpec,
+    NetemProxy,
+    _addr_str,
+    _clean_nan,
+    _json_default,
+    _model,
+    _summary_lines,
+    _udp_socket,
+    _UsageError,
+)
+from netem.trace import TraceWriter
+
+__all__ = ["ZenohRelay", "add_arguments", "run", "main"]
+
+# Flags of netem/proxy.py's UDP modes, meaningless here (set only when both share a parser).
+_UDP_FLAGS = ("listen", "forward", "sensor_side", "base_side", "sensor", "base")
+
+
+class _ZenohPort:
+    """What NetemProxy takes for a socket: ``sendto`` publishes on the impaired key."""
+
+    def __init__(self, transport: ZenohTransport) -> None:
+        self.transport = transport
+
+    def sendto(self, data: bytes, dest: object) -> int:
+        if not self.transport.send(data):
+            raise OSError("zenoh put failed")
+        return len(data)
+
+    def fileno(self) -> int:
+        # NetemProxy.stats() looks for kernel drops of its sockets; there are none here.
+        raise OSError("a zenoh port has no file descriptor")
+
+    def getsockname(self) -> tuple[str, int]:
+        return (self.transport.pub_key, 0)
+
+
+class _RelayCore(NetemProxy):
+    """NetemProxy fed by Zenoh subscribers instead of socket readers."""
+
+    def start(self) -> None:
+        if self.control_sock is not None:
+            fd = self.control_sock.fileno()
+            self._loop.add_reader(fd, self._on_control)
+            self._readers.append(fd)
+        if self.monitor is not None:
+            self.monitor.start()
+
+    def feed(self, spec: LinkSpec, data: bytes, t_ns: int) -> None:
+        """One datagram that arrived at ``t_ns`` (on the loop thread, in arrival order)."""
+        if self._closed:
+            return
+        rec = spec.link.receive_datagram(data, t_ns)
+        self._rearm()
+        if rec.dropped and self.trace is not None:
+            self.trace.write(rec)
+            self.trace.flush()
+
+
+class ZenohRelay:
+    """The two directions of one robot between raw and impaired keys, on one Zenoh session.
+
+    ``models`` maps ``"sc"``/``"ca"`` to ``(delay, loss probability)``.  The session opens and
+    the subscribers are declared at construction (samples wait until :meth:`start`); the other
+    keyword arguments are those of :class:`netem.proxy.NetemProxy`.
+    """
+
+    def __init__(
+        self,
+        robot: str,
+        zcfg: ZenohSettings,
+        models: dict[str, tuple[ShiftedExponentialDelay | None, float]],
+        seed: int = 0,
+        *,
+        trace: TraceWriter | None = None,
+        control_sock: Any = None,
+        timer: str = "timerfd",
+        stall_monitor: bool = True,
+        advance: str | int = "auto",
+        stall_threshold_ms: float = 5.0,
+    ) -> None:
+        keys = robot_keys(robot)
+        unknown = set(models) - set(STREAMS)
+        if unknown:
+            raise ValueError(f"unknown directions {sorted(unknown)}; use sc and ca")
+        self.robot = robot
+        self.settings = zcfg.resolve("relay")
+        self.links: dict[str, Link] = {}
+        for d, (delay, loss) in models.items():
+            self.links[d] = Link(d, delay, BernoulliLoss(loss), seed, STREAMS[d],
+                                 keep_records=False)
+        self.keys = {
+            "sc": (keys.raw_measurement, keys.measurement),
+            "ca": (keys.raw_control, keys.control),
+        }
+        self._core_kw = dict(trace=trace, control_sock=control_sock, timer=timer,
+                             stall_monitor=stall_monitor, advance=advance,
+                             stall_threshold_ms=stall_threshold_ms)
+        self.trace = trace
+        self.core: _RelayCore | None = None
+        self._closed = False
+        self.session = open_session(self.settings)
+        try:
+            self.ports = {
+                d: ZenohTransport.on_session(self.session, *self.keys[d]) for d in self.links
+            }
+        except BaseException:
+            self.session.close()
+            raise
+        self.zid = str(self.session.zid())
+        close_at_shutdown(self)
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Start relaying on ``loop`` (call it from a coroutine running on that loop)."""
+        if self._closed:
+            raise RuntimeError("relay is closed")
+        if self.core is not None:
+            raise RuntimeError("relay already started")
+        if asyncio.get_running_loop() is not loop:
+            raise RuntimeError("start(loop) must be called on the running loop")
+        specs = []
+        for d, link in self.links.items():
+            port = _ZenohPort(self.ports[d])
+            specs.append(LinkSpec(link, port, port, (self.keys[d][1], 0)))  # type: ignore[arg-type]
+        self.core = _RelayCore(specs, **self._core_kw)  # type: ignore[arg-type]
+        self.core.start()
+        for spec in specs:
+            self.ports[spec.link.direction].start(loop, partial(self.core.feed, spec))
+
+    @property
+    def timer_backend(self) -> str | None:
+        return None if self.core is None else self.core.timer_backend
+
+    def ready_info(self) -> dict[str, Any]:
+        """The ``netem: ready`` object (without pid and control, which the shell adds)."""
+        s = self.settings
+        return {
+            "transport": "zenoh",
+            "robot": self.robot,
+            "links": {
+                d: {"in": self.keys[d][0], "out": self.keys[d][1], **link.config()}
+                for d, link in self.links.items()
+            },
+            "zenoh": {"zid": self.zid, "mode": s.mode, "listen": s.listen,
+                      "connect": s.connect, "config_file": s.config_file},
+            "timer": self.timer_backend,
+        }
+
+    def stats(self, events: int = 100) -> dict[str, Any]:
+        """NetemProxy's statistics, plus the Zenoh keys and per-port counters."""
+        if self.core is not None:
+            out = self.core.stats(events)
+        else:
+            out = {"links": {d: link.stats() for d, link in self.links.items()}}
+        out["transport"] = "zenoh"
+        out["robot"] = self.robot
+        out["zenoh"] = {
+            "zid": self.zid,
+            "keys": {d: {"in": k[0], "out": k[1]} for d, k in self.keys.items()},
+            "ports": {d: dict(p.stats) for d, p in self.ports.items()},
+        }
+        return out
+
+    def close(self) -> None:
+        """Stop receiving, close the session, account for pending datagrams, flush the trace;
+        idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        for p in self.ports.values():
+            p.close()
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001 - already closed
+            pass
+        for p in self.ports.values():
+            p.join_threads()
+        if self.core is not None:
+            self.core.close()
+        elif self.trace is not None:
+            self.trace.close()
+
+
+# -- command line ---------------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser, *, with_model_flags: bool = True) -> None:
+    """Add the relay's flags to ``parser``.
+
+    ``with_model_flags=False`` adds only ``--robot`` and the ``--zenoh-*`` flags, for a parser
+    that already has netem/proxy.py's flags (``wsn-ugv netem --transport udp|zenoh``): the
+    model, seed, trace, stats, control and timer flags have the same names and meanings.
+    """
+    if with_model_flags:
+        parser.description = (
+            "Zenoh network emulator for one robot: subscribes to wsn/ugv/<id>/raw/{measurement,"
+            "control}, applies the shifted-exponential delay (eq. (2)) and Bernoulli loss "
+            "(eqs. (3)-(4)) per direction and republishes to wsn/ugv/<id>/{measurement,control}."
+            "\nSIGINT/SIGTERM: flush the trace, print statistics (stderr, --stats), exit 0."
+        )
+    parser.add_argument("--robot", type=_robot_arg, default="ugv1",
+                        help="robot id: the keys wsn/ugv/<id>/... (default ugv1)")
+    add_zenoh_arguments(parser)
+    if not with_model_flags:
+        return
+    model = parser.add_argument_group(
+        "network model (section 2.1 of the paper)",
+        "--eta/--phi/--cap/--loss apply to both directions; --sc-*/--ca-* override them.\n"
+        "Defaults: no delay, no cap, no loss.",
+    )
+    model.add_argument("--eta", type=seconds_arg, metavar="S",
+                       help="minimum delay eta of eq. (2), seconds")
+    model.add_argument("--phi", type=seconds_arg, metavar="S",
+                       help="exponential scale phi of eq. (2), seconds (mean delay eta+phi)")
+    model.add_argument("--cap", type=cap_arg, metavar="S",
+                       help="truncate the delay at S seconds (conditioned), or 'none'")
+    model.add_argument("--loss", type=prob_arg, metavar="P", help="dropout probability in [0, 1)")
+    for d in ("sc", "ca"):
+        model.add_argument(f"--{d}-eta", type=seconds_arg, metavar="S", help=f"eta for {d}")
+        model.add_argument(f"--{d}-phi", type=seconds_arg, metavar="S", help=f"phi for {d}")
+        model.add_argument(f"--{d}-cap", type=cap_arg, metavar="S", help=f"cap for {d}")
+        model.add_argument(f"--{d}-loss", type=prob_arg, metavar="P", help=f"loss for {d}")
+    model.add_argument("--seed", type=seed_arg, default=0,
+                       help="seed of all random decisions (default 0); stream 0 = sc, 1 = ca")
+    out = parser.add_argument_group("outputs and control")
+    out.add_argument("--trace", metavar="FILE", help="CSV trace, one row per datagram")
+    out.add_argument("--stats", metavar="FILE", help="write shutdown statistics as JSON here")
+    out.add_argument("--control", type=bind_addr_arg, metavar="HOST:PORT",
+                     help="UDP control endpoint for live reconfiguration (see netem-ctl)")
+    out.add_argument("--timer", choices=("timerfd", "asyncio"), default="timerfd",
+                     help="release timer (default timerfd)")
+    out.add_argument("--timer-advance", type=advance_arg, default="auto", metavar="auto|US",
+                     help="wake this many us before each release (default auto: learnt)")
+    out.add_argument("--rt-priority", type=rt_priority_arg, metavar="N",
+                     help="run under SCHED_FIFO priority N (needs root or CAP_SYS_NICE)")
+    out.add_argument("--stall-monitor", action=argparse.BooleanOptionalAction, default=True,
+                     help="detect process stalls and report them separately (default on)")
+    out.add_argument("--stall-threshold-ms", type=threshold_ms_arg, default=5.0, metavar="MS",
+                     help="lateness of the monitor's tick that counts as a stall (default 5)")
+    out.add_argument("--duration", type=positive_seconds_arg, metavar="S",
+                     help="exit cleanly after S seconds (default: until SIGINT/SIGTERM)")
+    out.add_argument("--quiet", action="store_true",
+                     help="only the ready line and errors on stderr, no summary")
+    parser.set_defaults(_netem_parser=parser)
+
+
+def _robot_arg(text: str) -> str:
+    try:
+        return validate_robot_id(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _fail(args: argparse.Namespace, msg: str) -> int:
+    parser = getattr(args, "_netem_parser", None)
+    if isinstance(parser, argparse.ArgumentParser):
+        parser.error(msg)  # exits with status 2
+    print(f"netem: error: {msg}", file=sys.stderr)
+    return 2
+
+
+async def _amain(args: argparse.Namespace, settings: ZenohSettings,
+                 models: dict[str, tuple[ShiftedExponentialDelay, float]]) -> int:
+    loop = asyncio.get_running_loop()
+    control = None
+    trace: TraceWriter | None = None
+    relay: ZenohRelay | None = None
+    try:
+        if getattr(args, "control", None) is not None:
+            control = _udp_socket(args.control)
+        stats_path = getattr(args, "stats", None)
+        if stats_path:
+            stats_dir = os.path.dirname(os.path.abspath(stats_path))
+            if not os.path.isdir(stats_dir):
+                raise OSError(f"--stats {stats_path}: directory {stats_dir} does not exist")
+        trace_path = getattr(args, "trace", None)
+        trace = TraceWriter(trace_path, flush_every=1 << 30) if trace_path else None
+        relay = ZenohRelay(
+            args.robot, settings, models, args.seed,
+            trace=trace, control_sock=control, timer=args.timer,
+            stall_monitor=args.stall_monitor, advance=args.timer_advance,
+            stall_threshold_ms=args.stall_threshold_ms,
+        )
+    except (OSError, ValueError) as e:  # e.g. a zenoh endpoint in use, a bad config file
+        if control is not None:
+            control.close()
+        if trace is not None:
+            trace.close()
+        print(f"netem: error: {e}", file=sys.stderr)
+        return 1
+
+    rt = None
+    if args.rt_priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+            rt = args.rt_priority
+        except (OSError, AttributeError) as e:
+            print(f"netem: warning: cannot use SCHED_FIFO {args.rt_priority}: {e}",
+                  file=sys.stderr)
+
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        # Startup garbage is long-lived: collect before anything is timed (as the UDP proxy).
+        gc.collect()
+        gc.freeze()
+        relay.start(loop)
+        if args.timer == "timerfd" and relay.timer_backend != "timerfd":
+            print("netem: warning: timerfd unavailable, using asyncio timers", file=sys.stderr)
+        ready = relay.ready_info()
+        ready["control"] = _addr_str(control.getsockname()) if control else None
+        ready["rt_priority"] = rt
+        ready["pid"] = os.getpid()
+        print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)
+        if args.duration is not None:
+            try:
+                await asyncio.wait_for(stop.wait(), args.duration)
+            except TimeoutError:
+                pass
+        else:
+            await stop.wait()
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        relay.close()
+    st = _clean_nan(relay.stats())
+    st["argv"] = sys.argv
+    st["rt_priority"] = rt
+    if not args.quiet:
+        for line in _summary_lines(st):
+            print(line, file=sys.stderr)
+    if stats_path:
+        tmp = f"{stats_path}.tmp"
+        with open(tmp, "w") as f:
+            json.dump(st, f, indent=1, default=_json_default)
+        os.replace(tmp, stats_path)
+    if control is not None:
+        control.close()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the relay for parsed ``args`` (see :func:`add_arguments`); return the exit code."""
+    udp = [f"--{n.replace('_', '-')}" for n in _UDP_FLAGS if getattr(args, n, None) is not None]
+    if udp:
+        return _fail(args, f"{', '.join(udp)}: UDP flags, not for --transport zenoh "
+                           "(the relay uses the robot's Zenoh keys)")
+    try:
+        validate_robot_id(args.robot)
+        settings = settings_from_args(args, "relay")
+        models = {d: _model(args, d) for d in ("sc", "ca")}
+    except (_UsageError, ValueError) as e:
+        return _fail(args, str(e))
+    try:
+        return asyncio.run(_amain(args, settings, models))
+    except KeyboardInterrupt:
+        return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m netem.zenoh_relay``: parse ``argv`` and run the relay."""
+    parser = argparse.ArgumentParser(prog="python -m netem.zenoh_relay")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+

@@ -1,0 +1,474 @@
+"""common.transport: UDP and Zenoh datagram transports, on loopback only."""
+
+import argparse
+import asyncio
+import json
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from common.transport import (
+    DEFAULT_PORTS,
+    KEY_PREFIX,
+    UdpTransport,
+    ZenohSettings,
+    ZenohTransport,
+    add_zenoh_arguments,
+    make_transport,
+    robot_keys,
+    settings_from_args,
+    validate_robot_id,
+    zenoh_config,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_ports(n):
+    socks = []
+    for _ in range(n):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def mesh_ports():
+    p = free_ports(3)
+    return {"sensor": p[0], "base": p[1], "relay": p[2]}
+
+
+def new_threads(before):
+    """Threads started since ``before`` (other tests may leave daemon threads, e.g. tqdm's)."""
+    return [t for t in threading.enumerate() if t not in before]
+
+
+async def wait_for(cond, timeout=5.0):
+    t_end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > t_end:
+            raise TimeoutError("condition not met")
+        await asyncio.sleep(0.002)
+
+
+# -- keys, settings, flags (no network) ---------------------------------------------------------
+
+
+def test_robot_keys():
+    k = robot_keys("ugv1")
+    assert k.measurement == f"{KEY_PREFIX}/ugv1/measurement" == "wsn/ugv/ugv1/measurement"
+    assert k.control == "wsn/ugv/ugv1/control"
+    assert k.raw_measurement == "wsn/ugv/ugv1/raw/measurement"
+    assert k.raw_control == "wsn/ugv/ugv1/raw/control"
+    for ok in ("r2", "UGV_7", "a.b-c", "x" * 64):
+        assert validate_robot_id(ok) == ok
+
+
+@pytest.mark.parametrize(
+    "bad", ["", "*", "**", "ugv*", "$*", "a$b", "a/b", "/", "a#b", "a?b", "a b", " ugv1",
+            "ugv1\n", "@x", "-x", ".", "x" * 65, "ü", None, 7],
+)
+def test_bad_robot_ids_rejected(bad):
+    with pytest.raises(ValueError):
+        validate_robot_id(bad)
+    with pytest.raises(ValueError):
+        robot_keys(bad)
+    with pytest.raises(ValueError):
+        ZenohTransport(bad, "sensor", ZenohSettings(listen=[], connect=[]))
+
+
+def _cfg_json(settings):
+    c = zenoh_config(settings)
+    return {k: json.loads(c.get_json(k)) for k in ("mode", "listen", "connect", "scouting")}
+
+
+@pytest.mark.parametrize("role", ["sensor", "base", "relay"])
+@pytest.mark.parametrize("relay", [False, True])
+def test_default_settings_loopback_only_no_multicast(role, relay):
+    for s in (ZenohSettings(), ZenohSettings().resolve(role, relay=relay)):
+        j = _cfg_json(s)
+        assert j["mode"] == "peer"
+        assert j["scouting"]["multicast"]["enabled"] is False
+        endpoints = list(j["listen"]["endpoints"]) + list(j["connect"]["endpoints"])
+        for e in endpoints:
+            assert re.fullmatch(r"tcp/127\.0\.0\.1:\d+", e), e
+    r = ZenohSettings().resolve(role, relay=relay)
+    assert r.listen == [f"tcp/127.0.0.1:{DEFAULT_PORTS[role]}"]
+    # Connections go one way only (later processes to earlier ones), never to oneself.
+    assert r.listen[0] not in r.connect
+    assert ZenohSettings().multicast_scouting is False
+
+
+def test_zenoh_own_default_would_listen_everywhere():
+    """Why zenoh_config always sets the listen endpoints: Zenoh's default is every interface."""
+    import zenoh
+
+    assert "[::]" in zenoh.Config().get_json("listen")
+    assert "[::]" not in zenoh_config(ZenohSettings()).get_json("listen")
+
+
+def test_default_mesh_connects():
+    s = ZenohSettings()
+    p = {r: f"tcp/127.0.0.1:{DEFAULT_PORTS[r]}" for r in DEFAULT_PORTS}
+    assert s.resolve("sensor").connect == [p["base"]]
+    assert s.resolve("base").connect == []
+    assert s.resolve("sensor", relay=True).connect == [p["base"], p["relay"]]
+    assert s.resolve("base", relay=True).connect == [p["relay"]]
+    assert s.resolve("relay").connect == []
+
+
+def test_client_mode_and_validation():
+    c = ZenohSettings(mode="client").resolve("sensor")
+    assert c.listen == [] and c.connect == ["tcp/127.0.0.1:7447"]
+    assert _cfg_json(c)["mode"] == "client"
+    with pytest.raises(ValueError):
+        ZenohSettings(mode="client", listen=["tcp/127.0.0.1:1"])
+    with pytest.raises(ValueError):
+        ZenohSettings(mode="router")
+    with pytest.raises(ValueError):
+        ZenohSettings(listen="tcp/127.0.0.1:1")
+    with pytest.raises(ValueError):
+        ZenohSettings(connect=["127.0.0.1:7447"])
+    with pytest.raises(ValueError):
+        ZenohSettings().resolve("proxy")
+    s = ZenohSettings.from_mapping({"mode": "peer", "ports": {"base": 5000}})
+    assert s.resolve("base").listen == ["tcp/127.0.0.1:5000"]
+    with pytest.raises(ValueError):
+        ZenohSettings.from_mapping({"multicast": True})
+
+
+def test_flags(tmp_path):
+    p = argparse.ArgumentParser()
+    p.add_argument("--transport", default="udp")
+    add_zenoh_arguments(p, raw_flag=True)
+    a = p.parse_args([])
+    assert settings_from_args(a, "base") == ZenohSettings().resolve("base")
+    a = p.parse_args(["--zenoh-listen", "tcp/127.0.0.1:6000", "--zenoh-listen",
+                      "tcp/127.0.0.1:6001", "--zenoh-connect", "tcp/127.0.0.1:6002", "--zenoh-raw"])
+    s = settings_from_args(a, "sensor")
+    assert s.listen == ["tcp/127.0.0.1:6000", "tcp/127.0.0.1:6001"]
+    assert s.connect == ["tcp/127.0.0.1:6002"]
+    a = p.parse_args(["--zenoh-mode", "client", "--zenoh-connect", "tcp/10.0.0.1:7447"])
+    s = settings_from_args(a, "sensor")
+    assert (s.mode, s.listen, s.connect) == ("client", [], ["tcp/10.0.0.1:7447"])
+    with pytest.raises(SystemExit):
+        p.parse_args(["--zenoh-mode", "router"])
+    with pytest.raises(SystemExit):
+        p.parse_args(["--zenoh-listen", "not an endpoint"])
+    # --zenoh-config: the file is the whole configuration.
+    f = tmp_path / "z.json5"
+    f.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:6100"] },\n'
+                 '  scouting: { multicast: { enabled: false } } }\n')
+    a = p.parse_args(["--zenoh-config", str(f), "--zenoh-listen", "tcp/127.0.0.1:6000"])
+    s = settings_from_args(a, "base")
+    assert s.config_file == str(f)
+    assert json.loads(zenoh_config(s).get_json("listen/endpoints")) == ["tcp/127.0.0.1:6100"]
+
+
+# -- UDP -------------------------------------------------------------------------------------------
+
+
+@pytest.mark.wallclock
+def test_udp_round_trip_and_drain():
+    async def main():
+        loop = asyncio.get_running_loop()
+        a = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", 9))
+        b = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", int(a.local.rsplit(":", 1)[1])))
+        a.peer = ("127.0.0.1", int(b.local.rsplit(":", 1)[1]))
+        got_a, got_b = [], []
+        a.start(loop, lambda d, t: got_a.append((d, t)))
+        b.start(loop, lambda d, t: got_b.append((d, t)))
+        t0 = time.monotonic_ns()
+        for i in range(20):
+            assert a.send(b"a%d" % i) and b.send(b"b%d" % i)
+        await wait_for(lambda: len(got_a) == 20 and len(got_b) == 20)
+        assert [d for d, _ in got_b] == [b"a%d" % i for i in range(20)]
+        assert [d for d, _ in got_a] == [b"b%d" % i for i in range(20)]
+        ts = [t for _, t in got_b]
+        assert ts == sorted(ts) and t0 <= ts[0] <= time.monotonic_ns()
+        # drain(): with the loop blocked, the datagrams wait in the socket; drain takes them all
+        # and the reader then has nothing more to deliver.
+        for i in range(5):
+            a.send(b"late%d" % i)
+        time.sleep(0.05)
+        drained = b.drain()
+        assert [d for d, _ in drained] == [b"late%d" % i for i in range(5)]
+        await asyncio.sleep(0.05)
+        assert len(got_b) == 20
+        assert a.stats == {"sent": 25, "received": 20, "send_errors": 0}
+        assert b.stats["received"] == 25
+        a.close()
+        a.close()
+        assert a.send(b"x") is False and a.stats["send_errors"] == 1
+        b.close()
+
+    asyncio.run(main())
+
+
+def test_make_transport_udp():
+    ns = argparse.Namespace(transport="udp", listen=("127.0.0.1", 0), peer=("127.0.0.1", 9))
+    t = make_transport(ns, "sensor")
+    assert isinstance(t, UdpTransport) and t.local.startswith("127.0.0.1:")
+    t.close()
+
+
+# -- Zenoh -----------------------------------------------------------------------------------------
+
+
+def _own_inet_sockets():
+    """(proto, local, remote) of this process's IPv4/IPv6 sockets, from /proc."""
+    inodes = set()
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            link = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            inodes.add(link[8:-1])
+    out = []
+    for proto in ("tcp", "tcp6", "udp", "udp6", "raw", "raw6"):
+        try:
+            lines = Path(f"/proc/net/{proto}").read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if f[9] in inodes:
+                out.append((proto, f[1], f[2]))
+    return out
+
+
+def _is_loopback(hexaddr):
+    ip = hexaddr.split(":")[0]
+    if len(ip) == 8:  # IPv4, little-endian hex: 127.x.x.x ends with 7F
+        return ip.endswith("7F")
+    return ip == "00000000000000000000000001000000"  # ::1
+
+
+@pytest.mark.wallclock
+def test_zenoh_two_ends_both_ways_then_clean_close():
+    before = set(threading.enumerate())
+    ports = mesh_ports()
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        settings = ZenohSettings(ports=ports)
+        base = ZenohTransport("t1", "base", settings)
+        sensor = ZenohTransport("t1", "sensor", settings)
+        assert sensor.settings.connect == [f"tcp/127.0.0.1:{ports['base']}"]
+        info = sensor.info()
+        assert info["pub"] == "wsn/ugv/t1/measurement" and info["sub"] == "wsn/ugv/t1/control"
+        await wait_for(lambda: sensor.matched() and base.matched())
+        assert base.peers() and sensor.peers()
+        got_s, got_b = [], []
+        sensor.start(loop, lambda d, t: got_s.append((d, t, threading.current_thread())))
+        base.start(loop, lambda d, t: got_b.append((d, t, threading.current_thread())))
+        sent_ns = []
+        for i in range(50):
+            sent_ns.append(time.monotonic_ns())
+            assert sensor.send(b"m%03d" % i)
+            assert base.send(b"c%03d" % i)
+            await asyncio.sleep(0.002)
+        await wait_for(lambda: len(got_s) == 50 and len(got_b) == 50)
+        assert [d for d, _, _ in got_b] == [b"m%03d" % i for i in range(50)]
+        assert [d for d, _, _ in got_s] == [b"c%03d" % i for i in range(50)]
+        for got in (got_s, got_b):
+            ts = [t for _, t, _ in got]
+            assert ts == sorted(ts), "arrival times must be monotone"
+            assert all(th is threading.main_thread() for _, _, th in got), "not on the loop"
+        for (_, t, _), s in zip(got_b, sent_ns, strict=True):
+            assert s < t < s + 100_000_000  # after the send, within 100 ms on loopback
+        # drain(): the loop is blocked, the samples queue; drain takes them (with the times
+        # they arrived, before the drain) and on_datagram never sees them.
+        t_send = time.monotonic_ns()
+        for i in range(10):
+            sensor.send(b"late%d" % i)
+        time.sleep(0.1)
+        t_drain = time.monotonic_ns()
+        drained = base.drain()
+        assert [d for d, _ in drained] == [b"late%d" % i for i in range(10)]
+        assert all(t_send < t < t_drain for _, t in drained)
+        await asyncio.sleep(0.05)
+        assert len(got_b) == 50
+        assert base.stats["received"] == 60 and sensor.stats["sent"] == 60
+        assert sensor.stats["send_errors"] == 0
+        # Only loopback TCP sockets: no UDP (multicast scouting), nothing on other interfaces.
+        socks = _own_inet_sockets()
+        assert socks, "expected zenoh's TCP sockets"
+        for proto, local, remote in socks:
+            assert proto == "tcp", (proto, local, remote)
+            assert _is_loopback(local), local
+            assert remote.startswith("00000000:") or _is_loopback(remote), remote
+        assert new_threads(before), "zenoh's callback threads should be running"
+        t = time.monotonic()
+        sensor.close()
+        base.close()
+        sensor.close()  # idempotent
+        assert time.monotonic() - t < 2.0
+        assert sensor.send(b"x") is False
+        assert sensor.stats["send_errors"] == 1
+        assert sensor.drain() == []
+
+    asyncio.run(main())
+    assert new_threads(before) == []
+
+
+@pytest.mark.wallclock
+def test_zenoh_raw_keys_bypass_receivers():
+    """With raw=True the sensor publishes to .../raw/measurement: without a relay, the base
+    station (subscribed to .../measurement) gets nothing."""
+    ports = mesh_ports()
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        base = ZenohTransport("t2", "base", ZenohSettings(ports=ports))
+        sensor = ZenohTransport("t2", "sensor", ZenohSettings(ports=ports), raw=True)
+        assert sensor.pub_key == "wsn/ugv/t2/raw/measurement"
+        got = []
+        base.start(loop, lambda d, t: got.append(d))
+        await wait_for(lambda: base.peers())
+        await asyncio.sleep(0.1)
+        assert not sensor.matched()
+        for _ in range(5):
+            sensor.send(b"x")
+        await asyncio.sleep(0.1)
+        sensor.close()
+        base.close()
+        assert got == []
+
+    asyncio.run(main())
+
+
+_CHILD = r"""
+import asyncio, sys, threading, time
+sys.path.insert(0, {root!r})
+from common.transport import ZenohSettings, ZenohTransport
+ports = {ports!r}
+async def main():
+    loop = asyncio.get_running_loop()
+    b = ZenohTransport("c1", "base", ZenohSettings(ports=ports))
+    s = ZenohTransport("c1", "sensor", ZenohSettings(ports=ports))
+    got = []
+    b.start(loop, lambda d, t: got.append(d))
+    s.start(loop, lambda d, t: None)
+    t_end = time.monotonic() + 5
+    while not s.matched() and time.monotonic() < t_end:
+        await asyncio.sleep(0.01)
+    for i in range(20):
+        s.send(b"x")
+        await asyncio.sleep(0.005)
+    await asyncio.sleep(0.1)
+    if {close!r}:
+        s.close()
+        b.close()
+    print("got", len(got), "threads", len(threading.enumerate()), flush=True)
+asyncio.run(main())
+"""
+
+
+@pytest.mark.wallclock
+@pytest.mark.parametrize("close", [True, False])
+def test_subprocess_exits_promptly(close):
+    """A process that opens sessions, sends and closes exits at once; one that forgets to
+    close still exits (zenoh's callback threads are non-daemon: the shutdown hook closes)."""
+    code = _CHILD.format(root=str(ROOT), ports=mesh_ports(), close=close)
+    t = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=20)
+    dt = time.monotonic() - t
+    assert r.returncode == 0, r.stderr
+    assert "got 20" in r.stdout, r.stdout + r.stderr
+    if close:
+        assert "threads 1" in r.stdout
+    assert dt < 5.0
+
+
+@pytest.mark.wallclock
+@pytest.mark.skipif(shutil.which("strace") is None, reason="needs strace")
+def test_no_traffic_off_loopback_strace(tmp_path):
+    """Every socket zenoh binds, connects or sends to is 127.0.0.1 TCP; no UDP, no multicast."""
+    code = _CHILD.format(root=str(ROOT), ports=mesh_ports(), close=True)
+    log = tmp_path / "strace.txt"
+    r = subprocess.run(
+        ["strace", "-f", "-qq", "-e",
+         "trace=socket,bind,connect,sendto,sendmsg,sendmmsg,setsockopt",
+         "-o", str(log), sys.executable, "-c", code],
+        capture_output=True, text=True, timeout=60,
+    )
+    if r.returncode != 0 and "ptrace" in r.stderr.lower():
+        pytest.skip(f"strace not permitted here: {r.stderr.strip()[:200]}")
+    assert r.returncode == 0, r.stderr
+    assert "got 20" in r.stdout
+    text = log.read_text()
+    inet = [ln for ln in text.splitlines() if "AF_INET" in ln]
+    assert inet, "expected some IPv4 sockets"
+    for ln in inet:
+        if "socket(" in ln:
+            assert "SOCK_STREAM" in ln and "AF_INET6" not in ln, ln
+        if "sin_addr=" in ln:
+            assert 'inet_addr("127.0.0.1")' in ln, ln
+    assert "224.0.0" not in text and "IP_ADD_MEMBERSHIP" not in text
+    assert "SOCK_DGRAM" not in "".join(ln for ln in inet if "socket(AF_INET" in ln)
+
+
+@pytest.mark.wallclock
+def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
+    ports = mesh_ports()
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        base = ZenohTransport("t3", "base", ZenohSettings(ports=ports))
+        sensor = ZenohTransport("t3", "sensor", ZenohSettings(ports=ports))
+        try:
+            await wait_for(lambda: sensor.matched())
+            # Before start(): samples queue, as in a socket buffer, and start() delivers them.
+            for i in range(5):
+                sensor.send(b"early%d" % i)
+            await asyncio.sleep(0.1)
+            got = []
+            wakeups = [0]
+            deliver = base._deliver
+
+            def counting_deliver():
+                wakeups[0] += 1
+                deliver()
+
+            base._deliver = counting_deliver
+            base.start(loop, lambda d, t: got.append(d))
+            await wait_for(lambda: len(got) == 5)
+            assert got == [b"early%d" % i for i in range(5)]
+            # A burst while the loop is blocked costs one wake-up, not one per sample.
+            wakeups[0] = 0
+            for i in range(200):
+                sensor.send(b"burst%d" % i)
+            time.sleep(0.2)
+            await wait_for(lambda: len(got) == 205)
+            assert got[5:] == [b"burst%d" % i for i in range(200)]
+            assert wakeups[0] <= 3
+            # drain() right after a pure-Python spin (as the sensor node does before an
+            # actuation) usually gets the sample zenoh's thread was holding for the GIL.
+            caught = 0
+            for _ in range(20):
+                sensor.send(b"spin")
+                t_end = time.monotonic_ns() + 2_000_000
+                while time.monotonic_ns() < t_end:
+                    pass
+                caught += len(base.drain())
+                await asyncio.sleep(0.01)
+            print(f"drain after a 2 ms spin caught {caught}/20")
+            assert caught >= 5
+        finally:
+            sensor.close()
+            base.close()
+
+    asyncio.run(main())

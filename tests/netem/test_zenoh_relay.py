@@ -1,0 +1,308 @@
+"""netem.zenoh_relay: the netem models between Zenoh keys, measured from the outside."""
+
+import argparse
+import asyncio
+import csv
+import json
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from common.transport import ZenohSettings, ZenohTransport
+from netem import proxy, zenoh_relay
+from netem.delay import ShiftedExponentialDelay
+from netem.trace import TRACE_HEADER
+
+from .conftest import ROOT
+
+ETA, PHI, SEED = 0.02, 0.01, 1
+LOSS = {"sc": 0.1, "ca": 0.3}
+N, RATE_HZ = 400, 200.0
+
+
+def free_ports(n):
+    socks = []
+    for _ in range(n):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def mesh_ports():
+    p = free_ports(3)
+    return {"sensor": p[0], "base": p[1], "relay": p[2]}
+
+
+async def wait_for(cond, timeout=10.0):
+    t_end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > t_end:
+            raise TimeoutError("condition not met")
+        await asyncio.sleep(0.005)
+
+
+class RelayProc:
+    def __init__(self, args, timeout=30.0):
+        argv = [sys.executable, "-m", "netem.zenoh_relay", *map(str, args)]
+        self.p = subprocess.Popen(argv, cwd=ROOT, stderr=subprocess.PIPE,
+                                  stdout=subprocess.DEVNULL, text=True)
+        deadline = time.monotonic() + timeout
+        head = []
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or self.p.poll() is not None:
+                self.kill()
+                raise RuntimeError(f"relay did not start: {head} {self.p.stderr.read()}")
+            if select.select([self.p.stderr], [], [], left)[0]:
+                line = self.p.stderr.readline()
+                head.append(line)
+                if line.startswith("netem: ready "):
+                    self.ready = json.loads(line[len("netem: ready "):])
+                    break
+
+    def stop(self, timeout=15.0):
+        self.p.send_signal(signal.SIGTERM)
+        try:
+            _, self.stderr_tail = self.p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise
+        return self.p.returncode
+
+    def kill(self):
+        if self.p.poll() is None:
+            self.p.kill()
+            self.p.communicate()
+
+
+def _read_trace(path):
+    with open(path, newline="") as f:
+        header = f.readline().rstrip("\n")
+        rows = list(csv.DictReader(f, fieldnames=header.split(",")))
+    return header, rows
+
+
+def _exchange(ports, robot):
+    """Sensor and base (raw=True) in this process: N datagrams each way at RATE_HZ."""
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        zs = ZenohSettings(ports=ports)
+        base = ZenohTransport(robot, "base", zs, raw=True)
+        sensor = ZenohTransport(robot, "sensor", zs, raw=True)
+        got = {"sc": [], "ca": []}
+        try:
+            base.start(loop, lambda d, t: got["sc"].append((d, t)))
+            sensor.start(loop, lambda d, t: got["ca"].append((d, t)))
+            # Both raw publishers matched by the relay, and the relay meshed with both ends.
+            await wait_for(lambda: sensor.matched() and base.matched()
+                           and len(sensor.peers()) == 2 and len(base.peers()) == 2)
+            await asyncio.sleep(0.2)  # the relay's own publishers learn the subscribers
+            period = int(1e9 / RATE_HZ)
+            nxt = time.monotonic_ns()
+            for i in range(N):
+                nxt += period
+                await asyncio.sleep(max(0.0, (nxt - time.monotonic_ns()) / 1e9))
+                for tr in (sensor, base):
+                    t = time.monotonic_ns()
+                    assert tr.send(i.to_bytes(4, "little") + t.to_bytes(8, "little") + b"p" * 60)
+            await asyncio.sleep(0.4)  # the tail of the delay distribution
+        finally:
+            sensor.close()
+            base.close()
+        return got
+
+    got = asyncio.run(main())
+    out = {}
+    for d, items in got.items():
+        seq = np.array([int.from_bytes(x[:4], "little") for x, _ in items])
+        sent = np.array([int.from_bytes(x[4:12], "little") for x, _ in items])
+        arr = np.array([t for _, t in items])
+        out[d] = (seq, (arr - sent) / 1e9)
+    return out
+
+
+def _relay_run(tmp_path, attempt):
+    ports = mesh_ports()
+    trace, stats = tmp_path / f"trace{attempt}.csv", tmp_path / f"stats{attempt}.json"
+    robot = f"relay{attempt}"
+    rp = RelayProc([
+        "--robot", robot, "--zenoh-listen", f"tcp/127.0.0.1:{ports['relay']}",
+        "--eta", ETA, "--phi", PHI, "--sc-loss", LOSS["sc"], "--ca-loss", LOSS["ca"],
+        "--seed", SEED, "--trace", trace, "--stats", stats, "--control", "127.0.0.1:0",
+    ])
+    try:
+        ready = rp.ready
+        assert ready["transport"] == "zenoh" and ready["robot"] == robot
+        assert ready["links"]["sc"]["in"] == f"wsn/ugv/{robot}/raw/measurement"
+        assert ready["links"]["sc"]["out"] == f"wsn/ugv/{robot}/measurement"
+        assert ready["links"]["ca"]["in"] == f"wsn/ugv/{robot}/raw/control"
+        assert ready["links"]["ca"]["out"] == f"wsn/ugv/{robot}/control"
+        assert ready["links"]["ca"]["stream"] == 1 and ready["links"]["sc"]["stream"] == 0
+        assert ready["zenoh"]["listen"] == [f"tcp/127.0.0.1:{ports['relay']}"]
+        res = _exchange(ports, robot)
+        # The UDP control endpoint works as with the UDP proxy (netem-ctl).
+        host, port = ready["control"].rsplit(":", 1)
+        c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        c.settimeout(5)
+        c.sendto(b'{"cmd": "config"}', (host, int(port)))
+        reply = json.loads(c.recv(65535))
+        c.close()
+        assert reply["ok"] and reply["config"]["ca"]["loss"] == LOSS["ca"]
+        assert rp.stop() == 0, rp.stderr_tail
+    finally:
+        rp.kill()
+    assert "netem: sc: received" in rp.stderr_tail
+    return res, json.loads(stats.read_text()), trace
+
+
+@pytest.mark.wallclock
+def test_relay_delay_loss_trace_stats(tmp_path):
+    """400 datagrams each way at 200/s through eta=20 ms, phi=10 ms, p_sc=0.1, p_ca=0.3."""
+    dist = scipy.stats.expon(loc=ETA, scale=PHI)
+    for attempt in range(2):
+        res, st, trace = _relay_run(tmp_path, attempt)
+        checks = {}
+        for d in ("sc", "ca"):
+            _, delays = res[d]
+            ks = scipy.stats.kstest(delays, dist.cdf)
+            mean_err = abs(delays.mean() - dist.mean()) / dist.mean()
+            checks[d] = (ks.pvalue, mean_err)
+            print(f"attempt {attempt} {d}: n={delays.size} KS D={ks.statistic:.4f} "
+                  f"p={ks.pvalue:.3g}, mean {delays.mean() * 1e3:.3f} ms ({mean_err:.2%})")
+        print("added error us", st["added_error_us"], "stalls",
+              st["stall_monitor"]["stalls"])
+        if all(p >= 0.001 and e <= 0.10 for p, e in checks.values()):
+            break
+        # A host stall can spoil a run; only then try once more.
+    for _d, (p, e) in checks.items():
+        assert p >= 0.001
+        assert e <= 0.10
+
+    header, rows = _read_trace(trace)
+    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+    for d in ("sc", "ca"):
+        seq, delays = res[d]
+        mine = [r for r in rows if r["direction"] == d]
+        # One row per datagram, each datagram once.
+        assert sorted(int(r["seq"]) for r in mine) == list(range(N))
+        dropped = {int(r["seq"]) for r in mine if r["dropped"] == "1"}
+        delivered = {int(r["seq"]) for r in mine if r["dropped"] == "0"}
+        assert all(r["t_out_ns"] and r["delay_ns"] for r in mine if r["dropped"] == "0")
+        # Every loss is the model's: the receiver got exactly the datagrams not dropped (the
+        # link's seq is the arrival order, which TCP keeps equal to the sender's index).
+        assert sorted(seq.tolist()) == sorted(delivered)
+        lo, hi = scipy.stats.binom.interval(0.99, N, LOSS[d])
+        assert lo <= len(dropped) <= hi, (d, len(dropped), lo, hi)
+        ls = st["links"][d]
+        assert ls["received"] == N and ls["dropped"] == len(dropped)
+        assert ls["delivered"] == len(delivered) and ls["pending"] == 0
+        assert st["zenoh"]["ports"][d]["received"] == N
+        assert st["zenoh"]["ports"][d]["sent"] == len(delivered)
+        # What the receiver saw minus the sampled delay: the hops and the relay's error.
+        sampled = {int(r["seq"]): int(r["delay_ns"]) / 1e9 for r in mine if r["dropped"] == "0"}
+        extra = (delays - np.array([sampled[int(s)] for s in seq])) * 1e3
+        print(f"{d}: receiver delay - sampled delay, ms: p50 {np.percentile(extra, 50):.3f} "
+              f"p99 {np.percentile(extra, 99):.3f} max {extra.max():.3f}")
+        assert np.percentile(extra, 50) < 5.0
+    assert st["transport"] == "zenoh"
+    assert st["added_error_us"]["n"] == sum(st["links"][d]["delivered"] for d in ("sc", "ca"))
+    assert st["pending_at_exit"] == 0
+
+
+@pytest.mark.wallclock
+def test_relay_in_process_api():
+    """ZenohRelay start(loop)/stats()/close() in one process, with a fixed 5 ms delay."""
+    ports = mesh_ports()
+    before = set(threading.enumerate())
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        d = ShiftedExponentialDelay(0.005, 0.0)
+        relay = zenoh_relay.ZenohRelay(
+            "inproc", ZenohSettings(ports=ports), {"sc": (d, 0.0), "ca": (d, 0.0)}, 3,
+            stall_monitor=False,
+        )
+        zs = ZenohSettings(ports=ports)
+        base = ZenohTransport("inproc", "base", zs, raw=True)
+        sensor = ZenohTransport("inproc", "sensor", zs, raw=True)
+        got = {"sc": [], "ca": []}
+        try:
+            relay.start(loop)
+            base.start(loop, lambda x, t: got["sc"].append((x, t)))
+            sensor.start(loop, lambda x, t: got["ca"].append((x, t)))
+            await wait_for(lambda: sensor.matched() and base.matched()
+                           and len(sensor.peers()) == 2)
+            await asyncio.sleep(0.2)
+            t_sent = []
+            for i in range(20):
+                t_sent.append(time.monotonic_ns())
+                sensor.send(b"m%d" % i)
+                base.send(b"c%d" % i)
+                await asyncio.sleep(0.002)
+            await wait_for(lambda: len(got["sc"]) == 20 and len(got["ca"]) == 20)
+            assert [x for x, _ in got["sc"]] == [b"m%d" % i for i in range(20)]
+            for (_, t), s in zip(got["sc"], t_sent, strict=True):
+                assert t - s >= 5_000_000
+            st = relay.stats()
+            assert st["links"]["sc"]["delivered"] == 20 and st["links"]["ca"]["delivered"] == 20
+        finally:
+            sensor.close()
+            base.close()
+            relay.close()
+            relay.close()
+
+    asyncio.run(main())
+    assert [(t.name, t.daemon) for t in threading.enumerate() if t not in before] == []
+
+
+def test_relay_cli_errors(capsys):
+    with pytest.raises(SystemExit) as e:
+        zenoh_relay.main(["--robot", "a/b"])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit) as e:
+        zenoh_relay.main(["--sc-loss", "1.5"])
+    assert e.value.code == 2
+    # Mounted beside the UDP proxy's flags (wsn-ugv netem --transport zenoh): no clashes, and
+    # the UDP-only flags are refused.
+    p = argparse.ArgumentParser()
+    proxy.add_arguments(p)
+    if "--robot" not in p._option_string_actions:  # not mounted by netem/proxy.py itself
+        zenoh_relay.add_arguments(p, with_model_flags=False)
+    args = p.parse_args(["--listen", ":9000", "--robot", "r1"])
+    with pytest.raises(SystemExit) as e:
+        zenoh_relay.run(args)
+    assert e.value.code == 2
+    assert "--listen" in capsys.readouterr().err
+    args = p.parse_args(["--robot", "r1", "--sc-eta", "0.01", "--zenoh-listen",
+                         "tcp/127.0.0.1:1"])
+    assert args.sc_eta == 0.01 and args.zenoh_listen == ["tcp/127.0.0.1:1"]
+    with pytest.raises(SystemExit) as e:
+        zenoh_relay.main(["--zenoh-mode", "client", "--zenoh-listen", "tcp/127.0.0.1:1"])
+    assert e.value.code == 2
+
+
+@pytest.mark.wallclock
+def test_relay_endpoint_in_use_fails_cleanly(capsys):
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    try:
+        rc = zenoh_relay.main(["--zenoh-listen", f"tcp/127.0.0.1:{s.getsockname()[1]}",
+                               "--duration", "0.1", "--quiet"])
+    finally:
+        s.close()
+    assert rc == 1
+    assert "netem: error:" in capsys.readouterr().err
