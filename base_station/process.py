@@ -21,41 +21,32 @@ import time
 from pathlib import Path
 
 from base_station.station import BaseStation, StepRecord
-from common.config import ConfigError, load_config, resolve_scenario
+from common.config import load_config, resolve_scenario
 from common.shell import (
     CsvStream,
-    bind_addr,
-    dest_addr,
+    add_process_arguments,
     flatten,
     percentiles_ms,
+    run_process,
     write_json_atomic,
 )
 from common.system import build_system
-from common.transport import Transport, add_zenoh_arguments, make_transport
-from common.viz import add_rerun_arguments, sink_from_args
+from common.transport import Transport, make_transport
+from common.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--listen",
-        type=bind_addr,
-        default=bind_addr(DEFAULT_LISTEN),
-        help=f"address for measurements (default {DEFAULT_LISTEN})",
+    add_process_arguments(
+        p,
+        DEFAULT_LISTEN,
+        DEFAULT_PEER,
+        "address for measurements",
+        "where control packets go: the netem proxy or the sensor node",
+        "folder for base_steps.csv, base_summary.json",
     )
-    p.add_argument(
-        "--peer",
-        type=dest_addr,
-        default=dest_addr(DEFAULT_PEER),
-        help=f"where control packets go: the netem proxy or the sensor node "
-        f"(default {DEFAULT_PEER})",
-    )
-    p.add_argument("--scenario", default="e", help="scenario preset (default e)")
-    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
-    p.add_argument("--robot", default="ugv1", help="robot id (default ugv1)")
-    p.add_argument("--out", default=None, help="folder for base_steps.csv, base_summary.json")
     p.add_argument(
         "--duration",
         type=float,
@@ -68,14 +59,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="seconds to go on after the path end (default run.t_after_done)",
     )
-    p.add_argument(
-        "--transport",
-        choices=["udp", "zenoh"],
-        default="udp",
-        help="udp (--listen/--peer) or zenoh (keys wsn/ugv/<robot>/...; default udp)",
-    )
-    add_zenoh_arguments(p, raw_flag=True)
-    add_rerun_arguments(p)
 
 
 class BaseProcess:
@@ -209,16 +192,7 @@ def _blank_step() -> StepRecord:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        proc = BaseProcess(args)
-    except (ConfigError, ValueError) as e:
-        print(f"base: error: {e}", file=sys.stderr)
-        return 2
-    try:
-        return asyncio.run(proc.run())
-    except OSError as e:
-        print(f"base: error: {e}", file=sys.stderr)
-        return 1
+    return run_process("base", lambda: BaseProcess(args))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -34,7 +34,7 @@ import numpy as np
 
 from common.config import ConfigError, load_config, resolve_scenario
 from common.shell import write_json_atomic
-from common.sim import RunData, summarize_run
+from common.sim import RunData, index_fields, summarize_run
 from common.system import build_system
 from common.viz import (
     RerunArgError,
@@ -502,21 +502,13 @@ def build_summary(
         t_end=sensor["slots"] * system.T,
     )
     st = summarize_run(system, data)
-    c, ct_ = st.costs, st.costs_true
     summary.update(
         {
             "completed": st.completed,
             "reached_end": st.reached,
             "t_start": data.t_start,
             "t_done": st.t_done,
-            "J1": c.J1,
-            "J2": c.J2,
-            "J3": c.J3,
-            "J4": c.J4,
-            "J1_true": ct_.J1,
-            "J2_true": ct_.J2,
-            "NoT": c.NoT,
-            "NoT_TTC": c.NoT_TTC,
+            **index_fields(st.costs, st.costs_true),
             "disturbance_rms_error_ratio": st.disturbance_rms_error_ratio,
             "packets": _packets(netem, sensor, base),
             "rejected": {
@@ -534,7 +526,6 @@ def build_summary(
             "netem_added_error_us": (netem or {}).get("added_error_us"),
             "base_compute_ms": base.get("compute_ms"),
             "dry_slots": sensor.get("dry_slots"),
-            "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
         }
     )
     if not st.completed:

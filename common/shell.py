@@ -7,11 +7,14 @@ sans-IO objects. Everything here is about I/O, never about control.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import csv
 import json
 import math
 import os
 import socket
+import sys
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -38,6 +41,56 @@ def dest_addr(text: str) -> tuple[str, int]:
         return parse_addr(text, allow_port0=False)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def add_process_arguments(
+    p: argparse.ArgumentParser,
+    listen: str,
+    peer: str,
+    listen_help: str,
+    peer_help: str,
+    out_help: str,
+) -> None:
+    """The flags every process shell has: addresses, scenario, config, robot, output folder,
+    transport (with the Zenoh flags) and the live view (with the Rerun flags)."""
+    from common.transport import add_zenoh_arguments
+    from common.viz import add_rerun_arguments
+
+    p.add_argument(
+        "--listen",
+        type=bind_addr,
+        default=bind_addr(listen),
+        help=f"{listen_help} (default {listen})",
+    )
+    p.add_argument(
+        "--peer", type=dest_addr, default=dest_addr(peer), help=f"{peer_help} (default {peer})"
+    )
+    p.add_argument("--scenario", default="e", help="scenario preset (default e)")
+    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    p.add_argument("--robot", default="ugv1", help="robot id (default ugv1)")
+    p.add_argument("--out", default=None, help=out_help)
+    p.add_argument(
+        "--transport",
+        choices=["udp", "zenoh"],
+        default="udp",
+        help="udp (--listen/--peer) or zenoh (keys wsn/ugv/<robot>/...; default udp)",
+    )
+    add_zenoh_arguments(p, raw_flag=True)
+    add_rerun_arguments(p)
+
+
+def run_process(name: str, make: Callable[[], Any]) -> int:
+    """Build a process shell and run its ``run()`` coroutine; exit 2 on bad input, 1 on I/O."""
+    try:
+        proc = make()
+    except ValueError as e:  # ConfigError is a ValueError
+        print(f"{name}: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(proc.run())
+    except OSError as e:
+        print(f"{name}: error: {e}", file=sys.stderr)
+        return 1
 
 
 def addr_str(addr: tuple[str, int]) -> str:

@@ -67,27 +67,33 @@ class RunResult:
 
     def summary(self) -> dict[str, Any]:
         """The JSON of `wsn-ugv simulate --json` (keys as documented in the README)."""
-        c, ct_ = self.costs, self.costs_true
         return {
             "scenario": self.scenario,
             "seed": self.seed,
-            "J1": c.J1,
-            "J2": c.J2,
-            "J3": c.J3,
-            "J4": c.J4,
-            "J1_true": ct_.J1,
-            "J2_true": ct_.J2,
+            **index_fields(self.costs, self.costs_true),
             "completed": self.completed,
             "reached_end": self.reached,
             "t_done": self.t_done,
             "t_start": self.t_start,
-            "l": c.l,
-            "NoT": c.NoT,
-            "NoT_TTC": c.NoT_TTC,
             "packets": self.packets,
             "disturbance_rms_error_ratio": self.disturbance_rms_error_ratio,
-            "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
         }
+
+
+def index_fields(costs: Costs, costs_true: Costs) -> dict[str, Any]:
+    """The cost-index keys of every summary, virtual or wall clock (one place, one spelling)."""
+    return {
+        "J1": costs.J1,
+        "J2": costs.J2,
+        "J3": costs.J3,
+        "J4": costs.J4,
+        "J1_true": costs_true.J1,
+        "J2_true": costs_true.J2,
+        "l": costs.l,
+        "NoT": costs.NoT,
+        "NoT_TTC": costs.NoT_TTC,
+        "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
+    }
 
 
 class VirtualRunner:

@@ -193,7 +193,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                     help="what to relay: UDP datagrams or Zenoh samples (default udp)")
     from netem.zenoh_relay import add_arguments as add_relay_arguments
 
-    add_relay_arguments(parser, with_model_flags=False)
+    add_relay_arguments(parser)
     parser.set_defaults(_netem_parser=parser)
 
 

@@ -48,17 +48,6 @@ from common.transport import (
     settings_from_args,
     validate_robot_id,
 )
-from netem.cli_args import (
-    advance_arg,
-    bind_addr_arg,
-    cap_arg,
-    positive_seconds_arg,
-    prob_arg,
-    rt_priority_arg,
-    seconds_arg,
-    seed_arg,
-    threshold_ms_arg,
-)
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link
 from netem.loss import BernoulliLoss
@@ -250,64 +239,16 @@ class ZenohRelay:
 # -- command line ---------------------------------------------------------------------------------
 
 
-def add_arguments(parser: argparse.ArgumentParser, *, with_model_flags: bool = True) -> None:
-    """Add the relay's flags to ``parser``.
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the relay's own flags, ``--robot`` and the ``--zenoh-*`` flags.
 
-    ``with_model_flags=False`` adds only ``--robot`` and the ``--zenoh-*`` flags, for a parser
-    that already has netem/proxy.py's flags (``wsn-ugv netem --transport udp|zenoh``): the
-    model, seed, trace, stats, control and timer flags have the same names and meanings.
+    The model, seed, trace, stats, control and timer flags are the UDP proxy's, with the
+    same names and meanings: :func:`netem.proxy.add_arguments` adds them and mounts these
+    (``wsn-ugv netem --transport zenoh``).
     """
-    if with_model_flags:
-        parser.description = (
-            "Zenoh network emulator for one robot: subscribes to wsn/ugv/<id>/raw/{measurement,"
-            "control}, applies the shifted-exponential delay (eq. (2)) and Bernoulli loss "
-            "(eqs. (3)-(4)) per direction and republishes to wsn/ugv/<id>/{measurement,control}."
-            "\nSIGINT/SIGTERM: flush the trace, print statistics (stderr, --stats), exit 0."
-        )
     parser.add_argument("--robot", type=_robot_arg, default="ugv1",
                         help="robot id: the keys wsn/ugv/<id>/... (default ugv1)")
     add_zenoh_arguments(parser)
-    if not with_model_flags:
-        return
-    model = parser.add_argument_group(
-        "network model (section 2.1 of the paper)",
-        "--eta/--phi/--cap/--loss apply to both directions; --sc-*/--ca-* override them.\n"
-        "Defaults: no delay, no cap, no loss.",
-    )
-    model.add_argument("--eta", type=seconds_arg, metavar="S",
-                       help="minimum delay eta of eq. (2), seconds")
-    model.add_argument("--phi", type=seconds_arg, metavar="S",
-                       help="exponential scale phi of eq. (2), seconds (mean delay eta+phi)")
-    model.add_argument("--cap", type=cap_arg, metavar="S",
-                       help="truncate the delay at S seconds (conditioned), or 'none'")
-    model.add_argument("--loss", type=prob_arg, metavar="P", help="dropout probability in [0, 1)")
-    for d in ("sc", "ca"):
-        model.add_argument(f"--{d}-eta", type=seconds_arg, metavar="S", help=f"eta for {d}")
-        model.add_argument(f"--{d}-phi", type=seconds_arg, metavar="S", help=f"phi for {d}")
-        model.add_argument(f"--{d}-cap", type=cap_arg, metavar="S", help=f"cap for {d}")
-        model.add_argument(f"--{d}-loss", type=prob_arg, metavar="P", help=f"loss for {d}")
-    model.add_argument("--seed", type=seed_arg, default=0,
-                       help="seed of all random decisions (default 0); stream 0 = sc, 1 = ca")
-    out = parser.add_argument_group("outputs and control")
-    out.add_argument("--trace", metavar="FILE", help="CSV trace, one row per datagram")
-    out.add_argument("--stats", metavar="FILE", help="write shutdown statistics as JSON here")
-    out.add_argument("--control", type=bind_addr_arg, metavar="HOST:PORT",
-                     help="UDP control endpoint for live reconfiguration (see netem-ctl)")
-    out.add_argument("--timer", choices=("timerfd", "asyncio"), default="timerfd",
-                     help="release timer (default timerfd)")
-    out.add_argument("--timer-advance", type=advance_arg, default="auto", metavar="auto|US",
-                     help="wake this many us before each release (default auto: learnt)")
-    out.add_argument("--rt-priority", type=rt_priority_arg, metavar="N",
-                     help="run under SCHED_FIFO priority N (needs root or CAP_SYS_NICE)")
-    out.add_argument("--stall-monitor", action=argparse.BooleanOptionalAction, default=True,
-                     help="detect process stalls and report them separately (default on)")
-    out.add_argument("--stall-threshold-ms", type=threshold_ms_arg, default=5.0, metavar="MS",
-                     help="lateness of the monitor's tick that counts as a stall (default 5)")
-    out.add_argument("--duration", type=positive_seconds_arg, metavar="S",
-                     help="exit cleanly after S seconds (default: until SIGINT/SIGTERM)")
-    out.add_argument("--quiet", action="store_true",
-                     help="only the ready line and errors on stderr, no summary")
-    parser.set_defaults(_netem_parser=parser)
 
 
 def _robot_arg(text: str) -> str:
@@ -425,9 +366,17 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m netem.zenoh_relay``: parse ``argv`` and run the relay."""
+    """``python -m netem.zenoh_relay``: the proxy's flags, with ``--transport zenoh``."""
+    from netem.proxy import add_arguments as add_proxy_arguments
+
     parser = argparse.ArgumentParser(prog="python -m netem.zenoh_relay")
-    add_arguments(parser)
+    add_proxy_arguments(parser)
+    parser.description = (
+        "Zenoh network emulator for one robot: subscribes to wsn/ugv/<id>/raw/{measurement,"
+        "control}, applies the shifted-exponential delay (eq. (2)) and Bernoulli loss "
+        "(eqs. (3)-(4)) per direction and republishes to wsn/ugv/<id>/{measurement,control}."
+    )
+    parser.set_defaults(transport="zenoh")
     return run(parser.parse_args(argv))
 
 

@@ -25,19 +25,19 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
-from common.config import ConfigError, load_config, resolve_scenario
+from common.config import load_config, resolve_scenario
 from common.rtclock import DeadlineTimer, StallMonitor
 from common.shell import (
     CsvStream,
-    bind_addr,
-    dest_addr,
+    add_process_arguments,
     flatten,
     percentiles_ms,
+    run_process,
     write_json_atomic,
 )
 from common.system import build_system
-from common.transport import add_zenoh_arguments, make_transport
-from common.viz import add_rerun_arguments, sink_from_args
+from common.transport import make_transport
+from common.viz import sink_from_args
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 
 DEFAULT_LISTEN = "127.0.0.1:47100"
@@ -45,23 +45,15 @@ DEFAULT_PEER = "127.0.0.1:47101"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--listen",
-        type=bind_addr,
-        default=bind_addr(DEFAULT_LISTEN),
-        help=f"address for control packets (default {DEFAULT_LISTEN})",
+    add_process_arguments(
+        p,
+        DEFAULT_LISTEN,
+        DEFAULT_PEER,
+        "address for control packets",
+        "where measurements go: the netem proxy or the base station",
+        "folder for traces and sensor_summary.json",
     )
-    p.add_argument(
-        "--peer",
-        type=dest_addr,
-        default=dest_addr(DEFAULT_PEER),
-        help=f"where measurements go: the netem proxy or the base station (default {DEFAULT_PEER})",
-    )
-    p.add_argument("--scenario", default="e", help="scenario preset (default e)")
-    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
     p.add_argument("--seed", type=int, default=None, help="seed (default: run.seed)")
-    p.add_argument("--robot", default="ugv1", help="robot id (default ugv1)")
-    p.add_argument("--out", default=None, help="folder for traces and sensor_summary.json")
     p.add_argument(
         "--start-ns",
         type=int,
@@ -86,14 +78,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=1.5,
         help="busy-wait the last this many ms before each slot (default 1.5)",
     )
-    p.add_argument(
-        "--transport",
-        choices=["udp", "zenoh"],
-        default="udp",
-        help="udp (--listen/--peer) or zenoh (keys wsn/ugv/<robot>/...; default udp)",
-    )
-    add_zenoh_arguments(p, raw_flag=True)
-    add_rerun_arguments(p)
 
 
 class SensorProcess:
@@ -294,16 +278,7 @@ def _blank(cls: type) -> object:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        proc = SensorProcess(args)
-    except (ConfigError, ValueError) as e:
-        print(f"sensor: error: {e}", file=sys.stderr)
-        return 2
-    try:
-        return asyncio.run(proc.run())
-    except OSError as e:
-        print(f"sensor: error: {e}", file=sys.stderr)
-        return 1
+    return run_process("sensor", lambda: SensorProcess(args))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -279,8 +279,6 @@ def test_relay_cli_errors(capsys):
     # the UDP-only flags are refused.
     p = argparse.ArgumentParser()
     proxy.add_arguments(p)
-    if "--robot" not in p._option_string_actions:  # not mounted by netem/proxy.py itself
-        zenoh_relay.add_arguments(p, with_model_flags=False)
     args = p.parse_args(["--listen", ":9000", "--robot", "r1"])
     with pytest.raises(SystemExit) as e:
         zenoh_relay.run(args)
