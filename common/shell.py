@@ -21,26 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from netem.proxy import parse_addr
+from netem.cli_args import bind_addr_arg, dest_addr_arg
 
 MAX_DATAGRAM = 65535
 SOCKET_BUFFER = 1 << 20
 
 
-def bind_addr(text: str) -> tuple[str, int]:
-    """argparse type for an address to bind (port 0 allowed)."""
-    try:
-        return parse_addr(text, allow_port0=True)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def dest_addr(text: str) -> tuple[str, int]:
-    """argparse type for an address to send to."""
-    try:
-        return parse_addr(text, allow_port0=False)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
+# argparse types for an address to bind (port 0 allowed) and one to send to.
+bind_addr = bind_addr_arg
+dest_addr = dest_addr_arg
 
 
 def add_process_arguments(

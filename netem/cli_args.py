@@ -11,12 +11,14 @@ import math
 import os
 import re
 import socket
+import sys
 import time
 
 __all__ = [
     "parse_addr", "DEFAULT_HOST", "MAX_DATAGRAM", "MAX_SECONDS", "MAX_ADVANCE_NS",
     "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
     "prob_arg", "seed_arg", "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
+    "use_rt_priority",
 ]
 
 DEFAULT_HOST = "127.0.0.1"
@@ -84,6 +86,18 @@ def _resolve(host: str, text: str) -> str:
                     f"invalid address {text!r}: cannot resolve host {host!r}"
                 ) from None
             time.sleep(0.25)
+
+
+def use_rt_priority(priority: int | None) -> int | None:
+    """Run this process under SCHED_FIFO ``priority`` (needs root); the priority, or None."""
+    if priority is None:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as e:
+        print(f"netem: warning: cannot use SCHED_FIFO {priority}: {e}", file=sys.stderr)
+        return None
+    return priority
 
 
 def bind_addr_arg(text: str) -> tuple[str, int]:

@@ -74,6 +74,7 @@ from netem.cli_args import (
     seconds_arg,
     seed_arg,
     threshold_ms_arg,
+    use_rt_priority,
 )
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link, PacketRecord
@@ -783,14 +784,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
         print(f"netem: error: {e}", file=sys.stderr)
         return 1
 
-    rt = None
-    if args.rt_priority is not None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
-            rt = args.rt_priority
-        except (OSError, AttributeError) as e:
-            print(f"netem: warning: cannot use SCHED_FIFO {args.rt_priority}: {e}",
-                  file=sys.stderr)
+    rt = use_rt_priority(args.rt_priority)
 
     from common.viz import sink_from_args
 

@@ -48,6 +48,7 @@ from common.transport import (
     settings_from_args,
     validate_robot_id,
 )
+from netem.cli_args import use_rt_priority
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link
 from netem.loss import BernoulliLoss
@@ -296,14 +297,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         print(f"netem: error: {e}", file=sys.stderr)
         return 1
 
-    rt = None
-    if args.rt_priority is not None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
-            rt = args.rt_priority
-        except (OSError, AttributeError) as e:
-            print(f"netem: warning: cannot use SCHED_FIFO {args.rt_priority}: {e}",
-                  file=sys.stderr)
+    rt = use_rt_priority(args.rt_priority)
 
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
