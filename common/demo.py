@@ -85,7 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="udp (default) or zenoh: peers on tcp/127.0.0.1:N+5..N+7, the keys "
         "wsn/ugv/ugv1/raw/* relayed by the netem proxy to wsn/ugv/ugv1/*",
     )
-    add_rerun_arguments(p)
+    add_rerun_arguments(p, save_folder=True)
 
 
 ROLES = ("netem", "base", "sensor")

@@ -244,7 +244,13 @@ def parse_rerun(values: list[str] | None, bind: str = DEFAULT_BIND) -> RerunSpec
 
 
 class _RerunAction(argparse.Action):
-    """Validates ``--rerun MODE [ARG]`` at parse time; stores the raw list of strings."""
+    """Validates ``--rerun MODE [ARG]`` at parse time; stores the raw list of strings.
+
+    ``save`` without a FILE is accepted when the parser's default says so
+    (``save_folder``): the demo saves one file per process into its run folder.
+    """
+
+    save_folder = False
 
     def __call__(
         self,
@@ -254,7 +260,8 @@ class _RerunAction(argparse.Action):
         option_string: str | None = None,
     ) -> None:
         try:
-            parse_rerun(list(values))
+            if not (self.save_folder and values[0] == "save" and len(values) <= 2):
+                parse_rerun(list(values))
         except RerunArgError as e:
             raise argparse.ArgumentError(self, str(e)) from None
         setattr(namespace, self.dest, list(values))
@@ -267,22 +274,33 @@ def _bind_type(value: str) -> str:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def add_rerun_arguments(p: argparse.ArgumentParser) -> None:
+def add_rerun_arguments(p: argparse.ArgumentParser, *, save_folder: bool = False) -> None:
     """Add ``--rerun MODE [ARG]``, ``--rerun-recording-id ID`` and ``--rerun-bind HOST``.
 
     ``args.rerun`` is the list of strings (``None`` when not given, i.e. off); turn it into a
     :class:`RerunSpec` with :func:`spec_from_args` (or ``parse_rerun(args.rerun, bind)``).
+    With ``save_folder`` (the demo), ``save [DIR]`` takes a folder instead of a file.
     """
     g = p.add_argument_group("live view (Rerun)")
+    action = (
+        type("_RerunFolderAction", (_RerunAction,), {"save_folder": True})
+        if (save_folder)
+        else _RerunAction
+    )
+    save_help = (
+        "'save [DIR]' (one .rrd per process; default: the run folder)"
+        if (save_folder)
+        else "'save FILE' (.rrd)"
+    )
     g.add_argument(
         "--rerun",
         nargs="+",
-        action=_RerunAction,
+        action=action,
         default=None,
         metavar=("MODE", "ARG"),
-        help="live view: 'save FILE' (.rrd), 'connect [URL]' (default "
+        help=f"live view: {save_help}, 'connect [URL]' (default "
         f"{DEFAULT_CONNECT_URL}), 'spawn [PORT]' (start a viewer), 'serve [PORT]' "
-        "(host a gRPC server) or 'off' (default)",
+        "(host a gRPC server) or 'off' (default" + (": save)" if save_folder else ")"),
     )
     g.add_argument(
         "--rerun-recording-id",

@@ -112,14 +112,19 @@ class ActuatorBuffer:
             self.dry_slots += 1
         return Applied(slot=slot, u=u, kp=self.kp, entry=entry, dry=dry)
 
-    def report_log(self, since_slot: int) -> tuple[tuple[int, int], ...]:
-        """Switches with first slot >= since_slot, plus the one in force at since_slot.
+    def report_log(
+        self, since_slot: int, before_slot: int | None = None
+    ) -> tuple[tuple[int, int], ...]:
+        """Switches with since_slot <= first slot (< before_slot), plus the one in force at
+        since_slot.
 
-        With the one in force included, the base station can reconstruct every
-        slot from since_slot on without any other knowledge.
+        With the one in force included, the base station can reconstruct every slot from
+        since_slot on without any other knowledge.
         """
         out: list[tuple[int, int]] = []
         for kp, first in reversed(self.log):
+            if before_slot is not None and first >= before_slot:
+                continue
             out.append((kp, first))
             if first <= since_slot:
                 break

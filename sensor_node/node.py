@@ -91,6 +91,7 @@ class SensorNode:
         self.buffer = ActuatorBuffer(self.N, cfg["plant"]["u_max"], cfg["packet"]["dry_policy"])
         self.decoder = Decoder(ControlPacket, robot=robot)
         self.slot = 0
+        self._acted: Applied | None = None
         self.seq = 0
         self.ack = -1
         self._send_time: dict[int, int] = {}
@@ -133,8 +134,10 @@ class SensorNode:
                 t_ns=now_ns,
                 w=(float(y[0]), float(y[1])),
                 ack=self.ack,
-                log=self.buffer.report_log(since),
-                dry_slots=self.buffer.dry_slots,
+                # The report covers the slots before this instant only, whether the
+                # shell acted first (wall clock) or not (virtual time): the same bytes.
+                log=self.buffer.report_log(since, before_slot=self.slot),
+                dry_slots=self.buffer.dry_slots - int(bool(self._acted and self._acted.dry)),
             )
             data = encode(msg)
             self._send_time[k] = now_ns
@@ -146,6 +149,18 @@ class SensorNode:
 
     def actuate(self, now_ns: int) -> Applied:
         """Play this slot's action under ZOH and advance the plant one T."""
+        applied = self.act(now_ns)
+        self.advance()
+        return applied
+
+    def act(self, now_ns: int) -> Applied:
+        """The actuation instant: choose this slot's action from the buffer and record it.
+
+        The plant keeps its state at the slot start until :meth:`advance`, so a shell may
+        act first (the time-critical part) and take the sample of this instant after.
+        """
+        if self._acted is not None:
+            raise RuntimeError(f"slot {self.slot} already acted; call advance() first")
         applied = self.buffer.act(self.slot)
         truth = self.plant.sample()
         self.slots.append(
@@ -162,9 +177,16 @@ class SensorNode:
                 pose=truth.pose,
             )
         )
-        self.plant.step(applied.u)
-        self.slot += 1
+        self._acted = applied
         return applied
+
+    def advance(self) -> None:
+        """Hold the chosen action over T: step the plant to the next slot."""
+        if self._acted is None:
+            raise RuntimeError(f"slot {self.slot}: act() before advance()")
+        self.plant.step(self._acted.u)
+        self._acted = None
+        self.slot += 1
 
     def handle_timer(self, now_ns: int) -> list[bytes]:
         data = self.sample(now_ns)

@@ -153,23 +153,26 @@ class SensorProcess:
                     sleeper.cancel()
                     break
                 now = sleeper.result()
-                data = node.sample(now)
-                if data is not None:
-                    transport.send(data)
-                    self.sends_ns.append(now)
-                    sink.log_packet(now, "sc", "sent", node.seq - 1)
-                # Packets that arrived before this instant must be in the buffer now
-                # (the loop was blocked while spinning, so the transport still holds them);
-                # one that arrived after it is for the next slot, as in virtual time.
+                # The actuation instant first: packets that arrived before it must be in
+                # the buffer (the loop was blocked while spinning, so the transport still
+                # holds them); one that arrived after it is for the next slot, as in
+                # virtual time.
                 later = []
                 for d, t_arrival in transport.drain():
                     if t_arrival <= deadline:
                         self._receive(d, t_arrival)
                     else:
                         later.append((d, t_arrival))
-                # Lateness is measured at the actual actuation, after the drain.
                 t_act = time.monotonic_ns()
-                node.actuate(t_act)
+                node.act(t_act)
+                # Then the sample of the same instant (the plant is still at the slot
+                # start) and the rest of the slot's work.
+                data = node.sample(now)
+                if data is not None:
+                    transport.send(data)
+                    self.sends_ns.append(now)
+                    sink.log_packet(now, "sc", "sent", node.seq - 1)
+                node.advance()
                 for d, t_arrival in later:
                     self._receive(d, t_arrival)
                 rec = node.slots[-1]

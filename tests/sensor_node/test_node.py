@@ -1,0 +1,58 @@
+"""The sensor node's two orders of work at an instant give the same bytes on the wire.
+
+The virtual runner samples before it acts (so a zero-delay answer can arrive in
+between); the wall-clock shell acts first (the time-critical part) and samples after.
+Both must report the same measurement, or the two modes would drift apart.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+import pytest
+
+from base_station.station import BaseStation
+from common.config import load_config, resolve_scenario
+from common.system import build_system
+from sensor_node.node import SensorNode
+
+
+def test_act_first_and_sample_first_send_the_same_bytes():
+    system = build_system(resolve_scenario(load_config(), "e"))
+    N, T = system.N, system.T_ns
+    a, b = SensorNode(system, 3), SensorNode(system, 3)
+    base = BaseStation(system)
+    rng = np.random.default_rng(0)
+    due: dict[int, list[bytes]] = defaultdict(list)  # slot -> packets delivered before it
+    switched_on_sampling_slot = 0
+    for slot in range(160):
+        t = slot * T
+        for pkt in due.pop(slot, []):
+            a.receive_datagram(pkt, t - 1)
+            b.receive_datagram(pkt, t - 1)
+        da = a.sample(t)
+        a.actuate(t)
+        b.act(t)
+        db = b.sample(t)
+        b.advance()
+        assert da == db, f"slot {slot}"
+        if a.buffer.log and a.buffer.log[-1][1] == slot and slot % N == 0:
+            switched_on_sampling_slot += 1
+        if da is not None:
+            for pkt in base.receive_datagram(da, t + 1):
+                # Packets land before the next slot or the one after (a sampling slot).
+                due[slot + int(rng.integers(1, 3))].append(pkt)
+    # The case that matters happened: a packet started playing at a sampling instant.
+    assert switched_on_sampling_slot > 5
+    assert [s.u for s in a.slots] == [s.u for s in b.slots]
+
+
+def test_act_and_advance_must_alternate():
+    system = build_system(resolve_scenario(load_config(), "e"))
+    node = SensorNode(system, 1)
+    with pytest.raises(RuntimeError):
+        node.advance()
+    node.act(0)
+    with pytest.raises(RuntimeError):
+        node.act(0)
