@@ -99,18 +99,24 @@ def udp_socket(addr: tuple[str, int]) -> socket.socket:
     return s
 
 
+# One receive buffer for the (single-threaded) loop: recvfrom(65535) allocates and
+# frees 64 KiB per call, about 40 us after an idle period, on the actuation path.
+_RECV_BUF = bytearray(MAX_DATAGRAM)
+_RECV_VIEW = memoryview(_RECV_BUF)
+
+
 def drain(sock: socket.socket, limit: int = 1024) -> list[bytes]:
     """Every datagram queued on the socket now (bounded, so a flood cannot stall us)."""
     out = []
     for _ in range(limit):
         try:
-            data, _ = sock.recvfrom(MAX_DATAGRAM)
+            n, _ = sock.recvfrom_into(_RECV_VIEW)
         except (BlockingIOError, InterruptedError):
             break
         except OSError:
             # e.g. ECONNREFUSED from an earlier send to a closed port: not our input.
             continue
-        out.append(data)
+        out.append(bytes(_RECV_VIEW[:n]))
     return out
 
 

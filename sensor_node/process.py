@@ -89,6 +89,7 @@ class SensorProcess:
         self.args = args
         self.out = Path(args.out) if args.out else None
         self.sends_ns: list[int] = []
+        self._sleeping = False
 
     async def run(self) -> int:
         args = self.args
@@ -118,8 +119,16 @@ class SensorProcess:
                 self.out / "sensor_samples.csv", list(flatten(_blank(SampleRecord)))
             )
         stop = asyncio.Event()
+        me = asyncio.current_task()
+
+        def on_signal() -> None:
+            # Cancel the sleep at once; a slot being processed finishes first.
+            stop.set()
+            if me is not None and self._sleeping:
+                me.cancel()
+
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
+            loop.add_signal_handler(sig, on_signal)
         sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
         self.sink = sink
         transport.start(loop, self._receive)
@@ -143,16 +152,15 @@ class SensorProcess:
                 deadline = node.get_timer()
                 if deadline >= end_ns:
                     break
-                sleeper = asyncio.ensure_future(timer.sleep_until(deadline, spin_ns))
-                stopper = asyncio.ensure_future(stop.wait())
-                done, _ = await asyncio.wait(
-                    {sleeper, stopper}, return_when=asyncio.FIRST_COMPLETED
-                )
-                stopper.cancel()
-                if sleeper not in done:
-                    sleeper.cancel()
+                # Awaited inline (not through asyncio.wait): when the spin ends, this code
+                # runs at once instead of one loop iteration (~0.1 ms) later.
+                self._sleeping = True
+                try:
+                    now = await timer.sleep_until(deadline, spin_ns)
+                except asyncio.CancelledError:
                     break
-                now = sleeper.result()
+                finally:
+                    self._sleeping = False
                 # The actuation instant first: packets that arrived before it must be in
                 # the buffer (the loop was blocked while spinning, so the transport still
                 # holds them); one that arrived after it is for the next slot, as in
@@ -208,6 +216,7 @@ class SensorProcess:
             if slots_csv:
                 slots_csv.close()
                 samples_csv.close()
+        self._wake_late = list(timer.lateness_ns)
         summary = self.summary(start, monitor)
         if self.out:
             write_json_atomic(self.out / "sensor_summary.json", summary)
@@ -246,6 +255,8 @@ class SensorProcess:
             "start_ns": start,
             "slots": len(slots),
             "lateness_ms": percentiles_ms(late),
+            # The timer's own part of it: from the deadline to the end of the wait.
+            "wake_lateness_ms": percentiles_ms(self._wake_late),
             "stalls": monitor.summary(),
             "rtt_ms": percentiles_ms(node.stats.rtt_ns),
             "sent": node.stats.sent,
