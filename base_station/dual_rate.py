@@ -191,7 +191,11 @@ class DualRateController:
         return out, ControllerState(g1, g2)
 
     def step(self, state: ControllerState, e: np.ndarray) -> tuple[np.ndarray, ControllerState]:
-        z = np.vstack([state.g1, state.g2, np.asarray(e, dtype=float)[None, :]])
+        n1, n2 = self._n1, self._n2
+        z = np.empty((n1 + n2 + 1, state.g1.shape[1]))
+        z[:n1] = state.g1
+        z[n1 : n1 + n2] = state.g2
+        z[n1 + n2] = e
         nxt = self._Phi @ z
         return self._Psi @ z, ControllerState(nxt[: self._n1], nxt[self._n1 :])
 

@@ -92,12 +92,21 @@ def _fmt(v: float | None, nd: int = 2) -> str:
 
 
 # -- table1 --------------------------------------------------------------------------
+_SYSTEMS: dict[tuple[str | None, str], Any] = {}
+
+
 def _one_run(job: tuple[str | None, str, int]) -> dict[str, Any]:
-    from common.sim import simulate
+    from common.sim import VirtualRunner
+    from common.system import build_system
 
     config, name, seed = job
-    cfg = load_config(config)
-    return simulate(resolve_scenario(cfg, name), seed).summary()
+    # Each worker builds a scenario's models, designs and Riccati gains once, not per seed:
+    # they depend on the configuration only.
+    system = _SYSTEMS.get((config, name))
+    if system is None:
+        system = build_system(resolve_scenario(load_config(config), name))
+        _SYSTEMS[(config, name)] = system
+    return VirtualRunner(system, seed).run().summary()
 
 
 def interval(values: list[float], level: float = 0.95) -> dict[str, float | None]:
@@ -141,7 +150,9 @@ def table1(
                 progress(done, len(work))
     else:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
-            for job, r in zip(work, ex.map(_one_run, work, chunksize=2), strict=True):
+            for job, r in zip(
+                work, ex.map(_one_run, work, chunksize=max(1, runs // 2)), strict=True
+            ):
                 results[job[1]].append(r)
                 done += 1
                 if progress:

@@ -7,12 +7,14 @@ first side (so the robot starts on the path, aligned with it) and ending there.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Path:
     """A polyline through ``points`` (K x 2, metres), with cumulative arc length ``s``."""
 
@@ -65,25 +67,41 @@ class Path:
         """Arc length of the point of the path nearest to p, searched within [s_min, s_max].
 
         The window keeps Pure Pursuit's progress monotone, so that the nearest point
-        never jumps to a later side of the path across a corner.
+        never jumps to a later side of the path across a corner. (Plain floats: this
+        runs for every planned step, and a polyline has a handful of segments.)
         """
         s_max = self.length if s_max is None else min(s_max, self.length)
-        best_s, best_d = s_min, np.inf
-        for i in range(len(self.s) - 1):
-            s0, s1 = self.s[i], self.s[i + 1]
+        px, py = float(p[0]), float(p[1])
+        best_s, best_d = s_min, math.inf
+        for s0, s1, ax, ay, dx, dy in self._segments:
             if s1 < s_min or s0 > s_max:
                 continue
-            a, b = self.points[i], self.points[i + 1]
-            ab = b - a
-            t = float(np.dot(p - a, ab) / np.dot(ab, ab))
-            lo = max(0.0, (s_min - s0) / (s1 - s0))
-            hi = min(1.0, (s_max - s0) / (s1 - s0))
+            L = s1 - s0
+            t = ((px - ax) * dx + (py - ay) * dy) / (L * L)
+            lo = max(0.0, (s_min - s0) / L)
+            hi = min(1.0, (s_max - s0) / L)
             t = min(max(t, lo), hi)
-            q = a + t * ab
-            d = float(np.hypot(*(p - q)))
+            d = math.hypot(px - (ax + t * dx), py - (ay + t * dy))
             if d < best_d:
-                best_d, best_s = d, s0 + t * (s1 - s0)
+                best_d, best_s = d, s0 + t * L
         return best_s
+
+    @functools.cached_property
+    def _segments(self) -> tuple[tuple[float, ...], ...]:
+        out = []
+        for i in range(len(self.s) - 1):
+            a, b = self.points[i], self.points[i + 1]
+            out.append(
+                (
+                    float(self.s[i]),
+                    float(self.s[i + 1]),
+                    float(a[0]),
+                    float(a[1]),
+                    float(b[0] - a[0]),
+                    float(b[1] - a[1]),
+                )
+            )
+        return tuple(out)
 
     def distance(self, xy: np.ndarray) -> np.ndarray:
         """Distance of each point (M x 2) to the polyline: the inner min of (40)-(41)."""
