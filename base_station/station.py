@@ -25,6 +25,7 @@ packets hold only the N actions of the current period and nothing is replayed.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,6 +74,7 @@ class StepRecord:
 class StationStats:
     received: int = 0
     stale: int = 0
+    implausible: int = 0  # sample index too far ahead to be real (see plausible)
     sent: int = 0
     input_gaps: int = 0
 
@@ -159,11 +161,20 @@ class BaseStation:
         # d-hat at every fast slot, as finally estimated (for the disturbance plot/metric).
         self.d_hat: dict[int, float] = {}
         self.done_k: int | None = None
+        self._period_ns = system.N * system.T_ns
+        self._k_max = math.ceil(cfg["run"]["t_max"] / (system.N * system.T)) + self.h
+        self._t_committed_ns: int | None = None
+        self._last_y = np.zeros(2)
         # The cached gains K(N-bar) for N-bar up to the horizon are computed now, not
         # on the first long gap, so the receive path has no latency spike.
         if self.kf is not None:
             for m in range(1, self.h + 1):
                 self.kf.gain(m * self.N)
+            A, Cbar = self.kf.model.A, self.kf.model.Cbar[0]
+            rows = [Cbar]
+            for _ in range(self.h * self.N - 1):
+                rows.append(rows[-1] @ A)
+            self._d_rows = np.array(rows)
 
     # -- the receive path --------------------------------------------------------
     def receive_datagram(self, data: bytes, now_ns: int) -> list[bytes]:
@@ -174,6 +185,24 @@ class BaseStation:
         pkt = self.handle_measurement(msg, now_ns)
         return [encode(pkt)] if pkt is not None else []
 
+    def plausible(self, msg: Measurement, now_ns: int) -> bool:
+        """Whether sample k can have been taken by now.
+
+        The wire format admits any k < 2**63; one forged or corrupted k far ahead would
+        otherwise make the station rebuild millions of slots and then treat every real
+        measurement as stale. A sample can be at most the elapsed time (plus h periods of
+        delay and clock slack) ahead of the committed one, and no run outlasts run.t_max.
+        """
+        k = msg.k
+        if k > self._k_max:
+            return False
+        c = self.committed
+        if c is not None and self._t_committed_ns is not None:
+            elapsed = max(0, now_ns - self._t_committed_ns) // self._period_ns
+            if k - c.k > elapsed + self.h + 2:
+                return False
+        return True
+
     def handle_measurement(self, msg: Measurement, now_ns: int) -> ControlPacket | None:
         self.stats.received += 1
         k = msg.k
@@ -181,8 +210,15 @@ class BaseStation:
             # Out of order (older than what is already committed): nothing to learn.
             self.stats.stale += 1
             return None
+        if not self.plausible(msg, now_ns):
+            self.stats.implausible += 1
+            return None
+        N = self.N
         for kp, first in msg.log:
-            self.switches.add(kp, first)
+            # A switch can only be to a packet answering an earlier sample, played
+            # from a slot after that sample and before this one.
+            if kp <= k and kp * N <= first <= k * N:
+                self.switches.add(kp, first)
         y = np.asarray(msg.w, dtype=float)
         if self.use_filter:
             plan, u_first, info = self._step_filter(k, y, msg)
@@ -200,6 +236,7 @@ class BaseStation:
             self.seq += 1
             self.stats.sent += 1
         self._prune(k)
+        self._t_committed_ns = now_ns
         self.steps.append(
             StepRecord(
                 k=k,
@@ -249,7 +286,7 @@ class BaseStation:
         actions, ctrl = self.controller.step(ctrl, y_ref - y_hat)
         return pose, progress, ctrl, actions, (out, y_ref), done
 
-    def _initial(self, k: int) -> Committed:
+    def _initial(self) -> Committed:
         x0, y0, th0 = self.system.pose0
         return Committed(
             k=-1,
@@ -260,17 +297,20 @@ class BaseStation:
             done=False,
         )
 
-    def _record_pose(self, k: int, pose: Pose) -> None:
+    def _record(self, k: int, pose: Pose, done: bool) -> None:
+        """Sample k is final: its odometry pose, and the path end if first reached here."""
         self.odometry[k] = (pose.x, pose.y, pose.theta)
+        if done and self.done_k is None:
+            self.done_k = k
 
     def _step_direct(self, k: int, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
         """No filter: y-hat = y, the N actions of this period only, no replay."""
-        prev = self.committed or self._initial(k)
+        prev = self.committed or self._initial()
         pose = prev.pose
         if prev.k >= 0 and k - prev.k > 1:
             # Measurements were lost: the odometry still has to cover the elapsed
             # time, so it integrates the last speed over the missing periods (hold).
-            last = self._last_y if hasattr(self, "_last_y") else np.zeros(2)
+            last = self._last_y
             for _ in range(k - prev.k - 1):
                 pose = odometry_step(pose, last[0], last[1], self.r, self.l, self.T * self.N)
         pose, progress, ctrl, actions, (out, y_ref), done = self._advance(
@@ -279,9 +319,7 @@ class BaseStation:
         self._last_y = y
         plan = np.clip(actions, -self.u_max, self.u_max)
         self.committed = Committed(k, pose, progress, ctrl, None, done)
-        self._record_pose(k, pose)
-        if done and self.done_k is None:
-            self.done_k = k
+        self._record(k, pose, done)
         return (
             plan,
             plan[0],
@@ -336,7 +374,7 @@ class BaseStation:
         if prev is None or prev.x is None:
             # First measurement: wheel states from y, disturbance unknown (zero mean).
             # The robot has not moved yet (the actuator applies 0 V before any packet).
-            base = self._initial(k)
+            base = self._initial()
             x = np.zeros(kf.model.n)
             x[:2] = y
             m = 0
@@ -369,33 +407,22 @@ class BaseStation:
                     j, speeds[i], pose, progress, ctrl, done, speeds[i - N + 1 : i + 1]
                 )
                 if j < k:
-                    self._record_pose(j, pose)
-                    if done and self.done_k is None:
-                        self.done_k = j
-        self._record_pose(k, pose)
-        if done and self.done_k is None:
-            self.done_k = k
+                    self._record(j, pose, done)
+        self._record(k, pose, done)
         self.committed = Committed(k, pose, progress, ctrl.copy(), x.copy(), done)
         # -- the plan: h sensing periods of N actions, (20) forward --------------------
-        A, Cbar = kf.model.A, kf.model.Cbar
-        d_pred = np.empty(h * N)
-        xd = x.copy()
-        for i in range(h * N):
-            # The disturbance states evolve on their own, so d-hat needs no inputs.
-            d_pred[i] = float(Cbar[0] @ xd)
-            xd = A @ xd
+        # The disturbance states evolve on their own, so d-hat needs no inputs:
+        # d_pred[i] = C-bar A^i x, one product with rows precomputed at start-up.
+        d_pred = self._d_rows @ x
         plan = np.empty((h * N, 2))
         plan[:N] = np.clip(actions - d_pred[:N, None], -self.u_max, self.u_max)
         xp = x
-        cur = (pose, progress, ctrl, done)
         for j in range(1, h):
             xs_f = kf.predict(xp, plan[(j - 1) * N : j * N])
             xp = xs_f[-1]
-            c_pose, c_prog, c_ctrl, c_done = cur
-            c_pose, c_prog, c_ctrl, acts, _, c_done = self._advance(
-                k + j, xp[:2], c_pose, c_prog, c_ctrl, c_done, xs_f[1:, :2]
+            pose, progress, ctrl, acts, _, done = self._advance(
+                k + j, xp[:2], pose, progress, ctrl, done, xs_f[1:, :2]
             )
-            cur = (c_pose, c_prog, c_ctrl, c_done)
             plan[j * N : (j + 1) * N] = np.clip(
                 acts - d_pred[j * N : (j + 1) * N, None], -self.u_max, self.u_max
             )

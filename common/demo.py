@@ -44,6 +44,7 @@ from common.viz import (
     open_hint,
     parse_rerun,
     spawn_viewer,
+    url_host,
 )
 
 READY_TIMEOUT_S = 30.0
@@ -120,7 +121,7 @@ def rerun_plan(
     elif spec.mode == "spawn":
         port = spec.port("demo")
         spawn_viewer(port, spec.bind)
-        url = f"rerun+http://{spec.bind}:{port}/proxy"
+        url = f"rerun+http://{url_host(spec.bind)}:{port}/proxy"
     else:  # serve
         host = RerunSink(spec, "demo", recording_id)
         url = host.url
@@ -340,6 +341,9 @@ def run(args: argparse.Namespace) -> int:
         if args.out
         else Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}-{sc.name}"
     )
+    if args.malformed > 0 and args.transport != "udp":
+        print("demo: --malformed sends UDP datagrams; use it with --transport udp", file=sys.stderr)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     recording_id = args.rerun_recording_id or new_recording_id()
     try:
@@ -348,9 +352,6 @@ def run(args: argparse.Namespace) -> int:
         )
     except (RerunArgError, OSError) as e:
         print(f"demo: error: --rerun: {e}", file=sys.stderr)
-        return 2
-    if args.malformed > 0 and args.transport != "udp":
-        print("demo: --malformed sends UDP datagrams; use it with --transport udp", file=sys.stderr)
         return 2
     N = args.port_base
     addr, flags = transport_plan(args.transport, N)

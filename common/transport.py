@@ -72,6 +72,7 @@ import abc
 import argparse
 import asyncio
 import json
+import logging
 import re
 import socket
 import threading
@@ -83,6 +84,8 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 from common.shell import addr_str, drain, send, udp_socket
+
+_log = logging.getLogger("wsn_ugv.transport")
 
 __all__ = [
     "Transport",
@@ -250,7 +253,12 @@ class UdpTransport(Transport):
         cb = self._on_datagram
         assert cb is not None
         for data, t in self._read():
-            cb(data, t)
+            # One datagram whose handling fails must not lose the rest of the batch.
+            try:
+                cb(data, t)
+            except Exception:
+                self.stats["callback_errors"] = self.stats.get("callback_errors", 0) + 1
+                _log.exception("transport: the handler failed on a %d-byte datagram", len(data))
 
     def drain(self) -> list[tuple[bytes, int]]:
         return self._read()
@@ -662,7 +670,8 @@ class ZenohTransport(Transport):
         release rarely hands it over, so this sleeps up to ``drain_yields`` x 20 us, stopping
         as soon as something new is queued.  Measured on 2 cores after a 1.5 ms spin: 0-20 %
         of such samples caught without, 88-100 % with; the cost is ~0.2-0.3 ms per call when
-        nothing is pending (after the caller's instant, so it does not delay it).  Samples
+        nothing is pending, and the sensor shell pays it just before each actuation (Zenoh's
+        actuation lateness is p50 ~0.2 ms against ~0.07 ms over UDP).  Samples
         that arrive during the call are included, with their own (later) arrival times.
         """
         q = self._queue

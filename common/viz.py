@@ -447,7 +447,7 @@ def _styles() -> dict[str, Any]:
 # --------------------------------------------------------------------------- servers
 
 
-def _url_host(bind: str) -> str:
+def url_host(bind: str) -> str:
     """The host to put in a URL for a server bound to ``bind``."""
     ip = ipaddress.ip_address(bind)
     if ip.is_unspecified:
@@ -498,7 +498,7 @@ def spawn_viewer(port: int = DEFAULT_VIEWER_PORT, bind: str = DEFAULT_BIND) -> i
     """
     import rerun_bindings
 
-    if _viewer_listening(port, _url_host(bind)):
+    if _viewer_listening(port, url_host(bind)):
         return None
     exe = _rerun_executable()
     return rerun_bindings.spawn(
@@ -617,7 +617,7 @@ class RerunSink:
         elif spec.mode == "spawn":
             port = spec.port(self.role)
             self.viewer_pid = spawn_viewer(port, spec.bind)
-            self.url = f"rerun+http://{_url_host(spec.bind)}:{port}/proxy"
+            self.url = f"rerun+http://{url_host(spec.bind)}:{port}/proxy"
             rec.connect_grpc(self.url, default_blueprint=bp)
         elif spec.mode == "serve":
             port = spec.port(self.role)
@@ -627,7 +627,7 @@ class RerunSink:
             self.serve_port = port
             sink = rr.GrpcServerSink(bind_ip=spec.bind, port=port)
             rec.set_sinks(sink, default_blueprint=bp)
-            self.url = f"rerun+http://{_url_host(spec.bind)}:{port}/proxy"
+            self.url = f"rerun+http://{url_host(spec.bind)}:{port}/proxy"
         else:  # pragma: no cover - parse_rerun rejects anything else
             raise ValueError(f"unknown mode {spec.mode!r}")
         rec.log("world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)

@@ -345,11 +345,17 @@ class NetemProxy:
             if rec.dropped:
                 dropped.append(rec)
         self._rearm()
+        self._dropped(dropped)
+
+    def _dropped(self, recs: list[PacketRecord]) -> None:
+        """Datagrams dropped on arrival: their trace rows and live-view events."""
+        if not recs:
+            return
         if self.sink is not None:
-            for rec in dropped:
+            for rec in recs:
                 self.sink.log_packet(rec.t_in_ns, rec.direction, "dropped", rec.seq)
-        if self.trace is not None and dropped:
-            for rec in dropped:
+        if self.trace is not None:
+            for rec in recs:
                 self.trace.write(rec)
             self.trace.flush()
 
@@ -841,7 +847,15 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
         elif trace is not None:
             trace.close()
         sink.close()
-    st = _clean_nan(proxy.stats())
+    report_stats(args, proxy.stats(), rt)
+    for s in opened:
+        s.close()
+    return 0
+
+
+def report_stats(args: argparse.Namespace, stats: dict[str, Any], rt: int | None) -> None:
+    """Shutdown statistics: a summary on stderr (unless --quiet) and --stats FILE (JSON)."""
+    st = _clean_nan(stats)
     st["argv"] = sys.argv
     st["rt_priority"] = rt
     if not args.quiet:
@@ -852,9 +866,6 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
         with open(tmp, "w") as f:
             json.dump(st, f, indent=1, default=_json_default)
         os.replace(tmp, args.stats)  # readers never see a half-written file
-    for s in opened:
-        s.close()
-    return 0
 
 
 def run(args: argparse.Namespace) -> int:

@@ -57,12 +57,10 @@ from netem.proxy import (
     LinkSpec,
     NetemProxy,
     _addr_str,
-    _clean_nan,
-    _json_default,
     _model,
-    _summary_lines,
     _udp_socket,
     _UsageError,
+    report_stats,
 )
 from netem.trace import TraceWriter
 
@@ -108,9 +106,8 @@ class _RelayCore(NetemProxy):
             return
         rec = spec.link.receive_datagram(data, t_ns)
         self._rearm()
-        if rec.dropped and self.trace is not None:
-            self.trace.write(rec)
-            self.trace.flush()
+        if rec.dropped:
+            self._dropped([rec])
 
 
 class ZenohRelay:
@@ -134,6 +131,7 @@ class ZenohRelay:
         stall_monitor: bool = True,
         advance: str | int = "auto",
         stall_threshold_ms: float = 5.0,
+        sink: Any = None,
     ) -> None:
         keys = robot_keys(robot)
         unknown = set(models) - set(STREAMS)
@@ -151,7 +149,7 @@ class ZenohRelay:
         }
         self._core_kw = dict(trace=trace, control_sock=control_sock, timer=timer,
                              stall_monitor=stall_monitor, advance=advance,
-                             stall_threshold_ms=stall_threshold_ms)
+                             stall_threshold_ms=stall_threshold_ms, sink=sink)
         self.trace = trace
         self.core: _RelayCore | None = None
         self._closed = False
@@ -269,10 +267,13 @@ def _fail(args: argparse.Namespace, msg: str) -> int:
 
 async def _amain(args: argparse.Namespace, settings: ZenohSettings,
                  models: dict[str, tuple[ShiftedExponentialDelay, float]]) -> int:
+    from common.viz import sink_from_args
+
     loop = asyncio.get_running_loop()
     control = None
     trace: TraceWriter | None = None
     relay: ZenohRelay | None = None
+    sink = sink_from_args(args, "netem")
     try:
         if getattr(args, "control", None) is not None:
             control = _udp_socket(args.control)
@@ -287,13 +288,14 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
             args.robot, settings, models, args.seed,
             trace=trace, control_sock=control, timer=args.timer,
             stall_monitor=args.stall_monitor, advance=args.timer_advance,
-            stall_threshold_ms=args.stall_threshold_ms,
+            stall_threshold_ms=args.stall_threshold_ms, sink=sink,
         )
     except (OSError, ValueError) as e:  # e.g. a zenoh endpoint in use, a bad config file
         if control is not None:
             control.close()
         if trace is not None:
             trace.close()
+        sink.close()
         print(f"netem: error: {e}", file=sys.stderr)
         return 1
 
@@ -325,17 +327,8 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
         relay.close()
-    st = _clean_nan(relay.stats())
-    st["argv"] = sys.argv
-    st["rt_priority"] = rt
-    if not args.quiet:
-        for line in _summary_lines(st):
-            print(line, file=sys.stderr)
-    if stats_path:
-        tmp = f"{stats_path}.tmp"
-        with open(tmp, "w") as f:
-            json.dump(st, f, indent=1, default=_json_default)
-        os.replace(tmp, stats_path)
+        sink.close()
+    report_stats(args, relay.stats(), rt)
     if control is not None:
         control.close()
     return 0

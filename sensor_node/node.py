@@ -58,6 +58,7 @@ class SensorStats:
     sent: int = 0
     control_received: int = 0
     control_stale: int = 0
+    control_implausible: int = 0  # answers a sample not taken yet, or the wrong shape
     rtt_ns: list[int] = field(default_factory=list)
 
 
@@ -92,6 +93,7 @@ class SensorNode:
         self.decoder = Decoder(ControlPacket, robot=robot)
         self.slot = 0
         self._acted: Applied | None = None
+        self.k_sampled = -1  # the last sample index taken
         self.seq = 0
         self.ack = -1
         self._send_time: dict[int, int] = {}
@@ -116,6 +118,7 @@ class SensorNode:
         if not self.sampling_slot:
             return None
         k = self.slot // self.N
+        self.k_sampled = k
         y = self.plant.measure()
         # Until the first control packet arrives every sample is sent (bootstrap).
         send = self.trigger.decide(k, y, force=self.buffer.newest_kp is None)
@@ -199,6 +202,13 @@ class SensorNode:
             return None
         assert isinstance(msg, ControlPacket)
         self.stats.control_received += 1
+        # A packet can only answer a sample already taken, and must have this loop's shape
+        # (hN actions, N per period); a forged kp far ahead would otherwise lock out every
+        # real packet as stale.
+        if (msg.k > self.k_sampled or msg.N != self.N
+                or len(msg.u) != self.system.h * self.N):
+            self.stats.control_implausible += 1
+            return None
         if not self.buffer.offer(msg.k, msg.array()):
             self.stats.control_stale += 1
             return msg

@@ -248,3 +248,21 @@ def test_garbage_datagrams_are_rejected_without_raising(data):
     # The station still works afterwards.
     h.run(4.0)
     assert len(st.steps) > n_steps
+
+
+def test_a_forged_sample_index_far_ahead_is_ignored():
+    """One measurement with k near 2**63 must neither stall the station nor lock it out."""
+    from common.wire import Measurement, encode
+
+    system = _system("d")
+    st = BaseStation(system)
+    period = system.N * system.T_ns
+    m0 = Measurement("ugv1", 0, 0, 0, (0.0, 0.0))
+    assert st.receive_datagram(encode(m0), 1)
+    for k in (10**12, 2**62, 5000):
+        forged = Measurement("ugv1", 1, k, 0, (1.0, 1.0))
+        assert st.receive_datagram(encode(forged), period) == []
+    assert st.stats.implausible == 3
+    real = Measurement("ugv1", 2, 1, period, (0.1, 0.1))
+    assert st.receive_datagram(encode(real), period + 1)
+    assert st.committed.k == 1

@@ -472,3 +472,37 @@ def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
             base.close()
 
     asyncio.run(main())
+
+
+def test_udp_handler_failure_does_not_lose_the_rest_of_the_batch():
+    import asyncio as _asyncio
+    import socket as _socket
+
+    from common.transport import UdpTransport
+
+    async def main():
+        loop = _asyncio.get_running_loop()
+        tr = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", 9))
+        port = int(tr.local.rsplit(":", 1)[1])
+        got = []
+
+        def cb(data, t):
+            if data == b"bad":
+                raise RuntimeError("handler bug")
+            got.append(data)
+
+        s = _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM)
+        for d in (b"bad", b"a", b"b"):
+            s.sendto(d, ("127.0.0.1", port))
+        s.close()
+        tr.start(loop, cb)
+        for _ in range(100):
+            await _asyncio.sleep(0.01)
+            if len(got) == 2:
+                break
+        tr.close()
+        return got, tr.stats
+
+    got, stats = asyncio.run(main())
+    assert got == [b"a", b"b"]
+    assert stats["callback_errors"] == 1

@@ -56,3 +56,21 @@ def test_act_and_advance_must_alternate():
     node.act(0)
     with pytest.raises(RuntimeError):
         node.act(0)
+
+
+def test_forged_control_packets_cannot_lock_out_the_real_ones():
+    from common.wire import ControlPacket, encode
+
+    system = build_system(resolve_scenario(load_config(), "e"))
+    node = SensorNode(system, 1)
+    hN = system.h * system.N
+    node.sample(0)
+    node.actuate(0)
+    ahead = ControlPacket.from_array("ugv1", 0, 10**9, 0, np.ones((hN, 2)), system.N)
+    short = ControlPacket.from_array("ugv1", 1, 0, 0, np.ones((2, 2)), 1)
+    for pkt in (ahead, short):
+        assert node.receive_datagram(encode(pkt), 1) is None
+    assert node.stats.control_implausible == 2
+    real = ControlPacket.from_array("ugv1", 2, 0, 0, np.full((hN, 2), 3.0), system.N)
+    assert node.receive_datagram(encode(real), 2) is not None
+    assert node.actuate(system.T_ns).u.tolist() == [3.0, 3.0]
