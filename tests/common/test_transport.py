@@ -6,7 +6,6 @@ import json
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -28,25 +27,11 @@ from common.transport import (
     validate_robot_id,
     zenoh_config,
 )
+from tests.ports import mesh_ports
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def free_ports(n):
-    socks = []
-    for _ in range(n):
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
-def mesh_ports():
-    p = free_ports(3)
-    return {"sensor": p[0], "base": p[1], "relay": p[2]}
 
 
 def new_threads(before):

@@ -20,6 +20,7 @@ from common.transport import ZenohSettings, ZenohTransport
 from netem import proxy, zenoh_relay
 from netem.delay import ShiftedExponentialDelay
 from netem.trace import TRACE_HEADER
+from tests.ports import mesh_ports
 
 from .conftest import ROOT
 
@@ -28,21 +29,6 @@ LOSS = {"sc": 0.1, "ca": 0.3}
 N, RATE_HZ = 400, 200.0
 
 
-def free_ports(n):
-    socks = []
-    for _ in range(n):
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
-def mesh_ports():
-    p = free_ports(3)
-    return {"sensor": p[0], "base": p[1], "relay": p[2]}
 
 
 async def wait_for(cond, timeout=10.0):
