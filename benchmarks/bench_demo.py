@@ -16,6 +16,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from common.shell import write_json_atomic
+
 CASES = [("udp", "off"), ("udp", "save"), ("zenoh", "off"), ("zenoh", "save")]
 
 
@@ -47,8 +49,7 @@ def main() -> int:
               f"{lat['p50']:.4f} p99 {lat['p99']:.4f} max {lat['max']:.3f} ms; "
               f"host stalls > 5 ms: {st.get('stalls')} (max {st.get('stall_max_ms', 0):.1f} ms);"
               f" rtt p50 {r['rtt_ms']['p50']:.1f} ms")
-    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.json).write_text(json.dumps(results, indent=2) + "\n")
+    write_json_atomic(a.json, results)
     print(f"wrote {a.json}")
     return 0
 

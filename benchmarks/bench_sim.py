@@ -9,7 +9,6 @@ the network models shows as a ratio that does not depend on the machine's speed.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from common.config import load_config, resolve_scenario
+from common.shell import write_json_atomic
 from common.sim import VirtualRunner
 from common.system import build_system
 
@@ -116,8 +116,7 @@ def main() -> int:
         )
         out["table1_runs20_s"] = time.perf_counter() - t
         print(f"table1 --runs 20: {out['table1_runs20_s']:.1f} s (wall, incl. start-up)")
-    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
+    write_json_atomic(a.json, out)
     print(f"wrote {a.json}")
     return 0
 

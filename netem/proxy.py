@@ -832,13 +832,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
             "pid": os.getpid(),
         }
         print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)
-        if args.duration is not None:
-            try:
-                await asyncio.wait_for(stop.wait(), args.duration)
-            except TimeoutError:
-                pass
-        else:
-            await stop.wait()
+        await wait_for_stop(stop, args.duration)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
@@ -851,6 +845,14 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
     for s in opened:
         s.close()
     return 0
+
+
+async def wait_for_stop(stop: asyncio.Event, duration: float | None) -> None:
+    """Until SIGINT/SIGTERM set ``stop``, or ``duration`` seconds (--duration) have passed."""
+    try:
+        await asyncio.wait_for(stop.wait(), duration)
+    except TimeoutError:
+        pass
 
 
 def report_stats(args: argparse.Namespace, stats: dict[str, Any], rt: int | None) -> None:

@@ -61,6 +61,7 @@ from netem.proxy import (
     _udp_socket,
     _UsageError,
     report_stats,
+    wait_for_stop,
 )
 from netem.trace import TraceWriter
 
@@ -316,13 +317,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         ready["rt_priority"] = rt
         ready["pid"] = os.getpid()
         print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)
-        if args.duration is not None:
-            try:
-                await asyncio.wait_for(stop.wait(), args.duration)
-            except TimeoutError:
-                pass
-        else:
-            await stop.wait()
+        await wait_for_stop(stop, args.duration)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
