@@ -24,6 +24,7 @@ import control as ct
 import numpy as np
 
 from common.models import MotorModel
+from common.system import System
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,21 @@ def tf_coeffs(sys: ct.TransferFunction) -> dict[str, list[float]]:
     }
 
 
+def motor_tf(motor: MotorModel) -> ct.TransferFunction:
+    """G_p(s) = K / (tau s + 1), eq. (44)."""
+    return ct.tf([motor.K], [motor.tau, 1.0])
+
+
+def system_design(system: System) -> ControllerDesign:
+    """The controller design of a scenario's system, derived once and kept with it."""
+    hit = system.design_cache.get("controller")
+    if hit is None:
+        c = system.cfg["controller"]
+        hit = design_controller(system.motor, c["Kp"], c["Ti"], system.N, c["g2_design"])
+        system.design_cache["controller"] = hit
+    return hit
+
+
 def design_controller(
     motor: MotorModel, Kp: float, Ti: float, N: int, g2_design: str = "eq39"
 ) -> ControllerDesign:
@@ -70,10 +86,11 @@ def design_controller(
         raise ValueError(f"g2_design must be 'eq38' or 'eq39' (got {g2_design!r})")
     T = motor.T
     C_s = ct.tf([Kp * Ti, Kp], [Ti, 0.0])
-    M_s = _monic(ct.feedback(C_s * motor.Gp_s, 1))
+    Gp_s = motor_tf(motor)
+    M_s = _monic(ct.feedback(C_s * Gp_s, 1))
     Gr_NT = _monic(ct.sample_system(C_s, N * T, method="euler"))
     Gr_T = _monic(ct.sample_system(C_s, T, method="euler"))
-    Gp_z = ct.sample_system(motor.Gp_s, T, method="zoh")
+    Gp_z = ct.sample_system(Gp_s, T, method="zoh")
     M_zN = ct.sample_system(M_s, N * T, method="zoh")
     M_z = ct.sample_system(M_s, T, method="zoh")
     G1 = _monic(1 / (1 - M_zN))

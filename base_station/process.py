@@ -22,7 +22,8 @@ from pathlib import Path
 
 from base_station.station import BaseStation, StepRecord
 from common.config import load_config, resolve_scenario
-from common.shell import (
+from common.system import build_system
+from wsn_ugv.shell.lifecycle import (
     CsvStream,
     add_process_arguments,
     flatten,
@@ -30,9 +31,8 @@ from common.shell import (
     run_process,
     write_json_atomic,
 )
-from common.system import build_system
-from common.transport import Transport, make_transport
-from common.viz import sink_from_args
+from wsn_ugv.shell.transport import Transport, make_transport
+from wsn_ugv.shell.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"

@@ -30,13 +30,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from base_station.dual_rate import ControllerState, make_controller
+from base_station.dual_rate import ControllerState, make_controller, system_design
 from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from base_station.trigger import ControllerTrigger
-from base_station.tvdrkf import TVDRKF
-from common.system import System, measurement_cov
+from base_station.tvdrkf import TVDRKF, system_filter
+from common.schedule import LOG_LEN, applied_action
+from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
-from sensor_node.actuator_buffer import LOG_LEN, applied_action
 
 
 @dataclass
@@ -130,21 +130,14 @@ class BaseStation:
             pp["goal_tolerance"],
             pp["search_slack"],
         )
-        self.controller = make_controller(system.design, sc.control, self.N)
+        self.controller = make_controller(system_design(system), sc.control, self.N)
         odo = pp["odometry_step"]
         if odo not in ("T", "NT"):
             raise ValueError(f"pure_pursuit.odometry_step must be 'T' or 'NT' (got {odo!r})")
         self.fast_odometry = odo == "T"
         self.kf: TVDRKF | None = None
         if self.use_filter:
-            fc = cfg["filter"]
-            self.kf = TVDRKF(
-                system.model,
-                measurement_cov(system),
-                W=system.model.W * fc["W_scale"],
-                q_motor=fc["q_motor"],
-                cache=system.gain_cache,
-            )
+            self.kf = system_filter(system)
         tr = cfg["trigger"]
         self.trigger = ControllerTrigger(
             tr["delta_c"], tr["sigma_c"], tr["max_age"], enabled=sc.event_triggered

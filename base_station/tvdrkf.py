@@ -21,6 +21,7 @@ import control as ct
 import numpy as np
 
 from common.models import AugmentedModel
+from common.system import System, measurement_cov
 
 
 class TVDRKF:
@@ -133,3 +134,16 @@ class TVDRKF:
     def disturbance(self, x: np.ndarray) -> np.ndarray:
         """Eq. (21), second line (with C-bar): the estimated disturbance, volts."""
         return self.model.Cbar @ np.asarray(x).T
+
+
+def system_filter(system: System) -> TVDRKF:
+    """The TVDRKF of a scenario's system with its configured design values, sharing the
+    system's gain cache: the one place the station and the design report build it."""
+    fc = system.cfg["filter"]
+    return TVDRKF(
+        system.model,
+        measurement_cov(system),
+        W=system.model.W * fc["W_scale"],
+        q_motor=fc["q_motor"],
+        cache=system.gain_cache,
+    )

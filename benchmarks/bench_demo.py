@@ -16,7 +16,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from common.shell import write_json_atomic
+from wsn_ugv.shell.lifecycle import write_json_atomic
 
 CASES = [("udp", "off"), ("udp", "save"), ("zenoh", "off"), ("zenoh", "save")]
 
@@ -24,7 +24,7 @@ CASES = [("udp", "off"), ("udp", "save"), ("zenoh", "off"), ("zenoh", "save")]
 def run_case(transport: str, rerun: str, seed: int, port_base: int) -> dict:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "run"
-        argv = [sys.executable, "-m", "common.cli", "demo", "--scenario", "e", "--seed",
+        argv = [sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--scenario", "e", "--seed",
                 str(seed), "--out", str(out), "--port-base", str(port_base), "--transport",
                 transport, "--rerun", rerun]
         p = subprocess.run(argv, capture_output=True, text=True, timeout=200)

@@ -35,8 +35,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from common.rtclock import summarize_ns  # noqa: E402
 from netem.probe import open_probe_socket, run_probe  # noqa: E402
+from wsn_ugv.shell.rtclock import summarize_ns  # noqa: E402
 
 CONFIGS = {
     "asyncio": ["--timer", "asyncio", "--timer-advance", "0"],

@@ -30,8 +30,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from common import viz  # noqa: E402
-from common.rtclock import summarize_ns  # noqa: E402
+from wsn_ugv.shell import viz  # noqa: E402
+from wsn_ugv.shell.rtclock import summarize_ns  # noqa: E402
 
 
 def slot_args(i, t0):

@@ -1,8 +1,9 @@
-"""Plant, disturbance and augmented models of section 3.1, built with python-control.
+"""Plant, disturbance and augmented models of section 3.1, with NumPy and SciPy's linalg.
 
 Everything here is derived from the continuous-time motor model (44) and the
 disturbance matrices (50)-(51); nothing is typed in from the paper's discrete
-results.
+results. python-control is kept out of this floor (it takes 1.3 s to import);
+the designs that need it live in ``base_station``.
 
 * :func:`motor_model` -- G_p(s) of (44) and its ZOH discretization at T, (5)-(6).
 * :func:`disturbance_model` -- the disturbance generator (7) with (50)-(51).
@@ -16,46 +17,57 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import control as ct
 import numpy as np
+import scipy.linalg
 
 
 @dataclass(frozen=True)
 class MotorModel:
     """One DC wheel motor: G_p(s) = K / (tau s + 1), eq. (44), output rad/s, input V.
 
-    The state-space realisation is scaled so that C_p = 1, i.e. the state *is*
-    the wheel speed; this keeps the measurement equation (5) trivially readable.
+    The realisation is scaled so that C_p = 1, i.e. the state *is* the wheel speed;
+    ``Ac``, ``Bc`` are the continuous-time matrices and ``Ap``, ``Bp``, ``Cp`` the ZOH
+    discretization at T, eq. (5). Transfer functions (``Gp_s``) are built on demand by
+    the designs in ``base_station``, which import python-control; this floor does not.
     """
 
     K: float
     tau: float
     T: float
-    Gp_s: ct.TransferFunction
-    ss_c: ct.StateSpace
-    ss_T: ct.StateSpace
-
-    @property
-    def Ap(self) -> float:
-        return float(self.ss_T.A[0, 0])
-
-    @property
-    def Bp(self) -> float:
-        return float(self.ss_T.B[0, 0])
-
-    @property
-    def Cp(self) -> float:
-        return float(self.ss_T.C[0, 0])
-
-    @property
-    def Gp_z(self) -> ct.TransferFunction:
-        """Eq. (6): the ZOH discretization of (44) at period T."""
-        return ct.tf(self.ss_T)
+    Ac: float
+    Bc: float
+    Ap: float
+    Bp: float
+    Cp: float = 1.0
 
     def substep(self, dt: float) -> tuple[float, float]:
         """Exact ZOH transition (a, b) over dt < T, for integrating the pose on a fine step."""
-        d = ct.c2d(self.ss_c, dt, method="zoh")
-        return float(d.A[0, 0]), float(d.B[0, 0])
+        a, b = _zoh(np.array([[self.Ac]]), np.array([[self.Bc]]), dt)
+        return float(a[0, 0]), float(b[0, 0])
+
+
+def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """ZOH discretization by the matrix exponential of [[A, B], [0, 0]] dt.
+
+    The same arithmetic as python-control's ``c2d(..., "zoh")`` (which calls SciPy's
+    ``cont2discrete``), so the results agree bit for bit; tests/common/test_models.py
+    checks it against python-control.
+    """
+    n, m = A.shape[0], B.shape[1]
+    em = np.vstack((np.hstack((A, B)), np.hstack((np.zeros((m, n)), np.zeros((m, m))))))
+    ms = scipy.linalg.expm(dt * em)[:n, :]
+    return ms[:, :n], ms[:, n:]
+
+
+def _similarity(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, S: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x' = S x: (S A S^-1, S B, C S^-1), as python-control's ``similarity_transform``."""
+
+    def rsolve(M: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.linalg.solve(M.T, y.T).T
+
+    return rsolve(S, S @ A), S @ B, rsolve(S, C)
 
 
 def motor_model(K: float, tau: float, T: float) -> MotorModel:
@@ -64,43 +76,43 @@ def motor_model(K: float, tau: float, T: float) -> MotorModel:
         raise ValueError(
             f"motor model needs finite K, tau > 0 and T > 0 (got K={K}, tau={tau}, T={T})"
         )
-    Gp_s = ct.tf([K], [tau, 1.0])
-    ss_c = ct.tf2ss(Gp_s)
-    # Similarity transform x' = C x makes C' = 1 (the state is the wheel speed).
-    ss_c = ct.similarity_transform(ss_c, np.atleast_2d(ss_c.C[0, 0]))
-    ss_T = ct.c2d(ss_c, T, method="zoh")
-    return MotorModel(K=K, tau=tau, T=T, Gp_s=Gp_s, ss_c=ss_c, ss_T=ss_T)
+    # The controllable canonical form of K / (tau s + 1) (as SciPy's tf2ss gives it):
+    # A = -1/tau, B = 1, C = K/tau; then x' = C x makes C' = 1 (the state is the speed).
+    num, den = K / tau, 1.0 / tau
+    A, B, C = np.array([[-den]]), np.eye(1), np.array([[num]])
+    A, B, C = _similarity(A, B, C, np.atleast_2d(C[0, 0]))
+    Ad, Bd = _zoh(A, B, T)
+    return MotorModel(
+        K=K, tau=tau, T=T, Ac=float(A[0, 0]), Bc=float(B[0, 0]),
+        Ap=float(Ad[0, 0]), Bp=float(Bd[0, 0]), Cp=float(C[0, 0]),
+    )
 
 
 @dataclass(frozen=True)
 class DisturbanceModel:
     """Eq. (7): x_d(k+1) = A_d x_d(k) + B_d w~(k), d(k) = C_d x_d(k), at period T.
 
-    ``ss`` is the realisation as given by (50)-(51). ``ss_scaled`` is the same
-    system after the similarity transform x_d' = |C_d| x_d: with C_d = [0, 1e5]
-    the published state lives around 1e-5, which makes Riccati iterations badly
-    conditioned; the scaled state is in volts and gives identical estimates of d.
+    ``A``, ``B``, ``C`` are the realisation as given by (50)-(51). ``Ad``, ``Bd``,
+    ``Cd`` are the same system after the similarity transform x_d' = |C_d| x_d: with
+    C_d = [0, 1e5] the published state lives around 1e-5, which makes Riccati
+    iterations badly conditioned; the scaled state is in volts and gives identical
+    estimates of d.
     """
 
-    ss: ct.StateSpace
-    ss_scaled: ct.StateSpace
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Cd: np.ndarray
     W: float  # variance of the broadband noise w~
-
-    @property
-    def Ad(self) -> np.ndarray:
-        return np.asarray(self.ss_scaled.A)
-
-    @property
-    def Bd(self) -> np.ndarray:
-        return np.asarray(self.ss_scaled.B)
-
-    @property
-    def Cd(self) -> np.ndarray:
-        return np.asarray(self.ss_scaled.C)
+    T: float
 
     def stationary_cov(self) -> np.ndarray:
         """Stationary covariance of the scaled state (discrete Lyapunov equation)."""
-        return np.asarray(ct.dlyap(self.Ad, self.W * self.Bd @ self.Bd.T))
+        return np.asarray(
+            scipy.linalg.solve_discrete_lyapunov(self.Ad, self.W * self.Bd @ self.Bd.T)
+        )
 
     def stationary_rms(self) -> float:
         """RMS of d under the stationary distribution, in volts."""
@@ -121,10 +133,9 @@ def disturbance_model(Ad: list, Bd: list, Cd: list, W: float, T: float) -> Distu
         raise ValueError(f"disturbance noise variance W must be >= 0 (got {W})")
     if max(abs(np.linalg.eigvals(A))) >= 1.0:
         raise ValueError("disturbance model A_d must be stable (spectral radius < 1)")
-    ss = ct.ss(A, B, C, 0, T)
     scale = float(np.linalg.norm(C))
-    ss_scaled = ct.similarity_transform(ss, scale * np.eye(A.shape[0]))
-    return DisturbanceModel(ss=ss, ss_scaled=ss_scaled, W=float(W))
+    As, Bs, Cs = _similarity(A, B, C, scale * np.eye(A.shape[0]))
+    return DisturbanceModel(A=A, B=B, C=C, Ad=As, Bd=Bs, Cd=Cs, W=float(W), T=float(T))
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from base_station.dual_rate import ControllerDesign, design_controller
 from common.config import Scenario
 from common.models import (
     AugmentedModel,
@@ -34,12 +33,14 @@ class System:
     motor: MotorModel
     disturbance: DisturbanceModel
     model: AugmentedModel
-    design: ControllerDesign
     path: Path
     h: int  # packet horizon in sensing periods (1 without packet-based control)
     # K(N-bar) and M(N-bar) of the TVDRKF, shared by every run of this system: the
     # Riccati solutions depend only on the models, not on the seed.
     gain_cache: dict = field(default_factory=dict, compare=False, repr=False)
+    # The base station's controller design (base_station.dual_rate.system_design), built
+    # on first use: the sensor node never needs it, nor python-control.
+    design_cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def cfg(self) -> dict:
@@ -69,9 +70,6 @@ def build_system(scenario: Scenario) -> System:
     W = disturbance_W_for_rms(dc, T)
     dist = disturbance_model(dc["Ad"], dc["Bd"], dc["Cd"], W, T)
     model = augmented_model(motor, dist)
-    design = design_controller(
-        motor, cfg["controller"]["Kp"], cfg["controller"]["Ti"], N, cfg["controller"]["g2_design"]
-    )
     path = make_path(cfg["path"]["kind"], cfg["path"]["size"])
     h = cfg["packet"]["h"] if scenario.filter else 1
     return System(
@@ -82,7 +80,6 @@ def build_system(scenario: Scenario) -> System:
         motor=motor,
         disturbance=dist,
         model=model,
-        design=design,
         path=path,
         h=h,
     )

@@ -28,16 +28,19 @@ from __future__ import annotations
 import collections
 import logging
 import math
-import re
 from dataclasses import dataclass
 from typing import Final
 
 import msgpack
 import numpy as np
 
+from common.limits import MAX_DATAGRAM, MAX_LOG, ROBOT_ID_RE, validate_robot_id
+
 __all__ = [
     "MAX_CTRL_ROWS",
     "MAX_DATAGRAM",
+    "ROBOT_ID_RE",
+    "validate_robot_id",
     "MAX_LOG",
     "REASONS",
     "WIRE_VERSION",
@@ -51,12 +54,9 @@ __all__ = [
 ]
 
 WIRE_VERSION: Final[int] = 1
-MAX_DATAGRAM: Final[int] = 16384
 #: Upper bound on control rows hN. Note that 1024 rows of float64 need ~19.5 kB, more than
 #: MAX_DATAGRAM, so in practice encode() raises "oversize" above ~850 float rows.
 MAX_CTRL_ROWS: Final[int] = 1024
-#: Upper bound on entries in the actuator switch log carried by a measurement.
-MAX_LOG: Final[int] = 64
 
 #: Every reason code a WireError (or Decoder.rejected) can carry.
 REASONS: Final[frozenset[str]] = frozenset(
@@ -80,7 +80,6 @@ REASONS: Final[frozenset[str]] = frozenset(
 )
 
 _I63: Final[int] = 2**63
-_ROBOT_RE = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
 _TOP_KEYS: Final[frozenset[str]] = frozenset({"v", "t", "id", "seq", "k", "ts", "p"})
 _MEAS_KEYS: Final[frozenset[str]] = frozenset({"w", "ack", "log", "n"})
 _CTRL_KEYS: Final[frozenset[str]] = frozenset({"u", "N"})
@@ -229,9 +228,10 @@ def _as_float(v: object, where: str, *idx: int) -> float:
 def _as_robot(v: object, where: str = "id") -> str:
     if type(v) is not str:
         raise WireError("bad_field", f"{where}: expected str, got {_tname(v)}")
-    if _ROBOT_RE.fullmatch(v) is None:
-        raise WireError("bad_field", f"{where}: {v[:80]!r} is not 1..64 chars of [A-Za-z0-9_.-]")
+    if ROBOT_ID_RE.fullmatch(v) is None:
+        raise WireError("bad_field", f"{where}: {v[:80]!r} is not a valid robot id")
     return v
+
 
 
 def _tname(v: object) -> str:

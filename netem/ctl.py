@@ -13,8 +13,8 @@ import socket
 import sys
 from typing import Any
 
-from netem.cli_args import (
-    MAX_DATAGRAM,
+from common.limits import MAX_UDP_PAYLOAD
+from wsn_ugv.shell.args import (
     cap_arg,
     dest_addr_arg,
     positive_seconds_arg,
@@ -36,7 +36,7 @@ def request(control: tuple[str, int], req: dict[str, Any], timeout_s: float = 2.
         s.sendto(json.dumps(req).encode() + b"\n", control)
         while True:
             try:
-                data, addr = s.recvfrom(MAX_DATAGRAM)
+                data, addr = s.recvfrom(MAX_UDP_PAYLOAD)
             except TimeoutError:
                 raise TimeoutError(
                     f"no reply from netem control endpoint {control[0]}:{control[1]} "

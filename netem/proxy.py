@@ -3,7 +3,7 @@
 Each datagram is timestamped on arrival with ``time.monotonic_ns()``, fed to its Link
 (eq. (2) delay, eqs. (3)-(4) Bernoulli loss, section 2.1 of the seed paper) and sent with
 ``sendto`` at its release time.  One re-armed kernel timer (a timerfd with an absolute
-deadline, :class:`common.rtclock.AbsTimer`) covers the earliest release of all links; the
+deadline, :class:`wsn_ugv.shell.rtclock.AbsTimer`) covers the earliest release of all links; the
 proxy never spins, since on a 2-core machine the spin would steal the CPU of the emulated
 sensor node and base station.  Instead it arms the timer early by its learnt median wake-up
 latency (``--timer-advance auto``) and sends what is due by the time it wakes, which centres
@@ -12,7 +12,7 @@ from waiting in the run queue behind other processes.
 
 The proxy's added error is actual send time - scheduled release (``t_in + delay``), recorded
 for every datagram and summarised (p50/p99/max, us) in the shutdown statistics, also with the
-sends that overlap a detected process stall (:class:`common.rtclock.StallMonitor`) left out.
+sends that overlap a detected process stall (:class:`wsn_ugv.shell.rtclock.StallMonitor`) left out.
 
 Modes
 -----
@@ -57,10 +57,13 @@ from typing import Any
 
 import numpy as np
 
-from common.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
-from netem.cli_args import (
+from common.limits import MAX_DATAGRAM, MAX_UDP_PAYLOAD
+from netem.delay import ShiftedExponentialDelay
+from netem.link import Link, PacketRecord
+from netem.loss import BernoulliLoss
+from netem.trace import TraceWriter
+from wsn_ugv.shell.args import (
     MAX_ADVANCE_NS,
-    MAX_DATAGRAM,
     MAX_SECONDS,
     advance_arg,
     bind_addr_arg,
@@ -76,10 +79,7 @@ from netem.cli_args import (
     threshold_ms_arg,
     use_rt_priority,
 )
-from netem.delay import ShiftedExponentialDelay
-from netem.link import Link, PacketRecord
-from netem.loss import BernoulliLoss
-from netem.trace import TraceWriter
+from wsn_ugv.shell.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
 
 __all__ = ["add_arguments", "run", "NetemProxy", "LinkSpec", "parse_addr"]
 
@@ -182,7 +182,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="exit cleanly after S seconds (default: run until SIGINT/SIGTERM)")
     out.add_argument("--quiet", action="store_true",
                      help="only the ready line and errors on stderr, no summary")
-    from common.viz import add_rerun_arguments
+    from wsn_ugv.shell.viz import add_rerun_arguments
 
     add_rerun_arguments(parser)
     tr = parser.add_argument_group(
@@ -267,7 +267,7 @@ class NetemProxy:
         sink: Any = None,
     ) -> None:
         self.links = links
-        # A RerunSink (common.viz) for packet events; enqueueing costs about a microsecond.
+        # A RerunSink (wsn_ugv.shell.viz) for packet events; enqueueing costs about a microsecond.
         self.sink = sink
         self.by_name = {spec.link.direction: spec for spec in links}
         self.trace = trace
@@ -445,7 +445,7 @@ class NetemProxy:
         assert sock is not None
         for _ in range(64):
             try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM)
+                data, addr = sock.recvfrom(MAX_UDP_PAYLOAD)
             except BlockingIOError:
                 return
             except OSError:
@@ -792,7 +792,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
 
     rt = use_rt_priority(args.rt_priority)
 
-    from common.viz import sink_from_args
+    from wsn_ugv.shell.viz import sink_from_args
 
     sink = sink_from_args(args, "netem")
     stop = asyncio.Event()

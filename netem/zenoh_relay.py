@@ -9,7 +9,8 @@ feeds it to the same sans-IO :class:`netem.link.Link` as the UDP proxy (eq. (2) 
 ``wsn/ugv/<id>/measurement`` or ``wsn/ugv/<id>/control``, the keys the receivers subscribe to.
 
 Everything after the arrival is :class:`netem.proxy.NetemProxy` itself: the one re-armed
-timerfd (:class:`common.rtclock.AbsTimer`) with the learnt ``--timer-advance``, the added-error
+timerfd (:class:`~wsn_ugv.shell.rtclock.AbsTimer`)
+with the learnt ``--timer-advance``, the added-error
 accounting (actual publish time - scheduled release), the stall monitor, the UDP ``--control``
 endpoint (``netem-ctl`` works unchanged), the trace (header
 ``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped``) and the ``--stats`` JSON.  Only the
@@ -22,7 +23,8 @@ What the receivers see is the model's delay plus the relay's added error plus on
 ``python -m netem.zenoh_relay --robot ugv1 --sc-eta 0.02 --sc-phi 0.01 --sc-loss 0.1 ...``, or
 ``wsn-ugv netem --transport zenoh ...``.  It prints ``netem: ready {json}`` on stderr when it
 is ready; SIGINT/SIGTERM flush the trace, print and write the statistics, close the Zenoh
-session and exit 0.  Zenoh endpoints: see :mod:`common.transport` (default: peer, listening on
+session and exit 0.  Zenoh endpoints: see
+:mod:`wsn_ugv.shell.transport` (default: peer, listening on
 tcp/127.0.0.1:47447, multicast scouting off).
 """
 
@@ -38,17 +40,6 @@ import sys
 from functools import partial
 from typing import Any
 
-from common.transport import (
-    ZenohSettings,
-    ZenohTransport,
-    add_zenoh_arguments,
-    close_at_shutdown,
-    open_session,
-    robot_keys,
-    settings_from_args,
-    validate_robot_id,
-)
-from netem.cli_args import use_rt_priority
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link
 from netem.loss import BernoulliLoss
@@ -64,6 +55,17 @@ from netem.proxy import (
     wait_for_stop,
 )
 from netem.trace import TraceWriter
+from wsn_ugv.shell.args import use_rt_priority
+from wsn_ugv.shell.transport import (
+    ZenohSettings,
+    ZenohTransport,
+    add_zenoh_arguments,
+    close_at_shutdown,
+    open_session,
+    robot_keys,
+    settings_from_args,
+    validate_robot_id,
+)
 
 __all__ = ["ZenohRelay", "add_arguments", "run", "main"]
 
@@ -268,7 +270,7 @@ def _fail(args: argparse.Namespace, msg: str) -> int:
 
 async def _amain(args: argparse.Namespace, settings: ZenohSettings,
                  models: dict[str, tuple[ShiftedExponentialDelay, float]]) -> int:
-    from common.viz import sink_from_args
+    from wsn_ugv.shell.viz import sink_from_args
 
     loop = asyncio.get_running_loop()
     control = None

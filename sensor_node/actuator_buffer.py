@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-LOG_LEN = 64  # switches kept and reported; the wire format allows up to 64
+from common.schedule import LOG_LEN, applied_action
 
 
 @dataclass(frozen=True)
@@ -36,29 +36,6 @@ class Applied:
     kp: int | None
     entry: int | None
     dry: bool
-
-
-def applied_action(
-    actions: np.ndarray | None, kp: int | None, slot: int, N: int, dry_policy: str = "hold"
-) -> tuple[np.ndarray, int | None, bool]:
-    """The action that packet (kp, actions) puts on the motors at ``slot``.
-
-    Shared by the actuator and by the base station's reconstruction of what the
-    actuator applied, so that both sides agree by construction.
-    """
-    if actions is None or kp is None:
-        return np.zeros(2), None, False
-    entry = slot - kp * N
-    L = actions.shape[0]
-    if entry < 0:
-        # A packet only ever answers a sample already taken, so this means a clock
-        # mismatch; play its first entry rather than anything from the future.
-        entry = 0
-    if entry >= L:
-        if dry_policy == "zero":
-            return np.zeros(2), L - 1, True
-        return actions[L - 1].copy(), L - 1, True
-    return actions[entry].copy(), entry, False
 
 
 class ActuatorBuffer:

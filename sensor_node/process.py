@@ -26,8 +26,9 @@ from dataclasses import fields
 from pathlib import Path
 
 from common.config import load_config, resolve_scenario
-from common.rtclock import DeadlineTimer, StallMonitor
-from common.shell import (
+from common.system import build_system
+from sensor_node.node import SampleRecord, SensorNode, SlotRecord
+from wsn_ugv.shell.lifecycle import (
     CsvStream,
     add_process_arguments,
     flatten,
@@ -35,10 +36,9 @@ from common.shell import (
     run_process,
     write_json_atomic,
 )
-from common.system import build_system
-from common.transport import make_transport
-from common.viz import sink_from_args
-from sensor_node.node import SampleRecord, SensorNode, SlotRecord
+from wsn_ugv.shell.rtclock import DeadlineTimer, StallMonitor
+from wsn_ugv.shell.transport import make_transport
+from wsn_ugv.shell.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47100"
 DEFAULT_PEER = "127.0.0.1:47101"

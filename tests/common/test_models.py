@@ -55,10 +55,33 @@ def test_zoh_discretization_matches_first_order_closed_form(k, tau, t):
     assert m.Cp == pytest.approx(1.0, rel=1e-12)
 
 
+def test_models_match_python_control_bit_for_bit(motor, dist):
+    """The floor discretizes without python-control, with the same arithmetic as its
+    c2d (ZOH) and similarity_transform, so the results agree exactly (Table 1 depends
+    on it to the last digit)."""
+    import control as ct
+
+    ss = ct.similarity_transform(
+        ct.tf2ss(ct.tf([K], [TAU, 1.0])), np.atleast_2d(ct.tf2ss(ct.tf([K], [TAU, 1.0])).C[0, 0])
+    )
+    d = ct.c2d(ss, T, method="zoh")
+    assert (motor.Ap, motor.Bp, motor.Cp) == (d.A[0, 0], d.B[0, 0], d.C[0, 0])
+    for n in (3, 20):
+        s = ct.c2d(ss, T / n, method="zoh")
+        assert motor.substep(T / n) == (s.A[0, 0], s.B[0, 0])
+    pub = ct.ss(np.array(AD), np.array(BD).reshape(-1, 1), np.array(CD).reshape(1, -1), 0, T)
+    scaled = ct.similarity_transform(pub, np.linalg.norm(CD) * np.eye(2))
+    assert (dist.Ad == scaled.A).all() and (dist.Bd == scaled.B).all()
+    assert (dist.Cd == scaled.C).all()
+    assert (dist.stationary_cov() == ct.dlyap(dist.Ad, dist.W * dist.Bd @ dist.Bd.T)).all()
+
+
 def test_gp_z_has_the_zoh_pole_and_the_dc_gain_of_44(motor):
     import control as ct
 
-    Gz = motor.Gp_z
+    from base_station.dual_rate import motor_tf
+
+    Gz = ct.sample_system(motor_tf(motor), T, method="zoh")
     poles = np.atleast_1d(ct.poles(Gz))
     assert poles.shape == (1,)
     assert poles[0].real == pytest.approx(math.exp(-T / TAU), rel=1e-12)
@@ -105,7 +128,7 @@ def test_scaled_realisation_gives_the_published_d_sequence(dist):
     assert np.max(np.abs(d_pub)) > 1.0  # the test signal is not trivially zero
     np.testing.assert_allclose(d_scaled, d_pub, rtol=1e-9, atol=1e-9 * np.max(np.abs(d_pub)))
     # The published model object itself is (50)-(51).
-    np.testing.assert_array_equal(np.asarray(dist.ss.A), A)
+    np.testing.assert_array_equal(dist.A, A)
 
 
 def test_stationary_rms_matches_lyapunov_and_monte_carlo(dist):

@@ -18,6 +18,7 @@ from common.wire import (
     MAX_DATAGRAM,
     MAX_LOG,
     REASONS,
+    ROBOT_ID_RE,
     WIRE_VERSION,
     ControlPacket,
     Decoder,
@@ -57,7 +58,7 @@ def _tampered(msg, path, value):
 
 # ------------------------------------------------------------------------------ strategies
 
-robots = st.from_regex(r"[A-Za-z0-9_.\-]{1,64}", fullmatch=True)
+robots = st.from_regex(ROBOT_ID_RE, fullmatch=True)
 u63 = st.integers(0, 2**63 - 1)
 finite = st.floats(allow_nan=False, allow_infinity=False)
 pairs = st.tuples(finite, finite)
@@ -508,6 +509,8 @@ def test_encode_refuses_wrong_sizes_in_measurements():
 def test_encode_refuses_invalid_scalars():
     for kw in (
         dict(robot="has space"),
+        dict(robot="-leading-dash"),
+        dict(robot=".leading-dot"),
         dict(robot=""),
         dict(seq=-1),
         dict(k=2**63),

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from common.transport import ZenohSettings, ZenohTransport
 from netem import proxy, zenoh_relay
 from netem.delay import ShiftedExponentialDelay
 from netem.trace import TRACE_HEADER
 from tests.ports import mesh_ports
+from wsn_ugv.shell.transport import ZenohSettings, ZenohTransport
 
 from .conftest import ROOT
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sensor_node.actuator_buffer import ActuatorBuffer, applied_action
+from common.schedule import applied_action
+from sensor_node.actuator_buffer import ActuatorBuffer
 
 N = 2
 

@@ -83,7 +83,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
-from common.shell import addr_str, drain, send, udp_socket
+from common.limits import validate_robot_id
+from wsn_ugv.shell.lifecycle import addr_str, drain, send, udp_socket
 
 _log = logging.getLogger("wsn_ugv.transport")
 
@@ -115,7 +116,6 @@ DEFAULT_HOST = "127.0.0.1"
 # A zenoh router's usual endpoint, the default connect target in client mode.
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 # One key-expression chunk: no '/', '*', '$', '#', '?', '@', whitespace or other specials.
-_ROBOT_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9+.-]*/[^\s]+$")
 # The tx queue of our priority (REAL_TIME), in batches (Zenoh's maximum, default 2), and how
 # long a put waits for room before the sample is dropped (Zenoh's default 1000 us).
@@ -244,7 +244,7 @@ class UdpTransport(Transport):
             now = time.monotonic_ns()
             batch = drain(self.sock)
             out.extend((d, now) for d in batch)
-            if len(batch) < 1024:  # common.shell.drain's bound: below it, the queue is empty
+            if len(batch) < 1024:  # drain()'s bound: below it, the queue is empty
                 break
         self.stats["received"] += len(out)
         return out
@@ -287,20 +287,6 @@ class UdpTransport(Transport):
 
 
 # -- Zenoh: keys and settings ---------------------------------------------------------------------
-
-
-def validate_robot_id(robot: str) -> str:
-    """Return ``robot`` if it is safe as one key-expression chunk, else raise ValueError.
-
-    Allowed: 1-64 characters of ``[A-Za-z0-9_.-]``, starting with a letter or digit (so no
-    ``*``, ``$``, ``/``, ``#``, ``?``, ``@`` or whitespace, which Zenoh gives meaning to).
-    """
-    if not isinstance(robot, str) or not _ROBOT_RE.fullmatch(robot):
-        raise ValueError(
-            f"invalid robot id {robot!r}: use 1-64 characters of [A-Za-z0-9_.-], "
-            "starting with a letter or digit"
-        )
-    return robot
 
 
 @dataclass(frozen=True)

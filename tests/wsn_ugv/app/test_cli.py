@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from common.cli import main
+from wsn_ugv.app.cli import main
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 SUMMARY_KEYS = {"J1", "J2", "J3", "J4", "J1_true", "J2_true", "completed", "packets",
                 "disturbance_rms_error_ratio"}
 # Also in the summary (common/sim.py RunResult.summary): run identification and details.
@@ -59,7 +59,7 @@ def test_simulate_b_has_no_disturbance_ratio(tmp_path):
 def test_simulate_as_a_subprocess(tmp_path):
     out = tmp_path / "e.json"
     cp = subprocess.run(
-        [sys.executable, "-m", "common.cli", "simulate", "--scenario", "e", "--seed", "3",
+        [sys.executable, "-m", "wsn_ugv.app.cli", "simulate", "--scenario", "e", "--seed", "3",
          "--json", str(out)],
         cwd=REPO, capture_output=True, text=True, timeout=120,
     )

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import viz
+from wsn_ugv.shell import viz
 
 N = 2
 N_SLOTS, N_SAMPLES, N_STEPS = 50, 25, 20

@@ -1,4 +1,4 @@
-"""common.rtclock: absolute-deadline timers and the stall monitor (short wall-clock runs)."""
+"""wsn_ugv.shell.rtclock: absolute-deadline timers and the stall monitor (short wall-clock runs)."""
 
 import asyncio
 import sys
@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from common.rtclock import (
+from wsn_ugv.shell.rtclock import (
     AbsTimer,
     DeadlineTimer,
     StallMonitor,

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from common.config import load_config, resolve_scenario
-from common.sim import simulate
+from wsn_ugv.app.sim import simulate
 
 pytestmark = pytest.mark.wallclock
 
@@ -33,7 +33,7 @@ def _demo(tmp_path: Path, *extra: str, port_base: int) -> tuple[int, dict, str]:
     out = tmp_path / "run"
     copy = tmp_path / "copy.json"
     p = subprocess.run(
-        [sys.executable, "-m", "common.cli", "demo", "--out", str(out), "--json", str(copy),
+        [sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--out", str(out), "--json", str(copy),
          "--port-base", str(port_base), *extra],
         capture_output=True, text=True, timeout=150,
     )
@@ -84,7 +84,7 @@ def test_demo_e_agrees_with_virtual_time(tmp_path):
     assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
     # The live view, read back with rerun's own API: the trajectory and every series,
     # each with one sample per event that produced it.
-    from common.viz import read_rrd
+    from wsn_ugv.shell.viz import read_rrd
 
     files = [Path(f) for f in s["rerun"]["files"]]
     assert {f.name for f in files} == {"sensor.rrd", "base.rrd", "netem.rrd"}
@@ -187,7 +187,7 @@ def test_process_exits_cleanly_on_sigterm(tmp_path, module):
 
 
 def test_bad_flags_give_a_clear_error():
-    p = subprocess.run([sys.executable, "-m", "common.cli", "demo", "--port-base", "80"],
+    p = subprocess.run([sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--port-base", "80"],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
     assert "port-base" in p.stderr

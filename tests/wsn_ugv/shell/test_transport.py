@@ -1,4 +1,4 @@
-"""common.transport: UDP and Zenoh datagram transports, on loopback only."""
+"""wsn_ugv.shell.transport: UDP and Zenoh datagram transports, on loopback only."""
 
 import argparse
 import asyncio
@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from common.transport import (
+from tests.ports import mesh_ports
+from wsn_ugv.shell.transport import (
     DEFAULT_PORTS,
     KEY_PREFIX,
     UdpTransport,
@@ -27,9 +28,8 @@ from common.transport import (
     validate_robot_id,
     zenoh_config,
 )
-from tests.ports import mesh_ports
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 
@@ -338,7 +338,7 @@ def test_zenoh_raw_keys_bypass_receivers():
 _CHILD = r"""
 import asyncio, sys, threading, time
 sys.path.insert(0, {root!r})
-from common.transport import ZenohSettings, ZenohTransport
+from wsn_ugv.shell.transport import ZenohSettings, ZenohTransport
 ports = {ports!r}
 async def main():
     loop = asyncio.get_running_loop()
@@ -463,7 +463,7 @@ def test_udp_handler_failure_does_not_lose_the_rest_of_the_batch():
     import asyncio as _asyncio
     import socket as _socket
 
-    from common.transport import UdpTransport
+    from wsn_ugv.shell.transport import UdpTransport
 
     async def main():
         loop = _asyncio.get_running_loop()

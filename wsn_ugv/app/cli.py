@@ -52,7 +52,7 @@ def _clean(x: Any) -> Any:
 
 # -- simulate -----------------------------------------------------------------------
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from common.sim import simulate
+    from wsn_ugv.app.sim import simulate
 
     cfg = load_config(args.config)
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
@@ -60,7 +60,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     res = simulate(sc, seed)
     s = _clean(res.summary())
     if args.trace:
-        from common.traces import write_run_traces
+        from wsn_ugv.app.traces import write_run_traces
 
         write_run_traces(res, args.trace)
     print(f"scenario {sc.name}: {sc.description}")
@@ -96,8 +96,8 @@ _SYSTEMS: dict[tuple[str | None, str], Any] = {}
 
 
 def _one_run(job: tuple[str | None, str, int]) -> dict[str, Any]:
-    from common.sim import VirtualRunner
     from common.system import build_system
+    from wsn_ugv.app.sim import VirtualRunner
 
     config, name, seed = job
     # Each worker builds a scenario's models, designs and Riccati gains once, not per seed:
@@ -239,21 +239,15 @@ def cmd_table1(args: argparse.Namespace) -> int:
 
 # -- design --------------------------------------------------------------------------
 def design_report(config: str | None, scenario: str = "e") -> dict[str, Any]:
-    from base_station.dual_rate import tf_coeffs
-    from base_station.tvdrkf import TVDRKF
+    from base_station.dual_rate import system_design, tf_coeffs
+    from base_station.tvdrkf import system_filter
     from common import paper
-    from common.system import build_system, measurement_cov
+    from common.system import build_system
 
     cfg = load_config(config)
     system = build_system(resolve_scenario(cfg, scenario))
-    d = system.design
-    fc = system.cfg["filter"]
-    kf = TVDRKF(
-        system.model,
-        measurement_cov(system),
-        W=system.model.W * fc["W_scale"],
-        q_motor=fc["q_motor"],
-    )
+    d = system_design(system)
+    kf = system_filter(system)
     h = system.cfg["packet"]["h"]
     gains = {str(m * system.N): kf.gain(m * system.N).tolist() for m in range(1, h + 1)}
     return {
@@ -360,7 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--config", default=None)
     c.set_defaults(fn=cmd_config)
 
-    from common.demo import add_summarize_arguments, run_summarize
+    from wsn_ugv.app.demo import add_summarize_arguments, run_summarize
 
     sm = sub.add_parser("summarize", help="summary.json of a run folder made by the processes")
     add_summarize_arguments(sm)
@@ -379,7 +373,7 @@ def _mount_optional(sub: argparse._SubParsersAction) -> None:
         ("netem-ctl", "netem.ctl", "reconfigure a running netem proxy"),
         ("sensor", "sensor_node.process", "the sensor node process (wall clock)"),
         ("base", "base_station.process", "the base station process (wall clock)"),
-        ("demo", "common.demo", "run the three processes on loopback and the path once"),
+        ("demo", "wsn_ugv.app.demo", "run the three processes on loopback and the path once"),
     ]
     for name, mod, help_ in mounts:
         try:

@@ -9,7 +9,7 @@ stopped, stops the others with SIGTERM, and writes a run folder:
 * their summaries (``sensor_summary.json``, ``base_summary.json``, ``netem_stats.json``);
 * ``summary.json`` with the keys ``completed``, ``J1``-``J4`` (and ``J1_true``,
   ``J2_true``), ``packets``, ``rejected``, ``lateness_ms``, ``rtt_ms``, ``addresses``
-  and more, computed by the same :func:`common.sim.summarize_run` as in virtual time.
+  and more, computed by the same :func:`wsn_ugv.app.sim.summarize_run` as in virtual time.
 
 Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
 N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
@@ -33,10 +33,10 @@ from typing import Any
 import numpy as np
 
 from common.config import ConfigError, load_config, resolve_scenario
-from common.shell import write_json_atomic
-from common.sim import RunData, index_fields, summarize_run
 from common.system import build_system
-from common.viz import (
+from wsn_ugv.app.sim import RunData, index_fields, summarize_run
+from wsn_ugv.shell.lifecycle import write_json_atomic
+from wsn_ugv.shell.viz import (
     RerunArgError,
     RerunSink,
     add_rerun_arguments,

@@ -15,15 +15,13 @@ import sys
 import time
 
 __all__ = [
-    "parse_addr", "DEFAULT_HOST", "MAX_DATAGRAM", "MAX_SECONDS", "MAX_ADVANCE_NS",
+    "parse_addr", "DEFAULT_HOST", "MAX_SECONDS", "MAX_ADVANCE_NS",
     "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
     "prob_arg", "seed_arg", "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
     "use_rt_priority",
 ]
 
 DEFAULT_HOST = "127.0.0.1"
-# The largest UDP datagram is 65507 bytes over IPv4; read with room to spare.
-MAX_DATAGRAM = 65535
 MAX_SECONDS = 3600.0
 MAX_ADVANCE_NS = 5_000_000
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")

@@ -28,7 +28,7 @@ import pytest
 
 yaml = pytest.importorskip("yaml")
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 COMPOSE = ROOT / "docker-compose.yml"
 SUBNET = "10.231.77"  # addresses exist only inside the namespaces this test creates
 
@@ -197,7 +197,7 @@ def test_compose_services_complete_the_path_in_namespaces(tmp_path):
     text = {n: (tmp_path / f"{n}.log").read_text() for n in logs}
     for name in ("base_station", "sensor_node", "netem"):
         assert procs[name].returncode == 0, f"{name}:\n{text[name][-3000:]}"
-    r = subprocess.run([sys.executable, "-m", "common.cli", "summarize", str(runs)],
+    r = subprocess.run([sys.executable, "-m", "wsn_ugv.app.cli", "summarize", str(runs)],
                        capture_output=True, text=True, timeout=60)
     summary = json.loads((runs / "summary.json").read_text())
     assert summary["completed"] is True, r.stdout + r.stderr

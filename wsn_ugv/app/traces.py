@@ -20,8 +20,8 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from common.shell import flatten
 from netem.trace import write_trace_csv
+from wsn_ugv.shell.lifecycle import flatten
 
 
 def write_records(path: Path, records: list[Any], cls: type) -> None:

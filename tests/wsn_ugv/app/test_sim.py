@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from common.config import load_config, resolve_scenario
-from common.sim import VirtualRunner, simulate
 from common.system import build_system
+from wsn_ugv.app.sim import VirtualRunner, simulate
 
 SEEDS = (1, 2, 3)
 

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from netem.cli_args import bind_addr_arg, dest_addr_arg
+from common.limits import MAX_DATAGRAM
+from wsn_ugv.shell.args import bind_addr_arg, dest_addr_arg
 
-MAX_DATAGRAM = 65535
 SOCKET_BUFFER = 1 << 20
 
 
@@ -42,8 +42,8 @@ def add_process_arguments(
 ) -> None:
     """The flags every process shell has: addresses, scenario, config, robot, output folder,
     transport (with the Zenoh flags) and the live view (with the Rerun flags)."""
-    from common.transport import add_zenoh_arguments
-    from common.viz import add_rerun_arguments
+    from wsn_ugv.shell.transport import add_zenoh_arguments
+    from wsn_ugv.shell.viz import add_rerun_arguments
 
     p.add_argument(
         "--listen",

@@ -1,0 +1,5 @@
+import sys
+
+from wsn_ugv.app.cli import main
+
+sys.exit(main())
