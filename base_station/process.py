@@ -22,15 +22,10 @@ from pathlib import Path
 
 from base_station.station import BaseStation, StepRecord
 from common.config import load_config, resolve_scenario
+from common.stats import percentiles_ms
 from common.system import build_system
-from wsn_ugv.shell.lifecycle import (
-    CsvStream,
-    add_process_arguments,
-    flatten,
-    percentiles_ms,
-    run_process,
-    write_json_atomic,
-)
+from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.transport import Transport, make_transport
 from wsn_ugv.shell.viz import sink_from_args
 

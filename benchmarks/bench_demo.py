@@ -16,7 +16,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from wsn_ugv.shell.lifecycle import write_json_atomic
+from wsn_ugv.shell.files import write_json_atomic
 
 CASES = [("udp", "off"), ("udp", "save"), ("zenoh", "off"), ("zenoh", "save")]
 

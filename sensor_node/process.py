@@ -26,16 +26,11 @@ from dataclasses import fields
 from pathlib import Path
 
 from common.config import load_config, resolve_scenario
+from common.stats import percentiles_ms
 from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
-from wsn_ugv.shell.lifecycle import (
-    CsvStream,
-    add_process_arguments,
-    flatten,
-    percentiles_ms,
-    run_process,
-    write_json_atomic,
-)
+from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.rtclock import DeadlineTimer, StallMonitor
 from wsn_ugv.shell.transport import make_transport
 from wsn_ugv.shell.viz import sink_from_args

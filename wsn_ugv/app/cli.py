@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from collections.abc import Callable
@@ -16,38 +15,12 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from common.config import ConfigError, dump_toml, load_config, resolve_scenario
+from common.stats import clean, interval
+from wsn_ugv.shell.files import write_json_atomic
 
 SCENARIOS = ("a", "b", "c", "c_net", "d", "e")
 TABLE_KEYS = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
-
-
-def _write_json(path: str, obj: Any) -> None:
-    p = Path(path)
-    if p.parent and not p.parent.exists():
-        p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(p.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, allow_nan=False, default=_json_default) + "\n")
-    tmp.replace(p)  # atomic: a reader never sees half a file
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o)}")
-
-
-def _clean(x: Any) -> Any:
-    """NaN/inf are not JSON: report them as null."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_clean(v) for v in x]
-    return x
 
 
 # -- simulate -----------------------------------------------------------------------
@@ -58,7 +31,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
     sc = resolve_scenario(cfg, args.scenario)
     res = simulate(sc, seed)
-    s = _clean(res.summary())
+    s = clean(res.summary())
     if args.trace:
         from wsn_ugv.app.traces import write_run_traces
 
@@ -83,7 +56,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if r is not None:
         print(f"  disturbance estimate: RMS(d_hat - d)/RMS(d) = {r:.3f} (after 2 s)")
     if args.json:
-        _write_json(args.json, s)
+        write_json_atomic(args.json, s)
     return 0
 
 
@@ -107,20 +80,6 @@ def _one_run(job: tuple[str | None, str, int]) -> dict[str, Any]:
         system = build_system(resolve_scenario(load_config(config), name))
         _SYSTEMS[(config, name)] = system
     return VirtualRunner(system, seed).run().summary()
-
-
-def interval(values: list[float], level: float = 0.95) -> dict[str, float | None]:
-    """Mean and the t-based confidence interval of the mean."""
-    from scipy import stats
-
-    x = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
-    if len(x) == 0:
-        return {"mean": None, "lo": None, "hi": None, "n": 0}
-    m = float(np.mean(x))
-    if len(x) < 2:
-        return {"mean": m, "lo": m, "hi": m, "n": 1}
-    half = float(stats.t.ppf(0.5 + level / 2, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x)))
-    return {"mean": m, "lo": m - half, "hi": m + half, "n": int(len(x))}
 
 
 def table1(
@@ -173,7 +132,7 @@ def table1(
             interval(ratios) if any(v is not None for v in ratios) else None
         )
         out["scenarios"][s] = row
-    return _clean(out)
+    return clean(out)
 
 
 def render_table(t: dict[str, Any], markdown: bool = False) -> str:
@@ -231,7 +190,7 @@ def cmd_table1(args: argparse.Namespace) -> int:
     bar.close()
     print(render_table(t))
     if args.json:
-        _write_json(args.json, t)
+        write_json_atomic(args.json, t)
     if args.markdown:
         Path(args.markdown).write_text(render_table(t, markdown=True) + "\n")
     return 0

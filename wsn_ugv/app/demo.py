@@ -35,7 +35,7 @@ import numpy as np
 from common.config import ConfigError, load_config, resolve_scenario
 from common.system import build_system
 from wsn_ugv.app.sim import RunData, index_fields, summarize_run
-from wsn_ugv.shell.lifecycle import write_json_atomic
+from wsn_ugv.shell.files import write_json_atomic
 from wsn_ugv.shell.viz import (
     RerunArgError,
     RerunSink,

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from netem.trace import write_trace_csv
-from wsn_ugv.shell.lifecycle import flatten
+from wsn_ugv.shell.files import flatten
 
 
 def write_records(path: Path, records: list[Any], cls: type) -> None:

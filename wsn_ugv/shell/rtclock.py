@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
-import numpy as np
+from common.stats import percentile_summary
 
 __all__ = [
     "AbsTimer",
@@ -106,19 +106,8 @@ def set_timer_slack(ns: int = 1) -> bool:
 
 
 def summarize_ns(values: Any, scale: float = 1e-3) -> dict[str, float | int | None]:
-    """n, mean, p50, p99, max of ns values, scaled (default: to us)."""
-    a = np.asarray(values, dtype=np.float64)
-    if a.size == 0:
-        return {"n": 0, "mean": None, "p50": None, "p99": None, "max": None, "min": None}
-    a = a * scale
-    return {
-        "n": int(a.size),
-        "mean": float(a.mean()),
-        "p50": float(np.percentile(a, 50)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-        "min": float(a.min()),
-    }
+    """n, mean, p50, p99, max, min of ns values, scaled (default: to us)."""
+    return percentile_summary(values, scale)
 
 
 class AbsTimer:

@@ -1,0 +1,55 @@
+"""Trace and summary files: CSV rows flushed one by one, JSON written atomically."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from common.stats import clean
+
+
+class CsvStream:
+    """A CSV trace written one row at a time and flushed, so a killed process loses nothing."""
+
+    def __init__(self, path: str | Path, fieldnames: list[str]) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "w", newline="", buffering=1)
+        self._w = csv.DictWriter(self._f, fieldnames=fieldnames)
+        self._w.writeheader()
+        self._f.flush()
+
+    def write(self, row: dict[str, Any]) -> None:
+        self._w.writerow(row)
+        self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+
+
+def flatten(rec: Any) -> dict[str, Any]:
+    """A dataclass record as a flat CSV row (tuples become _r/_l or _x/_y/_theta columns)."""
+    out: dict[str, Any] = {}
+    for k, v in asdict(rec).items():
+        if isinstance(v, tuple):
+            names = {"pose": ("x", "y", "theta"), "target": ("x", "y")}.get(k)
+            for i, x in enumerate(v):
+                suffix = names[i] if names else ("r", "l")[i] if len(v) == 2 else str(i)
+                out[f"{k}_{suffix}"] = "" if x is None else x
+        else:
+            out[k] = "" if v is None else v
+    return out
+
+
+def write_json_atomic(path: str | Path, obj: Any) -> None:
+    """Write JSON so that a reader never sees half a file."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(clean(obj), indent=1, allow_nan=False) + "\n")
+    os.replace(tmp, p)
