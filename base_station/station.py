@@ -20,12 +20,19 @@ On a measurement y_k with report (which packet the actuator played since when):
 
 Without the filter (scenarios a, b, c, c_net) the measured y is used directly,
 packets hold only the N actions of the current period and nothing is replayed.
+
+Records: every step goes to ``steps`` (a :class:`common.records.RecordLog`), and every
+final odometry pose and d-hat value to the ``odometry_sinks`` and ``d_hat_sinks``; with
+``keep`` set, only that many steps and sensing periods stay in memory (``steps``,
+``odometry``, ``d_hat``), so a long run holds a fixed amount. ``sent`` and the switches
+are pruned as they stop mattering either way.
 """
 
 from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +41,8 @@ from base_station.dual_rate import ControllerState, make_controller, system_desi
 from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from base_station.trigger import ControllerTrigger
 from base_station.tvdrkf import TVDRKF, system_filter
+from common.config import run_t_max
+from common.records import RecordLog
 from common.schedule import LOG_LEN, applied_action
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
@@ -107,7 +116,7 @@ class _Switches:
 
 
 class BaseStation:
-    def __init__(self, system: System, robot: str = "ugv1") -> None:
+    def __init__(self, system: System, robot: str = "ugv1", keep: int | None = None) -> None:
         sc = system.scenario
         cfg = system.cfg
         self.system = system
@@ -148,14 +157,21 @@ class BaseStation:
         self.switches = _Switches()
         self.seq = 0
         self.stats = StationStats()
-        self.steps: list[StepRecord] = []
+        self.keep = keep
+        self.steps: RecordLog[StepRecord] = RecordLog(keep)
         # Final odometry pose at every sample index (replayed samples included): J1, J2.
+        # With keep, the newest keep sensing periods only; the sinks get every one.
         self.odometry: dict[int, tuple[float, float, float]] = {}
+        self.odometry_sinks: list[Callable[[int, tuple[float, float, float]], object]] = []
         # d-hat at every fast slot, as finally estimated (for the disturbance plot/metric).
+        # A slot's value goes to the sinks once it can no longer change (before the
+        # committed sample's slot), the rest with flush_records() at the end of a run.
         self.d_hat: dict[int, float] = {}
+        self.d_hat_sinks: list[Callable[[int, float], object]] = []
+        self._d_hat_streamed = 0  # slots below this went to the sinks
         self.done_k: int | None = None
         self._period_ns = system.N * system.T_ns
-        self._k_max = math.ceil(cfg["run"]["t_max"] / (system.N * system.T)) + self.h
+        self._k_max = math.ceil(run_t_max(cfg) / (system.N * system.T)) + self.h
         self._t_committed_ns: int | None = None
         self._last_y = np.zeros(2)
         # The cached gains K(N-bar) for N-bar up to the horizon are computed now, not
@@ -247,7 +263,32 @@ class BaseStation:
                 done=c.done,
             )
         )
+        self._stream_d_hat(c.k * self.N)
         return pkt
+
+    # -- records -------------------------------------------------------------------
+    def _stream_d_hat(self, upto: int) -> None:
+        """Hand the d-hat of slots < upto to the sinks; forget old ones when bounded."""
+        if self.d_hat_sinks:
+            for s in range(self._d_hat_streamed, upto):
+                v = self.d_hat.get(s)
+                if v is not None:
+                    for sink in self.d_hat_sinks:
+                        sink(s, v)
+        self._d_hat_streamed = max(self._d_hat_streamed, upto)
+        if self.keep is not None:
+            # Both dicts hold whole sensing periods up to the committed one; past
+            # `keep` periods back nothing is rewritten, so it can go.
+            old_k = upto // self.N - self.keep
+            for k in [k for k in self.odometry if k < old_k]:
+                del self.odometry[k]
+            for s in [s for s in self.d_hat if s < old_k * self.N]:
+                del self.d_hat[s]
+
+    def flush_records(self) -> None:
+        """At the end of a run: the d-hat values not yet streamed go to the sinks."""
+        if self.d_hat:
+            self._stream_d_hat(max(self.d_hat) + 1)
 
     # -- helpers -------------------------------------------------------------------
     def _advance(
@@ -292,7 +333,10 @@ class BaseStation:
 
     def _record(self, k: int, pose: Pose, done: bool) -> None:
         """Sample k is final: its odometry pose, and the path end if first reached here."""
-        self.odometry[k] = (pose.x, pose.y, pose.theta)
+        p = (pose.x, pose.y, pose.theta)
+        self.odometry[k] = p
+        for sink in self.odometry_sinks:
+            sink(k, p)
         if done and self.done_k is None:
             self.done_k = k
 
@@ -429,6 +473,15 @@ class BaseStation:
         s = c.k * self.N
         self.switches.prune(s)
         keep = self.switches.in_force(s)
+        if self.keep is not None and len(self.sent) > 1:
+            # Bounded: a packet sent more than h + keep periods ago that is not the one
+            # in force can no longer be played (a newer one would have to be lost every
+            # time, and then it has run dry); even if no report ever arrives, at most
+            # that many stay. The newest is always kept (the best guess for a gap).
+            old = c.k - self.h - self.keep
+            newest = max(self.sent)
+            for q in [q for q in self.sent if q < old and q not in (newest, keep)]:
+                del self.sent[q]
         if keep is None:
             # No switch known yet: any packet sent so far may still be waiting in the
             # actuator (it shows up in the next measurement's log), so keep them all.

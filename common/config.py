@@ -209,7 +209,17 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         f"{source}: filter.W_scale must be > 0 and filter.q_motor >= 0",
     )
     _require(cfg["run"]["t_max"] > 0, f"{source}: run.t_max must be > 0")
+    _require(cfg["run"]["laps"] >= 1, f"{source}: run.laps must be >= 1")
+    _require(
+        cfg["run"]["laps"] == 1 or cfg["path"]["kind"] == "square",
+        f"{source}: run.laps > 1 needs a closed path (path.kind = \"square\")",
+    )
     _require(cfg["run"]["cost_period"] > 0, f"{source}: run.cost_period must be > 0")
+
+
+def run_t_max(cfg: dict[str, Any]) -> float:
+    """The whole run's give-up time, s: run.t_max per lap, times run.laps."""
+    return cfg["run"]["t_max"] * cfg["run"]["laps"]
 
 
 @dataclass(frozen=True)
@@ -244,6 +254,38 @@ def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
         cfg=eff,
         **{k: sc[k] for k in SCENARIO_KEYS},
     )
+
+
+def with_overrides(
+    cfg: dict[str, Any], name: str, overrides: dict[str, Any]
+) -> dict[str, Any]:
+    """A copy of ``cfg`` whose scenario ``name`` also sets the dotted keys of ``overrides``.
+
+    They apply after the scenario's own overrides (so ``timing.N`` beats scenario b's),
+    the same way in virtual time and in a config file written with :func:`dump_toml` for
+    the wall-clock processes. Each key and value is checked here: an unknown key, a value
+    of the wrong type or out of range is a :class:`ConfigError` that names it.
+    """
+    if name not in cfg["scenarios"]:
+        raise ConfigError(
+            f"unknown scenario {name!r} (known: {', '.join(sorted(cfg['scenarios']))})"
+        )
+    out = copy.deepcopy(cfg)
+    for key, v in overrides.items():
+        if key in SCENARIO_KEYS or "." not in key:
+            raise ConfigError(f"'{key}' is not a dotted configuration key (e.g. network.sc.loss)")
+        try:
+            node, leaf = _get_dotted(out, key)
+        except ConfigError:
+            raise ConfigError(f"unknown configuration key '{key}'") from None
+        _check_value(key, node[leaf], v)
+        out["scenarios"][name][key] = v
+    try:
+        resolve_scenario(out, name)
+    except ConfigError as e:
+        what = ", ".join(f"{k} = {v!r}" for k, v in overrides.items())
+        raise ConfigError(f"{what}: {e}") from None
+    return out
 
 
 def dump_toml(cfg: dict[str, Any]) -> str:

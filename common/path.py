@@ -7,6 +7,7 @@ first side (so the robot starts on the path, aligned with it) and ending there.
 
 from __future__ import annotations
 
+import bisect
 import functools
 import math
 from dataclasses import dataclass
@@ -73,9 +74,13 @@ class Path:
         s_max = self.length if s_max is None else min(s_max, self.length)
         px, py = float(p[0]), float(p[1])
         best_s, best_d = s_min, math.inf
-        for s0, s1, ax, ay, dx, dy in self._segments:
-            if s1 < s_min or s0 > s_max:
-                continue
+        segs = self._segments
+        # Only the segments that meet [s_min, s_max] (the same ones, in the same order, as
+        # a scan of all of them): a path of many laps costs no more than one.
+        s_ends, s_starts = self._bounds
+        lo_i = bisect.bisect_left(s_ends, s_min)
+        hi_i = bisect.bisect_right(s_starts, s_max)
+        for s0, s1, ax, ay, dx, dy in segs[lo_i:hi_i]:
             L = s1 - s0
             t = ((px - ax) * dx + (py - ay) * dy) / (L * L)
             lo = max(0.0, (s_min - s0) / L)
@@ -103,31 +108,59 @@ class Path:
             )
         return tuple(out)
 
+    @functools.cached_property
+    def _bounds(self) -> tuple[list[float], list[float]]:
+        """Each segment's end and start arc length, for the window search of project()."""
+        return [g[1] for g in self._segments], [g[0] for g in self._segments]
+
+    @functools.cached_property
+    def _distinct(self) -> tuple[np.ndarray, np.ndarray]:
+        """Start points and vectors of the distinct segments (a lap driven again adds none)."""
+        a = self.points[:-1]
+        ab = np.diff(self.points, axis=0)
+        seg = np.concatenate([a, ab], axis=1)
+        _, first = np.unique(seg, axis=0, return_index=True)
+        keep = np.sort(first)
+        return a[keep], ab[keep]
+
     def distance(self, xy: np.ndarray) -> np.ndarray:
         """Distance of each point (M x 2) to the polyline: the inner min of (40)-(41)."""
         xy = np.atleast_2d(np.asarray(xy, dtype=float))
-        a = self.points[:-1][None, :, :]
-        ab = np.diff(self.points, axis=0)[None, :, :]
-        ap = xy[:, None, :] - a
-        t = np.clip(np.sum(ap * ab, axis=2) / np.sum(ab * ab, axis=2), 0.0, 1.0)
-        q = a + t[..., None] * ab
-        return np.min(np.linalg.norm(xy[:, None, :] - q, axis=2), axis=1)
+        a0, ab0 = self._distinct
+        a = a0[None, :, :]
+        ab = ab0[None, :, :]
+        out = np.empty(len(xy))
+        # In blocks, so that a long run's poses never make one huge temporary.
+        for i in range(0, len(xy), 4096):
+            p = xy[i : i + 4096, None, :]
+            ap = p - a
+            t = np.clip(np.sum(ap * ab, axis=2) / np.sum(ab * ab, axis=2), 0.0, 1.0)
+            q = a + t[..., None] * ab
+            out[i : i + 4096] = np.min(np.linalg.norm(p - q, axis=2), axis=1)
+        return out
 
 
-def make_path(kind: str, size: float, origin: tuple[float, float] = (0.0, 0.0)) -> Path:
+def make_path(
+    kind: str, size: float, origin: tuple[float, float] = (0.0, 0.0), laps: int = 1
+) -> Path:
     """Named paths of four right angles.
 
     * ``square``: a square of side ``size``, starting and ending at the middle of its
-      first side, four corners in between;
+      first side, four corners in between; ``laps`` times round (the straight through
+      the start point between two laps is one segment, so Pure Pursuit sees no corner
+      there, and the path's end is the start point after the last lap);
     * ``staircase``: an open path of five segments of length ``size`` with four
-      alternating right-angle turns.
+      alternating right-angle turns (one lap only).
     """
     if not size > 0:
         raise ValueError(f"path size must be > 0 (got {size})")
+    if laps < 1 or (laps > 1 and kind != "square"):
+        raise ValueError(f"laps must be >= 1, and 1 for an open path (got {laps}, {kind!r})")
     ox, oy = origin
     if kind == "square":
         h = size / 2
-        pts = [(0, 0), (h, 0), (h, size), (-h, size), (-h, 0), (0, 0)]
+        lap = [(h, 0), (h, size), (-h, size), (-h, 0)]
+        pts = [(0, 0)] + lap * laps + [(0, 0)]
     elif kind == "staircase":
         pts = [
             (0, 0),

@@ -70,7 +70,7 @@ def build_system(scenario: Scenario) -> System:
     W = disturbance_W_for_rms(dc, T)
     dist = disturbance_model(dc["Ad"], dc["Bd"], dc["Cd"], W, T)
     model = augmented_model(motor, dist)
-    path = make_path(cfg["path"]["kind"], cfg["path"]["size"])
+    path = make_path(cfg["path"]["kind"], cfg["path"]["size"], laps=cfg["run"]["laps"])
     h = cfg["packet"]["h"] if scenario.filter else 1
     return System(
         scenario=scenario,

@@ -13,6 +13,12 @@ driven from outside with the time passed in:
 
 ``handle_timer(now_ns)`` does ``sample`` then ``actuate``, for shells with no
 zero-delay network. The node never reads a clock or touches a socket.
+
+Its per-slot and per-sample records go to ``slots`` and ``samples``
+(:class:`common.records.RecordLog`): a shell adds a sink that streams them to its
+traces, and ``keep`` bounds how many stay in memory (all by default), so a long run
+holds a fixed amount; the round-trip times are kept as a bounded
+:class:`common.stats.Reservoir`.
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.records import RecordLog
+from common.stats import Reservoir
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 from sensor_node.actuator_buffer import ActuatorBuffer, Applied
@@ -59,11 +67,23 @@ class SensorStats:
     control_received: int = 0
     control_stale: int = 0
     control_implausible: int = 0  # answers a sample not taken yet, or the wrong shape
-    rtt_ns: list[int] = field(default_factory=list)
+    # Round-trip delay (1) of each packet accepted into the buffer (bounded memory).
+    rtt_ns: Reservoir = field(default_factory=Reservoir)
+    # Every plausible control packet, accepted or stale: how many, and how many came
+    # more than NT after the sampling instant of the measurement they answer.
+    round_trips: int = 0
+    late_round_trips: int = 0
 
 
 class SensorNode:
-    def __init__(self, system: System, seed: int, robot: str = "ugv1", t0_ns: int = 0) -> None:
+    def __init__(
+        self,
+        system: System,
+        seed: int,
+        robot: str = "ugv1",
+        t0_ns: int = 0,
+        keep: int | None = None,
+    ) -> None:
         sc = system.scenario
         cfg = system.cfg
         self.system = system
@@ -98,8 +118,10 @@ class SensorNode:
         self.ack = -1
         self._send_time: dict[int, int] = {}
         self.stats = SensorStats()
-        self.slots: list[SlotRecord] = []
-        self.samples: list[SampleRecord] = []
+        # The newest `keep` records (all with None); sinks see every one.
+        self.slots: RecordLog[SlotRecord] = RecordLog(keep)
+        self.samples: RecordLog[SampleRecord] = RecordLog(keep)
+        self._t_start_ns: int | None = None
 
     # -- timing ---------------------------------------------------------------
     def slot_time(self, slot: int) -> int:
@@ -166,6 +188,8 @@ class SensorNode:
             raise RuntimeError(f"slot {self.slot} already acted; call advance() first")
         applied = self.buffer.act(self.slot)
         truth = self.plant.sample()
+        if self._t_start_ns is None and applied.kp is not None:
+            self._t_start_ns = self.slot_time(self.slot)
         self.slots.append(
             SlotRecord(
                 slot=self.slot,
@@ -209,6 +233,9 @@ class SensorNode:
                 or len(msg.u) != self.system.h * self.N):
             self.stats.control_implausible += 1
             return None
+        self.stats.round_trips += 1
+        if now_ns - self.slot_time(msg.k * self.N) > self.N * self.T_ns:
+            self.stats.late_round_trips += 1
         if not self.buffer.offer(msg.k, msg.array()):
             self.stats.control_stale += 1
             return msg
@@ -224,10 +251,7 @@ class SensorNode:
     @property
     def t_start_ns(self) -> int | None:
         """When the first control action was applied: the start of the mission."""
-        for s in self.slots:
-            if s.kp is not None:
-                return s.t_ns
-        return None
+        return self._t_start_ns
 
     def truth(self) -> tuple[float, float, float]:
         return self.plant.x, self.plant.y, self.plant.theta

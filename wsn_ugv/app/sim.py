@@ -9,11 +9,17 @@ sends (1), actuation (2). With a zero-delay network (scenarios a, b, c) a
 measurement taken at kNT is answered before the actuation at kNT, which is
 what the paper's delay-free loops assume. Time is integer nanoseconds, so delays
 are continuous (not rounded to T) and a run is bit-for-bit deterministic.
+
+Memory: a one-lap run keeps every record of the cores (tests and ``--trace`` read
+them). A run of several laps (``run.laps``) keeps only rings of them; what the cost
+indexes need streams into compact arrays (:class:`_Recorder`: about 60 bytes per fast
+slot), from which :func:`summarize_run` computes exactly what it would from the records.
 """
 
 from __future__ import annotations
 
 import heapq
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from base_station.station import BaseStation
-from common.config import Scenario
+from common.config import Scenario, run_t_max
 from common.costs import Costs, cost_indexes
 from common.system import T_NS_PER_S, System, build_system
 from netem.delay import ShiftedExponentialDelay
@@ -32,7 +38,12 @@ from sensor_node.node import SensorNode
 PRIO_SAMPLE, PRIO_NET, PRIO_ACT = 0, 1, 2
 
 
-def make_links(system: System, seed: int) -> tuple[Link, Link]:
+# Records kept in memory by a bounded run: the newest this many slots, samples, steps and
+# sensing periods of odometry and d-hat.
+RING = 64
+
+
+def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Link, Link]:
     """The sensor-to-controller and controller-to-actuator links of a scenario."""
     net = system.cfg["network"]
     links = []
@@ -43,7 +54,7 @@ def make_links(system: System, seed: int) -> tuple[Link, Link]:
             loss = BernoulliLoss(c["loss"])
         else:
             delay, loss = None, None
-        links.append(Link(d, delay, loss, seed=seed, stream=stream))
+        links.append(Link(d, delay, loss, seed=seed, stream=stream, keep_records=keep_records))
     return links[0], links[1]
 
 
@@ -59,6 +70,9 @@ class RunResult:
     costs_true: Costs
     packets: dict[str, dict[str, int]]
     disturbance_rms_error_ratio: float | None
+    max_path_error_m: float | None = None
+    dry_slots: int = 0
+    late_fraction: float | None = None
     lateness_ns: list[int] = field(default_factory=list)
     node: SensorNode | None = None
     station: BaseStation | None = None
@@ -77,6 +91,9 @@ class RunResult:
             "t_start": self.t_start,
             "packets": self.packets,
             "disturbance_rms_error_ratio": self.disturbance_rms_error_ratio,
+            "max_path_error_m": self.max_path_error_m,
+            "dry_slots": self.dry_slots,
+            "late_fraction": self.late_fraction,
         }
 
 
@@ -96,15 +113,92 @@ def index_fields(costs: Costs, costs_true: Costs) -> dict[str, Any]:
     }
 
 
-class VirtualRunner:
-    """Runs one scenario in virtual time."""
+class _Recorder:
+    """What :func:`summarize_run` needs from a run, streamed into compact arrays.
 
-    def __init__(self, system: System, seed: int, robot: str = "ugv1") -> None:
+    The node's slot records and the station's final odometry and d-hat arrive through
+    their sinks; only numbers are kept (no record objects), so a run of many laps costs
+    about 60 bytes per fast slot, and :meth:`data` rebuilds the very arrays
+    :meth:`RunData.from_objects` would.
+    """
+
+    def __init__(self, node: SensorNode, station: BaseStation) -> None:
+        self.slot = array("q")
+        self.pose = array("d")
+        self.d = array("d")
+        self.odo_k = array("q")
+        self.odo_p = array("d")
+        self.dh_s = array("q")
+        self.dh_v = array("d")
+        node.slots.sinks.append(self._slot)
+        station.odometry_sinks.append(self._odometry)
+        station.d_hat_sinks.append(self._d_hat)
+
+    def _slot(self, rec: Any) -> None:
+        self.slot.append(rec.slot)
+        self.pose.extend(rec.pose)
+        self.d.append(rec.d)
+
+    def _odometry(self, k: int, pose: tuple[float, float, float]) -> None:
+        self.odo_k.append(k)
+        self.odo_p.extend(pose)
+
+    def _d_hat(self, s: int, v: float) -> None:
+        self.dh_s.append(s)
+        self.dh_v.append(v)
+
+    def data(
+        self,
+        node: SensorNode,
+        station: BaseStation,
+        sc_sends: Any,
+        ca_sends: Any,
+        t_end_ns: int,
+    ) -> RunData:
+        station.flush_records()
+        poses = np.frombuffer(self.odo_p, dtype=float).reshape(-1, 3)
+        odometry = {int(k): tuple(map(float, p)) for k, p in zip(self.odo_k, poses, strict=True)}
+        d_hat = {int(s): float(v) for s, v in zip(self.dh_s, self.dh_v, strict=True)}
+        ts = node.t_start_ns
+        return RunData(
+            odometry=odometry,
+            done_k=station.done_k,
+            d_hat=d_hat,
+            slot=np.array(self.slot, dtype=int),
+            true_pose=np.frombuffer(self.pose, dtype=float).reshape(-1, 3).copy(),
+            true_d=np.array(self.d, dtype=float),
+            final_xy=tuple(node.truth()[:2]),
+            t_start=None if ts is None else (ts - node.t0_ns) / T_NS_PER_S,
+            sc_sends=np.array(sc_sends, dtype=float) / T_NS_PER_S,
+            ca_sends=np.array(ca_sends, dtype=float) / T_NS_PER_S,
+            t_end=t_end_ns / T_NS_PER_S,
+        )
+
+
+class VirtualRunner:
+    """Runs one scenario in virtual time.
+
+    ``keep_records``: keep every record of the cores in memory (the default for a
+    one-lap run), or only rings of them (the default with ``run.laps`` > 1).
+    """
+
+    def __init__(
+        self,
+        system: System,
+        seed: int,
+        robot: str = "ugv1",
+        keep_records: bool | None = None,
+    ) -> None:
         self.system = system
         self.seed = seed
-        self.node = SensorNode(system, seed, robot)
-        self.station = BaseStation(system, robot)
-        self.sc_link, self.ca_link = make_links(system, seed)
+        if keep_records is None:
+            keep_records = system.cfg["run"]["laps"] == 1
+        self.keep_records = keep_records
+        keep = None if keep_records else RING
+        self.node = SensorNode(system, seed, robot, keep=keep)
+        self.station = BaseStation(system, robot, keep=keep)
+        self.recorder = None if keep_records else _Recorder(self.node, self.station)
+        self.sc_link, self.ca_link = make_links(system, seed, keep_records=keep_records)
         self.compute_ns = (
             round(system.cfg["network"]["compute_delay"] * T_NS_PER_S)
             if system.scenario.network
@@ -113,8 +207,8 @@ class VirtualRunner:
         self._q: list[tuple[int, int, int, Callable[[int], None]]] = []
         self._n = 0
         self.now = 0
-        self.sc_sends: list[int] = []
-        self.ca_sends: list[int] = []
+        self.sc_sends = array("q")
+        self.ca_sends = array("q")
 
     def _at(self, t: int, prio: int, fn: Callable[[int], None]) -> None:
         heapq.heappush(self._q, (t, prio, self._n, fn))
@@ -152,7 +246,7 @@ class VirtualRunner:
     # -- running ----------------------------------------------------------------------
     def run(self) -> RunResult:
         cfg = self.system.cfg["run"]
-        t_max = round(cfg["t_max"] * T_NS_PER_S)
+        t_max = round(run_t_max(self.system.cfg) * T_NS_PER_S)
         after = round(cfg["t_after_done"] * T_NS_PER_S)
         stop_at = t_max
         self._at(0, PRIO_SAMPLE, self._slot)
@@ -174,13 +268,13 @@ class VirtualRunner:
             self.sc_sends,
             self.ca_sends,
             self.now,
+            self.recorder,
         )
 
 
 def _packets(link: Link, sent: int) -> dict[str, int]:
-    recs = link.records
-    dropped = sum(1 for r in recs if r.dropped)
     st = link.stats()
+    dropped = st["dropped"]
     return {
         "sent": sent,
         "dropped": dropped,
@@ -245,6 +339,7 @@ class RunStats:
     reached: bool
     t_done: float | None
     disturbance_rms_error_ratio: float | None
+    max_path_error_m: float | None = None  # the true robot's largest distance from the path
 
 
 def summarize_run(system: System, data: RunData) -> RunStats:
@@ -270,7 +365,12 @@ def summarize_run(system: System, data: RunData) -> RunStats:
     ratio = None
     if system.scenario.filter and system.scenario.disturbance:
         ratio = disturbance_error_ratio(data, system, t_skip=2.0)
-    return RunStats(costs, costs_true, completed, reached, t_done, ratio)
+    max_err = (
+        float(np.max(system.path.distance(data.true_pose[:, :2])))
+        if len(data.true_pose)
+        else None
+    )
+    return RunStats(costs, costs_true, completed, reached, t_done, ratio, max_err)
 
 
 def collect(
@@ -279,13 +379,18 @@ def collect(
     node: SensorNode,
     station: BaseStation,
     links: tuple[Link, Link],
-    sc_sends: list[int],
-    ca_sends: list[int],
+    sc_sends: Any,
+    ca_sends: Any,
     t_end_ns: int,
+    recorder: _Recorder | None = None,
 ) -> RunResult:
     """The virtual runner's result: the shared statistics plus the objects for traces."""
-    data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
+    if recorder is None:
+        data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
+    else:
+        data = recorder.data(node, station, sc_sends, ca_sends, t_end_ns)
     st = summarize_run(system, data)
+    rt = node.stats.round_trips
     return RunResult(
         scenario=system.scenario.name,
         seed=seed,
@@ -297,6 +402,9 @@ def collect(
         costs_true=st.costs_true,
         packets={"sc": _packets(links[0], len(sc_sends)), "ca": _packets(links[1], len(ca_sends))},
         disturbance_rms_error_ratio=st.disturbance_rms_error_ratio,
+        max_path_error_m=st.max_path_error_m,
+        dry_slots=node.buffer.dry_slots,
+        late_fraction=node.stats.late_round_trips / rt if rt else None,
         lateness_ns=[x.now_ns - x.t_ns for x in node.slots],
         node=node,
         station=station,

@@ -25,12 +25,11 @@ import itertools
 import os
 import sys
 import time
-from array import array
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
-from common.stats import percentile_summary
+from common.stats import Reservoir, percentile_summary
 
 __all__ = [
     "AbsTimer",
@@ -223,8 +222,9 @@ class DeadlineTimer:
     that much early and busy-wait the rest (blocking the loop meanwhile): a median lateness of
     a few us for ~2% of a core at 10 Hz with 1-2 ms, so use it only for sparse, critical events.
 
-    Every return records its lateness (actual - deadline) in ``lateness_ns`` unless
-    ``record=False``.
+    Every return records its lateness (actual - deadline) in ``lateness_ns`` (a bounded
+    :class:`common.stats.Reservoir`: exact statistics for the first 32768 wake-ups, a
+    uniform sample after) unless ``record=False``.
     """
 
     def __init__(
@@ -243,7 +243,7 @@ class DeadlineTimer:
         self._heap: list[tuple[int, int, asyncio.Future[int]]] = []
         self._count = itertools.count()
         self.record = record
-        self.lateness_ns = array("q")
+        self.lateness_ns = Reservoir()
 
     async def sleep_until(self, deadline_ns: int, spin_ns: int = 0) -> int:
         """Wait until ``deadline_ns`` (monotonic ns); return the actual wake time in ns."""
@@ -332,6 +332,10 @@ class StallMonitor:
     later than ``threshold_ms`` is recorded as a :class:`Stall` (with thread-CPU and
     run-queue deltas from /proc to classify it).  Use :meth:`overlaps` to flag measurements
     taken during a stall, and :meth:`summary` for reports.  Costs ~100 cheap wake-ups/s.
+
+    Bounded memory for long runs: the tick lateness is a :class:`common.stats.Reservoir`,
+    and ``stalls`` keeps the first ``max_stalls`` stalls; the stall count, total, maximum
+    and kinds in :meth:`summary` count every one.
     """
 
     def __init__(
@@ -340,6 +344,7 @@ class StallMonitor:
         threshold_ms: float = 5.0,
         loop: asyncio.AbstractEventLoop | None = None,
         backend: Backend = "auto",
+        max_stalls: int = 10_000,
     ) -> None:
         if not period_s > 0:
             raise ValueError(f"period_s must be > 0, got {period_s}")
@@ -351,8 +356,13 @@ class StallMonitor:
         self._backend: Backend = backend
         self._timer: AbsTimer | None = None
         self.stalls: list[Stall] = []
-        self.lateness_ns = array("q")
+        self.max_stalls = max_stalls
+        self.lateness_ns = Reservoir()
         self.ticks = 0
+        self._n_stalls = 0
+        self._stall_total_ns = 0
+        self._stall_max_ns = 0
+        self._by_kind: dict[str, int] = {}
         self._schedstat_fd = -1
 
     def start(self) -> None:
@@ -395,7 +405,14 @@ class StallMonitor:
                 kind = "runqueue"
             else:
                 kind = "off-cpu"
-            self.stalls.append(Stall(self._prev[0], self._deadline, now, late, dcpu, drunq, kind))
+            self._n_stalls += 1
+            self._stall_total_ns += late
+            self._stall_max_ns = max(self._stall_max_ns, late)
+            self._by_kind[kind] = self._by_kind.get(kind, 0) + 1
+            if len(self.stalls) < self.max_stalls:
+                self.stalls.append(
+                    Stall(self._prev[0], self._deadline, now, late, dcpu, drunq, kind)
+                )
         self._prev = cur
         # Skip missed ticks rather than firing a burst after a stall.
         self._deadline += self.period_ns * max(1, (now - self._deadline) // self.period_ns + 1)
@@ -407,18 +424,14 @@ class StallMonitor:
 
     def summary(self) -> dict[str, Any]:
         """Tick count, stall count/total/max (ms) per kind, tick lateness (ms), the stalls."""
-        by_kind: dict[str, int] = {}
-        for s in self.stalls:
-            by_kind[s.kind] = by_kind.get(s.kind, 0) + 1
-        lat = [s.lateness_ns for s in self.stalls]
         return {
             "period_ms": self.period_ns / 1e6,
             "threshold_ms": self.threshold_ns / 1e6,
             "ticks": self.ticks,
-            "stalls": len(self.stalls),
-            "stall_total_ms": sum(lat) / 1e6,
-            "stall_max_ms": (max(lat) / 1e6) if lat else 0.0,
-            "by_kind": by_kind,
+            "stalls": self._n_stalls,
+            "stall_total_ms": self._stall_total_ns / 1e6,
+            "stall_max_ms": self._stall_max_ns / 1e6,
+            "by_kind": dict(self._by_kind),
             "tick_lateness_ms": summarize_ns(self.lateness_ns, 1e-6),
             "events": [asdict(s) for s in self.stalls[:100]],
         }

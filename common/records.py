@@ -1,0 +1,53 @@
+"""Per-slot and per-sample records of the cores, streamed out instead of piling up.
+
+A core appends every record it makes to a :class:`RecordLog`. The log hands each one to
+its sinks at once (a shell streams them to its CSV traces, the virtual runner keeps the
+few numbers the cost indexes need) and keeps only the newest ``keep`` in memory, so a
+run of any length holds a fixed number of records. ``keep=None`` keeps them all: a
+one-lap virtual run does, so that tests and ``simulate --trace`` can read them back.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterator
+from typing import Generic, TypeVar
+
+R = TypeVar("R")
+
+
+class RecordLog(Generic[R]):
+    """The newest ``keep`` records (all with ``None``), each passed to ``sinks`` when made."""
+
+    def __init__(self, keep: int | None = None) -> None:
+        if keep is not None and keep < 1:
+            raise ValueError(f"keep must be >= 1 or None, got {keep}")
+        self.keep = keep
+        self._items: deque[R] = deque(maxlen=keep)
+        self.sinks: list[Callable[[R], object]] = []
+        self.count = 0  # records made so far (kept or not)
+
+    def append(self, rec: R) -> None:
+        """A new record: keep it (dropping the oldest past ``keep``) and stream it."""
+        self._items.append(rec)
+        self.count += 1
+        for sink in self.sinks:
+            sink(rec)
+
+    def __len__(self) -> int:
+        """How many records are in memory (``count`` is how many were made)."""
+        return len(self._items)
+
+    def __iter__(self) -> Iterator[R]:
+        return iter(self._items)
+
+    def __getitem__(self, i: int) -> R:
+        return self._items[i]
+
+    def __bool__(self) -> bool:
+        return bool(self._items)
+
+    @property
+    def last(self) -> R | None:
+        """The newest record, or None before the first."""
+        return self._items[-1] if self._items else None
