@@ -5,13 +5,18 @@ needs no precise timer), feeds each to the :class:`BaseStation` with its arrival
 time and sends the control packet the station returns at once. It stops by
 itself ``run.t_after_done`` seconds after the path end was reached (or on
 SIGINT/SIGTERM, or after ``--duration``), writing ``base_summary.json``; the
-per-measurement trace streams to ``base_steps.csv`` as it goes.
+per-measurement trace streams to ``base_steps.csv`` as it goes, and so do the final
+odometry poses (``base_odometry.csv``), d-hat values (``base_d_hat.csv``) and the
+control packets' send times (``base_sends.csv``). Memory stays bounded however long
+the run: the station keeps rings, the compute-time percentiles come from a bounded
+reservoir, and the summary's odometry, d-hat and send times are read back at exit.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import csv
 import gc
 import json
 import os
@@ -21,8 +26,8 @@ import time
 from pathlib import Path
 
 from base_station.station import BaseStation, StepRecord
-from common.config import load_config, resolve_scenario
-from common.stats import percentiles_ms
+from common.config import load_config, resolve_scenario, run_t_max
+from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
@@ -31,6 +36,7 @@ from wsn_ugv.shell.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"
+RING = 64  # steps and sensing periods the station keeps in memory (the traces get all)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--duration",
         type=float,
         default=None,
-        help="give up after this many seconds (default run.t_max + 10)",
+        help="give up after this many seconds (default laps x run.t_max + 10)",
     )
     p.add_argument(
         "--linger",
@@ -63,30 +69,37 @@ class BaseProcess:
         self.system = build_system(self.scenario)
         self.args = args
         self.out = Path(args.out) if args.out else None
-        self.station = BaseStation(self.system, args.robot)
-        self.sends_ns: list[int] = []
-        self.compute_ns: list[int] = []
+        self.station = BaseStation(self.system, args.robot, keep=RING)
+        self.n_sends = 0
+        self.compute_ns = Reservoir()
         self.done_at: int | None = None
         self.sink = sink_from_args(args, "base", self.system.path.points, n=self.system.N)
+        self._steps_csv: CsvStream | None = None
+        self._sends_csv: CsvStream | None = None
+        self.station.steps.sinks.append(self._on_step)
+
+    def _on_step(self, rec: StepRecord) -> None:
+        self.sink.log_step(
+            rec.k, rec.t_ns, rec.y_hat, rec.y_ref, rec.d_hat, rec.pose, rec.sent, rec.m
+        )
+        if rec.sent:
+            self.sink.log_packet(rec.t_ns, "ca", "sent", self.station.seq - 1)
+        if self._steps_csv is not None:
+            self._steps_csv.write(flatten(rec))
 
     def handle(
         self, data: bytes, now: int, transport: Transport, steps_csv: CsvStream | None
     ) -> None:
         st = self.station
-        n = len(st.steps)
+        self._steps_csv = steps_csv
         out = st.receive_datagram(data, now)
         for pkt in out:
             transport.send(pkt)
-            self.sends_ns.append(time.monotonic_ns())
+            t = time.monotonic_ns()
+            self.n_sends += 1
+            if self._sends_csv is not None:
+                self._sends_csv.write({"t_ns": t})
         self.compute_ns.append(time.monotonic_ns() - now)
-        for rec in st.steps[n:]:
-            self.sink.log_step(
-                rec.k, rec.t_ns, rec.y_hat, rec.y_ref, rec.d_hat, rec.pose, rec.sent, rec.m
-            )
-            if rec.sent:
-                self.sink.log_packet(now, "ca", "sent", st.seq - 1)
-            if steps_csv is not None:
-                steps_csv.write(flatten(rec))
         if st.done_k is not None and self.done_at is None:
             self.done_at = now
 
@@ -94,13 +107,24 @@ class BaseProcess:
         args = self.args
         loop = asyncio.get_running_loop()
         cfg = self.system.cfg["run"]
-        duration = args.duration if args.duration is not None else cfg["t_max"] + 10.0
+        duration = (
+            args.duration if args.duration is not None else run_t_max(self.system.cfg) + 10.0
+        )
         linger = args.linger if args.linger is not None else cfg["t_after_done"]
         transport = make_transport(args, "base")
         self.transport = transport
-        steps_csv = None
+        steps_csv = odo_csv = dhat_csv = None
         if self.out:
             steps_csv = CsvStream(self.out / "base_steps.csv", list(flatten(_blank_step())))
+            odo_csv = CsvStream(self.out / "base_odometry.csv", ["k", "x", "y", "theta"])
+            dhat_csv = CsvStream(self.out / "base_d_hat.csv", ["slot", "d_hat"])
+            self._sends_csv = CsvStream(self.out / "base_sends.csv", ["t_ns"])
+            self.station.odometry_sinks.append(
+                lambda k, p: odo_csv.write({"k": k, "x": p[0], "y": p[1], "theta": p[2]})
+            )
+            self.station.d_hat_sinks.append(
+                lambda s, v: dhat_csv.write({"slot": s, "d_hat": v})
+            )
         stop = asyncio.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
@@ -132,8 +156,10 @@ class BaseProcess:
                 loop.remove_signal_handler(sig)
             transport.close()
             self.sink.close()
-            if steps_csv:
-                steps_csv.close()
+            self.station.flush_records()
+            for f in (steps_csv, odo_csv, dhat_csv, self._sends_csv):
+                if f:
+                    f.close()
         summary = self.summary(reason, t_begin)
         if self.out:
             write_json_atomic(self.out / "base_summary.json", summary)
@@ -145,8 +171,26 @@ class BaseProcess:
         )
         return 0
 
+    def _read_back(self) -> tuple[dict[str, list], dict[str, float], list[int]]:
+        """Odometry, d-hat and send times from the traces (not kept in memory)."""
+        odometry: dict[str, list] = {}
+        d_hat: dict[str, float] = {}
+        sends: list[int] = []
+        if self.out is None:
+            return odometry, d_hat, sends
+        with open(self.out / "base_odometry.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                odometry[row["k"]] = [float(row[c]) for c in ("x", "y", "theta")]
+        with open(self.out / "base_d_hat.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                d_hat[row["slot"]] = float(row["d_hat"])
+        with open(self.out / "base_sends.csv", newline="") as f:
+            sends = [int(row["t_ns"]) for row in csv.DictReader(f)]
+        return odometry, d_hat, sends
+
     def summary(self, reason: str, t_begin: int) -> dict:
         st = self.station
+        odometry, d_hat, sends = self._read_back()
         return {
             "process": "base",
             "scenario": self.scenario.name,
@@ -159,9 +203,9 @@ class BaseProcess:
             "input_gaps": st.stats.input_gaps,
             "rejected": dict(st.decoder.rejected),
             "compute_ms": percentiles_ms(self.compute_ns),
-            "sends_ns": self.sends_ns,
-            "odometry": {str(k): list(v) for k, v in st.odometry.items()},
-            "d_hat": {str(k): v for k, v in st.d_hat.items()},
+            "sends_ns": sends,
+            "odometry": odometry,
+            "d_hat": d_hat,
             "listen": self.transport.local,
             "transport": self.transport.info(),
             "rerun": self.sink.stats,

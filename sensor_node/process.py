@@ -8,14 +8,18 @@ with the absolute deadline and spins the last ``--spin-ms`` (the default loop
 wakes ~1 ms late); just before each actuation it drains the transport, so a packet
 that arrived before the instant is in the buffer when the instant comes.
 
-Traces stream to ``--out`` (one flushed CSV row per slot and per sample), and a
-summary JSON is written on exit (SIGINT/SIGTERM, ``--duration`` or a stop file).
+Traces stream to ``--out`` (one flushed CSV row per slot, per sample and per
+measurement sent), and a summary JSON is written on exit (SIGINT/SIGTERM,
+``--duration`` or a stop file). Memory stays bounded however long the run: the node
+keeps rings of its records, the percentiles come from bounded reservoirs, and the
+summary's per-slot truth and send times are read back from the traces at exit.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import csv
 import gc
 import json
 import os
@@ -25,8 +29,8 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
-from common.config import load_config, resolve_scenario
-from common.stats import percentiles_ms
+from common.config import load_config, resolve_scenario, run_t_max
+from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
@@ -37,6 +41,7 @@ from wsn_ugv.shell.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47100"
 DEFAULT_PEER = "127.0.0.1:47101"
+RING = 64  # records the node keeps in memory (the traces get every one)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -65,7 +70,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--duration",
         type=float,
         default=None,
-        help="stop after this many seconds from slot 0 (default run.t_max + 5)",
+        help="stop after this many seconds from slot 0 (default laps x run.t_max + 5)",
     )
     p.add_argument(
         "--spin-ms",
@@ -83,7 +88,8 @@ class SensorProcess:
         self.seed = cfg["run"]["seed"] if args.seed is None else args.seed
         self.args = args
         self.out = Path(args.out) if args.out else None
-        self.sends_ns: list[int] = []
+        self.n_sends = 0
+        self.lateness_ns = Reservoir()
         self._sleeping = False
 
     async def run(self) -> int:
@@ -100,19 +106,20 @@ class SensorProcess:
             )
             transport.close()
             return 2
-        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start)
+        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start, keep=RING)
         self.node = node
         duration = (
-            args.duration if args.duration is not None else (self.system.cfg["run"]["t_max"] + 5.0)
+            args.duration if args.duration is not None else (run_t_max(self.system.cfg) + 5.0)
         )
         end_ns = start + int(duration * 1e9)
         spin_ns = int(args.spin_ms * 1e6)
-        slots_csv = samples_csv = None
+        slots_csv = samples_csv = sends_csv = None
         if self.out:
             slots_csv = CsvStream(self.out / "sensor_slots.csv", list(flatten(_blank(SlotRecord))))
             samples_csv = CsvStream(
                 self.out / "sensor_samples.csv", list(flatten(_blank(SampleRecord)))
             )
+            sends_csv = CsvStream(self.out / "sensor_sends.csv", ["t_ns"])
         stop = asyncio.Event()
         me = asyncio.current_task()
 
@@ -126,6 +133,13 @@ class SensorProcess:
             loop.add_signal_handler(sig, on_signal)
         sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
         self.sink = sink
+
+        def on_sample(smp: SampleRecord) -> None:
+            sink.log_sample(smp.k, smp.t_ns, smp.y, smp.sent)
+            if samples_csv:
+                samples_csv.write(flatten(smp))
+
+        node.samples.sinks.append(on_sample)
         transport.start(loop, self._receive)
         timer = DeadlineTimer(loop)
         monitor = StallMonitor(period_s=0.01, threshold_ms=5.0)
@@ -141,7 +155,6 @@ class SensorProcess:
             "timer": timer.backend,
         }
         print("sensor: ready " + json.dumps(ready), file=sys.stderr, flush=True)
-        n_samples = 0
         try:
             while not stop.is_set():
                 deadline = node.get_timer()
@@ -173,12 +186,15 @@ class SensorProcess:
                 data = node.sample(now)
                 if data is not None:
                     transport.send(data)
-                    self.sends_ns.append(now)
+                    self.n_sends += 1
+                    if sends_csv:
+                        sends_csv.write({"t_ns": now})
                     sink.log_packet(now, "sc", "sent", node.seq - 1)
                 node.advance()
                 for d, t_arrival in later:
                     self._receive(d, t_arrival)
                 rec = node.slots[-1]
+                self.lateness_ns.append(rec.now_ns - rec.t_ns)
                 depth = 0
                 if rec.kp is not None and node.buffer.actions is not None:
                     depth = max(0, node.buffer.actions.shape[0] - 1 - rec.entry)
@@ -195,12 +211,6 @@ class SensorProcess:
                 )
                 if slots_csv:
                     slots_csv.write(flatten(rec))
-                while n_samples < len(node.samples):
-                    smp = node.samples[n_samples]
-                    sink.log_sample(smp.k, smp.t_ns, smp.y, smp.sent)
-                    if samples_csv:
-                        samples_csv.write(flatten(smp))
-                    n_samples += 1
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
@@ -208,16 +218,16 @@ class SensorProcess:
             timer.close()
             transport.close()
             sink.close()
-            if slots_csv:
-                slots_csv.close()
-                samples_csv.close()
-        self._wake_late = list(timer.lateness_ns)
+            for f in (slots_csv, samples_csv, sends_csv):
+                if f:
+                    f.close()
+        self._wake_late = timer.lateness_ns
         summary = self.summary(start, monitor)
         if self.out:
             write_json_atomic(self.out / "sensor_summary.json", summary)
         lat = summary["lateness_ms"]
         print(
-            f"sensor: {len(node.slots)} slots, lateness p50 {lat['p50']:.3f} ms "
+            f"sensor: {node.slots.count} slots, lateness p50 {lat['p50']:.3f} ms "
             f"p99 {lat['p99']:.3f} ms max {lat['max']:.3f} ms; "
             f"{summary['stalls']['stalls']} host stalls > 5 ms; "
             f"rejected {sum(summary['rejected'].values())} datagrams",
@@ -235,12 +245,11 @@ class SensorProcess:
         late = node.stats.control_stale > n_stale
         self.sink.log_packet(now, "ca", "late" if late else "delivered", msg.seq)
         if len(node.stats.rtt_ns) > n_rtt:
-            self.sink.log_rtt(now, msg.k, node.stats.rtt_ns[-1])
+            self.sink.log_rtt(now, msg.k, node.stats.rtt_ns.last)
 
     def summary(self, start: int, monitor: StallMonitor) -> dict:
         node = self.node
-        slots = node.slots
-        late = [s.now_ns - s.t_ns for s in slots]
+        truth, sends = self._read_back(start)
         ts = node.t_start_ns
         return {
             "process": "sensor",
@@ -248,12 +257,14 @@ class SensorProcess:
             "seed": self.seed,
             "robot": node.robot,
             "start_ns": start,
-            "slots": len(slots),
-            "lateness_ms": percentiles_ms(late),
+            "slots": node.slots.count,
+            "lateness_ms": percentiles_ms(self.lateness_ns),
             # The timer's own part of it: from the deadline to the end of the wait.
             "wake_lateness_ms": percentiles_ms(self._wake_late),
             "stalls": monitor.summary(),
             "rtt_ms": percentiles_ms(node.stats.rtt_ns),
+            "round_trips": node.stats.round_trips,
+            "late_round_trips": node.stats.late_round_trips,
             "sent": node.stats.sent,
             "control_received": node.stats.control_received,
             "control_stale": node.stats.control_stale,
@@ -261,17 +272,28 @@ class SensorProcess:
             "superseded": node.buffer.superseded,
             "rejected": dict(node.decoder.rejected),
             "t_start": None if ts is None else (ts - start) / 1e9,
-            "sends": [(t - start) / 1e9 for t in self.sends_ns],
-            "truth": {
-                "slot": [s.slot for s in slots],
-                "pose": [list(s.pose) for s in slots],
-                "d": [s.d for s in slots],
-                "final_xy": list(node.truth()[:2]),
-            },
+            "sends": sends,
+            "truth": {**truth, "final_xy": list(node.truth()[:2])},
             "listen": self.transport.local,
             "transport": self.transport.info(),
             "rerun": self.sink.stats,
         }
+
+
+    def _read_back(self, start: int) -> tuple[dict[str, list], list[float]]:
+        """The per-slot truth and the send times, from the traces (not kept in memory)."""
+        truth: dict[str, list] = {"slot": [], "pose": [], "d": []}
+        sends: list[float] = []
+        if self.out is None:
+            return truth, sends
+        with open(self.out / "sensor_slots.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                truth["slot"].append(int(row["slot"]))
+                truth["pose"].append([float(row[f"pose_{c}"]) for c in ("x", "y", "theta")])
+                truth["d"].append(float(row["d"]))
+        with open(self.out / "sensor_sends.csv", newline="") as f:
+            sends = [(int(row["t_ns"]) - start) / 1e9 for row in csv.DictReader(f)]
+        return truth, sends
 
 
 def _blank(cls: type) -> object:

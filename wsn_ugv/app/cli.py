@@ -30,7 +30,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
     sc = resolve_scenario(cfg, args.scenario)
-    res = simulate(sc, seed)
+    # A trace needs every record; a run of many laps otherwise keeps only rings.
+    res = simulate(sc, seed, keep_records=True if args.trace else None)
     s = clean(res.summary())
     if args.trace:
         from wsn_ugv.app.traces import write_run_traces

@@ -1,4 +1,5 @@
-"""`wsn-ugv demo`: the three processes on loopback, the path once in real time.
+"""`wsn-ugv demo`: the three processes on loopback, the path once (or ``--laps L`` times)
+in real time.
 
 It starts the netem proxy (two directions), the base station and the sensor node
 as separate processes, waits until the base station has reached the path end and
@@ -14,6 +15,10 @@ stopped, stops the others with SIGTERM, and writes a run folder:
 Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
 N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
 malformed datagrams per second to every one of them during the run.
+
+``--laps L`` sets ``run.laps``: the merged configuration is then written to the run
+folder (``config.toml``) and given to the processes, so a wall-clock soak can run for
+half an hour; the processes keep bounded memory (their records stream to the traces).
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from common.config import ConfigError, load_config, resolve_scenario
+from common.config import ConfigError, dump_toml, load_config, resolve_scenario, run_t_max, validate
 from common.system import build_system
 from wsn_ugv.app.sim import RunData, index_fields, summarize_run
 from wsn_ugv.shell.files import write_json_atomic
@@ -77,7 +82,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--timeout",
         type=float,
         default=None,
-        help="give up after this many seconds (default run.t_max + 20)",
+        help="give up after this many seconds (default laps x run.t_max + 20)",
+    )
+    p.add_argument(
+        "--laps",
+        type=int,
+        default=None,
+        metavar="L",
+        help="drive the closed path L times (run.laps; default from the configuration)",
     )
     p.add_argument(
         "--transport",
@@ -324,6 +336,9 @@ def _packets(
 def run(args: argparse.Namespace) -> int:
     try:
         cfg = load_config(args.config)
+        if getattr(args, "laps", None) is not None:
+            cfg["run"]["laps"] = args.laps
+            validate(cfg, "--laps")
         sc = resolve_scenario(cfg, args.scenario)
     except ConfigError as e:
         print(f"demo: error: {e}", file=sys.stderr)
@@ -357,7 +372,12 @@ def run(args: argparse.Namespace) -> int:
     addr, flags = transport_plan(args.transport, N)
     net = system.cfg["network"]
     py = sys.executable
-    common_args = ["--scenario", sc.name] + (["--config", args.config] if args.config else [])
+    config_file = args.config
+    if getattr(args, "laps", None) is not None:
+        # The processes read the same merged configuration, laps included.
+        config_file = str(out / "config.toml")
+        Path(config_file).write_text(dump_toml(cfg) + "\n")
+    common_args = ["--scenario", sc.name] + (["--config", config_file] if config_file else [])
     model = []
     for d in ("sc", "ca"):
         c = net[d]
@@ -399,11 +419,11 @@ def run(args: argparse.Namespace) -> int:
         "--seed",
         str(seed),
         "--duration",
-        str(cfg["run"]["t_max"] + 5.0),
+        str(run_t_max(sc.cfg) + 5.0),
         *common_args,
         *rr_flags["sensor"],
     ]
-    timeout = args.timeout if args.timeout is not None else cfg["run"]["t_max"] + 20.0
+    timeout = args.timeout if args.timeout is not None else run_t_max(sc.cfg) + 20.0
     children: list[Child] = []
     fuzz: Malformed | None = None
     failures: list[str] = []
@@ -527,6 +547,12 @@ def build_summary(
             "netem_added_error_us": (netem or {}).get("added_error_us"),
             "base_compute_ms": base.get("compute_ms"),
             "dry_slots": sensor.get("dry_slots"),
+            "max_path_error_m": st.max_path_error_m,
+            "late_fraction": (
+                sensor["late_round_trips"] / sensor["round_trips"]
+                if sensor.get("round_trips")
+                else None
+            ),
         }
     )
     if not st.completed:

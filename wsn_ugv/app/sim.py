@@ -428,6 +428,6 @@ def disturbance_error_ratio(data: RunData, system: System, t_skip: float) -> flo
     return float(np.sqrt(np.mean((dh - d) ** 2)) / rms_d)
 
 
-def simulate(scenario: Scenario, seed: int) -> RunResult:
-    """One run of a scenario in virtual time."""
-    return VirtualRunner(build_system(scenario), seed).run()
+def simulate(scenario: Scenario, seed: int, keep_records: bool | None = None) -> RunResult:
+    """One run of a scenario in virtual time (``keep_records`` as for :class:`VirtualRunner`)."""
+    return VirtualRunner(build_system(scenario), seed, keep_records=keep_records).run()
