@@ -1,6 +1,6 @@
 """`wsn-ugv sensor`: the sensor node as an asyncio process on the wall clock.
 
-The shell owns the transport (a UDP socket or a Zenoh session, common/transport.py)
+The shell owns the transport (a UDP socket or a Zenoh session, wsn_ugv/shell/transport.py)
 and the clock; the :class:`SensorNode` owns
 everything else. Slot s is due at ``start + s T`` on CLOCK_MONOTONIC (absolute
 deadlines, so lateness never accumulates). The shell waits on a timerfd armed

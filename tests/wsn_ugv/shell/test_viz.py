@@ -1,4 +1,4 @@
-"""common/viz.py: the Rerun live view (argument parsing, the sink, .rrd round trips)."""
+"""wsn_ugv/shell/viz: the Rerun live view (argument parsing, the sink, .rrd round trips)."""
 
 from __future__ import annotations
 
