@@ -190,6 +190,10 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         cfg["controller"]["Kp"] > 0 and cfg["controller"]["Ti"] > 0,
         f"{source}: controller.Kp and controller.Ti must be > 0",
     )
+    from common.energy import check_energy_config
+
+    errs = check_energy_config(cfg["energy"], source)
+    _require(not errs, "; ".join(errs))
     pp = cfg["pure_pursuit"]
     _require(
         pp["odometry_step"] in ("T", "NT"), f"{source}: pure_pursuit.odometry_step must be T|NT"
