@@ -55,6 +55,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     r = s["disturbance_rms_error_ratio"]
     if r is not None:
         print(f"  disturbance estimate: RMS(d_hat - d)/RMS(d) = {r:.3f} (after 2 s)")
+    e = s.get("energy")
+    if e:
+        on, dc = e["sensor"]["always_on"], e["sensor"]["duty_cycled"]
+        print(
+            f"  robot radio energy: {on['energy_mJ']:.0f} mJ always-on, {dc['energy_mJ']:.0f} mJ "
+            f"duty-cycled ({on['bytes_sent']} bytes sent, {on['frames_sent']} frames); battery "
+            f"{_fmt(e['sensor']['battery_hours_always_on'], 0)} h / "
+            f"{_fmt(e['sensor']['battery_hours_duty_cycled'], 0)} h on the radio alone; "
+            f"motors {e['motors_mJ']:.0f} mJ, radio share {100 * e['radio_share_always_on']:.1f} %"
+        )
     if args.json:
         write_json_atomic(args.json, s)
     return 0
@@ -82,17 +92,15 @@ def _one_run(job: tuple[str | None, str, int]) -> dict[str, Any]:
     return VirtualRunner(system, seed).run().summary()
 
 
-def table1(
+def run_grid(
     config: str | None,
     runs: int,
     scenarios: tuple[str, ...] = SCENARIOS,
     seed0: int = 1,
     jobs: int | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> dict[str, Any]:
-    """R seeds per scenario; the means and 95% intervals of every index."""
-    from common import paper
-
+) -> dict[str, list[dict[str, Any]]]:
+    """The summaries of R seeds (seed0, seed0 + 1, ...) of every scenario, in parallel."""
     cfg = load_config(config)
     for s in scenarios:
         resolve_scenario(cfg, s)  # fail early on an unknown name
@@ -116,6 +124,15 @@ def table1(
                 done += 1
                 if progress:
                     progress(done, len(work))
+    return results
+
+
+def aggregate(
+    results: dict[str, list[dict[str, Any]]], runs: int, seed0: int = 1
+) -> dict[str, Any]:
+    """Table 1 from the per-run summaries: the means and 95% intervals of every index."""
+    from common import paper
+
     out: dict[str, Any] = {
         "scenarios": {},
         "paper": paper.TABLE1,
@@ -123,8 +140,7 @@ def table1(
         "seeds": [seed0, seed0 + runs - 1],
         "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
     }
-    for s in scenarios:
-        rs = results[s]
+    for s, rs in results.items():
         row: dict[str, Any] = {k: interval([r[k] for r in rs]) for k in TABLE_KEYS}
         row["completed"] = sum(1 for r in rs if r["completed"]) / len(rs)
         ratios = [r["disturbance_rms_error_ratio"] for r in rs]
@@ -133,6 +149,18 @@ def table1(
         )
         out["scenarios"][s] = row
     return clean(out)
+
+
+def table1(
+    config: str | None,
+    runs: int,
+    scenarios: tuple[str, ...] = SCENARIOS,
+    seed0: int = 1,
+    jobs: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """R seeds per scenario; the means and 95% intervals of every index."""
+    return aggregate(run_grid(config, runs, scenarios, seed0, jobs, progress), runs, seed0)
 
 
 def render_table(t: dict[str, Any], markdown: bool = False) -> str:
@@ -333,6 +361,7 @@ def _mount_optional(sub: argparse._SubParsersAction) -> None:
         ("sensor", "sensor_node.process", "the sensor node process (wall clock)"),
         ("base", "base_station.process", "the base station process (wall clock)"),
         ("demo", "wsn_ugv.app.demo", "run the three processes on loopback and the path once"),
+        ("report", "wsn_ugv.app.report", "Table 1, the paper's figures and the energy, as HTML"),
     ]
     for name, mod, help_ in mounts:
         try:

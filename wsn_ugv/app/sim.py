@@ -14,6 +14,7 @@ are continuous (not rounded to T) and a run is bit-for-bit deterministic.
 from __future__ import annotations
 
 import heapq
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -23,6 +24,7 @@ import numpy as np
 from base_station.station import BaseStation
 from common.config import Scenario
 from common.costs import Costs, cost_indexes
+from common.energy import energy_summary
 from common.system import T_NS_PER_S, System, build_system
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link
@@ -64,6 +66,7 @@ class RunResult:
     station: BaseStation | None = None
     links: tuple[Link, Link] | None = None
     system: System | None = None
+    energy: dict[str, Any] | None = None
 
     def summary(self) -> dict[str, Any]:
         """The JSON of `wsn-ugv simulate --json` (keys as documented in the README)."""
@@ -77,6 +80,7 @@ class RunResult:
             "t_start": self.t_start,
             "packets": self.packets,
             "disturbance_rms_error_ratio": self.disturbance_rms_error_ratio,
+            "energy": self.energy,
         }
 
 
@@ -115,6 +119,10 @@ class VirtualRunner:
         self.now = 0
         self.sc_sends: list[int] = []
         self.ca_sends: list[int] = []
+        # Datagram sizes, for the radio energy (common/energy.py): bytes, not just packets.
+        self.sizes: dict[str, Counter[int]] = {
+            k: Counter() for k in ("sc_sent", "sc_delivered", "ca_sent", "ca_delivered")
+        }
 
     def _at(self, t: int, prio: int, fn: Callable[[int], None]) -> None:
         heapq.heappush(self._q, (t, prio, self._n, fn))
@@ -125,6 +133,7 @@ class VirtualRunner:
         data = self.node.sample(t)
         if data is not None:
             self.sc_sends.append(t)
+            self.sizes["sc_sent"][len(data)] += 1
             rec = self.sc_link.receive_datagram(data, t)
             if not rec.dropped:
                 self._at(rec.t_out_ns, PRIO_NET, self._release_sc)
@@ -136,17 +145,20 @@ class VirtualRunner:
 
     def _release_sc(self, t: int) -> None:
         for _, data in self.sc_link.handle_timer(t):
+            self.sizes["sc_delivered"][len(data)] += 1
             for out in self.station.receive_datagram(data, t):
                 self._at(t + self.compute_ns, PRIO_NET, lambda tt, out=out: self._send_ca(tt, out))
 
     def _send_ca(self, t: int, data: bytes) -> None:
         self.ca_sends.append(t)
+        self.sizes["ca_sent"][len(data)] += 1
         rec = self.ca_link.receive_datagram(data, t)
         if not rec.dropped:
             self._at(rec.t_out_ns, PRIO_NET, self._release_ca)
 
     def _release_ca(self, t: int) -> None:
         for _, data in self.ca_link.handle_timer(t):
+            self.sizes["ca_delivered"][len(data)] += 1
             self.node.receive_datagram(data, t)
 
     # -- running ----------------------------------------------------------------------
@@ -174,6 +186,7 @@ class VirtualRunner:
             self.sc_sends,
             self.ca_sends,
             self.now,
+            self.sizes,
         )
 
 
@@ -282,10 +295,14 @@ def collect(
     sc_sends: list[int],
     ca_sends: list[int],
     t_end_ns: int,
+    sizes: dict[str, Counter[int]] | None = None,
 ) -> RunResult:
     """The virtual runner's result: the shared statistics plus the objects for traces."""
     data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
     st = summarize_run(system, data)
+    energy = None
+    if sizes is not None:
+        energy = run_energy(system, sizes, node, t_end_ns / T_NS_PER_S)
     return RunResult(
         scenario=system.scenario.name,
         seed=seed,
@@ -302,6 +319,34 @@ def collect(
         station=station,
         links=links,
         system=system,
+        energy=energy,
+    )
+
+
+def _expand(sizes: Counter[int]) -> list[int]:
+    return [n for n, c in sorted(sizes.items()) for _ in range(c)]
+
+
+def run_energy(
+    system: System, sizes: dict[str, Counter[int]], node: SensorNode, duration_s: float
+) -> dict[str, Any]:
+    """The ``energy`` section of a run: the radios from the datagram sizes, the motors from
+    the per-slot truth (common/energy.py)."""
+    slots = node.slots
+    u = np.array([x.u for x in slots]) if slots else np.zeros((0, 2))
+    w = np.array([x.w for x in slots]) if slots else np.zeros((0, 2))
+    d = np.array([x.d for x in slots]) if slots else np.zeros(0)
+    return energy_summary(
+        system.cfg,
+        _expand(sizes["sc_sent"]),
+        _expand(sizes["ca_delivered"]),
+        _expand(sizes["ca_sent"]),
+        _expand(sizes["sc_delivered"]),
+        duration_s,
+        sum(sizes["sc_sent"].values()),
+        u,
+        w,
+        d,
     )
 
 
