@@ -78,23 +78,42 @@ def layer(mod: str) -> str:
     return "app"
 
 
-def _imports(tree: ast.AST, known: set[str]) -> list[tuple[str, int]]:
-    """(module, line) of every import in the tree, resolved to the longest known module."""
+def _imports(tree: ast.AST, known: set[str], module: str, is_pkg: bool) -> list[tuple[str, int]]:
+    """(module, line) of every import in the tree, resolved to the longest known module:
+    ``import``, ``from ... import`` (relative ones resolved against ``module``), and the
+    dynamic ``importlib.import_module("...")`` / ``__import__("...")`` with a literal name."""
 
     def resolve(name: str) -> str:
         while name and name not in known and "." in name:
             name = name.rsplit(".", 1)[0]
         return name
 
+    package = module if is_pkg else module.rpartition(".")[0]
     out: list[tuple[str, int]] = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             out.extend((resolve(a.name), node.lineno) for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            base = node.module
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                up = parts[: len(parts) - (node.level - 1)] if node.level > 1 else parts
+                base = ".".join(up + ([base] if base else []))
             for a in node.names:
                 sub = f"{base}.{a.name}"
                 out.append((sub if sub in known else resolve(base), node.lineno))
+        elif (
+            isinstance(node, ast.Call)
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+            and (
+                (isinstance(node.func, ast.Attribute) and node.func.attr == "import_module")
+                or (isinstance(node.func, ast.Name) and node.func.id in ("__import__",
+                                                                         "import_module"))
+            )
+        ):
+            out.append((resolve(node.args[0].value), node.lineno))
     return out
 
 
@@ -107,7 +126,10 @@ def import_graph(root: Path) -> dict[str, list[tuple[str, int]]]:
         for p in sorted((root / pkg).rglob("*.py"))
     }
     known = set(files)
-    return {m: _imports(ast.parse(p.read_text(), str(p)), known) for m, p in files.items()}
+    return {
+        m: _imports(ast.parse(p.read_text(), str(p)), known, m, p.name == "__init__.py")
+        for m, p in files.items()
+    }
 
 
 def allowed(importer: str, imported: str) -> str | None:

@@ -55,6 +55,14 @@ PLANTED = [
     ),
     # a shell importing the app
     ("netem.ctl", "from wsn_ugv.app import cli", "a shell may not import the app"),
+    # a relative import from a core into another core
+    ("netem.loss", "from ..sensor_node import plant", "cores are independent of each other"),
+    # a dynamic import of the app from the floor
+    (
+        "common.config",
+        "def _i():\n    import importlib\n    importlib.import_module('wsn_ugv.app.cli')",
+        "the floor imports only the floor",
+    ),
     # a cycle between two floor modules, through a function-level import
     ("common.path", "def _h():\n    from common.costs import cost_indexes", "import cycle"),
 ]
