@@ -11,6 +11,8 @@ from typing import Final
 MAX_DATAGRAM: Final[int] = 16384
 #: Largest UDP payload over IPv4: the bound of the netem control channel's JSON replies.
 MAX_UDP_PAYLOAD: Final[int] = 65507
+#: Longest delay, cap or duration a netem flag or control request accepts, seconds.
+MAX_SECONDS: Final[float] = 3600.0
 #: Entries in the actuator switch log that a measurement carries (and the actuator keeps).
 MAX_LOG: Final[int] = 64
 #: The robot-id rule: 1-64 characters of [A-Za-z0-9_.-], starting with a letter or digit;

@@ -4,7 +4,10 @@
 * :mod:`netem.loss` -- eqs. (3)-(4), Bernoulli dropouts;
 * :mod:`netem.link` -- one direction, sans-IO (time in, releases out), seeded;
 * :mod:`netem.trace` -- CSV traces of the per-datagram fate;
-* :mod:`netem.proxy` / ``python -m netem`` -- the wall-clock UDP proxy around Links;
+* :mod:`netem.engine` -- the links of one emulator and its control protocol, sans-IO;
+* :mod:`netem.service` -- the asyncio driver both ports share (timer, control, trace, stats);
+* :mod:`netem.proxy` / :mod:`netem.zenoh_relay` -- the UDP and Zenoh ports of the engine;
+* :mod:`netem.cli` / ``python -m netem`` -- both ports behind one set of flags;
 * :mod:`netem.ctl` / ``python -m netem.ctl`` -- live reconfiguration of a running proxy;
 * :mod:`netem.probe` -- a loopback load generator and delay meter (tests, benchmark).
 """

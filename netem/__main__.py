@@ -1,17 +1,8 @@
-"""``python -m netem``: the wall-clock UDP netem proxy (see :mod:`netem.proxy`)."""
+"""``python -m netem``: the netem engine's UDP proxy or Zenoh relay (see :mod:`netem.cli`)."""
 
-import argparse
 import sys
 
-from netem.proxy import add_arguments, run
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Parse ``argv`` and run the proxy."""
-    parser = argparse.ArgumentParser(prog="python -m netem")
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
+from netem.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

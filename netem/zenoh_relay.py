@@ -8,11 +8,11 @@ feeds it to the same sans-IO :class:`netem.link.Link` as the UDP proxy (eq. (2) 
 ``SeedSequence([seed, stream, 0|1])``) and republishes it at its release time to
 ``wsn/ugv/<id>/measurement`` or ``wsn/ugv/<id>/control``, the keys the receivers subscribe to.
 
-Everything after the arrival is :class:`netem.proxy.NetemProxy` itself: the one re-armed
-timerfd (:class:`~wsn_ugv.shell.rtclock.AbsTimer`)
-with the learnt ``--timer-advance``, the added-error
-accounting (actual publish time - scheduled release), the stall monitor, the UDP ``--control``
-endpoint (``netem-ctl`` works unchanged), the trace (header
+It is the Zenoh port of the same :class:`netem.engine.NetemEngine` as the UDP proxy, driven by
+the same :class:`netem.service.NetemService`: the one re-armed timerfd
+(:class:`~wsn_ugv.shell.rtclock.AbsTimer`) with the learnt ``--timer-advance``, the
+added-error accounting (actual publish time - scheduled release), the stall monitor, the UDP
+``--control`` endpoint (``netem-ctl`` works unchanged), the trace (header
 ``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped``) and the ``--stats`` JSON.  Only the
 ports differ: a Zenoh subscriber in and a Zenoh publisher (express, drop on congestion) out.
 
@@ -41,17 +41,22 @@ from functools import partial
 from typing import Any
 
 from netem.delay import ShiftedExponentialDelay
+from netem.engine import NetemEngine
 from netem.link import Link
 from netem.loss import BernoulliLoss
-from netem.proxy import (
+from netem.service import (
     STREAMS,
-    LinkSpec,
-    NetemProxy,
-    _addr_str,
-    _model,
-    _udp_socket,
-    _UsageError,
+    NetemService,
+    UsageError,
+    add_model_arguments,
+    add_output_arguments,
+    addr_str,
+    check_stats_dir,
+    fail,
+    link_from_args,
+    open_trace,
     report_stats,
+    udp_socket,
     wait_for_stop,
 )
 from netem.trace import TraceWriter
@@ -73,59 +78,28 @@ __all__ = ["ZenohRelay", "add_arguments", "run", "main"]
 _UDP_FLAGS = ("listen", "forward", "sensor_side", "base_side", "sensor", "base")
 
 
-class _ZenohPort:
-    """What NetemProxy takes for a socket: ``sendto`` publishes on the impaired key."""
-
-    def __init__(self, transport: ZenohTransport) -> None:
-        self.transport = transport
-
-    def sendto(self, data: bytes, dest: object) -> int:
-        if not self.transport.send(data):
+def _publisher(transport: ZenohTransport) -> Any:
+    def send(data: bytes) -> None:
+        if not transport.send(data):
             raise OSError("zenoh put failed")
-        return len(data)
 
-    def fileno(self) -> int:
-        # NetemProxy.stats() looks for kernel drops of its sockets; there are none here.
-        raise OSError("a zenoh port has no file descriptor")
-
-    def getsockname(self) -> tuple[str, int]:
-        return (self.transport.pub_key, 0)
-
-
-class _RelayCore(NetemProxy):
-    """NetemProxy fed by Zenoh subscribers instead of socket readers."""
-
-    def start(self) -> None:
-        if self.control_sock is not None:
-            fd = self.control_sock.fileno()
-            self._loop.add_reader(fd, self._on_control)
-            self._readers.append(fd)
-        if self.monitor is not None:
-            self.monitor.start()
-
-    def feed(self, spec: LinkSpec, data: bytes, t_ns: int) -> None:
-        """One datagram that arrived at ``t_ns`` (on the loop thread, in arrival order)."""
-        if self._closed:
-            return
-        rec = spec.link.receive_datagram(data, t_ns)
-        self._rearm()
-        if rec.dropped:
-            self._dropped([rec])
+    return send
 
 
 class ZenohRelay:
     """The two directions of one robot between raw and impaired keys, on one Zenoh session.
 
-    ``models`` maps ``"sc"``/``"ca"`` to ``(delay, loss probability)``.  The session opens and
-    the subscribers are declared at construction (samples wait until :meth:`start`); the other
-    keyword arguments are those of :class:`netem.proxy.NetemProxy`.
+    ``models`` maps ``"sc"``/``"ca"`` to ``(delay, loss probability)`` or to a ready
+    :class:`netem.link.Link`.  The session opens and the subscribers are declared at
+    construction (samples wait until :meth:`start`); the other keyword arguments are those
+    of :class:`netem.service.NetemService`.
     """
 
     def __init__(
         self,
         robot: str,
         zcfg: ZenohSettings,
-        models: dict[str, tuple[ShiftedExponentialDelay | None, float]],
+        models: dict[str, tuple[ShiftedExponentialDelay | None, float] | Link],
         seed: int = 0,
         *,
         trace: TraceWriter | None = None,
@@ -143,18 +117,25 @@ class ZenohRelay:
         self.robot = robot
         self.settings = zcfg.resolve("relay")
         self.links: dict[str, Link] = {}
-        for d, (delay, loss) in models.items():
-            self.links[d] = Link(d, delay, BernoulliLoss(loss), seed, STREAMS[d],
-                                 keep_records=False)
+        for d, m in models.items():
+            if isinstance(m, Link):
+                if m.direction != d:
+                    raise ValueError(f"link {m.direction!r} given for direction {d!r}")
+                self.links[d] = m
+            else:
+                delay, loss = m
+                self.links[d] = Link(d, delay, BernoulliLoss(loss), seed, STREAMS[d],
+                                     keep_records=False)
+        self.engine = NetemEngine(self.links.values())
         self.keys = {
             "sc": (keys.raw_measurement, keys.measurement),
             "ca": (keys.raw_control, keys.control),
         }
-        self._core_kw = dict(trace=trace, control_sock=control_sock, timer=timer,
-                             stall_monitor=stall_monitor, advance=advance,
-                             stall_threshold_ms=stall_threshold_ms, sink=sink)
+        self._service_kw = dict(trace=trace, control_sock=control_sock, timer=timer,
+                                stall_monitor=stall_monitor, advance=advance,
+                                stall_threshold_ms=stall_threshold_ms, sink=sink)
         self.trace = trace
-        self.core: _RelayCore | None = None
+        self.service: NetemService | None = None
         self._closed = False
         self.session = open_session(self.settings)
         try:
@@ -171,22 +152,28 @@ class ZenohRelay:
         """Start relaying on ``loop`` (call it from a coroutine running on that loop)."""
         if self._closed:
             raise RuntimeError("relay is closed")
-        if self.core is not None:
+        if self.service is not None:
             raise RuntimeError("relay already started")
         if asyncio.get_running_loop() is not loop:
             raise RuntimeError("start(loop) must be called on the running loop")
-        specs = []
-        for d, link in self.links.items():
-            port = _ZenohPort(self.ports[d])
-            specs.append(LinkSpec(link, port, port, (self.keys[d][1], 0)))  # type: ignore[arg-type]
-        self.core = _RelayCore(specs, **self._core_kw)  # type: ignore[arg-type]
-        self.core.start()
-        for spec in specs:
-            self.ports[spec.link.direction].start(loop, partial(self.core.feed, spec))
+        self.service = NetemService(
+            self.engine,
+            {d: _publisher(port) for d, port in self.ports.items()},
+            extra_stats=self._zenoh_stats,
+            **self._service_kw,  # type: ignore[arg-type]
+        )
+        self.service.start()
+        for d, port in self.ports.items():
+            port.start(loop, partial(self._feed, d))
+
+    def _feed(self, direction: str, data: bytes, t_ns: int) -> None:
+        if self.service is not None:
+            self.service.feed(direction, data, t_ns)
 
     @property
     def timer_backend(self) -> str | None:
-        return None if self.core is None else self.core.timer_backend
+        """The release timer in use once started (``timerfd`` or ``asyncio``), else None."""
+        return None if self.service is None else self.service.timer_backend
 
     def ready_info(self) -> dict[str, Any]:
         """The ``netem: ready`` object (without pid and control, which the shell adds)."""
@@ -203,20 +190,22 @@ class ZenohRelay:
             "timer": self.timer_backend,
         }
 
-    def stats(self, events: int = 100) -> dict[str, Any]:
-        """NetemProxy's statistics, plus the Zenoh keys and per-port counters."""
-        if self.core is not None:
-            out = self.core.stats(events)
-        else:
-            out = {"links": {d: link.stats() for d, link in self.links.items()}}
-        out["transport"] = "zenoh"
-        out["robot"] = self.robot
-        out["zenoh"] = {
-            "zid": self.zid,
-            "keys": {d: {"in": k[0], "out": k[1]} for d, k in self.keys.items()},
-            "ports": {d: dict(p.stats) for d, p in self.ports.items()},
+    def _zenoh_stats(self) -> dict[str, Any]:
+        return {
+            "transport": "zenoh",
+            "robot": self.robot,
+            "zenoh": {
+                "zid": self.zid,
+                "keys": {d: {"in": k[0], "out": k[1]} for d, k in self.keys.items()},
+                "ports": {d: dict(p.stats) for d, p in self.ports.items()},
+            },
         }
-        return out
+
+    def stats(self, events: int = 100) -> dict[str, Any]:
+        """The service's statistics, plus the Zenoh keys and per-port counters."""
+        if self.service is not None:
+            return self.service.stats(events)
+        return {**self.engine.stats(), **self._zenoh_stats()}
 
     def close(self) -> None:
         """Stop receiving, close the session, account for pending datagrams, flush the trace;
@@ -232,8 +221,8 @@ class ZenohRelay:
             pass
         for p in self.ports.values():
             p.join_threads()
-        if self.core is not None:
-            self.core.close()
+        if self.service is not None:
+            self.service.close()
         elif self.trace is not None:
             self.trace.close()
 
@@ -244,9 +233,9 @@ class ZenohRelay:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the relay's own flags, ``--robot`` and the ``--zenoh-*`` flags.
 
-    The model, seed, trace, stats, control and timer flags are the UDP proxy's, with the
-    same names and meanings: :func:`netem.proxy.add_arguments` adds them and mounts these
-    (``wsn-ugv netem --transport zenoh``).
+    The model, seed, trace, stats, control and timer flags are shared with the UDP proxy
+    (:mod:`netem.service`), with the same names and meanings; :mod:`netem.cli` mounts both
+    ports' flags for ``wsn-ugv netem`` / ``python -m netem --transport zenoh``.
     """
     parser.add_argument("--robot", type=_robot_arg, default="ugv1",
                         help="robot id: the keys wsn/ugv/<id>/... (default ugv1)")
@@ -260,16 +249,8 @@ def _robot_arg(text: str) -> str:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def _fail(args: argparse.Namespace, msg: str) -> int:
-    parser = getattr(args, "_netem_parser", None)
-    if isinstance(parser, argparse.ArgumentParser):
-        parser.error(msg)  # exits with status 2
-    print(f"netem: error: {msg}", file=sys.stderr)
-    return 2
-
-
 async def _amain(args: argparse.Namespace, settings: ZenohSettings,
-                 models: dict[str, tuple[ShiftedExponentialDelay, float]]) -> int:
+                 models: dict[str, Link]) -> int:
     from wsn_ugv.shell.viz import sink_from_args
 
     loop = asyncio.get_running_loop()
@@ -279,14 +260,9 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
     sink = sink_from_args(args, "netem")
     try:
         if getattr(args, "control", None) is not None:
-            control = _udp_socket(args.control)
-        stats_path = getattr(args, "stats", None)
-        if stats_path:
-            stats_dir = os.path.dirname(os.path.abspath(stats_path))
-            if not os.path.isdir(stats_dir):
-                raise OSError(f"--stats {stats_path}: directory {stats_dir} does not exist")
-        trace_path = getattr(args, "trace", None)
-        trace = TraceWriter(trace_path, flush_every=1 << 30) if trace_path else None
+            control = udp_socket(args.control)
+        check_stats_dir(getattr(args, "stats", None))
+        trace = open_trace(getattr(args, "trace", None))
         relay = ZenohRelay(
             args.robot, settings, models, args.seed,
             trace=trace, control_sock=control, timer=args.timer,
@@ -315,7 +291,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         if args.timer == "timerfd" and relay.timer_backend != "timerfd":
             print("netem: warning: timerfd unavailable, using asyncio timers", file=sys.stderr)
         ready = relay.ready_info()
-        ready["control"] = _addr_str(control.getsockname()) if control else None
+        ready["control"] = addr_str(control.getsockname()) if control else None
         ready["rt_priority"] = rt
         ready["pid"] = os.getpid()
         print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)
@@ -335,14 +311,14 @@ def run(args: argparse.Namespace) -> int:
     """Run the relay for parsed ``args`` (see :func:`add_arguments`); return the exit code."""
     udp = [f"--{n.replace('_', '-')}" for n in _UDP_FLAGS if getattr(args, n, None) is not None]
     if udp:
-        return _fail(args, f"{', '.join(udp)}: UDP flags, not for --transport zenoh "
-                           "(the relay uses the robot's Zenoh keys)")
+        return fail(args, f"{', '.join(udp)}: UDP flags, not for --transport zenoh "
+                          "(the relay uses the robot's Zenoh keys)")
     try:
         validate_robot_id(args.robot)
         settings = settings_from_args(args, "relay")
-        models = {d: _model(args, d) for d in ("sc", "ca")}
-    except (_UsageError, ValueError) as e:
-        return _fail(args, str(e))
+        models = {d: link_from_args(args, d, d) for d in STREAMS}
+    except (UsageError, ValueError) as e:
+        return fail(args, str(e))
     try:
         return asyncio.run(_amain(args, settings, models))
     except KeyboardInterrupt:
@@ -350,20 +326,23 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m netem.zenoh_relay``: the proxy's flags, with ``--transport zenoh``."""
-    from netem.proxy import add_arguments as add_proxy_arguments
-
-    parser = argparse.ArgumentParser(prog="python -m netem.zenoh_relay")
-    add_proxy_arguments(parser)
-    parser.description = (
-        "Zenoh network emulator for one robot: subscribes to wsn/ugv/<id>/raw/{measurement,"
-        "control}, applies the shifted-exponential delay (eq. (2)) and Bernoulli loss "
-        "(eqs. (3)-(4)) per direction and republishes to wsn/ugv/<id>/{measurement,control}."
+    """``python -m netem.zenoh_relay``: the shared netem flags and the relay's own."""
+    parser = argparse.ArgumentParser(
+        prog="python -m netem.zenoh_relay",
+        description=(
+            "Zenoh network emulator for one robot: subscribes to wsn/ugv/<id>/raw/{measurement,"
+            "control}, applies the shifted-exponential delay (eq. (2)) and Bernoulli loss "
+            "(eqs. (3)-(4)) per direction and republishes to wsn/ugv/<id>/{measurement,control}."
+        ),
     )
-    parser.set_defaults(transport="zenoh")
+    add_model_arguments(parser)
+    add_output_arguments(parser)
+    parser.add_argument("--transport", choices=("zenoh",), default="zenoh",
+                        help="what to relay (this command relays Zenoh samples only)")
+    add_arguments(parser)
+    parser.set_defaults(_netem_parser=parser)
     return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":
     sys.exit(main())
-

@@ -133,8 +133,10 @@ def allowed(importer: str, imported: str) -> str | None:
     if li == "kit":
         return None if lj in ("floor", "kit") else "the I/O kit imports only the floor and itself"
     # shell
+    if lj == "app":
+        return "a shell may not import the app"
     if lj in ("floor", "kit") or own:
-        return None if lj != "app" else "a shell may not import the app"
+        return None
     return "a shell drives its own package's core only"
 
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from common.limits import MAX_DATAGRAM
 from netem.__main__ import main as netem_main
 from netem.ctl import main as ctl_main
 from netem.ctl import request
@@ -161,13 +162,20 @@ def test_live_reconfiguration_control_and_shutdown(netem_proxy, tmp_path):
     r = run_ctl("--control", ctl, "--loss", 1.5)
     assert r.returncode == 2 and "loss probability must be in [0, 1)" in r.stderr
 
-    # Never crash on odd datagrams: empty and maximal ones are forwarded as they are.
+    # Never crash on odd datagrams: empty and maximal ones are forwarded as they are; a
+    # longer one (up to the largest UDP payload) is dropped and counted, never truncated.
     assert request(ctl_addr, {"cmd": "set", "eta": 0, "phi": 0, "loss": 0})["ok"]
     sock.setblocking(True)
     sock.settimeout(5)
-    for payload in (b"", b"x" * 65507):
+    for payload in (b"", b"x" * MAX_DATAGRAM):
         sock.sendto(payload, pp.addr())
         assert sock.recv(65535) == payload
+    for size in (MAX_DATAGRAM + 1, 65507):
+        sock.sendto(b"y" * size, pp.addr())
+    sock.sendto(b"after", pp.addr())
+    assert sock.recv(65535) == b"after"
+    s = request(ctl_addr, {"cmd": "stats"})["stats"]["links"]["sc"]
+    assert s["oversize"] == 2 and s["received"] == 503
 
     # Pending datagrams at shutdown: SIGINT exits 0 at once and traces them as unsent.
     assert request(ctl_addr, {"cmd": "set", "eta": 30})["ok"]
@@ -179,11 +187,12 @@ def test_live_reconfiguration_control_and_shutdown(netem_proxy, tmp_path):
     assert time.monotonic() - t0 < 10
     sock.close()
     header, rows = _read_trace(trace)
-    assert header == TRACE_HEADER and len(rows) == 507
+    assert header == TRACE_HEADER and len(rows) == 508
     pending = [r for r in rows if r["t_out_ns"] == "" and r["dropped"] == "0"]
     assert len(pending) == 5 and all(r["delay_ns"] == "30000000000" for r in pending)
     st = json.loads(stats.read_text())
-    assert st["pending_at_exit"] == 5 and st["links"]["sc"]["received"] == 507
+    assert st["pending_at_exit"] == 5 and st["links"]["sc"]["received"] == 508
+    assert st["links"]["sc"]["oversize"] == 2
 
 
 @pytest.mark.wallclock

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from netem import proxy, zenoh_relay
+from netem import cli, zenoh_relay
 from netem.delay import ShiftedExponentialDelay
 from netem.trace import TRACE_HEADER
 from tests.ports import mesh_ports
@@ -264,7 +264,7 @@ def test_relay_cli_errors(capsys):
     # Mounted beside the UDP proxy's flags (wsn-ugv netem --transport zenoh): no clashes, and
     # the UDP-only flags are refused.
     p = argparse.ArgumentParser()
-    proxy.add_arguments(p)
+    cli.add_arguments(p)
     args = p.parse_args(["--listen", ":9000", "--robot", "r1"])
     with pytest.raises(SystemExit) as e:
         zenoh_relay.run(args)

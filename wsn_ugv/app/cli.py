@@ -328,7 +328,7 @@ def _mount_optional(sub: argparse._SubParsersAction) -> None:
     import importlib
 
     mounts = [
-        ("netem", "netem.proxy", "the netem-style UDP proxy (delay and loss per direction)"),
+        ("netem", "netem.cli", "the netem-style UDP proxy (delay and loss per direction)"),
         ("netem-ctl", "netem.ctl", "reconfigure a running netem proxy"),
         ("sensor", "sensor_node.process", "the sensor node process (wall clock)"),
         ("base", "base_station.process", "the base station process (wall clock)"),

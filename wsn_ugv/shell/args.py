@@ -14,6 +14,8 @@ import socket
 import sys
 import time
 
+from common.limits import MAX_SECONDS
+
 __all__ = [
     "parse_addr", "DEFAULT_HOST", "MAX_SECONDS", "MAX_ADVANCE_NS",
     "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
@@ -22,7 +24,6 @@ __all__ = [
 ]
 
 DEFAULT_HOST = "127.0.0.1"
-MAX_SECONDS = 3600.0
 MAX_ADVANCE_NS = 5_000_000
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 # Host names: RFC 1123 labels, plus '_' (docker compose service names use it).

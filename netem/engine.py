@@ -1,0 +1,172 @@
+"""The netem engine: the emulated network of one proxy or relay, sans-IO.
+
+A :class:`NetemEngine` holds the :class:`netem.link.Link` of each direction (``sc``, ``ca``,
+or one named link) and is what the UDP proxy and the Zenoh relay drive: datagrams go in with
+their arrival time (:meth:`~NetemEngine.receive_datagram`), the earliest release comes out of
+:meth:`~NetemEngine.get_timer`, the due datagrams out of :meth:`~NetemEngine.handle_timer`,
+and the live reconfiguration of ``netem-ctl`` goes through :meth:`~NetemEngine.handle_command`.
+It never reads a clock or touches a socket; the ports pass time and bytes in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+from common.limits import MAX_DATAGRAM, MAX_SECONDS
+from netem.delay import ShiftedExponentialDelay
+from netem.link import Link, PacketRecord
+from netem.loss import BernoulliLoss
+
+__all__ = ["NetemEngine", "Release", "SET_FIELDS"]
+
+#: One released datagram: its direction, its bytes and its record (t_out_ns = scheduled).
+Release = tuple[str, bytes, PacketRecord]
+
+#: The fields a ``set`` request may carry (besides ``cmd`` and ``direction``).
+SET_FIELDS = ("eta", "phi", "cap", "loss")
+
+
+def _error(msg: str) -> dict[str, Any]:
+    return {"ok": False, "error": msg}
+
+
+class NetemEngine:
+    """The links of one emulator, keyed by direction, with the control protocol.
+
+    Datagrams longer than :data:`common.limits.MAX_DATAGRAM` never reach a link: they are
+    dropped and counted (``oversize`` in each link's statistics), so they take no sequence
+    number and no random draw.
+    """
+
+    def __init__(self, links: Iterable[Link]) -> None:
+        self.links: dict[str, Link] = {}
+        for link in links:
+            if link.direction in self.links:
+                raise ValueError(f"two links named {link.direction!r}")
+            self.links[link.direction] = link
+        if not self.links:
+            raise ValueError("an engine needs at least one link")
+        self.oversize: dict[str, int] = dict.fromkeys(self.links, 0)
+
+    # -- data path ------------------------------------------------------------------------
+
+    def receive_datagram(self, direction: str, data: bytes, now_ns: int) -> list[PacketRecord]:
+        """Accept one datagram of ``direction`` arriving at ``now_ns``.
+
+        Returns the records it produced (empty for an oversize datagram): a dropped record
+        is final at once, the others are released later by :meth:`handle_timer`.
+        """
+        link = self.links[direction]
+        if len(data) > MAX_DATAGRAM:
+            self.oversize[direction] += 1
+            return []
+        return [link.receive_datagram(data, now_ns)]
+
+    def get_timer(self) -> int | None:
+        """The earliest pending release of all links, ns, or None if nothing is pending."""
+        t: int | None = None
+        for link in self.links.values():
+            lt = link.get_timer()
+            if lt is not None and (t is None or lt < t):
+                t = lt
+        return t
+
+    def handle_timer(self, now_ns: int) -> list[Release]:
+        """Every datagram due by ``now_ns``, in (release time, direction order, seq) order."""
+        due = [
+            (rec.t_out_ns, i, rec.seq, (rec.direction, data, rec))
+            for i, link in enumerate(self.links.values())
+            for rec, data in link.pop_due(now_ns)
+        ]
+        if len(due) > 1:
+            due.sort(key=lambda x: x[:3])
+        return [x[3] for x in due]
+
+    def pending(self) -> list[PacketRecord]:
+        """The records not yet released, each link's in release order (shutdown accounting)."""
+        return [rec for link in self.links.values() for rec, _ in link.pending()]
+
+    # -- control --------------------------------------------------------------------------
+
+    def handle_command(self, req: Any, now_ns: int) -> dict[str, Any]:
+        """Apply one control request (a decoded JSON object) at ``now_ns``; return the reply.
+
+        ``{"cmd": "set", "direction": D, "eta": .., "phi": .., "cap": .., "loss": ..}``
+        changes the named link (or all, when ``direction`` is omitted, ``both`` or ``all``)
+        for the datagrams that arrive afterwards, all or nothing; ``{"cmd": "config"}``
+        returns the configuration; ``{"cmd": "stats"}`` the engine's statistics.
+        """
+        if not isinstance(req, dict):
+            return _error("request must be a JSON object")
+        cmd = req.get("cmd")
+        if cmd == "stats":
+            return {"ok": True, "cmd": "stats", "stats": self.stats()}
+        if cmd in ("config", "get"):
+            return {"ok": True, "cmd": cmd, "config": self.configs()}
+        if cmd != "set":
+            return _error(f"unknown cmd {cmd!r} (use set, stats, config)")
+        direction = req.get("direction", "all")
+        if direction in (None, "both", "all"):
+            targets = list(self.links.values())
+        elif isinstance(direction, str) and direction in self.links:
+            targets = [self.links[direction]]
+        else:
+            return _error(f"unknown direction {direction!r}; links: {sorted(self.links)}")
+        unknown = set(req) - {"cmd", "direction", *SET_FIELDS}
+        if unknown:
+            return _error(f"unknown fields {sorted(unknown)}")
+        kw: dict[str, Any] = {}
+        for key, arg in (("eta", "eta_s"), ("phi", "phi_s"), ("loss", "loss")):
+            if key in req:
+                v = req[key]
+                if isinstance(v, bool) or not isinstance(v, int | float):
+                    return _error(f"{key} must be a number, got {v!r}")
+                if key != "loss" and not 0 <= v <= MAX_SECONDS:
+                    return _error(f"{key} must be in [0, {MAX_SECONDS:g}] s")
+                kw[arg] = float(v)
+        if "cap" in req:
+            v = req["cap"]
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
+                return _error(f"cap must be a number or null, got {v!r}")
+            kw["cap_s"] = None if v is None else float(v)
+        # Validate against every target before changing any, so a set is all or nothing.
+        try:
+            for link in targets:
+                cfg = link.config()
+                ShiftedExponentialDelay(
+                    kw.get("eta_s", cfg["eta"]),
+                    kw.get("phi_s", cfg["phi"]),
+                    kw.get("cap_s", cfg["cap"]),
+                )
+                if "loss" in kw:
+                    BernoulliLoss(kw["loss"])
+        except ValueError as e:
+            return _error(str(e))
+        from_seq = {}
+        for link in targets:
+            link.reconfigure(**kw)
+            from_seq[link.direction] = link.stats()["received"]
+        return {
+            "ok": True,
+            "cmd": "set",
+            "from_seq": from_seq,
+            "t_ns": int(now_ns),
+            "config": self.configs(),
+        }
+
+    def configs(self) -> dict[str, Any]:
+        """Each link's current model parameters, by direction."""
+        return {d: link.config() for d, link in self.links.items()}
+
+    # -- reporting ------------------------------------------------------------------------
+
+    def stats(self) -> dict[str, Any]:
+        """``{"links": {direction: Link.stats() + oversize}}``."""
+        out = {}
+        for d, link in self.links.items():
+            st = link.stats()
+            st["oversize"] = self.oversize[d]
+            out[d] = st
+        return {"links": out}
+

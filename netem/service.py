@@ -1,0 +1,594 @@
+"""What the two ports of the netem engine share: the model and output flags, the release
+timer, the control endpoint, the trace and the statistics.
+
+:class:`NetemService` drives a sans-IO :class:`netem.engine.NetemEngine` on the running
+asyncio loop.  A port (:mod:`netem.proxy` for UDP, :mod:`netem.zenoh_relay` for Zenoh) hands
+it each arriving datagram with its arrival time and gives it one send function per
+direction; the service does the rest.  One re-armed kernel timer (a timerfd with an absolute
+deadline, :class:`wsn_ugv.shell.rtclock.AbsTimer`) covers the earliest release of all links;
+it never spins, since on a 2-core machine the spin would steal the CPU of the emulated sensor
+node and base station.  It arms the timer early by its learnt median wake-up latency
+(``--timer-advance auto``) and sends what is due by the time it wakes, which centres its
+added error (actual send time - scheduled release) on zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import sys
+import time
+from array import array
+from collections import deque
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from common.limits import MAX_UDP_PAYLOAD
+from common.stats import clean
+from netem.delay import ShiftedExponentialDelay
+from netem.engine import NetemEngine
+from netem.link import Link, PacketRecord
+from netem.loss import BernoulliLoss
+from netem.trace import TraceWriter
+from wsn_ugv.shell.args import (
+    MAX_ADVANCE_NS,
+    advance_arg,
+    bind_addr_arg,
+    cap_arg,
+    positive_seconds_arg,
+    prob_arg,
+    rt_priority_arg,
+    seconds_arg,
+    seed_arg,
+    threshold_ms_arg,
+)
+from wsn_ugv.shell.files import write_json_atomic
+from wsn_ugv.shell.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
+
+__all__ = [
+    "STREAMS", "UsageError", "NetemService", "add_model_arguments", "add_output_arguments",
+    "model_from_args", "link_from_args", "udp_socket", "addr_str", "check_stats_dir",
+    "summary_lines", "report_stats", "wait_for_stop", "fail",
+]
+
+# Enough to absorb ~100 ms host stalls at 10^4 datagrams/s without kernel drops.
+SOCKET_BUFFER = 4 * 1024 * 1024
+# Timer advance (see NetemService): learnt from the last ADVANCE_WINDOW genuine wake-ups.
+ADVANCE_WINDOW = 256
+ADVANCE_UPDATE_EVERY = 32
+MAX_AUTO_ADVANCE_NS = 500_000
+#: The random stream of each direction: SeedSequence([seed, stream, ...]).
+STREAMS = {"sc": 0, "ca": 1}
+#: Per-direction model flags (``--sc-eta`` ...), also accepted without the prefix.
+MODEL_FLAGS = ("eta", "phi", "cap", "loss")
+
+
+class UsageError(Exception):
+    """A bad combination of flags; the ports report it like argparse (exit status 2)."""
+
+
+# -- flags --------------------------------------------------------------------------------------
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """The network-model flags (section 2.1 of the paper) and ``--seed``."""
+    model = parser.add_argument_group(
+        "network model (section 2.1 of the paper)",
+        "--eta/--phi/--cap/--loss apply to every link; in two-direction mode the --sc-* and\n"
+        "--ca-* flags override them per direction. Defaults: no delay, no cap, no loss.",
+    )
+    model.add_argument("--eta", type=seconds_arg, metavar="S",
+                       help="minimum delay eta of eq. (2), seconds")
+    model.add_argument("--phi", type=seconds_arg, metavar="S",
+                       help="exponential scale phi of eq. (2), seconds (mean delay eta+phi)")
+    model.add_argument("--cap", type=cap_arg, metavar="S",
+                       help="truncate the delay at S seconds (conditioned, not clamped), "
+                            "or 'none'")
+    model.add_argument("--loss", type=prob_arg, metavar="P", help="dropout probability in [0, 1)")
+    for d in STREAMS:
+        model.add_argument(f"--{d}-eta", type=seconds_arg, metavar="S", help=f"eta for {d}")
+        model.add_argument(f"--{d}-phi", type=seconds_arg, metavar="S", help=f"phi for {d}")
+        model.add_argument(f"--{d}-cap", type=cap_arg, metavar="S", help=f"cap for {d}")
+        model.add_argument(f"--{d}-loss", type=prob_arg, metavar="P", help=f"loss for {d}")
+    model.add_argument("--seed", type=seed_arg, default=0,
+                       help="seed of all random decisions (default 0); links use "
+                            "SeedSequence([seed, stream, 0|1]), stream 0 = sc, 1 = ca")
+
+
+def add_output_arguments(parser: argparse.ArgumentParser) -> None:
+    """Trace, statistics, control endpoint, timer and life-cycle flags, and Rerun's."""
+    out = parser.add_argument_group("outputs and control")
+    out.add_argument("--trace", metavar="FILE",
+                     help="CSV trace, one row per datagram, flushed continuously")
+    out.add_argument("--stats", metavar="FILE", help="write shutdown statistics as JSON here")
+    out.add_argument("--control", type=bind_addr_arg, metavar="HOST:PORT",
+                     help="UDP control endpoint for live reconfiguration (JSON; see netem-ctl)")
+    out.add_argument("--timer", choices=("timerfd", "asyncio"), default="timerfd",
+                     help="release timer: one absolute timerfd (default; falls back to asyncio "
+                          "where unavailable) or asyncio loop.call_at (ms-granular, baseline)")
+    out.add_argument("--timer-advance", type=advance_arg, default="auto", metavar="auto|US",
+                     help="wake this many us before each release and send what is due by "
+                          "then; 'auto' (default) learns the median timer wake-up latency so "
+                          "the proxy's added error is centred on 0; 0 disables")
+    out.add_argument("--rt-priority", type=rt_priority_arg, metavar="N",
+                     help="run the proxy under SCHED_FIFO priority N (1-99; needs root or "
+                          "CAP_SYS_NICE). Cuts the run-queue waits behind the other processes "
+                          "on a small machine; safe because the proxy never spins")
+    out.add_argument("--stall-monitor", action=argparse.BooleanOptionalAction, default=True,
+                     help="detect process stalls > 5 ms and report them separately "
+                          "(default on)")
+    out.add_argument("--stall-threshold-ms", type=threshold_ms_arg, default=5.0, metavar="MS",
+                     help="lateness of the monitor's 10 ms tick that counts as a stall "
+                          "(default 5)")
+    out.add_argument("--duration", type=positive_seconds_arg, metavar="S",
+                     help="exit cleanly after S seconds (default: run until SIGINT/SIGTERM)")
+    out.add_argument("--quiet", action="store_true",
+                     help="only the ready line and errors on stderr, no summary")
+    from wsn_ugv.shell.viz import add_rerun_arguments
+
+    add_rerun_arguments(parser)
+
+
+def per_direction_flags(args: argparse.Namespace) -> list[str]:
+    """The ``--sc-*``/``--ca-*`` model flags that were given (names without dashes)."""
+    return [
+        f"{d}_{n}" for d in STREAMS for n in MODEL_FLAGS
+        if getattr(args, f"{d}_{n}", None) is not None
+    ]
+
+
+def model_from_args(
+    args: argparse.Namespace, prefix: str | None
+) -> tuple[ShiftedExponentialDelay, float]:
+    """The delay (eq. (2)) and loss probability (eqs. (3)-(4)) of one direction: the
+    ``--<prefix>-*`` flags, else the unprefixed ones, else no delay and no loss."""
+
+    def pick(name: str) -> Any:
+        if prefix is not None:
+            v = getattr(args, f"{prefix}_{name}", None)
+            if v is not None:
+                return v
+        return getattr(args, name, None)
+
+    eta, phi, cap, loss = pick("eta"), pick("phi"), pick("cap"), pick("loss")
+    cap_s = None if cap in (None, "none") else float(cap)
+    label = f"{prefix} " if prefix else ""
+    try:
+        delay = ShiftedExponentialDelay(eta or 0.0, phi or 0.0, cap_s)
+    except ValueError as e:
+        raise UsageError(f"{label}delay: {e}") from None
+    return delay, loss or 0.0
+
+
+def link_from_args(args: argparse.Namespace, direction: str, prefix: str | None) -> Link:
+    """The Link of one direction from the flags, on its documented random stream."""
+    delay, loss = model_from_args(args, prefix)
+    return Link(direction, delay, BernoulliLoss(loss), args.seed, STREAMS.get(direction, 0),
+                keep_records=False)
+
+
+def fail(args: argparse.Namespace, msg: str) -> int:
+    """Report a usage error like argparse does (status 2), through the command's parser."""
+    parser = getattr(args, "_netem_parser", None)
+    if isinstance(parser, argparse.ArgumentParser):
+        parser.error(msg)  # exits with status 2, like any other bad flag
+    print(f"netem: error: {msg}", file=sys.stderr)
+    return 2
+
+
+# -- sockets and files --------------------------------------------------------------------------
+
+
+def udp_socket(addr: tuple[str, int]) -> socket.socket:
+    """A non-blocking UDP socket bound to ``addr``, with 4 MiB buffers where allowed."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for opt, force in (
+            (socket.SO_RCVBUF, getattr(socket, "SO_RCVBUFFORCE", 33)),
+            (socket.SO_SNDBUF, getattr(socket, "SO_SNDBUFFORCE", 32)),
+        ):
+            try:
+                # The *FORCE variants may exceed rmem_max/wmem_max when privileged.
+                s.setsockopt(socket.SOL_SOCKET, force, SOCKET_BUFFER)
+            except OSError:
+                s.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER)
+        s.bind(addr)
+        s.setblocking(False)
+    except OSError:
+        s.close()
+        raise
+    return s
+
+
+def addr_str(addr: tuple[str, Any]) -> str:
+    """``HOST:PORT`` of a socket address."""
+    return f"{addr[0]}:{addr[1]}"
+
+
+def check_stats_dir(path: str | None) -> None:
+    """Fail now (OSError), not after the whole run, if ``--stats`` cannot be written."""
+    if path:
+        stats_dir = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(stats_dir):
+            raise OSError(f"--stats {path}: directory {stats_dir} does not exist")
+
+
+def open_trace(path: str | None) -> TraceWriter | None:
+    """The ``--trace`` writer; the service flushes once per loop callback, not per row."""
+    return TraceWriter(path, flush_every=1 << 30) if path else None
+
+
+# -- the driver ---------------------------------------------------------------------------------
+
+
+Sender = Callable[[bytes], object]
+
+
+class NetemService:
+    """Drives a :class:`NetemEngine` on the running asyncio loop.
+
+    ``senders`` maps each direction to a function that sends one datagram (raising OSError
+    on failure, which is counted, never fatal).  The port calls :meth:`arrive` for each
+    datagram with its arrival time and :meth:`arrivals_done` after a batch (or :meth:`feed`
+    for one); ``extra_stats()`` adds the port's own fields to :meth:`stats`.
+    """
+
+    def __init__(
+        self,
+        engine: NetemEngine,
+        senders: dict[str, Sender],
+        *,
+        trace: TraceWriter | None = None,
+        control_sock: socket.socket | None = None,
+        timer: str = "timerfd",
+        stall_monitor: bool = True,
+        advance: str | int = "auto",
+        stall_threshold_ms: float = 5.0,
+        sink: Any = None,
+        extra_stats: Callable[[], dict[str, Any]] | None = None,
+    ) -> None:
+        missing = set(engine.links) - set(senders)
+        if missing:
+            raise ValueError(f"no sender for {sorted(missing)}")
+        if advance != "auto" and (isinstance(advance, bool) or not isinstance(advance, int)
+                                  or not 0 <= advance <= MAX_ADVANCE_NS):
+            raise ValueError(f"advance must be 'auto' or 0..{MAX_ADVANCE_NS} ns, got {advance!r}")
+        self.engine = engine
+        self.senders = senders
+        # A RerunSink (wsn_ugv.shell.viz) for packet events; enqueueing costs about a microsecond.
+        self.sink = sink
+        self.trace = trace
+        self.control_sock = control_sock
+        self.timer_choice = timer
+        self.extra_stats = extra_stats
+        self._loop = asyncio.get_running_loop()
+        self.timer_slack_set = set_timer_slack(1)
+        self._timer = AbsTimer(
+            self._on_timer, self._loop, "auto" if timer == "timerfd" else "asyncio"
+        )
+        self.monitor = StallMonitor(threshold_ms=stall_threshold_ms) if stall_monitor else None
+        # Timer advance: arm this much before the release and send what is due within it, so
+        # the kernel+loop wake-up latency (~0.1 ms median here) is not added to every delay.
+        # "auto" learns it (median of the last ADVANCE_WINDOW wake-ups); no spinning involved.
+        self.advance_mode = advance
+        self.advance_ns = 0 if advance == "auto" else int(advance)
+        self._wake_lat: deque[int] = deque(maxlen=ADVANCE_WINDOW)
+        self._wakes_since_update = 0
+        self.wake_latency_ns = array("q")
+        self._armed_ns: int | None = None
+        self._armed_in_future = False
+        self.sched_ns = array("q")
+        self.actual_ns = array("q")
+        self.send_errors = 0
+        self.recv_errors = 0
+        self.control_requests = 0
+        self.pending_at_exit = 0
+        self.wakeups = 0
+        self._arrived_dropped: list[PacketRecord] = []
+        self._readers: list[int] = []
+        self._closed = False
+        self.started_ns = time.monotonic_ns()
+        self._cpu0 = time.process_time()
+        self._sched0 = _schedstat()
+        self._steal0 = _steal_ns()
+
+    @property
+    def timer_backend(self) -> str:
+        """The release timer in use: ``timerfd`` or ``asyncio``."""
+        return self._timer.backend
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` ran."""
+        return self._closed
+
+    def add_reader(self, fd: int, callback: Callable[..., object], *args: Any) -> None:
+        """Watch ``fd`` on the loop until :meth:`close` (a port's input sockets)."""
+        if fd in self._readers:
+            raise ValueError("two readers cannot watch the same socket")
+        self._loop.add_reader(fd, callback, *args)
+        self._readers.append(fd)
+
+    def start(self) -> None:
+        """Serve the control endpoint and start the stall monitor."""
+        if self.control_sock is not None:
+            self.add_reader(self.control_sock.fileno(), self._on_control)
+        if self.monitor is not None:
+            self.monitor.start()
+
+    # -- data path --------------------------------------------------------------------------
+
+    def arrive(self, direction: str, data: bytes, t_ns: int) -> None:
+        """One datagram of ``direction`` that arrived at ``t_ns`` (then :meth:`arrivals_done`)."""
+        for rec in self.engine.receive_datagram(direction, data, t_ns):
+            if rec.dropped:
+                self._arrived_dropped.append(rec)
+
+    def arrivals_done(self) -> None:
+        """After a batch of arrivals: re-arm the release timer, trace the dropped ones."""
+        self._rearm()
+        recs, self._arrived_dropped = self._arrived_dropped, []
+        if not recs:
+            return
+        if self.sink is not None:
+            for rec in recs:
+                self.sink.log_packet(rec.t_in_ns, rec.direction, "dropped", rec.seq)
+        if self.trace is not None:
+            for rec in recs:
+                self.trace.write(rec)
+            self.trace.flush()
+
+    def feed(self, direction: str, data: bytes, t_ns: int) -> None:
+        """One datagram that arrived at ``t_ns`` (on the loop thread, in arrival order)."""
+        if self._closed:
+            return
+        self.arrive(direction, data, t_ns)
+        self.arrivals_done()
+
+    def _rearm(self) -> None:
+        t = self.engine.get_timer()
+        if t is None:
+            if self._timer.deadline_ns is not None:
+                self._timer.disarm()
+            self._armed_ns = None
+            return
+        t -= self.advance_ns
+        if t != self._timer.deadline_ns:
+            self._timer.arm(t)
+            self._armed_ns = t
+            # Only wake-ups from a future deadline measure the wake-up latency.
+            self._armed_in_future = t > time.monotonic_ns()
+
+    def _learn_advance(self, woke: int, first_sent: int | None) -> None:
+        if self._armed_ns is None or not self._armed_in_future:
+            return
+        self.wake_latency_ns.append(woke - self._armed_ns)
+        if self.advance_mode != "auto" or first_sent is None:
+            return
+        # Learn from the first send rather than the wake-up, so the advance also covers the
+        # callback and send overhead: the first datagram of a wake-up is then on time.
+        self._wake_lat.append(first_sent - self._armed_ns)
+        self._wakes_since_update += 1
+        if self._wakes_since_update >= ADVANCE_UPDATE_EVERY:
+            self._wakes_since_update = 0
+            # The median centres the added error on zero; clipping keeps a burst of stalls
+            # from making the proxy send far too early.
+            med = int(np.median(np.fromiter(self._wake_lat, dtype=np.int64)))
+            self.advance_ns = min(max(med, 0), MAX_AUTO_ADVANCE_NS)
+
+    def _on_timer(self) -> None:
+        self.wakeups += 1
+        sent: list[PacketRecord] = []
+        n_before = len(self.actual_ns)
+        now = woke = time.monotonic_ns()
+        senders = self.senders
+        # Loop: sending takes time, so more releases may have come due meanwhile.
+        while True:
+            due = self.engine.handle_timer(now + self.advance_ns)
+            if not due:
+                break
+            for direction, data, rec in due:
+                try:
+                    senders[direction](data)
+                except OSError:
+                    # Full send buffer, unreachable, a failed put: counted, never fatal.
+                    self.send_errors += 1
+                t = time.monotonic_ns()
+                self.sched_ns.append(rec.t_out_ns)  # type: ignore[arg-type]
+                self.actual_ns.append(t)
+                sent.append(replace(rec, t_out_ns=t))
+            now = time.monotonic_ns()
+        self._learn_advance(woke, self.actual_ns[n_before] if sent else None)
+        self._armed_ns = None
+        self._rearm()
+        if self.sink is not None:
+            for rec in sent:
+                self.sink.log_packet(rec.t_out_ns, rec.direction, "delivered", rec.seq)
+        # Trace after sending so disk writes never delay a release in the same batch.
+        if self.trace is not None and sent:
+            for rec in sent:
+                self.trace.write(rec)
+            self.trace.flush()
+
+    # -- control ----------------------------------------------------------------------------
+
+    def _on_control(self) -> None:
+        sock = self.control_sock
+        assert sock is not None
+        for _ in range(64):
+            try:
+                data, addr = sock.recvfrom(MAX_UDP_PAYLOAD)
+            except OSError:  # BlockingIOError included: nothing more to read
+                return
+            self.control_requests += 1
+            replies = []
+            lines = [ln for ln in data.split(b"\n") if ln.strip()] or [b""]
+            for line in lines:
+                try:
+                    replies.append(self.handle_command(json.loads(line)))
+                except (ValueError, TypeError, KeyError, RecursionError) as e:
+                    replies.append({"ok": False, "error": f"bad request: {e}"})
+            payload = ("\n".join(json.dumps(clean(r)) for r in replies) + "\n").encode()
+            if len(payload) > MAX_UDP_PAYLOAD:
+                payload = json.dumps({"ok": False, "error": f"reply of {len(payload)} bytes "
+                                      f"exceeds {MAX_UDP_PAYLOAD}"}).encode() + b"\n"
+            try:
+                sock.sendto(payload, addr)
+            except OSError:
+                pass
+
+    def handle_command(self, req: Any) -> dict[str, Any]:
+        """One control request: ``stats`` answered here, the rest by the engine."""
+        if isinstance(req, dict) and req.get("cmd") == "stats":
+            return {"ok": True, "cmd": "stats", "stats": self.stats(events=10)}
+        return self.engine.handle_command(req, time.monotonic_ns())
+
+    def configs(self) -> dict[str, Any]:
+        """Each link's model parameters."""
+        return self.engine.configs()
+
+    # -- reporting --------------------------------------------------------------------------
+
+    def stats(self, events: int = 100) -> dict[str, Any]:
+        """Per-link stats plus the service's own added error (actual - scheduled send), in us."""
+        sched = np.frombuffer(self.sched_ns, dtype=np.int64)
+        actual = np.frombuffer(self.actual_ns, dtype=np.int64)
+        err = actual - sched
+        out: dict[str, Any] = {
+            **self.engine.stats(),
+            "timer": self.timer_backend,
+            "timer_requested": self.timer_choice,
+            "timer_slack_1ns": self.timer_slack_set,
+            "uptime_s": (time.monotonic_ns() - self.started_ns) / 1e9,
+            "cpu_s": time.process_time() - self._cpu0,
+            # Time the loop thread was runnable but not running (CPU contention), and the
+            # machine's steal time (vCPUs not run by the host), over the run.
+            "runqueue_wait_ms": _delta_ms(_schedstat(), self._sched0),
+            "host_steal_ms": _delta_ms(_steal_ns(), self._steal0),
+            "added_error_us": summarize_ns(err),
+            "advance_mode": self.advance_mode,
+            "advance_us": self.advance_ns / 1e3,
+            # From the armed deadline to the callback, for genuine (future-deadline) wake-ups.
+            "timer_wake_latency_us": summarize_ns(self.wake_latency_ns),
+            "wakeups": self.wakeups,
+            "send_errors": self.send_errors,
+            "recv_errors": self.recv_errors,
+            "control_requests": self.control_requests,
+            "pending_at_exit": self.pending_at_exit,
+        }
+        if self.monitor is not None:
+            stalls = self.monitor.stalls
+            if stalls and err.size:
+                hit = np.zeros(err.size, dtype=bool)
+                for s in stalls:
+                    hit |= (sched <= s.end_ns) & (actual >= s.start_ns)
+                out["added_error_excl_stalls_us"] = summarize_ns(err[~hit])
+                out["sends_in_stalls"] = int(hit.sum())
+            else:
+                out["added_error_excl_stalls_us"] = out["added_error_us"]
+                out["sends_in_stalls"] = 0
+            mon = self.monitor.summary()
+            mon["events"] = mon["events"][:events]
+            out["stall_monitor"] = mon
+        if self.extra_stats is not None:
+            out.update(self.extra_stats())
+        return out
+
+    def close(self) -> None:
+        """Stop reading, account for pending datagrams, flush the trace; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        for fd in self._readers:
+            self._loop.remove_reader(fd)
+        self._readers.clear()
+        self._timer.close()
+        if self.monitor is not None:
+            self.monitor.stop()
+        for rec in self.engine.pending():
+            self.pending_at_exit += 1
+            if self.trace is not None:
+                self.trace.write(replace(rec, t_out_ns=None))
+        if self.trace is not None:
+            self.trace.close()
+
+
+def _schedstat() -> int | None:
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            return int(f.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _steal_ns() -> int | None:
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) * 1_000_000_000 // os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _delta_ms(now: int | None, then: int | None) -> float | None:
+    return None if now is None or then is None else (now - then) / 1e6
+
+
+# -- shutdown -----------------------------------------------------------------------------------
+
+
+def summary_lines(st: dict[str, Any]) -> list[str]:
+    """The human summary of the shutdown statistics (stderr)."""
+    lines = []
+    for name, ls in st["links"].items():
+        d = ls["delay_ms"]
+        delay = (
+            f"delay ms mean {d['mean']:.3f} p50 {d['p50']:.3f} p99 {d['p99']:.3f} "
+            f"max {d['max']:.3f}" if d["mean"] is not None else "no delays"
+        )
+        extra = f" oversize {ls['oversize']}" if ls.get("oversize") else ""
+        lines.append(
+            f"netem: {name}: received {ls['received']} delivered {ls['delivered']} "
+            f"dropped {ls['dropped']} reordered {ls['reordered']} pending {ls['pending']}"
+            f"{extra}; " + delay
+        )
+    e = st["added_error_us"]
+    if e["n"]:
+        lines.append(
+            f"netem: added error us ({st['timer']}): p50 {e['p50']:.1f} p99 {e['p99']:.1f} "
+            f"max {e['max']:.1f} (n={e['n']})"
+        )
+    mon = st.get("stall_monitor")
+    if mon is not None:
+        lines.append(
+            f"netem: stalls > {mon['threshold_ms']:g} ms: {mon['stalls']} "
+            f"(max {mon['stall_max_ms']:.1f} ms, {mon['by_kind']}); "
+            f"sends during stalls {st['sends_in_stalls']}"
+        )
+    return lines
+
+
+async def wait_for_stop(stop: asyncio.Event, duration: float | None) -> None:
+    """Until SIGINT/SIGTERM set ``stop``, or ``duration`` seconds (--duration) have passed."""
+    try:
+        await asyncio.wait_for(stop.wait(), duration)
+    except TimeoutError:
+        pass
+
+
+def report_stats(args: argparse.Namespace, stats: dict[str, Any], rt: int | None) -> None:
+    """Shutdown statistics: a summary on stderr (unless --quiet) and --stats FILE (JSON)."""
+    st = clean(stats)
+    st["argv"] = sys.argv
+    st["rt_priority"] = rt
+    if not args.quiet:
+        for line in summary_lines(st):
+            print(line, file=sys.stderr)
+    if args.stats:
+        write_json_atomic(args.stats, st)  # readers never see a half-written file
