@@ -29,6 +29,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_netem.py
+	$(BIN)/python benchmarks/bench_startup.py
 	if [ -f benchmarks/bench_viz.py ]; then $(BIN)/python benchmarks/bench_viz.py; fi
 
 table1: $(STAMP)

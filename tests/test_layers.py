@@ -86,3 +86,24 @@ def test_the_sensor_node_never_imports_python_control():
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_wsn_ugv_sensor_never_imports_python_control():
+    """The whole `wsn-ugv sensor` start-up path (the CLI, the process shell, its node, its
+    transport, a short run on loopback) loads neither python-control nor scipy.signal."""
+    from tests.ports import free_ports
+
+    peer = free_ports(1)[0]
+    code = (
+        "import sys\n"
+        "from wsn_ugv.app.cli import main\n"
+        f"rc = main(['sensor', '--listen', '127.0.0.1:0', '--peer', '127.0.0.1:{peer}',\n"
+        "           '--duration', '0.2', '--start-delay', '0.05', '--spin-ms', '0'])\n"
+        "bad = [m for m in ('control', 'scipy.signal', 'matplotlib') if m in sys.modules]\n"
+        "print(rc, bad)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.stdout.strip().splitlines()[-1:] == ["0 []"], out.stdout + out.stderr
+    assert "sensor: ready" in out.stderr  # it did start and run

@@ -1,23 +1,21 @@
 """The `wsn-ugv` command line.
 
-Subcommands: simulate, table1, design, config (virtual time); the wall-clock
-processes and the demo are mounted here too when their modules are present.
+Subcommands: simulate, table1, design, config (virtual time); summarize, the wall-clock
+processes and the demo come from their own modules (:data:`MOUNTS`), each imported only
+when its command is used, so that ``wsn-ugv --help`` loads neither NumPy nor python-control.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import importlib
 import os
 import sys
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
-from typing import Any
 
-from common.config import ConfigError, dump_toml, load_config, resolve_scenario
-from common.stats import clean, interval
-from wsn_ugv.shell.files import write_json_atomic
+TYPE_CHECKING = False  # typing itself costs start-up time (see the module docstring)
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+    from typing import Any
 
 SCENARIOS = ("a", "b", "c", "c_net", "d", "e")
 TABLE_KEYS = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
@@ -25,7 +23,11 @@ TABLE_KEYS = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
 
 # -- simulate -----------------------------------------------------------------------
 def cmd_simulate(args: argparse.Namespace) -> int:
+    """``wsn-ugv simulate``: one seeded run in virtual time; prints J1-J4 (section 4)."""
+    from common.config import load_config, resolve_scenario
+    from common.stats import clean
     from wsn_ugv.app.sim import simulate
+    from wsn_ugv.shell.files import write_json_atomic
 
     cfg = load_config(args.config)
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
@@ -69,6 +71,7 @@ _SYSTEMS: dict[tuple[str | None, str], Any] = {}
 
 
 def _one_run(job: tuple[str | None, str, int]) -> dict[str, Any]:
+    from common.config import load_config, resolve_scenario
     from common.system import build_system
     from wsn_ugv.app.sim import VirtualRunner
 
@@ -91,7 +94,11 @@ def table1(
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """R seeds per scenario; the means and 95% intervals of every index."""
+    from concurrent.futures import ProcessPoolExecutor
+
     from common import paper
+    from common.config import load_config, resolve_scenario
+    from common.stats import clean, interval
 
     cfg = load_config(config)
     for s in scenarios:
@@ -136,6 +143,7 @@ def table1(
 
 
 def render_table(t: dict[str, Any], markdown: bool = False) -> str:
+    """Table 1 as aligned text or Markdown, each cell beside the paper's value."""
     sc = list(t["scenarios"])
     paper = t["paper"]
     lines = []
@@ -176,7 +184,10 @@ def render_table(t: dict[str, Any], markdown: bool = False) -> str:
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
+    """``wsn-ugv table1``: Table 1 over R seeds per scenario, printed and optionally saved."""
     from tqdm import tqdm
+
+    from wsn_ugv.shell.files import write_json_atomic
 
     scen = tuple(args.scenarios.split(",")) if args.scenarios else SCENARIOS
     bar = tqdm(
@@ -192,15 +203,19 @@ def cmd_table1(args: argparse.Namespace) -> int:
     if args.json:
         write_json_atomic(args.json, t)
     if args.markdown:
+        from pathlib import Path
+
         Path(args.markdown).write_text(render_table(t, markdown=True) + "\n")
     return 0
 
 
 # -- design --------------------------------------------------------------------------
 def design_report(config: str | None, scenario: str = "e") -> dict[str, Any]:
+    """The dual-rate design (36)-(39), (46)-(49) and the TVDRKF gains K(N-bar) (18)-(19)."""
     from base_station.dual_rate import system_design, tf_coeffs
     from base_station.tvdrkf import system_filter
     from common import paper
+    from common.config import load_config, resolve_scenario
     from common.system import build_system
 
     cfg = load_config(config)
@@ -237,8 +252,11 @@ def _poly(c: list[float], var: str = "z") -> str:
 
 
 def cmd_design(args: argparse.Namespace) -> int:
+    """``wsn-ugv design``: the controllers (46)-(49) and the TVDRKF gains (18), printed."""
     r = design_report(args.config)
     if args.json:
+        import json
+
         print(json.dumps(r, indent=2))
         return 0
     print("Controllers derived with python-control (descending powers of z, monic den):")
@@ -266,20 +284,91 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def cmd_config(args: argparse.Namespace) -> int:
+    """``wsn-ugv config``: print the merged configuration as TOML."""
+    from common.config import dump_toml, load_config
+
     cfg = load_config(args.config)
     print(dump_toml(cfg))
     return 0
 
 
 # -- main -------------------------------------------------------------------------------
+# The commands whose code lives in other modules: name -> (module, the function that adds
+# the command's flags, the function that runs it, the one-line help). The module is
+# imported only when its command is used (its flags, its --help or its run), so that the
+# other commands start without NumPy, SciPy or python-control. A module that fails to
+# import is an error of its command, with the traceback; never a missing command.
+MOUNTS: dict[str, tuple[str, str, str, str]] = {
+    "summarize": (
+        "wsn_ugv.app.demo",
+        "add_summarize_arguments",
+        "run_summarize",
+        "summary.json of a run folder made by the processes",
+    ),
+    "netem": (
+        "netem.proxy",
+        "add_arguments",
+        "run",
+        "the netem-style UDP proxy (delay and loss per direction)",
+    ),
+    "netem-ctl": ("netem.ctl", "add_arguments", "run", "reconfigure a running netem proxy"),
+    "sensor": ("sensor_node.process", "add_arguments", "run", "the sensor node (wall clock)"),
+    "base": ("base_station.process", "add_arguments", "run", "the base station (wall clock)"),
+    "demo": (
+        "wsn_ugv.app.demo",
+        "add_arguments",
+        "run",
+        "run the three processes on loopback and the path once",
+    ),
+}
+
+
+class CommandParser(argparse.ArgumentParser):
+    """A subcommand's parser; a mounted one adds its module's flags on first use."""
+
+    def __init__(self, *args: Any, mount: tuple[str, str, str] | None = None, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._mount = mount
+
+    def parse_known_args(
+        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        """Load the command's module (see :meth:`load`), then parse as argparse does."""
+        self.load()
+        return super().parse_known_args(args, namespace)
+
+    def load(self) -> None:
+        """Import the mounted module and add its flags; exit 1 with the traceback if it fails."""
+        if self._mount is None:
+            return
+        module, add, run = self._mount
+        self._mount = None
+        try:
+            m = importlib.import_module(module)
+            add_arguments, fn = getattr(m, add), getattr(m, run)
+            add_arguments(self)
+        except Exception:
+            import traceback
+
+            traceback.print_exc()
+            self.exit(
+                1,
+                f"{self.prog}: error: this command cannot load: {module} failed "
+                "(traceback above)\n",
+            )
+        self.set_defaults(fn=fn)
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The ``wsn-ugv`` parser; the mounted commands' flags are added when they are parsed."""
     p = argparse.ArgumentParser(
         prog="wsn-ugv",
         description="Energy-efficient UGV control over a WSN: virtual-time simulation and "
         "real-time emulation (PETC, TVDRKF, dual-rate and packet-based control).",
+        epilog="`wsn-ugv COMMAND --help` lists the flags of a command (or, for a command "
+        "that cannot load, says why, with the traceback).",
     )
-    sub = p.add_subparsers(dest="cmd", required=True)
-
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=CommandParser)
     s = sub.add_parser("simulate", help="one run of a scenario in virtual time; prints J1-J4")
     s.add_argument("--scenario", required=True, help="a, b, c, c_net, d, e (or one of your config)")
     s.add_argument("--seed", type=int, default=None, help="random seed (default: run.seed)")
@@ -313,42 +402,17 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--config", default=None)
     c.set_defaults(fn=cmd_config)
 
-    from wsn_ugv.app.demo import add_summarize_arguments, run_summarize
-
-    sm = sub.add_parser("summarize", help="summary.json of a run folder made by the processes")
-    add_summarize_arguments(sm)
-    sm.set_defaults(fn=run_summarize)
-
-    _mount_optional(sub)
+    for name, (module, add, run, help_) in MOUNTS.items():
+        sub.add_parser(name, help=help_, mount=(module, add, run))
     return p
 
 
-def _mount_optional(sub: argparse._SubParsersAction) -> None:
-    """Mount the wall-clock commands whose modules define add_arguments/run."""
-    import importlib
-
-    mounts = [
-        ("netem", "netem.proxy", "the netem-style UDP proxy (delay and loss per direction)"),
-        ("netem-ctl", "netem.ctl", "reconfigure a running netem proxy"),
-        ("sensor", "sensor_node.process", "the sensor node process (wall clock)"),
-        ("base", "base_station.process", "the base station process (wall clock)"),
-        ("demo", "wsn_ugv.app.demo", "run the three processes on loopback and the path once"),
-    ]
-    for name, mod, help_ in mounts:
-        try:
-            m = importlib.import_module(mod)
-        except ImportError:
-            continue
-        if not (hasattr(m, "add_arguments") and hasattr(m, "run")):
-            continue
-        sp = sub.add_parser(name, help=help_)
-        m.add_arguments(sp)
-        sp.set_defaults(fn=m.run)
-
-
 def main(argv: list[str] | None = None) -> int:
+    """The ``wsn-ugv`` entry point: parse, run the command, map a configuration error to 2."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    from common.config import ConfigError
+
     try:
         rc = args.fn(args)
     except ConfigError as e:

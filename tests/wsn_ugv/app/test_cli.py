@@ -165,3 +165,72 @@ def test_missing_subcommand_is_a_usage_error():
     with pytest.raises(SystemExit) as ei:
         main([])
     assert ei.value.code == 2
+
+
+# -- commands mounted from other modules -------------------------------------------------
+def _break_the_sensor_module(monkeypatch):
+    """sensor_node.process fails to import, as with a missing dependency: its import of
+    sensor_node.node raises ImportError."""
+    monkeypatch.delitem(sys.modules, "sensor_node.process", raising=False)
+    monkeypatch.setitem(sys.modules, "sensor_node.node", None)
+
+
+@pytest.mark.parametrize("argv", [["sensor"], ["sensor", "--help"], ["sensor", "--scenario", "e"]])
+def test_a_command_whose_module_fails_to_import_is_an_error_with_its_traceback(
+    monkeypatch, capsys, argv
+):
+    """A broken module (a missing dependency, a bad import after a refactor) must not make
+    its command vanish: using it fails with the traceback, naming the module."""
+    _break_the_sensor_module(monkeypatch)
+    with pytest.raises(SystemExit) as ei:
+        main(argv)
+    assert ei.value.code == 1
+    err = capsys.readouterr().err
+    assert "Traceback (most recent call last)" in err
+    assert "ModuleNotFoundError" in err and "sensor_node.node" in err  # the cause
+    assert "wsn-ugv sensor: error:" in err and "sensor_node.process" in err  # the command
+
+
+def test_a_broken_command_leaves_the_help_and_the_others_working(monkeypatch, capsys):
+    _break_the_sensor_module(monkeypatch)
+    with pytest.raises(SystemExit) as ei:
+        main(["--help"])
+    assert ei.value.code == 0
+    out = capsys.readouterr().out
+    for name in ("simulate", "table1", "summarize", "netem", "netem-ctl", "sensor", "base",
+                 "demo"):
+        assert f"    {name} " in out, name  # listed, the broken one included
+    assert "cannot load" in out  # and the help says where to look
+    assert main(["config"]) == 0
+
+
+@pytest.mark.parametrize("name", ["summarize", "netem", "netem-ctl", "sensor", "base", "demo"])
+def test_every_mounted_command_loads_and_has_its_flags(name, capsys):
+    with pytest.raises(SystemExit) as ei:
+        main([name, "--help"])
+    assert ei.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: wsn-ugv {name}") and "--" in out
+
+
+_IMPORTS_AFTER = """
+import sys
+from wsn_ugv.app.cli import main
+try:
+    main({argv!r})
+except SystemExit:
+    pass
+print(sorted({{m.split('.')[0] for m in sys.modules}} & {{'numpy', 'scipy', 'control',
+      'matplotlib', 'sensor_node', 'base_station', 'netem'}}))
+"""
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["simulate", "--help"], ["table1", "--help"],
+                                  ["config", "--help"]])
+def test_the_help_loads_no_numerics(argv):
+    """Start-up: `wsn-ugv --help` (<= 0.3 s, benchmarks/bench_startup.py) imports neither
+    NumPy, SciPy nor python-control, nor any core or process module."""
+    cp = subprocess.run([sys.executable, "-c", _IMPORTS_AFTER.format(argv=argv)], cwd=REPO,
+                        capture_output=True, text=True, timeout=60)
+    assert cp.returncode == 0, cp.stderr
+    assert cp.stdout.strip().splitlines()[-1] == "[]", cp.stdout
