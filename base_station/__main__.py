@@ -1,3 +1,5 @@
+"""`python -m base_station`: the base station process (as `wsn-ugv base`)."""
+
 import sys
 
 from base_station.process import main

@@ -133,6 +133,7 @@ class DiscreteFilter:
         self.n_ch = n_ch
 
     def zero_state(self) -> np.ndarray:
+        """The rest state, one column per channel."""
         return np.zeros((self.A.shape[0], self.n_ch))
 
     def step(self, state: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -150,6 +151,7 @@ class ControllerState:
     g2: np.ndarray
 
     def copy(self) -> ControllerState:
+        """An independent copy (the station replays and plans from committed states)."""
         return ControllerState(self.g1.copy(), self.g2.copy())
 
 
@@ -193,6 +195,7 @@ class DualRateController:
             self._Psi[:, j] = out[:, 0]
 
     def initial_state(self) -> ControllerState:
+        """G1 and G2 at rest."""
         return ControllerState(self._g1.zero_state(), self._g2.zero_state())
 
     def step_reference(
@@ -208,6 +211,8 @@ class DualRateController:
         return out, ControllerState(g1, g2)
 
     def step(self, state: ControllerState, e: np.ndarray) -> tuple[np.ndarray, ControllerState]:
+        """One NT period of Fig. 5 -- G1, the hold (36), G2 N times -- as one matrix product:
+        the N x 2 fast-rate actions and the next state (equal to :meth:`step_reference`)."""
         n1, n2 = self._n1, self._n2
         z = np.empty((n1 + n2 + 1, state.g1.shape[1]))
         z[:n1] = state.g1

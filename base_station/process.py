@@ -34,6 +34,7 @@ DEFAULT_PEER = "127.0.0.1:47102"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of `wsn-ugv base` (and `python -m base_station`)."""
     add_process_arguments(
         p,
         DEFAULT_LISTEN,
@@ -57,6 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 class BaseProcess:
+    """The base station's shell: each measurement goes to :class:`BaseStation` with its
+    arrival time, and the control packet it returns (trigger (15)) is sent at once."""
+
     def __init__(self, args: argparse.Namespace) -> None:
         cfg = load_config(args.config)
         self.scenario = resolve_scenario(cfg, args.scenario)
@@ -72,6 +76,7 @@ class BaseProcess:
     def handle(
         self, data: bytes, now: int, transport: Transport, steps_csv: CsvStream | None
     ) -> None:
+        """One datagram at ``now`` (ns): through the station, the reply sent, the step traced."""
         st = self.station
         n = len(st.steps)
         out = st.receive_datagram(data, now)
@@ -91,6 +96,7 @@ class BaseProcess:
             self.done_at = now
 
     async def run(self) -> int:
+        """Serve measurements until done (path end + linger), a signal or the duration."""
         args = self.args
         loop = asyncio.get_running_loop()
         cfg = self.system.cfg["run"]
@@ -146,6 +152,7 @@ class BaseProcess:
         return 0
 
     def summary(self, reason: str, t_begin: int) -> dict:
+        """The content of base_summary.json: why it stopped, packets, compute time, odometry."""
         st = self.station
         return {
             "process": "base",
@@ -187,10 +194,12 @@ def _blank_step() -> StepRecord:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `wsn-ugv base` with parsed flags; the process's exit status."""
     return run_process("base", lambda: BaseProcess(args))
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m base_station`: parse ``argv`` and :func:`run`."""
     p = argparse.ArgumentParser(prog="python -m base_station", description=__doc__.split("\n")[0])
     add_arguments(p)
     return run(p.parse_args(argv))

@@ -17,11 +17,14 @@ from common.path import Path
 
 @dataclass(frozen=True)
 class Pose:
+    """A planar pose: position (m) and heading theta (rad), as the odometry (32)-(34) has it."""
+
     x: float
     y: float
     theta: float
 
     def xy(self) -> np.ndarray:
+        """The position as an array (x, y)."""
         return np.array([self.x, self.y])
 
 
@@ -50,6 +53,9 @@ def curvature(pose: Pose, target: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class PursuitOutput:
+    """One Pure Pursuit step: the wheel-speed references (35), the progress along the path,
+    the target point at LAD and whether the path end is reached."""
+
     w_r_ref: float
     w_l_ref: float
     progress: float
@@ -98,6 +104,8 @@ class PurePursuit:
         self.max_curvature = max_curvature
 
     def step(self, pose: Pose, progress: float) -> PursuitOutput:
+        """From the odometry pose: the target at one LAD, k-bar (29), omega (30) and the
+        wheel references (35); zero references once within goal_tolerance of the end."""
         s = self.path.project(pose.xy(), progress, progress + self.lad + self.search_slack)
         s = max(s, progress)
         if s >= self.path.length - self.goal_tolerance:

@@ -6,10 +6,8 @@ control datagrams to send (zero or one). It never reads a clock or a socket.
 On a measurement y_k with report (which packet the actuator played since when):
 
 1. the multiplicity m = k - k_ls (16), N-bar = m N;
-2. the actuator's applied inputs over the gap are rebuilt from the report and
-   the packets this station sent (the filter must know what was applied);
-3. TVDRKF prediction (20) over the gap with those inputs, then correction (17)
-   with K(N-bar);
+2. the inputs the actuator applied over the gap, rebuilt from the report and the packets sent;
+3. TVDRKF prediction (20) over the gap with those inputs, then correction (17) with K(N-bar);
 4. the odometry (31)-(34), Pure Pursuit (29)-(35) and the controller are replayed
    over the gap from the last committed sample with the better estimates, and
    committed at k;
@@ -72,6 +70,9 @@ class StepRecord:
 
 @dataclass
 class StationStats:
+    """Counters of the station: measurements received, stale, implausible, packets sent, and
+    the gaps where the applied inputs could not be rebuilt."""
+
     received: int = 0
     stale: int = 0
     implausible: int = 0  # sample index too far ahead to be real (see plausible)
@@ -107,6 +108,10 @@ class _Switches:
 
 
 class BaseStation:
+    """The controller's side of Fig. 1 as a sans-IO object: TVDRKF (16)-(21), odometry
+    (31)-(34), Pure Pursuit (29)-(35), the dual-rate controller (36)-(39) of Fig. 5 and the
+    controller trigger (15), for one robot. See the module docstring for the steps."""
+
     def __init__(self, system: System, robot: str = "ugv1") -> None:
         sc = system.scenario
         cfg = system.cfg
@@ -171,6 +176,9 @@ class BaseStation:
 
     # -- the receive path --------------------------------------------------------
     def receive_datagram(self, data: bytes, now_ns: int) -> list[bytes]:
+        """A datagram arrived at ``now_ns``: the control datagrams to send (zero or one).
+        Undecodable ones are counted and dropped; a measurement goes to
+        :meth:`handle_measurement`."""
         msg = self.decoder.decode(data, now_ns)
         if msg is None:
             return []
@@ -197,6 +205,10 @@ class BaseStation:
         return True
 
     def handle_measurement(self, msg: Measurement, now_ns: int) -> ControlPacket | None:
+        """Steps 1-6 of the module docstring for y_k: multiplicity (16), correction (17) with
+        K(N-bar) (18)-(19), replay, the plan over hN slots with the prediction (20) and
+        d-hat (21), and the trigger (15). The packet to send, or None (stale, implausible
+        or not triggered)."""
         self.stats.received += 1
         k = msg.k
         if self.committed is not None and k <= self.committed.k:

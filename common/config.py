@@ -32,6 +32,7 @@ class ConfigError(ValueError):
 
 
 def load_defaults() -> dict[str, Any]:
+    """The packaged ``common/defaults.toml``, parsed (no validation, no overrides)."""
     text = resources.files("common").joinpath("defaults.toml").read_text()
     return tomllib.loads(text)
 
@@ -228,6 +229,8 @@ class Scenario:
 
 
 def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
+    """Scenario ``name`` (a-e of section 5, or the user's) with its overrides applied and
+    the result validated; an unknown name raises :class:`ConfigError` listing the known."""
     if name not in cfg["scenarios"]:
         raise ConfigError(
             f"unknown scenario {name!r} (known: {', '.join(sorted(cfg['scenarios']))})"

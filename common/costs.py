@@ -1,18 +1,17 @@
 """Cost indexes J1-J4 of section 4, eqs. (40)-(43): the one module every mode uses.
 
-Conventions (stated because the paper leaves them open):
+Conventions (the paper leaves them open; docs/paper-map.md, findings 8-10):
 
 * Poses are taken every ``period`` seconds (the paper's NT = 0.2 s, in every
   scenario, so that single-rate control at T is summed over the same instants),
   at t0 + k NT for k = 1..l. t0 is the start of the sensing period in which the
-  robot received its first command (the mission start: 0 without a network;
-  over a lossy network the first packets can be lost, and the robot waits at
-  rest), and t0 + l NT is the first sampling instant at or after the path end was
-  reached. J3 = l NT (42). The start-up wait is reported separately (t_start).
+  robot received its first command (0 without a network; the wait is reported
+  apart, t_start), and t0 + l NT is the first sampling instant at or after the
+  path end was reached. J3 = l NT (42).
 * The inner min over the reference points k' of (40)-(41) is the distance to the
   reference polyline, i.e. the limit of an infinitely dense kinematic reference:
   this keeps the sampling of the reference out of the index.
-* Distances are reported in millimetres (the magnitudes of Table 1 suggest it).
+* Distances are in millimetres (the magnitudes of Table 1 suggest it).
 * J4 (43): NoT counts datagrams *put on the network* in both directions (sensor
   to controller and controller to actuator) at t0 <= t < t0 + J3, whether or not the
   network then drops them: the energy is spent on transmission. NoT_TTC is what
@@ -35,6 +34,8 @@ MM_PER_M = 1000.0
 
 @dataclass(frozen=True)
 class Costs:
+    """J1-J4 of one run, (40)-(43), with l (the periods summed) and the packet counts of J4."""
+
     J1: float  # mm, (40)
     J2: float  # mm, (41)
     J3: float  # s, (42)

@@ -159,6 +159,7 @@ class AugmentedModel:
 
     @property
     def n(self) -> int:
+        """The state dimension of (10) (4 with two wheels and a second-order disturbance)."""
         return self.A.shape[0]
 
     def lifted(self, Nbar: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -23,6 +23,7 @@ class Path:
 
     @classmethod
     def from_points(cls, pts: np.ndarray | list) -> Path:
+        """The path through K >= 2 finite, distinct consecutive (x, y) points (metres)."""
         p = np.asarray(pts, dtype=float)
         if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
             raise ValueError("a path needs at least two (x, y) points")
@@ -35,17 +36,21 @@ class Path:
 
     @property
     def length(self) -> float:
+        """Total arc length, metres."""
         return float(self.s[-1])
 
     @property
     def start(self) -> np.ndarray:
+        """The first point, where the robot starts."""
         return self.points[0]
 
     @property
     def end(self) -> np.ndarray:
+        """The last point, the final point of J3 (42)."""
         return self.points[-1]
 
     def heading_at_start(self) -> float:
+        """Heading of the first segment, rad: the robot's initial orientation."""
         d = self.points[1] - self.points[0]
         return float(np.arctan2(d[1], d[0]))
 

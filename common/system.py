@@ -26,6 +26,10 @@ T_NS_PER_S = 1_000_000_000
 
 @dataclass(frozen=True)
 class System:
+    """A scenario's models at the fast period T: motor (5)-(6), disturbance (7), augmented
+    model (8)-(10), the path, N (NT the sensing period) and the packet horizon h; plus the
+    caches of the designs built on first use (the TVDRKF gains (18), the controller)."""
+
     scenario: Scenario
     T: float
     N: int
@@ -44,10 +48,12 @@ class System:
 
     @property
     def cfg(self) -> dict:
+        """The scenario's effective configuration (defaults, user file, overrides)."""
         return self.scenario.cfg
 
     @property
     def pose0(self) -> tuple[float, float, float]:
+        """The initial pose (x, y, theta): the path's start, aligned with its first segment."""
         x, y = self.path.start
         return float(x), float(y), self.path.heading_at_start()
 
@@ -59,6 +65,8 @@ def disturbance_W_for_rms(dist_cfg: dict, T: float) -> float:
 
 
 def build_system(scenario: Scenario) -> System:
+    """The models (5)-(10) and the path of a scenario, at T = timing.T. No controller or
+    filter design here: the base station builds those on first use (python-control)."""
     cfg = scenario.cfg
     T = cfg["timing"]["T"]
     N = cfg["timing"]["N"]

@@ -13,14 +13,8 @@ Wire format (version 1). Every datagram is exactly one msgpack map with exactly 
                    "n": <int >= 0>}
     ctrl payload: {"u": [[u_r, u_l], ...], "N": <int >= 1>}   (len(u) % N == 0)
 
-Decoding is schema-directed rather than "unpack everything, then look at it": containers are
-entered through ``Unpacker.read_map_header``/``read_array_header`` (which only report a size,
-allocating nothing) and the size is checked against the schema before any element is read,
-while the Unpacker itself is configured with ``max_array_len=0``/``max_map_len=0`` so it can
-never materialise a non-empty container. Why: msgpack's C unpacker pre-allocates a list for
-every array header it meets, so with a generic ``unpackb(max_array_len=1024)`` a crafted 3 kB
-datagram of nested array headers pins ~8 MB and ~4 ms of CPU before failing. Here a datagram
-costs O(its own length) no matter what it contains.
+Decoding is schema-directed, so a datagram costs O(its own length) whatever it holds
+(see :func:`decode`).
 """
 
 from __future__ import annotations
@@ -482,6 +476,15 @@ def decode(data: bytes, expected: type[Measurement] | type[ControlPacket] | None
 
     ``data`` may be bytes, bytearray or memoryview. If ``expected`` is given, a valid message
     of the other kind raises with reason ``"wrong_kind"``. Raises only :class:`WireError`.
+
+    Schema-directed rather than "unpack everything, then look at it": containers are entered
+    through ``Unpacker.read_map_header``/``read_array_header`` (which only report a size,
+    allocating nothing) and the size is checked against the schema before any element is
+    read, while the Unpacker itself is configured with ``max_array_len=0``/``max_map_len=0``
+    so it can never materialise a non-empty container. Why: msgpack's C unpacker
+    pre-allocates a list for every array header it meets, so with a generic
+    ``unpackb(max_array_len=1024)`` a crafted 3 kB datagram of nested array headers pins
+    ~8 MB and ~4 ms of CPU before failing.
     """
     _check_expected(expected)
     if type(data) is not bytes:

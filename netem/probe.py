@@ -44,6 +44,7 @@ class ProbeResult:
 
     @property
     def received(self) -> np.ndarray:
+        """Per datagram, whether it came back."""
         return self.recv_ns >= 0
 
     @property
@@ -54,6 +55,7 @@ class ProbeResult:
 
     @property
     def lost(self) -> int:
+        """How many datagrams never came back (dropped by the proxy, (3)-(4), or late)."""
         return int((~self.received).sum())
 
 

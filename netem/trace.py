@@ -75,6 +75,7 @@ class TraceWriter:
 
     @property
     def closed(self) -> bool:
+        """Whether the trace file is closed."""
         return self._f is None
 
     def __enter__(self) -> TraceWriter:

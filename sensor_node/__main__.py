@@ -1,3 +1,5 @@
+"""`python -m sensor_node`: the sensor node process (as `wsn-ugv sensor`)."""
+
 import sys
 
 from sensor_node.process import main

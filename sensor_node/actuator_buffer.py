@@ -60,6 +60,7 @@ class ActuatorBuffer:
 
     @property
     def newest_kp(self) -> int | None:
+        """The sample index of the newest packet accepted (pending or playing), or None."""
         if self._pending is not None:
             return self._pending[0]
         return self.kp

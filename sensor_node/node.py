@@ -46,6 +46,8 @@ class SlotRecord:
 
 @dataclass
 class SampleRecord:
+    """Per-sample trace: y_k at kNT and whether the trigger (13) sent it."""
+
     k: int
     t_ns: int
     y: tuple[float, float]
@@ -55,6 +57,8 @@ class SampleRecord:
 
 @dataclass
 class SensorStats:
+    """Counters of the node: measurements sent, control packets taken or refused, RTTs (1)."""
+
     sent: int = 0
     control_received: int = 0
     control_stale: int = 0
@@ -63,6 +67,12 @@ class SensorStats:
 
 
 class SensorNode:
+    """The robot's side of Fig. 1 as a sans-IO object: the plant (5)-(7), (22)-(25), the
+    sensor trigger (13) at every kNT and the actuator buffer that plays the packets (ZOH).
+
+    Time is passed in (``now_ns``); see the module docstring for the calls a shell makes.
+    """
+
     def __init__(self, system: System, seed: int, robot: str = "ugv1", t0_ns: int = 0) -> None:
         sc = system.scenario
         cfg = system.cfg
@@ -103,13 +113,16 @@ class SensorNode:
 
     # -- timing ---------------------------------------------------------------
     def slot_time(self, slot: int) -> int:
+        """Nominal time of fast slot ``slot``: t0 + slot T, ns on the node's clock."""
         return self.t0_ns + slot * self.T_ns
 
     def get_timer(self) -> int:
+        """The deadline of the next slot (ns): when the shell must call the node again."""
         return self.slot_time(self.slot)
 
     @property
     def sampling_slot(self) -> bool:
+        """Whether the current slot starts a sensing period (slot = kN)."""
         return self.slot % self.N == 0
 
     # -- events -----------------------------------------------------------------
@@ -192,11 +205,15 @@ class SensorNode:
         self.slot += 1
 
     def handle_timer(self, now_ns: int) -> list[bytes]:
+        """:meth:`sample` then :meth:`actuate`; the measurement datagrams to send (0 or 1)."""
         data = self.sample(now_ns)
         self.actuate(now_ns)
         return [data] if data is not None else []
 
     def receive_datagram(self, data: bytes, now_ns: int) -> ControlPacket | None:
+        """A control packet of hN actions arrived: buffer it unless stale or implausible,
+        and measure the round-trip delay (1). Returns the decoded packet (None if refused
+        as undecodable or implausible)."""
         msg = self.decoder.decode(data, now_ns)
         if msg is None:
             return None
@@ -230,4 +247,5 @@ class SensorNode:
         return None
 
     def truth(self) -> tuple[float, float, float]:
+        """The robot's true pose (x, y, theta) from the kinematics (22)-(25)."""
         return self.plant.x, self.plant.y, self.plant.theta

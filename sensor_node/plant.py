@@ -120,4 +120,5 @@ class UGVPlant:
         self.t = self.slot * self.motor.T
 
     def sample(self) -> PlantSample:
+        """The true state now (wheel speeds, d, pose), without noise: for the traces."""
         return PlantSample(self.t, self.w.copy(), self.d, (self.x, self.y, self.theta))

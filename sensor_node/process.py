@@ -1,12 +1,12 @@
 """`wsn-ugv sensor`: the sensor node as an asyncio process on the wall clock.
 
-The shell owns the transport (a UDP socket or a Zenoh session, common/transport.py)
-and the clock; the :class:`SensorNode` owns
-everything else. Slot s is due at ``start + s T`` on CLOCK_MONOTONIC (absolute
-deadlines, so lateness never accumulates). The shell waits on a timerfd armed
-with the absolute deadline and spins the last ``--spin-ms`` (the default loop
-wakes ~1 ms late); just before each actuation it drains the transport, so a packet
-that arrived before the instant is in the buffer when the instant comes.
+The shell owns the transport (a UDP socket or a Zenoh session, wsn_ugv/shell/transport.py)
+and the clock; the :class:`SensorNode` owns everything else. Slot s is due at
+``start + s T`` on CLOCK_MONOTONIC (absolute deadlines, so lateness never accumulates).
+The shell waits on a timerfd armed with the absolute deadline and spins the last
+``--spin-ms`` (the default loop wakes ~1 ms late); just before each actuation it drains
+the transport, so a packet that arrived before the instant is in the buffer when the
+instant comes.
 
 Traces stream to ``--out`` (one flushed CSV row per slot and per sample), and a
 summary JSON is written on exit (SIGINT/SIGTERM, ``--duration`` or a stop file).
@@ -40,6 +40,7 @@ DEFAULT_PEER = "127.0.0.1:47101"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of `wsn-ugv sensor` (and `python -m sensor_node`)."""
     add_process_arguments(
         p,
         DEFAULT_LISTEN,
@@ -76,6 +77,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 class SensorProcess:
+    """The sensor node's shell: a :class:`SensorNode` driven slot by slot at T on
+    CLOCK_MONOTONIC, its measurements (13) sent and its control packets received."""
+
     def __init__(self, args: argparse.Namespace) -> None:
         cfg = load_config(args.config)
         self.scenario = resolve_scenario(cfg, args.scenario)
@@ -87,6 +91,7 @@ class SensorProcess:
         self._sleeping = False
 
     async def run(self) -> int:
+        """Run the slots until the duration ends or a signal comes; 0, or 2 on a bad start."""
         args = self.args
         loop = asyncio.get_running_loop()
         transport = make_transport(args, "sensor")
@@ -238,6 +243,7 @@ class SensorProcess:
             self.sink.log_rtt(now, msg.k, node.stats.rtt_ns[-1])
 
     def summary(self, start: int, monitor: StallMonitor) -> dict:
+        """The content of sensor_summary.json: timing, packets, RTT (1) and the true path."""
         node = self.node
         slots = node.slots
         late = [s.now_ns - s.t_ns for s in slots]
@@ -287,10 +293,12 @@ def _blank(cls: type) -> object:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `wsn-ugv sensor` with parsed flags; the process's exit status."""
     return run_process("sensor", lambda: SensorProcess(args))
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m sensor_node`: parse ``argv`` and :func:`run`."""
     p = argparse.ArgumentParser(prog="python -m sensor_node", description=__doc__.split("\n")[0])
     add_arguments(p)
     return run(p.parse_args(argv))

@@ -52,6 +52,7 @@ STOP_TIMEOUT_S = 10.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of `wsn-ugv demo`."""
     p.add_argument(
         "--scenario", default="e", help="d or e (or any scenario with a network; default e)"
     )
@@ -210,6 +211,7 @@ class Child:
                 self.ready.set()
 
     def wait_ready(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for the child's ``ready`` line; False if it did not come."""
         t_end = time.monotonic() + timeout
         while time.monotonic() < t_end:
             if self.ready.wait(0.05):
@@ -278,6 +280,7 @@ class Malformed(threading.Thread):
         return b"\xc1" * 1400  # msgpack's never-used byte, a full datagram of it
 
     def run(self) -> None:
+        """The thread: send garbage to every port at the rate until :meth:`stop`."""
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         nxt = time.monotonic()
         while not self._halt.is_set():
@@ -292,6 +295,7 @@ class Malformed(threading.Thread):
         s.close()
 
     def stop(self) -> None:
+        """Stop sending and join the thread."""
         self._halt.set()
         self.join(timeout=2)
 
@@ -322,6 +326,7 @@ def _packets(
 
 
 def run(args: argparse.Namespace) -> int:
+    """`wsn-ugv demo`: the three processes on loopback, the path once, summary.json."""
     try:
         cfg = load_config(args.config)
         sc = resolve_scenario(cfg, args.scenario)
@@ -472,6 +477,8 @@ def build_summary(
     fuzz: Malformed | None,
     t_wall0: float,
 ) -> dict[str, Any]:
+    """summary.json of a run folder: J1-J4 (40)-(43) from the processes' own summaries,
+    the packet counts, the timing and what went wrong."""
     sensor = _load(out / "sensor_summary.json")
     base = _load(out / "base_summary.json")
     netem = _load(out / "netem_stats.json")
@@ -537,6 +544,7 @@ def build_summary(
 
 
 def add_summarize_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of `wsn-ugv summarize`."""
     p.add_argument("folder", help="a run folder with sensor_summary.json and base_summary.json")
     p.add_argument("--scenario", default="e")
     p.add_argument("--config", default=None)
@@ -573,6 +581,7 @@ def _stall_brief(m: dict[str, Any] | None) -> dict[str, Any] | None:
 
 
 def print_summary(s: dict[str, Any], out: Path) -> None:
+    """The demo's summary as a few lines on stdout."""
     def f(v: Any, nd: int = 2) -> str:
         return "n/a" if v is None else f"{v:.{nd}f}"
 

@@ -49,6 +49,8 @@ def make_links(system: System, seed: int) -> tuple[Link, Link]:
 
 @dataclass
 class RunResult:
+    """One virtual-time run: its indexes, packets and the node and station it ran."""
+
     scenario: str
     seed: int
     completed: bool
@@ -151,6 +153,7 @@ class VirtualRunner:
 
     # -- running ----------------------------------------------------------------------
     def run(self) -> RunResult:
+        """Run the events in time order until the path end (+ run.t_after_done) or t_max."""
         cfg = self.system.cfg["run"]
         t_max = round(cfg["t_max"] * T_NS_PER_S)
         after = round(cfg["t_after_done"] * T_NS_PER_S)
@@ -220,6 +223,7 @@ class RunData:
         ca_sends: list[int],
         t_end_ns: int,
     ) -> RunData:
+        """What a run left in a node and a station (and the send times), as plain data."""
         slots = node.slots
         ts = node.t_start_ns
         return cls(
@@ -239,6 +243,8 @@ class RunData:
 
 @dataclass(frozen=True)
 class RunStats:
+    """J1-J4 (40)-(43) on the odometry and on the true pose, completion, the d-hat metric."""
+
     costs: Costs
     costs_true: Costs
     completed: bool

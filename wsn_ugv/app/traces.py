@@ -38,6 +38,7 @@ def write_records(path: Path, records: list[Any], cls: type) -> None:
 
 
 def write_run_traces(result: Any, folder: str | Path) -> Path:
+    """The CSV traces of a virtual-time run into ``folder`` (the same files as the processes)."""
     from base_station.station import StepRecord
     from sensor_node.node import SampleRecord, SlotRecord
 

@@ -99,6 +99,7 @@ def use_rt_priority(priority: int | None) -> int | None:
 
 
 def bind_addr_arg(text: str) -> tuple[str, int]:
+    """argparse type: HOST:PORT to bind (port 0 picks a free one)."""
     try:
         return parse_addr(text, allow_port0=True)
     except ValueError as e:
@@ -106,6 +107,7 @@ def bind_addr_arg(text: str) -> tuple[str, int]:
 
 
 def dest_addr_arg(text: str) -> tuple[str, int]:
+    """argparse type: HOST:PORT to send to (port 1-65535)."""
     try:
         return parse_addr(text, allow_port0=False)
     except ValueError as e:
@@ -113,6 +115,7 @@ def dest_addr_arg(text: str) -> tuple[str, int]:
 
 
 def seconds_arg(text: str) -> float:
+    """argparse type: seconds in [0, MAX_SECONDS]."""
     try:
         v = float(text)
     except ValueError:
@@ -123,6 +126,7 @@ def seconds_arg(text: str) -> float:
 
 
 def cap_arg(text: str) -> float | str:
+    """argparse type: the delay cap of (2), seconds > 0, or 'none' (no cap)."""
     if text.strip().lower() in ("none", "off", ""):
         return "none"
     v = seconds_arg(text)
@@ -132,6 +136,7 @@ def cap_arg(text: str) -> float | str:
 
 
 def prob_arg(text: str) -> float:
+    """argparse type: a loss probability p in [0, 1), (3)-(4)."""
     try:
         v = float(text)
     except ValueError:
@@ -144,6 +149,7 @@ def prob_arg(text: str) -> float:
 
 
 def seed_arg(text: str) -> int:
+    """argparse type: a random seed >= 0."""
     try:
         v = int(text)
     except ValueError:
@@ -154,6 +160,7 @@ def seed_arg(text: str) -> int:
 
 
 def name_arg(text: str) -> str:
+    """argparse type: a direction name, 1-32 of [A-Za-z0-9_-], not both/all."""
     if not _NAME_RE.match(text) or text in ("both", "all"):
         raise argparse.ArgumentTypeError(
             f"{text!r}: a direction name is 1-32 characters of [A-Za-z0-9_-], not both/all"
@@ -162,6 +169,7 @@ def name_arg(text: str) -> str:
 
 
 def advance_arg(text: str) -> str | int:
+    """argparse type: the timer advance, 'auto' or microseconds (returned in ns)."""
     if text.strip().lower() == "auto":
         return "auto"
     try:
@@ -176,6 +184,7 @@ def advance_arg(text: str) -> str | int:
 
 
 def rt_priority_arg(text: str) -> int:
+    """argparse type: a SCHED_FIFO priority, 1-99."""
     try:
         v = int(text)
     except ValueError:
@@ -186,6 +195,7 @@ def rt_priority_arg(text: str) -> int:
 
 
 def threshold_ms_arg(text: str) -> float:
+    """argparse type: a stall threshold, ms in [0.05, 10000]."""
     try:
         v = float(text)
     except ValueError:
@@ -196,6 +206,7 @@ def threshold_ms_arg(text: str) -> float:
 
 
 def positive_seconds_arg(text: str) -> float:
+    """argparse type: seconds > 0 (and <= MAX_SECONDS)."""
     v = seconds_arg(text)
     if v <= 0:
         raise argparse.ArgumentTypeError(f"{text!r}: must be > 0 seconds")

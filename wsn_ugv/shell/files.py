@@ -24,10 +24,12 @@ class CsvStream:
         self._f.flush()
 
     def write(self, row: dict[str, Any]) -> None:
+        """Append one row and flush it."""
         self._w.writerow(row)
         self._f.flush()
 
     def close(self) -> None:
+        """Close the file (idempotent)."""
         if not self._f.closed:
             self._f.close()
 

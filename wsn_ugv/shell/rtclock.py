@@ -212,6 +212,7 @@ class AbsTimer:
 
     @property
     def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
         return self._closed
 
 

@@ -10,6 +10,7 @@ SOCKET_BUFFER = 1 << 20
 
 
 def addr_str(addr: tuple[str, int]) -> str:
+    """``host:port`` of an address tuple."""
     return f"{addr[0]}:{addr[1]}"
 
 

@@ -1,69 +1,12 @@
 """Datagram transports for the wall-clock shells: UDP, or Zenoh pub/sub.
 
-The sensor node, the base station and the netem relay exchange opaque datagrams (the msgpack
-messages of :mod:`common.wire`).  A :class:`Transport` hides how: :class:`UdpTransport` is a
-non-blocking UDP socket on the asyncio loop, :class:`ZenohTransport` a Zenoh publisher and
-subscriber.  Both deliver ``on_datagram(data, arrival_ns)`` on the loop thread, with
-``arrival_ns = time.monotonic_ns()`` taken as early as the transport can, and both offer a
-synchronous :meth:`Transport.drain` for a shell that has kept the loop busy (the sensor node
-spins before each actuation instant) and wants everything that has arrived by now.
-
-Zenoh key expressions (per robot id, see :func:`robot_keys`)::
-
-    wsn/ugv/<id>/measurement       sensor -> base   (what the base station subscribes to)
-    wsn/ugv/<id>/control           base -> sensor   (what the sensor node subscribes to)
-    wsn/ugv/<id>/raw/measurement   sensor -> netem relay   (with --zenoh-raw)
-    wsn/ugv/<id>/raw/control       base -> netem relay     (with --zenoh-raw)
-
-Without a relay the senders publish straight to the impaired keys; with one
-(``wsn-ugv netem --transport zenoh``, :mod:`netem.zenoh_relay`) they publish to the raw keys
-and the relay republishes to the impaired keys through the same :class:`netem.link.Link`
-models as the UDP proxy.
-
-Zenoh configuration (:class:`ZenohSettings`, :func:`zenoh_config`)
--------------------------------------------------------------------
-By default every session is a *peer* that listens on one explicit loopback TCP endpoint and
-connects to explicit loopback endpoints; multicast scouting is off, so nothing is sent to
-224.0.0.224:7446 and nothing is bound on other interfaces.  Gossip scouting stays on: it only
-tells peers about the endpoints their neighbours listen on (loopback here), so the three
-processes form a full mesh whatever order they start in.  Default endpoints
-(:data:`DEFAULT_PORTS`)::
-
-    relay   listens tcp/127.0.0.1:47447
-    base    listens tcp/127.0.0.1:47448, connects to the relay (when there is one)
-    sensor  listens tcp/127.0.0.1:47449, connects to the base station (and the relay)
-
-A peer whose connect target is not up yet retries in the background, so any start order works
-(the one that connects before its target is up waits ~0.5 s in ``zenoh.open``).
-
-Other topologies, with the flags of :func:`add_zenoh_arguments`:
-
-* several machines, peer to peer: listen on a routable address and connect to the others,
-  e.g. on the robot ``--zenoh-listen tcp/192.168.1.10:47449 --zenoh-connect
-  tcp/192.168.1.20:47448`` and on the base ``--zenoh-listen tcp/192.168.1.20:47448``;
-* through a Zenoh router (``zenohd``, default port 7447): ``--zenoh-mode client
-  --zenoh-connect tcp/ROUTER:7447`` on every process (clients do not listen);
-* anything else (TLS, QUIC, access control, multicast scouting on a LAN): write a Zenoh JSON5
-  config file and pass ``--zenoh-config FILE``; it replaces every other Zenoh flag and every
-  setting :func:`zenoh_config` makes (so set ``scouting.multicast.enabled: false`` and the
-  deeper tx queue there too if you want them);
-* several demos or robots side by side on one machine: other ports, e.g.
-  ``ZenohSettings(ports={"relay": 48447, "base": 48448, "sensor": 48449})``, or explicit
-  ``--zenoh-listen``/``--zenoh-connect`` flags; one relay per robot, each on its own port.
-
-Threading
----------
-zenoh-python is synchronous; its subscriber callback runs on a thread of its own (a Python
-thread zenoh starts and stops with the session).  The callback timestamps the sample,
-appends it to a deque and, if no wake-up is pending, schedules one with
-``loop.call_soon_threadsafe`` (so a burst costs one loop wake-up); the loop thread then pops
-and delivers.  :meth:`ZenohTransport.drain` first yields the GIL for a few tens of us, so a
-sample that zenoh's thread holds while the caller spun is queued and returned too.
-
-:meth:`ZenohTransport.close` closes the session without undeclaring anything first, which
-stops zenoh's callback thread (a *non-daemon* thread: a process that never closes its session
-would never exit, so :func:`close_at_shutdown` also closes every open session when the
-interpreter shuts down).  No thread is left behind.
+A :class:`Transport` carries the opaque datagrams of :mod:`common.wire` between the sensor
+node, the base station and the netem relay: :class:`UdpTransport` is a non-blocking UDP
+socket on the asyncio loop, :class:`ZenohTransport` a Zenoh publisher and subscriber. Both
+deliver ``on_datagram(data, arrival_ns)`` on the loop thread and offer a synchronous
+:meth:`Transport.drain`. The Zenoh keys (:func:`robot_keys`), the loopback-only default
+configuration (:class:`ZenohSettings`), other topologies and the threading are described
+in docs/transport.md.
 """
 
 from __future__ import annotations
@@ -383,6 +326,7 @@ class ZenohSettings:
         return cls(**kw)
 
     def as_dict(self) -> dict[str, Any]:
+        """The settings as a JSON-ready dict (for the summaries)."""
         return asdict(self)
 
 
@@ -729,6 +673,7 @@ class ZenohTransport(Transport):
 
     @property
     def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
         return self._closed
 
     def info(self) -> dict[str, Any]:
