@@ -1,4 +1,4 @@
-"""common/viz.py: the Rerun live view (argument parsing, the sink, .rrd round trips)."""
+"""wsn_ugv.shell.viz: the Rerun live view (argument parsing, the sink, .rrd round trips)."""
 
 from __future__ import annotations
 
@@ -172,7 +172,7 @@ def test_sink_rejects_bad_role():
 def emit_path(request, monkeypatch):
     """Run a test through both ways the thread logs: send_columns bursts and per-row log."""
     if request.param == "per_row":
-        monkeypatch.setattr(viz, "COLUMNAR_MIN_ROWS", 10**9)
+        monkeypatch.setattr(viz.sink, "COLUMNAR_MIN_ROWS", 10**9)
     return request.param
 
 
@@ -451,14 +451,14 @@ def test_spawn_asks_the_viewer_to_bind_loopback(monkeypatch):
     import rerun_bindings
 
     calls = []
-    monkeypatch.setattr(viz, "_viewer_listening", lambda port, host: False)
+    monkeypatch.setattr(viz.spawn, "_viewer_listening", lambda port, host: False)
     monkeypatch.setattr(rerun_bindings, "spawn", lambda **kw: calls.append(kw) or 4242)
     assert viz.spawn_viewer(9911) == 4242
     assert calls[0]["port"] == 9911
     assert calls[0]["extra_args"] == ["--bind", "127.0.0.1"]
     viz.spawn_viewer(9912, bind="::1")
     assert calls[1]["extra_args"] == ["--bind", "::1"]
-    monkeypatch.setattr(viz, "_viewer_listening", lambda port, host: True)
+    monkeypatch.setattr(viz.spawn, "_viewer_listening", lambda port, host: True)
     assert viz.spawn_viewer(9911) is None and len(calls) == 2  # reuse a running viewer
 
 

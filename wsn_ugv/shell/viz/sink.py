@@ -1,0 +1,516 @@
+"""The Rerun sink of a wall-clock process: the control loop enqueues, a thread logs.
+
+``log_*`` only appends a named record (:class:`SlotRecord` ...) to a bounded queue; a
+background thread drains it every ``flush_interval`` and logs it (a burst of rows with one
+``send_columns`` per entity), yielding the GIL between calls. A full queue drops and counts,
+never blocks. Each sink has its own ``rerun.RecordingStream`` (never the global one) with the
+application id ``"wsn-ugv"`` and the run's recording id, so a viewer merges the processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import functools
+import threading
+import time
+import weakref
+from collections import deque
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from wsn_ugv.shell.viz.blueprint import BLUEPRINT_ROLES, STYLES, default_blueprint
+from wsn_ugv.shell.viz.flags import (
+    APP_ID,
+    ROLES,
+    RerunSpec,
+    recording_id_from_args,
+    spec_from_args,
+)
+from wsn_ugv.shell.viz.spawn import check_port_free, free_port, spawn_viewer, url_host
+
+PACKET_DIRECTIONS = ("sc", "ca")
+PACKET_EVENTS = {"sent": "DEBUG", "delivered": "INFO", "late": "WARN", "dropped": "WARN"}
+COLUMNAR_MIN_ROWS = 16
+ROBOT_ARROW_M = 0.06
+
+
+class SlotRecord(NamedTuple):
+    """One fast slot at the sensor node (:meth:`RerunSink.log_slot`)."""
+
+    slot: int
+    t_ns: int
+    u: tuple[float, float]
+    w_true: tuple[float, float]
+    d: float
+    pose: tuple[float, float, float]
+    buffer_depth: int
+    dry: bool
+    lateness_ns: int
+
+
+class SampleRecord(NamedTuple):
+    """One sample kNT at the sensor node (:meth:`RerunSink.log_sample`)."""
+
+    k: int
+    t_ns: int
+    y: tuple[float, float]
+    sent: bool
+
+
+class StepRecord(NamedTuple):
+    """One processed measurement at the base station (:meth:`RerunSink.log_step`)."""
+
+    k: int
+    t_ns: int
+    y_hat: tuple[float, float]
+    y_ref: tuple[float, float]
+    d_hat: float
+    pose: tuple[float, float, float]
+    sent: bool
+    m: int
+
+
+class PacketRecord(NamedTuple):
+    """One packet event (:meth:`RerunSink.log_packet`)."""
+
+    t_ns: int
+    direction: str
+    event: str
+    seq: int
+
+
+class RttRecord(NamedTuple):
+    """One round-trip time (:meth:`RerunSink.log_rtt`)."""
+
+    t_ns: int
+    k: int
+    rtt_ns: int
+
+
+Record = SlotRecord | SampleRecord | StepRecord | PacketRecord | RttRecord
+
+
+def _close_weak(ref: weakref.ReferenceType[RerunSink]) -> None:
+    sink = ref()
+    if sink is not None:
+        sink.close(timeout=2.0)
+
+
+class RerunSink:
+    """Logs to Rerun from a background thread: the control loop only enqueues a record (a
+    named tuple, a few us), never waits for Rerun.
+
+    ``role`` is ``"sensor"``, ``"base"``, ``"netem"`` or ``"demo"``; only ``base`` and
+    ``demo`` send the blueprint (when ``send_blueprint``). ``path_xy`` (n x 2, m) is logged
+    once, static, as ``world/reference``. ``n`` is the dual-rate multiplicity N (for the
+    ``sample`` timeline of fast-slot data and the ``slot`` timeline of sample data).
+
+    Pass values the caller does not mutate afterwards (tuples, floats, ints): they are read
+    by the background thread later. ``stats``: ``enqueued``, ``logged`` (items the thread
+    has logged), ``dropped_queue_full``, ``dropped_closed`` (calls after ``close()``),
+    ``max_enqueue_ns`` (the longest enqueue on the caller's thread), ``errors`` and
+    ``last_error`` (exceptions from Rerun in the thread, which keeps going).
+    """
+
+    def __init__(
+        self,
+        spec: RerunSpec,
+        role: str,
+        recording_id: str,
+        path_xy: np.ndarray | None = None,
+        send_blueprint: bool = True,
+        *,
+        n: int = 2,
+        queue_size: int = 65536,
+        flush_interval: float = 0.05,
+    ) -> None:
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        if not isinstance(spec, RerunSpec):
+            raise TypeError(f"spec must be a RerunSpec (see parse_rerun), got {type(spec)}")
+        if n < 1 or queue_size < 1 or flush_interval <= 0:
+            raise ValueError("n and queue_size must be >= 1 and flush_interval > 0")
+        self.spec, self.role, self.recording_id = spec, role, str(recording_id)
+        self.n = int(n)
+        self.stats: dict[str, Any] = {
+            "enqueued": 0,
+            "logged": 0,
+            "dropped_queue_full": 0,
+            "dropped_closed": 0,
+            "max_enqueue_ns": 0,
+            "errors": 0,
+            "last_error": None,
+        }
+        self.url: str | None = None  # connect/spawn/serve: where a viewer finds the data
+        self.path: Path | None = None  # save: the file
+        self.viewer_pid: int | None = None  # spawn: the viewer we started (None: reused)
+        self.serve_port: int | None = None  # serve: the port actually served
+        self.blueprint_sent = False
+        self._q: deque[Record] = deque()
+        self._maxlen = int(queue_size)
+        self._flush_interval = float(flush_interval)
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._rec: Any = None
+        self._styled: set[str] = set()
+        self._atexit: Any = None
+        self._off = not spec.enabled
+        if self._off:
+            self._closed = True  # nothing to close; log_* return at once
+            return
+        # CLOCK_MONOTONIC -> UNIX ns, fixed for the life of the sink.
+        self._offset_ns = time.time_ns() - time.monotonic_ns()
+        self._rec = self._open(path_xy, send_blueprint)
+        self._thread = threading.Thread(target=self._run, name=f"rerun-sink-{role}", daemon=True)
+        self._thread.start()
+        self._atexit = functools.partial(_close_weak, weakref.ref(self))
+        atexit.register(self._atexit)
+
+    # ---- set-up (in __init__, not on the control path)
+
+    def _open(self, path_xy: np.ndarray | None, send_blueprint: bool) -> Any:
+        import rerun as rr
+
+        spec = self.spec
+        rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
+        rec.set_log_time_enabled(False)
+        bp = None
+        if send_blueprint and self.role in BLUEPRINT_ROLES:
+            bp = default_blueprint()
+            self.blueprint_sent = True
+        if spec.mode == "save":
+            self.path = Path(spec.arg or "")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            rec.save(self.path, default_blueprint=bp)
+        elif spec.mode == "connect":
+            self.url = spec.url
+            rec.connect_grpc(self.url, default_blueprint=bp)
+        elif spec.mode == "spawn":
+            port = spec.port(self.role)
+            self.viewer_pid = spawn_viewer(port, spec.bind)
+            self.url = f"rerun+http://{url_host(spec.bind)}:{port}/proxy"
+            rec.connect_grpc(self.url, default_blueprint=bp)
+        elif spec.mode == "serve":
+            port = spec.port(self.role)
+            if port == 0:
+                port = free_port(spec.bind)
+            check_port_free(spec.bind, port)
+            self.serve_port = port
+            sink = rr.GrpcServerSink(bind_ip=spec.bind, port=port)
+            rec.set_sinks(sink, default_blueprint=bp)
+            self.url = f"rerun+http://{url_host(spec.bind)}:{port}/proxy"
+        else:  # pragma: no cover - parse_rerun rejects anything else
+            raise ValueError(f"unknown mode {spec.mode!r}")
+        rec.log("world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+        if path_xy is not None and len(path_xy):
+            xy = np.asarray(path_xy, dtype=float).reshape(-1, 2)
+            rec.log(
+                "world/reference",
+                rr.LineStrips2D([xy], colors=[(150, 150, 150)], radii=0.002),
+                static=True,
+            )
+        return rec
+
+    @property
+    def enabled(self) -> bool:
+        return not self._off
+
+    # ---- the caller's side: enqueue only
+
+    def _put(self, item: Record) -> None:
+        t0 = time.perf_counter_ns()
+        st = self.stats
+        if self._closed:
+            st["dropped_closed"] += 1
+            return
+        if len(self._q) >= self._maxlen:
+            st["dropped_queue_full"] += 1
+        else:
+            self._q.append(item)
+            st["enqueued"] += 1
+        dt = time.perf_counter_ns() - t0
+        if dt > st["max_enqueue_ns"]:
+            st["max_enqueue_ns"] = dt
+
+    def log_slot(
+        self,
+        slot: int,
+        t_ns: int,
+        u: tuple[float, float],
+        w_true: tuple[float, float],
+        d: float,
+        pose: tuple[float, float, float],
+        buffer_depth: int,
+        dry: bool,
+        lateness_ns: int,
+    ) -> None:
+        """Sensor node, every fast slot: true position and pose, true wheel speeds, actions,
+        disturbance, actuator buffer depth, dry flag and actuation lateness."""
+        if self._off:
+            return
+        self._put(SlotRecord(slot, t_ns, u, w_true, d, pose, buffer_depth, dry, lateness_ns))
+
+    def log_sample(self, k: int, t_ns: int, y: tuple[float, float], sent: bool) -> None:
+        """Sensor node, every sample kNT: the measured wheel speeds; a trigger event if sent."""
+        if self._off:
+            return
+        self._put(SampleRecord(k, t_ns, y, sent))
+
+    def log_step(
+        self,
+        k: int,
+        t_ns: int,
+        y_hat: tuple[float, float],
+        y_ref: tuple[float, float],
+        d_hat: float,
+        pose: tuple[float, float, float],
+        sent: bool,
+        m: int,
+    ) -> None:
+        """Base station, per processed measurement: odometry pose, estimated and reference
+        wheel speeds, disturbance estimate, m, and a controller trigger event if sent."""
+        if self._off:
+            return
+        self._put(StepRecord(k, t_ns, y_hat, y_ref, d_hat, pose, sent, m))
+
+    def log_packet(self, t_ns: int, direction: str, event: str, seq: int) -> None:
+        """A packet event: direction ``sc``/``ca``, event sent/dropped/late/delivered."""
+        if self._off:
+            return
+        self._put(PacketRecord(t_ns, direction, event, seq))
+
+    def log_rtt(self, t_ns: int, k: int, rtt_ns: int) -> None:
+        """A round-trip time (sample k sent, its answer applied/received), in ns."""
+        if self._off:
+            return
+        self._put(RttRecord(t_ns, k, rtt_ns))
+
+    # ---- the background thread
+
+    def _run(self) -> None:
+        while True:
+            stopping = self._stop.wait(self._flush_interval)
+            self._drain()
+            if stopping:
+                self._drain()
+                return
+
+    def _drain(self) -> None:
+        q = self._q
+        items: list[Record] = []
+        pop = q.popleft
+        while True:
+            try:
+                items.append(pop())
+            except IndexError:
+                break
+        if not items:
+            return
+        groups: dict[type, list[Any]] = {}
+        for it in items:
+            groups.setdefault(type(it), []).append(it)
+        for kind, rows in groups.items():
+            try:
+                self._emit_kind(kind, rows)
+            except Exception as e:  # keep the thread alive whatever Rerun does
+                self.stats["errors"] += 1
+                self.stats["last_error"] = f"{type(e).__name__}: {e}"
+            self.stats["logged"] += len(rows)
+
+    def _emit_kind(self, kind: type, rows: list[Any]) -> None:
+        import rerun as rr
+
+        n, off = self.n, self._offset_ns
+        wall = np.array([r.t_ns for r in rows], np.int64) + off
+        ones = np.ones(len(rows))
+        if kind is SlotRecord:
+            slot = np.array([r.slot for r in rows], np.int64)
+            times = {"wall": wall, "slot": slot, "sample": slot // n}
+            u = np.array([r.u for r in rows], float).reshape(-1, 2)
+            w = np.array([r.w_true for r in rows], float).reshape(-1, 2)
+            pose = np.array([r.pose for r in rows], float).reshape(-1, 3)
+            xy, th = pose[:, :2], pose[:, 2]
+            vec = ROBOT_ARROW_M * np.column_stack((np.cos(th), np.sin(th)))
+            dry = np.array([1.0 if r.dry else 0.0 for r in rows])
+
+            def col(name: str, scale: float = 1.0) -> np.ndarray:
+                return np.array([getattr(r, name) for r in rows], float) * scale
+
+            series = [
+                ("world/true", rr.Points2D, {"positions": xy}, None),
+                ("world/robot", rr.Arrows2D, {"origins": xy, "vectors": vec}, None),
+                ("speed/right/true", rr.Scalars, {"scalars": w[:, 0]}, None),
+                ("speed/left/true", rr.Scalars, {"scalars": w[:, 1]}, None),
+                ("voltage/right", rr.Scalars, {"scalars": u[:, 0]}, None),
+                ("voltage/left", rr.Scalars, {"scalars": u[:, 1]}, None),
+                ("disturbance/true", rr.Scalars, {"scalars": col("d")}, None),
+                ("actuator/buffer_depth", rr.Scalars, {"scalars": col("buffer_depth")}, None),
+                ("actuator/dry", rr.Scalars, {"scalars": dry}, None),
+                ("timing/lateness_ms", rr.Scalars, {"scalars": col("lateness_ns", 1e-6)}, None),
+            ]
+        elif kind is SampleRecord:
+            k = np.array([r.k for r in rows], np.int64)
+            times = {"wall": wall, "sample": k, "slot": k * n}
+            y = np.array([r.y for r in rows], float).reshape(-1, 2)
+            sent = np.array([bool(r.sent) for r in rows])
+            series = [
+                ("speed/right/measured", rr.Scalars, {"scalars": y[:, 0]}, None),
+                ("speed/left/measured", rr.Scalars, {"scalars": y[:, 1]}, None),
+                ("events/sensor_trigger", rr.Scalars, {"scalars": ones}, sent),
+            ]
+        elif kind is StepRecord:
+            k = np.array([r.k for r in rows], np.int64)
+            times = {"wall": wall, "sample": k, "slot": k * n}
+            y_hat = np.array([r.y_hat for r in rows], float).reshape(-1, 2)
+            y_ref = np.array([r.y_ref for r in rows], float).reshape(-1, 2)
+            pose = np.array([r.pose for r in rows], float).reshape(-1, 3)
+            d_hat = np.array([r.d_hat for r in rows], float)
+            m = np.array([r.m for r in rows], float)
+            sent = np.array([bool(r.sent) for r in rows])
+            series = [
+                ("world/odometry", rr.Points2D, {"positions": pose[:, :2]}, None),
+                ("speed/right/estimated", rr.Scalars, {"scalars": y_hat[:, 0]}, None),
+                ("speed/left/estimated", rr.Scalars, {"scalars": y_hat[:, 1]}, None),
+                ("speed/right/reference", rr.Scalars, {"scalars": y_ref[:, 0]}, None),
+                ("speed/left/reference", rr.Scalars, {"scalars": y_ref[:, 1]}, None),
+                ("disturbance/estimate", rr.Scalars, {"scalars": d_hat}, None),
+                ("network/gap_m", rr.Scalars, {"scalars": m}, None),
+                ("events/controller_trigger", rr.Scalars, {"scalars": ones}, sent),
+            ]
+        elif kind is RttRecord:
+            k = np.array([r.k for r in rows], np.int64)
+            times = {"wall": wall, "sample": k, "slot": k * n}
+            rtt = np.array([r.rtt_ns for r in rows], dtype=float) * 1e-6
+            series = [("network/rtt_ms", rr.Scalars, {"scalars": rtt}, None)]
+        elif kind is PacketRecord:
+            for direction in PACKET_DIRECTIONS:
+                sel = [r for r in rows if r.direction == direction]
+                if sel:
+                    self._emit_packets(direction, sel)
+            bad = [r for r in rows if r.direction not in PACKET_DIRECTIONS]
+            if bad:
+                raise ValueError(f"log_packet: unknown direction {bad[0].direction!r}")
+            return
+        else:  # pragma: no cover
+            raise ValueError(f"unknown record type {kind}")
+        self._emit(times, series)
+
+    def _emit_packets(self, direction: str, rows: list[PacketRecord]) -> None:
+        import rerun as rr
+
+        times = {"wall": np.array([r.t_ns for r in rows], np.int64) + self._offset_ns}
+        text = np.array([f"{r.event} seq={int(r.seq)}" for r in rows], dtype=object)
+        level = np.array([PACKET_EVENTS.get(r.event, "ERROR") for r in rows], dtype=object)
+        self._emit(
+            times,
+            [(f"events/packet/{direction}", rr.TextLog, {"text": text, "level": level}, None)],
+        )
+
+    def _style(self, path: str) -> None:
+        if path in self._styled:
+            return
+        self._styled.add(path)
+        style = STYLES.get(path)
+        if style is not None:
+            self._rec.log(path, style, static=True)
+
+    def _emit(
+        self,
+        times: dict[str, np.ndarray],
+        series: Sequence[tuple[str, Any, dict[str, np.ndarray], np.ndarray | None]],
+    ) -> None:
+        """Log rows: per row (few rows) or one ``send_columns`` per entity (many rows)."""
+        import rerun as rr
+
+        rec = self._rec
+        nrows = len(times["wall"])
+        for path, *_ in series:
+            self._style(path)
+        if nrows >= COLUMNAR_MIN_ROWS:
+            for path, arch, fields, mask in series:
+                if mask is not None and not mask.any():
+                    continue
+                sel = slice(None) if mask is None else mask
+                idx = [rr.TimeColumn("wall", timestamp=times["wall"][sel].astype("datetime64[ns]"))]
+                idx += [
+                    rr.TimeColumn(tl, sequence=v[sel]) for tl, v in times.items() if tl != "wall"
+                ]
+                cols = {
+                    f: (v[sel].tolist() if v.dtype == object else v[sel]) for f, v in fields.items()
+                }
+                rec.send_columns(path, indexes=idx, columns=arch.columns(**cols))
+                time.sleep(0)  # let a waiting control thread have the GIL
+            return
+        seqs = [(tl, v) for tl, v in times.items() if tl != "wall"]
+        wall = times["wall"]
+        rec.reset_time()  # set_time is sticky: drop the timelines of the previous kind
+        for i in range(nrows):
+            rec.set_time("wall", timestamp=np.datetime64(int(wall[i]), "ns"))
+            for tl, v in seqs:
+                rec.set_time(tl, sequence=int(v[i]))
+            for path, arch, fields, mask in series:
+                if mask is not None and not mask[i]:
+                    continue
+                kw = {}
+                for f, v in fields.items():
+                    x = v[i]
+                    kw[f] = x if v.dtype == object else (x.tolist() if x.ndim else float(x))
+                rec.log(path, arch(**kw))
+            time.sleep(0)
+
+    # ---- shutting down
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Log what is queued, flush, finalise the file / close the connection or server, and
+        stop the thread (waiting at most ``timeout`` s). Idempotent."""
+        with self._close_lock:
+            if self._thread is None or self._stop.is_set():
+                self._closed = True
+                return
+            self._closed = True
+            self._stop.set()
+        deadline = time.monotonic() + max(timeout, 0.0)
+        self._thread.join(timeout)
+        if self._thread.is_alive():
+            self.stats["errors"] += 1
+            self.stats["last_error"] = f"close: the logging thread did not stop in {timeout} s"
+        rec, self._rec = self._rec, None
+        if rec is not None:
+            try:
+                rec.flush(timeout_sec=max(deadline - time.monotonic(), 0.1))
+            except Exception as e:
+                self.stats["errors"] += 1
+                self.stats["last_error"] = f"flush: {e}"
+            try:
+                rec.disconnect()  # writes the .rrd footer, closes connections and servers
+            except Exception as e:
+                self.stats["errors"] += 1
+                self.stats["last_error"] = f"disconnect: {e}"
+        if self._atexit is not None:
+            atexit.unregister(self._atexit)
+            self._atexit = None
+
+    def __enter__(self) -> RerunSink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def sink_from_args(
+    args: argparse.Namespace,
+    role: str,
+    path_xy: np.ndarray | None = None,
+    send_blueprint: bool = True,
+    n: int = 2,
+) -> RerunSink:
+    """A :class:`RerunSink` from the arguments of :func:`add_rerun_arguments`."""
+    return RerunSink(
+        spec_from_args(args), role, recording_id_from_args(args), path_xy, send_blueprint, n=n
+    )
