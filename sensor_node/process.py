@@ -91,6 +91,10 @@ class SensorProcess:
         loop = asyncio.get_running_loop()
         transport = make_transport(args, "sensor")
         self.transport = transport
+        # The live view first: opening it imports rerun (seconds on a loaded machine), and
+        # slot 0 is --start-delay after the process is ready, not after it started.
+        sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
+        self.sink = sink
         now = time.monotonic_ns()
         start = args.start_ns if args.start_ns is not None else now + int(args.start_delay * 1e9)
         if start < now:
@@ -98,6 +102,7 @@ class SensorProcess:
                 f"sensor: error: --start-ns is {(now - start) / 1e6:.1f} ms in the past",
                 file=sys.stderr,
             )
+            sink.close()
             transport.close()
             return 2
         node = SensorNode(self.system, self.seed, args.robot, t0_ns=start)
@@ -124,8 +129,6 @@ class SensorProcess:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal)
-        sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
-        self.sink = sink
         transport.start(loop, self._receive)
         timer = DeadlineTimer(loop)
         monitor = StallMonitor(period_s=0.01, threshold_ms=5.0)
