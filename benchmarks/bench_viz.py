@@ -1,4 +1,4 @@
-"""Benchmark the cost of RerunSink.log_slot on the caller's thread (common/viz.py).
+"""Benchmark the cost of RerunSink.log_slot on the caller's thread (wsn_ugv/shell/viz/sink.py).
 
 The control loop calls ``log_slot`` every fast slot; it must only enqueue. This measures
 each call (perf_counter_ns around it) with the sink in ``save`` mode (a real .rrd written by
