@@ -40,6 +40,7 @@ RING = 64  # steps and sensing periods the station keeps in memory (the traces g
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of `wsn-ugv base` (and `python -m base_station`)."""
     add_process_arguments(
         p,
         DEFAULT_LISTEN,
@@ -63,6 +64,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 class BaseProcess:
+    """The base station's shell: each measurement goes to :class:`BaseStation` with its
+    arrival time, and the control packet it returns (trigger (15)) is sent at once."""
+
     def __init__(self, args: argparse.Namespace) -> None:
         cfg = load_config(args.config)
         self.scenario = resolve_scenario(cfg, args.scenario)
@@ -90,6 +94,7 @@ class BaseProcess:
     def handle(
         self, data: bytes, now: int, transport: Transport, steps_csv: CsvStream | None
     ) -> None:
+        """One datagram at ``now`` (ns): through the station, the reply sent, the step traced."""
         st = self.station
         self._steps_csv = steps_csv
         out = st.receive_datagram(data, now)
@@ -104,6 +109,7 @@ class BaseProcess:
             self.done_at = now
 
     async def run(self) -> int:
+        """Serve measurements until done (path end + linger), a signal or the duration."""
         args = self.args
         loop = asyncio.get_running_loop()
         cfg = self.system.cfg["run"]
@@ -189,6 +195,7 @@ class BaseProcess:
         return odometry, d_hat, sends
 
     def summary(self, reason: str, t_begin: int) -> dict:
+        """The content of base_summary.json: why it stopped, packets, compute time, odometry."""
         st = self.station
         odometry, d_hat, sends = self._read_back()
         return {
@@ -231,10 +238,12 @@ def _blank_step() -> StepRecord:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `wsn-ugv base` with parsed flags; the process's exit status."""
     return run_process("base", lambda: BaseProcess(args))
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m base_station`: parse ``argv`` and :func:`run`."""
     p = argparse.ArgumentParser(prog="python -m base_station", description=__doc__.split("\n")[0])
     add_arguments(p)
     return run(p.parse_args(argv))

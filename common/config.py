@@ -32,6 +32,7 @@ class ConfigError(ValueError):
 
 
 def load_defaults() -> dict[str, Any]:
+    """The packaged ``common/defaults.toml``, parsed (no validation, no overrides)."""
     text = resources.files("common").joinpath("defaults.toml").read_text()
     return tomllib.loads(text)
 
@@ -190,6 +191,10 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         cfg["controller"]["Kp"] > 0 and cfg["controller"]["Ti"] > 0,
         f"{source}: controller.Kp and controller.Ti must be > 0",
     )
+    from common.energy import check_energy_config
+
+    errs = check_energy_config(cfg["energy"], source)
+    _require(not errs, "; ".join(errs))
     pp = cfg["pure_pursuit"]
     _require(
         pp["odometry_step"] in ("T", "NT"), f"{source}: pure_pursuit.odometry_step must be T|NT"
@@ -238,6 +243,8 @@ class Scenario:
 
 
 def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
+    """Scenario ``name`` (a-e of section 5, or the user's) with its overrides applied and
+    the result validated; an unknown name raises :class:`ConfigError` listing the known."""
     if name not in cfg["scenarios"]:
         raise ConfigError(
             f"unknown scenario {name!r} (known: {', '.join(sorted(cfg['scenarios']))})"

@@ -1,12 +1,12 @@
 """`wsn-ugv sensor`: the sensor node as an asyncio process on the wall clock.
 
-The shell owns the transport (a UDP socket or a Zenoh session, common/transport.py)
-and the clock; the :class:`SensorNode` owns
-everything else. Slot s is due at ``start + s T`` on CLOCK_MONOTONIC (absolute
-deadlines, so lateness never accumulates). The shell waits on a timerfd armed
-with the absolute deadline and spins the last ``--spin-ms`` (the default loop
-wakes ~1 ms late); just before each actuation it drains the transport, so a packet
-that arrived before the instant is in the buffer when the instant comes.
+The shell owns the transport (a UDP socket or a Zenoh session, wsn_ugv/shell/transport.py)
+and the clock; the :class:`SensorNode` owns everything else. Slot s is due at
+``start + s T`` on CLOCK_MONOTONIC (absolute deadlines, so lateness never accumulates).
+The shell waits on a timerfd armed with the absolute deadline and spins the last
+``--spin-ms`` (the default loop wakes ~1 ms late); just before each actuation it drains
+the transport, so a packet that arrived before the instant is in the buffer when the
+instant comes.
 
 Traces stream to ``--out`` (one flushed CSV row per slot, per sample and per
 measurement sent), and a summary JSON is written on exit (SIGINT/SIGTERM,
@@ -45,6 +45,7 @@ RING = 64  # records the node keeps in memory (the traces get every one)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of `wsn-ugv sensor` (and `python -m sensor_node`)."""
     add_process_arguments(
         p,
         DEFAULT_LISTEN,
@@ -81,6 +82,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 class SensorProcess:
+    """The sensor node's shell: a :class:`SensorNode` driven slot by slot at T on
+    CLOCK_MONOTONIC, its measurements (13) sent and its control packets received."""
+
     def __init__(self, args: argparse.Namespace) -> None:
         cfg = load_config(args.config)
         self.scenario = resolve_scenario(cfg, args.scenario)
@@ -93,10 +97,15 @@ class SensorProcess:
         self._sleeping = False
 
     async def run(self) -> int:
+        """Run the slots until the duration ends or a signal comes; 0, or 2 on a bad start."""
         args = self.args
         loop = asyncio.get_running_loop()
         transport = make_transport(args, "sensor")
         self.transport = transport
+        # The live view first: opening it imports rerun (seconds on a loaded machine), and
+        # slot 0 is --start-delay after the process is ready, not after it started.
+        sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
+        self.sink = sink
         now = time.monotonic_ns()
         start = args.start_ns if args.start_ns is not None else now + int(args.start_delay * 1e9)
         if start < now:
@@ -104,6 +113,7 @@ class SensorProcess:
                 f"sensor: error: --start-ns is {(now - start) / 1e6:.1f} ms in the past",
                 file=sys.stderr,
             )
+            sink.close()
             transport.close()
             return 2
         node = SensorNode(self.system, self.seed, args.robot, t0_ns=start, keep=RING)
@@ -131,8 +141,6 @@ class SensorProcess:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal)
-        sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
-        self.sink = sink
 
         def on_sample(smp: SampleRecord) -> None:
             sink.log_sample(smp.k, smp.t_ns, smp.y, smp.sent)
@@ -248,6 +256,7 @@ class SensorProcess:
             self.sink.log_rtt(now, msg.k, node.stats.rtt_ns.last)
 
     def summary(self, start: int, monitor: StallMonitor) -> dict:
+        """The content of sensor_summary.json: timing, packets, RTT (1) and the true path."""
         node = self.node
         truth, sends = self._read_back(start)
         ts = node.t_start_ns
@@ -309,10 +318,12 @@ def _blank(cls: type) -> object:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `wsn-ugv sensor` with parsed flags; the process's exit status."""
     return run_process("sensor", lambda: SensorProcess(args))
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m sensor_node`: parse ``argv`` and :func:`run`."""
     p = argparse.ArgumentParser(prog="python -m sensor_node", description=__doc__.split("\n")[0])
     add_arguments(p)
     return run(p.parse_args(argv))

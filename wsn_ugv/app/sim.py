@@ -12,7 +12,7 @@ are continuous (not rounded to T) and a run is bit-for-bit deterministic.
 
 Memory: a one-lap run keeps every record of the cores (tests and ``--trace`` read
 them). A run of several laps (``run.laps``) keeps only rings of them; what the cost
-indexes need streams into compact arrays (:class:`_Recorder`: about 60 bytes per fast
+indexes need streams into compact arrays (:class:`_Recorder`: about 90 bytes per fast
 slot), from which :func:`summarize_run` computes exactly what it would from the records.
 """
 
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import heapq
 from array import array
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,6 +30,7 @@ import numpy as np
 from base_station.station import BaseStation
 from common.config import Scenario, run_t_max
 from common.costs import Costs, cost_indexes
+from common.energy import energy_summary
 from common.system import T_NS_PER_S, System, build_system
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link
@@ -60,6 +62,8 @@ def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Li
 
 @dataclass
 class RunResult:
+    """One virtual-time run: its indexes, packets and the node and station it ran."""
+
     scenario: str
     seed: int
     completed: bool
@@ -78,6 +82,7 @@ class RunResult:
     station: BaseStation | None = None
     links: tuple[Link, Link] | None = None
     system: System | None = None
+    energy: dict[str, Any] | None = None
 
     def summary(self) -> dict[str, Any]:
         """The JSON of `wsn-ugv simulate --json` (keys as documented in the README)."""
@@ -94,6 +99,7 @@ class RunResult:
             "max_path_error_m": self.max_path_error_m,
             "dry_slots": self.dry_slots,
             "late_fraction": self.late_fraction,
+            "energy": self.energy,
         }
 
 
@@ -118,7 +124,7 @@ class _Recorder:
 
     The node's slot records and the station's final odometry and d-hat arrive through
     their sinks; only numbers are kept (no record objects), so a run of many laps costs
-    about 60 bytes per fast slot, and :meth:`data` rebuilds the very arrays
+    about 90 bytes per fast slot, and :meth:`data` rebuilds the very arrays
     :meth:`RunData.from_objects` would.
     """
 
@@ -126,6 +132,8 @@ class _Recorder:
         self.slot = array("q")
         self.pose = array("d")
         self.d = array("d")
+        self.u = array("d")
+        self.w = array("d")
         self.odo_k = array("q")
         self.odo_p = array("d")
         self.dh_s = array("q")
@@ -138,6 +146,14 @@ class _Recorder:
         self.slot.append(rec.slot)
         self.pose.extend(rec.pose)
         self.d.append(rec.d)
+        self.u.extend(rec.u)
+        self.w.extend(rec.w)
+
+    def motor_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The applied voltages, true wheel speeds and disturbance per slot (the energy)."""
+        u = np.frombuffer(self.u, dtype=float).reshape(-1, 2).copy()
+        w = np.frombuffer(self.w, dtype=float).reshape(-1, 2).copy()
+        return u, w, np.array(self.d, dtype=float)
 
     def _odometry(self, k: int, pose: tuple[float, float, float]) -> None:
         self.odo_k.append(k)
@@ -209,6 +225,10 @@ class VirtualRunner:
         self.now = 0
         self.sc_sends = array("q")
         self.ca_sends = array("q")
+        # Datagram sizes, for the radio energy (common/energy.py): bytes, not just packets.
+        self.sizes: dict[str, Counter[int]] = {
+            k: Counter() for k in ("sc_sent", "sc_delivered", "ca_sent", "ca_delivered")
+        }
 
     def _at(self, t: int, prio: int, fn: Callable[[int], None]) -> None:
         heapq.heappush(self._q, (t, prio, self._n, fn))
@@ -219,6 +239,7 @@ class VirtualRunner:
         data = self.node.sample(t)
         if data is not None:
             self.sc_sends.append(t)
+            self.sizes["sc_sent"][len(data)] += 1
             rec = self.sc_link.receive_datagram(data, t)
             if not rec.dropped:
                 self._at(rec.t_out_ns, PRIO_NET, self._release_sc)
@@ -230,21 +251,25 @@ class VirtualRunner:
 
     def _release_sc(self, t: int) -> None:
         for _, data in self.sc_link.handle_timer(t):
+            self.sizes["sc_delivered"][len(data)] += 1
             for out in self.station.receive_datagram(data, t):
                 self._at(t + self.compute_ns, PRIO_NET, lambda tt, out=out: self._send_ca(tt, out))
 
     def _send_ca(self, t: int, data: bytes) -> None:
         self.ca_sends.append(t)
+        self.sizes["ca_sent"][len(data)] += 1
         rec = self.ca_link.receive_datagram(data, t)
         if not rec.dropped:
             self._at(rec.t_out_ns, PRIO_NET, self._release_ca)
 
     def _release_ca(self, t: int) -> None:
         for _, data in self.ca_link.handle_timer(t):
+            self.sizes["ca_delivered"][len(data)] += 1
             self.node.receive_datagram(data, t)
 
     # -- running ----------------------------------------------------------------------
     def run(self) -> RunResult:
+        """Run the events in time order until the path end (+ run.t_after_done) or t_max."""
         cfg = self.system.cfg["run"]
         t_max = round(run_t_max(self.system.cfg) * T_NS_PER_S)
         after = round(cfg["t_after_done"] * T_NS_PER_S)
@@ -268,7 +293,8 @@ class VirtualRunner:
             self.sc_sends,
             self.ca_sends,
             self.now,
-            self.recorder,
+            sizes=self.sizes,
+            recorder=self.recorder,
         )
 
 
@@ -314,6 +340,7 @@ class RunData:
         ca_sends: list[int],
         t_end_ns: int,
     ) -> RunData:
+        """What a run left in a node and a station (and the send times), as plain data."""
         slots = node.slots
         ts = node.t_start_ns
         return cls(
@@ -333,6 +360,8 @@ class RunData:
 
 @dataclass(frozen=True)
 class RunStats:
+    """J1-J4 (40)-(43) on the odometry and on the true pose, completion, the d-hat metric."""
+
     costs: Costs
     costs_true: Costs
     completed: bool
@@ -382,6 +411,7 @@ def collect(
     sc_sends: Any,
     ca_sends: Any,
     t_end_ns: int,
+    sizes: dict[str, Counter[int]] | None = None,
     recorder: _Recorder | None = None,
 ) -> RunResult:
     """The virtual runner's result: the shared statistics plus the objects for traces."""
@@ -391,6 +421,9 @@ def collect(
         data = recorder.data(node, station, sc_sends, ca_sends, t_end_ns)
     st = summarize_run(system, data)
     rt = node.stats.round_trips
+    energy = None
+    if sizes is not None:
+        energy = run_energy(system, sizes, node, t_end_ns / T_NS_PER_S, recorder)
     return RunResult(
         scenario=system.scenario.name,
         seed=seed,
@@ -410,6 +443,41 @@ def collect(
         station=station,
         links=links,
         system=system,
+        energy=energy,
+    )
+
+
+def _expand(sizes: Counter[int]) -> list[int]:
+    return [n for n, c in sorted(sizes.items()) for _ in range(c)]
+
+
+def run_energy(
+    system: System,
+    sizes: dict[str, Counter[int]],
+    node: SensorNode,
+    duration_s: float,
+    recorder: _Recorder | None = None,
+) -> dict[str, Any]:
+    """The ``energy`` section of a run: the radios from the datagram sizes, the motors from
+    the per-slot truth (common/energy.py), from the records or the compact recorder."""
+    if recorder is not None:
+        u, w, d = recorder.motor_arrays()
+    else:
+        slots = node.slots
+        u = np.array([x.u for x in slots]) if slots else np.zeros((0, 2))
+        w = np.array([x.w for x in slots]) if slots else np.zeros((0, 2))
+        d = np.array([x.d for x in slots]) if slots else np.zeros(0)
+    return energy_summary(
+        system.cfg,
+        _expand(sizes["sc_sent"]),
+        _expand(sizes["ca_delivered"]),
+        _expand(sizes["ca_sent"]),
+        _expand(sizes["sc_delivered"]),
+        duration_s,
+        sum(sizes["sc_sent"].values()),
+        u,
+        w,
+        d,
     )
 
 

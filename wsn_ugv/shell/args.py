@@ -14,6 +14,8 @@ import socket
 import sys
 import time
 
+from common.limits import MAX_SECONDS
+
 __all__ = [
     "parse_addr", "DEFAULT_HOST", "MAX_SECONDS", "MAX_ADVANCE_NS",
     "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
@@ -22,7 +24,6 @@ __all__ = [
 ]
 
 DEFAULT_HOST = "127.0.0.1"
-MAX_SECONDS = 3600.0
 MAX_ADVANCE_NS = 5_000_000
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 # Host names: RFC 1123 labels, plus '_' (docker compose service names use it).
@@ -99,6 +100,7 @@ def use_rt_priority(priority: int | None) -> int | None:
 
 
 def bind_addr_arg(text: str) -> tuple[str, int]:
+    """argparse type: HOST:PORT to bind (port 0 picks a free one)."""
     try:
         return parse_addr(text, allow_port0=True)
     except ValueError as e:
@@ -106,6 +108,7 @@ def bind_addr_arg(text: str) -> tuple[str, int]:
 
 
 def dest_addr_arg(text: str) -> tuple[str, int]:
+    """argparse type: HOST:PORT to send to (port 1-65535)."""
     try:
         return parse_addr(text, allow_port0=False)
     except ValueError as e:
@@ -113,6 +116,7 @@ def dest_addr_arg(text: str) -> tuple[str, int]:
 
 
 def seconds_arg(text: str) -> float:
+    """argparse type: seconds in [0, MAX_SECONDS]."""
     try:
         v = float(text)
     except ValueError:
@@ -123,6 +127,7 @@ def seconds_arg(text: str) -> float:
 
 
 def cap_arg(text: str) -> float | str:
+    """argparse type: the delay cap of (2), seconds > 0, or 'none' (no cap)."""
     if text.strip().lower() in ("none", "off", ""):
         return "none"
     v = seconds_arg(text)
@@ -132,6 +137,7 @@ def cap_arg(text: str) -> float | str:
 
 
 def prob_arg(text: str) -> float:
+    """argparse type: a loss probability p in [0, 1), (3)-(4)."""
     try:
         v = float(text)
     except ValueError:
@@ -144,6 +150,7 @@ def prob_arg(text: str) -> float:
 
 
 def seed_arg(text: str) -> int:
+    """argparse type: a random seed >= 0."""
     try:
         v = int(text)
     except ValueError:
@@ -154,6 +161,7 @@ def seed_arg(text: str) -> int:
 
 
 def name_arg(text: str) -> str:
+    """argparse type: a direction name, 1-32 of [A-Za-z0-9_-], not both/all."""
     if not _NAME_RE.match(text) or text in ("both", "all"):
         raise argparse.ArgumentTypeError(
             f"{text!r}: a direction name is 1-32 characters of [A-Za-z0-9_-], not both/all"
@@ -162,6 +170,7 @@ def name_arg(text: str) -> str:
 
 
 def advance_arg(text: str) -> str | int:
+    """argparse type: the timer advance, 'auto' or microseconds (returned in ns)."""
     if text.strip().lower() == "auto":
         return "auto"
     try:
@@ -176,6 +185,7 @@ def advance_arg(text: str) -> str | int:
 
 
 def rt_priority_arg(text: str) -> int:
+    """argparse type: a SCHED_FIFO priority, 1-99."""
     try:
         v = int(text)
     except ValueError:
@@ -186,6 +196,7 @@ def rt_priority_arg(text: str) -> int:
 
 
 def threshold_ms_arg(text: str) -> float:
+    """argparse type: a stall threshold, ms in [0.05, 10000]."""
     try:
         v = float(text)
     except ValueError:
@@ -196,6 +207,7 @@ def threshold_ms_arg(text: str) -> float:
 
 
 def positive_seconds_arg(text: str) -> float:
+    """argparse type: seconds > 0 (and <= MAX_SECONDS)."""
     v = seconds_arg(text)
     if v <= 0:
         raise argparse.ArgumentTypeError(f"{text!r}: must be > 0 seconds")
