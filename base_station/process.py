@@ -24,6 +24,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from base_station.station import BaseStation, StepRecord
 from common.config import load_config, resolve_scenario, run_t_max
@@ -80,7 +81,26 @@ class BaseProcess:
         self.sink = sink_from_args(args, "base", self.system.path.points, n=self.system.N)
         self._steps_csv: CsvStream | None = None
         self._sends_csv: CsvStream | None = None
-        self.station.steps.sinks.append(self._on_step)
+        self._odo_csv: CsvStream | None = None
+        self._dhat_csv: CsvStream | None = None
+        # The station's records of one datagram wait here until its reply is sent.
+        self._pending: list[tuple[str, Any]] = []
+        self.station.steps.sinks.append(lambda rec: self._pending.append(("step", rec)))
+        self.station.odometry_sinks.append(
+            lambda k, p: self._pending.append(("odometry", (k, p)))
+        )
+        self.station.d_hat_sinks.append(lambda s, v: self._pending.append(("d_hat", (s, v))))
+
+    def _write_pending(self) -> None:
+        for kind, x in self._pending:
+            if kind == "step":
+                self._on_step(x)
+            elif kind == "odometry" and self._odo_csv is not None:
+                k, p = x
+                self._odo_csv.write({"k": k, "x": p[0], "y": p[1], "theta": p[2]})
+            elif kind == "d_hat" and self._dhat_csv is not None:
+                self._dhat_csv.write({"slot": x[0], "d_hat": x[1]})
+        self._pending.clear()
 
     def _on_step(self, rec: StepRecord) -> None:
         self.sink.log_step(
@@ -105,6 +125,8 @@ class BaseProcess:
             if self._sends_csv is not None:
                 self._sends_csv.write({"t_ns": t})
         self.compute_ns.append(time.monotonic_ns() - now)
+        # The traces after the reply, so that writing them never delays it.
+        self._write_pending()
         if st.done_k is not None and self.done_at is None:
             self.done_at = now
 
@@ -119,18 +141,12 @@ class BaseProcess:
         linger = args.linger if args.linger is not None else cfg["t_after_done"]
         transport = make_transport(args, "base")
         self.transport = transport
-        steps_csv = odo_csv = dhat_csv = None
+        steps_csv = None
         if self.out:
             steps_csv = CsvStream(self.out / "base_steps.csv", list(flatten(_blank_step())))
-            odo_csv = CsvStream(self.out / "base_odometry.csv", ["k", "x", "y", "theta"])
-            dhat_csv = CsvStream(self.out / "base_d_hat.csv", ["slot", "d_hat"])
+            self._odo_csv = CsvStream(self.out / "base_odometry.csv", ["k", "x", "y", "theta"])
+            self._dhat_csv = CsvStream(self.out / "base_d_hat.csv", ["slot", "d_hat"])
             self._sends_csv = CsvStream(self.out / "base_sends.csv", ["t_ns"])
-            self.station.odometry_sinks.append(
-                lambda k, p: odo_csv.write({"k": k, "x": p[0], "y": p[1], "theta": p[2]})
-            )
-            self.station.d_hat_sinks.append(
-                lambda s, v: dhat_csv.write({"slot": s, "d_hat": v})
-            )
         stop = asyncio.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
@@ -163,7 +179,8 @@ class BaseProcess:
             transport.close()
             self.sink.close()
             self.station.flush_records()
-            for f in (steps_csv, odo_csv, dhat_csv, self._sends_csv):
+            self._write_pending()
+            for f in (steps_csv, self._odo_csv, self._dhat_csv, self._sends_csv):
                 if f:
                     f.close()
         summary = self.summary(reason, t_begin)

@@ -141,13 +141,9 @@ class SensorProcess:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal)
-
-        def on_sample(smp: SampleRecord) -> None:
-            sink.log_sample(smp.k, smp.t_ns, smp.y, smp.sent)
-            if samples_csv:
-                samples_csv.write(flatten(smp))
-
-        node.samples.sinks.append(on_sample)
+        # A sample's record waits until the slot's time-critical work is done.
+        new_samples: list[SampleRecord] = []
+        node.samples.sinks.append(new_samples.append)
         transport.start(loop, self._receive)
         timer = DeadlineTimer(loop)
         monitor = StallMonitor(period_s=0.01, threshold_ms=5.0)
@@ -219,6 +215,11 @@ class SensorProcess:
                 )
                 if slots_csv:
                     slots_csv.write(flatten(rec))
+                for smp in new_samples:
+                    sink.log_sample(smp.k, smp.t_ns, smp.y, smp.sent)
+                    if samples_csv:
+                        samples_csv.write(flatten(smp))
+                new_samples.clear()
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)

@@ -350,6 +350,12 @@ MOUNTS: dict[str, tuple[str, str, str, str]] = {
         "run",
         "run the three processes on loopback and the path once",
     ),
+    "soak": (
+        "wsn_ugv.app.soak",
+        "add_arguments",
+        "run",
+        "packet-disorder limits: a grid of delays/losses/any key, seeds in virtual time",
+    ),
     "report": (
         "wsn_ugv.app.report",
         "add_arguments",

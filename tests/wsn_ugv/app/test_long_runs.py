@@ -1,0 +1,199 @@
+"""Long runs (issue 9, item 4): run.laps, and records that stay bounded in memory.
+
+A wall-clock soak drives the closed path many times for half an hour, so nothing the
+cores or the shells keep per slot, sample or step may pile up: the records stream to
+sinks (the traces) and only rings of them stay.
+"""
+
+from __future__ import annotations
+
+import gc
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from base_station.station import BaseStation
+from common.config import ConfigError, load_config, resolve_scenario
+from common.path import make_path
+from common.records import RecordLog
+from common.system import build_system
+from sensor_node.node import SensorNode
+from wsn_ugv.app.sim import RING, VirtualRunner
+
+
+def _system(laps=1, scenario="e", **run):
+    cfg = load_config()
+    cfg["run"]["laps"] = laps
+    cfg["run"].update(run)
+    return build_system(resolve_scenario(cfg, scenario))
+
+
+def _closed_loop(keep, slots, marks=()):
+    """The sans-IO node and station on an ideal one-slot network, on a long path (never
+    done); the traced memory at each slot count in ``marks``."""
+    system = _system(laps=40)
+    T = system.T_ns
+    node, base = SensorNode(system, 3, keep=keep), BaseStation(system, keep=keep)
+    due: dict[int, list[bytes]] = {}
+    mem = []
+    tracemalloc.start()
+    try:
+        for slot in range(slots):
+            t = slot * T
+            for pkt in due.pop(slot, []):
+                node.receive_datagram(pkt, t - 1)
+            d = node.sample(t)
+            node.actuate(t)
+            if d is not None:
+                for pkt in base.receive_datagram(d, t + 1):
+                    due.setdefault(slot + 1, []).append(pkt)
+            if slot + 1 in marks:
+                gc.collect()
+                mem.append(tracemalloc.get_traced_memory()[0])
+    finally:
+        tracemalloc.stop()
+    return node, base, mem
+
+
+def _sizes(node, base):
+    return {
+        "slots": len(node.slots),
+        "samples": len(node.samples),
+        "steps": len(base.steps),
+        "odometry": len(base.odometry),
+        "d_hat": len(base.d_hat),
+        "sent": len(base.sent),
+        "switches": len(base.switches.slots),
+        "send_times": len(node._send_time),
+    }
+
+
+def test_the_cores_records_stay_bounded_as_the_run_grows():
+    """N and 4N slots: the same containers' sizes, and the memory does not grow with them."""
+    n = 500
+    node1, base1, _ = _closed_loop(RING, n)
+    node4, base4, mem = _closed_loop(RING, 4 * n, marks=(n, 4 * n))
+    s1, s4 = _sizes(node1, base1), _sizes(node4, base4)
+    assert s1 == s4, (s1, s4)
+    assert max(s4.values()) <= 2 * RING + 1
+    # ... while every record was made (and went to the sinks).
+    assert node4.slots.count == 4 * n and node4.samples.count == 2 * n
+    assert base4.steps.count >= n
+    # The round-trip reservoir counts every one and keeps a fixed buffer.
+    assert len(node4.stats.rtt_ns) == node4.stats.round_trips > n // 2
+    # 1500 more slots add (almost) nothing: kept records would be ~1 KB per slot.
+    grown = mem[1] - mem[0]
+    assert grown < 64_000, f"{grown} bytes more after {3 * n} more slots"
+
+
+def test_unbounded_records_would_grow():
+    """The control for the test above: with keep=None (a one-lap virtual run) they do grow."""
+    node, base, mem = _closed_loop(None, 1000, marks=(250, 1000))
+    assert len(node.slots) == 1000 and len(base.odometry) >= 400
+    assert mem[1] - mem[0] > 300_000
+
+
+def test_sinks_get_every_record_once_in_order():
+    """What streams out of a bounded station is what an unbounded one keeps."""
+    full_node, full, _ = _closed_loop(None, 600)
+    got_odo, got_dh = {}, {}
+    order = []
+
+    system = _system(laps=40)
+    node, base = SensorNode(system, 3, keep=8), BaseStation(system, keep=8)
+
+    def odo(k, p):
+        assert k not in got_odo
+        order.append(k)
+        got_odo[k] = p
+
+    def dh(s, v):
+        assert s not in got_dh
+        got_dh[s] = v
+
+    base.odometry_sinks.append(odo)
+    base.d_hat_sinks.append(dh)
+    slots = []
+    node.slots.sinks.append(slots.append)
+    due: dict[int, list[bytes]] = {}
+    for slot in range(600):
+        t = slot * system.T_ns
+        for pkt in due.pop(slot, []):
+            node.receive_datagram(pkt, t - 1)
+        d = node.sample(t)
+        node.actuate(t)
+        if d is not None:
+            for pkt in base.receive_datagram(d, t + 1):
+                due.setdefault(slot + 1, []).append(pkt)
+    base.flush_records()
+    assert got_odo == full.odometry and order == sorted(order)
+    assert got_dh == full.d_hat
+    assert [s.pose for s in slots] == [s.pose for s in full_node.slots]
+    assert node.t_start_ns == full_node.t_start_ns
+
+
+def test_record_log_keeps_the_newest():
+    log: RecordLog[int] = RecordLog(keep=3)
+    seen = []
+    log.sinks.append(seen.append)
+    for i in range(10):
+        log.append(i)
+    assert list(log) == [7, 8, 9] and log.last == 9 and log.count == 10 and len(log) == 3
+    assert seen == list(range(10))
+    with pytest.raises(ValueError):
+        RecordLog(keep=0)
+
+
+def test_a_bounded_virtual_run_gives_the_same_summary():
+    """Rings plus the compact recorder compute J1-J4 exactly as the full records do."""
+    system = _system()
+    for seed in (1, 4):
+        full = VirtualRunner(system, seed, keep_records=True).run()
+        ring = VirtualRunner(system, seed, keep_records=False).run()
+        assert full.summary() == ring.summary()
+        assert len(ring.node.slots) == RING < len(full.node.slots)
+
+
+def test_laps_drive_the_square_again_and_the_costs_cover_the_whole_run():
+    one = VirtualRunner(_system(1), 2).run()
+    three = VirtualRunner(_system(3), 2).run()
+    assert one.completed and three.completed
+    # Three laps take three times as long, and J1 sums over the whole run.
+    assert three.costs.J3 == pytest.approx(3 * one.costs.J3, rel=0.05)
+    assert 2.4 * one.costs_true.J1 < three.costs_true.J1 < 3.6 * one.costs_true.J1
+    # The run ends where it started, after the last lap; a long run keeps rings only.
+    assert np.hypot(*three.node.truth()[:2]) < 0.1
+    assert len(three.node.slots) == RING
+
+
+def test_one_lap_is_the_path_it_always_was():
+    p = make_path("square", 0.48)
+    assert p.points.tolist() == [[0, 0], [0.24, 0], [0.24, 0.48], [-0.24, 0.48], [-0.24, 0],
+                                 [0, 0]]
+    p3 = make_path("square", 0.48, laps=3)
+    assert p3.length == pytest.approx(3 * p.length)
+    xy = np.random.default_rng(0).uniform(-0.5, 0.8, (50, 2))
+    assert np.array_equal(p3.distance(xy), p.distance(xy))
+    # The window search of a many-lap path finds what a scan of every segment does.
+    for s_min in (0.1, 1.9, 3.5):
+        q = p3.point_at(s_min + 0.05) + 0.01
+        assert p3.project(q, s_min, s_min + 0.17) == pytest.approx(s_min + 0.05, abs=0.011)
+
+
+def test_laps_need_a_closed_path():
+    cfg = load_config()
+    cfg["run"]["laps"] = 2
+    cfg["path"]["kind"] = "staircase"
+    with pytest.raises(ConfigError, match="closed path"):
+        resolve_scenario(cfg, "e")
+    cfg["path"]["kind"] = "square"
+    cfg["run"]["laps"] = 0
+    with pytest.raises(ConfigError, match="run.laps"):
+        resolve_scenario(cfg, "e")
+
+
+def test_the_run_gives_up_after_laps_times_t_max():
+    r = VirtualRunner(_system(2, t_max=15.0), 1).run()
+    assert not r.completed and r.t_done is None
+    assert r.costs.J3 == pytest.approx(30.0, abs=0.25)

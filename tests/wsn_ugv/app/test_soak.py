@@ -1,0 +1,176 @@
+"""`wsn-ugv soak` (issue 9, item 1): axes, the grid in virtual time, its reports, the limit."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from common.config import load_config, resolve_scenario, with_overrides
+from common.system import build_system
+from netem.delay import ShiftedExponentialDelay
+from wsn_ugv.app.cli import main
+from wsn_ugv.app.sim import VirtualRunner, make_links
+from wsn_ugv.app.soak import (
+    NO_CAP_S,
+    Axis,
+    axis_overrides,
+    limits,
+    parse_axis,
+    point_overrides,
+    wall_points,
+)
+
+
+def _resolved(over, scenario="e"):
+    cfg = load_config()
+    return resolve_scenario(with_overrides(cfg, scenario, over), scenario)
+
+
+@pytest.mark.parametrize("mean", [0.04, 0.3, 0.6])
+def test_delay_mean_is_the_mean_one_way_delay_in_both_directions(mean):
+    """delay_mean=V: phi = V - eta (eta as configured), no cap, so E[tau] of (2) is V."""
+    cfg = load_config()
+    sc = _resolved(axis_overrides(cfg, "e", "delay_mean", mean))
+    net = sc.cfg["network"]
+    links = make_links(build_system(sc), 1)
+    for d, link in zip(("sc", "ca"), links, strict=True):
+        assert net[d]["eta"] == cfg["network"][d]["eta"]  # eta untouched
+        assert net[d]["phi"] + net[d]["eta"] == pytest.approx(mean)
+        assert link.delay.mean() == pytest.approx(mean, rel=1e-9)  # the cap truncates nothing
+        assert link.delay.cap_s == NO_CAP_S
+        uncapped = ShiftedExponentialDelay(net[d]["eta"], net[d]["phi"])
+        assert link.delay.quantile(0.999) == pytest.approx(uncapped.quantile(0.999))
+
+
+def test_loss_sets_both_directions():
+    sc = _resolved(axis_overrides(load_config(), "e", "loss", 0.45))
+    assert sc.cfg["network"]["sc"]["loss"] == sc.cfg["network"]["ca"]["loss"] == 0.45
+
+
+def test_a_dotted_axis_beats_the_scenarios_own_override():
+    """Scenario b sets timing.N = 1; an axis on timing.N applies after it."""
+    sc = _resolved({"timing.N": 4}, "b")
+    assert sc.cfg["timing"]["N"] == 4
+
+
+@pytest.mark.parametrize(
+    "axes, words",
+    [
+        (["network.sc.lose=0.1,0.2"], ["network.sc.lose"]),
+        (["network.sc.loss=0.1,1.5"], ["network.sc.loss", "1.5"]),
+        (["timing.N=2,two"], ["timing.N", "two"]),
+        (["delay_mean=0.01"], ["delay_mean", "0.01", "eta"]),
+        (["loss=0.2,x"], ["loss", "x"]),
+        (["loss=0.1", "delay_mean=0.1", "timing.N=2"], ["two"]),
+        (["loss=0.1", "network.ca.loss=0.2"], ["network.ca.loss"]),
+        (["nonsense"], ["KEY=V1"]),
+    ],
+)
+def test_a_bad_axis_is_a_clear_error_naming_it(axes, words, tmp_path, capsys):
+    argv = ["soak", "--out", str(tmp_path / "o"), "--seeds", "1", "--quiet"]
+    for a in axes:
+        argv += ["--axis", a]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    for w in words:
+        assert w in err, err
+    assert not (tmp_path / "o").exists()  # nothing ran
+
+
+def test_parse_axis_reads_toml_values():
+    assert parse_axis("network.ca.loss=0,0.3").values == (0, 0.3)
+    assert parse_axis("packet.dry_policy=hold,zero").values == ("hold", "zero")
+    assert parse_axis("delay_mean=1").values == (1.0,)
+
+
+def _point(value, completed, j1):
+    return {"values": {"x": value}, "completed": completed,
+            "indexes": {"J1_true": {"mean": j1}}}
+
+
+def test_the_limit_is_the_last_passing_value_before_the_first_failure():
+    ax = Axis("x", (1, 2, 3, 4, 5))
+    pts = [_point(1, 1.0, 100), _point(2, 0.95, 199), _point(3, 1.0, 201),
+           _point(4, 1.0, 150), _point(5, 0.5, 100)]
+    out = limits([ax], pts)
+    # 3 fails on J1 (> 2 x 100); 4 passes again but is past a failure.
+    assert out["limit"]["x"] == 2
+    assert out["limit_detail"]["passing"] == [True, True, False, True, False]
+    pts[1]["completed"] = 0.9  # completion below 95 %
+    assert limits([ax], pts)["limit"]["x"] == 1
+    pts[0]["completed"] = 0.9
+    assert limits([ax], pts)["limit"]["x"] is None
+    pts = [_point(v, 1.0, 100) for v in ax.values]
+    assert limits([ax], pts)["limit"]["x"] == 5
+
+
+def test_the_limits_of_a_grid_are_along_each_axis():
+    a, b = Axis("a", (0, 1, 2)), Axis("b", (10, 20))
+    j1 = {(0, 10): 100, (1, 10): 150, (2, 10): 300, (0, 20): 150, (1, 20): 250, (2, 20): 150}
+    pts = [{"values": {"a": x, "b": y}, "completed": 1.0, "indexes": {"J1_true": {"mean": v}}}
+           for (x, y), v in j1.items()]
+    out = limits([a, b], pts)
+    assert out["limit"] == {"a": 1, "b": 20}
+    rows = out["limit_detail"]["a at each b"]
+    assert rows == [{"b": 10, "limit": 1}, {"b": 20, "limit": 0}]
+
+
+def test_wall_points_spread_across_the_range():
+    assert wall_points(8, 3) == [0, 4, 7]
+    assert wall_points(8, 1) == [0]
+    assert wall_points(3, 5) == [0, 1, 2]
+    assert wall_points(8, 0) == []
+
+
+def test_soak_writes_its_four_outputs_and_each_run_is_the_virtual_run(tmp_path, capsys):
+    out = tmp_path / "soak"
+    js = tmp_path / "copy.json"
+    rc = main(["soak", "--axis", "loss=0.1,0.6", "--axis", "delay_mean=0.04,0.3", "--seeds", "2",
+               "--jobs", "2", "--out", str(out), "--json", str(js), "--quiet"])
+    assert rc == 0
+    for f in ("soak.csv", "soak.json", "soak.png", "soak.md"):
+        assert (out / f).stat().st_size > 0, f
+    assert (out / "soak.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = list(csv.DictReader(open(out / "soak.csv")))
+    assert len(rows) == 2 * 2 * 2
+    assert list(rows[0]) == [
+        "loss", "delay_mean", "seed", "J1", "J2", "J3", "J4", "J1_true", "J2_true", "completed",
+        "max_path_error_m", "safe_stops", "dry_slots", "sc_dropped", "sc_duplicated",
+        "sc_reordered", "ca_dropped", "ca_duplicated", "ca_reordered", "late_fraction",
+    ]
+    s = json.loads((out / "soak.json").read_text())
+    assert json.loads(js.read_text()) == s
+    assert [a["key"] for a in s["axes"]] == ["loss", "delay_mean"]
+    assert len(s["points"]) == 4 and set(s["limit"]) == {"loss", "delay_mean"}
+    for p in s["points"]:
+        assert set(p["indexes"]) >= {"J1", "J2", "J3", "J4", "J1_true", "J2_true"}
+        assert {"mean", "lo", "hi", "n"} <= set(p["indexes"]["J1_true"])
+        assert 0.0 <= p["completed"] <= 1.0
+    # A row is the virtual run of its point: the same numbers as running it directly.
+    cfg = load_config()
+    over = point_overrides(cfg, "e", [Axis("loss", (0.6,)), Axis("delay_mean", (0.3,))],
+                           (0.6, 0.3))
+    direct = VirtualRunner(build_system(_resolved(over)), 2).run().summary()
+    row = next(r for r in rows if r["loss"] == "0.6" and r["delay_mean"] == "0.3"
+               and r["seed"] == "2")
+    for k in ("J1", "J2", "J4", "J1_true", "max_path_error_m"):
+        assert float(row[k]) == pytest.approx(direct[k], rel=1e-12), k
+    assert row["ca_dropped"] == str(direct["packets"]["ca"]["dropped"])
+    # At 0.3 s one way the round trip is longer than NT = 0.2 s most of the time.
+    assert float(row["late_fraction"]) > 0.5
+    md = (out / "soak.md").read_text()
+    assert "| loss | delay_mean | completed |" in md and "## Limit" in md
+
+
+def test_a_longer_delay_degrades_the_loop(tmp_path):
+    """The default axis, cut short: past NT the J1_true mean grows and the limit is found."""
+    out = tmp_path / "soak"
+    assert main(["soak", "--axis", "delay_mean=0.04,0.6", "--seeds", "3", "--jobs", "2",
+                 "--out", str(out), "--quiet"]) == 0
+    s = json.loads((out / "soak.json").read_text())
+    first, last = s["points"]
+    assert first["completed"] == 1.0
+    assert last["indexes"]["J1_true"]["mean"] > 2 * first["indexes"]["J1_true"]["mean"]
+    assert s["limit"]["delay_mean"] == 0.04

@@ -1,0 +1,647 @@
+"""`wsn-ugv soak`: the packet-disorder limits of the loop, mapped in virtual time (issue 9).
+
+One or two axes (a dotted configuration key, or the shortcuts ``delay_mean`` and ``loss``)
+make a grid; every grid point runs R seeds in virtual time, in parallel. DIR receives
+``soak.csv`` (one row per run), ``soak.json`` (per point: mean and 95 % t-interval of
+every index, the completion fraction; the ``limit`` of each axis), ``soak.png`` and
+``soak.md``. ``--wall K`` runs K points again on the wall clock through the real proxy
+(the demo) and says whether their J1, J2 and J4 fall inside the virtual range there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from common.config import ConfigError, dump_toml, load_config, resolve_scenario, with_overrides
+from common.stats import clean, interval
+from wsn_ugv.shell.files import write_json_atomic
+
+SHORTCUTS = ("delay_mean", "loss")
+# "No cap" for the delay_mean shortcut: the configuration wants a finite cap > eta, and a
+# cap of 1000 s truncates nothing (P[tau > 1000 s] = exp(-1000 / phi) = 0 for any phi here).
+NO_CAP_S = 1000.0
+DEFAULT_AXIS = "delay_mean=0.04,0.12,0.2,0.28,0.36,0.44,0.52,0.6"  # 0.04 to 0.6 s, 8 steps
+DEFAULT_SEEDS = 10
+INDEXES = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
+EXTRA = ("max_path_error_m", "late_fraction", "dry_slots", "safe_stops")
+COMPLETION_LIMIT = 0.95  # a point passes with at least this completion fraction ...
+J1_LIMIT = 2.0  # ... and a J1_true mean at most this times the first point's
+WALL_SEEDS = 2  # seeds per wall-clock point (the issue says 1-3)
+WALL_INDEXES = ("J1", "J2", "J4")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One axis of the grid: a dotted configuration key or a shortcut, and its values."""
+
+    key: str
+    values: tuple[Any, ...]
+
+    @property
+    def label(self) -> str:
+        """The axis as a plot label."""
+        if self.key == "delay_mean":
+            return "mean one-way delay eta + phi, both directions (s; no cap)"
+        if self.key == "loss":
+            return "loss probability, both directions"
+        return self.key
+
+
+def parse_value(text: str) -> Any:
+    """One axis value: a TOML scalar (number, true/false, quoted string) or a bare string."""
+    text = text.strip()
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_axis(text: str) -> Axis:
+    """``KEY=V1,V2,...`` as an :class:`Axis` (the values are checked by :func:`check_axes`)."""
+    key, sep, vals = text.partition("=")
+    key = key.strip()
+    if not sep or not key or not vals.strip():
+        raise ConfigError(f"--axis {text!r}: expected KEY=V1,V2,... (e.g. loss=0,0.3,0.6)")
+    values = tuple(parse_value(v) for v in vals.split(","))
+    if key in SHORTCUTS:
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ConfigError(f"--axis {key}: {v!r} is not a number")
+        values = tuple(float(v) for v in values)
+    return Axis(key, values)
+
+
+def axis_overrides(cfg: dict[str, Any], scenario: str, key: str, value: Any) -> dict[str, Any]:
+    """The dotted configuration keys that one axis value sets.
+
+    ``delay_mean=V``: in both directions phi = V - eta (eta as configured for the scenario;
+    the mean of eq. (2) is eta + phi) and no cap; ``loss=V``: the loss of eqs. (3)-(4) in
+    both directions; any other key is itself.
+    """
+    if key == "delay_mean":
+        net = resolve_scenario(cfg, scenario).cfg["network"]
+        out: dict[str, Any] = {}
+        for d in ("sc", "ca"):
+            eta = net[d]["eta"]
+            if value < eta:
+                raise ConfigError(
+                    f"--axis delay_mean: {value} is below network.{d}.eta = {eta} "
+                    "(the mean one-way delay is eta + phi, phi >= 0)"
+                )
+            out[f"network.{d}.phi"] = value - eta
+            out[f"network.{d}.cap"] = NO_CAP_S
+        return out
+    if key == "loss":
+        return {"network.sc.loss": value, "network.ca.loss": value}
+    return {key: value}
+
+
+def point_overrides(
+    cfg: dict[str, Any], scenario: str, axes: list[Axis], values: tuple[Any, ...]
+) -> dict[str, Any]:
+    """The dotted keys a grid point sets (every axis at its value)."""
+    out: dict[str, Any] = {}
+    for ax, v in zip(axes, values, strict=True):
+        out.update(axis_overrides(cfg, scenario, ax.key, v))
+    return out
+
+
+def check_axes(cfg: dict[str, Any], scenario: str, axes: list[Axis]) -> None:
+    """Every axis value makes a valid configuration; else a ConfigError naming key and value."""
+    if len(axes) > 2:
+        raise ConfigError(f"at most two --axis make a grid (got {len(axes)})")
+    keys = [a.key for a in axes]
+    if len(set(keys)) != len(keys):
+        raise ConfigError(f"--axis {keys[0]} is given twice")
+    touched: list[set[str]] = []
+    for ax in axes:
+        if not ax.values:
+            raise ConfigError(f"--axis {ax.key}: no values")
+        sets: set[str] = set()
+        for v in ax.values:
+            over = axis_overrides(cfg, scenario, ax.key, v)
+            try:
+                with_overrides(cfg, scenario, over)
+            except ConfigError as e:
+                raise ConfigError(f"--axis {ax.key}={v!r}: {e}") from None
+            sets |= set(over)
+        touched.append(sets)
+    if len(touched) == 2 and touched[0] & touched[1]:
+        raise ConfigError(
+            f"--axis {keys[0]} and --axis {keys[1]} both set {sorted(touched[0] & touched[1])}"
+        )
+
+
+def grid(axes: list[Axis]) -> list[tuple[Any, ...]]:
+    """The grid points, the first axis varying slowest."""
+    return list(itertools.product(*(a.values for a in axes)))
+
+
+# -- the virtual runs ------------------------------------------------------------------
+_SYSTEMS: dict[tuple[Any, ...], Any] = {}
+
+
+def _one_run(job: tuple[str | None, str, tuple[tuple[str, Any], ...], int]) -> dict[str, Any]:
+    """One seed of one grid point in virtual time (a worker process); the run's summary."""
+    from common.system import build_system
+    from wsn_ugv.app.sim import VirtualRunner
+
+    config, scenario, over, seed = job
+    key = (config, scenario, over)
+    system = _SYSTEMS.get(key)
+    if system is None:
+        cfg = with_overrides(load_config(config), scenario, dict(over))
+        system = build_system(resolve_scenario(cfg, scenario))
+        _SYSTEMS[key] = system
+    # Rings, not every record: a soak point may be a long run (run.laps).
+    return VirtualRunner(system, seed, keep_records=False).run().summary()
+
+
+def run_row(axes: list[Axis], values: tuple[Any, ...], summary: dict[str, Any]) -> dict[str, Any]:
+    """The soak.csv row of one run; fields a branch may not have yet read as 0."""
+    row: dict[str, Any] = {a.key: v for a, v in zip(axes, values, strict=True)}
+    row["seed"] = summary["seed"]
+    for k in INDEXES:
+        row[k] = summary.get(k)
+    row["completed"] = bool(summary.get("completed"))
+    row["max_path_error_m"] = summary.get("max_path_error_m")
+    row["safe_stops"] = summary.get("safe_stops", 0)
+    row["dry_slots"] = summary.get("dry_slots", 0)
+    packets = summary.get("packets", {})
+    for d in ("sc", "ca"):
+        p = packets.get(d, {})
+        for k in ("dropped", "duplicated", "reordered"):
+            row[f"{d}_{k}"] = p.get(k, 0)
+    row["late_fraction"] = summary.get("late_fraction")
+    return row
+
+
+def run_grid(
+    config: str | None,
+    scenario: str,
+    axes: list[Axis],
+    seeds: int,
+    jobs: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Every grid point x seeds 1..R in virtual time, in parallel; the soak.csv rows."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    cfg = load_config(config)
+    check_axes(cfg, scenario, axes)
+    points = grid(axes)
+    work = []
+    for vals in points:
+        over = tuple(sorted(point_overrides(cfg, scenario, axes, vals).items()))
+        for seed in range(1, seeds + 1):
+            work.append((vals, (config, scenario, over, seed)))
+    jobs = jobs or min(len(work), os.cpu_count() or 1)
+    rows = []
+    if jobs <= 1:
+        results = map(_one_run, (w for _, w in work))
+        for i, ((vals, _), r) in enumerate(zip(work, results, strict=True)):
+            rows.append(run_row(axes, vals, r))
+            if progress:
+                progress(i + 1, len(work))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            chunk = max(1, seeds // 2)  # a worker builds a point's system once per chunk
+            results = ex.map(_one_run, [w for _, w in work], chunksize=chunk)
+            for i, ((vals, _), r) in enumerate(zip(work, results, strict=True)):
+                rows.append(run_row(axes, vals, r))
+                if progress:
+                    progress(i + 1, len(work))
+    return rows
+
+
+# -- the statistics -------------------------------------------------------------------------
+def aggregate(
+    axes: list[Axis], rows: list[dict[str, Any]], scenario: str, seeds: int
+) -> dict[str, Any]:
+    """soak.json: per grid point the mean and 95 % interval of every index, the completion
+    fraction and the run-by-run range; the ``limit`` of each axis."""
+    points = []
+    for vals in grid(axes):
+        rs = [r for r in rows if all(r[a.key] == v for a, v in zip(axes, vals, strict=True))]
+        pt: dict[str, Any] = {
+            "values": {a.key: v for a, v in zip(axes, vals, strict=True)},
+            "runs": len(rs),
+            "completed": sum(r["completed"] for r in rs) / len(rs) if rs else None,
+        }
+        pt["indexes"] = {k: interval([r[k] for r in rs]) for k in INDEXES + EXTRA}
+        pt["range"] = {k: _range([r[k] for r in rs]) for k in INDEXES}
+        points.append(pt)
+    out = {
+        "scenario": scenario,
+        "seeds": [1, seeds],
+        "axes": [{"key": a.key, "values": list(a.values)} for a in axes],
+        "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%", "max_path_error_m": "m"},
+        "criteria": {
+            "completion_at_least": COMPLETION_LIMIT,
+            "J1_true_mean_at_most_times_first_point": J1_LIMIT,
+        },
+        "points": points,
+    }
+    out.update(limits(axes, points))
+    return clean(out)
+
+
+def _range(values: list[Any]) -> list[float] | None:
+    xs = [v for v in values if v is not None and math.isfinite(v)]
+    return [min(xs), max(xs)] if xs else None
+
+
+def passes(point: dict[str, Any], j1_first: float | None) -> bool:
+    """Completion >= 95 % and a J1_true mean <= 2x the first grid point's."""
+    m = point["indexes"]["J1_true"]["mean"]
+    c = point["completed"]
+    if c is None or c < COMPLETION_LIMIT or m is None or j1_first is None:
+        return False
+    return m <= J1_LIMIT * j1_first
+
+
+def limit_along(values: list[Any], ok: list[bool]) -> Any:
+    """The last value of the unbroken run of passing points from the first (None if the
+    first fails): a value that passes again after a failure is not a limit."""
+    last = None
+    for v, good in zip(values, ok, strict=True):
+        if not good:
+            break
+        last = v
+    return last
+
+
+def limits(axes: list[Axis], points: list[dict[str, Any]]) -> dict[str, Any]:
+    """``limit``: for each axis, the last value at which completion >= 95 % and the J1_true
+    mean <= 2x that of the first grid point, along the axis with the other one (if any) at
+    its first value; ``limit_detail`` has the pass/fail of every point and, with two axes,
+    the limit along each axis at every value of the other."""
+    j1_first = points[0]["indexes"]["J1_true"]["mean"] if points else None
+    ok = {tuple(p["values"].values()): passes(p, j1_first) for p in points}
+    limit: dict[str, Any] = {}
+    detail: dict[str, Any] = {"passing": [ok[tuple(p["values"].values())] for p in points]}
+    for i, ax in enumerate(axes):
+        if len(axes) == 1:
+            limit[ax.key] = limit_along(list(ax.values), [ok[(v,)] for v in ax.values])
+            continue
+        other = axes[1 - i]
+
+        def key(v: Any, w: Any, i: int = i) -> tuple[Any, Any]:
+            return (v, w) if i == 0 else (w, v)
+
+        per_other = []
+        for w in other.values:
+            lim = limit_along(list(ax.values), [ok[key(v, w)] for v in ax.values])
+            per_other.append({other.key: w, "limit": lim})
+        limit[ax.key] = per_other[0]["limit"]
+        detail[f"{ax.key} at each {other.key}"] = per_other
+    return {"limit": limit, "limit_detail": detail}
+
+
+# -- the reports ---------------------------------------------------------------------------
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    """soak.csv: one row per run."""
+    import csv
+
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: "" if v is None else v for k, v in r.items()})
+
+
+def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None:
+    """soak.png: J1_true (mean, 95 % band, every run) and the completion against one axis;
+    with two axes a heat map of the J1_true mean, each cell with its completion."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    axes = [Axis(a["key"], tuple(a["values"])) for a in result["axes"]]
+    pts = result["points"]
+    title = f"wsn-ugv soak: scenario {result['scenario']}, {result['seeds'][1]} seeds per point"
+    if len(axes) == 1:
+        ax0 = axes[0]
+        numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in ax0.values)
+        x = np.array(ax0.values, dtype=float) if numeric else np.arange(len(ax0.values))
+        m = np.array([_nan(p["indexes"]["J1_true"]["mean"]) for p in pts])
+        lo = np.array([_nan(p["indexes"]["J1_true"]["lo"]) for p in pts])
+        hi = np.array([_nan(p["indexes"]["J1_true"]["hi"]) for p in pts])
+        comp = np.array([_nan(p["completed"]) * 100 for p in pts])
+        fig, ax = plt.subplots(figsize=(8, 5.6), dpi=120)
+        xs = [x[list(ax0.values).index(r[ax0.key])] for r in rows]
+        ys = [_nan(r["J1_true"]) for r in rows]
+        # On a log scale a t-interval reaching below every run (or below 0) says nothing:
+        # the band stops at the lowest run of its point.
+        low_run = np.array([np.nanmin([y for xx, y in zip(xs, ys, strict=True) if xx == xv]
+                                      + [np.nan]) for xv in x])
+        ax.fill_between(x, np.fmax(lo, low_run), hi, color="tab:blue", alpha=0.2,
+                        label="95 % interval of the mean")
+        cs = ["tab:blue" if r["completed"] else "tab:red" for r in rows]
+        ax.scatter(xs, ys, s=10, c=cs, alpha=0.5, zorder=2,
+                   label="one run (red: not completed)")
+        ax.plot(x, m, "o-", color="tab:blue", zorder=3, label="J1_true mean")
+        base = m[0]
+        if np.isfinite(base):
+            ax.axhline(J1_LIMIT * base, color="tab:blue", ls=":", lw=1,
+                       label=f"{J1_LIMIT:g} x the first point")
+        lim = result["limit"].get(ax0.key)
+        if lim is not None and numeric:
+            ax.axvline(float(lim), color="k", ls="--", lw=1, label=f"limit {lim:g}")
+        if ax0.key == "delay_mean":
+            # The mean round trip (1) is about twice the one-way mean: it reaches NT here.
+            nt = 0.2
+            ax.axvline(nt / 2, color="0.5", ls="-.", lw=1, label="mean round trip = NT")
+        ax.set_yscale("log")
+        ax.set_xlabel(ax0.label)
+        ax.set_ylabel("J1_true (mm, log scale)")
+        if not numeric:
+            ax.set_xticks(x, [str(v) for v in ax0.values])
+        ax2 = ax.twinx()
+        ax2.plot(x, comp, "s--", color="tab:green", label="completed (%)")
+        ax2.set_ylim(-5, 105)
+        ax2.set_ylabel("completed (%)", color="tab:green")
+        ax2.tick_params(axis="y", colors="tab:green")
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        fig.legend(h1 + h2, l1 + l2, loc="lower center", ncol=3, fontsize=8, frameon=False)
+        ax.set_title(title, fontsize=10)
+        ax.grid(True, which="major", alpha=0.3)
+    else:
+        a0, a1 = axes
+        grid_m = np.full((len(a1.values), len(a0.values)), np.nan)
+        grid_c = np.full_like(grid_m, np.nan)
+        for p in pts:
+            i = list(a0.values).index(p["values"][a0.key])
+            j = list(a1.values).index(p["values"][a1.key])
+            grid_m[j, i] = _nan(p["indexes"]["J1_true"]["mean"])
+            grid_c[j, i] = _nan(p["completed"])
+        fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
+        im = ax.imshow(np.log10(grid_m), origin="lower", cmap="viridis", aspect="auto")
+        cb = fig.colorbar(im, ax=ax)
+        cb.set_label("log10 J1_true mean (mm)")
+        for j in range(grid_m.shape[0]):
+            for i in range(grid_m.shape[1]):
+                if np.isfinite(grid_m[j, i]):
+                    ax.text(i, j, f"{grid_m[j, i]:.0f}\n{grid_c[j, i] * 100:.0f} %",
+                            ha="center", va="center", fontsize=7, color="w")
+        ax.set_xticks(range(len(a0.values)), [f"{v:g}" if _num(v) else str(v)
+                                              for v in a0.values])
+        ax.set_yticks(range(len(a1.values)), [f"{v:g}" if _num(v) else str(v)
+                                              for v in a1.values])
+        ax.set_xlabel(a0.label)
+        ax.set_ylabel(a1.label)
+        ax.set_title(title + "\ncell: J1_true mean (mm), completed", fontsize=10)
+    fig.tight_layout(rect=(0, 0.1 if len(axes) == 1 else 0, 1, 1))
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _nan(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
+def render_md(result: dict[str, Any]) -> str:
+    """soak.md: the grid as a table, the limits and the wall-clock check."""
+    keys = [a["key"] for a in result["axes"]]
+    lines = [
+        f"# wsn-ugv soak: scenario {result['scenario']}",
+        "",
+        f"Seeds 1-{result['seeds'][1]} per point, virtual time"
+        + (f", {result['time_s']:.0f} s" if result.get("time_s") else "")
+        + ". Means with 95 % t-intervals; J1, J2 in mm (J1_true, J2_true on the true pose), "
+        "J3 in s, J4 in %, the path error in m.",
+        "",
+    ]
+    head = keys + ["completed", "J1_true", "J1", "J2_true", "J3", "J4", "max path err",
+                   "late RTT"]
+    lines.append("| " + " | ".join(head) + " |")
+    lines.append("|" + "---|" * len(head))
+
+    def cell(iv: dict[str, Any], nd: int) -> str:
+        if iv["mean"] is None:
+            return "n/a"
+        return f"{iv['mean']:.{nd}f} [{iv['lo']:.{nd}f}, {iv['hi']:.{nd}f}]"
+
+    for p in result["points"]:
+        ix = p["indexes"]
+        c = p["completed"]
+        row = [str(p["values"][k]) for k in keys] + [
+            "n/a" if c is None else f"{c * 100:.0f} %",
+            cell(ix["J1_true"], 0),
+            cell(ix["J1"], 0),
+            cell(ix["J2_true"], 1),
+            cell(ix["J3"], 1),
+            cell(ix["J4"], 1),
+            cell(ix["max_path_error_m"], 3),
+            cell(ix["late_fraction"], 2),
+        ]
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "## Limit", ""]
+    lines.append(
+        f"The last value of each axis (the other at its first value) up to which every point "
+        f"completes in >= {COMPLETION_LIMIT * 100:.0f} % of the runs with a J1_true mean <= "
+        f"{J1_LIMIT:g}x that of the first point:"
+    )
+    lines.append("")
+    for k, v in result["limit"].items():
+        lines.append(f"- `{k}`: {'none (the first point fails)' if v is None else v}")
+    wall = result.get("wall")
+    if wall:
+        lines += ["", "## Wall clock", "",
+                  "The same points through the real proxy (`wsn-ugv demo`); inside = within "
+                  "the range of the virtual runs at that point.", ""]
+        lines.append("| point | seed | completed | J1 | J2 | J4 | inside |")
+        lines.append("|---|---|---|---|---|---|---|")
+        for w in wall["points"]:
+            name = ", ".join(f"{k}={v}" for k, v in w["values"].items())
+            for r in w["runs"]:
+                vals = [_fmt(r.get(k)) for k in WALL_INDEXES]
+                ins = ", ".join(f"{k} {'yes' if r['inside'].get(k) else 'NO'}"
+                                for k in WALL_INDEXES)
+                lines.append(f"| {name} | {r['seed']} | {r.get('completed')} | "
+                             + " | ".join(vals) + f" | {ins} |")
+        lines.append("")
+        lines.append(f"All inside: {'yes' if wall['all_inside'] else 'no'}.")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(v: Any) -> str:
+    return "n/a" if v is None else f"{v:.1f}"
+
+
+# -- the wall clock ----------------------------------------------------------------------
+def wall_points(n_points: int, k: int) -> list[int]:
+    """K grid-point indexes spread across the range (first and last included)."""
+    if k <= 0 or n_points == 0:
+        return []
+    if k == 1:
+        return [0]
+    k = min(k, n_points)
+    return sorted({round(i * (n_points - 1) / (k - 1)) for i in range(k)})
+
+
+def run_wall(
+    config: str | None,
+    scenario: str,
+    axes: list[Axis],
+    result: dict[str, Any],
+    k: int,
+    seeds: int,
+    out: Path,
+    port_base: int,
+) -> dict[str, Any]:
+    """K points again on the wall clock through the real proxy (:mod:`wsn_ugv.app.demo`):
+    for each, whether the wall-clock J1, J2 and J4 lie in the virtual runs' range there."""
+    from wsn_ugv.app import demo
+
+    cfg = load_config(config)
+    pts = result["points"]
+    report = []
+    for idx in wall_points(len(pts), k):
+        p = pts[idx]
+        vals = tuple(p["values"][a.key] for a in axes)
+        over = point_overrides(cfg, scenario, axes, vals)
+        folder = out / "wall" / f"point{idx}"
+        folder.mkdir(parents=True, exist_ok=True)
+        # The processes read the point's configuration from a file, as a user's would.
+        cfg_file = folder / "config.toml"
+        cfg_file.write_text(dump_toml(with_overrides(cfg, scenario, over)) + "\n")
+        runs = []
+        for seed in range(1, min(WALL_SEEDS, seeds) + 1):
+            run_dir = folder / f"seed{seed}"
+            p_args = argparse.ArgumentParser(prog="wsn-ugv demo")
+            demo.add_arguments(p_args)
+            args = p_args.parse_args(
+                ["--scenario", scenario, "--config", str(cfg_file), "--seed", str(seed),
+                 "--out", str(run_dir), "--port-base", str(port_base), "--rerun", "off"]
+            )
+            rc = demo.run(args)
+            try:
+                s = json.loads((run_dir / "summary.json").read_text())
+            except (OSError, json.JSONDecodeError):
+                s = {}
+            rng = p["range"]
+            inside = {
+                key: (
+                    s.get(key) is not None
+                    and rng.get(key) is not None
+                    and rng[key][0] <= s[key] <= rng[key][1]
+                )
+                for key in WALL_INDEXES
+            }
+            runs.append(
+                {
+                    "seed": seed,
+                    "exit_code": rc,
+                    "completed": s.get("completed"),
+                    **{key: s.get(key) for key in WALL_INDEXES},
+                    "inside": inside,
+                    "folder": str(run_dir),
+                }
+            )
+        report.append(
+            {
+                "values": p["values"],
+                "virtual_range": {key: p["range"][key] for key in WALL_INDEXES},
+                "runs": runs,
+                "inside": all(all(r["inside"].values()) for r in runs),
+            }
+        )
+    return {
+        "seeds_per_point": min(WALL_SEEDS, seeds),
+        "points": report,
+        "all_inside": all(r["inside"] for r in report),
+    }
+
+
+# -- the command ---------------------------------------------------------------------------
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``wsn-ugv soak``."""
+    p.add_argument("--scenario", default="e", help="scenario (default e)")
+    p.add_argument(
+        "--axis",
+        action="append",
+        default=None,
+        metavar="KEY=V1,V2,...",
+        help="a dotted configuration key (e.g. network.ca.loss=0,0.3,0.6) or delay_mean=... "
+        "(phi = V - eta both ways, no cap) or loss=... (both ways); two make a grid "
+        f"(default {DEFAULT_AXIS})",
+    )
+    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
+                   help=f"seeds 1..R per grid point (default {DEFAULT_SEEDS})")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default runs/soak-<time>-<scenario>)")
+    p.add_argument("--json", default=None, metavar="FILE", help="also write soak.json here")
+    p.add_argument("--wall", type=int, default=0, metavar="K",
+                   help=f"run K grid points again on the wall clock ({WALL_SEEDS} seeds each)")
+    p.add_argument("--port-base", type=int, default=47100, metavar="N",
+                   help="ports N..N+4 on 127.0.0.1 for --wall (default 47100)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """``wsn-ugv soak``: the grid in virtual time, its reports, and the wall-clock check."""
+    from tqdm import tqdm
+
+    try:
+        axes = [parse_axis(a) for a in (args.axis or [DEFAULT_AXIS])]
+        if args.seeds < 1:
+            raise ConfigError("--seeds must be >= 1")
+        cfg = load_config(args.config)
+        resolve_scenario(cfg, args.scenario)
+        check_axes(cfg, args.scenario, axes)
+    except ConfigError as e:
+        print(f"soak: error: {e}", file=sys.stderr)
+        return 2
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("runs") / f"soak-{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}"
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    n = len(grid(axes)) * args.seeds
+    bar = tqdm(total=n, desc="soak", unit="run", file=sys.stderr, disable=args.quiet)
+    t0 = time.monotonic()
+    rows = run_grid(args.config, args.scenario, axes, args.seeds, args.jobs,
+                    lambda done, total: bar.update(done - bar.n))
+    bar.close()
+    result = aggregate(axes, rows, args.scenario, args.seeds)
+    result["time_s"] = time.monotonic() - t0
+    result["command"] = "wsn-ugv soak " + " ".join(
+        [f"--scenario {args.scenario}", *(f"--axis {a}" for a in (args.axis or [DEFAULT_AXIS])),
+         f"--seeds {args.seeds}"]
+    )
+    write_csv(out / "soak.csv", rows)
+    if args.wall > 0:
+        result["wall"] = clean(
+            run_wall(args.config, args.scenario, axes, result, args.wall, args.seeds, out,
+                     args.port_base)
+        )
+    write_json_atomic(out / "soak.json", result)
+    if args.json:
+        write_json_atomic(args.json, result)
+    plot(result, rows, out / "soak.png")
+    (out / "soak.md").write_text(render_md(result))
+    print(render_md(result))
+    print(f"soak: {n} runs in {result['time_s']:.0f} s; outputs in {out}", file=sys.stderr)
+    return 0
