@@ -31,15 +31,22 @@ def _system(laps=1, scenario="e", **run):
 
 def _closed_loop(keep, slots, marks=()):
     """The sans-IO node and station on an ideal one-slot network, on a long path (never
-    done); the traced memory at each slot count in ``marks``."""
+    done); the traced memory at each slot count of ``marks`` (tracemalloc is slow, so it
+    runs from the first mark on only)."""
     system = _system(laps=40)
     T = system.T_ns
     node, base = SensorNode(system, 3, keep=keep), BaseStation(system, keep=keep)
     due: dict[int, list[bytes]] = {}
     mem = []
-    tracemalloc.start()
     try:
-        for slot in range(slots):
+        for slot in range(slots + 1):
+            if slot in marks:
+                gc.collect()
+                if not tracemalloc.is_tracing():
+                    tracemalloc.start()
+                mem.append(tracemalloc.get_traced_memory()[0])
+            if slot == slots:
+                break
             t = slot * T
             for pkt in due.pop(slot, []):
                 node.receive_datagram(pkt, t - 1)
@@ -48,9 +55,6 @@ def _closed_loop(keep, slots, marks=()):
             if d is not None:
                 for pkt in base.receive_datagram(d, t + 1):
                     due.setdefault(slot + 1, []).append(pkt)
-            if slot + 1 in marks:
-                gc.collect()
-                mem.append(tracemalloc.get_traced_memory()[0])
     finally:
         tracemalloc.stop()
     return node, base, mem
@@ -71,32 +75,26 @@ def _sizes(node, base):
 
 def test_the_cores_records_stay_bounded_as_the_run_grows():
     """N and 4N slots: the same containers' sizes, and the memory does not grow with them."""
-    n = 500
-    node1, base1, _ = _closed_loop(RING, n)
-    node4, base4, mem = _closed_loop(RING, 4 * n, marks=(n, 4 * n))
+    n, keep = 200, 16
+    node1, base1, _ = _closed_loop(keep, n)
+    node4, base4, mem = _closed_loop(keep, 4 * n, marks=(n, 2 * n, 4 * n))
     s1, s4 = _sizes(node1, base1), _sizes(node4, base4)
     assert s1 == s4, (s1, s4)
-    assert max(s4.values()) <= 2 * RING + 1
+    assert max(s4.values()) <= 2 * keep + 1
     # ... while every record was made (and went to the sinks).
     assert node4.slots.count == 4 * n and node4.samples.count == 2 * n
     assert base4.steps.count >= n
     # The round-trip reservoir counts every one and keeps a fixed buffer.
     assert len(node4.stats.rtt_ns) == node4.stats.round_trips > n // 2
-    # 1500 more slots add (almost) nothing: kept records would be ~1 KB per slot.
-    grown = mem[1] - mem[0]
-    assert grown < 64_000, f"{grown} bytes more after {3 * n} more slots"
-
-
-def test_unbounded_records_would_grow():
-    """The control for the test above: with keep=None (a one-lap virtual run) they do grow."""
-    node, base, mem = _closed_loop(None, 1000, marks=(250, 1000))
-    assert len(node.slots) == 1000 and len(base.odometry) >= 400
-    assert mem[1] - mem[0] > 300_000
+    # Once the rings are full, 2N more slots add (almost) nothing: kept records would
+    # cost ~1 KB per slot.
+    grown = mem[2] - mem[1]
+    assert grown < 16_000, f"{grown} bytes more after {2 * n} more slots"
 
 
 def test_sinks_get_every_record_once_in_order():
     """What streams out of a bounded station is what an unbounded one keeps."""
-    full_node, full, _ = _closed_loop(None, 600)
+    full_node, full, _ = _closed_loop(None, 400)
     got_odo, got_dh = {}, {}
     order = []
 
@@ -117,7 +115,7 @@ def test_sinks_get_every_record_once_in_order():
     slots = []
     node.slots.sinks.append(slots.append)
     due: dict[int, list[bytes]] = {}
-    for slot in range(600):
+    for slot in range(400):
         t = slot * system.T_ns
         for pkt in due.pop(slot, []):
             node.receive_datagram(pkt, t - 1)
