@@ -349,11 +349,15 @@ def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None
         low_run = np.array([np.nanmin([y for xx, y in zip(xs, ys, strict=True) if xx == xv]
                                       + [np.nan]) for xv in x])
         ax.fill_between(x, np.fmax(lo, low_run), hi, color="tab:blue", alpha=0.2,
-                        label="95 % interval of the mean")
+                        label="95 % interval of the mean (to the lowest run at most)")
         cs = ["tab:blue" if r["completed"] else "tab:red" for r in rows]
         ax.scatter(xs, ys, s=10, c=cs, alpha=0.5, zorder=2,
                    label="one run (red: not completed)")
         ax.plot(x, m, "o-", color="tab:blue", zorder=3, label="J1_true mean")
+        # A few runs that drive off dominate the mean; the median shows the typical run.
+        med = [np.nanmedian([y for xx, y in zip(xs, ys, strict=True) if xx == xv] + [np.nan])
+               for xv in x]
+        ax.plot(x, med, "^:", color="tab:purple", ms=4, zorder=3, label="J1_true median")
         base = m[0]
         if np.isfinite(base):
             ax.axhline(J1_LIMIT * base, color="tab:blue", ls=":", lw=1,
