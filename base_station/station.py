@@ -18,12 +18,6 @@ On a measurement y_k with report (which packet the actuator played since when):
 
 Without the filter (scenarios a, b, c, c_net) the measured y is used directly,
 packets hold only the N actions of the current period and nothing is replayed.
-
-Records: every step goes to ``steps`` (a :class:`common.records.RecordLog`), and every
-final odometry pose and d-hat value to the ``odometry_sinks`` and ``d_hat_sinks``; with
-``keep`` set, only that many steps and sensing periods stay in memory (``steps``,
-``odometry``, ``d_hat``), so a long run holds a fixed amount. ``sent`` and the switches
-are pruned as they stop mattering either way.
 """
 
 from __future__ import annotations
@@ -119,7 +113,12 @@ class _Switches:
 class BaseStation:
     """The controller's side of Fig. 1 as a sans-IO object: TVDRKF (16)-(21), odometry
     (31)-(34), Pure Pursuit (29)-(35), the dual-rate controller (36)-(39) of Fig. 5 and the
-    controller trigger (15), for one robot. See the module docstring for the steps."""
+    controller trigger (15), for one robot. See the module docstring for the steps.
+
+    Records: every step goes to ``steps`` (a :class:`common.records.RecordLog`), every
+    final odometry pose and d-hat value to ``odometry_sinks`` and ``d_hat_sinks``. With
+    ``keep`` only that many steps and sensing periods stay in memory (``steps``,
+    ``odometry``, ``d_hat``, old ``sent`` packets), so a long run holds a fixed amount."""
 
     def __init__(self, system: System, robot: str = "ugv1", keep: int | None = None) -> None:
         sc = system.scenario

@@ -13,12 +13,6 @@ driven from outside with the time passed in:
 
 ``handle_timer(now_ns)`` does ``sample`` then ``actuate``, for shells with no
 zero-delay network. The node never reads a clock or touches a socket.
-
-Its per-slot and per-sample records go to ``slots`` and ``samples``
-(:class:`common.records.RecordLog`): a shell adds a sink that streams them to its
-traces, and ``keep`` bounds how many stay in memory (all by default), so a long run
-holds a fixed amount; the round-trip times are kept as a bounded
-:class:`common.stats.Reservoir`.
 """
 
 from __future__ import annotations
@@ -84,6 +78,10 @@ class SensorNode:
     sensor trigger (13) at every kNT and the actuator buffer that plays the packets (ZOH).
 
     Time is passed in (``now_ns``); see the module docstring for the calls a shell makes.
+    The per-slot and per-sample records go to ``slots`` and ``samples``
+    (:class:`common.records.RecordLog`): a shell adds a sink that streams them to its
+    traces, and ``keep`` bounds how many stay in memory (all by default); the round-trip
+    times (1) are a bounded :class:`common.stats.Reservoir`.
     """
 
     def __init__(

@@ -14,11 +14,8 @@ stopped, stops the others with SIGTERM, and writes a run folder:
 
 Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
 N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
-malformed datagrams per second to every one of them during the run.
-
-``--laps L`` sets ``run.laps``: the merged configuration is then written to the run
-folder (``config.toml``) and given to the processes, so a wall-clock soak can run for
-half an hour; the processes keep bounded memory (their records stream to the traces).
+malformed datagrams per second to every one of them during the run. ``--laps L``
+sets ``run.laps`` (the merged configuration goes to the run folder's ``config.toml``).
 """
 
 from __future__ import annotations
