@@ -478,8 +478,12 @@ def render_md(result: dict[str, Any]) -> str:
             name = ", ".join(f"{k}={v}" for k, v in w["values"].items())
             for r in w["runs"]:
                 vals = [_fmt(r.get(k)) for k in WALL_INDEXES]
-                ins = ", ".join(f"{k} {'yes' if r['inside'].get(k) else 'NO'}"
-                                for k in WALL_INDEXES)
+                off = r.get("outside_by_percent", {})
+                ins = ", ".join(
+                    f"{k} yes" if r["inside"].get(k)
+                    else f"{k} NO" + (f" ({off[k]:+.0f} %)" if off.get(k) is not None else "")
+                    for k in WALL_INDEXES
+                )
                 lines.append(f"| {name} | {r['seed']} | {r.get('completed')} | "
                              + " | ".join(vals) + f" | {ins} |")
         lines.append("")
@@ -537,11 +541,16 @@ def run_wall(
                 ["--scenario", scenario, "--config", str(cfg_file), "--seed", str(seed),
                  "--out", str(run_dir), "--port-base", str(port_base), "--rerun", "off"]
             )
-            rc = demo.run(args)
-            try:
-                s = json.loads((run_dir / "summary.json").read_text())
-            except (OSError, json.JSONDecodeError):
-                s = {}
+            s: dict[str, Any] = {}
+            for _attempt in range(2):
+                # A process that did not start in time (a loaded machine) gets one retry.
+                rc = demo.run(args)
+                try:
+                    s = json.loads((run_dir / "summary.json").read_text())
+                except (OSError, json.JSONDecodeError):
+                    s = {}
+                if "J1" in s:
+                    break
             rng = p["range"]
             inside = {
                 key: (
@@ -558,6 +567,10 @@ def run_wall(
                     "completed": s.get("completed"),
                     **{key: s.get(key) for key in WALL_INDEXES},
                     "inside": inside,
+                    # How far outside the range, in % of the nearer end (0 inside).
+                    "outside_by_percent": {
+                        key: _outside(s.get(key), rng.get(key)) for key in WALL_INDEXES
+                    },
                     "folder": str(run_dir),
                 }
             )
@@ -574,6 +587,17 @@ def run_wall(
         "points": report,
         "all_inside": all(r["inside"] for r in report),
     }
+
+
+def _outside(v: float | None, rng: list[float] | None) -> float | None:
+    if v is None or rng is None:
+        return None
+    lo, hi = rng
+    if v < lo:
+        return 100.0 * (v - lo) / abs(lo) if lo else -math.inf
+    if v > hi:
+        return 100.0 * (v - hi) / abs(hi) if hi else math.inf
+    return 0.0
 
 
 # -- the command ---------------------------------------------------------------------------
