@@ -174,3 +174,21 @@ def test_a_longer_delay_degrades_the_loop(tmp_path):
     assert first["completed"] == 1.0
     assert last["indexes"]["J1_true"]["mean"] > 2 * first["indexes"]["J1_true"]["mean"]
     assert s["limit"]["delay_mean"] == 0.04
+
+
+def test_late_fraction_and_path_error_come_from_the_run():
+    """late_fraction: round trips longer than NT, none on the default network (tau_max <
+    NT by its caps); max_path_error_m: the true robot's largest distance from the path."""
+    import numpy as np
+
+    cfg = load_config()
+    r = VirtualRunner(build_system(resolve_scenario(cfg, "e")), 1).run()
+    s = r.summary()
+    assert s["late_fraction"] == 0.0 and r.node.stats.round_trips > 20
+    xy = np.array([x.pose for x in r.node.slots])[:, :2]
+    assert s["max_path_error_m"] == pytest.approx(float(r.system.path.distance(xy).max()))
+    assert s["max_path_error_m"] * 1000 >= s["J2_true"] - 1e-9  # J2 samples the same error
+    slow = VirtualRunner(build_system(_resolved({"network.sc.eta": 0.12, "network.ca.eta": 0.12,
+                                                 "network.sc.cap": 0.2,
+                                                 "network.ca.cap": 0.2})), 1).run()
+    assert slow.summary()["late_fraction"] == 1.0  # every round trip > 0.24 s > NT
