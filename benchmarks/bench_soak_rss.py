@@ -2,10 +2,10 @@
 
 Runs `wsn-ugv demo --laps L` (scenario e, enough laps to outlast --minutes M; ~22 s a
 lap) and reads VmRSS from /proc/PID/status of the demo and each of its processes (netem
-proxy, base station, sensor node) at start-up and then once a minute; after M minutes it
-stops the demo (SIGINT: the processes stop and write their summaries). The goal of
-issue 9 is a growth of at most 5 MB per process from minute 2 to minute 30. Prints a
-table and writes JSON (default benchmarks/results/soak_rss.json).
+proxy, base station, sensor node) once they are all up and then once a minute; after
+M minutes it stops the demo (SIGINT: the processes stop and write their summaries).
+The goal of issue 9 is a growth of at most 5 MB per process from minute 2 to minute
+30. Prints a table and writes JSON (default benchmarks/results/soak_rss.json).
 """
 
 from __future__ import annotations
@@ -81,11 +81,13 @@ def main() -> int:
             str(a.seed), "--laps", str(laps), "--out", str(out), "--port-base", str(a.port_base),
             "--rerun", a.rerun]
     demo = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    t0 = time.monotonic()
+    t_launch = time.monotonic()
     pids: dict[str, int] = {}
-    while len(pids) < 3 and time.monotonic() - t0 < 90 and demo.poll() is None:
+    # Minute 0 is when all three processes are up (start-up takes long on a loaded host).
+    while len(pids) < 3 and time.monotonic() - t_launch < 300 and demo.poll() is None:
         pids = children(demo.pid)
         time.sleep(0.5)
+    t0 = time.monotonic()
     pids["demo"] = demo.pid
     print(f"demo --laps {laps}: pids {pids}; sampling every {a.every:.0f} s for {a.minutes} min",
           flush=True)
@@ -97,7 +99,7 @@ def main() -> int:
             time.sleep(min(1.0, target - time.monotonic()))
         if demo.poll() is not None:
             break
-        row = {"t_min": round((time.monotonic() - t0) / 60, 2)}
+        row: dict[str, float | int | None] = {"t_min": round((time.monotonic() - t0) / 60, 2)}
         row.update({role: rss_kb(pid) for role, pid in pids.items()})
         samples.append(row)
         print("  " + "  ".join(f"{k} {v}" for k, v in row.items()), flush=True)

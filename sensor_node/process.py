@@ -146,7 +146,8 @@ class SensorProcess:
         node.samples.sinks.append(new_samples.append)
         transport.start(loop, self._receive)
         timer = DeadlineTimer(loop)
-        monitor = StallMonitor(period_s=0.01, threshold_ms=5.0)
+        # The summary lists the first 100 stalls and counts them all; keep no more.
+        monitor = StallMonitor(period_s=0.01, threshold_ms=5.0, max_stalls=100)
         monitor.start()
         # Start-up garbage is long-lived; a full collection mid-run costs ~20 ms.
         gc.collect()

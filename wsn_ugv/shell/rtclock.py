@@ -308,7 +308,7 @@ class DeadlineTimer:
         self._timer.close()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Stall:
     """One late monitor tick.  ``kind`` is the best guess at the cause:
 
