@@ -393,22 +393,37 @@ def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None
             j = list(a1.values).index(p["values"][a1.key])
             grid_m[j, i] = _nan(p["indexes"]["J1_true"]["mean"])
             grid_c[j, i] = _nan(p["completed"])
+        passing = dict(zip(
+            [tuple(p["values"].values()) for p in pts], result["limit_detail"]["passing"],
+            strict=True,
+        ))
         fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
         im = ax.imshow(np.log10(grid_m), origin="lower", cmap="viridis", aspect="auto")
         cb = fig.colorbar(im, ax=ax)
         cb.set_label("log10 J1_true mean (mm)")
         for j in range(grid_m.shape[0]):
             for i in range(grid_m.shape[1]):
-                if np.isfinite(grid_m[j, i]):
-                    ax.text(i, j, f"{grid_m[j, i]:.0f}\n{grid_c[j, i] * 100:.0f} %",
-                            ha="center", va="center", fontsize=7, color="w")
+                if not np.isfinite(grid_m[j, i]):
+                    continue
+                # Dark text on the bright end of viridis, white on the dark end.
+                light = im.norm(np.log10(grid_m[j, i])) > 0.6
+                ok = passing[(a0.values[i], a1.values[j])]
+                ax.text(i, j, f"{grid_m[j, i]:.0f}\n{grid_c[j, i] * 100:.0f} %"
+                        + ("\npasses" if ok else ""),
+                        ha="center", va="center", fontsize=7,
+                        color="k" if light else "w", fontweight="bold" if ok else "normal")
+                if ok:
+                    ax.add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, fill=False,
+                                               ec="w", lw=2))
         ax.set_xticks(range(len(a0.values)), [f"{v:g}" if _num(v) else str(v)
                                               for v in a0.values])
         ax.set_yticks(range(len(a1.values)), [f"{v:g}" if _num(v) else str(v)
                                               for v in a1.values])
         ax.set_xlabel(a0.label)
         ax.set_ylabel(a1.label)
-        ax.set_title(title + "\ncell: J1_true mean (mm), completed", fontsize=10)
+        ax.set_title(title + "\ncell: J1_true mean (mm), completed; framed: passes "
+                     f"(>= {COMPLETION_LIMIT * 100:.0f} % completed, J1_true <= "
+                     f"{J1_LIMIT:g}x the first point)", fontsize=9)
     fig.tight_layout(rect=(0, 0.1 if len(axes) == 1 else 0, 1, 1))
     fig.savefig(path)
     plt.close(fig)
