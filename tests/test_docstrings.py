@@ -32,8 +32,6 @@ EXEMPT = {
     "made to pass by the lead after that merge",
     "netem.zenoh_relay": "being rewritten by engineer `netem` (issue 7, item 1), as netem.proxy; "
     "28-line module docstring, ZenohRelay.timer_backend",
-    "wsn_ugv.shell.viz": "being split into a package by engineer `live` (issue 7); its 85-line "
-    "manual moves to docs/ with that split, and RerunSpec.enabled / RerunSink.enabled",
 }
 
 

@@ -13,7 +13,7 @@ from wsn_ugv.app.cli import main
 
 REPO = Path(__file__).resolve().parents[3]
 SUMMARY_KEYS = {"J1", "J2", "J3", "J4", "J1_true", "J2_true", "completed", "packets",
-                "disturbance_rms_error_ratio"}
+                "disturbance_rms_error_ratio", "energy"}
 # Also in the summary (wsn_ugv/app/sim.py RunResult.summary): run identification and details.
 EXTRA_KEYS = {"scenario", "seed", "reached_end", "t_done", "t_start", "l", "NoT", "NoT_TTC",
               "units"}

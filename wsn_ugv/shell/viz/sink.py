@@ -219,6 +219,7 @@ class RerunSink:
 
     @property
     def enabled(self) -> bool:
+        """Whether the sink logs anything (False for ``--rerun off`` or after a failure)."""
         return not self._off
 
     # ---- the caller's side: enqueue only
