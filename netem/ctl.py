@@ -16,10 +16,13 @@ from typing import Any
 from common.limits import MAX_UDP_PAYLOAD
 from wsn_ugv.shell.args import (
     cap_arg,
+    delay_trace_arg,
     dest_addr_arg,
+    gemodel_arg,
     positive_seconds_arg,
     prob_arg,
     seconds_arg,
+    unit_prob_arg,
 )
 
 __all__ = ["add_arguments", "run", "request"]
@@ -50,8 +53,9 @@ def request(control: tuple[str, int], req: dict[str, Any], timeout_s: float = 2.
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the netem-ctl flags to ``parser`` (for ``python -m netem.ctl``/``wsn-ugv netem-ctl``)."""
     parser.description = (
-        "Change a running netem proxy's delay (eq. (2)) or loss (eqs. (3)-(4)) without a "
-        "restart, or print its statistics. Changes apply to datagrams that arrive afterwards."
+        "Change a running netem proxy's delay (eq. (2)), loss (eqs. (3)-(4)), burst loss, "
+        "duplication or delay trace without a restart, or print its statistics. Changes "
+        "apply to datagrams that arrive afterwards."
     )
     parser.add_argument("--control", type=dest_addr_arg, required=True, metavar="HOST:PORT",
                         help="the proxy's --control address")
@@ -62,6 +66,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cap", type=cap_arg, metavar="S",
                         help="new cap, seconds, or 'none' to remove it")
     parser.add_argument("--loss", type=prob_arg, metavar="P", help="new loss probability")
+    parser.add_argument("--gemodel", type=gemodel_arg, metavar="P[,R[,1-H[,1-K]]]",
+                        help="new Gilbert-Elliott burst loss (tc netem's 'loss gemodel', as "
+                             "probabilities), or 'none' to turn it off")
+    parser.add_argument("--duplicate", type=unit_prob_arg, metavar="P",
+                        help="new duplication probability (0 turns it off)")
+    parser.add_argument("--delay-trace", type=delay_trace_arg, metavar="FILE",
+                        help="replace eq. (2) by this delay trace (read by the proxy, which "
+                             "must see the same file system), or 'none' to go back to eq. (2)")
+    parser.add_argument("--delay-trace-mode", choices=("replay", "sample"),
+                        help="replay the trace in order (wrapping) or sample it")
     parser.add_argument("--stats", action="store_true",
                         help="print the proxy's statistics (after any change)")
     parser.add_argument("--timeout", type=positive_seconds_arg, default=2.0, metavar="S",
@@ -77,6 +91,14 @@ def run(args: argparse.Namespace) -> int:
             req[key] = getattr(args, key)
     if args.cap is not None:
         req["cap"] = None if args.cap == "none" else args.cap
+    if args.gemodel is not None:
+        req["gemodel"] = None if args.gemodel == "none" else args.gemodel
+    if args.duplicate is not None:
+        req["duplicate"] = args.duplicate
+    if args.delay_trace is not None:
+        req["delay_trace"] = None if args.delay_trace == "none" else args.delay_trace
+    if args.delay_trace_mode is not None:
+        req["delay_trace_mode"] = args.delay_trace_mode
     reqs = []
     if len(req) > 2:
         reqs.append(req)

@@ -15,6 +15,9 @@ from typing import Any
 
 from common.limits import MAX_DATAGRAM, MAX_SECONDS
 from netem.delay import ShiftedExponentialDelay
+from netem.delay_trace import MODES, TraceDelay
+from netem.duplicate import Duplication
+from netem.gemodel import GilbertElliottLoss
 from netem.link import Link, PacketRecord
 from netem.loss import BernoulliLoss
 
@@ -24,7 +27,8 @@ __all__ = ["NetemEngine", "Release", "SET_FIELDS"]
 Release = tuple[str, bytes, PacketRecord]
 
 #: The fields a ``set`` request may carry (besides ``cmd`` and ``direction``).
-SET_FIELDS = ("eta", "phi", "cap", "loss")
+SET_FIELDS = ("eta", "phi", "cap", "loss", "gemodel", "duplicate", "delay_trace",
+              "delay_trace_mode")
 
 
 def _error(msg: str) -> dict[str, Any]:
@@ -61,7 +65,7 @@ class NetemEngine:
         if len(data) > MAX_DATAGRAM:
             self.oversize[direction] += 1
             return []
-        return [link.receive_datagram(data, now_ns)]
+        return link.receive(data, now_ns)
 
     def get_timer(self) -> int | None:
         """The earliest pending release of all links, ns, or None if nothing is pending."""
@@ -95,7 +99,11 @@ class NetemEngine:
         ``{"cmd": "set", "direction": D, "eta": .., "phi": .., "cap": .., "loss": ..}``
         changes the named link (or all, when ``direction`` is omitted, ``both`` or ``all``)
         for the datagrams that arrive afterwards, all or nothing; ``{"cmd": "config"}``
-        returns the configuration; ``{"cmd": "stats"}`` the engine's statistics.
+        returns the configuration; ``{"cmd": "stats"}`` the engine's statistics.  Beyond
+        the paper, ``set`` also takes ``"gemodel": [p, r, 1-h, 1-k]`` (1 to 4 values, tc's
+        defaults; null = off), ``"duplicate": P``, ``"delay_trace": FILE`` (read now, each
+        link keeping its own direction's rows; null = back to eq. (2)) and
+        ``"delay_trace_mode": "replay" | "sample"``.
         """
         if not isinstance(req, dict):
             return _error("request must be a JSON object")
@@ -130,7 +138,31 @@ class NetemEngine:
             if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
                 return _error(f"cap must be a number or null, got {v!r}")
             kw["cap_s"] = None if v is None else float(v)
+        if "gemodel" in req:
+            v = req["gemodel"]
+            if v is not None and (not isinstance(v, list) or not all(
+                    isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
+                return _error(f"gemodel must be a list of 1 to 4 numbers or null, got {v!r}")
+            try:
+                kw["gemodel"] = None if v is None else GilbertElliottLoss.from_params(v).params
+            except ValueError as e:
+                return _error(str(e))
+        if "duplicate" in req:
+            v = req["duplicate"]
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                return _error(f"duplicate must be a number, got {v!r}")
+            try:
+                kw["duplicate"] = Duplication(v).p
+            except ValueError as e:
+                return _error(str(e))
+        mode = req.get("delay_trace_mode")
+        if "delay_trace_mode" in req and mode not in MODES:
+            return _error(f"delay_trace_mode must be one of {', '.join(MODES)}, got {mode!r}")
+        trace_path = req.get("delay_trace")
+        if trace_path is not None and not isinstance(trace_path, str):
+            return _error(f"delay_trace must be a file name or null, got {trace_path!r}")
         # Validate against every target before changing any, so a set is all or nothing.
+        traces: dict[str, TraceDelay | None] = {}
         try:
             for link in targets:
                 cfg = link.config()
@@ -141,11 +173,23 @@ class NetemEngine:
                 )
                 if "loss" in kw:
                     BernoulliLoss(kw["loss"])
+                link_mode = mode or cfg["delay_trace_mode"] or "replay"
+                if "delay_trace" in req:
+                    traces[link.direction] = None if trace_path is None else TraceDelay.from_file(
+                        trace_path, link.direction, link_mode)
+                elif mode is not None and link.delay_trace is None:
+                    raise ValueError(f"{link.direction}: no delay trace to set the mode of "
+                                     "(give delay_trace too)")
         except ValueError as e:
             return _error(str(e))
         from_seq = {}
         for link in targets:
-            link.reconfigure(**kw)
+            extra: dict[str, Any] = {}
+            if link.direction in traces:
+                extra["delay_trace"] = traces[link.direction]
+            if mode is not None:
+                extra["delay_trace_mode"] = mode
+            link.reconfigure(**kw, **extra)
             from_seq[link.direction] = link.stats()["received"]
         return {
             "ok": True,

@@ -29,6 +29,8 @@ error.  Datagrams still pending at shutdown get an empty ``t_out_ns`` with ``dro
 Control (``--control``, UDP, one JSON object per datagram, one JSON reply)::
 
     {"cmd": "set", "direction": "sc", "eta": 0.02, "phi": 0.01, "cap": null, "loss": 0.3}
+    {"cmd": "set", "gemodel": [0.01, 0.25, 1, 0], "duplicate": 0.05,
+     "delay_trace": "/abs/path.csv", "delay_trace_mode": "replay"}
     {"cmd": "stats"}        {"cmd": "config"}
 
 ``direction`` may be a link name, ``both``/``all`` or omitted (= all links); a parameter left
@@ -62,7 +64,6 @@ from netem.service import (
     check_stats_dir,
     fail,
     link_from_args,
-    model_from_args,
     open_trace,
     per_direction_flags,
     report_stats,
@@ -247,7 +248,8 @@ def _build_specs(args: argparse.Namespace) -> _Plan:
             raise UsageError("single-link mode needs both --listen and --forward")
         if per_dir:
             raise UsageError(
-                "--sc-*/--ca-* flags are for two-direction mode; use --eta/--phi/--cap/--loss"
+                "--sc-*/--ca-* flags are for two-direction mode; use --eta/--phi/--cap/--loss "
+                "(and --gemodel/--duplicate/--delay-trace)"
             )
         if args.listen == args.forward:
             raise UsageError("--forward must differ from --listen (it would loop)")
@@ -275,7 +277,7 @@ def _build_specs(args: argparse.Namespace) -> _Plan:
     )
 
 
-async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
+async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) -> int:
     loop = asyncio.get_running_loop()
     roles, dirs = plan
     opened: list[socket.socket] = []
@@ -291,9 +293,8 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
             control = udp_socket(args.control)
             opened.append(control)
         specs = []
-        for direction, in_role, out_role, dest, prefix in dirs:
-            link = link_from_args(args, direction, prefix)
-            specs.append(LinkSpec(link, socks[in_role], socks[out_role], dest))
+        for direction, in_role, out_role, dest, _ in dirs:
+            specs.append(LinkSpec(links[direction], socks[in_role], socks[out_role], dest))
         check_stats_dir(args.stats)
         trace = open_trace(args.trace)
     except OSError as e:
@@ -363,11 +364,10 @@ def run(args: argparse.Namespace) -> int:
     """Run the UDP proxy for parsed ``args`` (see :func:`add_arguments`); the exit code."""
     try:
         plan = _build_specs(args)
-        for *_, prefix in plan[1]:
-            model_from_args(args, prefix)
+        links = {d: link_from_args(args, d, prefix) for d, *_, prefix in plan[1]}
     except UsageError as e:
         return fail(args, str(e))
     try:
-        return asyncio.run(_amain(args, plan))
+        return asyncio.run(_amain(args, plan, links))
     except KeyboardInterrupt:
         return 0

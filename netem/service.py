@@ -32,7 +32,10 @@ import numpy as np
 from common.limits import MAX_UDP_PAYLOAD
 from common.stats import clean
 from netem.delay import ShiftedExponentialDelay
+from netem.delay_trace import MODES, TraceDelay
+from netem.duplicate import Duplication
 from netem.engine import NetemEngine
+from netem.gemodel import GilbertElliottLoss
 from netem.link import Link, PacketRecord
 from netem.loss import BernoulliLoss
 from netem.trace import TraceWriter
@@ -41,12 +44,15 @@ from wsn_ugv.shell.args import (
     advance_arg,
     bind_addr_arg,
     cap_arg,
+    delay_trace_arg,
+    gemodel_arg,
     positive_seconds_arg,
     prob_arg,
     rt_priority_arg,
     seconds_arg,
     seed_arg,
     threshold_ms_arg,
+    unit_prob_arg,
 )
 from wsn_ugv.shell.files import write_json_atomic
 from wsn_ugv.shell.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
@@ -66,7 +72,8 @@ MAX_AUTO_ADVANCE_NS = 500_000
 #: The random stream of each direction: SeedSequence([seed, stream, ...]).
 STREAMS = {"sc": 0, "ca": 1}
 #: Per-direction model flags (``--sc-eta`` ...), also accepted without the prefix.
-MODEL_FLAGS = ("eta", "phi", "cap", "loss")
+MODEL_FLAGS = ("eta", "phi", "cap", "loss", "gemodel", "duplicate", "delay_trace",
+               "delay_trace_mode")
 
 
 class UsageError(Exception):
@@ -98,7 +105,32 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
         model.add_argument(f"--{d}-loss", type=prob_arg, metavar="P", help=f"loss for {d}")
     model.add_argument("--seed", type=seed_arg, default=0,
                        help="seed of all random decisions (default 0); links use "
-                            "SeedSequence([seed, stream, 0|1]), stream 0 = sc, 1 = ca")
+                            "SeedSequence([seed, stream, i]), stream 0 = sc, 1 = ca; i = 0 "
+                            "loss, 1 delay, 2 burst loss, 3 duplication, 4 the copy's delay")
+    imp = parser.add_argument_group(
+        "impairments beyond the paper (docs/design.md, \"Impairments\"); all off by default",
+        "As for the model above, the plain flags apply to every link and the --sc-*/--ca-*\n"
+        "ones override them per direction in two-direction mode.",
+    )
+    gem = ("Gilbert-Elliott burst loss, tc netem's 'loss gemodel p r 1-h 1-k' as "
+           "probabilities (or N%%): p good->bad, r bad->good (default 1-p), 1-h loss in bad "
+           "(default 1), 1-k loss in good (default 0); mean burst 1/r; on top of --loss")
+    dup = "duplicate each delivered datagram with probability P; the copy has its own delay"
+    trc = ("replace eq. (2) by the one-way delays of a CSV (delay_ns, delay_ms or delay_s "
+           "column; a netem.csv of an earlier run works: dropped rows skipped, seq order)")
+    mode = "replay the trace in order, wrapping (default), or sample it uniformly (seeded)"
+    imp.add_argument("--gemodel", type=gemodel_arg, metavar="P[,R[,1-H[,1-K]]]", help=gem)
+    imp.add_argument("--duplicate", type=unit_prob_arg, metavar="P", help=dup)
+    imp.add_argument("--delay-trace", type=delay_trace_arg, metavar="FILE", help=trc)
+    imp.add_argument("--delay-trace-mode", choices=MODES, help=mode)
+    for d in STREAMS:
+        imp.add_argument(f"--{d}-gemodel", type=gemodel_arg, metavar="P[,R[,1-H[,1-K]]]",
+                         help=f"burst loss for {d}")
+        imp.add_argument(f"--{d}-duplicate", type=unit_prob_arg, metavar="P",
+                         help=f"duplication for {d}")
+        imp.add_argument(f"--{d}-delay-trace", type=delay_trace_arg, metavar="FILE",
+                         help=f"delay trace for {d} (its {d} rows if it has a direction column)")
+        imp.add_argument(f"--{d}-delay-trace-mode", choices=MODES, help=f"trace mode for {d}")
 
 
 def add_output_arguments(parser: argparse.ArgumentParser) -> None:
@@ -143,20 +175,20 @@ def per_direction_flags(args: argparse.Namespace) -> list[str]:
     ]
 
 
+def _pick(args: argparse.Namespace, prefix: str | None, name: str) -> Any:
+    if prefix is not None:
+        v = getattr(args, f"{prefix}_{name}", None)
+        if v is not None:
+            return v
+    return getattr(args, name, None)
+
+
 def model_from_args(
     args: argparse.Namespace, prefix: str | None
 ) -> tuple[ShiftedExponentialDelay, float]:
     """The delay (eq. (2)) and loss probability (eqs. (3)-(4)) of one direction: the
     ``--<prefix>-*`` flags, else the unprefixed ones, else no delay and no loss."""
-
-    def pick(name: str) -> Any:
-        if prefix is not None:
-            v = getattr(args, f"{prefix}_{name}", None)
-            if v is not None:
-                return v
-        return getattr(args, name, None)
-
-    eta, phi, cap, loss = pick("eta"), pick("phi"), pick("cap"), pick("loss")
+    eta, phi, cap, loss = (_pick(args, prefix, n) for n in ("eta", "phi", "cap", "loss"))
     cap_s = None if cap in (None, "none") else float(cap)
     label = f"{prefix} " if prefix else ""
     try:
@@ -167,10 +199,25 @@ def model_from_args(
 
 
 def link_from_args(args: argparse.Namespace, direction: str, prefix: str | None) -> Link:
-    """The Link of one direction from the flags, on its documented random stream."""
+    """The Link of one direction from the flags, on its documented random streams; the
+    delay trace, if any, is read now (UsageError if it cannot be)."""
     delay, loss = model_from_args(args, prefix)
+    label = f"{prefix} " if prefix else ""
+    ge = _pick(args, prefix, "gemodel")
+    dup = _pick(args, prefix, "duplicate")
+    trace = _pick(args, prefix, "delay_trace")
+    mode = _pick(args, prefix, "delay_trace_mode") or "replay"
+    try:
+        gemodel = None if ge in (None, "none") else GilbertElliottLoss.from_params(ge)
+        duplicate = Duplication(dup) if dup else None
+        delay_trace = (
+            None if trace in (None, "none") else TraceDelay.from_file(trace, direction, mode)
+        )
+    except ValueError as e:
+        raise UsageError(f"{label}{e}") from None
     return Link(direction, delay, BernoulliLoss(loss), args.seed, STREAMS.get(direction, 0),
-                keep_records=False)
+                keep_records=False, gemodel=gemodel, duplicate=duplicate,
+                delay_trace=delay_trace)
 
 
 def fail(args: argparse.Namespace, msg: str) -> int:

@@ -1,4 +1,8 @@
-"""CSV traces of :class:`netem.link.PacketRecord` (one row per datagram)."""
+"""CSV traces of :class:`netem.link.PacketRecord` (one row per datagram, and one per copy).
+
+``duplicate`` (the last column) is 1 on the row of a copy that duplication made: it has the
+original's ``seq`` and ``t_in_ns`` and its own ``t_out_ns`` and ``delay_ns``.
+"""
 
 from __future__ import annotations
 
@@ -10,21 +14,23 @@ from netem.link import PacketRecord
 
 __all__ = ["TRACE_HEADER", "write_trace_csv", "TraceWriter", "format_record"]
 
-TRACE_HEADER = "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+TRACE_HEADER = "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
 
 
 def format_record(rec: PacketRecord) -> str:
-    """One CSV line (no newline): empty t_out_ns/delay_ns when unknown, dropped as 0/1."""
+    """One CSV line (no newline): empty t_out_ns/delay_ns when unknown, dropped and
+    duplicate as 0/1."""
     t_out = "" if rec.t_out_ns is None else str(rec.t_out_ns)
     delay = "" if rec.delay_ns is None else str(rec.delay_ns)
     # Directions are our own short names ("sc", "ca"); no quoting needed, but refuse commas.
     if "," in rec.direction or "\n" in rec.direction:
         raise ValueError(f"direction {rec.direction!r} cannot be written to a CSV trace")
-    return f"{rec.direction},{rec.seq},{rec.t_in_ns},{t_out},{delay},{int(rec.dropped)}"
+    return (f"{rec.direction},{rec.seq},{rec.t_in_ns},{t_out},{delay},{int(rec.dropped)},"
+            f"{int(rec.duplicate)}")
 
 
 def write_trace_csv(path: str | os.PathLike[str], records: Iterable[PacketRecord]) -> None:
-    """Write ``records`` to ``path`` with the header ``direction,seq,t_in_ns,t_out_ns,...``."""
+    """Write ``records`` to ``path`` under the header :data:`TRACE_HEADER`."""
     with open(path, "w", encoding="ascii", newline="") as f:
         f.write(TRACE_HEADER + "\n")
         for rec in records:

@@ -96,7 +96,7 @@ def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
 
     # Trace: exact header, one row per datagram, flushed and closed by SIGTERM.
     header, rows = _read_trace(trace)
-    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
     assert sorted(int(r["seq"]) for r in rows) == list(range(2000))
     assert all(r["direction"] == "sc" for r in rows)
     dropped = [r for r in rows if r["dropped"] == "1"]

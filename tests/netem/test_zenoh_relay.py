@@ -178,7 +178,7 @@ def test_relay_delay_loss_trace_stats(tmp_path):
         assert e <= 0.10
 
     header, rows = _read_trace(trace)
-    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
     for d in ("sc", "ca"):
         seq, delays = res[d]
         mine = [r for r in rows if r["direction"] == d]

@@ -48,9 +48,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     print(f"  J3 = {_fmt(s['J3'])} s   J4 = {_fmt(s['J4'])} %   (NoT {s['NoT']} of {s['NoT_TTC']})")
     for d, name in (("sc", "sensor->controller"), ("ca", "controller->actuator")):
         p = s["packets"][d]
+        dup = f"  duplicated {p['duplicated']}" if p.get("duplicated") else ""
         print(
             f"  {name:21s} sent {p['sent']:4d}  dropped {p['dropped']:4d}  "
-            f"delivered {p['delivered']:4d}  reordered {p['reordered']}"
+            f"delivered {p['delivered']:4d}  reordered {p['reordered']}{dup}"
         )
     r = s["disturbance_rms_error_ratio"]
     if r is not None:

@@ -317,6 +317,7 @@ def _packets(
             "delivered": ln.get("delivered"),
             "dropped": ln.get("dropped"),
             "reordered": ln.get("reordered"),
+            "duplicated": ln.get("duplicated"),
         }
     return out
 
@@ -363,6 +364,15 @@ def run(args: argparse.Namespace) -> int:
         c = net[d]
         for key in ("eta", "phi", "cap", "loss"):
             model += [f"--{d}-{key}", repr(c[key])]
+        # The impairments beyond the paper, only when on (so a default run's argv is as before).
+        ge = [c["ge_p"], c["ge_r"], c["ge_1h"], c["ge_1k"]]
+        if ge[0] > 0 or ge[3] > 0:
+            model += [f"--{d}-gemodel", ",".join(map(repr, ge))]
+        if c["duplicate"] > 0:
+            model += [f"--{d}-duplicate", repr(c["duplicate"])]
+        if c["delay_trace"]:
+            model += [f"--{d}-delay-trace", os.path.abspath(c["delay_trace"]),
+                      f"--{d}-delay-trace-mode", c["delay_trace_mode"]]
     netem_argv = [
         py,
         "-m",

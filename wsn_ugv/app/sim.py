@@ -21,10 +21,13 @@ from typing import Any
 import numpy as np
 
 from base_station.station import BaseStation
-from common.config import Scenario
+from common.config import ConfigError, Scenario
 from common.costs import Costs, cost_indexes
 from common.system import T_NS_PER_S, System, build_system
 from netem.delay import ShiftedExponentialDelay
+from netem.delay_trace import TraceDelay
+from netem.duplicate import Duplication
+from netem.gemodel import GilbertElliottLoss
 from netem.link import Link
 from netem.loss import BernoulliLoss
 from sensor_node.node import SensorNode
@@ -33,17 +36,35 @@ PRIO_SAMPLE, PRIO_NET, PRIO_ACT = 0, 1, 2
 
 
 def make_links(system: System, seed: int) -> tuple[Link, Link]:
-    """The sensor-to-controller and controller-to-actuator links of a scenario."""
+    """The sensor-to-controller and controller-to-actuator links of a scenario: eq. (2)
+    delays and eqs. (3)-(4) losses, and the impairments beyond the paper that
+    ``network.sc``/``network.ca`` turn on (the same classes as the proxy's)."""
     net = system.cfg["network"]
     links = []
     for stream, d in enumerate(("sc", "ca")):
-        if system.scenario.network:
-            c = net[d]
-            delay = ShiftedExponentialDelay(c["eta"], c["phi"], c["cap"])
-            loss = BernoulliLoss(c["loss"])
-        else:
-            delay, loss = None, None
-        links.append(Link(d, delay, loss, seed=seed, stream=stream))
+        if not system.scenario.network:
+            links.append(Link(d, None, None, seed=seed, stream=stream))
+            continue
+        c = net[d]
+        ge = (c["ge_p"], c["ge_r"], c["ge_1h"], c["ge_1k"])
+        try:
+            gemodel = GilbertElliottLoss(*ge) if ge[0] > 0 or ge[3] > 0 else None
+            trace = (
+                TraceDelay.from_file(c["delay_trace"], d, c["delay_trace_mode"])
+                if c["delay_trace"] else None
+            )
+        except ValueError as e:
+            raise ConfigError(f"network.{d}: {e}") from None
+        links.append(Link(
+            d,
+            ShiftedExponentialDelay(c["eta"], c["phi"], c["cap"]),
+            BernoulliLoss(c["loss"]),
+            seed=seed,
+            stream=stream,
+            gemodel=gemodel,
+            duplicate=Duplication(c["duplicate"]) if c["duplicate"] > 0 else None,
+            delay_trace=trace,
+        ))
     return links[0], links[1]
 
 
@@ -125,9 +146,9 @@ class VirtualRunner:
         data = self.node.sample(t)
         if data is not None:
             self.sc_sends.append(t)
-            rec = self.sc_link.receive_datagram(data, t)
-            if not rec.dropped:
-                self._at(rec.t_out_ns, PRIO_NET, self._release_sc)
+            for rec in self.sc_link.receive(data, t):  # a copy, if duplicated, has its own
+                if not rec.dropped:
+                    self._at(rec.t_out_ns, PRIO_NET, self._release_sc)
         self._at(t, PRIO_ACT, self._actuate)
 
     def _actuate(self, t: int) -> None:
@@ -141,9 +162,9 @@ class VirtualRunner:
 
     def _send_ca(self, t: int, data: bytes) -> None:
         self.ca_sends.append(t)
-        rec = self.ca_link.receive_datagram(data, t)
-        if not rec.dropped:
-            self._at(rec.t_out_ns, PRIO_NET, self._release_ca)
+        for rec in self.ca_link.receive(data, t):
+            if not rec.dropped:
+                self._at(rec.t_out_ns, PRIO_NET, self._release_ca)
 
     def _release_ca(self, t: int) -> None:
         for _, data in self.ca_link.handle_timer(t):
@@ -178,14 +199,15 @@ class VirtualRunner:
 
 
 def _packets(link: Link, sent: int) -> dict[str, int]:
-    recs = link.records
-    dropped = sum(1 for r in recs if r.dropped)
+    """Per direction: sent, dropped, delivered (copies included), reordered, duplicated
+    (the copies made); sent - dropped + duplicated = delivered + those still in flight."""
     st = link.stats()
     return {
         "sent": sent,
-        "dropped": dropped,
-        "delivered": sent - dropped - st.get("pending", 0),
-        "reordered": st.get("reordered", 0),
+        "dropped": st["dropped"],
+        "delivered": st["delivered"],
+        "reordered": st["reordered"],
+        "duplicated": st["duplicated"],
     }
 
 

@@ -10,7 +10,7 @@ Files written into the run folder:
   d-hat, odometry pose, Pure Pursuit target and references, the first action, sent;
 * ``odometry.csv``      -- the base station's final odometry pose at every sample k;
 * ``netem_sc.csv`` / ``netem_ca.csv`` -- the per-packet network trace
-  (``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped``).
+  (``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate``).
 """
 
 from __future__ import annotations

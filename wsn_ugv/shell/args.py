@@ -20,7 +20,7 @@ __all__ = [
     "parse_addr", "DEFAULT_HOST", "MAX_SECONDS", "MAX_ADVANCE_NS",
     "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
     "prob_arg", "seed_arg", "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
-    "use_rt_priority",
+    "use_rt_priority", "unit_prob_arg", "gemodel_arg", "delay_trace_arg",
 ]
 
 DEFAULT_HOST = "127.0.0.1"
@@ -203,3 +203,46 @@ def positive_seconds_arg(text: str) -> float:
     return v
 
 
+
+
+def _unit_prob(text: str, what: str) -> float:
+    t = text.strip()
+    scale = 1.0
+    if t.endswith("%"):
+        t, scale = t[:-1], 0.01
+    try:
+        v = float(t) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a probability") from None
+    if not math.isfinite(v) or not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: {what} must be in [0, 1] (or 0-100%)")
+    return v
+
+
+def unit_prob_arg(text: str) -> float:
+    """A probability in [0, 1], or a percentage such as ``5%``."""
+    return _unit_prob(text, "the probability")
+
+
+def gemodel_arg(text: str) -> list[float] | str:
+    """``P[,R[,1-H[,1-K]]]`` (tc netem's ``loss gemodel``, as probabilities or with ``%``),
+    or ``none``/``off``."""
+    if text.strip().lower() in ("none", "off"):
+        return "none"
+    parts = [x for x in text.replace(" ", ",").split(",") if x]
+    if not 1 <= len(parts) <= 4:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: gemodel is P[,R[,1-H[,1-K]]] (1 to 4 probabilities) or 'none'"
+        )
+    names = ("p", "r", "1-h", "1-k")
+    return [_unit_prob(x, f"gemodel {n}") for x, n in zip(parts, names, strict=False)]
+
+
+def delay_trace_arg(text: str) -> str:
+    """A delay-trace CSV file that exists (its path made absolute), or ``none``."""
+    if text.strip().lower() in ("none", "off"):
+        return "none"
+    path = os.path.abspath(text)
+    if not os.path.isfile(path):
+        raise argparse.ArgumentTypeError(f"{text!r}: no such delay-trace file")
+    return path

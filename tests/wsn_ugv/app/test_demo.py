@@ -80,7 +80,7 @@ def test_demo_e_agrees_with_virtual_time(tmp_path):
     slots = (run / "sensor_slots.csv").read_text().splitlines()
     assert len(slots) == sensor["slots"] + 1
     netem = (run / "netem.csv").read_text().splitlines()
-    assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+    assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
     assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
     # The live view, read back with rerun's own API: the trajectory and every series,
     # each with one sample per event that produced it.
@@ -139,7 +139,7 @@ def test_demo_over_zenoh_meets_the_same_acceptance(tmp_path):
         p = s["packets"][d]
         assert p["sent"] == p["delivered"] + p["dropped"]
     netem = (tmp_path / "run" / "netem.csv").read_text().splitlines()
-    assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+    assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
     assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
 
 
