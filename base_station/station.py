@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -153,6 +154,10 @@ class BaseStation:
         self.odometry: dict[int, tuple[float, float, float]] = {}
         # d-hat at every fast slot, as finally estimated (for the disturbance plot/metric).
         self.d_hat: dict[int, float] = {}
+        # Observers of every rebuild of the actuator's inputs over a gap (step 2 above):
+        # called with (first fast slot, inputs (L x 2), gap flag). Tests check them
+        # against what the actuator really played.
+        self.applied_sinks: list[Callable[[int, np.ndarray, bool], object]] = []
         self.done_k: int | None = None
         self._period_ns = system.N * system.T_ns
         self._k_max = math.ceil(cfg["run"]["t_max"] / (system.N * system.T)) + self.h
@@ -380,6 +385,8 @@ class BaseStation:
             # A full log whose oldest switch is after the gap's start may have lost some.
             truncated = len(msg.log) >= LOG_LEN and msg.log[0][1] > prev.k * N
             u_app, gap = self._applied_inputs(prev.k * N, k * N, truncated)
+            for sink in self.applied_sinks:
+                sink(prev.k * N, u_app, gap)
             xs = kf.predict(prev.x, u_app)  # eq. (20) with the applied inputs
             mask = None
             if gap:

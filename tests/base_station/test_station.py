@@ -1,14 +1,15 @@
 """The sans-IO base station wired to a sensor node over lossy, delaying links.
 
-The wiring is the one of common/sim.py (sample, network, actuation at one instant),
-re-done here so that the test can watch every reconstruction the station makes and
-can inject stale and garbage datagrams.
+The runs use the shared in-memory loop of ``tests/harness.py`` (the virtual-time
+runner's wiring), which records every datagram on each link and every rebuild the
+station makes of the actuator's inputs (``BaseStation.applied_sinks``), so a test can
+check each rebuild against what the actuator really played, and inject stale and
+garbage datagrams.
 """
 
 from __future__ import annotations
 
 import functools
-import heapq
 
 import numpy as np
 import pytest
@@ -20,83 +21,7 @@ from common.wire import ControlPacket, Decoder, Measurement, encode
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link
 from netem.loss import BernoulliLoss
-from sensor_node.node import SensorNode
-
-PRIO_SAMPLE, PRIO_NET, PRIO_ACT = 0, 1, 2
-
-
-class Harness:
-    """Sensor node + two links + base station in virtual time (integer ns)."""
-
-    def __init__(self, system, seed, sc_delay=None, ca_delay=None):
-        cfg = system.cfg["network"]
-        self.system = system
-        self.node = SensorNode(system, seed)
-        self.station = BaseStation(system)
-
-        def link(d, stream, delay):
-            c = cfg[d]
-            dl = delay or ShiftedExponentialDelay(c["eta"], c["phi"], c["cap"])
-            return Link(d, dl, BernoulliLoss(c["loss"]), seed=seed, stream=stream)
-
-        self.sc = link("sc", 0, sc_delay)
-        self.ca = link("ca", 1, ca_delay)
-        self.compute_ns = round(cfg["compute_delay"] * 1e9)
-        self.q: list = []
-        self.n = 0
-        self.delivered_k: list[int] = []  # k of every measurement handed to the station
-        self.delivered_data: list[bytes] = []
-        self.calls: list = []  # every reconstruction of the applied inputs
-        orig = self.station._applied_inputs
-
-        def spy(s0, s1, truncated):
-            out, gap = orig(s0, s1, truncated)
-            self.calls.append((s0, s1, out.copy(), gap))
-            return out, gap
-
-        self.station._applied_inputs = spy
-
-    def at(self, t, prio, fn):
-        heapq.heappush(self.q, (t, prio, self.n, fn))
-        self.n += 1
-
-    def slot(self, t):
-        data = self.node.sample(t)
-        if data is not None:
-            rec = self.sc.receive_datagram(data, t)
-            if not rec.dropped:
-                self.at(rec.t_out_ns, PRIO_NET, self.release_sc)
-        self.at(t, PRIO_ACT, self.actuate)
-
-    def actuate(self, t):
-        self.node.actuate(t)
-        self.at(self.node.get_timer(), PRIO_SAMPLE, self.slot)
-
-    def release_sc(self, t):
-        for _, data in self.sc.handle_timer(t):
-            self.delivered_data.append(data)
-            self.delivered_k.append(self.station.decoder.decode(data).k)
-            for out in self.station.receive_datagram(data, t):
-                self.at(t + self.compute_ns, PRIO_NET, lambda tt, out=out: self.send_ca(tt, out))
-
-    def send_ca(self, t, data):
-        rec = self.ca.receive_datagram(data, t)
-        if not rec.dropped:
-            self.at(rec.t_out_ns, PRIO_NET, self.release_ca)
-
-    def release_ca(self, t):
-        for _, data in self.ca.handle_timer(t):
-            self.node.receive_datagram(data, t)
-
-    def run(self, t_end_s):
-        t_end = round(t_end_s * 1e9)
-        self.at(0, PRIO_SAMPLE, self.slot)
-        while self.q:
-            t, _, _, fn = heapq.heappop(self.q)
-            if t >= t_end:
-                break
-            fn(t)
-        return self
+from tests.harness import Loop
 
 
 @functools.cache
@@ -112,16 +37,26 @@ def _system(name, **net):
     return _build(name, tuple(sorted(net.items())))
 
 
-def _check_reconstruction(h):
-    slots = h.node.slots
+def _check_reconstruction(lp):
+    """Every rebuild equals what the actuator played, and the rebuilds leave no slot out.
+
+    Returns (slots rebuilt, longest rebuild).
+    """
+    slots = lp.node.slots
+    assert lp.rebuilds, "the station never rebuilt the applied inputs"
     n_slots, longest = 0, 0
-    for s0, s1, out, gap in h.calls:
-        assert not gap, f"unknown inputs in [{s0}, {s1})"
-        for s in range(s0, s1):
+    for i, r in enumerate(lp.rebuilds):
+        assert not r.gap, f"unknown inputs in [{r.s0}, {r.s1})"
+        # Each rebuild starts where the last one ended (at the last committed sample).
+        assert i == 0 or r.s0 == lp.rebuilds[i - 1].s1, r
+        for s in range(r.s0, r.s1):
             assert slots[s].slot == s
-            np.testing.assert_array_equal(out[s - s0], slots[s].u, err_msg=f"slot {s}")
-        n_slots += s1 - s0
-        longest = max(longest, s1 - s0)
+            np.testing.assert_array_equal(r.u[s - r.s0], slots[s].u, err_msg=f"slot {s}")
+        n_slots += r.s1 - r.s0
+        longest = max(longest, r.s1 - r.s0)
+    # ... up to the newest sample the station committed.
+    assert lp.rebuilds[-1].s1 == lp.station.committed.k * lp.system.N
+    assert lp.station.stats.input_gaps == 0
     return n_slots, longest
 
 
@@ -135,10 +70,10 @@ def _check_reconstruction(h):
 )
 def test_reconstruction_equals_what_the_actuator_applied(name, seed, net):
     """The filter must know what the actuator applied: every slot between received samples."""
-    h = Harness(_system(name, **net), seed).run(20.0)
+    h = Loop(_system(name, **net), seed).run(20.0)
     n_slots, longest = _check_reconstruction(h)
     N = h.system.N
-    assert len(h.calls) > 30
+    assert len(h.rebuilds) > 30
     assert longest >= 3 * N  # measurements were lost: the gaps span several periods
     assert n_slots > 150
     # The actuator really switched packets and played more than one entry of some.
@@ -151,20 +86,27 @@ def test_reconstruction_equals_what_the_actuator_applied(name, seed, net):
 def test_reconstruction_survives_reordering_in_both_directions():
     sys_ = _system("d", sc=0.2, ca=0.3)
     slow = ShiftedExponentialDelay(0.01, 0.25, 1.5)  # often longer than NT: disorder
-    h = Harness(sys_, 8, sc_delay=slow, ca_delay=ShiftedExponentialDelay(0.01, 0.25, 1.5))
-    h.run(20.0)
+    net = sys_.cfg["network"]
+    h = Loop(
+        sys_,
+        8,
+        sc_link=Link("sc", slow, BernoulliLoss(net["sc"]["loss"]), seed=8, stream=0),
+        ca_link=Link("ca", ShiftedExponentialDelay(0.01, 0.25, 1.5),
+                     BernoulliLoss(net["ca"]["loss"]), seed=8, stream=1),
+    ).run(20.0)
     assert h.sc.stats()["reordered"] > 5 and h.ca.stats()["reordered"] > 0
     _check_reconstruction(h)
     # Stale measurements (older than one already handled) are ignored and counted.
     newest, expect_stale = -1, 0
-    for k in h.delivered_k:
+    delivered_k = h.delivered_k()
+    for k in delivered_k:
         if k <= newest:
             expect_stale += 1
         newest = max(newest, k)
     assert expect_stale > 0
     assert h.station.stats.stale == expect_stale
-    assert h.station.stats.received == len(h.delivered_k)
-    assert len(h.station.steps) == len(h.delivered_k) - expect_stale
+    assert h.station.stats.received == len(delivered_k)
+    assert len(h.station.steps) == len(delivered_k) - expect_stale
     # The committed samples only ever advance.
     ks = [st.k for st in h.station.steps]
     assert ks == sorted(ks) and len(set(ks)) == len(ks)
@@ -174,19 +116,10 @@ def test_reconstruction_survives_reordering_in_both_directions():
     assert h.node.buffer.stale > 0
 
 
-
-
 def test_first_packet_played_after_the_next_sample_is_reconstructed():
     st = BaseStation(_system("d"))
     calls = []
-    orig = st._applied_inputs
-
-    def spy(s0, s1, truncated):
-        out, gap = orig(s0, s1, truncated)
-        calls.append((s0, s1, out.copy(), gap))
-        return out, gap
-
-    st._applied_inputs = spy
+    st.applied_sinks.append(lambda s0, u, gap: calls.append((s0, s0 + len(u), u.copy(), gap)))
     N = st.N
     # k = 0: the answer, packet 0, is sent.
     (d0,) = st.receive_datagram(encode(Measurement("ugv1", 0, 0, 0, (0.0, 0.0))), 10**7)
@@ -205,19 +138,31 @@ def test_first_packet_played_after_the_next_sample_is_reconstructed():
     np.testing.assert_array_equal(out, pkt0[s0:s1])
 
 
-def test_default_scenario_d_seed_10_has_no_input_gap():
-    # The shipped configuration: the first packet played (from slot 4) was already deleted.
-    h = Harness(_system("d"), 10).run(20.0)
+def test_default_scenario_d_seed_10_rebuilds_the_first_packet_played():
+    """The shipped configuration, seed 10: sample 0 is lost, and the first packet the
+    actuator plays (answering sample 1) starts in the middle of the next period. The
+    station must still hold that packet when the report of it arrives, and rebuild it."""
+    h = Loop(_system("d"), 10).run(20.0)
+    first = next(s for s in h.node.slots if s.kp is not None)
+    assert (first.slot, first.kp, first.entry) == (4, 1, 2)
+    assert np.any(np.asarray(first.u) != 0.0)
+    assert h.delivered_k()[0] == 1  # sample 0 never reached the station
     _check_reconstruction(h)
+    # The slots before and after the first switch were rebuilt, the first ones as 0 V.
+    covered = {s for r in h.rebuilds for s in range(r.s0, r.s1)}
+    assert set(range(2, 40)) <= covered
+    r = next(r for r in h.rebuilds if r.s0 <= first.slot < r.s1)
+    np.testing.assert_array_equal(r.u[first.slot - r.s0], first.u)
+    np.testing.assert_array_equal(h.rebuilds[0].u[: first.slot - 2], 0.0)
 
 
 def test_a_replayed_old_measurement_is_ignored():
-    h = Harness(_system("d"), 1).run(6.0)
+    h = Loop(_system("d"), 1).run(6.0)
     st = h.station
     committed = st.committed
     n_steps, stale, sent = len(st.steps), st.stats.stale, st.stats.sent
     odo = dict(st.odometry)
-    assert st.receive_datagram(h.delivered_data[3], 10**10) == []
+    assert st.receive_datagram(h.sc_delivered[3][1], 10**10) == []
     assert st.stats.stale == stale + 1
     assert st.committed is committed and len(st.steps) == n_steps and st.stats.sent == sent
     assert st.odometry == odo
@@ -235,7 +180,7 @@ def test_a_replayed_old_measurement_is_ignored():
     ],
 )
 def test_garbage_datagrams_are_rejected_without_raising(data):
-    h = Harness(_system("d"), 1).run(2.0)
+    h = Loop(_system("d"), 1).run(2.0)
     st = h.station
     received, rejected, n_steps = st.stats.received, st.decoder.total_rejected, len(st.steps)
     assert st.receive_datagram(data, 3 * 10**9) == []

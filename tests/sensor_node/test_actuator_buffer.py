@@ -145,24 +145,57 @@ def test_report_log_is_empty_before_any_switch():
     assert buf.report_log(0) == ()
 
 
+# A hand-written run (N = 2, packets of L = 4 entries, pkt() values encode (kp, entry)):
+# packets offered just before a slot, and what the motors must get at every slot.
+OFFERS = {2: [1], 5: [2], 10: [5, 3], 14: [6, 7]}  # slot -> packets arriving before it
+# slot: (kp, entry, dry, value of pkt(kp)[entry] or None for 0 V); value 2.3 = kp 2, entry 3
+SCHEDULE = {
+    0: (None, None, False, None),  # nothing yet: 0 V
+    1: (None, None, False, None),
+    2: (1, 0, False, 1.0),  # packet 1 covers slots 2..5
+    3: (1, 1, False, 1.1),
+    4: (1, 2, False, 1.2),
+    5: (2, 1, False, 2.1),  # packet 2 (slots 4..7) arrived late: its entry for slot 5
+    6: (2, 2, False, 2.2),
+    7: (2, 3, False, 2.3),
+    8: (2, 3, True, 2.3),  # dry: past packet 2's last entry
+    9: (2, 3, True, 2.3),
+    10: (5, 0, False, 5.0),  # 3 arrived after 5 (reordered): stale, never plays
+    11: (5, 1, False, 5.1),
+    12: (5, 2, False, 5.2),
+    13: (5, 3, False, 5.3),
+    14: (7, 0, False, 7.0),  # 6 and 7 arrived together: 7 wins, 6 never plays
+    15: (7, 1, False, 7.1),
+    16: (7, 2, False, 7.2),
+    17: (7, 3, False, 7.3),
+    18: (7, 3, True, 7.3),
+    19: (7, 3, True, 7.3),
+}
+
+
 @pytest.mark.parametrize("policy", ["hold", "zero"])
 def test_applied_action_is_what_the_actuator_plays(policy):
-    """The base station rebuilds the inputs with applied_action from (kp, actions) only."""
-    rng = np.random.default_rng(1)
+    """The actuator plays the hand-written schedule, and the base station's rebuild with
+    applied_action from (kp, actions) alone gives the same schedule."""
     buf = ActuatorBuffer(N, u_max=12.0, dry_policy=policy)
-    sent: dict[int, np.ndarray] = {}
-    for slot in range(60):
-        if slot % N == 1 and rng.random() < 0.3:
-            kp = slot // N
-            a = rng.uniform(-14.0, 14.0, size=(6, 2))
-            buf.offer(kp, a)
-            sent[kp] = np.clip(a, -12.0, 12.0)
+    for slot, (kp, entry, dry, value) in SCHEDULE.items():
+        for p in OFFERS.get(slot, []):
+            buf.offer(p, pkt(p, L=4))
+        if value is None or (dry and policy == "zero"):
+            want = [0.0, 0.0]
+        else:
+            want = [value, -value]
         ap = buf.act(slot)
-        acts = sent.get(ap.kp) if ap.kp is not None else None
-        u, entry, dry = applied_action(acts, ap.kp, slot, N, policy)
-        np.testing.assert_array_equal(u, ap.u)
-        assert (entry, dry) == (ap.entry, ap.dry)
-    assert buf.dry_slots > 0  # the sequence exercised the dry case
+        np.testing.assert_allclose(ap.u, want, rtol=0, atol=1e-12, err_msg=f"slot {slot}")
+        assert (ap.kp, ap.entry, ap.dry) == (kp, entry, dry), slot
+        # The station holds the packets it sent; it knows kp from the report log.
+        acts = pkt(kp, L=4) if kp is not None else None
+        u, e, d = applied_action(acts, kp, slot, N, policy)
+        np.testing.assert_allclose(u, want, rtol=0, atol=1e-12, err_msg=f"slot {slot}")
+        assert (e, d) == (entry, dry), slot
+    assert buf.dry_slots == 4
+    assert (buf.stale, buf.superseded) == (1, 1)
+    assert list(buf.log) == [(1, 2), (2, 5), (5, 10), (7, 14)]
 
 
 def test_applied_action_by_hand():

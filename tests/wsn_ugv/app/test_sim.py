@@ -5,14 +5,17 @@ from __future__ import annotations
 import functools
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from common.config import load_config, resolve_scenario
 from common.system import build_system
+from tests.harness import Loop
 from wsn_ugv.app.sim import VirtualRunner, simulate
 
+ROOT = Path(__file__).resolve().parents[3]
 SEEDS = (1, 2, 3)
 
 
@@ -100,13 +103,65 @@ def test_disturbance_is_honest_against_the_measurement_noise():
 
 
 def test_summary_is_consistent_with_the_run():
+    """The packet counts agree with what each end saw (the sensor's and the station's own
+    records), not only with the link's."""
     r = run("d", 1)
     s = r.summary()
     assert s["J3"] == pytest.approx(s["l"] * 0.2)
-    for d in ("sc", "ca"):
-        p = s["packets"][d]
-        assert p["sent"] == p["dropped"] + p["delivered"] + r.links[0 if d == "sc" else 1]\
-            .stats()["pending"]
+    sc, ca = s["packets"]["sc"], s["packets"]["ca"]
+    # Sensor to controller: what the sensor's trace says it sent, what the station got.
+    assert sc["sent"] == sum(1 for smp in r.node.samples if smp.sent) == r.node.stats.sent
+    assert sc["delivered"] == r.station.stats.received
+    assert sc["dropped"] == sc["sent"] - r.station.stats.received - r.links[0].stats()["pending"]
+    # Controller to actuator: what the station's trace says it sent, what the node got.
+    assert ca["sent"] == sum(1 for st in r.station.steps if st.sent) == r.station.stats.sent
+    assert ca["delivered"] == r.node.stats.control_received
+    assert ca["dropped"] == ca["sent"] - r.node.stats.control_received - r.links[1].stats()[
+        "pending"]
     # Loss rates near the configured p_sc = 0.1 and p_ca = 0.3 (binomial, ~100 trials each).
-    assert s["packets"]["sc"]["dropped"] / s["packets"]["sc"]["sent"] < 0.25
-    assert 0.1 < s["packets"]["ca"]["dropped"] / s["packets"]["ca"]["sent"] < 0.5
+    assert sc["dropped"] / sc["sent"] < 0.25
+    assert 0.1 < ca["dropped"] / ca["sent"] < 0.5
+
+
+@pytest.mark.parametrize("name", ["d", "e"])
+def test_J4_counts_every_datagram_put_on_the_network(name):
+    """(43), counted by hand from the per-sample traces of both ends: every measurement and
+    every control packet sent in [t0, t0 + J3), delivered or lost, over 2 J3 / T."""
+    r = run(name, 1)
+    system = r.system
+    T, NT = system.T, system.N * system.T
+    compute = system.cfg["network"]["compute_delay"]
+    t_first = next(x.t_ns for x in r.node.slots if x.kp is not None) / 1e9
+    t0 = np.floor(t_first / NT + 1e-9) * NT  # the sensing period of the first command
+    t1 = t0 + r.costs.J3
+    measurements = [smp.t_ns / 1e9 for smp in r.node.samples if smp.sent]
+    controls = [st.t_ns / 1e9 + compute for st in r.station.steps if st.sent]
+    n = sum(1 for t in measurements + controls if t0 - 1e-9 <= t < t1 - 1e-9)
+    # Some were lost, so a count of the delivered ones would differ.
+    assert r.packets["sc"]["dropped"] > 0 and r.packets["ca"]["dropped"] > 0
+    assert r.costs.NoT == n
+    assert r.costs.J4 == pytest.approx(100.0 * n / (2 * r.costs.J3 / T))
+
+
+def test_scenario_d_tracks_as_in_table1():
+    """The true path error J1 of scenario d (filter, packets, disturbance compensation)
+    over three seeds lies within 12 % of the 20-seed mean in docs/table1.json."""
+    ref = json.loads((ROOT / "docs" / "table1.json").read_text())["scenarios"]["d"]
+    for key in ("J1_true", "J1"):
+        want = ref[key]["mean"]
+        got = mean("d", key.removesuffix("_true"), true=key.endswith("_true"))
+        assert abs(got - want) <= 0.12 * want, f"{key} = {got:.0f} mm, Table 1 {want:.0f} mm"
+
+
+def test_the_test_loop_is_the_virtual_runner():
+    """tests/harness.py's Loop wires the endpoints exactly as the simulator does."""
+    r = run("d", 1)
+    lp = Loop(r.system, 1).run(10.0)
+    n = len(lp.node.slots)
+    assert n == 100
+    assert lp.node.slots == r.node.slots[:n]
+    assert lp.node.samples == r.node.samples[: len(lp.node.samples)]
+    assert lp.station.steps == r.station.steps[: len(lp.station.steps)]
+    for mine, theirs in ((lp.sc, r.links[0]), (lp.ca, r.links[1])):
+        assert len(mine.records) > 40
+        assert mine.records == theirs.records[: len(mine.records)]

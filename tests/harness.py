@@ -1,0 +1,144 @@
+"""An in-memory loop for tests: a sensor node and a base station joined by two links.
+
+Like h11's ``ConnectionPair``, :class:`Loop` wires the two sans-IO endpoints together
+with no socket and no clock, so a test can drive a run to any instant, look at every
+datagram that crossed each link, inject its own datagrams and carry on. It uses only
+public interfaces: ``SensorNode`` and ``BaseStation`` (``receive_datagram``,
+``sample``, ``actuate``, ``get_timer``), ``netem.Link`` and the station's
+``applied_sinks``.
+
+The event order at one instant is the virtual-time runner's (``wsn_ugv.app.sim``):
+sensing, then network releases and base-station sends, then actuation; ``tests/wsn_ugv/
+app/test_sim.py::test_the_test_loop_is_the_virtual_runner`` checks that a Loop run is the
+simulator's, bit for bit.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from base_station.station import BaseStation
+from common.system import T_NS_PER_S, System
+from common.wire import Decoder, Measurement
+from netem.link import Link
+from sensor_node.node import SensorNode
+from wsn_ugv.app.sim import make_links
+
+PRIO_SAMPLE, PRIO_NET, PRIO_ACT = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Rebuild:
+    """One rebuild by the station of the inputs the actuator applied at slots s0..s1-1."""
+
+    s0: int
+    s1: int
+    u: np.ndarray  # (s1 - s0) x 2
+    gap: bool  # the station said it could not know some slot's input
+
+
+class Loop:
+    """A SensorNode and a BaseStation over two netem Links, in virtual time (int ns).
+
+    ``sc_link`` / ``ca_link`` replace the scenario's links (``make_links``).
+    ``lose_sample(k)``, if given, loses measurement k on the way to the station on top
+    of the link's own model (a deterministic outage); the measurement still counts as
+    sent. Times are nanoseconds; :meth:`run` takes seconds and can be called again to
+    go on.
+    """
+
+    def __init__(
+        self,
+        system: System,
+        seed: int,
+        *,
+        sc_link: Link | None = None,
+        ca_link: Link | None = None,
+        lose_sample: Callable[[int], bool] | None = None,
+    ) -> None:
+        self.system = system
+        self.node = SensorNode(system, seed)
+        self.station = BaseStation(system)
+        sc, ca = make_links(system, seed)
+        self.sc = sc_link or sc
+        self.ca = ca_link or ca
+        self.lose_sample = lose_sample
+        net = system.cfg["network"]
+        self.compute_ns = (
+            round(net["compute_delay"] * T_NS_PER_S) if system.scenario.network else 0
+        )
+        self.now = 0
+        # Every datagram with its time: put on a link (sent) and handed to the far end.
+        self.sc_sent: list[tuple[int, bytes]] = []
+        self.sc_delivered: list[tuple[int, bytes]] = []
+        self.ca_sent: list[tuple[int, bytes]] = []
+        self.ca_delivered: list[tuple[int, bytes]] = []
+        self.rebuilds: list[Rebuild] = []
+        self.station.applied_sinks.append(self._on_rebuild)
+        self._decoder = Decoder(Measurement)
+        self._q: list[tuple[int, int, int, Callable[[int], None]]] = []
+        self._n = 0
+        self._at(0, PRIO_SAMPLE, self._slot)
+
+    # -- what a test reads --------------------------------------------------------
+    def delivered_k(self) -> list[int]:
+        """The sample index of every measurement handed to the station, in order."""
+        return [self._decoder.decode(d).k for _, d in self.sc_delivered]
+
+    # -- driving ------------------------------------------------------------------
+    def run(self, t_end_s: float) -> Loop:
+        """Handle every event before t_end_s (seconds); the rest stays queued."""
+        t_end = round(t_end_s * T_NS_PER_S)
+        while self._q and self._q[0][0] < t_end:
+            t, _, _, fn = heapq.heappop(self._q)
+            self.now = t
+            fn(t)
+        return self
+
+    def to_station(self, data: bytes, now_ns: int) -> list[bytes]:
+        """Hand the station a datagram of the test's own; its answers are not sent on."""
+        return self.station.receive_datagram(data, now_ns)
+
+    # -- the wiring (the order of wsn_ugv.app.sim.VirtualRunner) -------------------
+    def _at(self, t: int, prio: int, fn: Callable[[int], None]) -> None:
+        heapq.heappush(self._q, (t, prio, self._n, fn))
+        self._n += 1
+
+    def _on_rebuild(self, s0: int, u: np.ndarray, gap: bool) -> None:
+        self.rebuilds.append(Rebuild(s0, s0 + len(u), np.array(u, copy=True), gap))
+
+    def _slot(self, t: int) -> None:
+        data = self.node.sample(t)
+        if data is not None:
+            self.sc_sent.append((t, data))
+            lost = self.lose_sample is not None and self.lose_sample(self.node.k_sampled)
+            if not lost:
+                rec = self.sc.receive_datagram(data, t)
+                if not rec.dropped:
+                    self._at(rec.t_out_ns, PRIO_NET, self._release_sc)
+        self._at(t, PRIO_ACT, self._actuate)
+
+    def _actuate(self, t: int) -> None:
+        self.node.actuate(t)
+        self._at(self.node.get_timer(), PRIO_SAMPLE, self._slot)
+
+    def _release_sc(self, t: int) -> None:
+        for _, data in self.sc.handle_timer(t):
+            self.sc_delivered.append((t, data))
+            for out in self.station.receive_datagram(data, t):
+                self._at(t + self.compute_ns, PRIO_NET, lambda tt, out=out: self._send_ca(tt, out))
+
+    def _send_ca(self, t: int, data: bytes) -> None:
+        self.ca_sent.append((t, data))
+        rec = self.ca.receive_datagram(data, t)
+        if not rec.dropped:
+            self._at(rec.t_out_ns, PRIO_NET, self._release_ca)
+
+    def _release_ca(self, t: int) -> None:
+        for _, data in self.ca.handle_timer(t):
+            self.ca_delivered.append((t, data))
+            self.node.receive_datagram(data, t)
