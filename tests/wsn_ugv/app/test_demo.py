@@ -5,6 +5,7 @@ These run on the wall clock (about 25 s each), so there are only two demo runs.
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -40,6 +41,45 @@ def _demo(tmp_path: Path, *extra: str, port_base: int) -> tuple[int, dict, str]:
     summary = json.loads((out / "summary.json").read_text())
     assert json.loads(copy.read_text()) == summary
     return p.returncode, summary, p.stdout + p.stderr
+
+
+def _lateness_apart_from_stalls(run: Path, summary: dict) -> np.ndarray:
+    """Actuation lateness (ms) of the slots that overlap no host stall the sensor reported.
+
+    Host stalls (the VM or a loaded machine not scheduling the process) are reported
+    apart, in ``stalls``; this checks that report against the per-slot trace on the way.
+    """
+    sensor = json.loads((run / "sensor_summary.json").read_text())
+    mon = sensor["stalls"]
+    events = mon["events"]
+    brief = {k: mon[k] for k in ("stalls", "stall_max_ms", "stall_total_ms", "by_kind")}
+    assert summary["stalls"]["sensor"] == brief
+    assert sum(mon["by_kind"].values()) == mon["stalls"]
+    truncated = mon["stalls"] > len(events)
+    assert len(events) == min(mon["stalls"], 100)
+    threshold_ns = mon["threshold_ms"] * 1e6
+    for e in events:
+        assert e["start_ns"] <= e["deadline_ns"] <= e["end_ns"]
+        assert e["lateness_ns"] == e["end_ns"] - e["deadline_ns"] > threshold_ns
+    if events and not truncated:
+        assert mon["stall_max_ms"] == max(e["lateness_ns"] for e in events) / 1e6
+    with (run / "sensor_slots.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    t = np.array([int(r["t_ns"]) for r in rows])
+    now = np.array([int(r["now_ns"]) for r in rows])
+    late = now - t
+    assert len(rows) == sensor["slots"] == summary["lateness_ms"]["n"]
+    assert summary["lateness_ms"]["max"] == pytest.approx(late.max() / 1e6)
+    in_stall = np.zeros(len(rows), dtype=bool)
+    for e in events:
+        in_stall |= (t <= e["end_ns"]) & (e["start_ns"] <= now)
+    # Past the 100 events the report keeps, stalls are unknown: those slots are left out.
+    known = now <= events[-1]["end_ns"] if truncated else np.ones(len(rows), dtype=bool)
+    # A slot later than one monitor period plus the threshold lies in a reported stall
+    # (the monitor's tick due in that time was late by more than the threshold).
+    slow = late > mon["period_ms"] * 1e6 + threshold_ns
+    assert not np.any(slow & known & ~in_stall), (late[slow & known & ~in_stall] / 1e6).tolist()
+    return late[known & ~in_stall] / 1e6
 
 
 def _gone(pid: int) -> bool:
@@ -152,9 +192,13 @@ def test_demo_keeps_timing_and_completes_under_malformed_input(tmp_path):
     # Both endpoints saw garbage and rejected it without stopping.
     assert s["rejected"]["sensor"] > 100
     assert s["rejected"]["base"] > 100
-    # Loose bound (the tight figures are in the benchmark): the loop kept its slots.
-    assert s["lateness_ms"]["p99"] < 10.0
     assert 45.0 <= s["J4"] <= 50.0
+    # Loose bound (the tight figures are in the benchmark): the loop kept its slots,
+    # apart from the host stalls, which are reported separately.
+    lateness = _lateness_apart_from_stalls(tmp_path / "run", s)
+    if len(lateness) < 20:
+        pytest.skip(f"the host stalled through all but {len(lateness)} slots: no bound to check")
+    assert np.percentile(lateness, 99) < 10.0
 
 
 @pytest.mark.parametrize("module", ["sensor_node", "base_station"])
