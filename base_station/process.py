@@ -21,10 +21,12 @@ import time
 from pathlib import Path
 
 from base_station.station import BaseStation, StepRecord
+from common.auth import auth_status
 from common.config import load_config, resolve_scenario
 from common.stats import percentiles_ms
 from common.system import build_system
 from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.transport import Transport, make_transport
 from wsn_ugv.shell.viz import sink_from_args
@@ -63,7 +65,8 @@ class BaseProcess:
         self.system = build_system(self.scenario)
         self.args = args
         self.out = Path(args.out) if args.out else None
-        self.station = BaseStation(self.system, args.robot)
+        # No key (and no --insecure) is a usage error, exit 2.
+        self.station = BaseStation(self.system, args.robot, key=key_from_args(args, "base"))
         self.sends_ns: list[int] = []
         self.compute_ns: list[int] = []
         self.done_at: int | None = None
@@ -138,6 +141,12 @@ class BaseProcess:
         if self.out:
             write_json_atomic(self.out / "base_summary.json", summary)
         st = self.station.stats
+        if summary["auth"]["key_mismatch"]:
+            print(
+                "base: error: auth.key_mismatch: no measurement passed the MAC check; "
+                "the sensor node has another key (or none)",
+                file=sys.stderr,
+            )
         print(
             f"base: stopped ({reason}); {st.received} measurements, {st.sent} packets sent, "
             f"rejected {sum(self.station.decoder.rejected.values())} datagrams",
@@ -158,6 +167,7 @@ class BaseProcess:
             "sent": st.stats.sent,
             "input_gaps": st.stats.input_gaps,
             "rejected": dict(st.decoder.rejected),
+            "auth": auth_status(st.decoder),
             "compute_ms": percentiles_ms(self.compute_ns),
             "sends_ns": self.sends_ns,
             "odometry": {str(k): list(v) for k, v in st.odometry.items()},

@@ -34,6 +34,7 @@ from base_station.dual_rate import ControllerState, make_controller, system_desi
 from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from base_station.trigger import ControllerTrigger
 from base_station.tvdrkf import TVDRKF, system_filter
+from common.auth import AuthDecoder, ChannelAuth
 from common.schedule import LOG_LEN, applied_action
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
@@ -107,7 +108,10 @@ class _Switches:
 
 
 class BaseStation:
-    def __init__(self, system: System, robot: str = "ugv1") -> None:
+    """``key``: the pre-shared key (common.auth); with it every control packet is sealed and
+    only authenticated, fresh measurements are acted on. None: the plain wire format."""
+
+    def __init__(self, system: System, robot: str = "ugv1", key: bytes | None = None) -> None:
         sc = system.scenario
         cfg = system.cfg
         self.system = system
@@ -142,7 +146,12 @@ class BaseStation:
         self.trigger = ControllerTrigger(
             tr["delta_c"], tr["sigma_c"], tr["max_age"], enabled=sc.event_triggered
         )
-        self.decoder = Decoder(Measurement, robot=robot)
+        self.auth = ChannelAuth(key, "base") if key is not None else None
+        self.decoder = (
+            AuthDecoder(self.auth, Measurement, robot=robot)
+            if self.auth is not None
+            else Decoder(Measurement, robot=robot)
+        )
         self.committed: Committed | None = None
         self.sent: dict[int, np.ndarray] = {}
         self.switches = _Switches()
@@ -176,7 +185,10 @@ class BaseStation:
             return []
         assert isinstance(msg, Measurement)
         pkt = self.handle_measurement(msg, now_ns)
-        return [encode(pkt)] if pkt is not None else []
+        if pkt is None:
+            return []
+        data = encode(pkt)
+        return [self.auth.seal(data) if self.auth is not None else data]
 
     def plausible(self, msg: Measurement, now_ns: int) -> bool:
         """Whether sample k can have been taken by now.

@@ -1,8 +1,12 @@
 """``netem-ctl``: reconfigure a running netem proxy live, or fetch its statistics.
 
 Sends one JSON request per action to the proxy's ``--control`` UDP endpoint and prints each
-JSON reply on stdout.  Exit status: 0 if every reply was ``ok``, 1 otherwise (or on timeout),
-2 for bad flags.
+JSON reply on stdout.  Exit status: 0 if every reply was ``ok``, 1 otherwise (or on timeout,
+or when the proxy refuses the token), 2 for bad flags (or an unusable token file).
+
+With ``--token-file FILE`` (or ``WSN_UGV_CONTROL_TOKEN_FILE``) every request carries the
+token as its ``"token"`` field; a proxy started with ``--control-token-file`` refuses (and
+counts, ``control_refused``) requests without the right one.
 """
 
 from __future__ import annotations
@@ -21,15 +25,24 @@ from wsn_ugv.shell.args import (
     prob_arg,
     seconds_arg,
 )
+from wsn_ugv.shell.keyfiles import token_from_args
 
 __all__ = ["add_arguments", "run", "request"]
 
 
-def request(control: tuple[str, int], req: dict[str, Any], timeout_s: float = 2.0) -> Any:
+def request(
+    control: tuple[str, int],
+    req: dict[str, Any],
+    timeout_s: float = 2.0,
+    token: bytes | None = None,
+) -> Any:
     """Send one request to a proxy's control endpoint and return the decoded reply.
 
+    ``token``: the proxy's control token (added as the request's ``"token"`` field).
     Raises TimeoutError if no reply arrives within ``timeout_s``.
     """
+    if token is not None:
+        req = {**req, "token": token.decode("ascii")}
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((control[0], 0))
         s.settimeout(timeout_s)
@@ -64,6 +77,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--loss", type=prob_arg, metavar="P", help="new loss probability")
     parser.add_argument("--stats", action="store_true",
                         help="print the proxy's statistics (after any change)")
+    parser.add_argument("--token-file", metavar="FILE",
+                        help="the proxy's control token (its --control-token-file; default "
+                             "$WSN_UGV_CONTROL_TOKEN_FILE)")
     parser.add_argument("--timeout", type=positive_seconds_arg, default=2.0, metavar="S",
                         help="reply timeout (default 2 s)")
     parser.set_defaults(_netem_ctl_parser=parser)
@@ -71,6 +87,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Send the requested change and/or stats request; print the replies; return exit code."""
+    try:
+        token = token_from_args(getattr(args, "token_file", None), "netem-ctl")
+    except ValueError as e:
+        print(f"netem-ctl: error: {e}", file=sys.stderr)
+        return 2
     req: dict[str, Any] = {"cmd": "set", "direction": args.direction}
     for key in ("eta", "phi", "loss"):
         if getattr(args, key) is not None:
@@ -86,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     ok = True
     for r in reqs:
         try:
-            reply = request(args.control, r, args.timeout)
+            reply = request(args.control, r, args.timeout, token)
         except (TimeoutError, OSError) as e:
             print(f"netem-ctl: error: {e}", file=sys.stderr)
             return 1

@@ -79,6 +79,7 @@ from wsn_ugv.shell.args import (
     threshold_ms_arg,
     use_rt_priority,
 )
+from wsn_ugv.shell.keyfiles import authorize, control_token_for
 from wsn_ugv.shell.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
 
 __all__ = ["add_arguments", "run", "NetemProxy", "LinkSpec", "parse_addr"]
@@ -161,6 +162,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     out.add_argument("--stats", metavar="FILE", help="write shutdown statistics as JSON here")
     out.add_argument("--control", type=bind_addr_arg, metavar="HOST:PORT",
                      help="UDP control endpoint for live reconfiguration (JSON; see netem-ctl)")
+    out.add_argument("--control-token-file", metavar="FILE",
+                     help="refuse control requests without this token (netem-ctl --token-file;"
+                          " default $WSN_UGV_CONTROL_TOKEN_FILE); required for a --control "
+                          "address other than loopback")
     out.add_argument("--timer", choices=("timerfd", "asyncio"), default="timerfd",
                      help="release timer: one absolute timerfd (default; falls back to asyncio "
                           "where unavailable) or asyncio loop.call_at (ms-granular, baseline)")
@@ -265,8 +270,12 @@ class NetemProxy:
         advance: str | int = "auto",
         stall_threshold_ms: float = 5.0,
         sink: Any = None,
+        control_token: bytes | None = None,
     ) -> None:
         self.links = links
+        # With a token, control requests without it are refused (wsn_ugv.shell.keyfiles).
+        self.control_token = control_token
+        self.control_refused = 0
         # A RerunSink (wsn_ugv.shell.viz) for packet events; enqueueing costs about a microsecond.
         self.sink = sink
         self.by_name = {spec.link.direction: spec for spec in links}
@@ -455,7 +464,13 @@ class NetemProxy:
             lines = [ln for ln in data.split(b"\n") if ln.strip()] or [b""]
             for line in lines:
                 try:
-                    replies.append(self.handle_command(json.loads(line)))
+                    req = json.loads(line)
+                    if not authorize(req, self.control_token):
+                        self.control_refused += 1
+                        replies.append({"ok": False, "error": "unauthorized: wrong or no token "
+                                        "(netem-ctl --token-file)"})
+                        continue
+                    replies.append(self.handle_command(req))
                 except (ValueError, TypeError, KeyError, RecursionError) as e:
                     replies.append({"ok": False, "error": f"bad request: {e}"})
             try:
@@ -557,6 +572,7 @@ class NetemProxy:
             "send_errors": self.send_errors,
             "recv_errors": self.recv_errors,
             "control_requests": self.control_requests,
+            "control_refused": self.control_refused,
             "pending_at_exit": self.pending_at_exit,
         }
         if self.monitor is not None:
@@ -762,6 +778,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
             socks[role] = _udp_socket(addr)
             opened.append(socks[role])
         control = None
+        token = control_token_for(args, "netem")
         if args.control is not None:
             control = _udp_socket(args.control)
             opened.append(control)
@@ -789,6 +806,11 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
             s.close()
         print(f"netem: error: {e}", file=sys.stderr)
         return 1
+    except ValueError as e:  # the control token file
+        for s in opened:
+            s.close()
+        print(f"netem: error: {e}", file=sys.stderr)
+        return 2
 
     rt = use_rt_priority(args.rt_priority)
 
@@ -808,6 +830,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan) -> int:
             advance=args.timer_advance,
             stall_threshold_ms=args.stall_threshold_ms,
             sink=sink,
+            control_token=token,
         )
         # Startup garbage is long-lived: keep the collector from re-scanning it mid-run (a full
         # collection with scipy loaded takes ~20 ms, so do it before anything is timed).

@@ -56,6 +56,7 @@ from netem.proxy import (
 )
 from netem.trace import TraceWriter
 from wsn_ugv.shell.args import use_rt_priority
+from wsn_ugv.shell.keyfiles import control_token_for
 from wsn_ugv.shell.transport import (
     ZenohSettings,
     ZenohTransport,
@@ -135,6 +136,7 @@ class ZenohRelay:
         advance: str | int = "auto",
         stall_threshold_ms: float = 5.0,
         sink: Any = None,
+        control_token: bytes | None = None,
     ) -> None:
         keys = robot_keys(robot)
         unknown = set(models) - set(STREAMS)
@@ -152,7 +154,8 @@ class ZenohRelay:
         }
         self._core_kw = dict(trace=trace, control_sock=control_sock, timer=timer,
                              stall_monitor=stall_monitor, advance=advance,
-                             stall_threshold_ms=stall_threshold_ms, sink=sink)
+                             stall_threshold_ms=stall_threshold_ms, sink=sink,
+                             control_token=control_token)
         self.trace = trace
         self.core: _RelayCore | None = None
         self._closed = False
@@ -278,6 +281,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
     relay: ZenohRelay | None = None
     sink = sink_from_args(args, "netem")
     try:
+        token = control_token_for(args, "netem")
         if getattr(args, "control", None) is not None:
             control = _udp_socket(args.control)
         stats_path = getattr(args, "stats", None)
@@ -291,7 +295,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
             args.robot, settings, models, args.seed,
             trace=trace, control_sock=control, timer=args.timer,
             stall_monitor=args.stall_monitor, advance=args.timer_advance,
-            stall_threshold_ms=args.stall_threshold_ms, sink=sink,
+            stall_threshold_ms=args.stall_threshold_ms, sink=sink, control_token=token,
         )
     except (OSError, ValueError) as e:  # e.g. a zenoh endpoint in use, a bad config file
         if control is not None:

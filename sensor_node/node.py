@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.auth import AuthDecoder, ChannelAuth
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 from sensor_node.actuator_buffer import ActuatorBuffer, Applied
@@ -63,7 +64,17 @@ class SensorStats:
 
 
 class SensorNode:
-    def __init__(self, system: System, seed: int, robot: str = "ugv1", t0_ns: int = 0) -> None:
+    """``key``: the pre-shared key (common.auth); with it every measurement is sealed and
+    only authenticated, fresh control packets are acted on. None: the plain wire format."""
+
+    def __init__(
+        self,
+        system: System,
+        seed: int,
+        robot: str = "ugv1",
+        t0_ns: int = 0,
+        key: bytes | None = None,
+    ) -> None:
         sc = system.scenario
         cfg = system.cfg
         self.system = system
@@ -90,7 +101,12 @@ class SensorNode:
             tr["delta_s"], tr["sigma_s"], tr["max_silent"], enabled=sc.event_triggered
         )
         self.buffer = ActuatorBuffer(self.N, cfg["plant"]["u_max"], cfg["packet"]["dry_policy"])
-        self.decoder = Decoder(ControlPacket, robot=robot)
+        self.auth = ChannelAuth(key, "sensor") if key is not None else None
+        self.decoder = (
+            AuthDecoder(self.auth, ControlPacket, robot=robot)
+            if self.auth is not None
+            else Decoder(ControlPacket, robot=robot)
+        )
         self.slot = 0
         self._acted: Applied | None = None
         self.k_sampled = -1  # the last sample index taken
@@ -143,6 +159,8 @@ class SensorNode:
                 dry_slots=self.buffer.dry_slots - int(bool(self._acted and self._acted.dry)),
             )
             data = encode(msg)
+            if self.auth is not None:
+                data = self.auth.seal(data)
             self._send_time[k] = now_ns
             self.stats.sent += 1
         self.samples.append(

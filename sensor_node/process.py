@@ -25,11 +25,13 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
+from common.auth import auth_status
 from common.config import load_config, resolve_scenario
 from common.stats import percentiles_ms
 from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.rtclock import DeadlineTimer, StallMonitor
 from wsn_ugv.shell.transport import make_transport
@@ -83,6 +85,8 @@ class SensorProcess:
         self.seed = cfg["run"]["seed"] if args.seed is None else args.seed
         self.args = args
         self.out = Path(args.out) if args.out else None
+        # Before any socket: no key (and no --insecure) is a usage error, exit 2.
+        self.key = key_from_args(args, "sensor")
         self.sends_ns: list[int] = []
         self._sleeping = False
 
@@ -100,7 +104,7 @@ class SensorProcess:
             )
             transport.close()
             return 2
-        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start)
+        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start, key=self.key)
         self.node = node
         duration = (
             args.duration if args.duration is not None else (self.system.cfg["run"]["t_max"] + 5.0)
@@ -216,6 +220,12 @@ class SensorProcess:
         if self.out:
             write_json_atomic(self.out / "sensor_summary.json", summary)
         lat = summary["lateness_ms"]
+        if summary["auth"]["key_mismatch"]:
+            print(
+                "sensor: error: auth.key_mismatch: no control packet passed the MAC check; "
+                "the base station has another key (or none)",
+                file=sys.stderr,
+            )
         print(
             f"sensor: {len(node.slots)} slots, lateness p50 {lat['p50']:.3f} ms "
             f"p99 {lat['p99']:.3f} ms max {lat['max']:.3f} ms; "
@@ -260,6 +270,7 @@ class SensorProcess:
             "dry_slots": node.buffer.dry_slots,
             "superseded": node.buffer.superseded,
             "rejected": dict(node.decoder.rejected),
+            "auth": auth_status(node.decoder),
             "t_start": None if ts is None else (ts - start) / 1e9,
             "sends": [(t - start) / 1e9 for t in self.sends_ns],
             "truth": {

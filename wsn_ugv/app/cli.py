@@ -265,6 +265,29 @@ def cmd_design(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_keygen(args: argparse.Namespace) -> int:
+    """`wsn-ugv keygen FILE...`: a fresh 32-byte secret per file, as hex, mode 0600."""
+    from wsn_ugv.shell.keyfiles import write_secret
+
+    for f in args.files:
+        try:
+            made = write_secret(f, overwrite=args.force)
+        except OSError as e:
+            print(f"keygen: error: {f}: {e.strerror or e}", file=sys.stderr)
+            return 1
+        if made:
+            print(f"keygen: wrote {f} (32 random bytes, hex, mode 0600)", file=sys.stderr)
+        elif args.if_missing:
+            print(f"keygen: kept {f} (it exists)", file=sys.stderr)
+        else:
+            print(
+                f"keygen: error: {f} exists; --force replaces it, --if-missing keeps it",
+                file=sys.stderr,
+            )
+            return 1
+    return 0
+
+
 def cmd_config(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     print(dump_toml(cfg))
@@ -312,6 +335,16 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("config", help="print the merged configuration (defaults + --config)")
     c.add_argument("--config", default=None)
     c.set_defaults(fn=cmd_config)
+
+    k = sub.add_parser(
+        "keygen",
+        help="make a pre-shared key (--key-file) or a netem control token (--token-file)",
+    )
+    k.add_argument("files", nargs="+", metavar="FILE", help="file(s) to create, mode 0600")
+    g = k.add_mutually_exclusive_group()
+    g.add_argument("--force", action="store_true", help="replace existing files")
+    g.add_argument("--if-missing", action="store_true", help="keep existing files (exit 0)")
+    k.set_defaults(fn=cmd_keygen)
 
     from wsn_ugv.app.demo import add_summarize_arguments, run_summarize
 

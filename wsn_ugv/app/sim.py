@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from base_station.station import BaseStation
+from common.auth import virtual_key
 from common.config import Scenario
 from common.costs import Costs, cost_indexes
 from common.system import T_NS_PER_S, System, build_system
@@ -97,13 +98,20 @@ def index_fields(costs: Costs, costs_true: Costs) -> dict[str, Any]:
 
 
 class VirtualRunner:
-    """Runs one scenario in virtual time."""
+    """Runs one scenario in virtual time.
 
-    def __init__(self, system: System, seed: int, robot: str = "ugv1") -> None:
+    The datagrams are authenticated as on the wall clock (common.auth), with a key derived
+    from the seed (:func:`common.auth.virtual_key`); ``auth=False`` runs the plain format.
+    """
+
+    def __init__(
+        self, system: System, seed: int, robot: str = "ugv1", auth: bool = True
+    ) -> None:
         self.system = system
         self.seed = seed
-        self.node = SensorNode(system, seed, robot)
-        self.station = BaseStation(system, robot)
+        key = virtual_key(seed) if auth else None
+        self.node = SensorNode(system, seed, robot, key=key)
+        self.station = BaseStation(system, robot, key=key)
         self.sc_link, self.ca_link = make_links(system, seed)
         self.compute_ns = (
             round(system.cfg["network"]["compute_delay"] * T_NS_PER_S)

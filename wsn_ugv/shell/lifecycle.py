@@ -10,6 +10,7 @@ from collections.abc import Callable
 from typing import Any
 
 from wsn_ugv.shell.args import bind_addr_arg, dest_addr_arg
+from wsn_ugv.shell.keyfiles import add_key_arguments
 from wsn_ugv.shell.transport import add_zenoh_arguments
 from wsn_ugv.shell.viz import add_rerun_arguments
 
@@ -27,7 +28,8 @@ def add_process_arguments(
     out_help: str,
 ) -> None:
     """The flags every process shell has: addresses, scenario, config, robot, output folder,
-    transport (with the Zenoh flags) and the live view (with the Rerun flags)."""
+    transport (with the Zenoh flags), the live view (with the Rerun flags) and the key of the
+    datagram MAC (``--key-file``/``--insecure``)."""
     p.add_argument(
         "--listen",
         type=bind_addr,
@@ -49,6 +51,7 @@ def add_process_arguments(
     )
     add_zenoh_arguments(p, raw_flag=True)
     add_rerun_arguments(p)
+    add_key_arguments(p)
 
 
 def run_process(name: str, make: Callable[[], Any]) -> int:

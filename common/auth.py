@@ -1,0 +1,349 @@
+"""Authenticated datagrams: an HMAC over every wire message, and an anti-replay window.
+
+Sans-IO, standard library only (``hmac``, ``hashlib``): this module turns message bytes into
+sealed datagrams and back, and keeps the receive-side replay state. It reads no file, clock
+or socket; the shells load the key (:mod:`wsn_ugv.shell.keyfiles`) and hand it over as bytes.
+
+Datagram layout (issue 8, item 3)::
+
+    msg || 0xC4 0x10 || tag        tag = HMAC-SHA256(K_dir, msg || 0xC4 0x10)[:16]
+
+``msg`` is the msgpack message of :mod:`common.wire` (so the tag covers every field of it:
+robot id, type, epoch, seq, k, timestamp and payload); ``0xC4 0x10`` is the msgpack header of
+a 16-byte ``bin``, so an authenticated datagram is still two well-formed msgpack objects, and
+a datagram without that trailer is recognisably *unauthenticated* rather than *tampered*.
+The tag is HMAC-SHA256 truncated to 128 bits (RFC 2104, truncation as in RFC 4868 §2.3).
+
+Keys. One pre-shared key (PSK, >= 32 bytes) per robot. Each direction has its own key,
+``K_meas = HMAC-SHA256(PSK, "wsn-ugv/v1/meas")`` for measurements (sensor node -> base
+station) and ``K_ctrl = HMAC-SHA256(PSK, "wsn-ugv/v1/ctrl")`` for control packets, so that a
+measurement reflected back at the sensor node fails the MAC instead of relying on the type
+field (RFC 4107-style key separation).
+
+Receive order (cheap and safe first; RFC 4303 §3.4.3): size and trailer -> MAC (constant time,
+:func:`hmac.compare_digest`) -> strict decode (only authenticated bytes reach the decoder) ->
+the anti-replay window on ``(epoch, seq)``, which is updated only by a datagram that passed
+everything else. Rejections are counted by reason: ``unauthenticated`` (no or short tag),
+``bad_mac`` (a tag that does not verify: tampered, forged, or another key), ``replay`` (a
+``(epoch, seq)`` already seen, older than the window, or of an older epoch).
+
+Anti-replay window (RFC 4303 §3.4.3 and Appendix A2, RFC 6347 §4.1.2.6): a 64-entry sliding
+bitmap per direction, keyed on ``(epoch, seq)`` where ``epoch`` is the sender's boot epoch
+(``getattr(msg, "epoch", 0)``, 0 for messages without one) and ``seq`` the sender's datagram
+counter, which increases by one per datagram within an epoch. A newer epoch resets the window
+(the sender rebooted); an older epoch is rejected. A datagram duplicated by the network is
+bit-identical to one already accepted, so it is counted as ``replay`` (no separate
+``duplicate``: the receiver cannot tell a duplicate from a replay) and is a no-op.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import logging
+import string
+from typing import Final, Literal
+
+from common.limits import MAX_DATAGRAM
+from common.wire import ControlPacket, Decoder, Measurement, Message, WireError, decode
+
+__all__ = [
+    "AUTH_REASONS",
+    "KEY_MISMATCH_AFTER",
+    "MIN_KEY_LEN",
+    "OVERHEAD",
+    "TAG_LEN",
+    "WINDOW",
+    "AuthDecoder",
+    "ChannelAuth",
+    "ReplayWindow",
+    "direction_key",
+    "auth_status",
+    "insecure_status",
+    "parse_key",
+    "seal",
+    "verify",
+    "virtual_key",
+]
+
+TAG_LEN: Final[int] = 16
+#: msgpack ``bin 8`` header of a 16-byte bin: marks (and is covered by) the tag.
+TRAILER: Final[bytes] = b"\xc4\x10"
+#: Bytes an authenticated datagram adds to the message.
+OVERHEAD: Final[int] = len(TRAILER) + TAG_LEN
+#: Shortest pre-shared key accepted: 256 bits, the HMAC-SHA256 block of security.
+MIN_KEY_LEN: Final[int] = 32
+#: Longest key file accepted (a key is a few dozen bytes; anything longer is not a key file).
+MAX_KEY_LEN: Final[int] = 4096
+#: Size of the anti-replay window (RFC 4303's default).
+WINDOW: Final[int] = 64
+#: A receiver that has rejected this many datagrams for their MAC (or for having none) and
+#: accepted none reports ``key_mismatch``.
+KEY_MISMATCH_AFTER: Final[int] = 10
+#: The rejection reasons this module adds to :data:`common.wire.REASONS`.
+AUTH_REASONS: Final[frozenset[str]] = frozenset({"unauthenticated", "bad_mac", "replay"})
+
+_LABELS: Final[dict[str, bytes]] = {"meas": b"wsn-ugv/v1/meas", "ctrl": b"wsn-ugv/v1/ctrl"}
+_HEX: Final[frozenset[int]] = frozenset(string.hexdigits.encode())
+_WS: Final[bytes] = b" \t\r\n"
+
+Kind = Literal["meas", "ctrl"]
+Role = Literal["sensor", "base"]
+
+
+def parse_key(data: bytes) -> bytes:
+    """The pre-shared key held by a key file's contents ``data``; ValueError if unusable.
+
+    Key file format: either text, the key in hexadecimal (64 or more hex digits, i.e. at least
+    32 bytes; surrounding whitespace and one trailing newline are ignored; what
+    ``wsn-ugv keygen`` and ``openssl rand -hex 32`` write), or raw binary of at least 32 bytes
+    (used as is; e.g. ``head -c 32 /dev/urandom``). Content that is only hex digits is always
+    read as hex, so a short hex key is refused rather than silently used as ASCII.
+    """
+    if not isinstance(data, bytes | bytearray):
+        raise ValueError(f"key data must be bytes, not {type(data).__name__}")
+    data = bytes(data)
+    if len(data) > MAX_KEY_LEN:
+        raise ValueError(f"key file is {len(data)} bytes: not a key file (at most {MAX_KEY_LEN})")
+    text = data.strip(_WS)
+    if text and all(c in _HEX for c in text):
+        if len(text) % 2:
+            raise ValueError(f"hex key has an odd number of digits ({len(text)})")
+        key = bytes.fromhex(text.decode())
+        if len(key) < MIN_KEY_LEN:
+            raise ValueError(
+                f"key too short: {len(key)} bytes ({len(text)} hex digits); "
+                f"need at least {MIN_KEY_LEN} bytes ({2 * MIN_KEY_LEN} hex digits)"
+            )
+        return key
+    if len(data) < MIN_KEY_LEN:
+        raise ValueError(
+            f"key too short: {len(data)} bytes; need at least {MIN_KEY_LEN} random bytes, "
+            f"or {2 * MIN_KEY_LEN} hex digits"
+        )
+    return data
+
+
+def direction_key(psk: bytes, kind: Kind) -> bytes:
+    """The key of one direction: HMAC-SHA256(PSK, label); ``kind`` is the message type."""
+    if len(psk) < MIN_KEY_LEN:
+        raise ValueError(f"key too short: {len(psk)} bytes; need at least {MIN_KEY_LEN}")
+    return hmac.digest(psk, _LABELS[kind], "sha256")
+
+
+def virtual_key(seed: int) -> bytes:
+    """A deterministic key for a virtual-time run of ``seed`` (not a secret: tests only)."""
+    return hashlib.sha256(b"wsn-ugv virtual-time key %d" % seed).digest()
+
+
+def seal(key: bytes, msg: bytes) -> bytes:
+    """``msg`` with the trailer and its 16-byte tag appended (``key``: a direction key)."""
+    body = msg + TRAILER
+    out = body + hmac.digest(key, body, "sha256")[:TAG_LEN]
+    if len(out) > MAX_DATAGRAM:
+        raise WireError("oversize", f"sealed datagram is {len(out)} bytes > {MAX_DATAGRAM}")
+    return out
+
+
+def verify(key: bytes, datagram: bytes) -> bytes:
+    """The message bytes of an authenticated datagram; WireError if it does not verify.
+
+    Reasons: ``oversize``, ``unauthenticated`` (too short for a tag, or no trailer) and
+    ``bad_mac``. Never decodes anything: the MAC is checked over raw bytes.
+    """
+    if type(datagram) is not bytes:
+        if not isinstance(datagram, bytes | bytearray | memoryview):
+            raise WireError("not_bytes", f"expected a bytes-like object, not {type(datagram)}")
+        datagram = bytes(datagram)
+    n = len(datagram)
+    if n > MAX_DATAGRAM:
+        raise WireError("oversize", f"{n} bytes > {MAX_DATAGRAM}")
+    if n < OVERHEAD + 1 or datagram[n - OVERHEAD : n - TAG_LEN] != TRAILER:
+        raise WireError("unauthenticated", f"no {TAG_LEN}-byte tag ({n} bytes)")
+    body = datagram[: n - TAG_LEN]
+    if not hmac.compare_digest(hmac.digest(key, body, "sha256")[:TAG_LEN], datagram[-TAG_LEN:]):
+        raise WireError("bad_mac", "the tag does not verify (tampered, forged or another key)")
+    return datagram[: n - OVERHEAD]
+
+
+class ReplayWindow:
+    """The 64-entry sliding anti-replay window of RFC 4303 §3.4.3 on ``(epoch, seq)``.
+
+    ``top`` is the highest seq accepted in the current ``epoch``; bit i of ``bits`` says
+    whether ``top - i`` was accepted. :meth:`check` never changes the state, :meth:`update`
+    records an accepted datagram (call it only after the MAC and the decoder accepted it).
+    """
+
+    __slots__ = ("size", "epoch", "top", "bits")
+
+    def __init__(self, size: int = WINDOW) -> None:
+        if size < 1:
+            raise ValueError("window size must be >= 1")
+        self.size = size
+        self.epoch: int | None = None
+        self.top = -1
+        self.bits = 0
+
+    def check(self, epoch: int, seq: int) -> str | None:
+        """None if ``(epoch, seq)`` is new, else why it is a replay."""
+        if self.epoch is None or epoch > self.epoch:
+            return None
+        if epoch < self.epoch:
+            return f"epoch {epoch} is older than {self.epoch}"
+        if seq > self.top:
+            return None
+        d = self.top - seq
+        if d >= self.size:
+            return f"seq {seq} is {d} behind {self.top}, outside the {self.size}-entry window"
+        if (self.bits >> d) & 1:
+            return f"seq {seq} of epoch {epoch} was already received"
+        return None
+
+    def update(self, epoch: int, seq: int) -> None:
+        """Record ``(epoch, seq)`` as received (it must have passed :meth:`check`)."""
+        if self.epoch is None or epoch > self.epoch:
+            self.epoch, self.top, self.bits = epoch, seq, 1
+        elif seq > self.top:
+            shift = seq - self.top
+            self.bits = (
+                ((self.bits << shift) | 1) & ((1 << self.size) - 1) if shift < self.size else 1
+            )
+            self.top = seq
+        else:
+            self.bits |= 1 << (self.top - seq)
+
+    def state(self) -> dict[str, int | None]:
+        return {"epoch": self.epoch, "top": self.top, "bits": self.bits}
+
+
+class ChannelAuth:
+    """One end's key material: it seals what it sends and verifies what it receives.
+
+    The sensor node sends measurements and receives control packets; the base station the
+    other way round. ``psk`` is the pre-shared key (:func:`parse_key`).
+    """
+
+    __slots__ = ("role", "_send_key", "_recv_key")
+
+    def __init__(self, psk: bytes, role: Role) -> None:
+        if role not in ("sensor", "base"):
+            raise ValueError(f"role must be 'sensor' or 'base', not {role!r}")
+        self.role = role
+        meas, ctrl = direction_key(psk, "meas"), direction_key(psk, "ctrl")
+        self._send_key, self._recv_key = (meas, ctrl) if role == "sensor" else (ctrl, meas)
+
+    def seal(self, msg: bytes) -> bytes:
+        """An outgoing encoded message, sealed with this end's send key."""
+        return seal(self._send_key, msg)
+
+    def verify(self, datagram: bytes) -> bytes:
+        """The message bytes of an incoming datagram; WireError if it does not verify."""
+        return verify(self._recv_key, datagram)
+
+
+_log = logging.getLogger("wsn_ugv.auth")
+
+
+class AuthDecoder(Decoder):
+    """The receive path of :class:`common.wire.Decoder` with the MAC and the replay window.
+
+    Same interface (``decode`` never raises; ``rejected`` counts by reason, with the reasons
+    of :data:`AUTH_REASONS` added; one log line per reason per second), plus ``authenticated``
+    and :attr:`key_mismatch`. A message is returned only if its tag verifies, it decodes
+    under the schema, it is addressed to this robot and its ``(epoch, seq)`` is new.
+    """
+
+    def __init__(
+        self,
+        auth: ChannelAuth,
+        expected: type[Measurement] | type[ControlPacket] | None = None,
+        robot: str | None = None,
+        mismatch_after: int = KEY_MISMATCH_AFTER,
+    ) -> None:
+        super().__init__(expected, robot)
+        self.auth = auth
+        self.window = ReplayWindow()
+        self.mismatch_after = mismatch_after
+        self._authenticated = 0
+        self._mismatch_logged = False
+
+    @property
+    def authenticated(self) -> int:
+        """Datagrams whose tag verified (they may still fail the decoder or the window)."""
+        return self._authenticated
+
+    @property
+    def mac_failures(self) -> int:
+        return self.rejected["bad_mac"] + self.rejected["unauthenticated"]
+
+    @property
+    def key_mismatch(self) -> bool:
+        """True while no datagram has verified and ``mismatch_after`` have failed the MAC."""
+        return self._authenticated == 0 and self.mac_failures >= self.mismatch_after
+
+    def decode(self, data: bytes, now_ns: int = 0) -> Message | None:
+        """Return the authenticated, decoded, fresh message, or None (counted and logged)."""
+        try:
+            body = self.auth.verify(data)
+            self._authenticated += 1
+            msg = decode(body, self.expected)
+            if self.robot is not None and msg.robot != self.robot:
+                raise WireError("wrong_robot", f"robot {msg.robot!r}, expected {self.robot!r}")
+            epoch = getattr(msg, "epoch", 0)
+            why = self.window.check(epoch, msg.seq)
+            if why is not None:
+                raise WireError("replay", why)
+            self.window.update(epoch, msg.seq)
+        except WireError as exc:
+            self._reject(exc.reason, exc, data, now_ns)
+            if not self._mismatch_logged and self.key_mismatch:
+                self._mismatch_logged = True
+                _log.error(
+                    "auth: none of the first %d datagrams from the peer passed the MAC check "
+                    "(%d bad_mac, %d unauthenticated): the peer has another key (or none: "
+                    "--insecure), or someone is sending forged datagrams",
+                    self.mac_failures,
+                    self.rejected["bad_mac"],
+                    self.rejected["unauthenticated"],
+                )
+            return None
+        except Exception as exc:  # a bug must not kill a receive loop
+            self._reject("internal", exc, data, now_ns)
+            return None
+        self.accepted += 1
+        return msg
+
+    def status(self) -> dict[str, object]:
+        """The ``auth`` block of a process summary."""
+        return {
+            "enabled": True,
+            "mac": "HMAC-SHA256-128",
+            "key_mismatch": self.key_mismatch,
+            "authenticated": self._authenticated,
+            "accepted": self.accepted,
+            "rejected": {r: self.rejected[r] for r in sorted(AUTH_REASONS)},
+            "window": self.window.state(),
+        }
+
+
+def insecure_status(
+    decoder: Decoder, mismatch_after: int = KEY_MISMATCH_AFTER
+) -> dict[str, object]:
+    """The ``auth`` block of a process that runs without a key (``--insecure``).
+
+    A peer that seals its datagrams makes every one of them ``extra_data`` here (the tag
+    follows the message): that is reported as ``key_mismatch`` too, not left a silent stall.
+    """
+    extra = decoder.rejected.get("extra_data", 0)
+    return {
+        "enabled": False,
+        "key_mismatch": decoder.accepted == 0 and extra >= mismatch_after,
+        "accepted": decoder.accepted,
+    }
+
+
+def auth_status(decoder: Decoder) -> dict[str, object]:
+    """The ``auth`` block of a process summary, for either kind of decoder."""
+    if isinstance(decoder, AuthDecoder):
+        return decoder.status()
+    return insecure_status(decoder)
