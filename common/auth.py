@@ -50,6 +50,7 @@ from common.wire import ControlPacket, Decoder, Measurement, Message, WireError,
 __all__ = [
     "AUTH_REASONS",
     "KEY_MISMATCH_AFTER",
+    "Mac",
     "MIN_KEY_LEN",
     "OVERHEAD",
     "TAG_LEN",
@@ -136,16 +137,41 @@ def virtual_key(seed: int) -> bytes:
     return hashlib.sha256(b"wsn-ugv virtual-time key %d" % seed).digest()
 
 
-def seal(key: bytes, msg: bytes) -> bytes:
+class Mac:
+    """HMAC-SHA256 (RFC 2104) truncated to 16 bytes, with the padded key's two hash states
+    computed once (RFC 2104 §4): per datagram, two state copies and two SHA-256 passes, half
+    the cost of :func:`hmac.digest` (which redoes the key set-up and, with OpenSSL 3, an
+    algorithm fetch on every call). Equal to ``hmac.digest(key, data, "sha256")[:16]``."""
+
+    __slots__ = ("_inner", "_outer")
+
+    def __init__(self, key: bytes) -> None:
+        if len(key) > 64:  # the SHA-256 block size; longer keys are hashed first (RFC 2104)
+            key = hashlib.sha256(key).digest()
+        key = key.ljust(64, b"\0")
+        self._inner = hashlib.sha256(bytes(b ^ 0x36 for b in key))
+        self._outer = hashlib.sha256(bytes(b ^ 0x5C for b in key))
+
+    def tag(self, data: bytes) -> bytes:
+        """The 16-byte tag of ``data``."""
+        h = self._inner.copy()
+        h.update(data)
+        o = self._outer.copy()
+        o.update(h.digest())
+        return o.digest()[:TAG_LEN]
+
+
+def seal(key: bytes | Mac, msg: bytes) -> bytes:
     """``msg`` with the trailer and its 16-byte tag appended (``key``: a direction key)."""
+    mac = key if isinstance(key, Mac) else Mac(key)
     body = msg + TRAILER
-    out = body + hmac.digest(key, body, "sha256")[:TAG_LEN]
+    out = body + mac.tag(body)
     if len(out) > MAX_DATAGRAM:
         raise WireError("oversize", f"sealed datagram is {len(out)} bytes > {MAX_DATAGRAM}")
     return out
 
 
-def verify(key: bytes, datagram: bytes) -> bytes:
+def verify(key: bytes | Mac, datagram: bytes) -> bytes:
     """The message bytes of an authenticated datagram; WireError if it does not verify.
 
     Reasons: ``oversize``, ``unauthenticated`` (too short for a tag, or no trailer) and
@@ -160,8 +186,8 @@ def verify(key: bytes, datagram: bytes) -> bytes:
         raise WireError("oversize", f"{n} bytes > {MAX_DATAGRAM}")
     if n < OVERHEAD + 1 or datagram[n - OVERHEAD : n - TAG_LEN] != TRAILER:
         raise WireError("unauthenticated", f"no {TAG_LEN}-byte tag ({n} bytes)")
-    body = datagram[: n - TAG_LEN]
-    if not hmac.compare_digest(hmac.digest(key, body, "sha256")[:TAG_LEN], datagram[-TAG_LEN:]):
+    mac = key if isinstance(key, Mac) else Mac(key)
+    if not hmac.compare_digest(mac.tag(datagram[: n - TAG_LEN]), datagram[n - TAG_LEN :]):
         raise WireError("bad_mac", "the tag does not verify (tampered, forged or another key)")
     return datagram[: n - OVERHEAD]
 
@@ -229,7 +255,7 @@ class ChannelAuth:
         if role not in ("sensor", "base"):
             raise ValueError(f"role must be 'sensor' or 'base', not {role!r}")
         self.role = role
-        meas, ctrl = direction_key(psk, "meas"), direction_key(psk, "ctrl")
+        meas, ctrl = Mac(direction_key(psk, "meas")), Mac(direction_key(psk, "ctrl"))
         self._send_key, self._recv_key = (meas, ctrl) if role == "sensor" else (ctrl, meas)
 
     def seal(self, msg: bytes) -> bytes:

@@ -14,6 +14,12 @@ stopped, stops the others with SIGTERM, and writes a run folder:
 Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
 N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
 malformed datagrams per second to every one of them during the run.
+
+Every run makes a fresh pre-shared key (``auth.key``) and netem control token
+(``control.token``) in the run folder, mode 0600: the sensor node and the base station get
+``--key-file`` (every datagram between them is authenticated, common.auth), the proxy
+``--control-token-file``. ``--attack RATE`` runs an attacker without the key
+(wsn_ugv.app.attack) and checks that every datagram it sent was rejected for its reason.
 """
 
 from __future__ import annotations
@@ -34,8 +40,10 @@ import numpy as np
 
 from common.config import ConfigError, load_config, resolve_scenario
 from common.system import build_system
+from wsn_ugv.app.attack import Attack, CaptureError
 from wsn_ugv.app.sim import RunData, index_fields, summarize_run
 from wsn_ugv.shell.files import write_json_atomic
+from wsn_ugv.shell.keyfiles import write_secret
 from wsn_ugv.shell.viz import (
     RerunArgError,
     RerunSink,
@@ -72,6 +80,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=0.0,
         metavar="RATE",
         help="malformed datagrams per second sent to every port during the run",
+    )
+    p.add_argument(
+        "--attack",
+        type=float,
+        default=0.0,
+        metavar="RATE",
+        help="forged, untagged, tampered and replayed datagrams per second to the sensor node "
+        "and to the base station (captured on lo: needs root); summary.json 'attack'",
     )
     p.add_argument(
         "--timeout",
@@ -344,7 +360,14 @@ def run(args: argparse.Namespace) -> int:
     if args.malformed > 0 and args.transport != "udp":
         print("demo: --malformed sends UDP datagrams; use it with --transport udp", file=sys.stderr)
         return 2
+    if args.attack > 0 and args.transport != "udp":
+        print("demo: --attack sends UDP datagrams; use it with --transport udp", file=sys.stderr)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
+    # A fresh key and control token per run, never readable by others (mode 0600).
+    key_file, token_file = out / "auth.key", out / "control.token"
+    write_secret(key_file, overwrite=True)
+    write_secret(token_file, overwrite=True)
     recording_id = args.rerun_recording_id or new_recording_id()
     try:
         rr_flags, rr_host, rr_files, rr_hint = rerun_plan(
@@ -372,6 +395,8 @@ def run(args: argparse.Namespace) -> int:
         str(seed),
         "--control",
         addr["netem_control"],
+        "--control-token-file",
+        str(token_file),
         "--trace",
         str(out / "netem.csv"),
         "--stats",
@@ -386,6 +411,8 @@ def run(args: argparse.Namespace) -> int:
         *flags["base"],
         "--out",
         str(out),
+        "--key-file",
+        str(key_file),
         *common_args,
         *rr_flags["base"],
     ]
@@ -400,14 +427,30 @@ def run(args: argparse.Namespace) -> int:
         str(seed),
         "--duration",
         str(cfg["run"]["t_max"] + 5.0),
+        "--key-file",
+        str(key_file),
         *common_args,
         *rr_flags["sensor"],
     ]
     timeout = args.timeout if args.timeout is not None else cfg["run"]["t_max"] + 20.0
     children: list[Child] = []
     fuzz: Malformed | None = None
+    attack: Attack | None = None
     failures: list[str] = []
     t_wall0 = time.time()
+    if args.attack > 0:
+        try:
+            attack = Attack(
+                {"sensor": (N, N + 1), "base": (N + 3, N + 2)},
+                args.attack,
+                seed,
+                out / "base_steps.csv",
+                rows=system.h * system.N,
+                N=system.N,
+            )
+        except CaptureError as e:
+            print(f"demo: error: --attack: {e}", file=sys.stderr)
+            return 2
     try:
         for name, argv in (("netem", netem_argv), ("base", base_argv)):
             ch = Child(name, argv, out / f"{name}.log")
@@ -426,6 +469,8 @@ def run(args: argparse.Namespace) -> int:
         if args.malformed > 0:
             fuzz = Malformed([N, N + 1, N + 2, N + 3], args.malformed, seed)
             fuzz.start()
+        if attack is not None:
+            attack.start()
         base = children[1]
         try:
             base.proc.wait(timeout)
@@ -441,6 +486,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             if fuzz is not None:
                 fuzz.stop()
+            if attack is not None:
+                attack.stop()
         finally:
             for ch in reversed(children):
                 codes[ch.name] = ch.stop()
@@ -449,7 +496,7 @@ def run(args: argparse.Namespace) -> int:
     for name, code in codes.items():
         if code not in (0, None):
             failures.append(f"{name} exited with {code} (see {out / (name + '.log')})")
-    summary = build_summary(system, out, seed, addr, codes, failures, fuzz, t_wall0)
+    summary = build_summary(system, out, seed, addr, codes, failures, fuzz, t_wall0, attack)
     summary["rerun"] = {
         "recording_id": recording_id,
         "files": [str(f) for f in rr_files],
@@ -471,6 +518,7 @@ def build_summary(
     failures: list[str],
     fuzz: Malformed | None,
     t_wall0: float,
+    attack: Attack | None = None,
 ) -> dict[str, Any]:
     sensor = _load(out / "sensor_summary.json")
     base = _load(out / "base_summary.json")
@@ -518,6 +566,13 @@ def build_summary(
                 "by_reason": {"sensor": sensor["rejected"], "base": base["rejected"]},
             },
             "malformed_sent": fuzz.sent if fuzz else 0,
+            "auth": {
+                "sensor": sensor.get("auth"),
+                "base": base.get("auth"),
+                "key_mismatch": any(
+                    (p.get("auth") or {}).get("key_mismatch") for p in (sensor, base)
+                ),
+            },
             "lateness_ms": sensor["lateness_ms"],
             "rtt_ms": sensor["rtt_ms"],
             "stalls": {
@@ -529,6 +584,21 @@ def build_summary(
             "dry_slots": sensor.get("dry_slots"),
         }
     )
+    if summary["auth"]["key_mismatch"]:
+        failures.append(
+            "auth.key_mismatch: a process rejected every datagram of its peer for its MAC "
+            "(different keys, or a key on one side only)"
+        )
+    if attack is not None:
+        summary["attack"] = attack.report(
+            {"sensor": sensor.get("rejected"), "base": base.get("rejected")}
+        )
+        if not summary["attack"]["matched"]:
+            failures.append(
+                "attack: the rejections counted differ from what was sent "
+                f"(expected {summary['attack']['expected_rejected']}, "
+                f"observed {summary['attack']['observed_rejected']})"
+            )
     if not st.completed:
         failures.append("the robot did not complete the path")
     summary["failures"] = failures
@@ -598,6 +668,12 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
             f"  rejected malformed datagrams: sensor {s['rejected']['sensor']}, "
             f"base {s['rejected']['base']} (sent {s['malformed_sent']})"
         )
+        if "attack" in s:
+            a = s["attack"]
+            print(
+                f"  attack: sent {a['total']} ({a['sent']}); rejected as expected: "
+                f"{'yes' if a['matched'] else 'NO'} {a['observed_rejected']}"
+            )
     for msg in s.get("failures", []):
         print(f"  failure: {msg}")
     print(f"  run folder: {out}  (summary.json)")

@@ -141,9 +141,7 @@ def key_from_args(args: argparse.Namespace, name: str) -> bytes | None:
     if insecure:
         if key_file:
             raise ValueError("--insecure and --key-file exclude each other")
-        print(
-            f"{name}: warning: --insecure: datagrams are not authenticated", file=sys.stderr
-        )
+        print(f"{name}: warning: --insecure: datagrams are not authenticated", file=sys.stderr)
         return None
     key_file = key_file or os.environ.get(KEY_ENV) or None
     if key_file is None:
