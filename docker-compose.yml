@@ -9,6 +9,12 @@
 #
 # Inside the containers the services bind 0.0.0.0 (that is what lets them talk
 # across the compose network); only the viewer is published, on 127.0.0.1.
+#
+# Every datagram between the sensor node and the base station is authenticated with
+# a pre-shared key, and the netem control endpoint takes a token: the one-shot
+# `keygen` service writes both into ./runs/compose (auth.key, control.token, mode
+# 0600) if they are not there yet, before the other services start. Replace them
+# with your own (wsn-ugv keygen --force FILE) to rotate them.
 
 x-image: &image
   build: .
@@ -19,8 +25,14 @@ x-image: &image
     WSN_UGV_RESOLVE_TIMEOUT: "30"
 
 services:
+  keygen:
+    <<: *image
+    command: wsn-ugv keygen --if-missing /runs/auth.key /runs/control.token
+
   netem:
     <<: *image
+    depends_on:
+      keygen: {condition: service_completed_successfully}
     command: >-
       wsn-ugv netem --transport ${TRANSPORT:-udp}
       --sensor-side 0.0.0.0:47101 --base-side 0.0.0.0:47102
@@ -29,25 +41,30 @@ services:
       --sc-loss ${SC_LOSS:-0.1}
       --ca-eta ${CA_ETA:-0.015} --ca-phi ${CA_PHI:-0.025} --ca-cap ${CA_CAP:-0.095}
       --ca-loss ${CA_LOSS:-0.3}
-      --seed ${SEED:-1} --control 0.0.0.0:47104
+      --seed ${SEED:-1} --control 0.0.0.0:47104 --control-token-file /runs/control.token
       --trace /runs/netem.csv --stats /runs/netem_stats.json
       --duration ${DURATION:-40}
 
   base_station:
     <<: *image
-    depends_on: [netem]
+    depends_on:
+      keygen: {condition: service_completed_successfully}
+      netem: {condition: service_started}
     command: >-
       wsn-ugv base --transport ${TRANSPORT:-udp}
-      --listen 0.0.0.0:47103 --peer netem:47102
+      --listen 0.0.0.0:47103 --peer netem:47102 --key-file /runs/auth.key
       --scenario ${SCENARIO:-e} --out /runs
       --rerun ${RERUN:-connect rerun+http://rerun:9876/proxy}
 
   sensor_node:
     <<: *image
-    depends_on: [netem, base_station]
+    depends_on:
+      keygen: {condition: service_completed_successfully}
+      netem: {condition: service_started}
+      base_station: {condition: service_started}
     command: >-
       wsn-ugv sensor --transport ${TRANSPORT:-udp}
-      --listen 0.0.0.0:47100 --peer netem:47101
+      --listen 0.0.0.0:47100 --peer netem:47101 --key-file /runs/auth.key
       --scenario ${SCENARIO:-e} --seed ${SEED:-1} --out /runs
       --start-delay 3 --duration ${DURATION:-40}
       --rerun ${RERUN:-connect rerun+http://rerun:9876/proxy}

@@ -167,6 +167,12 @@ def test_compose_services_complete_the_path_in_namespaces(tmp_path):
         nets.up()
         for name in order:
             svc = services[name]
+            # depends_on with condition service_completed_successfully: compose waits for
+            # that (one-shot) service to exit 0 before it starts this one.
+            deps = svc.get("depends_on") or {}
+            for dep, spec in (deps.items() if isinstance(deps, dict) else []):
+                if (spec or {}).get("condition") == "service_completed_successfully":
+                    assert procs[dep].wait(timeout=60) == 0, f"{dep} failed"
             cmd = svc["command"]
             argv = shlex.split(cmd) if isinstance(cmd, str) else list(cmd)
             argv = [a.replace("/runs", str(runs)) for a in argv]
@@ -195,8 +201,10 @@ def test_compose_services_complete_the_path_in_namespaces(tmp_path):
             f.close()
         nets.down()
     text = {n: (tmp_path / f"{n}.log").read_text() for n in logs}
-    for name in ("base_station", "sensor_node", "netem"):
+    for name in ("keygen", "base_station", "sensor_node", "netem"):
         assert procs[name].returncode == 0, f"{name}:\n{text[name][-3000:]}"
+    # The services authenticated every datagram with the key keygen made (mode 0600).
+    assert (runs / "auth.key").stat().st_mode & 0o777 == 0o600
     r = subprocess.run([sys.executable, "-m", "wsn_ugv.app.cli", "summarize", str(runs)],
                        capture_output=True, text=True, timeout=60)
     summary = json.loads((runs / "summary.json").read_text())
@@ -206,6 +214,8 @@ def test_compose_services_complete_the_path_in_namespaces(tmp_path):
     sensor = json.loads((runs / "sensor_summary.json").read_text())
     assert sensor["listen"].startswith("0.0.0.0")
     assert sensor["control_received"] > 20
+    assert sensor["auth"]["enabled"] and not summary["auth"]["key_mismatch"]
+    assert sensor["rejected"] == {}
     # Both streamed to the Rerun web viewer service without an error.
     base = json.loads((runs / "base_summary.json").read_text())
     for st in (sensor["rerun"], base["rerun"]):

@@ -160,9 +160,13 @@ def test_demo_keeps_timing_and_completes_under_malformed_input(tmp_path):
 @pytest.mark.parametrize("module", ["sensor_node", "base_station"])
 def test_process_exits_cleanly_on_sigterm(tmp_path, module):
     port = 47440 if module == "sensor_node" else 47442
+    from wsn_ugv.shell.keyfiles import write_secret
+
+    write_secret(tmp_path / "auth.key")
     p = subprocess.Popen(
         [sys.executable, "-m", module, "--listen", f"127.0.0.1:{port}", "--peer",
-         f"127.0.0.1:{port + 1}", "--out", str(tmp_path)],
+         f"127.0.0.1:{port + 1}", "--out", str(tmp_path), "--key-file",
+         str(tmp_path / "auth.key")],
         stderr=subprocess.PIPE, text=True,
     )
     t_end = time.monotonic() + 30
