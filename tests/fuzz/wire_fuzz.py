@@ -33,6 +33,7 @@ import os
 import struct
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -137,6 +138,10 @@ values = st.recursive(
 
 # ------------------------------------------------------------------------------ mutations
 
+FLOAT_EDGES = [math.nan, math.inf, -math.inf, -0.0, 5e-324, 1.7976931348623157e308, True, 0]
+INT_EDGES = [-1, 0, 1, 2**63 - 1, 2**63, 2**64 - 1, -(2**63), False, 1.0]
+STR_EDGES = ["", "a" * 64, "a" * 65, "ugv 1", "ugv1/x", "-ugv", "meas", "ctrl", "\u00e9"]
+
 
 def _paths(obj: Any, prefix: tuple = ()) -> list[tuple]:
     """Every path (keys and indexes) to a node of a generic msgpack value."""
@@ -156,53 +161,140 @@ def _get(obj: Any, path: tuple) -> Any:
     return obj
 
 
-@st.composite
-def structural(draw: st.DrawFn, data: bytes) -> tuple[str, bytes]:
-    """A msgpack-level mutation of a valid message: a type swap, a key change, a length."""
+STRUCTURAL_OPS = (
+    "swap",
+    "boundary",
+    "boundary",
+    "boundary",
+    "rename",
+    "drop",
+    "add",
+    "grow",
+    "shrink",
+    "wide_int",
+)
+
+
+def mutate_tree(
+    data: bytes,
+    pick: Callable[[Sequence[Any]], Any],
+    value: Callable[[], Any],
+    name: Callable[[], str],
+) -> tuple[str, bytes]:
+    """A msgpack-level mutation of a valid message: a type swap, a value at the edge of its
+    type's range, a key renamed, dropped or added, a container grown or shrunk, an int
+    written in a wider format. ``pick``/``value``/``name`` make the choices (hypothesis
+    draws in :func:`structural`, a seeded generator in :func:`random_structural`)."""
     tree = msgpack.unpackb(data, raw=False, strict_map_key=False)
     paths = _paths(tree)
-    path = draw(st.sampled_from(paths))
-    op = draw(st.sampled_from(["swap", "rename", "drop", "add", "grow", "shrink", "wide_int"]))
+    path = pick(paths)
+    op = pick(STRUCTURAL_OPS)
+    if op == "boundary":
+        # A dictionary of values at the schema's edges (as a fuzzer's token dictionary):
+        # the leaf keeps its place, only its value moves to an edge of its type's range.
+        leaves = [p for p in paths if p and not isinstance(_get(tree, p), dict | list)]
+        if not leaves:
+            return "none", data
+        p = pick(leaves)
+        v = _get(tree, p)
+        if isinstance(v, float):
+            edge = pick(FLOAT_EDGES)
+        elif isinstance(v, bool) or not isinstance(v, int | str):
+            edge = pick(INT_EDGES + STR_EDGES)
+        elif isinstance(v, int):
+            edge = pick(INT_EDGES)
+        else:
+            edge = pick(STR_EDGES)
+        _get(tree, p[:-1])[p[-1]] = edge
+        return "boundary", msgpack.packb(tree)
     if op == "wide_int":
         # The same message with one int written as uint64/int64 (msgpack allows any width):
         # the decoder must still accept it, and decode the same value.
         ints_at = [p for p in paths if p and type(_get(tree, p)) is int]
         if not ints_at:
             return "none", data
-        p = draw(st.sampled_from(ints_at))
+        p = pick(ints_at)
         v = _get(tree, p)
         marker = f"\x00wide{len(p)}\x00"
         _get(tree, p[:-1])[p[-1]] = marker
         wide = (b"\xcf" + struct.pack(">Q", v)) if v >= 0 else (b"\xd3" + struct.pack(">q", v))
         return "wide_int", msgpack.packb(tree).replace(msgpack.packb(marker), wide, 1)
     if not path:
-        return "swap_root", msgpack.packb(draw(values))
+        return "swap_root", msgpack.packb(value())
     parent, key = _get(tree, path[:-1]), path[-1]
     if op == "swap":
-        parent[key] = draw(values)
+        parent[key] = value()
     elif op == "rename" and isinstance(parent, dict):
-        parent[draw(st.text(max_size=4))] = parent.pop(key)
+        parent[name()] = parent.pop(key)
     elif op == "drop":
         del parent[key]
     elif op == "add" and isinstance(parent, dict):
-        parent[draw(st.text(max_size=4))] = draw(values)
+        parent[name()] = value()
     elif op == "add":
-        parent.insert(key, draw(values))
+        parent.insert(key, value())
     elif op in ("grow", "shrink") and isinstance(parent[key], list | dict):
         node = parent[key]
         if op == "grow":
             if isinstance(node, list):
-                node.extend(node[:1] * draw(st.integers(1, 3)) or [0])
+                node.extend(node[:1] * pick((1, 2, 3)) or [0])
             else:
-                node[draw(st.text(max_size=4))] = 0
+                node[name()] = 0
         elif node:
             if isinstance(node, list):
                 node.pop()
             else:
                 node.pop(next(iter(node)))
     else:
-        parent[key] = draw(values)
+        parent[key] = value()
     return op, msgpack.packb(tree)
+
+
+@st.composite
+def structural(draw: st.DrawFn, data: bytes) -> tuple[str, bytes]:
+    """:func:`mutate_tree` with hypothesis making the choices."""
+    return mutate_tree(
+        data,
+        lambda xs: draw(st.sampled_from(xs)),
+        lambda: draw(values),
+        lambda: draw(st.text(max_size=4)),
+    )
+
+
+_KEYS = ("v", "t", "id", "seq", "k", "ts", "p", "w", "ack", "log", "n", "u", "N", "epoch", "")
+
+
+def _rng_value(rng: np.random.Generator, depth: int = 0) -> Any:
+    kind = int(rng.integers(0, 9 if depth < 2 else 7))
+    if kind == 0:
+        return None
+    if kind == 1:
+        return bool(rng.integers(0, 2))
+    if kind == 2:
+        return INT_EDGES[int(rng.integers(0, len(INT_EDGES)))]
+    if kind == 3:
+        return int(rng.integers(-(2**62), 2**62))
+    if kind == 4:
+        return FLOAT_EDGES[int(rng.integers(0, len(FLOAT_EDGES)))]
+    if kind == 5:
+        return STR_EDGES[int(rng.integers(0, len(STR_EDGES)))]
+    if kind == 6:
+        return rng.bytes(int(rng.integers(0, 20)))
+    if kind == 7:
+        return [_rng_value(rng, depth + 1) for _ in range(int(rng.integers(0, 4)))]
+    return {
+        _KEYS[int(rng.integers(0, len(_KEYS)))]: _rng_value(rng, depth + 1)
+        for _ in range(int(rng.integers(0, 4)))
+    }
+
+
+def random_structural(data: bytes, rng: np.random.Generator) -> tuple[str, bytes]:
+    """:func:`mutate_tree` with a seeded generator making the choices (the bulk)."""
+    return mutate_tree(
+        data,
+        lambda xs: xs[int(rng.integers(0, len(xs)))],
+        lambda: _rng_value(rng),
+        lambda: _KEYS[int(rng.integers(0, len(_KEYS)))],
+    )
 
 
 @st.composite
@@ -276,13 +368,26 @@ def apply_bytes(data: bytes, ops: list[tuple[str, tuple]]) -> bytes:
 # ------------------------------------------------------------------------------ the oracle
 
 
-def _norm(v: Any) -> Any:
-    """Generic msgpack content with lists for tuples and floats for ints where they mix."""
-    if isinstance(v, dict):
-        return {k: _norm(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_norm(x) for x in v]
-    return v
+def _same(got: Any, want: Any) -> bool:
+    """Whether the mutant's generic msgpack content ``got`` says what the re-encoding
+    ``want`` says: the same keys, lengths, strings and ints; where ``want`` has a float,
+    ``got`` may have an int (the codec accepts ints in float fields, from foreign encoders,
+    tests/common/test_wire.py) and it must be that float once converted."""
+    if isinstance(want, float):
+        return type(got) in (int, float) and float(got) == want
+    if isinstance(want, dict):
+        return (
+            isinstance(got, dict)
+            and got.keys() == want.keys()
+            and all(_same(got[k], want[k]) for k in want)
+        )
+    if isinstance(want, list | tuple):
+        return (
+            isinstance(got, list | tuple)
+            and len(got) == len(want)
+            and all(_same(g, w) for g, w in zip(got, want, strict=True))
+        )
+    return type(got) is type(want) and got == want
 
 
 @dataclass
@@ -308,9 +413,9 @@ def check_plain(mutant: bytes, tally: Tally) -> None:
     tally.accepted += 1
     again = encode(msg)  # raises if any field breaks the schema
     assert decode(again) == msg
-    got = _norm(msgpack.unpackb(mutant, raw=False, strict_map_key=False))
-    want = _norm(msgpack.unpackb(again, raw=False, strict_map_key=False))
-    assert got == want, (got, want)
+    got = msgpack.unpackb(mutant, raw=False, strict_map_key=False)
+    want = msgpack.unpackb(again, raw=False, strict_map_key=False)
+    assert _same(got, want), (got, want)
 
 
 def check_auth(genuine: tuple[bytes, ...], mutant: bytes, cls: type, tally: Tally) -> None:
@@ -361,8 +466,8 @@ def make_test(examples: int, tally: Tally, seed: int | None = None, bulk: int = 
             op, base = data.draw(structural(raw))
             tally.ops[op] += 1
         ops = data.draw(byte_mutations(encode(other)))
-        if data.draw(st.integers(0, 9)) == 0:
-            ops = []  # sometimes the structural mutation alone (or nothing at all)
+        if data.draw(st.integers(0, 2)) == 0:
+            ops = []  # the structural mutation alone (or nothing at all)
         tally.ops.update(k for k, _ in ops)
         check_plain(apply_bytes(base, ops), tally)
         # The same byte mutations on the sealed datagram (the tag included).
@@ -375,7 +480,15 @@ def make_test(examples: int, tally: Tally, seed: int | None = None, bulk: int = 
         rng = np.random.default_rng(data.draw(st.integers(0, 2**32)))
         other_raw = encode(other)
         for _ in range(bulk):
-            check_plain(apply_bytes(base, random_ops(rng, other_raw)), tally)
+            # A structural mutation alone, byte mutations alone, or both.
+            how = int(rng.integers(0, 3))
+            mutant = raw
+            if how != 1:
+                op, mutant = random_structural(raw, rng)
+                tally.ops[op] += 1
+            if how != 0:
+                mutant = apply_bytes(mutant, random_ops(rng, other_raw))
+            check_plain(mutant, tally)
             mutant = apply_bytes(sealed, random_ops(rng, other_sealed))
             check_auth(genuine, mutant, type(msg), tally)
 
@@ -434,9 +547,7 @@ def linearity(
     """
     rng = np.random.default_rng(7)
     dec = AuthDecoder(SENSOR, ControlPacket)
-    inputs = [
-        (name, data[:MAX_DATAGRAM]) for L in sizes for name, data in families(L, rng).items()
-    ]
+    inputs = [(name, data[:MAX_DATAGRAM]) for L in sizes for name, data in families(L, rng).items()]
     best = [math.inf] * len(inputs)
     quiet = logging.getLogger("wsn_ugv")
     level = quiet.level
