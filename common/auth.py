@@ -152,6 +152,10 @@ class Mac:
         self._inner = hashlib.sha256(bytes(b ^ 0x36 for b in key))
         self._outer = hashlib.sha256(bytes(b ^ 0x5C for b in key))
 
+    def __reduce__(self) -> tuple:
+        # Keys never go into a checkpoint or a pickle: rebuild ChannelAuth from the key file.
+        raise TypeError("a Mac holds a key and is not picklable; rebuild it from the key file")
+
     def tag(self, data: bytes) -> bytes:
         """The 16-byte tag of ``data``."""
         h = self._inner.copy()

@@ -392,3 +392,17 @@ def test_virtual_time_authenticates_and_the_indexes_do_not_change(system_e):
     assert a.node.decoder.accepted > 20 and a.station.decoder.accepted > 50
     assert a.node.decoder.total_rejected == 0 and a.station.decoder.total_rejected == 0
     assert a.summary() == b.summary()
+
+
+def test_keys_never_go_into_a_pickle_but_the_window_does():
+    """A checkpoint of the receive state (issue 8, restarts) may keep the window, never the
+    key: that is read again from the key file."""
+    import pickle
+
+    with pytest.raises(TypeError, match="not picklable"):
+        pickle.dumps(ChannelAuth(PSK, "base"))
+    w = ReplayWindow()
+    w.update(3, 70)
+    w.update(3, 68)
+    back = pickle.loads(pickle.dumps(w))
+    assert back.state() == w.state() and back.check(3, 68) is not None
