@@ -78,6 +78,7 @@ from wsn_ugv.shell.args import (
     parse_addr,
     use_rt_priority,
 )
+from wsn_ugv.shell.keyfiles import control_token_for
 
 __all__ = ["add_arguments", "run", "NetemProxy", "LinkSpec", "parse_addr"]
 
@@ -289,6 +290,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
             socks[role] = udp_socket(addr)
             opened.append(socks[role])
         control = None
+        token = control_token_for(args, "netem")
         if args.control is not None:
             control = udp_socket(args.control)
             opened.append(control)
@@ -302,6 +304,11 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
             s.close()
         print(f"netem: error: {e}", file=sys.stderr)
         return 1
+    except ValueError as e:  # the control token file
+        for s in opened:
+            s.close()
+        print(f"netem: error: {e}", file=sys.stderr)
+        return 2
 
     rt = use_rt_priority(args.rt_priority)
 
@@ -321,6 +328,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
             advance=args.timer_advance,
             stall_threshold_ms=args.stall_threshold_ms,
             sink=sink,
+            control_token=token,
         )
         # Startup garbage is long-lived: keep the collector from re-scanning it mid-run (a full
         # collection with scipy loaded takes ~20 ms, so do it before anything is timed).

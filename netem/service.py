@@ -55,6 +55,7 @@ from wsn_ugv.shell.args import (
     unit_prob_arg,
 )
 from wsn_ugv.shell.files import write_json_atomic
+from wsn_ugv.shell.keyfiles import authorize
 from wsn_ugv.shell.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
 
 __all__ = [
@@ -141,6 +142,10 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
     out.add_argument("--stats", metavar="FILE", help="write shutdown statistics as JSON here")
     out.add_argument("--control", type=bind_addr_arg, metavar="HOST:PORT",
                      help="UDP control endpoint for live reconfiguration (JSON; see netem-ctl)")
+    out.add_argument("--control-token-file", metavar="FILE",
+                     help="refuse control requests without this token (netem-ctl --token-file;"
+                          " default $WSN_UGV_CONTROL_TOKEN_FILE); required for a --control "
+                          "address other than loopback")
     out.add_argument("--timer", choices=("timerfd", "asyncio"), default="timerfd",
                      help="release timer: one absolute timerfd (default; falls back to asyncio "
                           "where unavailable) or asyncio loop.call_at (ms-granular, baseline)")
@@ -299,6 +304,7 @@ class NetemService:
         stall_threshold_ms: float = 5.0,
         sink: Any = None,
         extra_stats: Callable[[], dict[str, Any]] | None = None,
+        control_token: bytes | None = None,
     ) -> None:
         missing = set(engine.links) - set(senders)
         if missing:
@@ -335,6 +341,9 @@ class NetemService:
         self.send_errors = 0
         self.recv_errors = 0
         self.control_requests = 0
+        # With a token, control requests without it are refused (wsn_ugv.shell.keyfiles).
+        self.control_token = control_token
+        self.control_refused = 0
         self.pending_at_exit = 0
         self.wakeups = 0
         self._arrived_dropped: list[PacketRecord] = []
@@ -478,7 +487,13 @@ class NetemService:
             lines = [ln for ln in data.split(b"\n") if ln.strip()] or [b""]
             for line in lines:
                 try:
-                    replies.append(self.handle_command(json.loads(line)))
+                    req = json.loads(line)
+                    if not authorize(req, self.control_token):
+                        self.control_refused += 1
+                        replies.append({"ok": False, "error": "unauthorized: wrong or no token "
+                                        "(netem-ctl --token-file)"})
+                        continue
+                    replies.append(self.handle_command(req))
                 except (ValueError, TypeError, KeyError, RecursionError) as e:
                     replies.append({"ok": False, "error": f"bad request: {e}"})
             payload = ("\n".join(json.dumps(clean(r)) for r in replies) + "\n").encode()
@@ -527,6 +542,7 @@ class NetemService:
             "send_errors": self.send_errors,
             "recv_errors": self.recv_errors,
             "control_requests": self.control_requests,
+            "control_refused": self.control_refused,
             "pending_at_exit": self.pending_at_exit,
         }
         if self.monitor is not None:
