@@ -225,6 +225,9 @@ def test_a_netem_csv_replays_its_delivered_delays_in_arrival_order(tmp_path):
         assert [r.delay_ns for r in _feed(replay, len(expect))] == expect
     with pytest.raises(ValueError, match="several directions"):
         parse_delay_trace(f.read_text())
+    # Whatever a dropped row or a copy says its delay is, it is not used.
+    text = "seq,delay_ns,dropped,duplicate\n2,9,0,0\n0,7,1,0\n1,5,0,0\n1,6,0,1\n3,,0,0\n"
+    assert parse_delay_trace(text).tolist() == [5, 9]
 
 
 @pytest.mark.parametrize(
