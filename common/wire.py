@@ -6,12 +6,18 @@ an argument (only for rate-limiting its log lines).
 
 Wire format (version 1). Every datagram is exactly one msgpack map with exactly these keys::
 
-    {"v": 1, "t": "meas" | "ctrl", "id": <robot id>, "seq": <int>, "k": <int>,
+    {"v": 1, "t": "meas" | "ctrl", "id": <robot id>, "e": <int>, "seq": <int>, "k": <int>,
      "ts": <int ns>, "p": <payload map>}
 
     meas payload: {"w": [w_r, w_l], "ack": <int >= -1>, "log": [[kp, first_slot], ...],
                    "n": <int >= 0>}
-    ctrl payload: {"u": [[u_r, u_l], ...], "N": <int >= 1>}   (len(u) % N == 0)
+    ctrl payload: {"u": [[u_r, u_l], ...], "N": <int >= 1>, "se": <int>}   (len(u) % N == 0)
+
+``e`` is the sender's boot epoch (u63, a new one at every start of the process, so that
+``(e, seq)`` never repeats and a receiver can tell a restarted peer from a replay); ``se`` is the
+epoch of the sensor node whose sample ``k`` the control packet answers, so that a rebooted sensor
+node never plays a command computed for its previous life (see docs/design.md, "Failure
+semantics").
 
 Decoding is schema-directed rather than "unpack everything, then look at it": containers are
 entered through ``Unpacker.read_map_header``/``read_array_header`` (which only report a size,
@@ -80,9 +86,9 @@ REASONS: Final[frozenset[str]] = frozenset(
 )
 
 _I63: Final[int] = 2**63
-_TOP_KEYS: Final[frozenset[str]] = frozenset({"v", "t", "id", "seq", "k", "ts", "p"})
+_TOP_KEYS: Final[frozenset[str]] = frozenset({"v", "t", "id", "e", "seq", "k", "ts", "p"})
 _MEAS_KEYS: Final[frozenset[str]] = frozenset({"w", "ack", "log", "n"})
-_CTRL_KEYS: Final[frozenset[str]] = frozenset({"u", "N"})
+_CTRL_KEYS: Final[frozenset[str]] = frozenset({"u", "N", "se"})
 _PAYLOAD_KEYS: Final[frozenset[str]] = _MEAS_KEYS | _CTRL_KEYS
 # First bytes of msgpack maps/arrays (fixmap, fixarray, array16/32, map16/32). Used only to
 # word the error when a container sits where a scalar belongs.
@@ -131,7 +137,8 @@ class Measurement:
     ``ack`` is the last sample index the sensor node knows was answered by a control packet
     (-1: none yet); ``log`` holds the actuator's recent buffer switches as
     ``(kp, first_slot)`` pairs (the packet answering sample ``kp`` started playing at T-slot
-    ``first_slot``); ``dry_slots`` counts actuator slots in which the buffer had run dry.
+    ``first_slot``); ``dry_slots`` counts actuator slots in which the buffer had run dry;
+    ``epoch`` is the sensor node's boot epoch.
     Fields are not validated on construction (to keep it cheap); :func:`encode` validates.
     """
 
@@ -143,14 +150,17 @@ class Measurement:
     ack: int = -1
     log: tuple[tuple[int, int], ...] = ()
     dry_slots: int = 0
+    epoch: int = 0
 
 
 @dataclass(frozen=True, slots=True)
 class ControlPacket:
     """Base station -> sensor node: ``len(u) = h*N`` voltage rows ``(u_r, u_l)``.
 
-    ``k`` is the sample index ``kp`` the packet answers; ``N`` is the number of actions per
-    sensing period. Fields are not validated on construction; :func:`encode` validates.
+    ``k`` is the sample index ``kp`` the packet answers, of the sensor node's boot epoch
+    ``sensor_epoch``; ``N`` is the number of actions per sensing period; ``epoch`` is the base
+    station's own boot epoch. Fields are not validated on construction; :func:`encode`
+    validates.
     """
 
     robot: str
@@ -159,17 +169,27 @@ class ControlPacket:
     t_ns: int
     u: tuple[tuple[float, float], ...]
     N: int
+    epoch: int = 0
+    sensor_epoch: int = 0
 
     @classmethod
     def from_array(
-        cls, robot: str, seq: int, k: int, t_ns: int, u: np.ndarray, N: int
+        cls,
+        robot: str,
+        seq: int,
+        k: int,
+        t_ns: int,
+        u: np.ndarray,
+        N: int,
+        epoch: int = 0,
+        sensor_epoch: int = 0,
     ) -> ControlPacket:
         """Build a packet from an ``(hN, 2)`` array of voltages (converted to float64)."""
         arr = np.asarray(u, dtype=np.float64)
         if arr.ndim != 2 or arr.shape[1] != 2:
             raise WireError("bad_size", f"u must have shape (hN, 2), got {arr.shape}")
         # tolist() yields plain Python floats in one C call: much cheaper than iterating.
-        return cls(robot, seq, k, t_ns, tuple(map(tuple, arr.tolist())), N)
+        return cls(robot, seq, k, t_ns, tuple(map(tuple, arr.tolist())), N, epoch, sensor_epoch)
 
     def array(self) -> np.ndarray:
         """The voltages as a new float64 array of shape ``(hN, 2)``."""
@@ -298,7 +318,7 @@ def _encode_ctrl(c: ControlPacket) -> dict[str, object]:
         if type(b) is not float or not isfinite(b):
             b = _as_float(b, "p.u", i, 1)
         rows.append((a, b))
-    return {"u": rows, "N": N}
+    return {"u": rows, "N": N, "se": _as_int(c.sensor_epoch, "p.se", 0)}
 
 
 def encode(msg: Message) -> bytes:
@@ -318,6 +338,7 @@ def encode(msg: Message) -> bytes:
             "v": WIRE_VERSION,
             "t": kind,
             "id": _as_robot(msg.robot),
+            "e": _as_int(msg.epoch, "e", 0),
             "seq": _as_int(msg.seq, "seq", 0),
             "k": _as_int(msg.k, "k", 0),
             "ts": _as_int(msg.t_ns, "ts", 0),
@@ -447,8 +468,8 @@ def _read_log(r: _Reader) -> tuple[tuple[int, int], ...]:
 
 def _read_payload(r: _Reader) -> dict[str, object]:
     n = r.header(True, "p")
-    # Both payload kinds have at most 4 keys; refuse before reading anything further.
-    if not 1 <= n <= len(_MEAS_KEYS):
+    # Neither payload kind has more than 4 keys; refuse before reading anything further.
+    if not 1 <= n <= max(len(_MEAS_KEYS), len(_CTRL_KEYS)):
         raise WireError("bad_keys", f"p: {n} keys")
     seen: set[str] = set()
     out: dict[str, object] = {}
@@ -460,6 +481,8 @@ def _read_payload(r: _Reader) -> dict[str, object]:
             out[key] = _read_u(r)
         elif key == "N":
             out[key] = _as_int(r.scalar("p.N"), "p.N", 1)
+        elif key == "se":
+            out[key] = _as_int(r.scalar("p.se"), "p.se", 0)
         elif key == "w":
             a, b = r.pair("p.w")
             out[key] = (_as_float(a, "p.w", 0), _as_float(b, "p.w", 1))
@@ -513,7 +536,7 @@ def decode(data: bytes, expected: type[Measurement] | type[ControlPacket] | None
     seen: set[str] = set()
     cls: type[Measurement] | type[ControlPacket] | None = None
     robot = ""
-    seq = k = ts = 0
+    seq = k = ts = epoch = 0
     payload: dict[str, object] = {}
     for _ in range(n):
         key = r.key(_TOP_KEYS, seen, "top-level key")
@@ -535,6 +558,8 @@ def decode(data: bytes, expected: type[Measurement] | type[ControlPacket] | None
                 raise WireError("wrong_kind", f"got {v!r}, expected {expected.__name__}")
         elif key == "id":
             robot = _as_robot(v)
+        elif key == "e":
+            epoch = _as_int(v, "e", 0)
         elif key == "seq":
             seq = _as_int(v, "seq", 0)
         elif key == "k":
@@ -545,19 +570,20 @@ def decode(data: bytes, expected: type[Measurement] | type[ControlPacket] | None
     if r.up.tell() != len(data):
         raise WireError("extra_data", f"{len(data) - r.up.tell()} bytes after the message")
 
-    # n == 7, all keys allowed and none duplicated, so every key was seen and cls is set.
+    # n == len(_TOP_KEYS), all keys allowed and none duplicated, so every key was seen and
+    # cls is set.
     if cls is Measurement:
         if payload.keys() != _MEAS_KEYS:
             raise WireError("bad_keys", f"meas payload keys {sorted(payload)}")
         return Measurement(
-            robot, seq, k, ts, payload["w"], payload["ack"], payload["log"], payload["n"]
+            robot, seq, k, ts, payload["w"], payload["ack"], payload["log"], payload["n"], epoch
         )
     if payload.keys() != _CTRL_KEYS:
         raise WireError("bad_keys", f"ctrl payload keys {sorted(payload)}")
     u = payload["u"]
     N = payload["N"]
     _check_ctrl_shape(len(u), N)
-    return ControlPacket(robot, seq, k, ts, u, N)
+    return ControlPacket(robot, seq, k, ts, u, N, epoch, payload["se"])
 
 
 # -------------------------------------------------------------------------------- Decoder

@@ -29,9 +29,13 @@ from common.wire import (
 )
 
 MEAS = Measurement(
-    "ugv-1", 3, 41, 1_700_000_000_000_000_000, (1.25, -0.5), 39, ((38, 7), (39, 9)), 2
+    "ugv-1", 3, 41, 1_700_000_000_000_000_000, (1.25, -0.5), 39, ((38, 7), (39, 9)), 2,
+    epoch=1_770_000_000_000_000_001,
 )
-CTRL = ControlPacket("ugv-1", 12, 41, 123_456_789, tuple((0.1 * i, -0.2 * i) for i in range(8)), 4)
+CTRL = ControlPacket(
+    "ugv-1", 12, 41, 123_456_789, tuple((0.1 * i, -0.2 * i) for i in range(8)), 4,
+    epoch=1_770_000_000_000_000_002, sensor_epoch=1_770_000_000_000_000_001,
+)
 
 
 def _raw(msg):
@@ -73,6 +77,7 @@ measurements = st.builds(
     ack=st.integers(-1, 2**63 - 1),
     log=st.lists(st.tuples(u63, u63), max_size=MAX_LOG).map(tuple),
     dry_slots=u63,
+    epoch=u63,
 )
 
 
@@ -81,7 +86,9 @@ def controls(draw):
     N = draw(st.integers(1, 8))
     h = draw(st.integers(1, 8))
     u = tuple(draw(st.lists(pairs, min_size=h * N, max_size=h * N)))
-    return ControlPacket(draw(robots), draw(u63), draw(u63), draw(u63), u, N)
+    return ControlPacket(
+        draw(robots), draw(u63), draw(u63), draw(u63), u, N, draw(u63), draw(u63)
+    )
 
 
 messages = st.one_of(measurements, controls())
@@ -114,6 +121,32 @@ def test_round_trip_preserves_every_field(msg):
     assert decode(data, type(msg)) == msg
     floats = back.w if isinstance(back, Measurement) else [x for row in back.u for x in row]
     assert all(type(x) is float for x in floats)
+
+
+def test_epochs_travel_in_both_kinds_and_are_part_of_the_schema():
+    # The sender's boot epoch is a top-level key of both kinds; a control packet also names the
+    # sensor epoch it answers. Neither is optional: a message without one is rejected.
+    assert decode(encode(MEAS)).epoch == MEAS.epoch
+    back = decode(encode(CTRL))
+    assert (back.epoch, back.sensor_epoch) == (CTRL.epoch, CTRL.sensor_epoch)
+    assert _raw(MEAS)["e"] == MEAS.epoch and _raw(CTRL)["p"]["se"] == CTRL.sensor_epoch
+    for msg in (MEAS, CTRL):
+        d = _raw(msg)
+        del d["e"]
+        assert _reason(msgpack.packb(d)) == "bad_keys"
+    d = _raw(CTRL)
+    del d["p"]["se"]
+    assert _reason(msgpack.packb(d)) == "bad_keys"
+    # "se" is a control-packet key only.
+    d = _raw(MEAS)
+    d["p"]["se"] = 1
+    assert _reason(msgpack.packb(d)) == "bad_keys"
+    # Defaults keep old call sites valid: epoch 0 is a legal epoch.
+    old = ControlPacket.from_array("r", 0, 0, 0, np.zeros((2, 2)), 2)
+    assert (old.epoch, old.sensor_epoch) == (0, 0) and decode(encode(old)) == old
+    with pytest.raises(WireError) as ei:
+        encode(Measurement("r", 0, 0, 0, (0.0, 0.0), epoch=-1))
+    assert ei.value.reason == "bad_field"
 
 
 @given(messages)
@@ -169,7 +202,9 @@ def test_encoding_is_compact():
 
 def test_largest_control_packets():
     # 1024 rows is the schema limit; small ints keep such a packet under MAX_DATAGRAM.
-    data = msgpack.packb({**_raw(CTRL), "p": {"u": [[0, 1]] * MAX_CTRL_ROWS, "N": 4}})
+    data = msgpack.packb(
+        {**_raw(CTRL), "p": {"u": [[0, 1]] * MAX_CTRL_ROWS, "N": 4, "se": 0}}
+    )
     assert len(decode(data).u) == MAX_CTRL_ROWS
     # Full float64 rows take 19 bytes each, so ~850 rows is the practical maximum.
     rows = ((1.1, 2.2),) * 800
@@ -269,15 +304,16 @@ def test_nested_header_bombs_cost_little_time_and_memory():
     # A generic unpackb(max_array_len=1024) pins ~8 MB and ~4 ms on each of these.
     bomb = b"\xdc\x04\x00" * (MAX_DATAGRAM // 3)
     head = {k: v for k, v in _raw(MEAS).items() if k not in ("ts", "p")}
-    head = b"\x87" + msgpack.packb(head)[1:]  # 5 of the 7 entries
+    top = bytes([0x80 | len(_raw(MEAS))])  # fixmap header with the right number of entries
+    head = top + msgpack.packb(head)[1:]  # all the entries but two
     datagrams = [
         d[:MAX_DATAGRAM]
         for d in (
             bomb,
-            b"\x87\xa1v" + bomb,  # a container where a scalar belongs
-            b"\x87\xa1p\x84\xa1w" + bomb,  # ... where a pair belongs
-            b"\x87\xa1p\x82\xa1u\xdc\x04\x00" + bomb,  # ... inside u
-            b"\x87\xa1p\x82\xa1u\xdc\x04\x00\x92\x01" + bomb,  # ... inside a row
+            top + b"\xa1v" + bomb,  # a container where a scalar belongs
+            top + b"\xa1p\x84\xa1w" + bomb,  # ... where a pair belongs
+            top + b"\xa1p\x82\xa1u\xdc\x04\x00" + bomb,  # ... inside u
+            top + b"\xa1p\x82\xa1u\xdc\x04\x00\x92\x01" + bomb,  # ... inside a row
             head + b"\xa2ts" + bomb,  # ... after valid fields
         )
     ]
@@ -336,6 +372,16 @@ def test_garbage_flood_is_cheap():
         (MEAS, ("seq",), 1.0, "bad_field"),
         (MEAS, ("seq",), "1", "bad_field"),
         (MEAS, ("seq",), None, "bad_field"),
+        (MEAS, ("e",), -1, "bad_field"),
+        (MEAS, ("e",), 2**63, "bad_field"),
+        (MEAS, ("e",), 1.0, "bad_field"),
+        (MEAS, ("e",), "1", "bad_field"),
+        (CTRL, ("e",), None, "bad_field"),
+        (CTRL, ("e",), -3, "bad_field"),
+        (CTRL, ("p", "se"), -1, "bad_field"),
+        (CTRL, ("p", "se"), 2**63, "bad_field"),
+        (CTRL, ("p", "se"), 2.0, "bad_field"),
+        (CTRL, ("p", "se"), [1], "bad_field"),
         (MEAS, ("k",), -1, "bad_field"),
         (MEAS, ("k",), 2.5, "bad_field"),
         (MEAS, ("k",), {}, "bad_field"),
@@ -475,7 +521,7 @@ def test_wrong_sizes_are_rejected(msg, path, value):
 
 def test_1025_rows_are_rejected_even_with_n_1():
     d = _raw(CTRL)
-    d["p"] = {"u": [[0, 0]] * (MAX_CTRL_ROWS + 1), "N": 1}
+    d["p"] = {"u": [[0, 0]] * (MAX_CTRL_ROWS + 1), "N": 1, "se": 0}
     data = msgpack.packb(d)
     assert len(data) < MAX_DATAGRAM  # rejected for its row count, not its byte size
     assert _reason(data) == "bad_size"
@@ -556,11 +602,12 @@ def test_duplicate_and_non_string_keys_are_rejected():
     d = _raw(MEAS)
     # A map literally holding "seq" twice (and no "k"): a dict cannot express it.
     body = b"".join(msgpack.packb(k) + msgpack.packb(v) for k, v in d.items() if k != "k")
-    dup = b"\x87" + msgpack.packb("seq") + msgpack.packb(1) + body
+    top = bytes([0x80 | len(d)])
+    dup = top + msgpack.packb("seq") + msgpack.packb(1) + body
     assert _reason(dup) == "bad_keys"
-    no_str = b"\x87" + msgpack.packb(1) + msgpack.packb(1) + body
+    no_str = top + msgpack.packb(1) + msgpack.packb(1) + body
     assert _reason(no_str) == "bad_keys"
-    container_key = b"\x87\x91\x01" + msgpack.packb(1) + body
+    container_key = top + b"\x91\x01" + msgpack.packb(1) + body
     assert _reason(container_key) == "bad_keys"
 
 
