@@ -20,21 +20,30 @@ On a measurement y_k with report (which packet the actuator played since when):
 
 Without the filter (scenarios a, b, c, c_net) the measured y is used directly,
 packets hold only the N actions of the current period and nothing is replayed.
+
+Failures (docs/design.md, "Failure semantics"): the reconstruction in 2. includes what the
+actuator's safety watchdog did (the same rule, :func:`common.schedule.safe_action`); a
+measurement of a new sensor boot epoch restarts the mission from a fresh state at once
+(:meth:`BaseStation.resync`), one of an older epoch is ignored; and :meth:`BaseStation.snapshot`
+/ :meth:`BaseStation.restore` capture and restore the whole state, for ``wsn-ugv base --resume``.
 """
 
 from __future__ import annotations
 
 import bisect
+import hashlib
+import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
+import msgpack
 import numpy as np
 
 from base_station.dual_rate import ControllerState, make_controller, system_design
 from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from base_station.trigger import ControllerTrigger
 from base_station.tvdrkf import TVDRKF, system_filter
-from common.schedule import LOG_LEN, applied_action
+from common.schedule import LOG_LEN, SafetyRule, safe_action
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 
@@ -68,6 +77,7 @@ class StepRecord:
     sent: bool
     input_gap: bool
     done: bool
+    epoch: int = 0  # the sensor node's boot epoch of sample k
 
 
 @dataclass
@@ -77,6 +87,9 @@ class StationStats:
     implausible: int = 0  # sample index too far ahead to be real (see plausible)
     sent: int = 0
     input_gaps: int = 0
+    watchdog_gaps: int = 0  # measurements whose gap had slots under the actuator's watchdog
+    old_epoch: int = 0  # measurements of an earlier sensor boot epoch, ignored
+    resyncs: int = 0  # new sensor boot epochs: the mission restarted from a fresh state
 
 
 @dataclass
@@ -98,6 +111,11 @@ class _Switches:
         i = bisect.bisect_right(self.slots, slot) - 1
         return self.kps[i] if i >= 0 else None
 
+    def in_force_since(self, slot: int) -> tuple[int, int] | None:
+        """The packet in force at ``slot`` and the slot it started playing at."""
+        i = bisect.bisect_right(self.slots, slot) - 1
+        return (self.kps[i], self.slots[i]) if i >= 0 else None
+
     def prune(self, before_slot: int) -> None:
         """Drop switches that can no longer matter (keep the one in force at before_slot)."""
         i = bisect.bisect_right(self.slots, before_slot) - 1
@@ -107,11 +125,13 @@ class _Switches:
 
 
 class BaseStation:
-    def __init__(self, system: System, robot: str = "ugv1") -> None:
+    def __init__(self, system: System, robot: str = "ugv1", epoch: int = 0) -> None:
         sc = system.scenario
         cfg = system.cfg
         self.system = system
         self.robot = robot
+        self.epoch = int(epoch)  # this station's own boot epoch, on every control packet
+        self.sensor_epoch: int | None = None  # the sensor boot epoch being served
         self.N = system.N
         self.h = system.h
         self.T = system.T
@@ -138,26 +158,14 @@ class BaseStation:
         self.kf: TVDRKF | None = None
         if self.use_filter:
             self.kf = system_filter(system)
-        tr = cfg["trigger"]
-        self.trigger = ControllerTrigger(
-            tr["delta_c"], tr["sigma_c"], tr["max_age"], enabled=sc.event_triggered
-        )
+        self.safety = SafetyRule.from_config(cfg, system.T, packet_based=sc.filter)
         self.decoder = Decoder(Measurement, robot=robot)
-        self.committed: Committed | None = None
-        self.sent: dict[int, np.ndarray] = {}
-        self.switches = _Switches()
         self.seq = 0
         self.stats = StationStats()
         self.steps: list[StepRecord] = []
-        # Final odometry pose at every sample index (replayed samples included): J1, J2.
-        self.odometry: dict[int, tuple[float, float, float]] = {}
-        # d-hat at every fast slot, as finally estimated (for the disturbance plot/metric).
-        self.d_hat: dict[int, float] = {}
-        self.done_k: int | None = None
         self._period_ns = system.N * system.T_ns
         self._k_max = math.ceil(cfg["run"]["t_max"] / (system.N * system.T)) + self.h
-        self._t_committed_ns: int | None = None
-        self._last_y = np.zeros(2)
+        self._fresh_mission()
         # The cached gains K(N-bar) for N-bar up to the horizon are computed now, not
         # on the first long gap, so the receive path has no latency spike.
         if self.kf is not None:
@@ -168,6 +176,139 @@ class BaseStation:
             for _ in range(self.h * self.N - 1):
                 rows.append(rows[-1] @ A)
             self._d_rows = np.array(rows)
+
+    def _fresh_mission(self) -> None:
+        """The state of one mission (one sensor boot epoch), as at the start."""
+        tr = self.system.cfg["trigger"]
+        et = self.system.scenario.event_triggered
+        self.trigger = ControllerTrigger(tr["delta_c"], tr["sigma_c"], tr["max_age"], enabled=et)
+        self.committed: Committed | None = None
+        self.sent: dict[int, np.ndarray] = {}
+        self.switches = _Switches()
+        # Final odometry pose at every sample index (replayed samples included): J1, J2.
+        self.odometry: dict[int, tuple[float, float, float]] = {}
+        # d-hat at every fast slot, as finally estimated (for the disturbance plot/metric).
+        self.d_hat: dict[int, float] = {}
+        self.done_k: int | None = None
+        self._t_committed_ns: int | None = None
+        self._last_y = np.zeros(2)
+
+    def resync(self, sensor_epoch: int) -> None:
+        """The sensor node rebooted (a new boot epoch): the robot is a new one at the path
+        start, so the mission restarts from a fresh state (filter, odometry, path progress,
+        controller, trigger, packets and switches). Counters, traces and seq go on."""
+        self._fresh_mission()
+        self.sensor_epoch = int(sensor_epoch)
+        self.stats.resyncs += 1
+
+    # -- checkpoints ----------------------------------------------------------------
+    CHECKPOINT_KIND = "wsn-ugv/base-station"
+    CHECKPOINT_VERSION = 1
+
+    def config_fingerprint(self) -> str:
+        """A digest of the scenario's whole configuration: a checkpoint only restores into
+        a station of the same configuration."""
+        text = json.dumps(self.system.cfg, sort_keys=True) + "|" + self.system.scenario.name
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def snapshot(self) -> bytes:
+        """The whole state as bytes (msgpack): the filter state, odometry, path progress,
+        controller, trigger, the packets and switches the reconstruction may still need, the
+        sensor epoch served, seq, counters and the per-sample results (odometry, d-hat) that
+        the summaries use. Not the per-measurement trace (``steps``, streamed by the shell),
+        nor this station's own boot epoch (a restored station is a new boot)."""
+        c = self.committed
+        state = {
+            "kind": self.CHECKPOINT_KIND,
+            "v": self.CHECKPOINT_VERSION,
+            "config": self.config_fingerprint(),
+            "robot": self.robot,
+            "sensor_epoch": self.sensor_epoch,
+            "seq": self.seq,
+            "committed": None
+            if c is None
+            else {
+                "k": c.k,
+                "pose": [c.pose.x, c.pose.y, c.pose.theta],
+                "progress": c.progress,
+                "g1": _arr(c.ctrl.g1),
+                "g2": _arr(c.ctrl.g2),
+                "x": _arr(c.x),
+                "done": c.done,
+            },
+            "sent": [[k, _arr(v)] for k, v in self.sent.items()],
+            "switches": [list(self.switches.slots), list(self.switches.kps)],
+            "u_bar": _arr(self.trigger.u_bar),
+            "odometry": [[k, list(v)] for k, v in self.odometry.items()],
+            "d_hat": [[k, v] for k, v in self.d_hat.items()],
+            "done_k": self.done_k,
+            "t_committed_ns": self._t_committed_ns,
+            "last_y": _arr(self._last_y),
+            "stats": asdict(self.stats),
+            "rejected": dict(self.decoder.rejected),
+            "accepted": self.decoder.accepted,
+        }
+        return msgpack.packb(state, use_bin_type=True)
+
+    @classmethod
+    def restore(
+        cls, system: System, data: bytes, robot: str = "ugv1", epoch: int = 0
+    ) -> BaseStation:
+        """A station continuing from :meth:`snapshot` bytes, as a new boot ``epoch``.
+
+        Raises ValueError (with what is wrong) for bytes that are not a checkpoint of a
+        station of this configuration and robot.
+        """
+        try:
+            st = msgpack.unpackb(data, raw=False, strict_map_key=True)
+        except Exception as exc:
+            raise ValueError(f"not a base-station checkpoint: {exc}") from None
+        if not isinstance(st, dict) or st.get("kind") != cls.CHECKPOINT_KIND:
+            raise ValueError("not a base-station checkpoint")
+        if st.get("v") != cls.CHECKPOINT_VERSION:
+            raise ValueError(
+                f"checkpoint version {st.get('v')!r}, expected {cls.CHECKPOINT_VERSION}"
+            )
+        station = cls(system, robot, epoch)
+        if st.get("config") != station.config_fingerprint():
+            raise ValueError(
+                "the checkpoint was made with another configuration or scenario "
+                f"(fingerprint {st.get('config')}, this one {station.config_fingerprint()})"
+            )
+        if st.get("robot") != robot:
+            raise ValueError(f"the checkpoint is robot {st.get('robot')!r}'s, not {robot!r}'s")
+        try:
+            station._load(st)
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ValueError(f"corrupt base-station checkpoint: {exc!r}") from None
+        return station
+
+    def _load(self, st: dict) -> None:
+        self.sensor_epoch = st["sensor_epoch"]
+        self.seq = int(st["seq"])
+        c = st["committed"]
+        if c is not None:
+            self.committed = Committed(
+                k=int(c["k"]),
+                pose=Pose(*(float(v) for v in c["pose"])),
+                progress=float(c["progress"]),
+                ctrl=ControllerState(_unarr(c["g1"]), _unarr(c["g2"])),
+                x=_unarr(c["x"]),
+                done=bool(c["done"]),
+            )
+        self.sent = {int(k): _unarr(v) for k, v in st["sent"]}
+        self.switches = _Switches([int(v) for v in st["switches"][0]],
+                                  [int(v) for v in st["switches"][1]])
+        self.trigger.u_bar = _unarr(st["u_bar"])
+        self.odometry = {int(k): tuple(float(x) for x in v) for k, v in st["odometry"]}
+        self.d_hat = {int(k): float(v) for k, v in st["d_hat"]}
+        self.done_k = st["done_k"]
+        self._t_committed_ns = st["t_committed_ns"]
+        self._last_y = _unarr(st["last_y"])
+        known = {f.name for f in fields(StationStats)}
+        self.stats = StationStats(**{k: v for k, v in st["stats"].items() if k in known})
+        self.decoder.rejected.update(st["rejected"])
+        self.decoder.accepted = int(st["accepted"])
 
     # -- the receive path --------------------------------------------------------
     def receive_datagram(self, data: bytes, now_ns: int) -> list[bytes]:
@@ -198,6 +339,19 @@ class BaseStation:
 
     def handle_measurement(self, msg: Measurement, now_ns: int) -> ControlPacket | None:
         self.stats.received += 1
+        if self.sensor_epoch is None:
+            self.sensor_epoch = msg.epoch
+        elif msg.epoch != self.sensor_epoch:
+            if msg.epoch < self.sensor_epoch:
+                # Sent before the sensor node rebooted (delayed in the network): that robot
+                # is gone, nothing to learn, nothing to answer.
+                self.stats.old_epoch += 1
+                return None
+            if msg.k > self._k_max:
+                self.stats.implausible += 1
+                return None
+            # Within this one measurement: answered from a fresh state, never from the old one.
+            self.resync(msg.epoch)
         k = msg.k
         if self.committed is not None and k <= self.committed.k:
             # Out of order (older than what is already committed): nothing to learn.
@@ -225,7 +379,9 @@ class BaseStation:
         pkt = None
         if send:
             self.sent[k] = plan
-            pkt = ControlPacket.from_array(self.robot, self.seq, k, now_ns, plan, self.N)
+            pkt = ControlPacket.from_array(
+                self.robot, self.seq, k, now_ns, plan, self.N, self.epoch, self.sensor_epoch
+            )
             self.seq += 1
             self.stats.sent += 1
         self._prune(k)
@@ -245,6 +401,7 @@ class BaseStation:
                 sent=send,
                 input_gap=info["gap"],
                 done=c.done,
+                epoch=self.sensor_epoch,
             )
         )
         return pkt
@@ -336,25 +493,41 @@ class BaseStation:
             "gap": gap,
         }
 
-    def _applied_inputs(self, s0: int, s1: int, truncated: bool) -> tuple[np.ndarray, bool]:
+    def _applied_inputs(
+        self, s0: int, s1: int, truncated: bool
+    ) -> tuple[np.ndarray, bool, np.ndarray, np.ndarray]:
         """The actuator's inputs at slots s0..s1-1, rebuilt from the reports.
 
-        Returns (inputs, gap). ``gap`` is True when some slot's packet is unknown:
-        the report was truncated (its log is bounded) or names a packet this station
-        no longer has. Such slots use the station's best guess, the newest packet it
+        Returns (inputs, gap, watchdog, open_loop). ``gap`` is True when some slot's packet
+        is unknown: the report was truncated (its log is bounded) or names a packet this
+        station no longer has. Such slots use the station's best guess, the newest packet it
         sent for an earlier sample. Slots before any known switch had no packet: 0 V.
+        ``watchdog[i]``: the actuator's safety watchdog held slot s0 + i (the same rule as the
+        actuator's, from the packet in force and the slot it started at). ``open_loop[i]``:
+        no command of this station drove that slot for the watchdog's open-loop time (the
+        watchdog held it, or no packet has played yet for that long).
         """
-        out = np.zeros((s1 - s0, 2))
+        n = s1 - s0
+        out = np.zeros((n, 2))
         gap = truncated
+        safe = np.zeros(n, dtype=bool)
+        rule = self.safety
         for i, s in enumerate(range(s0, s1)):
-            kp = self.switches.in_force(s)
+            sw = self.switches.in_force_since(s)
+            kp, first = sw if sw is not None else (None, None)
             if kp is not None and kp not in self.sent:
                 gap = True
                 older = [q for q in self.sent if q * self.N < s]
                 kp = max(older) if older else None
             acts = self.sent.get(kp) if kp is not None else None
-            out[i], _, _ = applied_action(acts, kp, s, self.N, self.dry_policy)
-        return out, gap
+            out[i], _, _, scale = safe_action(acts, kp, first, s, self.N, self.dry_policy, rule)
+            safe[i] = scale < 1.0
+        open_loop = safe.copy()
+        if not self.switches.slots or self.switches.slots[0] >= s1:
+            # No packet has played yet: from slot open_slots on, the loop has been open as long
+            # as the watchdog allows.
+            open_loop |= np.arange(s0, s1) >= rule.open_slots
+        return out, gap, safe, open_loop
 
     def _step_filter(
         self, k: int, y: np.ndarray, msg: Measurement
@@ -379,14 +552,20 @@ class BaseStation:
             Nbar = m * N
             # A full log whose oldest switch is after the gap's start may have lost some.
             truncated = len(msg.log) >= LOG_LEN and msg.log[0][1] > prev.k * N
-            u_app, gap = self._applied_inputs(prev.k * N, k * N, truncated)
+            u_app, gap, held, open_loop = self._applied_inputs(prev.k * N, k * N, truncated)
+            safe = bool(held.any())
             xs = kf.predict(prev.x, u_app)  # eq. (20) with the applied inputs
             mask = None
-            if gap:
+            if gap or safe:
                 # Unknown inputs must not be read as disturbance: correct only the motors.
+                # Nor may the watchdog's ramp and brake, under which the disturbance does not
+                # reach the wheels as the model says (sensor_node/watchdog.py).
                 mask = np.zeros(kf.model.n)
                 mask[:2] = 1.0
-                self.stats.input_gaps += 1
+                if gap:
+                    self.stats.input_gaps += 1
+                if safe:
+                    self.stats.watchdog_gaps += 1
             x = kf.correct(xs[-1], y, Nbar, mask)  # eq. (17)
             xs[-1] = x
             d_gap = kf.disturbance(xs)
@@ -396,6 +575,11 @@ class BaseStation:
             pose, progress, ctrl, done = prev.pose, prev.progress, prev.ctrl, prev.done
             for j in range(prev.k + 1, k + 1):
                 i = (j - prev.k) * N
+                if open_loop[i - 1]:
+                    # The robot stood still with the loop open (the watchdog braked it, or no
+                    # command has reached it yet): the controller must not integrate the error
+                    # of a loop it does not close. It restarts from rest, as at the start.
+                    ctrl = self.controller.initial_state()
                 pose, progress, ctrl, actions, (out, y_ref), done = self._advance(
                     j, speeds[i], pose, progress, ctrl, done, speeds[i - N + 1 : i + 1]
                 )
@@ -435,3 +619,18 @@ class BaseStation:
             return
         for q in [q for q in self.sent if q < keep]:
             del self.sent[q]
+
+
+def _arr(a: np.ndarray | None) -> list | None:
+    """A float64 array as [shape, little-endian bytes] (exact), for msgpack."""
+    if a is None:
+        return None
+    a = np.asarray(a, dtype="<f8")
+    return [list(a.shape), a.tobytes()]
+
+
+def _unarr(v: list | None) -> np.ndarray | None:
+    if v is None:
+        return None
+    shape, raw = v
+    return np.frombuffer(raw, dtype="<f8").reshape(shape).astype(np.float64)

@@ -154,8 +154,12 @@ def _require(cond: bool, msg: str) -> None:
         raise ConfigError(msg)
 
 
-def validate(cfg: dict[str, Any], source: str = "config") -> None:
-    """Range checks that the type schema cannot express."""
+def validate(cfg: dict[str, Any], source: str = "config", packet_based: bool = True) -> None:
+    """Range checks that the type schema cannot express.
+
+    ``packet_based``: whether the packets carry h periods of actions (scenarios with the
+    filter; the defaults are checked as such), which bounds ``safety.max_open_loop``.
+    """
     t, pl, rb = cfg["timing"], cfg["plant"], cfg["robot"]
     _require(t["T"] > 0, f"{source}: timing.T must be > 0")
     _require(t["N"] >= 1, f"{source}: timing.N must be >= 1")
@@ -209,6 +213,16 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         f"{source}: filter.W_scale must be > 0 and filter.q_motor >= 0",
     )
     _require(cfg["run"]["t_max"] > 0, f"{source}: run.t_max must be > 0")
+    sf = cfg["safety"]
+    _require(sf["max_open_loop"] > 0, f"{source}: safety.max_open_loop must be > 0")
+    _require(sf["ramp_time"] > 0, f"{source}: safety.ramp_time must be > 0")
+    if packet_based:
+        hNT = cfg["packet"]["h"] * t["N"] * t["T"]
+        _require(
+            sf["max_open_loop"] <= hNT + 1e-9,
+            f"{source}: safety.max_open_loop = {sf['max_open_loop']} s exceeds the plan a "
+            f"packet carries, packet.h * timing.N * timing.T = {hNT:g} s",
+        )
     _require(cfg["run"]["cost_period"] > 0, f"{source}: run.cost_period must be > 0")
 
 
@@ -238,7 +252,7 @@ def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
         if "." in key:
             node, leaf = _get_dotted(eff, key)
             node[leaf] = _check_value(f"scenarios.{name}.{key}", node[leaf], v)
-    validate(eff, f"scenario {name}")
+    validate(eff, f"scenario {name}", packet_based=sc["filter"])
     return Scenario(
         name=name,
         cfg=eff,

@@ -36,6 +36,8 @@ class Applied:
     kp: int | None
     entry: int | None
     dry: bool
+    scale: float = 1.0  # the watchdog's drive scale (1: not in control; 0: braked)
+    safe: bool = False  # the safety watchdog holds the actuator (sensor_node/watchdog.py)
 
 
 class ActuatorBuffer:

@@ -11,21 +11,28 @@ driven from outside with the time passed in:
   advance the plant one T;
 * ``receive_datagram(data, now_ns)`` -- a control packet arrived.
 
+The safety watchdog (:mod:`sensor_node.watchdog`) sits between the buffer and the motors:
+when the commands stop coming it ramps the drive down and brakes. Every datagram carries the
+node's boot ``epoch`` (a new one at every start, chosen by the shell); a control packet
+answering another epoch's sample is rejected (``control_old_epoch``).
+
 ``handle_timer(now_ns)`` does ``sample`` then ``actuate``, for shells with no
 zero-delay network. The node never reads a clock or touches a socket.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from common.schedule import SafetyRule
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 from sensor_node.actuator_buffer import ActuatorBuffer, Applied
 from sensor_node.plant import UGVPlant
 from sensor_node.trigger import SensorTrigger
+from sensor_node.watchdog import SafetyWatchdog
 
 
 @dataclass
@@ -42,6 +49,7 @@ class SlotRecord:
     w: tuple[float, float]  # true wheel speeds at the slot start
     d: float
     pose: tuple[float, float, float]
+    safe_stop: bool = False  # the safety watchdog held the actuator (ramping or braked)
 
 
 @dataclass
@@ -59,15 +67,20 @@ class SensorStats:
     control_received: int = 0
     control_stale: int = 0
     control_implausible: int = 0  # answers a sample not taken yet, or the wrong shape
+    control_old_epoch: int = 0  # answers a sample of an earlier boot of this node
+    control_expired: int = 0  # its whole plan is already in the past (packet-based control)
     rtt_ns: list[int] = field(default_factory=list)
 
 
 class SensorNode:
-    def __init__(self, system: System, seed: int, robot: str = "ugv1", t0_ns: int = 0) -> None:
+    def __init__(
+        self, system: System, seed: int, robot: str = "ugv1", t0_ns: int = 0, epoch: int = 0
+    ) -> None:
         sc = system.scenario
         cfg = system.cfg
         self.system = system
         self.robot = robot
+        self.epoch = int(epoch)
         self.N = system.N
         self.T_ns = system.T_ns
         self.t0_ns = t0_ns
@@ -90,6 +103,10 @@ class SensorNode:
             tr["delta_s"], tr["sigma_s"], tr["max_silent"], enabled=sc.event_triggered
         )
         self.buffer = ActuatorBuffer(self.N, cfg["plant"]["u_max"], cfg["packet"]["dry_policy"])
+        self.L = system.h * self.N  # actions per packet
+        self.watchdog = SafetyWatchdog(
+            SafetyRule.from_config(cfg, system.T, packet_based=sc.filter), self.N, self.T_ns
+        )
         self.decoder = Decoder(ControlPacket, robot=robot)
         self.slot = 0
         self._acted: Applied | None = None
@@ -141,6 +158,7 @@ class SensorNode:
                 # shell acted first (wall clock) or not (virtual time): the same bytes.
                 log=self.buffer.report_log(since, before_slot=self.slot),
                 dry_slots=self.buffer.dry_slots - int(bool(self._acted and self._acted.dry)),
+                epoch=self.epoch,
             )
             data = encode(msg)
             self._send_time[k] = now_ns
@@ -165,6 +183,12 @@ class SensorNode:
         if self._acted is not None:
             raise RuntimeError(f"slot {self.slot} already acted; call advance() first")
         applied = self.buffer.act(self.slot)
+        buf = self.buffer
+        u, _, _, scale = self.watchdog.apply(
+            buf.actions, buf.kp, self.slot, self.slot_time(self.slot), buf.dry_policy
+        )
+        if scale < 1.0:
+            applied = replace(applied, u=u, scale=scale, safe=True)
         truth = self.plant.sample()
         self.slots.append(
             SlotRecord(
@@ -178,6 +202,7 @@ class SensorNode:
                 w=(float(truth.w[0]), float(truth.w[1])),
                 d=truth.d,
                 pose=truth.pose,
+                safe_stop=applied.safe,
             )
         )
         self._acted = applied
@@ -187,7 +212,7 @@ class SensorNode:
         """Hold the chosen action over T: step the plant to the next slot."""
         if self._acted is None:
             raise RuntimeError(f"slot {self.slot}: act() before advance()")
-        self.plant.step(self._acted.u)
+        self.plant.step(self._acted.u, self._acted.scale)
         self._acted = None
         self.slot += 1
 
@@ -202,16 +227,30 @@ class SensorNode:
             return None
         assert isinstance(msg, ControlPacket)
         self.stats.control_received += 1
-        # A packet can only answer a sample already taken, and must have this loop's shape
-        # (hN actions, N per period); a forged kp far ahead would otherwise lock out every
-        # real packet as stale.
-        if (msg.k > self.k_sampled or msg.N != self.N
-                or len(msg.u) != self.system.h * self.N):
+        # A packet computed for an earlier boot of this node (its k counts another run's
+        # samples) must never play: the base station answers the new epoch from a fresh state.
+        if msg.sensor_epoch < self.epoch:
+            self.stats.control_old_epoch += 1
+            return None
+        # A packet can only answer a sample already taken (of this epoch), and must have this
+        # loop's shape (hN actions, N per period); a forged kp far ahead would otherwise lock
+        # out every real packet as stale.
+        if (msg.sensor_epoch != self.epoch or msg.k > self.k_sampled or msg.N != self.N
+                or len(msg.u) != self.L):
             self.stats.control_implausible += 1
             return None
+        # The slot the packet would start playing at (one that arrives between act() and
+        # advance() is for the next slot).
+        next_slot = self.slot + (1 if self._acted is not None else 0)
+        if self.watchdog.rule.stop_when_dry and msg.k * self.N + self.L <= next_slot:
+            # Its whole plan is in the past: not a command (the watchdog would stop at once).
+            self.stats.control_expired += 1
+            return msg
         if not self.buffer.offer(msg.k, msg.array()):
             self.stats.control_stale += 1
             return msg
+        # Only a packet the buffer took is fresh: it restarts the watchdog's timer.
+        self.watchdog.feed(next_slot)
         self.ack = max(self.ack, msg.k)
         # Round-trip delay (1), measured on the node's own clock (section 2.1).
         t_sent = self._send_time.pop(msg.k, None)

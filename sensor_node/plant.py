@@ -83,9 +83,18 @@ class UGVPlant:
             return self.w + self.rng_noise.normal(0.0, self.noise_std, size=2)
         return self.w.copy()
 
-    def step(self, u: np.ndarray) -> None:
-        """Apply u (held over T) and advance one fast period."""
-        uu = np.asarray(u, dtype=float) + self.d
+    def step(self, u: np.ndarray, d_scale: float = 1.0) -> None:
+        """Apply u (held over T) and advance one fast period.
+
+        ``d_scale`` < 1 while the safety watchdog ramps the motor bridge's duty cycle down
+        (sensor_node/watchdog.py): the input-referred disturbance (supply sag, friction
+        changes) reaches the motor through the bridge too, so it is scaled with the drive;
+        at 0 the motors are braked and nothing drives them.
+        """
+        if d_scale == 1.0:
+            uu = np.asarray(u, dtype=float) + self.d
+        else:
+            uu = np.asarray(u, dtype=float) + d_scale * self.d
         n = self.substeps
         h = self.motor.T / n
         # Inside T the speeds follow the exact first-order response (ZOH input):

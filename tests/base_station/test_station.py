@@ -50,9 +50,10 @@ class Harness:
         orig = self.station._applied_inputs
 
         def spy(s0, s1, truncated):
-            out, gap = orig(s0, s1, truncated)
+            res = orig(s0, s1, truncated)
+            out, gap = res[0], res[1]
             self.calls.append((s0, s1, out.copy(), gap))
-            return out, gap
+            return res
 
         self.station._applied_inputs = spy
 
@@ -182,9 +183,9 @@ def test_first_packet_played_after_the_next_sample_is_reconstructed():
     orig = st._applied_inputs
 
     def spy(s0, s1, truncated):
-        out, gap = orig(s0, s1, truncated)
-        calls.append((s0, s1, out.copy(), gap))
-        return out, gap
+        res = orig(s0, s1, truncated)
+        calls.append((s0, s1, res[0].copy(), res[1]))
+        return res
 
     st._applied_inputs = spy
     N = st.N

@@ -9,12 +9,20 @@ sends (1), actuation (2). With a zero-delay network (scenarios a, b, c) a
 measurement taken at kNT is answered before the actuation at kNT, which is
 what the paper's delay-free loops assume. Time is integer nanoseconds, so delays
 are continuous (not rounded to T) and a run is bit-for-bit deterministic.
+
+``faults=`` (:mod:`wsn_ugv.app.faults`) kills and restarts the emulated processes at given
+instants, as ``wsn-ugv demo --fault`` does on the wall clock: a dead process drops what
+reaches it; the base station checkpoints at most once per NT and a restarted one continues
+from its last checkpoint (``BaseStation.restore``) as a new boot epoch; a restarted sensor
+node is a new robot at the path start with a new boot epoch; a restarted netem proxy starts
+its links afresh (same seed, as the proxy's ``--seed``). Fault instants come first at their
+instant (before sensing).
 """
 
 from __future__ import annotations
 
 import heapq
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,8 +36,9 @@ from netem.delay import ShiftedExponentialDelay
 from netem.link import Link
 from netem.loss import BernoulliLoss
 from sensor_node.node import SensorNode
+from wsn_ugv.app.faults import Fault, Timeline, fault_effects
 
-PRIO_SAMPLE, PRIO_NET, PRIO_ACT = 0, 1, 2
+PRIO_FAULT, PRIO_SAMPLE, PRIO_NET, PRIO_ACT = -1, 0, 1, 2
 
 
 def make_links(system: System, seed: int) -> tuple[Link, Link]:
@@ -64,9 +73,15 @@ class RunResult:
     station: BaseStation | None = None
     links: tuple[Link, Link] | None = None
     system: System | None = None
+    safe_stops: int = 0  # times the actuator's watchdog took over (every boot)
+    safe_stop_s: float = 0.0  # time under the watchdog, s
+    faults: list[dict[str, Any]] | None = None  # fault_effects, when faults were injected
 
     def summary(self) -> dict[str, Any]:
         """The JSON of `wsn-ugv simulate --json` (keys as documented in the README)."""
+        extra: dict[str, Any] = {"safe_stops": self.safe_stops, "safe_stop_s": self.safe_stop_s}
+        if self.faults is not None:
+            extra["faults"] = self.faults
         return {
             "scenario": self.scenario,
             "seed": self.seed,
@@ -77,6 +92,7 @@ class RunResult:
             "t_start": self.t_start,
             "packets": self.packets,
             "disturbance_rms_error_ratio": self.disturbance_rms_error_ratio,
+            **extra,
         }
 
 
@@ -97,11 +113,14 @@ def index_fields(costs: Costs, costs_true: Costs) -> dict[str, Any]:
 
 
 class VirtualRunner:
-    """Runs one scenario in virtual time."""
+    """Runs one scenario in virtual time (optionally with ``faults``, see the module doc)."""
 
-    def __init__(self, system: System, seed: int, robot: str = "ugv1") -> None:
+    def __init__(
+        self, system: System, seed: int, robot: str = "ugv1", faults: Sequence[Fault] = ()
+    ) -> None:
         self.system = system
         self.seed = seed
+        self.robot = robot
         self.node = SensorNode(system, seed, robot)
         self.station = BaseStation(system, robot)
         self.sc_link, self.ca_link = make_links(system, seed)
@@ -115,39 +134,108 @@ class VirtualRunner:
         self.now = 0
         self.sc_sends: list[int] = []
         self.ca_sends: list[int] = []
+        # Faults: every boot of each process, whether it is up, and the base's checkpoint.
+        self.faults = list(faults)
+        self.nodes = [self.node]
+        self.stations = [self.station]
+        self.alive = {"sensor": True, "base": True, "netem": True}
+        self.checkpoint: bytes | None = None
+        self.checkpoints = 0
+        self._ckpt_ns: int | None = None
+        self._period_ns = system.N * system.T_ns
+        self._base_faults = any(f.proc == "base" for f in self.faults)
 
     def _at(self, t: int, prio: int, fn: Callable[[int], None]) -> None:
         heapq.heappush(self._q, (t, prio, self._n, fn))
         self._n += 1
 
     # -- the wiring ---------------------------------------------------------------
-    def _slot(self, t: int) -> None:
-        data = self.node.sample(t)
+    # Each event is bound to the boot of the process (node, station) or the links it
+    # belongs to: after a kill it finds another object (or none) and does nothing.
+    def _slot(self, t: int, node: SensorNode | None = None) -> None:
+        node = node or self.node
+        if node is not self.node or not self.alive["sensor"]:
+            return
+        data = node.sample(t)
         if data is not None:
             self.sc_sends.append(t)
-            rec = self.sc_link.receive_datagram(data, t)
-            if not rec.dropped:
-                self._at(rec.t_out_ns, PRIO_NET, self._release_sc)
-        self._at(t, PRIO_ACT, self._actuate)
+            if self.alive["netem"]:
+                link = self.sc_link
+                rec = link.receive_datagram(data, t)
+                if not rec.dropped:
+                    self._at(rec.t_out_ns, PRIO_NET, lambda tt, ln=link: self._release_sc(tt, ln))
+        self._at(t, PRIO_ACT, lambda tt, nd=node: self._actuate(tt, nd))
 
-    def _actuate(self, t: int) -> None:
-        self.node.actuate(t)
-        self._at(self.node.get_timer(), PRIO_SAMPLE, self._slot)
+    def _actuate(self, t: int, node: SensorNode) -> None:
+        if node is not self.node or not self.alive["sensor"]:
+            return
+        node.actuate(t)
+        self._at(node.get_timer(), PRIO_SAMPLE, lambda tt, nd=node: self._slot(tt, nd))
 
-    def _release_sc(self, t: int) -> None:
-        for _, data in self.sc_link.handle_timer(t):
-            for out in self.station.receive_datagram(data, t):
-                self._at(t + self.compute_ns, PRIO_NET, lambda tt, out=out: self._send_ca(tt, out))
+    def _release_sc(self, t: int, link: Link) -> None:
+        if link is not self.sc_link:
+            return  # the proxy that held it was killed
+        for _, data in link.handle_timer(t):
+            if not self.alive["base"]:
+                continue  # nobody listens
+            station = self.station
+            for out in station.receive_datagram(data, t):
+                self._at(
+                    t + self.compute_ns,
+                    PRIO_NET,
+                    lambda tt, out=out, st=station: self._send_ca(tt, out, st),
+                )
+            if self._base_faults and (
+                self._ckpt_ns is None or t - self._ckpt_ns >= self._period_ns
+            ):
+                # As base_station/process.py: at most once per NT, after a measurement.
+                self.checkpoint = station.snapshot()
+                self.checkpoints += 1
+                self._ckpt_ns = t
 
-    def _send_ca(self, t: int, data: bytes) -> None:
+    def _send_ca(self, t: int, data: bytes, station: BaseStation | None = None) -> None:
+        if station is not None and (station is not self.station or not self.alive["base"]):
+            return  # the base station died while computing
         self.ca_sends.append(t)
-        rec = self.ca_link.receive_datagram(data, t)
+        if not self.alive["netem"]:
+            return
+        link = self.ca_link
+        rec = link.receive_datagram(data, t)
         if not rec.dropped:
-            self._at(rec.t_out_ns, PRIO_NET, self._release_ca)
+            self._at(rec.t_out_ns, PRIO_NET, lambda tt, ln=link: self._release_ca(tt, ln))
 
-    def _release_ca(self, t: int) -> None:
-        for _, data in self.ca_link.handle_timer(t):
-            self.node.receive_datagram(data, t)
+    def _release_ca(self, t: int, link: Link) -> None:
+        if link is not self.ca_link:
+            return
+        for _, data in link.handle_timer(t):
+            if self.alive["sensor"]:
+                self.node.receive_datagram(data, t)
+
+    # -- faults -----------------------------------------------------------------------
+    def _fault(self, t: int, f: Fault) -> None:
+        if f.what == "kill":
+            self.alive[f.proc] = False
+            if f.proc == "netem":
+                # Whatever the proxy held is lost with it.
+                self.sc_link, self.ca_link = make_links(self.system, self.seed)
+            return
+        self.alive[f.proc] = True
+        if f.proc == "base":
+            boot = len(self.stations)
+            if self.checkpoint is None:
+                st = BaseStation(self.system, self.robot, epoch=boot)
+            else:
+                st = BaseStation.restore(self.system, self.checkpoint, self.robot, epoch=boot)
+            self.station = st
+            self.stations.append(st)
+        elif f.proc == "sensor":
+            # A reboot: a new robot at the path start, a new epoch, slot 0 now.
+            node = SensorNode(self.system, self.seed, self.robot, t0_ns=t, epoch=len(self.nodes))
+            self.node = node
+            self.nodes.append(node)
+            self._at(t, PRIO_SAMPLE, lambda tt, nd=node: self._slot(tt, nd))
+        else:  # netem: a new proxy, its links afresh
+            self.sc_link, self.ca_link = make_links(self.system, self.seed)
 
     # -- running ----------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -155,8 +243,10 @@ class VirtualRunner:
         t_max = round(cfg["t_max"] * T_NS_PER_S)
         after = round(cfg["t_after_done"] * T_NS_PER_S)
         stop_at = t_max
+        for f in self.faults:
+            self._at(round(f.t * T_NS_PER_S), PRIO_FAULT, lambda tt, f=f: self._fault(tt, f))
         self._at(0, PRIO_SAMPLE, self._slot)
-        period_ns = self.system.N * self.system.T_ns
+        period_ns = self._period_ns
         while self._q:
             t, _, _, fn = heapq.heappop(self._q)
             if t >= stop_at:
@@ -164,16 +254,43 @@ class VirtualRunner:
             self.now = t
             fn(t)
             if self.station.done_k is not None and stop_at == t_max:
-                stop_at = min(t_max, self.station.done_k * period_ns + after)
-        return collect(
+                stop_at = min(t_max, self.node.t0_ns + self.station.done_k * period_ns + after)
+        t0 = self.node.t0_ns
+        sc_sends, ca_sends = self.sc_sends, self.ca_sends
+        if t0:
+            # The costs are the last boot's mission, on its own timeline.
+            sc_sends = [x - t0 for x in sc_sends if x >= t0]
+            ca_sends = [x - t0 for x in ca_sends if x >= t0]
+        res = collect(
             self.system,
             self.seed,
             self.node,
             self.station,
             (self.sc_link, self.ca_link),
-            self.sc_sends,
-            self.ca_sends,
-            self.now,
+            sc_sends,
+            ca_sends,
+            self.now - t0,
+        )
+        res.safe_stops = sum(n.watchdog.safe_stops for n in self.nodes)
+        res.safe_stop_s = sum(n.watchdog.safe_stop_s for n in self.nodes)
+        if self.faults:
+            res.faults = fault_effects(self.faults, self.timeline())
+        return res
+
+    def timeline(self) -> Timeline:
+        """Every boot's slots and every station's measurements, for fault_effects."""
+        rows = [(s, b, n) for b, n in enumerate(self.nodes) for s in n.slots]
+        T = self.system.T
+        return Timeline(
+            t=np.array([s.t_ns / T_NS_PER_S for s, _, _ in rows]),
+            boot=np.array([b for _, b, _ in rows], dtype=int),
+            kp=np.array([-1 if s.kp is None else s.kp for s, _, _ in rows], dtype=int),
+            w=np.array([s.w for s, _, _ in rows]).reshape(-1, 2),
+            safe=np.array([s.safe_stop for s, _, _ in rows], dtype=bool),
+            meas_t=np.array(
+                sorted(r.t_ns / T_NS_PER_S for st in self.stations for r in st.steps)
+            ),
+            T=T,
         )
 
 
@@ -320,6 +437,6 @@ def disturbance_error_ratio(data: RunData, system: System, t_skip: float) -> flo
     return float(np.sqrt(np.mean((dh - d) ** 2)) / rms_d)
 
 
-def simulate(scenario: Scenario, seed: int) -> RunResult:
-    """One run of a scenario in virtual time."""
-    return VirtualRunner(build_system(scenario), seed).run()
+def simulate(scenario: Scenario, seed: int, faults: Sequence[Fault] = ()) -> RunResult:
+    """One run of a scenario in virtual time (with ``faults``, see :mod:`wsn_ugv.app.faults`)."""
+    return VirtualRunner(build_system(scenario), seed, faults=faults).run()

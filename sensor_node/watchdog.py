@@ -1,0 +1,103 @@
+"""The actuator's safety watchdog: when the commands stop, the robot stops.
+
+Packet-based control (section 2.2 (vii)) lets the actuator play a packet's h N future
+actions open loop, which is what rides out lost packets; but if the base station dies, the
+link fails or the buffer runs dry, the actuator would go on playing (and then, with
+``dry_policy = "hold"``, hold) voltages computed for a robot that is no longer where the
+base station thinks. The watchdog bounds that:
+
+* it **acts** when no fresh control packet has arrived for ``safety.max_open_loop``, or
+  (packet-based control only) when the buffer runs dry, whichever comes first;
+* it **ramps** the drive down linearly to zero over ``safety.ramp_time`` from the action the
+  motors held when it took over (both wheels by the same factor, so the robot slows along the
+  arc it was on instead of swerving), then keeps the motors **braked**;
+* it **resumes** at the next fresh packet (one the buffer accepts: newer than any it holds),
+  which plays from the next slot as usual.
+
+"Fresh" is decided by :meth:`SafetyWatchdog.feed`, which the node calls only for a packet the
+buffer accepted: a stale, replayed, implausible or old-epoch packet never resets the timer.
+The rule itself is :class:`common.schedule.SafetyRule` / :func:`common.schedule.safe_action`,
+a function of the packet in force and of the slot it started playing at, shared with the base
+station, which rebuilds from the switch log exactly what the actuator applied.
+
+Sans-IO: it takes slot numbers and times as arguments; virtual time and the wall clock share it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.schedule import SafetyRule, safe_action
+
+
+@dataclass(frozen=True)
+class WatchdogEvent:
+    """A change of the watchdog's state at a slot: ``"stop"`` (with its reason) or ``"resume"``."""
+
+    slot: int
+    t_ns: int
+    kind: str  # "stop" | "resume"
+    reason: str  # "open_loop" | "dry" for a stop, "fresh_packet" for a resume
+
+
+@dataclass
+class SafetyWatchdog:
+    """Bookkeeping around :func:`common.schedule.safe_action`: the fresh-packet timer, the
+    state (``active``: the watchdog holds the actuator), the counts and the events."""
+
+    rule: SafetyRule
+    N: int
+    T_ns: int
+    fresh_slot: int | None = None  # the slot the newest fresh packet plays from
+    active: bool = False
+    safe_stops: int = 0  # times the watchdog took over
+    safe_stop_slots: int = 0  # slots under the watchdog (ramping or braked)
+    events: list[WatchdogEvent] = field(default_factory=list)
+
+    def feed(self, next_slot: int) -> None:
+        """A fresh packet was accepted; it plays from ``next_slot``: restart the timer."""
+        self.fresh_slot = next_slot
+
+    @property
+    def safe_stop_s(self) -> float:
+        """Time spent under the watchdog, s."""
+        return self.safe_stop_slots * self.T_ns / 1e9
+
+    def apply(
+        self,
+        actions: np.ndarray | None,
+        kp: int | None,
+        slot: int,
+        t_ns: int,
+        dry_policy: str,
+    ) -> tuple[np.ndarray, int | None, bool, float]:
+        """The action at ``slot`` of packet ``(kp, actions)`` under the watchdog:
+        ``(u, entry, dry, scale)``, see :func:`common.schedule.safe_action`."""
+        u, entry, dry, scale = safe_action(
+            actions, kp, self.fresh_slot, slot, self.N, dry_policy, self.rule
+        )
+        on = scale < 1.0
+        if on and not self.active:
+            self.safe_stops += 1
+            # Which limit it was: the buffer ran dry first, or the open-loop time.
+            reason = "dry" if dry else "open_loop"
+            self.events.append(WatchdogEvent(slot, t_ns, "stop", reason))
+        elif self.active and not on:
+            self.events.append(WatchdogEvent(slot, t_ns, "resume", "fresh_packet"))
+        self.active = on
+        if on:
+            self.safe_stop_slots += 1
+        return u, entry, dry, scale
+
+    def summary(self) -> dict:
+        """Counts and events for the summaries (times in s from the node's slot 0)."""
+        return {
+            "safe_stops": self.safe_stops,
+            "safe_stop_s": self.safe_stop_s,
+            "events": [
+                {"slot": e.slot, "t": e.slot * self.T_ns / 1e9, "kind": e.kind, "reason": e.reason}
+                for e in self.events
+            ],
+        }
