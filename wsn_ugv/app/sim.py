@@ -22,6 +22,7 @@ instant (before sensing).
 from __future__ import annotations
 
 import heapq
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,6 +32,7 @@ import numpy as np
 from base_station.station import BaseStation
 from common.config import Scenario
 from common.costs import Costs, cost_indexes
+from common.energy import energy_summary
 from common.system import T_NS_PER_S, System, build_system
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link
@@ -58,6 +60,8 @@ def make_links(system: System, seed: int) -> tuple[Link, Link]:
 
 @dataclass
 class RunResult:
+    """One virtual-time run: its indexes, packets and the node and station it ran."""
+
     scenario: str
     seed: int
     completed: bool
@@ -73,6 +77,7 @@ class RunResult:
     station: BaseStation | None = None
     links: tuple[Link, Link] | None = None
     system: System | None = None
+    energy: dict[str, Any] | None = None
     safe_stops: int = 0  # times the actuator's watchdog took over (every boot)
     safe_stop_s: float = 0.0  # time under the watchdog, s
     faults: list[dict[str, Any]] | None = None  # fault_effects, when faults were injected
@@ -92,6 +97,7 @@ class RunResult:
             "t_start": self.t_start,
             "packets": self.packets,
             "disturbance_rms_error_ratio": self.disturbance_rms_error_ratio,
+            "energy": self.energy,
             **extra,
         }
 
@@ -134,6 +140,10 @@ class VirtualRunner:
         self.now = 0
         self.sc_sends: list[int] = []
         self.ca_sends: list[int] = []
+        # Datagram sizes, for the radio energy (common/energy.py): bytes, not just packets.
+        self.sizes: dict[str, Counter[int]] = {
+            k: Counter() for k in ("sc_sent", "sc_delivered", "ca_sent", "ca_delivered")
+        }
         # Faults: every boot of each process, whether it is up, and the base's checkpoint.
         self.faults = list(faults)
         self.nodes = [self.node]
@@ -159,6 +169,7 @@ class VirtualRunner:
         data = node.sample(t)
         if data is not None:
             self.sc_sends.append(t)
+            self.sizes["sc_sent"][len(data)] += 1
             if self.alive["netem"]:
                 link = self.sc_link
                 rec = link.receive_datagram(data, t)
@@ -176,6 +187,7 @@ class VirtualRunner:
         if link is not self.sc_link:
             return  # the proxy that held it was killed
         for _, data in link.handle_timer(t):
+            self.sizes["sc_delivered"][len(data)] += 1
             if not self.alive["base"]:
                 continue  # nobody listens
             station = self.station
@@ -197,6 +209,7 @@ class VirtualRunner:
         if station is not None and (station is not self.station or not self.alive["base"]):
             return  # the base station died while computing
         self.ca_sends.append(t)
+        self.sizes["ca_sent"][len(data)] += 1
         if not self.alive["netem"]:
             return
         link = self.ca_link
@@ -208,6 +221,7 @@ class VirtualRunner:
         if link is not self.ca_link:
             return
         for _, data in link.handle_timer(t):
+            self.sizes["ca_delivered"][len(data)] += 1
             if self.alive["sensor"]:
                 self.node.receive_datagram(data, t)
 
@@ -239,6 +253,7 @@ class VirtualRunner:
 
     # -- running ----------------------------------------------------------------------
     def run(self) -> RunResult:
+        """Run the events in time order until the path end (+ run.t_after_done) or t_max."""
         cfg = self.system.cfg["run"]
         t_max = round(cfg["t_max"] * T_NS_PER_S)
         after = round(cfg["t_after_done"] * T_NS_PER_S)
@@ -270,6 +285,7 @@ class VirtualRunner:
             sc_sends,
             ca_sends,
             self.now - t0,
+            self.sizes,
         )
         res.safe_stops = sum(n.watchdog.safe_stops for n in self.nodes)
         res.safe_stop_s = sum(n.watchdog.safe_stop_s for n in self.nodes)
@@ -279,18 +295,17 @@ class VirtualRunner:
 
     def timeline(self) -> Timeline:
         """Every boot's slots and every station's measurements, for fault_effects."""
-        rows = [(s, b, n) for b, n in enumerate(self.nodes) for s in n.slots]
-        T = self.system.T
+        rows = [(s, b) for b, n in enumerate(self.nodes) for s in n.slots]
         return Timeline(
-            t=np.array([s.t_ns / T_NS_PER_S for s, _, _ in rows]),
-            boot=np.array([b for _, b, _ in rows], dtype=int),
-            kp=np.array([-1 if s.kp is None else s.kp for s, _, _ in rows], dtype=int),
-            w=np.array([s.w for s, _, _ in rows]).reshape(-1, 2),
-            safe=np.array([s.safe_stop for s, _, _ in rows], dtype=bool),
+            t=np.array([s.t_ns / T_NS_PER_S for s, _ in rows]),
+            boot=np.array([b for _, b in rows], dtype=int),
+            kp=np.array([-1 if s.kp is None else s.kp for s, _ in rows], dtype=int),
+            w=np.array([s.w for s, _ in rows]).reshape(-1, 2),
+            safe=np.array([s.safe_stop for s, _ in rows], dtype=bool),
             meas_t=np.array(
                 sorted(r.t_ns / T_NS_PER_S for st in self.stations for r in st.steps)
             ),
-            T=T,
+            T=self.system.T,
         )
 
 
@@ -337,6 +352,7 @@ class RunData:
         ca_sends: list[int],
         t_end_ns: int,
     ) -> RunData:
+        """What a run left in a node and a station (and the send times), as plain data."""
         slots = node.slots
         ts = node.t_start_ns
         return cls(
@@ -356,6 +372,8 @@ class RunData:
 
 @dataclass(frozen=True)
 class RunStats:
+    """J1-J4 (40)-(43) on the odometry and on the true pose, completion, the d-hat metric."""
+
     costs: Costs
     costs_true: Costs
     completed: bool
@@ -399,10 +417,14 @@ def collect(
     sc_sends: list[int],
     ca_sends: list[int],
     t_end_ns: int,
+    sizes: dict[str, Counter[int]] | None = None,
 ) -> RunResult:
     """The virtual runner's result: the shared statistics plus the objects for traces."""
     data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
     st = summarize_run(system, data)
+    energy = None
+    if sizes is not None:
+        energy = run_energy(system, sizes, node, t_end_ns / T_NS_PER_S)
     return RunResult(
         scenario=system.scenario.name,
         seed=seed,
@@ -419,6 +441,34 @@ def collect(
         station=station,
         links=links,
         system=system,
+        energy=energy,
+    )
+
+
+def _expand(sizes: Counter[int]) -> list[int]:
+    return [n for n, c in sorted(sizes.items()) for _ in range(c)]
+
+
+def run_energy(
+    system: System, sizes: dict[str, Counter[int]], node: SensorNode, duration_s: float
+) -> dict[str, Any]:
+    """The ``energy`` section of a run: the radios from the datagram sizes, the motors from
+    the per-slot truth (common/energy.py)."""
+    slots = node.slots
+    u = np.array([x.u for x in slots]) if slots else np.zeros((0, 2))
+    w = np.array([x.w for x in slots]) if slots else np.zeros((0, 2))
+    d = np.array([x.d for x in slots]) if slots else np.zeros(0)
+    return energy_summary(
+        system.cfg,
+        _expand(sizes["sc_sent"]),
+        _expand(sizes["ca_delivered"]),
+        _expand(sizes["ca_sent"]),
+        _expand(sizes["sc_delivered"]),
+        duration_s,
+        sum(sizes["sc_sent"].values()),
+        u,
+        w,
+        d,
     )
 
 
