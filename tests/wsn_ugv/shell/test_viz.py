@@ -52,6 +52,7 @@ def slot_row(i: int, t0: int) -> tuple:
         40 - i % 20,  # buffer depth
         i % 17 == 0,  # dry
         20_000 + 1000 * i,  # lateness, ns
+        10 <= i < 15,  # the safety watchdog holds the actuator
     )
 
 
@@ -59,6 +60,8 @@ def log_synthetic_run(sensor: viz.RerunSink, base: viz.RerunSink, t0: int) -> di
     slots = [slot_row(i, t0) for i in range(N_SLOTS)]
     for r in slots:
         sensor.log_slot(*r)
+    sensor.log_safe_stop(t0 + 10 * 100_000_000, 10, "stop", "open_loop")
+    sensor.log_safe_stop(t0 + 15 * 100_000_000, 15, "resume", "fresh_packet")
     sent_samples = 0
     for k in range(N_SAMPLES):
         sent = k % 3 == 0
@@ -187,7 +190,7 @@ def test_synthetic_run_round_trip(tmp_path, emit_path):
     logged = log_synthetic_run(sensor, base, t0)
     sensor.close()
     base.close()
-    n_sensor = N_SLOTS + N_SAMPLES
+    n_sensor = N_SLOTS + N_SAMPLES + 2  # + the two safe-stop events
     n_base = N_STEPS + len(PACKETS) + N_RTT
     assert sensor.stats["enqueued"] == sensor.stats["logged"] == n_sensor
     assert base.stats["enqueued"] == base.stats["logged"] == n_base
@@ -215,6 +218,7 @@ def test_synthetic_run_round_trip(tmp_path, emit_path):
         "events/packet/ca": sum(p[0] == "ca" for p in PACKETS),
         "actuator/buffer_depth": N_SLOTS,
         "actuator/dry": N_SLOTS,
+        "actuator/safe_stop": N_SLOTS,
         "network/rtt_ms": N_RTT,
         "network/gap_m": N_STEPS,
         "timing/lateness_ms": N_SLOTS,
@@ -262,6 +266,15 @@ def test_synthetic_run_round_trip(tmp_path, emit_path):
     np.testing.assert_allclose(scalars("speed/left/true"), [r[3][1] for r in logged["slots"]])
     np.testing.assert_allclose(scalars("actuator/dry"), [float(r[7]) for r in logged["slots"]])
     np.testing.assert_allclose(scalars("timing/lateness_ms"), [r[8] / 1e6 for r in logged["slots"]])
+    np.testing.assert_allclose(
+        scalars("actuator/safe_stop"), [float(r[9]) for r in logged["slots"]]
+    )
+    safe = d["events/safe_stop"]
+    assert safe["values"]["TextLog:text"] == [
+        "stop (open_loop) at slot 10", "resume (fresh_packet) at slot 15"
+    ]
+    assert safe["values"]["TextLog:level"] == ["WARN", "INFO"]
+    assert safe["times"]["slot"] == [10, 15]
     np.testing.assert_allclose(
         scalars("speed/right/measured"), [0.8 + 0.01 * k for k in range(N_SAMPLES)]
     )

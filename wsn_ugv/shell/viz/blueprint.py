@@ -27,6 +27,9 @@ from typing import Any
 #   events/packet/{sc,ca} (any): TextLog "<event> seq=<seq>", DEBUG sent, INFO delivered,
 #                         WARN late/dropped
 #   actuator/buffer_depth (S), actuator/dry (S, 1.0 or 0.0 every slot): Scalars
+#   actuator/safe_stop (S, 1.0 while the safety watchdog holds the actuator, every slot)
+#   events/safe_stop (S, only when the watchdog acts): TextLog "stop (open_loop|dry) at slot
+#                         <s>" WARN, "resume (fresh_packet) ..." INFO
 #   network/rtt_ms (any), network/gap_m (B, m = k - k_ls of (16)), timing/lateness_ms (S)
 ENTITY_PATHS = (
     "world/reference",
@@ -51,6 +54,7 @@ ENTITY_PATHS = (
     "events/packet/ca",
     "actuator/buffer_depth",
     "actuator/dry",
+    "actuator/safe_stop",
     "network/rtt_ms",
     "network/gap_m",
     "timing/lateness_ms",
@@ -113,6 +117,7 @@ def default_blueprint() -> Any:
                 "events/sensor_trigger",
                 "events/controller_trigger",
                 "actuator/dry",
+                "actuator/safe_stop",
                 "network/gap_m",
             ],
         ),
@@ -157,6 +162,7 @@ def _styles() -> dict[str, Any]:
         "events/sensor_trigger": points("sensor sent", green, "Circle"),
         "events/controller_trigger": points("controller sent", blue, "Diamond"),
         "actuator/dry": points("dry slot", red, "Cross", 3.0),
+        "actuator/safe_stop": line("safe stop (watchdog)", red, step=True),
         "network/gap_m": points("m (samples since last)", orange, "Square", 3.0),
         "actuator/buffer_depth": line("buffer depth", grey, step=True),
         "network/rtt_ms": points("RTT (ms)", blue, "Circle", 3.0),

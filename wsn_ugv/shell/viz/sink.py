@@ -50,6 +50,16 @@ class SlotRecord(NamedTuple):
     buffer_depth: int
     dry: bool
     lateness_ns: int
+    safe_stop: bool = False
+
+
+class SafeStopRecord(NamedTuple):
+    """A change of the actuator watchdog's state (:meth:`RerunSink.log_safe_stop`)."""
+
+    t_ns: int
+    slot: int
+    event: str  # "stop" | "resume"
+    reason: str
 
 
 class SampleRecord(NamedTuple):
@@ -91,7 +101,7 @@ class RttRecord(NamedTuple):
     rtt_ns: int
 
 
-Record = SlotRecord | SampleRecord | StepRecord | PacketRecord | RttRecord
+Record = SlotRecord | SampleRecord | StepRecord | PacketRecord | RttRecord | SafeStopRecord
 
 
 def _close_weak(ref: weakref.ReferenceType[RerunSink]) -> None:
@@ -249,12 +259,23 @@ class RerunSink:
         buffer_depth: int,
         dry: bool,
         lateness_ns: int,
+        safe_stop: bool = False,
     ) -> None:
         """Sensor node, every fast slot: true position and pose, true wheel speeds, actions,
-        disturbance, actuator buffer depth, dry flag and actuation lateness."""
+        disturbance, actuator buffer depth, dry flag, actuation lateness and whether the
+        safety watchdog held the actuator."""
         if self._off:
             return
-        self._put(SlotRecord(slot, t_ns, u, w_true, d, pose, buffer_depth, dry, lateness_ns))
+        self._put(
+            SlotRecord(slot, t_ns, u, w_true, d, pose, buffer_depth, dry, lateness_ns, safe_stop)
+        )
+
+    def log_safe_stop(self, t_ns: int, slot: int, event: str, reason: str) -> None:
+        """Sensor node, when the safety watchdog takes over (``event="stop"``, ``reason``
+        open_loop or dry) or hands back (``"resume"``): a line in ``events/safe_stop``."""
+        if self._off:
+            return
+        self._put(SafeStopRecord(t_ns, slot, event, reason))
 
     def log_sample(self, k: int, t_ns: int, y: tuple[float, float], sent: bool) -> None:
         """Sensor node, every sample kNT: the measured wheel speeds; a trigger event if sent."""
@@ -338,6 +359,7 @@ class RerunSink:
             xy, th = pose[:, :2], pose[:, 2]
             vec = ROBOT_ARROW_M * np.column_stack((np.cos(th), np.sin(th)))
             dry = np.array([1.0 if r.dry else 0.0 for r in rows])
+            safe = np.array([1.0 if r.safe_stop else 0.0 for r in rows])
 
             def col(name: str, scale: float = 1.0) -> np.ndarray:
                 return np.array([getattr(r, name) for r in rows], float) * scale
@@ -352,6 +374,7 @@ class RerunSink:
                 ("disturbance/true", rr.Scalars, {"scalars": col("d")}, None),
                 ("actuator/buffer_depth", rr.Scalars, {"scalars": col("buffer_depth")}, None),
                 ("actuator/dry", rr.Scalars, {"scalars": dry}, None),
+                ("actuator/safe_stop", rr.Scalars, {"scalars": safe}, None),
                 ("timing/lateness_ms", rr.Scalars, {"scalars": col("lateness_ns", 1e-6)}, None),
             ]
         elif kind is SampleRecord:
@@ -383,6 +406,12 @@ class RerunSink:
                 ("network/gap_m", rr.Scalars, {"scalars": m}, None),
                 ("events/controller_trigger", rr.Scalars, {"scalars": ones}, sent),
             ]
+        elif kind is SafeStopRecord:
+            slot = np.array([r.slot for r in rows], np.int64)
+            times = {"wall": wall, "slot": slot, "sample": slot // n}
+            text = np.array([f"{r.event} ({r.reason}) at slot {r.slot}" for r in rows], object)
+            level = np.array(["WARN" if r.event == "stop" else "INFO" for r in rows], object)
+            series = [("events/safe_stop", rr.TextLog, {"text": text, "level": level}, None)]
         elif kind is RttRecord:
             k = np.array([r.k for r in rows], np.int64)
             times = {"wall": wall, "sample": k, "slot": k * n}
