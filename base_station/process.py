@@ -6,6 +6,13 @@ time and sends the control packet the station returns at once. It stops by
 itself ``run.t_after_done`` seconds after the path end was reached (or on
 SIGINT/SIGTERM, or after ``--duration``), writing ``base_summary.json``; the
 per-measurement trace streams to ``base_steps.csv`` as it goes.
+
+Checkpoints: with ``--out`` (or ``--checkpoint FILE``) the whole state of the station
+(:meth:`BaseStation.snapshot`) and what the summary needs of this shell (the send times) are
+written atomically (a temporary file, then ``os.replace``) after a measurement, at most once
+per NT, to ``OUT/base_checkpoint.msgpack``. ``--resume`` starts from that file, as a new boot
+epoch, and appends to ``base_steps.csv``: ``kill -9`` loses at most the last NT. See
+docs/design.md, "Failure semantics".
 """
 
 from __future__ import annotations
@@ -20,17 +27,21 @@ import sys
 import time
 from pathlib import Path
 
+import msgpack
+
 from base_station.station import BaseStation, StepRecord
 from common.config import load_config, resolve_scenario
 from common.stats import percentiles_ms
 from common.system import build_system
-from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.files import CsvStream, flatten, write_bytes_atomic, write_json_atomic
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.transport import Transport, make_transport
 from wsn_ugv.shell.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"
+CHECKPOINT_NAME = "base_checkpoint.msgpack"
+CHECKPOINT_KIND = "wsn-ugv/base-process"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -55,6 +66,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="seconds to go on after the path end (default run.t_after_done)",
     )
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="FILE",
+        help=f"checkpoint file, written at most once per NT (default OUT/{CHECKPOINT_NAME} "
+        "with --out; none without)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the checkpoint (after a crash or kill -9); a missing checkpoint "
+        "starts afresh with a warning",
+    )
 
 
 class BaseProcess:
@@ -67,11 +91,72 @@ class BaseProcess:
         self.system = build_system(self.scenario)
         self.args = args
         self.out = Path(args.out) if args.out else None
-        self.station = BaseStation(self.system, args.robot)
+        # A new boot epoch at every start, resumed or not: (epoch, seq) never repeats.
+        self.epoch = time.time_ns()
+        self.checkpoint_path: Path | None = (
+            Path(args.checkpoint)
+            if args.checkpoint
+            else (self.out / CHECKPOINT_NAME if self.out else None)
+        )
         self.sends_ns: list[int] = []
         self.compute_ns: list[int] = []
+        self.checkpoints = 0
+        self.checkpoint_ns: list[int] = []
+        self._ckpt_ns: int | None = None
+        self._period_ns = self.system.N * self.system.T_ns
+        self.resumed_from: dict | None = None
+        self.station = self._make_station(args)
         self.done_at: int | None = None
         self.sink = sink_from_args(args, "base", self.system.path.points, n=self.system.N)
+
+    def _make_station(self, args: argparse.Namespace) -> BaseStation:
+        """A fresh station, or (--resume) the one of the checkpoint; ValueError if unusable."""
+        path = self.checkpoint_path
+        if not args.resume:
+            return BaseStation(self.system, args.robot, self.epoch)
+        if path is None:
+            raise ValueError("--resume needs --out or --checkpoint FILE")
+        try:
+            raw = path.read_bytes()
+        except FileNotFoundError:
+            print(f"base: warning: no checkpoint {path}: starting afresh", file=sys.stderr)
+            return BaseStation(self.system, args.robot, self.epoch)
+        try:
+            ck = msgpack.unpackb(raw, raw=False)
+            if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
+                raise ValueError("not a base-process checkpoint")
+            station = BaseStation.restore(self.system, ck["station"], args.robot, self.epoch)
+            self.sends_ns = [int(t) for t in ck["sends_ns"]]
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"--resume: {path}: {e}") from None
+        self.resumed_from = {
+            "file": str(path),
+            "checkpoint_ns": ck.get("t_ns"),
+            "k": None if station.committed is None else station.committed.k,
+        }
+        return station
+
+    def _checkpoint(self, now: int) -> None:
+        """The whole state to the checkpoint file, atomically, at most once per NT."""
+        if self.checkpoint_path is None:
+            return
+        if self._ckpt_ns is not None and now - self._ckpt_ns < self._period_ns:
+            return
+        t0 = time.perf_counter_ns()
+        data = msgpack.packb(
+            {
+                "kind": CHECKPOINT_KIND,
+                "v": 1,
+                "t_ns": now,
+                "station": self.station.snapshot(),
+                "sends_ns": self.sends_ns,
+            },
+            use_bin_type=True,
+        )
+        write_bytes_atomic(self.checkpoint_path, data)
+        self._ckpt_ns = now
+        self.checkpoints += 1
+        self.checkpoint_ns.append(time.perf_counter_ns() - t0)
 
     def handle(
         self, data: bytes, now: int, transport: Transport, steps_csv: CsvStream | None
@@ -94,6 +179,9 @@ class BaseProcess:
                 steps_csv.write(flatten(rec))
         if st.done_k is not None and self.done_at is None:
             self.done_at = now
+        if len(st.steps) > n:
+            # After the reply went out: the checkpoint is off the control path.
+            self._checkpoint(now)
 
     async def run(self) -> int:
         """Serve measurements until done (path end + linger), a signal or the duration."""
@@ -106,7 +194,11 @@ class BaseProcess:
         self.transport = transport
         steps_csv = None
         if self.out:
-            steps_csv = CsvStream(self.out / "base_steps.csv", list(flatten(_blank_step())))
+            steps_csv = CsvStream(
+                self.out / "base_steps.csv",
+                list(flatten(_blank_step())),
+                append=self.resumed_from is not None,
+            )
         stop = asyncio.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
@@ -124,7 +216,13 @@ class BaseProcess:
         gc.collect()
         gc.freeze()
         t_begin = time.monotonic_ns()
-        ready = {"listen": transport.local, "transport": transport.info(), "pid": os.getpid()}
+        ready = {
+            "listen": transport.local,
+            "transport": transport.info(),
+            "pid": os.getpid(),
+            "epoch": self.epoch,
+            "resumed": self.resumed_from,
+        }
         print("base: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         reason = "signal"
         try:
@@ -164,6 +262,14 @@ class BaseProcess:
             "stale": st.stats.stale,
             "sent": st.stats.sent,
             "input_gaps": st.stats.input_gaps,
+            "watchdog_gaps": st.stats.watchdog_gaps,
+            "old_epoch": st.stats.old_epoch,
+            "resyncs": st.stats.resyncs,
+            "epoch": st.epoch,
+            "sensor_epoch": st.sensor_epoch,
+            "resumed": self.resumed_from,
+            "checkpoints": self.checkpoints,
+            "checkpoint_ms": percentiles_ms(self.checkpoint_ns),
             "rejected": dict(st.decoder.rejected),
             "compute_ms": percentiles_ms(self.compute_ns),
             "sends_ns": self.sends_ns,
@@ -190,6 +296,7 @@ def _blank_step() -> StepRecord:
         sent=False,
         input_gap=False,
         done=False,
+        epoch=0,
     )
 
 

@@ -110,7 +110,10 @@ class SensorProcess:
             sink.close()
             transport.close()
             return 2
-        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start)
+        # A new boot epoch at every start (a robot reboot): the base station answers it from a
+        # fresh state, and packets computed for an earlier boot are never played.
+        self.epoch = time.time_ns()
+        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start, epoch=self.epoch)
         self.node = node
         duration = (
             args.duration if args.duration is not None else (self.system.cfg["run"]["t_max"] + 5.0)
@@ -147,9 +150,11 @@ class SensorProcess:
             "start_ns": start,
             "pid": os.getpid(),
             "timer": timer.backend,
+            "epoch": self.epoch,
         }
         print("sensor: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         n_samples = 0
+        n_events = 0
         try:
             while not stop.is_set():
                 deadline = node.get_timer()
@@ -200,7 +205,18 @@ class SensorProcess:
                     depth,
                     rec.dry,
                     t_act - rec.t_ns,
+                    rec.safe_stop,
                 )
+                events = node.watchdog.events
+                while n_events < len(events):
+                    ev = events[n_events]
+                    sink.log_safe_stop(node.slot_time(ev.slot), ev.slot, ev.kind, ev.reason)
+                    print(
+                        f"sensor: watchdog {ev.kind} ({ev.reason}) at t = "
+                        f"{ev.slot * node.T_ns / 1e9:.1f} s",
+                        file=sys.stderr,
+                    )
+                    n_events += 1
                 if slots_csv:
                     slots_csv.write(flatten(rec))
                 while n_samples < len(node.samples):
@@ -236,11 +252,12 @@ class SensorProcess:
     def _receive(self, data: bytes, now: int) -> None:
         """A datagram arrived: hand it to the node; log the packet event and the RTT."""
         node = self.node
-        n_rtt, n_stale = len(node.stats.rtt_ns), node.stats.control_stale
+        st = node.stats
+        n_rtt, n_late = len(st.rtt_ns), st.control_stale + st.control_expired
         msg = node.receive_datagram(data, now)
         if msg is None:
             return
-        late = node.stats.control_stale > n_stale
+        late = st.control_stale + st.control_expired > n_late
         self.sink.log_packet(now, "ca", "late" if late else "delivered", msg.seq)
         if len(node.stats.rtt_ns) > n_rtt:
             self.sink.log_rtt(now, msg.k, node.stats.rtt_ns[-1])
@@ -266,6 +283,14 @@ class SensorProcess:
             "sent": node.stats.sent,
             "control_received": node.stats.control_received,
             "control_stale": node.stats.control_stale,
+            "control_implausible": node.stats.control_implausible,
+            "control_expired": node.stats.control_expired,
+            # Control packets answering an earlier boot of this node (never played).
+            "old_epoch": node.stats.control_old_epoch,
+            "epoch": node.epoch,
+            "safe_stops": node.watchdog.safe_stops,
+            "safe_stop_s": node.watchdog.safe_stop_s,
+            "watchdog": node.watchdog.summary()["events"],
             "dry_slots": node.buffer.dry_slots,
             "superseded": node.buffer.superseded,
             "rejected": dict(node.decoder.rejected),

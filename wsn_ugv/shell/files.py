@@ -13,14 +13,20 @@ from common.stats import clean
 
 
 class CsvStream:
-    """A CSV trace written one row at a time and flushed, so a killed process loses nothing."""
+    """A CSV trace written one row at a time and flushed, so a killed process loses nothing.
 
-    def __init__(self, path: str | Path, fieldnames: list[str]) -> None:
+    ``append=True`` goes on after the rows of an existing file (a resumed process); the
+    header is written only if the file is new or empty.
+    """
+
+    def __init__(self, path: str | Path, fieldnames: list[str], append: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "w", newline="", buffering=1)
+        fresh = not (append and self.path.exists() and self.path.stat().st_size > 0)
+        self._f = open(self.path, "w" if fresh else "a", newline="", buffering=1)
         self._w = csv.DictWriter(self._f, fieldnames=fieldnames)
-        self._w.writeheader()
+        if fresh:
+            self._w.writeheader()
         self._f.flush()
 
     def write(self, row: dict[str, Any]) -> None:
@@ -46,6 +52,17 @@ def flatten(rec: Any) -> dict[str, Any]:
         else:
             out[k] = "" if v is None else v
     return out
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """Write bytes so that a reader (or a process restarted after a kill -9 mid-write) sees
+    either the old file or the new one, never half of one: a temporary file, then
+    ``os.replace``."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, p)
 
 
 def write_json_atomic(path: str | Path, obj: Any) -> None:
