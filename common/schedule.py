@@ -94,7 +94,7 @@ class SafetyRule:
         slot to 0 (braked)."""
         if slot < trigger:
             return 1.0
-        return max(0.0, 1.0 - (slot - trigger + 1) / self.ramp_slots)
+        return max(0, self.ramp_slots - (slot - trigger + 1)) / self.ramp_slots
 
 
 def safe_action(

@@ -267,7 +267,7 @@ class SensorNode:
             self.stats.control_stale += 1
             return msg
         # Only a packet the buffer took is fresh: it restarts the watchdog's timer.
-        self.watchdog.feed(next_slot)
+        self.watchdog.feed(next_slot, now_ns)
         self.ack = max(self.ack, msg.k)
         # Round-trip delay (1), measured on the node's own clock (section 2.1).
         t_sent = self._send_time.pop(msg.k, None)

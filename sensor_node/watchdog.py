@@ -40,6 +40,7 @@ class WatchdogEvent:
     t_ns: int
     kind: str  # "stop" | "resume"
     reason: str  # "open_loop" | "dry" for a stop, "fresh_packet" for a resume
+    fresh_ns: int | None = None  # when the last fresh packet before it arrived
 
 
 @dataclass
@@ -51,14 +52,17 @@ class SafetyWatchdog:
     N: int
     T_ns: int
     fresh_slot: int | None = None  # the slot the newest fresh packet plays from
+    fresh_ns: int | None = None  # when it arrived
     active: bool = False
     safe_stops: int = 0  # times the watchdog took over
     safe_stop_slots: int = 0  # slots under the watchdog (ramping or braked)
     events: list[WatchdogEvent] = field(default_factory=list)
 
-    def feed(self, next_slot: int) -> None:
-        """A fresh packet was accepted; it plays from ``next_slot``: restart the timer."""
+    def feed(self, next_slot: int, now_ns: int) -> None:
+        """A fresh packet was accepted at ``now_ns``; it plays from ``next_slot``: restart the
+        timer."""
         self.fresh_slot = next_slot
+        self.fresh_ns = now_ns
 
     @property
     def safe_stop_s(self) -> float:
@@ -83,9 +87,9 @@ class SafetyWatchdog:
             self.safe_stops += 1
             # Which limit it was: the buffer ran dry first, or the open-loop time.
             reason = "dry" if dry else "open_loop"
-            self.events.append(WatchdogEvent(slot, t_ns, "stop", reason))
+            self.events.append(WatchdogEvent(slot, t_ns, "stop", reason, self.fresh_ns))
         elif self.active and not on:
-            self.events.append(WatchdogEvent(slot, t_ns, "resume", "fresh_packet"))
+            self.events.append(WatchdogEvent(slot, t_ns, "resume", "fresh_packet", self.fresh_ns))
         self.active = on
         if on:
             self.safe_stop_slots += 1

@@ -14,11 +14,21 @@ stopped, stops the others with SIGTERM, and writes a run folder:
 Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
 N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
 malformed datagrams per second to every one of them during the run.
+
+``--fault SPEC`` (:mod:`wsn_ugv.app.faults`, e.g. ``kill:base@8,restart:base@9``) kills
+processes with SIGKILL and starts them again (the base station with ``--resume``) at the
+given seconds from the sensor node's slot 0. A restarted process's earlier files are kept as
+``<name>.boot<i>.<ext>`` (``sensor_slots.boot0.csv``, ...); ``base_steps.csv`` is appended to.
+``summary.json`` gets ``faults``: what was done when, and its effects (time to rest after the
+commands stopped, time until fresh commands and measurements flow again, safe stops), read
+from the traces of every boot; ``safe_stops`` and ``safe_stop_s`` count the watchdog's stops.
+The demo exits 0 when the run still completes.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import signal
@@ -34,6 +44,7 @@ import numpy as np
 
 from common.config import ConfigError, load_config, resolve_scenario
 from common.system import build_system
+from wsn_ugv.app.faults import Fault, FaultSpecError, Timeline, fault_effects, parse_faults
 from wsn_ugv.app.sim import RunData, index_fields, summarize_run
 from wsn_ugv.shell.files import write_json_atomic
 from wsn_ugv.shell.viz import (
@@ -86,6 +97,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="udp",
         help="udp (default) or zenoh: peers on tcp/127.0.0.1:N+5..N+7, the keys "
         "wsn/ugv/ugv1/raw/* relayed by the netem proxy to wsn/ugv/ugv1/*",
+    )
+    p.add_argument(
+        "--fault",
+        default=None,
+        metavar="SPEC",
+        help="faults to inject: comma-separated kill:PROC@T and restart:PROC@T, PROC one of "
+        "sensor, base, netem, T seconds from the start (kill = SIGKILL; restart = start "
+        "again, the base with --resume), e.g. kill:base@8,restart:base@9",
     )
     add_rerun_arguments(p, save_folder=True)
 
@@ -179,13 +198,14 @@ def transport_plan(transport: str, N: int) -> tuple[dict[str, str], dict[str, li
 class Child:
     """A child process whose stderr goes to a log file and is watched for its ready line."""
 
-    def __init__(self, name: str, argv: list[str], log: Path) -> None:
+    def __init__(self, name: str, argv: list[str], log: Path, append: bool = False) -> None:
         self.name = name
         self.argv = argv
         self.log_path = log
         self.ready = threading.Event()
+        self.t_ready: float | None = None  # time.monotonic() of the ready line
         self.info: dict[str, Any] = {}
-        self._log = open(log, "w", buffering=1)
+        self._log = open(log, "a" if append else "w", buffering=1)
         self._log.write("$ " + " ".join(argv) + "\n")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
@@ -204,6 +224,7 @@ class Child:
         for line in self.proc.stderr:
             self._log.write(line)
             if not self.ready.is_set() and line.startswith(f"{self.name}: ready "):
+                self.t_ready = time.monotonic()
                 try:
                     self.info = json.loads(line.split("ready ", 1)[1])
                 except json.JSONDecodeError:
@@ -220,6 +241,15 @@ class Child:
                 return False
         return False
 
+    def kill(self) -> int | None:
+        """SIGKILL (a crash: no clean-up, no summary); returns the exit code."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._reader.join(timeout=2)
+        self._log.write(f"[demo: killed with SIGKILL, exit {self.proc.returncode}]\n")
+        return self.proc.returncode
+
     def stop(self, timeout: float = STOP_TIMEOUT_S) -> int:
         """SIGTERM, then SIGKILL if it does not go; returns the exit code."""
         if self.proc.poll() is None:
@@ -230,8 +260,150 @@ class Child:
                 self.proc.kill()
                 self.proc.wait()
         self._reader.join(timeout=2)
-        self._log.close()
+        if not self._log.closed:
+            self._log.close()
         return self.proc.returncode
+
+
+#: The files a process writes in the run folder that a restarted one would overwrite (kept as
+#: ``<stem>.boot<i><suffix>``); the base station appends to base_steps.csv instead.
+BOOT_FILES = {
+    "sensor": ("sensor_slots.csv", "sensor_samples.csv", "sensor_summary.json", "sensor.rrd"),
+    "base": ("base.rrd",),
+    "netem": ("netem.csv", "netem_stats.json", "netem.rrd"),
+}
+
+
+class Faults:
+    """Applies a --fault schedule to the demo's children: the current process of each role,
+    every one started, and what was done when (times in s from the sensor node's slot 0)."""
+
+    def __init__(
+        self, faults: list[Fault], children: dict[str, Child], argvs: dict[str, list[str]],
+        out: Path, t0_ns: int,
+    ) -> None:
+        self.pending = list(faults)
+        self.current = dict(children)
+        self.all = list(children.values())
+        self.argvs = argvs
+        self.out = out
+        self.t0_ns = t0_ns
+        self.boots = dict.fromkeys(children, 0)
+        self.alive = dict.fromkeys(children, True)
+        self.done: list[dict[str, Any]] = []
+        self._restarted: dict[int, tuple[dict[str, Any], Child, float]] = {}
+
+    def now_s(self) -> float:
+        return (time.monotonic_ns() - self.t0_ns) / 1e9
+
+    def due(self) -> None:
+        """Apply every fault whose time has come; note the ready times of restarted ones."""
+        while self.pending and self.now_s() >= self.pending[0].t:
+            self._apply(self.pending.pop(0))
+        for key, (rec, ch, t_start) in list(self._restarted.items()):
+            if ch.t_ready is not None:
+                rec["ready_after_s"] = round(ch.t_ready - t_start, 3)
+                del self._restarted[key]
+
+    def _apply(self, f: Fault) -> None:
+        rec: dict[str, Any] = {"what": f.what, "proc": f.proc, "at": f.t}
+        name = f.proc
+        if f.what == "kill":
+            ch = self.current[name]
+            rec["done_at"] = round(self.now_s(), 3)
+            rec["pid"] = ch.proc.pid
+            rec["exit"] = ch.kill()
+            self.alive[name] = False
+            print(f"demo: fault {f}: killed {name} (pid {ch.proc.pid})", file=sys.stderr)
+        else:
+            boot = self.boots[name]
+            for fn in BOOT_FILES[name]:
+                p = self.out / fn
+                if p.exists():
+                    p.replace(p.with_name(f"{p.stem}.boot{boot}{p.suffix}"))
+            argv = list(self.argvs[name]) + (["--resume"] if name == "base" else [])
+            t_start = time.monotonic()
+            ch = Child(name, argv, self.out / f"{name}.log", append=True)
+            rec["done_at"] = round(self.now_s(), 3)
+            rec["pid"] = ch.proc.pid
+            self.boots[name] = boot + 1
+            self.current[name] = ch
+            self.all.append(ch)
+            self.alive[name] = True
+            self._restarted[id(rec)] = (rec, ch, t_start)
+            print(f"demo: fault {f}: started {name} again (pid {ch.proc.pid})", file=sys.stderr)
+        self.done.append(rec)
+
+    def finished(self) -> bool:
+        """The run is over: the base station stopped by itself, or nothing can end it."""
+        base = self.current["base"]
+        if self.alive["base"] and base.proc.poll() is not None:
+            return True
+        if any(f.proc == "base" and f.what == "restart" for f in self.pending):
+            return False
+        if not self.alive["base"]:
+            # The base station is gone for good: the run ends with the sensor node.
+            sensor = self.current["sensor"]
+            return not self.alive["sensor"] or sensor.proc.poll() is not None
+        return False
+
+    def sensor_starts(self) -> list[int]:
+        """CLOCK_MONOTONIC start_ns of every boot of the sensor node that became ready."""
+        return [
+            int(ch.info["start_ns"])
+            for ch in self.all
+            if ch.name == "sensor" and ch.info.get("start_ns") is not None
+        ]
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    try:
+        with open(path, newline="") as f:
+            return list(csv.DictReader(f))
+    except OSError:
+        return []
+
+
+def demo_timeline(out: Path, n_boots: int, t0_ns: int, T: float) -> Timeline:
+    """The per-slot timeline of every sensor boot and the base's measurement arrivals, from
+    the run folder's traces (times in s from ``t0_ns``), for :func:`fault_effects`."""
+    files = [out / f"sensor_slots.boot{i}.csv" for i in range(n_boots - 1)]
+    files.append(out / "sensor_slots.csv")
+    t, boot, kp, w, safe = [], [], [], [], []
+    for b, path in enumerate(files):
+        for r in _read_csv(path):
+            try:
+                t.append((int(r["t_ns"]) - t0_ns) / 1e9)
+                kp.append(int(r["kp"]) if r["kp"] not in ("", None) else -1)
+                w.append((float(r["w_r"]), float(r["w_l"])))
+                safe.append(r.get("safe_stop") in ("True", "1", "true"))
+                boot.append(b)
+            except (KeyError, ValueError):
+                continue  # a row cut short by a kill -9
+    meas = []
+    for r in _read_csv(out / "base_steps.csv"):
+        try:
+            meas.append((int(r["t_ns"]) - t0_ns) / 1e9)
+        except (KeyError, ValueError):
+            continue
+    return Timeline(
+        t=np.array(t, dtype=float),
+        boot=np.array(boot, dtype=int),
+        kp=np.array(kp, dtype=int),
+        w=np.array(w, dtype=float).reshape(-1, 2),
+        safe=np.array(safe, dtype=bool),
+        meas_t=np.sort(np.array(meas, dtype=float)),
+        T=T,
+    )
+
+
+def safe_stop_counts(tl: Timeline) -> tuple[int, float]:
+    """(safe stops, seconds under the watchdog) over every boot of a timeline."""
+    if len(tl.t) == 0:
+        return 0, 0.0
+    starts = tl.safe.copy()
+    starts[1:] &= ~tl.safe[:-1] | (tl.boot[1:] != tl.boot[:-1])
+    return int(starts.sum()), float(tl.safe.sum() * tl.T)
 
 
 class Malformed(threading.Thread):
@@ -349,6 +521,13 @@ def run(args: argparse.Namespace) -> int:
     if args.malformed > 0 and args.transport != "udp":
         print("demo: --malformed sends UDP datagrams; use it with --transport udp", file=sys.stderr)
         return 2
+    faults: list[Fault] = []
+    if args.fault is not None:
+        try:
+            faults = parse_faults(args.fault)
+        except FaultSpecError as e:
+            print(f"demo: error: --fault: {e}", file=sys.stderr)
+            return 2
     out.mkdir(parents=True, exist_ok=True)
     recording_id = args.rerun_recording_id or new_recording_id()
     try:
@@ -409,9 +588,12 @@ def run(args: argparse.Namespace) -> int:
         *rr_flags["sensor"],
     ]
     timeout = args.timeout if args.timeout is not None else cfg["run"]["t_max"] + 20.0
+    if faults:
+        timeout += faults[-1].t  # the last fault may restart the mission
     children: list[Child] = []
     fuzz: Malformed | None = None
     failures: list[str] = []
+    orch: Faults | None = None
     t_wall0 = time.time()
     try:
         for name, argv in (("netem", netem_argv), ("base", base_argv)):
@@ -431,11 +613,21 @@ def run(args: argparse.Namespace) -> int:
         if args.malformed > 0:
             fuzz = Malformed([N, N + 1, N + 2, N + 3], args.malformed, seed)
             fuzz.start()
-        base = children[1]
-        try:
-            base.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            failures.append(f"timeout: the base station did not finish within {timeout} s")
+        orch = Faults(
+            faults,
+            {ch.name: ch for ch in children},
+            {"netem": netem_argv, "base": base_argv, "sensor": sensor_argv},
+            out,
+            int(sensor.info.get("start_ns") or time.monotonic_ns()),
+        )
+        t_end = time.monotonic() + timeout
+        while not orch.finished():
+            if time.monotonic() > t_end:
+                failures.append(f"timeout: the base station did not finish within {timeout} s")
+                break
+            orch.due()
+            time.sleep(0.01)
+        orch.due()  # ready times of late restarts
     except RuntimeError as e:
         failures.append(str(e))
     except KeyboardInterrupt:
@@ -447,14 +639,34 @@ def run(args: argparse.Namespace) -> int:
             if fuzz is not None:
                 fuzz.stop()
         finally:
-            for ch in reversed(children):
-                codes[ch.name] = ch.stop()
+            # The current process of each role gives the exit code; killed ones are faults.
+            current = orch.current if orch is not None else {ch.name: ch for ch in children}
+            for ch in reversed(orch.all if orch is not None else children):
+                code = ch.stop()
+                if current.get(ch.name) is ch:
+                    codes[ch.name] = code
             if rr_host is not None:
                 rr_host.close()
     for name, code in codes.items():
         if code not in (0, None):
             failures.append(f"{name} exited with {code} (see {out / (name + '.log')})")
     summary = build_summary(system, out, seed, addr, codes, failures, fuzz, t_wall0)
+    if orch is not None and orch.sensor_starts():
+        t0 = orch.sensor_starts()[0]
+        tl = demo_timeline(out, orch.boots["sensor"] + 1, t0, system.T)
+        summary["safe_stops"], summary["safe_stop_s"] = safe_stop_counts(tl)
+        if faults:
+            applied = [Fault(r["what"], r["proc"], r["done_at"]) for r in orch.done]
+            effects = fault_effects(applied, tl)
+            summary["faults"] = [
+                {**rec, **{k: v for k, v in eff.items() if k not in ("what", "proc", "at")}}
+                for rec, eff in zip(orch.done, effects, strict=True)
+            ]
+            summary["faults"] += [
+                {"what": f.what, "proc": f.proc, "at": f.t, "done_at": None,
+                 "note": "not applied: the run ended first"}
+                for f in orch.pending
+            ]
     summary["rerun"] = {
         "recording_id": recording_id,
         "files": [str(f) for f in rr_files],
@@ -506,7 +718,10 @@ def build_summary(
         final_xy=tuple(truth["final_xy"]),
         t_start=sensor["t_start"],
         sc_sends=np.array(sensor["sends"]),
-        ca_sends=(np.array(base["sends_ns"], dtype=float) - start) / 1e9,
+        # (A base station that outlived a sensor reboot also sent before this boot's slot 0.)
+        ca_sends=np.array(
+            [(t - start) / 1e9 for t in base["sends_ns"] if t >= start], dtype=float
+        ),
         t_end=sensor["slots"] * system.T,
     )
     st = summarize_run(system, data)
@@ -534,6 +749,11 @@ def build_summary(
             "netem_added_error_us": (netem or {}).get("added_error_us"),
             "base_compute_ms": base.get("compute_ms"),
             "dry_slots": sensor.get("dry_slots"),
+            # The last boot's; the demo recounts them over every boot from the traces.
+            "safe_stops": sensor.get("safe_stops"),
+            "safe_stop_s": sensor.get("safe_stop_s"),
+            "resyncs": base.get("resyncs"),
+            "old_epoch": {"sensor": sensor.get("old_epoch"), "base": base.get("old_epoch")},
         }
     )
     if not st.completed:
