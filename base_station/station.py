@@ -510,19 +510,20 @@ class BaseStation:
     ) -> tuple[np.ndarray, bool, np.ndarray, np.ndarray]:
         """The actuator's inputs at slots s0..s1-1, rebuilt from the reports.
 
-        Returns (inputs, gap, watchdog, open_loop). ``gap`` is True when some slot's packet
+        Returns (inputs, gap, scale, open_loop). ``gap`` is True when some slot's packet
         is unknown: the report was truncated (its log is bounded) or names a packet this
         station no longer has. Such slots use the station's best guess, the newest packet it
         sent for an earlier sample. Slots before any known switch had no packet: 0 V.
-        ``watchdog[i]``: the actuator's safety watchdog held slot s0 + i (the same rule as the
-        actuator's, from the packet in force and the slot it started at). ``open_loop[i]``:
-        no command of this station drove that slot for the watchdog's open-loop time (the
-        watchdog held it, or no packet has played yet for that long).
+        ``scale[i]`` < 1: the actuator's safety watchdog held slot s0 + i with that drive
+        scale (the same rule as the actuator's, from the packet in force and the slot it
+        started at). ``open_loop[i]``: no command of this station drove that slot for the
+        watchdog's open-loop time (the watchdog held it, or no packet has played yet for that
+        long).
         """
         n = s1 - s0
         out = np.zeros((n, 2))
         gap = truncated
-        safe = np.zeros(n, dtype=bool)
+        scales = np.ones(n)
         rule = self.safety
         for i, s in enumerate(range(s0, s1)):
             sw = self.switches.in_force_since(s)
@@ -532,14 +533,15 @@ class BaseStation:
                 older = [q for q in self.sent if q * self.N < s]
                 kp = max(older) if older else None
             acts = self.sent.get(kp) if kp is not None else None
-            out[i], _, _, scale = safe_action(acts, kp, first, s, self.N, self.dry_policy, rule)
-            safe[i] = scale < 1.0
-        open_loop = safe.copy()
+            out[i], _, _, scales[i] = safe_action(
+                acts, kp, first, s, self.N, self.dry_policy, rule
+            )
+        open_loop = scales < 1.0
         if not self.switches.slots or self.switches.slots[0] >= s1:
             # No packet has played yet: from slot open_slots on, the loop has been open as long
             # as the watchdog allows.
             open_loop |= np.arange(s0, s1) >= rule.open_slots
-        return out, gap, safe, open_loop
+        return out, gap, scales, open_loop
 
     def _step_filter(
         self, k: int, y: np.ndarray, msg: Measurement
@@ -564,9 +566,10 @@ class BaseStation:
             Nbar = m * N
             # A full log whose oldest switch is after the gap's start may have lost some.
             truncated = len(msg.log) >= LOG_LEN and msg.log[0][1] > prev.k * N
-            u_app, gap, held, open_loop = self._applied_inputs(prev.k * N, k * N, truncated)
-            safe = bool(held.any())
-            xs = kf.predict(prev.x, u_app)  # eq. (20) with the applied inputs
+            u_app, gap, scales, open_loop = self._applied_inputs(prev.k * N, k * N, truncated)
+            safe = bool((scales < 1.0).any())
+            # Eq. (20) with the applied inputs (and, under the watchdog, its drive scale).
+            xs = kf.predict(prev.x, u_app, scales if safe else None)
             mask = None
             if gap or safe:
                 # Unknown inputs must not be read as disturbance: correct only the motors.

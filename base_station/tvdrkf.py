@@ -117,14 +117,30 @@ class TVDRKF:
             dx = dx * mask
         return x_prior + dx
 
-    def predict(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Eq. (20): states x(k+l|k), l = 0..L, for the fast-rate inputs u (L x 2)."""
+    def predict(
+        self, x: np.ndarray, u: np.ndarray, d_scale: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Eq. (20): states x(k+l|k), l = 0..L, for the fast-rate inputs u (L x 2).
+
+        ``d_scale`` (one factor per step, 1 = as modelled) scales how much of the disturbance
+        reaches the motors: the actuator's safety watchdog ramps the whole drive down and
+        brakes (sensor_node/watchdog.py), so under it the motors see ``scale * d``.
+        """
         A, B = self.model.A, self.model.B
         u = np.asarray(u, dtype=float)
         out = np.empty((u.shape[0] + 1, x.shape[0]))
         out[0] = x
+        if d_scale is None:
+            for i in range(u.shape[0]):
+                out[i + 1] = A @ out[i] + B @ u[i]
+            return out
+        nw = self.model.C.shape[0]
         for i in range(u.shape[0]):
-            out[i + 1] = A @ out[i] + B @ u[i]
+            Ai = A
+            if d_scale[i] != 1.0:
+                Ai = A.copy()
+                Ai[:nw, nw:] *= d_scale[i]
+            out[i + 1] = Ai @ out[i] + B @ u[i]
         return out
 
     def output(self, x: np.ndarray) -> np.ndarray:

@@ -121,10 +121,10 @@ def fault_effects(faults: list[Fault], tl: Timeline) -> list[dict[str, Any]]:
 
     * a kill of ``base`` or ``netem`` (the commands stop): ``last_command_before_s`` (how long
       before the kill the last fresh command started playing), ``at_rest_after_s`` (from the
-      kill until both wheels were below 0.05 rad/s under the watchdog; None if commands came
-      back first), ``at_rest_after_last_command_s`` (the same from the last command: the
-      watchdog's bound is h N T + 0.5 s), ``safe_stops`` and ``safe_stop_s`` until fresh
-      commands flow again;
+      kill until both wheels were below 0.05 rad/s under the watchdog, 0 if it was at rest
+      already; None if commands came back first), ``at_rest_after_last_command_s`` (the
+      same from the last command: the watchdog's bound is h N T + 0.5 s), ``safe_stops`` and
+      ``safe_stop_s`` from the last command until fresh commands flow again;
     * a restart: ``commands_resume_after_s`` (until a fresh command plays at the actuator; for
       the sensor node, the first command of its new boot), ``measurements_resume_after_s``
       (until the base station processes a measurement again);
@@ -143,12 +143,15 @@ def fault_effects(faults: list[Fault], tl: Timeline) -> list[dict[str, Any]]:
             before = fresh[fresh <= f.t]
             last = float(before[-1]) if len(before) else None
             end = nxt if nxt is not None else math.inf
-            win = (tl.t > f.t) & (tl.t < end)
+            # From the last command on (the robot may already be stopped when the outage
+            # starts, e.g. by an earlier one) until fresh commands flow again.
+            since = -math.inf if last is None else last
+            win = (tl.t > since) & (tl.t < end)
             rest = win & tl.safe & np.all(np.abs(tl.w) < REST_SPEED, axis=1)
             t_rest = float(tl.t[rest][0]) if rest.any() else None
             eff.update(
                 last_command_before_s=_r(None if last is None else f.t - last),
-                at_rest_after_s=_r(None if t_rest is None else t_rest - f.t),
+                at_rest_after_s=_r(None if t_rest is None else max(0.0, t_rest - f.t)),
                 at_rest_after_last_command_s=_r(
                     None if t_rest is None or last is None else t_rest - last
                 ),

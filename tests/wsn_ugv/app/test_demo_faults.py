@@ -1,0 +1,102 @@
+"""kill -9 and restart of the processes on the wall clock: `wsn-ugv demo --fault SPEC`.
+
+Two demo runs (about 30 s each, longer on a loaded machine: a restarted base station first
+imports python-control). The virtual-time versions, with the exact bounds, are in
+tests/wsn_ugv/app/test_faults.py.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.wallclock
+
+# h N T + 0.5 s, plus a slot of slack for the wall clock's actuation instants.
+STOP_BOUND_S = 4.0 + 0.5 + 0.1
+
+
+def _demo(tmp_path: Path, spec: str, port_base: int) -> tuple[int, dict, str, Path]:
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--out", str(out), "--port-base",
+         str(port_base), "--rerun", "off", "--seed", "3", "--fault", spec],
+        capture_output=True, text=True, timeout=400,
+    )
+    return p.returncode, json.loads((out / "summary.json").read_text()), p.stdout + p.stderr, out
+
+
+def _ready_pids(log: Path) -> list[int]:
+    lines = [ln for ln in log.read_text().splitlines() if ": ready " in ln]
+    return [json.loads(ln.split("ready ", 1)[1])["pid"] for ln in lines]
+
+
+def test_demo_survives_kill_9_of_the_base_and_of_the_proxy(tmp_path):
+    rc, s, log, out = _demo(
+        tmp_path, "kill:base@4,restart:base@5,kill:netem@10,restart:netem@11", 47480
+    )
+    assert rc == 0, log
+    assert s["completed"] is True and s["ok"] is True
+    kill_b, restart_b, kill_n, restart_n = s["faults"]
+    for rec, at in zip(s["faults"], (4, 5, 10, 11), strict=True):
+        assert abs(rec["done_at"] - at) < 0.5, rec
+    assert kill_b["exit"] == -9 and kill_n["exit"] == -9
+    # The base station came back from its checkpoint (not afresh) and commands flowed again.
+    base = json.loads((out / "base_summary.json").read_text())
+    assert base["resumed"] is not None and base["resumed"]["k"] > 0
+    assert base["resyncs"] == 0 and base["checkpoints"] > 10
+    assert restart_b["ready_after_s"] > 0
+    assert restart_b["commands_resume_after_s"] is not None
+    assert restart_b["measurements_resume_after_s"] is not None
+    # The proxy came back, traffic resumed, and neither end was restarted for it.
+    assert restart_n["commands_resume_after_s"] is not None
+    assert restart_n["measurements_resume_after_s"] is not None
+    assert len(_ready_pids(out / "sensor.log")) == 1
+    assert _ready_pids(out / "base.log")[-1] == restart_b["pid"]
+    assert len(_ready_pids(out / "netem.log")) == 2
+    assert (out / "netem.boot0.csv").exists()
+    # Whenever the commands stopped long enough, the watchdog brought the robot to rest in
+    # time (an outage that begins while the robot is stopped by another counts that stop too).
+    for rec in (kill_b, kill_n):
+        if rec["at_rest_after_last_command_s"] is not None:
+            assert rec["at_rest_after_last_command_s"] <= STOP_BOUND_S, rec
+    assert s["safe_stops"] >= max(r["safe_stops"] for r in (kill_b, kill_n))
+    # It never drove off.
+    assert s["J2_true"] < 100.0
+
+
+def test_demo_survives_a_sensor_reboot(tmp_path):
+    rc, s, log, out = _demo(tmp_path, "kill:sensor@4,restart:sensor@5", 47500)
+    assert rc == 0, log
+    assert s["completed"] is True
+    kill, restart = s["faults"]
+    assert kill["robot_lost"] is True
+    assert restart["commands_resume_after_s"] is not None
+    # The base station resynchronised with the new boot epoch, and the mission ran again
+    # from the path start: the summary's indexes are the new boot's.
+    base = json.loads((out / "base_summary.json").read_text())
+    sensor = json.loads((out / "sensor_summary.json").read_text())
+    assert base["resyncs"] == 1 and base["sensor_epoch"] == sensor["epoch"]
+    assert len(_ready_pids(out / "base.log")) == 1
+    assert (out / "sensor_slots.boot0.csv").exists()
+    from common.config import load_config, resolve_scenario
+    from common.system import build_system
+
+    start = build_system(resolve_scenario(load_config(), "e")).pose0
+    assert sensor["truth"]["pose"][0] == list(start)
+    assert s["t_done"] is not None and s["J2_true"] < 100.0
+
+
+def test_base_resume_refuses_a_corrupt_checkpoint(tmp_path):
+    (tmp_path / "base_checkpoint.msgpack").write_bytes(b"\x81\xa4kind\xa3bad")
+    p = subprocess.run(
+        [sys.executable, "-m", "base_station", "--listen", "127.0.0.1:47520", "--peer",
+         "127.0.0.1:47521", "--out", str(tmp_path), "--resume", "--rerun", "off"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert p.returncode == 2
+    assert "--resume" in p.stderr and "base_checkpoint.msgpack" in p.stderr
