@@ -32,6 +32,7 @@ import bisect
 import hashlib
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 
 import msgpack
@@ -168,6 +169,10 @@ class BaseStation:
         self.seq = 0
         self.stats = StationStats()
         self.steps: list[StepRecord] = []
+        # Observers of every rebuild of the actuator's inputs over a gap (step 2 above):
+        # called with (first fast slot, inputs (L x 2), gap flag). Tests check them
+        # against what the actuator really played.
+        self.applied_sinks: list[Callable[[int, np.ndarray, bool], object]] = []
         self._period_ns = system.N * system.T_ns
         self._k_max = math.ceil(cfg["run"]["t_max"] / (system.N * system.T)) + self.h
         self._fresh_mission()
@@ -567,6 +572,8 @@ class BaseStation:
             # A full log whose oldest switch is after the gap's start may have lost some.
             truncated = len(msg.log) >= LOG_LEN and msg.log[0][1] > prev.k * N
             u_app, gap, scales, open_loop = self._applied_inputs(prev.k * N, k * N, truncated)
+            for sink in self.applied_sinks:
+                sink(prev.k * N, u_app, gap)
             safe = bool((scales < 1.0).any())
             # Eq. (20) with the applied inputs (and, under the watchdog, its drive scale).
             xs = kf.predict(prev.x, u_app, scales if safe else None)

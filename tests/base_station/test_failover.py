@@ -8,7 +8,8 @@ import pytest
 
 from base_station.station import BaseStation
 from common.wire import ControlPacket, Decoder, Measurement, decode, encode
-from tests.base_station.test_station import Harness, _system
+from tests.base_station.test_station import _system
+from tests.harness import Loop
 
 
 def _meas(k: int, epoch: int, seq: int | None = None, w=(0.0, 0.0), t_ns: int | None = None):
@@ -23,25 +24,23 @@ def _meas(k: int, epoch: int, seq: int | None = None, w=(0.0, 0.0), t_ns: int | 
 def test_a_restored_station_continues_bit_for_bit(name, at_s):
     # Record what the station received in a run; snapshot it part-way; a station restored
     # from the snapshot, fed the rest, must answer exactly what the original answered.
-    h = Harness(_system(name), 4)
+    lp = Loop(_system(name), 4).run(at_s)
+    snap = lp.station.snapshot()
     got: list[tuple[bytes, int]] = []
     replies: list[list[bytes]] = []
-    orig = h.station.receive_datagram
-    snap: dict[str, object] = {}
+    orig = lp.station.receive_datagram
 
     def spy(data, t):
-        if t >= at_s * 1e9 and "bytes" not in snap:
-            snap["bytes"], snap["n"] = h.station.snapshot(), len(got)
         out = orig(data, t)
         got.append((data, t))
         replies.append(out)
         return out
 
-    h.station.receive_datagram = spy
-    h.run(16.0)
-    assert "bytes" in snap and len(got) - snap["n"] > 10
-    st = BaseStation.restore(h.system, snap["bytes"], "ugv1", epoch=5)
-    for (data, t), want in list(zip(got, replies, strict=True))[snap["n"] :]:
+    lp.station.receive_datagram = spy
+    lp.run(16.0)
+    assert len(got) > 10
+    st = BaseStation.restore(lp.system, snap, "ugv1", epoch=5)
+    for (data, t), want in zip(got, replies, strict=True):
         out = st.receive_datagram(data, t)
         # Same plans, k and seq; only the sender's boot epoch differs (a new boot).
         assert [decode(d).k for d in out] == [decode(d).k for d in want]
@@ -49,8 +48,8 @@ def test_a_restored_station_continues_bit_for_bit(name, at_s):
             pa, pb = decode(a), decode(b)
             assert (pa.seq, pa.u, pa.sensor_epoch) == (pb.seq, pb.u, pb.sensor_epoch)
             assert pa.epoch == 5
-    assert st.odometry == h.station.odometry and st.d_hat == h.station.d_hat
-    assert st.stats == h.station.stats
+    assert st.odometry == lp.station.odometry and st.d_hat == lp.station.d_hat
+    assert st.stats == lp.station.stats
 
 
 def test_restore_refuses_another_configuration_or_garbage():
@@ -71,10 +70,8 @@ def test_restore_refuses_another_configuration_or_garbage():
 
 def test_a_new_sensor_epoch_is_answered_at_once_from_a_fresh_state():
     system = _system("e")
-    st = BaseStation(system)
-    h = Harness(system, 2)
-    h.station = st
-    h.run(9.0)  # serving epoch 0, the robot is on its way
+    lp = Loop(system, 2).run(9.0)  # serving epoch 0, the robot is on its way
+    st = lp.station
     assert st.committed.k > 30 and st.sensor_epoch == 0
     # The robot reboots: its first measurement (k = 0 of epoch 9) is answered at once, and
     # with exactly what a station that never saw the old robot answers.
@@ -125,19 +122,19 @@ def test_the_reconstruction_includes_what_the_watchdog_did():
     # Heavy loss: the watchdog stops the robot several times; every slot the station rebuilds
     # (without an unknown packet) equals what the actuator applied, ramps and brakes included.
     system = _system("e", sc=0.5, ca=0.9)
-    h = Harness(system, 3).run(40.0)
-    assert h.node.watchdog.safe_stops >= 2
-    safe_slots = {s.slot for s in h.node.slots if s.safe_stop}
+    lp = Loop(system, 3).run(40.0)
+    assert lp.node.watchdog.safe_stops >= 2
+    safe_slots = {s.slot for s in lp.node.slots if s.safe_stop}
     checked = checked_safe = 0
-    for s0, s1, out, gap in h.calls:
-        if gap:
+    for r in lp.rebuilds:
+        if r.gap:
             continue
-        for s in range(s0, s1):
-            np.testing.assert_array_equal(out[s - s0], h.node.slots[s].u, err_msg=f"slot {s}")
+        for s in range(r.s0, r.s1):
+            np.testing.assert_array_equal(r.u[s - r.s0], lp.node.slots[s].u, err_msg=f"slot {s}")
             checked += 1
             checked_safe += s in safe_slots
     assert checked > 200 and checked_safe > 50
-    assert h.station.stats.watchdog_gaps >= 2
+    assert lp.station.stats.watchdog_gaps >= 2
 
 
 def test_decoder_sees_the_sender_epoch_on_every_control_packet():
