@@ -32,7 +32,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
     sc = resolve_scenario(cfg, args.scenario)
-    res = simulate(sc, seed)
+    faults = []
+    if args.fault is not None:
+        from wsn_ugv.app.faults import FaultSpecError, parse_faults
+
+        try:
+            faults = parse_faults(args.fault)
+        except FaultSpecError as e:
+            print(f"wsn-ugv simulate: error: --fault: {e}", file=sys.stderr)
+            return 2
+    res = simulate(sc, seed, faults)
     s = clean(res.summary())
     if args.trace:
         from wsn_ugv.app.traces import write_run_traces
@@ -58,6 +67,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     r = s["disturbance_rms_error_ratio"]
     if r is not None:
         print(f"  disturbance estimate: RMS(d_hat - d)/RMS(d) = {r:.3f} (after 2 s)")
+    if s["safe_stops"]:
+        print(f"  safety watchdog: {s['safe_stops']} stop(s), {s['safe_stop_s']:.1f} s stopped")
+    for f in s.get("faults", []):
+        rest = {k: v for k, v in f.items() if k not in ("what", "proc", "at") and v is not None}
+        print(f"  fault {f['what']}:{f['proc']}@{f['at']:g}: {rest}")
     e = s.get("energy")
     if e:
         on, dc = e["sensor"]["always_on"], e["sensor"]["duty_cycled"]
@@ -415,6 +429,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="DIR",
         help="write per-step and per-packet traces (CSV) into DIR",
+    )
+    s.add_argument(
+        "--fault",
+        default=None,
+        metavar="SPEC",
+        help="faults in virtual time, as demo --fault: kill:PROC@T,restart:PROC@T "
+        "(PROC sensor, base or netem); their effects go into the JSON under faults",
     )
     s.set_defaults(fn=cmd_simulate)
 

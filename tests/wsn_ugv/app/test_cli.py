@@ -13,7 +13,7 @@ from wsn_ugv.app.cli import main
 
 REPO = Path(__file__).resolve().parents[3]
 SUMMARY_KEYS = {"J1", "J2", "J3", "J4", "J1_true", "J2_true", "completed", "packets",
-                "disturbance_rms_error_ratio", "energy"}
+                "disturbance_rms_error_ratio", "energy", "safe_stops", "safe_stop_s"}
 # Also in the summary (wsn_ugv/app/sim.py RunResult.summary): run identification and details.
 EXTRA_KEYS = {"scenario", "seed", "reached_end", "t_done", "t_start", "l", "NoT", "NoT_TTC",
               "units"}
@@ -24,6 +24,8 @@ def _check_summary(s, scenario):
     for k in ("J1", "J2", "J3", "J4", "J1_true", "J2_true"):
         assert isinstance(s[k], float) and s[k] >= 0.0, k
     assert isinstance(s["completed"], bool)
+    # The actuator's safety watchdog never acts in a normal run.
+    assert s["safe_stops"] == 0 and s["safe_stop_s"] == 0.0
     assert set(s["packets"]) == {"sc", "ca"}
     for d in ("sc", "ca"):
         p = s["packets"][d]
