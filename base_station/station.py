@@ -5,25 +5,7 @@ control datagrams to send (zero or one). It never reads a clock or a socket.
 
 On a measurement y_k with report (which packet the actuator played since when):
 
-1. the multiplicity m = k - k_ls (16), N-bar = m N;
-2. the inputs the actuator applied over the gap, rebuilt from the report and the packets sent;
-3. TVDRKF prediction (20) over the gap with those inputs, then correction (17) with K(N-bar);
-4. the odometry (31)-(34), Pure Pursuit (29)-(35) and the controller are replayed
-   over the gap from the last committed sample with the better estimates, and
-   committed at k;
-5. the plan: for the h sensing periods k..k+h-1, Pure Pursuit on the predicted
-   odometry, the dual-rate controller (Fig. 5), disturbance compensation with the
-   predicted d-hat at every T slot, and TVDRKF prediction with the planned inputs;
-6. the controller trigger (15) decides whether the packet of hN actions is sent.
-
-Without the filter (scenarios a, b, c, c_net) the measured y is used directly,
-packets hold only the N actions of the current period and nothing is replayed.
-
-Failures (docs/design.md, "Failure semantics"): the reconstruction in 2. includes what the
-actuator's safety watchdog did (the same rule, :func:`common.schedule.safe_action`); a
-measurement of a new sensor boot epoch restarts the mission from a fresh state at once
-(:meth:`BaseStation.resync`), one of an older epoch is ignored; and :meth:`BaseStation.snapshot`
-/ :meth:`BaseStation.restore` capture and restore the whole state, for ``wsn-ugv base --resume``.
+More in docs/modules.md (``base_station.station``).
 """
 
 from __future__ import annotations

@@ -14,26 +14,7 @@ a 16-byte ``bin``, so an authenticated datagram is still two well-formed msgpack
 a datagram without that trailer is recognisably *unauthenticated* rather than *tampered*.
 The tag is HMAC-SHA256 truncated to 128 bits (RFC 2104, truncation as in RFC 4868 §2.3).
 
-Keys. One pre-shared key (PSK, >= 32 bytes) per robot. Each direction has its own key,
-``K_meas = HMAC-SHA256(PSK, "wsn-ugv/v1/meas")`` for measurements (sensor node -> base
-station) and ``K_ctrl = HMAC-SHA256(PSK, "wsn-ugv/v1/ctrl")`` for control packets, so that a
-measurement reflected back at the sensor node fails the MAC instead of relying on the type
-field (RFC 4107-style key separation).
-
-Receive order (cheap and safe first; RFC 4303 §3.4.3): size and trailer -> MAC (constant time,
-:func:`hmac.compare_digest`) -> strict decode (only authenticated bytes reach the decoder) ->
-the anti-replay window on ``(epoch, seq)``, which is updated only by a datagram that passed
-everything else. Rejections are counted by reason: ``unauthenticated`` (no or short tag),
-``bad_mac`` (a tag that does not verify: tampered, forged, or another key), ``replay`` (a
-``(epoch, seq)`` already seen, older than the window, or of an older epoch).
-
-Anti-replay window (RFC 4303 §3.4.3 and Appendix A2, RFC 6347 §4.1.2.6): a 64-entry sliding
-bitmap per direction, keyed on ``(epoch, seq)`` where ``epoch`` is the sender's boot epoch
-(``getattr(msg, "epoch", 0)``, 0 for messages without one) and ``seq`` the sender's datagram
-counter, which increases by one per datagram within an epoch. A newer epoch resets the window
-(the sender rebooted); an older epoch is rejected. A datagram duplicated by the network is
-bit-identical to one already accepted, so it is counted as ``replay`` (no separate
-``duplicate``: the receiver cannot tell a duplicate from a replay) and is a no-op.
+More in docs/modules.md (``common.auth``).
 """
 
 from __future__ import annotations
@@ -243,6 +224,7 @@ class ReplayWindow:
             self.bits |= 1 << (self.top - seq)
 
     def state(self) -> dict[str, int | None]:
+        """The window as plain data (epoch, top, bitmap), for traces and checkpoints."""
         return {"epoch": self.epoch, "top": self.top, "bits": self.bits}
 
 
@@ -304,6 +286,7 @@ class AuthDecoder(Decoder):
 
     @property
     def mac_failures(self) -> int:
+        """Datagrams whose tag was missing or did not verify (``unauthenticated`` + ``bad_mac``)."""
         return self.rejected["bad_mac"] + self.rejected["unauthenticated"]
 
     @property

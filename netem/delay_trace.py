@@ -13,12 +13,7 @@ writes), ``delay_ms`` or ``delay_s``.  Optional columns:
 Rows with an empty delay are skipped too.  So the ``netem.csv`` of an earlier run replays the
 sampled delays of its delivered datagrams, in arrival order.  Two modes:
 
-* ``replay``: the delays in order, wrapping around at the end; each datagram that the loss
-  models let through takes the next one (its copy, if duplicated, the one after);
-* ``sample``: each delay drawn uniformly from the trace, by inversion of its empirical CDF
-  with the datagram's delay uniform (the one eq. (2) would use), so it is seeded.
-
-Sans-IO apart from :meth:`TraceDelay.from_file`, which reads the file once.
+More in docs/modules.md (``netem.delay_trace``).
 """
 
 from __future__ import annotations

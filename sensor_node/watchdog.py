@@ -14,13 +14,7 @@ base station thinks. The watchdog bounds that:
 * it **resumes** at the next fresh packet (one the buffer accepts: newer than any it holds),
   which plays from the next slot as usual.
 
-"Fresh" is decided by :meth:`SafetyWatchdog.feed`, which the node calls only for a packet the
-buffer accepted: a stale, replayed, implausible or old-epoch packet never resets the timer.
-The rule itself is :class:`common.schedule.SafetyRule` / :func:`common.schedule.safe_action`,
-a function of the packet in force and of the slot it started playing at, shared with the base
-station, which rebuilds from the switch log exactly what the actuator applied.
-
-Sans-IO: it takes slot numbers and times as arguments; virtual time and the wall clock share it.
+More in docs/modules.md (``sensor_node.watchdog``).
 """
 
 from __future__ import annotations

@@ -295,6 +295,7 @@ def test_a_message_that_fails_the_decoder_is_not_recorded_in_the_window():
             "seq": 0,
             "k": 0,
             "ts": 0,
+            "e": 0,
             "p": {"w": [float("nan"), 0.0], "ack": -1, "log": [], "n": 0},
         }
     )
@@ -391,7 +392,13 @@ def test_virtual_time_authenticates_and_the_indexes_do_not_change(system_e):
     assert isinstance(a.node.decoder, AuthDecoder) and isinstance(a.station.decoder, AuthDecoder)
     assert a.node.decoder.accepted > 20 and a.station.decoder.accepted > 50
     assert a.node.decoder.total_rejected == 0 and a.station.decoder.total_rejected == 0
-    assert a.summary() == b.summary()
+    sa, sb = a.summary(), b.summary()
+    ea, eb = sa.pop("energy"), sb.pop("energy")
+    assert sa == sb
+    # The radio pays for the tag: 18 bytes more per datagram (bin header + 16-byte tag).
+    n_sc, n_ca = sa["packets"]["sc"]["sent"], sa["packets"]["ca"]["sent"]
+    assert ea["bytes_sent"]["sc"] - eb["bytes_sent"]["sc"] == 18 * n_sc
+    assert ea["bytes_sent"]["ca"] - eb["bytes_sent"]["ca"] == 18 * n_ca
 
 
 def test_keys_never_go_into_a_pickle_but_the_window_does():

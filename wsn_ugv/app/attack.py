@@ -14,11 +14,7 @@ datagrams per second each, of four kinds:
 * ``replay``: a captured datagram sent again at least :data:`REPLAY_AGE_S` later, one at a
   time or in bursts of :data:`BURST` -> ``replay``.
 
-Every datagram it sends has a known fate, so the run's summary can check that the rejection
-counts of each process match, reason by reason, what was sent (``summary.json``, ``attack``).
-The attack starts when a datagram of each direction has been captured and stops as soon as
-the base station's trace shows the path end (the base station lingers ``run.t_after_done``
-after it, so everything sent has been received).
+More in docs/modules.md (``wsn_ugv.app.attack``).
 """
 
 from __future__ import annotations
@@ -152,6 +148,7 @@ class Capture(threading.Thread):
         return pool[int(rng.integers(0, len(pool)))]
 
     def stop(self) -> None:
+        """Stop the thread and wait for it (2 s at most)."""
         self._halt.set()
         self.join(timeout=2)
         self.sock.close()
@@ -284,6 +281,7 @@ class Attack(threading.Thread):
             s.close()
 
     def stop(self) -> None:
+        """Stop the thread and wait for it (2 s at most)."""
         self._halt.set()
         self.join(timeout=2)
         self.capture.stop()

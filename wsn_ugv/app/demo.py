@@ -11,24 +11,7 @@ stopped, stops the others with SIGTERM, and writes a run folder:
   ``J2_true``), ``packets``, ``rejected``, ``lateness_ms``, ``rtt_ms``, ``addresses``
   and more, computed by the same :func:`wsn_ugv.app.sim.summarize_run` as in virtual time.
 
-Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
-N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
-malformed datagrams per second to every one of them during the run.
-
-Every run makes a fresh pre-shared key (``auth.key``) and netem control token
-(``control.token``) in the run folder, mode 0600: the sensor node and the base station get
-``--key-file`` (every datagram between them is authenticated, common.auth), the proxy
-``--control-token-file``. ``--attack RATE`` runs an attacker without the key
-(wsn_ugv.app.attack) and checks that every datagram it sent was rejected for its reason.
-
-``--fault SPEC`` (:mod:`wsn_ugv.app.faults`, e.g. ``kill:base@8,restart:base@9``) kills
-processes with SIGKILL and starts them again (the base station with ``--resume``) at the
-given seconds from the sensor node's slot 0. A restarted process's earlier files are kept as
-``<name>.boot<i>.<ext>`` (``sensor_slots.boot0.csv``, ...); ``base_steps.csv`` is appended to.
-``summary.json`` gets ``faults``: what was done when, and its effects (time to rest after the
-commands stopped, time until fresh commands and measurements flow again, safe stops), read
-from the traces of every boot; ``safe_stops`` and ``safe_stop_s`` count the watchdog's stops.
-The demo exits 0 when the run still completes.
+More in docs/modules.md (``wsn_ugv.app.demo``).
 """
 
 from __future__ import annotations
@@ -310,6 +293,7 @@ class Faults:
         self._restarted: dict[int, tuple[dict[str, Any], Child, float]] = {}
 
     def now_s(self) -> float:
+        """Seconds since the sensor node's slot 0, the time base of the fault SPEC."""
         return (time.monotonic_ns() - self.t0_ns) / 1e9
 
     def due(self) -> None:
