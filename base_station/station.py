@@ -16,14 +16,8 @@ On a measurement y_k with report (which packet the actuator played since when):
    predicted d-hat at every T slot, and TVDRKF prediction with the planned inputs;
 6. the controller trigger (15) decides whether the packet of hN actions is sent.
 
-Without the filter (scenarios a, b, c, c_net) the measured y is used directly,
-packets hold only the N actions of the current period and nothing is replayed.
-
-Failures (docs/design.md, "Failure semantics"): the reconstruction in 2. includes what the
-actuator's safety watchdog did (the same rule, :func:`common.schedule.safe_action`); a
-measurement of a new sensor boot epoch restarts the mission from a fresh state at once
-(:meth:`BaseStation.resync`), one of an older epoch is ignored; and :meth:`BaseStation.snapshot`
-/ :meth:`BaseStation.restore` capture and restore the whole state, for ``wsn-ugv base --resume``.
+Without the filter (a, b, c, c_net) y is used directly and packets hold one period; nothing
+is replayed. Failures (watchdog, reboots, checkpoints): docs/design.md, "Failure semantics".
 """
 
 from __future__ import annotations

@@ -13,11 +13,8 @@ Wire format (version 1). Every datagram is exactly one msgpack map with exactly 
                    "n": <int >= 0>}
     ctrl payload: {"u": [[u_r, u_l], ...], "N": <int >= 1>, "se": <int>}   (len(u) % N == 0)
 
-``e`` is the sender's boot epoch (u63, a new one at every start of the process, so that
-``(e, seq)`` never repeats and a receiver can tell a restarted peer from a replay); ``se`` is the
-epoch of the sensor node whose sample ``k`` the control packet answers, so that a rebooted sensor
-node never plays a command computed for its previous life (see docs/design.md, "Failure
-semantics").
+``e``: the sender's boot epoch (new at every start); ``se``: the sensor epoch of the sample
+``k`` a control packet answers (docs/design.md, "Failure semantics").
 
 Decoding is schema-directed, so a datagram costs O(its own length) whatever it holds
 (see :func:`decode`).

@@ -1,10 +1,7 @@
 """The actuator's safety watchdog: when the commands stop, the robot stops.
 
-Packet-based control (section 2.2 (vii)) lets the actuator play a packet's h N future
-actions open loop, which is what rides out lost packets; but if the base station dies, the
-link fails or the buffer runs dry, the actuator would go on playing (and then, with
-``dry_policy = "hold"``, hold) voltages computed for a robot that is no longer where the
-base station thinks. The watchdog bounds that:
+Packet-based control (section 2.2 (vii)) plays a packet's h N actions open loop; the
+watchdog bounds how long:
 
 * it **acts** when no fresh control packet has arrived for ``safety.max_open_loop``, or
   (packet-based control only) when the buffer runs dry, whichever comes first;
@@ -14,13 +11,9 @@ base station thinks. The watchdog bounds that:
 * it **resumes** at the next fresh packet (one the buffer accepts: newer than any it holds),
   which plays from the next slot as usual.
 
-"Fresh" is decided by :meth:`SafetyWatchdog.feed`, which the node calls only for a packet the
-buffer accepted: a stale, replayed, implausible or old-epoch packet never resets the timer.
-The rule itself is :class:`common.schedule.SafetyRule` / :func:`common.schedule.safe_action`,
-a function of the packet in force and of the slot it started playing at, shared with the base
-station, which rebuilds from the switch log exactly what the actuator applied.
-
-Sans-IO: it takes slot numbers and times as arguments; virtual time and the wall clock share it.
+The node calls :meth:`SafetyWatchdog.feed` only for a packet the buffer accepted (stale,
+replayed or old-epoch ones never reset the timer). The rule, :func:`common.schedule.safe_action`,
+is shared with the base station, which rebuilds what the actuator applied. Sans-IO.
 """
 
 from __future__ import annotations

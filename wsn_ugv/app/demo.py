@@ -15,14 +15,8 @@ Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base 
 N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
 malformed datagrams per second to every one of them during the run.
 
-``--fault SPEC`` (:mod:`wsn_ugv.app.faults`, e.g. ``kill:base@8,restart:base@9``) kills
-processes with SIGKILL and starts them again (the base station with ``--resume``) at the
-given seconds from the sensor node's slot 0. A restarted process's earlier files are kept as
-``<name>.boot<i>.<ext>`` (``sensor_slots.boot0.csv``, ...); ``base_steps.csv`` is appended to.
-``summary.json`` gets ``faults``: what was done when, and its effects (time to rest after the
-commands stopped, time until fresh commands and measurements flow again, safe stops), read
-from the traces of every boot; ``safe_stops`` and ``safe_stop_s`` count the watchdog's stops.
-The demo exits 0 when the run still completes.
+``--fault SPEC`` (:mod:`wsn_ugv.app.faults`) kills and restarts processes (:class:`Faults`);
+``summary.json`` then has ``faults`` (docs/design.md, "Failure semantics").
 """
 
 from __future__ import annotations
@@ -294,6 +288,7 @@ class Faults:
         self._restarted: dict[int, tuple[dict[str, Any], Child, float]] = {}
 
     def now_s(self) -> float:
+        """Seconds since the sensor node's slot 0."""
         return (time.monotonic_ns() - self.t0_ns) / 1e9
 
     def due(self) -> None:
