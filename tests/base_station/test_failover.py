@@ -19,6 +19,53 @@ def _meas(k: int, epoch: int, seq: int | None = None, w=(0.0, 0.0), t_ns: int | 
 
 # ------------------------------------------------------------------------------ checkpoints
 
+# What a station is built from (the same System on both sides) or does not checkpoint on
+# purpose: its own boot epoch, the per-measurement trace (streamed by the shell), observers.
+_NOT_STATE = {"system", "pursuit", "controller", "kf", "steps", "epoch", "applied_sinks"}
+
+
+def _same(a, b, where: str) -> None:
+    """Deep equality with numpy arrays compared exactly."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        assert isinstance(a, np.ndarray) and isinstance(b, np.ndarray), where
+        np.testing.assert_array_equal(a, b, err_msg=where)
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for k in a:
+            _same(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, list | tuple):
+        assert type(a) is type(b) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{where}[{i}]")
+    elif hasattr(a, "__dict__") and not isinstance(a, type):
+        assert type(a) is type(b), where
+        _same(vars(a), vars(b), where)
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+def _assert_same_state(restored: BaseStation, orig: BaseStation) -> None:
+    """Every attribute of the station's state (whatever is added later) is restored."""
+    assert vars(restored).keys() == vars(orig).keys()
+    for name in vars(orig):
+        if name in _NOT_STATE:
+            continue
+        if name == "decoder":
+            assert restored.decoder.rejected == orig.decoder.rejected
+            assert restored.decoder.accepted == orig.decoder.accepted
+            continue
+        _same(getattr(restored, name), getattr(orig, name), name)
+
+
+@pytest.mark.parametrize("name", ["e", "d", "c_net"])
+def test_a_checkpoint_holds_the_whole_state_at_every_instant(name):
+    lp = Loop(_system(name), 6)
+    for t in np.arange(0.5, 14.0, 0.7):
+        lp.run(float(t))
+        st = BaseStation.restore(lp.system, lp.station.snapshot(), "ugv1", epoch=9)
+        _assert_same_state(st, lp.station)
+        assert st.epoch == 9
+
 
 @pytest.mark.parametrize("name, at_s", [("e", 6.0), ("d", 11.3), ("c_net", 7.0)])
 def test_a_restored_station_continues_bit_for_bit(name, at_s):
