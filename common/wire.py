@@ -13,7 +13,11 @@ Wire format (version 1). Every datagram is exactly one msgpack map with exactly 
                    "n": <int >= 0>}
     ctrl payload: {"u": [[u_r, u_l], ...], "N": <int >= 1>, "se": <int>}   (len(u) % N == 0)
 
-More in docs/modules.md (``common.wire``).
+``e``: the sender's boot epoch (new at every start); ``se``: the sensor epoch of the sample
+``k`` a control packet answers (docs/design.md, "Failure semantics").
+
+Decoding is schema-directed, so a datagram costs O(its own length) whatever it holds
+(see :func:`decode`).
 """
 
 from __future__ import annotations

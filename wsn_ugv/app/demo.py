@@ -11,7 +11,12 @@ stopped, stops the others with SIGTERM, and writes a run folder:
   ``J2_true``), ``packets``, ``rejected``, ``lateness_ms``, ``rtt_ms``, ``addresses``
   and more, computed by the same :func:`wsn_ugv.app.sim.summarize_run` as in virtual time.
 
-More in docs/modules.md (``wsn_ugv.app.demo``).
+Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
+N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
+malformed datagrams per second to every one of them during the run.
+
+``--fault SPEC`` (:mod:`wsn_ugv.app.faults`) kills and restarts processes (:class:`Faults`);
+``summary.json`` then has ``faults`` (docs/design.md, "Failure semantics").
 """
 
 from __future__ import annotations
@@ -293,7 +298,7 @@ class Faults:
         self._restarted: dict[int, tuple[dict[str, Any], Child, float]] = {}
 
     def now_s(self) -> float:
-        """Seconds since the sensor node's slot 0, the time base of the fault SPEC."""
+        """Seconds since the sensor node's slot 0."""
         return (time.monotonic_ns() - self.t0_ns) / 1e9
 
     def due(self) -> None:
