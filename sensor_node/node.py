@@ -26,8 +26,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from common.schedule import SafetyRule
 from common.auth import AuthDecoder, ChannelAuth
+from common.schedule import SafetyRule
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 from sensor_node.actuator_buffer import ActuatorBuffer, Applied

@@ -106,7 +106,8 @@ def test_wsn_ugv_sensor_never_imports_python_control():
         "import sys\n"
         "from wsn_ugv.app.cli import main\n"
         f"rc = main(['sensor', '--listen', '127.0.0.1:0', '--peer', '127.0.0.1:{peer}',\n"
-        "           '--duration', '0.2', '--start-delay', '0.05', '--spin-ms', '0', '--insecure'])\n"
+        "           '--duration', '0.2', '--start-delay', '0.05', '--spin-ms', '0',\n"
+        "           '--insecure'])\n"
         "bad = [m for m in ('control', 'scipy.signal', 'matplotlib') if m in sys.modules]\n"
         "print(rc, bad)\n"
     )

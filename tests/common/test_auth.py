@@ -287,17 +287,9 @@ def test_a_message_that_fails_the_decoder_is_not_recorded_in_the_window():
     decoder's own reason and leave the window untouched."""
     sensor, _ = pair()
     dec = base_decoder()
-    body = msgpack.packb(
-        {
-            "v": 1,
-            "t": "meas",
-            "id": "ugv1",
-            "seq": 0,
-            "k": 0,
-            "ts": 0,
-            "p": {"w": [float("nan"), 0.0], "ack": -1, "log": [], "n": 0},
-        }
-    )
+    tree = msgpack.unpackb(encode(meas(0, 0)))
+    tree["p"]["w"][0] = float("nan")
+    body = msgpack.packb(tree)
     assert dec.decode(sensor.seal(body)) is None
     assert dict(dec.rejected) == {"non_finite": 1}
     assert dec.window.epoch is None and dec.authenticated == 1
@@ -383,7 +375,8 @@ def test_the_cores_without_a_key_speak_the_plain_format(system_e):
 
 def test_virtual_time_authenticates_and_the_indexes_do_not_change(system_e):
     """The virtual runner seals every datagram (as the wall clock does); the MAC changes
-    nothing the control loop computes, so Table 1 stays the same."""
+    nothing the control loop computes, so Table 1 stays the same. It only makes every
+    datagram 18 bytes longer, which the radio energy model counts."""
     from wsn_ugv.app.sim import VirtualRunner
 
     a = VirtualRunner(system_e, 3).run()
@@ -391,7 +384,13 @@ def test_virtual_time_authenticates_and_the_indexes_do_not_change(system_e):
     assert isinstance(a.node.decoder, AuthDecoder) and isinstance(a.station.decoder, AuthDecoder)
     assert a.node.decoder.accepted > 20 and a.station.decoder.accepted > 50
     assert a.node.decoder.total_rejected == 0 and a.station.decoder.total_rejected == 0
-    assert a.summary() == b.summary()
+    sa, sb = a.summary(), b.summary()
+    ea, eb = sa.pop("energy", None), sb.pop("energy", None)
+    assert sa == sb
+    if ea is not None:
+        sent = ea["base"]["datagrams_sent"]
+        assert sent == eb["base"]["datagrams_sent"]
+        assert ea["base"]["bytes_sent"] - eb["base"]["bytes_sent"] == OVERHEAD * sent
 
 
 def test_keys_never_go_into_a_pickle_but_the_window_does():
