@@ -287,18 +287,9 @@ def test_a_message_that_fails_the_decoder_is_not_recorded_in_the_window():
     decoder's own reason and leave the window untouched."""
     sensor, _ = pair()
     dec = base_decoder()
-    body = msgpack.packb(
-        {
-            "v": 1,
-            "t": "meas",
-            "id": "ugv1",
-            "seq": 0,
-            "k": 0,
-            "ts": 0,
-            "e": 0,
-            "p": {"w": [float("nan"), 0.0], "ack": -1, "log": [], "n": 0},
-        }
-    )
+    tree = msgpack.unpackb(encode(meas(0, 0)))
+    tree["p"]["w"][0] = float("nan")
+    body = msgpack.packb(tree)
     assert dec.decode(sensor.seal(body)) is None
     assert dict(dec.rejected) == {"non_finite": 1}
     assert dec.window.epoch is None and dec.authenticated == 1
@@ -384,7 +375,8 @@ def test_the_cores_without_a_key_speak_the_plain_format(system_e):
 
 def test_virtual_time_authenticates_and_the_indexes_do_not_change(system_e):
     """The virtual runner seals every datagram (as the wall clock does); the MAC changes
-    nothing the control loop computes, so Table 1 stays the same."""
+    nothing the control loop computes, so Table 1 stays the same. It only makes every
+    datagram 18 bytes longer, which the radio energy model counts."""
     from wsn_ugv.app.sim import VirtualRunner
 
     a = VirtualRunner(system_e, 3).run()
