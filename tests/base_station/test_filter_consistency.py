@@ -6,8 +6,9 @@ covariance C P(N-bar) C', P = (I - K C) M of (18). If the station used a wrong N
 the estimate after a long gap would be worse than the filter says. So, in a run where
 the network loses every measurement but one in ten (gaps of m >= 10), the normalized
 estimation error squared (NEES) of y-hat against the true wheel speeds must stay
-within the chi-square bound. Only the upper bound is asserted: the shipped design is
-deliberately cautious (``filter.W_scale`` = 4), so its NEES is well below the mean.
+within the chi-square bounds, in its mean and in its tail. Only upper bounds are
+asserted: the shipped design is deliberately cautious (``filter.W_scale`` = 4), so its
+NEES is well below the chi-square mean.
 """
 
 from __future__ import annotations
@@ -15,14 +16,14 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.stats import binom, chi2
 
 from common.config import load_config, resolve_scenario
 from common.system import build_system
 from tests.harness import Loop
 
 EVERY = 10  # the station gets samples 0..4 (start-up), then every 10th only
-SEEDS = range(1, 11)
+SEEDS = range(1, 21)
 
 
 @functools.cache
@@ -56,3 +57,8 @@ def test_wheel_speed_estimate_after_long_gaps_is_as_good_as_the_filter_claims():
     # Sum of n chi-square(2) variables: the 99.5 % quantile of chi-square(2 n).
     bound = chi2.ppf(0.995, 2 * n) / n
     assert nees.mean() <= bound, f"mean NEES {nees.mean():.2f} > {bound:.2f} over {n} gaps"
+    # The tail: a consistent filter exceeds the chi-square(2) 95 % quantile in 5 % of the
+    # corrections (binomial); a wrong N-bar gives a few large errors, well beyond that.
+    over = int(np.sum(nees > chi2.ppf(0.95, 2)))
+    most = int(binom.ppf(0.995, n, 0.05))
+    assert over <= most, f"{over} of {n} corrections beyond the 95 % quantile (at most {most})"
