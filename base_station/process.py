@@ -6,10 +6,15 @@ time and sends the control packet the station returns at once. It stops by
 itself ``run.t_after_done`` seconds after the path end was reached (or on
 SIGINT/SIGTERM, or after ``--duration``), writing ``base_summary.json``; the
 per-measurement trace streams to ``base_steps.csv`` as it goes, and so do the final
-odometry poses (``base_odometry.csv``), d-hat values (``base_d_hat.csv``) and the
-control packets' send times (``base_sends.csv``). Memory stays bounded however long
-the run: the station keeps rings, the compute-time percentiles come from a bounded
-reservoir, and the summary's odometry, d-hat and send times are read back at exit.
+odometry poses, d-hat values and send times (``base_odometry.csv``, ``base_d_hat.csv``,
+``base_sends.csv``; read back for the summary at exit: memory stays bounded).
+
+Checkpoints: with ``--out`` (or ``--checkpoint FILE``) the whole state of the station
+(:meth:`BaseStation.snapshot`) is written atomically (a temporary file, then
+``os.replace``) after a measurement, at most once per NT, to
+``OUT/base_checkpoint.msgpack``. ``--resume`` starts from that file, as a new boot epoch,
+and appends to the traces: ``kill -9`` loses at most the last NT. See docs/design.md,
+"Failure semantics".
 """
 
 from __future__ import annotations
@@ -26,18 +31,24 @@ import time
 from pathlib import Path
 from typing import Any
 
+import msgpack
+
 from base_station.station import BaseStation, StepRecord
+from common.auth import auth_status
 from common.config import load_config, resolve_scenario, run_t_max
 from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
-from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.files import CsvStream, flatten, write_bytes_atomic, write_json_atomic
+from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.transport import Transport, make_transport
 from wsn_ugv.shell.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"
+CHECKPOINT_NAME = "base_checkpoint.msgpack"
 RING = 64  # steps and sensing periods the station keeps in memory (the traces get all)
+CHECKPOINT_KIND = "wsn-ugv/base-process"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -62,6 +73,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="seconds to go on after the path end (default run.t_after_done)",
     )
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="FILE",
+        help=f"checkpoint file, written at most once per NT (default OUT/{CHECKPOINT_NAME} "
+        "with --out; none without)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the checkpoint (after a crash or kill -9); a missing checkpoint "
+        "starts afresh with a warning",
+    )
 
 
 class BaseProcess:
@@ -74,9 +98,23 @@ class BaseProcess:
         self.system = build_system(self.scenario)
         self.args = args
         self.out = Path(args.out) if args.out else None
-        self.station = BaseStation(self.system, args.robot, keep=RING)
+        # No key (and no --insecure) is a usage error, exit 2.
+        self.key = key_from_args(args, "base")
+        # A new boot epoch at every start, resumed or not: (epoch, seq) never repeats.
+        self.epoch = time.time_ns()
+        self.checkpoint_path: Path | None = (
+            Path(args.checkpoint)
+            if args.checkpoint
+            else (self.out / CHECKPOINT_NAME if self.out else None)
+        )
         self.n_sends = 0
         self.compute_ns = Reservoir()
+        self.checkpoints = 0
+        self.checkpoint_ns = Reservoir()
+        self._ckpt_ns: int | None = None
+        self._period_ns = self.system.N * self.system.T_ns
+        self.resumed_from: dict | None = None
+        self.station = self._make_station(args)
         self.done_at: int | None = None
         self.sink = sink_from_args(args, "base", self.system.path.points, n=self.system.N)
         self._steps_csv: CsvStream | None = None
@@ -85,21 +123,25 @@ class BaseProcess:
         self._dhat_csv: CsvStream | None = None
         # The station's records of one datagram wait here until its reply is sent.
         self._pending: list[tuple[str, Any]] = []
-        self.station.steps.sinks.append(lambda rec: self._pending.append(("step", rec)))
-        self.station.odometry_sinks.append(
-            lambda k, p: self._pending.append(("odometry", (k, p)))
-        )
-        self.station.d_hat_sinks.append(lambda s, v: self._pending.append(("d_hat", (s, v))))
+        st = self.station
+        st.steps.sinks.append(lambda rec: self._pending.append(("step", rec)))
+        st.odometry_sinks.append(lambda k, p: self._pending.append(("odometry", (k, p))))
+        st.d_hat_sinks.append(lambda s, v: self._pending.append(("d_hat", (s, v))))
 
     def _write_pending(self) -> None:
+        """The records of the last datagram to the traces and the live view."""
+        # A row's epoch is the mission's (the sensor boot served): the read-back keeps
+        # the last mission's, as the station itself does after a resync.
+        epoch = self.station.sensor_epoch
         for kind, x in self._pending:
             if kind == "step":
                 self._on_step(x)
             elif kind == "odometry" and self._odo_csv is not None:
                 k, p = x
-                self._odo_csv.write({"k": k, "x": p[0], "y": p[1], "theta": p[2]})
+                self._odo_csv.write({"k": k, "x": p[0], "y": p[1], "theta": p[2],
+                                     "epoch": epoch})
             elif kind == "d_hat" and self._dhat_csv is not None:
-                self._dhat_csv.write({"slot": x[0], "d_hat": x[1]})
+                self._dhat_csv.write({"slot": x[0], "d_hat": x[1], "epoch": epoch})
         self._pending.clear()
 
     def _on_step(self, rec: StepRecord) -> None:
@@ -111,12 +153,65 @@ class BaseProcess:
         if self._steps_csv is not None:
             self._steps_csv.write(flatten(rec))
 
+    def _make_station(self, args: argparse.Namespace) -> BaseStation:
+        """A fresh station, or (--resume) the one of the checkpoint; ValueError if unusable."""
+        path = self.checkpoint_path
+        if not args.resume:
+            return BaseStation(self.system, args.robot, self.epoch, self.key, keep=RING)
+        if path is None:
+            raise ValueError("--resume needs --out or --checkpoint FILE")
+        try:
+            raw = path.read_bytes()
+        except FileNotFoundError:
+            print(f"base: warning: no checkpoint {path}: starting afresh", file=sys.stderr)
+            return BaseStation(self.system, args.robot, self.epoch, self.key, keep=RING)
+        try:
+            ck = msgpack.unpackb(raw, raw=False)
+            if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
+                raise ValueError("not a base-process checkpoint")
+            station = BaseStation.restore(
+                self.system, ck["station"], args.robot, self.epoch, self.key, keep=RING
+            )
+            # The send times stream to base_sends.csv (appended to after a resume).
+            self.n_sends = int(ck.get("n_sends", 0))
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"--resume: {path}: {e}") from None
+        self.resumed_from = {
+            "file": str(path),
+            "checkpoint_ns": ck.get("t_ns"),
+            "k": None if station.committed is None else station.committed.k,
+        }
+        return station
+
+    def _checkpoint(self, now: int) -> None:
+        """The whole state to the checkpoint file, atomically, at most once per NT."""
+        if self.checkpoint_path is None:
+            return
+        if self._ckpt_ns is not None and now - self._ckpt_ns < self._period_ns:
+            return
+        t0 = time.perf_counter_ns()
+        data = msgpack.packb(
+            {
+                "kind": CHECKPOINT_KIND,
+                "v": 1,
+                "t_ns": now,
+                "station": self.station.snapshot(),
+                "n_sends": self.n_sends,
+            },
+            use_bin_type=True,
+        )
+        write_bytes_atomic(self.checkpoint_path, data)
+        self._ckpt_ns = now
+        self.checkpoints += 1
+        self.checkpoint_ns.append(time.perf_counter_ns() - t0)
+
     def handle(
         self, data: bytes, now: int, transport: Transport, steps_csv: CsvStream | None
     ) -> None:
         """One datagram at ``now`` (ns): through the station, the reply sent, the step traced."""
         st = self.station
         self._steps_csv = steps_csv
+        n = st.steps.count
         out = st.receive_datagram(data, now)
         for pkt in out:
             transport.send(pkt)
@@ -129,6 +224,9 @@ class BaseProcess:
         self._write_pending()
         if st.done_k is not None and self.done_at is None:
             self.done_at = now
+        if st.steps.count > n:
+            # After the reply went out: the checkpoint is off the control path.
+            self._checkpoint(now)
 
     async def run(self) -> int:
         """Serve measurements until done (path end + linger), a signal or the duration."""
@@ -143,10 +241,19 @@ class BaseProcess:
         self.transport = transport
         steps_csv = None
         if self.out:
-            steps_csv = CsvStream(self.out / "base_steps.csv", list(flatten(_blank_step())))
-            self._odo_csv = CsvStream(self.out / "base_odometry.csv", ["k", "x", "y", "theta"])
-            self._dhat_csv = CsvStream(self.out / "base_d_hat.csv", ["slot", "d_hat"])
-            self._sends_csv = CsvStream(self.out / "base_sends.csv", ["t_ns"])
+            more = self.resumed_from is not None
+            steps_csv = CsvStream(
+                self.out / "base_steps.csv",
+                list(flatten(_blank_step())),
+                append=more,
+            )
+            self._odo_csv = CsvStream(
+                self.out / "base_odometry.csv", ["k", "x", "y", "theta", "epoch"], append=more
+            )
+            self._dhat_csv = CsvStream(
+                self.out / "base_d_hat.csv", ["slot", "d_hat", "epoch"], append=more
+            )
+            self._sends_csv = CsvStream(self.out / "base_sends.csv", ["t_ns"], append=more)
         stop = asyncio.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
@@ -164,7 +271,13 @@ class BaseProcess:
         gc.collect()
         gc.freeze()
         t_begin = time.monotonic_ns()
-        ready = {"listen": transport.local, "transport": transport.info(), "pid": os.getpid()}
+        ready = {
+            "listen": transport.local,
+            "transport": transport.info(),
+            "pid": os.getpid(),
+            "epoch": self.epoch,
+            "resumed": self.resumed_from,
+        }
         print("base: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         reason = "signal"
         try:
@@ -187,6 +300,12 @@ class BaseProcess:
         if self.out:
             write_json_atomic(self.out / "base_summary.json", summary)
         st = self.station.stats
+        if summary["auth"]["key_mismatch"]:
+            print(
+                "base: error: auth.key_mismatch: no measurement passed the MAC check; "
+                "the sensor node has another key (or none)",
+                file=sys.stderr,
+            )
         print(
             f"base: stopped ({reason}); {st.received} measurements, {st.sent} packets sent, "
             f"rejected {sum(self.station.decoder.rejected.values())} datagrams",
@@ -195,18 +314,25 @@ class BaseProcess:
         return 0
 
     def _read_back(self) -> tuple[dict[str, list], dict[str, float], list[int]]:
-        """Odometry, d-hat and send times from the traces (not kept in memory)."""
+        """Odometry, d-hat (of the last mission) and send times, from the traces (not kept
+        in memory); a row written again (after a resume) replaces the earlier one."""
         odometry: dict[str, list] = {}
         d_hat: dict[str, float] = {}
         sends: list[int] = []
         if self.out is None:
             return odometry, d_hat, sends
-        with open(self.out / "base_odometry.csv", newline="") as f:
-            for row in csv.DictReader(f):
-                odometry[row["k"]] = [float(row[c]) for c in ("x", "y", "theta")]
-        with open(self.out / "base_d_hat.csv", newline="") as f:
-            for row in csv.DictReader(f):
-                d_hat[row["slot"]] = float(row["d_hat"])
+        for name, out, key, cols in (
+            ("base_odometry.csv", odometry, "k", ("x", "y", "theta")),
+            ("base_d_hat.csv", d_hat, "slot", ("d_hat",)),
+        ):
+            epoch = None
+            with open(self.out / name, newline="") as f:
+                for row in csv.DictReader(f):
+                    if row["epoch"] != epoch:  # a new mission (a sensor reboot)
+                        out.clear()
+                        epoch = row["epoch"]
+                    vals = [float(row[c]) for c in cols]
+                    out[row[key]] = vals if len(cols) > 1 else vals[0]
         with open(self.out / "base_sends.csv", newline="") as f:
             sends = [int(row["t_ns"]) for row in csv.DictReader(f)]
         return odometry, d_hat, sends
@@ -225,7 +351,16 @@ class BaseProcess:
             "stale": st.stats.stale,
             "sent": st.stats.sent,
             "input_gaps": st.stats.input_gaps,
+            "watchdog_gaps": st.stats.watchdog_gaps,
+            "old_epoch": st.stats.old_epoch,
+            "resyncs": st.stats.resyncs,
+            "epoch": st.epoch,
+            "sensor_epoch": st.sensor_epoch,
+            "resumed": self.resumed_from,
+            "checkpoints": self.checkpoints,
+            "checkpoint_ms": percentiles_ms(self.checkpoint_ns),
             "rejected": dict(st.decoder.rejected),
+            "auth": auth_status(st.decoder),
             "compute_ms": percentiles_ms(self.compute_ns),
             "sends_ns": sends,
             "odometry": odometry,
@@ -251,6 +386,7 @@ def _blank_step() -> StepRecord:
         sent=False,
         input_gap=False,
         done=False,
+        epoch=0,
     )
 
 

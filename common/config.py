@@ -155,8 +155,12 @@ def _require(cond: bool, msg: str) -> None:
         raise ConfigError(msg)
 
 
-def validate(cfg: dict[str, Any], source: str = "config") -> None:
-    """Range checks that the type schema cannot express."""
+def validate(cfg: dict[str, Any], source: str = "config", packet_based: bool = True) -> None:
+    """Range checks that the type schema cannot express.
+
+    ``packet_based``: whether the packets carry h periods of actions (scenarios with the
+    filter; the defaults are checked as such), which bounds ``safety.max_open_loop``.
+    """
     t, pl, rb = cfg["timing"], cfg["plant"], cfg["robot"]
     _require(t["T"] > 0, f"{source}: timing.T must be > 0")
     _require(t["N"] >= 1, f"{source}: timing.N must be >= 1")
@@ -176,6 +180,21 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         _require(0 <= n["loss"] < 1, f"{source}: network.{d}.loss must be in [0, 1) (eqs. 3-4)")
         _require(n["eta"] >= 0 and n["phi"] >= 0, f"{source}: network.{d}.eta/phi must be >= 0")
         _require(n["cap"] > n["eta"], f"{source}: network.{d}.cap must be > eta")
+        for k in ("ge_p", "ge_r", "ge_1h", "ge_1k", "duplicate"):
+            _require(0 <= n[k] <= 1, f"{source}: network.{d}.{k} must be in [0, 1]")
+        _require(
+            not (n["ge_p"] > 0 and n["ge_r"] == 0 and n["ge_1h"] == 1),
+            f"{source}: network.{d}.ge_r must be > 0 (with ge_1h = 1 the bad state would "
+            "lose everything forever)",
+        )
+        _require(
+            not (n["ge_1k"] == 1 and (n["ge_p"] == 0 or n["ge_1h"] == 1)),
+            f"{source}: network.{d}.ge_1k = 1: the link would never deliver",
+        )
+        _require(
+            n["delay_trace_mode"] in ("replay", "sample"),
+            f"{source}: network.{d}.delay_trace_mode must be replay|sample",
+        )
     tr = cfg["trigger"]
     for k in ("delta_s", "sigma_s", "delta_c", "sigma_c"):
         _require(tr[k] >= 0, f"{source}: trigger.{k} must be >= 0")
@@ -219,6 +238,16 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         cfg["run"]["laps"] == 1 or cfg["path"]["kind"] == "square",
         f"{source}: run.laps > 1 needs a closed path (path.kind = \"square\")",
     )
+    sf = cfg["safety"]
+    _require(sf["max_open_loop"] > 0, f"{source}: safety.max_open_loop must be > 0")
+    _require(sf["ramp_time"] > 0, f"{source}: safety.ramp_time must be > 0")
+    if packet_based:
+        hNT = cfg["packet"]["h"] * t["N"] * t["T"]
+        _require(
+            sf["max_open_loop"] <= hNT + 1e-9,
+            f"{source}: safety.max_open_loop = {sf['max_open_loop']} s exceeds the plan a "
+            f"packet carries, packet.h * timing.N * timing.T = {hNT:g} s",
+        )
     _require(cfg["run"]["cost_period"] > 0, f"{source}: run.cost_period must be > 0")
 
 
@@ -255,7 +284,7 @@ def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
         if "." in key:
             node, leaf = _get_dotted(eff, key)
             node[leaf] = _check_value(f"scenarios.{name}.{key}", node[leaf], v)
-    validate(eff, f"scenario {name}")
+    validate(eff, f"scenario {name}", packet_based=sc["filter"])
     return Scenario(
         name=name,
         cfg=eff,

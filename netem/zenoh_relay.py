@@ -13,7 +13,7 @@ the same :class:`netem.service.NetemService`: the one re-armed timerfd
 (:class:`~wsn_ugv.shell.rtclock.AbsTimer`) with the learnt ``--timer-advance``, the
 added-error accounting (actual publish time - scheduled release), the stall monitor, the UDP
 ``--control`` endpoint (``netem-ctl`` works unchanged), the trace (header
-``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped``) and the ``--stats`` JSON.  Only the
+``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate``) and the ``--stats`` JSON.  Only the
 ports differ: a Zenoh subscriber in and a Zenoh publisher (express, drop on congestion) out.
 
 What the receivers see is the model's delay plus the relay's added error plus one Zenoh hop
@@ -61,6 +61,7 @@ from netem.service import (
 )
 from netem.trace import TraceWriter
 from wsn_ugv.shell.args import use_rt_priority
+from wsn_ugv.shell.keyfiles import control_token_for
 from wsn_ugv.shell.transport import (
     ZenohSettings,
     ZenohTransport,
@@ -109,6 +110,7 @@ class ZenohRelay:
         advance: str | int = "auto",
         stall_threshold_ms: float = 5.0,
         sink: Any = None,
+        control_token: bytes | None = None,
     ) -> None:
         keys = robot_keys(robot)
         unknown = set(models) - set(STREAMS)
@@ -133,7 +135,8 @@ class ZenohRelay:
         }
         self._service_kw = dict(trace=trace, control_sock=control_sock, timer=timer,
                                 stall_monitor=stall_monitor, advance=advance,
-                                stall_threshold_ms=stall_threshold_ms, sink=sink)
+                                stall_threshold_ms=stall_threshold_ms, sink=sink,
+                                control_token=control_token)
         self.trace = trace
         self.service: NetemService | None = None
         self._closed = False
@@ -259,6 +262,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
     relay: ZenohRelay | None = None
     sink = sink_from_args(args, "netem")
     try:
+        token = control_token_for(args, "netem")
         if getattr(args, "control", None) is not None:
             control = udp_socket(args.control)
         check_stats_dir(getattr(args, "stats", None))
@@ -267,7 +271,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
             args.robot, settings, models, args.seed,
             trace=trace, control_sock=control, timer=args.timer,
             stall_monitor=args.stall_monitor, advance=args.timer_advance,
-            stall_threshold_ms=args.stall_threshold_ms, sink=sink,
+            stall_threshold_ms=args.stall_threshold_ms, sink=sink, control_token=token,
         )
     except (OSError, ValueError) as e:  # e.g. a zenoh endpoint in use, a bad config file
         if control is not None:

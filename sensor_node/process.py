@@ -29,11 +29,13 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
+from common.auth import auth_status
 from common.config import load_config, resolve_scenario, run_t_max
 from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.rtclock import DeadlineTimer, StallMonitor
 from wsn_ugv.shell.transport import make_transport
@@ -92,6 +94,8 @@ class SensorProcess:
         self.seed = cfg["run"]["seed"] if args.seed is None else args.seed
         self.args = args
         self.out = Path(args.out) if args.out else None
+        # Before any socket: no key (and no --insecure) is a usage error, exit 2.
+        self.key = key_from_args(args, "sensor")
         self.n_sends = 0
         self.lateness_ns = Reservoir()
         self._sleeping = False
@@ -116,7 +120,13 @@ class SensorProcess:
             sink.close()
             transport.close()
             return 2
-        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start, keep=RING)
+        # A new boot epoch at every start (a robot reboot): the base station answers it from a
+        # fresh state, and packets computed for an earlier boot are never played.
+        self.epoch = time.time_ns()
+        node = SensorNode(
+            self.system, self.seed, args.robot, t0_ns=start, epoch=self.epoch, key=self.key,
+            keep=RING,
+        )
         self.node = node
         duration = (
             args.duration if args.duration is not None else (run_t_max(self.system.cfg) + 5.0)
@@ -158,8 +168,10 @@ class SensorProcess:
             "start_ns": start,
             "pid": os.getpid(),
             "timer": timer.backend,
+            "epoch": self.epoch,
         }
         print("sensor: ready " + json.dumps(ready), file=sys.stderr, flush=True)
+        n_events = 0
         try:
             while not stop.is_set():
                 deadline = node.get_timer()
@@ -213,7 +225,18 @@ class SensorProcess:
                     depth,
                     rec.dry,
                     t_act - rec.t_ns,
+                    rec.safe_stop,
                 )
+                events = node.watchdog.events
+                while n_events < len(events):
+                    ev = events[n_events]
+                    sink.log_safe_stop(node.slot_time(ev.slot), ev.slot, ev.kind, ev.reason)
+                    print(
+                        f"sensor: watchdog {ev.kind} ({ev.reason}) at t = "
+                        f"{ev.slot * node.T_ns / 1e9:.1f} s",
+                        file=sys.stderr,
+                    )
+                    n_events += 1
                 if slots_csv:
                     slots_csv.write(flatten(rec))
                 for smp in new_samples:
@@ -236,6 +259,12 @@ class SensorProcess:
         if self.out:
             write_json_atomic(self.out / "sensor_summary.json", summary)
         lat = summary["lateness_ms"]
+        if summary["auth"]["key_mismatch"]:
+            print(
+                "sensor: error: auth.key_mismatch: no control packet passed the MAC check; "
+                "the base station has another key (or none)",
+                file=sys.stderr,
+            )
         print(
             f"sensor: {node.slots.count} slots, lateness p50 {lat['p50']:.3f} ms "
             f"p99 {lat['p99']:.3f} ms max {lat['max']:.3f} ms; "
@@ -248,11 +277,12 @@ class SensorProcess:
     def _receive(self, data: bytes, now: int) -> None:
         """A datagram arrived: hand it to the node; log the packet event and the RTT."""
         node = self.node
-        n_rtt, n_stale = len(node.stats.rtt_ns), node.stats.control_stale
+        st = node.stats
+        n_rtt, n_late = len(st.rtt_ns), st.control_stale + st.control_expired
         msg = node.receive_datagram(data, now)
         if msg is None:
             return
-        late = node.stats.control_stale > n_stale
+        late = st.control_stale + st.control_expired > n_late
         self.sink.log_packet(now, "ca", "late" if late else "delivered", msg.seq)
         if len(node.stats.rtt_ns) > n_rtt:
             self.sink.log_rtt(now, msg.k, node.stats.rtt_ns.last)
@@ -279,9 +309,18 @@ class SensorProcess:
             "sent": node.stats.sent,
             "control_received": node.stats.control_received,
             "control_stale": node.stats.control_stale,
+            "control_implausible": node.stats.control_implausible,
+            "control_expired": node.stats.control_expired,
+            # Control packets answering an earlier boot of this node (never played).
+            "old_epoch": node.stats.control_old_epoch,
+            "epoch": node.epoch,
+            "safe_stops": node.watchdog.safe_stops,
+            "safe_stop_s": node.watchdog.safe_stop_s,
+            "watchdog": node.watchdog.summary()["events"],
             "dry_slots": node.buffer.dry_slots,
             "superseded": node.buffer.superseded,
             "rejected": dict(node.decoder.rejected),
+            "auth": auth_status(node.decoder),
             "t_start": None if ts is None else (ts - start) / 1e9,
             "sends": sends,
             "truth": {**truth, "final_xy": list(node.truth()[:2])},

@@ -32,8 +32,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
     sc = resolve_scenario(cfg, args.scenario)
+    faults = []
+    if args.fault is not None:
+        from wsn_ugv.app.faults import FaultSpecError, parse_faults
+
+        try:
+            faults = parse_faults(args.fault)
+        except FaultSpecError as e:
+            print(f"wsn-ugv simulate: error: --fault: {e}", file=sys.stderr)
+            return 2
     # A trace needs every record; a run of many laps otherwise keeps only rings.
-    res = simulate(sc, seed, keep_records=True if args.trace else None)
+    res = simulate(sc, seed, faults, keep_records=True if args.trace else None)
     s = clean(res.summary())
     if args.trace:
         from wsn_ugv.app.traces import write_run_traces
@@ -51,13 +60,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     print(f"  J3 = {_fmt(s['J3'])} s   J4 = {_fmt(s['J4'])} %   (NoT {s['NoT']} of {s['NoT_TTC']})")
     for d, name in (("sc", "sensor->controller"), ("ca", "controller->actuator")):
         p = s["packets"][d]
+        dup = f"  duplicated {p['duplicated']}" if p.get("duplicated") else ""
         print(
             f"  {name:21s} sent {p['sent']:4d}  dropped {p['dropped']:4d}  "
-            f"delivered {p['delivered']:4d}  reordered {p['reordered']}"
+            f"delivered {p['delivered']:4d}  reordered {p['reordered']}{dup}"
         )
     r = s["disturbance_rms_error_ratio"]
     if r is not None:
         print(f"  disturbance estimate: RMS(d_hat - d)/RMS(d) = {r:.3f} (after 2 s)")
+    if s["safe_stops"]:
+        print(f"  safety watchdog: {s['safe_stops']} stop(s), {s['safe_stop_s']:.1f} s stopped")
+    for f in s.get("faults", []):
+        rest = {k: v for k, v in f.items() if k not in ("what", "proc", "at") and v is not None}
+        print(f"  fault {f['what']}:{f['proc']}@{f['at']:g}: {rest}")
     e = s.get("energy")
     if e:
         on, dc = e["sensor"]["always_on"], e["sensor"]["duty_cycled"]
@@ -313,6 +328,29 @@ def cmd_design(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_keygen(args: argparse.Namespace) -> int:
+    """`wsn-ugv keygen FILE...`: a fresh 32-byte secret per file, as hex, mode 0600."""
+    from wsn_ugv.shell.keyfiles import write_secret
+
+    for f in args.files:
+        try:
+            made = write_secret(f, overwrite=args.force)
+        except OSError as e:
+            print(f"keygen: error: {f}: {e.strerror or e}", file=sys.stderr)
+            return 1
+        if made:
+            print(f"keygen: wrote {f} (32 random bytes, hex, mode 0600)", file=sys.stderr)
+        elif args.if_missing:
+            print(f"keygen: kept {f} (it exists)", file=sys.stderr)
+        else:
+            print(
+                f"keygen: error: {f} exists; --force replaces it, --if-missing keeps it",
+                file=sys.stderr,
+            )
+            return 1
+    return 0
+
+
 def cmd_config(args: argparse.Namespace) -> int:
     """``wsn-ugv config``: print the merged configuration as TOML."""
     from common.config import dump_toml, load_config
@@ -422,6 +460,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="write per-step and per-packet traces (CSV) into DIR",
     )
+    s.add_argument(
+        "--fault",
+        default=None,
+        metavar="SPEC",
+        help="faults in virtual time, as demo --fault: kill:PROC@T,restart:PROC@T "
+        "(PROC sensor, base or netem); their effects go into the JSON under faults",
+    )
     s.set_defaults(fn=cmd_simulate)
 
     t = sub.add_parser("table1", help="Table 1: R seeds per scenario, means and 95%% intervals")
@@ -443,6 +488,16 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("config", help="print the merged configuration (defaults + --config)")
     c.add_argument("--config", default=None)
     c.set_defaults(fn=cmd_config)
+
+    k = sub.add_parser(
+        "keygen",
+        help="make a pre-shared key (--key-file) or a netem control token (--token-file)",
+    )
+    k.add_argument("files", nargs="+", metavar="FILE", help="file(s) to create, mode 0600")
+    g = k.add_mutually_exclusive_group()
+    g.add_argument("--force", action="store_true", help="replace existing files")
+    g.add_argument("--if-missing", action="store_true", help="keep existing files (exit 0)")
+    k.set_defaults(fn=cmd_keygen)
 
     for name, (module, add, run, help_) in MOUNTS.items():
         sub.add_parser(name, help=help_, mount=(module, add, run))
