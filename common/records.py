@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterator
-from typing import Generic, TypeVar
+from typing import Generic, TypeVar, overload
 
 R = TypeVar("R")
 
@@ -41,8 +41,26 @@ class RecordLog(Generic[R]):
     def __iter__(self) -> Iterator[R]:
         return iter(self._items)
 
-    def __getitem__(self, i: int) -> R:
+    @overload
+    def __getitem__(self, i: int) -> R: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[R]: ...
+
+    def __getitem__(self, i: int | slice) -> R | list[R]:
+        """A kept record by position (negative from the newest), or a list for a slice."""
+        if isinstance(i, slice):
+            return list(self._items)[i]
         return self._items[i]
+
+    def __eq__(self, other: object) -> bool:
+        """The same kept records as another log or a list (in order)."""
+        if isinstance(other, RecordLog):
+            return list(self._items) == list(other._items)
+        if isinstance(other, list):
+            return list(self._items) == other
+        return NotImplemented
+
+    __hash__ = None  # type: ignore[assignment]  # mutable, like a list
 
     def __bool__(self) -> bool:
         return bool(self._items)

@@ -16,7 +16,6 @@ Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base 
 N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
 malformed datagrams per second to every one of them during the run. ``--laps L``
 sets ``run.laps`` (the merged configuration goes to the run folder's ``config.toml``).
-
 ``--fault SPEC`` (:mod:`wsn_ugv.app.faults`) kills and restarts processes (:class:`Faults`);
 ``summary.json`` then has ``faults`` (docs/design.md, "Failure semantics").
 """
