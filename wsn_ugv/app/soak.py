@@ -374,6 +374,8 @@ def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None
         ax.set_ylabel("J1_true (mm, log scale)")
         if not numeric:
             ax.set_xticks(x, [str(v) for v in ax0.values])
+        elif len(x) <= 12:
+            ax.set_xticks(x, [f"{v:g}" for v in ax0.values])
         ax2 = ax.twinx()
         ax2.plot(x, comp, "s--", color="tab:green", label="completed (%)")
         ax2.set_ylim(-5, 105)
