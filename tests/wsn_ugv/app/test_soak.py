@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import pytest
 
@@ -192,3 +193,43 @@ def test_late_fraction_and_path_error_come_from_the_run():
                                                  "network.sc.cap": 0.2,
                                                  "network.ca.cap": 0.2})), 1).run()
     assert slow.summary()["late_fraction"] == 1.0  # every round trip > 0.24 s > NT
+
+
+def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch):
+    """--wall: each chosen point's configuration goes to the demo as a file the processes
+    read, with the seed and ports; the wall-clock J1, J2, J4 are checked against the
+    virtual range there (the demo itself is replaced: this is the wiring, not the clock)."""
+    import wsn_ugv.app.demo as demo
+    from wsn_ugv.app.soak import aggregate, run_wall
+
+    calls = []
+
+    def fake_run(args):
+        cfg = load_config(args.config)
+        sc = resolve_scenario(cfg, args.scenario)
+        calls.append((args.seed, args.port_base, args.rerun, sc.cfg["network"]["sc"]["phi"]))
+        s = {"J1": 620.0, "J2": 26.0, "J4": 99.0, "completed": True}
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").write_text(json.dumps(s))
+        return 0
+
+    monkeypatch.setattr(demo, "run", fake_run)
+    axes = [Axis("delay_mean", (0.04, 0.2, 0.3))]
+    rows = [
+        {"delay_mean": v, "seed": s, "J1": 600.0 + 10 * s, "J2": 25.0 + s, "J3": 22.0,
+         "J4": 27.0 + s, "J1_true": 900.0, "J2_true": 30.0, "completed": True,
+         "max_path_error_m": 0.03, "late_fraction": 0.0, "dry_slots": 0, "safe_stops": 0}
+        for v in axes[0].values for s in (1, 2, 3)
+    ]
+    result = aggregate(axes, rows, "e", 3)
+    wall = run_wall(None, "e", axes, result, 2, 3, tmp_path / "o", 48390)
+    assert [p["values"]["delay_mean"] for p in wall["points"]] == [0.04, 0.3]
+    # Two seeds per point, the point's phi = V - eta in the file the processes read.
+    assert [c[0] for c in calls] == [1, 2, 1, 2]
+    assert {c[1] for c in calls} == {48390} and all(c[2] == ["off"] for c in calls)
+    assert [round(c[3], 9) for c in calls] == [0.025, 0.025, 0.285, 0.285]
+    run = wall["points"][0]["runs"][0]
+    assert run["inside"] == {"J1": True, "J2": True, "J4": False}  # J4 99 % vs [28, 30]
+    assert run["outside_by_percent"]["J4"] == pytest.approx(100 * (99 - 30) / 30)
+    assert wall["all_inside"] is False
