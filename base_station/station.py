@@ -37,6 +37,8 @@ from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from base_station.trigger import ControllerTrigger
 from base_station.tvdrkf import TVDRKF, system_filter
 from common.auth import AuthDecoder, ChannelAuth
+from common.config import run_t_max
+from common.records import RecordLog
 from common.schedule import LOG_LEN, SafetyRule, safe_action
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
@@ -129,10 +131,20 @@ class BaseStation:
     ``epoch``: this station's boot epoch, on every control packet. ``key``: the pre-shared
     key (common.auth); with it every control packet is sealed and only authenticated, fresh
     measurements are acted on. None: the plain wire format.
+
+    Records: every step goes to ``steps`` (a :class:`common.records.RecordLog`), every
+    final odometry pose and d-hat value to ``odometry_sinks`` and ``d_hat_sinks``. With
+    ``keep`` only that many steps and sensing periods stay in memory (``steps``,
+    ``odometry``, ``d_hat``, old ``sent`` packets), so a long run holds a fixed amount.
     """
 
     def __init__(
-        self, system: System, robot: str = "ugv1", epoch: int = 0, key: bytes | None = None
+        self,
+        system: System,
+        robot: str = "ugv1",
+        epoch: int = 0,
+        key: bytes | None = None,
+        keep: int | None = None,
     ) -> None:
         sc = system.scenario
         cfg = system.cfg
@@ -175,13 +187,17 @@ class BaseStation:
         )
         self.seq = 0
         self.stats = StationStats()
-        self.steps: list[StepRecord] = []
+        self.keep = keep
+        self.steps: RecordLog[StepRecord] = RecordLog(keep)
         # Observers of every rebuild of the actuator's inputs over a gap (step 2 above):
         # called with (first fast slot, inputs (L x 2), gap flag). Tests check them
         # against what the actuator really played.
         self.applied_sinks: list[Callable[[int, np.ndarray, bool], object]] = []
+        # Every final odometry pose and d-hat value also goes to these (the traces).
+        self.odometry_sinks: list[Callable[[int, tuple[float, float, float]], object]] = []
+        self.d_hat_sinks: list[Callable[[int, float], object]] = []
         self._period_ns = system.N * system.T_ns
-        self._k_max = math.ceil(cfg["run"]["t_max"] / (system.N * system.T)) + self.h
+        self._k_max = math.ceil(run_t_max(cfg) / (system.N * system.T)) + self.h
         self._fresh_mission()
         # The cached gains K(N-bar) for N-bar up to the horizon are computed now, not
         # on the first long gap, so the receive path has no latency spike.
@@ -205,7 +221,11 @@ class BaseStation:
         # Final odometry pose at every sample index (replayed samples included): J1, J2.
         self.odometry: dict[int, tuple[float, float, float]] = {}
         # d-hat at every fast slot, as finally estimated (for the disturbance plot/metric).
+        # With keep, the newest keep sensing periods only; the sinks get every one: a slot's
+        # value goes to them once it can no longer change (before the committed sample's
+        # slot), the rest with flush_records() at the end of a run.
         self.d_hat: dict[int, float] = {}
+        self._d_hat_streamed = 0  # slots below this went to the sinks
         self.done_k: int | None = None
         self._t_committed_ns: int | None = None
         self._last_y = np.zeros(2)
@@ -275,6 +295,7 @@ class BaseStation:
         robot: str = "ugv1",
         epoch: int = 0,
         key: bytes | None = None,
+        keep: int | None = None,
     ) -> BaseStation:
         """A station continuing from :meth:`snapshot` bytes, as a new boot ``epoch``.
 
@@ -291,7 +312,7 @@ class BaseStation:
             raise ValueError(
                 f"checkpoint version {st.get('v')!r}, expected {cls.CHECKPOINT_VERSION}"
             )
-        station = cls(system, robot, epoch, key)
+        station = cls(system, robot, epoch, key, keep)
         if st.get("config") != station.config_fingerprint():
             raise ValueError(
                 "the checkpoint was made with another configuration or scenario "
@@ -436,7 +457,32 @@ class BaseStation:
                 epoch=self.sensor_epoch,
             )
         )
+        self._stream_d_hat(c.k * self.N)
         return pkt
+
+    # -- records -------------------------------------------------------------------
+    def _stream_d_hat(self, upto: int) -> None:
+        """Hand the d-hat of slots < upto to the sinks; forget old ones when bounded."""
+        if self.d_hat_sinks:
+            for s in range(self._d_hat_streamed, upto):
+                v = self.d_hat.get(s)
+                if v is not None:
+                    for sink in self.d_hat_sinks:
+                        sink(s, v)
+        self._d_hat_streamed = max(self._d_hat_streamed, upto)
+        if self.keep is not None:
+            # Both dicts hold whole sensing periods up to the committed one; past
+            # `keep` periods back nothing is rewritten, so it can go.
+            old_k = upto // self.N - self.keep
+            for k in [k for k in self.odometry if k < old_k]:
+                del self.odometry[k]
+            for s in [s for s in self.d_hat if s < old_k * self.N]:
+                del self.d_hat[s]
+
+    def flush_records(self) -> None:
+        """At the end of a run: the d-hat values not yet streamed go to the sinks."""
+        if self.d_hat:
+            self._stream_d_hat(max(self.d_hat) + 1)
 
     # -- helpers -------------------------------------------------------------------
     def _advance(
@@ -481,7 +527,10 @@ class BaseStation:
 
     def _record(self, k: int, pose: Pose, done: bool) -> None:
         """Sample k is final: its odometry pose, and the path end if first reached here."""
-        self.odometry[k] = (pose.x, pose.y, pose.theta)
+        p = (pose.x, pose.y, pose.theta)
+        self.odometry[k] = p
+        for sink in self.odometry_sinks:
+            sink(k, p)
         if done and self.done_k is None:
             self.done_k = k
 
@@ -650,6 +699,15 @@ class BaseStation:
         s = c.k * self.N
         self.switches.prune(s)
         keep = self.switches.in_force(s)
+        if self.keep is not None and len(self.sent) > 1:
+            # Bounded: a packet sent more than h + keep periods ago that is not the one
+            # in force can no longer be played (a newer one would have to be lost every
+            # time, and then it has run dry); even if no report ever arrives, at most
+            # that many stay. The newest is always kept (the best guess for a gap).
+            old = c.k - self.h - self.keep
+            newest = max(self.sent)
+            for q in [q for q in self.sent if q < old and q not in (newest, keep)]:
+                del self.sent[q]
         if keep is None:
             # No switch known yet: any packet sent so far may still be waiting in the
             # actuator (it shows up in the next measurement's log), so keep them all.

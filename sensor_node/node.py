@@ -27,7 +27,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from common.auth import AuthDecoder, ChannelAuth
+from common.records import RecordLog
 from common.schedule import SafetyRule
+from common.stats import Reservoir
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 from sensor_node.actuator_buffer import ActuatorBuffer, Applied
@@ -74,7 +76,12 @@ class SensorStats:
     control_implausible: int = 0  # answers a sample not taken yet, or the wrong shape
     control_old_epoch: int = 0  # answers a sample of an earlier boot of this node
     control_expired: int = 0  # its whole plan is already in the past (packet-based control)
-    rtt_ns: list[int] = field(default_factory=list)
+    # Round-trip delay (1) of each packet accepted into the buffer (bounded memory).
+    rtt_ns: Reservoir = field(default_factory=Reservoir)
+    # Every plausible control packet, accepted or stale: how many, and how many came
+    # more than NT after the sampling instant of the measurement they answer.
+    round_trips: int = 0
+    late_round_trips: int = 0
 
 
 class SensorNode:
@@ -85,6 +92,10 @@ class SensorNode:
     ``epoch`` is this boot's epoch, on every measurement. ``key``: the pre-shared key
     (common.auth); with it every measurement is sealed and only authenticated, fresh control
     packets are acted on. None: the plain wire format.
+    The per-slot and per-sample records go to ``slots`` and ``samples``
+    (:class:`common.records.RecordLog`): a shell adds a sink that streams them to its
+    traces, and ``keep`` bounds how many stay in memory (all by default); the round-trip
+    times (1) are a bounded :class:`common.stats.Reservoir`.
     """
 
     def __init__(
@@ -95,6 +106,7 @@ class SensorNode:
         t0_ns: int = 0,
         epoch: int = 0,
         key: bytes | None = None,
+        keep: int | None = None,
     ) -> None:
         sc = system.scenario
         cfg = system.cfg
@@ -140,8 +152,10 @@ class SensorNode:
         self.ack = -1
         self._send_time: dict[int, int] = {}
         self.stats = SensorStats()
-        self.slots: list[SlotRecord] = []
-        self.samples: list[SampleRecord] = []
+        # The newest `keep` records (all with None); sinks see every one.
+        self.slots: RecordLog[SlotRecord] = RecordLog(keep)
+        self.samples: RecordLog[SampleRecord] = RecordLog(keep)
+        self._t_start_ns: int | None = None
 
     # -- timing ---------------------------------------------------------------
     def slot_time(self, slot: int) -> int:
@@ -220,6 +234,8 @@ class SensorNode:
         if scale < 1.0:
             applied = replace(applied, u=u, scale=scale, safe=True)
         truth = self.plant.sample()
+        if self._t_start_ns is None and applied.kp is not None:
+            self._t_start_ns = self.slot_time(self.slot)
         self.slots.append(
             SlotRecord(
                 slot=self.slot,
@@ -273,6 +289,9 @@ class SensorNode:
                 or len(msg.u) != self.L):
             self.stats.control_implausible += 1
             return None
+        self.stats.round_trips += 1
+        if now_ns - self.slot_time(msg.k * self.N) > self.N * self.T_ns:
+            self.stats.late_round_trips += 1
         # The slot the packet would start playing at (one that arrives between act() and
         # advance() is for the next slot).
         next_slot = self.slot + (1 if self._acted is not None else 0)
@@ -297,10 +316,7 @@ class SensorNode:
     @property
     def t_start_ns(self) -> int | None:
         """When the first control action was applied: the start of the mission."""
-        for s in self.slots:
-            if s.kp is not None:
-                return s.t_ns
-        return None
+        return self._t_start_ns
 
     def truth(self) -> tuple[float, float, float]:
         """The robot's true pose (x, y, theta) from the kinematics (22)-(25)."""

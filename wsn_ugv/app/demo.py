@@ -1,4 +1,5 @@
-"""`wsn-ugv demo`: the three processes on loopback, the path once in real time.
+"""`wsn-ugv demo`: the three processes on loopback, the path once (or ``--laps L`` times)
+in real time.
 
 It starts the netem proxy (two directions), the base station and the sensor node
 as separate processes, waits until the base station has reached the path end and
@@ -13,7 +14,8 @@ stopped, stops the others with SIGTERM, and writes a run folder:
 
 Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
 N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
-malformed datagrams per second to every one of them during the run.
+malformed datagrams per second to every one of them during the run. ``--laps L``
+sets ``run.laps`` (the merged configuration goes to the run folder's ``config.toml``).
 
 ``--fault SPEC`` (:mod:`wsn_ugv.app.faults`) kills and restarts processes (:class:`Faults`);
 ``summary.json`` then has ``faults`` (docs/design.md, "Failure semantics").
@@ -36,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from common.config import ConfigError, load_config, resolve_scenario
+from common.config import ConfigError, dump_toml, load_config, resolve_scenario, run_t_max, validate
 from common.system import build_system
 from wsn_ugv.app.attack import Attack, CaptureError
 from wsn_ugv.app.faults import Fault, FaultSpecError, Timeline, fault_effects, parse_faults
@@ -93,7 +95,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--timeout",
         type=float,
         default=None,
-        help="give up after this many seconds (default run.t_max + 20)",
+        help="give up after this many seconds (default laps x run.t_max + 20)",
+    )
+    p.add_argument(
+        "--laps",
+        type=int,
+        default=None,
+        metavar="L",
+        help="drive the closed path L times (run.laps; default from the configuration)",
     )
     p.add_argument(
         "--transport",
@@ -507,6 +516,9 @@ def run(args: argparse.Namespace) -> int:
     """`wsn-ugv demo`: the three processes on loopback, the path once, summary.json."""
     try:
         cfg = load_config(args.config)
+        if getattr(args, "laps", None) is not None:
+            cfg["run"]["laps"] = args.laps
+            validate(cfg, "--laps")
         sc = resolve_scenario(cfg, args.scenario)
     except ConfigError as e:
         print(f"demo: error: {e}", file=sys.stderr)
@@ -554,7 +566,12 @@ def run(args: argparse.Namespace) -> int:
     addr, flags = transport_plan(args.transport, N)
     net = system.cfg["network"]
     py = sys.executable
-    common_args = ["--scenario", sc.name] + (["--config", args.config] if args.config else [])
+    config_file = args.config
+    if getattr(args, "laps", None) is not None:
+        # The processes read the same merged configuration, laps included.
+        config_file = str(out / "config.toml")
+        Path(config_file).write_text(dump_toml(cfg) + "\n")
+    common_args = ["--scenario", sc.name] + (["--config", config_file] if config_file else [])
     model = []
     for d in ("sc", "ca"):
         c = net[d]
@@ -609,13 +626,13 @@ def run(args: argparse.Namespace) -> int:
         "--seed",
         str(seed),
         "--duration",
-        str(cfg["run"]["t_max"] + 5.0),
+        str(run_t_max(sc.cfg) + 5.0),
         "--key-file",
         str(key_file),
         *common_args,
         *rr_flags["sensor"],
     ]
-    timeout = args.timeout if args.timeout is not None else cfg["run"]["t_max"] + 20.0
+    timeout = args.timeout if args.timeout is not None else run_t_max(sc.cfg) + 20.0
     if faults:
         timeout += faults[-1].t  # the last fault may restart the mission
     children: list[Child] = []
@@ -808,6 +825,12 @@ def build_summary(
             "safe_stop_s": sensor.get("safe_stop_s"),
             "resyncs": base.get("resyncs"),
             "old_epoch": {"sensor": sensor.get("old_epoch"), "base": base.get("old_epoch")},
+            "max_path_error_m": st.max_path_error_m,
+            "late_fraction": (
+                sensor["late_round_trips"] / sensor["round_trips"]
+                if sensor.get("round_trips")
+                else None
+            ),
         }
     )
     if summary["auth"]["key_mismatch"]:
