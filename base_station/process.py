@@ -1,24 +1,18 @@
 """`wsn-ugv base`: the base station as an asyncio process on the wall clock.
 
-Event-driven: it waits for measurements (it has no deadlines of its own, so it
-needs no precise timer), feeds each to the :class:`BaseStation` with its arrival
-time and sends the control packet the station returns at once. It stops by
-itself ``run.t_after_done`` seconds after the path end was reached (or on
-SIGINT/SIGTERM, or after ``--duration``), writing ``base_summary.json``; the
-per-measurement trace streams to ``base_steps.csv`` as it goes, and so do the final
-odometry poses (``base_odometry.csv``), d-hat values (``base_d_hat.csv``) and the
-control packets' send times (``base_sends.csv``). Memory stays bounded however long
-the run: the station keeps rings, the compute-time percentiles come from a bounded
-reservoir, and the summary's odometry, d-hat and send times are read back at exit.
-
-per-measurement trace streams to ``base_steps.csv`` as it goes.
+Event-driven: it waits for measurements (it has no deadlines of its own, so it needs no
+precise timer), feeds each to the :class:`BaseStation` with its arrival time and sends the
+control packet the station returns at once. It stops by itself ``run.t_after_done`` seconds
+after the path end (or on SIGINT/SIGTERM, or after ``--duration``), writing
+``base_summary.json``. The per-measurement trace, the final odometry poses, the d-hat values
+and the send times stream to ``base_steps.csv``, ``base_odometry.csv``, ``base_d_hat.csv``
+and ``base_sends.csv``; the station keeps rings, so memory stays bounded however long the run.
 
 Checkpoints: with ``--out`` (or ``--checkpoint FILE``) the whole state of the station
-(:meth:`BaseStation.snapshot`) and what the summary needs of this shell (the send times) are
-written atomically (a temporary file, then ``os.replace``) after a measurement, at most once
-per NT, to ``OUT/base_checkpoint.msgpack``. ``--resume`` starts from that file, as a new boot
-epoch, and appends to ``base_steps.csv``: ``kill -9`` loses at most the last NT. See
-docs/design.md, "Failure semantics".
+(:meth:`BaseStation.snapshot`) is written atomically after a measurement, at most once per
+NT, to ``OUT/base_checkpoint.msgpack``. ``--resume`` starts from it as a new boot epoch and
+appends to the traces: ``kill -9`` loses at most the last NT (docs/design.md, "Failure
+semantics").
 """
 
 from __future__ import annotations

@@ -278,6 +278,7 @@ class BaseStation:
             "u_bar": _arr(self.trigger.u_bar),
             "odometry": [[k, list(v)] for k, v in self.odometry.items()],
             "d_hat": [[k, v] for k, v in self.d_hat.items()],
+            "d_hat_streamed": self._d_hat_streamed,
             "done_k": self.done_k,
             "t_committed_ns": self._t_committed_ns,
             "last_y": _arr(self._last_y),
@@ -345,6 +346,7 @@ class BaseStation:
         self.trigger.u_bar = _unarr(st["u_bar"])
         self.odometry = {int(k): tuple(float(x) for x in v) for k, v in st["odometry"]}
         self.d_hat = {int(k): float(v) for k, v in st["d_hat"]}
+        self._d_hat_streamed = int(st["d_hat_streamed"])
         self.done_k = st["done_k"]
         self._t_committed_ns = st["t_committed_ns"]
         self._last_y = _unarr(st["last_y"])

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterator
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 R = TypeVar("R")
 
@@ -41,7 +41,10 @@ class RecordLog(Generic[R]):
     def __iter__(self) -> Iterator[R]:
         return iter(self._items)
 
-    def __getitem__(self, i: int) -> R:
+    def __getitem__(self, i: int | slice) -> Any:
+        """The i-th record in memory (negative from the newest), or a list for a slice."""
+        if isinstance(i, slice):
+            return list(self._items)[i]
         return self._items[i]
 
     def __bool__(self) -> bool:

@@ -21,7 +21,8 @@ def _meas(k: int, epoch: int, seq: int | None = None, w=(0.0, 0.0), t_ns: int | 
 
 # What a station is built from (the same System on both sides) or does not checkpoint on
 # purpose: its own boot epoch, the per-measurement trace (streamed by the shell), observers.
-_NOT_STATE = {"system", "pursuit", "controller", "kf", "steps", "epoch", "applied_sinks"}
+_NOT_STATE = {"system", "pursuit", "controller", "kf", "steps", "epoch", "applied_sinks",
+              "odometry_sinks", "d_hat_sinks"}
 
 
 def _same(a, b, where: str) -> None:

@@ -1,24 +1,18 @@
 """`wsn-ugv demo`: the three processes on loopback, the path once (or ``--laps L`` times)
 in real time.
 
-It starts the netem proxy (two directions), the base station and the sensor node
-as separate processes, waits until the base station has reached the path end and
-stopped, stops the others with SIGTERM, and writes a run folder:
+It starts the netem proxy (two directions), the base station and the sensor node as
+separate processes, waits until the base station has reached the path end and stopped,
+stops the others with SIGTERM, and writes a run folder: the processes' traces and logs,
+their summaries, and ``summary.json`` (``completed``, ``J1``-``J4``, ``J1_true``,
+``J2_true``, ``packets``, ``rejected``, ``lateness_ms``, ``rtt_ms``, ``addresses``, ...),
+computed by the same :func:`wsn_ugv.app.sim.summarize_run` as in virtual time.
 
-* the processes' traces (``sensor_slots.csv``, ``sensor_samples.csv``,
-  ``base_steps.csv``, ``netem.csv``) and logs (``*.log``);
-* their summaries (``sensor_summary.json``, ``base_summary.json``, ``netem_stats.json``);
-* ``summary.json`` with the keys ``completed``, ``J1``-``J4`` (and ``J1_true``,
-  ``J2_true``), ``packets``, ``rejected``, ``lateness_ms``, ``rtt_ms``, ``addresses``
-  and more, computed by the same :func:`wsn_ugv.app.sim.summarize_run` as in virtual time.
-
-Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
-N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
-malformed datagrams per second to every one of them during the run. ``--laps L``
-sets ``run.laps`` (the merged configuration goes to the run folder's ``config.toml``).
-
-``--fault SPEC`` (:mod:`wsn_ugv.app.faults`) kills and restarts processes (:class:`Faults`);
-``summary.json`` then has ``faults`` (docs/design.md, "Failure semantics").
+Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side N+2,
+base station N+3, proxy control N+4. ``--malformed RATE`` sends malformed datagrams to every
+one of them; ``--laps L`` sets ``run.laps``; ``--fault SPEC`` (:mod:`wsn_ugv.app.faults`)
+kills and restarts processes and ``summary.json`` then has ``faults`` (docs/design.md,
+"Failure semantics").
 """
 
 from __future__ import annotations

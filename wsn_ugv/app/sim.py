@@ -1,27 +1,17 @@
 """Deterministic discrete-event runner in virtual time.
 
-It wires the sans-IO sensor node, the two network links (the same ``netem.Link``
-the UDP proxy uses) and the sans-IO base station together in memory. Real
-encoded datagrams cross the links, so the wire codec is exercised too.
+It wires the sans-IO sensor node, the two network links (the same ``netem.Link`` the UDP
+proxy uses) and the sans-IO base station together in memory; real encoded datagrams cross
+the links. Event order at one instant: sensing (0), network releases and base-station sends
+(1), actuation (2), so that with a zero-delay network (scenarios a, b, c) a measurement taken
+at kNT is answered before the actuation at kNT, as the paper's delay-free loops assume. Time
+is integer nanoseconds, so a run is bit-for-bit deterministic.
 
-Event order at one instant: sensing (0), network releases and base-station
-sends (1), actuation (2). With a zero-delay network (scenarios a, b, c) a
-measurement taken at kNT is answered before the actuation at kNT, which is
-what the paper's delay-free loops assume. Time is integer nanoseconds, so delays
-are continuous (not rounded to T) and a run is bit-for-bit deterministic.
-
-``faults=`` (:mod:`wsn_ugv.app.faults`) kills and restarts the emulated processes at given
-instants, as ``wsn-ugv demo --fault`` does on the wall clock: a dead process drops what
-reaches it; the base station checkpoints at most once per NT and a restarted one continues
-from its last checkpoint (``BaseStation.restore``) as a new boot epoch; a restarted sensor
-node is a new robot at the path start with a new boot epoch; a restarted netem proxy starts
-its links afresh (same seed, as the proxy's ``--seed``). Fault instants come first at their
-instant (before sensing).
-
-Memory: a one-lap run keeps every record of the cores (tests and ``--trace`` read
-them). A run of several laps (``run.laps``) keeps only rings of them; what the cost
-indexes need streams into compact arrays (:class:`_Recorder`: about 90 bytes per fast
-slot), from which :func:`summarize_run` computes exactly what it would from the records.
+``faults=`` (:mod:`wsn_ugv.app.faults`) kills and restarts the emulated processes, as
+``demo --fault`` does on the wall clock (docs/design.md, "Failure semantics"). Memory: a
+one-lap run keeps every record of the cores (tests and ``--trace`` read them); a run of
+several laps keeps rings, and what the indexes need streams into compact arrays
+(:class:`_Recorder`), from which :func:`summarize_run` computes the same numbers.
 """
 
 from __future__ import annotations

@@ -159,9 +159,9 @@ def test_the_test_loop_is_the_virtual_runner():
     lp = Loop(r.system, 1).run(10.0)
     n = len(lp.node.slots)
     assert n == 100
-    assert lp.node.slots == r.node.slots[:n]
-    assert lp.node.samples == r.node.samples[: len(lp.node.samples)]
-    assert lp.station.steps == r.station.steps[: len(lp.station.steps)]
+    assert list(lp.node.slots) == r.node.slots[:n]
+    assert list(lp.node.samples) == r.node.samples[: len(lp.node.samples)]
+    assert list(lp.station.steps) == r.station.steps[: len(lp.station.steps)]
     for mine, theirs in ((lp.sc, r.links[0]), (lp.ca, r.links[1])):
         assert len(mine.records) > 40
         assert mine.records == theirs.records[: len(mine.records)]
