@@ -44,13 +44,13 @@ def real_datagrams() -> dict[str, list[bytes]]:
     r = VirtualRunner(system, 1, auth=False)
     seen: dict[str, list[bytes]] = {"ctrl": [], "meas": []}
     for link, kind in ((r.sc_link, "meas"), (r.ca_link, "ctrl")):
-        orig = link.receive_datagram
+        orig = link.receive
 
         def rec(data: bytes, t: int, orig=orig, kind=kind):  # noqa: ANN202
             seen[kind].append(data)
             return orig(data, t)
 
-        link.receive_datagram = rec  # type: ignore[method-assign]
+        link.receive = rec  # type: ignore[method-assign]
     r.run()
     rows = {len(decode(d).u) for d in seen["ctrl"]}
     assert rows == {system.h * system.N}, rows
