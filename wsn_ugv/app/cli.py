@@ -41,7 +41,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         except FaultSpecError as e:
             print(f"wsn-ugv simulate: error: --fault: {e}", file=sys.stderr)
             return 2
-    res = simulate(sc, seed, faults)
+    # A trace needs every record; a run of many laps otherwise keeps only rings.
+    res = simulate(sc, seed, faults, keep_records=True if args.trace else None)
     s = clean(res.summary())
     if args.trace:
         from wsn_ugv.app.traces import write_run_traces
@@ -386,6 +387,12 @@ MOUNTS: dict[str, tuple[str, str, str, str]] = {
         "add_arguments",
         "run",
         "run the three processes on loopback and the path once",
+    ),
+    "soak": (
+        "wsn_ugv.app.soak",
+        "add_arguments",
+        "run",
+        "packet-disorder limits: a grid of delays/losses/any key, seeds in virtual time",
     ),
     "report": (
         "wsn_ugv.app.report",

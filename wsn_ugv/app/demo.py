@@ -1,22 +1,18 @@
-"""`wsn-ugv demo`: the three processes on loopback, the path once in real time.
+"""`wsn-ugv demo`: the three processes on loopback, the path once (or ``--laps L`` times)
+in real time.
 
-It starts the netem proxy (two directions), the base station and the sensor node
-as separate processes, waits until the base station has reached the path end and
-stopped, stops the others with SIGTERM, and writes a run folder:
+It starts the netem proxy (two directions), the base station and the sensor node as
+separate processes, waits until the base station has reached the path end and stopped,
+stops the others with SIGTERM, and writes a run folder: the processes' traces and logs,
+their summaries, and ``summary.json`` (``completed``, ``J1``-``J4``, ``J1_true``,
+``J2_true``, ``packets``, ``rejected``, ``lateness_ms``, ``rtt_ms``, ``addresses``, ...),
+computed by the same :func:`wsn_ugv.app.sim.summarize_run` as in virtual time.
 
-* the processes' traces (``sensor_slots.csv``, ``sensor_samples.csv``,
-  ``base_steps.csv``, ``netem.csv``) and logs (``*.log``);
-* their summaries (``sensor_summary.json``, ``base_summary.json``, ``netem_stats.json``);
-* ``summary.json`` with the keys ``completed``, ``J1``-``J4`` (and ``J1_true``,
-  ``J2_true``), ``packets``, ``rejected``, ``lateness_ms``, ``rtt_ms``, ``addresses``
-  and more, computed by the same :func:`wsn_ugv.app.sim.summarize_run` as in virtual time.
-
-Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side
-N+2, base station N+3, proxy control N+4. ``--malformed RATE`` sends that many
-malformed datagrams per second to every one of them during the run.
-
-``--fault SPEC`` (:mod:`wsn_ugv.app.faults`) kills and restarts processes (:class:`Faults`);
-``summary.json`` then has ``faults`` (docs/design.md, "Failure semantics").
+Ports, from ``--port-base N``: sensor node N, proxy sensor side N+1, proxy base side N+2,
+base station N+3, proxy control N+4. ``--malformed RATE`` sends malformed datagrams to every
+one of them; ``--laps L`` sets ``run.laps``; ``--fault SPEC`` (:mod:`wsn_ugv.app.faults`)
+kills and restarts processes and ``summary.json`` then has ``faults`` (docs/design.md,
+"Failure semantics").
 """
 
 from __future__ import annotations
@@ -36,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from common.config import ConfigError, load_config, resolve_scenario
+from common.config import ConfigError, dump_toml, load_config, resolve_scenario, run_t_max, validate
 from common.system import build_system
 from wsn_ugv.app.attack import Attack, CaptureError
 from wsn_ugv.app.faults import Fault, FaultSpecError, Timeline, fault_effects, parse_faults
@@ -93,7 +89,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--timeout",
         type=float,
         default=None,
-        help="give up after this many seconds (default run.t_max + 20)",
+        help="give up after this many seconds (default laps x run.t_max + 20)",
+    )
+    p.add_argument(
+        "--laps",
+        type=int,
+        default=None,
+        metavar="L",
+        help="drive the closed path L times (run.laps; default from the configuration)",
     )
     p.add_argument(
         "--transport",
@@ -507,6 +510,9 @@ def run(args: argparse.Namespace) -> int:
     """`wsn-ugv demo`: the three processes on loopback, the path once, summary.json."""
     try:
         cfg = load_config(args.config)
+        if getattr(args, "laps", None) is not None:
+            cfg["run"]["laps"] = args.laps
+            validate(cfg, "--laps")
         sc = resolve_scenario(cfg, args.scenario)
     except ConfigError as e:
         print(f"demo: error: {e}", file=sys.stderr)
@@ -554,7 +560,12 @@ def run(args: argparse.Namespace) -> int:
     addr, flags = transport_plan(args.transport, N)
     net = system.cfg["network"]
     py = sys.executable
-    common_args = ["--scenario", sc.name] + (["--config", args.config] if args.config else [])
+    config_file = args.config
+    if getattr(args, "laps", None) is not None:
+        # The processes read the same merged configuration, laps included.
+        config_file = str(out / "config.toml")
+        Path(config_file).write_text(dump_toml(cfg) + "\n")
+    common_args = ["--scenario", sc.name] + (["--config", config_file] if config_file else [])
     model = []
     for d in ("sc", "ca"):
         c = net[d]
@@ -609,13 +620,13 @@ def run(args: argparse.Namespace) -> int:
         "--seed",
         str(seed),
         "--duration",
-        str(cfg["run"]["t_max"] + 5.0),
+        str(run_t_max(sc.cfg) + 5.0),
         "--key-file",
         str(key_file),
         *common_args,
         *rr_flags["sensor"],
     ]
-    timeout = args.timeout if args.timeout is not None else cfg["run"]["t_max"] + 20.0
+    timeout = args.timeout if args.timeout is not None else run_t_max(sc.cfg) + 20.0
     if faults:
         timeout += faults[-1].t  # the last fault may restart the mission
     children: list[Child] = []
@@ -808,6 +819,12 @@ def build_summary(
             "safe_stop_s": sensor.get("safe_stop_s"),
             "resyncs": base.get("resyncs"),
             "old_epoch": {"sensor": sensor.get("old_epoch"), "base": base.get("old_epoch")},
+            "max_path_error_m": st.max_path_error_m,
+            "late_fraction": (
+                sensor["late_round_trips"] / sensor["round_trips"]
+                if sensor.get("round_trips")
+                else None
+            ),
         }
     )
     if summary["auth"]["key_mismatch"]:

@@ -1,27 +1,23 @@
 """Deterministic discrete-event runner in virtual time.
 
-It wires the sans-IO sensor node, the two network links (the same ``netem.Link``
-the UDP proxy uses) and the sans-IO base station together in memory. Real
-encoded datagrams cross the links, so the wire codec is exercised too.
+It wires the sans-IO sensor node, the two network links (the same ``netem.Link`` the UDP
+proxy uses) and the sans-IO base station together in memory; real encoded datagrams cross
+the links. Event order at one instant: sensing (0), network releases and base-station sends
+(1), actuation (2), so that with a zero-delay network (scenarios a, b, c) a measurement taken
+at kNT is answered before the actuation at kNT, as the paper's delay-free loops assume. Time
+is integer nanoseconds, so a run is bit-for-bit deterministic.
 
-Event order at one instant: sensing (0), network releases and base-station
-sends (1), actuation (2). With a zero-delay network (scenarios a, b, c) a
-measurement taken at kNT is answered before the actuation at kNT, which is
-what the paper's delay-free loops assume. Time is integer nanoseconds, so delays
-are continuous (not rounded to T) and a run is bit-for-bit deterministic.
-
-``faults=`` (:mod:`wsn_ugv.app.faults`) kills and restarts the emulated processes at given
-instants, as ``wsn-ugv demo --fault`` does on the wall clock: a dead process drops what
-reaches it; the base station checkpoints at most once per NT and a restarted one continues
-from its last checkpoint (``BaseStation.restore``) as a new boot epoch; a restarted sensor
-node is a new robot at the path start with a new boot epoch; a restarted netem proxy starts
-its links afresh (same seed, as the proxy's ``--seed``). Fault instants come first at their
-instant (before sensing).
+``faults=`` (:mod:`wsn_ugv.app.faults`) kills and restarts the emulated processes, as
+``demo --fault`` does on the wall clock (docs/design.md, "Failure semantics"). Memory: a
+one-lap run keeps every record of the cores (tests and ``--trace`` read them); a run of
+several laps keeps rings, and what the indexes need streams into compact arrays
+(:class:`_Recorder`), from which :func:`summarize_run` computes the same numbers.
 """
 
 from __future__ import annotations
 
 import heapq
+from array import array
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -31,7 +27,7 @@ import numpy as np
 
 from base_station.station import BaseStation
 from common.auth import virtual_key
-from common.config import ConfigError, Scenario
+from common.config import ConfigError, Scenario, run_t_max
 from common.costs import Costs, cost_indexes
 from common.energy import energy_summary
 from common.system import T_NS_PER_S, System, build_system
@@ -47,7 +43,12 @@ from wsn_ugv.app.faults import Fault, Timeline, fault_effects
 PRIO_FAULT, PRIO_SAMPLE, PRIO_NET, PRIO_ACT = -1, 0, 1, 2
 
 
-def make_links(system: System, seed: int) -> tuple[Link, Link]:
+# Records kept in memory by a bounded run: the newest this many slots, samples, steps and
+# sensing periods of odometry and d-hat.
+RING = 64
+
+
+def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Link, Link]:
     """The sensor-to-controller and controller-to-actuator links of a scenario: eq. (2)
     delays and eqs. (3)-(4) losses, and the impairments beyond the paper that
     ``network.sc``/``network.ca`` turn on (the same classes as the proxy's)."""
@@ -55,7 +56,9 @@ def make_links(system: System, seed: int) -> tuple[Link, Link]:
     links = []
     for stream, d in enumerate(("sc", "ca")):
         if not system.scenario.network:
-            links.append(Link(d, None, None, seed=seed, stream=stream))
+            links.append(
+                Link(d, None, None, seed=seed, stream=stream, keep_records=keep_records)
+            )
             continue
         c = net[d]
         ge = (c["ge_p"], c["ge_r"], c["ge_1h"], c["ge_1k"])
@@ -76,6 +79,7 @@ def make_links(system: System, seed: int) -> tuple[Link, Link]:
             gemodel=gemodel,
             duplicate=Duplication(c["duplicate"]) if c["duplicate"] > 0 else None,
             delay_trace=trace,
+            keep_records=keep_records,
         ))
     return links[0], links[1]
 
@@ -94,6 +98,9 @@ class RunResult:
     costs_true: Costs
     packets: dict[str, dict[str, int]]
     disturbance_rms_error_ratio: float | None
+    max_path_error_m: float | None = None
+    dry_slots: int = 0
+    late_fraction: float | None = None
     lateness_ns: list[int] = field(default_factory=list)
     node: SensorNode | None = None
     station: BaseStation | None = None
@@ -119,6 +126,9 @@ class RunResult:
             "t_start": self.t_start,
             "packets": self.packets,
             "disturbance_rms_error_ratio": self.disturbance_rms_error_ratio,
+            "max_path_error_m": self.max_path_error_m,
+            "dry_slots": self.dry_slots,
+            "late_fraction": self.late_fraction,
             "energy": self.energy,
             **extra,
         }
@@ -140,11 +150,86 @@ def index_fields(costs: Costs, costs_true: Costs) -> dict[str, Any]:
     }
 
 
+class _Recorder:
+    """What :func:`summarize_run` needs from a run, streamed into compact arrays.
+
+    The node's slot records and the station's final odometry and d-hat arrive through
+    their sinks; only numbers are kept (no record objects), so a run of many laps costs
+    about 90 bytes per fast slot, and :meth:`data` rebuilds the very arrays
+    :meth:`RunData.from_objects` would.
+    """
+
+    def __init__(self, node: SensorNode, station: BaseStation) -> None:
+        self.slot = array("q")
+        self.pose = array("d")
+        self.d = array("d")
+        self.u = array("d")
+        self.w = array("d")
+        self.odo_k = array("q")
+        self.odo_p = array("d")
+        self.dh_s = array("q")
+        self.dh_v = array("d")
+        node.slots.sinks.append(self._slot)
+        station.odometry_sinks.append(self._odometry)
+        station.d_hat_sinks.append(self._d_hat)
+
+    def _slot(self, rec: Any) -> None:
+        self.slot.append(rec.slot)
+        self.pose.extend(rec.pose)
+        self.d.append(rec.d)
+        self.u.extend(rec.u)
+        self.w.extend(rec.w)
+
+    def motor_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The applied voltages, true wheel speeds and disturbance per slot (the energy)."""
+        u = np.frombuffer(self.u, dtype=float).reshape(-1, 2).copy()
+        w = np.frombuffer(self.w, dtype=float).reshape(-1, 2).copy()
+        return u, w, np.array(self.d, dtype=float)
+
+    def _odometry(self, k: int, pose: tuple[float, float, float]) -> None:
+        self.odo_k.append(k)
+        self.odo_p.extend(pose)
+
+    def _d_hat(self, s: int, v: float) -> None:
+        self.dh_s.append(s)
+        self.dh_v.append(v)
+
+    def data(
+        self,
+        node: SensorNode,
+        station: BaseStation,
+        sc_sends: Any,
+        ca_sends: Any,
+        t_end_ns: int,
+    ) -> RunData:
+        station.flush_records()
+        poses = np.frombuffer(self.odo_p, dtype=float).reshape(-1, 3)
+        odometry = {int(k): tuple(map(float, p)) for k, p in zip(self.odo_k, poses, strict=True)}
+        d_hat = {int(s): float(v) for s, v in zip(self.dh_s, self.dh_v, strict=True)}
+        ts = node.t_start_ns
+        return RunData(
+            odometry=odometry,
+            done_k=station.done_k,
+            d_hat=d_hat,
+            slot=np.array(self.slot, dtype=int),
+            true_pose=np.frombuffer(self.pose, dtype=float).reshape(-1, 3).copy(),
+            true_d=np.array(self.d, dtype=float),
+            final_xy=tuple(node.truth()[:2]),
+            t_start=None if ts is None else (ts - node.t0_ns) / T_NS_PER_S,
+            sc_sends=np.array(sc_sends, dtype=float) / T_NS_PER_S,
+            ca_sends=np.array(ca_sends, dtype=float) / T_NS_PER_S,
+            t_end=t_end_ns / T_NS_PER_S,
+        )
+
+
 class VirtualRunner:
     """Runs one scenario in virtual time (optionally with ``faults``, see the module doc).
 
     The datagrams are authenticated as on the wall clock (common.auth), with a key derived
     from the seed (:func:`common.auth.virtual_key`); ``auth=False`` runs the plain format.
+    ``keep_records``: keep every record of the cores in memory (the default for a
+    one-lap run or a run with faults), or only rings of them (the default with
+    ``run.laps`` > 1).
     """
 
     def __init__(
@@ -154,14 +239,21 @@ class VirtualRunner:
         robot: str = "ugv1",
         faults: Sequence[Fault] = (),
         auth: bool = True,
+        keep_records: bool | None = None,
     ) -> None:
         self.system = system
         self.seed = seed
         self.robot = robot
         self.key = virtual_key(seed) if auth else None
-        self.node = SensorNode(system, seed, robot, key=self.key)
-        self.station = BaseStation(system, robot, key=self.key)
-        self.sc_link, self.ca_link = make_links(system, seed)
+        if keep_records is None:
+            # The recorder follows one node and one station: a run with restarts keeps all.
+            keep_records = system.cfg["run"]["laps"] == 1 or bool(faults)
+        self.keep_records = keep_records
+        keep = None if keep_records else RING
+        self.node = SensorNode(system, seed, robot, key=self.key, keep=keep)
+        self.station = BaseStation(system, robot, key=self.key, keep=keep)
+        self.recorder = None if keep_records else _Recorder(self.node, self.station)
+        self.sc_link, self.ca_link = make_links(system, seed, keep_records=keep_records)
         self.compute_ns = (
             round(system.cfg["network"]["compute_delay"] * T_NS_PER_S)
             if system.scenario.network
@@ -170,8 +262,8 @@ class VirtualRunner:
         self._q: list[tuple[int, int, int, Callable[[int], None]]] = []
         self._n = 0
         self.now = 0
-        self.sc_sends: list[int] = []
-        self.ca_sends: list[int] = []
+        self.sc_sends = array("q")
+        self.ca_sends = array("q")
         # Datagram sizes, for the radio energy (common/energy.py): bytes, not just packets.
         self.sizes: dict[str, Counter[int]] = {
             k: Counter() for k in ("sc_sent", "sc_delivered", "ca_sent", "ca_delivered")
@@ -293,7 +385,7 @@ class VirtualRunner:
     def run(self) -> RunResult:
         """Run the events in time order until the path end (+ run.t_after_done) or t_max."""
         cfg = self.system.cfg["run"]
-        t_max = round(cfg["t_max"] * T_NS_PER_S)
+        t_max = round(run_t_max(self.system.cfg) * T_NS_PER_S)
         after = round(cfg["t_after_done"] * T_NS_PER_S)
         stop_at = t_max
         for f in self.faults:
@@ -323,7 +415,8 @@ class VirtualRunner:
             sc_sends,
             ca_sends,
             self.now - t0,
-            self.sizes,
+            sizes=self.sizes,
+            recorder=self.recorder,
         )
         res.safe_stops = sum(n.watchdog.safe_stops for n in self.nodes)
         res.safe_stop_s = sum(n.watchdog.safe_stop_s for n in self.nodes)
@@ -419,6 +512,7 @@ class RunStats:
     reached: bool
     t_done: float | None
     disturbance_rms_error_ratio: float | None
+    max_path_error_m: float | None = None  # the true robot's largest distance from the path
 
 
 def summarize_run(system: System, data: RunData) -> RunStats:
@@ -444,7 +538,12 @@ def summarize_run(system: System, data: RunData) -> RunStats:
     ratio = None
     if system.scenario.filter and system.scenario.disturbance:
         ratio = disturbance_error_ratio(data, system, t_skip=2.0)
-    return RunStats(costs, costs_true, completed, reached, t_done, ratio)
+    max_err = (
+        float(np.max(system.path.distance(data.true_pose[:, :2])))
+        if len(data.true_pose)
+        else None
+    )
+    return RunStats(costs, costs_true, completed, reached, t_done, ratio, max_err)
 
 
 def collect(
@@ -453,17 +552,22 @@ def collect(
     node: SensorNode,
     station: BaseStation,
     links: tuple[Link, Link],
-    sc_sends: list[int],
-    ca_sends: list[int],
+    sc_sends: Any,
+    ca_sends: Any,
     t_end_ns: int,
     sizes: dict[str, Counter[int]] | None = None,
+    recorder: _Recorder | None = None,
 ) -> RunResult:
     """The virtual runner's result: the shared statistics plus the objects for traces."""
-    data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
+    if recorder is None:
+        data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
+    else:
+        data = recorder.data(node, station, sc_sends, ca_sends, t_end_ns)
     st = summarize_run(system, data)
+    rt = node.stats.round_trips
     energy = None
     if sizes is not None:
-        energy = run_energy(system, sizes, node, t_end_ns / T_NS_PER_S)
+        energy = run_energy(system, sizes, node, t_end_ns / T_NS_PER_S, recorder)
     return RunResult(
         scenario=system.scenario.name,
         seed=seed,
@@ -475,6 +579,9 @@ def collect(
         costs_true=st.costs_true,
         packets={"sc": _packets(links[0], len(sc_sends)), "ca": _packets(links[1], len(ca_sends))},
         disturbance_rms_error_ratio=st.disturbance_rms_error_ratio,
+        max_path_error_m=st.max_path_error_m,
+        dry_slots=node.buffer.dry_slots,
+        late_fraction=node.stats.late_round_trips / rt if rt else None,
         lateness_ns=[x.now_ns - x.t_ns for x in node.slots],
         node=node,
         station=station,
@@ -489,14 +596,21 @@ def _expand(sizes: Counter[int]) -> list[int]:
 
 
 def run_energy(
-    system: System, sizes: dict[str, Counter[int]], node: SensorNode, duration_s: float
+    system: System,
+    sizes: dict[str, Counter[int]],
+    node: SensorNode,
+    duration_s: float,
+    recorder: _Recorder | None = None,
 ) -> dict[str, Any]:
     """The ``energy`` section of a run: the radios from the datagram sizes, the motors from
-    the per-slot truth (common/energy.py)."""
-    slots = node.slots
-    u = np.array([x.u for x in slots]) if slots else np.zeros((0, 2))
-    w = np.array([x.w for x in slots]) if slots else np.zeros((0, 2))
-    d = np.array([x.d for x in slots]) if slots else np.zeros(0)
+    the per-slot truth (common/energy.py), from the records or the compact recorder."""
+    if recorder is not None:
+        u, w, d = recorder.motor_arrays()
+    else:
+        slots = node.slots
+        u = np.array([x.u for x in slots]) if slots else np.zeros((0, 2))
+        w = np.array([x.w for x in slots]) if slots else np.zeros((0, 2))
+        d = np.array([x.d for x in slots]) if slots else np.zeros(0)
     return energy_summary(
         system.cfg,
         _expand(sizes["sc_sent"]),
@@ -526,6 +640,14 @@ def disturbance_error_ratio(data: RunData, system: System, t_skip: float) -> flo
     return float(np.sqrt(np.mean((dh - d) ** 2)) / rms_d)
 
 
-def simulate(scenario: Scenario, seed: int, faults: Sequence[Fault] = ()) -> RunResult:
-    """One run of a scenario in virtual time (with ``faults``, see :mod:`wsn_ugv.app.faults`)."""
-    return VirtualRunner(build_system(scenario), seed, faults=faults).run()
+def simulate(
+    scenario: Scenario,
+    seed: int,
+    faults: Sequence[Fault] = (),
+    keep_records: bool | None = None,
+) -> RunResult:
+    """One run of a scenario in virtual time (with ``faults``, see :mod:`wsn_ugv.app.faults`;
+    ``keep_records`` as for :class:`VirtualRunner`)."""
+    return VirtualRunner(
+        build_system(scenario), seed, faults=faults, keep_records=keep_records
+    ).run()
