@@ -95,7 +95,7 @@ def test_base_resume_refuses_a_corrupt_checkpoint(tmp_path):
     (tmp_path / "base_checkpoint.msgpack").write_bytes(b"\x81\xa4kind\xa3bad")
     p = subprocess.run(
         [sys.executable, "-m", "base_station", "--listen", "127.0.0.1:47520", "--peer",
-         "127.0.0.1:47521", "--out", str(tmp_path), "--resume", "--rerun", "off"],
+         "127.0.0.1:47521", "--out", str(tmp_path), "--resume", "--rerun", "off", "--insecure"],
         capture_output=True, text=True, timeout=120,
     )
     assert p.returncode == 2
