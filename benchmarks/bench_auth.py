@@ -43,14 +43,22 @@ def real_datagrams() -> dict[str, list[bytes]]:
     system = build_system(resolve_scenario(load_config(), "e"))
     r = VirtualRunner(system, 1, auth=False)
     seen: dict[str, list[bytes]] = {"ctrl": [], "meas": []}
-    for link, kind in ((r.sc_link, "meas"), (r.ca_link, "ctrl")):
-        orig = link.receive_datagram
+    # Recorded where they are made: every measurement sampled, every packet the station sends.
+    sample, receive = r.node.sample, r.station.receive_datagram
 
-        def rec(data: bytes, t: int, orig=orig, kind=kind):  # noqa: ANN202
-            seen[kind].append(data)
-            return orig(data, t)
+    def rec_sample(now_ns: int):  # noqa: ANN202
+        data = sample(now_ns)
+        if data is not None:
+            seen["meas"].append(data)
+        return data
 
-        link.receive_datagram = rec  # type: ignore[method-assign]
+    def rec_receive(data: bytes, now_ns: int):  # noqa: ANN202
+        out = receive(data, now_ns)
+        seen["ctrl"].extend(out)
+        return out
+
+    r.node.sample = rec_sample  # type: ignore[method-assign]
+    r.station.receive_datagram = rec_receive  # type: ignore[method-assign]
     r.run()
     rows = {len(decode(d).u) for d in seen["ctrl"]}
     assert rows == {system.h * system.N}, rows
@@ -91,6 +99,8 @@ def measure(fn, items: list, reps: int, overhead_ns: float) -> dict[str, float]:
         "p99_us": float(np.percentile(a, 99)),
         "cpu_median_us": float(np.median(c)),
         "cpu_p99_us": float(np.percentile(c, 99)),
+        # The least disturbed batch: what a call costs when the host leaves the core alone.
+        "best_batch_us": float(c.min()),
         "n": len(single),
     }
 
@@ -162,23 +172,29 @@ def main() -> int:
             f"  MAC seal+verify: median {m['median_us']:.2f} us, p99 {m['p99_us']:.2f} us "
             f"(CPU {m['cpu_median_us']:.2f} / {m['cpu_p99_us']:.2f} us); seal alone "
             f"{r['seal']['cpu_median_us']:.2f} us, verify alone "
-            f"{r['verify']['cpu_median_us']:.2f} us (CPU medians)\n"
+            f"{r['verify']['cpu_median_us']:.2f} us (CPU medians); best batch: seal+verify "
+            f"{m['best_batch_us']:.2f} us, seal {r['seal']['best_batch_us']:.2f} us, verify "
+            f"{r['verify']['best_batch_us']:.2f} us, baseline {p['best_batch_us']:.2f} us\n"
             f"  baseline encode+decode: median {p['median_us']:.2f} us, p99 {p['p99_us']:.2f} "
             f"us (CPU {p['cpu_median_us']:.2f} us); whole authenticated path "
             f"{r['authenticated']['cpu_median_us']:.2f} us vs plain Decoder "
             f"{r['plain_decoder']['cpu_median_us']:.2f} us (+{r['added_us']:.2f} us)"
         )
-    per_end = max(
-        out[k][op]["cpu_median_us"] for k in ("ctrl", "meas") for op in ("seal", "verify")
-    )
-    both = max(out[k]["mac"]["cpu_median_us"] for k in ("ctrl", "meas"))
-    out["goal_met_per_end"] = per_end <= GOAL_US
-    out["goal_met_seal_plus_verify"] = both <= GOAL_US
-    print(
-        f"goal: MAC <= {GOAL_US} us per datagram: one end's MAC (seal or verify) at most "
-        f"{per_end:.2f} us ({'met' if per_end <= GOAL_US else 'NOT met'}); seal+verify at most "
-        f"{both:.2f} us ({'met' if both <= GOAL_US else 'NOT met'})"
-    )
+    out["goal"] = {}
+    for stat in ("cpu_median_us", "best_batch_us"):
+        per_end = max(out[k][op][stat] for k in ("ctrl", "meas") for op in ("seal", "verify"))
+        both = max(out[k]["mac"][stat] for k in ("ctrl", "meas"))
+        out["goal"][stat] = {
+            "per_end_us": per_end,
+            "seal_plus_verify_us": both,
+            "per_end_met": per_end <= GOAL_US,
+            "seal_plus_verify_met": both <= GOAL_US,
+        }
+        print(
+            f"goal MAC <= {GOAL_US} us per datagram ({stat}): one end's MAC (seal or verify) "
+            f"at most {per_end:.2f} us ({'met' if per_end <= GOAL_US else 'NOT met'}); "
+            f"seal+verify at most {both:.2f} us ({'met' if both <= GOAL_US else 'NOT met'})"
+        )
     write_json_atomic(a.json, out)
     print(f"wrote {a.json}")
     return 0
