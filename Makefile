@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_netem.py
 	$(BIN)/python benchmarks/bench_startup.py
+	$(BIN)/python benchmarks/bench_auth.py
 	if [ -f benchmarks/bench_viz.py ]; then $(BIN)/python benchmarks/bench_viz.py; fi
 
 table1: $(STAMP)
