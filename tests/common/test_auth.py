@@ -385,12 +385,12 @@ def test_virtual_time_authenticates_and_the_indexes_do_not_change(system_e):
     assert a.node.decoder.accepted > 20 and a.station.decoder.accepted > 50
     assert a.node.decoder.total_rejected == 0 and a.station.decoder.total_rejected == 0
     sa, sb = a.summary(), b.summary()
-    ea, eb = sa.pop("energy", None), sb.pop("energy", None)
+    ea, eb = sa.pop("energy"), sb.pop("energy")
     assert sa == sb
-    if ea is not None:
-        sent = ea["base"]["datagrams_sent"]
-        assert sent == eb["base"]["datagrams_sent"]
-        assert ea["base"]["bytes_sent"] - eb["base"]["bytes_sent"] == OVERHEAD * sent
+    # The radio pays for the tag: 18 bytes more per datagram (bin header + 16-byte tag).
+    n_sc, n_ca = sa["packets"]["sc"]["sent"], sa["packets"]["ca"]["sent"]
+    assert ea["bytes_sent"]["sc"] - eb["bytes_sent"]["sc"] == 18 * n_sc
+    assert ea["bytes_sent"]["ca"] - eb["bytes_sent"]["ca"] == 18 * n_ca
 
 
 def test_keys_never_go_into_a_pickle_but_the_window_does():
