@@ -1,20 +1,18 @@
 """`wsn-ugv base`: the base station as an asyncio process on the wall clock.
 
-Event-driven: it waits for measurements (it has no deadlines of its own, so it
-needs no precise timer), feeds each to the :class:`BaseStation` with its arrival
-time and sends the control packet the station returns at once. It stops by
-itself ``run.t_after_done`` seconds after the path end was reached (or on
-SIGINT/SIGTERM, or after ``--duration``), writing ``base_summary.json``; the
-per-measurement trace streams to ``base_steps.csv`` as it goes, and so do the final
-odometry poses, d-hat values and send times (``base_odometry.csv``, ``base_d_hat.csv``,
-``base_sends.csv``; read back for the summary at exit: memory stays bounded).
+Event-driven: it waits for measurements (it has no deadlines of its own, so it needs no
+precise timer), feeds each to the :class:`BaseStation` with its arrival time and sends the
+control packet the station returns at once. It stops by itself ``run.t_after_done`` seconds
+after the path end (or on SIGINT/SIGTERM, or after ``--duration``), writing
+``base_summary.json``. The per-measurement trace, the final odometry poses, the d-hat values
+and the send times stream to ``base_steps.csv``, ``base_odometry.csv``, ``base_d_hat.csv``
+and ``base_sends.csv``; the station keeps rings, so memory stays bounded however long the run.
 
 Checkpoints: with ``--out`` (or ``--checkpoint FILE``) the whole state of the station
-(:meth:`BaseStation.snapshot`) is written atomically (a temporary file, then
-``os.replace``) after a measurement, at most once per NT, to
-``OUT/base_checkpoint.msgpack``. ``--resume`` starts from that file, as a new boot epoch,
-and appends to the traces: ``kill -9`` loses at most the last NT. See docs/design.md,
-"Failure semantics".
+(:meth:`BaseStation.snapshot`) is written atomically after a measurement, at most once per
+NT, to ``OUT/base_checkpoint.msgpack``. ``--resume`` starts from it as a new boot epoch and
+appends to the traces: ``kill -9`` loses at most the last NT (docs/design.md, "Failure
+semantics").
 """
 
 from __future__ import annotations
@@ -47,8 +45,8 @@ from wsn_ugv.shell.viz import sink_from_args
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"
 CHECKPOINT_NAME = "base_checkpoint.msgpack"
-RING = 64  # steps and sensing periods the station keeps in memory (the traces get all)
 CHECKPOINT_KIND = "wsn-ugv/base-process"
+RING = 64  # steps and sensing periods the station keeps in memory (the traces get all)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -123,15 +121,16 @@ class BaseProcess:
         self._dhat_csv: CsvStream | None = None
         # The station's records of one datagram wait here until its reply is sent.
         self._pending: list[tuple[str, Any]] = []
-        st = self.station
-        st.steps.sinks.append(lambda rec: self._pending.append(("step", rec)))
-        st.odometry_sinks.append(lambda k, p: self._pending.append(("odometry", (k, p))))
-        st.d_hat_sinks.append(lambda s, v: self._pending.append(("d_hat", (s, v))))
+        self.station.steps.sinks.append(lambda rec: self._pending.append(("step", rec)))
+        self.station.odometry_sinks.append(
+            lambda k, p: self._pending.append(("odometry", (k, p)))
+        )
+        self.station.d_hat_sinks.append(lambda s, v: self._pending.append(("d_hat", (s, v))))
 
     def _write_pending(self) -> None:
         """The records of the last datagram to the traces and the live view."""
-        # A row's epoch is the mission's (the sensor boot served): the read-back keeps
-        # the last mission's, as the station itself does after a resync.
+        # A row's epoch is the mission's (the sensor boot served): the read-back keeps the
+        # last mission's rows only, as the station itself does after a resync.
         epoch = self.station.sensor_epoch
         for kind, x in self._pending:
             if kind == "step":
@@ -172,8 +171,6 @@ class BaseProcess:
             station = BaseStation.restore(
                 self.system, ck["station"], args.robot, self.epoch, self.key, keep=RING
             )
-            # The send times stream to base_sends.csv (appended to after a resume).
-            self.n_sends = int(ck.get("n_sends", 0))
         except (ValueError, KeyError, TypeError) as e:
             raise ValueError(f"--resume: {path}: {e}") from None
         self.resumed_from = {
@@ -196,7 +193,6 @@ class BaseProcess:
                 "v": 1,
                 "t_ns": now,
                 "station": self.station.snapshot(),
-                "n_sends": self.n_sends,
             },
             use_bin_type=True,
         )
@@ -241,19 +237,17 @@ class BaseProcess:
         self.transport = transport
         steps_csv = None
         if self.out:
-            more = self.resumed_from is not None
+            append = self.resumed_from is not None
             steps_csv = CsvStream(
-                self.out / "base_steps.csv",
-                list(flatten(_blank_step())),
-                append=more,
+                self.out / "base_steps.csv", list(flatten(_blank_step())), append=append
             )
             self._odo_csv = CsvStream(
-                self.out / "base_odometry.csv", ["k", "x", "y", "theta", "epoch"], append=more
+                self.out / "base_odometry.csv", ["k", "x", "y", "theta", "epoch"], append=append
             )
             self._dhat_csv = CsvStream(
-                self.out / "base_d_hat.csv", ["slot", "d_hat", "epoch"], append=more
+                self.out / "base_d_hat.csv", ["slot", "d_hat", "epoch"], append=append
             )
-            self._sends_csv = CsvStream(self.out / "base_sends.csv", ["t_ns"], append=more)
+            self._sends_csv = CsvStream(self.out / "base_sends.csv", ["t_ns"], append=append)
         stop = asyncio.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
@@ -314,25 +308,26 @@ class BaseProcess:
         return 0
 
     def _read_back(self) -> tuple[dict[str, list], dict[str, float], list[int]]:
-        """Odometry, d-hat (of the last mission) and send times, from the traces (not kept
-        in memory); a row written again (after a resume) replaces the earlier one."""
+        """Odometry, d-hat and send times from the traces (not kept in memory)."""
         odometry: dict[str, list] = {}
         d_hat: dict[str, float] = {}
         sends: list[int] = []
         if self.out is None:
             return odometry, d_hat, sends
-        for name, out, key, cols in (
+        # A row written again (after a resume) replaces the earlier one; a new epoch (a
+        # sensor reboot: a new mission) starts afresh.
+        for name, got, key, cols in (
             ("base_odometry.csv", odometry, "k", ("x", "y", "theta")),
             ("base_d_hat.csv", d_hat, "slot", ("d_hat",)),
         ):
             epoch = None
             with open(self.out / name, newline="") as f:
                 for row in csv.DictReader(f):
-                    if row["epoch"] != epoch:  # a new mission (a sensor reboot)
-                        out.clear()
+                    if row["epoch"] != epoch:
+                        got.clear()
                         epoch = row["epoch"]
                     vals = [float(row[c]) for c in cols]
-                    out[row[key]] = vals if len(cols) > 1 else vals[0]
+                    got[row[key]] = vals if len(cols) > 1 else vals[0]
         with open(self.out / "base_sends.csv", newline="") as f:
             sends = [int(row["t_ns"]) for row in csv.DictReader(f)]
         return odometry, d_hat, sends

@@ -189,14 +189,13 @@ class BaseStation:
         self.stats = StationStats()
         self.keep = keep
         self.steps: RecordLog[StepRecord] = RecordLog(keep)
-        # Observers of each final odometry pose (k, pose) and d-hat value (slot, value):
-        # with keep, the dicts below hold the newest keep sensing periods only.
-        self.odometry_sinks: list[Callable[[int, tuple[float, float, float]], object]] = []
-        self.d_hat_sinks: list[Callable[[int, float], object]] = []
         # Observers of every rebuild of the actuator's inputs over a gap (step 2 above):
         # called with (first fast slot, inputs (L x 2), gap flag). Tests check them
         # against what the actuator really played.
         self.applied_sinks: list[Callable[[int, np.ndarray, bool], object]] = []
+        # Every final odometry pose and d-hat value also goes to these (the traces).
+        self.odometry_sinks: list[Callable[[int, tuple[float, float, float]], object]] = []
+        self.d_hat_sinks: list[Callable[[int, float], object]] = []
         self._period_ns = system.N * system.T_ns
         self._k_max = math.ceil(run_t_max(cfg) / (system.N * system.T)) + self.h
         self._fresh_mission()
@@ -222,8 +221,9 @@ class BaseStation:
         # Final odometry pose at every sample index (replayed samples included): J1, J2.
         self.odometry: dict[int, tuple[float, float, float]] = {}
         # d-hat at every fast slot, as finally estimated (for the disturbance plot/metric).
-        # A slot's value goes to the sinks once it can no longer change (before the
-        # committed sample's slot), the rest with flush_records() at the end of a run.
+        # With keep, the newest keep sensing periods only; the sinks get every one: a slot's
+        # value goes to them once it can no longer change (before the committed sample's
+        # slot), the rest with flush_records() at the end of a run.
         self.d_hat: dict[int, float] = {}
         self._d_hat_streamed = 0  # slots below this went to the sinks
         self.done_k: int | None = None
@@ -313,7 +313,7 @@ class BaseStation:
             raise ValueError(
                 f"checkpoint version {st.get('v')!r}, expected {cls.CHECKPOINT_VERSION}"
             )
-        station = cls(system, robot, epoch, key, keep=keep)
+        station = cls(system, robot, epoch, key, keep)
         if st.get("config") != station.config_fingerprint():
             raise ValueError(
                 "the checkpoint was made with another configuration or scenario "
@@ -346,7 +346,7 @@ class BaseStation:
         self.trigger.u_bar = _unarr(st["u_bar"])
         self.odometry = {int(k): tuple(float(x) for x in v) for k, v in st["odometry"]}
         self.d_hat = {int(k): float(v) for k, v in st["d_hat"]}
-        self._d_hat_streamed = int(st.get("d_hat_streamed", 0))
+        self._d_hat_streamed = int(st["d_hat_streamed"])
         self.done_k = st["done_k"]
         self._t_committed_ns = st["t_committed_ns"]
         self._last_y = _unarr(st["last_y"])

@@ -233,11 +233,6 @@ def validate(cfg: dict[str, Any], source: str = "config", packet_based: bool = T
         f"{source}: filter.W_scale must be > 0 and filter.q_motor >= 0",
     )
     _require(cfg["run"]["t_max"] > 0, f"{source}: run.t_max must be > 0")
-    _require(cfg["run"]["laps"] >= 1, f"{source}: run.laps must be >= 1")
-    _require(
-        cfg["run"]["laps"] == 1 or cfg["path"]["kind"] == "square",
-        f"{source}: run.laps > 1 needs a closed path (path.kind = \"square\")",
-    )
     sf = cfg["safety"]
     _require(sf["max_open_loop"] > 0, f"{source}: safety.max_open_loop must be > 0")
     _require(sf["ramp_time"] > 0, f"{source}: safety.ramp_time must be > 0")
@@ -248,6 +243,11 @@ def validate(cfg: dict[str, Any], source: str = "config", packet_based: bool = T
             f"{source}: safety.max_open_loop = {sf['max_open_loop']} s exceeds the plan a "
             f"packet carries, packet.h * timing.N * timing.T = {hNT:g} s",
         )
+    _require(cfg["run"]["laps"] >= 1, f"{source}: run.laps must be >= 1")
+    _require(
+        cfg["run"]["laps"] == 1 or cfg["path"]["kind"] == "square",
+        f"{source}: run.laps > 1 needs a closed path (path.kind = \"square\")",
+    )
     _require(cfg["run"]["cost_period"] > 0, f"{source}: run.cost_period must be > 0")
 
 

@@ -1,23 +1,17 @@
 """Deterministic discrete-event runner in virtual time.
 
-It wires the sans-IO sensor node, the two network links (the same ``netem.Link``
-the UDP proxy uses) and the sans-IO base station together in memory. Real
-encoded datagrams cross the links, so the wire codec is exercised too.
+It wires the sans-IO sensor node, the two network links (the same ``netem.Link`` the UDP
+proxy uses) and the sans-IO base station together in memory; real encoded datagrams cross
+the links. Event order at one instant: sensing (0), network releases and base-station sends
+(1), actuation (2), so that with a zero-delay network (scenarios a, b, c) a measurement taken
+at kNT is answered before the actuation at kNT, as the paper's delay-free loops assume. Time
+is integer nanoseconds, so a run is bit-for-bit deterministic.
 
-Event order at one instant: sensing (0), network releases and base-station
-sends (1), actuation (2). With a zero-delay network (scenarios a, b, c) a
-measurement taken at kNT is answered before the actuation at kNT, which is
-what the paper's delay-free loops assume. Time is integer nanoseconds, so delays
-are continuous (not rounded to T) and a run is bit-for-bit deterministic.
-
-``faults=`` (:mod:`wsn_ugv.app.faults`) kills and restarts the emulated processes at given
-instants, as ``wsn-ugv demo --fault`` does on the wall clock: a dead process drops what
-reaches it; the base station checkpoints at most once per NT and a restarted one continues
-from its last checkpoint (``BaseStation.restore``) as a new boot epoch; a restarted sensor
-node is a new robot at the path start with a new boot epoch; a restarted netem proxy starts
-its links afresh (same seed, as the proxy's ``--seed``). Fault instants come first at their
-instant (before sensing). A run of several laps keeps rings of the records, and the
-numbers the costs need in compact arrays (:class:`_Recorder`).
+``faults=`` (:mod:`wsn_ugv.app.faults`) kills and restarts the emulated processes, as
+``demo --fault`` does on the wall clock (docs/design.md, "Failure semantics"). Memory: a
+one-lap run keeps every record of the cores (tests and ``--trace`` read them); a run of
+several laps keeps rings, and what the indexes need streams into compact arrays
+(:class:`_Recorder`), from which :func:`summarize_run` computes the same numbers.
 """
 
 from __future__ import annotations
@@ -47,6 +41,8 @@ from sensor_node.node import SensorNode
 from wsn_ugv.app.faults import Fault, Timeline, fault_effects
 
 PRIO_FAULT, PRIO_SAMPLE, PRIO_NET, PRIO_ACT = -1, 0, 1, 2
+
+
 # Records kept in memory by a bounded run: the newest this many slots, samples, steps and
 # sensing periods of odometry and d-hat.
 RING = 64
@@ -55,13 +51,14 @@ RING = 64
 def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Link, Link]:
     """The sensor-to-controller and controller-to-actuator links of a scenario: eq. (2)
     delays and eqs. (3)-(4) losses, and the impairments beyond the paper that
-    ``network.sc``/``network.ca`` turn on (the same classes as the proxy's).
-    ``keep_records=False``: the links keep no per-packet records (a long run)."""
+    ``network.sc``/``network.ca`` turn on (the same classes as the proxy's)."""
     net = system.cfg["network"]
     links = []
     for stream, d in enumerate(("sc", "ca")):
         if not system.scenario.network:
-            links.append(Link(d, None, None, seed=seed, stream=stream, keep_records=keep_records))
+            links.append(
+                Link(d, None, None, seed=seed, stream=stream, keep_records=keep_records)
+            )
             continue
         c = net[d]
         ge = (c["ge_p"], c["ge_r"], c["ge_1h"], c["ge_1k"])
@@ -101,9 +98,9 @@ class RunResult:
     costs_true: Costs
     packets: dict[str, dict[str, int]]
     disturbance_rms_error_ratio: float | None
-    max_path_error_m: float | None = None  # the true robot's largest distance from the path
-    dry_slots: int = 0  # slots the actuator's buffer had run dry
-    late_fraction: float | None = None  # of the control packets, round trip (1) > NT
+    max_path_error_m: float | None = None
+    dry_slots: int = 0
+    late_fraction: float | None = None
     lateness_ns: list[int] = field(default_factory=list)
     node: SensorNode | None = None
     station: BaseStation | None = None
@@ -154,11 +151,12 @@ def index_fields(costs: Costs, costs_true: Costs) -> dict[str, Any]:
 
 
 class _Recorder:
-    """What :func:`summarize_run` and the energy need from a run, in compact arrays.
+    """What :func:`summarize_run` needs from a run, streamed into compact arrays.
 
     The node's slot records and the station's final odometry and d-hat arrive through
-    their sinks; only numbers are kept (no record objects), about 90 bytes per fast slot,
-    and :meth:`data` rebuilds the very arrays :meth:`RunData.from_objects` would.
+    their sinks; only numbers are kept (no record objects), so a run of many laps costs
+    about 90 bytes per fast slot, and :meth:`data` rebuilds the very arrays
+    :meth:`RunData.from_objects` would.
     """
 
     def __init__(self, node: SensorNode, station: BaseStation) -> None:
@@ -182,6 +180,12 @@ class _Recorder:
         self.u.extend(rec.u)
         self.w.extend(rec.w)
 
+    def motor_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The applied voltages, true wheel speeds and disturbance per slot (the energy)."""
+        u = np.frombuffer(self.u, dtype=float).reshape(-1, 2).copy()
+        w = np.frombuffer(self.w, dtype=float).reshape(-1, 2).copy()
+        return u, w, np.array(self.d, dtype=float)
+
     def _odometry(self, k: int, pose: tuple[float, float, float]) -> None:
         self.odo_k.append(k)
         self.odo_p.extend(pose)
@@ -189,12 +193,6 @@ class _Recorder:
     def _d_hat(self, s: int, v: float) -> None:
         self.dh_s.append(s)
         self.dh_v.append(v)
-
-    def motor_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The applied voltages, true wheel speeds and disturbance per slot (the energy)."""
-        u = np.frombuffer(self.u, dtype=float).reshape(-1, 2).copy()
-        w = np.frombuffer(self.w, dtype=float).reshape(-1, 2).copy()
-        return u, w, np.array(self.d, dtype=float)
 
     def data(
         self,
@@ -204,7 +202,6 @@ class _Recorder:
         ca_sends: Any,
         t_end_ns: int,
     ) -> RunData:
-        """The run as :class:`RunData` (the d-hat not yet streamed is flushed first)."""
         station.flush_records()
         poses = np.frombuffer(self.odo_p, dtype=float).reshape(-1, 3)
         odometry = {int(k): tuple(map(float, p)) for k, p in zip(self.odo_k, poses, strict=True)}
@@ -230,8 +227,9 @@ class VirtualRunner:
 
     The datagrams are authenticated as on the wall clock (common.auth), with a key derived
     from the seed (:func:`common.auth.virtual_key`); ``auth=False`` runs the plain format.
-    ``keep_records``: keep every record of the cores in memory (the default for a one-lap
-    run and with faults), or only rings of them (the default with ``run.laps`` > 1).
+    ``keep_records``: keep every record of the cores in memory (the default for a
+    one-lap run or a run with faults), or only rings of them (the default with
+    ``run.laps`` > 1).
     """
 
     def __init__(
@@ -248,9 +246,8 @@ class VirtualRunner:
         self.robot = robot
         self.key = virtual_key(seed) if auth else None
         if keep_records is None:
+            # The recorder follows one node and one station: a run with restarts keeps all.
             keep_records = system.cfg["run"]["laps"] == 1 or bool(faults)
-        if not keep_records and faults:
-            raise ValueError("a run with faults keeps its records (keep_records=True)")
         self.keep_records = keep_records
         keep = None if keep_records else RING
         self.node = SensorNode(system, seed, robot, key=self.key, keep=keep)
@@ -418,7 +415,7 @@ class VirtualRunner:
             sc_sends,
             ca_sends,
             self.now - t0,
-            self.sizes,
+            sizes=self.sizes,
             recorder=self.recorder,
         )
         res.safe_stops = sum(n.watchdog.safe_stops for n in self.nodes)
@@ -567,10 +564,10 @@ def collect(
     else:
         data = recorder.data(node, station, sc_sends, ca_sends, t_end_ns)
     st = summarize_run(system, data)
+    rt = node.stats.round_trips
     energy = None
     if sizes is not None:
         energy = run_energy(system, sizes, node, t_end_ns / T_NS_PER_S, recorder)
-    rt = node.stats.round_trips
     return RunResult(
         scenario=system.scenario.name,
         seed=seed,
@@ -651,5 +648,6 @@ def simulate(
 ) -> RunResult:
     """One run of a scenario in virtual time (with ``faults``, see :mod:`wsn_ugv.app.faults`;
     ``keep_records`` as for :class:`VirtualRunner`)."""
-    return VirtualRunner(build_system(scenario), seed, faults=faults,
-                         keep_records=keep_records).run()
+    return VirtualRunner(
+        build_system(scenario), seed, faults=faults, keep_records=keep_records
+    ).run()
