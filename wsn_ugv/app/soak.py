@@ -498,7 +498,7 @@ def render_md(result: dict[str, Any]) -> str:
                 off = r.get("outside_by_percent", {})
                 ins = ", ".join(
                     f"{k} yes" if r["inside"].get(k)
-                    else f"{k} NO" + (f" ({off[k]:+.0f} %)" if off.get(k) is not None else "")
+                    else f"{k} NO" + (f" ({off[k]:+.1f} %)" if off.get(k) is not None else "")
                     for k in WALL_INDEXES
                 )
                 lines.append(f"| {name} | {r['seed']} | {r.get('completed')} | "
