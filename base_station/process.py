@@ -105,11 +105,10 @@ class BaseProcess:
             if args.checkpoint
             else (self.out / CHECKPOINT_NAME if self.out else None)
         )
-        self.sends_ns: list[int] = []
         self.n_sends = 0
         self.compute_ns = Reservoir()
         self.checkpoints = 0
-        self.checkpoint_ns: list[int] = []
+        self.checkpoint_ns = Reservoir()
         self._ckpt_ns: int | None = None
         self._period_ns = self.system.N * self.system.T_ns
         self.resumed_from: dict | None = None
@@ -129,14 +128,19 @@ class BaseProcess:
         self.station.d_hat_sinks.append(lambda s, v: self._pending.append(("d_hat", (s, v))))
 
     def _write_pending(self) -> None:
+        """The records of the last datagram to the traces and the live view."""
+        # A row's epoch is the mission's (the sensor boot served): the read-back keeps the
+        # last mission's rows only, as the station itself does after a resync.
+        epoch = self.station.sensor_epoch
         for kind, x in self._pending:
             if kind == "step":
                 self._on_step(x)
             elif kind == "odometry" and self._odo_csv is not None:
                 k, p = x
-                self._odo_csv.write({"k": k, "x": p[0], "y": p[1], "theta": p[2]})
+                self._odo_csv.write({"k": k, "x": p[0], "y": p[1], "theta": p[2],
+                                     "epoch": epoch})
             elif kind == "d_hat" and self._dhat_csv is not None:
-                self._dhat_csv.write({"slot": x[0], "d_hat": x[1]})
+                self._dhat_csv.write({"slot": x[0], "d_hat": x[1], "epoch": epoch})
         self._pending.clear()
 
     def _on_step(self, rec: StepRecord) -> None:
@@ -167,7 +171,6 @@ class BaseProcess:
             station = BaseStation.restore(
                 self.system, ck["station"], args.robot, self.epoch, self.key, keep=RING
             )
-            self.sends_ns = [int(t) for t in ck["sends_ns"]]
         except (ValueError, KeyError, TypeError) as e:
             raise ValueError(f"--resume: {path}: {e}") from None
         self.resumed_from = {
@@ -190,7 +193,6 @@ class BaseProcess:
                 "v": 1,
                 "t_ns": now,
                 "station": self.station.snapshot(),
-                "sends_ns": self.sends_ns,
             },
             use_bin_type=True,
         )
@@ -240,10 +242,10 @@ class BaseProcess:
                 self.out / "base_steps.csv", list(flatten(_blank_step())), append=append
             )
             self._odo_csv = CsvStream(
-                self.out / "base_odometry.csv", ["k", "x", "y", "theta"], append=append
+                self.out / "base_odometry.csv", ["k", "x", "y", "theta", "epoch"], append=append
             )
             self._dhat_csv = CsvStream(
-                self.out / "base_d_hat.csv", ["slot", "d_hat"], append=append
+                self.out / "base_d_hat.csv", ["slot", "d_hat", "epoch"], append=append
             )
             self._sends_csv = CsvStream(self.out / "base_sends.csv", ["t_ns"], append=append)
         stop = asyncio.Event()
@@ -312,12 +314,20 @@ class BaseProcess:
         sends: list[int] = []
         if self.out is None:
             return odometry, d_hat, sends
-        with open(self.out / "base_odometry.csv", newline="") as f:
-            for row in csv.DictReader(f):
-                odometry[row["k"]] = [float(row[c]) for c in ("x", "y", "theta")]
-        with open(self.out / "base_d_hat.csv", newline="") as f:
-            for row in csv.DictReader(f):
-                d_hat[row["slot"]] = float(row["d_hat"])
+        # A row written again (after a resume) replaces the earlier one; a new epoch (a
+        # sensor reboot: a new mission) starts afresh.
+        for name, got, key, cols in (
+            ("base_odometry.csv", odometry, "k", ("x", "y", "theta")),
+            ("base_d_hat.csv", d_hat, "slot", ("d_hat",)),
+        ):
+            epoch = None
+            with open(self.out / name, newline="") as f:
+                for row in csv.DictReader(f):
+                    if row["epoch"] != epoch:
+                        got.clear()
+                        epoch = row["epoch"]
+                    vals = [float(row[c]) for c in cols]
+                    got[row[key]] = vals if len(cols) > 1 else vals[0]
         with open(self.out / "base_sends.csv", newline="") as f:
             sends = [int(row["t_ns"]) for row in csv.DictReader(f)]
         return odometry, d_hat, sends

@@ -273,9 +273,10 @@ class Child:
 
 
 #: The files a process writes in the run folder that a restarted one would overwrite (kept as
-#: ``<stem>.boot<i><suffix>``); the base station appends to base_steps.csv instead.
+#: ``<stem>.boot<i><suffix>``); the base station appends to its traces instead.
 BOOT_FILES = {
-    "sensor": ("sensor_slots.csv", "sensor_samples.csv", "sensor_summary.json", "sensor.rrd"),
+    "sensor": ("sensor_slots.csv", "sensor_samples.csv", "sensor_sends.csv",
+               "sensor_summary.json", "sensor.rrd"),
     "base": ("base.rrd",),
     "netem": ("netem.csv", "netem_stats.json", "netem.rrd"),
 }
