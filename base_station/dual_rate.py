@@ -191,6 +191,20 @@ class DualRateController:
             out, nxt = self.step_reference(st, v[dim - 1 :], n_ch=1)
             self._Phi[:, j] = np.concatenate([nxt.g1[:, 0], nxt.g2[:, 0]])
             self._Psi[:, j] = out[:, 0]
+        self._L = tracking_gain(self._Phi[:, : n1 + n2], self._Psi[:, : n1 + n2])
+
+    def track(self, nxt: ControllerState, miss: np.ndarray) -> ControllerState:
+        """The state after a period whose N actions were changed by ``miss`` (N x n_ch).
+
+        ``nxt`` is the state that :meth:`step` returned for the period, ``miss`` the
+        actions played minus those computed. The correction L miss makes the state an
+        observer of the controller that produced what was played (observer-based
+        anti-windup): an older packet's actions while the new one travels, 0 V before the
+        first packet, a clipped action. Without it G1's integrator winds up on errors it
+        never acted on and drives the actions to the rails (docs/design.md).
+        """
+        corr = self._L @ np.asarray(miss, dtype=float)
+        return ControllerState(nxt.g1 + corr[: self._n1], nxt.g2 + corr[self._n1 :])
 
     def initial_state(self) -> ControllerState:
         return ControllerState(self._g1.zero_state(), self._g2.zero_state())
@@ -215,6 +229,22 @@ class DualRateController:
         z[n1 + n2] = e
         nxt = self._Phi @ z
         return self._Psi @ z, ControllerState(nxt[: self._n1], nxt[self._n1 :])
+
+
+def tracking_gain(Phi: np.ndarray, Psi: np.ndarray, r: float = 1.0) -> np.ndarray:
+    """L of :meth:`DualRateController.track`, for one channel.
+
+    Over one period the controller's state moves as x+ = Phi x (+ terms in e) and its N
+    actions are Psi x (+ terms in e). x+ = Phi x + L (u_played - Psi x) is an observer of
+    the controller that played u_played; L is the steady Kalman predictor gain of
+    (Phi, Psi) for unit state noise and action noise r (python-control ``dlqe``), so
+    that Phi - L Psi is stable (its poles are within 0.4 for the paper's design).
+    """
+    n, m = Phi.shape[0], Psi.shape[0]
+    if n == 0:
+        return np.zeros((0, m))
+    Lf, _, _ = ct.dlqe(Phi, np.eye(n), Psi, np.eye(n), r * np.eye(m))
+    return Phi @ np.asarray(Lf)
 
 
 def make_controller(design: ControllerDesign, mode: str, N: int) -> DualRateController:

@@ -157,6 +157,8 @@ class BaseProcess:
             "stale": st.stats.stale,
             "sent": st.stats.sent,
             "input_gaps": st.stats.input_gaps,
+            "out_of_order": st.stats.out_of_order,
+            "play_delay_slots": st.play_delay.slots(),
             "rejected": dict(st.decoder.rejected),
             "compute_ms": percentiles_ms(self.compute_ns),
             "sends_ns": self.sends_ns,

@@ -48,6 +48,24 @@ def curvature(pose: Pose, target: np.ndarray) -> float:
     return 2.0 * (dy * math.cos(pose.theta) - dx * math.sin(pose.theta)) / L2
 
 
+def behind_curvature(pose: Pose, target: np.ndarray, k: float) -> float:
+    """(29), unless the target is behind the robot: then the curvature of a target abeam
+    at the same distance, towards the target's side.
+
+    (29) is 2 sin(alpha) / L for a target at bearing alpha and distance L, so past
+    alpha = 90 degrees it steers less the further behind the target is, and not at all
+    when it is straight behind: a robot that overshot (a long silence, a dry buffer)
+    would drive away from the path for good. Beyond the paper.
+    """
+    dx = float(target[0]) - pose.x
+    dy = float(target[1]) - pose.y
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    if dx * c + dy * s >= 0.0:
+        return k
+    lateral = dy * c - dx * s
+    return math.copysign(2.0 / math.hypot(dx, dy), lateral)
+
+
 @dataclass(frozen=True)
 class PursuitOutput:
     w_r_ref: float
@@ -66,6 +84,8 @@ class PurePursuit:
     lies one LAD beyond the progress, on the extension of the last segment past
     the end, so the steering stays calm at the end; the robot is done, and the
     references become zero, once the progress is within ``goal_tolerance`` of the end.
+    With ``turn_when_behind`` a target behind the robot is steered to as by
+    :func:`behind_curvature`.
     """
 
     def __init__(
@@ -78,6 +98,7 @@ class PurePursuit:
         goal_tolerance: float,
         search_slack: float = 0.05,
         max_curvature: float | None = None,
+        turn_when_behind: bool = False,
     ) -> None:
         for name, v in (
             ("lad", lad),
@@ -96,6 +117,7 @@ class PurePursuit:
         self.goal_tolerance = goal_tolerance
         self.search_slack = search_slack
         self.max_curvature = max_curvature
+        self.turn_when_behind = turn_when_behind
 
     def step(self, pose: Pose, progress: float) -> PursuitOutput:
         s = self.path.project(pose.xy(), progress, progress + self.lad + self.search_slack)
@@ -104,6 +126,8 @@ class PurePursuit:
             return PursuitOutput(0.0, 0.0, s, self.path.end.copy(), True)
         target = self.path.point_at(s + self.lad)
         k = curvature(pose, target)
+        if self.turn_when_behind:
+            k = behind_curvature(pose, target, k)
         if self.max_curvature is not None:
             k = max(-self.max_curvature, min(self.max_curvature, k))
         omega = self.v_ref * k  # eq. (30)

@@ -18,6 +18,13 @@ On a measurement y_k with report (which packet the actuator played since when):
    predicted d-hat at every T slot, and TVDRKF prediction with the planned inputs;
 6. the controller trigger (15) decides whether the packet of hN actions is sent.
 
+Beyond the paper, for delays past NT (docs/design.md, "Degradation past NT"): the plan's
+first D slots repeat what the actuator is expected to play until the packet arrives
+(D from the switch logs, :mod:`base_station.play_delay`); the controller's state tracks
+the actions really played (:meth:`DualRateController.track`); a measurement older than
+the newest one processed is folded in by re-running the last few corrections; the plan
+ends at rest.
+
 Without the filter (scenarios a, b, c, c_net) the measured y is used directly,
 packets hold only the N actions of the current period and nothing is replayed.
 """
@@ -31,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from base_station.dual_rate import ControllerState, make_controller, system_design
+from base_station.play_delay import PlayDelay
 from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from base_station.trigger import ControllerTrigger
 from base_station.tvdrkf import TVDRKF, system_filter
@@ -77,6 +85,7 @@ class StationStats:
     implausible: int = 0  # sample index too far ahead to be real (see plausible)
     sent: int = 0
     input_gaps: int = 0
+    out_of_order: int = 0  # older than the newest processed, folded in by a re-run
 
 
 @dataclass
@@ -129,6 +138,7 @@ class BaseStation:
             self.l,
             pp["goal_tolerance"],
             pp["search_slack"],
+            turn_when_behind=pp["turn_when_behind"],
         )
         self.controller = make_controller(system_design(system), sc.control, self.N)
         odo = pp["odometry_step"]
@@ -158,6 +168,16 @@ class BaseStation:
         self._k_max = math.ceil(cfg["run"]["t_max"] / (system.N * system.T)) + self.h
         self._t_committed_ns: int | None = None
         self._last_y = np.zeros(2)
+        pk, cc = cfg["packet"], cfg["controller"]
+        self.plan_start = pk["plan_start"]
+        self.play_delay = PlayDelay(pk["arrival_quantile"])
+        self.brake = pk["brake"]
+        self.track_band = cc["track_band"]
+        self.windup_bound = cc["windup_bound"]
+        # The last processed measurements in k order, each with the commit it started
+        # from, to fold in one that arrives late (filter.history of them).
+        self.history_len = cfg["filter"]["history"]
+        self._history: list[tuple[Measurement, Committed | None]] = []
         # The cached gains K(N-bar) for N-bar up to the horizon are computed now, not
         # on the first long gap, so the receive path has no latency spike.
         if self.kf is not None:
@@ -199,8 +219,10 @@ class BaseStation:
     def handle_measurement(self, msg: Measurement, now_ns: int) -> ControlPacket | None:
         self.stats.received += 1
         k = msg.k
-        if self.committed is not None and k <= self.committed.k:
-            # Out of order (older than what is already committed): nothing to learn.
+        late = self.committed is not None and k <= self.committed.k
+        if late and self._rerun_from(k) is None:
+            # Older than what is already committed and than the history (or a duplicate,
+            # or no filter): nothing to learn.
             self.stats.stale += 1
             return None
         if not self.plausible(msg, now_ns):
@@ -212,7 +234,16 @@ class BaseStation:
             # from a slot after that sample and before this one.
             if kp <= k and kp * N <= first <= k * N:
                 self.switches.add(kp, first)
+                self.play_delay.observe(kp, first, N)
         y = np.asarray(msg.w, dtype=float)
+        if late:
+            # Packet disorder: re-run the corrections from the commit before k with this
+            # measurement in its place. The next plan starts from the better estimate;
+            # none is sent now (the packet for the newest sample is already out).
+            self._rerun(msg)
+            self.stats.out_of_order += 1
+            self._prune(k)
+            return None
         if self.use_filter:
             plan, u_first, info = self._step_filter(k, y, msg)
         else:
@@ -259,8 +290,12 @@ class BaseStation:
         ctrl: ControllerState,
         done: bool,
         fast_speeds: np.ndarray | None = None,
+        brake: bool = False,
     ) -> tuple[Pose, float, ControllerState, np.ndarray, object, bool]:
-        """One sensing period at sample k: odometry, Pure Pursuit, controller (Fig. 4, 5)."""
+        """One sensing period at sample k: odometry, Pure Pursuit, controller (Fig. 4, 5).
+
+        ``brake``: reference zero (bring the wheels to rest) whatever Pure Pursuit says.
+        """
         if k > 0:
             if fast_speeds is not None and self.fast_odometry:
                 # Fast-rate odometry: (32)-(34) at T with the filter's T-rate speeds.
@@ -268,7 +303,7 @@ class BaseStation:
                     pose = odometry_step(pose, w[0], w[1], self.r, self.l, self.T)
             else:
                 pose = odometry_step(pose, y_hat[0], y_hat[1], self.r, self.l, self.T * self.N)
-        if done:
+        if done or brake:
             out = None
             y_ref = np.zeros(2)
         else:
@@ -359,9 +394,26 @@ class BaseStation:
     def _step_filter(
         self, k: int, y: np.ndarray, msg: Measurement
     ) -> tuple[np.ndarray, np.ndarray, dict]:
+        before = self.committed
+        m, gap, out, y_ref, actions = self._correct(k, y, msg)
+        self._remember(msg, before)
+        plan, u_first, d0 = self._plan(actions)
+        assert self.kf is not None and self.committed is not None
+        y_hat = self.kf.output(self.committed.x)
+        return plan, u_first, self._info(m, y_hat, d0, out, y_ref, gap)
+
+    def _correct(
+        self, k: int, y: np.ndarray, msg: Measurement, count: bool = True
+    ) -> tuple[int, bool, object, np.ndarray, np.ndarray]:
+        """Steps 1-4: the TVDRKF from the last commit to sample k, the replay, the commit.
+
+        Returns (m, gap, Pure Pursuit output at k, y_ref at k, the controller's N actions
+        for period k). ``count`` is False when a late measurement makes this re-run a
+        correction already counted.
+        """
         kf = self.kf
         assert kf is not None
-        N, h = self.N, self.h
+        N = self.N
         prev = self.committed
         gap = False
         if prev is None or prev.x is None:
@@ -386,7 +438,8 @@ class BaseStation:
                 # Unknown inputs must not be read as disturbance: correct only the motors.
                 mask = np.zeros(kf.model.n)
                 mask[:2] = 1.0
-                self.stats.input_gaps += 1
+                if count:
+                    self.stats.input_gaps += 1
             x = kf.correct(xs[-1], y, Nbar, mask)  # eq. (17)
             xs[-1] = x
             d_gap = kf.disturbance(xs)
@@ -401,29 +454,157 @@ class BaseStation:
                 )
                 if j < k:
                     self._record(j, pose, done)
+                    # What period j really played is known: track it.
+                    ctrl = self._track(ctrl, actions, d_gap[0, i : i + N, None], u_app[i : i + N])
         self._record(k, pose, done)
+        # Period k is tracked with what the plan for k assumes is played then (the
+        # expected slots of an older packet, then its own), as the plan itself does:
+        # the committed controller stays the one of the plan that will be played. (With
+        # what was really played, known from the next report, J1 is ~5 % worse past NT.)
+        d_pred, first = self._first_period(k, x, actions)
+        ctrl = self._track(ctrl, actions, d_pred[:N, None], first)
         self.committed = Committed(k, pose, progress, ctrl.copy(), x.copy(), done)
-        # -- the plan: h sensing periods of N actions, (20) forward --------------------
+        return m, gap, out, y_ref, actions
+
+    def _first_period(
+        self, k: int, x: np.ndarray, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """d-hat over the plan's slots, and the N actions the plan for k plays first."""
+        N = self.N
         # The disturbance states evolve on their own, so d-hat needs no inputs:
         # d_pred[i] = C-bar A^i x, one product with rows precomputed at start-up.
         d_pred = self._d_rows @ x
+        first = np.clip(actions - d_pred[:N, None], -self.u_max, self.u_max)
+        D = min(self._start_slots(), N)
+        if D:
+            first[:D] = self._expected(k, D)
+        return d_pred, first
+
+    def _start_slots(self) -> int:
+        """D: the slots the plan leaves to the packet the actuator plays until it arrives."""
+        mode = self.plan_start
+        if mode == "never" or (mode == "auto" and not self.past_nt()):
+            return 0
+        return min(self.play_delay.slots(), (self.h - 1) * self.N)
+
+    def past_nt(self) -> bool:
+        """Whether packets now take longer than one sensing period to start playing (the
+        play-delay estimate exceeds N slots): the paper's tau_max < NT no longer holds."""
+        return self.play_delay.slots() > self.N
+
+
+    def _plan(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Step 5: h sensing periods of N actions from the commit, (20) forward.
+
+        ``actions`` are the controller's for period k. Returns (plan, u-hat_k for the
+        trigger (15), d-hat at kN). With plan_start = "arrival" the first D slots are what
+        the actuator is expected to play until the packet arrives, and the plan proper
+        starts from the state predicted with them.
+        """
+        kf = self.kf
+        c = self.committed
+        assert kf is not None and c is not None and c.x is not None
+        N, h = self.N, self.h
+        k = c.k
+        d_pred, first = self._first_period(k, c.x, actions)
+        D = self._start_slots()
+        expected = self._expected(k, D)
         plan = np.empty((h * N, 2))
-        plan[:N] = np.clip(actions - d_pred[:N, None], -self.u_max, self.u_max)
-        xp = x
+        plan[:N] = first
+        u_first = np.clip(actions[0] - d_pred[0], -self.u_max, self.u_max)
+        pose, progress, ctrl, done = c.pose, c.progress, c.ctrl, c.done
+        xp = c.x
         for j in range(1, h):
-            xs_f = kf.predict(xp, plan[(j - 1) * N : j * N])
+            lo, hi = j * N, (j + 1) * N
+            xs_f = kf.predict(xp, plan[lo - N : lo])
             xp = xs_f[-1]
             pose, progress, ctrl, acts, _, done = self._advance(
-                k + j, xp[:2], pose, progress, ctrl, done, xs_f[1:, :2]
+                k + j, xp[:2], pose, progress, ctrl, done, xs_f[1:, :2], j >= h - self.brake
             )
-            plan[j * N : (j + 1) * N] = np.clip(
-                acts - d_pred[j * N : (j + 1) * N, None], -self.u_max, self.u_max
-            )
-        return plan, plan[0], self._info(m, kf.output(x), float(d_pred[0]), out, y_ref, gap)
+            plan[lo:hi] = np.clip(acts - d_pred[lo:hi, None], -self.u_max, self.u_max)
+            if lo < D:
+                plan[lo : min(hi, D)] = expected[lo : min(hi, D)]
+            ctrl = self._track(ctrl, acts, d_pred[lo:hi, None], plan[lo:hi])
+        return plan, u_first, float(d_pred[0])
+
+    def _track(
+        self, ctrl: ControllerState, actions: np.ndarray, d: np.ndarray, played: np.ndarray
+    ) -> ControllerState:
+        """The controller's state after a period whose actions (N x 2, before the
+        disturbance compensation d) were replaced by ``played`` at the actuator.
+
+        The difference between what was played and what this controller would have
+        played (another packet's actions while the new one travels or was lost, 0 V
+        before the first) is tracked beyond controller.track_band volts: the small
+        differences between consecutive plans within the paper's assumptions leave the
+        paper's loop as it is. Clipping at u_max is left to wind up to
+        controller.windup_bound (the paper's loop keeps that wind-up and is tuned with
+        it) and tracked beyond it.
+        """
+        want = actions - d
+        # What was played against what this controller would have played: only the
+        # excess over controller.track_band is tracked.
+        other = played - np.clip(want, -self.u_max, self.u_max)
+        miss = np.sign(other) * np.maximum(np.abs(other) - self.track_band, 0.0)
+        # Clipping: wind-up is allowed up to controller.windup_bound.
+        miss += np.clip(want, -self.windup_bound, self.windup_bound) - want
+        if not miss.any():
+            return ctrl
+        return self.controller.track(ctrl, miss)
+
+    def _expected(self, k: int, D: int) -> np.ndarray:
+        """What the actuator is expected to play at slots kN..kN+D-1 until the packet for
+        sample k arrives: the newest packet sent for an earlier sample (0 V if none), by
+        the actuator's own rule."""
+        out = np.zeros((D, 2))
+        older = [q for q in self.sent if q < k]
+        if not older or D <= 0:
+            return out
+        q = max(older)
+        for i in range(D):
+            out[i], _, _ = applied_action(self.sent[q], q, k * self.N + i, self.N, self.dry_policy)
+        return out
+
+    # -- packet disorder ----------------------------------------------------------
+    def _remember(self, msg: Measurement, before: Committed | None) -> None:
+        """Keep a processed measurement with the commit it started from."""
+        if self.history_len <= 0:
+            return
+        self._history.append((msg, before))
+        if len(self._history) > self.history_len:
+            del self._history[0]
+
+    def _rerun_from(self, k: int) -> int | None:
+        """Index in the history from which a late measurement of sample k is re-run, or
+        None: no filter, a duplicate, or older than the history reaches."""
+        if not self.use_filter:
+            return None
+        for i, (m, before) in enumerate(self._history):
+            if m.k == k:
+                return None
+            if m.k > k:
+                return i if before is not None and before.k < k else None
+        return None
+
+    def _rerun(self, msg: Measurement) -> None:
+        """Fold a late measurement in: back to the commit before it, then its correction
+        and those of the later measurements again, in k order (no plan, no packet)."""
+        i = self._rerun_from(msg.k)
+        assert i is not None
+        later = self._history[i:]
+        del self._history[i:]
+        self.committed = later[0][1]
+        for m, count in [(msg, True)] + [(m, False) for m, _ in later]:
+            before = self.committed
+            self._correct(m.k, np.asarray(m.w, dtype=float), m, count)
+            self._history.append((m, before))
+        del self._history[: max(0, len(self._history) - self.history_len)]
 
     def _prune(self, k: int) -> None:
         """Forget packets and switches that can no longer affect a reconstruction."""
         c = self.committed
+        # A late measurement may re-run the corrections from the oldest kept commit.
+        c = next((b for _, b in self._history if b is not None), c)
         if c is None:
             return
         s = c.k * self.N

@@ -170,6 +170,22 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         cfg["packet"]["dry_policy"] in ("hold", "zero"),
         f"{source}: packet.dry_policy must be hold|zero",
     )
+    pk = cfg["packet"]
+    _require(
+        pk["plan_start"] in ("auto", "always", "never"),
+        f"{source}: packet.plan_start must be auto|always|never",
+    )
+    _require(
+        0 <= pk["arrival_quantile"] <= 1, f"{source}: packet.arrival_quantile must be in [0, 1]"
+    )
+    _require(0 <= pk["brake"] < pk["h"], f"{source}: packet.brake must be in [0, packet.h)")
+    _require(cfg["filter"]["history"] >= 0, f"{source}: filter.history must be >= 0")
+    _require(cfg["trigger"]["refresh_age"] >= 0, f"{source}: trigger.refresh_age must be >= 0")
+    _require(cfg["controller"]["track_band"] >= 0, f"{source}: controller.track_band must be >= 0")
+    _require(
+        cfg["controller"]["windup_bound"] >= cfg["plant"]["u_max"],
+        f"{source}: controller.windup_bound must be >= plant.u_max",
+    )
     for d in ("sc", "ca"):
         n = cfg["network"][d]
         _require(0 <= n["loss"] < 1, f"{source}: network.{d}.loss must be in [0, 1) (eqs. 3-4)")

@@ -89,6 +89,7 @@ class SensorNode:
         self.trigger = SensorTrigger(
             tr["delta_s"], tr["sigma_s"], tr["max_silent"], enabled=sc.event_triggered
         )
+        self.refresh_age = tr["refresh_age"]
         self.buffer = ActuatorBuffer(self.N, cfg["plant"]["u_max"], cfg["packet"]["dry_policy"])
         self.decoder = Decoder(ControlPacket, robot=robot)
         self.slot = 0
@@ -120,8 +121,11 @@ class SensorNode:
         k = self.slot // self.N
         self.k_sampled = k
         y = self.plant.measure()
-        # Until the first control packet arrives every sample is sent (bootstrap).
-        send = self.trigger.decide(k, y, force=self.buffer.newest_kp is None)
+        # Until the first control packet arrives every sample is sent (bootstrap), and
+        # while the newest is trigger.refresh_age periods old (lost or late packets).
+        newest = self.buffer.newest_kp
+        stale = self.refresh_age > 0 and newest is not None and k - newest >= self.refresh_age
+        send = self.trigger.decide(k, y, force=newest is None or stale)
         seq = None
         data = None
         if send:

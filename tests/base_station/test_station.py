@@ -155,16 +155,19 @@ def test_reconstruction_survives_reordering_in_both_directions():
     h.run(20.0)
     assert h.sc.stats()["reordered"] > 5 and h.ca.stats()["reordered"] > 0
     _check_reconstruction(h)
-    # Stale measurements (older than one already handled) are ignored and counted.
-    newest, expect_stale = -1, 0
+    # Late measurements (older than one already handled) are folded in by a re-run of
+    # the corrections, or ignored when older than the history; both are counted.
+    newest, expect_late = -1, 0
     for k in h.delivered_k:
         if k <= newest:
-            expect_stale += 1
+            expect_late += 1
         newest = max(newest, k)
-    assert expect_stale > 0
-    assert h.station.stats.stale == expect_stale
-    assert h.station.stats.received == len(h.delivered_k)
-    assert len(h.station.steps) == len(h.delivered_k) - expect_stale
+    assert expect_late > 0
+    st = h.station.stats
+    assert st.out_of_order > 0
+    assert st.stale + st.out_of_order == expect_late
+    assert st.received == len(h.delivered_k)
+    assert len(h.station.steps) == len(h.delivered_k) - expect_late
     # The committed samples only ever advance.
     ks = [st.k for st in h.station.steps]
     assert ks == sorted(ks) and len(set(ks)) == len(ks)
