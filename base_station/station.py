@@ -290,12 +290,8 @@ class BaseStation:
         ctrl: ControllerState,
         done: bool,
         fast_speeds: np.ndarray | None = None,
-        brake: bool = False,
     ) -> tuple[Pose, float, ControllerState, np.ndarray, object, bool]:
-        """One sensing period at sample k: odometry, Pure Pursuit, controller (Fig. 4, 5).
-
-        ``brake``: reference zero (bring the wheels to rest) whatever Pure Pursuit says.
-        """
+        """One sensing period at sample k: odometry, Pure Pursuit, controller (Fig. 4, 5)."""
         if k > 0:
             if fast_speeds is not None and self.fast_odometry:
                 # Fast-rate odometry: (32)-(34) at T with the filter's T-rate speeds.
@@ -303,7 +299,7 @@ class BaseStation:
                     pose = odometry_step(pose, w[0], w[1], self.r, self.l, self.T)
             else:
                 pose = odometry_step(pose, y_hat[0], y_hat[1], self.r, self.l, self.T * self.N)
-        if done or brake:
+        if done:
             out = None
             y_ref = np.zeros(2)
         else:
@@ -516,10 +512,16 @@ class BaseStation:
         xp = c.x
         for j in range(1, h):
             lo, hi = j * N, (j + 1) * N
+            if j >= h - self.brake:
+                # The plan ends at rest: only the disturbance compensation, so that the
+                # wheels stop within a few motor time constants and a buffer that runs
+                # dry holds the robot still instead of driving it on.
+                plan[lo:] = np.clip(-d_pred[lo:, None], -self.u_max, self.u_max)
+                break
             xs_f = kf.predict(xp, plan[lo - N : lo])
             xp = xs_f[-1]
             pose, progress, ctrl, acts, _, done = self._advance(
-                k + j, xp[:2], pose, progress, ctrl, done, xs_f[1:, :2], j >= h - self.brake
+                k + j, xp[:2], pose, progress, ctrl, done, xs_f[1:, :2]
             )
             plan[lo:hi] = np.clip(acts - d_pred[lo:hi, None], -self.u_max, self.u_max)
             if lo < D:
@@ -544,12 +546,14 @@ class BaseStation:
         want = actions - d
         # What was played against what this controller would have played: only the
         # excess over controller.track_band is tracked.
-        other = played - np.clip(want, -self.u_max, self.u_max)
-        miss = np.sign(other) * np.maximum(np.abs(other) - self.track_band, 0.0)
+        other = played - np.minimum(np.maximum(want, -self.u_max), self.u_max)
+        excess = np.abs(other) - self.track_band
+        big = np.abs(want) - self.windup_bound
+        if excess.max() <= 0.0 and big.max() <= 0.0:
+            return ctrl  # the usual case: nothing to track
+        miss = np.sign(other) * np.maximum(excess, 0.0)
         # Clipping: wind-up is allowed up to controller.windup_bound.
-        miss += np.clip(want, -self.windup_bound, self.windup_bound) - want
-        if not miss.any():
-            return ctrl
+        miss -= np.sign(want) * np.maximum(big, 0.0)
         return self.controller.track(ctrl, miss)
 
     def _expected(self, k: int, D: int) -> np.ndarray:

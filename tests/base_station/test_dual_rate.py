@@ -14,6 +14,7 @@ import pytest
 import scipy.signal
 
 from base_station.dual_rate import (
+    ControllerState,
     DualRateController,
     design_controller,
     make_controller,
@@ -254,3 +255,37 @@ def test_N_below_one_raises(motor, design, which):
             design_controller(motor, KP, TI, 0)
         else:
             DualRateController(design.G1, design.G2, 0)
+
+
+# -- tracking what was played (observer-based anti-windup, docs/design.md) ------------------
+@pytest.mark.parametrize("g2", ["eq39", "eq38"])
+def test_tracking_makes_the_state_that_of_the_controller_that_played(motor, g2):
+    """A controller whose actions are replaced, period after period, by those of another
+    run of the same controller (on the same errors, from another state) converges to that
+    controller's state; without tracking it keeps its own (e.g. wound-up) state."""
+    ctl = make_controller(design_controller(motor, KP, TI, N, g2), "dual_rate", N)
+    rng = np.random.default_rng(4)
+    errors = rng.normal(0.0, 0.5, (40, 2))
+    ref = ctl.initial_state()
+    wound = ControllerState(ref.g1 + 30.0, ref.g2 - 10.0)  # e.g. integrated while at rest
+    tracked, free = wound, wound
+    for e in errors:
+        played, ref = ctl.step(ref, e)
+        out, nxt = ctl.step(tracked, e)
+        tracked = ctl.track(nxt, played - out)
+        _, free = ctl.step(free, e)
+    gap = lambda s: max(np.abs(s.g1 - ref.g1).max(), np.abs(s.g2 - ref.g2).max())  # noqa: E731
+    assert gap(tracked) < 1e-9 * gap(wound)
+    assert gap(free) > 1.0
+    # No difference, no correction.
+    out, nxt = ctl.step(ref, errors[0])
+    same = ctl.track(nxt, np.zeros_like(out))
+    np.testing.assert_array_equal(same.g1, nxt.g1)
+    np.testing.assert_array_equal(same.g2, nxt.g2)
+
+
+def test_tracking_gain_is_stable_for_the_paper_design(motor):
+    ctl = make_controller(design_controller(motor, KP, TI, N, "eq39"), "dual_rate", N)
+    n = ctl._n1 + ctl._n2
+    poles = np.linalg.eigvals(ctl._Phi[:, :n] - ctl._L @ ctl._Psi[:, :n])
+    assert np.abs(poles).max() < 0.45

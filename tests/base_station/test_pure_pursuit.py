@@ -10,6 +10,7 @@ import pytest
 from base_station.pure_pursuit import (
     Pose,
     PurePursuit,
+    behind_curvature,
     body_velocity,
     curvature,
     odometry_step,
@@ -184,3 +185,29 @@ def test_max_curvature_clips():
 def test_invalid_parameters_raise(kw):
     with pytest.raises(ValueError):
         _pp(Path.from_points([(0, 0), (1, 0)]), **kw)
+
+
+# -- a target behind the robot (beyond the paper) -------------------------------------------
+@pytest.mark.parametrize(
+    "target, k",
+    [
+        ((-1.0, 0.0), 2.0),  # straight behind: (29) gives 0; turn (left) with 2 / L
+        ((-1.0, 1.0), 2.0 / math.sqrt(2)),  # behind-left: 2 / L, not 2 sin(135 deg) / L
+        ((-1.0, -1.0), -2.0 / math.sqrt(2)),  # behind-right: to the right
+        ((1.0, 1.0), 1.0),  # ahead: (29) unchanged
+        ((0.0, 2.0), 1.0),  # abeam: unchanged
+    ],
+)
+def test_behind_curvature_turns_towards_a_target_behind(target, k):
+    pose = Pose(0.0, 0.0, 0.0)
+    k29 = curvature(pose, np.array(target))
+    assert behind_curvature(pose, np.array(target), k29) == pytest.approx(k, abs=1e-12)
+
+
+def test_a_robot_facing_away_turns_back_only_with_turn_when_behind():
+    path = Path.from_points([(0.0, 0.0), (1.0, 0.0)])
+    pose = Pose(0.3, 0.0, math.pi)  # on the path, facing its start
+    for behind, turning in ((False, False), (True, True)):
+        pp = PurePursuit(path, 0.12, 0.08, R, L, 0.02, turn_when_behind=behind)
+        out = pp.step(pose, 0.3)
+        assert (abs(out.w_r_ref - out.w_l_ref) > 1.0) is turning

@@ -74,3 +74,31 @@ def test_forged_control_packets_cannot_lock_out_the_real_ones():
     real = ControlPacket.from_array("ugv1", 2, 0, 0, np.full((hN, 2), 3.0), system.N)
     assert node.receive_datagram(encode(real), 2) is not None
     assert node.actuate(system.T_ns).u.tolist() == [3.0, 3.0]
+
+
+@pytest.mark.parametrize(
+    "refresh_age, sent", [(8, [0, 3, 6, 8, 9, 10, 11, 12]), (0, [0, 3, 6, 9, 12])]
+)
+def test_the_sensor_sends_every_period_while_its_packet_is_old(refresh_age, sent):
+    """At rest (no noise, no disturbance) the trigger (13) never fires: the sensor sends
+    every max_silent = 3 periods, and every period once its newest packet (answering
+    sample 0) is refresh_age periods old, so that a lost answer is retried at once."""
+    import dataclasses
+
+    from common.wire import ControlPacket, encode
+
+    cfg = load_config()
+    cfg["trigger"]["refresh_age"] = refresh_age
+    sc = dataclasses.replace(resolve_scenario(cfg, "e"), noise=False, disturbance=False)
+    system = build_system(sc)
+    node = SensorNode(system, 1)
+    hN, T = system.h * system.N, system.T_ns
+    ks = []
+    for slot in range(0, 2 * 12 + 1):
+        if node.sample(slot * T) is not None:
+            ks.append(slot // system.N)
+        if slot == 0:
+            pkt = ControlPacket.from_array("ugv1", 0, 0, 0, np.zeros((hN, 2)), system.N)
+            node.receive_datagram(encode(pkt), 1)
+        node.actuate(slot * T)
+    assert ks == sent

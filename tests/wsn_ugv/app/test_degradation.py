@@ -1,0 +1,106 @@
+"""Graceful degradation past NT (issue 9; docs/design.md, "Degradation past NT").
+
+The paper's loop assumes tau_max < NT. The targets, in a cheap form (5 seeds; the
+20-seed figures are in docs/design.md): scenario e with the same delays both ways stays
+within 1.1x of the default network's J1_true at a mean one-way delay of 0.15 s and
+within 1.5x at 0.3 s (1.5 NT), every run completing; beyond the limit no run leaves
+the path by more than 0.25 m.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from common.config import load_config, resolve_scenario
+from common.system import build_system
+from wsn_ugv.app.sim import RunResult, VirtualRunner
+
+SEEDS = range(1, 6)
+
+
+def _net(eta: float, phi: float, cap: float) -> tuple:
+    return tuple(
+        (f"network.{d}.{k}", v) for d in ("sc", "ca") for k, v in zip(
+            ("eta", "phi", "cap"), (eta, phi, cap), strict=True)
+    )
+
+
+@functools.cache
+def _system(over: tuple = ()):
+    cfg = load_config()
+    for key, v in over:
+        node = cfg
+        *path, leaf = key.split(".")
+        for p in path:
+            node = node[p]
+        node[leaf] = v
+    return build_system(resolve_scenario(cfg, "e"))
+
+
+@functools.cache
+def _run(over: tuple, seed: int) -> RunResult:
+    return VirtualRunner(_system(over), seed).run()
+
+
+def _max_path_error(r: RunResult) -> float:
+    """The largest distance of the true robot from the path (common/path.py)."""
+    pose = np.array([s.pose[:2] for s in r.node.slots])
+    return float(np.max(r.system.path.distance(pose)))
+
+
+def _j1_true(over: tuple) -> float:
+    return float(np.mean([_run(over, s).costs_true.J1 for s in SEEDS]))
+
+
+@pytest.mark.parametrize(
+    "eta, phi, cap, bound",
+    [
+        (0.05, 0.1, 0.6, 1.1),  # mean one-way 0.15 s; the paper's loop: 2.4x, 1 in 20 fails
+        (0.05, 0.25, 3.0, 1.5),  # 0.3 s = 1.5 NT; the paper's loop: 9x, 2 in 10 fail
+    ],
+)
+def test_past_nt_tracking_degrades_gracefully(eta, phi, cap, bound):
+    over = _net(eta, phi, cap)
+    runs = [_run(over, s) for s in SEEDS]
+    assert all(r.completed for r in runs)
+    assert _j1_true(over) <= bound * _j1_true(())
+    assert max(_max_path_error(r) for r in runs) <= 0.1
+    # Packets did start playing well after NT, and the station knew it.
+    assert all(r.station.past_nt() for r in runs)
+
+
+@pytest.mark.parametrize(
+    "over",
+    [
+        _net(0.015, 0.485, 100.0),  # mean one-way 0.5 s, no cap
+        (("network.sc.loss", 0.5), ("network.ca.loss", 0.9)),
+    ],
+    ids=["delay_mean_0.5", "loss_0.5_0.9"],
+)
+def test_beyond_the_limit_the_robot_does_not_drive_off(over):
+    for seed in (1, 2, 3):
+        r = _run(over, seed)
+        w_end = np.abs(r.node.slots[-1].w).max()
+        assert r.completed or w_end < 0.2, f"seed {seed}: neither done nor stopped"
+        assert _max_path_error(r) <= 0.25, f"seed {seed}"
+
+
+@pytest.mark.parametrize("brake, stops", [(2, True), (0, False)])
+def test_a_robot_whose_packets_stop_coming_stops_at_the_plan_end(brake, stops):
+    """From t = 6 s no control packet reaches the actuator: it plays the last plan to its
+    end, whose last `packet.brake` periods bring the wheels to rest, and then holds that
+    (without the brake it holds the last action and drives on)."""
+    system = _system((("packet.brake", brake), ("run.t_max", 14.0)))
+    runner = VirtualRunner(system, 2)
+    send = runner._send_ca
+    runner._send_ca = lambda t, data: send(t, data) if t < 6 * 10**9 else None
+    r = runner.run()
+    last_packet = max(s.kp for s in r.node.slots if s.kp is not None)
+    assert last_packet < 6 / (system.N * system.T)
+    w_end = np.abs([s.w for s in r.node.slots[-10:]]).max()
+    assert bool(w_end < 0.2) == stops
+    if stops:
+        assert _max_path_error(r) <= 0.1
