@@ -56,6 +56,17 @@ class PlayDelay:
     def samples(self) -> tuple[int, ...]:
         return tuple(self._seen)
 
+    @property
+    def last_kp(self) -> int:
+        """The newest packet whose switch was counted (-1: none)."""
+        return self._last_kp
+
+    def restore(self, samples: list[int], last_kp: int) -> None:
+        """Continue from a checkpoint's :attr:`samples` and :attr:`last_kp`."""
+        self._seen.clear()
+        self._seen.extend(samples)
+        self._last_kp = int(last_kp)
+
     def slots(self) -> int:
         """The quantile of the recent delays, an observed value (the initial one if none)."""
         if not self._seen:

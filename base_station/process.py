@@ -1,17 +1,25 @@
 """`wsn-ugv base`: the base station as an asyncio process on the wall clock.
 
-Event-driven: it waits for measurements (it has no deadlines of its own, so it
-needs no precise timer), feeds each to the :class:`BaseStation` with its arrival
-time and sends the control packet the station returns at once. It stops by
-itself ``run.t_after_done`` seconds after the path end was reached (or on
-SIGINT/SIGTERM, or after ``--duration``), writing ``base_summary.json``; the
-per-measurement trace streams to ``base_steps.csv`` as it goes.
+Event-driven: it waits for measurements (it has no deadlines of its own, so it needs no
+precise timer), feeds each to the :class:`BaseStation` with its arrival time and sends the
+control packet the station returns at once. It stops by itself ``run.t_after_done`` seconds
+after the path end (or on SIGINT/SIGTERM, or after ``--duration``), writing
+``base_summary.json``. The per-measurement trace, the final odometry poses, the d-hat values
+and the send times stream to ``base_steps.csv``, ``base_odometry.csv``, ``base_d_hat.csv``
+and ``base_sends.csv``; the station keeps rings, so memory stays bounded however long the run.
+
+Checkpoints: with ``--out`` (or ``--checkpoint FILE``) the whole state of the station
+(:meth:`BaseStation.snapshot`) is written atomically after a measurement, at most once per
+NT, to ``OUT/base_checkpoint.msgpack``. ``--resume`` starts from it as a new boot epoch and
+appends to the traces: ``kill -9`` loses at most the last NT (docs/design.md, "Failure
+semantics").
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import csv
 import gc
 import json
 import os
@@ -19,21 +27,30 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any
+
+import msgpack
 
 from base_station.station import BaseStation, StepRecord
-from common.config import load_config, resolve_scenario
-from common.stats import percentiles_ms
+from common.auth import auth_status
+from common.config import load_config, resolve_scenario, run_t_max
+from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
-from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.files import CsvStream, flatten, write_bytes_atomic, write_json_atomic
+from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.transport import Transport, make_transport
 from wsn_ugv.shell.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"
+CHECKPOINT_NAME = "base_checkpoint.msgpack"
+CHECKPOINT_KIND = "wsn-ugv/base-process"
+RING = 64  # steps and sensing periods the station keeps in memory (the traces get all)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of `wsn-ugv base` (and `python -m base_station`)."""
     add_process_arguments(
         p,
         DEFAULT_LISTEN,
@@ -46,7 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--duration",
         type=float,
         default=None,
-        help="give up after this many seconds (default run.t_max + 10)",
+        help="give up after this many seconds (default laps x run.t_max + 10)",
     )
     p.add_argument(
         "--linger",
@@ -54,53 +71,181 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="seconds to go on after the path end (default run.t_after_done)",
     )
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="FILE",
+        help=f"checkpoint file, written at most once per NT (default OUT/{CHECKPOINT_NAME} "
+        "with --out; none without)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the checkpoint (after a crash or kill -9); a missing checkpoint "
+        "starts afresh with a warning",
+    )
 
 
 class BaseProcess:
+    """The base station's shell: each measurement goes to :class:`BaseStation` with its
+    arrival time, and the control packet it returns (trigger (15)) is sent at once."""
+
     def __init__(self, args: argparse.Namespace) -> None:
         cfg = load_config(args.config)
         self.scenario = resolve_scenario(cfg, args.scenario)
         self.system = build_system(self.scenario)
         self.args = args
         self.out = Path(args.out) if args.out else None
-        self.station = BaseStation(self.system, args.robot)
+        # No key (and no --insecure) is a usage error, exit 2.
+        self.key = key_from_args(args, "base")
+        # A new boot epoch at every start, resumed or not: (epoch, seq) never repeats.
+        self.epoch = time.time_ns()
+        self.checkpoint_path: Path | None = (
+            Path(args.checkpoint)
+            if args.checkpoint
+            else (self.out / CHECKPOINT_NAME if self.out else None)
+        )
         self.sends_ns: list[int] = []
-        self.compute_ns: list[int] = []
+        self.n_sends = 0
+        self.compute_ns = Reservoir()
+        self.checkpoints = 0
+        self.checkpoint_ns: list[int] = []
+        self._ckpt_ns: int | None = None
+        self._period_ns = self.system.N * self.system.T_ns
+        self.resumed_from: dict | None = None
+        self.station = self._make_station(args)
         self.done_at: int | None = None
         self.sink = sink_from_args(args, "base", self.system.path.points, n=self.system.N)
+        self._steps_csv: CsvStream | None = None
+        self._sends_csv: CsvStream | None = None
+        self._odo_csv: CsvStream | None = None
+        self._dhat_csv: CsvStream | None = None
+        # The station's records of one datagram wait here until its reply is sent.
+        self._pending: list[tuple[str, Any]] = []
+        self.station.steps.sinks.append(lambda rec: self._pending.append(("step", rec)))
+        self.station.odometry_sinks.append(
+            lambda k, p: self._pending.append(("odometry", (k, p)))
+        )
+        self.station.d_hat_sinks.append(lambda s, v: self._pending.append(("d_hat", (s, v))))
+
+    def _write_pending(self) -> None:
+        for kind, x in self._pending:
+            if kind == "step":
+                self._on_step(x)
+            elif kind == "odometry" and self._odo_csv is not None:
+                k, p = x
+                self._odo_csv.write({"k": k, "x": p[0], "y": p[1], "theta": p[2]})
+            elif kind == "d_hat" and self._dhat_csv is not None:
+                self._dhat_csv.write({"slot": x[0], "d_hat": x[1]})
+        self._pending.clear()
+
+    def _on_step(self, rec: StepRecord) -> None:
+        self.sink.log_step(
+            rec.k, rec.t_ns, rec.y_hat, rec.y_ref, rec.d_hat, rec.pose, rec.sent, rec.m
+        )
+        if rec.sent:
+            self.sink.log_packet(rec.t_ns, "ca", "sent", self.station.seq - 1)
+        if self._steps_csv is not None:
+            self._steps_csv.write(flatten(rec))
+
+    def _make_station(self, args: argparse.Namespace) -> BaseStation:
+        """A fresh station, or (--resume) the one of the checkpoint; ValueError if unusable."""
+        path = self.checkpoint_path
+        if not args.resume:
+            return BaseStation(self.system, args.robot, self.epoch, self.key, keep=RING)
+        if path is None:
+            raise ValueError("--resume needs --out or --checkpoint FILE")
+        try:
+            raw = path.read_bytes()
+        except FileNotFoundError:
+            print(f"base: warning: no checkpoint {path}: starting afresh", file=sys.stderr)
+            return BaseStation(self.system, args.robot, self.epoch, self.key, keep=RING)
+        try:
+            ck = msgpack.unpackb(raw, raw=False)
+            if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
+                raise ValueError("not a base-process checkpoint")
+            station = BaseStation.restore(
+                self.system, ck["station"], args.robot, self.epoch, self.key, keep=RING
+            )
+            self.sends_ns = [int(t) for t in ck["sends_ns"]]
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"--resume: {path}: {e}") from None
+        self.resumed_from = {
+            "file": str(path),
+            "checkpoint_ns": ck.get("t_ns"),
+            "k": None if station.committed is None else station.committed.k,
+        }
+        return station
+
+    def _checkpoint(self, now: int) -> None:
+        """The whole state to the checkpoint file, atomically, at most once per NT."""
+        if self.checkpoint_path is None:
+            return
+        if self._ckpt_ns is not None and now - self._ckpt_ns < self._period_ns:
+            return
+        t0 = time.perf_counter_ns()
+        data = msgpack.packb(
+            {
+                "kind": CHECKPOINT_KIND,
+                "v": 1,
+                "t_ns": now,
+                "station": self.station.snapshot(),
+                "sends_ns": self.sends_ns,
+            },
+            use_bin_type=True,
+        )
+        write_bytes_atomic(self.checkpoint_path, data)
+        self._ckpt_ns = now
+        self.checkpoints += 1
+        self.checkpoint_ns.append(time.perf_counter_ns() - t0)
 
     def handle(
         self, data: bytes, now: int, transport: Transport, steps_csv: CsvStream | None
     ) -> None:
+        """One datagram at ``now`` (ns): through the station, the reply sent, the step traced."""
         st = self.station
-        n = len(st.steps)
+        self._steps_csv = steps_csv
+        n = st.steps.count
         out = st.receive_datagram(data, now)
         for pkt in out:
             transport.send(pkt)
-            self.sends_ns.append(time.monotonic_ns())
+            t = time.monotonic_ns()
+            self.n_sends += 1
+            if self._sends_csv is not None:
+                self._sends_csv.write({"t_ns": t})
         self.compute_ns.append(time.monotonic_ns() - now)
-        for rec in st.steps[n:]:
-            self.sink.log_step(
-                rec.k, rec.t_ns, rec.y_hat, rec.y_ref, rec.d_hat, rec.pose, rec.sent, rec.m
-            )
-            if rec.sent:
-                self.sink.log_packet(now, "ca", "sent", st.seq - 1)
-            if steps_csv is not None:
-                steps_csv.write(flatten(rec))
+        # The traces after the reply, so that writing them never delays it.
+        self._write_pending()
         if st.done_k is not None and self.done_at is None:
             self.done_at = now
+        if st.steps.count > n:
+            # After the reply went out: the checkpoint is off the control path.
+            self._checkpoint(now)
 
     async def run(self) -> int:
+        """Serve measurements until done (path end + linger), a signal or the duration."""
         args = self.args
         loop = asyncio.get_running_loop()
         cfg = self.system.cfg["run"]
-        duration = args.duration if args.duration is not None else cfg["t_max"] + 10.0
+        duration = (
+            args.duration if args.duration is not None else run_t_max(self.system.cfg) + 10.0
+        )
         linger = args.linger if args.linger is not None else cfg["t_after_done"]
         transport = make_transport(args, "base")
         self.transport = transport
         steps_csv = None
         if self.out:
-            steps_csv = CsvStream(self.out / "base_steps.csv", list(flatten(_blank_step())))
+            append = self.resumed_from is not None
+            steps_csv = CsvStream(
+                self.out / "base_steps.csv", list(flatten(_blank_step())), append=append
+            )
+            self._odo_csv = CsvStream(
+                self.out / "base_odometry.csv", ["k", "x", "y", "theta"], append=append
+            )
+            self._dhat_csv = CsvStream(
+                self.out / "base_d_hat.csv", ["slot", "d_hat"], append=append
+            )
+            self._sends_csv = CsvStream(self.out / "base_sends.csv", ["t_ns"], append=append)
         stop = asyncio.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
@@ -118,7 +263,13 @@ class BaseProcess:
         gc.collect()
         gc.freeze()
         t_begin = time.monotonic_ns()
-        ready = {"listen": transport.local, "transport": transport.info(), "pid": os.getpid()}
+        ready = {
+            "listen": transport.local,
+            "transport": transport.info(),
+            "pid": os.getpid(),
+            "epoch": self.epoch,
+            "resumed": self.resumed_from,
+        }
         print("base: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         reason = "signal"
         try:
@@ -132,12 +283,21 @@ class BaseProcess:
                 loop.remove_signal_handler(sig)
             transport.close()
             self.sink.close()
-            if steps_csv:
-                steps_csv.close()
+            self.station.flush_records()
+            self._write_pending()
+            for f in (steps_csv, self._odo_csv, self._dhat_csv, self._sends_csv):
+                if f:
+                    f.close()
         summary = self.summary(reason, t_begin)
         if self.out:
             write_json_atomic(self.out / "base_summary.json", summary)
         st = self.station.stats
+        if summary["auth"]["key_mismatch"]:
+            print(
+                "base: error: auth.key_mismatch: no measurement passed the MAC check; "
+                "the sensor node has another key (or none)",
+                file=sys.stderr,
+            )
         print(
             f"base: stopped ({reason}); {st.received} measurements, {st.sent} packets sent, "
             f"rejected {sum(self.station.decoder.rejected.values())} datagrams",
@@ -145,8 +305,27 @@ class BaseProcess:
         )
         return 0
 
+    def _read_back(self) -> tuple[dict[str, list], dict[str, float], list[int]]:
+        """Odometry, d-hat and send times from the traces (not kept in memory)."""
+        odometry: dict[str, list] = {}
+        d_hat: dict[str, float] = {}
+        sends: list[int] = []
+        if self.out is None:
+            return odometry, d_hat, sends
+        with open(self.out / "base_odometry.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                odometry[row["k"]] = [float(row[c]) for c in ("x", "y", "theta")]
+        with open(self.out / "base_d_hat.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                d_hat[row["slot"]] = float(row["d_hat"])
+        with open(self.out / "base_sends.csv", newline="") as f:
+            sends = [int(row["t_ns"]) for row in csv.DictReader(f)]
+        return odometry, d_hat, sends
+
     def summary(self, reason: str, t_begin: int) -> dict:
+        """The content of base_summary.json: why it stopped, packets, compute time, odometry."""
         st = self.station
+        odometry, d_hat, sends = self._read_back()
         return {
             "process": "base",
             "scenario": self.scenario.name,
@@ -157,13 +336,22 @@ class BaseProcess:
             "stale": st.stats.stale,
             "sent": st.stats.sent,
             "input_gaps": st.stats.input_gaps,
+            "watchdog_gaps": st.stats.watchdog_gaps,
+            "old_epoch": st.stats.old_epoch,
+            "resyncs": st.stats.resyncs,
             "out_of_order": st.stats.out_of_order,
             "play_delay_slots": st.play_delay.slots(),
+            "epoch": st.epoch,
+            "sensor_epoch": st.sensor_epoch,
+            "resumed": self.resumed_from,
+            "checkpoints": self.checkpoints,
+            "checkpoint_ms": percentiles_ms(self.checkpoint_ns),
             "rejected": dict(st.decoder.rejected),
+            "auth": auth_status(st.decoder),
             "compute_ms": percentiles_ms(self.compute_ns),
-            "sends_ns": self.sends_ns,
-            "odometry": {str(k): list(v) for k, v in st.odometry.items()},
-            "d_hat": {str(k): v for k, v in st.d_hat.items()},
+            "sends_ns": sends,
+            "odometry": odometry,
+            "d_hat": d_hat,
             "listen": self.transport.local,
             "transport": self.transport.info(),
             "rerun": self.sink.stats,
@@ -185,14 +373,17 @@ def _blank_step() -> StepRecord:
         sent=False,
         input_gap=False,
         done=False,
+        epoch=0,
     )
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `wsn-ugv base` with parsed flags; the process's exit status."""
     return run_process("base", lambda: BaseProcess(args))
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m base_station`: parse ``argv`` and :func:`run`."""
     p = argparse.ArgumentParser(prog="python -m base_station", description=__doc__.split("\n")[0])
     add_arguments(p)
     return run(p.parse_args(argv))

@@ -32,6 +32,7 @@ class ConfigError(ValueError):
 
 
 def load_defaults() -> dict[str, Any]:
+    """The packaged ``common/defaults.toml``, parsed (no validation, no overrides)."""
     text = resources.files("common").joinpath("defaults.toml").read_text()
     return tomllib.loads(text)
 
@@ -154,8 +155,12 @@ def _require(cond: bool, msg: str) -> None:
         raise ConfigError(msg)
 
 
-def validate(cfg: dict[str, Any], source: str = "config") -> None:
-    """Range checks that the type schema cannot express."""
+def validate(cfg: dict[str, Any], source: str = "config", packet_based: bool = True) -> None:
+    """Range checks that the type schema cannot express.
+
+    ``packet_based``: whether the packets carry h periods of actions (scenarios with the
+    filter; the defaults are checked as such), which bounds ``safety.max_open_loop``.
+    """
     t, pl, rb = cfg["timing"], cfg["plant"], cfg["robot"]
     _require(t["T"] > 0, f"{source}: timing.T must be > 0")
     _require(t["N"] >= 1, f"{source}: timing.N must be >= 1")
@@ -191,6 +196,21 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         _require(0 <= n["loss"] < 1, f"{source}: network.{d}.loss must be in [0, 1) (eqs. 3-4)")
         _require(n["eta"] >= 0 and n["phi"] >= 0, f"{source}: network.{d}.eta/phi must be >= 0")
         _require(n["cap"] > n["eta"], f"{source}: network.{d}.cap must be > eta")
+        for k in ("ge_p", "ge_r", "ge_1h", "ge_1k", "duplicate"):
+            _require(0 <= n[k] <= 1, f"{source}: network.{d}.{k} must be in [0, 1]")
+        _require(
+            not (n["ge_p"] > 0 and n["ge_r"] == 0 and n["ge_1h"] == 1),
+            f"{source}: network.{d}.ge_r must be > 0 (with ge_1h = 1 the bad state would "
+            "lose everything forever)",
+        )
+        _require(
+            not (n["ge_1k"] == 1 and (n["ge_p"] == 0 or n["ge_1h"] == 1)),
+            f"{source}: network.{d}.ge_1k = 1: the link would never deliver",
+        )
+        _require(
+            n["delay_trace_mode"] in ("replay", "sample"),
+            f"{source}: network.{d}.delay_trace_mode must be replay|sample",
+        )
     tr = cfg["trigger"]
     for k in ("delta_s", "sigma_s", "delta_c", "sigma_c"):
         _require(tr[k] >= 0, f"{source}: trigger.{k} must be >= 0")
@@ -229,7 +249,27 @@ def validate(cfg: dict[str, Any], source: str = "config") -> None:
         f"{source}: filter.W_scale must be > 0 and filter.q_motor >= 0",
     )
     _require(cfg["run"]["t_max"] > 0, f"{source}: run.t_max must be > 0")
+    sf = cfg["safety"]
+    _require(sf["max_open_loop"] > 0, f"{source}: safety.max_open_loop must be > 0")
+    _require(sf["ramp_time"] > 0, f"{source}: safety.ramp_time must be > 0")
+    if packet_based:
+        hNT = cfg["packet"]["h"] * t["N"] * t["T"]
+        _require(
+            sf["max_open_loop"] <= hNT + 1e-9,
+            f"{source}: safety.max_open_loop = {sf['max_open_loop']} s exceeds the plan a "
+            f"packet carries, packet.h * timing.N * timing.T = {hNT:g} s",
+        )
+    _require(cfg["run"]["laps"] >= 1, f"{source}: run.laps must be >= 1")
+    _require(
+        cfg["run"]["laps"] == 1 or cfg["path"]["kind"] == "square",
+        f"{source}: run.laps > 1 needs a closed path (path.kind = \"square\")",
+    )
     _require(cfg["run"]["cost_period"] > 0, f"{source}: run.cost_period must be > 0")
+
+
+def run_t_max(cfg: dict[str, Any]) -> float:
+    """The whole run's give-up time, s: run.t_max per lap, times run.laps."""
+    return cfg["run"]["t_max"] * cfg["run"]["laps"]
 
 
 @dataclass(frozen=True)
@@ -248,6 +288,8 @@ class Scenario:
 
 
 def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
+    """Scenario ``name`` (a-e of section 5, or the user's) with its overrides applied and
+    the result validated; an unknown name raises :class:`ConfigError` listing the known."""
     if name not in cfg["scenarios"]:
         raise ConfigError(
             f"unknown scenario {name!r} (known: {', '.join(sorted(cfg['scenarios']))})"
@@ -258,12 +300,44 @@ def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
         if "." in key:
             node, leaf = _get_dotted(eff, key)
             node[leaf] = _check_value(f"scenarios.{name}.{key}", node[leaf], v)
-    validate(eff, f"scenario {name}")
+    validate(eff, f"scenario {name}", packet_based=sc["filter"])
     return Scenario(
         name=name,
         cfg=eff,
         **{k: sc[k] for k in SCENARIO_KEYS},
     )
+
+
+def with_overrides(
+    cfg: dict[str, Any], name: str, overrides: dict[str, Any]
+) -> dict[str, Any]:
+    """A copy of ``cfg`` whose scenario ``name`` also sets the dotted keys of ``overrides``.
+
+    They apply after the scenario's own overrides (so ``timing.N`` beats scenario b's),
+    the same way in virtual time and in a config file written with :func:`dump_toml` for
+    the wall-clock processes. Each key and value is checked here: an unknown key, a value
+    of the wrong type or out of range is a :class:`ConfigError` that names it.
+    """
+    if name not in cfg["scenarios"]:
+        raise ConfigError(
+            f"unknown scenario {name!r} (known: {', '.join(sorted(cfg['scenarios']))})"
+        )
+    out = copy.deepcopy(cfg)
+    for key, v in overrides.items():
+        if key in SCENARIO_KEYS or "." not in key:
+            raise ConfigError(f"'{key}' is not a dotted configuration key (e.g. network.sc.loss)")
+        try:
+            node, leaf = _get_dotted(out, key)
+        except ConfigError:
+            raise ConfigError(f"unknown configuration key '{key}'") from None
+        _check_value(key, node[leaf], v)
+        out["scenarios"][name][key] = v
+    try:
+        resolve_scenario(out, name)
+    except ConfigError as e:
+        what = ", ".join(f"{k} = {v!r}" for k, v in overrides.items())
+        raise ConfigError(f"{what}: {e}") from None
+    return out
 
 
 def dump_toml(cfg: dict[str, Any]) -> str:

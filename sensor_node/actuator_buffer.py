@@ -36,6 +36,8 @@ class Applied:
     kp: int | None
     entry: int | None
     dry: bool
+    scale: float = 1.0  # the watchdog's drive scale (1: not in control; 0: braked)
+    safe: bool = False  # the safety watchdog holds the actuator (sensor_node/watchdog.py)
 
 
 class ActuatorBuffer:
@@ -60,6 +62,7 @@ class ActuatorBuffer:
 
     @property
     def newest_kp(self) -> int | None:
+        """The sample index of the newest packet accepted (pending or playing), or None."""
         if self._pending is not None:
             return self._pending[0]
         return self.kp

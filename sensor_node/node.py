@@ -11,21 +11,31 @@ driven from outside with the time passed in:
   advance the plant one T;
 * ``receive_datagram(data, now_ns)`` -- a control packet arrived.
 
+The safety watchdog (:mod:`sensor_node.watchdog`) sits between the buffer and the motors:
+when the commands stop coming it ramps the drive down and brakes. Every datagram carries the
+node's boot ``epoch`` (a new one at every start, chosen by the shell); a control packet
+answering another epoch's sample is rejected (``control_old_epoch``).
+
 ``handle_timer(now_ns)`` does ``sample`` then ``actuate``, for shells with no
 zero-delay network. The node never reads a clock or touches a socket.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from common.auth import AuthDecoder, ChannelAuth
+from common.records import RecordLog
+from common.schedule import SafetyRule
+from common.stats import Reservoir
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 from sensor_node.actuator_buffer import ActuatorBuffer, Applied
 from sensor_node.plant import UGVPlant
 from sensor_node.trigger import SensorTrigger
+from sensor_node.watchdog import SafetyWatchdog
 
 
 @dataclass
@@ -42,10 +52,13 @@ class SlotRecord:
     w: tuple[float, float]  # true wheel speeds at the slot start
     d: float
     pose: tuple[float, float, float]
+    safe_stop: bool = False  # the safety watchdog held the actuator (ramping or braked)
 
 
 @dataclass
 class SampleRecord:
+    """Per-sample trace: y_k at kNT and whether the trigger (13) sent it."""
+
     k: int
     t_ns: int
     y: tuple[float, float]
@@ -55,19 +68,51 @@ class SampleRecord:
 
 @dataclass
 class SensorStats:
+    """Counters of the node: measurements sent, control packets taken or refused, RTTs (1)."""
+
     sent: int = 0
     control_received: int = 0
     control_stale: int = 0
     control_implausible: int = 0  # answers a sample not taken yet, or the wrong shape
-    rtt_ns: list[int] = field(default_factory=list)
+    control_old_epoch: int = 0  # answers a sample of an earlier boot of this node
+    control_expired: int = 0  # its whole plan is already in the past (packet-based control)
+    # Round-trip delay (1) of each packet accepted into the buffer (bounded memory).
+    rtt_ns: Reservoir = field(default_factory=Reservoir)
+    # Every plausible control packet, accepted or stale: how many, and how many came
+    # more than NT after the sampling instant of the measurement they answer.
+    round_trips: int = 0
+    late_round_trips: int = 0
 
 
 class SensorNode:
-    def __init__(self, system: System, seed: int, robot: str = "ugv1", t0_ns: int = 0) -> None:
+    """The robot's side of Fig. 1 as a sans-IO object: the plant (5)-(7), (22)-(25), the
+    sensor trigger (13) at every kNT and the actuator buffer that plays the packets (ZOH).
+
+    Time is passed in (``now_ns``); see the module docstring for the calls a shell makes.
+    ``epoch`` is this boot's epoch, on every measurement. ``key``: the pre-shared key
+    (common.auth); with it every measurement is sealed and only authenticated, fresh control
+    packets are acted on. None: the plain wire format.
+    The per-slot and per-sample records go to ``slots`` and ``samples``
+    (:class:`common.records.RecordLog`): a shell adds a sink that streams them to its
+    traces, and ``keep`` bounds how many stay in memory (all by default); the round-trip
+    times (1) are a bounded :class:`common.stats.Reservoir`.
+    """
+
+    def __init__(
+        self,
+        system: System,
+        seed: int,
+        robot: str = "ugv1",
+        t0_ns: int = 0,
+        epoch: int = 0,
+        key: bytes | None = None,
+        keep: int | None = None,
+    ) -> None:
         sc = system.scenario
         cfg = system.cfg
         self.system = system
         self.robot = robot
+        self.epoch = int(epoch)
         self.N = system.N
         self.T_ns = system.T_ns
         self.t0_ns = t0_ns
@@ -91,7 +136,16 @@ class SensorNode:
         )
         self.refresh_age = tr["refresh_age"]
         self.buffer = ActuatorBuffer(self.N, cfg["plant"]["u_max"], cfg["packet"]["dry_policy"])
-        self.decoder = Decoder(ControlPacket, robot=robot)
+        self.L = system.h * self.N  # actions per packet
+        self.watchdog = SafetyWatchdog(
+            SafetyRule.from_config(cfg, system.T, packet_based=sc.filter), self.N, self.T_ns
+        )
+        self.auth = ChannelAuth(key, "sensor") if key is not None else None
+        self.decoder = (
+            AuthDecoder(self.auth, ControlPacket, robot=robot)
+            if self.auth is not None
+            else Decoder(ControlPacket, robot=robot)
+        )
         self.slot = 0
         self._acted: Applied | None = None
         self.k_sampled = -1  # the last sample index taken
@@ -99,18 +153,23 @@ class SensorNode:
         self.ack = -1
         self._send_time: dict[int, int] = {}
         self.stats = SensorStats()
-        self.slots: list[SlotRecord] = []
-        self.samples: list[SampleRecord] = []
+        # The newest `keep` records (all with None); sinks see every one.
+        self.slots: RecordLog[SlotRecord] = RecordLog(keep)
+        self.samples: RecordLog[SampleRecord] = RecordLog(keep)
+        self._t_start_ns: int | None = None
 
     # -- timing ---------------------------------------------------------------
     def slot_time(self, slot: int) -> int:
+        """Nominal time of fast slot ``slot``: t0 + slot T, ns on the node's clock."""
         return self.t0_ns + slot * self.T_ns
 
     def get_timer(self) -> int:
+        """The deadline of the next slot (ns): when the shell must call the node again."""
         return self.slot_time(self.slot)
 
     @property
     def sampling_slot(self) -> bool:
+        """Whether the current slot starts a sensing period (slot = kN)."""
         return self.slot % self.N == 0
 
     # -- events -----------------------------------------------------------------
@@ -145,8 +204,11 @@ class SensorNode:
                 # shell acted first (wall clock) or not (virtual time): the same bytes.
                 log=self.buffer.report_log(since, before_slot=self.slot),
                 dry_slots=self.buffer.dry_slots - int(bool(self._acted and self._acted.dry)),
+                epoch=self.epoch,
             )
             data = encode(msg)
+            if self.auth is not None:
+                data = self.auth.seal(data)
             self._send_time[k] = now_ns
             self.stats.sent += 1
         self.samples.append(
@@ -169,7 +231,15 @@ class SensorNode:
         if self._acted is not None:
             raise RuntimeError(f"slot {self.slot} already acted; call advance() first")
         applied = self.buffer.act(self.slot)
+        buf = self.buffer
+        u, _, _, scale = self.watchdog.apply(
+            buf.actions, buf.kp, self.slot, self.slot_time(self.slot), buf.dry_policy
+        )
+        if scale < 1.0:
+            applied = replace(applied, u=u, scale=scale, safe=True)
         truth = self.plant.sample()
+        if self._t_start_ns is None and applied.kp is not None:
+            self._t_start_ns = self.slot_time(self.slot)
         self.slots.append(
             SlotRecord(
                 slot=self.slot,
@@ -182,6 +252,7 @@ class SensorNode:
                 w=(float(truth.w[0]), float(truth.w[1])),
                 d=truth.d,
                 pose=truth.pose,
+                safe_stop=applied.safe,
             )
         )
         self._acted = applied
@@ -191,31 +262,52 @@ class SensorNode:
         """Hold the chosen action over T: step the plant to the next slot."""
         if self._acted is None:
             raise RuntimeError(f"slot {self.slot}: act() before advance()")
-        self.plant.step(self._acted.u)
+        self.plant.step(self._acted.u, self._acted.scale)
         self._acted = None
         self.slot += 1
 
     def handle_timer(self, now_ns: int) -> list[bytes]:
+        """:meth:`sample` then :meth:`actuate`; the measurement datagrams to send (0 or 1)."""
         data = self.sample(now_ns)
         self.actuate(now_ns)
         return [data] if data is not None else []
 
     def receive_datagram(self, data: bytes, now_ns: int) -> ControlPacket | None:
+        """A control packet of hN actions arrived: buffer it unless stale or implausible,
+        and measure the round-trip delay (1). Returns the decoded packet (None if refused
+        as undecodable or implausible)."""
         msg = self.decoder.decode(data, now_ns)
         if msg is None:
             return None
         assert isinstance(msg, ControlPacket)
         self.stats.control_received += 1
-        # A packet can only answer a sample already taken, and must have this loop's shape
-        # (hN actions, N per period); a forged kp far ahead would otherwise lock out every
-        # real packet as stale.
-        if (msg.k > self.k_sampled or msg.N != self.N
-                or len(msg.u) != self.system.h * self.N):
+        # A packet computed for an earlier boot of this node (its k counts another run's
+        # samples) must never play: the base station answers the new epoch from a fresh state.
+        if msg.sensor_epoch < self.epoch:
+            self.stats.control_old_epoch += 1
+            return None
+        # A packet can only answer a sample already taken (of this epoch), and must have this
+        # loop's shape (hN actions, N per period); a forged kp far ahead would otherwise lock
+        # out every real packet as stale.
+        if (msg.sensor_epoch != self.epoch or msg.k > self.k_sampled or msg.N != self.N
+                or len(msg.u) != self.L):
             self.stats.control_implausible += 1
             return None
+        self.stats.round_trips += 1
+        if now_ns - self.slot_time(msg.k * self.N) > self.N * self.T_ns:
+            self.stats.late_round_trips += 1
+        # The slot the packet would start playing at (one that arrives between act() and
+        # advance() is for the next slot).
+        next_slot = self.slot + (1 if self._acted is not None else 0)
+        if self.watchdog.rule.stop_when_dry and msg.k * self.N + self.L <= next_slot:
+            # Its whole plan is in the past: not a command (the watchdog would stop at once).
+            self.stats.control_expired += 1
+            return msg
         if not self.buffer.offer(msg.k, msg.array()):
             self.stats.control_stale += 1
             return msg
+        # Only a packet the buffer took is fresh: it restarts the watchdog's timer.
+        self.watchdog.feed(next_slot, now_ns)
         self.ack = max(self.ack, msg.k)
         # Round-trip delay (1), measured on the node's own clock (section 2.1).
         t_sent = self._send_time.pop(msg.k, None)
@@ -228,10 +320,8 @@ class SensorNode:
     @property
     def t_start_ns(self) -> int | None:
         """When the first control action was applied: the start of the mission."""
-        for s in self.slots:
-            if s.kp is not None:
-                return s.t_ns
-        return None
+        return self._t_start_ns
 
     def truth(self) -> tuple[float, float, float]:
+        """The robot's true pose (x, y, theta) from the kinematics (22)-(25)."""
         return self.plant.x, self.plant.y, self.plant.theta

@@ -1,21 +1,25 @@
 """`wsn-ugv sensor`: the sensor node as an asyncio process on the wall clock.
 
 The shell owns the transport (a UDP socket or a Zenoh session, wsn_ugv/shell/transport.py)
-and the clock; the :class:`SensorNode` owns
-everything else. Slot s is due at ``start + s T`` on CLOCK_MONOTONIC (absolute
-deadlines, so lateness never accumulates). The shell waits on a timerfd armed
-with the absolute deadline and spins the last ``--spin-ms`` (the default loop
-wakes ~1 ms late); just before each actuation it drains the transport, so a packet
-that arrived before the instant is in the buffer when the instant comes.
+and the clock; the :class:`SensorNode` owns everything else. Slot s is due at
+``start + s T`` on CLOCK_MONOTONIC (absolute deadlines, so lateness never accumulates).
+The shell waits on a timerfd armed with the absolute deadline and spins the last
+``--spin-ms`` (the default loop wakes ~1 ms late); just before each actuation it drains
+the transport, so a packet that arrived before the instant is in the buffer when the
+instant comes.
 
-Traces stream to ``--out`` (one flushed CSV row per slot and per sample), and a
-summary JSON is written on exit (SIGINT/SIGTERM, ``--duration`` or a stop file).
+Traces stream to ``--out`` (one flushed CSV row per slot, per sample and per
+measurement sent), and a summary JSON is written on exit (SIGINT/SIGTERM,
+``--duration`` or a stop file). Memory stays bounded however long the run: the node
+keeps rings of its records, the percentiles come from bounded reservoirs, and the
+summary's per-slot truth and send times are read back from the traces at exit.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import csv
 import gc
 import json
 import os
@@ -25,11 +29,13 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
-from common.config import load_config, resolve_scenario
-from common.stats import percentiles_ms
+from common.auth import auth_status
+from common.config import load_config, resolve_scenario, run_t_max
+from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.rtclock import DeadlineTimer, StallMonitor
 from wsn_ugv.shell.transport import make_transport
@@ -37,9 +43,11 @@ from wsn_ugv.shell.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47100"
 DEFAULT_PEER = "127.0.0.1:47101"
+RING = 64  # records the node keeps in memory (the traces get every one)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of `wsn-ugv sensor` (and `python -m sensor_node`)."""
     add_process_arguments(
         p,
         DEFAULT_LISTEN,
@@ -65,7 +73,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--duration",
         type=float,
         default=None,
-        help="stop after this many seconds from slot 0 (default run.t_max + 5)",
+        help="stop after this many seconds from slot 0 (default laps x run.t_max + 5)",
     )
     p.add_argument(
         "--spin-ms",
@@ -76,6 +84,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 class SensorProcess:
+    """The sensor node's shell: a :class:`SensorNode` driven slot by slot at T on
+    CLOCK_MONOTONIC, its measurements (13) sent and its control packets received."""
+
     def __init__(self, args: argparse.Namespace) -> None:
         cfg = load_config(args.config)
         self.scenario = resolve_scenario(cfg, args.scenario)
@@ -83,14 +94,22 @@ class SensorProcess:
         self.seed = cfg["run"]["seed"] if args.seed is None else args.seed
         self.args = args
         self.out = Path(args.out) if args.out else None
-        self.sends_ns: list[int] = []
+        # Before any socket: no key (and no --insecure) is a usage error, exit 2.
+        self.key = key_from_args(args, "sensor")
+        self.n_sends = 0
+        self.lateness_ns = Reservoir()
         self._sleeping = False
 
     async def run(self) -> int:
+        """Run the slots until the duration ends or a signal comes; 0, or 2 on a bad start."""
         args = self.args
         loop = asyncio.get_running_loop()
         transport = make_transport(args, "sensor")
         self.transport = transport
+        # The live view first: opening it imports rerun (seconds on a loaded machine), and
+        # slot 0 is --start-delay after the process is ready, not after it started.
+        sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
+        self.sink = sink
         now = time.monotonic_ns()
         start = args.start_ns if args.start_ns is not None else now + int(args.start_delay * 1e9)
         if start < now:
@@ -98,21 +117,29 @@ class SensorProcess:
                 f"sensor: error: --start-ns is {(now - start) / 1e6:.1f} ms in the past",
                 file=sys.stderr,
             )
+            sink.close()
             transport.close()
             return 2
-        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start)
+        # A new boot epoch at every start (a robot reboot): the base station answers it from a
+        # fresh state, and packets computed for an earlier boot are never played.
+        self.epoch = time.time_ns()
+        node = SensorNode(
+            self.system, self.seed, args.robot, t0_ns=start, epoch=self.epoch, key=self.key,
+            keep=RING,
+        )
         self.node = node
         duration = (
-            args.duration if args.duration is not None else (self.system.cfg["run"]["t_max"] + 5.0)
+            args.duration if args.duration is not None else (run_t_max(self.system.cfg) + 5.0)
         )
         end_ns = start + int(duration * 1e9)
         spin_ns = int(args.spin_ms * 1e6)
-        slots_csv = samples_csv = None
+        slots_csv = samples_csv = sends_csv = None
         if self.out:
             slots_csv = CsvStream(self.out / "sensor_slots.csv", list(flatten(_blank(SlotRecord))))
             samples_csv = CsvStream(
                 self.out / "sensor_samples.csv", list(flatten(_blank(SampleRecord)))
             )
+            sends_csv = CsvStream(self.out / "sensor_sends.csv", ["t_ns"])
         stop = asyncio.Event()
         me = asyncio.current_task()
 
@@ -124,8 +151,9 @@ class SensorProcess:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal)
-        sink = sink_from_args(args, "sensor", self.system.path.points, n=self.system.N)
-        self.sink = sink
+        # A sample's record waits until the slot's time-critical work is done.
+        new_samples: list[SampleRecord] = []
+        node.samples.sinks.append(new_samples.append)
         transport.start(loop, self._receive)
         timer = DeadlineTimer(loop)
         monitor = StallMonitor(period_s=0.01, threshold_ms=5.0)
@@ -139,9 +167,10 @@ class SensorProcess:
             "start_ns": start,
             "pid": os.getpid(),
             "timer": timer.backend,
+            "epoch": self.epoch,
         }
         print("sensor: ready " + json.dumps(ready), file=sys.stderr, flush=True)
-        n_samples = 0
+        n_events = 0
         try:
             while not stop.is_set():
                 deadline = node.get_timer()
@@ -173,12 +202,15 @@ class SensorProcess:
                 data = node.sample(now)
                 if data is not None:
                     transport.send(data)
-                    self.sends_ns.append(now)
+                    self.n_sends += 1
+                    if sends_csv:
+                        sends_csv.write({"t_ns": now})
                     sink.log_packet(now, "sc", "sent", node.seq - 1)
                 node.advance()
                 for d, t_arrival in later:
                     self._receive(d, t_arrival)
                 rec = node.slots[-1]
+                self.lateness_ns.append(rec.now_ns - rec.t_ns)
                 depth = 0
                 if rec.kp is not None and node.buffer.actions is not None:
                     depth = max(0, node.buffer.actions.shape[0] - 1 - rec.entry)
@@ -192,15 +224,25 @@ class SensorProcess:
                     depth,
                     rec.dry,
                     t_act - rec.t_ns,
+                    rec.safe_stop,
                 )
+                events = node.watchdog.events
+                while n_events < len(events):
+                    ev = events[n_events]
+                    sink.log_safe_stop(node.slot_time(ev.slot), ev.slot, ev.kind, ev.reason)
+                    print(
+                        f"sensor: watchdog {ev.kind} ({ev.reason}) at t = "
+                        f"{ev.slot * node.T_ns / 1e9:.1f} s",
+                        file=sys.stderr,
+                    )
+                    n_events += 1
                 if slots_csv:
                     slots_csv.write(flatten(rec))
-                while n_samples < len(node.samples):
-                    smp = node.samples[n_samples]
+                for smp in new_samples:
                     sink.log_sample(smp.k, smp.t_ns, smp.y, smp.sent)
                     if samples_csv:
                         samples_csv.write(flatten(smp))
-                    n_samples += 1
+                new_samples.clear()
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
@@ -208,16 +250,22 @@ class SensorProcess:
             timer.close()
             transport.close()
             sink.close()
-            if slots_csv:
-                slots_csv.close()
-                samples_csv.close()
-        self._wake_late = list(timer.lateness_ns)
+            for f in (slots_csv, samples_csv, sends_csv):
+                if f:
+                    f.close()
+        self._wake_late = timer.lateness_ns
         summary = self.summary(start, monitor)
         if self.out:
             write_json_atomic(self.out / "sensor_summary.json", summary)
         lat = summary["lateness_ms"]
+        if summary["auth"]["key_mismatch"]:
+            print(
+                "sensor: error: auth.key_mismatch: no control packet passed the MAC check; "
+                "the base station has another key (or none)",
+                file=sys.stderr,
+            )
         print(
-            f"sensor: {len(node.slots)} slots, lateness p50 {lat['p50']:.3f} ms "
+            f"sensor: {node.slots.count} slots, lateness p50 {lat['p50']:.3f} ms "
             f"p99 {lat['p99']:.3f} ms max {lat['max']:.3f} ms; "
             f"{summary['stalls']['stalls']} host stalls > 5 ms; "
             f"rejected {sum(summary['rejected'].values())} datagrams",
@@ -228,19 +276,20 @@ class SensorProcess:
     def _receive(self, data: bytes, now: int) -> None:
         """A datagram arrived: hand it to the node; log the packet event and the RTT."""
         node = self.node
-        n_rtt, n_stale = len(node.stats.rtt_ns), node.stats.control_stale
+        st = node.stats
+        n_rtt, n_late = len(st.rtt_ns), st.control_stale + st.control_expired
         msg = node.receive_datagram(data, now)
         if msg is None:
             return
-        late = node.stats.control_stale > n_stale
+        late = st.control_stale + st.control_expired > n_late
         self.sink.log_packet(now, "ca", "late" if late else "delivered", msg.seq)
         if len(node.stats.rtt_ns) > n_rtt:
-            self.sink.log_rtt(now, msg.k, node.stats.rtt_ns[-1])
+            self.sink.log_rtt(now, msg.k, node.stats.rtt_ns.last)
 
     def summary(self, start: int, monitor: StallMonitor) -> dict:
+        """The content of sensor_summary.json: timing, packets, RTT (1) and the true path."""
         node = self.node
-        slots = node.slots
-        late = [s.now_ns - s.t_ns for s in slots]
+        truth, sends = self._read_back(start)
         ts = node.t_start_ns
         return {
             "process": "sensor",
@@ -248,30 +297,52 @@ class SensorProcess:
             "seed": self.seed,
             "robot": node.robot,
             "start_ns": start,
-            "slots": len(slots),
-            "lateness_ms": percentiles_ms(late),
+            "slots": node.slots.count,
+            "lateness_ms": percentiles_ms(self.lateness_ns),
             # The timer's own part of it: from the deadline to the end of the wait.
             "wake_lateness_ms": percentiles_ms(self._wake_late),
             "stalls": monitor.summary(),
             "rtt_ms": percentiles_ms(node.stats.rtt_ns),
+            "round_trips": node.stats.round_trips,
+            "late_round_trips": node.stats.late_round_trips,
             "sent": node.stats.sent,
             "control_received": node.stats.control_received,
             "control_stale": node.stats.control_stale,
+            "control_implausible": node.stats.control_implausible,
+            "control_expired": node.stats.control_expired,
+            # Control packets answering an earlier boot of this node (never played).
+            "old_epoch": node.stats.control_old_epoch,
+            "epoch": node.epoch,
+            "safe_stops": node.watchdog.safe_stops,
+            "safe_stop_s": node.watchdog.safe_stop_s,
+            "watchdog": node.watchdog.summary()["events"],
             "dry_slots": node.buffer.dry_slots,
             "superseded": node.buffer.superseded,
             "rejected": dict(node.decoder.rejected),
+            "auth": auth_status(node.decoder),
             "t_start": None if ts is None else (ts - start) / 1e9,
-            "sends": [(t - start) / 1e9 for t in self.sends_ns],
-            "truth": {
-                "slot": [s.slot for s in slots],
-                "pose": [list(s.pose) for s in slots],
-                "d": [s.d for s in slots],
-                "final_xy": list(node.truth()[:2]),
-            },
+            "sends": sends,
+            "truth": {**truth, "final_xy": list(node.truth()[:2])},
             "listen": self.transport.local,
             "transport": self.transport.info(),
             "rerun": self.sink.stats,
         }
+
+
+    def _read_back(self, start: int) -> tuple[dict[str, list], list[float]]:
+        """The per-slot truth and the send times, from the traces (not kept in memory)."""
+        truth: dict[str, list] = {"slot": [], "pose": [], "d": []}
+        sends: list[float] = []
+        if self.out is None:
+            return truth, sends
+        with open(self.out / "sensor_slots.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                truth["slot"].append(int(row["slot"]))
+                truth["pose"].append([float(row[f"pose_{c}"]) for c in ("x", "y", "theta")])
+                truth["d"].append(float(row["d"]))
+        with open(self.out / "sensor_sends.csv", newline="") as f:
+            sends = [(int(row["t_ns"]) - start) / 1e9 for row in csv.DictReader(f)]
+        return truth, sends
 
 
 def _blank(cls: type) -> object:
@@ -287,10 +358,12 @@ def _blank(cls: type) -> object:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `wsn-ugv sensor` with parsed flags; the process's exit status."""
     return run_process("sensor", lambda: SensorProcess(args))
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m sensor_node`: parse ``argv`` and :func:`run`."""
     p = argparse.ArgumentParser(prog="python -m sensor_node", description=__doc__.split("\n")[0])
     add_arguments(p)
     return run(p.parse_args(argv))

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from netem import proxy, zenoh_relay
+from netem import cli, zenoh_relay
 from netem.delay import ShiftedExponentialDelay
 from netem.trace import TRACE_HEADER
 from tests.ports import mesh_ports
@@ -178,7 +178,7 @@ def test_relay_delay_loss_trace_stats(tmp_path):
         assert e <= 0.10
 
     header, rows = _read_trace(trace)
-    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped"
+    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
     for d in ("sc", "ca"):
         seq, delays = res[d]
         mine = [r for r in rows if r["direction"] == d]
@@ -264,7 +264,7 @@ def test_relay_cli_errors(capsys):
     # Mounted beside the UDP proxy's flags (wsn-ugv netem --transport zenoh): no clashes, and
     # the UDP-only flags are refused.
     p = argparse.ArgumentParser()
-    proxy.add_arguments(p)
+    cli.add_arguments(p)
     args = p.parse_args(["--listen", ":9000", "--robot", "r1"])
     with pytest.raises(SystemExit) as e:
         zenoh_relay.run(args)

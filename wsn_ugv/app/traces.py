@@ -10,7 +10,7 @@ Files written into the run folder:
   d-hat, odometry pose, Pure Pursuit target and references, the first action, sent;
 * ``odometry.csv``      -- the base station's final odometry pose at every sample k;
 * ``netem_sc.csv`` / ``netem_ca.csv`` -- the per-packet network trace
-  (``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped``).
+  (``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate``).
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ def write_records(path: Path, records: list[Any], cls: type) -> None:
 
 
 def write_run_traces(result: Any, folder: str | Path) -> Path:
+    """The CSV traces of a virtual-time run into ``folder`` (the same files as the processes)."""
     from base_station.station import StepRecord
     from sensor_node.node import SampleRecord, SlotRecord
 

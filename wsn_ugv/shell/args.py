@@ -14,15 +14,16 @@ import socket
 import sys
 import time
 
+from common.limits import MAX_SECONDS
+
 __all__ = [
     "parse_addr", "DEFAULT_HOST", "MAX_SECONDS", "MAX_ADVANCE_NS",
     "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
     "prob_arg", "seed_arg", "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
-    "use_rt_priority",
+    "use_rt_priority", "unit_prob_arg", "gemodel_arg", "delay_trace_arg",
 ]
 
 DEFAULT_HOST = "127.0.0.1"
-MAX_SECONDS = 3600.0
 MAX_ADVANCE_NS = 5_000_000
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 # Host names: RFC 1123 labels, plus '_' (docker compose service names use it).
@@ -99,6 +100,7 @@ def use_rt_priority(priority: int | None) -> int | None:
 
 
 def bind_addr_arg(text: str) -> tuple[str, int]:
+    """argparse type: HOST:PORT to bind (port 0 picks a free one)."""
     try:
         return parse_addr(text, allow_port0=True)
     except ValueError as e:
@@ -106,6 +108,7 @@ def bind_addr_arg(text: str) -> tuple[str, int]:
 
 
 def dest_addr_arg(text: str) -> tuple[str, int]:
+    """argparse type: HOST:PORT to send to (port 1-65535)."""
     try:
         return parse_addr(text, allow_port0=False)
     except ValueError as e:
@@ -113,6 +116,7 @@ def dest_addr_arg(text: str) -> tuple[str, int]:
 
 
 def seconds_arg(text: str) -> float:
+    """argparse type: seconds in [0, MAX_SECONDS]."""
     try:
         v = float(text)
     except ValueError:
@@ -123,6 +127,7 @@ def seconds_arg(text: str) -> float:
 
 
 def cap_arg(text: str) -> float | str:
+    """argparse type: the delay cap of (2), seconds > 0, or 'none' (no cap)."""
     if text.strip().lower() in ("none", "off", ""):
         return "none"
     v = seconds_arg(text)
@@ -132,6 +137,7 @@ def cap_arg(text: str) -> float | str:
 
 
 def prob_arg(text: str) -> float:
+    """argparse type: a loss probability p in [0, 1), (3)-(4)."""
     try:
         v = float(text)
     except ValueError:
@@ -144,6 +150,7 @@ def prob_arg(text: str) -> float:
 
 
 def seed_arg(text: str) -> int:
+    """argparse type: a random seed >= 0."""
     try:
         v = int(text)
     except ValueError:
@@ -154,6 +161,7 @@ def seed_arg(text: str) -> int:
 
 
 def name_arg(text: str) -> str:
+    """argparse type: a direction name, 1-32 of [A-Za-z0-9_-], not both/all."""
     if not _NAME_RE.match(text) or text in ("both", "all"):
         raise argparse.ArgumentTypeError(
             f"{text!r}: a direction name is 1-32 characters of [A-Za-z0-9_-], not both/all"
@@ -162,6 +170,7 @@ def name_arg(text: str) -> str:
 
 
 def advance_arg(text: str) -> str | int:
+    """argparse type: the timer advance, 'auto' or microseconds (returned in ns)."""
     if text.strip().lower() == "auto":
         return "auto"
     try:
@@ -176,6 +185,7 @@ def advance_arg(text: str) -> str | int:
 
 
 def rt_priority_arg(text: str) -> int:
+    """argparse type: a SCHED_FIFO priority, 1-99."""
     try:
         v = int(text)
     except ValueError:
@@ -186,6 +196,7 @@ def rt_priority_arg(text: str) -> int:
 
 
 def threshold_ms_arg(text: str) -> float:
+    """argparse type: a stall threshold, ms in [0.05, 10000]."""
     try:
         v = float(text)
     except ValueError:
@@ -196,9 +207,53 @@ def threshold_ms_arg(text: str) -> float:
 
 
 def positive_seconds_arg(text: str) -> float:
+    """argparse type: seconds > 0 (and <= MAX_SECONDS)."""
     v = seconds_arg(text)
     if v <= 0:
         raise argparse.ArgumentTypeError(f"{text!r}: must be > 0 seconds")
     return v
 
 
+
+
+def _unit_prob(text: str, what: str) -> float:
+    t = text.strip()
+    scale = 1.0
+    if t.endswith("%"):
+        t, scale = t[:-1], 0.01
+    try:
+        v = float(t) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a probability") from None
+    if not math.isfinite(v) or not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: {what} must be in [0, 1] (or 0-100%)")
+    return v
+
+
+def unit_prob_arg(text: str) -> float:
+    """A probability in [0, 1], or a percentage such as ``5%``."""
+    return _unit_prob(text, "the probability")
+
+
+def gemodel_arg(text: str) -> list[float] | str:
+    """``P[,R[,1-H[,1-K]]]`` (tc netem's ``loss gemodel``, as probabilities or with ``%``),
+    or ``none``/``off``."""
+    if text.strip().lower() in ("none", "off"):
+        return "none"
+    parts = [x for x in text.replace(" ", ",").split(",") if x]
+    if not 1 <= len(parts) <= 4:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: gemodel is P[,R[,1-H[,1-K]]] (1 to 4 probabilities) or 'none'"
+        )
+    names = ("p", "r", "1-h", "1-k")
+    return [_unit_prob(x, f"gemodel {n}") for x, n in zip(parts, names, strict=False)]
+
+
+def delay_trace_arg(text: str) -> str:
+    """A delay-trace CSV file that exists (its path made absolute), or ``none``."""
+    if text.strip().lower() in ("none", "off"):
+        return "none"
+    path = os.path.abspath(text)
+    if not os.path.isfile(path):
+        raise argparse.ArgumentTypeError(f"{text!r}: no such delay-trace file")
+    return path

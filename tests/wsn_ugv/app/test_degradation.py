@@ -96,7 +96,7 @@ def test_a_robot_whose_packets_stop_coming_stops_at_the_plan_end(brake, stops):
     system = _system((("packet.brake", brake), ("run.t_max", 14.0)))
     runner = VirtualRunner(system, 2)
     send = runner._send_ca
-    runner._send_ca = lambda t, data: send(t, data) if t < 6 * 10**9 else None
+    runner._send_ca = lambda t, data, *a: send(t, data, *a) if t < 6 * 10**9 else None
     r = runner.run()
     last_packet = max(s.kp for s in r.node.slots if s.kp is not None)
     assert last_packet < 6 / (system.N * system.T)
