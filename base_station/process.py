@@ -349,6 +349,8 @@ class BaseProcess:
             "watchdog_gaps": st.stats.watchdog_gaps,
             "old_epoch": st.stats.old_epoch,
             "resyncs": st.stats.resyncs,
+            "out_of_order": st.stats.out_of_order,
+            "play_delay_slots": st.play_delay.slots(),
             "epoch": st.epoch,
             "sensor_epoch": st.sensor_epoch,
             "resumed": self.resumed_from,

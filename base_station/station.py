@@ -18,6 +18,8 @@ On a measurement y_k with report (which packet the actuator played since when):
 
 Without the filter (a, b, c, c_net) y is used directly and packets hold one period; nothing
 is replayed. Failures (watchdog, reboots, checkpoints): docs/design.md, "Failure semantics".
+Past NT (docs/design.md, "Degradation past NT"): the plan starts where it takes effect, the
+controller tracks what was played, late measurements are folded in by a re-run.
 """
 
 from __future__ import annotations
@@ -33,15 +35,16 @@ import msgpack
 import numpy as np
 
 from base_station.dual_rate import ControllerState, make_controller, system_design
+from base_station.play_delay import PlayDelay
 from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from base_station.trigger import ControllerTrigger
 from base_station.tvdrkf import TVDRKF, system_filter
 from common.auth import AuthDecoder, ChannelAuth
 from common.config import run_t_max
 from common.records import RecordLog
-from common.schedule import LOG_LEN, SafetyRule, safe_action
+from common.schedule import LOG_LEN, SafetyRule, applied_action, safe_action
 from common.system import System
-from common.wire import ControlPacket, Decoder, Measurement, encode
+from common.wire import ControlPacket, Decoder, Measurement, decode, encode
 
 
 @dataclass
@@ -89,6 +92,7 @@ class StationStats:
     watchdog_gaps: int = 0  # measurements whose gap had slots under the actuator's watchdog
     old_epoch: int = 0  # measurements of an earlier sensor boot epoch, ignored
     resyncs: int = 0  # new sensor boot epochs: the mission restarted from a fresh state
+    out_of_order: int = 0  # older than the newest processed, folded in by a re-run
 
 
 @dataclass
@@ -169,6 +173,7 @@ class BaseStation:
             self.l,
             pp["goal_tolerance"],
             pp["search_slack"],
+            turn_when_behind=pp["turn_when_behind"],
         )
         self.controller = make_controller(system_design(system), sc.control, self.N)
         odo = pp["odometry_step"]
@@ -198,6 +203,12 @@ class BaseStation:
         self.d_hat_sinks: list[Callable[[int, float], object]] = []
         self._period_ns = system.N * system.T_ns
         self._k_max = math.ceil(run_t_max(cfg) / (system.N * system.T)) + self.h
+        pk, cc = cfg["packet"], cfg["controller"]
+        self.plan_start = pk["plan_start"]
+        self.brake = pk["brake"]
+        self.track_band = cc["track_band"]
+        self.windup_bound = cc["windup_bound"]
+        self.history_len = cfg["filter"]["history"]
         self._fresh_mission()
         # The cached gains K(N-bar) for N-bar up to the horizon are computed now, not
         # on the first long gap, so the receive path has no latency spike.
@@ -229,6 +240,11 @@ class BaseStation:
         self.done_k: int | None = None
         self._t_committed_ns: int | None = None
         self._last_y = np.zeros(2)
+        # Sample-to-play delays from the switch logs (the plan start past NT).
+        self.play_delay = PlayDelay(self.system.cfg["packet"]["arrival_quantile"])
+        # The last processed measurements in k order, each with the commit it started
+        # from, to fold in one that arrives late (filter.history of them).
+        self._history: list[tuple[Measurement, Committed | None]] = []
 
     def resync(self, sensor_epoch: int) -> None:
         """The sensor node rebooted (a new boot epoch): the robot is a new one at the path
@@ -255,6 +271,7 @@ class BaseStation:
         the summaries use. Not the per-measurement trace (``steps``, streamed by the shell),
         nor this station's own boot epoch (a restored station is a new boot)."""
         c = self.committed
+        pd = self.play_delay
         state = {
             "kind": self.CHECKPOINT_KIND,
             "v": self.CHECKPOINT_VERSION,
@@ -262,17 +279,10 @@ class BaseStation:
             "robot": self.robot,
             "sensor_epoch": self.sensor_epoch,
             "seq": self.seq,
-            "committed": None
-            if c is None
-            else {
-                "k": c.k,
-                "pose": [c.pose.x, c.pose.y, c.pose.theta],
-                "progress": c.progress,
-                "g1": _arr(c.ctrl.g1),
-                "g2": _arr(c.ctrl.g2),
-                "x": _arr(c.x),
-                "done": c.done,
-            },
+            "committed": _commit_state(c),
+            # Past NT: the play delays seen, and the measurements a late one would re-run.
+            "play_delay": [list(pd.samples), pd.last_kp],
+            "history": [[encode(m), _commit_state(b)] for m, b in self._history],
             "sent": [[k, _arr(v)] for k, v in self.sent.items()],
             "switches": [list(self.switches.slots), list(self.switches.kps)],
             "u_bar": _arr(self.trigger.u_bar),
@@ -330,16 +340,16 @@ class BaseStation:
     def _load(self, st: dict) -> None:
         self.sensor_epoch = st["sensor_epoch"]
         self.seq = int(st["seq"])
-        c = st["committed"]
-        if c is not None:
-            self.committed = Committed(
-                k=int(c["k"]),
-                pose=Pose(*(float(v) for v in c["pose"])),
-                progress=float(c["progress"]),
-                ctrl=ControllerState(_unarr(c["g1"]), _unarr(c["g2"])),
-                x=_unarr(c["x"]),
-                done=bool(c["done"]),
-            )
+        self.committed = _commit_load(st["committed"])
+        # (Absent in a checkpoint of a station before the mechanisms past NT: start afresh.)
+        seen, last_kp = st.get("play_delay", [[], -1])
+        self.play_delay.restore([int(v) for v in seen], int(last_kp))
+        hist = []
+        for data, b in st.get("history", []):
+            m = decode(data, Measurement)
+            assert isinstance(m, Measurement)
+            hist.append((m, _commit_load(b)))
+        self._history = hist
         self.sent = {int(k): _unarr(v) for k, v in st["sent"]}
         self.switches = _Switches([int(v) for v in st["switches"][0]],
                                   [int(v) for v in st["switches"][1]])
@@ -408,8 +418,10 @@ class BaseStation:
             # Within this one measurement: answered from a fresh state, never from the old one.
             self.resync(msg.epoch)
         k = msg.k
-        if self.committed is not None and k <= self.committed.k:
-            # Out of order (older than what is already committed): nothing to learn.
+        late = self.committed is not None and k <= self.committed.k
+        if late and self._rerun_from(k) is None:
+            # Older than what is already committed and than the history (or a duplicate,
+            # or no filter): nothing to learn.
             self.stats.stale += 1
             return None
         if not self.plausible(msg, now_ns):
@@ -421,7 +433,16 @@ class BaseStation:
             # from a slot after that sample and before this one.
             if kp <= k and kp * N <= first <= k * N:
                 self.switches.add(kp, first)
+                self.play_delay.observe(kp, first, N)
         y = np.asarray(msg.w, dtype=float)
+        if late:
+            # Packet disorder: re-run the corrections from the commit before k with this
+            # measurement in its place. The next plan starts from the better estimate;
+            # none is sent now (the packet for the newest sample is already out).
+            self._rerun(msg)
+            self.stats.out_of_order += 1
+            self._prune(k)
+            return None
         if self.use_filter:
             plan, u_first, info = self._step_filter(k, y, msg)
         else:
@@ -617,9 +638,26 @@ class BaseStation:
     def _step_filter(
         self, k: int, y: np.ndarray, msg: Measurement
     ) -> tuple[np.ndarray, np.ndarray, dict]:
+        before = self.committed
+        m, gap, out, y_ref, actions = self._correct(k, y, msg)
+        self._remember(msg, before)
+        plan, u_first, d0 = self._plan(actions)
+        assert self.kf is not None and self.committed is not None
+        y_hat = self.kf.output(self.committed.x)
+        return plan, u_first, self._info(m, y_hat, d0, out, y_ref, gap)
+
+    def _correct(
+        self, k: int, y: np.ndarray, msg: Measurement, count: bool = True
+    ) -> tuple[int, bool, object, np.ndarray, np.ndarray]:
+        """Steps 1-4: the TVDRKF from the last commit to sample k, the replay, the commit.
+
+        Returns (m, gap, Pure Pursuit output at k, y_ref at k, the controller's N actions
+        for period k). ``count`` is False when a late measurement makes this re-run a
+        correction already counted.
+        """
         kf = self.kf
         assert kf is not None
-        N, h = self.N, self.h
+        N = self.N
         prev = self.committed
         gap = False
         if prev is None or prev.x is None:
@@ -650,9 +688,9 @@ class BaseStation:
                 # reach the wheels as the model says (sensor_node/watchdog.py).
                 mask = np.zeros(kf.model.n)
                 mask[:2] = 1.0
-                if gap:
+                if gap and count:
                     self.stats.input_gaps += 1
-                if safe:
+                if safe and count:
                     self.stats.watchdog_gaps += 1
             x = kf.correct(xs[-1], y, Nbar, mask)  # eq. (17)
             xs[-1] = x
@@ -673,29 +711,164 @@ class BaseStation:
                 )
                 if j < k:
                     self._record(j, pose, done)
+                    # What period j really played is known: track it.
+                    ctrl = self._track(ctrl, actions, d_gap[0, i : i + N, None], u_app[i : i + N])
         self._record(k, pose, done)
+        # Period k is tracked with what the plan for k assumes is played then (the
+        # expected slots of an older packet, then its own), as the plan itself does:
+        # the committed controller stays the one of the plan that will be played. (With
+        # what was really played, known from the next report, J1 is ~5 % worse past NT.)
+        d_pred, first = self._first_period(k, x, actions)
+        ctrl = self._track(ctrl, actions, d_pred[:N, None], first)
         self.committed = Committed(k, pose, progress, ctrl.copy(), x.copy(), done)
-        # -- the plan: h sensing periods of N actions, (20) forward --------------------
+        return m, gap, out, y_ref, actions
+
+    def _first_period(
+        self, k: int, x: np.ndarray, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """d-hat over the plan's slots, and the N actions the plan for k plays first."""
+        N = self.N
         # The disturbance states evolve on their own, so d-hat needs no inputs:
         # d_pred[i] = C-bar A^i x, one product with rows precomputed at start-up.
         d_pred = self._d_rows @ x
+        first = np.clip(actions - d_pred[:N, None], -self.u_max, self.u_max)
+        D = min(self._start_slots(), N)
+        if D:
+            first[:D] = self._expected(k, D)
+        return d_pred, first
+
+    def _start_slots(self) -> int:
+        """D: the slots the plan leaves to the packet the actuator plays until it arrives."""
+        mode = self.plan_start
+        if mode == "never" or (mode == "auto" and not self.past_nt()):
+            return 0
+        return min(self.play_delay.slots(), (self.h - 1) * self.N)
+
+    def past_nt(self) -> bool:
+        """Whether packets now take longer than one sensing period to start playing (the
+        play-delay estimate exceeds N slots): the paper's tau_max < NT no longer holds."""
+        return self.play_delay.slots() > self.N
+
+    def _plan(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Step 5: h sensing periods of N actions from the commit, (20) forward.
+
+        ``actions`` are the controller's for period k. Returns (plan, u-hat_k for the
+        trigger (15), d-hat at kN). With plan_start = "arrival" the first D slots are what
+        the actuator is expected to play until the packet arrives, and the plan proper
+        starts from the state predicted with them.
+        """
+        kf = self.kf
+        c = self.committed
+        assert kf is not None and c is not None and c.x is not None
+        N, h = self.N, self.h
+        k = c.k
+        d_pred, first = self._first_period(k, c.x, actions)
+        D = self._start_slots()
+        expected = self._expected(k, D)
         plan = np.empty((h * N, 2))
-        plan[:N] = np.clip(actions - d_pred[:N, None], -self.u_max, self.u_max)
-        xp = x
+        plan[:N] = first
+        u_first = np.clip(actions[0] - d_pred[0], -self.u_max, self.u_max)
+        pose, progress, ctrl, done = c.pose, c.progress, c.ctrl, c.done
+        xp = c.x
         for j in range(1, h):
-            xs_f = kf.predict(xp, plan[(j - 1) * N : j * N])
+            lo, hi = j * N, (j + 1) * N
+            if j >= h - self.brake:
+                # The plan ends at rest: only the disturbance compensation, so that the
+                # wheels stop within a few motor time constants and a buffer that runs
+                # dry holds the robot still instead of driving it on.
+                plan[lo:] = np.clip(-d_pred[lo:, None], -self.u_max, self.u_max)
+                break
+            xs_f = kf.predict(xp, plan[lo - N : lo])
             xp = xs_f[-1]
             pose, progress, ctrl, acts, _, done = self._advance(
                 k + j, xp[:2], pose, progress, ctrl, done, xs_f[1:, :2]
             )
-            plan[j * N : (j + 1) * N] = np.clip(
-                acts - d_pred[j * N : (j + 1) * N, None], -self.u_max, self.u_max
-            )
-        return plan, plan[0], self._info(m, kf.output(x), float(d_pred[0]), out, y_ref, gap)
+            plan[lo:hi] = np.clip(acts - d_pred[lo:hi, None], -self.u_max, self.u_max)
+            if lo < D:
+                plan[lo : min(hi, D)] = expected[lo : min(hi, D)]
+            ctrl = self._track(ctrl, acts, d_pred[lo:hi, None], plan[lo:hi])
+        return plan, u_first, float(d_pred[0])
+
+    def _track(
+        self, ctrl: ControllerState, actions: np.ndarray, d: np.ndarray, played: np.ndarray
+    ) -> ControllerState:
+        """The controller's state after a period whose actions (N x 2, before the
+        disturbance compensation d) were replaced by ``played`` at the actuator.
+
+        The difference between what was played and what this controller would have
+        played (another packet's actions while the new one travels or was lost, 0 V
+        before the first) is tracked beyond controller.track_band volts: the small
+        differences between consecutive plans within the paper's assumptions leave the
+        paper's loop as it is. Clipping at u_max is left to wind up to
+        controller.windup_bound (the paper's loop keeps that wind-up and is tuned with
+        it) and tracked beyond it.
+        """
+        want = actions - d
+        # What was played against what this controller would have played: only the
+        # excess over controller.track_band is tracked.
+        other = played - np.minimum(np.maximum(want, -self.u_max), self.u_max)
+        excess = np.abs(other) - self.track_band
+        big = np.abs(want) - self.windup_bound
+        if excess.max() <= 0.0 and big.max() <= 0.0:
+            return ctrl  # the usual case: nothing to track
+        miss = np.sign(other) * np.maximum(excess, 0.0)
+        # Clipping: wind-up is allowed up to controller.windup_bound.
+        miss -= np.sign(want) * np.maximum(big, 0.0)
+        return self.controller.track(ctrl, miss)
+
+    def _expected(self, k: int, D: int) -> np.ndarray:
+        """What the actuator is expected to play at slots kN..kN+D-1 until the packet for
+        sample k arrives: the newest packet sent for an earlier sample (0 V if none), by
+        the actuator's own rule."""
+        out = np.zeros((D, 2))
+        older = [q for q in self.sent if q < k]
+        if not older or D <= 0:
+            return out
+        q = max(older)
+        for i in range(D):
+            out[i], _, _ = applied_action(self.sent[q], q, k * self.N + i, self.N, self.dry_policy)
+        return out
+
+    # -- packet disorder ----------------------------------------------------------
+    def _remember(self, msg: Measurement, before: Committed | None) -> None:
+        """Keep a processed measurement with the commit it started from."""
+        if self.history_len <= 0:
+            return
+        self._history.append((msg, before))
+        if len(self._history) > self.history_len:
+            del self._history[0]
+
+    def _rerun_from(self, k: int) -> int | None:
+        """Index in the history from which a late measurement of sample k is re-run, or
+        None: no filter, a duplicate, or older than the history reaches."""
+        if not self.use_filter:
+            return None
+        for i, (m, before) in enumerate(self._history):
+            if m.k == k:
+                return None
+            if m.k > k:
+                return i if before is not None and before.k < k else None
+        return None
+
+    def _rerun(self, msg: Measurement) -> None:
+        """Fold a late measurement in: back to the commit before it, then its correction
+        and those of the later measurements again, in k order (no plan, no packet)."""
+        i = self._rerun_from(msg.k)
+        assert i is not None
+        later = self._history[i:]
+        del self._history[i:]
+        self.committed = later[0][1]
+        for m, count in [(msg, True)] + [(m, False) for m, _ in later]:
+            before = self.committed
+            self._correct(m.k, np.asarray(m.w, dtype=float), m, count)
+            self._history.append((m, before))
+        del self._history[: max(0, len(self._history) - self.history_len)]
 
     def _prune(self, k: int) -> None:
         """Forget packets and switches that can no longer affect a reconstruction."""
         c = self.committed
+        # A late measurement may re-run the corrections from the oldest kept commit.
+        c = next((b for _, b in self._history if b is not None), c)
         if c is None:
             return
         s = c.k * self.N
@@ -716,6 +889,34 @@ class BaseStation:
             return
         for q in [q for q in self.sent if q < keep]:
             del self.sent[q]
+
+
+def _commit_state(c: Committed | None) -> dict | None:
+    """A commit as plain data for a checkpoint (arrays exact)."""
+    if c is None:
+        return None
+    return {
+        "k": c.k,
+        "pose": [c.pose.x, c.pose.y, c.pose.theta],
+        "progress": c.progress,
+        "g1": _arr(c.ctrl.g1),
+        "g2": _arr(c.ctrl.g2),
+        "x": _arr(c.x),
+        "done": c.done,
+    }
+
+
+def _commit_load(c: dict | None) -> Committed | None:
+    if c is None:
+        return None
+    return Committed(
+        k=int(c["k"]),
+        pose=Pose(*(float(v) for v in c["pose"])),
+        progress=float(c["progress"]),
+        ctrl=ControllerState(_unarr(c["g1"]), _unarr(c["g2"])),
+        x=_unarr(c["x"]),
+        done=bool(c["done"]),
+    )
 
 
 def _arr(a: np.ndarray | None) -> list | None:

@@ -45,10 +45,13 @@ def _check_reconstruction(lp):
     slots = lp.node.slots
     assert lp.rebuilds, "the station never rebuilt the applied inputs"
     n_slots, longest = 0, 0
+    ends = {lp.rebuilds[0].s0}
     for i, r in enumerate(lp.rebuilds):
         assert not r.gap, f"unknown inputs in [{r.s0}, {r.s1})"
-        # Each rebuild starts where the last one ended (at the last committed sample).
-        assert i == 0 or r.s0 == lp.rebuilds[i - 1].s1, r
+        # Each rebuild starts where the last one ended (at the last committed sample), or,
+        # when a late measurement re-runs the corrections, where an earlier one ended.
+        assert i == 0 or r.s0 == lp.rebuilds[i - 1].s1 or r.s0 in ends, r
+        ends.add(r.s1)
         for s in range(r.s0, r.s1):
             assert slots[s].slot == s
             np.testing.assert_array_equal(r.u[s - r.s0], slots[s].u, err_msg=f"slot {s}")
@@ -96,17 +99,20 @@ def test_reconstruction_survives_reordering_in_both_directions():
     ).run(20.0)
     assert h.sc.stats()["reordered"] > 5 and h.ca.stats()["reordered"] > 0
     _check_reconstruction(h)
-    # Stale measurements (older than one already handled) are ignored and counted.
-    newest, expect_stale = -1, 0
+    # Late measurements (older than one already handled) are folded in by a re-run of
+    # the corrections, or ignored when older than the history; both are counted.
+    newest, expect_late = -1, 0
     delivered_k = h.delivered_k()
     for k in delivered_k:
         if k <= newest:
-            expect_stale += 1
+            expect_late += 1
         newest = max(newest, k)
-    assert expect_stale > 0
-    assert h.station.stats.stale == expect_stale
-    assert h.station.stats.received == len(delivered_k)
-    assert len(h.station.steps) == len(delivered_k) - expect_stale
+    assert expect_late > 0
+    st = h.station.stats
+    assert st.out_of_order > 0
+    assert st.stale + st.out_of_order == expect_late
+    assert st.received == len(delivered_k)
+    assert len(h.station.steps) == len(delivered_k) - expect_late
     # The committed samples only ever advance.
     ks = [st.k for st in h.station.steps]
     assert ks == sorted(ks) and len(set(ks)) == len(ks)
