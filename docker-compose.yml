@@ -1,14 +1,19 @@
-# Live demo: `docker compose up`, then open http://localhost:9090 in a browser.
+# Live demo: `docker compose up` (or `docker-compose up`), then open
+#   http://localhost:9090/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A9876%2Fproxy
+# in a browser (README, "docker compose").
 #
 # Four services, one image (Dockerfile): the netem proxy between the sensor node
-# and the base station, and a Rerun web viewer that both stream to. Parameters
-# are environment variables with the defaults below, e.g.
+# and the base station, and a Rerun web viewer that all three stream to, as one
+# recording (RECORDING_ID). Parameters are environment variables with the defaults
+# below, e.g.
 #   SCENARIO=d CA_LOSS=0.5 SEED=7 docker compose up
 # Traces and summaries go to ./runs/compose; `docker compose run --rm summarize`
 # (or `wsn-ugv summarize runs/compose` on the host) writes summary.json there.
 #
 # Inside the containers the services bind 0.0.0.0 (that is what lets them talk
-# across the compose network); only the viewer is published, on 127.0.0.1.
+# across the compose network); only the viewer is published, on 127.0.0.1. The
+# emulated network `wsn` is internal (no route off the machine); the viewer alone is
+# also on `viewer`, which is what lets the engine publish its ports.
 
 x-image: &image
   build: .
@@ -17,6 +22,10 @@ x-image: &image
     - ./runs/compose:/runs
   environment: &env
     WSN_UGV_RESOLVE_TIMEOUT: "30"
+  # An init as PID 1 forwards SIGTERM (a bare PID 1 ignores it): `down` takes a
+  # second, not the 10 s grace period.
+  init: true
+  networks: [wsn]
 
 services:
   netem:
@@ -32,6 +41,8 @@ services:
       --seed ${SEED:-1} --control 0.0.0.0:47104
       --trace /runs/netem.csv --stats /runs/netem_stats.json
       --duration ${DURATION:-40}
+      --rerun ${RERUN:-connect rerun+http://rerun:9876/proxy}
+      --rerun-recording-id ${RECORDING_ID:-wsn-ugv-compose}
 
   base_station:
     <<: *image
@@ -41,6 +52,7 @@ services:
       --listen 0.0.0.0:47103 --peer netem:47102
       --scenario ${SCENARIO:-e} --out /runs
       --rerun ${RERUN:-connect rerun+http://rerun:9876/proxy}
+      --rerun-recording-id ${RECORDING_ID:-wsn-ugv-compose}
 
   sensor_node:
     <<: *image
@@ -51,11 +63,13 @@ services:
       --scenario ${SCENARIO:-e} --seed ${SEED:-1} --out /runs
       --start-delay 3 --duration ${DURATION:-40}
       --rerun ${RERUN:-connect rerun+http://rerun:9876/proxy}
+      --rerun-recording-id ${RECORDING_ID:-wsn-ugv-compose}
 
   rerun:
     <<: *image
     command: >-
       rerun --serve-web --bind 0.0.0.0 --port 9876 --web-viewer-port 9090
+    networks: [wsn, viewer]
     ports:
       - "127.0.0.1:9090:9090"
       - "127.0.0.1:9876:9876"
@@ -64,3 +78,8 @@ services:
     <<: *image
     profiles: [tools]
     command: wsn-ugv summarize /runs --scenario ${SCENARIO:-e}
+
+networks:
+  wsn:
+    internal: true
+  viewer: {}

@@ -1,13 +1,22 @@
-"""docker-compose.yml, run as far as a machine without a Docker engine allows.
+"""docker-compose.yml, run for real on a Docker engine, or emulated where none can start.
 
-The test reads docker-compose.yml, interpolates it as docker compose would
-(``${VAR}``, ``${VAR:-default}``, ``$$``), and runs each service's command, with
-its environment, as a separate host: one Linux network namespace per service,
-veth pairs on a bridge (itself in a namespace of its own, so the host's network is
-never touched), and a hosts file per namespace (``ip netns exec`` bind-mounts
-``/etc/netns/<ns>/hosts`` over ``/etc/hosts``, see ip-netns(8)) so that service
-names resolve. The image's ``/runs`` volume becomes a temporary folder. The robot
-must complete the path. Where namespaces cannot be created the test is skipped.
+Real engine (``tests/engine.py``): a private dockerd in a network namespace with no route
+off the machine, the project's image built from the real Dockerfile on a debootstrapped
+Debian (Python 3.11) from wheels built on the host, with no network during the build, and
+the real compose file run with ``docker compose`` (v2) or ``docker-compose`` (v1). Where
+Playwright and Debian's chromium are there, the viewer is open in a browser on the same
+machine during the run.
+
+Fallback, where no engine can start: the test reads docker-compose.yml, interpolates it as
+docker compose would (``${VAR}``, ``${VAR:-default}``, ``$$``), and runs each service's
+command, with its environment, as a separate host: one Linux network namespace per service,
+veth pairs on a bridge (itself in a namespace of its own, so the host's network is never
+touched), and a hosts file per namespace (``ip netns exec`` bind-mounts
+``/etc/netns/<ns>/hosts`` over ``/etc/hosts``, see ip-netns(8)) so that service names
+resolve. The image's ``/runs`` volume becomes a temporary folder.
+
+Either way the robot must complete the path; ``-s`` shows which of the two ran
+(``compose: real engine`` or ``compose: netns fallback``).
 """
 
 from __future__ import annotations
@@ -25,6 +34,8 @@ import uuid
 from pathlib import Path
 
 import pytest
+
+from tests import browser, engine
 
 yaml = pytest.importorskip("yaml")
 
@@ -148,10 +159,16 @@ def namespaces_available() -> str | None:
     return None
 
 
-def test_compose_services_complete_the_path_in_namespaces(tmp_path):
-    reason = namespaces_available()
-    if reason:
-        pytest.skip(reason)
+def no_analytics(home: Path) -> None:
+    """A HOME whose Rerun viewer sends no usage data (as `rerun analytics disable` does)."""
+    cfg = home / ".config" / "rerun"
+    cfg.mkdir(parents=True, exist_ok=True)
+    (cfg / "analytics.json").write_text(
+        json.dumps({"analytics_enabled": False, "analytics_id": uuid.uuid4().hex, "metadata": {}})
+    )
+
+
+def run_in_namespaces(tmp_path: Path) -> None:
     env = {"DURATION": "34", "SEED": "3"}
     services = load_services(env)
     assert {"netem", "base_station", "sensor_node", "rerun"} <= set(services)
@@ -175,6 +192,7 @@ def test_compose_services_complete_the_path_in_namespaces(tmp_path):
             senv.update({k: str(v) for k, v in (svc.get("environment") or {}).items()})
             senv["PATH"] = venv_bin + os.pathsep + senv.get("PATH", "")
             senv["HOME"] = str(tmp_path / f"home-{name}")  # the viewer's own config dir
+            no_analytics(Path(senv["HOME"]))
             logs[name] = open(tmp_path / f"{name}.log", "w")
             procs[name] = subprocess.Popen(
                 ["ip", "netns", "exec", nets.ns[name], *argv], stdout=logs[name],
@@ -210,3 +228,166 @@ def test_compose_services_complete_the_path_in_namespaces(tmp_path):
     base = json.loads((runs / "base_summary.json").read_text())
     for st in (sensor["rerun"], base["rerun"]):
         assert st["logged"] > 0 and st["errors"] == 0, st
+
+
+# ------------------------------------------------------------------ on a real engine
+
+VIEWER_URL = "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+
+
+def hex_ip(h: str) -> str:
+    """An address of /proc/net/route (little-endian hex) as a dotted quad."""
+    return ".".join(str(b) for b in bytes.fromhex(h)[::-1])
+
+
+class Compose:
+    """The real docker-compose.yml, as project ``name`` with its folder at ``folder``."""
+
+    def __init__(self, eng: engine.Engine, folder: Path, env: dict[str, str]) -> None:
+        cli = engine.compose_cli(eng.env)
+        assert cli is not None
+        self.cli, self.version = cli
+        self.eng = eng
+        self.name = f"wsnugv{os.getpid()}"
+        self.env = dict(eng.env, **env)
+        self.base = [*self.cli, "-p", self.name, "--project-directory", str(folder),
+                     "-f", str(COMPOSE)]
+
+    def __call__(self, *args: str, check: bool = True, timeout: float = 300):
+        r = subprocess.run([*self.base, *args], capture_output=True, text=True,
+                           env=self.env, timeout=timeout)
+        if check and r.returncode != 0:
+            raise AssertionError(f"compose {' '.join(args)}:\n{r.stdout}\n{r.stderr}"[-4000:])
+        return r
+
+    def container(self, service: str) -> str:
+        out = self("ps", "-q", service).stdout.split()
+        assert out, f"no container for {service}"
+        return out[0]
+
+    def state(self, cid: str) -> tuple[str, int]:
+        st = self.eng.docker("inspect", "-f", "{{.State.Status}} {{.State.ExitCode}}", cid)
+        status, code = st.stdout.split()
+        return status, int(code)
+
+
+def timed(f, *a, **kw) -> tuple[float, object]:
+    t0 = time.monotonic()
+    r = f(*a, **kw)
+    return time.monotonic() - t0, r
+
+
+def check_no_route_off_the_machine(eng: engine.Engine, cids: dict[str, str]) -> None:
+    """The engine's namespace has no default route and no link but its own bridges; every
+    container's gateway is one of those bridges."""
+    assert "default" not in eng.routes(), eng.routes()
+    links = eng.links()
+    assert all(n == "lo" or n.startswith(("br-", "veth")) for n in links), links
+    own = set(re.findall(r"src (\d+\.\d+\.\d+\.\d+)", eng.routes()))
+    for svc, cid in cids.items():
+        table = eng.docker("exec", cid, "cat", "/proc/net/route").stdout.splitlines()[1:]
+        gws = {hex_ip(f.split()[2]) for f in table if f.split()[1] == "00000000"}
+        assert gws <= own, f"{svc}: default gateway {gws} is not one of the engine's {own}"
+
+
+def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float) -> None:
+    log = print
+    t_base, base = timed(engine.base_image, eng, log)
+    t_build, _ = timed(engine.build_image, eng, base, tmp_path / "context", log)
+    folder = tmp_path / "project"
+    (folder / "runs" / "compose").mkdir(parents=True)
+    rid = f"compose-test-{uuid.uuid4().hex[:8]}"
+    env = {"SEED": "3", "SCENARIO": "e", "RECORDING_ID": rid}
+    c = Compose(eng, folder, env)
+    log(f"compose: real engine, {c.version}; engine up in {t_engine:.1f} s, base {base} "
+        f"({t_base:.0f} s), image built in {t_build:.0f} s")
+    # One recording id for every service that streams to the viewer.
+    cfg = yaml.safe_load(c("config").stdout)["services"]
+    streams = [n for n, v in cfg.items() if "--rerun connect" in str(v.get("command"))]
+    assert set(streams) == {"netem", "base_station", "sensor_node"}, streams
+    assert all(f"--rerun-recording-id {rid}" in str(cfg[n]["command"]) for n in streams)
+    runs = folder / "runs" / "compose"
+    shot = None
+    try:
+        t_up, _ = timed(c, "up", "-d", "--no-build")
+        t_cli, _ = timed(c, "ps")  # the CLI's own start-up and a query of the engine
+        cids = {s: c.container(s) for s in ("netem", "base_station", "sensor_node", "rerun")}
+        check_no_route_off_the_machine(eng, cids)
+        with (browser.page(browser.wrapper(tmp_path, eng.nsenter), log)
+              if browser.missing() is None else _nothing()) as pg:
+            if pg is not None:
+                pg.goto(VIEWER_URL)
+                log("compose: the viewer is open in chromium during the run")
+            t0 = time.monotonic()
+            while c.state(cids["base_station"])[0] != "exited":
+                assert time.monotonic() - t0 < 150, "the base station did not stop by itself"
+                time.sleep(1)
+            t_run = time.monotonic() - t0
+            # The base station is done (path end + run.t_after_done): stop the sensor node
+            # and the proxy, as the demo does; the robot would otherwise hold its last
+            # command until DURATION (the actuator's dry policy).
+            stops = {}
+            for s in ("sensor_node", "netem"):
+                stops[s], _ = timed(eng.docker, "stop", "-t", "10", cids[s])
+            if pg is not None:
+                # The layout: the blueprint applies through `connect` to the viewer. (How
+                # much of the trajectory has arrived by then depends on the machine: a
+                # software-rendered viewer on a loaded machine ingests slowly.)
+                a, lay, dt = browser.wait_for_layout(pg, 120, log, trajectory=False)
+                shot = runs / "viewer.png"
+                copy = browser.save_png(a, shot)
+                log(f"compose: viewer screenshot {shot} ({copy}) after {dt:.0f} s: {lay}")
+        r = c("run", "--rm", "summarize", timeout=300)
+        for s in ("base_station", "sensor_node", "netem"):
+            status, code = c.state(cids[s])
+            assert code in (0, 143), f"{s} exited {code}:\n" + c("logs", s).stdout[-3000:]
+        t_down, _ = timed(c, "down", timeout=120)
+    finally:
+        c("down", "-t", "1", check=False)
+    log(f"compose: up {t_up:.1f} s, run {t_run:.1f} s (base start to its exit), "
+        f"stop sensor {stops['sensor_node']:.1f} s, netem {stops['netem']:.1f} s, "
+        f"down {t_down:.1f} s (of which the CLI's own start-up {t_cli:.1f} s)")
+    summary = json.loads((runs / "summary.json").read_text())
+    assert summary["completed"] is True, r.stdout + r.stderr
+    assert summary["packets"]["sc"]["sent"] > 50
+    sensor = json.loads((runs / "sensor_summary.json").read_text())
+    assert sensor["listen"].startswith("0.0.0.0")
+    assert sensor["control_received"] > 20
+    base_s = json.loads((runs / "base_summary.json").read_text())
+    for st in (sensor["rerun"], base_s["rerun"]):
+        assert st["logged"] > 0 and st["errors"] == 0, st
+    log(f"compose: dry slots {summary['dry_slots']}, lateness {summary['lateness_ms']}")
+    # Every service stops on SIGTERM at once (the engine's 10 s grace period is not used).
+    assert max(stops.values()) < 3.0, stops
+    assert t_down - t_cli < 3.0, (t_down, t_cli)
+    if shot is not None:
+        assert not lay.problems(trajectory=False), f"{shot}: {lay.problems(False)}"
+
+
+class _nothing:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_compose_up_completes_the_path(tmp_path):
+    why = engine.why_not()
+    if why is None:
+        eng = engine.Engine(tmp_path / "dockerd.log")
+        try:
+            t = eng.start()
+        except (RuntimeError, subprocess.SubprocessError) as e:
+            why = f"the engine did not start: {e}"
+        else:
+            try:
+                run_on_engine(eng, tmp_path, t)
+            finally:
+                eng.stop()
+            return
+    print(f"compose: netns fallback ({why})")
+    reason = namespaces_available()
+    if reason:
+        pytest.skip(f"no Docker engine ({why}) and no network namespaces ({reason})")
+    run_in_namespaces(tmp_path)

@@ -123,7 +123,9 @@ def default_blueprint() -> Any:
             rrb.Vertical(*series),
             column_shares=[1, 1],
         ),
-        rrb.TimePanel(timeline="wall"),
+        # Following: the time cursor at the newest data, so a saved run opens on the whole
+        # trajectory and a live one follows the robot.
+        rrb.TimePanel(timeline="wall", play_state="following"),
         collapse_panels=False,
     )
 

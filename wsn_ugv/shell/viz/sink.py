@@ -35,6 +35,8 @@ from wsn_ugv.shell.viz.spawn import check_port_free, free_port, spawn_viewer, ur
 PACKET_DIRECTIONS = ("sc", "ca")
 PACKET_EVENTS = {"sent": "DEBUG", "delivered": "INFO", "late": "WARN", "dropped": "WARN"}
 COLUMNAR_MIN_ROWS = 16
+SAVE_FLUSH_S = 5.0  # the Rerun SDK's batcher tick for a file (save)
+LIVE_FLUSH_S = 1.0  # ... and for a viewer or server (connect, spawn, serve)
 ROBOT_ARROW_M = 0.06
 
 
@@ -178,7 +180,15 @@ class RerunSink:
         import rerun as rr
 
         spec = self.spec
-        rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
+        # Chunks of many rows: a viewer pays per chunk when it loads a file or a stream (the
+        # SDK's default, a chunk per entity every 0.2 s, took the web viewer minutes to load
+        # on a busy machine); a live viewer sees the data at most LIVE_FLUSH_S late.
+        tick = SAVE_FLUSH_S if spec.mode == "save" else LIVE_FLUSH_S
+        rec = rr.RecordingStream(
+            APP_ID,
+            recording_id=self.recording_id,
+            batcher_config=rr.ChunkBatcherConfig(flush_tick=tick),
+        )
         rec.set_log_time_enabled(False)
         bp = None
         if send_blueprint and self.role in BLUEPRINT_ROLES:
@@ -187,15 +197,15 @@ class RerunSink:
         if spec.mode == "save":
             self.path = Path(spec.arg or "")
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            rec.save(self.path, default_blueprint=bp)
+            rec.save(self.path)
         elif spec.mode == "connect":
             self.url = spec.url
-            rec.connect_grpc(self.url, default_blueprint=bp)
+            rec.connect_grpc(self.url)
         elif spec.mode == "spawn":
             port = spec.port(self.role)
             self.viewer_pid = spawn_viewer(port, spec.bind)
             self.url = f"rerun+http://{url_host(spec.bind)}:{port}/proxy"
-            rec.connect_grpc(self.url, default_blueprint=bp)
+            rec.connect_grpc(self.url)
         elif spec.mode == "serve":
             port = spec.port(self.role)
             if port == 0:
@@ -203,10 +213,15 @@ class RerunSink:
             check_port_free(spec.bind, port)
             self.serve_port = port
             sink = rr.GrpcServerSink(bind_ip=spec.bind, port=port)
-            rec.set_sinks(sink, default_blueprint=bp)
+            rec.set_sinks(sink)
             self.url = f"rerun+http://{url_host(spec.bind)}:{port}/proxy"
         else:  # pragma: no cover - parse_rerun rejects anything else
             raise ValueError(f"unknown mode {spec.mode!r}")
+        if bp is not None:
+            # Active as well as default: a default blueprint does not replace the layout the
+            # viewer has already made up for data that arrived first (another process's, or
+            # another file's), so the viewer would show its own heuristic layout instead.
+            rec.send_blueprint(bp, make_active=True, make_default=True)
         rec.log("world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         if path_xy is not None and len(path_xy):
             xy = np.asarray(path_xy, dtype=float).reshape(-1, 2)

@@ -1,0 +1,105 @@
+"""A saved demo in the Rerun web viewer, in a real browser, served as the README says.
+
+The demo saves one .rrd per process; ``rerun --serve-web`` serves them on 127.0.0.1 and
+headless Chromium (Debian's, driven by Playwright) opens the viewer. The test waits in real
+time until the viewer shows the project's blueprint with the trajectory drawn, and keeps the
+screenshot in the run folder (``viewer.png``). Skipped, with the reason, where Playwright or
+the browser is missing (``.ci/install-live-deps`` installs the browser).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests import browser
+from tests.ports import free_ports
+
+pytestmark = pytest.mark.wallclock
+
+
+def free_port_base(n: int) -> int:
+    """A base port with the n ports from it free on 127.0.0.1 (the demo's --port-base)."""
+    for _ in range(200):
+        base = random.randrange(20000, 40000)
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+                t = socket.socket()
+                socks.append(t)
+                t.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+def wait_listening(port: int, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.3)
+    raise AssertionError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+
+
+def no_analytics_home(home: Path) -> dict[str, str]:
+    cfg = home / ".config" / "rerun"
+    cfg.mkdir(parents=True, exist_ok=True)
+    (cfg / "analytics.json").write_text(
+        json.dumps({"analytics_enabled": False, "analytics_id": "0" * 32, "metadata": {}})
+    )
+    return dict(os.environ, HOME=str(home))
+
+
+def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path):
+    why = browser.missing()
+    if why:
+        pytest.skip(why)
+    run = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--scenario", "e", "--out", str(run),
+         "--port-base", str(free_port_base(5))],
+        capture_output=True, text=True, timeout=180,
+    )
+    assert p.returncode == 0, p.stdout + p.stderr
+    files = sorted(run.glob("*.rrd"))
+    assert {f.name for f in files} == {"sensor.rrd", "base.rrd", "netem.rrd"}
+    # README, "The live view in Rerun": serve the saved run and open it in a browser.
+    grpc, web = free_ports(2)
+    rerun = Path(sys.executable).with_name("rerun")
+    srv = subprocess.Popen(
+        [str(rerun), "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc),
+         "--web-viewer-port", str(web), *map(str, files)],
+        stdout=subprocess.DEVNULL, stderr=open(tmp_path / "rerun.log", "w"),
+        env=no_analytics_home(tmp_path / "home"),
+    )
+    try:
+        wait_listening(web, 60)
+        url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
+        with browser.page() as pg:
+            pg.goto(url)
+            a, lay, dt = browser.wait_for_layout(pg, 240)
+    finally:
+        srv.terminate()
+        srv.wait(timeout=10)
+    shot = run / "viewer.png"
+    copy = browser.save_png(a, shot)
+    print(f"browser: viewer screenshot {shot} ({copy}) after {dt:.0f} s: {lay}")
+    assert not lay.problems(), f"{shot}: {lay.problems()}"
