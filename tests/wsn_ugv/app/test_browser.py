@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import signal
 import socket
 import subprocess
 import sys
@@ -89,6 +90,7 @@ def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path):
          "--web-viewer-port", str(web), *map(str, files)],
         stdout=subprocess.DEVNULL, stderr=open(tmp_path / "rerun.log", "w"),
         env=no_analytics_home(tmp_path / "home"),
+        start_new_session=True,  # `rerun` is a Python launcher of the real binary: stop both
     )
     try:
         wait_listening(web, 60)
@@ -97,7 +99,7 @@ def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path):
             pg.goto(url)
             a, lay, dt = browser.wait_for_layout(pg, 240)
     finally:
-        srv.terminate()
+        os.killpg(srv.pid, signal.SIGTERM)
         srv.wait(timeout=10)
     shot = run / "viewer.png"
     copy = browser.save_png(a, shot)

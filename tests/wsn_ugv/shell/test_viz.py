@@ -490,3 +490,63 @@ def test_open_hint():
     exe, *files = hint.split()
     assert Path(exe).name == "rerun" and files == ["run/sensor.rrd", "run/base.rrd"]
     assert viz.open_hint("my run/a.rrd").endswith("'my run/a.rrd'")
+
+
+# ------------------------------------------------------------------------ the blueprint, active
+
+
+def activations(rrd: Path) -> list[tuple[str, str]]:
+    """(make_active, make_default) of every blueprint activation in an .rrd, as Rerun's own
+    `rerun rrd print` reads them."""
+    import re
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [str(Path(sys.executable).with_name("rerun")), "rrd", "print", str(rrd)],
+        capture_output=True, text=True, timeout=60, check=True,
+    ).stdout
+    pat = r"BlueprintActivationCommand\(.*make_active: (\w+), make_default: (\w+)\)"
+    return re.findall(pat, out)
+
+
+@pytest.mark.parametrize("mode", ["save", "connect"])
+def test_the_blueprint_is_sent_active_not_only_default(tmp_path, mode):
+    """A default blueprint does not replace the layout a viewer has already made for data
+    that came first (another process's stream, another file), so the sink sends it active:
+    the user sees the project's views whether the run is saved, served or streamed."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from tests.ports import free_ports
+
+    f = tmp_path / "base.rrd"
+    viewer = None
+    if mode == "save":
+        values = ["save", str(f)]
+    else:  # a viewer-less Rerun server that saves what it receives
+        home = tmp_path / "home" / ".config" / "rerun"
+        home.mkdir(parents=True)
+        (home / "analytics.json").write_text(json.dumps({"analytics_enabled": False}))
+        (port,) = free_ports(1)
+        viewer = subprocess.Popen(
+            [str(Path(sys.executable).with_name("rerun")), "--bind", "127.0.0.1", "--port",
+             str(port), "--save", str(f)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+            env=dict(os.environ, HOME=str(tmp_path / "home")),
+        )
+        assert wait_for(lambda: any(p == port for _, p in tcp_listeners()), 30)
+        values = ["connect", f"rerun+http://127.0.0.1:{port}/proxy"]
+    try:
+        s = viz.RerunSink(viz.parse_rerun(values), "base", "rid", path_xy=PATH_XY)
+        s.log_rtt(time.monotonic_ns(), 1, 1_000_000)
+        s.close()
+    finally:
+        if viewer is not None:
+            time.sleep(1.0)
+            os.killpg(viewer.pid, signal.SIGINT)  # the server writes the file and exits
+            viewer.wait(timeout=30)
+    assert activations(f) == [("true", "true")]
