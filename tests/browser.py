@@ -41,6 +41,20 @@ BORDER = (223, 223, 223)
 TRUE_GREEN = (44, 160, 44)
 
 
+def quiet_rerun_env(home: Path) -> dict[str, str]:
+    """The environment of a Rerun viewer with HOME at ``home``, whose usage data are off
+    (``rerun analytics disable``, which writes the config file in the format it reads)."""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, HOME=str(home))
+    home.mkdir(parents=True, exist_ok=True)
+    rerun = Path(sys.executable).with_name("rerun")
+    subprocess.run([str(rerun), "analytics", "disable"], env=env, check=True,
+                   capture_output=True, timeout=120)
+    return env
+
+
 def missing() -> str | None:
     """Why the browser cannot start here (None: it can)."""
     try:

@@ -9,7 +9,6 @@ the browser is missing (``.ci/install-live-deps`` installs the browser).
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import signal
@@ -60,15 +59,6 @@ def wait_listening(port: int, timeout: float) -> None:
     raise AssertionError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
-def no_analytics_home(home: Path) -> dict[str, str]:
-    cfg = home / ".config" / "rerun"
-    cfg.mkdir(parents=True, exist_ok=True)
-    (cfg / "analytics.json").write_text(
-        json.dumps({"analytics_enabled": False, "analytics_id": "0" * 32, "metadata": {}})
-    )
-    return dict(os.environ, HOME=str(home))
-
-
 def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path):
     why = browser.missing()
     if why:
@@ -89,7 +79,7 @@ def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path):
         [str(rerun), "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc),
          "--web-viewer-port", str(web), *map(str, files)],
         stdout=subprocess.DEVNULL, stderr=open(tmp_path / "rerun.log", "w"),
-        env=no_analytics_home(tmp_path / "home"),
+        env=browser.quiet_rerun_env(tmp_path / "home"),
         start_new_session=True,  # `rerun` is a Python launcher of the real binary: stop both
     )
     try:

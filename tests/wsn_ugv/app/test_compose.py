@@ -159,15 +159,6 @@ def namespaces_available() -> str | None:
     return None
 
 
-def no_analytics(home: Path) -> None:
-    """A HOME whose Rerun viewer sends no usage data (as `rerun analytics disable` does)."""
-    cfg = home / ".config" / "rerun"
-    cfg.mkdir(parents=True, exist_ok=True)
-    (cfg / "analytics.json").write_text(
-        json.dumps({"analytics_enabled": False, "analytics_id": uuid.uuid4().hex, "metadata": {}})
-    )
-
-
 def run_in_namespaces(tmp_path: Path) -> None:
     env = {"DURATION": "34", "SEED": "3"}
     services = load_services(env)
@@ -191,8 +182,7 @@ def run_in_namespaces(tmp_path: Path) -> None:
             senv = dict(os.environ)
             senv.update({k: str(v) for k, v in (svc.get("environment") or {}).items()})
             senv["PATH"] = venv_bin + os.pathsep + senv.get("PATH", "")
-            senv["HOME"] = str(tmp_path / f"home-{name}")  # the viewer's own config dir
-            no_analytics(Path(senv["HOME"]))
+            senv["HOME"] = browser.quiet_rerun_env(tmp_path / f"home-{name}")["HOME"]
             logs[name] = open(tmp_path / f"{name}.log", "w")
             procs[name] = subprocess.Popen(
                 ["ip", "netns", "exec", nets.ns[name], *argv], stdout=logs[name],

@@ -515,12 +515,12 @@ def test_the_blueprint_is_sent_active_not_only_default(tmp_path, mode):
     """A default blueprint does not replace the layout a viewer has already made for data
     that came first (another process's stream, another file), so the sink sends it active:
     the user sees the project's views whether the run is saved, served or streamed."""
-    import json
     import os
     import signal
     import subprocess
     import sys
 
+    from tests import browser
     from tests.ports import free_ports
 
     f = tmp_path / "base.rrd"
@@ -528,15 +528,12 @@ def test_the_blueprint_is_sent_active_not_only_default(tmp_path, mode):
     if mode == "save":
         values = ["save", str(f)]
     else:  # a viewer-less Rerun server that saves what it receives
-        home = tmp_path / "home" / ".config" / "rerun"
-        home.mkdir(parents=True)
-        (home / "analytics.json").write_text(json.dumps({"analytics_enabled": False}))
         (port,) = free_ports(1)
         viewer = subprocess.Popen(
             [str(Path(sys.executable).with_name("rerun")), "--bind", "127.0.0.1", "--port",
              str(port), "--save", str(f)],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-            env=dict(os.environ, HOME=str(tmp_path / "home")),
+            env=browser.quiet_rerun_env(tmp_path / "home"),
         )
         assert wait_for(lambda: any(p == port for _, p in tcp_listeners()), 30)
         values = ["connect", f"rerun+http://127.0.0.1:{port}/proxy"]
