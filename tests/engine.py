@@ -256,8 +256,11 @@ def build_image(engine: Engine, base: str, ctx: Path, log=print) -> float:
     sh(sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wh / "project"),
        str(ctx), timeout=900)
     shutil.rmtree(ctx / "build", ignore_errors=True)
+    log(f"compose: project wheel in {time.monotonic() - t0:.0f} s")
     r = engine.docker("build", "--network", "none", "--build-arg", f"BASE={base}", "-t",
                       IMAGE, str(ctx), check=False, timeout=1800)
+    (ctx.parent / "docker-build.log").write_text(r.stdout + r.stderr)
     if r.returncode != 0:
         raise RuntimeError(f"docker build failed:\n{(r.stdout + r.stderr)[-3000:]}")
+    log(f"compose: docker build: {r.stdout.count('Using cache')} steps from the cache")
     return time.monotonic() - t0
