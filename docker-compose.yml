@@ -7,7 +7,9 @@
 # recording (RECORDING_ID). Parameters are environment variables with the defaults
 # below, e.g.
 #   SCENARIO=d CA_LOSS=0.5 SEED=7 docker compose up
-# Traces and summaries go to ./runs/compose; `docker compose run --rm summarize`
+# The base station stops by itself after the path end; the sensor node and the proxy stop
+# when its base_summary.json is written (--stop-when), so that the robot does not run on
+# with no commands; the viewer stays up. Traces and summaries go to ./runs/compose; `docker compose run --rm summarize`
 # (or `wsn-ugv summarize runs/compose` on the host) writes summary.json there.
 #
 # Inside the containers the services bind 0.0.0.0 (that is what lets them talk
@@ -52,7 +54,7 @@ services:
       --ca-loss ${CA_LOSS:-0.3}
       --seed ${SEED:-1} --control 0.0.0.0:47104 --control-token-file /runs/control.token
       --trace /runs/netem.csv --stats /runs/netem_stats.json
-      --duration ${DURATION:-40}
+      --duration ${DURATION:-40} --stop-when /runs/base_summary.json
       --rerun ${RERUN:-connect rerun+http://rerun:9876/proxy}
       --rerun-recording-id ${RECORDING_ID:-wsn-ugv-compose}
 
@@ -78,7 +80,7 @@ services:
       wsn-ugv sensor --transport ${TRANSPORT:-udp}
       --listen 0.0.0.0:47100 --peer netem:47101 --key-file /runs/auth.key
       --scenario ${SCENARIO:-e} --seed ${SEED:-1} --out /runs
-      --start-delay 3 --duration ${DURATION:-40}
+      --start-delay 3 --duration ${DURATION:-40} --stop-when /runs/base_summary.json
       --rerun ${RERUN:-connect rerun+http://rerun:9876/proxy}
       --rerun-recording-id ${RECORDING_ID:-wsn-ugv-compose}
 

@@ -54,6 +54,7 @@ class PlayDelay:
 
     @property
     def samples(self) -> tuple[int, ...]:
+        """The delays D kept, oldest first, in slots."""
         return tuple(self._seen)
 
     @property

@@ -26,6 +26,7 @@ import os
 import signal
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -107,6 +108,8 @@ class BaseProcess:
         )
         self.n_sends = 0
         self.compute_ns = Reservoir()
+        # Datagram sizes, for the radio energy (common/energy.py); this boot's only.
+        self.sizes: dict[str, Counter[int]] = {"sent": Counter(), "received": Counter()}
         self.checkpoints = 0
         self.checkpoint_ns = Reservoir()
         self._ckpt_ns: int | None = None
@@ -208,9 +211,11 @@ class BaseProcess:
         st = self.station
         self._steps_csv = steps_csv
         n = st.steps.count
+        self.sizes["received"][len(data)] += 1
         out = st.receive_datagram(data, now)
         for pkt in out:
             transport.send(pkt)
+            self.sizes["sent"][len(pkt)] += 1
             t = time.monotonic_ns()
             self.n_sends += 1
             if self._sends_csv is not None:
@@ -360,6 +365,7 @@ class BaseProcess:
             "auth": auth_status(st.decoder),
             "compute_ms": percentiles_ms(self.compute_ns),
             "sends_ns": sends,
+            "datagram_bytes": {k: dict(sorted(c.items())) for k, c in self.sizes.items()},
             "odometry": odometry,
             "d_hat": d_hat,
             "listen": self.transport.local,

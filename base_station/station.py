@@ -1,25 +1,23 @@
 """The base station as a sans-IO protocol object (Fig. 1, right; section 2.2 (i)-(vii)).
 
-``receive_datagram(data, now_ns)`` takes a measurement datagram and returns the
-control datagrams to send (zero or one). It never reads a clock or a socket.
+``receive_datagram(data, now_ns)`` takes a measurement datagram and returns the control
+datagrams to send (zero or one); it never reads a clock or a socket.
 
 On a measurement y_k with report (which packet the actuator played since when):
 
 1. the multiplicity m = k - k_ls (16), N-bar = m N;
 2. the inputs the actuator applied over the gap, rebuilt from the report and the packets sent;
 3. TVDRKF prediction (20) over the gap with those inputs, then correction (17) with K(N-bar);
-4. the odometry (31)-(34), Pure Pursuit (29)-(35) and the controller are replayed
-   over the gap from the last committed sample with the better estimates, and
-   committed at k;
+4. the odometry (31)-(34), Pure Pursuit (29)-(35) and the controller are replayed over
+   the gap from the last committed sample with the better estimates, and committed at k;
 5. the plan: for the h sensing periods k..k+h-1, Pure Pursuit on the predicted
    odometry, the dual-rate controller (Fig. 5), disturbance compensation with the
    predicted d-hat at every T slot, and TVDRKF prediction with the planned inputs;
 6. the controller trigger (15) decides whether the packet of hN actions is sent.
 
-Without the filter (a, b, c, c_net) y is used directly and packets hold one period; nothing
-is replayed. Failures (watchdog, reboots, checkpoints): docs/design.md, "Failure semantics".
-Past NT (docs/design.md, "Degradation past NT"): the plan starts where it takes effect, the
-controller tracks what was played, late measurements are folded in by a re-run.
+Without the filter (a, b, c, c_net) y is used directly and packets hold one period.
+docs/design.md: "Failure semantics" (watchdog, reboots, checkpoints); "Degradation past
+NT" (plan start at the arrival, tracking of what was played, late measurements re-run).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ motors' electrical energy from the plant model (44).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -273,6 +273,35 @@ def energy_summary(
         "bytes_sent": {"sc": on.bytes_sent, "ca": base.bytes_sent},
         "duration_s": duration_s,
     }
+
+
+def energy_brief(e: dict[str, Any]) -> str:
+    """The ``energy`` section of a summary in one line, as the CLIs print it."""
+    on, dc = e["sensor"]["always_on"], e["sensor"]["duty_cycled"]
+
+    def f(v: float | None, nd: int) -> str:
+        return "n/a" if v is None else f"{v:.{nd}f}"
+
+    share = e["radio_share_always_on"]
+    return (
+        f"robot radio energy: {on['energy_mJ']:.0f} mJ always-on, {dc['energy_mJ']:.0f} mJ "
+        f"duty-cycled ({on['bytes_sent']} bytes sent, {on['frames_sent']} frames); battery "
+        f"{f(e['sensor']['battery_hours_always_on'], 0)} h / "
+        f"{f(e['sensor']['battery_hours_duty_cycled'], 0)} h on the radio alone; "
+        f"motors {e['motors_mJ']:.0f} mJ, radio share "
+        f"{'n/a' if share is None else f'{100 * share:.1f}'} %"
+    )
+
+
+def expand_sizes(sizes: Mapping[int, int] | Mapping[str, int]) -> list[int]:
+    """A histogram of datagram sizes ({size: count}, the keys ints or, read back from a
+    JSON summary, strings) as the list of sizes that :func:`energy_summary` takes."""
+    out: list[int] = []
+    for n, c in sorted((int(n), int(c)) for n, c in sizes.items()):
+        if n < 0 or c < 0:
+            raise ValueError(f"datagram sizes and counts must be >= 0, got {n}: {c}")
+        out.extend([n] * c)
+    return out
 
 
 def frames_per_datagram(radio: Radio, datagram: int) -> int:

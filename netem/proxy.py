@@ -353,7 +353,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
             "pid": os.getpid(),
         }
         print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)
-        await wait_for_stop(stop, args.duration)
+        await wait_for_stop(stop, args.duration, args.stop_when)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

@@ -165,6 +165,9 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
                           "(default 5)")
     out.add_argument("--duration", type=positive_seconds_arg, metavar="S",
                      help="exit cleanly after S seconds (default: run until SIGINT/SIGTERM)")
+    from wsn_ugv.shell.lifecycle import add_stop_when_argument
+
+    add_stop_when_argument(out, "checked every 0.2 s")
     out.add_argument("--quiet", action="store_true",
                      help="only the ready line and errors on stderr, no summary")
     from wsn_ugv.shell.viz import add_rerun_arguments
@@ -637,12 +640,21 @@ def summary_lines(st: dict[str, Any]) -> list[str]:
     return lines
 
 
-async def wait_for_stop(stop: asyncio.Event, duration: float | None) -> None:
-    """Until SIGINT/SIGTERM set ``stop``, or ``duration`` seconds (--duration) have passed."""
+async def wait_for_stop(
+    stop: asyncio.Event, duration: float | None, stop_when: str | None = None
+) -> None:
+    """Until SIGINT/SIGTERM set ``stop``, ``duration`` seconds (--duration) have passed, or
+    the ``--stop-when`` file is written."""
+    from wsn_ugv.shell.lifecycle import StopFile
+
+    waits = [asyncio.ensure_future(stop.wait())]
+    if stop_when is not None:
+        waits.append(asyncio.ensure_future(StopFile(stop_when).wait()))
     try:
-        await asyncio.wait_for(stop.wait(), duration)
-    except TimeoutError:
-        pass
+        await asyncio.wait(waits, timeout=duration, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for w in waits:
+            w.cancel()
 
 
 def report_stats(args: argparse.Namespace, stats: dict[str, Any], rt: int | None) -> None:

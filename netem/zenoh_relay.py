@@ -299,7 +299,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         ready["rt_priority"] = rt
         ready["pid"] = os.getpid()
         print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)
-        await wait_for_stop(stop, args.duration)
+        await wait_for_stop(stop, args.duration, args.stop_when)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

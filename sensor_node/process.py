@@ -10,7 +10,7 @@ instant comes.
 
 Traces stream to ``--out`` (one flushed CSV row per slot, per sample and per
 measurement sent), and a summary JSON is written on exit (SIGINT/SIGTERM,
-``--duration`` or a stop file). Memory stays bounded however long the run: the node
+``--duration`` or ``--stop-when FILE``). Memory stays bounded however long the run: the node
 keeps rings of its records, the percentiles come from bounded reservoirs, and the
 summary's per-slot truth and send times are read back from the traces at exit.
 """
@@ -26,6 +26,7 @@ import os
 import signal
 import sys
 import time
+from collections import Counter
 from dataclasses import fields
 from pathlib import Path
 
@@ -36,7 +37,12 @@ from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
 from wsn_ugv.shell.keyfiles import key_from_args
-from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
+from wsn_ugv.shell.lifecycle import (
+    StopFile,
+    add_process_arguments,
+    add_stop_when_argument,
+    run_process,
+)
 from wsn_ugv.shell.rtclock import DeadlineTimer, StallMonitor
 from wsn_ugv.shell.transport import make_transport
 from wsn_ugv.shell.viz import sink_from_args
@@ -75,6 +81,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="stop after this many seconds from slot 0 (default laps x run.t_max + 5)",
     )
+    add_stop_when_argument(p, "checked after a slot's work, at most every 0.2 s")
     p.add_argument(
         "--spin-ms",
         type=float,
@@ -99,6 +106,9 @@ class SensorProcess:
         self.n_sends = 0
         self.lateness_ns = Reservoir()
         self._sleeping = False
+        # Datagram sizes sent and received, for the radio energy (common/energy.py): a
+        # histogram, so it stays a few entries long however long the run.
+        self.sizes: dict[str, Counter[int]] = {"sent": Counter(), "received": Counter()}
 
     async def run(self) -> int:
         """Run the slots until the duration ends or a signal comes; 0, or 2 on a bad start."""
@@ -141,6 +151,7 @@ class SensorProcess:
             )
             sends_csv = CsvStream(self.out / "sensor_sends.csv", ["t_ns"])
         stop = asyncio.Event()
+        stop_file = StopFile(args.stop_when)
         me = asyncio.current_task()
 
         def on_signal() -> None:
@@ -204,6 +215,7 @@ class SensorProcess:
                 if data is not None:
                     transport.send(data)
                     self.n_sends += 1
+                    self.sizes["sent"][len(data)] += 1
                     if sends_csv:
                         sends_csv.write({"t_ns": now})
                     sink.log_packet(now, "sc", "sent", node.seq - 1)
@@ -244,6 +256,9 @@ class SensorProcess:
                     if samples_csv:
                         samples_csv.write(flatten(smp))
                 new_samples.clear()
+                if stop_file.due(t_act):
+                    print(f"sensor: {args.stop_when} written: stopping", file=sys.stderr)
+                    break
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
@@ -278,6 +293,8 @@ class SensorProcess:
         """A datagram arrived: hand it to the node; log the packet event and the RTT."""
         node = self.node
         st = node.stats
+        # Every datagram that reached the radio costs its reception, whatever it holds.
+        self.sizes["received"][len(data)] += 1
         n_rtt, n_late = len(st.rtt_ns), st.control_stale + st.control_expired
         msg = node.receive_datagram(data, now)
         if msg is None:
@@ -323,6 +340,7 @@ class SensorProcess:
             "auth": auth_status(node.decoder),
             "t_start": None if ts is None else (ts - start) / 1e9,
             "sends": sends,
+            "datagram_bytes": {k: dict(sorted(c.items())) for k, c in self.sizes.items()},
             "truth": {**truth, "final_xy": list(node.truth()[:2])},
             "listen": self.transport.local,
             "transport": self.transport.info(),
@@ -332,7 +350,7 @@ class SensorProcess:
 
     def _read_back(self, start: int) -> tuple[dict[str, list], list[float]]:
         """The per-slot truth and the send times, from the traces (not kept in memory)."""
-        truth: dict[str, list] = {"slot": [], "pose": [], "d": []}
+        truth: dict[str, list] = {"slot": [], "pose": [], "d": [], "u": [], "w": []}
         sends: list[float] = []
         if self.out is None:
             return truth, sends
@@ -341,6 +359,8 @@ class SensorProcess:
                 truth["slot"].append(int(row["slot"]))
                 truth["pose"].append([float(row[f"pose_{c}"]) for c in ("x", "y", "theta")])
                 truth["d"].append(float(row["d"]))
+                truth["u"].append([float(row["u_r"]), float(row["u_l"])])
+                truth["w"].append([float(row["w_r"]), float(row["w_l"])])
         with open(self.out / "sensor_sends.csv", newline="") as f:
             sends = [(int(row["t_ns"]) - start) / 1e9 for row in csv.DictReader(f)]
         return truth, sends

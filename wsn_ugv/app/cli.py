@@ -75,14 +75,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"  fault {f['what']}:{f['proc']}@{f['at']:g}: {rest}")
     e = s.get("energy")
     if e:
-        on, dc = e["sensor"]["always_on"], e["sensor"]["duty_cycled"]
-        print(
-            f"  robot radio energy: {on['energy_mJ']:.0f} mJ always-on, {dc['energy_mJ']:.0f} mJ "
-            f"duty-cycled ({on['bytes_sent']} bytes sent, {on['frames_sent']} frames); battery "
-            f"{_fmt(e['sensor']['battery_hours_always_on'], 0)} h / "
-            f"{_fmt(e['sensor']['battery_hours_duty_cycled'], 0)} h on the radio alone; "
-            f"motors {e['motors_mJ']:.0f} mJ, radio share {100 * e['radio_share_always_on']:.1f} %"
-        )
+        from common.energy import energy_brief
+
+        print("  " + energy_brief(e))
     if args.json:
         write_json_atomic(args.json, s)
     return 0

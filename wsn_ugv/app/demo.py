@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from common.config import ConfigError, dump_toml, load_config, resolve_scenario, run_t_max, validate
+from common.energy import energy_brief, energy_summary, expand_sizes
 from common.system import build_system
 from wsn_ugv.app.attack import Attack, CaptureError
 from wsn_ugv.app.faults import Fault, FaultSpecError, Timeline, fault_effects, parse_faults
@@ -828,6 +829,7 @@ def build_summary(
             ),
         }
     )
+    summary["energy"] = demo_energy(system, sensor, base)
     if summary["auth"]["key_mismatch"]:
         failures.append(
             "auth.key_mismatch: a process rejected every datagram of its peer for its MAC "
@@ -848,6 +850,32 @@ def build_summary(
     summary["failures"] = failures
     summary["ok"] = not failures
     return summary
+
+
+def demo_energy(system: Any, sensor: dict, base: dict) -> dict[str, Any] | None:
+    """The ``energy`` section (common/energy.py) from the datagram sizes the two processes
+    counted and the sensor's per-slot truth; None for summaries that predate the counts.
+
+    A resumed base station counts its own boot only, so after a base restart its radio
+    figures cover the last boot.
+    """
+    sizes_s, sizes_b = sensor.get("datagram_bytes"), base.get("datagram_bytes")
+    truth = sensor["truth"]
+    if sizes_s is None or sizes_b is None or "u" not in truth:
+        return None
+    n = len(truth["u"])
+    return energy_summary(
+        system.cfg,
+        expand_sizes(sizes_s["sent"]),
+        expand_sizes(sizes_s["received"]),
+        expand_sizes(sizes_b["sent"]),
+        expand_sizes(sizes_b["received"]),
+        sensor["slots"] * system.T,
+        sum(sizes_s["sent"].values()),
+        np.array(truth["u"], dtype=float).reshape(n, 2),
+        np.array(truth["w"], dtype=float).reshape(n, 2),
+        np.array(truth["d"], dtype=float),
+    )
 
 
 def add_summarize_arguments(p: argparse.ArgumentParser) -> None:
@@ -910,6 +938,8 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
                 f"  {d}: sent {p['sent']} delivered {p['delivered']} dropped {p['dropped']} "
                 f"reordered {p['reordered']}"
             )
+        if s.get("energy"):
+            print("  " + energy_brief(s["energy"]))
         print(
             f"  rejected malformed datagrams: sensor {s['rejected']['sensor']}, "
             f"base {s['rejected']['base']} (sent {s['malformed_sent']})"

@@ -29,7 +29,7 @@ from base_station.station import BaseStation
 from common.auth import virtual_key
 from common.config import ConfigError, Scenario, run_t_max
 from common.costs import Costs, cost_indexes
-from common.energy import energy_summary
+from common.energy import energy_summary, expand_sizes
 from common.system import T_NS_PER_S, System, build_system
 from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import TraceDelay
@@ -591,10 +591,6 @@ def collect(
     )
 
 
-def _expand(sizes: Counter[int]) -> list[int]:
-    return [n for n, c in sorted(sizes.items()) for _ in range(c)]
-
-
 def run_energy(
     system: System,
     sizes: dict[str, Counter[int]],
@@ -613,10 +609,10 @@ def run_energy(
         d = np.array([x.d for x in slots]) if slots else np.zeros(0)
     return energy_summary(
         system.cfg,
-        _expand(sizes["sc_sent"]),
-        _expand(sizes["ca_delivered"]),
-        _expand(sizes["ca_sent"]),
-        _expand(sizes["sc_delivered"]),
+        expand_sizes(sizes["sc_sent"]),
+        expand_sizes(sizes["ca_delivered"]),
+        expand_sizes(sizes["ca_sent"]),
+        expand_sizes(sizes["sc_delivered"]),
         duration_s,
         sum(sizes["sc_sent"].values()),
         u,

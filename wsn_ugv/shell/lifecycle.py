@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import sys
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -52,6 +54,53 @@ def add_process_arguments(
     add_zenoh_arguments(p, raw_flag=True)
     add_rerun_arguments(p)
     add_key_arguments(p)
+
+
+def add_stop_when_argument(p: argparse.ArgumentParser, what: str) -> None:
+    """``--stop-when FILE``: stop cleanly once FILE is written (see :class:`StopFile`)."""
+    p.add_argument(
+        "--stop-when",
+        metavar="FILE",
+        default=None,
+        help=f"stop cleanly once FILE is written after this process started, e.g. the base "
+        f"station's base_summary.json in a shared folder ({what}; a file left by an earlier "
+        f"run does not count)",
+    )
+
+
+class StopFile:
+    """A file whose writing ends this process: ``--stop-when``.
+
+    Where no parent process can stop the others (``docker compose up``), the base station's
+    summary, written when it is done, tells the sensor node and the proxy that the mission
+    is over. Only a file modified after this process started counts, so that one an earlier
+    run left in the same folder does not stop a new run at once. ``due()`` is one
+    ``stat``; the shells call it at most every ``every_s``.
+    """
+
+    def __init__(self, path: str | os.PathLike[str] | None, every_s: float = 0.2) -> None:
+        self.path = None if path is None else os.fspath(path)
+        self.every_ns = int(every_s * 1e9)
+        self.started_wall_ns = time.time_ns()
+        self._next_ns = 0
+
+    def due(self, now_ns: int) -> bool:
+        """Whether the file has been written since start (checked at most every ``every_s``
+        of the monotonic ``now_ns``)."""
+        if self.path is None or now_ns < self._next_ns:
+            return False
+        self._next_ns = now_ns + self.every_ns
+        try:
+            return os.stat(self.path).st_mtime_ns >= self.started_wall_ns
+        except OSError:
+            return False
+
+    async def wait(self) -> None:
+        """Until the file is due (never, without a path)."""
+        if self.path is None:
+            await asyncio.Event().wait()
+        while not self.due(time.monotonic_ns()):
+            await asyncio.sleep(self.every_ns / 1e9)
 
 
 def run_process(name: str, make: Callable[[], Any]) -> int:

@@ -194,12 +194,15 @@ def run_in_namespaces(tmp_path: Path) -> None:
                 ["ip", "netns", "exec", nets.ns[name], *argv], stdout=logs[name],
                 stderr=subprocess.STDOUT, env=senv, cwd=runs)
             time.sleep(0.5)
-        # The base station stops by itself after the path end (plus run.t_after_done).
+        # The base station stops by itself after the path end (plus run.t_after_done);
+        # the sensor node and the proxy follow when its summary is written (--stop-when),
+        # long before DURATION.
         procs["base_station"].wait(timeout=90)
-        procs["sensor_node"].send_signal(signal.SIGTERM)
-        procs["sensor_node"].wait(timeout=20)
-        procs["netem"].send_signal(signal.SIGTERM)
-        procs["netem"].wait(timeout=20)
+        t_base = time.monotonic()
+        for name in ("sensor_node", "netem"):
+            procs[name].wait(timeout=10)
+        after_base = time.monotonic() - t_base
+        assert after_base < 3.0, f"the sensor node and netem ran on {after_base:.1f} s"
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -323,12 +326,16 @@ def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float) -> None:
                 assert time.monotonic() - t0 < 150, "the base station did not stop by itself"
                 time.sleep(1)
             t_run = time.monotonic() - t0
-            # The base station is done (path end + run.t_after_done): stop the sensor node
-            # and the proxy, as the demo does; the robot would otherwise hold its last
-            # command until DURATION (the actuator's dry policy).
+            # The base station is done (path end + run.t_after_done): the sensor node and
+            # the proxy stop by themselves when its summary is written (--stop-when), as
+            # the demo stops them; a robot left running would hold its last command.
             stops = {}
+            t_base = time.monotonic()
             for s in ("sensor_node", "netem"):
-                stops[s], _ = timed(eng.docker, "stop", "-t", "10", cids[s])
+                while c.state(cids[s])[0] != "exited":
+                    assert time.monotonic() - t_base < 15, f"{s} ran on after the base"
+                    time.sleep(0.2)
+                stops[s] = time.monotonic() - t_base
             if pg is not None:
                 # The layout: the blueprint applies through `connect` to the viewer. (How
                 # much of the trajectory has arrived by then depends on the machine: a
@@ -345,7 +352,8 @@ def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float) -> None:
     finally:
         c("down", "-t", "1", check=False)
     log(f"compose: up {t_up:.1f} s, run {t_run:.1f} s (base start to its exit), "
-        f"stop sensor {stops['sensor_node']:.1f} s, netem {stops['netem']:.1f} s, "
+        f"sensor stopped {stops['sensor_node']:.1f} s after the base, netem "
+        f"{stops['netem']:.1f} s, "
         f"down {t_down:.1f} s (of which the CLI's own start-up {t_cli:.1f} s)")
     summary = json.loads((runs / "summary.json").read_text())
     assert summary["completed"] is True, r.stdout + r.stderr
@@ -357,7 +365,8 @@ def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float) -> None:
     for st in (sensor["rerun"], base_s["rerun"]):
         assert st["logged"] > 0 and st["errors"] == 0, st
     log(f"compose: dry slots {summary['dry_slots']}, lateness {summary['lateness_ms']}")
-    # Every service stops on SIGTERM at once (the engine's 10 s grace period is not used).
+    # The sensor node and the proxy follow the base station at once; the viewer stops on
+    # SIGTERM at once (`down` does not wait out the engine's 10 s grace period).
     assert max(stops.values()) < 3.0, stops
     assert t_down - t_cli < 3.0, (t_down, t_cli)
     if shot is not None:

@@ -88,11 +88,12 @@ def test_beyond_the_limit_the_robot_does_not_drive_off(over):
         assert _max_path_error(r) <= 0.25, f"seed {seed}"
 
 
-@pytest.mark.parametrize("brake, stops", [(2, True), (0, False)])
-def test_a_robot_whose_packets_stop_coming_stops_at_the_plan_end(brake, stops):
+@pytest.mark.parametrize("brake", [2, 0])
+def test_a_robot_whose_packets_stop_coming_stops_at_the_plan_end(brake):
     """From t = 6 s no control packet reaches the actuator: it plays the last plan to its
-    end, whose last `packet.brake` periods bring the wheels to rest, and then holds that
-    (without the brake it holds the last action and drives on)."""
+    end, whose last `packet.brake` periods are the disturbance compensation alone, so the
+    wheels are coming to rest when the plan ends. Without the brake the plan drives on to
+    its last entry, and only the safety watchdog stops the robot (after max_open_loop)."""
     system = _system((("packet.brake", brake), ("run.t_max", 14.0)))
     runner = VirtualRunner(system, 2)
     send = runner._send_ca
@@ -100,7 +101,19 @@ def test_a_robot_whose_packets_stop_coming_stops_at_the_plan_end(brake, stops):
     r = runner.run()
     last_packet = max(s.kp for s in r.node.slots if s.kp is not None)
     assert last_packet < 6 / (system.N * system.T)
-    w_end = np.abs([s.w for s in r.node.slots[-10:]]).max()
-    assert bool(w_end < 0.2) == stops
-    if stops:
+    slots = [s for s in r.node.slots if s.kp == last_packet]
+    n = system.cfg["packet"]["h"] * system.N
+    # The plan's last two periods (the default brake), before the watchdog takes over.
+    tail = [s for s in slots if s.entry >= n - 2 * system.N and not s.safe_stop]
+    assert tail
+    drive = max(abs(u) for s in tail for u in s.u)
+    if brake:
+        # The tail plays -d-hat only: a fraction of a volt, not the ~6 V of driving.
+        assert drive < 1.0, drive
         assert _max_path_error(r) <= 0.1
+    else:
+        assert drive > 3.0, drive
+    # Either way the robot ends at rest (with packet-based control the watchdog brakes a
+    # dry buffer).
+    w_end = np.abs([s.w for s in r.node.slots[-10:]]).max()
+    assert w_end < 0.2

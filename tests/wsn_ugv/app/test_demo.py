@@ -23,7 +23,7 @@ from wsn_ugv.app.sim import simulate
 pytestmark = pytest.mark.wallclock
 
 SUMMARY_KEYS = {"completed", "J1", "J2", "J3", "J4", "packets", "rejected", "lateness_ms",
-                "rtt_ms", "addresses"}
+                "rtt_ms", "addresses", "energy"}
 # A seed whose virtual-time J1, J2 and J4 all lie in the middle of the 20-seed range
 # (rank >= 7 from either end), so that the agreement test is not at the mercy of one
 # packet crossing a slot boundary a millisecond differently on the wall clock.
@@ -116,6 +116,20 @@ def test_demo_e_agrees_with_virtual_time(tmp_path):
     for d in ("sc", "ca"):
         p = s["packets"][d]
         assert p["sent"] == p["delivered"] + p["dropped"]
+    # The radio energy counts the datagrams the processes really sent and received, and
+    # lands where the virtual runs put it (the same model on the same traffic).
+    e = s["energy"]
+    assert e["sensor"]["always_on"]["datagrams_sent"] == s["packets"]["sc"]["sent"]
+    assert e["base"]["datagrams_sent"] == s["packets"]["ca"]["sent"]
+    assert e["sensor"]["always_on"]["datagrams_received"] == s["packets"]["ca"]["delivered"]
+    for key in (("sensor", "always_on", "energy_mJ"), ("sensor", "duty_cycled", "energy_mJ"),
+                ("motors_mJ",), ("bytes_sent", "ca")):
+        def get(d, key=key):
+            for k in key:
+                d = d[k]
+            return d
+        vals = [get(v["energy"]) for v in virtual]
+        assert 0.9 * min(vals) <= get(e) <= 1.1 * max(vals), (key, get(e), min(vals), max(vals))
     # The traces are complete: one row per slot, one per packet through the proxy.
     slots = (run / "sensor_slots.csv").read_text().splitlines()
     assert len(slots) == sensor["slots"] + 1
@@ -243,3 +257,48 @@ def test_bad_flags_give_a_clear_error():
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
     assert "invalid address" in p.stderr
+
+
+def test_sensor_and_netem_stop_when_the_base_summary_is_written(tmp_path):
+    """`--stop-when FILE` (docker-compose.yml): a file left by an earlier run does not stop
+    a new one; the file written during the run stops both, cleanly, within ~0.2 s."""
+    from wsn_ugv.shell.keyfiles import write_secret
+
+    write_secret(tmp_path / "auth.key")
+    flag = tmp_path / "base_summary.json"
+    flag.write_text("{}")
+    os.utime(flag, (time.time() - 60, time.time() - 60))  # an earlier run's
+    cli = [sys.executable, "-m", "wsn_ugv.app.cli"]
+    procs = {
+        "sensor": subprocess.Popen(
+            [*cli, "sensor", "--listen", "127.0.0.1:47450", "--peer", "127.0.0.1:47451",
+             "--out", str(tmp_path / "s"), "--key-file", str(tmp_path / "auth.key"),
+             "--duration", "60", "--stop-when", str(flag)],
+            stderr=subprocess.PIPE, text=True),
+        "netem": subprocess.Popen(
+            [*cli, "netem", "--sensor-side", "127.0.0.1:47451", "--base-side",
+             "127.0.0.1:47452", "--sensor", "127.0.0.1:47450", "--base", "127.0.0.1:47453",
+             "--duration", "60", "--stop-when", str(flag)],
+            stderr=subprocess.PIPE, text=True),
+    }
+    try:
+        for name, p in procs.items():
+            t_end = time.monotonic() + 30
+            line = ""
+            while time.monotonic() < t_end and ": ready " not in line:
+                line = p.stderr.readline()
+            assert ": ready " in line, name
+        time.sleep(1.0)
+        assert all(p.poll() is None for p in procs.values()), "a stale file stopped a run"
+        flag.write_text('{"process": "base"}')
+        t0 = time.monotonic()
+        for name, p in procs.items():
+            assert p.wait(10) == 0, name
+        assert time.monotonic() - t0 < 3.0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    summary = json.loads((tmp_path / "s" / "sensor_summary.json").read_text())
+    assert summary["slots"] >= 10

@@ -165,16 +165,32 @@ def test_soak_writes_its_four_outputs_and_each_run_is_the_virtual_run(tmp_path, 
     assert "| loss | delay_mean | completed |" in md and "## Limit" in md
 
 
-def test_a_longer_delay_degrades_the_loop(tmp_path):
-    """The default axis, cut short: past NT the J1_true mean grows and the limit is found."""
+def test_the_limit_is_the_last_point_that_still_completes(tmp_path):
+    """Loss in both directions, cut short: at 95 % no run completes, so the limit found is
+    the first point (and the failing point shows in the completion, not the limit)."""
+    out = tmp_path / "soak"
+    assert main(["soak", "--axis", "loss=0.1,0.95", "--seeds", "3", "--jobs", "2",
+                 "--out", str(out), "--quiet"]) == 0
+    s = json.loads((out / "soak.json").read_text())
+    first, last = s["points"]
+    assert first["completed"] == 1.0
+    assert last["completed"] < 0.95
+    assert s["limit"]["loss"] == 0.1
+
+
+def test_past_nt_the_loop_degrades_gracefully(tmp_path):
+    """The default axis, cut short: at a mean one-way delay of 0.6 s (3 NT, most round
+    trips longer than NT) every run still completes within 2x of the default network's
+    J1_true (docs/design.md, "Degradation past NT"), so the limit is the last point."""
     out = tmp_path / "soak"
     assert main(["soak", "--axis", "delay_mean=0.04,0.6", "--seeds", "3", "--jobs", "2",
                  "--out", str(out), "--quiet"]) == 0
     s = json.loads((out / "soak.json").read_text())
     first, last = s["points"]
-    assert first["completed"] == 1.0
-    assert last["indexes"]["J1_true"]["mean"] > 2 * first["indexes"]["J1_true"]["mean"]
-    assert s["limit"]["delay_mean"] == 0.04
+    assert first["completed"] == last["completed"] == 1.0
+    assert last["indexes"]["late_fraction"]["mean"] > 0.9
+    assert last["indexes"]["J1_true"]["mean"] < 2 * first["indexes"]["J1_true"]["mean"]
+    assert s["limit"]["delay_mean"] == 0.6
 
 
 def test_late_fraction_and_path_error_come_from_the_run():
