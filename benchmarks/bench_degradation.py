@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from common.config import load_config, resolve_scenario
+from common.config import load_config, resolve_scenario, with_overrides
 from common.system import build_system
 from wsn_ugv.app.sim import VirtualRunner
 from wsn_ugv.shell.files import write_json_atomic
@@ -63,13 +63,7 @@ _SYSTEMS: dict[tuple, Any] = {}
 
 def _system(over: tuple):
     if over not in _SYSTEMS:
-        cfg = load_config()
-        for key, v in over:
-            node = cfg
-            *path, leaf = key.split(".")
-            for p in path:
-                node = node[p]
-            node[leaf] = v
+        cfg = with_overrides(load_config(), "e", dict(over))
         _SYSTEMS[over] = build_system(resolve_scenario(cfg, "e"))
     return _SYSTEMS[over]
 

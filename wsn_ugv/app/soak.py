@@ -370,6 +370,10 @@ def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None
             nt = 0.2
             ax.axvline(nt / 2, color="0.5", ls="-.", lw=1, label="mean round trip = NT")
         ax.set_yscale("log")
+        if np.isfinite(base):
+            # The 2x line below the top, clear of the completion curve at 100 %.
+            bottom, top = ax.get_ylim()
+            ax.set_ylim(bottom, max(top, 1.6 * J1_LIMIT * base))
         ax.set_xlabel(ax0.label)
         ax.set_ylabel("J1_true (mm, log scale)")
         if not numeric:

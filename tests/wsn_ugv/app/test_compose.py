@@ -218,19 +218,28 @@ def run_in_namespaces(tmp_path: Path) -> None:
     assert (runs / "auth.key").stat().st_mode & 0o777 == 0o600
     r = subprocess.run([sys.executable, "-m", "wsn_ugv.app.cli", "summarize", str(runs)],
                        capture_output=True, text=True, timeout=60)
+    check_run(runs, r.stdout + r.stderr)
+
+
+def check_run(runs: Path, log: str) -> dict:
+    """What either way of running the file must give: the robot completed, the services
+    talked (authenticated, over the compose network, not loopback), streamed to the
+    viewer, and the summary has its energy section from the datagrams really sent."""
     summary = json.loads((runs / "summary.json").read_text())
-    assert summary["completed"] is True, r.stdout + r.stderr
+    assert summary["completed"] is True, log
     assert summary["packets"]["sc"]["sent"] > 50
-    # The services really talked across the bridge, not over loopback.
     sensor = json.loads((runs / "sensor_summary.json").read_text())
     assert sensor["listen"].startswith("0.0.0.0")
     assert sensor["control_received"] > 20
     assert sensor["auth"]["enabled"] and not summary["auth"]["key_mismatch"]
     assert sensor["rejected"] == {}
-    # Both streamed to the Rerun web viewer service without an error.
     base = json.loads((runs / "base_summary.json").read_text())
     for st in (sensor["rerun"], base["rerun"]):
         assert st["logged"] > 0 and st["errors"] == 0, st
+    e = summary["energy"]
+    assert e["sensor"]["always_on"]["datagrams_sent"] == sensor["sent"]
+    assert e["bytes_sent"]["ca"] > e["bytes_sent"]["sc"] > 0  # control packets are larger
+    return summary
 
 
 # ------------------------------------------------------------------ on a real engine
@@ -347,7 +356,7 @@ def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float) -> None:
         r = c("run", "--rm", "summarize", timeout=300)
         for s in ("base_station", "sensor_node", "netem"):
             status, code = c.state(cids[s])
-            assert code in (0, 143), f"{s} exited {code}:\n" + c("logs", s).stdout[-3000:]
+            assert code == 0, f"{s} exited {code}:\n" + c("logs", s).stdout[-3000:]
         t_down, _ = timed(c, "down", timeout=120)
     finally:
         c("down", "-t", "1", check=False)
@@ -355,15 +364,7 @@ def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float) -> None:
         f"sensor stopped {stops['sensor_node']:.1f} s after the base, netem "
         f"{stops['netem']:.1f} s, "
         f"down {t_down:.1f} s (of which the CLI's own start-up {t_cli:.1f} s)")
-    summary = json.loads((runs / "summary.json").read_text())
-    assert summary["completed"] is True, r.stdout + r.stderr
-    assert summary["packets"]["sc"]["sent"] > 50
-    sensor = json.loads((runs / "sensor_summary.json").read_text())
-    assert sensor["listen"].startswith("0.0.0.0")
-    assert sensor["control_received"] > 20
-    base_s = json.loads((runs / "base_summary.json").read_text())
-    for st in (sensor["rerun"], base_s["rerun"]):
-        assert st["logged"] > 0 and st["errors"] == 0, st
+    summary = check_run(runs, r.stdout + r.stderr)
     log(f"compose: dry slots {summary['dry_slots']}, lateness {summary['lateness_ms']}")
     # The sensor node and the proxy follow the base station at once; the viewer stops on
     # SIGTERM at once (`down` does not wait out the engine's 10 s grace period).

@@ -14,7 +14,7 @@ import functools
 import numpy as np
 import pytest
 
-from common.config import load_config, resolve_scenario
+from common.config import load_config, resolve_scenario, with_overrides
 from common.system import build_system
 from wsn_ugv.app.sim import RunResult, VirtualRunner
 
@@ -30,13 +30,7 @@ def _net(eta: float, phi: float, cap: float) -> tuple:
 
 @functools.cache
 def _system(over: tuple = ()):
-    cfg = load_config()
-    for key, v in over:
-        node = cfg
-        *path, leaf = key.split(".")
-        for p in path:
-            node = node[p]
-        node[leaf] = v
+    cfg = with_overrides(load_config(), "e", dict(over))
     return build_system(resolve_scenario(cfg, "e"))
 
 
