@@ -40,6 +40,7 @@ from wsn_ugv.app.faults import Fault, FaultSpecError, Timeline, fault_effects, p
 from wsn_ugv.app.sim import RunData, index_fields, summarize_run
 from wsn_ugv.shell.files import write_json_atomic
 from wsn_ugv.shell.keyfiles import write_secret
+from wsn_ugv.shell.lifecycle import die_with_parent
 from wsn_ugv.shell.viz import (
     RerunArgError,
     RerunSink,
@@ -223,6 +224,9 @@ class Child:
             text=True,
             env=env,
             start_new_session=True,
+            # Created from the demo's main thread, which lives as long as the demo: the
+            # child goes when the demo goes, however it goes.
+            preexec_fn=die_with_parent,
         )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -650,6 +654,9 @@ def run(args: argparse.Namespace) -> int:
         except CaptureError as e:
             print(f"demo: error: --attack: {e}", file=sys.stderr)
             return 2
+    # SIGTERM (a supervisor, `timeout`, a test) interrupts like Ctrl-C, so that the clean-up
+    # below stops every child, the restarted ones too.
+    old_term = _on_sigterm(_interrupt)
     try:
         for name, argv in (("netem", netem_argv), ("base", base_argv)):
             ch = Child(name, argv, out / f"{name}.log")
@@ -706,6 +713,8 @@ def run(args: argparse.Namespace) -> int:
                     codes[ch.name] = code
             if rr_host is not None:
                 rr_host.close()
+            if old_term is not None:
+                _on_sigterm(old_term)
     for name, code in codes.items():
         if code not in (0, None):
             failures.append(f"{name} exited with {code} (see {out / (name + '.log')})")
@@ -736,6 +745,19 @@ def run(args: argparse.Namespace) -> int:
         write_json_atomic(args.json, summary)
     print_summary(summary, out)
     return 0 if summary["ok"] else 1
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    # Once: a second SIGTERM must not cut the clean-up short.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def _on_sigterm(handler: Any) -> Any:
+    """Install a SIGTERM handler from the main thread (elsewhere Python refuses: None)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, handler)
 
 
 def build_summary(

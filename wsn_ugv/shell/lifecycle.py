@@ -103,6 +103,25 @@ class StopFile:
             await asyncio.sleep(self.every_ns / 1e9)
 
 
+def die_with_parent() -> None:
+    """For ``subprocess.Popen(preexec_fn=...)``: the child gets SIGTERM when the process
+    that started it dies, even by SIGKILL (Linux ``prctl(PR_SET_PDEATHSIG)``), so that an
+    orchestrator killed mid-run (a test's timeout, an OOM kill) leaves no child holding
+    its ports. Runs in the child between fork and exec; a no-op where prctl is missing."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    # The parent may have died between fork and prctl: then no signal would ever come.
+    if os.getppid() == 1:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def run_process(name: str, make: Callable[[], Any]) -> int:
     """Build a process shell and run its ``run()`` coroutine; exit 2 on bad input, 1 on I/O."""
     try:

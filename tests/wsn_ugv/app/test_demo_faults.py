@@ -100,3 +100,56 @@ def test_base_resume_refuses_a_corrupt_checkpoint(tmp_path):
     )
     assert p.returncode == 2
     assert "--resume" in p.stderr and "base_checkpoint.msgpack" in p.stderr
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ", 1)[1][0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
+def test_a_demo_that_dies_leaves_no_child_behind(tmp_path, sig):
+    """The demo killed mid-run, after it restarted the proxy: every process it started, the
+    restarted one too, goes with it (SIGTERM: its clean-up; SIGKILL: the children's
+    parent-death signal), so no port stays taken for the next run."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    pids: list[int] = []
+    port = 47520 if sig == "SIGKILL" else 47530
+    p = subprocess.Popen(
+        [sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--out", str(out), "--port-base",
+         str(port), "--rerun", "off", "--seed", "3", "--fault", "kill:netem@1,restart:netem@2"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    try:
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end:
+            if (out / "netem.log").exists() and len(_ready_pids(out / "netem.log")) == 2:
+                pids = [*_ready_pids(out / "sensor.log"), *_ready_pids(out / "base.log"),
+                        _ready_pids(out / "netem.log")[-1]]
+                break
+            assert p.poll() is None, "the demo ended before the restart"
+            time.sleep(0.2)
+        assert len(pids) == 3 and all(_alive(q) for q in pids), pids
+        p.send_signal(getattr(signal, sig))
+        p.wait(30)
+        t_end = time.monotonic() + 15
+        while time.monotonic() < t_end and any(_alive(q) for q in pids):
+            time.sleep(0.1)
+        assert not [q for q in pids if _alive(q)], "children outlived the demo"
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        for q in pids:  # a failed run must not leave its children to the next test
+            if _alive(q):
+                os.kill(q, signal.SIGKILL)
+    if sig == "SIGTERM":
+        s = json.loads((out / "summary.json").read_text())
+        assert "interrupted" in s["failures"]
