@@ -201,6 +201,9 @@ class BaseStation:
         self.d_hat_sinks: list[Callable[[int, float], object]] = []
         self._period_ns = system.N * system.T_ns
         self._k_max = math.ceil(run_t_max(cfg) / (system.N * system.T)) + self.h
+        # No wheel of this plant turns faster than K (u_max + |d|) plus noise; 4 K u_max
+        # leaves room for both and refuses a corrupted speed before it reaches the filter.
+        self._w_max = 4.0 * cfg["plant"]["K"] * cfg["plant"]["u_max"]
         pk, cc = cfg["packet"], cfg["controller"]
         self.plan_start = pk["plan_start"]
         self.brake = pk["brake"]
@@ -385,9 +388,13 @@ class BaseStation:
         otherwise make the station rebuild millions of slots and then treat every real
         measurement as stale. A sample can be at most the elapsed time (plus h periods of
         delay and clock slack) ahead of the committed one, and no run outlasts run.t_max.
+        A wheel speed beyond 4 K u_max (the plant (44) at full supply turns at K u_max) is
+        a corrupted field, not a measurement: it would wreck the filter's estimate.
         """
         k = msg.k
         if k > self._k_max:
+            return False
+        if max(abs(msg.w[0]), abs(msg.w[1])) > self._w_max:
             return False
         c = self.committed
         if c is not None and self._t_committed_ns is not None:

@@ -293,6 +293,13 @@ class SensorNode:
                 or len(msg.u) != self.L):
             self.stats.control_implausible += 1
             return None
+        actions = msg.array()
+        # The base station clips every plan to the motor supply (u_max): a voltage beyond it
+        # (a corrupted datagram with --insecure, a float field sent as a huge int) is not a
+        # plan, and none of it plays; clipping it would drive the robot at full voltage.
+        if float(np.max(np.abs(actions))) > self.buffer.u_max * (1 + 1e-9):
+            self.stats.control_implausible += 1
+            return None
         self.stats.round_trips += 1
         if now_ns - self.slot_time(msg.k * self.N) > self.N * self.T_ns:
             self.stats.late_round_trips += 1
@@ -303,7 +310,7 @@ class SensorNode:
             # Its whole plan is in the past: not a command (the watchdog would stop at once).
             self.stats.control_expired += 1
             return msg
-        if not self.buffer.offer(msg.k, msg.array()):
+        if not self.buffer.offer(msg.k, actions):
             self.stats.control_stale += 1
             return msg
         # Only a packet the buffer took is fresh: it restarts the watchdog's timer.

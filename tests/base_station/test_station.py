@@ -217,3 +217,12 @@ def test_a_forged_sample_index_far_ahead_is_ignored():
     real = Measurement("ugv1", 2, 1, period, (0.1, 0.1))
     assert st.receive_datagram(encode(real), period + 1)
     assert st.committed.k == 1
+    # A wheel speed no motor of this plant reaches (a corrupted float) is refused too.
+    w_top = system.cfg["plant"]["K"] * system.cfg["plant"]["u_max"]
+    for w in ((4.6e18, 0.1), (0.1, -5 * w_top)):
+        bad = Measurement("ugv1", 3, 2, 2 * period, w)
+        assert st.receive_datagram(encode(bad), 2 * period + 1) == []
+    assert st.stats.implausible == 5 and st.committed.k == 1
+    ok = Measurement("ugv1", 4, 2, 2 * period, (1.2 * w_top, 0.1))
+    assert st.receive_datagram(encode(ok), 2 * period + 2)
+    assert st.committed.k == 2

@@ -76,6 +76,30 @@ def test_forged_control_packets_cannot_lock_out_the_real_ones():
     assert node.actuate(system.T_ns).u.tolist() == [3.0, 3.0]
 
 
+def test_a_plan_with_a_voltage_beyond_the_supply_is_refused_whole():
+    """A bit flip in an unauthenticated packet (--insecure) can make a float field a huge
+    number; the station never sends beyond u_max, so such a packet plays none of its
+    actions (clipping it would play full voltage), and one at exactly u_max plays."""
+    from common.wire import ControlPacket, encode
+
+    system = build_system(resolve_scenario(load_config(), "e"))
+    u_max = system.cfg["plant"]["u_max"]
+    node = SensorNode(system, 1)
+    hN = system.h * system.N
+    node.sample(0)
+    node.actuate(0)
+    bad = np.full((hN, 2), 2.0)
+    bad[5, 1] = 4.6e18
+    pkt = ControlPacket.from_array("ugv1", 1, 0, 0, bad, system.N)
+    assert node.receive_datagram(encode(pkt), 1) is None
+    assert node.stats.control_implausible == 1
+    assert node.buffer.actions is None
+    edge = np.full((hN, 2), -u_max)
+    pkt = ControlPacket.from_array("ugv1", 2, 0, 0, edge, system.N)
+    assert node.receive_datagram(encode(pkt), 2) is not None
+    assert node.actuate(system.T_ns).u.tolist() == [-u_max, -u_max]
+
+
 @pytest.mark.parametrize(
     "refresh_age, sent", [(8, [0, 3, 6, 8, 9, 10, 11, 12]), (0, [0, 3, 6, 9, 12])]
 )
