@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gc
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,6 +30,16 @@ def _system(laps=1, scenario="e", **run):
     return build_system(resolve_scenario(cfg, scenario))
 
 
+def _core_memory() -> int:
+    """Bytes traced as allocated by the floor and the cores (tracemalloc sees every thread:
+    a browser driver or a log thread left by an earlier test must not count)."""
+    root = Path(__file__).resolve().parents[3]
+    snap = tracemalloc.take_snapshot().filter_traces(
+        [tracemalloc.Filter(True, str(root / pkg / "*")) for pkg in
+         ("common", "sensor_node", "base_station", "netem")])
+    return sum(st.size for st in snap.statistics("filename"))
+
+
 def _closed_loop(keep, slots, marks=()):
     """The sans-IO node and station on an ideal one-slot network, on a long path (never
     done); the traced memory at each slot count of ``marks`` (tracemalloc is slow, so it
@@ -44,7 +55,7 @@ def _closed_loop(keep, slots, marks=()):
                 gc.collect()
                 if not tracemalloc.is_tracing():
                     tracemalloc.start()
-                mem.append(tracemalloc.get_traced_memory()[0])
+                mem.append(_core_memory())
             if slot == slots:
                 break
             t = slot * T
