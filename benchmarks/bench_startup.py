@@ -80,7 +80,7 @@ SENSOR_IMPORTS = """
 import sys
 from wsn_ugv.app.cli import build_parser
 from sensor_node.process import SensorProcess
-SensorProcess(build_parser().parse_args(['sensor']))
+SensorProcess(build_parser().parse_args(['sensor', '--insecure']))
 print(','.join(m for m in ('control', 'scipy.signal', 'matplotlib') if m in sys.modules))
 """
 
@@ -116,7 +116,8 @@ def main() -> int:
         if i < a.ready_runs:
             for name, word in procs.items():
                 argv = cli + [word, "--listen", "127.0.0.1:0",
-                              "--peer", f"127.0.0.1:{_free_port()}", "--duration", "60"]
+                              "--peer", f"127.0.0.1:{_free_port()}", "--duration", "60",
+                              "--insecure"]  # start-up, not the key file, is measured
                 times[name].append(ready_once(argv, word))
     numpy_s = percentile_summary(times['python -c "import numpy"'])["p50"]
     cases = {}
