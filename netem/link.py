@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import heapq
 import math
-from array import array
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from common.stats import Reservoir
 from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import MODES, TraceDelay
 from netem.duplicate import Duplication
@@ -126,7 +126,9 @@ class Link:
         self._duplicated = 0
         self._reordered = 0
         self._max_release_ns: int | None = None
-        self._delays_ns = array("q")
+        # The delay summary in bounded memory (exact while a run has <= 8192 datagrams a
+        # direction, the percentiles sampled past it): a day-long soak must not grow.
+        self._delays_ns = Reservoir(1 << 13)
 
     # -- model evaluation -------------------------------------------------------------------
 
@@ -304,17 +306,8 @@ class Link:
         before a datagram received earlier.
         """
         received = self._seq
-        d = np.frombuffer(self._delays_ns, dtype=np.int64) if len(self._delays_ns) else None
-        if d is None:
-            delay_ms: dict[str, float | None] = dict.fromkeys(("mean", "p50", "p99", "max"))
-        else:
-            ms = d / 1e6
-            delay_ms = {
-                "mean": float(ms.mean()),
-                "p50": float(np.percentile(ms, 50)),
-                "p99": float(np.percentile(ms, 99)),
-                "max": float(ms.max()),
-            }
+        summ = self._delays_ns.summary(1e-6)
+        delay_ms = {k: summ[k] for k in ("mean", "p50", "p99", "max")}
         return {
             "direction": self.direction,
             "received": received,

@@ -214,3 +214,19 @@ def test_trace_writer_streams(tmp_path):
     assert p.read_text() == ref.read_text()
     with pytest.raises(ValueError):
         w.write(recs[0])
+
+
+def test_a_long_run_keeps_a_fixed_delay_summary_with_the_exact_mean_and_max():
+    """A day-long soak must not grow the link: the delay summary is a bounded reservoir,
+    exact in n, mean and max, with the percentiles of a uniform sample past 8192."""
+    import numpy as np
+
+    kept = Link("sc", ShiftedExponentialDelay(0.02, 0.01), None, 5, keep_records=True)
+    _feed(kept, 20_000)
+    delays = np.array([r.delay_ns for r in kept.records]) / 1e6
+    s = kept.stats()["delay_ms"]
+    assert s["mean"] == pytest.approx(delays.mean(), rel=1e-12)
+    assert s["max"] == pytest.approx(delays.max(), rel=1e-12)
+    assert s["p50"] == pytest.approx(np.median(delays), rel=0.03)
+    assert s["p99"] == pytest.approx(np.percentile(delays, 99), rel=0.05)
+    assert len(kept._delays_ns.sample()) == kept._delays_ns.capacity == 8192
