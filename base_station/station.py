@@ -424,7 +424,8 @@ class BaseStation:
             self.resync(msg.epoch)
         k = msg.k
         late = self.committed is not None and k <= self.committed.k
-        if late and self._rerun_from(k) is None:
+        rerun_at = self._rerun_from(k) if late else None
+        if late and rerun_at is None:
             # Older than what is already committed and than the history (or a duplicate,
             # or no filter): nothing to learn.
             self.stats.stale += 1
@@ -444,7 +445,7 @@ class BaseStation:
             # Packet disorder: re-run the corrections from the commit before k with this
             # measurement in its place. The next plan starts from the better estimate;
             # none is sent now (the packet for the newest sample is already out).
-            self._rerun(msg)
+            self._rerun(msg, rerun_at)
             self.stats.out_of_order += 1
             self._prune(k)
             return None
@@ -644,20 +645,21 @@ class BaseStation:
         self, k: int, y: np.ndarray, msg: Measurement
     ) -> tuple[np.ndarray, np.ndarray, dict]:
         before = self.committed
-        m, gap, out, y_ref, actions = self._correct(k, y, msg)
+        m, gap, out, y_ref, actions, (d_pred, first) = self._correct(k, y, msg)
         self._remember(msg, before)
-        plan, u_first, d0 = self._plan(actions)
+        plan, u_first, d0 = self._plan(actions, d_pred, first)
         assert self.kf is not None and self.committed is not None
         y_hat = self.kf.output(self.committed.x)
         return plan, u_first, self._info(m, y_hat, d0, out, y_ref, gap)
 
     def _correct(
         self, k: int, y: np.ndarray, msg: Measurement, count: bool = True
-    ) -> tuple[int, bool, object, np.ndarray, np.ndarray]:
+    ) -> tuple[int, bool, object, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """Steps 1-4: the TVDRKF from the last commit to sample k, the replay, the commit.
 
         Returns (m, gap, Pure Pursuit output at k, y_ref at k, the controller's N actions
-        for period k). ``count`` is False when a late measurement makes this re-run a
+        for period k, :meth:`_first_period` at the commit, which the plan starts with).
+        ``count`` is False when a late measurement makes this re-run a
         correction already counted.
         """
         kf = self.kf
@@ -726,7 +728,7 @@ class BaseStation:
         d_pred, first = self._first_period(k, x, actions)
         ctrl = self._track(ctrl, actions, d_pred[:N, None], first)
         self.committed = Committed(k, pose, progress, ctrl.copy(), x.copy(), done)
-        return m, gap, out, y_ref, actions
+        return m, gap, out, y_ref, actions, (d_pred, first)
 
     def _first_period(
         self, k: int, x: np.ndarray, actions: np.ndarray
@@ -754,10 +756,13 @@ class BaseStation:
         play-delay estimate exceeds N slots): the paper's tau_max < NT no longer holds."""
         return self.play_delay.slots() > self.N
 
-    def _plan(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    def _plan(
+        self, actions: np.ndarray, d_pred: np.ndarray, first: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         """Step 5: h sensing periods of N actions from the commit, (20) forward.
 
-        ``actions`` are the controller's for period k. Returns (plan, u-hat_k for the
+        ``actions`` are the controller's for period k, ``d_pred`` and ``first`` what
+        :meth:`_first_period` gave for them at the commit. Returns (plan, u-hat_k for the
         trigger (15), d-hat at kN). With plan_start = "arrival" the first D slots are what
         the actuator is expected to play until the packet arrives, and the plan proper
         starts from the state predicted with them.
@@ -767,7 +772,6 @@ class BaseStation:
         assert kf is not None and c is not None and c.x is not None
         N, h = self.N, self.h
         k = c.k
-        d_pred, first = self._first_period(k, c.x, actions)
         D = self._start_slots()
         expected = self._expected(k, D)
         plan = np.empty((h * N, 2))
@@ -855,11 +859,10 @@ class BaseStation:
                 return i if before is not None and before.k < k else None
         return None
 
-    def _rerun(self, msg: Measurement) -> None:
-        """Fold a late measurement in: back to the commit before it, then its correction
-        and those of the later measurements again, in k order (no plan, no packet)."""
-        i = self._rerun_from(msg.k)
-        assert i is not None
+    def _rerun(self, msg: Measurement, i: int) -> None:
+        """Fold a late measurement in: back to the commit before it (history entry ``i``,
+        from :meth:`_rerun_from`), then its correction and those of the later measurements
+        again, in k order (no plan, no packet)."""
         later = self._history[i:]
         del self._history[i:]
         self.committed = later[0][1]
