@@ -40,6 +40,19 @@ def _core_memory() -> int:
     return sum(st.size for st in snap.statistics("filename"))
 
 
+def _ideal_slot(node, base, due: dict[int, list[bytes]], slot: int, T: int) -> None:
+    """One slot of the node and the station on an ideal network: each control packet
+    reaches the actuator just before the next slot."""
+    t = slot * T
+    for pkt in due.pop(slot, []):
+        node.receive_datagram(pkt, t - 1)
+    d = node.sample(t)
+    node.actuate(t)
+    if d is not None:
+        for pkt in base.receive_datagram(d, t + 1):
+            due.setdefault(slot + 1, []).append(pkt)
+
+
 def _closed_loop(keep, slots, marks=()):
     """The sans-IO node and station on an ideal one-slot network, on a long path (never
     done); the traced memory at each slot count of ``marks`` (tracemalloc is slow, so it
@@ -58,14 +71,7 @@ def _closed_loop(keep, slots, marks=()):
                 mem.append(_core_memory())
             if slot == slots:
                 break
-            t = slot * T
-            for pkt in due.pop(slot, []):
-                node.receive_datagram(pkt, t - 1)
-            d = node.sample(t)
-            node.actuate(t)
-            if d is not None:
-                for pkt in base.receive_datagram(d, t + 1):
-                    due.setdefault(slot + 1, []).append(pkt)
+            _ideal_slot(node, base, due, slot, T)
     finally:
         tracemalloc.stop()
     return node, base, mem
@@ -127,14 +133,7 @@ def test_sinks_get_every_record_once_in_order():
     node.slots.sinks.append(slots.append)
     due: dict[int, list[bytes]] = {}
     for slot in range(400):
-        t = slot * system.T_ns
-        for pkt in due.pop(slot, []):
-            node.receive_datagram(pkt, t - 1)
-        d = node.sample(t)
-        node.actuate(t)
-        if d is not None:
-            for pkt in base.receive_datagram(d, t + 1):
-                due.setdefault(slot + 1, []).append(pkt)
+        _ideal_slot(node, base, due, slot, system.T_ns)
     base.flush_records()
     assert got_odo == full.odometry and order == sorted(order)
     assert got_dh == full.d_hat
