@@ -72,13 +72,12 @@ def _one(job: tuple[tuple, int]) -> dict[str, Any]:
     over, seed = job
     system = _system(over)
     r = VirtualRunner(system, seed).run()
-    pose = np.array([s.pose[:2] for s in r.node.slots])
     return {
         "J1_true": r.costs_true.J1,
         "J1": r.costs.J1,
         "J4": r.costs.J4,
         "completed": r.completed,
-        "max_path_error_m": float(np.max(system.path.distance(pose))),
+        "max_path_error_m": r.max_path_error_m,
         "stopped": bool(np.abs(r.node.slots[-1].w).max() < 0.2),
     }
 

@@ -39,12 +39,6 @@ def _run(over: tuple, seed: int) -> RunResult:
     return VirtualRunner(_system(over), seed).run()
 
 
-def _max_path_error(r: RunResult) -> float:
-    """The largest distance of the true robot from the path (common/path.py)."""
-    pose = np.array([s.pose[:2] for s in r.node.slots])
-    return float(np.max(r.system.path.distance(pose)))
-
-
 def _j1_true(over: tuple) -> float:
     return float(np.mean([_run(over, s).costs_true.J1 for s in SEEDS]))
 
@@ -61,7 +55,7 @@ def test_past_nt_tracking_degrades_gracefully(eta, phi, cap, bound):
     runs = [_run(over, s) for s in SEEDS]
     assert all(r.completed for r in runs)
     assert _j1_true(over) <= bound * _j1_true(())
-    assert max(_max_path_error(r) for r in runs) <= 0.1
+    assert max(r.max_path_error_m for r in runs) <= 0.1
     # Packets did start playing well after NT, and the station knew it.
     assert all(r.station.past_nt() for r in runs)
 
@@ -79,7 +73,7 @@ def test_beyond_the_limit_the_robot_does_not_drive_off(over):
         r = _run(over, seed)
         w_end = np.abs(r.node.slots[-1].w).max()
         assert r.completed or w_end < 0.2, f"seed {seed}: neither done nor stopped"
-        assert _max_path_error(r) <= 0.25, f"seed {seed}"
+        assert r.max_path_error_m <= 0.25, f"seed {seed}"
 
 
 @pytest.mark.parametrize("brake", [2, 0])
@@ -104,7 +98,7 @@ def test_a_robot_whose_packets_stop_coming_stops_at_the_plan_end(brake):
     if brake:
         # The tail plays -d-hat only: a fraction of a volt, not the ~6 V of driving.
         assert drive < 1.0, drive
-        assert _max_path_error(r) <= 0.1
+        assert r.max_path_error_m <= 0.1
     else:
         assert drive > 3.0, drive
     # Either way the robot ends at rest (with packet-based control the watchdog brakes a
