@@ -25,6 +25,7 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -296,14 +297,29 @@ class Attack(threading.Thread):
             out[name] = {r: exp[r] for r in sorted(set(EXPECTED_REASON.values()))}
         return out
 
-    def report(self, rejected: dict[str, dict[str, int] | None]) -> dict[str, Any]:
-        """The ``attack`` block of summary.json; ``rejected``: each victim's counts."""
+    def report(
+        self, rejected: dict[str, dict[str, int] | None], restarted: Iterable[str] = ()
+    ) -> dict[str, Any]:
+        """The ``attack`` block of summary.json; ``rejected``: each victim's counts.
+
+        A victim in ``restarted`` (``demo --fault`` restarted it during the run) reports
+        the rejections of its last boot only, and missed what was sent while it was down:
+        for it the check is that no reason counted more than was sent for it (a genuine
+        datagram rejected would add one), not equality.
+        """
         expected = self.expected()
         observed = {
             name: {r: int((rejected.get(name) or {}).get(r, 0)) for r in expected[name]}
             for name in expected
         }
+        partial = sorted(set(restarted) & set(expected))
         total = sum(sum(v.values()) for v in self.sent.values())
+        matched = total > 0 and all(
+            observed[n] == expected[n]
+            if n not in partial
+            else all(observed[n][r] <= expected[n][r] for r in expected[n])
+            for n in expected
+        )
         return {
             "sent": self.sent,
             "total": total,
@@ -320,5 +336,6 @@ class Attack(threading.Thread):
             "stop_reason": self.stop_reason,
             "expected_rejected": expected,
             "observed_rejected": observed,
-            "matched": observed == expected and total > 0,
+            "last_boot_only": partial,
+            "matched": matched,
         }

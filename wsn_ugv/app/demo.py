@@ -27,6 +27,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -718,7 +719,10 @@ def run(args: argparse.Namespace) -> int:
     for name, code in codes.items():
         if code not in (0, None):
             failures.append(f"{name} exited with {code} (see {out / (name + '.log')})")
-    summary = build_summary(system, out, seed, addr, codes, failures, fuzz, t_wall0, attack)
+    restarted = {r["proc"] for r in orch.done if r["what"] == "restart"} if orch else set()
+    summary = build_summary(
+        system, out, seed, addr, codes, failures, fuzz, t_wall0, attack, restarted
+    )
     if orch is not None and orch.sensor_starts():
         t0 = orch.sensor_starts()[0]
         tl = demo_timeline(out, orch.boots["sensor"] + 1, t0, system.T)
@@ -770,9 +774,11 @@ def build_summary(
     fuzz: Malformed | None,
     t_wall0: float,
     attack: Attack | None = None,
+    restarted: Iterable[str] = (),
 ) -> dict[str, Any]:
     """summary.json of a run folder: J1-J4 (40)-(43) from the processes' own summaries,
-    the packet counts, the timing and what went wrong."""
+    the packet counts, the timing and what went wrong. ``restarted``: the processes that
+    ``--fault`` started again (their summaries cover their last boot)."""
     sensor = _load(out / "sensor_summary.json")
     base = _load(out / "base_summary.json")
     netem = _load(out / "netem_stats.json")
@@ -859,7 +865,7 @@ def build_summary(
         )
     if attack is not None:
         summary["attack"] = attack.report(
-            {"sensor": sensor.get("rejected"), "base": base.get("rejected")}
+            {"sensor": sensor.get("rejected"), "base": base.get("rejected")}, restarted
         )
         if not summary["attack"]["matched"]:
             failures.append(

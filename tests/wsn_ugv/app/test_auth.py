@@ -187,3 +187,39 @@ def test_an_attacker_without_the_key_gets_nothing_acted_on_during_a_demo(tmp_pat
     # The run's secrets are private to the user.
     for f in ("auth.key", "control.token"):
         assert stat.S_IMODE((out / f).stat().st_mode) == 0o600
+
+
+def _attack_report(sent: dict, rejected: dict, restarted=()) -> dict:
+    """Attack.report on given counts (no capture, no thread: the bookkeeping alone)."""
+    from types import SimpleNamespace
+
+    from wsn_ugv.app.attack import Attack
+
+    fake = SimpleNamespace(
+        sent=sent, bursts={n: 0 for n in sent}, send_errors=0,
+        capture=SimpleNamespace(count={}, filtered=""), started_at=0.0, stopped_at=1.0,
+        stop_reason="path end",
+    )
+    fake.expected = lambda: Attack.expected(fake)
+    return Attack.report(fake, rejected, restarted)
+
+
+def test_a_victim_restarted_mid_attack_is_checked_on_its_last_boot_only():
+    """`demo --attack R --fault kill:base@6,restart:base@9`: the restarted base station
+    counts only its last boot's rejections and got nothing while it was down, so its check
+    is 'no more than was sent' per reason; the other victim still matches exactly, and a
+    genuine datagram rejected (one more than sent) still fails."""
+    sent = {"sensor": {"forged": 5, "untagged": 4, "tampered": 3, "replay": 7},
+            "base": {"forged": 6, "untagged": 2, "tampered": 1, "replay": 9}}
+    exact = {"sensor": {"bad_mac": 8, "unauthenticated": 4, "replay": 7},
+             "base": {"bad_mac": 7, "unauthenticated": 2, "replay": 9}}
+    partial = {"sensor": exact["sensor"], "base": {"bad_mac": 3, "unauthenticated": 1,
+                                                   "replay": 4}}
+    assert _attack_report(sent, exact)["matched"] is True
+    assert _attack_report(sent, partial)["matched"] is False
+    r = _attack_report(sent, partial, restarted={"base", "netem"})
+    assert r["matched"] is True and r["last_boot_only"] == ["base"]
+    too_many = {**partial, "base": {**partial["base"], "replay": 10}}
+    assert _attack_report(sent, too_many, restarted={"base"})["matched"] is False
+    short = {**exact, "sensor": {**exact["sensor"], "bad_mac": 7}}
+    assert _attack_report(sent, short, restarted={"base"})["matched"] is False
