@@ -106,7 +106,6 @@ class BaseProcess:
             if args.checkpoint
             else (self.out / CHECKPOINT_NAME if self.out else None)
         )
-        self.n_sends = 0
         self.compute_ns = Reservoir()
         # Datagram sizes, for the radio energy (common/energy.py); this boot's only.
         self.sizes: dict[str, Counter[int]] = {"sent": Counter(), "received": Counter()}
@@ -217,7 +216,6 @@ class BaseProcess:
             transport.send(pkt)
             self.sizes["sent"][len(pkt)] += 1
             t = time.monotonic_ns()
-            self.n_sends += 1
             if self._sends_csv is not None:
                 self._sends_csv.write({"t_ns": t})
         self.compute_ns.append(time.monotonic_ns() - now)

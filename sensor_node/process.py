@@ -103,7 +103,6 @@ class SensorProcess:
         self.out = Path(args.out) if args.out else None
         # Before any socket: no key (and no --insecure) is a usage error, exit 2.
         self.key = key_from_args(args, "sensor")
-        self.n_sends = 0
         self.lateness_ns = Reservoir()
         self._sleeping = False
         # Datagram sizes sent and received, for the radio energy (common/energy.py): a
@@ -214,7 +213,6 @@ class SensorProcess:
                 data = node.sample(now)
                 if data is not None:
                     transport.send(data)
-                    self.n_sends += 1
                     self.sizes["sent"][len(data)] += 1
                     if sends_csv:
                         sends_csv.write({"t_ns": now})
