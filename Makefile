@@ -1,20 +1,40 @@
 # Two commands on a fresh machine with Python 3.11, pip and make:
 #   make run    - set up, then run the main job
-#   make test   - set up, then lint and run the test suite
+#   make test   - set up, then lint and run the whole test suite
+# and, for the edit-test loop:
+#   make check  - lint and the fast tier (no wall-clock test), about 2 minutes
+#
+# The environment is locked: requirements.lock pins every package with its hashes
+# (universal: markers for other Pythons and platforms), and setup installs exactly
+# that with uv. requirements-bootstrap.lock pins uv itself for the first step.
+# `make lock` refreshes both; `make test-latest` runs the suite on the newest releases.
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+UV := $(BIN)/uv
+LATEST := .venv-latest
+PYTEST_ARGS ?=
 
-.PHONY: run test setup lint bench table1 clean
+.PHONY: run test check setup lock lint bench table1 live-deps test-latest clean
 
-$(STAMP): pyproject.toml
-	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev]'
-	touch $(STAMP)
+$(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock
+	@start=$$(date +%s%N); \
+	$(PY) -m venv $(VENV) && \
+	$(BIN)/pip install -q --disable-pip-version-check --require-hashes \
+	    -r requirements-bootstrap.lock && \
+	$(UV) pip sync -q --python $(BIN)/python --require-hashes requirements.lock && \
+	$(UV) pip install -q --python $(BIN)/python --no-deps --no-build-isolation -e . && \
+	touch $(STAMP) && \
+	echo "setup: $(VENV) installed from requirements.lock in $$(( ($$(date +%s%N) - start) / 1000000 )) ms"
 
 setup: $(STAMP)
+
+lock: $(STAMP)
+	$(UV) pip compile -q --universal --python-version 3.11 --generate-hashes --upgrade \
+	    pyproject.toml --extra dev requirements-tools.in -o requirements.lock
+	echo "uv==$$($(UV) --version | cut -d' ' -f2)" | $(UV) pip compile -q --universal \
+	    --python-version 3.11 --generate-hashes - -o requirements-bootstrap.lock
 
 run: $(STAMP)
 	$(BIN)/wsn-ugv demo --scenario e
@@ -22,19 +42,39 @@ run: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-test: $(STAMP)
+# The live tests' system packages (a Docker engine, compose v1, debootstrap, chromium),
+# installed where root and apt-get allow; elsewhere it says what is missing.
+live-deps:
+	@bash .ci/install-live-deps
+
+test: $(STAMP) live-deps
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q --durations=15 $(PYTEST_ARGS)
+
+check: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/pytest -q --durations=15 -m "not wallclock and not slow" $(PYTEST_ARGS)
+
+# The suite on the newest releases the project's ranges admit (not in CI): Table 1 must
+# stay within 1e-9 relative of docs/table1.json there too.
+test-latest: $(STAMP) live-deps
+	rm -rf $(LATEST)
+	$(UV) venv -q --python $(PY) $(LATEST)
+	$(UV) pip install -q --python $(LATEST)/bin/python --upgrade -e '.[dev]'
+	$(LATEST)/bin/python -m pip --version >/dev/null 2>&1 || \
+	    $(UV) pip install -q --python $(LATEST)/bin/python pip
+	$(BIN)/ruff check .
+	$(LATEST)/bin/pytest -q --durations=15 $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_netem.py
 	$(BIN)/python benchmarks/bench_startup.py
 	$(BIN)/python benchmarks/bench_auth.py
-	if [ -f benchmarks/bench_viz.py ]; then $(BIN)/python benchmarks/bench_viz.py; fi
+	$(BIN)/python benchmarks/bench_viz.py
 
 table1: $(STAMP)
 	$(BIN)/wsn-ugv table1 --runs 20
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(LATEST) build *.egg-info

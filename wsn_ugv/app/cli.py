@@ -239,6 +239,9 @@ def cmd_table1(args: argparse.Namespace) -> int:
 
     t = table1(args.config, args.runs, scen, args.seed, args.jobs, progress)
     bar.close()
+    from wsn_ugv.app.provenance import environment
+
+    t["environment"] = environment()
     print(render_table(t))
     if args.json:
         write_json_atomic(args.json, t)

@@ -14,7 +14,8 @@ import pytest
 
 from common.config import load_config, resolve_scenario
 from common.system import build_system
-from wsn_ugv.app.cli import aggregate, run_grid
+from tests import locked
+from wsn_ugv.app.cli import aggregate
 from wsn_ugv.app.faults import Fault, FaultSpecError, parse_faults
 from wsn_ugv.app.sim import VirtualRunner
 
@@ -76,17 +77,18 @@ def test_demo_rejects_a_bad_spec_with_exit_2_before_starting_anything(tmp_path):
 # ------------------------------------------------------------------------------ Table 1
 
 
-def test_the_watchdog_never_acts_in_table_1_and_table_1_is_unchanged():
+def test_the_watchdog_never_acts_in_table_1_and_table_1_is_unchanged(table1_runs):
     # The scenarios with the longest open-loop stretches (e: up to 3.2 s) and a dry buffer
     # in most runs (c_net, h = 1): the watchdog never acts, and the rows are docs/table1.json's.
     table = json.loads((ROOT / "docs" / "table1.json").read_text())
-    runs = run_grid(None, 20, ("c_net", "e"), jobs=2)
+    runs = {name: table1_runs[name] for name in ("c_net", "e")}
     for name, rs in runs.items():
         assert [r["safe_stops"] for r in rs] == [0] * 20, name
         assert [r["safe_stop_s"] for r in rs] == [0.0] * 20, name
     got = aggregate(runs, 20)
     for name in ("c_net", "e"):
-        assert got["scenarios"][name] == table["scenarios"][name], name
+        diff = locked.table_differences(got["scenarios"][name], table["scenarios"][name])
+        assert not diff, (name, locked.describe(), diff[:10])
 
 
 # ------------------------------------------------------------------------------ restarts
