@@ -15,6 +15,9 @@ STAMP := $(VENV)/.installed
 UV := $(BIN)/uv
 LATEST := .venv-latest
 PYTEST_ARGS ?=
+# Two workers: the wall-clock tests one after the other on one of them (tests/conftest.py),
+# the rest beside them.
+XDIST := -n 2 --dist loadgroup
 
 .PHONY: run test check setup lock lint bench table1 live-deps test-latest clean
 
@@ -49,11 +52,11 @@ live-deps:
 
 test: $(STAMP) live-deps
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q --durations=15 $(PYTEST_ARGS)
+	$(BIN)/pytest -q $(XDIST) --durations=15 $(PYTEST_ARGS)
 
 check: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q --durations=15 -m "not wallclock and not slow" $(PYTEST_ARGS)
+	$(BIN)/pytest -q $(XDIST) --durations=15 -m "not wallclock" $(PYTEST_ARGS)
 
 # The suite on the newest releases the project's ranges admit (not in CI): Table 1 must
 # stay within 1e-9 relative of docs/table1.json there too.
@@ -64,7 +67,7 @@ test-latest: $(STAMP) live-deps
 	$(LATEST)/bin/python -m pip --version >/dev/null 2>&1 || \
 	    $(UV) pip install -q --python $(LATEST)/bin/python pip
 	$(BIN)/ruff check .
-	$(LATEST)/bin/pytest -q --durations=15 $(PYTEST_ARGS)
+	$(LATEST)/bin/pytest -q $(XDIST) --durations=15 $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py

@@ -101,6 +101,7 @@ class SensorProcess:
         self.seed = cfg["run"]["seed"] if args.seed is None else args.seed
         self.args = args
         self.out = Path(args.out) if args.out else None
+        self._receipts_csv: CsvStream | None = None
         # Before any socket: no key (and no --insecure) is a usage error, exit 2.
         self.key = key_from_args(args, "sensor")
         self.lateness_ns = Reservoir()
@@ -149,6 +150,10 @@ class SensorProcess:
                 self.out / "sensor_samples.csv", list(flatten(_blank(SampleRecord)))
             )
             sends_csv = CsvStream(self.out / "sensor_sends.csv", ["t_ns"])
+            # When each control packet reached the robot: with the proxy's and the base
+            # station's timestamps, this explains every slot of a wall-clock run.
+            self._receipts_csv = CsvStream(self.out / "sensor_receipts.csv",
+                                           ["t_ns", "k", "seq"])
         stop = asyncio.Event()
         stop_file = StopFile(args.stop_when)
         me = asyncio.current_task()
@@ -264,7 +269,7 @@ class SensorProcess:
             timer.close()
             transport.close()
             sink.close()
-            for f in (slots_csv, samples_csv, sends_csv):
+            for f in (slots_csv, samples_csv, sends_csv, self._receipts_csv):
                 if f:
                     f.close()
         self._wake_late = timer.lateness_ns
@@ -297,6 +302,8 @@ class SensorProcess:
         msg = node.receive_datagram(data, now)
         if msg is None:
             return
+        if self._receipts_csv:
+            self._receipts_csv.write({"t_ns": now, "k": msg.k, "seq": msg.seq})
         late = st.control_stale + st.control_expired > n_late
         self.sink.log_packet(now, "ca", "late" if late else "delivered", msg.seq)
         if len(node.stats.rtt_ns) > n_rtt:

@@ -313,7 +313,7 @@ def test_key_file_formats():
     [
         (b"", "too short"),
         (b"\n", "too short"),
-        (os.urandom(16).hex().encode(), "too short: 16 bytes"),
+        (bytes(range(16)).hex().encode(), "too short: 16 bytes"),
         (b"\xff" * 31, "too short: 31 bytes"),
         (b"abc", "odd number"),
         (b"0" * 5000, "not a key file"),

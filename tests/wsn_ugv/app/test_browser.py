@@ -10,7 +10,6 @@ the browser is missing (``.ci/install-live-deps`` installs the browser).
 from __future__ import annotations
 
 import os
-import random
 import signal
 import socket
 import subprocess
@@ -26,28 +25,6 @@ from tests.ports import free_ports
 pytestmark = pytest.mark.wallclock
 
 
-def free_port_base(n: int) -> int:
-    """A base port with the n ports from it free on 127.0.0.1 (the demo's --port-base)."""
-    for _ in range(200):
-        base = random.randrange(20000, 40000)
-        socks = []
-        try:
-            for p in range(base, base + n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-                t = socket.socket()
-                socks.append(t)
-                t.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
-
-
 def wait_listening(port: int, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -59,17 +36,13 @@ def wait_listening(port: int, timeout: float) -> None:
     raise AssertionError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
-def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path):
+def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path, udp_demo):
     why = browser.missing()
     if why:
         pytest.skip(why)
-    run = tmp_path / "run"
-    p = subprocess.run(
-        [sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--scenario", "e", "--out", str(run),
-         "--port-base", str(free_port_base(5))],
-        capture_output=True, text=True, timeout=180,
-    )
-    assert p.returncode == 0, p.stdout + p.stderr
+    # The saved demo run the other live-view tests read (scenario e, Rerun saved).
+    run = udp_demo.run
+    assert udp_demo.rc == 0, udp_demo.log
     files = sorted(run.glob("*.rrd"))
     assert {f.name for f in files} == {"sensor.rrd", "base.rrd", "netem.rrd"}
     # README, "The live view in Rerun": serve the saved run and open it in a browser.

@@ -1,6 +1,7 @@
 """The real-time emulator, run the way a user runs it: `wsn-ugv demo` on loopback.
 
-These run on the wall clock (about 25 s each), so there are only two demo runs.
+These run on the wall clock (about 25 s each): the tests that only read a run share it
+(``udp_demo``, ``zenoh_demo`` in conftest.py).
 """
 
 from __future__ import annotations
@@ -18,29 +19,20 @@ import numpy as np
 import pytest
 
 from common.config import load_config, resolve_scenario
+from common.system import build_system
+from tests import agreement
+from tests.demos import CENTRAL_SEED, DemoRun, run_demo
 from wsn_ugv.app.sim import simulate
 
 pytestmark = pytest.mark.wallclock
 
 SUMMARY_KEYS = {"completed", "J1", "J2", "J3", "J4", "packets", "rejected", "lateness_ms",
                 "rtt_ms", "addresses", "energy"}
-# A seed whose virtual-time J1, J2 and J4 all lie in the middle of the 20-seed range
-# (rank >= 7 from either end), so that the agreement test is not at the mercy of one
-# packet crossing a slot boundary a millisecond differently on the wall clock.
-CENTRAL_SEED = 6
 
 
 def _demo(tmp_path: Path, *extra: str, port_base: int) -> tuple[int, dict, str]:
-    out = tmp_path / "run"
-    copy = tmp_path / "copy.json"
-    p = subprocess.run(
-        [sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--out", str(out), "--json", str(copy),
-         "--port-base", str(port_base), *extra],
-        capture_output=True, text=True, timeout=150,
-    )
-    summary = json.loads((out / "summary.json").read_text())
-    assert json.loads(copy.read_text()) == summary
-    return p.returncode, summary, p.stdout + p.stderr
+    d = run_demo(tmp_path, *extra, port_base=port_base)
+    return d.rc, d.summary, d.log
 
 
 def _lateness_apart_from_stalls(run: Path, summary: dict) -> np.ndarray:
@@ -90,29 +82,57 @@ def _gone(pid: int) -> bool:
     return False
 
 
-def test_demo_e_agrees_with_virtual_time(tmp_path):
-    cfg = load_config()
-    sc = resolve_scenario(cfg, "e")
-    virtual = [simulate(sc, s).summary() for s in range(1, 21)]
-    rc, s, log = _demo(tmp_path, "--scenario", "e", "--seed", str(CENTRAL_SEED),
-                       port_base=47400)
-    assert rc == 0, log
+def _check_agreement(demo: DemoRun) -> agreement.Agreement:
+    """The wall-clock run against the virtual run of its seed (tests/agreement.py)."""
+    s = demo.summary
+    a = agreement.compare(demo.run, "e", CENTRAL_SEED)
+    print(f"agreement ({s['transport']}): {a.describe()}")
+    assert not a.schedule_mismatches, a.schedule_mismatches[:10]
+    assert a.compared["sc"] >= 50 and a.compared["ca"] >= 30, a.compared
+    assert a.explained, f"the run diverged with no datagram to explain it: {a.describe()}"
+    if a.first_divergent_slot is None:
+        for k in agreement.INDEXES:
+            assert s[k] == pytest.approx(a.virtual[k], rel=1e-9, abs=0.0), k
+        return a
+    members = agreement.ensemble("e", CENTRAL_SEED, a.excess_ms)
+    sys_ = build_system(resolve_scenario(load_config(), "e"))
+    n_samples = len((demo.run / "sensor_samples.csv").read_text().splitlines()) - 1
+    resolution = {"J3": sys_.N * sys_.T, "J4": 100.0 / n_samples}
+    for k in agreement.INDEXES:
+        lo, hi = agreement.index_bounds(members, a.virtual, k, resolution.get(k, 0.0))
+        print(f"  {k} = {s[k]:.4f}, virtual {a.virtual[k]:.4f}, timing ensemble [{lo:.4f}, "
+              f"{hi:.4f}]")
+        assert lo <= s[k] <= hi, (f"{k} = {s[k]} outside [{lo}, {hi}], the virtual runs of "
+                                  f"seed {CENTRAL_SEED} with this run's measured latency")
+    return a
+
+
+def test_demo_e_agrees_with_virtual_time(udp_demo):
+    s = udp_demo.summary
+    assert udp_demo.rc == 0, udp_demo.log
     assert SUMMARY_KEYS <= set(s)
     assert s["completed"] is True
-    for k in ("J1", "J2", "J4"):
-        lo = min(v[k] for v in virtual)
-        hi = max(v[k] for v in virtual)
-        assert lo <= s[k] <= hi, f"{k} = {s[k]} outside the virtual range [{lo}, {hi}]"
+    _check_agreement(udp_demo)
+
+
+def test_demo_reports_timing_packets_energy_and_complete_traces(udp_demo):
+    cfg = load_config()
+    sc = resolve_scenario(cfg, "e")
+    virtual = [simulate(sc, seed).summary() for seed in (1, 2, 3, 4, 5, CENTRAL_SEED)]
+    s = udp_demo.summary
+    run = udp_demo.run
     # Every actuation instant's lateness was recorded, and deadlines are absolute.
-    run = tmp_path / "run"
     sensor = json.loads((run / "sensor_summary.json").read_text())
     assert s["lateness_ms"]["n"] == sensor["slots"] > 200
     assert s["lateness_ms"]["p50"] < 1.0
-    # The round trip (1) measured by the sensor fits the configured network:
-    # at least eta_sc + eta_ca, at most the caps plus the computation time.
+    # The round trip (1) measured by the sensor fits the configured network: at least
+    # eta_sc + eta_ca, at most the caps plus the computation time, plus what the host
+    # took away (the longest stall of the processes a datagram passes, measured).
     net = cfg["network"]
     assert net["sc"]["eta"] + net["ca"]["eta"] <= s["rtt_ms"]["p50"] / 1e3
-    assert s["rtt_ms"]["max"] / 1e3 < net["sc"]["cap"] + net["ca"]["cap"] + 0.02
+    host_ms = sum(st["stall_max_ms"] for st in s["stalls"].values())
+    bound_ms = (net["sc"]["cap"] + net["ca"]["cap"] + 0.02) * 1e3 + host_ms
+    assert s["rtt_ms"]["max"] < bound_ms, (s["rtt_ms"], s["stalls"])
     for d in ("sc", "ca"):
         p = s["packets"][d]
         assert p["sent"] == p["delivered"] + p["dropped"]
@@ -130,16 +150,25 @@ def test_demo_e_agrees_with_virtual_time(tmp_path):
             return d
         vals = [get(v["energy"]) for v in virtual]
         assert 0.9 * min(vals) <= get(e) <= 1.1 * max(vals), (key, get(e), min(vals), max(vals))
-    # The traces are complete: one row per slot, one per packet through the proxy.
+    # The traces are complete: one row per slot, one per packet through the proxy, one per
+    # control packet the robot accepted.
     slots = (run / "sensor_slots.csv").read_text().splitlines()
     assert len(slots) == sensor["slots"] + 1
     netem = (run / "netem.csv").read_text().splitlines()
     assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
     assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
+    receipts = (run / "sensor_receipts.csv").read_text().splitlines()
+    assert receipts[0] == "t_ns,k,seq"
+    assert len(receipts) - 1 == sensor["control_received"]
+
+
+def test_demo_live_view_holds_every_series(udp_demo):
     # The live view, read back with rerun's own API: the trajectory and every series,
     # each with one sample per event that produced it.
     from wsn_ugv.shell.viz import read_rrd
 
+    s, run = udp_demo.summary, udp_demo.run
+    sensor = json.loads((run / "sensor_summary.json").read_text())
     files = [Path(f) for f in s["rerun"]["files"]]
     assert {f.name for f in files} == {"sensor.rrd", "base.rrd", "netem.rrd"}
     rrd = read_rrd(files)
@@ -165,7 +194,10 @@ def test_demo_e_agrees_with_virtual_time(tmp_path):
     assert rrd["world/reference"]["static_rows"] >= 1
     # Logging never delayed the loop: every enqueue was fast and nothing was dropped.
     assert sensor["rerun"]["dropped_queue_full"] == 0
-    # No process is left behind.
+
+
+def test_demo_leaves_no_process_behind(udp_demo):
+    run = udp_demo.run
     for name in ("sensor_summary.json", "base_summary.json"):
         assert (run / name).exists()
     for log_name in ("sensor.log", "base.log", "netem.log"):
@@ -175,24 +207,17 @@ def test_demo_e_agrees_with_virtual_time(tmp_path):
         assert _gone(pid)
 
 
-def test_demo_over_zenoh_meets_the_same_acceptance(tmp_path):
-    cfg = load_config()
-    sc = resolve_scenario(cfg, "e")
-    virtual = [simulate(sc, s).summary() for s in range(1, 21)]
-    rc, s, log = _demo(tmp_path, "--scenario", "e", "--seed", str(CENTRAL_SEED),
-                       "--transport", "zenoh", "--rerun", "off", port_base=47460)
-    assert rc == 0, log
+def test_demo_over_zenoh_meets_the_same_acceptance(zenoh_demo):
+    s = zenoh_demo.summary
+    assert zenoh_demo.rc == 0, zenoh_demo.log
     assert s["transport"] == "zenoh"
     assert s["completed"] is True
-    for k in ("J1", "J2", "J4"):
-        lo = min(v[k] for v in virtual)
-        hi = max(v[k] for v in virtual)
-        assert lo <= s[k] <= hi, f"{k} = {s[k]} outside the virtual range [{lo}, {hi}]"
+    _check_agreement(zenoh_demo)
     assert s["lateness_ms"]["p50"] < 1.0
     for d in ("sc", "ca"):
         p = s["packets"][d]
         assert p["sent"] == p["delivered"] + p["dropped"]
-    netem = (tmp_path / "run" / "netem.csv").read_text().splitlines()
+    netem = (zenoh_demo.run / "netem.csv").read_text().splitlines()
     assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
     assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
 

@@ -1,0 +1,224 @@
+"""What a wall-clock demo and the virtual run of the same seed must share, and why.
+
+The two are the same sans-IO cores driven by the same seeded samplers, so:
+
+1. **The packet schedule is the same**: datagram k of each direction gets the same sampled
+   delay and the same drop decision (``netem.csv`` against the virtual run's link
+   records). The host cannot change these numbers; any difference is a bug.
+2. **The runs are the same slot by slot** until a datagram, on the wall clock, reaches its
+   receiver in another slot than in virtual time: the host adds latency (loopback, the
+   proxy's own error, the base station's computing, Zenoh's routing, stalls). Every
+   divergence must be explained by such a crossing, measured on the datagram's own
+   timestamps; one that is not is a bug.
+3. **The indexes**: with no crossing, J1-J4 equal the virtual run's (to 1e-9 relative).
+   After a crossing the trajectory is another one, and the J's must lie in the spread of
+   virtual runs of the same seed whose delays carry the excess latency measured in this
+   run (an ensemble over its quantiles), not in a range of other seeds that noise can
+   leave.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.config import load_config, resolve_scenario
+from common.system import build_system
+from wsn_ugv.app.sim import RunResult, VirtualRunner, simulate
+
+SLOT_FIELDS = ("kp", "entry", "dry", "u_r", "u_l", "safe_stop")
+INDEXES = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+@dataclass
+class Agreement:
+    """The comparison of one wall-clock run with the virtual run of its seed."""
+
+    schedule_mismatches: list[str]
+    compared: dict[str, int]  # datagrams compared per direction
+    first_divergent_slot: int | None
+    crossings: list[dict[str, Any]]  # datagrams that reached their receiver in another slot
+    excess_ms: dict[str, np.ndarray] = field(repr=False)  # measured extra latency per leg
+    virtual: dict[str, Any] = field(repr=False)
+
+    @property
+    def explained(self) -> bool:
+        """No divergence, or one at or after the first crossing datagram's slot."""
+        if self.first_divergent_slot is None:
+            return True
+        return any(c["slot"] <= self.first_divergent_slot for c in self.crossings)
+
+    def describe(self) -> str:
+        ex = {k: (f"p50 {np.median(v):.2f} p99 {np.percentile(v, 99):.2f} ms" if len(v) else "-")
+              for k, v in self.excess_ms.items()}
+        return (f"schedule: {self.compared} datagrams compared, "
+                f"{len(self.schedule_mismatches)} mismatches; first divergent slot "
+                f"{self.first_divergent_slot}; {len(self.crossings)} slot crossings "
+                f"(first {self.crossings[:3]}); excess latency {ex}")
+
+
+def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = None) -> Agreement:
+    """Compare the demo's run folder ``run`` with the virtual run of ``scenario``/``seed``."""
+    if virtual is None:
+        virtual = simulate(resolve_scenario(load_config(), scenario), seed)
+    assert virtual.system is not None and virtual.links is not None
+    assert virtual.node is not None and virtual.station is not None
+    T_ns = virtual.system.T_ns
+    slots_w = _rows(run / "sensor_slots.csv")
+    t0 = int(slots_w[0]["t_ns"])
+
+    # 1. The packet schedule, datagram by datagram.
+    wall: dict[str, dict[int, dict[str, str]]] = {"sc": {}, "ca": {}}
+    for r in _rows(run / "netem.csv"):
+        if r["duplicate"] == "0":
+            wall[r["direction"]][int(r["seq"])] = r
+    links = dict(zip(("sc", "ca"), virtual.links, strict=True))
+    mismatches: list[str] = []
+    compared: dict[str, int] = {}
+    vrec: dict[str, dict[int, Any]] = {}
+    for d, link in links.items():
+        vrec[d] = {rec.seq: rec for rec in link.records if not rec.duplicate}
+        common = sorted(set(vrec[d]) & set(wall[d]))
+        compared[d] = len(common)
+        for k in common:
+            w, v = wall[d][k], vrec[d][k]
+            got = (bool(int(w["dropped"])), int(w["delay_ns"]) if w["delay_ns"] else None)
+            if got != (v.dropped, v.delay_ns):
+                mismatches.append(f"{d} seq {k}: wall (dropped, delay ns) {got}, virtual "
+                                  f"{(v.dropped, v.delay_ns)}")
+
+    # 2. Slot by slot, and the datagrams that crossed a slot boundary.
+    slots_v = virtual.node.slots
+    first = None
+    for s, (w, v) in enumerate(zip(slots_w, slots_v, strict=False)):
+        vv = {"kp": "" if v.kp is None else str(v.kp), "entry": "" if v.entry is None
+              else str(v.entry), "dry": str(bool(v.dry)), "u_r": repr(float(v.u[0])),
+              "u_l": repr(float(v.u[1])), "safe_stop": str(bool(v.safe_stop))}
+        ww = {k: w[k] for k in SLOT_FIELDS}
+        if any(k.startswith("u_") and float(ww[k]) != float(vv[k]) for k in ww) or any(
+                ww[k] != vv[k] for k in ("kp", "entry", "dry", "safe_stop")):
+            first = s
+            break
+    now_w = np.array([int(r["now_ns"]) for r in slots_w]) - t0
+    crossings: list[dict[str, Any]] = []
+    # The wall clock's own timestamps, per datagram (ns from the sensor's slot 0): when
+    # each measurement was taken and reached the base station, when each control packet
+    # left the base station and reached the robot; and the virtual run's.
+    samples_w = {int(r["k"]): r for r in _rows(run / "sensor_samples.csv")}
+    steps_w: dict[int, int] = {}
+    sent_w: list[int] = []
+    for r in _rows(run / "base_steps.csv"):
+        k = int(r["k"])
+        if k not in steps_w:
+            steps_w[k] = int(r["t_ns"]) - t0
+            if r["sent"] == "True":
+                sent_w.append(k)
+    sends_w = [int(r["t_ns"]) - t0 for r in _rows(run / "base_sends.csv")]
+    receipts_w: dict[int, int] = {}
+    for r in _rows(run / "sensor_receipts.csv"):
+        receipts_w.setdefault(int(r["k"]), int(r["t_ns"]) - t0)
+    steps_v: dict[int, int] = {}
+    sent_v: list[int] = []
+    for st in virtual.station.steps:
+        if st.k not in steps_v:
+            steps_v[st.k] = st.t_ns
+            if st.sent:
+                sent_v.append(st.k)
+    arrivals_v = {k: rec.t_out_ns for k, rec in zip(sent_v, (vrec["ca"][j] for j in
+                  sorted(vrec["ca"])), strict=False) if not rec.dropped}
+    # A control packet is played from the first slot whose actuation comes after its
+    # arrival: on the wall clock the actual actuation instant, in virtual time the slot
+    # instant (network releases come before actuation at one instant).
+    for k in sorted(set(receipts_w) & set(arrivals_v)):
+        s_w = int(np.searchsorted(now_w, receipts_w[k], side="left"))
+        s_v = math.ceil(arrivals_v[k] / T_ns)
+        if s_w != s_v:
+            crossings.append({"dir": "ca", "k": k, "slot": min(s_w, s_v),
+                              "wall_ms": receipts_w[k] / 1e6, "virtual_ms": arrivals_v[k] / 1e6})
+    # A measurement reaches the base station in the slot of its arrival.
+    for k in sorted(set(steps_w) & set(steps_v)):
+        a_w, a_v = steps_w[k], steps_v[k]
+        if a_w // T_ns != a_v // T_ns:
+            crossings.append({"dir": "sc", "k": k, "slot": int(min(a_w, a_v) // T_ns),
+                              "wall_ms": a_w / 1e6, "virtual_ms": a_v / 1e6})
+    # The excess latency of each leg over the virtual run's timing, from the wall run
+    # alone (valid after a divergence too): a measurement's arrival less its sampling
+    # instant and sampled delay; a control packet's arrival less the arrival of the
+    # measurement it answers, the modelled computing time and its sampled delay.
+    compute_ns = virtual.system.cfg["network"]["compute_delay"] * 1e9
+    delays = {d: {k: int(r["delay_ns"]) for k, r in wall[d].items() if r["delay_ns"]}
+              for d in wall}
+    excess: dict[str, list[float]] = {"sc": [], "ca": []}
+    for k, a_w in steps_w.items():
+        smp = samples_w.get(k)
+        if smp is not None and smp["seq"] and int(smp["seq"]) in delays["sc"]:
+            excess["sc"].append((a_w - (int(smp["t_ns"]) - t0) - delays["sc"][int(smp["seq"])])
+                                / 1e6)
+    for j, k in enumerate(sent_w[:len(sends_w)]):
+        if k in receipts_w and j in delays["ca"]:
+            excess["ca"].append((receipts_w[k] - steps_w[k] - compute_ns - delays["ca"][j])
+                                / 1e6)
+    crossings.sort(key=lambda c: c["slot"])
+    return Agreement(mismatches, compared, first, crossings,
+                     {d: np.array(v) for d, v in excess.items()}, virtual.summary())
+
+
+class _JitteredLink:
+    """A link whose every datagram reaches its receiver ``jitter`` ns after its sampled
+    delay: the same schedule (drops, draws), the host's extra latency on top."""
+
+    def __init__(self, link: Any, excess_ns: np.ndarray, rng: np.random.Generator) -> None:
+        self._link, self._excess, self._rng = link, excess_ns, rng
+
+    def receive(self, data: bytes, t: int) -> list[Any]:
+        out = []
+        for rec in self._link.receive(data, t):
+            if not rec.dropped and len(self._excess):
+                j = int(max(0, self._rng.choice(self._excess)))
+                rec = replace(rec, t_out_ns=rec.t_out_ns + j)
+            out.append(rec)
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._link, name)
+
+
+def ensemble(scenario: str, seed: int, excess_ms: dict[str, np.ndarray], members: int = 10
+             ) -> list[dict[str, Any]]:
+    """Virtual runs of ``seed`` whose datagrams carry this run's measured excess latency.
+
+    Member i draws, for every datagram, an extra latency from the run's own excess of its
+    direction (a bootstrap, seeded by i): the same sampled delays and drops, delivered as
+    late as the host delivered them (:func:`compare` measures each leg's excess)."""
+    system = build_system(resolve_scenario(load_config(), scenario))
+    sc_ns = np.round(excess_ms["sc"] * 1e6).astype(np.int64)
+    ca_ns = np.round(excess_ms["ca"] * 1e6).astype(np.int64)
+    out = []
+    for i in range(members):
+        rng = np.random.default_rng([seed, i])
+        vr = VirtualRunner(system, seed)
+        vr.sc_link = _JitteredLink(vr.sc_link, sc_ns, rng)  # type: ignore[assignment]
+        vr.ca_link = _JitteredLink(vr.ca_link, ca_ns, rng)  # type: ignore[assignment]
+        out.append(vr.run().summary())
+    return out
+
+
+def index_bounds(members: list[dict[str, Any]], virtual: dict[str, Any], key: str,
+                 resolution: float = 0.0, widen_sd: float = 3.0) -> tuple[float, float]:
+    """The interval the wall run's index ``key`` must lie in after a crossing: the
+    ensemble's range (the unperturbed virtual run included), widened by ``widen_sd`` of
+    its standard deviations and by the index's own resolution (J3 moves in sensing
+    periods, J4 in measurements)."""
+    vals = np.array([m[key] for m in members] + [virtual[key]], dtype=float)
+    pad = widen_sd * float(vals.std(ddof=1)) + resolution
+    return float(vals.min() - pad), float(vals.max() + pad)

@@ -1,0 +1,26 @@
+"""Demo runs shared by the tests that only read their outputs (one run each per session).
+
+A demo is 25 s of wall clock; the agreement test, the live-view checks and the browser
+test all read the same UDP run, and the Zenoh tests the same Zenoh run.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.demos import CENTRAL_SEED, DemoRun, run_demo
+
+
+@pytest.fixture(scope="session")
+def udp_demo(tmp_path_factory) -> DemoRun:
+    """Scenario e, seed 6, over UDP through the proxy, with the Rerun recordings saved."""
+    return run_demo(tmp_path_factory.mktemp("demo-udp"), "--scenario", "e", "--seed",
+                    str(CENTRAL_SEED), port_base=47400)
+
+
+@pytest.fixture(scope="session")
+def zenoh_demo(tmp_path_factory) -> DemoRun:
+    """The same run over Zenoh (peer to peer on loopback), Rerun off."""
+    return run_demo(tmp_path_factory.mktemp("demo-zenoh"), "--scenario", "e", "--seed",
+                    str(CENTRAL_SEED), "--transport", "zenoh", "--rerun", "off",
+                    port_base=47460)
