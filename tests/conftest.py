@@ -22,6 +22,34 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.xdist_group("table1"))
 
 
+ENABLE_LIVE = "make live-deps (as root: Debian's docker.io, docker-compose, debootstrap, chromium)"
+
+
+@pytest.fixture
+def live_note(request: pytest.FixtureRequest):
+    """Say how a live test ran when it could not run in full (a fallback, a skip): the
+    line reaches the end of the run, under "live tests", with the command that enables
+    the full test, even with -q and across xdist workers."""
+
+    def note(text: str) -> None:
+        request.node.user_properties.append(("live_note", f"{text}; enable: {ENABLE_LIVE}"))
+
+    return note
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    lines = []
+    for reports in terminalreporter.stats.values():
+        for rep in reports:
+            for key, text in getattr(rep, "user_properties", ()):
+                if key == "live_note" and getattr(rep, "when", "call") in ("call", "setup"):
+                    lines.append(f"{rep.nodeid}: {text}")
+    if lines:
+        terminalreporter.section("live tests not run in full")
+        for ln in dict.fromkeys(lines):
+            terminalreporter.write_line(ln)
+
+
 @pytest.fixture(scope="session")
 def table1_runs() -> dict[str, list[dict[str, Any]]]:
     """The per-run summaries behind ``wsn-ugv table1 --runs 20``: every scenario, seeds

@@ -36,10 +36,11 @@ def wait_listening(port: int, timeout: float) -> None:
     raise AssertionError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
-def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path, udp_demo):
+def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path, udp_demo, live_note):
     why = browser.missing()
     if why:
-        pytest.skip(why)
+        live_note(f"skipped: {why}")
+        pytest.skip(f"{why}; enable: make live-deps (as root)")
     # The saved demo run the other live-view tests read (scenario e, Rerun saved).
     run = udp_demo.run
     assert udp_demo.rc == 0, udp_demo.log

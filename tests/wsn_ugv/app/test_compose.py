@@ -302,7 +302,8 @@ def check_no_route_off_the_machine(eng: engine.Engine, cids: dict[str, str]) -> 
         assert gws <= own, f"{svc}: default gateway {gws} is not one of the engine's {own}"
 
 
-def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float) -> None:
+def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float,
+                  live_note=lambda text: None) -> None:
     log = print
     t_base, base = timed(engine.base_image, eng, log)
     t_build, _ = timed(engine.build_image, eng, base, tmp_path / "context", log)
@@ -320,6 +321,8 @@ def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float) -> None:
     assert all(f"--rerun-recording-id {rid}" in str(cfg[n]["command"]) for n in streams)
     runs = folder / "runs" / "compose"
     shot = None
+    if browser.missing() is not None:
+        live_note(f"ran without the viewer open in a browser: {browser.missing()}")
     try:
         t_up, _ = timed(c, "up", "-d", "--no-build")
         t_cli, _ = timed(c, "ps")  # the CLI's own start-up and a query of the engine
@@ -382,7 +385,7 @@ class _nothing:
         return False
 
 
-def test_compose_up_completes_the_path(tmp_path):
+def test_compose_up_completes_the_path(tmp_path, live_note):
     why = engine.why_not()
     if why is None:
         eng = engine.Engine(tmp_path / "dockerd.log")
@@ -392,12 +395,15 @@ def test_compose_up_completes_the_path(tmp_path):
             why = f"the engine did not start: {e}"
         else:
             try:
-                run_on_engine(eng, tmp_path, t)
+                run_on_engine(eng, tmp_path, t, live_note)
             finally:
                 eng.stop()
             return
     print(f"compose: netns fallback ({why})")
     reason = namespaces_available()
     if reason:
-        pytest.skip(f"no Docker engine ({why}) and no network namespaces ({reason})")
+        live_note(f"skipped: no Docker engine ({why}) and no network namespaces ({reason})")
+        pytest.skip(f"no Docker engine ({why}) and no network namespaces ({reason}); "
+                    "enable: make live-deps (as root)")
+    live_note(f"ran on the network-namespace fallback, not on a Docker engine: {why}")
     run_in_namespaces(tmp_path)

@@ -545,8 +545,8 @@ def test_the_blueprint_is_sent_active_not_only_default(tmp_path, mode):
         viewer = subprocess.Popen(
             [str(Path(sys.executable).with_name("rerun")), "--bind", "127.0.0.1", "--port",
              str(port), "--save", str(f)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-            env=browser.quiet_rerun_env(tmp_path / "home"),
+            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "rerun.log", "w"),
+            start_new_session=True, env=browser.quiet_rerun_env(tmp_path / "home"),
         )
         assert wait_for(lambda: any(p == port for _, p in tcp_listeners()), 30)
         values = ["connect", f"rerun+http://127.0.0.1:{port}/proxy"]
@@ -556,7 +556,17 @@ def test_the_blueprint_is_sent_active_not_only_default(tmp_path, mode):
         s.close()
     finally:
         if viewer is not None:
-            time.sleep(1.0)
-            os.killpg(viewer.pid, signal.SIGINT)  # the server writes the file and exits
-            viewer.wait(timeout=30)
+            # The server writes what it receives as it comes: wait for the blueprint in
+            # the file (not a fixed time), then stop it. Its exit on Ctrl-C is Rerun's
+            # business, not the sink's: a server still running 10 s later is killed,
+            # and the log says so.
+            wait_for(lambda: f.exists() and bool(activations(f)), 60)
+            os.killpg(viewer.pid, signal.SIGINT)
+            try:
+                viewer.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                print(f"rerun server still running 10 s after SIGINT: killed "
+                      f"({(tmp_path / 'rerun.log').read_text()[-500:]!r})")
+                os.killpg(viewer.pid, signal.SIGKILL)
+                viewer.wait(timeout=10)
     assert activations(f) == [("true", "true")]
