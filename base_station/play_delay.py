@@ -37,6 +37,7 @@ class PlayDelay:
             raise ValueError(f"window must be >= 1 and initial >= 0 (got {window}, {initial})")
         self.quantile = float(quantile)
         self.initial = int(initial)
+        self.window = int(window)
         self._seen: deque[int] = deque(maxlen=window)
         self._last_kp = -1
 

@@ -37,12 +37,12 @@ from base_station.play_delay import PlayDelay
 from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from base_station.trigger import ControllerTrigger
 from base_station.tvdrkf import TVDRKF, system_filter
-from common.auth import AuthDecoder, ChannelAuth
+from common.auth import AUTH_REASONS, AuthDecoder, ChannelAuth
 from common.config import run_t_max
 from common.records import RecordLog
 from common.schedule import LOG_LEN, SafetyRule, applied_action, safe_action
 from common.system import System
-from common.wire import ControlPacket, Decoder, Measurement, decode, encode
+from common.wire import REASONS, ControlPacket, Decoder, Measurement, decode, encode
 
 
 @dataclass
@@ -239,7 +239,9 @@ class BaseStation:
         self.d_hat: dict[int, float] = {}
         self._d_hat_streamed = 0  # slots below this went to the sinks
         self.done_k: int | None = None
-        self._t_committed_ns: int | None = None
+        # The sensor clock's time of sample 0, as bounded by the measurements accepted: no
+        # sample is taken before t0 + k NT, so min(t_ns - k NT) over them is >= the true t0.
+        self._t0_ns: int | None = None
         self._last_y = np.zeros(2)
         # Sample-to-play delays from the switch logs (the plan start past NT).
         self.play_delay = PlayDelay(self.system.cfg["packet"]["arrival_quantile"])
@@ -257,7 +259,8 @@ class BaseStation:
 
     # -- checkpoints ----------------------------------------------------------------
     CHECKPOINT_KIND = "wsn-ugv/base-station"
-    CHECKPOINT_VERSION = 1
+    # 2: the replay window, and the time reference on the sensor's clock (t0_ns), not ours.
+    CHECKPOINT_VERSION = 2
 
     def config_fingerprint(self) -> str:
         """A digest of the scenario's whole configuration: a checkpoint only restores into
@@ -269,8 +272,10 @@ class BaseStation:
         """The whole state as bytes (msgpack): the filter state, odometry, path progress,
         controller, trigger, the packets and switches the reconstruction may still need, the
         sensor epoch served, seq, counters and the per-sample results (odometry, d-hat) that
-        the summaries use. Not the per-measurement trace (``steps``, streamed by the shell),
-        nor this station's own boot epoch (a restored station is a new boot)."""
+        the summaries use, the replay window of the measurements and the time reference of
+        :meth:`plausible` (on the sensor's clock, so it means the same after a reboot of this
+        host or on another one). Not the per-measurement trace (``steps``, streamed by the
+        shell), nor this station's own boot epoch (a restored station is a new boot)."""
         c = self.committed
         pd = self.play_delay
         state = {
@@ -291,7 +296,9 @@ class BaseStation:
             "d_hat": [[k, v] for k, v in self.d_hat.items()],
             "d_hat_streamed": self._d_hat_streamed,
             "done_k": self.done_k,
-            "t_committed_ns": self._t_committed_ns,
+            "t0_ns": self._t0_ns,
+            "window": self.decoder.window.state() if isinstance(self.decoder, AuthDecoder)
+            else None,
             "last_y": _arr(self._last_y),
             "stats": asdict(self.stats),
             "rejected": dict(self.decoder.rejected),
@@ -334,37 +341,113 @@ class BaseStation:
             raise ValueError(f"the checkpoint is robot {st.get('robot')!r}'s, not {robot!r}'s")
         try:
             station._load(st)
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise ValueError(f"corrupt base-station checkpoint: {exc!r}") from None
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            raise ValueError(f"corrupt base-station checkpoint: {exc}") from None
         return station
 
+    _FIELDS = frozenset({
+        "kind", "v", "config", "robot", "sensor_epoch", "seq", "committed", "play_delay",
+        "history", "sent", "switches", "u_bar", "odometry", "d_hat", "d_hat_streamed",
+        "done_k", "t0_ns", "window", "last_y", "stats", "rejected", "accepted",
+    })
+
     def _load(self, st: dict) -> None:
-        self.sensor_epoch = st["sensor_epoch"]
-        self.seq = int(st["seq"])
-        self.committed = _commit_load(st["committed"])
-        # (Absent in a checkpoint of a station before the mechanisms past NT: start afresh.)
-        seen, last_kp = st.get("play_delay", [[], -1])
-        self.play_delay.restore([int(v) for v in seen], int(last_kp))
+        """Every field checked for its type and range before any is used (ValueError)."""
+        if set(st) != self._FIELDS:
+            extra, missing = set(st) - self._FIELDS, self._FIELDS - set(st)
+            raise ValueError(
+                f"fields: unknown {sorted(map(str, extra))}, missing {sorted(missing)}"
+            )
+        k_max = self._k_max
+        self.sensor_epoch = _opt(st["sensor_epoch"], _int, "sensor_epoch", 0, _I63)
+        self.seq = _int(st["seq"], "seq", 0, _I63)
+        self.committed = self._commit_load(st["committed"], "committed")
+        seen, last_kp = _list(st["play_delay"], "play_delay", 2, 2)
+        seen = [_int(v, "play_delay samples", 0, k_max * self.N)
+                for v in _list(seen, "play_delay samples", 0, self.play_delay.window)]
+        self.play_delay.restore(seen, _int(last_kp, "play_delay last_kp", -1, k_max))
         hist = []
-        for data, b in st.get("history", []):
+        for i, item in enumerate(_list(st["history"], "history", 0, max(self.history_len, 0))):
+            data, b = _list(item, f"history[{i}]", 2, 2)
+            if type(data) is not bytes:
+                raise ValueError(f"history[{i}]: not a message")
             m = decode(data, Measurement)
             assert isinstance(m, Measurement)
-            hist.append((m, _commit_load(b)))
+            hist.append((m, self._commit_load(b, f"history[{i}] commit")))
         self._history = hist
-        self.sent = {int(k): _unarr(v) for k, v in st["sent"]}
-        self.switches = _Switches([int(v) for v in st["switches"][0]],
-                                  [int(v) for v in st["switches"][1]])
-        self.trigger.u_bar = _unarr(st["u_bar"])
-        self.odometry = {int(k): tuple(float(x) for x in v) for k, v in st["odometry"]}
-        self.d_hat = {int(k): float(v) for k, v in st["d_hat"]}
-        self._d_hat_streamed = int(st["d_hat_streamed"])
-        self.done_k = st["done_k"]
-        self._t_committed_ns = st["t_committed_ns"]
-        self._last_y = _unarr(st["last_y"])
+        sent = {}
+        for i, item in enumerate(_list(st["sent"], "sent", 0, None)):
+            kp, arr = _list(item, f"sent[{i}]", 2, 2)
+            sent[_int(kp, f"sent[{i}] k", 0, k_max)] = _unarr(
+                arr, f"sent[{i}]", (None, 2), bound=self.u_max * (1 + 1e-9)
+            )
+        self.sent = sent
+        slots, kps = _list(st["switches"], "switches", 2, 2)
+        slots = [_int(v, "switch slot", 0, k_max * self.N) for v in _list(slots, "slots", 0, None)]
+        kps = [_int(v, "switch kp", 0, k_max) for v in _list(kps, "kps", len(slots), len(slots))]
+        if slots != sorted(slots) or len(set(slots)) != len(slots):
+            raise ValueError("switches: slots not strictly increasing")
+        self.switches = _Switches(slots, kps)
+        self.trigger.u_bar = _opt(st["u_bar"], _unarr, "u_bar", (2,))
+        self.odometry = {}
+        for i, item in enumerate(_list(st["odometry"], "odometry", 0, None)):
+            k, pose = _list(item, f"odometry[{i}]", 2, 2)
+            self.odometry[_int(k, f"odometry[{i}] k", 0, k_max)] = tuple(
+                _float(v, f"odometry[{i}]") for v in _list(pose, f"odometry[{i}] pose", 3, 3)
+            )
+        self.d_hat = {}
+        for i, item in enumerate(_list(st["d_hat"], "d_hat", 0, None)):
+            s, v = _list(item, f"d_hat[{i}]", 2, 2)
+            self.d_hat[_int(s, f"d_hat[{i}] slot", 0, k_max * self.N)] = _float(v, "d_hat")
+        self._d_hat_streamed = _int(st["d_hat_streamed"], "d_hat_streamed", 0, k_max * self.N)
+        self.done_k = _opt(st["done_k"], _int, "done_k", 0, k_max)
+        self._t0_ns = _opt(st["t0_ns"], _int, "t0_ns", -_I63, _I63)
+        if isinstance(self.decoder, AuthDecoder):
+            if st["window"] is None:
+                raise ValueError("no replay window (a checkpoint of a station without a key)")
+            self.decoder.window.load(st["window"])
+        elif st["window"] is not None:
+            raise ValueError("a replay window, but this station has no key")
+        self._last_y = _unarr(st["last_y"], "last_y", (2,))
+        stats = st["stats"]
+        if not isinstance(stats, dict):
+            raise ValueError("stats: not a map")
         known = {f.name for f in fields(StationStats)}
-        self.stats = StationStats(**{k: v for k, v in st["stats"].items() if k in known})
-        self.decoder.rejected.update(st["rejected"])
-        self.decoder.accepted = int(st["accepted"])
+        if set(stats) != known:
+            raise ValueError(f"stats: fields {sorted(map(str, stats))}, expected {sorted(known)}")
+        self.stats = StationStats(**{k: _int(v, f"stats.{k}", 0, _I63) for k, v in stats.items()})
+        rejected = st["rejected"]
+        if not isinstance(rejected, dict) or not set(rejected) <= REASONS | AUTH_REASONS:
+            raise ValueError("rejected: not a map of rejection reasons")
+        self.decoder.rejected.update(
+            {r: _int(v, f"rejected.{r}", 0, _I63) for r, v in rejected.items()}
+        )
+        self.decoder.accepted = _int(st["accepted"], "accepted", 0, _I63)
+
+    def _commit_load(self, c: object, what: str) -> Committed | None:
+        if c is None:
+            return None
+        if not isinstance(c, dict) or set(c) != {"k", "pose", "progress", "g1", "g2", "x", "done"}:
+            raise ValueError(f"{what}: not a commit")
+        zero = self.controller.initial_state()
+        n = None if self.kf is None else self.kf.model.n
+        x = c["x"]
+        if (x is None) != (n is None):
+            raise ValueError(f"{what}: filter state {'missing' if x is None else 'unexpected'}")
+        done = c["done"]
+        if type(done) is not bool:
+            raise ValueError(f"{what}: done is not a bool")
+        return Committed(
+            k=_int(c["k"], f"{what} k", 0, self._k_max),
+            pose=Pose(*(_float(v, f"{what} pose") for v in _list(c["pose"], what, 3, 3))),
+            progress=_float(c["progress"], f"{what} progress", 0.0),
+            ctrl=ControllerState(
+                _unarr(c["g1"], f"{what} g1", zero.g1.shape),
+                _unarr(c["g2"], f"{what} g2", zero.g2.shape),
+            ),
+            x=None if x is None else _unarr(x, f"{what} x", (n,)),
+            done=done,
+        )
 
     # -- the receive path --------------------------------------------------------
     def receive_datagram(self, data: bytes, now_ns: int) -> list[bytes]:
@@ -396,11 +479,9 @@ class BaseStation:
             return False
         if max(abs(msg.w[0]), abs(msg.w[1])) > self._w_max:
             return False
-        c = self.committed
-        if c is not None and self._t_committed_ns is not None:
-            elapsed = max(0, now_ns - self._t_committed_ns) // self._period_ns
-            if k - c.k > elapsed + self.h + 2:
-                return False
+        t0 = self._t0_ns
+        if t0 is not None and k * self._period_ns > msg.t_ns - t0 + (self.h + 2) * self._period_ns:
+            return False
         return True
 
     def handle_measurement(self, msg: Measurement, now_ns: int) -> ControlPacket | None:
@@ -433,6 +514,9 @@ class BaseStation:
         if not self.plausible(msg, now_ns):
             self.stats.implausible += 1
             return None
+        t0 = msg.t_ns - k * self._period_ns
+        if self._t0_ns is None or t0 < self._t0_ns:
+            self._t0_ns = t0
         N = self.N
         for kp, first in msg.log:
             # A switch can only be to a packet answering an earlier sample, played
@@ -467,7 +551,6 @@ class BaseStation:
             self.seq += 1
             self.stats.sent += 1
         self._prune(k)
-        self._t_committed_ns = now_ns
         self.steps.append(
             StepRecord(
                 k=k,
@@ -927,6 +1010,33 @@ def _commit_load(c: dict | None) -> Committed | None:
     )
 
 
+_I63 = 2**63
+
+
+def _int(v: object, what: str, lo: int, hi: int) -> int:
+    """``v`` if it is an int in [lo, hi]; ValueError otherwise."""
+    if type(v) is not int or not lo <= v <= hi:
+        raise ValueError(f"{what}: {v!r:.40} is not an int in [{lo}, {hi}]")
+    return v
+
+
+def _float(v: object, what: str, lo: float = -math.inf) -> float:
+    """``v`` if it is a finite float (or int) >= lo; ValueError otherwise."""
+    if type(v) not in (float, int) or not math.isfinite(v) or v < lo:
+        raise ValueError(f"{what}: {v!r:.40} is not a finite number >= {lo}")
+    return float(v)
+
+
+def _list(v: object, what: str, lo: int, hi: int | None) -> list:
+    if not isinstance(v, list) or len(v) < lo or (hi is not None and len(v) > hi):
+        raise ValueError(f"{what}: not a list of {lo}..{hi if hi is not None else ''} items")
+    return v
+
+
+def _opt(v: object, check: Callable, what: str, *args: object) -> object:
+    return None if v is None else check(v, what, *args)
+
+
 def _arr(a: np.ndarray | None) -> list | None:
     """A float64 array as [shape, little-endian bytes] (exact), for msgpack."""
     if a is None:
@@ -935,8 +1045,24 @@ def _arr(a: np.ndarray | None) -> list | None:
     return [list(a.shape), a.tobytes()]
 
 
-def _unarr(v: list | None) -> np.ndarray | None:
-    if v is None:
-        return None
-    shape, raw = v
-    return np.frombuffer(raw, dtype="<f8").reshape(shape).astype(np.float64)
+def _unarr(
+    v: object, what: str = "array", shape: tuple[int | None, ...] | None = None,
+    bound: float | None = None,
+) -> np.ndarray:
+    """The array of :func:`_arr` output; ValueError unless finite, of ``shape`` (None: any
+    length on that axis) and, with ``bound``, within +-bound."""
+    sh, raw = _list(v, what, 2, 2)
+    sh = _list(sh, f"{what} shape", 1, 3)
+    if any(type(d) is not int or d < 0 for d in sh) or type(raw) is not bytes:
+        raise ValueError(f"{what}: not an array")
+    if shape is not None and (
+        len(sh) != len(shape)
+        or any(w is not None and d != w for d, w in zip(sh, shape, strict=True))
+    ):
+        raise ValueError(f"{what}: shape {sh}, expected {list(shape)}")
+    if len(raw) != 8 * math.prod(sh):
+        raise ValueError(f"{what}: {len(raw)} bytes for shape {sh}")
+    a = np.frombuffer(raw, dtype="<f8").reshape(sh).astype(np.float64)
+    if not np.isfinite(a).all() or (bound is not None and np.abs(a).max(initial=0) > bound):
+        raise ValueError(f"{what}: values not finite or out of range")
+    return a

@@ -41,6 +41,9 @@ __all__ = [
     "ReplayWindow",
     "direction_key",
     "auth_status",
+    "checkpoint_key",
+    "open_file",
+    "seal_file",
     "insecure_status",
     "parse_key",
     "seal",
@@ -66,6 +69,7 @@ KEY_MISMATCH_AFTER: Final[int] = 10
 AUTH_REASONS: Final[frozenset[str]] = frozenset({"unauthenticated", "bad_mac", "replay"})
 
 _LABELS: Final[dict[str, bytes]] = {"meas": b"wsn-ugv/v1/meas", "ctrl": b"wsn-ugv/v1/ctrl"}
+_CHECKPOINT_LABEL: Final[bytes] = b"wsn-ugv/v1/checkpoint"
 _HEX: Final[frozenset[int]] = frozenset(string.hexdigits.encode())
 _WS: Final[bytes] = b" \t\r\n"
 
@@ -73,37 +77,51 @@ Kind = Literal["meas", "ctrl"]
 Role = Literal["sensor", "base"]
 
 
-def parse_key(data: bytes) -> bytes:
-    """The pre-shared key held by a key file's contents ``data``; ValueError if unusable.
+def parse_key(data: bytes, raw: bool = False) -> bytes:
+    """The pre-shared key held by a key file's contents ``data``; ValueError (why) if unusable.
 
-    Key file format: either text, the key in hexadecimal (64 or more hex digits, i.e. at least
-    32 bytes; surrounding whitespace and one trailing newline are ignored; what
-    ``wsn-ugv keygen`` and ``openssl rand -hex 32`` write), or raw binary of at least 32 bytes
-    (used as is; e.g. ``head -c 32 /dev/urandom``). Content that is only hex digits is always
-    read as hex, so a short hex key is refused rather than silently used as ASCII.
+    Key file format: the key in hexadecimal, 64 or more hex digits (at least 32 bytes), with
+    whitespace at the ends only (what ``wsn-ugv keygen`` and ``openssl rand -hex 32`` write).
+    Anything else is refused with its reason: a typo, a space inside, a passphrase or 32
+    zero bytes would otherwise be taken silently as a key nobody meant. ``raw``: the file
+    holds the key as raw bytes (at least 32, used as they are, e.g.
+    ``head -c 32 /dev/urandom``); only behind an explicit flag (``--raw-key``).
     """
     if not isinstance(data, bytes | bytearray):
         raise ValueError(f"key data must be bytes, not {type(data).__name__}")
     data = bytes(data)
     if len(data) > MAX_KEY_LEN:
         raise ValueError(f"key file is {len(data)} bytes: not a key file (at most {MAX_KEY_LEN})")
-    text = data.strip(_WS)
-    if text and all(c in _HEX for c in text):
-        if len(text) % 2:
-            raise ValueError(f"hex key has an odd number of digits ({len(text)})")
-        key = bytes.fromhex(text.decode())
-        if len(key) < MIN_KEY_LEN:
+    if raw:
+        if len(data) < MIN_KEY_LEN:
             raise ValueError(
-                f"key too short: {len(key)} bytes ({len(text)} hex digits); "
-                f"need at least {MIN_KEY_LEN} bytes ({2 * MIN_KEY_LEN} hex digits)"
+                f"raw key too short: {len(data)} bytes; need at least {MIN_KEY_LEN}"
             )
-        return key
-    if len(data) < MIN_KEY_LEN:
+        if len(set(data)) == 1:
+            raise ValueError(f"raw key is {len(data)} copies of one byte: not a random key")
+        return data
+    text = data.strip(_WS)
+    if not text:
+        raise ValueError("key file is empty (make one with: wsn-ugv keygen FILE)")
+    for i, c in enumerate(text):
+        if c not in _HEX:
+            what = "whitespace" if c in _WS else f"{chr(c)!r}" if 0x20 < c < 0x7F else f"0x{c:02x}"
+            raise ValueError(
+                f"not a hex key: {what} at offset {i + len(data) - len(data.lstrip(_WS))}; "
+                f"a key file holds {2 * MIN_KEY_LEN}+ hex digits on one line (wsn-ugv keygen "
+                "FILE), or raw bytes with --raw-key"
+            )
+    if len(text) % 2:
+        raise ValueError(f"hex key has an odd number of digits ({len(text)})")
+    if len(text) < 2 * MIN_KEY_LEN:
         raise ValueError(
-            f"key too short: {len(data)} bytes; need at least {MIN_KEY_LEN} random bytes, "
-            f"or {2 * MIN_KEY_LEN} hex digits"
+            f"key too short: {len(text) // 2} bytes ({len(text)} hex digits); "
+            f"need at least {MIN_KEY_LEN} bytes ({2 * MIN_KEY_LEN} hex digits)"
         )
-    return data
+    key = bytes.fromhex(text.decode())
+    if len(set(key)) == 1:
+        raise ValueError(f"hex key is {len(key)} copies of one byte: not a random key")
+    return key
 
 
 def direction_key(psk: bytes, kind: Kind) -> bytes:
@@ -111,6 +129,31 @@ def direction_key(psk: bytes, kind: Kind) -> bytes:
     if len(psk) < MIN_KEY_LEN:
         raise ValueError(f"key too short: {len(psk)} bytes; need at least {MIN_KEY_LEN}")
     return hmac.digest(psk, _LABELS[kind], "sha256")
+
+
+def checkpoint_key(psk: bytes) -> bytes:
+    """The key of the checkpoint MAC: HMAC-SHA256(PSK, label), apart from both directions."""
+    if len(psk) < MIN_KEY_LEN:
+        raise ValueError(f"key too short: {len(psk)} bytes; need at least {MIN_KEY_LEN}")
+    return hmac.digest(psk, _CHECKPOINT_LABEL, "sha256")
+
+
+def seal_file(key: bytes, body: bytes) -> bytes:
+    """``body || 0xC4 0x10 || HMAC-SHA256-128(key, body || 0xC4 0x10)``: a file's contents
+    authenticated as a datagram is, without the datagram size limit (``key``:
+    :func:`checkpoint_key`)."""
+    data = body + TRAILER
+    return data + Mac(key).tag(data)
+
+
+def open_file(key: bytes, data: bytes) -> bytes:
+    """The body of :func:`seal_file` output; ValueError (why) if it does not verify."""
+    n = len(data)
+    if n < OVERHEAD + 1 or data[n - OVERHEAD : n - TAG_LEN] != TRAILER:
+        raise ValueError("not authenticated (no MAC: written without a key, or truncated)")
+    if not hmac.compare_digest(Mac(key).tag(data[: n - TAG_LEN]), data[n - TAG_LEN :]):
+        raise ValueError("the MAC does not verify (changed, truncated, or another key)")
+    return data[: n - OVERHEAD]
 
 
 def virtual_key(seed: int) -> bytes:
@@ -226,6 +269,21 @@ class ReplayWindow:
     def state(self) -> dict[str, int | None]:
         """The window as plain data (epoch, top, bitmap), for traces and checkpoints."""
         return {"epoch": self.epoch, "top": self.top, "bits": self.bits}
+
+    def load(self, state: object) -> None:
+        """Continue from :meth:`state` (a checkpoint's); ValueError if it is not one."""
+        if not isinstance(state, dict) or set(state) != {"epoch", "top", "bits"}:
+            raise ValueError(f"replay window: expected epoch, top, bits, got {state!r:.80}")
+        epoch, top, bits = state["epoch"], state["top"], state["bits"]
+        if epoch is not None and (type(epoch) is not int or not 0 <= epoch < 2**63):
+            raise ValueError(f"replay window: epoch {epoch!r:.40} is not an int in [0, 2**63)")
+        if type(top) is not int or not -1 <= top < 2**63:
+            raise ValueError(f"replay window: top {top!r:.40} is not an int in [-1, 2**63)")
+        if type(bits) is not int or not 0 <= bits < (1 << self.size):
+            raise ValueError(f"replay window: bits {bits!r:.40} out of range")
+        if epoch is None and (top != -1 or bits):
+            raise ValueError("replay window: no epoch but a top or bits")
+        self.epoch, self.top, self.bits = epoch, top, bits
 
 
 class ChannelAuth:

@@ -4,13 +4,15 @@ Standard library only at import time (``netem-ctl`` imports it and must start fa
 format itself is parsed by :func:`common.auth.parse_key`.
 
 * **Key file** (``--key-file FILE`` or ``WSN_UGV_KEY_FILE``, on ``wsn-ugv sensor`` and
-  ``wsn-ugv base``): 64 or more hex digits on one line (32+ bytes), or 32+ raw bytes.
-  ``wsn-ugv keygen FILE`` writes one (mode 0600).
+  ``wsn-ugv base``): 64 or more hex digits on one line (32+ bytes), whitespace at the ends
+  only; 32+ raw bytes only with ``--raw-key``. ``wsn-ugv keygen FILE`` writes one (mode
+  0600). A world-readable key file is refused unless ``--allow-readable-key``.
 * **Token file** (``--control-token-file FILE`` on the proxy, ``--token-file FILE`` on
   ``netem-ctl``, or ``WSN_UGV_CONTROL_TOKEN_FILE`` for both): one line of 32 to 256
   printable ASCII characters without spaces; ``wsn-ugv keygen`` writes 64 hex digits.
 
-A secret file readable by group or others is used, with a warning on stderr.
+Neither is opened unless it is a regular file (a FIFO would block the process). A token
+file, or a key file readable by its group, readable by others is used with a warning.
 """
 
 from __future__ import annotations
@@ -45,16 +47,35 @@ MAX_TOKEN_LEN = 256
 _MAX_READ = 4097
 
 
-def _read_secret(path: str | os.PathLike[str], what: str, name: str) -> bytes:
+def _read_secret(
+    path: str | os.PathLike[str], what: str, name: str, refuse_readable: bool = False
+) -> bytes:
+    """The bytes of a secret file. Refused, with the reason: a file that is not a regular
+    file (checked before it is opened, so a FIFO or a device never blocks the process), and
+    with ``refuse_readable`` one readable by others (world-readable); a file readable by its
+    group (or, without ``refuse_readable``, by others) is used with a warning."""
     p = Path(path)
     try:
-        with open(p, "rb") as f:
-            mode = os.fstat(f.fileno()).st_mode
-            data = f.read(_MAX_READ)
+        mode = os.stat(p).st_mode
     except OSError as e:
         raise ValueError(f"cannot read {what} {p}: {e.strerror or e}") from None
     if not stat.S_ISREG(mode):
-        raise ValueError(f"{what} {p} is not a regular file")
+        raise ValueError(f"{what} {p} is not a regular file ({_kind(mode)})")
+    try:
+        # O_NONBLOCK: should the path be swapped for a FIFO after the check, open never waits.
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+        with os.fdopen(fd, "rb") as f:
+            mode = os.fstat(f.fileno()).st_mode
+            if not stat.S_ISREG(mode):
+                raise ValueError(f"{what} {p} is not a regular file ({_kind(mode)})")
+            data = f.read(_MAX_READ)
+    except OSError as e:
+        raise ValueError(f"cannot read {what} {p}: {e.strerror or e}") from None
+    if refuse_readable and mode & stat.S_IROTH:
+        raise ValueError(
+            f"{what} {p} is readable by everyone (mode {stat.S_IMODE(mode):04o}): chmod 600 "
+            f"{p}, or give --allow-readable-key"
+        )
     if mode & 0o077:
         print(
             f"{name}: warning: {what} {p} is readable by others (mode {stat.S_IMODE(mode):04o}); "
@@ -64,13 +85,31 @@ def _read_secret(path: str | os.PathLike[str], what: str, name: str) -> bytes:
     return data
 
 
-def read_key_file(path: str | os.PathLike[str], name: str = "wsn-ugv") -> bytes:
-    """The pre-shared key in ``path``; ValueError (with the reason) if it is not usable."""
+def _kind(mode: int) -> str:
+    for test, kind in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return kind
+    return "not a regular file"
+
+
+def read_key_file(
+    path: str | os.PathLike[str],
+    name: str = "wsn-ugv",
+    raw: bool = False,
+    allow_readable: bool = False,
+) -> bytes:
+    """The pre-shared key in ``path``; ValueError (with the reason) if it is not usable.
+
+    The format is :func:`common.auth.parse_key`'s (hex; raw bytes with ``raw``); a
+    world-readable file is refused unless ``allow_readable``.
+    """
     from common.auth import parse_key
 
-    data = _read_secret(path, "key file", name)
+    data = _read_secret(path, "key file", name, refuse_readable=not allow_readable)
     try:
-        return parse_key(data)
+        return parse_key(data, raw=raw)
     except ValueError as e:
         raise ValueError(f"key file {path}: {e}") from None
 
@@ -119,8 +158,18 @@ def add_key_arguments(p: argparse.ArgumentParser) -> None:
         "--key-file",
         default=None,
         metavar="FILE",
-        help=f"pre-shared key of the datagram MAC (default ${KEY_ENV}); 64+ hex digits or "
-        "32+ raw bytes; make one with: wsn-ugv keygen FILE",
+        help=f"pre-shared key of the datagram MAC (default ${KEY_ENV}): 64+ hex digits "
+        "(32+ raw bytes with --raw-key); make one with: wsn-ugv keygen FILE",
+    )
+    p.add_argument(
+        "--raw-key",
+        action="store_true",
+        help="the key file holds the key as 32+ raw bytes, not as hex",
+    )
+    p.add_argument(
+        "--allow-readable-key",
+        action="store_true",
+        help="use a key file even if everyone can read it",
     )
     p.add_argument(
         "--insecure",
@@ -150,7 +199,12 @@ def key_from_args(args: argparse.Namespace, name: str) -> bytes | None:
             "`wsn-ugv keygen FILE` and give the same file to the sensor node and the base "
             "station; or run with --insecure (no authentication)"
         )
-    return read_key_file(key_file, name)
+    return read_key_file(
+        key_file,
+        name,
+        raw=bool(getattr(args, "raw_key", False)),
+        allow_readable=bool(getattr(args, "allow_readable_key", False)),
+    )
 
 
 def token_from_args(path: str | None, name: str) -> bytes | None:
