@@ -33,11 +33,17 @@ from typing import Any
 import msgpack
 
 from base_station.station import BaseStation, StepRecord
-from common.auth import auth_status
+from common.auth import auth_status, checkpoint_key, open_file, seal_file
 from common.config import load_config, resolve_scenario, run_t_max
 from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
-from wsn_ugv.shell.files import CsvStream, flatten, write_bytes_atomic, write_json_atomic
+from wsn_ugv.shell.files import (
+    CsvStream,
+    flatten,
+    next_boot_epoch,
+    write_bytes_atomic,
+    write_json_atomic,
+)
 from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.transport import Transport, make_transport
@@ -47,6 +53,9 @@ DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"
 CHECKPOINT_NAME = "base_checkpoint.msgpack"
 CHECKPOINT_KIND = "wsn-ugv/base-process"
+CHECKPOINT_VERSION = 2  # 2: authenticated (a MAC with a key derived from the PSK)
+EPOCH_NAME = "base_boot_epoch"
+REFUSED_EVERY_NS = 500_000_000  # the live view's refusal counts, at most this often
 RING = 64  # steps and sensing periods the station keeps in memory (the traces get all)
 
 
@@ -80,6 +89,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "with --out; none without)",
     )
     p.add_argument(
+        "--epoch-file",
+        default=None,
+        metavar="FILE",
+        help=f"where the last boot epoch is kept, so that epochs only go forward (default "
+        f"OUT/{EPOCH_NAME} with --out, else FILE.epoch beside --checkpoint; none: the clock)",
+    )
+    p.add_argument(
         "--resume",
         action="store_true",
         help="continue from the checkpoint (after a crash or kill -9); a missing checkpoint "
@@ -99,13 +115,21 @@ class BaseProcess:
         self.out = Path(args.out) if args.out else None
         # No key (and no --insecure) is a usage error, exit 2.
         self.key = key_from_args(args, "base")
-        # A new boot epoch at every start, resumed or not: (epoch, seq) never repeats.
-        self.epoch = time.time_ns()
         self.checkpoint_path: Path | None = (
             Path(args.checkpoint)
             if args.checkpoint
             else (self.out / CHECKPOINT_NAME if self.out else None)
         )
+        epoch_file = getattr(args, "epoch_file", None)
+        if epoch_file is None:
+            if self.out:
+                epoch_file = self.out / EPOCH_NAME
+            elif self.checkpoint_path is not None:
+                epoch_file = self.checkpoint_path.with_name(self.checkpoint_path.name + ".epoch")
+        # A new boot epoch at every start, resumed or not, larger than every earlier one
+        # (persisted), so (epoch, seq) never repeats even if the clock steps back.
+        self.epoch = next_boot_epoch(epoch_file, time.time_ns())
+        self._ckpt_key = None if self.key is None else checkpoint_key(self.key)
         self.compute_ns = Reservoir()
         # Datagram sizes, for the radio energy (common/energy.py); this boot's only.
         self.sizes: dict[str, Counter[int]] = {"sent": Counter(), "received": Counter()}
@@ -114,6 +138,8 @@ class BaseProcess:
         self._ckpt_ns: int | None = None
         self._period_ns = self.system.N * self.system.T_ns
         self.resumed_from: dict | None = None
+        self._refused_logged_ns = -REFUSED_EVERY_NS
+        self._refused_last: dict[str, int] = {}
         self.station = self._make_station(args)
         self.done_at: int | None = None
         self.sink = sink_from_args(args, "base", self.system.path.points, n=self.system.N)
@@ -167,14 +193,24 @@ class BaseProcess:
             print(f"base: warning: no checkpoint {path}: starting afresh", file=sys.stderr)
             return BaseStation(self.system, args.robot, self.epoch, self.key, keep=RING)
         try:
+            if self._ckpt_key is not None:
+                raw = open_file(self._ckpt_key, raw)
             ck = msgpack.unpackb(raw, raw=False)
             if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
                 raise ValueError("not a base-process checkpoint")
+            if ck.get("v") != CHECKPOINT_VERSION:
+                raise ValueError(f"checkpoint version {ck.get('v')!r:.20}, expected "
+                                 f"{CHECKPOINT_VERSION}")
+            if set(ck) != {"kind", "v", "t_ns", "station"} or type(ck["t_ns"]) is not int:
+                raise ValueError("not a base-process checkpoint (fields)")
+            if type(ck["station"]) is not bytes:
+                raise ValueError("not a base-process checkpoint (no station state)")
             station = BaseStation.restore(
                 self.system, ck["station"], args.robot, self.epoch, self.key, keep=RING
             )
-        except (ValueError, KeyError, TypeError) as e:
-            raise ValueError(f"--resume: {path}: {e}") from None
+        except Exception as e:  # whatever the bytes: one clear line and exit 2, no traceback
+            what = "authenticated" if self._ckpt_key is not None else "unauthenticated"
+            raise ValueError(f"--resume: {path} ({what}): {e}") from None
         self.resumed_from = {
             "file": str(path),
             "checkpoint_ns": ck.get("t_ns"),
@@ -192,12 +228,14 @@ class BaseProcess:
         data = msgpack.packb(
             {
                 "kind": CHECKPOINT_KIND,
-                "v": 1,
+                "v": CHECKPOINT_VERSION,
                 "t_ns": now,
                 "station": self.station.snapshot(),
             },
             use_bin_type=True,
         )
+        if self._ckpt_key is not None:
+            data = seal_file(self._ckpt_key, data)
         write_bytes_atomic(self.checkpoint_path, data)
         self._ckpt_ns = now
         self.checkpoints += 1
@@ -207,11 +245,21 @@ class BaseProcess:
         self, data: bytes, now: int, transport: Transport, steps_csv: CsvStream | None
     ) -> None:
         """One datagram at ``now`` (ns): through the station, the reply sent, the step traced."""
+        self.handle_batch([(data, now)], transport, steps_csv)
+
+    def handle_batch(
+        self, batch: list[tuple[bytes, int]], transport: Transport, steps_csv: CsvStream | None
+    ) -> None:
+        """Datagrams queued together (``(data, arrival_ns)``): the station answers only the
+        newest measurement (:meth:`BaseStation.receive_batch`); the reply sent, the step
+        traced."""
         st = self.station
         self._steps_csv = steps_csv
         n = st.steps.count
-        self.sizes["received"][len(data)] += 1
-        out = st.receive_datagram(data, now)
+        for data, _ in batch:
+            self.sizes["received"][len(data)] += 1
+        now = batch[-1][1]
+        out = st.receive_batch(batch)
         for pkt in out:
             transport.send(pkt)
             self.sizes["sent"][len(pkt)] += 1
@@ -226,6 +274,11 @@ class BaseProcess:
         if st.steps.count > n:
             # After the reply went out: the checkpoint is off the control path.
             self._checkpoint(now)
+        if now - self._refused_logged_ns >= REFUSED_EVERY_NS:
+            refused = st.refused()
+            if refused != self._refused_last:
+                self._refused_logged_ns, self._refused_last = now, refused
+                self.sink.log_refused(now, refused)
 
     async def run(self) -> int:
         """Serve measurements until done (path end + linger), a signal or the duration."""
@@ -257,12 +310,23 @@ class BaseProcess:
 
         lingering = False
 
-        def on_datagram(data: bytes, t_arrival: int) -> None:
+        queued: list[tuple[bytes, int]] = []
+
+        def flush() -> None:
             nonlocal lingering
-            self.handle(data, t_arrival, transport, steps_csv)
+            batch = queued[:]
+            queued.clear()
+            self.handle_batch(batch, transport, steps_csv)
             if self.done_at is not None and not lingering:
                 lingering = True
                 loop.call_later(linger, stop.set)
+
+        def on_datagram(data: bytes, t_arrival: int) -> None:
+            # The transport delivers what one read found, then the loop runs flush: a
+            # backlog (after a stall) is one batch, answered once, for its newest sample.
+            if not queued:
+                loop.call_soon(flush)
+            queued.append((data, t_arrival))
 
         transport.start(loop, on_datagram)
         gc.collect()
@@ -360,6 +424,9 @@ class BaseProcess:
             "checkpoints": self.checkpoints,
             "checkpoint_ms": percentiles_ms(self.checkpoint_ns),
             "rejected": dict(st.decoder.rejected),
+            # Every refusal by reason: the decoder's and the station's (implausible, ...).
+            "refused": st.refused(),
+            "superseded": st.stats.superseded,
             "auth": auth_status(st.decoder),
             "compute_ms": percentiles_ms(self.compute_ns),
             "sends_ns": sends,

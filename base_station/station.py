@@ -25,6 +25,7 @@ from __future__ import annotations
 import bisect
 import hashlib
 import json
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
@@ -39,10 +40,12 @@ from base_station.trigger import ControllerTrigger
 from base_station.tvdrkf import TVDRKF, system_filter
 from common.auth import AUTH_REASONS, AuthDecoder, ChannelAuth
 from common.config import run_t_max
-from common.records import RecordLog
+from common.records import RecordLog, RefusalLog
 from common.schedule import LOG_LEN, SafetyRule, applied_action, safe_action
 from common.system import System
 from common.wire import REASONS, ControlPacket, Decoder, Measurement, decode, encode
+
+_log = logging.getLogger("wsn_ugv.base_station")
 
 
 @dataclass
@@ -91,6 +94,7 @@ class StationStats:
     old_epoch: int = 0  # measurements of an earlier sensor boot epoch, ignored
     resyncs: int = 0  # new sensor boot epochs: the mission restarted from a fresh state
     out_of_order: int = 0  # older than the newest processed, folded in by a re-run
+    superseded: int = 0  # queued behind a newer one in one batch (a backlog): not answered
 
 
 @dataclass
@@ -190,6 +194,7 @@ class BaseStation:
         )
         self.seq = 0
         self.stats = StationStats()
+        self._refusals = RefusalLog(_log)
         self.keep = keep
         self.steps: RecordLog[StepRecord] = RecordLog(keep)
         # Observers of every rebuild of the actuator's inputs over a gap (step 2 above):
@@ -464,6 +469,42 @@ class BaseStation:
         data = encode(pkt)
         return [self.auth.seal(data) if self.auth is not None else data]
 
+    def receive_batch(self, datagrams: list[tuple[bytes, int]]) -> list[bytes]:
+        """Datagrams that were queued together, as ``(data, arrival_ns)`` (a backlog: this
+        process was stalled or busy): every one goes through the decoder (MAC, replay window,
+        counted), but only the newest measurement is answered; the older ones are counted as
+        ``superseded``. Answering each would send a burst of plans for samples up to the
+        stall's length old. The control datagrams to send (zero or one)."""
+        newest: tuple[Measurement, int] | None = None
+        for data, t in datagrams:
+            msg = self.decoder.decode(data, t)
+            if msg is None:
+                continue
+            assert isinstance(msg, Measurement)
+            if newest is None or (msg.epoch, msg.k) > (newest[0].epoch, newest[0].k):
+                if newest is not None:
+                    self.stats.superseded += 1
+                newest = (msg, t)
+            else:
+                self.stats.superseded += 1
+        if newest is None:
+            return []
+        pkt = self.handle_measurement(*newest)
+        if pkt is None:
+            return []
+        data = encode(pkt)
+        return [self.auth.seal(data) if self.auth is not None else data]
+
+    def refused(self) -> dict[str, int]:
+        """Every datagram or measurement refused so far, by reason: the decoder's (malformed,
+        MAC, replay) and the station's own (``implausible``, ``old_epoch``, ``stale``,
+        ``superseded``); what the summaries and the live view show."""
+        out = {r: n for r, n in self.decoder.rejected.items() if n}
+        st = self.stats
+        out.update(implausible=st.implausible, old_epoch=st.old_epoch, stale=st.stale,
+                   superseded=st.superseded)
+        return out
+
     def plausible(self, msg: Measurement, now_ns: int) -> bool:
         """Whether sample k can have been taken by now.
 
@@ -497,9 +538,12 @@ class BaseStation:
                 # Sent before the sensor node rebooted (delayed in the network): that robot
                 # is gone, nothing to learn, nothing to answer.
                 self.stats.old_epoch += 1
+                self._refusals.refused("old_epoch", now_ns, f"sample {msg.k} of sensor epoch "
+                                       f"{msg.epoch} < {self.sensor_epoch}")
                 return None
             if msg.k > self._k_max:
                 self.stats.implausible += 1
+                self._refusals.refused("implausible", now_ns, f"sample {msg.k} > {self._k_max}")
                 return None
             # Within this one measurement: answered from a fresh state, never from the old one.
             self.resync(msg.epoch)
@@ -510,9 +554,14 @@ class BaseStation:
             # Older than what is already committed and than the history (or a duplicate,
             # or no filter): nothing to learn.
             self.stats.stale += 1
+            self._refusals.refused("stale", now_ns, f"sample {k} <= committed {self.committed.k}")
             return None
         if not self.plausible(msg, now_ns):
             self.stats.implausible += 1
+            self._refusals.refused(
+                "implausible", now_ns, f"sample {k} at sensor time {msg.t_ns} (t0 {self._t0_ns}),"
+                f" speeds {msg.w}"
+            )
             return None
         t0 = msg.t_ns - k * self._period_ns
         if self._t0_ns is None or t0 < self._t0_ns:

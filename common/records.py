@@ -54,3 +54,28 @@ class RecordLog(Generic[R]):
     def last(self) -> R | None:
         """The newest record, or None before the first."""
         return self._items[-1] if self._items else None
+
+
+class RefusalLog:
+    """One log line per refusal reason per ``interval_ns`` (of the caller's clock), with the
+    count of those suppressed since: a flood of refused datagrams cannot flood the log."""
+
+    __slots__ = ("logger", "interval_ns", "_last", "_suppressed")
+
+    def __init__(self, logger: Any, interval_ns: int = 1_000_000_000) -> None:
+        self.logger = logger
+        self.interval_ns = interval_ns
+        self._last: dict[str, int] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def refused(self, reason: str, now_ns: int, detail: str) -> None:
+        """A refusal of ``reason`` at ``now_ns``: logged (warning) unless one was within the
+        interval (also logged when the clock went back)."""
+        last = self._last.get(reason)
+        if last is not None and 0 <= now_ns - last < self.interval_ns:
+            self._suppressed[reason] = self._suppressed.get(reason, 0) + 1
+            return
+        self._last[reason] = now_ns
+        n = self._suppressed.pop(reason, 0)
+        more = f" (+{n} similar suppressed)" if n else ""
+        self.logger.warning("refused %s: %s%s", reason, detail, more)

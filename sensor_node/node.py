@@ -22,12 +22,13 @@ zero-delay network. The node never reads a clock or touches a socket.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from common.auth import AuthDecoder, ChannelAuth
-from common.records import RecordLog
+from common.records import RecordLog, RefusalLog
 from common.schedule import SafetyRule
 from common.stats import Reservoir
 from common.system import System
@@ -36,6 +37,8 @@ from sensor_node.actuator_buffer import ActuatorBuffer, Applied
 from sensor_node.plant import UGVPlant
 from sensor_node.trigger import SensorTrigger
 from sensor_node.watchdog import SafetyWatchdog
+
+_log = logging.getLogger("wsn_ugv.sensor_node")
 
 
 @dataclass
@@ -76,6 +79,7 @@ class SensorStats:
     control_implausible: int = 0  # answers a sample not taken yet, or the wrong shape
     control_old_epoch: int = 0  # answers a sample of an earlier boot of this node
     control_expired: int = 0  # its whole plan is already in the past (packet-based control)
+    control_outdated: int = 0  # answers a sample taken before the watchdog's current stop
     # Round-trip delay (1) of each packet accepted into the buffer (bounded memory).
     rtt_ns: Reservoir = field(default_factory=Reservoir)
     # Every plausible control packet, accepted or stale: how many, and how many came
@@ -153,6 +157,7 @@ class SensorNode:
         self.ack = -1
         self._send_time: dict[int, int] = {}
         self.stats = SensorStats()
+        self._refusals = RefusalLog(_log)
         # The newest `keep` records (all with None); sinks see every one.
         self.slots: RecordLog[SlotRecord] = RecordLog(keep)
         self.samples: RecordLog[SampleRecord] = RecordLog(keep)
@@ -285,6 +290,8 @@ class SensorNode:
         # samples) must never play: the base station answers the new epoch from a fresh state.
         if msg.sensor_epoch < self.epoch:
             self.stats.control_old_epoch += 1
+            self._refusals.refused("control_old_epoch", now_ns, f"packet for sensor epoch "
+                                   f"{msg.sensor_epoch} < {self.epoch}")
             return None
         # A packet can only answer a sample already taken (of this epoch), and must have this
         # loop's shape (hN actions, N per period); a forged kp far ahead would otherwise lock
@@ -292,6 +299,8 @@ class SensorNode:
         if (msg.sensor_epoch != self.epoch or msg.k > self.k_sampled or msg.N != self.N
                 or len(msg.u) != self.L):
             self.stats.control_implausible += 1
+            self._refusals.refused("control_implausible", now_ns, f"packet for sample {msg.k} "
+                                   f"(taken: {self.k_sampled}), N {msg.N}, {len(msg.u)} actions")
             return None
         actions = msg.array()
         # The base station clips every plan to the motor supply (u_max): a voltage beyond it
@@ -299,6 +308,8 @@ class SensorNode:
         # plan, and none of it plays; clipping it would drive the robot at full voltage.
         if float(np.max(np.abs(actions))) > self.buffer.u_max * (1 + 1e-9):
             self.stats.control_implausible += 1
+            self._refusals.refused("control_implausible", now_ns, f"packet for sample {msg.k}"
+                                   " with a voltage beyond u_max")
             return None
         self.stats.round_trips += 1
         if now_ns - self.slot_time(msg.k * self.N) > self.N * self.T_ns:
@@ -309,6 +320,19 @@ class SensorNode:
         if self.watchdog.rule.stop_when_dry and msg.k * self.N + self.L <= next_slot:
             # Its whole plan is in the past: not a command (the watchdog would stop at once).
             self.stats.control_expired += 1
+            self._refusals.refused("control_expired", now_ns, f"packet for sample {msg.k} "
+                                   f"at slot {next_slot}")
+            return msg
+        stop = self.watchdog.stopped_at
+        if stop is not None and msg.k * self.N < stop:
+            # The watchdog has stopped the robot since this packet's sample: its plan was made
+            # for a robot still driven by the packet before it (the station could not know of
+            # the stop), so its actions, from the slot it has reached, do not fit a braked
+            # robot (after a stall, a jump to full voltage). Only a plan answering a sample
+            # taken since the stop began plays.
+            self.stats.control_outdated += 1
+            self._refusals.refused("control_outdated", now_ns, f"packet for sample {msg.k}, "
+                                   f"the watchdog stopped the robot at slot {stop}")
             return msg
         if not self.buffer.offer(msg.k, actions):
             self.stats.control_stale += 1
@@ -323,6 +347,18 @@ class SensorNode:
         for old in [k for k in self._send_time if k < msg.k]:
             del self._send_time[old]
         return msg
+
+    def refused(self) -> dict[str, int]:
+        """Every datagram or control packet refused so far, by reason: the decoder's
+        (malformed, MAC, replay) and the node's own (``control_implausible``,
+        ``control_old_epoch``, ``control_expired``, ``control_outdated``, ``control_stale``)."""
+        out = {r: n for r, n in self.decoder.rejected.items() if n}
+        st = self.stats
+        out.update(control_implausible=st.control_implausible,
+                   control_old_epoch=st.control_old_epoch,
+                   control_expired=st.control_expired, control_outdated=st.control_outdated,
+                   control_stale=st.control_stale)
+        return out
 
     @property
     def t_start_ns(self) -> int | None:

@@ -35,7 +35,7 @@ from common.config import load_config, resolve_scenario, run_t_max
 from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
-from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.files import CsvStream, flatten, next_boot_epoch, write_json_atomic
 from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import (
     StopFile,
@@ -49,6 +49,8 @@ from wsn_ugv.shell.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47100"
 DEFAULT_PEER = "127.0.0.1:47101"
+EPOCH_NAME = "sensor_boot_epoch"
+REFUSED_EVERY_NS = 500_000_000  # the live view's refusal counts, at most this often
 RING = 64  # records the node keeps in memory (the traces get every one)
 
 
@@ -81,6 +83,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="stop after this many seconds from slot 0 (default laps x run.t_max + 5)",
     )
+    p.add_argument(
+        "--epoch-file",
+        default=None,
+        metavar="FILE",
+        help=f"where the last boot epoch is kept, so that epochs only go forward whatever the "
+        f"clock does (default OUT/{EPOCH_NAME} with --out; none: the clock)",
+    )
     add_stop_when_argument(p, "checked after a slot's work, at most every 0.2 s")
     p.add_argument(
         "--spin-ms",
@@ -105,6 +114,8 @@ class SensorProcess:
         self.key = key_from_args(args, "sensor")
         self.lateness_ns = Reservoir()
         self._sleeping = False
+        self._refused_logged_ns = -REFUSED_EVERY_NS
+        self._refused_last: dict[str, int] = {}
         # Datagram sizes sent and received, for the radio energy (common/energy.py): a
         # histogram, so it stays a few entries long however long the run.
         self.sizes: dict[str, Counter[int]] = {"sent": Counter(), "received": Counter()}
@@ -129,9 +140,17 @@ class SensorProcess:
             sink.close()
             transport.close()
             return 2
-        # A new boot epoch at every start (a robot reboot): the base station answers it from a
-        # fresh state, and packets computed for an earlier boot are never played.
-        self.epoch = time.time_ns()
+        # A new boot epoch at every start (a robot reboot), larger than every earlier one
+        # (persisted): the base station answers it from a fresh state, and packets computed
+        # for an earlier boot are never played.
+        epoch_file = args.epoch_file or (self.out / EPOCH_NAME if self.out else None)
+        try:
+            self.epoch = next_boot_epoch(epoch_file, time.time_ns())
+        except (ValueError, OSError) as e:
+            print(f"sensor: error: {e}", file=sys.stderr)
+            sink.close()
+            transport.close()
+            return 2
         node = SensorNode(
             self.system, self.seed, args.robot, t0_ns=start, epoch=self.epoch, key=self.key,
             keep=RING,
@@ -293,11 +312,16 @@ class SensorProcess:
         st = node.stats
         # Every datagram that reached the radio costs its reception, whatever it holds.
         self.sizes["received"][len(data)] += 1
-        n_rtt, n_late = len(st.rtt_ns), st.control_stale + st.control_expired
+        n_rtt, n_late = len(st.rtt_ns), st.control_stale + st.control_expired + st.control_outdated
         msg = node.receive_datagram(data, now)
+        if now - self._refused_logged_ns >= REFUSED_EVERY_NS:
+            refused = node.refused()
+            if refused != self._refused_last:
+                self._refused_logged_ns, self._refused_last = now, refused
+                self.sink.log_refused(now, refused)
         if msg is None:
             return
-        late = st.control_stale + st.control_expired > n_late
+        late = st.control_stale + st.control_expired + st.control_outdated > n_late
         self.sink.log_packet(now, "ca", "late" if late else "delivered", msg.seq)
         if len(node.stats.rtt_ns) > n_rtt:
             self.sink.log_rtt(now, msg.k, node.stats.rtt_ns.last)
@@ -326,6 +350,7 @@ class SensorProcess:
             "control_stale": node.stats.control_stale,
             "control_implausible": node.stats.control_implausible,
             "control_expired": node.stats.control_expired,
+            "control_outdated": node.stats.control_outdated,
             # Control packets answering an earlier boot of this node (never played).
             "old_epoch": node.stats.control_old_epoch,
             "epoch": node.epoch,
@@ -335,6 +360,8 @@ class SensorProcess:
             "dry_slots": node.buffer.dry_slots,
             "superseded": node.buffer.superseded,
             "rejected": dict(node.decoder.rejected),
+            # Every refusal by reason: the decoder's and the node's own (control_*).
+            "refused": node.refused(),
             "auth": auth_status(node.decoder),
             "t_start": None if ts is None else (ts - start) / 1e9,
             "sends": sends,

@@ -58,6 +58,13 @@ class SafetyWatchdog:
         self.fresh_ns = now_ns
 
     @property
+    def stopped_at(self) -> int | None:
+        """The slot at which the current stop began (None: the watchdog is not acting)."""
+        if not self.active or not self.events or self.events[-1].kind != "stop":
+            return None
+        return self.events[-1].slot
+
+    @property
     def safe_stop_s(self) -> float:
         """Time spent under the watchdog, s."""
         return self.safe_stop_slots * self.T_ns / 1e9

@@ -20,9 +20,10 @@ def _meas(k: int, epoch: int, seq: int | None = None, w=(0.0, 0.0), t_ns: int | 
 # ------------------------------------------------------------------------------ checkpoints
 
 # What a station is built from (the same System on both sides) or does not checkpoint on
-# purpose: its own boot epoch, the per-measurement trace (streamed by the shell), observers.
+# purpose: its own boot epoch, the per-measurement trace (streamed by the shell), observers,
+# the pacing of its log lines.
 _NOT_STATE = {"system", "pursuit", "controller", "kf", "steps", "epoch", "applied_sinks",
-              "odometry_sinks", "d_hat_sinks"}
+              "odometry_sinks", "d_hat_sinks", "_refusals"}
 
 
 def _same(a, b, where: str) -> None:

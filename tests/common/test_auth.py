@@ -298,30 +298,49 @@ def test_a_message_that_fails_the_decoder_is_not_recorded_in_the_window():
 # -- keys ----------------------------------------------------------------------------------
 
 
+_HEXKEY = bytes(range(1, 33)).hex().encode()
+
+
 def test_key_file_formats():
     key = os.urandom(32)
     assert parse_key(key.hex().encode()) == key
     assert parse_key(key.hex().upper().encode() + b"\n") == key
     assert parse_key(b"  " + key.hex().encode() + b"\r\n") == key
-    raw = b"\xff" + os.urandom(40)  # not all hex digits: raw bytes, used as they are
-    assert parse_key(raw) == raw
+    raw = b"\xff" + os.urandom(40)  # raw bytes: only when the caller says so (--raw-key)
+    assert parse_key(raw, raw=True) == raw
     assert parse_key(os.urandom(64).hex().encode()) != b""
 
 
 @pytest.mark.parametrize(
     "data, message",
     [
-        (b"", "too short"),
-        (b"\n", "too short"),
+        (b"", "empty"),
+        (b"\n", "empty"),
         (os.urandom(16).hex().encode(), "too short: 16 bytes"),
-        (b"\xff" * 31, "too short: 31 bytes"),
+        (b"\xff" * 31, "not a hex key: 0xff at offset 0"),
         (b"abc", "odd number"),
         (b"0" * 5000, "not a key file"),
+        # What the old format took silently as 32 raw bytes:
+        (b"passwordpassword" * 2, "not a hex key: 'p' at offset 0"),
+        (bytes(32), "not a hex key: 0x00 at offset 0"),
+        (_HEXKEY[:10] + b"g" + _HEXKEY[11:], "not a hex key: 'g' at offset 10"),
+        (_HEXKEY[:32] + b" " + _HEXKEY[32:], "not a hex key: whitespace at offset 32"),
+        (b" " + _HEXKEY[:32] + b"\t" + _HEXKEY[32:] + b"\n", "whitespace at offset 33"),
+        (b"00" * 32, "copies of one byte"),
     ],
 )
 def test_unusable_keys_are_refused_with_the_reason(data, message):
     with pytest.raises(ValueError, match=message):
         parse_key(data)
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [(b"\xff" * 31, "raw key too short: 31 bytes"), (bytes(32), "copies of one byte")],
+)
+def test_raw_keys_are_checked_too(data, message):
+    with pytest.raises(ValueError, match=message):
+        parse_key(data, raw=True)
 
 
 def test_short_keys_cannot_be_used_at_all():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import stat
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -72,3 +73,41 @@ def write_json_atomic(path: str | Path, obj: Any) -> None:
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(json.dumps(clean(obj), indent=1, allow_nan=False) + "\n")
     os.replace(tmp, p)
+
+
+#: Largest boot epoch accepted from a file (the wire format carries epochs below 2**63).
+MAX_EPOCH = 2**62
+
+
+def next_boot_epoch(path: str | Path | None, clock_ns: int) -> int:
+    """This boot's epoch: the larger of ``clock_ns`` (the wall clock) and one more than the
+    last boot's, recorded in ``path``; written there (atomically, before any datagram carries
+    it), so that epochs only go forward whatever the clock does: a clock stepped back neither
+    makes a restarted process's datagrams look like an old boot's nor lets an old boot's in.
+
+    Without a path, ``clock_ns``. ValueError (with the reason) if the file is there but is
+    not a regular file holding one decimal epoch in [0, 2**62).
+    """
+    if path is None:
+        return int(clock_ns)
+    p = Path(path)
+    last: int | None = None
+    try:
+        mode = os.stat(p).st_mode
+    except FileNotFoundError:
+        pass
+    else:
+        if not stat.S_ISREG(mode):
+            raise ValueError(f"boot epoch file {p} is not a regular file")
+        text = p.read_bytes()[:64].strip()
+        if not text.isdigit() or not 0 <= int(text) < MAX_EPOCH:
+            raise ValueError(
+                f"boot epoch file {p}: {text[:20]!r} is not an epoch (a decimal integer below "
+                "2**62); remove it only if no datagram of an earlier boot can still arrive"
+            )
+        last = int(text)
+    epoch = int(clock_ns) if last is None else max(int(clock_ns), last + 1)
+    if epoch >= MAX_EPOCH:
+        raise ValueError(f"boot epoch {epoch} would reach 2**62")
+    write_bytes_atomic(p, f"{epoch}\n".encode())
+    return epoch

@@ -66,7 +66,7 @@ def test_a_process_without_a_key_refuses_to_start_and_says_how_to_fix_it(cmd):
     "content, message",
     [
         (b"00" * 16, "too short: 16 bytes"),
-        (b"\x01" * 20, "too short: 20 bytes"),
+        (b"\x01" * 20, "not a hex key: 0x01 at offset 0"),
         (None, "cannot read key file"),
     ],
 )
@@ -74,6 +74,7 @@ def test_an_unusable_key_file_is_a_clear_error(tmp_path, content, message):
     f = tmp_path / "key"
     if content is not None:
         f.write_bytes(content)
+        f.chmod(0o600)
     for cmd in ("sensor", "base"):
         r = _cli(cmd, "--key-file", str(f), "--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9")
         assert r.returncode == 2 and message in r.stderr and str(f) in r.stderr, r.stderr

@@ -103,7 +103,17 @@ class RttRecord(NamedTuple):
     rtt_ns: int
 
 
-Record = SlotRecord | SampleRecord | StepRecord | PacketRecord | RttRecord | SafeStopRecord
+class RefusedRecord(NamedTuple):
+    """Refusal counts by reason, so far (:meth:`RerunSink.log_refused`)."""
+
+    t_ns: int
+    counts: tuple[tuple[str, int], ...]
+
+
+Record = (
+    SlotRecord | SampleRecord | StepRecord | PacketRecord | RttRecord | SafeStopRecord
+    | RefusedRecord
+)
 
 
 def _close_weak(ref: weakref.ReferenceType[RerunSink]) -> None:
@@ -322,6 +332,14 @@ class RerunSink:
             return
         self._put(PacketRecord(t_ns, direction, event, seq))
 
+    def log_refused(self, t_ns: int, counts: dict[str, int]) -> None:
+        """The datagrams refused so far by reason (malformed, MAC, replay, implausible, old
+        epoch, stale, ...): one series ``refused/<reason>`` each. The shells call it at
+        most twice a second, when a count changed."""
+        if self._off:
+            return
+        self._put(RefusedRecord(t_ns, tuple(sorted((str(r), int(n)) for r, n in counts.items()))))
+
     def log_rtt(self, t_ns: int, k: int, rtt_ns: int) -> None:
         """A round-trip time (sample k sent, its answer applied/received), in ns."""
         if self._off:
@@ -428,6 +446,13 @@ class RerunSink:
             text = np.array([f"{r.event} ({r.reason}) at slot {r.slot}" for r in rows], object)
             level = np.array(["WARN" if r.event == "stop" else "INFO" for r in rows], object)
             series = [("events/safe_stop", rr.TextLog, {"text": text, "level": level}, None)]
+        elif kind is RefusedRecord:
+            for r in rows:
+                t = {"wall": np.array([r.t_ns], np.int64) + off}
+                self._emit(t, [(f"refused/{reason}", rr.Scalars,
+                                {"scalars": np.array([float(n)])}, None)
+                               for reason, n in r.counts])
+            return
         elif kind is RttRecord:
             k = np.array([r.k for r in rows], np.int64)
             times = {"wall": wall, "sample": k, "slot": k * n}
