@@ -36,7 +36,7 @@ from base_station.station import BaseStation, StepRecord
 from common.auth import auth_status, checkpoint_key, open_file, seal_file
 from common.config import load_config, resolve_scenario, run_t_max
 from common.stats import Reservoir, percentiles_ms
-from common.system import build_system
+from common.system import System, build_system
 from wsn_ugv.shell.files import (
     CsvStream,
     flatten,
@@ -103,6 +103,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def checkpoint_bytes(station: BaseStation, now_ns: int, key: bytes | None) -> bytes:
+    """The checkpoint file of ``station`` at ``now_ns``: msgpack, then (with the pre-shared
+    ``key``) a MAC with the checkpoint key derived from it (:func:`common.auth.seal_file`)."""
+    data = msgpack.packb(
+        {
+            "kind": CHECKPOINT_KIND,
+            "v": CHECKPOINT_VERSION,
+            "t_ns": now_ns,
+            "station": station.snapshot(),
+        },
+        use_bin_type=True,
+    )
+    return data if key is None else seal_file(checkpoint_key(key), data)
+
+
+def station_from_checkpoint(
+    raw: bytes,
+    system: System,
+    robot: str,
+    epoch: int,
+    key: bytes | None,
+    keep: int | None = RING,
+) -> tuple[BaseStation, int]:
+    """The station of a checkpoint file and the time it was written (informational: this
+    host's monotonic clock then). ValueError, with the reason, for any file that is not an
+    intact checkpoint of this configuration and robot, whatever its bytes: with a key, a MAC
+    that does not verify (any changed byte); then every field checked for type and range."""
+    try:
+        if key is not None:
+            raw = open_file(checkpoint_key(key), raw)
+        ck = msgpack.unpackb(raw, raw=False)
+        if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
+            raise ValueError("not a base-process checkpoint")
+        if ck.get("v") != CHECKPOINT_VERSION:
+            raise ValueError(
+                f"checkpoint version {ck.get('v')!r:.20}, expected {CHECKPOINT_VERSION}"
+            )
+        if set(ck) != {"kind", "v", "t_ns", "station"} or type(ck["t_ns"]) is not int:
+            raise ValueError("not a base-process checkpoint (fields)")
+        if type(ck["station"]) is not bytes:
+            raise ValueError("not a base-process checkpoint (no station state)")
+        station = BaseStation.restore(system, ck["station"], robot, epoch, key, keep=keep)
+    except ValueError:
+        raise
+    except Exception as e:  # whatever the bytes: one clear line and exit 2, no traceback
+        raise ValueError(f"not a checkpoint: {type(e).__name__}: {e}") from None
+    return station, ck["t_ns"]
+
+
 class BaseProcess:
     """The base station's shell: each measurement goes to :class:`BaseStation` with its
     arrival time, and the control packet it returns (trigger (15)) is sent at once."""
@@ -129,7 +178,6 @@ class BaseProcess:
         # A new boot epoch at every start, resumed or not, larger than every earlier one
         # (persisted), so (epoch, seq) never repeats even if the clock steps back.
         self.epoch = next_boot_epoch(epoch_file, time.time_ns())
-        self._ckpt_key = None if self.key is None else checkpoint_key(self.key)
         self.compute_ns = Reservoir()
         # Datagram sizes, for the radio energy (common/energy.py); this boot's only.
         self.sizes: dict[str, Counter[int]] = {"sent": Counter(), "received": Counter()}
@@ -193,27 +241,15 @@ class BaseProcess:
             print(f"base: warning: no checkpoint {path}: starting afresh", file=sys.stderr)
             return BaseStation(self.system, args.robot, self.epoch, self.key, keep=RING)
         try:
-            if self._ckpt_key is not None:
-                raw = open_file(self._ckpt_key, raw)
-            ck = msgpack.unpackb(raw, raw=False)
-            if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
-                raise ValueError("not a base-process checkpoint")
-            if ck.get("v") != CHECKPOINT_VERSION:
-                raise ValueError(f"checkpoint version {ck.get('v')!r:.20}, expected "
-                                 f"{CHECKPOINT_VERSION}")
-            if set(ck) != {"kind", "v", "t_ns", "station"} or type(ck["t_ns"]) is not int:
-                raise ValueError("not a base-process checkpoint (fields)")
-            if type(ck["station"]) is not bytes:
-                raise ValueError("not a base-process checkpoint (no station state)")
-            station = BaseStation.restore(
-                self.system, ck["station"], args.robot, self.epoch, self.key, keep=RING
+            station, t_ns = station_from_checkpoint(
+                raw, self.system, args.robot, self.epoch, self.key, keep=RING
             )
-        except Exception as e:  # whatever the bytes: one clear line and exit 2, no traceback
-            what = "authenticated" if self._ckpt_key is not None else "unauthenticated"
+        except ValueError as e:
+            what = "authenticated" if self.key is not None else "unauthenticated: --insecure"
             raise ValueError(f"--resume: {path} ({what}): {e}") from None
         self.resumed_from = {
             "file": str(path),
-            "checkpoint_ns": ck.get("t_ns"),
+            "checkpoint_ns": t_ns,
             "k": None if station.committed is None else station.committed.k,
         }
         return station
@@ -225,17 +261,7 @@ class BaseProcess:
         if self._ckpt_ns is not None and now - self._ckpt_ns < self._period_ns:
             return
         t0 = time.perf_counter_ns()
-        data = msgpack.packb(
-            {
-                "kind": CHECKPOINT_KIND,
-                "v": CHECKPOINT_VERSION,
-                "t_ns": now,
-                "station": self.station.snapshot(),
-            },
-            use_bin_type=True,
-        )
-        if self._ckpt_key is not None:
-            data = seal_file(self._ckpt_key, data)
+        data = checkpoint_bytes(self.station, now, self.key)
         write_bytes_atomic(self.checkpoint_path, data)
         self._ckpt_ns = now
         self.checkpoints += 1

@@ -1,0 +1,314 @@
+"""Restarts without a way in (issue 16): replays of authentic datagrams around a restart of
+the base station, checkpoints that are changed or come from another host, a backlog after a
+stall, and the robot's refusal of a plan made before the watchdog stopped it.
+
+Driven on the sans-IO cores with a key, over an ideal network (40 ms each way) in virtual
+time; tests/wsn_ugv/app/test_restart_attack.py does the same with real processes."""
+
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from base_station.process import checkpoint_bytes, station_from_checkpoint
+from base_station.station import BaseStation
+from common.wire import decode
+from sensor_node.node import SensorNode
+from tests.base_station.test_station import _system
+
+KEY = bytes(range(1, 33))
+MS = 1_000_000
+S = 1_000_000_000
+
+
+class Run:
+    """A keyed sensor node and base station; the base can be killed, restarted (fresh or from
+    its last checkpoint) and fed datagrams of the test's own (an attacker's replays)."""
+
+    def __init__(self, name: str = "e", seed: int = 1) -> None:
+        self.system = _system(name)
+        self.node = SensorNode(self.system, seed, epoch=1, key=KEY)
+        self.base: BaseStation | None = BaseStation(self.system, epoch=1, key=KEY)
+        self.boots = 1
+        self.slot = 0
+        self.sent: list[tuple[int, bytes]] = []  # every measurement the robot sent
+        self.snap: bytes | None = None
+        self.fresh: list[int] = []  # times at which the robot accepted a fresh command
+        self.clock_offset = 0  # the base host's clock minus the robot's
+
+    def run_until(self, t_s: float) -> Run:
+        T = self.system.T_ns
+        while self.slot * T < t_s * S:
+            t = self.slot * T
+            data = self.node.sample(t)
+            self.node.actuate(t)
+            if data is not None:
+                self.sent.append((t, data))
+                if self.base is not None:
+                    for pkt in self.base.receive_datagram(data, t + 40 * MS + self.clock_offset):
+                        self.to_node(pkt, t + 80 * MS)
+                    self.snap = checkpoint_bytes(self.base, t + self.clock_offset, KEY)
+            self.slot += 1
+        return self
+
+    def to_node(self, pkt: bytes, t: int) -> None:
+        st = self.node.stats
+        before = st.round_trips - st.control_stale - st.control_expired - st.control_outdated
+        self.node.receive_datagram(pkt, t)
+        if st.round_trips - st.control_stale - st.control_expired - st.control_outdated > before:
+            self.fresh.append(t)
+
+    def kill(self) -> None:
+        self.base = None
+
+    def restart(self, resume: bool) -> None:
+        self.boots += 1
+        if resume:
+            assert self.snap is not None
+            self.base, _ = station_from_checkpoint(
+                self.snap, self.system, "ugv1", self.boots, KEY, keep=64
+            )
+        else:
+            self.base = BaseStation(self.system, epoch=self.boots, key=KEY)
+
+    def replay(self, datagrams: list[bytes], t: int) -> None:
+        assert self.base is not None
+        for d in datagrams:
+            for pkt in self.base.receive_datagram(d, t + self.clock_offset):
+                self.to_node(pkt, t + 40 * MS)
+
+    def now(self) -> int:
+        return self.slot * self.system.T_ns
+
+
+def _pick(run: Run, which: str, t_kill: float, t_up: float) -> list[bytes]:
+    early = [d for t, d in run.sent if t < 2 * S]
+    down = [d for t, d in run.sent if t_kill * S <= t < t_up * S]
+    rng = np.random.default_rng(3)
+    return {
+        "early": [early[len(early) // 2]],
+        "down": [down[len(down) // 2]],
+        "newest_down": [down[-1]],
+        "all_shuffled": [run.sent[i][1] for i in rng.permutation(len(run.sent))],
+    }[which]
+
+
+@pytest.mark.parametrize("restart", ["fresh", "resume"])
+@pytest.mark.parametrize("which", ["early", "down", "newest_down", "all_shuffled"])
+def test_no_replay_at_a_restart_stops_fresh_commands_for_more_than_1_s(restart, which):
+    # The base station dies at 5 s and comes back at 15 s; as it comes back, an attacker
+    # replays authentic measurements it recorded (before the fix: none of the first, a
+    # downtime one, or everything, left the robot braked for good: 0 fresh commands).
+    run = Run().run_until(5.0)
+    run.kill()
+    run.run_until(15.0)
+    run.restart(resume=restart == "resume")
+    run.replay(_pick(run, which, 5.0, 15.0), run.now())
+    t_end = run.now()
+    n0 = len(run.fresh)
+    run.run_until(30.0)
+    after = [t for t in run.fresh[n0:] if t >= t_end]
+    assert after, f"no fresh command after the replay; refused {run.base.refused()}"
+    assert after[0] - t_end <= 1 * S, (after[0] - t_end) / S
+    # And they keep coming, as in a run without the replay (30-40 in 15 s).
+    assert len(after) >= 25, (len(after), run.base.refused())
+
+
+def test_replays_to_a_station_that_never_restarted_are_no_ops():
+    run = Run().run_until(10.0)
+    answered = len(run.fresh)
+    run.replay([d for _, d in run.sent], run.now())
+    assert len(run.fresh) == answered  # nothing the robot takes
+    assert run.base.refused()["replay"] + run.base.refused()["stale"] >= len(run.sent) - 1
+    t_end = run.now()
+    run.run_until(13.0)
+    assert run.fresh[-1] > t_end and run.fresh[len(run.fresh) - 5] > t_end
+
+
+@pytest.mark.parametrize("old_s, new_s", [(0.0, 3600.0), (3600.0, 0.0), (0.0, 86400.0 * 365)])
+def test_a_checkpoint_means_the_same_on_a_host_whose_clock_differs(old_s, new_s):
+    # A checkpoint restored after a reboot or on another machine: the arrival times of the
+    # new host are an hour (or a year) off the old one's. Before the fix, +1 h answered 0 of
+    # 15 measurements (the checkpoint's CLOCK_MONOTONIC anchored the plausibility check).
+    run = Run()
+    run.clock_offset = int(old_s * S)
+    run.run_until(6.0)
+    run.kill()
+    run.run_until(7.0)
+    run.restart(resume=True)
+    run.clock_offset = int(new_s * S)
+    n0, k0, s0 = len(run.fresh), run.base.stats.received, len(run.sent)
+    run.run_until(10.0)
+    assert run.base.stats.implausible == 0
+    # Every measurement sent since is acted on, and commands flow.
+    assert run.base.stats.received - k0 == len(run.sent) - s0 >= 8
+    assert len(run.fresh) - n0 >= 5
+
+
+def test_the_replay_window_survives_in_the_checkpoint():
+    run = Run().run_until(6.0)
+    run.kill()
+    run.restart(resume=True)
+    assert run.base is not None and run.base.decoder.window.top >= 0
+    seen = [d for t, d in run.sent if t < 5.5 * S]
+    received = run.base.stats.received
+    run.replay(seen[-10:], run.now())
+    assert run.base.decoder.rejected["replay"] == 10 and run.base.stats.received == received
+
+
+# -- checkpoints ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def checkpoint() -> tuple[Run, bytes]:
+    run = Run().run_until(8.0)
+    return run, run.snap
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=list(HealthCheck))
+@given(data=st.data())
+def test_no_changed_checkpoint_is_accepted(checkpoint, data):
+    # Before the fix 2,404 of 3,000 random single-byte changes were accepted silently.
+    run, snap = checkpoint
+    b = bytearray(snap)
+    n = data.draw(st.integers(1, 4), label="bytes changed")
+    for _ in range(n):
+        i = data.draw(st.integers(0, len(b) - 1), label="offset")
+        b[i] = data.draw(st.integers(0, 255).filter(lambda v, i=i: v != snap[i]), label="value")
+    if bytes(b) == snap:
+        return
+    with pytest.raises(ValueError):
+        station_from_checkpoint(bytes(b), run.system, "ugv1", 9, KEY)
+
+
+def test_a_truncated_or_extended_checkpoint_or_another_key_is_refused(checkpoint):
+    run, snap = checkpoint
+    for bad in (snap[:-1], snap[: len(snap) // 2], snap + b"\0", b"", snap[:-16]):
+        with pytest.raises(ValueError):
+            station_from_checkpoint(bad, run.system, "ugv1", 9, KEY)
+    with pytest.raises(ValueError, match="does not verify"):
+        station_from_checkpoint(snap, run.system, "ugv1", 9, bytes(range(2, 34)))
+    station, _ = station_from_checkpoint(snap, run.system, "ugv1", 9, KEY)
+    assert station.committed is not None and station.committed.k == run.base.committed.k
+
+
+def _resealed(snap: bytes, change) -> bytes:
+    """The checkpoint with its station state changed by ``change`` (a dict edit) and sealed
+    again with the right key: what only validation can refuse."""
+    from common.auth import checkpoint_key, open_file, seal_file
+
+    outer = msgpack.unpackb(open_file(checkpoint_key(KEY), snap), raw=False)
+    state = msgpack.unpackb(outer["station"], raw=False)
+    change(state)
+    outer["station"] = msgpack.packb(state, use_bin_type=True)
+    return seal_file(checkpoint_key(KEY), msgpack.packb(outer, use_bin_type=True))
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("stats", {"received": "many"}, "stats"),
+        ("stats", [1, 2], "stats"),
+        ("sensor_epoch", "x", "sensor_epoch"),
+        ("sensor_epoch", -1, "sensor_epoch"),
+        ("seq", 2**64 - 1, "seq"),
+        ("t0_ns", 1.5, "t0_ns"),
+        ("window", {"epoch": 1, "top": 5, "bits": -1}, "bits"),
+        ("window", None, "replay window"),
+        ("done_k", 10**12, "done_k"),
+        ("last_y", [[2], b"\0" * 8], "bytes for shape"),
+        ("u_bar", [[2], b"\xff" * 16], "not finite"),
+        ("sent", [[3, [[40, 2], b"\0" * 640]]] * 2 + [["a", None]], "sent"),
+        ("switches", [[5, 3], [1, 1]], "increasing"),
+        ("extra", 1, "unknown"),
+    ],
+)
+def test_every_checkpoint_field_is_validated_with_a_clear_error(checkpoint, field, value,
+                                                                  message):
+    run, snap = checkpoint
+
+    def change(state):
+        state[field] = value
+
+    with pytest.raises(ValueError, match=message):
+        station_from_checkpoint(_resealed(snap, change), run.system, "ugv1", 9, KEY)
+
+
+_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=4)
+    | st.binary(max_size=24),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=3), inner,
+                                                                max_size=3),
+    max_leaves=8,
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+@given(data=st.data())
+def test_a_checkpoint_with_any_field_replaced_loads_or_is_refused_never_a_traceback(
+    checkpoint, data
+):
+    # Without a key (--insecure) nothing but validation stands between the bytes and the
+    # station; with one, a checkpoint sealed by a buggy writer. ValueError or a working
+    # station, never another exception, and a station that loaded answers a measurement.
+    run, snap = checkpoint
+    state = msgpack.unpackb(
+        msgpack.unpackb(snap[:-18], raw=False)["station"], raw=False
+    )
+    field = data.draw(st.sampled_from(sorted(state)), label="field")
+    value = data.draw(_values, label="value")
+
+    def change(s):
+        s[field] = value
+
+    try:
+        station, _ = station_from_checkpoint(_resealed(snap, change), run.system, "ugv1", 9, KEY)
+    except ValueError:
+        return
+    # It loaded (the value was valid for the field): it must work.
+    station.receive_datagram(run.sent[-1][1], run.now())
+
+
+# -- a backlog after a stall, and plans made before the watchdog stopped the robot ------------
+
+
+def test_a_station_that_wakes_up_with_a_backlog_answers_the_newest_only():
+    # The base was stopped (SIGSTOP) for 6 s: 28 measurements were queued. Before the fix it
+    # answered each, and the robot played a plan for a 2 s old sample.
+    run = Run().run_until(5.0)
+    base = run.base
+    run.kill()
+    run.run_until(11.0)
+    queued = [(d, run.now()) for t, d in run.sent if t >= 5 * S]
+    assert len(queued) >= 25
+    out = base.receive_batch(queued)
+    assert len(out) == 1
+    newest = max(decode(d[:-18]).k for d, _ in queued)
+    assert decode(out[0][:-18]).k == newest
+    assert base.stats.superseded == len(queued) - 1
+    assert base.refused()["superseded"] == len(queued) - 1
+
+
+def test_the_robot_does_not_play_a_plan_made_before_the_watchdog_stopped_it():
+    run = Run().run_until(5.0)
+    base = run.base
+    run.kill()
+    run.run_until(11.0)  # the watchdog stopped the robot 3.5 s after the last command
+    node = run.node
+    assert node.watchdog.active and node.watchdog.stopped_at is not None
+    stop = node.watchdog.stopped_at
+    before = [d for t, d in run.sent if 5 * S <= t < stop * run.system.T_ns]
+    after = [d for t, d in run.sent if t > stop * run.system.T_ns]
+    # The old station answers a sample of before the stop: refused, the robot stays braked.
+    (pkt,) = base.receive_datagram(before[-1], run.now())
+    run.to_node(pkt, run.now())
+    assert node.stats.control_outdated == 1 and node.watchdog.active
+    assert node.refused()["control_outdated"] == 1
+    # One answering a sample taken since the stop is a command again.
+    (pkt,) = base.receive_datagram(after[-1], run.now())
+    n = len(run.fresh)
+    run.to_node(pkt, run.now())
+    assert len(run.fresh) == n + 1
