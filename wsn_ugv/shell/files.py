@@ -86,7 +86,7 @@ def next_boot_epoch(path: str | Path | None, clock_ns: int) -> int:
     makes a restarted process's datagrams look like an old boot's nor lets an old boot's in.
 
     Without a path, ``clock_ns``. ValueError (with the reason) if the file is there but is
-    not a regular file holding one decimal epoch in [0, 2**62).
+    not a regular file holding one decimal epoch in [0, 2**62), or cannot be written.
     """
     if path is None:
         return int(clock_ns)
@@ -109,5 +109,9 @@ def next_boot_epoch(path: str | Path | None, clock_ns: int) -> int:
     epoch = int(clock_ns) if last is None else max(int(clock_ns), last + 1)
     if epoch >= MAX_EPOCH:
         raise ValueError(f"boot epoch {epoch} would reach 2**62")
-    write_bytes_atomic(p, f"{epoch}\n".encode())
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(p, f"{epoch}\n".encode())
+    except OSError as e:
+        raise ValueError(f"boot epoch file {p}: cannot write it: {e.strerror or e}") from None
     return epoch
