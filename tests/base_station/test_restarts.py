@@ -7,6 +7,10 @@ time; tests/wsn_ugv/app/test_restart_attack.py does the same with real processes
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import msgpack
 import numpy as np
 import pytest
@@ -15,9 +19,11 @@ from hypothesis import strategies as st
 
 from base_station.process import checkpoint_bytes, station_from_checkpoint
 from base_station.station import BaseStation
+from common.auth import checkpoint_key, open_file, seal_file
 from common.wire import decode
 from sensor_node.node import SensorNode
 from tests.base_station.test_station import _system
+from wsn_ugv.shell.keyfiles import read_key_file, write_secret
 
 KEY = bytes(range(1, 33))
 MS = 1_000_000
@@ -198,8 +204,6 @@ def test_a_truncated_or_extended_checkpoint_or_another_key_is_refused(checkpoint
 def _resealed(snap: bytes, change) -> bytes:
     """The checkpoint with its station state changed by ``change`` (a dict edit) and sealed
     again with the right key: what only validation can refuse."""
-    from common.auth import checkpoint_key, open_file, seal_file
-
     outer = msgpack.unpackb(open_file(checkpoint_key(KEY), snap), raw=False)
     state = msgpack.unpackb(outer["station"], raw=False)
     change(state)
@@ -312,3 +316,43 @@ def test_the_robot_does_not_play_a_plan_made_before_the_watchdog_stopped_it():
     n = len(run.fresh)
     run.to_node(pkt, run.now())
     assert len(run.fresh) == n + 1
+
+
+@pytest.mark.parametrize("damage", ["byte", "unsealed", "other_key", "bad_field"])
+def test_base_resume_refuses_a_damaged_checkpoint_with_one_line_and_exit_2(
+    tmp_path, checkpoint, damage
+):
+    run, _ = checkpoint
+    keyfile = tmp_path / "auth.key"
+    write_secret(keyfile)
+    key = read_key_file(keyfile)
+    good = checkpoint_bytes(run.base, 1, key)
+    if damage == "byte":
+        raw = bytearray(good)
+        raw[len(raw) // 3] ^= 0x01
+        raw = bytes(raw)
+    elif damage == "unsealed":
+        raw = open_file(checkpoint_key(key), good)  # as written without a key
+    elif damage == "other_key":
+        raw = checkpoint_bytes(run.base, 1, bytes(range(3, 35)))
+    else:  # sensor_epoch = "x", sealed with the right key (a buggy writer)
+        outer = msgpack.unpackb(open_file(checkpoint_key(key), good), raw=False)
+        state = msgpack.unpackb(outer["station"], raw=False)
+        state["sensor_epoch"] = "x"
+        outer["station"] = msgpack.packb(state, use_bin_type=True)
+        raw = seal_file(checkpoint_key(key), msgpack.packb(outer, use_bin_type=True))
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "base_checkpoint.msgpack").write_bytes(raw)
+    r = subprocess.run(
+        [sys.executable, "-m", "base_station", "--out", str(out), "--key-file", str(keyfile),
+         "--resume", "--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9", "--rerun", "off"],
+        capture_output=True, text=True, timeout=120, cwd=Path(__file__).resolve().parents[2],
+    )
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2, r.stderr
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "base_checkpoint.msgpack" in lines[0]
+    want = {"byte": "does not verify", "unsealed": "not authenticated",
+            "other_key": "does not verify", "bad_field": "sensor_epoch"}[damage]
+    assert want in lines[0], lines[0]

@@ -827,6 +827,9 @@ def build_summary(
                 "base": sum(base["rejected"].values()),
                 "by_reason": {"sensor": sensor["rejected"], "base": base["rejected"]},
             },
+            # Every refusal of each process by reason, its own checks included (the station's
+            # implausible, stale, old_epoch, superseded; the node's control_*).
+            "refused": {"sensor": sensor.get("refused"), "base": base.get("refused")},
             "malformed_sent": fuzz.sent if fuzz else 0,
             "auth": {
                 "sensor": sensor.get("auth"),
@@ -972,6 +975,12 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
             f"  rejected malformed datagrams: sensor {s['rejected']['sensor']}, "
             f"base {s['rejected']['base']} (sent {s['malformed_sent']})"
         )
+        refused = {
+            name: {r: n for r, n in (by or {}).items() if n}
+            for name, by in s.get("refused", {}).items()
+        }
+        if any(refused.values()):
+            print(f"  refused by reason: {refused}")
         if "attack" in s:
             a = s["attack"]
             print(
