@@ -560,3 +560,17 @@ def test_the_blueprint_is_sent_active_not_only_default(tmp_path, mode):
             os.killpg(viewer.pid, signal.SIGINT)  # the server writes the file and exits
             viewer.wait(timeout=30)
     assert activations(f) == [("true", "true")]
+
+
+def test_refusals_by_reason_reach_the_live_view(tmp_path):
+    # Issue 16: every refusal reason (the station's implausible included) is in Rerun.
+    f = tmp_path / "base.rrd"
+    s = viz.RerunSink(viz.parse_rerun(["save", str(f)]), "base", "rid")
+    t = time.monotonic_ns()
+    s.log_refused(t, {"implausible": 3, "replay": 1})
+    s.log_refused(t + 600_000_000, {"implausible": 5, "replay": 1, "stale": 2})
+    s.close()
+    d = viz.read_rrd(f)
+    assert d["refused/implausible"]["values"]["Scalars:scalars"] == [3.0, 5.0]
+    assert d["refused/stale"]["values"]["Scalars:scalars"] == [2.0]
+    assert d["refused/replay"]["n"] == 2
