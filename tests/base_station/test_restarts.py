@@ -34,9 +34,12 @@ class Run:
     """A keyed sensor node and base station; the base can be killed, restarted (fresh or from
     its last checkpoint) and fed datagrams of the test's own (an attacker's replays)."""
 
-    def __init__(self, name: str = "e", seed: int = 1) -> None:
+    def __init__(self, name: str = "e", seed: int = 1, sensor_clock_s: float = 0.0) -> None:
         self.system = _system(name)
-        self.node = SensorNode(self.system, seed, epoch=1, key=KEY)
+        # The robot's clock reads sensor_clock_s at slot 0; the base host's clock reads 0.
+        self.sensor_clock = int(sensor_clock_s * S)
+        self.node = SensorNode(self.system, seed, t0_ns=self.sensor_clock, epoch=1, key=KEY)
+        self.late_ns = 0  # the robot's process runs this late (a stalled sensor node)
         self.base: BaseStation | None = BaseStation(self.system, epoch=1, key=KEY)
         self.boots = 1
         self.slot = 0
@@ -49,18 +52,22 @@ class Run:
         T = self.system.T_ns
         while self.slot * T < t_s * S:
             t = self.slot * T
-            data = self.node.sample(t)
-            self.node.actuate(t)
+            late = max(0, self.late_ns - t)  # a stall until late_ns: the slots run then
+            robot = self.sensor_clock + t + late
+            data = self.node.sample(robot)
+            self.node.actuate(robot)
             if data is not None:
                 self.sent.append((t, data))
                 if self.base is not None:
-                    for pkt in self.base.receive_datagram(data, t + 40 * MS + self.clock_offset):
-                        self.to_node(pkt, t + 80 * MS)
+                    at = t + late + 40 * MS + self.clock_offset
+                    for pkt in self.base.receive_datagram(data, at):
+                        self.to_node(pkt, robot + 80 * MS)
                     self.snap = checkpoint_bytes(self.base, t + self.clock_offset, KEY)
             self.slot += 1
         return self
 
     def to_node(self, pkt: bytes, t: int) -> None:
+        """A control packet to the robot at ``t`` on the robot's clock."""
         st = self.node.stats
         before = st.round_trips - st.control_stale - st.control_expired - st.control_outdated
         self.node.receive_datagram(pkt, t)
@@ -84,7 +91,7 @@ class Run:
         assert self.base is not None
         for d in datagrams:
             for pkt in self.base.receive_datagram(d, t + self.clock_offset):
-                self.to_node(pkt, t + 40 * MS)
+                self.to_node(pkt, self.sensor_clock + t + 40 * MS)
 
     def now(self) -> int:
         return self.slot * self.system.T_ns
@@ -121,6 +128,22 @@ def test_no_replay_at_a_restart_stops_fresh_commands_for_more_than_1_s(restart, 
     assert after[0] - t_end <= 1 * S, (after[0] - t_end) / S
     # And they keep coming, as in a run without the replay (30-40 in 15 s).
     assert len(after) >= 25, (len(after), run.base.refused())
+
+
+@pytest.mark.parametrize("sensor_clock_s", [0.0, 86400.0])
+def test_a_stalled_robot_or_a_robot_clock_ahead_never_makes_live_measurements_implausible(
+    sensor_clock_s,
+):
+    # The robot's process stalls 7 s (its samples of then are taken late, all at once), and
+    # its clock may read a day more than the base host's: the bound is on the robot's clock
+    # and bounded by its earliest samples, so neither refuses what comes after.
+    run = Run(sensor_clock_s=sensor_clock_s).run_until(4.0)
+    run.late_ns = 11 * S
+    run.run_until(12.0)
+    n0 = len(run.fresh)
+    run.run_until(20.0)
+    assert run.base.stats.implausible == 0, run.base.refused()
+    assert len(run.fresh) - n0 >= 12  # about 2 a second, as without the stall
 
 
 def test_replays_to_a_station_that_never_restarted_are_no_ops():
@@ -241,6 +264,17 @@ def test_every_checkpoint_field_is_validated_with_a_clear_error(checkpoint, fiel
         station_from_checkpoint(_resealed(snap, change), run.system, "ugv1", 9, KEY)
 
 
+def test_a_stats_counter_of_the_wrong_type_is_refused(checkpoint):
+    # Before the fix a stats field of the wrong type crashed --resume with a traceback.
+    run, snap = checkpoint
+    for bad in ("many", -1, 1.5, None, [1]):
+        def change(state, bad=bad):
+            state["stats"] = {**state["stats"], "received": bad}
+
+        with pytest.raises(ValueError, match="stats.received"):
+            station_from_checkpoint(_resealed(snap, change), run.system, "ugv1", 9, KEY)
+
+
 _values = st.recursive(
     st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=4)
     | st.binary(max_size=24),
@@ -288,6 +322,8 @@ def test_a_station_that_wakes_up_with_a_backlog_answers_the_newest_only():
     run.run_until(11.0)
     queued = [(d, run.now()) for t, d in run.sent if t >= 5 * S]
     assert len(queued) >= 25
+    # The network may have reordered them: the newest is not necessarily the last.
+    queued = [queued[i] for i in np.random.default_rng(2).permutation(len(queued))]
     out = base.receive_batch(queued)
     assert len(out) == 1
     newest = max(decode(d[:-18]).k for d, _ in queued)
