@@ -116,6 +116,9 @@ class RunResult:
         extra: dict[str, Any] = {"safe_stops": self.safe_stops, "safe_stop_s": self.safe_stop_s}
         if self.faults is not None:
             extra["faults"] = self.faults
+        if self.node is not None and self.station is not None:
+            # Every refusal by reason (the last boot of each, as the wall-clock summaries).
+            extra["refused"] = {"sensor": self.node.refused(), "base": self.station.refused()}
         return {
             "scenario": self.scenario,
             "seed": self.seed,

@@ -13,7 +13,7 @@ from wsn_ugv.app.cli import main
 
 REPO = Path(__file__).resolve().parents[3]
 SUMMARY_KEYS = {"J1", "J2", "J3", "J4", "J1_true", "J2_true", "completed", "packets",
-                "disturbance_rms_error_ratio", "energy", "safe_stops", "safe_stop_s"}
+                "disturbance_rms_error_ratio", "energy", "safe_stops", "safe_stop_s", "refused"}
 # Also in the summary (wsn_ugv/app/sim.py RunResult.summary): run identification and details.
 EXTRA_KEYS = {"scenario", "seed", "reached_end", "t_done", "t_start", "l", "NoT", "NoT_TTC",
               "units", "max_path_error_m", "dry_slots", "late_fraction"}
@@ -26,6 +26,10 @@ def _check_summary(s, scenario):
     assert isinstance(s["completed"], bool)
     # The actuator's safety watchdog never acts in a normal run.
     assert s["safe_stops"] == 0 and s["safe_stop_s"] == 0.0
+    # Nor is anything refused (every reason, the station's own included, is listed).
+    assert set(s["refused"]) == {"sensor", "base"}
+    assert {"implausible", "old_epoch", "stale", "superseded"} <= set(s["refused"]["base"])
+    assert not any(s["refused"]["base"].values()) and not any(s["refused"]["sensor"].values())
     assert set(s["packets"]) == {"sc", "ca"}
     for d in ("sc", "ca"):
         p = s["packets"][d]
