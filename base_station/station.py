@@ -247,6 +247,9 @@ class BaseStation:
         # The sensor clock's time of sample 0, as bounded by the measurements accepted: no
         # sample is taken before t0 + k NT, so min(t_ns - k NT) over them is >= the true t0.
         self._t0_ns: int | None = None
+        # (t_ns - k NT, k) of the last measurement refused for t0: a second one on its
+        # timeline shows that t0 is too tight (plausible).
+        self._t0_lead: tuple[int, int] | None = None
         self._last_y = np.zeros(2)
         # Sample-to-play delays from the switch logs (the plan start past NT).
         self.play_delay = PlayDelay(self.system.cfg["packet"]["arrival_quantile"])
@@ -302,6 +305,7 @@ class BaseStation:
             "d_hat_streamed": self._d_hat_streamed,
             "done_k": self.done_k,
             "t0_ns": self._t0_ns,
+            "t0_lead": None if self._t0_lead is None else list(self._t0_lead),
             "window": self.decoder.window.state() if isinstance(self.decoder, AuthDecoder)
             else None,
             "last_y": _arr(self._last_y),
@@ -353,7 +357,7 @@ class BaseStation:
     _FIELDS = frozenset({
         "kind", "v", "config", "robot", "sensor_epoch", "seq", "committed", "play_delay",
         "history", "sent", "switches", "u_bar", "odometry", "d_hat", "d_hat_streamed",
-        "done_k", "t0_ns", "window", "last_y", "stats", "rejected", "accepted",
+        "done_k", "t0_ns", "t0_lead", "window", "last_y", "stats", "rejected", "accepted",
     })
 
     def _load(self, st: dict) -> None:
@@ -407,6 +411,11 @@ class BaseStation:
         self._d_hat_streamed = _int(st["d_hat_streamed"], "d_hat_streamed", 0, k_max * self.N)
         self.done_k = _opt(st["done_k"], _int, "done_k", 0, k_max)
         self._t0_ns = _opt(st["t0_ns"], _int, "t0_ns", -_I63, _I63)
+        lead = st["t0_lead"]
+        if lead is not None:
+            c, lk = _list(lead, "t0_lead", 2, 2)
+            lead = (_int(c, "t0_lead", -_I63, _I63), _int(lk, "t0_lead k", 0, k_max))
+        self._t0_lead = lead
         if isinstance(self.decoder, AuthDecoder):
             if st["window"] is None:
                 raise ValueError("no replay window (a checkpoint of a station without a key)")
@@ -506,12 +515,20 @@ class BaseStation:
         return out
 
     def plausible(self, msg: Measurement, now_ns: int) -> bool:
-        """Whether sample k can have been taken by now.
+        """Whether sample k can have been taken by its own timestamp.
 
         The wire format admits any k < 2**63; one forged or corrupted k far ahead would
         otherwise make the station rebuild millions of slots and then treat every real
-        measurement as stale. A sample can be at most the elapsed time (plus h periods of
-        delay and clock slack) ahead of the committed one, and no run outlasts run.t_max.
+        measurement as stale. Sample k is taken at t0 + kNT on the sensor's clock or later,
+        so k may be at most h + 2 periods (delay and jitter slack) past ``(t_ns - t0) / NT``,
+        with t0 bounded by the smallest ``t_ns - kNT`` of this sensor boot's measurements
+        accepted so far; no run outlasts run.t_max. Both times are the sensor node's, inside
+        the MAC: no arrival time or clock of this host is involved, so the bound means the
+        same after a restart or on another host, and a replayed or delayed measurement
+        accepted first can only loosen it. One taken late (a stalled sensor) can make it too
+        tight; live traffic corrects that: a second refused measurement, of a later sample,
+        on the same timeline as the first (t_ns - kNT within the slack) is accepted and
+        lowers t0 (a corrupted k does not land on a timeline twice).
         A wheel speed beyond 4 K u_max (the plant (44) at full supply turns at K u_max) is
         a corrupted field, not a measurement: it would wreck the filter's estimate.
         """
@@ -521,9 +538,18 @@ class BaseStation:
         if max(abs(msg.w[0]), abs(msg.w[1])) > self._w_max:
             return False
         t0 = self._t0_ns
-        if t0 is not None and k * self._period_ns > msg.t_ns - t0 + (self.h + 2) * self._period_ns:
-            return False
-        return True
+        P = self._period_ns
+        slack = (self.h + 2) * P
+        if t0 is None or k * P <= msg.t_ns - t0 + slack:
+            return True
+        cand = msg.t_ns - k * P
+        lead = self._t0_lead
+        if lead is not None and k > lead[1] and abs(cand - lead[0]) <= slack:
+            self._t0_lead = None
+            self._t0_ns = min(cand, lead[0])
+            return True
+        self._t0_lead = (cand, k)
+        return False
 
     def handle_measurement(self, msg: Measurement, now_ns: int) -> ControlPacket | None:
         """Steps 1-6 of the module docstring for y_k: multiplicity (16), correction (17) with

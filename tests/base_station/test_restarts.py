@@ -146,6 +146,29 @@ def test_a_stalled_robot_or_a_robot_clock_ahead_never_makes_live_measurements_im
     assert len(run.fresh) - n0 >= 12  # about 2 a second, as without the stall
 
 
+def test_a_late_sample_replayed_first_after_a_restart_is_corrected_by_live_traffic():
+    # The robot stalled 7 s (its samples of then carry late timestamps); later the base
+    # restarts without a checkpoint and the attacker replays first the latest-taken sample
+    # of the stall. Taken as
+    # the time reference it makes the live samples look early; the second live one
+    # corrects it.
+    run = Run().run_until(3.0)
+    run.late_ns = 10 * S
+    run.run_until(10.0)
+    run.kill()
+    run.run_until(20.0)
+    run.restart(resume=False)
+    stalled = [d for t, d in run.sent if 3 * S <= t < 10 * S]
+    late = max(stalled, key=lambda d: decode(d[:-18]).t_ns - decode(d[:-18]).k * 200 * MS)
+    run.replay([late], run.now())
+    t_end = run.now()
+    n0 = len(run.fresh)
+    run.run_until(30.0)
+    after = [t for t in run.fresh[n0:] if t >= t_end]
+    assert after and after[0] - t_end <= 1 * S, (after[:1], run.base.refused())
+    assert len(after) >= 20 and run.base.stats.implausible <= 1, run.base.refused()
+
+
 def test_replays_to_a_station_that_never_restarted_are_no_ops():
     run = Run().run_until(10.0)
     answered = len(run.fresh)
@@ -392,3 +415,26 @@ def test_base_resume_refuses_a_damaged_checkpoint_with_one_line_and_exit_2(
     want = {"byte": "does not verify", "unsealed": "not authenticated",
             "other_key": "does not verify", "bad_field": "sensor_epoch"}[damage]
     assert want in lines[0], lines[0]
+
+
+def test_corrupted_sample_indexes_far_ahead_stay_refused_and_do_not_correct_the_bound():
+    # Without a key (--insecure) a bit flip can put k far ahead; two such on no common
+    # timeline must not pass as "live traffic correcting the bound".
+    from common.wire import Measurement, encode
+
+    system = _system("e")
+    st_ = BaseStation(system)
+    P = 200 * MS
+
+    def meas(seq, k, t):
+        return encode(Measurement("ugv1", seq, k, t, (0.1, 0.1), epoch=1))
+
+    for k in range(20):
+        st_.receive_datagram(meas(k, k, k * P), k * P + 40 * MS)
+    # Flipped bits of k (within run.t_max's bound: that check alone would refuse the rest).
+    for seq, (k, t) in enumerate([(20 ^ 2**7, 20 * P), (21 ^ 2**8, 21 * P),
+                                  (22 ^ 2**6, 22 * P)], start=20):
+        assert st_.receive_datagram(meas(seq, k, t), t + 40 * MS) == []
+    assert st_.stats.implausible == 3
+    assert st_.receive_datagram(meas(30, 23, 23 * P), 23 * P + 40 * MS)  # answered
+    assert st_.committed.k == 23
