@@ -24,6 +24,7 @@ import gc
 import json
 import os
 import signal
+import stat
 import sys
 import time
 from collections import Counter
@@ -236,10 +237,14 @@ class BaseProcess:
         if path is None:
             raise ValueError("--resume needs --out or --checkpoint FILE")
         try:
+            if not stat.S_ISREG(os.stat(path).st_mode):  # a FIFO would block the start
+                raise ValueError(f"--resume: {path} is not a regular file")
             raw = path.read_bytes()
         except FileNotFoundError:
             print(f"base: warning: no checkpoint {path}: starting afresh", file=sys.stderr)
             return BaseStation(self.system, args.robot, self.epoch, self.key, keep=RING)
+        except OSError as e:
+            raise ValueError(f"--resume: cannot read {path}: {e.strerror or e}") from None
         try:
             station, t_ns = station_from_checkpoint(
                 raw, self.system, args.robot, self.epoch, self.key, keep=RING

@@ -417,6 +417,24 @@ def test_base_resume_refuses_a_damaged_checkpoint_with_one_line_and_exit_2(
     assert want in lines[0], lines[0]
 
 
+def test_refusals_are_logged_at_most_once_a_second_per_reason(caplog):
+    from common.wire import Measurement, encode
+
+    st_ = BaseStation(_system("e"))
+    P = 200 * MS
+    for k in range(5):
+        st_.receive_datagram(encode(Measurement("ugv1", k, k, k * P, (0.1, 0.1), epoch=1)), k * P)
+    caplog.clear()
+    for i in range(200):  # 200 stale measurements in 0.4 s, then one more a second later
+        st_.receive_datagram(encode(Measurement("ugv1", 10 + i, 1, P, (0.1, 0.1), epoch=1)),
+                             5 * P + i * 2 * MS)
+    st_.receive_datagram(encode(Measurement("ugv1", 300, 1, P, (0.1, 0.1), epoch=1)),
+                         5 * P + 1500 * MS)
+    lines = [r.getMessage() for r in caplog.records if "refused stale" in r.getMessage()]
+    assert st_.stats.stale == 201 and len(lines) == 2, lines
+    assert "(+199 similar suppressed)" in lines[1]
+
+
 def test_corrupted_sample_indexes_far_ahead_stay_refused_and_do_not_correct_the_bound():
     # Without a key (--insecure) a bit flip can put k far ahead; two such on no common
     # timeline must not pass as "live traffic correcting the bound".
