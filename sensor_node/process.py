@@ -312,7 +312,8 @@ class SensorProcess:
         st = node.stats
         # Every datagram that reached the radio costs its reception, whatever it holds.
         self.sizes["received"][len(data)] += 1
-        n_rtt, n_late = len(st.rtt_ns), st.control_stale + st.control_expired + st.control_outdated
+        n_rtt, n_late = len(st.rtt_ns), st.control_stale + st.control_expired
+        n_outdated = st.control_outdated
         msg = node.receive_datagram(data, now)
         if now - self._refused_logged_ns >= REFUSED_EVERY_NS:
             refused = node.refused()
@@ -321,7 +322,8 @@ class SensorProcess:
                 self.sink.log_refused(now, refused)
         if msg is None:
             return
-        late = st.control_stale + st.control_expired + st.control_outdated > n_late
+        late = st.control_stale + st.control_expired > n_late
+        late = late or st.control_outdated > n_outdated  # a plan made before a stop: not played
         self.sink.log_packet(now, "ca", "late" if late else "delivered", msg.seq)
         if len(node.stats.rtt_ns) > n_rtt:
             self.sink.log_rtt(now, msg.k, node.stats.rtt_ns.last)

@@ -316,7 +316,7 @@ def test_key_file_formats():
     [
         (b"", "empty"),
         (b"\n", "empty"),
-        (os.urandom(16).hex().encode(), "too short: 16 bytes"),
+        (bytes(range(16)).hex().encode(), "too short: 16 bytes"),
         (b"\xff" * 31, "not a hex key: 0xff at offset 0"),
         (b"abc", "odd number"),
         (b"0" * 5000, "not a key file"),
