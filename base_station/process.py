@@ -160,11 +160,12 @@ class BaseProcess:
     def __init__(self, args: argparse.Namespace) -> None:
         cfg = load_config(args.config)
         self.scenario = resolve_scenario(cfg, args.scenario)
+        # No key (and no --insecure) is a usage error, exit 2: said before the controller
+        # design (seconds of python-control), not after it.
+        self.key = key_from_args(args, "base")
         self.system = build_system(self.scenario)
         self.args = args
         self.out = Path(args.out) if args.out else None
-        # No key (and no --insecure) is a usage error, exit 2.
-        self.key = key_from_args(args, "base")
         self.checkpoint_path: Path | None = (
             Path(args.checkpoint)
             if args.checkpoint

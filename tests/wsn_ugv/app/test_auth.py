@@ -70,16 +70,31 @@ def test_a_process_without_a_key_refuses_to_start_and_says_how_to_fix_it(cmd):
         (None, "cannot read key file"),
     ],
 )
-def test_an_unusable_key_file_is_a_clear_error(tmp_path, content, message):
+def test_an_unusable_key_file_is_a_clear_error(tmp_path, capsys, content, message):
     f = tmp_path / "key"
     if content is not None:
         f.write_bytes(content)
         f.chmod(0o600)
+    # In the process (the exit code of a real process is the previous test's): the same
+    # parsing and the same words, without three interpreter start-ups per case.
     for cmd in ("sensor", "base"):
-        r = _cli(cmd, "--key-file", str(f), "--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9")
-        assert r.returncode == 2 and message in r.stderr and str(f) in r.stderr, r.stderr
-    r = _cli("sensor", "--key-file", str(f), "--insecure")
-    assert r.returncode == 2
+        rc, err = _in_process(capsys, cmd, "--key-file", str(f), "--listen", "127.0.0.1:0",
+                              "--peer", "127.0.0.1:9")
+        assert rc == 2 and message in err and str(f) in err, err
+    rc, _ = _in_process(capsys, "sensor", "--key-file", str(f), "--insecure")
+    assert rc == 2
+
+
+def _in_process(capsys, *argv: str) -> tuple[int, str]:
+    """`wsn-ugv ARGV` in this process: its exit code and standard error."""
+    from wsn_ugv.app.cli import main
+
+    capsys.readouterr()
+    try:
+        rc = main(list(argv))
+    except SystemExit as e:
+        rc = e.code
+    return rc, capsys.readouterr().err
 
 
 def _pair(tmp_path: Path, sensor_key: list[str], base_key: list[str], env: dict | None = None):
