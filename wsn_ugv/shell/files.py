@@ -55,15 +55,26 @@ def flatten(rec: Any) -> dict[str, Any]:
     return out
 
 
-def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+def write_bytes_atomic(path: str | Path, data: bytes, durable: bool = False) -> None:
     """Write bytes so that a reader (or a process restarted after a kill -9 mid-write) sees
     either the old file or the new one, never half of one: a temporary file, then
-    ``os.replace``."""
+    ``os.replace``. ``durable``: also survive a host crash or power loss (fsync of the
+    file before the rename and of the folder after it), for state whose loss breaks a
+    promise (a boot epoch must never be handed out twice)."""
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp")
     with open(tmp, "wb") as f:
         f.write(data)
+        if durable:
+            f.flush()
+            os.fsync(f.fileno())
     os.replace(tmp, p)
+    if durable:
+        fd = os.open(p.parent, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def write_json_atomic(path: str | Path, obj: Any) -> None:
@@ -111,7 +122,7 @@ def next_boot_epoch(path: str | Path | None, clock_ns: int) -> int:
         raise ValueError(f"boot epoch {epoch} would reach 2**62")
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
-        write_bytes_atomic(p, f"{epoch}\n".encode())
+        write_bytes_atomic(p, f"{epoch}\n".encode(), durable=True)
     except OSError as e:
         raise ValueError(f"boot epoch file {p}: cannot write it: {e.strerror or e}") from None
     return epoch

@@ -165,3 +165,21 @@ def test_a_process_restarted_after_a_clock_step_back_is_served_and_old_boots_are
     received = base.stats.received
     assert base.receive_datagram(stale, 10**9) == []
     assert base.refused()["replay"] == 1 and base.stats.received == received
+
+
+def test_a_boot_epoch_is_on_disk_before_it_is_handed_out(tmp_path, monkeypatch):
+    """A host crash right after a boot must not lose the epoch (the next boot would hand
+    it out again if the clock stepped back): the file and its folder are fsynced."""
+    import os
+
+    synced: list[str] = []
+    real = os.fsync
+
+    def fsync(fd):
+        synced.append(os.readlink(f"/proc/self/fd/{fd}"))
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    f = tmp_path / "boot.epoch"
+    next_boot_epoch(f, 1000)
+    assert str(f.with_name(f.name + ".tmp")) in synced and str(tmp_path) in synced, synced
