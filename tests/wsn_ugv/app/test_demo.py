@@ -90,6 +90,11 @@ def _check_agreement(demo: DemoRun) -> agreement.Agreement:
     assert not a.schedule_mismatches, a.schedule_mismatches[:10]
     assert a.compared["sc"] >= 50 and a.compared["ca"] >= 30, a.compared
     assert a.explained, f"the run diverged with no datagram to explain it: {a.describe()}"
+    # The host delays some datagrams (its stalls fill the tail), not the typical one: a
+    # median excess of a tenth of a slot is the product's own (a proxy or a shell that
+    # holds datagrams back), whatever the host did.
+    for leg, ex in a.excess_ms.items():
+        assert len(ex) > 20 and np.median(ex) < 10.0, (leg, a.describe())
     if a.first_divergent_slot is None:
         for k in agreement.INDEXES:
             assert s[k] == pytest.approx(a.virtual[k], rel=1e-9, abs=0.0), k
