@@ -7,11 +7,18 @@ also measures the end-to-end error: its one-way delay (kernel receive timestamp 
 minus the delay the proxy sampled (from the --trace CSV, joined by sequence number), which
 adds the loopback and socket-read latencies the proxy cannot see.
 
+Every run also reports the host probe of the proxy (wsn_ugv/shell/hostprobe.py): the wake-up
+lateness of a timerfd at the proxy's own policy, priority and CPUs, in the same run, its
+steal time and stalls, and the ratio added error p99 / host timer p99 (the goal: <= 1.5).
+
 Configurations (same run, same machine):
   asyncio         loop.call_at release timer, no advance (the plain-asyncio baseline)
-  timerfd         one absolute timerfd, no advance
-  timerfd+auto    timerfd with the learnt timer advance (the proxy's default)
-  timerfd+auto+rt the same under SCHED_FIFO 10 (--rt-priority; needs root)
+  timerfd         one absolute timerfd, no advance, no spin, normal priority
+  timerfd+auto    timerfd with the learnt timer advance (the default before the spin)
+  timerfd+auto+rt the same under SCHED_FIFO 10 and mlockall (needs root)
+  spin            the default: SCHED_FIFO 10 and mlockall where permitted, the learnt
+                  advance and a 200 us release spin
+  spin+cpu1       the same pinned to CPU 1 (the probe sender left on the others)
 
 Usage: .venv/bin/python benchmarks/bench_netem.py [--rates 200,2000,10000] [--duration 5]
        [--json benchmarks/results/netem.json]
@@ -38,11 +45,15 @@ sys.path.insert(0, str(ROOT))
 from netem.probe import open_probe_socket, run_probe  # noqa: E402
 from wsn_ugv.shell.rtclock import summarize_ns  # noqa: E402
 
+_OFF = ["--rt-priority", "off", "--release-spin", "0"]
 CONFIGS = {
-    "asyncio": ["--timer", "asyncio", "--timer-advance", "0"],
-    "timerfd": ["--timer", "timerfd", "--timer-advance", "0"],
-    "timerfd+auto": ["--timer", "timerfd", "--timer-advance", "auto"],
-    "timerfd+auto+rt": ["--timer", "timerfd", "--timer-advance", "auto", "--rt-priority", "10"],
+    "asyncio": ["--timer", "asyncio", "--timer-advance", "0", *_OFF],
+    "timerfd": ["--timer", "timerfd", "--timer-advance", "0", *_OFF],
+    "timerfd+auto": ["--timer", "timerfd", "--timer-advance", "auto", *_OFF],
+    "timerfd+auto+rt": ["--timer", "timerfd", "--timer-advance", "auto", "--rt-priority", "10",
+                        "--release-spin", "0"],
+    "spin": [],
+    "spin+cpu1": ["--cpus", "1"],
 }
 
 
@@ -106,6 +117,13 @@ def one_run(rate, config, duration, eta, phi, seed, tmp):
         "proxy_runqueue_wait_ms": st.get("runqueue_wait_ms"),
         "host_steal_ms": st.get("host_steal_ms"),
         "proxy_cpu_s": st.get("cpu_s"),
+        "release_spin_us": st.get("release_spin_us"),
+        "host": st.get("host"),
+        "added_error_excl_host_stalls_us": st.get("added_error_excl_host_stalls_us"),
+        "sends_in_host_stalls": st.get("sends_in_host_stalls"),
+        "added_error_over_host_p99": st.get("added_error_over_host_p99"),
+        "host_limited": st.get("host_limited"),
+        "host_noise_share": st.get("host_noise_share"),
         "proxy_uptime_s": st.get("uptime_s"),
     }
 
@@ -135,7 +153,8 @@ def main():
             ap.error(f"unknown config {c!r}")
     results = []
     print(f"{'rate/s':>7} {'config':>15} | proxy added error us: {'p50':>5} {'p99':>8} "
-          f"{'max':>8} | end-to-end us: {'p50':>5} {'p99':>8} {'max':>8} | stalls cpu% runq-ms")
+          f"{'max':>8} | end-to-end us: {'p50':>5} {'p99':>8} {'max':>8} | stalls cpu% runq-ms"
+          f" | host timer us: {'p50':>5} {'p99':>8} {'max':>8} steal% | ratio")
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             # Interleave configurations so slow drifts of the host hit all of them alike.
@@ -145,7 +164,10 @@ def main():
                 cpu = 100 * r["proxy_cpu_s"] / r["proxy_uptime_s"] if r["proxy_uptime_s"] else 0
                 print(f"{rate:7.0f} {config:>15} | {'':22}{fmt(r['added_error_us'])} | "
                       f"{'':15}{fmt(r['end_to_end_error_us'])} | {r['stalls']:6d} {cpu:4.0f} "
-                      f"{r['proxy_runqueue_wait_ms'] or 0:7.1f}",
+                      f"{r['proxy_runqueue_wait_ms'] or 0:7.1f} | {'':15}"
+                      f"{fmt((r['host'] or {}).get('timer_wake_us'))} "
+                      f"{(r['host'] or {}).get('steal_percent') or 0:5.1f} | "
+                      f"{r['added_error_over_host_p99'] or float('nan'):5.2f}",
                       flush=True)
     out = {
         "benchmark": "netem proxy added error (actual - scheduled send), loopback",

@@ -76,8 +76,8 @@ from wsn_ugv.shell.args import (
     dest_addr_arg,
     name_arg,
     parse_addr,
-    use_rt_priority,
 )
+from wsn_ugv.shell.hostprobe import apply_realtime
 from wsn_ugv.shell.keyfiles import control_token_for
 
 __all__ = ["add_arguments", "run", "NetemProxy", "LinkSpec", "parse_addr"]
@@ -207,7 +207,10 @@ class NetemProxy:
                 # e.g. a queued ICMP error; the proxy only relays bytes, so count and go on.
                 svc.recv_errors += 1
                 break
-            svc.arrive(direction, data, time.monotonic_ns())
+            t = time.monotonic_ns()
+            svc.arrive(direction, data, t)
+            if t >= svc.release_due_ns:
+                svc.release_due()
         svc.arrivals_done()
 
     def handle_command(self, req: Any) -> dict[str, Any]:
@@ -310,7 +313,8 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
         print(f"netem: error: {e}", file=sys.stderr)
         return 2
 
-    rt = use_rt_priority(args.rt_priority)
+    realtime = apply_realtime("netem", args.rt_priority, args.cpus)
+    rt = realtime["rt_priority"]
 
     from wsn_ugv.shell.viz import sink_from_args
 
@@ -329,6 +333,8 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
             stall_threshold_ms=args.stall_threshold_ms,
             sink=sink,
             control_token=token,
+            spin_ns=args.release_spin,
+            host_probe=args.host_probe,
         )
         # Startup garbage is long-lived: keep the collector from re-scanning it mid-run (a full
         # collection with scipy loaded takes ~20 ms, so do it before anything is timed).
@@ -350,6 +356,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
             "control": addr_str(control.getsockname()) if control else None,
             "timer": proxy.timer_backend,
             "rt_priority": rt,
+            "realtime": realtime,
             "pid": os.getpid(),
         }
         print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from common.limits import MAX_UDP_PAYLOAD
-from common.stats import clean
+from common.stats import Reservoir, clean
 from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import MODES, TraceDelay
 from netem.duplicate import Duplication
@@ -44,6 +44,7 @@ from wsn_ugv.shell.args import (
     advance_arg,
     bind_addr_arg,
     cap_arg,
+    cpus_arg,
     delay_trace_arg,
     gemodel_arg,
     positive_seconds_arg,
@@ -51,10 +52,12 @@ from wsn_ugv.shell.args import (
     rt_priority_arg,
     seconds_arg,
     seed_arg,
+    spin_us_arg,
     threshold_ms_arg,
     unit_prob_arg,
 )
 from wsn_ugv.shell.files import write_json_atomic
+from wsn_ugv.shell.hostprobe import HostProbe, host_limited, host_ratio
 from wsn_ugv.shell.keyfiles import authorize
 from wsn_ugv.shell.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
 
@@ -70,6 +73,16 @@ SOCKET_BUFFER = 4 * 1024 * 1024
 ADVANCE_WINDOW = 256
 ADVANCE_UPDATE_EVERY = 32
 MAX_AUTO_ADVANCE_NS = 500_000
+#: The release spin (see NetemService) and the SCHED_FIFO priority used where permitted.
+DEFAULT_SPIN_NS = 200_000
+DEFAULT_RT_PRIORITY = 10
+# One timer callback spins and sends at most this long before it lets the loop read arrivals.
+MAX_BURST_NS = 1_000_000
+# The spin may use at most this share of the wall time (a token bucket, up to SPIN_BUCKET_NS
+# saved): at high rates the releases come faster than a spin each, and spinning for all of them
+# would take the whole core and let the queue drift; there the timer and the advance remain.
+SPIN_SHARE = 0.2
+SPIN_BUCKET_NS = 20_000_000
 #: The random stream of each direction: SeedSequence([seed, stream, ...]).
 STREAMS = {"sc": 0, "ca": 1}
 #: Per-direction model flags (``--sc-eta`` ...), also accepted without the prefix.
@@ -153,10 +166,22 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
                      help="wake this many us before each release and send what is due by "
                           "then; 'auto' (default) learns the median timer wake-up latency so "
                           "the proxy's added error is centred on 0; 0 disables")
-    out.add_argument("--rt-priority", type=rt_priority_arg, metavar="N",
-                     help="run the proxy under SCHED_FIFO priority N (1-99; needs root or "
-                          "CAP_SYS_NICE). Cuts the run-queue waits behind the other processes "
-                          "on a small machine; safe because the proxy never spins")
+    out.add_argument("--rt-priority", type=rt_priority_arg, default=DEFAULT_RT_PRIORITY,
+                     metavar="N|off",
+                     help=f"run the proxy under SCHED_FIFO priority N (1-99; default "
+                          f"{DEFAULT_RT_PRIORITY} where permitted: root or CAP_SYS_NICE, one "
+                          "line on stderr when not) with its memory locked (mlockall); 'off' "
+                          "keeps the normal policy. Cuts the run-queue waits behind the other "
+                          "processes on a small machine; the release spin is bounded per wake-up")
+    out.add_argument("--release-spin", type=spin_us_arg, default=DEFAULT_SPIN_NS, metavar="US",
+                     help=f"wake this many us before a release and busy-wait the rest, sending "
+                          f"in one wake-up whatever comes due within it (default "
+                          f"{DEFAULT_SPIN_NS // 1000}; 0: no spin, the timer alone)")
+    out.add_argument("--cpus", type=cpus_arg, metavar="LIST",
+                     help="pin the proxy (and its host probe) to these CPUs, e.g. '1' or '0,1'")
+    out.add_argument("--host-probe", action=argparse.BooleanOptionalAction, default=True,
+                     help="measure the host's own timer wake-up lateness beside the proxy, "
+                          "same policy and CPUs (wsn_ugv.shell.hostprobe; default on)")
     out.add_argument("--stall-monitor", action=argparse.BooleanOptionalAction, default=True,
                      help="detect process stalls > 5 ms and report them separately "
                           "(default on)")
@@ -279,6 +304,8 @@ def open_trace(path: str | None) -> TraceWriter | None:
     return TraceWriter(path, flush_every=1 << 30) if path else None
 
 
+_NEVER = 1 << 62
+
 # -- the driver ---------------------------------------------------------------------------------
 
 
@@ -308,6 +335,8 @@ class NetemService:
         sink: Any = None,
         extra_stats: Callable[[], dict[str, Any]] | None = None,
         control_token: bytes | None = None,
+        spin_ns: int = DEFAULT_SPIN_NS,
+        host_probe: bool = True,
     ) -> None:
         missing = set(engine.links) - set(senders)
         if missing:
@@ -329,17 +358,33 @@ class NetemService:
             self._on_timer, self._loop, "auto" if timer == "timerfd" else "asyncio"
         )
         self.monitor = StallMonitor(threshold_ms=stall_threshold_ms) if stall_monitor else None
-        # Timer advance: arm this much before the release and send what is due within it, so
-        # the kernel+loop wake-up latency (~0.1 ms median here) is not added to every delay.
-        # "auto" learns it (median of the last ADVANCE_WINDOW wake-ups); no spinning involved.
+        # The host's own timer beside this loop (same policy, same CPUs), so the added error
+        # is judged against what the host allows in the same run.
+        self.host_probe = HostProbe(stall_threshold_ms=stall_threshold_ms) if host_probe else None
+        self.host: dict[str, Any] | None = None
+        # Release spin: the timer is armed spin_ns before the release and the rest is a busy
+        # wait, so the timer's wake-up jitter up to spin_ns never reaches the datagram; what
+        # comes due within the spin window is sent in the same wake-up.
+        if not 0 <= spin_ns <= 2_000_000:
+            raise ValueError(f"spin_ns must be in [0, 2e6], got {spin_ns}")
+        self.spin_ns = int(spin_ns)
+        self.spun = 0
+        self.spin_skipped = 0
+        self._spin_tokens = float(SPIN_BUCKET_NS)
+        self._spin_t = time.monotonic_ns()
+        # Timer advance: release this much before the scheduled time, so the fixed cost from
+        # the wake-up (or the end of the spin) to the send is not added to every delay.
+        # "auto" learns it: the advance moves by the median added error of the last
+        # ADVANCE_WINDOW sends, which centres the error on zero.
         self.advance_mode = advance
         self.advance_ns = 0 if advance == "auto" else int(advance)
-        self._wake_lat: deque[int] = deque(maxlen=ADVANCE_WINDOW)
+        self._recent_err: deque[int] = deque(maxlen=ADVANCE_WINDOW)
         self._wakes_since_update = 0
-        self.wake_latency_ns = array("q")
+        self.wake_latency_ns = Reservoir()
         self._armed_ns: int | None = None
         self._armed_in_future = False
         self.sched_ns = array("q")
+        self.release_due_ns = _NEVER
         self.actual_ns = array("q")
         self.send_errors = 0
         self.recv_errors = 0
@@ -380,6 +425,8 @@ class NetemService:
             self.add_reader(self.control_sock.fileno(), self._on_control)
         if self.monitor is not None:
             self.monitor.start()
+        if self.host_probe is not None:
+            self.host_probe.start()
 
     # -- data path --------------------------------------------------------------------------
 
@@ -416,62 +463,105 @@ class NetemService:
             if self._timer.deadline_ns is not None:
                 self._timer.disarm()
             self._armed_ns = None
+            self.release_due_ns = _NEVER
             return
-        t -= self.advance_ns
+        self.release_due_ns = t - self.advance_ns
+        t -= self.advance_ns + self.spin_ns
         if t != self._timer.deadline_ns:
             self._timer.arm(t)
             self._armed_ns = t
             # Only wake-ups from a future deadline measure the wake-up latency.
             self._armed_in_future = t > time.monotonic_ns()
 
-    def _learn_advance(self, woke: int, first_sent: int | None) -> None:
-        if self._armed_ns is None or not self._armed_in_future:
+    def _rearm_at(self, t: int) -> None:
+        self._timer.arm(t)
+        self._armed_ns = t
+        self._armed_in_future = t > time.monotonic_ns()
+
+    def _learn_advance(self, n_before: int) -> None:
+        if self.advance_mode != "auto":
             return
-        self.wake_latency_ns.append(woke - self._armed_ns)
-        if self.advance_mode != "auto" or first_sent is None:
+        n = len(self.actual_ns)
+        if n == n_before:
             return
-        # Learn from the first send rather than the wake-up, so the advance also covers the
-        # callback and send overhead: the first datagram of a wake-up is then on time.
-        self._wake_lat.append(first_sent - self._armed_ns)
+        # The first send of a wake-up: the one the timer (and the spin) aimed at.
+        self._recent_err.append(self.actual_ns[n_before] - self.sched_ns[n_before])
         self._wakes_since_update += 1
         if self._wakes_since_update >= ADVANCE_UPDATE_EVERY:
             self._wakes_since_update = 0
-            # The median centres the added error on zero; clipping keeps a burst of stalls
-            # from making the proxy send far too early.
-            med = int(np.median(np.fromiter(self._wake_lat, dtype=np.int64)))
-            self.advance_ns = min(max(med, 0), MAX_AUTO_ADVANCE_NS)
+            med = int(np.median(np.fromiter(self._recent_err, dtype=np.int64)))
+            # Clipping keeps a burst of stalls from making the proxy send far too early.
+            self.advance_ns = min(max(self.advance_ns + med, 0), MAX_AUTO_ADVANCE_NS)
+            self._recent_err.clear()
 
-    def _on_timer(self) -> None:
-        self.wakeups += 1
-        sent: list[PacketRecord] = []
+    def release_due(self) -> None:
+        """Send what is due now, from a port's read loop: a long batch of arrivals then never
+        holds back a release until the loop gets to the timer."""
+        self._on_timer(from_timer=False)
+
+    def _on_timer(self, from_timer: bool = True) -> None:
+        mono = time.monotonic_ns
+        woke = mono()
+        if from_timer:
+            self.wakeups += 1
+            if self._armed_ns is not None and self._armed_in_future:
+                self.wake_latency_ns.append(woke - self._armed_ns)
         n_before = len(self.actual_ns)
-        now = woke = time.monotonic_ns()
+        engine = self.engine
         senders = self.senders
-        # Loop: sending takes time, so more releases may have come due meanwhile.
+        sched_append, actual_append = self.sched_ns.append, self.actual_ns.append
+        advance, spin = self.advance_ns, self.spin_ns
+        keep = self.sink is not None or self.trace is not None
+        released: list[PacketRecord] = []
+        # Loop: sending takes time, so more releases may have come due meanwhile; what is due
+        # within the spin window is waited for here rather than through another timer wake-up.
         while True:
-            due = self.engine.handle_timer(now + self.advance_ns)
-            if not due:
+            nxt = engine.get_timer()
+            if nxt is None:
                 break
-            for direction, data, rec in due:
+            target = nxt - advance
+            now = mono()
+            if target > now:
+                if target - now > spin or now - woke > MAX_BURST_NS:
+                    break
+                tokens = min(self._spin_tokens + (now - self._spin_t) * SPIN_SHARE,
+                             SPIN_BUCKET_NS)
+                self._spin_t = now
+                if tokens < target - now:
+                    # Out of spin budget: wait for this one on the timer instead.
+                    self._spin_tokens = tokens
+                    self.spin_skipped += 1
+                    self._rearm_at(target)
+                    break
+                self._spin_tokens = tokens - (target - now)
+                self.spun += 1
+                while mono() < target:
+                    pass
+                now = target
+            for direction, data, rec in engine.handle_timer(now + advance):
                 try:
                     senders[direction](data)
                 except OSError:
                     # Full send buffer, unreachable, a failed put: counted, never fatal.
                     self.send_errors += 1
-                t = time.monotonic_ns()
-                self.sched_ns.append(rec.t_out_ns)  # type: ignore[arg-type]
-                self.actual_ns.append(t)
-                sent.append(replace(rec, t_out_ns=t))
-            now = time.monotonic_ns()
-        self._learn_advance(woke, self.actual_ns[n_before] if sent else None)
-        self._armed_ns = None
-        self._rearm()
+                sched_append(rec.t_out_ns)  # type: ignore[arg-type]
+                actual_append(mono())
+                if keep:
+                    released.append(rec)
+        self._learn_advance(n_before)
+        if self._timer.deadline_ns is None or not from_timer:
+            self._armed_ns = None
+            self._rearm()
+        if not released:
+            return
+        # Records, Rerun and trace after sending, so none of it delays a release in the batch.
+        actual = self.actual_ns
+        recs = [replace(rec, t_out_ns=actual[n_before + i]) for i, rec in enumerate(released)]
         if self.sink is not None:
-            for rec in sent:
+            for rec in recs:
                 self.sink.log_packet(rec.t_out_ns, rec.direction, "delivered", rec.seq)
-        # Trace after sending so disk writes never delay a release in the same batch.
-        if self.trace is not None and sent:
-            for rec in sent:
+        if self.trace is not None:
+            for rec in recs:
                 self.trace.write(rec)
             self.trace.flush()
 
@@ -562,9 +652,46 @@ class NetemService:
             mon = self.monitor.summary()
             mon["events"] = mon["events"][:events]
             out["stall_monitor"] = mon
+        out["release_spin_us"] = self.spin_ns / 1e3
+        out["spun"] = self.spun
+        out["spin_skipped"] = self.spin_skipped
+        if self.host is not None:
+            out.update(self._host_stats(err, sched, actual))
         if self.extra_stats is not None:
             out.update(self.extra_stats())
         return out
+
+    def _host_stats(self, err: np.ndarray, sched: np.ndarray, actual: np.ndarray
+                    ) -> dict[str, Any]:
+        """The host probe's figures beside the added error: the ratio of the p99s, whether
+        the host's noise limited the run, and the error without the host's stalls."""
+        host = self.host or {}
+        out: dict[str, Any] = {"host": host}
+        windows = host.get("stalls", {}).get("windows_ns", []) if self.host_probe else []
+        all_windows = self.host_probe.stall_windows() if self.host_probe else windows
+        if all_windows and err.size:
+            # A send overlaps a stall if it was due before the stall ended and went after
+            # it began.
+            hit = np.zeros(err.size, dtype=bool)
+            for a, b in all_windows:
+                hit |= (sched <= b) & (actual >= a)
+            out["added_error_excl_host_stalls_us"] = summarize_ns(err[~hit])
+            out["sends_in_host_stalls"] = int(hit.sum())
+        else:
+            out["added_error_excl_host_stalls_us"] = summarize_ns(err)
+            out["sends_in_host_stalls"] = 0
+        p99 = out["added_error_excl_host_stalls_us"]["p99"]
+        out["added_error_over_host_p99"] = host_ratio(p99, host)
+        means = [(ls["delay_ms"]["mean"], ls["delivered"]) for ls in self.engine.stats()[
+            "links"].values() if ls["delay_ms"]["mean"] is not None and ls["delivered"]]
+        n = sum(k for _, k in means)
+        mean_s = sum(m * k for m, k in means) / n / 1e3 if n else None
+        out.update(host_limited(host, mean_s))
+        return out
+
+    def stall_windows(self) -> list[tuple[int, int]]:
+        """The host probe's stall windows (monotonic ns), after :meth:`close`."""
+        return self.host_probe.stall_windows() if self.host_probe is not None else []
 
     def close(self) -> None:
         """Stop reading, account for pending datagrams, flush the trace; idempotent."""
@@ -577,6 +704,8 @@ class NetemService:
         self._timer.close()
         if self.monitor is not None:
             self.monitor.stop()
+        if self.host_probe is not None:
+            self.host = self.host_probe.stop()
         for rec in self.engine.pending():
             self.pending_at_exit += 1
             if self.trace is not None:

@@ -45,6 +45,7 @@ from netem.engine import NetemEngine
 from netem.link import Link
 from netem.loss import BernoulliLoss
 from netem.service import (
+    DEFAULT_SPIN_NS,
     STREAMS,
     NetemService,
     UsageError,
@@ -60,7 +61,7 @@ from netem.service import (
     wait_for_stop,
 )
 from netem.trace import TraceWriter
-from wsn_ugv.shell.args import use_rt_priority
+from wsn_ugv.shell.hostprobe import apply_realtime
 from wsn_ugv.shell.keyfiles import control_token_for
 from wsn_ugv.shell.transport import (
     ZenohSettings,
@@ -111,6 +112,8 @@ class ZenohRelay:
         stall_threshold_ms: float = 5.0,
         sink: Any = None,
         control_token: bytes | None = None,
+        spin_ns: int = DEFAULT_SPIN_NS,
+        host_probe: bool = True,
     ) -> None:
         keys = robot_keys(robot)
         unknown = set(models) - set(STREAMS)
@@ -136,7 +139,8 @@ class ZenohRelay:
         self._service_kw = dict(trace=trace, control_sock=control_sock, timer=timer,
                                 stall_monitor=stall_monitor, advance=advance,
                                 stall_threshold_ms=stall_threshold_ms, sink=sink,
-                                control_token=control_token)
+                                control_token=control_token, spin_ns=spin_ns,
+                                host_probe=host_probe)
         self.trace = trace
         self.service: NetemService | None = None
         self._closed = False
@@ -272,6 +276,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
             trace=trace, control_sock=control, timer=args.timer,
             stall_monitor=args.stall_monitor, advance=args.timer_advance,
             stall_threshold_ms=args.stall_threshold_ms, sink=sink, control_token=token,
+            spin_ns=args.release_spin, host_probe=args.host_probe,
         )
     except (OSError, ValueError) as e:  # e.g. a zenoh endpoint in use, a bad config file
         if control is not None:
@@ -282,7 +287,8 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         print(f"netem: error: {e}", file=sys.stderr)
         return 1
 
-    rt = use_rt_priority(args.rt_priority)
+    realtime = apply_realtime("netem", args.rt_priority, args.cpus)
+    rt = realtime["rt_priority"]
 
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -297,6 +303,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         ready = relay.ready_info()
         ready["control"] = addr_str(control.getsockname()) if control else None
         ready["rt_priority"] = rt
+        ready["realtime"] = realtime
         ready["pid"] = os.getpid()
         print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         await wait_for_stop(stop, args.duration, args.stop_when)

@@ -20,6 +20,7 @@ __all__ = [
     "parse_addr", "DEFAULT_HOST", "MAX_SECONDS", "MAX_ADVANCE_NS",
     "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
     "prob_arg", "seed_arg", "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
+    "spin_us_arg", "cpus_arg",
     "use_rt_priority", "unit_prob_arg", "gemodel_arg", "delay_trace_arg",
 ]
 
@@ -184,8 +185,10 @@ def advance_arg(text: str) -> str | int:
     return int(v * 1e3)
 
 
-def rt_priority_arg(text: str) -> int:
-    """argparse type: a SCHED_FIFO priority, 1-99."""
+def rt_priority_arg(text: str) -> int | None:
+    """argparse type: a SCHED_FIFO priority, 1-99, or 'off' (None: the normal policy)."""
+    if text.strip().lower() in ("off", "none", "0"):
+        return None
     try:
         v = int(text)
     except ValueError:
@@ -193,6 +196,31 @@ def rt_priority_arg(text: str) -> int:
     if not 1 <= v <= 99:
         raise argparse.ArgumentTypeError(f"{text!r}: SCHED_FIFO priorities are 1..99")
     return v
+
+
+def spin_us_arg(text: str) -> int:
+    """argparse type: a release spin in us, 0-2000 (returned in ns)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of us") from None
+    if not math.isfinite(v) or not 0 <= v <= 2000:
+        raise argparse.ArgumentTypeError(f"{text!r}: the release spin must be in [0, 2000] us")
+    return int(v * 1e3)
+
+
+def cpus_arg(text: str) -> set[int]:
+    """argparse type: a CPU list such as '1' or '0,2-3' (a subset of the CPUs online)."""
+    cpus: set[int] = set()
+    try:
+        for part in text.split(","):
+            a, _, b = part.strip().partition("-")
+            cpus.update(range(int(a), int(b or a) + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a CPU list like 0,2-3") from None
+    if not cpus or min(cpus) < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a CPU list like 0,2-3")
+    return cpus
 
 
 def threshold_ms_arg(text: str) -> float:

@@ -1,0 +1,370 @@
+"""The host's own timing limit, measured beside a wall-clock process in the same run.
+
+No user-space loop wakes up more precisely than the host lets a timer wake up: a run's added
+error (netem) or actuation lateness (sensor node) is only meaningful beside the wake-up
+lateness of a timer of the same kind, at the same scheduling policy and priority, on the same
+CPUs, at the same moment.  :class:`HostProbe` measures exactly that: a child process (so the
+measured lateness is never the parent's own work or its GIL) that inherits the parent's
+policy, priority and CPU affinity, arms one absolute CLOCK_MONOTONIC timerfd every
+``period_s`` with 1 ns timer slack, waits on it in epoll (as the parent's asyncio loop does)
+and records how late each wake-up is.  A wake-up later than ``stall_threshold_ms`` is a host
+stall (its window is kept, so measurements taken in it can be set apart).  The parent adds the
+steal time of its CPUs from /proc/stat over the same interval.
+
+:meth:`HostProbe.summary` is the ``host`` object of ``netem_stats.json``, the sensor and
+base summaries and ``summary.json``::
+
+    {"timer_wake_us": {"n", "p50", "p99", "max"}, "steal_percent", "stalls": {"count",
+     "total_ms", "max_ms", "threshold_ms", "share", "windows_ns"}, "probe": {"period_us",
+     "cpu_percent", "policy", "priority", "cpus", "uptime_s"}}
+
+:func:`host_ratio` and :func:`host_limited` turn it into the figures a run is judged by.
+
+This file is run as a script for the child (``python hostprobe.py --child ...``): it imports
+only the standard library, so the child starts in a few tens of ms.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import json
+import os
+import select
+import subprocess
+import sys
+import time
+from typing import Any
+
+__all__ = [
+    "HostProbe",
+    "host_ratio",
+    "host_limited",
+    "HOST_NOISE_SHARE",
+    "apply_realtime",
+    "in_windows",
+]
+
+#: A run is ``host_limited`` when the host timer's p99 exceeds this share of the mean delay.
+HOST_NOISE_SHARE = 0.05
+# Histogram of the lateness in 1 us bins up to this bound (exact p50/p99 in bounded memory,
+# however long the run); later wake-ups are kept one by one (they are stalls or near).
+_HIST_US = 20_000
+_MAX_WINDOWS = 1000
+
+
+def _child(period_ns: int, threshold_ns: int, fifo: int) -> int:
+    """The probe's loop: until stdin closes, then one JSON line on stdout."""
+    if fifo > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
+        except OSError:
+            pass
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+    class Ts(ctypes.Structure):
+        _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+    class Its(ctypes.Structure):
+        _fields_ = [("it_interval", Ts), ("it_value", Ts)]
+
+    libc.prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK 1 ns, as the parents' loops
+    fd = libc.timerfd_create(1, os.O_NONBLOCK | os.O_CLOEXEC)  # CLOCK_MONOTONIC
+    if fd < 0:
+        print(json.dumps({"error": "timerfd_create failed"}), flush=True)
+        return 1
+    spec = Its()
+    ep = select.epoll()
+    ep.register(fd, select.EPOLLIN)
+    ep.register(sys.stdin.fileno(), select.EPOLLIN | select.EPOLLHUP)
+    hist = [0] * _HIST_US
+    big: list[int] = []
+    windows: list[list[int]] = []
+    n = n_stalls = 0
+    stall_total = late_max = 0
+    mono = time.monotonic_ns
+    cpu0, t0 = time.process_time(), mono()
+    prev = t0
+    deadline = t0 + period_ns
+    stdin_fd = sys.stdin.fileno()
+    running = True
+    while running:
+        spec.it_value.tv_sec, spec.it_value.tv_nsec = divmod(deadline, 1_000_000_000)
+        libc.timerfd_settime(fd, 1, ctypes.byref(spec), None)  # TFD_TIMER_ABSTIME
+        fired = False
+        while not fired:
+            for efd, _ in ep.poll():
+                if efd == stdin_fd:
+                    running = False
+                elif efd == fd:
+                    fired = True
+            if not running:
+                break
+        if not running:
+            break
+        now = mono()
+        try:
+            os.read(fd, 8)
+        except BlockingIOError:
+            pass
+        late = now - deadline
+        n += 1
+        us = late // 1000
+        if 0 <= us < _HIST_US:
+            hist[us] += 1
+        else:
+            big.append(max(late, 0))
+        if late > late_max:
+            late_max = late
+        if late > threshold_ns:
+            n_stalls += 1
+            stall_total += late
+            if len(windows) < _MAX_WINDOWS:
+                windows.append([prev, now])
+        prev = now
+        # Skip missed periods rather than firing a burst after a stall.
+        deadline += period_ns * max(1, (now - deadline) // period_ns + 1)
+    up = mono() - t0
+    out = {
+        "n": n, "hist": {str(i): c for i, c in enumerate(hist) if c}, "big_ns": big[:10_000],
+        "big_n": len(big), "max_ns": late_max, "stalls": n_stalls, "stall_total_ns": stall_total,
+        "windows_ns": windows, "cpu_s": time.process_time() - cpu0, "uptime_s": up / 1e9,
+    }
+    print(json.dumps(out), flush=True)
+    return 0
+
+
+def _percentile_us(hist: dict[str, int], big_ns: list[int], n: int, q: float) -> float | None:
+    """The q-quantile (0..1) in us of the histogram (1 us bins) plus the large values."""
+    if n <= 0:
+        return None
+    rank = q * (n - 1)
+    seen = 0
+    for b in sorted(int(k) for k in hist):
+        seen += hist[str(b)]
+        if seen > rank:
+            return b + 0.5
+    big = sorted(big_ns)
+    i = min(len(big) - 1, max(0, int(rank) - seen + 1))
+    return big[i] / 1e3 if big else None
+
+
+def _cpu_jiffies(cpus: set[int] | None) -> tuple[int, int] | None:
+    """(steal, total) jiffies over ``cpus`` (all if None) from /proc/stat."""
+    try:
+        steal = total = 0
+        with open("/proc/stat") as f:
+            for line in f:
+                if not line.startswith("cpu"):
+                    break
+                name, *vals = line.split()
+                if name == "cpu":
+                    if cpus is None:
+                        v = [int(x) for x in vals]
+                        return v[7], sum(v[:8])
+                    continue
+                if cpus is None or int(name[3:]) in cpus:
+                    v = [int(x) for x in vals]
+                    steal += v[7]
+                    total += sum(v[:8])
+        return steal, total
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _policy() -> tuple[str, int]:
+    try:
+        pol = os.sched_getscheduler(0)
+        prio = os.sched_getparam(0).sched_priority
+    except (OSError, AttributeError):
+        return "unknown", 0
+    names = {getattr(os, n, -1): n[6:].lower() for n in ("SCHED_OTHER", "SCHED_FIFO", "SCHED_RR",
+                                                           "SCHED_BATCH", "SCHED_IDLE")}
+    return names.get(pol, str(pol)), prio
+
+
+class HostProbe:
+    """A timer wake-up probe beside the calling process (see the module docstring).
+
+    ``start()`` after the caller has set its own scheduling policy and CPU affinity (the child
+    inherits both); ``stop()`` ends it and returns :meth:`summary`.  If the child cannot be
+    started the summary says so (``error``) rather than failing the run.
+    """
+
+    def __init__(self, period_s: float = 0.002, stall_threshold_ms: float = 5.0) -> None:
+        if not period_s > 0:
+            raise ValueError(f"period_s must be > 0, got {period_s}")
+        self.period_ns = int(period_s * 1e9)
+        self.threshold_ns = int(stall_threshold_ms * 1e6)
+        self._proc: subprocess.Popen[str] | None = None
+        self._result: dict[str, Any] | None = None
+        self._error: str | None = None
+        self._j0: tuple[int, int] | None = None
+        self._cpus: set[int] | None = None
+        self._policy = ("unknown", 0)
+
+    def start(self) -> None:
+        """Start the child on the caller's policy, priority and CPUs."""
+        try:
+            self._cpus = set(os.sched_getaffinity(0))
+        except (OSError, AttributeError):
+            self._cpus = None
+        self._policy = _policy()
+        self._j0 = _cpu_jiffies(self._cpus)
+        # Under SCHED_FIFO one level above the caller: at the same level the probe would wait
+        # whenever the caller itself runs (spins, sends), and report the caller's own work as
+        # the host's; one level up it sees only what the host and other RT work do to a timer
+        # on these CPUs, at the cost of preempting the caller for ~10 us per wake-up.
+        pol, prio = self._policy
+        fifo = min(prio + 1, 99) if pol in ("fifo", "rr") else 0
+        self.probe_priority = fifo or prio
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-S", "-E", os.path.abspath(__file__), "--child",
+                 str(self.period_ns), str(self.threshold_ns), str(fifo)],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                text=True, close_fds=True,
+            )
+        except OSError as e:
+            self._error = f"cannot start the host probe: {e}"
+
+    @property
+    def running(self) -> bool:
+        """True between :meth:`start` and :meth:`stop` while the child lives."""
+        return self._proc is not None and self._proc.poll() is None
+
+    def stop(self) -> dict[str, Any]:
+        """End the child (it reports on stdin's close) and return :meth:`summary`."""
+        p = self._proc
+        if p is not None and self._result is None:
+            self._proc = None
+            j1 = _cpu_jiffies(self._cpus)
+            try:
+                out, _ = p.communicate(input="", timeout=10)
+                self._result = json.loads(out.strip().splitlines()[-1])
+            except (subprocess.TimeoutExpired, ValueError, IndexError, OSError) as e:
+                p.kill()
+                p.wait()
+                self._error = f"host probe gave no result: {e!r}"
+            if self._j0 is not None and j1 is not None and j1[1] > self._j0[1]:
+                self._steal = 100.0 * (j1[0] - self._j0[0]) / (j1[1] - self._j0[1])
+            else:
+                self._steal = None
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        """The ``host`` object (see the module docstring); ``error`` if there is none."""
+        if self._result is None or "error" in self._result:
+            return {"error": self._error or (self._result or {}).get("error", "not run")}
+        r = self._result
+        n = r["n"]
+        hist, big = r["hist"], r["big_ns"]
+        up = r["uptime_s"]
+        pol, prio = self._policy
+        return {
+            "timer_wake_us": {
+                "n": n,
+                "p50": _percentile_us(hist, big, n, 0.50),
+                "p99": _percentile_us(hist, big, n, 0.99),
+                "max": r["max_ns"] / 1e3 if n else None,
+            },
+            "steal_percent": getattr(self, "_steal", None),
+            "stalls": {
+                "count": r["stalls"],
+                "total_ms": r["stall_total_ns"] / 1e6,
+                "max_ms": (r["max_ns"] / 1e6) if r["stalls"] else 0.0,
+                "threshold_ms": self.threshold_ns / 1e6,
+                # The share of the run's time the host held the probe off for a stall.
+                "share": (r["stall_total_ns"] / 1e9 / up) if up > 0 else None,
+                "windows_ns": r["windows_ns"][:100],
+            },
+            "probe": {
+                "period_us": self.period_ns / 1e3,
+                "cpu_percent": 100.0 * r["cpu_s"] / up if up > 0 else None,
+                "policy": pol,
+                "priority": getattr(self, "probe_priority", prio),
+                "caller_priority": prio,
+                "cpus": sorted(self._cpus) if self._cpus is not None else None,
+                "uptime_s": up,
+            },
+        }
+
+    def stall_windows(self) -> list[tuple[int, int]]:
+        """Every recorded host stall as (start_ns, end_ns) of CLOCK_MONOTONIC (up to 1000)."""
+        if self._result is None or "windows_ns" not in self._result:
+            return []
+        return [(a, b) for a, b in self._result["windows_ns"]]
+
+
+def in_windows(t_ns: Any, windows: list[tuple[int, int]] | list[list[int]]) -> Any:
+    """Per time in ``t_ns`` (a numpy array), whether it falls in one of ``windows``."""
+    import numpy as np
+
+    t = np.asarray(t_ns, dtype=np.int64)
+    hit = np.zeros(t.shape, dtype=bool)
+    for a, b in windows:
+        hit |= (t >= a) & (t <= b)
+    return hit
+
+
+def host_ratio(product_p99_us: float | None, host: dict[str, Any]) -> float | None:
+    """``product p99 / host timer_wake p99`` of the same run (None when either is missing)."""
+    tw = host.get("timer_wake_us") or {}
+    hp = tw.get("p99")
+    if product_p99_us is None or hp is None or hp <= 0:
+        return None
+    return float(product_p99_us) / float(hp)
+
+
+def host_limited(
+    host: dict[str, Any], mean_delay_s: float | None, share: float = HOST_NOISE_SHARE
+) -> dict[str, Any]:
+    """Whether the host's noise (its timer p99) exceeded ``share`` of the mean delay:
+    ``{"host_limited": bool, "host_noise_share": figure, "host_noise_limit": share}``."""
+    tw = host.get("timer_wake_us") or {}
+    hp = tw.get("p99")
+    if hp is None or not mean_delay_s:
+        return {"host_limited": None, "host_noise_share": None, "host_noise_limit": share}
+    figure = hp * 1e-6 / mean_delay_s
+    return {"host_limited": bool(figure > share), "host_noise_share": figure,
+            "host_noise_limit": share}
+
+
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
+
+
+def apply_realtime(
+    who: str, priority: int | None, cpus: set[int] | None = None, lock: bool = True
+) -> dict[str, Any]:
+    """SCHED_FIFO ``priority`` (None: leave the policy), ``mlockall`` (pages locked as they
+    fault, so no page-in ever lands on a release) and CPU affinity ``cpus``, each where
+    permitted; one line on stderr for each that is not.  Returns what took effect."""
+    got: dict[str, Any] = {"rt_priority": None, "mlockall": False, "cpus": None}
+    if priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            got["rt_priority"] = priority
+        except (OSError, AttributeError) as e:
+            print(f"{who}: note: no SCHED_FIFO {priority} ({e}); running at normal priority, "
+                  "so other processes can delay its timers", file=sys.stderr)
+    if lock:
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            rc = libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT)
+            if rc != 0:
+                raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
+            got["mlockall"] = True
+        except (OSError, AttributeError) as e:
+            print(f"{who}: note: no mlockall ({e}); a page fault can delay a release",
+                  file=sys.stderr)
+    if cpus:
+        try:
+            os.sched_setaffinity(0, cpus)
+            got["cpus"] = sorted(cpus)
+        except (OSError, AttributeError, ValueError) as e:
+            print(f"{who}: note: cannot pin to CPUs {sorted(cpus)} ({e})", file=sys.stderr)
+    return got
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["--child"]:
+    sys.exit(_child(int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])))
