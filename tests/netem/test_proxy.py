@@ -29,9 +29,7 @@ from .conftest import ROOT, run_ctl
 ETA, PHI, LOSS, SEED = 0.02, 0.01, 0.1, 1
 
 
-# On 2 shared cores the proxy otherwise waits in the run queue behind the probe for up to a
-# few ms now and then (p99 0.25-1.1 ms measured); SCHED_FIFO removes that (p99 ~0.2 ms).
-RT = ("--rt-priority", 10) if os.geteuid() == 0 else ()
+# The proxy runs with its defaults: SCHED_FIFO and mlockall where permitted, the release spin.
 
 
 def hp(addr):
@@ -45,13 +43,13 @@ def _read_trace(path):
     return header, rows
 
 
-def _fidelity_run(netem_proxy, tmp_path, attempt):
+def _fidelity_run(netem_proxy, tmp_path):
     sock = open_probe_socket()
-    trace, stats = tmp_path / f"trace{attempt}.csv", tmp_path / f"stats{attempt}.json"
+    trace, stats = tmp_path / "trace.csv", tmp_path / "stats.json"
     pp = netem_proxy(
         "--listen", "127.0.0.1:0", "--forward", hp(sock.getsockname()),
         "--eta", ETA, "--phi", PHI, "--loss", LOSS, "--seed", SEED,
-        "--trace", trace, "--stats", stats, *RT,
+        "--trace", trace, "--stats", stats,
     )
     res = run_probe(sock, pp.addr(), n=2000, rate_hz=200, linger_s=1.0)
     sock.close()
@@ -59,22 +57,37 @@ def _fidelity_run(netem_proxy, tmp_path, attempt):
     return res, json.loads(stats.read_text()), trace, pp.stderr_tail
 
 
+def host_p99_us(st):
+    """The host probe's timer wake-up p99 of the same run (the host's own limit)."""
+    host = st["host"]
+    assert "error" not in host, host
+    assert host["timer_wake_us"]["n"] > 0
+    return host["timer_wake_us"]["p99"]
+
+
 @pytest.mark.wallclock
 def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
-    """2000 datagrams at 200/s through eta=20 ms, phi=10 ms, p=0.1 (eqs. (2)-(3))."""
+    """2000 datagrams at 200/s through eta=20 ms, phi=10 ms, p=0.1 (eqs. (2)-(3)).
+
+    No retry: what the host does is measured in the same run (the host probe) and set apart,
+    so a stall of the host can neither fail the test nor hide a fault of the proxy."""
     dist = scipy.stats.expon(loc=ETA, scale=PHI)
-    for attempt in range(2):
-        res, st, trace, stderr = _fidelity_run(netem_proxy, tmp_path, attempt)
-        d = res.delays_s
-        ks = scipy.stats.kstest(d, dist.cdf)
-        mean_err = abs(d.mean() - dist.mean()) / dist.mean()
-        stalls = st["stall_monitor"]["stalls"]
-        print(f"attempt {attempt}: KS D={ks.statistic:.4f} p={ks.pvalue:.3f}, mean "
-              f"{d.mean() * 1e3:.3f} ms ({mean_err:.2%}), added error {st['added_error_us']}, "
-              f"stalls {stalls} {st['stall_monitor']['by_kind']}")
-        # A host stall (5-110 ms on these VMs) can spoil a run; only then try once more.
-        if (ks.pvalue >= 0.01 and mean_err <= 0.03) or stalls == 0:
-            break
+    res, st, trace, stderr = _fidelity_run(netem_proxy, tmp_path)
+    windows = st["host"]["stalls"]["windows_ns"]
+    ok = res.received
+    # The measured delays of the datagrams whose flight (send to receive) met no host stall.
+    clean = ok.copy()
+    for a, b in windows:
+        clean &= ~((res.send_ns <= b) & (res.recv_ns >= a))
+    d = (res.recv_ns[clean] - res.send_ns[clean]) / 1e9
+    share = 1 - clean.sum() / ok.sum()
+    ks = scipy.stats.kstest(d, dist.cdf)
+    mean_err = abs(d.mean() - dist.mean()) / dist.mean()
+    print(f"KS D={ks.statistic:.4f} p={ks.pvalue:.3f} over {d.size} datagrams ({share:.2%} in "
+          f"host stalls), mean {d.mean() * 1e3:.3f} ms ({mean_err:.2%}), added error "
+          f"{st['added_error_us']}, host {st['host']['timer_wake_us']} steal "
+          f"{st['host']['steal_percent']}, ratio {st['added_error_over_host_p99']}")
+    assert share <= 0.05, "the host stalled through more than 5 % of the run"
     assert ks.pvalue >= 0.01
     assert mean_err <= 0.03
 
@@ -86,12 +99,15 @@ def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
     assert link["received"] == 2000 and link["dropped"] == res.lost
     assert res.duplicates == 0 and res.foreign == 0
 
-    # The proxy's own added error (actual - scheduled send), stalls reported separately.
-    err = st["added_error_us"]
-    if st["sends_in_stalls"]:
-        assert st["sends_in_stalls"] < 0.05 * err["n"]
-        err = st["added_error_excl_stalls_us"]
-    assert err["p99"] <= 1000.0
+    # The proxy's own added error (actual - scheduled send) against the host's timer in the
+    # same run: the host's stalls set apart, at most 1.5 times the host's p99 (+50 us for
+    # the p99 of ~2000 values on each side).
+    err = st["added_error_excl_host_stalls_us"]
+    assert st["sends_in_host_stalls"] < 0.05 * err["n"]
+    assert err["p99"] <= 1.5 * host_p99_us(st) + 50.0
+    assert st["added_error_over_host_p99"] == pytest.approx(err["p99"] / host_p99_us(st))
+    # Centred on zero by the learnt advance.
+    assert abs(err["p50"]) <= 50.0
     assert "added error us" in stderr
 
     # Trace: exact header, one row per datagram, flushed and closed by SIGTERM.

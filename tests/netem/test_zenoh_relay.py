@@ -156,26 +156,42 @@ def _relay_run(tmp_path, attempt):
 
 @pytest.mark.wallclock
 def test_relay_delay_loss_trace_stats(tmp_path):
-    """400 datagrams each way at 200/s through eta=20 ms, phi=10 ms, p_sc=0.1, p_ca=0.3."""
+    """400 datagrams each way at 200/s through eta=20 ms, phi=10 ms, p_sc=0.1, p_ca=0.3.
+
+    The emulated delay is what the relay adds between a sample's arrival and its republish
+    (t_out_ns - t_in_ns of the trace: the sampled delay plus the relay's own error); the two
+    Zenoh hops (sender -> relay -> receiver) come on top of it and are not eq. (2).  Testing
+    the receivers' end-to-end delays against eq. (2) (as this test once did) fails whenever
+    the hops take a few hundred us: KS p 3e-26 on a fresh machine with ~3 ms hops, though
+    the relay's own delays fitted.  No retry: the host is measured in the same run."""
     dist = scipy.stats.expon(loc=ETA, scale=PHI)
-    for attempt in range(2):
-        res, st, trace = _relay_run(tmp_path, attempt)
-        checks = {}
-        for d in ("sc", "ca"):
-            _, delays = res[d]
-            ks = scipy.stats.kstest(delays, dist.cdf)
-            mean_err = abs(delays.mean() - dist.mean()) / dist.mean()
-            checks[d] = (ks.pvalue, mean_err)
-            print(f"attempt {attempt} {d}: n={delays.size} KS D={ks.statistic:.4f} "
-                  f"p={ks.pvalue:.3g}, mean {delays.mean() * 1e3:.3f} ms ({mean_err:.2%})")
-        print("added error us", st["added_error_us"], "stalls",
-              st["stall_monitor"]["stalls"])
-        if all(p >= 0.001 and e <= 0.10 for p, e in checks.values()):
-            break
-        # A host stall can spoil a run; only then try once more.
-    for _d, (p, e) in checks.items():
-        assert p >= 0.001
-        assert e <= 0.10
+    res, st, trace = _relay_run(tmp_path, 0)
+    header, rows = _read_trace(trace)
+    windows = st["host"]["stalls"]["windows_ns"]
+    for d in ("sc", "ca"):
+        sent = [r for r in rows if r["direction"] == d and r["dropped"] == "0"]
+        t_in = np.array([int(r["t_in_ns"]) for r in sent])
+        t_out = np.array([int(r["t_out_ns"]) for r in sent])
+        clean = np.ones(t_in.size, dtype=bool)
+        for a, b in windows:
+            clean &= ~((t_in <= b) & (t_out >= a))
+        delays = (t_out - t_in)[clean] / 1e9
+        ks = scipy.stats.kstest(delays, dist.cdf)
+        mean_err = abs(delays.mean() - dist.mean()) / dist.mean()
+        print(f"{d}: n={delays.size} ({1 - clean.mean():.2%} in host stalls) KS "
+              f"D={ks.statistic:.4f} p={ks.pvalue:.3g}, mean {delays.mean() * 1e3:.3f} ms "
+              f"({mean_err:.2%})")
+        assert 1 - clean.mean() <= 0.05, "the host stalled through more than 5 % of the run"
+        assert ks.pvalue >= 0.01
+        assert mean_err <= 0.03
+    # The relay's own added error against the host's timer in the same run.
+    host = st["host"]
+    assert "error" not in host, host
+    err = st["added_error_excl_host_stalls_us"]
+    print("added error us", err, "host", host["timer_wake_us"], "steal",
+          host["steal_percent"], "ratio", st["added_error_over_host_p99"])
+    assert err["p99"] <= 1.5 * host["timer_wake_us"]["p99"] + 100.0
+    assert abs(err["p50"]) <= 50.0
 
     header, rows = _read_trace(trace)
     assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"

@@ -42,7 +42,6 @@ __all__ = [
     "host_limited",
     "HOST_NOISE_SHARE",
     "apply_realtime",
-    "in_windows",
 ]
 
 #: A run is ``host_limited`` when the host timer's p99 exceeds this share of the mean delay.
@@ -294,17 +293,6 @@ class HostProbe:
         if self._result is None or "windows_ns" not in self._result:
             return []
         return [(a, b) for a, b in self._result["windows_ns"]]
-
-
-def in_windows(t_ns: Any, windows: list[tuple[int, int]] | list[list[int]]) -> Any:
-    """Per time in ``t_ns`` (a numpy array), whether it falls in one of ``windows``."""
-    import numpy as np
-
-    t = np.asarray(t_ns, dtype=np.int64)
-    hit = np.zeros(t.shape, dtype=bool)
-    for a, b in windows:
-        hit |= (t >= a) & (t <= b)
-    return hit
 
 
 def host_ratio(product_p99_us: float | None, host: dict[str, Any]) -> float | None:
