@@ -38,6 +38,7 @@ from common.config import load_config, resolve_scenario, run_t_max
 from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from wsn_ugv.shell.files import CsvStream, flatten, write_bytes_atomic, write_json_atomic
+from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime
 from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.transport import Transport, make_transport
@@ -265,6 +266,10 @@ class BaseProcess:
                 loop.call_later(linger, stop.set)
 
         transport.start(loop, on_datagram)
+        self.realtime = apply_realtime("base", args.rt_priority, args.cpus)
+        probe = HostProbe() if args.host_probe else None
+        if probe is not None:
+            probe.start()
         gc.collect()
         gc.freeze()
         t_begin = time.monotonic_ns()
@@ -287,6 +292,7 @@ class BaseProcess:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
             transport.close()
+            self.host = probe.stop() if probe is not None else None
             self.sink.close()
             self.station.flush_records()
             self._write_pending()
@@ -362,6 +368,9 @@ class BaseProcess:
             "rejected": dict(st.decoder.rejected),
             "auth": auth_status(st.decoder),
             "compute_ms": percentiles_ms(self.compute_ns),
+            # The host's own timer beside the base station, same policy and CPUs, same run.
+            "host": getattr(self, "host", None),
+            "realtime": getattr(self, "realtime", None),
             "sends_ns": sends,
             "datagram_bytes": {k: dict(sorted(c.items())) for k, c in self.sizes.items()},
             "odometry": odometry,

@@ -36,6 +36,7 @@ from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
+from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime, host_ratio
 from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import (
     StopFile,
@@ -50,6 +51,8 @@ from wsn_ugv.shell.viz import sink_from_args
 DEFAULT_LISTEN = "127.0.0.1:47100"
 DEFAULT_PEER = "127.0.0.1:47101"
 RING = 64  # records the node keeps in memory (the traces get every one)
+# The actuator's SCHED_FIFO priority where permitted: its spin is short (--spin-ms per slot).
+DEFAULT_RT_PRIORITY = 10
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -61,6 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "address for control packets",
         "where measurements go: the netem proxy or the base station",
         "folder for traces and sensor_summary.json",
+        rt_default=DEFAULT_RT_PRIORITY,
     )
     p.add_argument("--seed", type=int, default=None, help="seed (default: run.seed)")
     p.add_argument(
@@ -104,6 +108,8 @@ class SensorProcess:
         # Before any socket: no key (and no --insecure) is a usage error, exit 2.
         self.key = key_from_args(args, "sensor")
         self.lateness_ns = Reservoir()
+        self.host: dict | None = None
+        self.realtime: dict = {}
         self._sleeping = False
         # Datagram sizes sent and received, for the radio energy (common/energy.py): a
         # histogram, so it stays a few entries long however long the run.
@@ -165,10 +171,14 @@ class SensorProcess:
         new_samples: list[SampleRecord] = []
         node.samples.sinks.append(new_samples.append)
         transport.start(loop, self._receive)
+        self.realtime = apply_realtime("sensor", args.rt_priority, args.cpus)
         timer = DeadlineTimer(loop)
         # The summary lists the first 100 stalls and counts them all; keep no more.
         monitor = StallMonitor(period_s=0.01, threshold_ms=5.0, max_stalls=100)
         monitor.start()
+        probe = HostProbe() if args.host_probe else None
+        if probe is not None:
+            probe.start()
         # Start-up garbage is long-lived; a full collection mid-run costs ~20 ms.
         gc.collect()
         gc.freeze()
@@ -261,6 +271,7 @@ class SensorProcess:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
             monitor.stop()
+            self.host = probe.stop() if probe is not None else None
             timer.close()
             transport.close()
             sink.close()
@@ -282,6 +293,7 @@ class SensorProcess:
             f"sensor: {node.slots.count} slots, lateness p50 {lat['p50']:.3f} ms "
             f"p99 {lat['p99']:.3f} ms max {lat['max']:.3f} ms; "
             f"{summary['stalls']['stalls']} host stalls > 5 ms; "
+            f"{_host_line(summary['host'], summary['lateness_over_host_p99'])}; "
             f"rejected {sum(summary['rejected'].values())} datagrams",
             file=sys.stderr,
         )
@@ -318,6 +330,13 @@ class SensorProcess:
             # The timer's own part of it: from the deadline to the end of the wait.
             "wake_lateness_ms": percentiles_ms(self._wake_late),
             "stalls": monitor.summary(),
+            # The host's own timer beside the actuator, same policy and CPUs, same run.
+            "host": self.host,
+            "lateness_over_host_p99": (
+                None if self.host is None
+                else host_ratio(_p99_us(self.lateness_ns), self.host)
+            ),
+            "realtime": self.realtime,
             "rtt_ms": percentiles_ms(node.stats.rtt_ns),
             "round_trips": node.stats.round_trips,
             "late_round_trips": node.stats.late_round_trips,
@@ -362,6 +381,19 @@ class SensorProcess:
         with open(self.out / "sensor_sends.csv", newline="") as f:
             sends = [(int(row["t_ns"]) - start) / 1e9 for row in csv.DictReader(f)]
         return truth, sends
+
+
+def _host_line(host: dict | None, ratio: float | None) -> str:
+    tw = (host or {}).get("timer_wake_us") or {}
+    if tw.get("p99") is None:
+        return "no host probe"
+    r = "-" if ratio is None else f"{ratio:.2f}"
+    return f"host timer p99 {tw['p99'] / 1e3:.3f} ms (lateness p99 / host p99 {r})"
+
+
+def _p99_us(r: Reservoir) -> float | None:
+    p99 = r.summary(1e-3)["p99"]
+    return None if p99 is None else float(p99)
 
 
 def _blank(cls: type) -> object:

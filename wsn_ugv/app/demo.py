@@ -40,6 +40,7 @@ from wsn_ugv.app.attack import Attack, CaptureError
 from wsn_ugv.app.faults import Fault, FaultSpecError, Timeline, fault_effects, parse_faults
 from wsn_ugv.app.sim import RunData, index_fields, summarize_run
 from wsn_ugv.shell.files import write_json_atomic
+from wsn_ugv.shell.hostprobe import host_limited
 from wsn_ugv.shell.keyfiles import write_secret
 from wsn_ugv.shell.lifecycle import die_with_parent
 from wsn_ugv.shell.viz import (
@@ -73,6 +74,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--config", default=None, help="TOML file merged over the defaults")
     p.add_argument("--seed", type=int, default=None, help="seed (default: run.seed)")
+    p.add_argument(
+        "--pin-cpus",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="with 2+ CPUs, pin the netem proxy to the last one and the sensor node and base "
+        "station to the others, so the actuator's spin and the proxy's releases never wait "
+        "for each other (default on)",
+    )
     p.add_argument(
         "--malformed",
         type=float,
@@ -633,6 +642,10 @@ def run(args: argparse.Namespace) -> int:
         *common_args,
         *rr_flags["sensor"],
     ]
+    for name, argv in (("netem", netem_argv), ("base", base_argv), ("sensor", sensor_argv)):
+        cpus = cpu_plan(getattr(args, "pin_cpus", True)).get(name)
+        if cpus:
+            argv += ["--cpus", cpus]
     timeout = args.timeout if args.timeout is not None else run_t_max(sc.cfg) + 20.0
     if faults:
         timeout += faults[-1].t  # the last fault may restart the mission
@@ -842,6 +855,7 @@ def build_summary(
                 "netem": _stall_brief((netem or {}).get("stall_monitor")),
             },
             "netem_added_error_us": (netem or {}).get("added_error_us"),
+            **_host_fields(sensor, base, netem),
             "base_compute_ms": base.get("compute_ms"),
             "dry_slots": sensor.get("dry_slots"),
             # The last boot's; the demo recounts them over every boot from the traces.
@@ -935,6 +949,51 @@ def run_summarize(args: argparse.Namespace) -> int:
         write_json_atomic(args.json, summary)
     print_summary(summary, out)
     return 0 if summary["ok"] else 1
+
+
+def cpu_plan(pin: bool) -> dict[str, str]:
+    """``--cpus`` of each process: the proxy alone on the last allowed CPU, the sensor node
+    and the base station on the others; nothing with fewer than 2 CPUs or ``pin`` off."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except (OSError, AttributeError):
+        return {}
+    if not pin or len(cpus) < 2:
+        return {}
+    rest = ",".join(map(str, cpus[:-1]))
+    return {"netem": str(cpus[-1]), "sensor": rest, "base": rest}
+
+
+def _host_brief(host: dict | None) -> dict | None:
+    """A process's host probe without the stall windows."""
+    if not host:
+        return None
+    out = dict(host)
+    if "stalls" in out:
+        out["stalls"] = {k: v for k, v in out["stalls"].items() if k != "windows_ns"}
+    return out
+
+
+def _host_fields(sensor: dict, base: dict, netem: dict | None) -> dict:
+    """``host`` (each process's probe), the ratios of the product's p99s to the host's p99
+    in the same run, and ``host_limited``: whether the worst host timer p99 of the three
+    exceeded HOST_NOISE_SHARE of the mean emulated delay."""
+    netem = netem or {}
+    hosts = {"sensor": sensor.get("host"), "base": base.get("host"), "netem": netem.get("host")}
+    p99s = [h["timer_wake_us"]["p99"] for h in hosts.values()
+            if h and (h.get("timer_wake_us") or {}).get("p99") is not None]
+    links = (netem.get("links") or {}).values()
+    means = [(ls["delay_ms"]["mean"], ls["delivered"]) for ls in links
+             if (ls.get("delay_ms") or {}).get("mean") is not None and ls.get("delivered")]
+    n = sum(k for _, k in means)
+    mean_s = sum(m * k for m, k in means) / n / 1e3 if n else None
+    worst = {"timer_wake_us": {"p99": max(p99s)}} if p99s else {}
+    return {
+        "host": {k: _host_brief(v) for k, v in hosts.items()},
+        "lateness_over_host_p99": sensor.get("lateness_over_host_p99"),
+        "netem_added_error_over_host_p99": netem.get("added_error_over_host_p99"),
+        **host_limited(worst, mean_s),
+    }
 
 
 def _stall_brief(m: dict[str, Any] | None) -> dict[str, Any] | None:

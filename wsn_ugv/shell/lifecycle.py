@@ -28,6 +28,7 @@ def add_process_arguments(
     listen_help: str,
     peer_help: str,
     out_help: str,
+    rt_default: int | None = None,
 ) -> None:
     """The flags every process shell has: addresses, scenario, config, robot, output folder,
     transport (with the Zenoh flags), the live view (with the Rerun flags) and the key of the
@@ -54,6 +55,30 @@ def add_process_arguments(
     add_zenoh_arguments(p, raw_flag=True)
     add_rerun_arguments(p)
     add_key_arguments(p)
+    add_realtime_arguments(p, rt_default)
+
+
+def add_realtime_arguments(p: argparse.ArgumentParser, rt_default: int | None) -> None:
+    """``--rt-priority``, ``--cpus`` and ``--host-probe`` (wsn_ugv.shell.hostprobe)."""
+    from wsn_ugv.shell.args import cpus_arg, rt_priority_arg
+
+    p.add_argument(
+        "--rt-priority",
+        type=rt_priority_arg,
+        default=rt_default,
+        metavar="N|off",
+        help="run under SCHED_FIFO priority N with the memory locked (mlockall), where "
+        f"permitted (one line on stderr when not); default {rt_default or 'off'}",
+    )
+    p.add_argument("--cpus", type=cpus_arg, metavar="LIST",
+                   help="pin the process (and its host probe) to these CPUs, e.g. '0'")
+    p.add_argument(
+        "--host-probe",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="measure the host's timer wake-up lateness beside the process, same policy and "
+        "CPUs; reported as 'host' in the summary (default on)",
+    )
 
 
 def add_stop_when_argument(p: argparse.ArgumentParser, what: str) -> None:
