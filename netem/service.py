@@ -82,6 +82,7 @@ MAX_BURST_NS = 1_000_000
 # saved): at high rates the releases come faster than a spin each, and spinning for all of them
 # would take the whole core and let the queue drift; there the timer and the advance remain.
 SPIN_SHARE = 0.2
+SWITCH_INTERVAL_S = 0.0002
 SPIN_BUCKET_NS = 20_000_000
 #: The random stream of each direction: SeedSequence([seed, stream, ...]).
 STREAMS = {"sc": 0, "ca": 1}
@@ -354,6 +355,9 @@ class NetemService:
         self.extra_stats = extra_stats
         self._loop = asyncio.get_running_loop()
         self.timer_slack_set = set_timer_slack(1)
+        # Another thread (zenoh's callbacks, the Rerun sink) holding the GIL makes a woken loop
+        # wait up to the switch interval (5 ms by default) before it may release anything.
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._timer = AbsTimer(
             self._on_timer, self._loop, "auto" if timer == "timerfd" else "asyncio"
         )

@@ -976,12 +976,14 @@ def _host_brief(host: dict | None) -> dict | None:
 
 def _host_fields(sensor: dict, base: dict, netem: dict | None) -> dict:
     """``host`` (each process's probe), the ratios of the product's p99s to the host's p99
-    in the same run, and ``host_limited``: whether the worst host timer p99 of the three
-    exceeded HOST_NOISE_SHARE of the mean emulated delay."""
+    in the same run, and ``host_limited``: whether the worse host timer p99 of the proxy and
+    the sensor node exceeded HOST_NOISE_SHARE of the mean emulated delay."""
     netem = netem or {}
     hosts = {"sensor": sensor.get("host"), "base": base.get("host"), "netem": netem.get("host")}
-    p99s = [h["timer_wake_us"]["p99"] for h in hosts.values()
-            if h and (h.get("timer_wake_us") or {}).get("p99") is not None]
+    # The two whose timers are the emulation: the proxy's releases and the actuator's slots
+    # (the base station answers on arrival, at normal priority; its probe is reported too).
+    p99s = [h["timer_wake_us"]["p99"] for k, h in hosts.items()
+            if k != "base" and h and (h.get("timer_wake_us") or {}).get("p99") is not None]
     links = (netem.get("links") or {}).values()
     means = [(ls["delay_ms"]["mean"], ls["delivered"]) for ls in links
              if (ls.get("delay_ms") or {}).get("mean") is not None and ls.get("delivered")]
