@@ -358,6 +358,7 @@ def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None
         med = [np.nanmedian([y for xx, y in zip(xs, ys, strict=True) if xx == xv] + [np.nan])
                for xv in x]
         ax.plot(x, med, "^:", color="tab:purple", ms=4, zorder=3, label="J1_true median")
+        _plot_wall(ax, result.get("wall"), ax0, x)
         base = m[0]
         if np.isfinite(base):
             ax.axhline(J1_LIMIT * base, color="tab:blue", ls=":", lw=1,
@@ -493,8 +494,9 @@ def render_md(result: dict[str, Any]) -> str:
         lines += ["", "## Wall clock", "",
                   "The same points through the real proxy (`wsn-ugv demo`); inside = within "
                   "the range of the virtual runs at that point.", ""]
-        lines.append("| point | seed | completed | J1 | J2 | J4 | inside |")
-        lines.append("|---|---|---|---|---|---|---|")
+        lines.append("| point | seed | completed | J1 | J2 | J4 | inside | netem err p99 us | "
+                     "host p99 us | ratio | host_limited |")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
         for w in wall["points"]:
             name = ", ".join(f"{k}={v}" for k, v in w["values"].items())
             for r in w["runs"]:
@@ -505,11 +507,40 @@ def render_md(result: dict[str, Any]) -> str:
                     else f"{k} NO" + (f" ({off[k]:+.1f} %)" if off.get(k) is not None else "")
                     for k in WALL_INDEXES
                 )
+                ratio = r.get("netem_added_error_over_host_p99")
+                share = r.get("host_noise_share")
+                limited = ("n/a" if r.get("host_limited") is None else
+                           f"{'yes' if r['host_limited'] else 'no'} ({share:.1%} of the mean "
+                           "delay)")
                 lines.append(f"| {name} | {r['seed']} | {r.get('completed')} | "
-                             + " | ".join(vals) + f" | {ins} |")
+                             + " | ".join(vals) + f" | {ins} | "
+                             f"{_fmt(r.get('netem_added_error_p99_us'))} | "
+                             f"{_fmt(r.get('host_netem_timer_p99_us'))} | "
+                             f"{'n/a' if ratio is None else f'{ratio:.2f}'} | {limited} |")
         lines.append("")
         lines.append(f"All inside: {'yes' if wall['all_inside'] else 'no'}.")
+        if wall.get("host_limited_runs"):
+            lines.append(f"Host-limited runs (host timer p99 above its share of the mean "
+                         f"delay): {wall['host_limited_runs']}; all inside or host-limited: "
+                         f"{'yes' if wall['all_inside_or_host_limited'] else 'no'}.")
     return "\n".join(lines) + "\n"
+
+
+def _plot_wall(ax: Any, wall: dict[str, Any] | None, ax0: Axis, x: Any) -> None:
+    """The wall-clock runs' J1_true on the one-axis plot: filled diamonds, hollow when the
+    run was host-limited (its host noise, not the emulator, may have moved it)."""
+    if not wall:
+        return
+    vals = list(ax0.values)
+    for limited in (False, True):
+        pts = [(x[vals.index(w["values"][ax0.key])], r["J1_true"]) for w in wall["points"]
+               for r in w["runs"] if r.get("J1_true") is not None
+               and w["values"].get(ax0.key) in vals and bool(r.get("host_limited")) == limited]
+        if pts:
+            xs, ys = zip(*pts, strict=True)
+            ax.scatter(xs, ys, marker="D", s=36, zorder=4, edgecolors="tab:green",
+                       facecolors="none" if limited else "tab:green",
+                       label="wall clock, host-limited" if limited else "wall clock")
 
 
 def _fmt(v: Any) -> str:
@@ -593,6 +624,8 @@ def run_wall(
                         key: _outside(s.get(key), rng.get(key)) for key in WALL_INDEXES
                     },
                     "folder": str(run_dir),
+                    "J1_true": s.get("J1_true"),
+                    **wall_host_fields(s),
                 }
             )
         report.append(
@@ -601,12 +634,44 @@ def run_wall(
                 "virtual_range": {key: p["range"][key] for key in WALL_INDEXES},
                 "runs": runs,
                 "inside": all(all(r["inside"].values()) for r in runs),
+                # A run whose host noise exceeded its share of the mean delay says so; its
+                # distance from the virtual range is not counted as the emulator's error.
+                "inside_or_host_limited": all(
+                    all(r["inside"].values()) or r.get("host_limited") for r in runs
+                ),
             }
         )
     return {
         "seeds_per_point": min(WALL_SEEDS, seeds),
         "points": report,
         "all_inside": all(r["inside"] for r in report),
+        "host_limited_runs": sum(bool(r.get("host_limited")) for w in report for r in w["runs"]),
+        "all_inside_or_host_limited": all(r["inside_or_host_limited"] for r in report),
+    }
+
+
+def wall_host_fields(s: dict[str, Any]) -> dict[str, Any]:
+    """A wall run's emulator error beside its host probes (from the demo's summary.json):
+    the proxy's added error and the actuation lateness (p99, us), each host timer's p99
+    (us) and steal, the ratios, and ``host_limited`` with its figure."""
+    host = s.get("host") or {}
+
+    def p99(h: dict[str, Any] | None) -> float | None:
+        return ((h or {}).get("timer_wake_us") or {}).get("p99")
+
+    lat = (s.get("lateness_ms") or {}).get("p99")
+    return {
+        "netem_added_error_p99_us": (s.get("netem_added_error_us") or {}).get("p99"),
+        "lateness_p99_us": None if lat is None else lat * 1e3,
+        "host_netem_timer_p99_us": p99(host.get("netem")),
+        "host_sensor_timer_p99_us": p99(host.get("sensor")),
+        "host_steal_percent": (host.get("netem") or {}).get("steal_percent"),
+        "host_stalls": sum(((h or {}).get("stalls") or {}).get("count") or 0
+                           for h in host.values()),
+        "netem_added_error_over_host_p99": s.get("netem_added_error_over_host_p99"),
+        "lateness_over_host_p99": s.get("lateness_over_host_p99"),
+        "host_limited": s.get("host_limited"),
+        "host_noise_share": s.get("host_noise_share"),
     }
 
 
