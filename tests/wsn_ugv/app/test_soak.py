@@ -224,7 +224,15 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
         cfg = load_config(args.config)
         sc = resolve_scenario(cfg, args.scenario)
         calls.append((args.seed, args.port_base, args.rerun, sc.cfg["network"]["sc"]["phi"]))
-        s = {"J1": 620.0, "J2": 26.0, "J4": 99.0, "completed": True}
+        s = {"J1": 620.0, "J2": 26.0, "J4": 99.0, "completed": True, "J1_true": 900.0,
+             # What the demo's summary.json says of the host (wsn_ugv.shell.hostprobe).
+             "netem_added_error_us": {"p99": 120.0}, "lateness_ms": {"p99": 0.09},
+             "host": {"netem": {"timer_wake_us": {"p99": 80.0}, "steal_percent": 0.5,
+                                "stalls": {"count": 1}},
+                      "sensor": {"timer_wake_us": {"p99": 60.0}, "stalls": {"count": 2}}},
+             "netem_added_error_over_host_p99": 1.5, "lateness_over_host_p99": 1.5,
+             "host_limited": args.seed == 2, "host_noise_share": 0.08 if args.seed == 2
+             else 0.01}
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(s))
@@ -249,3 +257,20 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
     assert run["inside"] == {"J1": True, "J2": True, "J4": False}  # J4 99 % vs [28, 30]
     assert run["outside_by_percent"]["J4"] == pytest.approx(100 * (99 - 30) / 30)
     assert wall["all_inside"] is False
+    # The host beside the emulator's error in every row, host-limited runs marked.
+    assert run["netem_added_error_p99_us"] == 120.0 and run["lateness_p99_us"] == 90.0
+    assert run["host_netem_timer_p99_us"] == 80.0 and run["host_sensor_timer_p99_us"] == 60.0
+    assert run["host_stalls"] == 3 and run["host_steal_percent"] == 0.5
+    assert run["netem_added_error_over_host_p99"] == 1.5
+    assert [r["host_limited"] for w in wall["points"] for r in w["runs"]] == [False, True] * 2
+    assert wall["host_limited_runs"] == 2
+    # Seed 1 is outside (J4) and not host-limited: that stays the emulator's.
+    assert wall["all_inside_or_host_limited"] is False
+    from wsn_ugv.app.soak import plot, render_md
+
+    result["wall"] = wall
+    md = render_md(result)
+    assert "| host_limited |" in md and "yes (8.0% of the mean delay)" in md
+    assert "Host-limited runs (host timer p99 above its share of the mean delay): 2" in md
+    plot(result, rows, tmp_path / "soak.png")
+    assert (tmp_path / "soak.png").stat().st_size > 0

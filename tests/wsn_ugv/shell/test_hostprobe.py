@@ -1,0 +1,132 @@
+"""wsn_ugv.shell.hostprobe: the host's timer measured beside a process, in the same run."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from wsn_ugv.shell.hostprobe import (
+    HostProbe,
+    _percentile_us,
+    apply_realtime,
+    host_limited,
+    host_ratio,
+)
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+
+
+@pytest.mark.wallclock
+def test_probe_measures_the_timer_and_sees_a_stall_of_its_process():
+    """A SIGSTOP of the probe is what a host stall looks like to it: one late wake-up, its
+    window recorded in CLOCK_MONOTONIC, the rest of the run unaffected."""
+    probe = HostProbe(period_s=0.002, stall_threshold_ms=5.0)
+    probe.start()
+    try:
+        time.sleep(0.4)
+        pid = probe._proc.pid
+        t0 = time.monotonic_ns()
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(0.06)
+        os.kill(pid, signal.SIGCONT)
+        t1 = time.monotonic_ns()
+        time.sleep(0.4)
+    finally:
+        h = probe.stop()
+    print(json.dumps(h)[:600])
+    tw = h["timer_wake_us"]
+    # ~0.86 s at 2 ms minus the stop: the probe woke at every period, and late only a little.
+    assert 300 <= tw["n"] <= 440
+    assert 0 <= tw["p50"] <= tw["p99"] <= tw["max"]
+    assert tw["max"] >= 50_000  # the 60 ms stop
+    st = h["stalls"]
+    assert st["count"] >= 1 and st["max_ms"] >= 50
+    # The window covers the stop.
+    assert any(a <= t0 + 10_000_000 and b >= t1 - 10_000_000 for a, b in st["windows_ns"])
+    assert probe.stall_windows() == [tuple(w) for w in st["windows_ns"]]
+    assert 0 < st["share"] < 0.2
+    assert h["steal_percent"] is not None and 0 <= h["steal_percent"] <= 100
+    # Its own cost, measured: a few % of a core at 500 wake-ups/s.
+    assert h["probe"]["cpu_percent"] < 10
+    assert h["probe"]["cpus"] == sorted(os.sched_getaffinity(0))
+    assert not probe.running
+
+
+@pytest.mark.wallclock
+def test_probe_runs_on_the_callers_cpus_and_one_fifo_level_above():
+    """Same CPUs as the caller; under SCHED_FIFO N the probe runs at N+1 (at N it would wait
+    behind the caller's own work and report it as the host's)."""
+    code = r"""
+import json, os, sys, time
+from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime
+cpus = {sorted(os.sched_getaffinity(0))[-1]}
+got = apply_realtime("t", 5 if os.geteuid() == 0 else None, cpus, lock=False)
+p = HostProbe()
+p.start()
+time.sleep(0.2)
+child = p._proc.pid
+out = {"got": got, "cpus": sorted(os.sched_getaffinity(child)),
+       "policy": os.sched_getscheduler(child), "prio": os.sched_getparam(child).sched_priority}
+h = p.stop()
+out["probe"] = h["probe"]
+print(json.dumps(out))
+"""
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    last = sorted(os.sched_getaffinity(0))[-1]
+    assert out["got"]["cpus"] == [last] and out["cpus"] == [last]
+    assert out["probe"]["cpus"] == [last]
+    if os.geteuid() == 0:
+        assert out["got"]["rt_priority"] == 5
+        assert out["policy"] == os.SCHED_FIFO and out["prio"] == 6
+        assert out["probe"]["policy"] == "fifo" and out["probe"]["priority"] == 6
+        assert out["probe"]["caller_priority"] == 5
+    else:
+        assert out["policy"] == os.SCHED_OTHER
+
+
+def test_apply_realtime_says_so_when_not_permitted(capsys, monkeypatch):
+    def refuse(*a):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    got = apply_realtime("netem", 10, None, lock=False)
+    assert got["rt_priority"] is None
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "netem: note: no SCHED_FIFO 10" in err
+
+
+def test_percentiles_of_the_histogram_match_numpy():
+    rng = np.random.default_rng(3)
+    ns = np.concatenate([rng.integers(0, 3_000_000, 2000), [25_000_000, 40_000_000]])
+    us = ns // 1000
+    hist, big = {}, []
+    for v, u in zip(ns, us, strict=True):
+        if u < 20_000:
+            hist[str(u)] = hist.get(str(u), 0) + 1
+        else:
+            big.append(int(v))
+    for q in (0.5, 0.99):
+        want = np.quantile(us, q, method="lower")
+        assert _percentile_us(hist, big, ns.size, q) == pytest.approx(want + 0.5, abs=1.0)
+    assert _percentile_us(hist, big, ns.size, 1.0) == 40_000.0
+    assert _percentile_us({}, [], 0, 0.5) is None
+
+
+def test_ratio_and_host_limited():
+    host = {"timer_wake_us": {"p99": 200.0}}
+    assert host_ratio(300.0, host) == pytest.approx(1.5)
+    assert host_ratio(None, host) is None and host_ratio(1.0, {"error": "x"}) is None
+    # 200 us against a 30 ms mean delay: 0.67 %, not limited; against 2 ms: 10 %, limited.
+    assert host_limited(host, 0.030) == {"host_limited": False,
+                                         "host_noise_share": pytest.approx(200e-6 / 0.030),
+                                         "host_noise_limit": 0.05}
+    assert host_limited(host, 0.002)["host_limited"] is True
+    assert host_limited({}, 0.03)["host_limited"] is None
