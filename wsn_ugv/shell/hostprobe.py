@@ -87,6 +87,7 @@ def _child(period_ns: int, threshold_ns: int, fifo: int) -> int:
     deadline = t0 + period_ns
     stdin_fd = sys.stdin.fileno()
     running = True
+    print("ready", flush=True)
     while running:
         spec.it_value.tv_sec, spec.it_value.tv_nsec = divmod(deadline, 1_000_000_000)
         libc.timerfd_settime(fd, 1, ctypes.byref(spec), None)  # TFD_TIMER_ABSTIME
@@ -226,6 +227,12 @@ class HostProbe:
             )
         except OSError as e:
             self._error = f"cannot start the host probe: {e}"
+            return
+        # Wait for its first period: it measures the whole of what follows.
+        assert self._proc.stdout is not None
+        if not select.select([self._proc.stdout], [], [], 10.0)[0] or \
+                self._proc.stdout.readline().strip() != "ready":
+            self._error = "the host probe did not start within 10 s"
 
     @property
     def running(self) -> bool:

@@ -6,6 +6,7 @@ import time
 
 import pytest
 
+from wsn_ugv.shell.hostprobe import HostProbe
 from wsn_ugv.shell.rtclock import (
     AbsTimer,
     DeadlineTimer,
@@ -17,6 +18,14 @@ from wsn_ugv.shell.rtclock import (
 
 MS = 1_000_000
 BACKENDS = ["asyncio"] + (["timerfd"] if timerfd_available() else [])
+# The asyncio backend rounds epoll's timeout up to whole ms: up to 1 ms by design.
+ROUNDING_US = {"asyncio": 1000.0, "timerfd": 0.0}
+
+
+def host_p99_us(probe: HostProbe) -> float:
+    h = probe.stop()
+    assert "error" not in h, h
+    return h["timer_wake_us"]["p99"]
 
 
 def test_summarize_ns():
@@ -36,6 +45,9 @@ def test_backend_validation():
 @pytest.mark.wallclock
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_deadline_timer_fires_in_order_and_records_lateness(backend):
+    probe = HostProbe(period_s=0.001)
+    probe.start()
+
     async def main():
         t = DeadlineTimer(backend=backend)
         assert t.backend == backend
@@ -63,10 +75,16 @@ def test_deadline_timer_fires_in_order_and_records_lateness(backend):
         assert len(t.lateness_ns) == 27
         s = t.lateness_summary()
         assert s["n"] == 27 and s["min"] >= 0
-        assert s["p50"] < 20_000  # us; a very loose bound, only catches a broken timer
         t.close()
+        return s
 
-    asyncio.run(main())
+    s = asyncio.run(main())
+    host = host_p99_us(probe)
+    print(f"{backend}: lateness us {s}, host timer p99 {host:.1f} us")
+    # The typical wake-up is no later than the host's own timer lets one be (p99 of the
+    # probe in the same run), plus the backend's rounding: catches a timer that is late by
+    # design (a relative deadline, a lost absolute flag, ms rounding in the timerfd path).
+    assert s["p50"] <= host + ROUNDING_US[backend] + 200.0
 
 
 @pytest.mark.wallclock
@@ -116,6 +134,9 @@ def test_abs_timer_rearm_and_disarm(backend):
 
 @pytest.mark.wallclock
 def test_stall_monitor_records_lateness_and_detects_a_blocked_loop():
+    probe = HostProbe(period_s=0.001)
+    probe.start()
+
     async def main():
         mon = StallMonitor(period_s=0.005, threshold_ms=5.0)
         mon.start()
@@ -132,10 +153,15 @@ def test_stall_monitor_records_lateness_and_detects_a_blocked_loop():
     assert s["ticks"] >= 5 and len(mon.lateness_ns) == s["ticks"]
     assert s["stalls"] >= 1
     busy = [st for st in mon.stalls if st.lateness_ns >= 20 * MS]
-    assert busy and busy[0].kind == "busy"
+    # The loop was held by its own thread: on a CPU ("busy") or, on a loaded host, partly
+    # waiting for one ("runqueue"), never off the CPU; the split is the host's business.
+    assert busy and busy[0].kind in ("busy", "runqueue")
+    if busy[0].runq_ns is not None:
+        assert busy[0].cpu_ns + busy[0].runq_ns >= 0.8 * busy[0].lateness_ns
     assert mon.overlaps(busy[0].end_ns - 1, busy[0].end_ns + 1)
     assert not mon.overlaps(0, 1)
-    assert s["tick_lateness_ms"]["p50"] < 20
+    host = host_p99_us(probe)
+    assert s["tick_lateness_ms"]["p50"] * 1e3 <= host + 200.0
 
 
 def test_stall_monitor_validation():
