@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from tests.ports import mesh_ports
+from wsn_ugv.shell.hostprobe import HostProbe
 from wsn_ugv.shell.transport import (
     DEFAULT_PORTS,
     KEY_PREFIX,
@@ -241,10 +242,22 @@ def _is_loopback(hexaddr):
     return ip == "00000000000000000000000001000000"  # ::1
 
 
+def _host_stall_ms(probe: HostProbe) -> float:
+    """The host's stalls in the same run (the probe beside the test): their total, in ms,
+    which any wall-clock bound of the test allows on top of its own figure."""
+    h = probe.summary() if not probe.running else probe.stop()
+    assert "error" not in h, h
+    print(f"host: timer {h['timer_wake_us']}, stalls {h['stalls']['count']} "
+          f"({h['stalls']['total_ms']:.1f} ms), steal {h['steal_percent']}")
+    return h["stalls"]["total_ms"]
+
+
 @pytest.mark.wallclock
 def test_zenoh_two_ends_both_ways_then_clean_close():
     before = set(threading.enumerate())
     ports = mesh_ports()
+    probe = HostProbe()
+    probe.start()
 
     async def main():
         loop = asyncio.get_running_loop()
@@ -272,8 +285,8 @@ def test_zenoh_two_ends_both_ways_then_clean_close():
             ts = [t for _, t, _ in got]
             assert ts == sorted(ts), "arrival times must be monotone"
             assert all(th is threading.main_thread() for _, _, th in got), "not on the loop"
-        for (_, t, _), s in zip(got_b, sent_ns, strict=True):
-            assert s < t < s + 100_000_000  # after the send, within 100 ms on loopback
+        hops = [t - s for (_, t, _), s in zip(got_b, sent_ns, strict=True)]
+        assert min(hops) > 0  # after the send
         # drain(): the loop is blocked, the samples queue; drain takes them (with the times
         # they arrived, before the drain) and on_datagram never sees them.
         t_send = time.monotonic_ns()
@@ -300,13 +313,18 @@ def test_zenoh_two_ends_both_ways_then_clean_close():
         sensor.close()
         base.close()
         sensor.close()  # idempotent
-        assert time.monotonic() - t < 2.0
+        close_s = time.monotonic() - t
         assert sensor.send(b"x") is False
         assert sensor.stats["send_errors"] == 1
         assert sensor.drain() == []
+        return hops, close_s
 
-    asyncio.run(main())
+    hops, close_s = asyncio.run(main())
     assert new_threads(before) == []
+    stall_ms = _host_stall_ms(probe)
+    # Within 100 ms on loopback and a close within 2 s, beyond what the host stalled.
+    assert max(hops) / 1e6 < 100 + stall_ms
+    assert close_s < 2.0 + stall_ms / 1e3
 
 
 @pytest.mark.wallclock
@@ -368,6 +386,8 @@ def test_subprocess_exits_promptly(close):
     """A process that opens sessions, sends and closes exits at once; one that forgets to
     close still exits (zenoh's callback threads are non-daemon: the shutdown hook closes)."""
     code = _CHILD.format(root=str(ROOT), ports=mesh_ports(), close=close)
+    probe = HostProbe()
+    probe.start()
     t = time.monotonic()
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=20)
     dt = time.monotonic() - t
@@ -375,7 +395,7 @@ def test_subprocess_exits_promptly(close):
     assert "got 20" in r.stdout, r.stdout + r.stderr
     if close:
         assert "threads 1" in r.stdout
-    assert dt < 5.0
+    assert dt < 5.0 + _host_stall_ms(probe) / 1e3
 
 
 @pytest.mark.wallclock
@@ -409,6 +429,8 @@ def test_no_traffic_off_loopback_strace(tmp_path):
 @pytest.mark.wallclock
 def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
     ports = mesh_ports()
+    probe = HostProbe()
+    probe.start()
 
     async def main():
         loop = asyncio.get_running_loop()
@@ -439,24 +461,34 @@ def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
             time.sleep(0.2)
             await wait_for(lambda: len(got) == 205)
             assert got[5:] == [b"burst%d" % i for i in range(200)]
-            assert wakeups[0] <= 3
+            burst_wakeups = wakeups[0]
             # drain() right after a pure-Python spin (as the sensor node does before an
             # actuation) usually gets the sample zenoh's thread was holding for the GIL.
-            caught = 0
+            tries = []
             for _ in range(20):
+                t0 = time.monotonic_ns()
                 sensor.send(b"spin")
                 t_end = time.monotonic_ns() + 2_000_000
                 while time.monotonic_ns() < t_end:
                     pass
-                caught += len(base.drain())
+                tries.append((t0, time.monotonic_ns(), len(base.drain())))
                 await asyncio.sleep(0.01)
-            print(f"drain after a 2 ms spin caught {caught}/20")
-            assert caught >= 5
+            return burst_wakeups, tries
         finally:
             sensor.close()
             base.close()
 
-    asyncio.run(main())
+    burst_wakeups, tries = asyncio.run(main())
+    probe.stop()
+    windows = probe.stall_windows()
+    _host_stall_ms(probe)
+    # The burst costs one wake-up (a few if the host held zenoh's thread back meanwhile).
+    assert burst_wakeups <= 3 + len(windows)
+    # Only the tries the host did not stall count: the others say nothing about drain().
+    clean = [n for a, b, n in tries if not any(w0 <= b and a <= w1 for w0, w1 in windows)]
+    print(f"drain after a 2 ms spin caught {sum(clean)}/{len(clean)} of the tries outside "
+          f"host stalls ({len(tries) - len(clean)} in one)")
+    assert len(clean) >= 10 and sum(clean) >= len(clean) // 4
 
 
 def test_udp_handler_failure_does_not_lose_the_rest_of_the_batch():
