@@ -47,6 +47,7 @@ import json
 import os
 import signal
 import socket
+import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -84,6 +85,8 @@ __all__ = ["add_arguments", "run", "NetemProxy", "LinkSpec", "parse_addr"]
 
 # Reading is bounded per readiness so a flood cannot starve the release timer.
 MAX_DRAIN = 512
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@qq")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -190,26 +193,44 @@ class NetemProxy:
     def start(self) -> None:
         """Register the sockets with the loop, serve the control endpoint, start the monitor."""
         for spec in self.links:
+            spec.in_sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        for spec in self.links:
             self.service.add_reader(spec.in_sock.fileno(), self._on_readable, spec)
         self.service.start()
 
     def _on_readable(self, spec: LinkSpec) -> None:
         svc = self.service
         direction = spec.link.direction
-        recv = spec.in_sock.recv
+        recvmsg = spec.in_sock.recvmsg
+        mono = time.monotonic_ns
+        unpack = _TIMESPEC.unpack_from
+        # Realtime minus monotonic, for the kernel's receive timestamps (CLOCK_REALTIME);
+        # NTP slews it by ppm, so once per batch is plenty.
+        off = time.time_ns() - mono()
         for _ in range(MAX_DRAIN):
             try:
                 # One byte more than the limit, so that a longer datagram shows as oversize.
-                data = recv(MAX_DATAGRAM + 1)
+                data, anc, _, _ = recvmsg(MAX_DATAGRAM + 1, 64)
             except BlockingIOError:
                 break
             except OSError:
                 # e.g. a queued ICMP error; the proxy only relays bytes, so count and go on.
                 svc.recv_errors += 1
                 break
-            t = time.monotonic_ns()
-            svc.arrive(direction, data, t)
-            if t >= svc.release_due_ns:
+            now = mono()
+            t = now
+            # The datagram's arrival is when the kernel received it (SO_TIMESTAMPNS), not
+            # when this loop got to it: the delay of eq. (2) runs from the real arrival, and
+            # a loop that reads late shows (read_lag_us) instead of shifting every delay.
+            # A stamp from a stepped clock (not in [now - 1 s, now]) falls back to now.
+            for level, kind, payload in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                    sec, nsec = unpack(payload)
+                    k = sec * 1_000_000_000 + nsec - off
+                    if now - 1_000_000_000 <= k <= now:
+                        t = k
+            svc.arrive(direction, data, t, now - t)
+            if now >= svc.release_due_ns:
                 svc.release_due()
         svc.arrivals_done()
 
@@ -335,6 +356,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
             control_token=token,
             spin_ns=args.release_spin,
             host_probe=args.host_probe,
+            max_rate_hz=args.max_rate,
         )
         # Startup garbage is long-lived: keep the collector from re-scanning it mid-run (a full
         # collection with scipy loaded takes ~20 ms, so do it before anything is timed).

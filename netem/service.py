@@ -47,6 +47,7 @@ from wsn_ugv.shell.args import (
     cpus_arg,
     delay_trace_arg,
     gemodel_arg,
+    positive_float_arg,
     positive_seconds_arg,
     prob_arg,
     rt_priority_arg,
@@ -83,6 +84,16 @@ MAX_BURST_NS = 1_000_000
 # would take the whole core and let the queue drift; there the timer and the advance remain.
 SPIN_SHARE = 0.2
 SWITCH_INTERVAL_S = 0.0002
+# Saturation (NetemService._check_load): over a LOAD_WINDOW_S window of at least
+# LOAD_MIN_DATAGRAMS arrivals, the loop thread busy SATURATED_BUSY of the time while the
+# releases run SATURATED_LATE_NS late at the median; it then holds HOLD_SHARE of the rate its
+# measured cost per datagram allows on one core.
+LOAD_WINDOW_S = 0.5
+LOAD_MIN_DATAGRAMS = 200
+SATURATED_BUSY = 0.9
+SATURATED_LATE_NS = 1_000_000
+HOLD_SHARE = 0.8
+RATE_BUCKET_S = 0.05
 SPIN_BUCKET_NS = 20_000_000
 #: The random stream of each direction: SeedSequence([seed, stream, ...]).
 STREAMS = {"sc": 0, "ca": 1}
@@ -178,6 +189,11 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
                      help=f"wake this many us before a release and busy-wait the rest, sending "
                           f"in one wake-up whatever comes due within it (default "
                           f"{DEFAULT_SPIN_NS // 1000}; 0: no spin, the timer alone)")
+    out.add_argument("--max-rate", type=positive_float_arg, metavar="HZ",
+                     help="refuse arrivals beyond HZ datagrams/s (all links), counted as "
+                          "'refused'; without it the proxy sets this itself, with one line on "
+                          "stderr, when it finds it cannot hold the rate (its loop saturated "
+                          "and its releases drifting late)")
     out.add_argument("--cpus", type=cpus_arg, metavar="LIST",
                      help="pin the proxy (and its host probe) to these CPUs, e.g. '1' or '0,1'")
     out.add_argument("--host-probe", action=argparse.BooleanOptionalAction, default=True,
@@ -338,6 +354,8 @@ class NetemService:
         control_token: bytes | None = None,
         spin_ns: int = DEFAULT_SPIN_NS,
         host_probe: bool = True,
+        max_rate_hz: float | None = None,
+        auto_refuse: bool = True,
     ) -> None:
         missing = set(engine.links) - set(senders)
         if missing:
@@ -389,6 +407,18 @@ class NetemService:
         self._armed_in_future = False
         self.sched_ns = array("q")
         self.release_due_ns = _NEVER
+        # Load: the arrival rate the proxy holds, and what it refuses beyond it.
+        self.arrived = 0
+        self.read_lag_ns = Reservoir()
+        self._win_lag = array("q")
+        self.refused: dict[str, int] = {}
+        self.max_rate_hz: float | None = max_rate_hz
+        self.auto_refuse = auto_refuse
+        self.peak_rate_hz = 0.0
+        self._rate_tokens = 0.0 if max_rate_hz is None else max_rate_hz * RATE_BUCKET_S
+        self._rate_t = time.monotonic_ns()
+        self._load_t0, self._load_cpu0 = time.monotonic_ns(), time.thread_time_ns()
+        self._load_n0 = self._load_i0 = 0
         self.actual_ns = array("q")
         self.send_errors = 0
         self.recv_errors = 0
@@ -434,8 +464,23 @@ class NetemService:
 
     # -- data path --------------------------------------------------------------------------
 
-    def arrive(self, direction: str, data: bytes, t_ns: int) -> None:
-        """One datagram of ``direction`` that arrived at ``t_ns`` (then :meth:`arrivals_done`)."""
+    def arrive(self, direction: str, data: bytes, t_ns: int, lag_ns: int | None = None) -> None:
+        """One datagram of ``direction`` that arrived at ``t_ns`` (then :meth:`arrivals_done`);
+        ``lag_ns``: how long after its arrival the port read it, if the port knows."""
+        self.arrived += 1
+        if lag_ns is not None:
+            self.read_lag_ns.append(lag_ns)
+            self._win_lag.append(lag_ns)
+        if self.max_rate_hz is not None:
+            # Refusal (see _check_load): a token bucket at the rate the proxy can hold.
+            tokens = min(self._rate_tokens + (t_ns - self._rate_t) * self.max_rate_hz / 1e9,
+                         self.max_rate_hz * RATE_BUCKET_S)
+            self._rate_t = t_ns
+            if tokens < 1.0:
+                self._rate_tokens = tokens
+                self.refused[direction] = self.refused.get(direction, 0) + 1
+                return
+            self._rate_tokens = tokens - 1.0
         for rec in self.engine.receive_datagram(direction, data, t_ns):
             if rec.dropped:
                 self._arrived_dropped.append(rec)
@@ -443,6 +488,8 @@ class NetemService:
     def arrivals_done(self) -> None:
         """After a batch of arrivals: re-arm the release timer, trace the dropped ones."""
         self._rearm()
+        if self.arrived - self._load_n0 >= LOAD_MIN_DATAGRAMS:
+            self._check_load()
         recs, self._arrived_dropped = self._arrived_dropped, []
         if not recs:
             return
@@ -497,6 +544,41 @@ class NetemService:
             # Clipping keeps a burst of stalls from making the proxy send far too early.
             self.advance_ns = min(max(self.advance_ns + med, 0), MAX_AUTO_ADVANCE_NS)
             self._recent_err.clear()
+
+    def _check_load(self) -> None:
+        """Once a LOAD_WINDOW_S: is the loop saturated (busy nearly all the time while the
+        releases drift late)?  Then refuse, with one clear line, what exceeds the rate it can
+        hold, rather than let every delay drift; ``refused`` counts them per direction."""
+        now = time.monotonic_ns()
+        dt = now - self._load_t0
+        if dt < LOAD_WINDOW_S * 1e9:
+            return
+        cpu = time.thread_time_ns()
+        busy = (cpu - self._load_cpu0) / dt
+        n = self.arrived - self._load_n0
+        i0, i1 = self._load_i0, len(self.actual_ns)
+        late = 0
+        if i1 > i0:
+            err = np.frombuffer(self.actual_ns, dtype=np.int64)[i0:i1] - np.frombuffer(
+                self.sched_ns, dtype=np.int64)[i0:i1]
+            late = int(np.median(err))
+        if self._win_lag:
+            # Read late is released late, however punctual the release after the read.
+            late = max(late, int(np.median(np.frombuffer(self._win_lag, dtype=np.int64))))
+            self._win_lag = array("q")
+        per_cpu_s = n / max(cpu - self._load_cpu0, 1) * 1e9
+        self.peak_rate_hz = max(self.peak_rate_hz, n / dt * 1e9)
+        if busy >= SATURATED_BUSY and late >= SATURATED_LATE_NS and self.auto_refuse:
+            cap = HOLD_SHARE * per_cpu_s
+            if self.max_rate_hz is None or cap < self.max_rate_hz:
+                self.max_rate_hz = cap
+                self._rate_tokens, self._rate_t = cap * RATE_BUCKET_S, now
+                print(f"netem: error: cannot hold {n / dt * 1e9:.0f} datagrams/s here: the "
+                      f"loop was busy {busy:.0%} of a core and datagrams "
+                      f"{late / 1e6:.1f} ms late (median, read or release); refusing what "
+                      f"exceeds {cap:.0f}/s (counted as 'refused', never traced as the "
+                      "model's loss)", file=sys.stderr, flush=True)
+        self._load_t0, self._load_cpu0, self._load_n0, self._load_i0 = now, cpu, self.arrived, i1
 
     def release_due(self) -> None:
         """Send what is due now, from a port's read loop: a long batch of arrivals then never
@@ -656,6 +738,15 @@ class NetemService:
             mon = self.monitor.summary()
             mon["events"] = mon["events"][:events]
             out["stall_monitor"] = mon
+        # From the kernel's receive timestamp to the port's read (the UDP port only).
+        out["read_lag_us"] = self.read_lag_ns.summary(1e-3)
+        out["refused"] = dict(self.refused)
+        out["max_rate_hz"] = self.max_rate_hz
+        out["peak_rate_hz"] = self.peak_rate_hz
+        n_dgrams = self.arrived + len(self.actual_ns)
+        cpu_s = out["cpu_s"]
+        # Datagrams in plus out per CPU second: the rate (in+out) that saturates one core.
+        out["datagrams_per_cpu_s"] = n_dgrams / cpu_s if cpu_s > 0 else None
         out["release_spin_us"] = self.spin_ns / 1e3
         out["spun"] = self.spun
         out["spin_skipped"] = self.spin_skipped
@@ -684,8 +775,8 @@ class NetemService:
         else:
             out["added_error_excl_host_stalls_us"] = summarize_ns(err)
             out["sends_in_host_stalls"] = 0
-        p99 = out["added_error_excl_host_stalls_us"]["p99"]
-        out["added_error_over_host_p99"] = host_ratio(p99, host)
+        # Both p99s over the whole run, host stalls included on both sides.
+        out["added_error_over_host_p99"] = host_ratio(summarize_ns(err)["p99"], host)
         means = [(ls["delay_ms"]["mean"], ls["delivered"]) for ls in self.engine.stats()[
             "links"].values() if ls["delay_ms"]["mean"] is not None and ls["delivered"]]
         n = sum(k for _, k in means)

@@ -114,6 +114,7 @@ class ZenohRelay:
         control_token: bytes | None = None,
         spin_ns: int = DEFAULT_SPIN_NS,
         host_probe: bool = True,
+        max_rate_hz: float | None = None,
     ) -> None:
         keys = robot_keys(robot)
         unknown = set(models) - set(STREAMS)
@@ -140,7 +141,7 @@ class ZenohRelay:
                                 stall_monitor=stall_monitor, advance=advance,
                                 stall_threshold_ms=stall_threshold_ms, sink=sink,
                                 control_token=control_token, spin_ns=spin_ns,
-                                host_probe=host_probe)
+                                host_probe=host_probe, max_rate_hz=max_rate_hz)
         self.trace = trace
         self.service: NetemService | None = None
         self._closed = False
@@ -277,6 +278,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
             stall_monitor=args.stall_monitor, advance=args.timer_advance,
             stall_threshold_ms=args.stall_threshold_ms, sink=sink, control_token=token,
             spin_ns=args.release_spin, host_probe=args.host_probe,
+            max_rate_hz=args.max_rate,
         )
     except (OSError, ValueError) as e:  # e.g. a zenoh endpoint in use, a bad config file
         if control is not None:

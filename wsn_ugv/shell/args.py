@@ -20,7 +20,7 @@ __all__ = [
     "parse_addr", "DEFAULT_HOST", "MAX_SECONDS", "MAX_ADVANCE_NS",
     "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
     "prob_arg", "seed_arg", "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
-    "spin_us_arg", "cpus_arg",
+    "spin_us_arg", "cpus_arg", "positive_float_arg",
     "use_rt_priority", "unit_prob_arg", "gemodel_arg", "delay_trace_arg",
 ]
 
@@ -207,6 +207,17 @@ def spin_us_arg(text: str) -> int:
     if not math.isfinite(v) or not 0 <= v <= 2000:
         raise argparse.ArgumentTypeError(f"{text!r}: the release spin must be in [0, 2000] us")
     return int(v * 1e3)
+
+
+def positive_float_arg(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return v
 
 
 def cpus_arg(text: str) -> set[int]:

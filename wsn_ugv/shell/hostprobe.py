@@ -50,10 +50,14 @@ HOST_NOISE_SHARE = 0.05
 # however long the run); later wake-ups are kept one by one (they are stalls or near).
 _HIST_US = 20_000
 _MAX_WINDOWS = 1000
+#: At most this many CPUs get a probe child each.
+MAX_PROBE_CPUS = 4
 
 
-def _child(period_ns: int, threshold_ns: int, fifo: int) -> int:
+def _child(period_ns: int, threshold_ns: int, fifo: int, cpu: int) -> int:
     """The probe's loop: until stdin closes, then one JSON line on stdout."""
+    if cpu >= 0:
+        os.sched_setaffinity(0, {cpu})
     if fifo > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
@@ -134,6 +138,33 @@ def _child(period_ns: int, threshold_ns: int, fifo: int) -> int:
     return 0
 
 
+def _merge(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """One result of the children's: their samples pooled (a wake-up on any probed CPU)."""
+    hist: dict[str, int] = {}
+    for r in results:
+        for k, c in r["hist"].items():
+            hist[k] = hist.get(k, 0) + c
+    windows = sorted(w for r in results for w in r["windows_ns"])[:_MAX_WINDOWS]
+    return {
+        "n": sum(r["n"] for r in results),
+        "hist": hist,
+        "big_ns": [v for r in results for v in r["big_ns"]],
+        "max_ns": max(r["max_ns"] for r in results),
+        "stalls": sum(r["stalls"] for r in results),
+        "stall_total_ns": sum(r["stall_total_ns"] for r in results),
+        "windows_ns": windows,
+        "cpu_s": sum(r["cpu_s"] for r in results),
+        "uptime_s": max(r["uptime_s"] for r in results),
+        "children": len(results),
+        "per_cpu": {
+            str(r["cpu"]): {"n": r["n"], "p99_us": _percentile_us(r["hist"], r["big_ns"],
+                                                                  r["n"], 0.99),
+                            "stalls": r["stalls"]}
+            for r in results
+        },
+    }
+
+
 def _percentile_us(hist: dict[str, int], big_ns: list[int], n: int, q: float) -> float | None:
     """The q-quantile (0..1) in us of the histogram (1 us bins) plus the large values."""
     if n <= 0:
@@ -196,15 +227,19 @@ class HostProbe:
             raise ValueError(f"period_s must be > 0, got {period_s}")
         self.period_ns = int(period_s * 1e9)
         self.threshold_ns = int(stall_threshold_ms * 1e6)
-        self._proc: subprocess.Popen[str] | None = None
+        self._procs: list[subprocess.Popen[str]] = []
+        self._probe_cpus: list[int | None] = []
         self._result: dict[str, Any] | None = None
         self._error: str | None = None
         self._j0: tuple[int, int] | None = None
         self._cpus: set[int] | None = None
         self._policy = ("unknown", 0)
+        self._steal: float | None = None
 
     def start(self) -> None:
-        """Start the child on the caller's policy, priority and CPUs."""
+        """Start the children on the caller's policy, priority and CPUs: one pinned to each
+        CPU the caller may run on (up to MAX_PROBE_CPUS), since the host steals and delays
+        each vCPU on its own and the caller's loop runs on whichever it is given."""
         try:
             self._cpus = set(os.sched_getaffinity(0))
         except (OSError, AttributeError):
@@ -218,44 +253,63 @@ class HostProbe:
         pol, prio = self._policy
         fifo = min(prio + 1, 99) if pol in ("fifo", "rr") else 0
         self.probe_priority = fifo or prio
-        try:
-            self._proc = subprocess.Popen(
-                [sys.executable, "-S", "-E", os.path.abspath(__file__), "--child",
-                 str(self.period_ns), str(self.threshold_ns), str(fifo)],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                text=True, close_fds=True,
-            )
-        except OSError as e:
-            self._error = f"cannot start the host probe: {e}"
-            return
-        # Wait for its first period: it measures the whole of what follows.
-        assert self._proc.stdout is not None
-        if not select.select([self._proc.stdout], [], [], 10.0)[0] or \
-                self._proc.stdout.readline().strip() != "ready":
-            self._error = "the host probe did not start within 10 s"
+        cpus: list[int | None] = (
+            sorted(self._cpus)[:MAX_PROBE_CPUS] if self._cpus else [None]
+        )
+        for cpu in cpus:
+            try:
+                p = subprocess.Popen(
+                    [sys.executable, "-S", "-E", os.path.abspath(__file__), "--child",
+                     str(self.period_ns), str(self.threshold_ns), str(fifo),
+                     str(-1 if cpu is None else cpu)],
+                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                    text=True, close_fds=True,
+                )
+            except OSError as e:
+                self._error = f"cannot start the host probe: {e}"
+                break
+            self._procs.append(p)
+            self._probe_cpus.append(cpu)
+        # Wait for their first period: they measure the whole of what follows.
+        for p in self._procs:
+            assert p.stdout is not None
+            if not select.select([p.stdout], [], [], 10.0)[0] or \
+                    p.stdout.readline().strip() != "ready":
+                self._error = "the host probe did not start within 10 s"
 
     @property
     def running(self) -> bool:
-        """True between :meth:`start` and :meth:`stop` while the child lives."""
-        return self._proc is not None and self._proc.poll() is None
+        """True between :meth:`start` and :meth:`stop` while a child lives."""
+        return any(p.poll() is None for p in self._procs)
+
+    @property
+    def pids(self) -> list[int]:
+        """The children's process ids, one per probed CPU."""
+        return [p.pid for p in self._procs]
 
     def stop(self) -> dict[str, Any]:
-        """End the child (it reports on stdin's close) and return :meth:`summary`."""
-        p = self._proc
-        if p is not None and self._result is None:
-            self._proc = None
+        """End the children (they report on stdin's close) and return :meth:`summary`."""
+        if self._procs and self._result is None:
+            procs, self._procs = self._procs, []
             j1 = _cpu_jiffies(self._cpus)
-            try:
-                out, _ = p.communicate(input="", timeout=10)
-                self._result = json.loads(out.strip().splitlines()[-1])
-            except (subprocess.TimeoutExpired, ValueError, IndexError, OSError) as e:
-                p.kill()
-                p.wait()
-                self._error = f"host probe gave no result: {e!r}"
+            results = []
+            for p, cpu in zip(procs, self._probe_cpus, strict=True):
+                try:
+                    out, _ = p.communicate(input="", timeout=10)
+                    r = json.loads(out.strip().splitlines()[-1])
+                    if "error" not in r:
+                        r["cpu"] = cpu
+                        results.append(r)
+                    else:
+                        self._error = r["error"]
+                except (subprocess.TimeoutExpired, ValueError, IndexError, OSError) as e:
+                    p.kill()
+                    p.wait()
+                    self._error = f"host probe gave no result: {e!r}"
+            if results:
+                self._result = _merge(results)
             if self._j0 is not None and j1 is not None and j1[1] > self._j0[1]:
                 self._steal = 100.0 * (j1[0] - self._j0[0]) / (j1[1] - self._j0[1])
-            else:
-                self._steal = None
         return self.summary()
 
     def summary(self) -> dict[str, Any]:
@@ -274,24 +328,27 @@ class HostProbe:
                 "p99": _percentile_us(hist, big, n, 0.99),
                 "max": r["max_ns"] / 1e3 if n else None,
             },
-            "steal_percent": getattr(self, "_steal", None),
+            "steal_percent": self._steal,
             "stalls": {
                 "count": r["stalls"],
                 "total_ms": r["stall_total_ns"] / 1e6,
                 "max_ms": (r["max_ns"] / 1e6) if r["stalls"] else 0.0,
                 "threshold_ms": self.threshold_ns / 1e6,
-                # The share of the run's time the host held the probe off for a stall.
-                "share": (r["stall_total_ns"] / 1e9 / up) if up > 0 else None,
-                "windows_ns": r["windows_ns"][:100],
+                # The share of the run's time the host held a probe off for a stall (the
+                # mean over the probed CPUs).
+                "share": (r["stall_total_ns"] / 1e9 / up / r["children"]) if up > 0 else None,
+                "windows_ns": r["windows_ns"],
             },
             "probe": {
                 "period_us": self.period_ns / 1e3,
+                # All the children together, in % of one core.
                 "cpu_percent": 100.0 * r["cpu_s"] / up if up > 0 else None,
                 "policy": pol,
                 "priority": getattr(self, "probe_priority", prio),
                 "caller_priority": prio,
                 "cpus": sorted(self._cpus) if self._cpus is not None else None,
                 "uptime_s": up,
+                "per_cpu": r["per_cpu"],
             },
         }
 
@@ -362,4 +419,4 @@ def apply_realtime(
 
 
 if __name__ == "__main__" and sys.argv[1:2] == ["--child"]:
-    sys.exit(_child(int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])))
+    sys.exit(_child(*(int(a) for a in sys.argv[2:6])))

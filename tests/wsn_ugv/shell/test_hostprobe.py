@@ -29,7 +29,7 @@ def test_probe_measures_the_timer_and_sees_a_stall_of_its_process():
     probe.start()
     try:
         time.sleep(0.4)
-        pid = probe._proc.pid
+        pid = probe.pids[0]
         t0 = time.monotonic_ns()
         os.kill(pid, signal.SIGSTOP)
         time.sleep(0.06)
@@ -40,8 +40,10 @@ def test_probe_measures_the_timer_and_sees_a_stall_of_its_process():
         h = probe.stop()
     print(json.dumps(h)[:600])
     tw = h["timer_wake_us"]
-    # ~0.86 s at 2 ms minus the stop: the probe woke at every period, and late only a little.
-    assert 300 <= tw["n"] <= 440
+    # ~0.86 s at 2 ms on each CPU minus the stop: every period, late only a little.
+    ncpu = min(len(os.sched_getaffinity(0)), 4)
+    assert 300 * ncpu <= tw["n"] <= 440 * ncpu
+    assert sorted(h["probe"]["per_cpu"]) == [str(c) for c in sorted(os.sched_getaffinity(0))[:4]]
     assert 0 <= tw["p50"] <= tw["p99"] <= tw["max"]
     assert tw["max"] >= 50_000  # the 60 ms stop
     st = h["stalls"]
@@ -50,6 +52,8 @@ def test_probe_measures_the_timer_and_sees_a_stall_of_its_process():
     assert any(a <= t0 + 10_000_000 and b >= t1 - 10_000_000 for a, b in st["windows_ns"])
     assert probe.stall_windows() == [tuple(w) for w in st["windows_ns"]]
     assert 0 < st["share"] < 0.2
+    # One child stopped: its CPU has the stall, the others none of that size.
+    assert h["probe"]["per_cpu"][str(sorted(os.sched_getaffinity(0))[0])]["stalls"] >= 1
     assert h["steal_percent"] is not None and 0 <= h["steal_percent"] <= 100
     # Its own cost, measured: a few % of a core at 500 wake-ups/s.
     assert h["probe"]["cpu_percent"] < 10
@@ -69,7 +73,7 @@ got = apply_realtime("t", 5 if os.geteuid() == 0 else None, cpus, lock=False)
 p = HostProbe()
 p.start()
 time.sleep(0.2)
-child = p._proc.pid
+child = p.pids[0]
 out = {"got": got, "cpus": sorted(os.sched_getaffinity(child)),
        "policy": os.sched_getscheduler(child), "prio": os.sched_getparam(child).sched_priority}
 h = p.stop()
@@ -82,7 +86,7 @@ print(json.dumps(out))
     out = json.loads(r.stdout)
     last = sorted(os.sched_getaffinity(0))[-1]
     assert out["got"]["cpus"] == [last] and out["cpus"] == [last]
-    assert out["probe"]["cpus"] == [last]
+    assert out["probe"]["cpus"] == [last] and list(out["probe"]["per_cpu"]) == [str(last)]
     if os.geteuid() == 0:
         assert out["got"]["rt_priority"] == 5
         assert out["policy"] == os.SCHED_FIFO and out["prio"] == 6
