@@ -266,6 +266,11 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
     trace: TraceWriter | None = None
     relay: ZenohRelay | None = None
     sink = sink_from_args(args, "netem")
+    # Before the session opens, so that zenoh's threads (which stamp the arrivals and hold
+    # the GIL for the callbacks) inherit the priority and CPUs: a callback thread preempted
+    # by another process while it holds the GIL would hold back every release.
+    realtime = apply_realtime("netem", args.rt_priority, args.cpus)
+    rt = realtime["rt_priority"]
     try:
         token = control_token_for(args, "netem")
         if getattr(args, "control", None) is not None:
@@ -288,9 +293,6 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         sink.close()
         print(f"netem: error: {e}", file=sys.stderr)
         return 1
-
-    realtime = apply_realtime("netem", args.rt_priority, args.cpus)
-    rt = realtime["rt_priority"]
 
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
