@@ -120,6 +120,8 @@ def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
         st["added_error_us"]["p99"] / host_p99_us(st))
     # Centred on zero by the learnt advance.
     assert abs(err["p50"]) <= 50.0
+    # Arrivals are the kernel's receive timestamps: each before the proxy read it.
+    assert st["read_lag_us"]["n"] == 2000 and st["read_lag_us"]["min"] > 0
     assert "added error us" in stderr
 
     # Trace: exact header, one row per datagram, flushed and closed by SIGTERM.

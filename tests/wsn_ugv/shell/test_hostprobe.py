@@ -29,6 +29,9 @@ def test_probe_measures_the_timer_and_sees_a_stall_of_its_process():
     probe.start()
     try:
         time.sleep(0.4)
+        # One child per CPU, each pinned to its own.
+        cpus = sorted(os.sched_getaffinity(0))[:4]
+        assert [os.sched_getaffinity(p) for p in probe.pids] == [{c} for c in cpus]
         pid = probe.pids[0]
         t0 = time.monotonic_ns()
         os.kill(pid, signal.SIGSTOP)
@@ -134,3 +137,39 @@ def test_ratio_and_host_limited():
                                          "host_noise_limit": 0.05}
     assert host_limited(host, 0.002)["host_limited"] is True
     assert host_limited({}, 0.03)["host_limited"] is None
+
+
+@pytest.mark.wallclock
+@pytest.mark.parametrize("proc", ["sensor_node", "base_station"])
+def test_the_processes_report_their_host_beside_their_own_timing(tmp_path, proc):
+    """The sensor node alone for 3 s (its peer absent: UDP does not care) and the base
+    station alone: each summary has the host probe of the same run; the actuator's lateness
+    p99 stays within 1.5x the host timer's p99 (+100 us for a p99 of 30 slots)."""
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [sys.executable, "-m", proc, "--insecure", "--duration", "3", "--out", str(out),
+         "--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9"],
+        cwd=ROOT, capture_output=True, text=True, timeout=90,
+    )
+    assert r.returncode == 0, r.stderr
+    name = "sensor" if proc == "sensor_node" else "base"
+    s = json.loads((out / f"{name}_summary.json").read_text())
+    host = s["host"]
+    assert "error" not in host, host
+    assert host["timer_wake_us"]["n"] > 1000
+    assert sorted(host["probe"]["per_cpu"]) == [str(c) for c in sorted(os.sched_getaffinity(0))]
+    rt = s["realtime"]["rt_priority"]
+    if proc == "sensor_node" and os.geteuid() == 0:
+        # SCHED_FIFO and mlockall by default where permitted; the probe one level up.
+        assert rt == 10 and s["realtime"]["mlockall"] is True
+        assert host["probe"]["policy"] == "fifo" and host["probe"]["priority"] == 11
+    if proc == "base_station":
+        assert rt is None and host["probe"]["policy"] == "other"
+        return
+    lat_p99_us = s["lateness_ms"]["p99"] * 1e3
+    hp99 = host["timer_wake_us"]["p99"]
+    print(f"lateness p99 {lat_p99_us:.1f} us, host p99 {hp99:.1f} us, steal "
+          f"{host['steal_percent']}")
+    assert s["lateness_over_host_p99"] == pytest.approx(lat_p99_us / hp99)
+    assert lat_p99_us <= 1.5 * hp99 + 100.0
+    assert "host timer p99" in r.stderr
