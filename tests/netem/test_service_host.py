@@ -1,0 +1,64 @@
+"""netem.service: the added error set beside the host probe (no wall clock: fed by hand)."""
+
+import asyncio
+
+import pytest
+
+from netem.delay import ShiftedExponentialDelay
+from netem.engine import NetemEngine
+from netem.link import Link
+from netem.loss import BernoulliLoss
+from netem.service import NetemService
+
+
+class FakeProbe:
+    """What HostProbe gives the service after the run: its summary and stall windows."""
+
+    def __init__(self, windows):
+        self.windows = windows
+
+    def stop(self):
+        return {"timer_wake_us": {"n": 1000, "p50": 40.0, "p99": 100.0, "max": 9000.0},
+                "steal_percent": 1.0,
+                "stalls": {"count": len(self.windows), "windows_ns": self.windows}}
+
+    def start(self):
+        pass
+
+    def stall_windows(self):
+        return [tuple(w) for w in self.windows]
+
+
+def test_sends_in_host_stalls_are_set_apart_and_the_ratio_uses_the_whole_run():
+    async def main():
+        link = Link("sc", ShiftedExponentialDelay(0.03, 0.0), BernoulliLoss(0.0), 1, 0,
+                    keep_records=False)
+        svc = NetemService(NetemEngine([link]), {"sc": lambda d: None}, stall_monitor=False,
+                           host_probe=False)
+        # Ten sends, each 50 us late, but two around a host stall from t=1000 to t=2000 us:
+        # one due inside it, one due before it and sent after it began.
+        for i in range(10):
+            due = 10_000 + i * 100_000
+            svc.sched_ns.append(due)
+            svc.actual_ns.append(due + 50_000)
+        svc.sched_ns.append(1_500_000)
+        svc.actual_ns.append(1_500_000 + 400_000)
+        svc.sched_ns.append(990_000)
+        svc.actual_ns.append(1_100_000)
+        svc.host_probe = FakeProbe([[1_000_000, 2_000_000]])
+        link.receive(b"x", 0)  # a mean delay of 30 ms for host_limited
+        link.pop_due(1 << 60)
+        svc.close()
+        return svc.stats()
+
+    st = asyncio.run(main())
+    assert st["sends_in_host_stalls"] == 2
+    assert st["added_error_excl_host_stalls_us"]["n"] == 10
+    assert st["added_error_excl_host_stalls_us"]["max"] == pytest.approx(50.0)
+    assert st["added_error_us"]["n"] == 12
+    # The ratio compares the whole run's p99 with the host's (stalls in on both sides).
+    assert st["added_error_over_host_p99"] == pytest.approx(st["added_error_us"]["p99"] / 100)
+    # 100 us of host p99 against a 30 ms mean delay: 0.33 %, not host-limited.
+    assert st["host_limited"] is False
+    assert st["host_noise_share"] == pytest.approx(100e-6 / 0.03)
+    assert st["host"]["steal_percent"] == 1.0
