@@ -1,16 +1,20 @@
 """The UDP port of the netem engine: datagrams in from sockets, out with ``sendto``.
 
-Each datagram is timestamped on arrival with ``time.monotonic_ns()``, fed to the sans-IO
-:class:`netem.engine.NetemEngine` (eq. (2) delay, eqs. (3)-(4) Bernoulli loss, section 2.1 of
-the seed paper) and sent at its release time by :class:`netem.service.NetemService`: one
-re-armed timerfd, no spinning, a learnt timer advance (``--timer-advance auto``) that centres
-the added error on zero; ``--rt-priority`` removes most of the remaining tail, which comes
-from waiting in the run queue behind other processes.  A datagram longer than
+Each datagram is timestamped with the kernel's receive time (``SO_TIMESTAMPNS``, on
+CLOCK_MONOTONIC; the read's own time only if the stamp is missing or from a stepped clock),
+fed to the sans-IO :class:`netem.engine.NetemEngine` (eq. (2) delay, eqs. (3)-(4) Bernoulli
+loss, section 2.1 of the seed paper) and sent at its release time by
+:class:`netem.service.NetemService`: one re-armed timerfd, a short bounded release spin, a
+learnt timer advance (``--timer-advance auto``) that centres the added error on zero,
+SCHED_FIFO and mlockall where permitted (``--rt-priority``).  A release that comes due while
+a batch of arrivals is being read is sent from the read loop.  A datagram longer than
 :data:`common.limits.MAX_DATAGRAM` is dropped and counted (``oversize``).
 
 The proxy's added error is actual send time - scheduled release (``t_in + delay``), recorded
 for every datagram and summarised (p50/p99/max, us) in the shutdown statistics, also with the
-sends that overlap a detected process stall (:class:`wsn_ugv.shell.rtclock.StallMonitor`) left out.
+sends that overlap a detected process stall (:class:`wsn_ugv.shell.rtclock.StallMonitor`) or a
+host stall (the host probe, :mod:`wsn_ugv.shell.hostprobe`) left out, beside the host probe's
+own figures.
 
 Modes
 -----

@@ -5,11 +5,19 @@ timer, the control endpoint, the trace and the statistics.
 asyncio loop.  A port (:mod:`netem.proxy` for UDP, :mod:`netem.zenoh_relay` for Zenoh) hands
 it each arriving datagram with its arrival time and gives it one send function per
 direction; the service does the rest.  One re-armed kernel timer (a timerfd with an absolute
-deadline, :class:`wsn_ugv.shell.rtclock.AbsTimer`) covers the earliest release of all links;
-it never spins, since on a 2-core machine the spin would steal the CPU of the emulated sensor
-node and base station.  It arms the timer early by its learnt median wake-up latency
-(``--timer-advance auto``) and sends what is due by the time it wakes, which centres its
-added error (actual send time - scheduled release) on zero.
+deadline, :class:`wsn_ugv.shell.rtclock.AbsTimer`) covers the earliest release of all links.
+It wakes ``--release-spin`` before the release and busy-waits the rest, sending in the same
+wake-up whatever comes due within the spin window, so the timer's wake-up jitter up to that
+window never reaches a datagram; the spin is bounded per wake-up (the loop must read) and in
+its share of the time (at high rates there is no idle time to spin in).  A learnt advance
+(``--timer-advance auto``) centres the added error (actual send time - scheduled release) on
+zero.  Where permitted the process runs under SCHED_FIFO with its memory locked.
+
+Beside it a :class:`wsn_ugv.shell.hostprobe.HostProbe` measures the host's own timer on the
+same CPUs under the same policy, so the statistics give the added error beside the host's limit
+in the same run (``host``, ``added_error_over_host_p99``, ``host_limited``), and the sends that
+overlap a host stall apart.  A loop that cannot hold its arrival rate says so on one line and
+refuses the excess (``refused``) instead of letting every delay drift.
 """
 
 from __future__ import annotations

@@ -3,20 +3,24 @@
 No user-space loop wakes up more precisely than the host lets a timer wake up: a run's added
 error (netem) or actuation lateness (sensor node) is only meaningful beside the wake-up
 lateness of a timer of the same kind, at the same scheduling policy and priority, on the same
-CPUs, at the same moment.  :class:`HostProbe` measures exactly that: a child process (so the
-measured lateness is never the parent's own work or its GIL) that inherits the parent's
-policy, priority and CPU affinity, arms one absolute CLOCK_MONOTONIC timerfd every
-``period_s`` with 1 ns timer slack, waits on it in epoll (as the parent's asyncio loop does)
-and records how late each wake-up is.  A wake-up later than ``stall_threshold_ms`` is a host
-stall (its window is kept, so measurements taken in it can be set apart).  The parent adds the
-steal time of its CPUs from /proc/stat over the same interval.
+CPUs, at the same moment.  :class:`HostProbe` measures exactly that: one child process per
+CPU the caller may run on (a child, so the measured lateness is never the parent's own work or
+its GIL; one per CPU, because the host steals and delays each vCPU on its own), pinned to that
+CPU, under the caller's policy (one SCHED_FIFO level above the caller's, so that the caller's
+own spin and sends are not counted as the host's), each arming one absolute CLOCK_MONOTONIC
+timerfd every ``period_s`` with 1 ns timer slack, waiting on it in epoll (as the parent's
+asyncio loop does) and recording how late each wake-up is.  A wake-up later than
+``stall_threshold_ms`` is a host stall (its window is kept, so measurements taken in it can be
+set apart).  The parent adds the steal time of its CPUs from /proc/stat over the same interval.
+The samples of all children are pooled; ``probe.per_cpu`` keeps each CPU's p99 and stalls, and
+``probe.cpu_percent`` the probe's own cost.
 
 :meth:`HostProbe.summary` is the ``host`` object of ``netem_stats.json``, the sensor and
 base summaries and ``summary.json``::
 
     {"timer_wake_us": {"n", "p50", "p99", "max"}, "steal_percent", "stalls": {"count",
      "total_ms", "max_ms", "threshold_ms", "share", "windows_ns"}, "probe": {"period_us",
-     "cpu_percent", "policy", "priority", "cpus", "uptime_s"}}
+     "cpu_percent", "policy", "priority", "caller_priority", "cpus", "uptime_s", "per_cpu"}}
 
 :func:`host_ratio` and :func:`host_limited` turn it into the figures a run is judged by.
 
@@ -217,9 +221,9 @@ def _policy() -> tuple[str, int]:
 class HostProbe:
     """A timer wake-up probe beside the calling process (see the module docstring).
 
-    ``start()`` after the caller has set its own scheduling policy and CPU affinity (the child
-    inherits both); ``stop()`` ends it and returns :meth:`summary`.  If the child cannot be
-    started the summary says so (``error``) rather than failing the run.
+    ``start()`` after the caller has set its own scheduling policy and CPU affinity (the
+    children follow both); ``stop()`` ends them and returns :meth:`summary`.  If no child can
+    be started the summary says so (``error``) rather than failing the run.
     """
 
     def __init__(self, period_s: float = 0.002, stall_threshold_ms: float = 5.0) -> None:
