@@ -76,12 +76,15 @@ class NetemEngine:
                 t = lt
         return t
 
-    def handle_timer(self, now_ns: int) -> list[Release]:
-        """Every datagram due by ``now_ns``, in (release time, direction order, seq) order."""
+    def handle_timer(self, now_ns: int, lead_ns: dict[str, int] | None = None) -> list[Release]:
+        """Every datagram due by ``now_ns`` (by ``now_ns + lead_ns[direction]`` for the
+        directions in ``lead_ns``: a shell releasing early by its own send cost), in (release
+        time, direction order, seq) order."""
+        lead = lead_ns or {}
         due = [
             (rec.t_out_ns, i, rec.seq, (rec.direction, data, rec))
-            for i, link in enumerate(self.links.values())
-            for rec, data in link.pop_due(now_ns)
+            for i, (d, link) in enumerate(self.links.items())
+            for rec, data in link.pop_due(now_ns + lead.get(d, 0))
         ]
         if len(due) > 1:
             due.sort(key=lambda x: x[:3])

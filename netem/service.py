@@ -407,9 +407,12 @@ class NetemService:
         # "auto" learns it: the advance moves by the median added error of the last
         # ADVANCE_WINDOW sends, which centres the error on zero.
         self.advance_mode = advance
-        self.advance_ns = 0 if advance == "auto" else int(advance)
-        self._recent_err: deque[int] = deque(maxlen=ADVANCE_WINDOW)
-        self._wakes_since_update = 0
+        # One per direction: a send's own cost differs by direction (on loopback the send also
+        # wakes the receiver, which is another process on another CPU for each direction).
+        first = 0 if advance == "auto" else int(advance)
+        self.advance_ns: dict[str, int] = {d: first for d in engine.links}
+        self._recent_err: dict[str, deque[int]] = {
+            d: deque(maxlen=ADVANCE_WINDOW) for d in engine.links}
         self.wake_latency_ns = Reservoir()
         self._armed_ns: int | None = None
         self._armed_in_future = False
@@ -516,16 +519,26 @@ class NetemService:
         self.arrive(direction, data, t_ns)
         self.arrivals_done()
 
+    def _next_target(self) -> int | None:
+        """The earliest release less its direction's advance: when to send next."""
+        best: int | None = None
+        adv = self.advance_ns
+        for d, link in self.engine.links.items():
+            t = link.get_timer()
+            if t is not None and (best is None or t - adv[d] < best):
+                best = t - adv[d]
+        return best
+
     def _rearm(self) -> None:
-        t = self.engine.get_timer()
+        t = self._next_target()
         if t is None:
             if self._timer.deadline_ns is not None:
                 self._timer.disarm()
             self._armed_ns = None
             self.release_due_ns = _NEVER
             return
-        self.release_due_ns = t - self.advance_ns
-        t -= self.advance_ns + self.spin_ns
+        self.release_due_ns = t
+        t -= self.spin_ns
         if t != self._timer.deadline_ns:
             self._timer.arm(t)
             self._armed_ns = t
@@ -537,21 +550,18 @@ class NetemService:
         self._armed_ns = t
         self._armed_in_future = t > time.monotonic_ns()
 
-    def _learn_advance(self, n_before: int) -> None:
-        if self.advance_mode != "auto":
-            return
-        n = len(self.actual_ns)
-        if n == n_before:
+    def _learn_advance(self, n_before: int, direction: str | None) -> None:
+        if self.advance_mode != "auto" or direction is None:
             return
         # The first send of a wake-up: the one the timer (and the spin) aimed at.
-        self._recent_err.append(self.actual_ns[n_before] - self.sched_ns[n_before])
-        self._wakes_since_update += 1
-        if self._wakes_since_update >= ADVANCE_UPDATE_EVERY:
-            self._wakes_since_update = 0
-            med = int(np.median(np.fromiter(self._recent_err, dtype=np.int64)))
+        recent = self._recent_err[direction]
+        recent.append(self.actual_ns[n_before] - self.sched_ns[n_before])
+        if len(recent) >= ADVANCE_UPDATE_EVERY:
+            med = int(np.median(np.fromiter(recent, dtype=np.int64)))
             # Clipping keeps a burst of stalls from making the proxy send far too early.
-            self.advance_ns = min(max(self.advance_ns + med, 0), MAX_AUTO_ADVANCE_NS)
-            self._recent_err.clear()
+            adv = self.advance_ns[direction] + med
+            self.advance_ns[direction] = min(max(adv, 0), MAX_AUTO_ADVANCE_NS)
+            recent.clear()
 
     def _check_load(self) -> None:
         """Once a LOAD_WINDOW_S: is the loop saturated (busy nearly all the time while the
@@ -605,15 +615,15 @@ class NetemService:
         senders = self.senders
         sched_append, actual_append = self.sched_ns.append, self.actual_ns.append
         advance, spin = self.advance_ns, self.spin_ns
+        first: str | None = None
         keep = self.sink is not None or self.trace is not None
         released: list[PacketRecord] = []
         # Loop: sending takes time, so more releases may have come due meanwhile; what is due
         # within the spin window is waited for here rather than through another timer wake-up.
         while True:
-            nxt = engine.get_timer()
-            if nxt is None:
+            target = self._next_target()
+            if target is None:
                 break
-            target = nxt - advance
             now = mono()
             if target > now:
                 if target - now > spin or now - woke > MAX_BURST_NS:
@@ -632,7 +642,9 @@ class NetemService:
                 while mono() < target:
                     pass
                 now = target
-            for direction, data, rec in engine.handle_timer(now + advance):
+            for direction, data, rec in engine.handle_timer(now, advance):
+                if first is None:
+                    first = direction
                 try:
                     senders[direction](data)
                 except OSError:
@@ -642,7 +654,7 @@ class NetemService:
                 actual_append(mono())
                 if keep:
                     released.append(rec)
-        self._learn_advance(n_before)
+        self._learn_advance(n_before, first)
         if self._timer.deadline_ns is None or not from_timer:
             self._armed_ns = None
             self._rearm()
@@ -722,7 +734,7 @@ class NetemService:
             "host_steal_ms": _delta_ms(_steal_ns(), self._steal0),
             "added_error_us": summarize_ns(err),
             "advance_mode": self.advance_mode,
-            "advance_us": self.advance_ns / 1e3,
+            "advance_us": {d: a / 1e3 for d, a in self.advance_ns.items()},
             # From the armed deadline to the callback, for genuine (future-deadline) wake-ups.
             "timer_wake_latency_us": summarize_ns(self.wake_latency_ns),
             "wakeups": self.wakeups,

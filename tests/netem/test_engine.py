@@ -130,3 +130,18 @@ def test_pending_at_shutdown_and_construction_errors():
         NetemEngine(_links()[:1] * 2)
     with pytest.raises(ValueError, match="at least one"):
         NetemEngine([])
+
+
+def test_handle_timer_lead_releases_each_direction_early_by_its_own_lead():
+    """A shell whose sends cost more in one direction asks for that direction earlier."""
+    engine = NetemEngine(
+        [Link(d, ShiftedExponentialDelay(0.01, 0.0), BernoulliLoss(0.0), 1, s,
+              keep_records=False) for d, s in (("sc", 0), ("ca", 1))]
+    )
+    engine.receive_datagram("sc", b"s", 0)
+    engine.receive_datagram("ca", b"c", 0)
+    # Both due at 10 ms; at 9.95 ms only ca (lead 100 us) is due, sc (lead 10 us) is not.
+    out = engine.handle_timer(10 * MS - 50_000, {"sc": 10_000, "ca": 100_000})
+    assert [d for d, _, _ in out] == ["ca"]
+    assert [d for d, _, _ in engine.handle_timer(10 * MS - 10_000, {"sc": 10_000})] == ["sc"]
+    assert engine.handle_timer(1 << 60) == []

@@ -381,10 +381,11 @@ def test_a_rate_it_cannot_hold_is_refused_not_silently_drifted(netem_proxy, tmp_
           f"added error {st['added_error_us']}, peak {st['peak_rate_hz']:.0f}/s, "
           f"{st['datagrams_per_cpu_s']:.0f} datagrams per CPU s; {lines}")
     held = st["read_lag_us"]["p50"] < 1000 and st["added_error_us"]["p50"] < 1000
-    if refused:
-        assert len(lines) >= 1 and "refusing what exceeds" in lines[0]
-        assert st["max_rate_hz"] is not None
-        assert st["links"]["sc"]["received"] + refused + sum(
-            st["kernel_rx_drops"].values()) >= res.received.sum()
+    # Refusing says so, and every datagram is accounted for.
+    assert not refused or lines
+    assert st["links"]["sc"]["received"] + refused + sum(st["kernel_rx_drops"].values()) \
+        == 60_000
+    if lines:
+        assert "refusing what exceeds" in lines[0] and st["max_rate_hz"] is not None
     else:
-        assert held, "drifted late without refusing"
+        assert held, "drifted late without saying so"
