@@ -81,6 +81,7 @@ SOCKET_BUFFER = 4 * 1024 * 1024
 # Timer advance (see NetemService): learnt from the last ADVANCE_WINDOW genuine wake-ups.
 ADVANCE_WINDOW = 256
 ADVANCE_UPDATE_EVERY = 32
+ADVANCE_FIRST_UPDATE = 8
 MAX_AUTO_ADVANCE_NS = 500_000
 #: The release spin (see NetemService) and the SCHED_FIFO priority used where permitted.
 DEFAULT_SPIN_NS = 200_000
@@ -413,6 +414,7 @@ class NetemService:
         self.advance_ns: dict[str, int] = {d: first for d in engine.links}
         self._recent_err: dict[str, deque[int]] = {
             d: deque(maxlen=ADVANCE_WINDOW) for d in engine.links}
+        self._advance_updates = dict.fromkeys(engine.links, 0)
         self.wake_latency_ns = Reservoir()
         self._armed_ns: int | None = None
         self._armed_in_future = False
@@ -556,7 +558,10 @@ class NetemService:
         # The first send of a wake-up: the one the timer (and the spin) aimed at.
         recent = self._recent_err[direction]
         recent.append(self.actual_ns[n_before] - self.sched_ns[n_before])
-        if len(recent) >= ADVANCE_UPDATE_EVERY:
+        # The first estimate early (a demo sends a few hundred datagrams), then steadier.
+        learnt = self._advance_updates[direction]
+        if len(recent) >= (ADVANCE_FIRST_UPDATE if learnt == 0 else ADVANCE_UPDATE_EVERY):
+            self._advance_updates[direction] = learnt + 1
             med = int(np.median(np.fromiter(recent, dtype=np.int64)))
             # Clipping keeps a burst of stalls from making the proxy send far too early.
             adv = self.advance_ns[direction] + med
