@@ -20,8 +20,13 @@ Configurations (same run, same machine):
                   advance and a 200 us release spin
   spin+cpu1       the same pinned to CPU 1 (the probe sender left on the others)
 
+Beside every run the bench also runs a host probe of its own (``bench_host``: the same
+probe, at the policy the configuration asks of the proxy, on all CPUs), so that a proxy of
+another version (``--proxy-root DIR --legacy``: the configurations before the release spin,
+without the flags it does not know) is measured against the host in the same way.
+
 Usage: .venv/bin/python benchmarks/bench_netem.py [--rates 200,2000,10000] [--duration 5]
-       [--json benchmarks/results/netem.json]
+       [--json benchmarks/results/netem.json] [--proxy-root DIR --legacy]
 """
 
 import argparse
@@ -43,6 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from netem.probe import open_probe_socket, run_probe  # noqa: E402
+from wsn_ugv.shell.hostprobe import HostProbe, host_ratio  # noqa: E402
 from wsn_ugv.shell.rtclock import summarize_ns  # noqa: E402
 
 _OFF = ["--rt-priority", "off", "--release-spin", "0"]
@@ -55,10 +61,29 @@ CONFIGS = {
     "spin": [],
     "spin+cpu1": ["--cpus", "1"],
 }
+# The proxy before the release spin and the host probe knew none of the new flags.
+LEGACY = {
+    "asyncio": ["--timer", "asyncio", "--timer-advance", "0"],
+    "timerfd": ["--timer", "timerfd", "--timer-advance", "0"],
+    "timerfd+auto": ["--timer", "timerfd", "--timer-advance", "auto"],
+    "timerfd+auto+rt": ["--timer", "timerfd", "--timer-advance", "auto", "--rt-priority", "10"],
+}
+
+
+def _fifo_of(args):
+    """The SCHED_FIFO priority a configuration asks of the proxy (None: the normal policy)."""
+    if "--rt-priority" in args:
+        v = args[args.index("--rt-priority") + 1]
+        return None if v == "off" else int(v)
+    return 10 if not LEGACY_MODE[0] else None
+
+
+LEGACY_MODE = [False]
+PROXY_ROOT = [ROOT]
 
 
 def start_proxy(args):
-    p = subprocess.Popen([sys.executable, "-m", "netem", *args], cwd=ROOT,
+    p = subprocess.Popen([sys.executable, "-m", "netem", *args], cwd=PROXY_ROOT[0],
                          stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -78,7 +103,16 @@ def one_run(rate, config, duration, eta, phi, seed, tmp):
     args = ["--listen", "127.0.0.1:0", "--forward", "{}:{}".format(*sock.getsockname()),
             "--eta", str(eta), "--phi", str(phi), "--loss", "0", "--seed", str(seed),
             "--stats", str(stats_path), "--trace", str(trace_path), "--quiet",
-            *CONFIGS[config]]
+            *(LEGACY if LEGACY_MODE[0] else CONFIGS)[config]]
+    cfg = (LEGACY if LEGACY_MODE[0] else CONFIGS)[config]
+    cpus = {1} if "--cpus" in cfg else None
+    bench_probe = HostProbe(fifo=_fifo_of(cfg))
+    if cpus:
+        old_aff = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, cpus)
+    bench_probe.start()
+    if cpus:
+        os.sched_setaffinity(0, old_aff)
     p, ready = start_proxy(args)
     host, port = ready["links"]["sc"]["in"].rsplit(":", 1)
     n = int(rate * duration)
@@ -86,6 +120,7 @@ def one_run(rate, config, duration, eta, phi, seed, tmp):
     sock.close()
     p.send_signal(signal.SIGTERM)
     p.communicate(timeout=60)
+    bench_host = bench_probe.stop()
     st = json.loads(stats_path.read_text())
     sampled = np.full(n, -1, dtype=np.int64)
     with open(trace_path, newline="") as f:
@@ -125,6 +160,8 @@ def one_run(rate, config, duration, eta, phi, seed, tmp):
         "max_rate_hz": st.get("max_rate_hz"),
         "datagrams_per_cpu_s": st.get("datagrams_per_cpu_s"),
         "host": st.get("host"),
+        "bench_host": bench_host,
+        "added_error_over_bench_host_p99": host_ratio(st["added_error_us"]["p99"], bench_host),
         "added_error_excl_host_stalls_us": st.get("added_error_excl_host_stalls_us"),
         "sends_in_host_stalls": st.get("sends_in_host_stalls"),
         "added_error_over_host_p99": st.get("added_error_over_host_p99"),
@@ -132,6 +169,10 @@ def one_run(rate, config, duration, eta, phi, seed, tmp):
         "host_noise_share": st.get("host_noise_share"),
         "proxy_uptime_s": st.get("uptime_s"),
     }
+
+
+def _p99(s):
+    return (s or {}).get("p99") or float("nan")
 
 
 def fmt(s):
@@ -151,16 +192,25 @@ def main():
     ap.add_argument("--phi", type=float, default=0.01)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "netem.json"))
+    ap.add_argument("--proxy-root", default=str(ROOT),
+                    help="run the proxy of this source tree (e.g. a worktree of an older commit)")
+    ap.add_argument("--legacy", action="store_true",
+                    help="the configurations of the proxy before the release spin")
     a = ap.parse_args()
+    PROXY_ROOT[0] = Path(a.proxy_root)
+    LEGACY_MODE[0] = a.legacy
+    if a.legacy and a.configs == ",".join(CONFIGS):
+        a.configs = ",".join(LEGACY)
     rates = [float(r) for r in a.rates.split(",")]
     configs = a.configs.split(",")
     for c in configs:
-        if c not in CONFIGS:
+        if c not in (LEGACY if a.legacy else CONFIGS):
             ap.error(f"unknown config {c!r}")
     results = []
     print(f"{'rate/s':>7} {'config':>15} | proxy added error us: {'p50':>5} {'p99':>8} "
           f"{'max':>8} | end-to-end us: {'p50':>5} {'p99':>8} {'max':>8} | stalls cpu% runq-ms"
-          f" | host timer us: {'p50':>5} {'p99':>8} {'max':>8} steal% | ratio")
+          f" | bench host us: {'p50':>5} {'p99':>8} {'max':>8} steal% | ratio"
+          f" | proxy's host p99 ratio")
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             # Interleave configurations so slow drifts of the host hit all of them alike.
@@ -171,8 +221,10 @@ def main():
                 print(f"{rate:7.0f} {config:>15} | {'':22}{fmt(r['added_error_us'])} | "
                       f"{'':15}{fmt(r['end_to_end_error_us'])} | {r['stalls']:6d} {cpu:4.0f} "
                       f"{r['proxy_runqueue_wait_ms'] or 0:7.1f} | {'':15}"
-                      f"{fmt((r['host'] or {}).get('timer_wake_us'))} "
-                      f"{(r['host'] or {}).get('steal_percent') or 0:5.1f} | "
+                      f"{fmt(r['bench_host'].get('timer_wake_us'))} "
+                      f"{r['bench_host'].get('steal_percent') or 0:5.1f} | "
+                      f"{r['added_error_over_bench_host_p99'] or float('nan'):5.2f} | "
+                      f"{_p99((r['host'] or {}).get('timer_wake_us')):8.1f} "
                       f"{r['added_error_over_host_p99'] or float('nan'):5.2f}",
                       flush=True)
     out = {
@@ -183,6 +235,8 @@ def main():
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                     "python": platform.python_version()},
         "time_unix": time.time(),
+        "proxy_root": str(PROXY_ROOT[0]),
+        "legacy": LEGACY_MODE[0],
         "results": results,
     }
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)

@@ -226,7 +226,10 @@ class HostProbe:
     be started the summary says so (``error``) rather than failing the run.
     """
 
-    def __init__(self, period_s: float = 0.002, stall_threshold_ms: float = 5.0) -> None:
+    def __init__(
+        self, period_s: float = 0.002, stall_threshold_ms: float = 5.0,
+        fifo: int | None = None,
+    ) -> None:
         if not period_s > 0:
             raise ValueError(f"period_s must be > 0, got {period_s}")
         self.period_ns = int(period_s * 1e9)
@@ -239,6 +242,9 @@ class HostProbe:
         self._cpus: set[int] | None = None
         self._policy = ("unknown", 0)
         self._steal: float | None = None
+        # Probe as if the caller ran under SCHED_FIFO ``fifo`` (a harness beside another
+        # process, e.g. the benchmark beside a proxy of an older version).
+        self._fifo_as = fifo
 
     def start(self) -> None:
         """Start the children on the caller's policy, priority and CPUs: one pinned to each
@@ -254,6 +260,8 @@ class HostProbe:
         # whenever the caller itself runs (spins, sends), and report the caller's own work as
         # the host's; one level up it sees only what the host and other RT work do to a timer
         # on these CPUs, at the cost of preempting the caller for ~10 us per wake-up.
+        if self._fifo_as is not None:
+            self._policy = ("fifo", self._fifo_as)
         pol, prio = self._policy
         fifo = min(prio + 1, 99) if pol in ("fifo", "rr") else 0
         self.probe_priority = fifo or prio
