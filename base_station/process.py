@@ -38,7 +38,7 @@ from common.config import load_config, resolve_scenario, run_t_max
 from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from wsn_ugv.shell.files import CsvStream, flatten, write_bytes_atomic, write_json_atomic
-from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime
+from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime, undo_realtime
 from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.transport import Transport, make_transport
@@ -293,6 +293,7 @@ class BaseProcess:
                 loop.remove_signal_handler(sig)
             transport.close()
             self.host = probe.stop() if probe is not None else None
+            undo_realtime(self.realtime)
             self.sink.close()
             self.station.flush_records()
             self._write_pending()

@@ -82,7 +82,7 @@ from wsn_ugv.shell.args import (
     name_arg,
     parse_addr,
 )
-from wsn_ugv.shell.hostprobe import apply_realtime
+from wsn_ugv.shell.hostprobe import apply_realtime, undo_realtime
 from wsn_ugv.shell.keyfiles import control_token_for
 
 __all__ = ["add_arguments", "run", "NetemProxy", "LinkSpec", "parse_addr"]
@@ -398,6 +398,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
     report_stats(args, proxy.stats(), rt)
     for s in opened:
         s.close()
+    undo_realtime(realtime)
     return 0
 
 

@@ -61,7 +61,7 @@ from netem.service import (
     wait_for_stop,
 )
 from netem.trace import TraceWriter
-from wsn_ugv.shell.hostprobe import apply_realtime
+from wsn_ugv.shell.hostprobe import apply_realtime, undo_realtime
 from wsn_ugv.shell.keyfiles import control_token_for
 from wsn_ugv.shell.transport import (
     ZenohSettings,
@@ -291,6 +291,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         if trace is not None:
             trace.close()
         sink.close()
+        undo_realtime(realtime)
         print(f"netem: error: {e}", file=sys.stderr)
         return 1
 
@@ -319,6 +320,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
     report_stats(args, relay.stats(), rt)
     if control is not None:
         control.close()
+    undo_realtime(realtime)
     return 0
 
 

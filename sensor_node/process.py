@@ -36,7 +36,7 @@ from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
 from wsn_ugv.shell.files import CsvStream, flatten, write_json_atomic
-from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime, host_ratio
+from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime, host_ratio, undo_realtime
 from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import (
     StopFile,
@@ -272,6 +272,7 @@ class SensorProcess:
                 loop.remove_signal_handler(sig)
             monitor.stop()
             self.host = probe.stop() if probe is not None else None
+            undo_realtime(self.realtime)
             timer.close()
             transport.close()
             sink.close()

@@ -4,6 +4,7 @@ import argparse
 import asyncio
 import csv
 import json
+import os
 import select
 import signal
 import socket
@@ -310,10 +311,14 @@ def test_relay_endpoint_in_use_fails_cleanly(capsys):
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     s.listen()
+    before = (os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0))
     try:
         rc = zenoh_relay.main(["--zenoh-listen", f"tcp/127.0.0.1:{s.getsockname()[1]}",
-                               "--duration", "0.1", "--quiet"])
+                               "--duration", "0.1", "--quiet", "--cpus", "0"])
     finally:
         s.close()
     assert rc == 1
     assert "netem: error:" in capsys.readouterr().err
+    # Run in-process, the relay leaves the caller's policy and CPUs as they were (it sets
+    # SCHED_FIFO and its CPUs before the session opens, so its threads inherit them).
+    assert (os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0)) == before

@@ -46,6 +46,7 @@ __all__ = [
     "host_limited",
     "HOST_NOISE_SHARE",
     "apply_realtime",
+    "undo_realtime",
 ]
 
 #: A run is ``host_limited`` when the host timer's p99 exceeds this share of the mean delay.
@@ -395,6 +396,7 @@ def host_limited(
 
 
 _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
+_PREVIOUS: dict[int, tuple[int, Any, set[int]]] = {}
 
 
 def apply_realtime(
@@ -404,6 +406,11 @@ def apply_realtime(
     fault, so no page-in ever lands on a release) and CPU affinity ``cpus``, each where
     permitted; one line on stderr for each that is not.  Returns what took effect."""
     got: dict[str, Any] = {"rt_priority": None, "mlockall": False, "cpus": None}
+    try:
+        _PREVIOUS[id(got)] = (os.sched_getscheduler(0), os.sched_getparam(0),
+                              os.sched_getaffinity(0))
+    except (OSError, AttributeError):
+        pass
     if priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -428,6 +435,26 @@ def apply_realtime(
         except (OSError, AttributeError, ValueError) as e:
             print(f"{who}: note: cannot pin to CPUs {sorted(cpus)} ({e})", file=sys.stderr)
     return got
+
+
+def undo_realtime(got: dict[str, Any]) -> None:
+    """Back to the policy, priority and CPUs from before :func:`apply_realtime` returned
+    ``got``, and unlock the memory: for a caller that ran a shell in-process (a test, an
+    embedding program) and goes on."""
+    prev = _PREVIOUS.pop(id(got), None)
+    if got.get("mlockall"):
+        try:
+            ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").munlockall()
+        except (OSError, AttributeError):
+            pass
+    if prev is None:
+        return
+    policy, param, cpus = prev
+    try:
+        os.sched_setscheduler(0, policy, param)
+        os.sched_setaffinity(0, cpus)
+    except OSError:
+        pass
 
 
 if __name__ == "__main__" and sys.argv[1:2] == ["--child"]:
