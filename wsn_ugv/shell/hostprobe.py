@@ -1,31 +1,18 @@
 """The host's own timing limit, measured beside a wall-clock process in the same run.
 
-No user-space loop wakes up more precisely than the host lets a timer wake up: a run's added
-error (netem) or actuation lateness (sensor node) is only meaningful beside the wake-up
-lateness of a timer of the same kind, at the same scheduling policy and priority, on the same
-CPUs, at the same moment.  :class:`HostProbe` measures exactly that: one child process per
-CPU the caller may run on (a child, so the measured lateness is never the parent's own work or
-its GIL; one per CPU, because the host steals and delays each vCPU on its own), pinned to that
-CPU, under the caller's policy (one SCHED_FIFO level above the caller's, so that the caller's
-own spin and sends are not counted as the host's), each arming one absolute CLOCK_MONOTONIC
-timerfd every ``period_s`` with 1 ns timer slack, waiting on it in epoll (as the parent's
-asyncio loop does) and recording how late each wake-up is.  A wake-up later than
-``stall_threshold_ms`` is a host stall (its window is kept, so measurements taken in it can be
-set apart).  The parent adds the steal time of its CPUs from /proc/stat over the same interval.
-The samples of all children are pooled; ``probe.per_cpu`` keeps each CPU's p99 and stalls, and
-``probe.cpu_percent`` the probe's own cost.
-
-:meth:`HostProbe.summary` is the ``host`` object of ``netem_stats.json``, the sensor and
-base summaries and ``summary.json``::
-
-    {"timer_wake_us": {"n", "p50", "p99", "max"}, "steal_percent", "stalls": {"count",
-     "total_ms", "max_ms", "threshold_ms", "share", "windows_ns"}, "probe": {"period_us",
-     "cpu_percent", "policy", "priority", "caller_priority", "cpus", "uptime_s", "per_cpu"}}
-
-:func:`host_ratio` and :func:`host_limited` turn it into the figures a run is judged by.
-
-This file is run as a script for the child (``python hostprobe.py --child ...``): it imports
-only the standard library, so the child starts in a few tens of ms.
+No user-space loop wakes up more precisely than the host lets a timer wake up, so a run's added
+error (netem) or actuation lateness (sensor node) is stated beside the wake-up lateness of a
+timer of the same kind, under the same policy, on the same CPUs, at the same moment.
+:class:`HostProbe` runs one child process per CPU the caller may run on (a child, so that the
+parent's own work and GIL are never measured; one per CPU, because the host delays and steals
+each vCPU on its own), pinned to it, one SCHED_FIFO level above the caller (so the caller's
+spin is not counted as the host's), each waking on an absolute timerfd every ``period_s``
+through epoll and recording how late.  A wake-up later than ``stall_threshold_ms`` is a host
+stall, its window kept; the parent adds the steal of its CPUs from /proc/stat.
+:meth:`HostProbe.summary` is the ``host`` object of the summaries and ``netem_stats.json``;
+:func:`host_ratio` and :func:`host_limited` turn it into the figures a run is judged by
+(docs/design.md, "Real time on a noisy host").  Run as a script for the child, this file
+imports only the standard library, so the child starts in a few tens of ms.
 """
 
 from __future__ import annotations
