@@ -45,6 +45,7 @@ from wsn_ugv.shell.files import (
     write_bytes_atomic,
     write_json_atomic,
 )
+from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime, undo_realtime
 from wsn_ugv.shell.keyfiles import key_from_args
 from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
 from wsn_ugv.shell.transport import Transport, make_transport
@@ -361,6 +362,10 @@ class BaseProcess:
             queued.append((data, t_arrival))
 
         transport.start(loop, on_datagram)
+        self.realtime = apply_realtime("base", args.rt_priority, args.cpus)
+        probe = HostProbe() if args.host_probe else None
+        if probe is not None:
+            probe.start()
         gc.collect()
         gc.freeze()
         t_begin = time.monotonic_ns()
@@ -383,6 +388,8 @@ class BaseProcess:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
             transport.close()
+            self.host = probe.stop() if probe is not None else None
+            undo_realtime(self.realtime)
             self.sink.close()
             self.station.flush_records()
             self._write_pending()
@@ -461,6 +468,9 @@ class BaseProcess:
             "superseded": st.stats.superseded,
             "auth": auth_status(st.decoder),
             "compute_ms": percentiles_ms(self.compute_ns),
+            # The host's own timer beside the base station, same policy and CPUs, same run.
+            "host": getattr(self, "host", None),
+            "realtime": getattr(self, "realtime", None),
             "sends_ns": sends,
             "datagram_bytes": {k: dict(sorted(c.items())) for k, c in self.sizes.items()},
             "odometry": odometry,

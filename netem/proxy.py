@@ -1,16 +1,20 @@
 """The UDP port of the netem engine: datagrams in from sockets, out with ``sendto``.
 
-Each datagram is timestamped on arrival with ``time.monotonic_ns()``, fed to the sans-IO
-:class:`netem.engine.NetemEngine` (eq. (2) delay, eqs. (3)-(4) Bernoulli loss, section 2.1 of
-the seed paper) and sent at its release time by :class:`netem.service.NetemService`: one
-re-armed timerfd, no spinning, a learnt timer advance (``--timer-advance auto``) that centres
-the added error on zero; ``--rt-priority`` removes most of the remaining tail, which comes
-from waiting in the run queue behind other processes.  A datagram longer than
+Each datagram is timestamped with the kernel's receive time (``SO_TIMESTAMPNS``, on
+CLOCK_MONOTONIC; the read's own time only if the stamp is missing or from a stepped clock),
+fed to the sans-IO :class:`netem.engine.NetemEngine` (eq. (2) delay, eqs. (3)-(4) Bernoulli
+loss, section 2.1 of the seed paper) and sent at its release time by
+:class:`netem.service.NetemService`: one re-armed timerfd, a short bounded release spin, a
+learnt timer advance (``--timer-advance auto``) that centres the added error on zero,
+SCHED_FIFO and mlockall where permitted (``--rt-priority``).  A release that comes due while
+a batch of arrivals is being read is sent from the read loop.  A datagram longer than
 :data:`common.limits.MAX_DATAGRAM` is dropped and counted (``oversize``).
 
 The proxy's added error is actual send time - scheduled release (``t_in + delay``), recorded
 for every datagram and summarised (p50/p99/max, us) in the shutdown statistics, also with the
-sends that overlap a detected process stall (:class:`wsn_ugv.shell.rtclock.StallMonitor`) left out.
+sends that overlap a detected process stall (:class:`wsn_ugv.shell.rtclock.StallMonitor`) or a
+host stall (the host probe, :mod:`wsn_ugv.shell.hostprobe`) left out, beside the host probe's
+own figures.
 
 Modes
 -----
@@ -47,6 +51,7 @@ import json
 import os
 import signal
 import socket
+import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -76,14 +81,16 @@ from wsn_ugv.shell.args import (
     dest_addr_arg,
     name_arg,
     parse_addr,
-    use_rt_priority,
 )
+from wsn_ugv.shell.hostprobe import apply_realtime, undo_realtime
 from wsn_ugv.shell.keyfiles import control_token_for
 
 __all__ = ["add_arguments", "run", "NetemProxy", "LinkSpec", "parse_addr"]
 
 # Reading is bounded per readiness so a flood cannot starve the release timer.
 MAX_DRAIN = 512
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@qq")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -190,24 +197,45 @@ class NetemProxy:
     def start(self) -> None:
         """Register the sockets with the loop, serve the control endpoint, start the monitor."""
         for spec in self.links:
+            spec.in_sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        for spec in self.links:
             self.service.add_reader(spec.in_sock.fileno(), self._on_readable, spec)
         self.service.start()
 
     def _on_readable(self, spec: LinkSpec) -> None:
         svc = self.service
         direction = spec.link.direction
-        recv = spec.in_sock.recv
+        recvmsg = spec.in_sock.recvmsg
+        mono = time.monotonic_ns
+        unpack = _TIMESPEC.unpack_from
+        # Realtime minus monotonic, for the kernel's receive timestamps (CLOCK_REALTIME);
+        # NTP slews it by ppm, so once per batch is plenty.
+        off = time.time_ns() - mono()
         for _ in range(MAX_DRAIN):
             try:
                 # One byte more than the limit, so that a longer datagram shows as oversize.
-                data = recv(MAX_DATAGRAM + 1)
+                data, anc, _, _ = recvmsg(MAX_DATAGRAM + 1, 64)
             except BlockingIOError:
                 break
             except OSError:
                 # e.g. a queued ICMP error; the proxy only relays bytes, so count and go on.
                 svc.recv_errors += 1
                 break
-            svc.arrive(direction, data, time.monotonic_ns())
+            now = mono()
+            t = now
+            # The datagram's arrival is when the kernel received it (SO_TIMESTAMPNS), not
+            # when this loop got to it: the delay of eq. (2) runs from the real arrival, and
+            # a loop that reads late shows (read_lag_us) instead of shifting every delay.
+            # A stamp from a stepped clock (not in [now - 1 s, now]) falls back to now.
+            for level, kind, payload in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                    sec, nsec = unpack(payload)
+                    k = sec * 1_000_000_000 + nsec - off
+                    if now - 1_000_000_000 <= k <= now:
+                        t = k
+            svc.arrive(direction, data, t, now - t)
+            if now >= svc.release_due_ns:
+                svc.release_due()
         svc.arrivals_done()
 
     def handle_command(self, req: Any) -> dict[str, Any]:
@@ -310,7 +338,8 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
         print(f"netem: error: {e}", file=sys.stderr)
         return 2
 
-    rt = use_rt_priority(args.rt_priority)
+    realtime = apply_realtime("netem", args.rt_priority, args.cpus)
+    rt = realtime["rt_priority"]
 
     from wsn_ugv.shell.viz import sink_from_args
 
@@ -329,6 +358,9 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
             stall_threshold_ms=args.stall_threshold_ms,
             sink=sink,
             control_token=token,
+            spin_ns=args.release_spin,
+            host_probe=args.host_probe,
+            max_rate_hz=args.max_rate,
         )
         # Startup garbage is long-lived: keep the collector from re-scanning it mid-run (a full
         # collection with scipy loaded takes ~20 ms, so do it before anything is timed).
@@ -350,6 +382,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
             "control": addr_str(control.getsockname()) if control else None,
             "timer": proxy.timer_backend,
             "rt_priority": rt,
+            "realtime": realtime,
             "pid": os.getpid(),
         }
         print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)
@@ -365,6 +398,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
     report_stats(args, proxy.stats(), rt)
     for s in opened:
         s.close()
+    undo_realtime(realtime)
     return 0
 
 

@@ -5,11 +5,19 @@ timer, the control endpoint, the trace and the statistics.
 asyncio loop.  A port (:mod:`netem.proxy` for UDP, :mod:`netem.zenoh_relay` for Zenoh) hands
 it each arriving datagram with its arrival time and gives it one send function per
 direction; the service does the rest.  One re-armed kernel timer (a timerfd with an absolute
-deadline, :class:`wsn_ugv.shell.rtclock.AbsTimer`) covers the earliest release of all links;
-it never spins, since on a 2-core machine the spin would steal the CPU of the emulated sensor
-node and base station.  It arms the timer early by its learnt median wake-up latency
-(``--timer-advance auto``) and sends what is due by the time it wakes, which centres its
-added error (actual send time - scheduled release) on zero.
+deadline, :class:`wsn_ugv.shell.rtclock.AbsTimer`) covers the earliest release of all links.
+It wakes ``--release-spin`` before the release and busy-waits the rest, sending in the same
+wake-up whatever comes due within the spin window, so the timer's wake-up jitter up to that
+window never reaches a datagram; the spin is bounded per wake-up (the loop must read) and in
+its share of the time (at high rates there is no idle time to spin in).  A learnt advance
+(``--timer-advance auto``) centres the added error (actual send time - scheduled release) on
+zero.  Where permitted the process runs under SCHED_FIFO with its memory locked.
+
+Beside it a :class:`wsn_ugv.shell.hostprobe.HostProbe` measures the host's own timer on the
+same CPUs under the same policy, so the statistics give the added error beside the host's limit
+in the same run (``host``, ``added_error_over_host_p99``, ``host_limited``), and the sends that
+overlap a host stall apart.  A loop that cannot hold its arrival rate says so on one line and
+refuses the excess (``refused``) instead of letting every delay drift.
 """
 
 from __future__ import annotations
@@ -30,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from common.limits import MAX_UDP_PAYLOAD
-from common.stats import clean
+from common.stats import Reservoir, clean
 from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import MODES, TraceDelay
 from netem.duplicate import Duplication
@@ -44,17 +52,21 @@ from wsn_ugv.shell.args import (
     advance_arg,
     bind_addr_arg,
     cap_arg,
+    cpus_arg,
     delay_trace_arg,
     gemodel_arg,
+    positive_float_arg,
     positive_seconds_arg,
     prob_arg,
     rt_priority_arg,
     seconds_arg,
     seed_arg,
+    spin_us_arg,
     threshold_ms_arg,
     unit_prob_arg,
 )
 from wsn_ugv.shell.files import write_json_atomic
+from wsn_ugv.shell.hostprobe import HostProbe, host_limited, host_ratio
 from wsn_ugv.shell.keyfiles import authorize
 from wsn_ugv.shell.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
 
@@ -69,7 +81,29 @@ SOCKET_BUFFER = 4 * 1024 * 1024
 # Timer advance (see NetemService): learnt from the last ADVANCE_WINDOW genuine wake-ups.
 ADVANCE_WINDOW = 256
 ADVANCE_UPDATE_EVERY = 32
+ADVANCE_FIRST_UPDATE = 8
 MAX_AUTO_ADVANCE_NS = 500_000
+#: The release spin (see NetemService) and the SCHED_FIFO priority used where permitted.
+DEFAULT_SPIN_NS = 200_000
+DEFAULT_RT_PRIORITY = 10
+# One timer callback spins and sends at most this long before it lets the loop read arrivals.
+MAX_BURST_NS = 1_000_000
+# The spin may use at most this share of the wall time (a token bucket, up to SPIN_BUCKET_NS
+# saved): at high rates the releases come faster than a spin each, and spinning for all of them
+# would take the whole core and let the queue drift; there the timer and the advance remain.
+SPIN_SHARE = 0.2
+SWITCH_INTERVAL_S = 0.0002
+# Saturation (NetemService._check_load): over a LOAD_WINDOW_S window of at least
+# LOAD_MIN_DATAGRAMS arrivals, the loop thread busy SATURATED_BUSY of the time while the
+# releases run SATURATED_LATE_NS late at the median; it then holds HOLD_SHARE of the rate its
+# measured cost per datagram allows on one core.
+LOAD_WINDOW_S = 0.5
+LOAD_MIN_DATAGRAMS = 200
+SATURATED_BUSY = 0.9
+SATURATED_LATE_NS = 1_000_000
+HOLD_SHARE = 0.8
+RATE_BUCKET_S = 0.05
+SPIN_BUCKET_NS = 20_000_000
 #: The random stream of each direction: SeedSequence([seed, stream, ...]).
 STREAMS = {"sc": 0, "ca": 1}
 #: Per-direction model flags (``--sc-eta`` ...), also accepted without the prefix.
@@ -153,10 +187,27 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
                      help="wake this many us before each release and send what is due by "
                           "then; 'auto' (default) learns the median timer wake-up latency so "
                           "the proxy's added error is centred on 0; 0 disables")
-    out.add_argument("--rt-priority", type=rt_priority_arg, metavar="N",
-                     help="run the proxy under SCHED_FIFO priority N (1-99; needs root or "
-                          "CAP_SYS_NICE). Cuts the run-queue waits behind the other processes "
-                          "on a small machine; safe because the proxy never spins")
+    out.add_argument("--rt-priority", type=rt_priority_arg, default=DEFAULT_RT_PRIORITY,
+                     metavar="N|off",
+                     help=f"run the proxy under SCHED_FIFO priority N (1-99; default "
+                          f"{DEFAULT_RT_PRIORITY} where permitted: root or CAP_SYS_NICE, one "
+                          "line on stderr when not) with its memory locked (mlockall); 'off' "
+                          "keeps the normal policy. Cuts the run-queue waits behind the other "
+                          "processes on a small machine; the release spin is bounded per wake-up")
+    out.add_argument("--release-spin", type=spin_us_arg, default=DEFAULT_SPIN_NS, metavar="US",
+                     help=f"wake this many us before a release and busy-wait the rest, sending "
+                          f"in one wake-up whatever comes due within it (default "
+                          f"{DEFAULT_SPIN_NS // 1000}; 0: no spin, the timer alone)")
+    out.add_argument("--max-rate", type=positive_float_arg, metavar="HZ",
+                     help="refuse arrivals beyond HZ datagrams/s (all links), counted as "
+                          "'refused'; without it the proxy sets this itself, with one line on "
+                          "stderr, when it finds it cannot hold the rate (its loop saturated "
+                          "and its releases drifting late)")
+    out.add_argument("--cpus", type=cpus_arg, metavar="LIST",
+                     help="pin the proxy (and its host probe) to these CPUs, e.g. '1' or '0,1'")
+    out.add_argument("--host-probe", action=argparse.BooleanOptionalAction, default=True,
+                     help="measure the host's own timer wake-up lateness beside the proxy, "
+                          "same policy and CPUs (wsn_ugv.shell.hostprobe; default on)")
     out.add_argument("--stall-monitor", action=argparse.BooleanOptionalAction, default=True,
                      help="detect process stalls > 5 ms and report them separately "
                           "(default on)")
@@ -279,6 +330,8 @@ def open_trace(path: str | None) -> TraceWriter | None:
     return TraceWriter(path, flush_every=1 << 30) if path else None
 
 
+_NEVER = 1 << 62
+
 # -- the driver ---------------------------------------------------------------------------------
 
 
@@ -308,6 +361,10 @@ class NetemService:
         sink: Any = None,
         extra_stats: Callable[[], dict[str, Any]] | None = None,
         control_token: bytes | None = None,
+        spin_ns: int = DEFAULT_SPIN_NS,
+        host_probe: bool = True,
+        max_rate_hz: float | None = None,
+        auto_refuse: bool = True,
     ) -> None:
         missing = set(engine.links) - set(senders)
         if missing:
@@ -325,21 +382,56 @@ class NetemService:
         self.extra_stats = extra_stats
         self._loop = asyncio.get_running_loop()
         self.timer_slack_set = set_timer_slack(1)
+        # Another thread (zenoh's callbacks, the Rerun sink) holding the GIL makes a woken loop
+        # wait up to the switch interval (5 ms by default) before it may release anything.
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._timer = AbsTimer(
             self._on_timer, self._loop, "auto" if timer == "timerfd" else "asyncio"
         )
         self.monitor = StallMonitor(threshold_ms=stall_threshold_ms) if stall_monitor else None
-        # Timer advance: arm this much before the release and send what is due within it, so
-        # the kernel+loop wake-up latency (~0.1 ms median here) is not added to every delay.
-        # "auto" learns it (median of the last ADVANCE_WINDOW wake-ups); no spinning involved.
+        # The host's own timer beside this loop (same policy, same CPUs), so the added error
+        # is judged against what the host allows in the same run.
+        self.host_probe = HostProbe(stall_threshold_ms=stall_threshold_ms) if host_probe else None
+        self.host: dict[str, Any] | None = None
+        # Release spin: the timer is armed spin_ns before the release and the rest is a busy
+        # wait, so the timer's wake-up jitter up to spin_ns never reaches the datagram; what
+        # comes due within the spin window is sent in the same wake-up.
+        if not 0 <= spin_ns <= 2_000_000:
+            raise ValueError(f"spin_ns must be in [0, 2e6], got {spin_ns}")
+        self.spin_ns = int(spin_ns)
+        self.spun = 0
+        self.spin_skipped = 0
+        self._spin_tokens = float(SPIN_BUCKET_NS)
+        self._spin_t = time.monotonic_ns()
+        # Timer advance: release this much before the scheduled time, so the fixed cost from
+        # the wake-up (or the end of the spin) to the send is not added to every delay.
+        # "auto" learns it: the advance moves by the median added error of the last
+        # ADVANCE_WINDOW sends, which centres the error on zero.
         self.advance_mode = advance
-        self.advance_ns = 0 if advance == "auto" else int(advance)
-        self._wake_lat: deque[int] = deque(maxlen=ADVANCE_WINDOW)
-        self._wakes_since_update = 0
-        self.wake_latency_ns = array("q")
+        # One per direction: a send's own cost differs by direction (on loopback the send also
+        # wakes the receiver, which is another process on another CPU for each direction).
+        first = 0 if advance == "auto" else int(advance)
+        self.advance_ns: dict[str, int] = {d: first for d in engine.links}
+        self._recent_err: dict[str, deque[int]] = {
+            d: deque(maxlen=ADVANCE_WINDOW) for d in engine.links}
+        self._advance_updates = dict.fromkeys(engine.links, 0)
+        self.wake_latency_ns = Reservoir()
         self._armed_ns: int | None = None
         self._armed_in_future = False
         self.sched_ns = array("q")
+        self.release_due_ns = _NEVER
+        # Load: the arrival rate the proxy holds, and what it refuses beyond it.
+        self.arrived = 0
+        self.read_lag_ns = Reservoir()
+        self._win_lag = array("q")
+        self.refused: dict[str, int] = {}
+        self.max_rate_hz: float | None = max_rate_hz
+        self.auto_refuse = auto_refuse
+        self.peak_rate_hz = 0.0
+        self._rate_tokens = 0.0 if max_rate_hz is None else max_rate_hz * RATE_BUCKET_S
+        self._rate_t = time.monotonic_ns()
+        self._load_t0, self._load_cpu0 = time.monotonic_ns(), time.thread_time_ns()
+        self._load_n0 = self._load_i0 = 0
         self.actual_ns = array("q")
         self.send_errors = 0
         self.recv_errors = 0
@@ -380,11 +472,28 @@ class NetemService:
             self.add_reader(self.control_sock.fileno(), self._on_control)
         if self.monitor is not None:
             self.monitor.start()
+        if self.host_probe is not None:
+            self.host_probe.start()
 
     # -- data path --------------------------------------------------------------------------
 
-    def arrive(self, direction: str, data: bytes, t_ns: int) -> None:
-        """One datagram of ``direction`` that arrived at ``t_ns`` (then :meth:`arrivals_done`)."""
+    def arrive(self, direction: str, data: bytes, t_ns: int, lag_ns: int | None = None) -> None:
+        """One datagram of ``direction`` that arrived at ``t_ns`` (then :meth:`arrivals_done`);
+        ``lag_ns``: how long after its arrival the port read it, if the port knows."""
+        self.arrived += 1
+        if lag_ns is not None:
+            self.read_lag_ns.append(lag_ns)
+            self._win_lag.append(lag_ns)
+        if self.max_rate_hz is not None:
+            # Refusal (see _check_load): a token bucket at the rate the proxy can hold.
+            tokens = min(self._rate_tokens + (t_ns - self._rate_t) * self.max_rate_hz / 1e9,
+                         self.max_rate_hz * RATE_BUCKET_S)
+            self._rate_t = t_ns
+            if tokens < 1.0:
+                self._rate_tokens = tokens
+                self.refused[direction] = self.refused.get(direction, 0) + 1
+                return
+            self._rate_tokens = tokens - 1.0
         for rec in self.engine.receive_datagram(direction, data, t_ns):
             if rec.dropped:
                 self._arrived_dropped.append(rec)
@@ -392,6 +501,8 @@ class NetemService:
     def arrivals_done(self) -> None:
         """After a batch of arrivals: re-arm the release timer, trace the dropped ones."""
         self._rearm()
+        if self.arrived - self._load_n0 >= LOAD_MIN_DATAGRAMS:
+            self._check_load()
         recs, self._arrived_dropped = self._arrived_dropped, []
         if not recs:
             return
@@ -410,68 +521,158 @@ class NetemService:
         self.arrive(direction, data, t_ns)
         self.arrivals_done()
 
+    def _next_target(self) -> int | None:
+        """The earliest release less its direction's advance: when to send next."""
+        best: int | None = None
+        adv = self.advance_ns
+        for d, link in self.engine.links.items():
+            t = link.get_timer()
+            if t is not None and (best is None or t - adv[d] < best):
+                best = t - adv[d]
+        return best
+
     def _rearm(self) -> None:
-        t = self.engine.get_timer()
+        t = self._next_target()
         if t is None:
             if self._timer.deadline_ns is not None:
                 self._timer.disarm()
             self._armed_ns = None
+            self.release_due_ns = _NEVER
             return
-        t -= self.advance_ns
+        self.release_due_ns = t
+        t -= self.spin_ns
         if t != self._timer.deadline_ns:
             self._timer.arm(t)
             self._armed_ns = t
             # Only wake-ups from a future deadline measure the wake-up latency.
             self._armed_in_future = t > time.monotonic_ns()
 
-    def _learn_advance(self, woke: int, first_sent: int | None) -> None:
-        if self._armed_ns is None or not self._armed_in_future:
-            return
-        self.wake_latency_ns.append(woke - self._armed_ns)
-        if self.advance_mode != "auto" or first_sent is None:
-            return
-        # Learn from the first send rather than the wake-up, so the advance also covers the
-        # callback and send overhead: the first datagram of a wake-up is then on time.
-        self._wake_lat.append(first_sent - self._armed_ns)
-        self._wakes_since_update += 1
-        if self._wakes_since_update >= ADVANCE_UPDATE_EVERY:
-            self._wakes_since_update = 0
-            # The median centres the added error on zero; clipping keeps a burst of stalls
-            # from making the proxy send far too early.
-            med = int(np.median(np.fromiter(self._wake_lat, dtype=np.int64)))
-            self.advance_ns = min(max(med, 0), MAX_AUTO_ADVANCE_NS)
+    def _rearm_at(self, t: int) -> None:
+        self._timer.arm(t)
+        self._armed_ns = t
+        self._armed_in_future = t > time.monotonic_ns()
 
-    def _on_timer(self) -> None:
-        self.wakeups += 1
-        sent: list[PacketRecord] = []
+    def _learn_advance(self, n_before: int, direction: str | None) -> None:
+        if self.advance_mode != "auto" or direction is None:
+            return
+        # The first send of a wake-up: the one the timer (and the spin) aimed at.
+        recent = self._recent_err[direction]
+        recent.append(self.actual_ns[n_before] - self.sched_ns[n_before])
+        # The first estimate early (a demo sends a few hundred datagrams), then steadier.
+        learnt = self._advance_updates[direction]
+        if len(recent) >= (ADVANCE_FIRST_UPDATE if learnt == 0 else ADVANCE_UPDATE_EVERY):
+            self._advance_updates[direction] = learnt + 1
+            med = int(np.median(np.fromiter(recent, dtype=np.int64)))
+            # Clipping keeps a burst of stalls from making the proxy send far too early.
+            adv = self.advance_ns[direction] + med
+            self.advance_ns[direction] = min(max(adv, 0), MAX_AUTO_ADVANCE_NS)
+            recent.clear()
+
+    def _check_load(self) -> None:
+        """Once a LOAD_WINDOW_S: is the loop saturated (busy nearly all the time while the
+        releases drift late)?  Then refuse, with one clear line, what exceeds the rate it can
+        hold, rather than let every delay drift; ``refused`` counts them per direction."""
+        now = time.monotonic_ns()
+        dt = now - self._load_t0
+        if dt < LOAD_WINDOW_S * 1e9:
+            return
+        cpu = time.thread_time_ns()
+        busy = (cpu - self._load_cpu0) / dt
+        n = self.arrived - self._load_n0
+        i0, i1 = self._load_i0, len(self.actual_ns)
+        late = 0
+        if i1 > i0:
+            err = np.frombuffer(self.actual_ns, dtype=np.int64)[i0:i1] - np.frombuffer(
+                self.sched_ns, dtype=np.int64)[i0:i1]
+            late = int(np.median(err))
+        if self._win_lag:
+            # Read late is released late, however punctual the release after the read.
+            late = max(late, int(np.median(np.frombuffer(self._win_lag, dtype=np.int64))))
+            self._win_lag = array("q")
+        per_cpu_s = n / max(cpu - self._load_cpu0, 1) * 1e9
+        self.peak_rate_hz = max(self.peak_rate_hz, n / dt * 1e9)
+        if busy >= SATURATED_BUSY and late >= SATURATED_LATE_NS and self.auto_refuse:
+            cap = HOLD_SHARE * per_cpu_s
+            if self.max_rate_hz is None or cap < self.max_rate_hz:
+                self.max_rate_hz = cap
+                self._rate_tokens, self._rate_t = cap * RATE_BUCKET_S, now
+                print(f"netem: error: cannot hold {n / dt * 1e9:.0f} datagrams/s here: the "
+                      f"loop was busy {busy:.0%} of a core and datagrams "
+                      f"{late / 1e6:.1f} ms late (median, read or release); refusing what "
+                      f"exceeds {cap:.0f}/s (counted as 'refused', never traced as the "
+                      "model's loss)", file=sys.stderr, flush=True)
+        self._load_t0, self._load_cpu0, self._load_n0, self._load_i0 = now, cpu, self.arrived, i1
+
+    def release_due(self) -> None:
+        """Send what is due now, from a port's read loop: a long batch of arrivals then never
+        holds back a release until the loop gets to the timer."""
+        self._on_timer(from_timer=False)
+
+    def _on_timer(self, from_timer: bool = True) -> None:
+        mono = time.monotonic_ns
+        woke = mono()
+        if from_timer:
+            self.wakeups += 1
+            if self._armed_ns is not None and self._armed_in_future:
+                self.wake_latency_ns.append(woke - self._armed_ns)
         n_before = len(self.actual_ns)
-        now = woke = time.monotonic_ns()
+        engine = self.engine
         senders = self.senders
-        # Loop: sending takes time, so more releases may have come due meanwhile.
+        sched_append, actual_append = self.sched_ns.append, self.actual_ns.append
+        advance, spin = self.advance_ns, self.spin_ns
+        first: str | None = None
+        keep = self.sink is not None or self.trace is not None
+        released: list[PacketRecord] = []
+        # Loop: sending takes time, so more releases may have come due meanwhile; what is due
+        # within the spin window is waited for here rather than through another timer wake-up.
         while True:
-            due = self.engine.handle_timer(now + self.advance_ns)
-            if not due:
+            target = self._next_target()
+            if target is None:
                 break
-            for direction, data, rec in due:
+            now = mono()
+            if target > now:
+                if target - now > spin or now - woke > MAX_BURST_NS:
+                    break
+                tokens = min(self._spin_tokens + (now - self._spin_t) * SPIN_SHARE,
+                             SPIN_BUCKET_NS)
+                self._spin_t = now
+                if tokens < target - now:
+                    # Out of spin budget: wait for this one on the timer instead.
+                    self._spin_tokens = tokens
+                    self.spin_skipped += 1
+                    self._rearm_at(target)
+                    break
+                self._spin_tokens = tokens - (target - now)
+                self.spun += 1
+                while mono() < target:
+                    pass
+                now = target
+            for direction, data, rec in engine.handle_timer(now, advance):
+                if first is None:
+                    first = direction
                 try:
                     senders[direction](data)
                 except OSError:
                     # Full send buffer, unreachable, a failed put: counted, never fatal.
                     self.send_errors += 1
-                t = time.monotonic_ns()
-                self.sched_ns.append(rec.t_out_ns)  # type: ignore[arg-type]
-                self.actual_ns.append(t)
-                sent.append(replace(rec, t_out_ns=t))
-            now = time.monotonic_ns()
-        self._learn_advance(woke, self.actual_ns[n_before] if sent else None)
-        self._armed_ns = None
-        self._rearm()
+                sched_append(rec.t_out_ns)  # type: ignore[arg-type]
+                actual_append(mono())
+                if keep:
+                    released.append(rec)
+        self._learn_advance(n_before, first)
+        if self._timer.deadline_ns is None or not from_timer:
+            self._armed_ns = None
+            self._rearm()
+        if not released:
+            return
+        # Records, Rerun and trace after sending, so none of it delays a release in the batch.
+        actual = self.actual_ns
+        recs = [replace(rec, t_out_ns=actual[n_before + i]) for i, rec in enumerate(released)]
         if self.sink is not None:
-            for rec in sent:
+            for rec in recs:
                 self.sink.log_packet(rec.t_out_ns, rec.direction, "delivered", rec.seq)
-        # Trace after sending so disk writes never delay a release in the same batch.
-        if self.trace is not None and sent:
-            for rec in sent:
+        if self.trace is not None:
+            for rec in recs:
                 self.trace.write(rec)
             self.trace.flush()
 
@@ -538,7 +739,7 @@ class NetemService:
             "host_steal_ms": _delta_ms(_steal_ns(), self._steal0),
             "added_error_us": summarize_ns(err),
             "advance_mode": self.advance_mode,
-            "advance_us": self.advance_ns / 1e3,
+            "advance_us": {d: a / 1e3 for d, a in self.advance_ns.items()},
             # From the armed deadline to the callback, for genuine (future-deadline) wake-ups.
             "timer_wake_latency_us": summarize_ns(self.wake_latency_ns),
             "wakeups": self.wakeups,
@@ -562,9 +763,55 @@ class NetemService:
             mon = self.monitor.summary()
             mon["events"] = mon["events"][:events]
             out["stall_monitor"] = mon
+        # From the kernel's receive timestamp to the port's read (the UDP port only).
+        out["read_lag_us"] = self.read_lag_ns.summary(1e-3)
+        out["refused"] = dict(self.refused)
+        out["max_rate_hz"] = self.max_rate_hz
+        out["peak_rate_hz"] = self.peak_rate_hz
+        n_dgrams = self.arrived + len(self.actual_ns)
+        cpu_s = out["cpu_s"]
+        # Datagrams in plus out per CPU second: the rate (in+out) that saturates one core.
+        out["datagrams_per_cpu_s"] = n_dgrams / cpu_s if cpu_s > 0 else None
+        out["release_spin_us"] = self.spin_ns / 1e3
+        out["spun"] = self.spun
+        out["spin_skipped"] = self.spin_skipped
+        if self.host is not None:
+            out.update(self._host_stats(err, sched, actual))
         if self.extra_stats is not None:
             out.update(self.extra_stats())
         return out
+
+    def _host_stats(self, err: np.ndarray, sched: np.ndarray, actual: np.ndarray
+                    ) -> dict[str, Any]:
+        """The host probe's figures beside the added error: the ratio of the p99s, whether
+        the host's noise limited the run, and the error without the host's stalls."""
+        host = self.host or {}
+        out: dict[str, Any] = {"host": host}
+        windows = host.get("stalls", {}).get("windows_ns", []) if self.host_probe else []
+        all_windows = self.host_probe.stall_windows() if self.host_probe else windows
+        if all_windows and err.size:
+            # A send overlaps a stall if it was due before the stall ended and went after
+            # it began.
+            hit = np.zeros(err.size, dtype=bool)
+            for a, b in all_windows:
+                hit |= (sched <= b) & (actual >= a)
+            out["added_error_excl_host_stalls_us"] = summarize_ns(err[~hit])
+            out["sends_in_host_stalls"] = int(hit.sum())
+        else:
+            out["added_error_excl_host_stalls_us"] = summarize_ns(err)
+            out["sends_in_host_stalls"] = 0
+        # Both p99s over the whole run, host stalls included on both sides.
+        out["added_error_over_host_p99"] = host_ratio(summarize_ns(err)["p99"], host)
+        means = [(ls["delay_ms"]["mean"], ls["delivered"]) for ls in self.engine.stats()[
+            "links"].values() if ls["delay_ms"]["mean"] is not None and ls["delivered"]]
+        n = sum(k for _, k in means)
+        mean_s = sum(m * k for m, k in means) / n / 1e3 if n else None
+        out.update(host_limited(host, mean_s))
+        return out
+
+    def stall_windows(self) -> list[tuple[int, int]]:
+        """The host probe's stall windows (monotonic ns), after :meth:`close`."""
+        return self.host_probe.stall_windows() if self.host_probe is not None else []
 
     def close(self) -> None:
         """Stop reading, account for pending datagrams, flush the trace; idempotent."""
@@ -577,6 +824,8 @@ class NetemService:
         self._timer.close()
         if self.monitor is not None:
             self.monitor.stop()
+        if self.host_probe is not None:
+            self.host = self.host_probe.stop()
         for rec in self.engine.pending():
             self.pending_at_exit += 1
             if self.trace is not None:

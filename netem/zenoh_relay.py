@@ -45,6 +45,7 @@ from netem.engine import NetemEngine
 from netem.link import Link
 from netem.loss import BernoulliLoss
 from netem.service import (
+    DEFAULT_SPIN_NS,
     STREAMS,
     NetemService,
     UsageError,
@@ -60,7 +61,7 @@ from netem.service import (
     wait_for_stop,
 )
 from netem.trace import TraceWriter
-from wsn_ugv.shell.args import use_rt_priority
+from wsn_ugv.shell.hostprobe import apply_realtime, undo_realtime
 from wsn_ugv.shell.keyfiles import control_token_for
 from wsn_ugv.shell.transport import (
     ZenohSettings,
@@ -111,6 +112,9 @@ class ZenohRelay:
         stall_threshold_ms: float = 5.0,
         sink: Any = None,
         control_token: bytes | None = None,
+        spin_ns: int = DEFAULT_SPIN_NS,
+        host_probe: bool = True,
+        max_rate_hz: float | None = None,
     ) -> None:
         keys = robot_keys(robot)
         unknown = set(models) - set(STREAMS)
@@ -136,7 +140,8 @@ class ZenohRelay:
         self._service_kw = dict(trace=trace, control_sock=control_sock, timer=timer,
                                 stall_monitor=stall_monitor, advance=advance,
                                 stall_threshold_ms=stall_threshold_ms, sink=sink,
-                                control_token=control_token)
+                                control_token=control_token, spin_ns=spin_ns,
+                                host_probe=host_probe, max_rate_hz=max_rate_hz)
         self.trace = trace
         self.service: NetemService | None = None
         self._closed = False
@@ -261,6 +266,11 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
     trace: TraceWriter | None = None
     relay: ZenohRelay | None = None
     sink = sink_from_args(args, "netem")
+    # Before the session opens, so that zenoh's threads (which stamp the arrivals and hold
+    # the GIL for the callbacks) inherit the priority and CPUs: a callback thread preempted
+    # by another process while it holds the GIL would hold back every release.
+    realtime = apply_realtime("netem", args.rt_priority, args.cpus)
+    rt = realtime["rt_priority"]
     try:
         token = control_token_for(args, "netem")
         if getattr(args, "control", None) is not None:
@@ -272,6 +282,8 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
             trace=trace, control_sock=control, timer=args.timer,
             stall_monitor=args.stall_monitor, advance=args.timer_advance,
             stall_threshold_ms=args.stall_threshold_ms, sink=sink, control_token=token,
+            spin_ns=args.release_spin, host_probe=args.host_probe,
+            max_rate_hz=args.max_rate,
         )
     except (OSError, ValueError) as e:  # e.g. a zenoh endpoint in use, a bad config file
         if control is not None:
@@ -279,10 +291,9 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         if trace is not None:
             trace.close()
         sink.close()
+        undo_realtime(realtime)
         print(f"netem: error: {e}", file=sys.stderr)
         return 1
-
-    rt = use_rt_priority(args.rt_priority)
 
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -297,6 +308,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
         ready = relay.ready_info()
         ready["control"] = addr_str(control.getsockname()) if control else None
         ready["rt_priority"] = rt
+        ready["realtime"] = realtime
         ready["pid"] = os.getpid()
         print("netem: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         await wait_for_stop(stop, args.duration, args.stop_when)
@@ -308,6 +320,7 @@ async def _amain(args: argparse.Namespace, settings: ZenohSettings,
     report_stats(args, relay.stats(), rt)
     if control is not None:
         control.close()
+    undo_realtime(realtime)
     return 0
 
 

@@ -2,7 +2,6 @@
 
 import csv
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -29,9 +28,7 @@ from .conftest import ROOT, run_ctl
 ETA, PHI, LOSS, SEED = 0.02, 0.01, 0.1, 1
 
 
-# On 2 shared cores the proxy otherwise waits in the run queue behind the probe for up to a
-# few ms now and then (p99 0.25-1.1 ms measured); SCHED_FIFO removes that (p99 ~0.2 ms).
-RT = ("--rt-priority", 10) if os.geteuid() == 0 else ()
+# The proxy runs with its defaults: SCHED_FIFO and mlockall where permitted, the release spin.
 
 
 def hp(addr):
@@ -45,13 +42,16 @@ def _read_trace(path):
     return header, rows
 
 
-def _fidelity_run(netem_proxy, tmp_path, attempt):
+def _fidelity_run(netem_proxy, tmp_path):
     sock = open_probe_socket()
-    trace, stats = tmp_path / f"trace{attempt}.csv", tmp_path / f"stats{attempt}.json"
+    trace, stats = tmp_path / "trace.csv", tmp_path / "stats.json"
     pp = netem_proxy(
         "--listen", "127.0.0.1:0", "--forward", hp(sock.getsockname()),
         "--eta", ETA, "--phi", PHI, "--loss", LOSS, "--seed", SEED,
-        "--trace", trace, "--stats", stats, *RT,
+        "--trace", trace, "--stats", stats,
+        # The host probe's stall windows from 1 ms on: the KS is over the datagrams the host
+        # did not hold back by a millisecond or more.
+        "--stall-threshold-ms", 1,
     )
     res = run_probe(sock, pp.addr(), n=2000, rate_hz=200, linger_s=1.0)
     sock.close()
@@ -59,22 +59,47 @@ def _fidelity_run(netem_proxy, tmp_path, attempt):
     return res, json.loads(stats.read_text()), trace, pp.stderr_tail
 
 
+def host_p99_us(st):
+    """The host probe's timer wake-up p99 of the same run (the host's own limit)."""
+    host = st["host"]
+    assert "error" not in host, host
+    assert host["timer_wake_us"]["n"] > 0
+    return host["timer_wake_us"]["p99"]
+
+
 @pytest.mark.wallclock
 def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
-    """2000 datagrams at 200/s through eta=20 ms, phi=10 ms, p=0.1 (eqs. (2)-(3))."""
+    """2000 datagrams at 200/s through eta=20 ms, phi=10 ms, p=0.1 (eqs. (2)-(3)).
+
+    No retry: what the host does is measured in the same run (the host probe) and set apart,
+    so a stall of the host can neither fail the test nor hide a fault of the proxy."""
     dist = scipy.stats.expon(loc=ETA, scale=PHI)
-    for attempt in range(2):
-        res, st, trace, stderr = _fidelity_run(netem_proxy, tmp_path, attempt)
-        d = res.delays_s
-        ks = scipy.stats.kstest(d, dist.cdf)
-        mean_err = abs(d.mean() - dist.mean()) / dist.mean()
-        stalls = st["stall_monitor"]["stalls"]
-        print(f"attempt {attempt}: KS D={ks.statistic:.4f} p={ks.pvalue:.3f}, mean "
-              f"{d.mean() * 1e3:.3f} ms ({mean_err:.2%}), added error {st['added_error_us']}, "
-              f"stalls {stalls} {st['stall_monitor']['by_kind']}")
-        # A host stall (5-110 ms on these VMs) can spoil a run; only then try once more.
-        if (ks.pvalue >= 0.01 and mean_err <= 0.03) or stalls == 0:
-            break
+    res, st, trace, stderr = _fidelity_run(netem_proxy, tmp_path)
+    windows = st["host"]["stalls"]["windows_ns"]
+    ok = res.received
+    # The measured delays of the datagrams whose send and release met no host stall (the
+    # arrivals at both ends are the kernel's timestamps, which a stall does not move).
+    due = np.full(ok.size, -1, dtype=np.int64)
+    out = np.full(ok.size, -1, dtype=np.int64)
+    for r in _read_trace(trace)[1]:
+        if r["t_out_ns"]:
+            due[int(r["seq"])] = int(r["t_in_ns"]) + int(r["delay_ns"])
+            out[int(r["seq"])] = int(r["t_out_ns"])
+    assert (due[ok] >= 0).all()
+    clean = ok.copy()
+    for a, b in windows:
+        clean &= ~((np.minimum(due, out) <= b) & (out >= a))
+        clean &= ~((res.send_ns >= a) & (res.send_ns <= b))
+    d = (res.recv_ns[clean] - res.send_ns[clean]) / 1e9
+    share = 1 - clean.sum() / ok.sum()
+    ks = scipy.stats.kstest(d, dist.cdf)
+    mean_err = abs(d.mean() - dist.mean()) / dist.mean()
+    print(f"KS D={ks.statistic:.4f} p={ks.pvalue:.3f} over {d.size} datagrams ({share:.2%} in "
+          f"host stalls), mean {d.mean() * 1e3:.3f} ms ({mean_err:.2%}), added error "
+          f"{st['added_error_us']}, host {st['host']['timer_wake_us']} steal "
+          f"{st['host']['steal_percent']}, ratio {st['added_error_over_host_p99']}")
+    if share > 0.5:
+        pytest.skip(f"host-limited run: {share:.0%} of the datagrams in host stalls")
     assert ks.pvalue >= 0.01
     assert mean_err <= 0.03
 
@@ -86,12 +111,17 @@ def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
     assert link["received"] == 2000 and link["dropped"] == res.lost
     assert res.duplicates == 0 and res.foreign == 0
 
-    # The proxy's own added error (actual - scheduled send), stalls reported separately.
-    err = st["added_error_us"]
-    if st["sends_in_stalls"]:
-        assert st["sends_in_stalls"] < 0.05 * err["n"]
-        err = st["added_error_excl_stalls_us"]
-    assert err["p99"] <= 1000.0
+    # The proxy's own added error (actual - scheduled send) against the host's timer in the
+    # same run: the host's stalls set apart, at most 1.5 times the host's p99 (+50 us for
+    # the p99 of ~2000 values on each side).
+    err = st["added_error_excl_host_stalls_us"]
+    assert err["p99"] <= 1.5 * host_p99_us(st) + 50.0
+    assert st["added_error_over_host_p99"] == pytest.approx(
+        st["added_error_us"]["p99"] / host_p99_us(st))
+    # Centred on zero by the learnt advance.
+    assert abs(err["p50"]) <= 50.0
+    # Arrivals are the kernel's receive timestamps: each before the proxy read it.
+    assert st["read_lag_us"]["n"] == 2000 and st["read_lag_us"]["min"] > 0
     assert "added error us" in stderr
 
     # Trace: exact header, one row per datagram, flushed and closed by SIGTERM.
@@ -309,3 +339,53 @@ def test_ctl_timeout_is_an_error(capsys):
         rc = ctl_main(["--control", hp(s.getsockname()), "--stats", "--timeout", "0.2"])
     assert rc == 1
     assert "no reply" in capsys.readouterr().err
+
+
+@pytest.mark.wallclock
+def test_max_rate_refuses_the_excess_and_counts_it(netem_proxy, tmp_path):
+    """--max-rate 500 against 2000 datagrams/s: three quarters refused (a 50 ms bucket of
+    tolerance), counted as 'refused', neither traced nor relayed; the rest on time."""
+    sock = open_probe_socket()
+    trace, stats = tmp_path / "trace.csv", tmp_path / "stats.json"
+    pp = netem_proxy("--listen", ":0", "--forward", hp(sock.getsockname()), "--eta", 0.005,
+                     "--seed", 2, "--max-rate", 500, "--trace", trace, "--stats", stats)
+    res = run_probe(sock, pp.addr(), n=2000, rate_hz=2000, linger_s=0.5)
+    sock.close()
+    assert pp.stop() == 0
+    st = json.loads(stats.read_text())
+    refused = st["refused"]["sc"]
+    assert 1400 <= refused <= 1560, refused
+    link = st["links"]["sc"]
+    assert link["received"] + refused == 2000 and link["dropped"] == 0
+    assert res.received.sum() == link["delivered"] == link["received"]
+    assert len(_read_trace(trace)[1]) == link["received"]
+    assert st["max_rate_hz"] == 500
+
+
+@pytest.mark.wallclock
+def test_a_rate_it_cannot_hold_is_refused_not_silently_drifted(netem_proxy, tmp_path):
+    """A flood far beyond one core's worth: the proxy either holds it (datagrams read and
+    released on time at the median) or says it cannot, on one line, and refuses the excess;
+    never a run whose every delay drifts late with nothing said."""
+    sock = open_probe_socket()
+    stats = tmp_path / "stats.json"
+    pp = netem_proxy("--listen", ":0", "--forward", hp(sock.getsockname()), "--eta", 0.01,
+                     "--seed", 2, "--stats", stats)
+    res = run_probe(sock, pp.addr(), n=60_000, rate_hz=40_000, linger_s=0.5)
+    sock.close()
+    assert pp.stop() == 0, pp.stderr_tail
+    st = json.loads(stats.read_text())
+    refused = sum(st["refused"].values())
+    lines = [ln for ln in pp.stderr_tail.splitlines() if "cannot hold" in ln]
+    print(f"refused {refused}, received {res.received.sum()}, read lag {st['read_lag_us']}, "
+          f"added error {st['added_error_us']}, peak {st['peak_rate_hz']:.0f}/s, "
+          f"{st['datagrams_per_cpu_s']:.0f} datagrams per CPU s; {lines}")
+    held = st["read_lag_us"]["p50"] < 1000 and st["added_error_us"]["p50"] < 1000
+    # Refusing says so, and every datagram is accounted for.
+    assert not refused or lines
+    assert st["links"]["sc"]["received"] + refused + sum(st["kernel_rx_drops"].values()) \
+        == 60_000
+    if lines:
+        assert "refusing what exceeds" in lines[0] and st["max_rate_hz"] is not None
+    else:
+        assert held, "drifted late without saying so"
