@@ -36,10 +36,10 @@ import numpy as np
 from base_station.dual_rate import ControllerState, make_controller, system_design
 from base_station.play_delay import PlayDelay
 from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
-from base_station.trigger import ControllerTrigger
-from base_station.tvdrkf import TVDRKF, system_filter
+from common import plugins
 from common.auth import AUTH_REASONS, AuthDecoder, ChannelAuth
 from common.config import run_t_max
+from common.plugins import ControllerTrigger, Estimator
 from common.records import RecordLog, RefusalLog
 from common.schedule import LOG_LEN, SafetyRule, applied_action, safe_action
 from common.system import System
@@ -142,6 +142,11 @@ class BaseStation:
     final odometry pose and d-hat value to ``odometry_sinks`` and ``d_hat_sinks``. With
     ``keep`` only that many steps and sensing periods stay in memory (``steps``,
     ``odometry``, ``d_hat``, old ``sent`` packets), so a long run holds a fixed amount.
+
+    Plug-ins (common/plugins.py): the estimator and the controller trigger are those the
+    configuration's ``[estimator]`` and ``[controller_trigger]`` select, unless the caller
+    gives ``estimator`` (an :class:`common.plugins.Estimator`) or ``controller_trigger``
+    (a factory of :class:`common.plugins.ControllerTrigger`, called once per mission).
     """
 
     def __init__(
@@ -151,6 +156,8 @@ class BaseStation:
         epoch: int = 0,
         key: bytes | None = None,
         keep: int | None = None,
+        estimator: Estimator | None = None,
+        controller_trigger: Callable[[], ControllerTrigger] | None = None,
     ) -> None:
         sc = system.scenario
         cfg = system.cfg
@@ -182,9 +189,12 @@ class BaseStation:
         if odo not in ("T", "NT"):
             raise ValueError(f"pure_pursuit.odometry_step must be 'T' or 'NT' (got {odo!r})")
         self.fast_odometry = odo == "T"
-        self.kf: TVDRKF | None = None
+        # The plug-ins the config selects (the paper's TVDRKF and trigger (15) by default),
+        # or the caller's.
+        self.kf: Estimator | None = None
         if self.use_filter:
-            self.kf = system_filter(system)
+            self.kf = plugins.build("estimator", system) if estimator is None else estimator
+        self._controller_trigger = controller_trigger
         self.safety = SafetyRule.from_config(cfg, system.T, packet_based=sc.filter)
         self.auth = ChannelAuth(key, "base") if key is not None else None
         self.decoder = (
@@ -229,9 +239,11 @@ class BaseStation:
 
     def _fresh_mission(self) -> None:
         """The state of one mission (one sensor boot epoch), as at the start."""
-        tr = self.system.cfg["trigger"]
-        et = self.system.scenario.event_triggered
-        self.trigger = ControllerTrigger(tr["delta_c"], tr["sigma_c"], tr["max_age"], enabled=et)
+        # A fresh trigger per mission: a caller's is rebuilt by its factory.
+        made = self._controller_trigger
+        self.trigger: ControllerTrigger = (
+            plugins.build("controller_trigger", self.system) if made is None else made()
+        )
         self.committed: Committed | None = None
         self.sent: dict[int, np.ndarray] = {}
         self.switches = _Switches()
@@ -616,7 +628,8 @@ class BaseStation:
         assert c is not None
         actuator_kp = self.switches.in_force(k * self.N)
         age = None if actuator_kp is None else k - actuator_kp
-        send = self.trigger.decide(u_first, age)
+        # A time-triggered scenario sends every packet, whatever the plug-in says.
+        send = self.trigger.decide(u_first, age) or not self.system.scenario.event_triggered
         pkt = None
         if send:
             self.sent[k] = plan

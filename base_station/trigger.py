@@ -16,11 +16,33 @@ hN future actions is refreshed before it can run dry.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, ClassVar
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from common.system import System
 
 
 class ControllerTrigger:
-    """Eqs. (14)-(15) plus a maximum packet age; ``enabled=False`` sends every time."""
+    """Eqs. (14)-(15) plus a maximum packet age; ``enabled=False`` sends every time.
+
+    The paper's :class:`common.plugins.ControllerTrigger`, entry point ``petc`` of
+    ``wsn_ugv.controller_triggers``; its constants are in the config's ``[trigger]``.
+    """
+
+    #: No ``[controller_trigger.params]``: delta_c, sigma_c and max_age are in [trigger].
+    PARAMS: ClassVar[dict[str, Any]] = {}
+
+    @classmethod
+    def from_config(cls, system: System, params: dict[str, Any]) -> ControllerTrigger:
+        """The trigger (15) with the scenario's [trigger] constants (time-triggered
+        scenarios send every packet)."""
+        tr = system.cfg["trigger"]
+        return cls(
+            tr["delta_c"], tr["sigma_c"], tr["max_age"],
+            enabled=system.scenario.event_triggered,
+        )
 
     def __init__(
         self, delta: float, sigma: float, max_age: int | None = None, enabled: bool = True

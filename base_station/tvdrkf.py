@@ -17,7 +17,8 @@ python-control's ``dlqe`` and cached per N-bar.
 
 from __future__ import annotations
 
-import control as ct
+from typing import Any, ClassVar
+
 import numpy as np
 
 from common.models import AugmentedModel
@@ -31,7 +32,18 @@ class TVDRKF:
     value of Cov(w~) (it may differ from the true one: a tuning knob).
     ``q_motor`` adds white process noise on each motor state, which covers what
     the model does not (saturation, unmodelled inputs).
+
+    The paper's :class:`common.plugins.Estimator`, entry point ``tvdrkf`` of
+    ``wsn_ugv.estimators``; its design values are in the config's ``[filter]``.
     """
+
+    #: No ``[estimator.params]``: W_scale and q_motor are in [filter].
+    PARAMS: ClassVar[dict[str, Any]] = {}
+
+    @classmethod
+    def from_config(cls, system: System, params: dict[str, Any]) -> TVDRKF:
+        """The scenario's TVDRKF (:func:`system_filter`)."""
+        return system_filter(system)
 
     def __init__(
         self,
@@ -88,7 +100,11 @@ class TVDRKF:
             n = self.model.n
             C = self.model.C
             # dlqe solves the Riccati equation (18) at its fixed point; M is the a-priori
-            # covariance.
+            # covariance. Imported here: the configuration loads this class (the default
+            # estimator's schema) in every process, and the robot's must not pay for
+            # python-control's imports.
+            import control as ct
+
             _, M, _ = ct.dlqe(A_N, np.eye(n), C, We, self.V)
             M = np.asarray(M)
             K = M @ C.T @ np.linalg.inv(C @ M @ C.T + self.V)

@@ -27,6 +27,10 @@ SCENARIO_KEYS = {
 }
 
 
+#: The plug-in points (common/plugins.py): a ``kind`` and the plug-in's ``params`` each.
+PLUGIN_SECTIONS = ("sensor_trigger", "controller_trigger", "estimator")
+
+
 class ConfigError(ValueError):
     """A configuration file or value is invalid; the message says where and why."""
 
@@ -134,8 +138,15 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{p}: not valid TOML: {e}") from None
         user_sc = user.pop("scenarios", {})
+        # A plug-in's params table has the plug-in's schema, known once its kind is.
+        user_params = {}
+        for section in PLUGIN_SECTIONS:
+            table = user.get(section)
+            if isinstance(table, dict) and "params" in table:
+                user_params[section] = table.pop("params")
         try:
             _merge("", cfg, user)
+            _fill_plugin_params(cfg, user_params)
         except ConfigError as e:
             raise ConfigError(f"{p}: {e}") from None
         if not isinstance(user_sc, dict):
@@ -145,9 +156,35 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
                 cfg["scenarios"][name].update(sc)
             else:
                 cfg["scenarios"][name] = sc
+    else:
+        _fill_plugin_params(cfg, {})
     _check_scenarios(cfg, source)
     validate(cfg, source)
     return cfg
+
+
+def _fill_plugin_params(cfg: dict[str, Any], user_params: dict[str, Any]) -> None:
+    """Each plug-in section's ``params``: the selected plug-in's ``PARAMS`` defaults, with
+    ``user_params[section]`` merged over them and checked as the rest of the file is."""
+    from common.plugins import PluginError, load
+
+    for section in PLUGIN_SECTIONS:
+        kind = cfg[section]["kind"]
+        try:
+            cls = load(section, kind)
+        except PluginError as e:
+            raise ConfigError(str(e)) from None
+        params = copy.deepcopy(cls.PARAMS)
+        over = user_params.get(section, {})
+        if not isinstance(over, dict):
+            raise ConfigError(f"{section}.params: expected a table, got {over!r}")
+        if over and not params:
+            raise ConfigError(
+                f"{section}.params: {section}.kind = {kind!r} takes no parameters "
+                f"(got {', '.join(sorted(over))})"
+            )
+        _merge(f"{section}.params", params, over)
+        cfg[section]["params"] = params
 
 
 def _require(cond: bool, msg: str) -> None:
@@ -300,6 +337,14 @@ def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
         if "." in key:
             node, leaf = _get_dotted(eff, key)
             node[leaf] = _check_value(f"scenarios.{name}.{key}", node[leaf], v)
+    # A scenario that picks another kind gets that plug-in's default parameters.
+    changed = [s for s in PLUGIN_SECTIONS if eff[s]["kind"] != cfg[s]["kind"]]
+    if changed:
+        kept = {s: eff[s]["params"] for s in PLUGIN_SECTIONS if s not in changed}
+        try:
+            _fill_plugin_params(eff, kept)
+        except ConfigError as e:
+            raise ConfigError(f"scenarios.{name}: {e}") from None
     validate(eff, f"scenario {name}", packet_based=sc["filter"])
     return Scenario(
         name=name,

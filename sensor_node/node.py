@@ -27,7 +27,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from common import plugins
 from common.auth import AuthDecoder, ChannelAuth
+from common.plugins import SensorTrigger
 from common.records import RecordLog, RefusalLog
 from common.schedule import SafetyRule
 from common.stats import Reservoir
@@ -35,7 +37,6 @@ from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 from sensor_node.actuator_buffer import ActuatorBuffer, Applied
 from sensor_node.plant import UGVPlant
-from sensor_node.trigger import SensorTrigger
 from sensor_node.watchdog import SafetyWatchdog
 
 _log = logging.getLogger("wsn_ugv.sensor_node")
@@ -111,6 +112,7 @@ class SensorNode:
         epoch: int = 0,
         key: bytes | None = None,
         keep: int | None = None,
+        trigger: SensorTrigger | None = None,
     ) -> None:
         sc = system.scenario
         cfg = system.cfg
@@ -135,9 +137,11 @@ class SensorNode:
             substeps=cfg["robot"]["substeps"],
         )
         tr = cfg["trigger"]
-        self.trigger = SensorTrigger(
-            tr["delta_s"], tr["sigma_s"], tr["max_silent"], enabled=sc.event_triggered
+        # The plug-in [sensor_trigger] selects (the paper's (13) by default), or the caller's.
+        self.trigger: SensorTrigger = (
+            plugins.build("sensor_trigger", system) if trigger is None else trigger
         )
+        self.time_triggered = not sc.event_triggered
         self.refresh_age = tr["refresh_age"]
         self.buffer = ActuatorBuffer(self.N, cfg["plant"]["u_max"], cfg["packet"]["dry_policy"])
         self.L = system.h * self.N  # actions per packet
@@ -189,7 +193,8 @@ class SensorNode:
         # while the newest is trigger.refresh_age periods old (lost or late packets).
         newest = self.buffer.newest_kp
         stale = self.refresh_age > 0 and newest is not None and k - newest >= self.refresh_age
-        send = self.trigger.decide(k, y, force=newest is None or stale)
+        force = newest is None or stale or self.time_triggered
+        send = self.trigger.decide(k, y, force=force)
         seq = None
         data = None
         if send:

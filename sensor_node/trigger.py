@@ -15,11 +15,33 @@ packet's hN actions last, and the actuator would run dry.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, ClassVar
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from common.system import System
 
 
 class SensorTrigger:
-    """Eqs. (12)-(13) plus a maximum silent interval; ``enabled=False`` sends every sample."""
+    """Eqs. (12)-(13) plus a maximum silent interval; ``enabled=False`` sends every sample.
+
+    The paper's :class:`common.plugins.SensorTrigger`, entry point ``petc`` of
+    ``wsn_ugv.sensor_triggers``; its constants are in the config's ``[trigger]``.
+    """
+
+    #: No ``[sensor_trigger.params]``: delta_s, sigma_s and max_silent are in [trigger].
+    PARAMS: ClassVar[dict[str, Any]] = {}
+
+    @classmethod
+    def from_config(cls, system: System, params: dict[str, Any]) -> SensorTrigger:
+        """The trigger (13) with the scenario's [trigger] constants (time-triggered
+        scenarios send every sample)."""
+        tr = system.cfg["trigger"]
+        return cls(
+            tr["delta_s"], tr["sigma_s"], tr["max_silent"],
+            enabled=system.scenario.event_triggered,
+        )
 
     def __init__(
         self, delta: float, sigma: float, max_silent: int | None = None, enabled: bool = True

@@ -358,6 +358,37 @@ def cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plugins(args: argparse.Namespace) -> int:
+    """``wsn-ugv plugins``: every installed plug-in (docs/plugins.md), and whether it loads.
+
+    With ``--json`` a list of objects with ``section``, ``group``, ``name``, ``object``
+    (``module:object``), ``distribution``, ``version``, ``ok`` and ``error`` (null when it
+    loads and has its schema). Exit 1 when one of them does not load.
+    """
+    import json
+
+    from common.plugins import PluginError, installed, load
+
+    rows = installed()
+    for r in rows:
+        try:
+            cls = load(r["section"], r["name"])
+            r["ok"], r["error"] = True, None
+            r["params"] = sorted(cls.PARAMS)
+        except PluginError as e:
+            r["ok"], r["error"], r["params"] = False, str(e), []
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for group in dict.fromkeys(r["group"] for r in rows):
+            print(group)
+            for r in (r for r in rows if r["group"] == group):
+                state = "" if r["ok"] else f"  BROKEN: {r['error']}"
+                print(f"  {r['name']:<16} {r['object']:<48} "
+                      f"{r['distribution']} {r['version']}{state}")
+    return 0 if all(r["ok"] for r in rows) else 1
+
+
 # -- main -------------------------------------------------------------------------------
 # The commands whose code lives in other modules: name -> (module, the function that adds
 # the command's flags, the function that runs it, the one-line help). The module is
@@ -497,6 +528,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--if-missing", action="store_true", help="keep existing files (exit 0)")
     k.set_defaults(fn=cmd_keygen)
 
+    pl = sub.add_parser("plugins", help="list the installed plug-ins (triggers, estimators)")
+    pl.add_argument("--json", action="store_true", help="print them as JSON")
+    pl.set_defaults(fn=cmd_plugins)
+
     for name, (module, add, run, help_) in MOUNTS.items():
         sub.add_parser(name, help=help_, mount=(module, add, run))
     return p
@@ -507,10 +542,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from common.config import ConfigError
+    from common.plugins import PluginError
 
     try:
         rc = args.fn(args)
-    except ConfigError as e:
+    except (ConfigError, PluginError) as e:
         print(f"wsn-ugv: configuration error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

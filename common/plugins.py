@@ -1,0 +1,284 @@
+"""Plug-in points: the contracts a researcher's own trigger or estimator meets, and the
+registry that finds them through Python entry points.
+
+Each plug-in point is a config section with a ``kind`` (an entry-point name) and the
+plug-in's own ``params`` table, and an entry-point group (see docs/plugins.md):
+
+================== ============================== ==================================
+config section     entry-point group              contract
+================== ============================== ==================================
+sensor_trigger     ``wsn_ugv.sensor_triggers``    :class:`SensorTrigger`
+controller_trigger ``wsn_ugv.controller_triggers`` :class:`ControllerTrigger`
+estimator          ``wsn_ugv.estimators``         :class:`Estimator`
+================== ============================== ==================================
+
+An entry point names a class (a :class:`PluginClass`): ``PARAMS`` is the schema and the
+defaults of its ``params`` table (validated like the rest of the configuration: an unknown
+key or a value of the wrong type is an error naming it) and ``from_config(system, params)``
+builds the instance the core calls. The paper's parts are registered the same way, in the
+project's pyproject.toml, and are the defaults.
+
+The registry only reads installed packages' metadata and imports the object an entry point
+names: no clock, no socket. It is in the floor so that a core can build its own plug-in
+from its configuration (a caller may also hand one in).
+"""
+
+from __future__ import annotations
+
+import functools
+from importlib import metadata
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from common.models import AugmentedModel
+
+#: A :class:`common.system.System` (not imported: common.system needs common.config,
+#: which asks this registry for the plug-ins' schemas).
+System = Any
+
+__all__ = [
+    "GROUPS",
+    "PluginError",
+    "SensorTrigger",
+    "ControllerTrigger",
+    "Estimator",
+    "PluginClass",
+    "installed",
+    "load",
+    "build",
+]
+
+#: Config section -> entry-point group.
+GROUPS: dict[str, str] = {
+    "sensor_trigger": "wsn_ugv.sensor_triggers",
+    "controller_trigger": "wsn_ugv.controller_triggers",
+    "estimator": "wsn_ugv.estimators",
+}
+
+
+class PluginError(ValueError):
+    """A plug-in is not installed, fails to load, or does not meet its contract; the
+    message names the section, the kind and the entry point."""
+
+
+@runtime_checkable
+class SensorTrigger(Protocol):
+    """The sensor node's send decision, evaluated at every sensing instant kNT.
+
+    The paper's (``kind = "petc"``, :class:`sensor_node.trigger.SensorTrigger`) is the
+    periodic event trigger (12)-(13) with a maximum silent interval.
+    """
+
+    def decide(self, k: int, y: np.ndarray, force: bool = False) -> bool:
+        """beta_k of (13): whether sample ``k`` is sent.
+
+        Parameters
+        ----------
+        k : int
+            The sample index (time kNT).
+        y : numpy.ndarray
+            The measured wheel speeds y_k (2,), rad/s.
+        force : bool
+            The node needs this sample sent (no control packet yet, or the newest is
+            ``trigger.refresh_age`` periods old, or the scenario is time-triggered); the
+            trigger must return True and may update its state as for a send.
+
+        Returns
+        -------
+        bool
+            True to send the measurement.
+        """
+        ...
+
+
+@runtime_checkable
+class ControllerTrigger(Protocol):
+    """The base station's send decision for a new control packet, evaluated each time a
+    measurement is processed.
+
+    The paper's (``kind = "petc"``, :class:`base_station.trigger.ControllerTrigger`) is
+    (14)-(15) with a maximum packet age.
+
+    Attributes
+    ----------
+    u_bar : numpy.ndarray or None
+        The first action of the last packet sent, (14) (None before the first). The
+        base station's checkpoint saves and restores it, so a resumed station decides
+        as the one that stopped.
+    """
+
+    u_bar: np.ndarray | None
+
+    def decide(self, u_first: np.ndarray, actuator_age: int | None) -> bool:
+        """gamma_k of (15): whether the new packet is sent.
+
+        Parameters
+        ----------
+        u_first : numpy.ndarray
+            The new packet's first action (2,), V.
+        actuator_age : int or None
+            How many sensing periods old the packet the actuator plays is (None: it plays
+            none yet; the paper's trigger then always sends).
+
+        Returns
+        -------
+        bool
+            True to send the packet. In a time-triggered scenario the station sends
+            whatever this returns.
+        """
+        ...
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """The base station's state estimator on the augmented model (10) at the fast period T.
+
+    The paper's (``kind = "tvdrkf"``, :class:`base_station.tvdrkf.TVDRKF`) is the
+    time-varying dual-rate Kalman filter (16)-(21). The station keeps the state and the
+    history; the estimator is a function of its arguments (it may cache gains).
+
+    Attributes
+    ----------
+    model : common.models.AugmentedModel
+        The augmented model (10) the estimate lives on (``A``, ``B``, ``C``, ``Cbar``, ``n``).
+    """
+
+    model: AugmentedModel
+
+    def gain(self, Nbar: int) -> np.ndarray:
+        """The correction gain for a measurement N-bar fast periods after the last, K(N-bar)
+        of (18). The station calls it once per N-bar at start-up (to warm a cache)."""
+        ...
+
+    def correct(
+        self, x_prior: np.ndarray, y: np.ndarray, Nbar: int, mask: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The correction (17): the a-posteriori state from the prior ``x_prior`` (n,), the
+        measurement ``y`` (2,) and N-bar (16); ``mask`` (0/1 per state) limits the update."""
+        ...
+
+    def predict(
+        self, x: np.ndarray, u: np.ndarray, d_scale: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The prediction (20): states x(k+l|k), l = 0..L ((L+1) x n), for the fast inputs
+        ``u`` (L x 2); ``d_scale`` scales the disturbance's effect per step (the watchdog)."""
+        ...
+
+    def output(self, x: np.ndarray) -> np.ndarray:
+        """(21), first line: the estimated wheel speeds C x."""
+        ...
+
+    def disturbance(self, x: np.ndarray) -> np.ndarray:
+        """(21), second line: the estimated disturbance C-bar x, V (one per row of ``x``)."""
+        ...
+
+
+#: The contract each section's instances meet.
+CONTRACTS: dict[str, type] = {
+    "sensor_trigger": SensorTrigger,
+    "controller_trigger": ControllerTrigger,
+    "estimator": Estimator,
+}
+
+
+class PluginClass(Protocol):
+    """What an entry point names: the schema of its parameters and a constructor."""
+
+    PARAMS: ClassVar[dict[str, Any]]
+
+    @classmethod
+    def from_config(cls, system: System, params: dict[str, Any]) -> Any:  # noqa: ANN401
+        """The instance for ``system`` (the scenario's configuration and models, with
+        ``system.cfg`` and ``system.scenario``) and the validated ``params`` table."""
+        ...
+
+
+@functools.cache
+def _entry_points(group: str) -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=group)}
+
+
+def installed() -> list[dict[str, str]]:
+    """Every installed plug-in: section, group, name, ``module:object``, distribution and
+    version, sorted (for ``wsn-ugv plugins``)."""
+    rows = []
+    for section, group in GROUPS.items():
+        for name, ep in sorted(_entry_points(group).items()):
+            dist = ep.dist
+            rows.append({
+                "section": section,
+                "group": group,
+                "name": name,
+                "object": ep.value,
+                "distribution": dist.metadata["Name"] if dist is not None else "",
+                "version": dist.version if dist is not None else "",
+            })
+    return rows
+
+
+def _where(section: str, kind: str, ep: metadata.EntryPoint | None = None) -> str:
+    at = f" ({ep.value})" if ep is not None else ""
+    return f"{section}.kind = {kind!r}{at}"
+
+
+def load(section: str, kind: str) -> type:
+    """The plug-in class registered as ``kind`` for ``section``; :class:`PluginError` if
+    it is not installed, fails to import, or lacks ``PARAMS`` / ``from_config``."""
+    if section not in GROUPS:
+        raise PluginError(f"unknown plug-in point {section!r} (known: {', '.join(GROUPS)})")
+    eps = _entry_points(GROUPS[section])
+    ep = eps.get(kind)
+    if ep is None:
+        known = ", ".join(sorted(eps)) or "none"
+        raise PluginError(
+            f"{_where(section, kind)}: no such plug-in in entry-point group "
+            f"{GROUPS[section]!r} (installed: {known}; `wsn-ugv plugins` lists them)"
+        )
+    try:
+        obj = ep.load()
+    except Exception as e:  # noqa: BLE001 - any import failure is the plug-in's, said once
+        raise PluginError(
+            f"{_where(section, kind, ep)}: failed to load: {type(e).__name__}: {e}"
+        ) from None
+    params = getattr(obj, "PARAMS", None)
+    if not isinstance(params, dict) or not all(isinstance(k, str) for k in params):
+        raise PluginError(f"{_where(section, kind, ep)}: has no PARAMS dict (the schema "
+                          "and defaults of its parameter table)")
+    if not callable(getattr(obj, "from_config", None)):
+        raise PluginError(f"{_where(section, kind, ep)}: has no from_config(system, params)")
+    return obj
+
+
+def build(section: str, system: System) -> Any:  # noqa: ANN401 - the section's contract
+    """The instance of the plug-in ``system.cfg[section]`` selects, built with its params
+    and checked against the section's contract (:data:`CONTRACTS`)."""
+    spec = system.cfg[section]
+    kind = spec["kind"]
+    cls = load(section, kind)
+    ep = _entry_points(GROUPS[section])[kind]
+    try:
+        obj = cls.from_config(system, dict(spec["params"]))
+    except PluginError:
+        raise
+    except Exception as e:  # noqa: BLE001 - a plug-in's own failure, named
+        raise PluginError(
+            f"{_where(section, kind, ep)}: from_config failed: {type(e).__name__}: {e}"
+        ) from None
+    contract = CONTRACTS[section]
+    if not isinstance(obj, contract):
+        missing = [
+            m for m in sorted(_members(contract)) if not hasattr(obj, m)
+        ]
+        raise PluginError(
+            f"{_where(section, kind, ep)}: {type(obj).__name__} does not satisfy "
+            f"common.plugins.{contract.__name__} (missing: {', '.join(missing)})"
+        )
+    return obj
+
+
+def _members(proto: type) -> set[str]:
+    names = {n for n in vars(proto) if not n.startswith("_")}
+    names |= set(getattr(proto, "__annotations__", {}))
+    return names
