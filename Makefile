@@ -7,6 +7,8 @@
 # The environment is locked: requirements.lock pins every package with its hashes
 # (universal: markers for other Pythons and platforms), and setup installs exactly
 # that with uv. requirements-bootstrap.lock pins uv itself for the first step.
+# The example plug-in package (examples/wsn-ugv-plugins-example, docs/plugins.md) is
+# installed beside the project: the tests use it as a third-party package.
 # `make lock` refreshes both; `make test-latest` runs the suite on the newest releases.
 PY ?= python3
 VENV ?= .venv
@@ -21,13 +23,16 @@ XDIST := -n 2 --dist loadgroup
 
 .PHONY: run test check setup lock lint bench table1 live-deps test-latest clean
 
-$(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock
+$(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock \
+    examples/wsn-ugv-plugins-example/pyproject.toml
 	@start=$$(date +%s%N); \
 	$(PY) -m venv $(VENV) && \
 	$(BIN)/pip install -q --disable-pip-version-check --require-hashes \
 	    -r requirements-bootstrap.lock && \
 	$(UV) pip sync -q --python $(BIN)/python --require-hashes requirements.lock && \
 	$(UV) pip install -q --python $(BIN)/python --no-deps --no-build-isolation -e . && \
+	$(UV) pip install -q --python $(BIN)/python --no-deps --no-build-isolation \
+	    -e examples/wsn-ugv-plugins-example && \
 	touch $(STAMP) && \
 	echo "setup: $(VENV) installed from requirements.lock in $$(( ($$(date +%s%N) - start) / 1000000 )) ms"
 
