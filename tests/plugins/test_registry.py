@@ -1,0 +1,138 @@
+"""The plug-in registry and the config's plug-in sections (common/plugins.py): the
+paper's parts are the defaults, a plug-in's params are validated like the rest of the
+config, and a broken plug-in is an error that names it."""
+
+from __future__ import annotations
+
+import pytest
+
+from base_station.trigger import ControllerTrigger as PaperControllerTrigger
+from base_station.tvdrkf import TVDRKF
+from common import plugins
+from common.config import ConfigError, dump_toml, load_config, resolve_scenario
+from common.system import build_system
+from sensor_node.trigger import SensorTrigger as PaperSensorTrigger
+
+
+def _cfg(tmp_path, text):
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return load_config(p)
+
+
+def _system(cfg, name="e"):
+    return build_system(resolve_scenario(cfg, name))
+
+
+def test_the_defaults_select_the_papers_parts():
+    cfg = load_config()
+    assert {s: cfg[s]["kind"] for s in plugins.GROUPS} == {
+        "sensor_trigger": "petc", "controller_trigger": "petc", "estimator": "tvdrkf"
+    }
+    system = _system(cfg)
+    assert type(plugins.build("sensor_trigger", system)) is PaperSensorTrigger
+    assert type(plugins.build("controller_trigger", system)) is PaperControllerTrigger
+    assert type(plugins.build("estimator", system)) is TVDRKF
+
+
+def test_the_papers_parts_are_registered_by_this_distribution():
+    rows = {(r["group"], r["name"]): r for r in plugins.installed()}
+    for group, name, obj in [
+        ("wsn_ugv.sensor_triggers", "petc", "sensor_node.trigger:SensorTrigger"),
+        ("wsn_ugv.controller_triggers", "petc", "base_station.trigger:ControllerTrigger"),
+        ("wsn_ugv.estimators", "tvdrkf", "base_station.tvdrkf:TVDRKF"),
+    ]:
+        r = rows[(group, name)]
+        assert (r["object"], r["distribution"]) == (obj, "wsn-ugv") and r["version"]
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('[sensor_trigger]\nkind = "send_on_delta"\n[sensor_trigger.params]\ndelt = 0.1\n',
+         "unknown key 'sensor_trigger.params.delt' (known here: delta, max_silent)"),
+        ('[sensor_trigger]\nkind = "send_on_delta"\n[sensor_trigger.params]\ndelta = "big"\n',
+         "sensor_trigger.params.delta: expected a number"),
+        ('[sensor_trigger]\nkind = "send_on_delta"\n[sensor_trigger.params]\nmax_silent = 1.5\n',
+         "sensor_trigger.params.max_silent: expected an integer"),
+        ('[sensor_trigger.params]\ndelta = 0.1\n',
+         "sensor_trigger.params: sensor_trigger.kind = 'petc' takes no parameters"),
+        ('[estimator]\nkind = "tvdrk"\n',
+         "estimator.kind = 'tvdrk': no such plug-in in entry-point group 'wsn_ugv.estimators' "
+         "(installed: steady_kf, tvdrkf"),
+        ('[estimator]\nkind = 3\n', "estimator.kind: expected a string"),
+        ('[estimator]\nkind = "tvdrkf"\nparams = 3\n', "estimator.params: expected a table"),
+        ('[estimator]\nkid = "tvdrkf"\n', "unknown key 'estimator.kid'"),
+    ],
+)
+def test_a_plugin_section_is_validated_like_the_rest(tmp_path, text, message):
+    with pytest.raises(ConfigError) as e:
+        _cfg(tmp_path, text)
+    assert message in str(e.value)
+    assert str(tmp_path / "c.toml") in str(e.value)
+
+
+def test_params_default_from_the_plugin_and_survive_the_processes_config_file(tmp_path):
+    """The wall-clock processes get the config as a dump_toml file: they must build the
+    same plug-in with the same parameters as the virtual runner."""
+    cfg = _cfg(tmp_path, '[sensor_trigger]\nkind = "send_on_delta"\n'
+                         '[sensor_trigger.params]\nmax_silent = 4\n')
+    assert cfg["sensor_trigger"] == {"kind": "send_on_delta",
+                                     "params": {"delta": 0.05, "max_silent": 4}}
+    again = _cfg(tmp_path, dump_toml(cfg))
+    assert again["sensor_trigger"] == cfg["sensor_trigger"]
+    assert again["estimator"] == {"kind": "tvdrkf", "params": {}}
+    trig = plugins.build("sensor_trigger", _system(again))
+    assert (type(trig).__name__, trig.delta, trig.max_silent) == ("SendOnDelta", 0.05, 4)
+
+
+def test_a_scenario_may_pick_another_kind_with_its_defaults(tmp_path):
+    cfg = _cfg(tmp_path, '[estimator]\nkind = "steady_kf"\n[estimator.params]\nperiods = 2\n'
+                         '[scenarios.e_sod]\ndescription = "e, send-on-delta"\n'
+                         'control = "dual_rate"\nfilter = true\nevent_triggered = true\n'
+                         'noise = true\ndisturbance = true\nnetwork = true\n'
+                         '"sensor_trigger.kind" = "send_on_delta"\n')
+    sc = resolve_scenario(cfg, "e_sod")
+    assert sc.cfg["sensor_trigger"] == {"kind": "send_on_delta",
+                                        "params": {"delta": 0.05, "max_silent": 0}}
+    assert resolve_scenario(cfg, "e").cfg["sensor_trigger"]["kind"] == "petc"
+    # The sections the scenario leaves alone keep the file's parameters.
+    assert sc.cfg["estimator"]["params"]["periods"] == 2
+
+
+def test_a_plugin_that_cannot_load_is_named_not_a_traceback(fakeplug, tmp_path):
+    with pytest.raises(plugins.PluginError) as e:
+        plugins.load("sensor_trigger", "missing")
+    assert str(e.value).startswith(
+        "sensor_trigger.kind = 'missing' (fakeplug_missing_module:Trigger): failed to load: "
+        "ModuleNotFoundError"
+    )
+    with pytest.raises(ConfigError, match="sensor_trigger.kind = 'missing'"):
+        _cfg(tmp_path, '[sensor_trigger]\nkind = "missing"\n')
+    with pytest.raises(plugins.PluginError, match="'noparams' .*has no PARAMS dict"):
+        plugins.load("sensor_trigger", "noparams")
+
+
+@pytest.mark.parametrize(
+    "kind, message",
+    [
+        ("nodecide", "sensor_trigger.kind = 'nodecide' (fakeplug_mod:NoDecide): NoDecide does "
+                     "not satisfy common.plugins.SensorTrigger (missing: decide)"),
+        ("raises", "sensor_trigger.kind = 'raises' (fakeplug_mod:Raises): from_config failed: "
+                   "RuntimeError: boom"),
+    ],
+)
+def test_a_plugin_that_breaks_its_contract_is_named(fakeplug, tmp_path, kind, message):
+    cfg = _cfg(tmp_path, f'[sensor_trigger]\nkind = "{kind}"\n')
+    with pytest.raises(plugins.PluginError) as e:
+        plugins.build("sensor_trigger", _system(cfg))
+    assert str(e.value) == message
+
+
+def test_the_controller_trigger_contract_needs_u_bar_for_the_checkpoint():
+    class NoUBar:
+        def decide(self, u_first, actuator_age):
+            return True
+
+    assert not isinstance(NoUBar(), plugins.ControllerTrigger)
+    assert isinstance(PaperControllerTrigger(0.5, 0.0), plugins.ControllerTrigger)

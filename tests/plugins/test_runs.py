@@ -1,0 +1,122 @@
+"""A third-party package plugs in with no change to the project: runs and the CLI with the
+example package (examples/wsn-ugv-plugins-example, installed by make setup) and a fake
+distribution made on disk."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common.config import load_config, resolve_scenario
+from common.system import build_system
+from wsn_ugv.app.sim import VirtualRunner, simulate
+
+ROOT = Path(__file__).resolve().parents[2]
+WSN_UGV = str(Path(sys.executable).with_name("wsn-ugv"))
+SEED = 3
+
+
+def _config(tmp_path, text):
+    p = tmp_path / "plug.toml"
+    p.write_text(text)
+    return load_config(p)
+
+
+@functools.cache
+def _default(name):
+    return simulate(resolve_scenario(load_config(), name), SEED).summary()
+
+
+def test_a_send_on_delta_trigger_drives_scenario_e(tmp_path):
+    cfg = _config(tmp_path, '[sensor_trigger]\nkind = "send_on_delta"\n'
+                            '[sensor_trigger.params]\ndelta = 0.05\nmax_silent = 3\n')
+    runner = VirtualRunner(build_system(resolve_scenario(cfg, "e")), SEED)
+    assert type(runner.node.trigger).__name__ == "SendOnDelta"
+    s = runner.run().summary()
+    assert s["completed"]
+    assert s["J4"] != _default("e")["J4"]
+    assert s["packets"]["sc"]["sent"] != _default("e")["packets"]["sc"]["sent"]
+
+
+def test_a_time_triggered_scenario_sends_every_sample_whatever_the_trigger(tmp_path):
+    """Scenario d is time-triggered: a plug-in's trigger does not make it skip samples,
+    and the run is the paper's d to the last digit."""
+    cfg = _config(tmp_path, '[sensor_trigger]\nkind = "send_on_delta"\n'
+                            '[sensor_trigger.params]\ndelta = 100.0\n')
+    s = simulate(resolve_scenario(cfg, "d"), SEED).summary()
+    assert json.dumps(s, sort_keys=True) == json.dumps(_default("d"), sort_keys=True)
+
+
+def test_a_steady_state_kalman_filter_replaces_the_tvdrkf(tmp_path):
+    cfg = _config(tmp_path, '[estimator]\nkind = "steady_kf"\n')
+    runner = VirtualRunner(build_system(resolve_scenario(cfg, "e")), SEED)
+    assert type(runner.station.kf).__name__ == "SteadyStateKF"
+    s = runner.run().summary()
+    assert s["completed"]
+    assert s["disturbance_rms_error_ratio"] != _default("e")["disturbance_rms_error_ratio"]
+    assert s["disturbance_rms_error_ratio"] < 0.5  # it does estimate the disturbance
+
+
+def test_a_controller_trigger_from_another_distribution(fakeplug, tmp_path):
+    """A trigger that sends every packet: more control packets than the paper's (15)."""
+    cfg = _config(tmp_path, '[controller_trigger]\nkind = "always"\n')
+    s = simulate(resolve_scenario(cfg, "e"), SEED).summary()
+    assert s["completed"]
+    assert s["packets"]["ca"]["sent"] > _default("e")["packets"]["ca"]["sent"]
+
+
+def test_a_time_triggered_scenario_sends_every_packet_whatever_the_trigger(fakeplug, tmp_path):
+    cfg = _config(tmp_path, '[controller_trigger]\nkind = "never"\n')
+    s = simulate(resolve_scenario(cfg, "d"), SEED).summary()
+    assert json.dumps(s, sort_keys=True) == json.dumps(_default("d"), sort_keys=True)
+    # In scenario e the same trigger is obeyed: no packet, no path.
+    e = simulate(resolve_scenario(cfg, "e"), SEED).summary()
+    assert e["packets"]["ca"]["sent"] < 5 and not e["completed"]
+
+
+def _cli(*args, env=None):
+    return subprocess.run([WSN_UGV, *args], cwd=ROOT, capture_output=True, text=True,
+                          env=env, timeout=120)
+
+
+def test_wsn_ugv_plugins_lists_what_is_installed():
+    out = _cli("plugins", "--json")
+    assert out.returncode == 0, out.stderr
+    rows = {(r["group"], r["name"]): r for r in json.loads(out.stdout)}
+    sod = rows[("wsn_ugv.sensor_triggers", "send_on_delta")]
+    assert sod["object"] == "wsn_ugv_plugins_example.send_on_delta:SendOnDelta"
+    assert (sod["distribution"], sod["version"]) == ("wsn-ugv-plugins-example", "0.1.0")
+    assert sod["params"] == ["delta", "max_silent"] and sod["ok"]
+    assert rows[("wsn_ugv.estimators", "tvdrkf")]["distribution"] == "wsn-ugv"
+    text = _cli("plugins")
+    assert "wsn_ugv.estimators" in text.stdout and "steady_kf" in text.stdout
+
+
+def test_a_broken_plugin_is_a_clear_error_in_the_cli(fakeplug, tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(fakeplug))
+    listing = _cli("plugins", env=env)
+    assert listing.returncode == 1
+    assert "BROKEN: sensor_trigger.kind = 'missing' (fakeplug_missing_module:Trigger): " \
+           "failed to load" in listing.stdout
+    assert "fakeplug 0.1" in listing.stdout and "Traceback" not in listing.stderr
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[sensor_trigger]\nkind = "nodecide"\n')
+    run = _cli("simulate", "--scenario", "e", "--config", str(cfg), env=env)
+    assert run.returncode == 2
+    assert "does not satisfy common.plugins.SensorTrigger (missing: decide)" in run.stderr
+    assert "Traceback" not in run.stderr
+
+
+@pytest.mark.parametrize("kind", ["nope"])
+def test_simulate_with_an_unknown_kind_says_what_is_installed(tmp_path, kind):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(f'[sensor_trigger]\nkind = "{kind}"\n')
+    run = _cli("simulate", "--scenario", "e", "--config", str(cfg))
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert "installed: petc, send_on_delta" in run.stderr
