@@ -11,6 +11,8 @@ missing = fakeplug_missing_module:Trigger
 noparams = fakeplug_mod:NoParams
 nodecide = fakeplug_mod:NoDecide
 raises = fakeplug_mod:Raises
+crashes = fakeplug_crash:Trigger
+noattr = fakeplug_mod:Nope
 
 [wsn_ugv.controller_triggers]
 always = fakeplug_mod:Always
@@ -78,4 +80,5 @@ def make(root: Path) -> Path:
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fakeplug\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text(ENTRY_POINTS)
     (root / "fakeplug_mod.py").write_text(MODULE)
+    (root / "fakeplug_crash.py").write_text('raise RuntimeError("no GPU here")\n')
     return root

@@ -109,6 +109,12 @@ def test_a_plugin_that_cannot_load_is_named_not_a_traceback(fakeplug, tmp_path):
     )
     with pytest.raises(ConfigError, match="sensor_trigger.kind = 'missing'"):
         _cfg(tmp_path, '[sensor_trigger]\nkind = "missing"\n')
+    with pytest.raises(plugins.PluginError) as e:
+        plugins.load("sensor_trigger", "crashes")
+    assert str(e.value) == ("sensor_trigger.kind = 'crashes' (fakeplug_crash:Trigger): "
+                            "failed to load: RuntimeError: no GPU here")
+    with pytest.raises(plugins.PluginError, match="'noattr' .*failed to load: AttributeError"):
+        plugins.load("sensor_trigger", "noattr")
     with pytest.raises(plugins.PluginError, match="'noparams' .*has no PARAMS dict"):
         plugins.load("sensor_trigger", "noparams")
 
