@@ -28,7 +28,7 @@ SCENARIO_KEYS = {
 
 
 #: The plug-in points (common/plugins.py): a ``kind`` and the plug-in's ``params`` each.
-PLUGIN_SECTIONS = ("sensor_trigger", "controller_trigger", "estimator")
+PLUGIN_SECTIONS = ("sensor_trigger", "controller_trigger", "estimator", "link")
 
 
 class ConfigError(ValueError):
@@ -166,25 +166,32 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
 def _fill_plugin_params(cfg: dict[str, Any], user_params: dict[str, Any]) -> None:
     """Each plug-in section's ``params``: the selected plug-in's ``PARAMS`` defaults, with
     ``user_params[section]`` merged over them and checked as the rest of the file is."""
+    for section in PLUGIN_SECTIONS:
+        cfg[section]["params"] = plugin_params(
+            section, cfg[section]["kind"], user_params.get(section, {})
+        )
+
+
+def plugin_params(section: str, kind: str, over: Any) -> dict[str, Any]:  # noqa: ANN401
+    """Plug-in ``kind``'s ``PARAMS`` of ``section`` with ``over`` merged over them, checked
+    as a config file is (an unknown key or a wrong type is a :class:`ConfigError` naming
+    ``section.params.key``); also the proxy's ``--link-params``."""
     from common.plugins import PluginError, load
 
-    for section in PLUGIN_SECTIONS:
-        kind = cfg[section]["kind"]
-        try:
-            cls = load(section, kind)
-        except PluginError as e:
-            raise ConfigError(str(e)) from None
-        params = copy.deepcopy(cls.PARAMS)
-        over = user_params.get(section, {})
-        if not isinstance(over, dict):
-            raise ConfigError(f"{section}.params: expected a table, got {over!r}")
-        if over and not params:
-            raise ConfigError(
-                f"{section}.params: {section}.kind = {kind!r} takes no parameters "
-                f"(got {', '.join(sorted(over))})"
-            )
-        _merge(f"{section}.params", params, over)
-        cfg[section]["params"] = params
+    try:
+        cls = load(section, kind)
+    except PluginError as e:
+        raise ConfigError(str(e)) from None
+    params = copy.deepcopy(cls.PARAMS)
+    if not isinstance(over, dict):
+        raise ConfigError(f"{section}.params: expected a table, got {over!r}")
+    if over and not params:
+        raise ConfigError(
+            f"{section}.params: {section}.kind = {kind!r} takes no parameters "
+            f"(got {', '.join(sorted(over))})"
+        )
+    _merge(f"{section}.params", params, over)
+    return params
 
 
 def _require(cond: bool, msg: str) -> None:

@@ -10,13 +10,16 @@ config section     entry-point group              contract
 sensor_trigger     ``wsn_ugv.sensor_triggers``    :class:`SensorTrigger`
 controller_trigger ``wsn_ugv.controller_triggers`` :class:`ControllerTrigger`
 estimator          ``wsn_ugv.estimators``         :class:`Estimator`
+link               ``wsn_ugv.links``              :class:`LinkModel`
 ================== ============================== ==================================
 
 An entry point names a class (a :class:`PluginClass`): ``PARAMS`` is the schema and the
 defaults of its ``params`` table (validated like the rest of the configuration: an unknown
 key or a value of the wrong type is an error naming it) and ``from_config(system, params)``
-builds the instance the core calls. The paper's parts are registered the same way, in the
-project's pyproject.toml, and are the defaults.
+builds the instance the core calls (for a link, ``from_config(params, direction,
+network)``: the proxy builds its links with no scenario, see :class:`LinkModel`). The
+paper's parts are registered the same way, in the project's pyproject.toml, and are the
+defaults.
 
 The registry only reads installed packages' metadata and imports the object an entry point
 names: no clock, no socket. It is in the floor so that a core can build its own plug-in
@@ -44,6 +47,7 @@ __all__ = [
     "SensorTrigger",
     "ControllerTrigger",
     "Estimator",
+    "LinkModel",
     "PluginClass",
     "installed",
     "load",
@@ -55,6 +59,7 @@ GROUPS: dict[str, str] = {
     "sensor_trigger": "wsn_ugv.sensor_triggers",
     "controller_trigger": "wsn_ugv.controller_triggers",
     "estimator": "wsn_ugv.estimators",
+    "link": "wsn_ugv.links",
 }
 
 
@@ -175,11 +180,46 @@ class Estimator(Protocol):
         ...
 
 
+@runtime_checkable
+class LinkModel(Protocol):
+    """The delay and loss laws of one direction of the network, as inverse CDFs of
+    uniform draws.
+
+    The link (:class:`netem.link.Link`) draws one delay uniform and one loss uniform per
+    datagram from its own seeded streams, dropped or not, and maps them through these, in
+    blocks; so a model is a pure function of its uniforms, the same in virtual time and in
+    the wall-clock proxy, and changing it never shifts the other streams. The impairments
+    beyond the paper (Gilbert-Elliott, duplication, delay traces) stay the link's and
+    apply on top.
+
+    The paper's (``kind = "shifted_exp_bernoulli"``, :class:`netem.link.PaperLinkModel`)
+    is the shifted exponential delay (2) (truncated at ``cap``) and the Bernoulli
+    dropouts (3)-(4), with ``eta``, ``phi``, ``cap`` and ``loss`` from ``[network.sc]`` /
+    ``[network.ca]`` (or the proxy's ``--sc-*`` / ``--ca-*`` flags).
+
+    A link plug-in class's constructor is ``from_config(params, direction, network)``:
+    ``params`` its validated ``[link.params]``, ``direction`` ``"sc"`` or ``"ca"`` (or
+    the proxy's single link's name), ``network`` the direction's ``eta``, ``phi``,
+    ``cap`` (None: no cap) and ``loss``.
+    """
+
+    def ppf(self, u: np.ndarray) -> np.ndarray:
+        """Delays in seconds (>= 0, finite) for the delay uniforms ``u`` in [0, 1): the
+        inverse CDF of the delay law, (2) for the paper's."""
+        ...
+
+    def drops(self, u: np.ndarray) -> np.ndarray:
+        """True where dropped, for the loss uniforms ``u`` in [0, 1): (3)-(4) for the
+        paper's (u > 1 - p)."""
+        ...
+
+
 #: The contract each section's instances meet.
 CONTRACTS: dict[str, type] = {
     "sensor_trigger": SensorTrigger,
     "controller_trigger": ControllerTrigger,
     "estimator": Estimator,
+    "link": LinkModel,
 }
 
 
@@ -255,11 +295,22 @@ def build(section: str, system: System) -> Any:  # noqa: ANN401 - the section's 
     """The instance of the plug-in ``system.cfg[section]`` selects, built with its params
     and checked against the section's contract (:data:`CONTRACTS`)."""
     spec = system.cfg[section]
-    kind = spec["kind"]
+    return _build(section, spec["kind"], (system, dict(spec["params"])))
+
+
+def build_link(
+    kind: str, params: dict[str, Any], direction: str, network: dict[str, Any]
+) -> LinkModel:
+    """The :class:`LinkModel` ``kind`` for one direction (see there for the arguments),
+    checked against the contract; the simulator and the proxy both build theirs here."""
+    return _build("link", kind, (dict(params), direction, dict(network)))
+
+
+def _build(section: str, kind: str, args: tuple) -> Any:  # noqa: ANN401
     cls = load(section, kind)
     ep = _entry_points(GROUPS[section])[kind]
     try:
-        obj = cls.from_config(system, dict(spec["params"]))
+        obj = cls.from_config(*args)
     except PluginError:
         raise
     except Exception as e:  # noqa: BLE001 - a plug-in's own failure, named

@@ -166,11 +166,16 @@ class NetemEngine:
         try:
             for link in targets:
                 cfg = link.config()
-                ShiftedExponentialDelay(
-                    kw.get("eta_s", cfg["eta"]),
-                    kw.get("phi_s", cfg["phi"]),
-                    kw.get("cap_s", cfg["cap"]),
-                )
+                if "model" in cfg:  # a plug-in's delay and loss (common.plugins.LinkModel)
+                    if {"eta_s", "phi_s", "cap_s", "loss"} & kw.keys():
+                        raise ValueError(f"{link.direction}: the link model is the plug-in "
+                                         f"{cfg['model']}: eta, phi, cap and loss cannot be set")
+                else:
+                    ShiftedExponentialDelay(
+                        kw.get("eta_s", cfg["eta"]),
+                        kw.get("phi_s", cfg["phi"]),
+                        kw.get("cap_s", cfg["cap"]),
+                    )
                 if "loss" in kw:
                     BernoulliLoss(kw["loss"])
                 link_mode = mode or cfg["delay_trace_mode"] or "replay"

@@ -26,7 +26,7 @@ from netem.duplicate import Duplication
 from netem.gemodel import GilbertElliottLoss
 from netem.loss import BernoulliLoss
 
-__all__ = ["PacketRecord", "Link"]
+__all__ = ["PacketRecord", "Link", "PaperLinkModel", "link_for"]
 
 # Uniforms are drawn in blocks because a scipy call per datagram costs ~20 us; a Generator's
 # block of doubles is the same sequence as single draws, so the block size is unobservable.
@@ -54,6 +54,47 @@ class PacketRecord:
     delay_ns: int | None
     dropped: bool
     duplicate: bool = False
+
+
+class PaperLinkModel:
+    """The paper's network model of one direction as a :class:`common.plugins.LinkModel`:
+    the shifted exponential delay (2), truncated at ``cap``, and the Bernoulli dropouts
+    (3)-(4). Entry point ``shifted_exp_bernoulli`` of ``wsn_ugv.links``; its values are
+    ``eta``, ``phi``, ``cap`` and ``loss`` of ``[network.sc]``/``[network.ca]`` (or the
+    proxy's flags), so it has no ``[link.params]``."""
+
+    PARAMS: dict[str, Any] = {}
+
+    def __init__(self, delay: ShiftedExponentialDelay, loss: BernoulliLoss) -> None:
+        self.delay = delay
+        self.loss = loss
+
+    @classmethod
+    def from_config(
+        cls, params: dict[str, Any], direction: str, network: dict[str, Any]
+    ) -> PaperLinkModel:
+        """From the direction's ``eta``, ``phi``, ``cap`` (None: uncapped) and ``loss``."""
+        return cls(
+            ShiftedExponentialDelay(network["eta"], network["phi"], network["cap"]),
+            BernoulliLoss(network["loss"]),
+        )
+
+    def ppf(self, u: np.ndarray) -> np.ndarray:
+        """Inverse CDF of (2)."""
+        return self.delay.ppf(u)
+
+    def drops(self, u: np.ndarray) -> np.ndarray:
+        """(3)-(4): True where u > 1 - p."""
+        return self.loss.drops(u)
+
+
+def link_for(model: Any, direction: str, seed: int, stream: int = 0,  # noqa: ANN401
+             **kwargs: Any) -> Link:
+    """The :class:`Link` of one direction whose delay and loss are ``model`` (a
+    :class:`common.plugins.LinkModel`); the paper's keeps its live-reconfigurable parts."""
+    if isinstance(model, PaperLinkModel):
+        return Link(direction, model.delay, model.loss, seed, stream, **kwargs)
+    return Link(direction, model, model, seed, stream, **kwargs)
 
 
 def _rng(seed: int, stream: int, sub: int) -> np.random.Generator:
@@ -266,6 +307,11 @@ class Link:
         chain's current state.  Validation happens before anything changes, so a bad value
         leaves the link as it was (ValueError).
         """
+        plugged = self.delay is not None and not isinstance(self.delay, ShiftedExponentialDelay)
+        if plugged and (eta_s is not None or phi_s is not None or cap_s is not _KEEP
+                        or loss is not None):
+            raise ValueError(f"this link's delay and loss are the plug-in {self.delay!r}: "
+                             "eta, phi, cap and loss cannot be set live")
         new_delay = self.delay
         if eta_s is not None or phi_s is not None or cap_s is not _KEEP:
             cur = self.delay or ShiftedExponentialDelay(0.0, 0.0)
@@ -327,6 +373,14 @@ class Link:
         """The current model parameters (seconds, probabilities; the trace's file)."""
         d = self.delay
         tr = self.delay_trace
+        if d is not None and not isinstance(d, ShiftedExponentialDelay):
+            return {
+                "model": repr(d), "seed": self.seed, "stream": self.stream,
+                "gemodel": self.gemodel.params if self.gemodel else None,
+                "duplicate": self.duplicate.p if self.duplicate else 0.0,
+                "delay_trace": (tr.source or f"<{len(tr)} delays>") if tr else None,
+                "delay_trace_mode": tr.mode if tr else None,
+            }
         return {
             "eta": d.eta_s if d else 0.0,
             "phi": d.phi_s if d else 0.0,

@@ -36,8 +36,7 @@ from netem.delay_trace import MODES, TraceDelay
 from netem.duplicate import Duplication
 from netem.engine import NetemEngine
 from netem.gemodel import GilbertElliottLoss
-from netem.link import Link, PacketRecord
-from netem.loss import BernoulliLoss
+from netem.link import Link, PacketRecord, link_for
 from netem.trace import TraceWriter
 from wsn_ugv.shell.args import (
     MAX_ADVANCE_NS,
@@ -108,6 +107,12 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
                        help="seed of all random decisions (default 0); links use "
                             "SeedSequence([seed, stream, i]), stream 0 = sc, 1 = ca; i = 0 "
                             "loss, 1 delay, 2 burst loss, 3 duplication, 4 the copy's delay")
+    model.add_argument("--link", default="shifted_exp_bernoulli", metavar="KIND",
+                       help="the delay and loss laws: a plug-in of entry-point group "
+                            "wsn_ugv.links (`wsn-ugv plugins`; docs/plugins.md), as the "
+                            "config's [link] kind; default the paper's (2), (3)-(4)")
+    model.add_argument("--link-params", default="{}", metavar="JSON",
+                       help="the plug-in's parameters as a JSON object, as [link.params]")
     imp = parser.add_argument_group(
         "impairments beyond the paper (docs/design.md, \"Impairments\"); all off by default",
         "As for the model above, the plain flags apply to every link and the --sc-*/--ca-*\n"
@@ -211,6 +216,7 @@ def link_from_args(args: argparse.Namespace, direction: str, prefix: str | None)
     delay trace, if any, is read now (UsageError if it cannot be)."""
     delay, loss = model_from_args(args, prefix)
     label = f"{prefix} " if prefix else ""
+    model = _link_model(args, direction, delay, loss)
     ge = _pick(args, prefix, "gemodel")
     dup = _pick(args, prefix, "duplicate")
     trace = _pick(args, prefix, "delay_trace")
@@ -223,9 +229,27 @@ def link_from_args(args: argparse.Namespace, direction: str, prefix: str | None)
         )
     except ValueError as e:
         raise UsageError(f"{label}{e}") from None
-    return Link(direction, delay, BernoulliLoss(loss), args.seed, STREAMS.get(direction, 0),
-                keep_records=False, gemodel=gemodel, duplicate=duplicate,
-                delay_trace=delay_trace)
+    return link_for(model, direction, args.seed, STREAMS.get(direction, 0),
+                    keep_records=False, gemodel=gemodel, duplicate=duplicate,
+                    delay_trace=delay_trace)
+
+
+def _link_model(args: argparse.Namespace, direction: str, delay: ShiftedExponentialDelay,
+                loss: float) -> Any:  # noqa: ANN401 - a common.plugins.LinkModel
+    """The --link plug-in for one direction, built as the simulator builds it from [link]."""
+    from common import plugins
+    from common.config import ConfigError, plugin_params
+
+    kind = getattr(args, "link", None) or "shifted_exp_bernoulli"
+    try:
+        over = json.loads(getattr(args, "link_params", None) or "{}")
+        params = plugin_params("link", kind, over)
+        network = {"eta": delay.eta_s, "phi": delay.phi_s, "cap": delay.cap_s, "loss": loss}
+        return plugins.build_link(kind, params, direction, network)
+    except json.JSONDecodeError as e:
+        raise UsageError(f"--link-params: not a JSON object: {e}") from None
+    except (ConfigError, ValueError) as e:
+        raise UsageError(f"--link {kind}: {e}") from None
 
 
 def fail(args: argparse.Namespace, msg: str) -> int:

@@ -587,6 +587,12 @@ def run(args: argparse.Namespace) -> int:
         if c["delay_trace"]:
             model += [f"--{d}-delay-trace", os.path.abspath(c["delay_trace"]),
                       f"--{d}-delay-trace-mode", c["delay_trace_mode"]]
+    # The [link] plug-in, only when it is not the paper's (so a default run's argv is as
+    # before): the proxy builds its links from the same plug-in as the simulator.
+    link = system.cfg["link"]
+    if link["kind"] != "shifted_exp_bernoulli" or link["params"]:
+        model += ["--link", link["kind"],
+                  "--link-params", json.dumps(link["params"])]
     netem_argv = [
         py,
         "-m",

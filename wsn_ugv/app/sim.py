@@ -26,17 +26,16 @@ from typing import Any
 import numpy as np
 
 from base_station.station import BaseStation
+from common import plugins
 from common.auth import virtual_key
 from common.config import ConfigError, Scenario, run_t_max
 from common.costs import Costs, cost_indexes
 from common.energy import energy_summary, expand_sizes
 from common.system import T_NS_PER_S, System, build_system
-from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import TraceDelay
 from netem.duplicate import Duplication
 from netem.gemodel import GilbertElliottLoss
-from netem.link import Link
-from netem.loss import BernoulliLoss
+from netem.link import Link, link_for
 from sensor_node.node import SensorNode
 from wsn_ugv.app.faults import Fault, Timeline, fault_effects
 
@@ -53,6 +52,7 @@ def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Li
     delays and eqs. (3)-(4) losses, and the impairments beyond the paper that
     ``network.sc``/``network.ca`` turn on (the same classes as the proxy's)."""
     net = system.cfg["network"]
+    lk = system.cfg["link"]
     links = []
     for stream, d in enumerate(("sc", "ca")):
         if not system.scenario.network:
@@ -68,12 +68,16 @@ def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Li
                 TraceDelay.from_file(c["delay_trace"], d, c["delay_trace_mode"])
                 if c["delay_trace"] else None
             )
+            # The delay and loss laws: the plug-in [link] selects (the paper's (2), (3)-(4)
+            # by default), built by the same call as the proxy's.
+            model = plugins.build_link(lk["kind"], lk["params"], d, {
+                k: c[k] for k in ("eta", "phi", "cap", "loss")
+            })
         except ValueError as e:
             raise ConfigError(f"network.{d}: {e}") from None
-        links.append(Link(
+        links.append(link_for(
+            model,
             d,
-            ShiftedExponentialDelay(c["eta"], c["phi"], c["cap"]),
-            BernoulliLoss(c["loss"]),
             seed=seed,
             stream=stream,
             gemodel=gemodel,

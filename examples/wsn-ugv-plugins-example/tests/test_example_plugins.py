@@ -99,3 +99,19 @@ def test_steady_kf_from_config_refuses_a_zero_interval(system):
     with pytest.raises(ValueError, match="periods"):
         SteadyStateKF.from_config(system, {"W_scale": 4.0, "q_motor": 0.0, "periods": 0})
 
+
+
+def test_lognormal_link_has_its_median_and_never_exceeds_its_cap():
+    from wsn_ugv_plugins_example import LogNormalLink
+
+    m = LogNormalLink(median=0.03, sigma=0.5, cap=0.095, loss=0.2)
+    assert isinstance(m, plugins.LinkModel)
+    u = np.random.default_rng(1).random(200_000)
+    d = m.ppf(u)
+    assert d.max() <= 0.095 and d.min() > 0
+    # Truncation moves the median a little below the law's: F^-1(0.5 F(cap)).
+    assert abs(np.median(d) - 0.03) < 0.002
+    assert abs(m.drops(u).mean() - 0.2) < 0.005
+    uncapped = LogNormalLink(median=0.03, sigma=0.5, cap=0.0, loss=0.0)
+    assert uncapped.ppf(np.array([0.5]))[0] == pytest.approx(0.03)
+    assert not uncapped.drops(u).any()
