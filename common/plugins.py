@@ -1,29 +1,20 @@
-"""Plug-in points: the contracts a researcher's own trigger or estimator meets, and the
-registry that finds them through Python entry points.
+"""Plug-in points: the contracts (``typing.Protocol``) a researcher's own sensor trigger,
+controller trigger, estimator or link model meets, and the registry that finds them
+through Python entry points (docs/plugins.md).
 
-Each plug-in point is a config section with a ``kind`` (an entry-point name) and the
-plug-in's own ``params`` table, and an entry-point group (see docs/plugins.md):
+Each plug-in point is a config section (:data:`GROUPS`: ``sensor_trigger``,
+``controller_trigger``, ``estimator``, ``link``) with a ``kind``, the name of an entry
+point in its group (``wsn_ugv.sensor_triggers``, ``wsn_ugv.controller_triggers``,
+``wsn_ugv.estimators``, ``wsn_ugv.links``), and the plug-in's own ``params`` table. An
+entry point names a class: ``PARAMS`` is the schema and the defaults of its ``params``
+(checked by common.config like the rest of the file) and ``from_config`` builds the
+instance (:class:`PluginClass`; a link's takes ``(params, direction, network)``, since
+the proxy builds its links with no scenario). The paper's parts are registered the same
+way, in the project's pyproject.toml, and are the defaults.
 
-================== ============================== ==================================
-config section     entry-point group              contract
-================== ============================== ==================================
-sensor_trigger     ``wsn_ugv.sensor_triggers``    :class:`SensorTrigger`
-controller_trigger ``wsn_ugv.controller_triggers`` :class:`ControllerTrigger`
-estimator          ``wsn_ugv.estimators``         :class:`Estimator`
-link               ``wsn_ugv.links``              :class:`LinkModel`
-================== ============================== ==================================
-
-An entry point names a class (a :class:`PluginClass`): ``PARAMS`` is the schema and the
-defaults of its ``params`` table (validated like the rest of the configuration: an unknown
-key or a value of the wrong type is an error naming it) and ``from_config(system, params)``
-builds the instance the core calls (for a link, ``from_config(params, direction,
-network)``: the proxy builds its links with no scenario, see :class:`LinkModel`). The
-paper's parts are registered the same way, in the project's pyproject.toml, and are the
-defaults.
-
-The registry only reads installed packages' metadata and imports the object an entry point
-names: no clock, no socket. It is in the floor so that a core can build its own plug-in
-from its configuration (a caller may also hand one in).
+The registry only reads the installed packages' metadata and imports the object an
+entry point names: no clock, no socket. It is in the floor so that a core can build its
+own plug-in from its configuration (a caller may also hand one in).
 """
 
 from __future__ import annotations

@@ -144,3 +144,16 @@ def test_the_controller_trigger_contract_needs_u_bar_for_the_checkpoint():
 
     assert not isinstance(NoUBar(), plugins.ControllerTrigger)
     assert isinstance(PaperControllerTrigger(0.5, 0.0), plugins.ControllerTrigger)
+
+
+def test_a_soak_axis_may_be_a_plugin_parameter(tmp_path):
+    """`soak --axis sensor_trigger.params.delta=...` goes through with_overrides."""
+    from common.config import with_overrides
+
+    cfg = _cfg(tmp_path, '[sensor_trigger]\nkind = "send_on_delta"\n')
+    out = with_overrides(cfg, "e", {"sensor_trigger.params.delta": 0.02})
+    sc = resolve_scenario(out, "e")
+    assert sc.cfg["sensor_trigger"]["params"]["delta"] == 0.02
+    assert plugins.build("sensor_trigger", build_system(sc)).delta == 0.02
+    with pytest.raises(ConfigError, match="sensor_trigger.params.delta"):
+        with_overrides(cfg, "e", {"sensor_trigger.params.delta": "x"})
