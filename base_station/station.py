@@ -33,13 +33,13 @@ from dataclasses import asdict, dataclass, field, fields
 import msgpack
 import numpy as np
 
-from base_station.dual_rate import ControllerState, make_controller, system_design
+from base_station.dual_rate import ControllerState
 from base_station.play_delay import PlayDelay
 from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from common import plugins
 from common.auth import AUTH_REASONS, AuthDecoder, ChannelAuth
 from common.config import run_t_max
-from common.plugins import ControllerTrigger, Estimator
+from common.plugins import Controller, ControllerTrigger, Estimator
 from common.records import RecordLog, RefusalLog
 from common.schedule import LOG_LEN, SafetyRule, applied_action, safe_action
 from common.system import System
@@ -184,7 +184,8 @@ class BaseStation:
             pp["search_slack"],
             turn_when_behind=pp["turn_when_behind"],
         )
-        self.controller = make_controller(system_design(system), sc.control, self.N)
+        # The plug-in [controller] selects (the paper's dual-rate PI by default).
+        self.controller: Controller = plugins.build("controller", system)
         odo = pp["odometry_step"]
         if odo not in ("T", "NT"):
             raise ValueError(f"pure_pursuit.odometry_step must be 'T' or 'NT' (got {odo!r})")

@@ -28,7 +28,7 @@ SCENARIO_KEYS = {
 
 
 #: The plug-in points (common/plugins.py): a ``kind`` and the plug-in's ``params`` each.
-PLUGIN_SECTIONS = ("sensor_trigger", "controller_trigger", "estimator", "link")
+PLUGIN_SECTIONS = ("sensor_trigger", "controller_trigger", "estimator", "controller", "link")
 
 
 class ConfigError(ValueError):
@@ -411,7 +411,7 @@ def dump_toml(cfg: dict[str, Any]) -> str:
 
     def section(prefix: str, d: dict[str, Any]) -> None:
         scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
-        if scalars:
+        if scalars or (prefix and not d):  # an empty table too (a plug-in's params)
             lines.append(f"[{prefix}]")
             for k, v in scalars.items():
                 key = f'"{k}"' if "." in k else k

@@ -3,9 +3,9 @@ controller trigger, estimator or link model meets, and the registry that finds t
 through Python entry points (docs/plugins.md).
 
 Each plug-in point is a config section (:data:`GROUPS`: ``sensor_trigger``,
-``controller_trigger``, ``estimator``, ``link``) with a ``kind``, the name of an entry
-point in its group (``wsn_ugv.sensor_triggers``, ``wsn_ugv.controller_triggers``,
-``wsn_ugv.estimators``, ``wsn_ugv.links``), and the plug-in's own ``params`` table. An
+``controller_trigger``, ``estimator``, ``controller``, ``link``) with a ``kind``, the name
+of an entry point in its group (``wsn_ugv.<section>s``), and the plug-in's own
+``params`` table. An
 entry point names a class: ``PARAMS`` is the schema and the defaults of its ``params``
 (checked by common.config like the rest of the file) and ``from_config`` builds the
 instance (:class:`PluginClass`; a link's takes ``(params, direction, network)``, since
@@ -38,6 +38,7 @@ __all__ = [
     "SensorTrigger",
     "ControllerTrigger",
     "Estimator",
+    "Controller",
     "LinkModel",
     "PluginClass",
     "installed",
@@ -50,6 +51,7 @@ GROUPS: dict[str, str] = {
     "sensor_trigger": "wsn_ugv.sensor_triggers",
     "controller_trigger": "wsn_ugv.controller_triggers",
     "estimator": "wsn_ugv.estimators",
+    "controller": "wsn_ugv.controllers",
     "link": "wsn_ugv.links",
 }
 
@@ -172,6 +174,36 @@ class Estimator(Protocol):
 
 
 @runtime_checkable
+class Controller(Protocol):
+    """The base station's feedback law from the wheel-speed error to the fast-rate actions,
+    one sensing period NT at a time (Pure Pursuit (29)-(35) gives the reference).
+
+    The paper's (``kind = "dual_rate_pi"``, :class:`base_station.controller.DualRatePI`) is
+    the dual-rate PI of Fig. 5: G1 at NT, the hold (36), G2 at T, (37)-(39) (or the
+    single-rate G_r of (46)-(47) in scenarios a and b). Its state is a
+    :class:`base_station.dual_rate.ControllerState` (``g1``, ``g2``: two arrays of the
+    shapes :meth:`initial_state` gives), which the station copies, replays and
+    checkpoints; a plug-in keeps its state in the same two arrays.
+    """
+
+    def initial_state(self) -> Any:  # noqa: ANN401 - a ControllerState
+        """The state at rest (a ``ControllerState``)."""
+        ...
+
+    def step(self, state: Any, e: np.ndarray) -> tuple[np.ndarray, Any]:  # noqa: ANN401
+        """One NT period: the error ``e`` (2,) (reference minus estimated wheel speeds,
+        rad/s) in, the N fast-rate actions (N x 2, V, before the disturbance
+        compensation) and the next state out; never changes ``state`` in place."""
+        ...
+
+    def track(self, state: Any, miss: np.ndarray) -> Any:  # noqa: ANN401
+        """The state after a period whose N actions were changed by ``miss`` (N x 2: what
+        the actuator played minus what :meth:`step` computed): anti-windup. Return
+        ``state`` to ignore it."""
+        ...
+
+
+@runtime_checkable
 class LinkModel(Protocol):
     """The delay and loss laws of one direction of the network, as inverse CDFs of
     uniform draws.
@@ -210,6 +242,7 @@ CONTRACTS: dict[str, type] = {
     "sensor_trigger": SensorTrigger,
     "controller_trigger": ControllerTrigger,
     "estimator": Estimator,
+    "controller": Controller,
     "link": LinkModel,
 }
 

@@ -17,6 +17,9 @@ noattr = fakeplug_mod:Nope
 [wsn_ugv.controller_triggers]
 always = fakeplug_mod:Always
 never = fakeplug_mod:Never
+
+[wsn_ugv.controllers]
+proportional = fakeplug_mod:Proportional
 """
 
 MODULE = '''
@@ -63,6 +66,30 @@ class Always:
     def decide(self, u_first, actuator_age):
         self.u_bar = np.asarray(u_first, dtype=float).copy()
         return True
+
+
+class Proportional:
+    """u = Kp e on each wheel, held over the N fast slots; no state, no anti-windup."""
+
+    PARAMS = {"Kp": 5.0}
+
+    def __init__(self, Kp, N):
+        self.Kp, self.N = Kp, N
+
+    @classmethod
+    def from_config(cls, system, params):
+        return cls(params["Kp"], system.N)
+
+    def initial_state(self):
+        from base_station.dual_rate import ControllerState
+
+        return ControllerState(np.zeros((1, 2)), np.zeros((1, 2)))
+
+    def step(self, state, e):
+        return np.tile(self.Kp * np.asarray(e, dtype=float), (self.N, 1)), state.copy()
+
+    def track(self, state, miss):
+        return state
 
 
 class Never(Always):

@@ -28,7 +28,7 @@ def test_the_defaults_select_the_papers_parts():
     cfg = load_config()
     assert {s: cfg[s]["kind"] for s in plugins.GROUPS} == {
         "sensor_trigger": "petc", "controller_trigger": "petc", "estimator": "tvdrkf",
-        "link": "shifted_exp_bernoulli",
+        "controller": "dual_rate_pi", "link": "shifted_exp_bernoulli",
     }
     system = _system(cfg)
     assert type(plugins.build("sensor_trigger", system)) is PaperSensorTrigger
@@ -42,6 +42,7 @@ def test_the_papers_parts_are_registered_by_this_distribution():
         ("wsn_ugv.sensor_triggers", "petc", "sensor_node.trigger:SensorTrigger"),
         ("wsn_ugv.controller_triggers", "petc", "base_station.trigger:ControllerTrigger"),
         ("wsn_ugv.estimators", "tvdrkf", "base_station.tvdrkf:TVDRKF"),
+        ("wsn_ugv.controllers", "dual_rate_pi", "base_station.controller:DualRatePI"),
         ("wsn_ugv.links", "shifted_exp_bernoulli", "netem.link:PaperLinkModel"),
     ]:
         r = rows[(group, name)]

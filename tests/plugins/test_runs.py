@@ -80,6 +80,28 @@ def test_a_time_triggered_scenario_sends_every_packet_whatever_the_trigger(fakep
     assert e["packets"]["ca"]["sent"] < 5 and not e["completed"]
 
 
+def test_a_controller_from_another_distribution_drives_the_robot(fakeplug, tmp_path):
+    """A proportional law instead of the dual-rate PI (scenario c: no disturbance): the
+    path is followed, but more slowly (no integral action: a steady-state speed error),
+    and the station's checkpoint carries its state."""
+    from base_station.station import BaseStation
+
+    cfg = _config(tmp_path, '[controller]\nkind = "proportional"\n'
+                            '[controller.params]\nKp = 8.0\n')
+    runner = VirtualRunner(build_system(resolve_scenario(cfg, "c")), SEED)
+    assert type(runner.station.controller).__name__ == "Proportional"
+    assert runner.station.controller.Kp == 8.0
+    s = runner.run().summary()
+    assert s["completed"], s
+    # The speed loop settles at b Kp / (1 - a + b Kp) ~ half the reference: ~2x as long.
+    assert s["J3"] > 1.5 * _default("c")["J3"]
+    station = runner.station
+    again = BaseStation.restore(station.system, station.snapshot(), epoch=station.epoch + 1,
+                                key=runner.key)
+    assert again.committed.ctrl.g1.shape == (1, 2)
+    assert type(again.controller).__name__ == "Proportional"
+
+
 def _cli(*args, env=None):
     return subprocess.run([WSN_UGV, *args], cwd=ROOT, capture_output=True, text=True,
                           env=env, timeout=120)

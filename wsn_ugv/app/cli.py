@@ -384,7 +384,7 @@ def cmd_plugins(args: argparse.Namespace) -> int:
             print(group)
             for r in (r for r in rows if r["group"] == group):
                 state = "" if r["ok"] else f"  BROKEN: {r['error']}"
-                print(f"  {r['name']:<16} {r['object']:<48} "
+                print(f"  {r['name']:<22} {r['object']:<54} "
                       f"{r['distribution']} {r['version']}{state}")
     return 0 if all(r["ok"] for r in rows) else 1
 
