@@ -64,6 +64,8 @@ def test_the_papers_parts_are_registered_by_this_distribution():
          "estimator.kind = 'tvdrk': no such plug-in in entry-point group 'wsn_ugv.estimators' "
          "(installed: steady_kf, tvdrkf"),
         ('[estimator]\nkind = 3\n', "estimator.kind: expected a string"),
+        # A kind is an entry-point name, never an import path.
+        ('[estimator]\nkind = "os:system"\n', "estimator.kind = 'os:system': no such plug-in"),
         ('[estimator]\nkind = "tvdrkf"\nparams = 3\n', "estimator.params: expected a table"),
         ('[estimator]\nkid = "tvdrkf"\n', "unknown key 'estimator.kid'"),
     ],

@@ -100,6 +100,11 @@ def test_a_controller_from_another_distribution_drives_the_robot(fakeplug, tmp_p
                                 key=runner.key)
     assert again.committed.ctrl.g1.shape == (1, 2)
     assert type(again.controller).__name__ == "Proportional"
+    # A checkpoint is refused by a station built with another plug-in (or parameters):
+    # the state of one controller means nothing to another.
+    paper = build_system(resolve_scenario(load_config(), "c"))
+    with pytest.raises(ValueError, match="configuration"):
+        BaseStation.restore(paper, station.snapshot(), epoch=station.epoch + 1, key=runner.key)
 
 
 def _cli(*args, env=None):
