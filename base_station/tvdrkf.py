@@ -17,12 +17,15 @@ python-control's ``dlqe`` and cached per N-bar.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from common.models import AugmentedModel
-from common.system import System, measurement_cov
+if TYPE_CHECKING:
+    # Not at run time: the configuration loads this class (the default estimator's
+    # schema) in every process, before any model is built.
+    from common.models import AugmentedModel
+    from common.system import System
 
 
 class TVDRKF:
@@ -171,6 +174,8 @@ class TVDRKF:
 def system_filter(system: System) -> TVDRKF:
     """The TVDRKF of a scenario's system with its configured design values, sharing the
     system's gain cache: the one place the station and the design report build it."""
+    from common.system import measurement_cov
+
     fc = system.cfg["filter"]
     return TVDRKF(
         system.model,

@@ -215,7 +215,7 @@ class LinkModel(Protocol):
     beyond the paper (Gilbert-Elliott, duplication, delay traces) stay the link's and
     apply on top.
 
-    The paper's (``kind = "shifted_exp_bernoulli"``, :class:`netem.link.PaperLinkModel`)
+    The paper's (``kind = "shifted_exp_bernoulli"``, :class:`netem.link_model.PaperLinkModel`)
     is the shifted exponential delay (2) (truncated at ``cap``) and the Bernoulli
     dropouts (3)-(4), with ``eta``, ``phi``, ``cap`` and ``loss`` from ``[network.sc]`` /
     ``[network.ca]`` (or the proxy's ``--sc-*`` / ``--ca-*`` flags).

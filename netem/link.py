@@ -24,6 +24,7 @@ from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import MODES, TraceDelay
 from netem.duplicate import Duplication
 from netem.gemodel import GilbertElliottLoss
+from netem.link_model import PaperLinkModel
 from netem.loss import BernoulliLoss
 
 __all__ = ["PacketRecord", "Link", "PaperLinkModel", "link_for"]
@@ -54,38 +55,6 @@ class PacketRecord:
     delay_ns: int | None
     dropped: bool
     duplicate: bool = False
-
-
-class PaperLinkModel:
-    """The paper's network model of one direction as a :class:`common.plugins.LinkModel`:
-    the shifted exponential delay (2), truncated at ``cap``, and the Bernoulli dropouts
-    (3)-(4). Entry point ``shifted_exp_bernoulli`` of ``wsn_ugv.links``; its values are
-    ``eta``, ``phi``, ``cap`` and ``loss`` of ``[network.sc]``/``[network.ca]`` (or the
-    proxy's flags), so it has no ``[link.params]``."""
-
-    PARAMS: dict[str, Any] = {}
-
-    def __init__(self, delay: ShiftedExponentialDelay, loss: BernoulliLoss) -> None:
-        self.delay = delay
-        self.loss = loss
-
-    @classmethod
-    def from_config(
-        cls, params: dict[str, Any], direction: str, network: dict[str, Any]
-    ) -> PaperLinkModel:
-        """From the direction's ``eta``, ``phi``, ``cap`` (None: uncapped) and ``loss``."""
-        return cls(
-            ShiftedExponentialDelay(network["eta"], network["phi"], network["cap"]),
-            BernoulliLoss(network["loss"]),
-        )
-
-    def ppf(self, u: np.ndarray) -> np.ndarray:
-        """Inverse CDF of (2)."""
-        return self.delay.ppf(u)
-
-    def drops(self, u: np.ndarray) -> np.ndarray:
-        """(3)-(4): True where u > 1 - p."""
-        return self.loss.drops(u)
 
 
 def link_for(model: Any, direction: str, seed: int, stream: int = 0,  # noqa: ANN401

@@ -12,7 +12,7 @@ from common.config import ConfigError, load_config, resolve_scenario
 from common.system import build_system
 from netem import cli
 from netem.engine import NetemEngine
-from netem.link import PaperLinkModel
+from netem.link_model import PaperLinkModel
 from netem.service import UsageError, link_from_args
 from wsn_ugv.app.sim import make_links, simulate
 

@@ -43,7 +43,7 @@ def test_the_papers_parts_are_registered_by_this_distribution():
         ("wsn_ugv.controller_triggers", "petc", "base_station.trigger:ControllerTrigger"),
         ("wsn_ugv.estimators", "tvdrkf", "base_station.tvdrkf:TVDRKF"),
         ("wsn_ugv.controllers", "dual_rate_pi", "base_station.controller:DualRatePI"),
-        ("wsn_ugv.links", "shifted_exp_bernoulli", "netem.link:PaperLinkModel"),
+        ("wsn_ugv.links", "shifted_exp_bernoulli", "netem.link_model:PaperLinkModel"),
     ]:
         r = rows[(group, name)]
         assert (r["object"], r["distribution"]) == (obj, "wsn-ugv") and r["version"]
