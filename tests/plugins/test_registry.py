@@ -160,3 +160,22 @@ def test_a_soak_axis_may_be_a_plugin_parameter(tmp_path):
     assert plugins.build("sensor_trigger", build_system(sc)).delta == 0.02
     with pytest.raises(ConfigError, match="sensor_trigger.params.delta"):
         with_overrides(cfg, "e", {"sensor_trigger.params.delta": "x"})
+
+
+def test_loading_the_config_imports_no_heavy_module_of_a_plugin():
+    """Every process loads the config, which loads each selected plug-in's class for its
+    schema: the paper's must not pull in scipy.stats (1.9 s) or python-control."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys\n"
+        "from common.config import load_config\n"
+        "load_config()\n"
+        "print([m for m in ('scipy.stats', 'control', 'netem.delay', 'base_station.dual_rate')"
+        " if m in sys.modules])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[2], check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
