@@ -147,3 +147,23 @@ def test_simulate_with_an_unknown_kind_says_what_is_installed(tmp_path, kind):
     run = _cli("simulate", "--scenario", "e", "--config", str(cfg))
     assert run.returncode == 2 and "Traceback" not in run.stderr
     assert "installed: petc, send_on_delta" in run.stderr
+
+
+def test_a_process_whose_plugin_fails_to_build_exits_2_naming_it(fakeplug, tmp_path):
+    """`python -m sensor_node` (as the demo and compose start it) builds its node after
+    its socket: a plug-in that raises there is a usage error, not a traceback."""
+    from tests.ports import free_ports
+
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[sensor_trigger]\nkind = "raises"\n')
+    a, b = free_ports(2)
+    env = dict(os.environ, PYTHONPATH=f"{fakeplug}{os.pathsep}{ROOT}")
+    out = subprocess.run(
+        [sys.executable, "-m", "sensor_node", "--listen", f"127.0.0.1:{a}", "--peer",
+         f"127.0.0.1:{b}", "--scenario", "e", "--config", str(cfg), "--insecure"],
+        cwd=ROOT, capture_output=True, text=True, env=env, timeout=60,
+    )
+    assert out.returncode == 2, out.stderr
+    assert ("sensor: error: sensor_trigger.kind = 'raises' (fakeplug_mod:Raises): "
+            "from_config failed: RuntimeError: boom") in out.stderr
+    assert "Traceback" not in out.stderr

@@ -129,8 +129,13 @@ def run_process(name: str, make: Callable[[], Any]) -> int:
     except ValueError as e:  # ConfigError is a ValueError
         print(f"{name}: error: {e}", file=sys.stderr)
         return 2
+    from common.plugins import PluginError
+
     try:
         return asyncio.run(proc.run())
+    except PluginError as e:  # a plug-in that failed to build: said, not a traceback
+        print(f"{name}: error: {e}", file=sys.stderr)
+        return 2
     except OSError as e:
         print(f"{name}: error: {e}", file=sys.stderr)
         return 1
