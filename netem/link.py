@@ -24,9 +24,10 @@ from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import MODES, TraceDelay
 from netem.duplicate import Duplication
 from netem.gemodel import GilbertElliottLoss
+from netem.link_model import PaperLinkModel
 from netem.loss import BernoulliLoss
 
-__all__ = ["PacketRecord", "Link"]
+__all__ = ["PacketRecord", "Link", "PaperLinkModel", "link_for"]
 
 # Uniforms are drawn in blocks because a scipy call per datagram costs ~20 us; a Generator's
 # block of doubles is the same sequence as single draws, so the block size is unobservable.
@@ -54,6 +55,15 @@ class PacketRecord:
     delay_ns: int | None
     dropped: bool
     duplicate: bool = False
+
+
+def link_for(model: Any, direction: str, seed: int, stream: int = 0,  # noqa: ANN401
+             **kwargs: Any) -> Link:
+    """The :class:`Link` of one direction whose delay and loss are ``model`` (a
+    :class:`common.plugins.LinkModel`); the paper's keeps its live-reconfigurable parts."""
+    if isinstance(model, PaperLinkModel):
+        return Link(direction, model.delay, model.loss, seed, stream, **kwargs)
+    return Link(direction, model, model, seed, stream, **kwargs)
 
 
 def _rng(seed: int, stream: int, sub: int) -> np.random.Generator:
@@ -266,6 +276,11 @@ class Link:
         chain's current state.  Validation happens before anything changes, so a bad value
         leaves the link as it was (ValueError).
         """
+        plugged = self.delay is not None and not isinstance(self.delay, ShiftedExponentialDelay)
+        if plugged and (eta_s is not None or phi_s is not None or cap_s is not _KEEP
+                        or loss is not None):
+            raise ValueError(f"this link's delay and loss are the plug-in {self.delay!r}: "
+                             "eta, phi, cap and loss cannot be set live")
         new_delay = self.delay
         if eta_s is not None or phi_s is not None or cap_s is not _KEEP:
             cur = self.delay or ShiftedExponentialDelay(0.0, 0.0)
@@ -327,6 +342,14 @@ class Link:
         """The current model parameters (seconds, probabilities; the trace's file)."""
         d = self.delay
         tr = self.delay_trace
+        if d is not None and not isinstance(d, ShiftedExponentialDelay):
+            return {
+                "model": repr(d), "seed": self.seed, "stream": self.stream,
+                "gemodel": self.gemodel.params if self.gemodel else None,
+                "duplicate": self.duplicate.p if self.duplicate else 0.0,
+                "delay_trace": (tr.source or f"<{len(tr)} delays>") if tr else None,
+                "delay_trace_mode": tr.mode if tr else None,
+            }
         return {
             "eta": d.eta_s if d else 0.0,
             "phi": d.phi_s if d else 0.0,
