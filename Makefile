@@ -17,9 +17,9 @@ STAMP := $(VENV)/.installed
 UV := $(BIN)/uv
 LATEST := .venv-latest
 PYTEST_ARGS ?=
-# Two workers: the wall-clock tests one after the other on one of them (tests/conftest.py),
-# the rest beside them.
-XDIST := -n 2 --dist loadgroup
+# Three workers on two cores: the wall-clock tests in two groups, each one after the other
+# on its own worker (tests/conftest.py), the rest beside them (they mostly wait on time).
+XDIST := -n 3 --dist loadgroup
 
 .PHONY: run test check setup lock lint bench table1 live-deps test-latest clean
 
@@ -30,6 +30,7 @@ $(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock \
 	$(BIN)/pip install -q --disable-pip-version-check --require-hashes \
 	    -r requirements-bootstrap.lock && \
 	$(UV) pip sync -q --python $(BIN)/python --require-hashes requirements.lock && \
+	rm -rf *.egg-info examples/*/*.egg-info && \
 	$(UV) pip install -q --python $(BIN)/python --no-deps --no-build-isolation -e . && \
 	$(UV) pip install -q --python $(BIN)/python --no-deps --no-build-isolation \
 	    -e examples/wsn-ugv-plugins-example && \
@@ -68,7 +69,9 @@ check: $(STAMP)
 test-latest: $(STAMP) live-deps
 	rm -rf $(LATEST)
 	$(UV) venv -q --python $(PY) $(LATEST)
-	$(UV) pip install -q --python $(LATEST)/bin/python --upgrade -e '.[dev]'
+	$(UV) pip install -q --python $(LATEST)/bin/python --upgrade -e '.[dev]' \
+	    -e examples/wsn-ugv-plugins-example
+	rm -rf *.egg-info examples/*/*.egg-info
 	$(LATEST)/bin/python -m pip --version >/dev/null 2>&1 || \
 	    $(UV) pip install -q --python $(LATEST)/bin/python pip
 	$(BIN)/ruff check .

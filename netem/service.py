@@ -452,6 +452,10 @@ class NetemService:
         self.max_rate_hz: float | None = max_rate_hz
         self.auto_refuse = auto_refuse
         self.peak_rate_hz = 0.0
+        # Windows in which datagrams ran late at the median although the loop was not
+        # saturated (the host, not the proxy's own load): said once, counted always.
+        self.drift_windows = 0
+        self.drift_late_ms_max = 0.0
         self._rate_tokens = 0.0 if max_rate_hz is None else max_rate_hz * RATE_BUCKET_S
         self._rate_t = time.monotonic_ns()
         self._load_t0, self._load_cpu0 = time.monotonic_ns(), time.thread_time_ns()
@@ -625,6 +629,16 @@ class NetemService:
                       f"{late / 1e6:.1f} ms late (median, read or release); refusing what "
                       f"exceeds {cap:.0f}/s (counted as 'refused', never traced as the "
                       "model's loss)", file=sys.stderr, flush=True)
+        elif late >= SATURATED_LATE_NS and n >= LOAD_MIN_DATAGRAMS:
+            if not self.drift_windows:
+                print(f"netem: warning: datagrams {late / 1e6:.1f} ms late (median, read or "
+                      f"release) at {n / dt * 1e9:.0f} datagrams/s while the loop was busy only "
+                      f"{busy:.0%} of a core (saturated: {SATURATED_BUSY:.0%}): something "
+                      "outside the loop is holding the proxy back (the host's other work, "
+                      "interrupts, the senders' bursts); counted in 'drift_windows'",
+                      file=sys.stderr, flush=True)
+            self.drift_windows += 1
+            self.drift_late_ms_max = max(self.drift_late_ms_max, late / 1e6)
         self._load_t0, self._load_cpu0, self._load_n0, self._load_i0 = now, cpu, self.arrived, i1
 
     def release_due(self) -> None:
@@ -792,6 +806,8 @@ class NetemService:
         out["refused"] = dict(self.refused)
         out["max_rate_hz"] = self.max_rate_hz
         out["peak_rate_hz"] = self.peak_rate_hz
+        out["drift_windows"] = self.drift_windows
+        out["drift_late_ms_max"] = self.drift_late_ms_max
         n_dgrams = self.arrived + len(self.actual_ns)
         cpu_s = out["cpu_s"]
         # Datagrams in plus out per CPU second: the rate (in+out) that saturates one core.

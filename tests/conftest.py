@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -18,15 +19,22 @@ settings.register_profile("wsn-ugv", deadline=None, derandomize=True, print_blob
 settings.load_profile("wsn-ugv")
 
 
+# Wall-clock tests of whole deployments (compose, process faults): a second group beside
+# the proxy, transport and demo tests, so that `make test` fits its time on two cores.
+FAULT_MODULES = frozenset({"test_compose.py", "test_demo_faults.py", "test_restart_attack.py"})
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under ``pytest -n 2 --dist loadgroup`` (make test): the wall-clock tests run one after
-    the other on one worker, never two at once (each measures the host beside itself, and
-    a second demo would be part of the noise it measures); the tests reading the shared
-    Table 1 run share one worker, so that the run is made once."""
+    """Under ``pytest -n 3 --dist loadgroup`` (make test): the wall-clock tests run in two
+    groups, each one after the other on its own worker (every such test measures the host
+    beside itself, so what the other group does is host noise it sees and allows for); the
+    tests reading the shared Table 1 run share one worker, so that the run is made once."""
     for item in items:
         if item.get_closest_marker("wallclock"):
-            item.add_marker(pytest.mark.xdist_group("wallclock"))
+            group = ("wallclock-faults" if Path(item.path).name in FAULT_MODULES
+                     else "wallclock")
+            item.add_marker(pytest.mark.xdist_group(group))
         elif "table1_runs" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("table1"))
 

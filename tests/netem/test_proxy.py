@@ -387,5 +387,10 @@ def test_a_rate_it_cannot_hold_is_refused_not_silently_drifted(netem_proxy, tmp_
         == 60_000
     if lines:
         assert "refusing what exceeds" in lines[0] and st["max_rate_hz"] is not None
-    else:
-        assert held, "drifted late without saying so"
+    elif not held:
+        # Late without being saturated: something else held the proxy back (other work on
+        # the two cores, the sender's bursts). That is said too, on one line, and counted.
+        drift = [ln for ln in pp.stderr_tail.splitlines() if "is holding the proxy back" in ln]
+        print(f"not held: {drift}, drift_windows {st['drift_windows']}, host p99 "
+              f"{st['host']['timer_wake_us']['p99']} us")
+        assert len(drift) == 1 and st["drift_windows"] >= 1, "drifted late without saying so"
