@@ -12,15 +12,16 @@ The two are the same sans-IO cores driven by the same seeded samplers, so:
    timestamps; one that is not is a bug.
 3. **The indexes**: with no crossing, J1-J4 equal the virtual run's (to 1e-9 relative).
    After a crossing the trajectory is another one, and the J's must lie in the spread of
-   virtual runs of the same seed whose delays carry the excess latency measured in this
-   run (an ensemble over its quantiles), not in a range of other seeds that noise can
-   leave.
+   virtual runs of the same seed whose datagrams carry the excess latency measured in this
+   run (the first replays it datagram by datagram, the others redraw some of it), not in
+   a range of other seeds that noise can leave.
 """
 
 from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -49,6 +50,7 @@ class Agreement:
     first_divergent_slot: int | None
     crossings: list[dict[str, Any]]  # datagrams that reached their receiver in another slot
     excess_ms: dict[str, np.ndarray] = field(repr=False)  # measured extra latency per leg
+    excess_by_seq: dict[str, dict[int, float]] = field(repr=False)  # ms, per datagram
     virtual: dict[str, Any] = field(repr=False)
 
     @property
@@ -158,57 +160,69 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
     compute_ns = virtual.system.cfg["network"]["compute_delay"] * 1e9
     delays = {d: {k: int(r["delay_ns"]) for k, r in wall[d].items() if r["delay_ns"]}
               for d in wall}
-    excess: dict[str, list[float]] = {"sc": [], "ca": []}
+    excess: dict[str, dict[int, float]] = {"sc": {}, "ca": {}}
     for k, a_w in steps_w.items():
         smp = samples_w.get(k)
         if smp is not None and smp["seq"] and int(smp["seq"]) in delays["sc"]:
-            excess["sc"].append((a_w - (int(smp["t_ns"]) - t0) - delays["sc"][int(smp["seq"])])
-                                / 1e6)
+            seq = int(smp["seq"])
+            excess["sc"][seq] = (a_w - (int(smp["t_ns"]) - t0) - delays["sc"][seq]) / 1e6
     for j, k in enumerate(sent_w[:len(sends_w)]):
         if k in receipts_w and j in delays["ca"]:
-            excess["ca"].append((receipts_w[k] - steps_w[k] - compute_ns - delays["ca"][j])
-                                / 1e6)
+            excess["ca"][j] = (receipts_w[k] - steps_w[k] - compute_ns - delays["ca"][j]) / 1e6
     crossings.sort(key=lambda c: c["slot"])
     return Agreement(mismatches, compared, first, crossings,
-                     {d: np.array(v) for d, v in excess.items()}, virtual.summary())
+                     {d: np.array(list(v.values())) for d, v in excess.items()}, excess,
+                     virtual.summary())
 
 
 class _JitteredLink:
-    """A link whose every datagram reaches its receiver ``jitter`` ns after its sampled
-    delay: the same schedule (drops, draws), the host's extra latency on top."""
+    """A link whose datagram number ``seq`` reaches its receiver ``jitter(seq)`` ns after
+    its sampled delay: the same schedule (drops, draws), the host's extra latency on top."""
 
-    def __init__(self, link: Any, excess_ns: np.ndarray, rng: np.random.Generator) -> None:
-        self._link, self._excess, self._rng = link, excess_ns, rng
+    def __init__(self, link: Any, jitter_ns: Callable[[int], int]) -> None:
+        self._link, self._jitter, self._seq = link, jitter_ns, 0
 
     def receive(self, data: bytes, t: int) -> list[Any]:
         out = []
         for rec in self._link.receive(data, t):
-            if not rec.dropped and len(self._excess):
-                j = int(max(0, self._rng.choice(self._excess)))
-                rec = replace(rec, t_out_ns=rec.t_out_ns + j)
+            if not rec.dropped and not rec.duplicate:
+                rec = replace(rec, t_out_ns=rec.t_out_ns + max(0, self._jitter(self._seq)))
             out.append(rec)
+        self._seq += 1
         return out
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._link, name)
 
 
-def ensemble(scenario: str, seed: int, excess_ms: dict[str, np.ndarray], members: int = 10
-             ) -> list[dict[str, Any]]:
+def ensemble(scenario: str, seed: int, a: Agreement, members: int = 10,
+             redraw: float = 0.25) -> list[dict[str, Any]]:
     """Virtual runs of ``seed`` whose datagrams carry this run's measured excess latency.
 
-    Member i draws, for every datagram, an extra latency from the run's own excess of its
-    direction (a bootstrap, seeded by i): the same sampled delays and drops, delivered as
-    late as the host delivered them (:func:`compare` measures each leg's excess)."""
+    Member 0 replays it: datagram ``seq`` of each direction is late by what the wall-clock
+    run measured for its datagram ``seq`` (the same datagram up to the first divergence),
+    so it goes through the same slot crossings. Each other member redraws a share
+    ``redraw`` of the datagrams' excess from the direction's measured distribution (seeded
+    by the member): the trajectories the host's timing could as well have given."""
     system = build_system(resolve_scenario(load_config(), scenario))
-    sc_ns = np.round(excess_ms["sc"] * 1e6).astype(np.int64)
-    ca_ns = np.round(excess_ms["ca"] * 1e6).astype(np.int64)
     out = []
     for i in range(members):
-        rng = np.random.default_rng([seed, i])
         vr = VirtualRunner(system, seed)
-        vr.sc_link = _JitteredLink(vr.sc_link, sc_ns, rng)  # type: ignore[assignment]
-        vr.ca_link = _JitteredLink(vr.ca_link, ca_ns, rng)  # type: ignore[assignment]
+        for d in ("sc", "ca"):
+            measured = a.excess_by_seq[d]
+            pool = np.array(list(measured.values()) or [0.0])
+            rng = np.random.default_rng([seed, i, d == "ca"])
+            default = float(np.median(pool))
+
+            def jitter(seq: int, measured=measured, pool=pool, rng=rng, i=i,
+                       default=default) -> int:
+                ms = measured.get(seq, default)
+                if i > 0 and rng.random() < redraw:
+                    ms = float(rng.choice(pool))
+                return round(ms * 1e6)
+
+            link = "sc_link" if d == "sc" else "ca_link"
+            setattr(vr, link, _JitteredLink(getattr(vr, link), jitter))
         out.append(vr.run().summary())
     return out
 

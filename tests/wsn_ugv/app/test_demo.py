@@ -99,7 +99,10 @@ def _check_agreement(demo: DemoRun) -> agreement.Agreement:
         for k in agreement.INDEXES:
             assert s[k] == pytest.approx(a.virtual[k], rel=1e-9, abs=0.0), k
         return a
-    members = agreement.ensemble("e", CENTRAL_SEED, a.excess_ms)
+    members = agreement.ensemble("e", CENTRAL_SEED, a)
+    replayed = all(members[0][k] == pytest.approx(s[k], rel=1e-9) for k in agreement.INDEXES)
+    print(f"  the virtual run with this run's measured latency (member 0) "
+          f"{'gives every index exactly' if replayed else 'departs from it'}")
     sys_ = build_system(resolve_scenario(load_config(), "e"))
     n_samples = len((demo.run / "sensor_samples.csv").read_text().splitlines()) - 1
     resolution = {"J3": sys_.N * sys_.T, "J4": 100.0 / n_samples}
