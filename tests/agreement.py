@@ -32,7 +32,6 @@ from common.config import load_config, resolve_scenario
 from common.system import build_system
 from wsn_ugv.app.sim import RunResult, VirtualRunner, simulate
 
-SLOT_FIELDS = ("kp", "entry", "dry", "u_r", "u_l", "safe_stop")
 INDEXES = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
 
 
@@ -103,12 +102,11 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
     slots_v = virtual.node.slots
     first = None
     for s, (w, v) in enumerate(zip(slots_w, slots_v, strict=False)):
-        vv = {"kp": "" if v.kp is None else str(v.kp), "entry": "" if v.entry is None
-              else str(v.entry), "dry": str(bool(v.dry)), "u_r": repr(float(v.u[0])),
-              "u_l": repr(float(v.u[1])), "safe_stop": str(bool(v.safe_stop))}
-        ww = {k: w[k] for k in SLOT_FIELDS}
-        if any(k.startswith("u_") and float(ww[k]) != float(vv[k]) for k in ww) or any(
-                ww[k] != vv[k] for k in ("kp", "entry", "dry", "safe_stop")):
+        same = (w["kp"] == ("" if v.kp is None else str(v.kp))
+                and w["entry"] == ("" if v.entry is None else str(v.entry))
+                and w["dry"] == str(bool(v.dry)) and w["safe_stop"] == str(bool(v.safe_stop))
+                and (float(w["u_r"]), float(w["u_l"])) == (float(v.u[0]), float(v.u[1])))
+        if not same:
             first = s
             break
     now_w = np.array([int(r["now_ns"]) for r in slots_w]) - t0
@@ -138,14 +136,16 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
                 sent_v.append(st.k)
     arrivals_v = {k: rec.t_out_ns for k, rec in zip(sent_v, (vrec["ca"][j] for j in
                   sorted(vrec["ca"])), strict=False) if not rec.dropped}
-    # A control packet is played from the first slot whose actuation comes after its
-    # arrival: on the wall clock the actual actuation instant, in virtual time the slot
-    # instant (network releases come before actuation at one instant).
+    # A control packet is played from the first slot at or after its arrival (in virtual
+    # time network releases come before actuation at one instant). On the wall clock the
+    # actuation runs a little after the slot instant: a packet that arrived in between
+    # counts as a crossing whichever of the two instants the node went by.
     for k in sorted(set(receipts_w) & set(arrivals_v)):
-        s_w = int(np.searchsorted(now_w, receipts_w[k], side="left"))
         s_v = math.ceil(arrivals_v[k] / T_ns)
-        if s_w != s_v:
-            crossings.append({"dir": "ca", "k": k, "slot": min(s_w, s_v),
+        s_nominal = math.ceil(receipts_w[k] / T_ns)
+        s_actual = int(np.searchsorted(now_w, receipts_w[k], side="left"))
+        if s_nominal != s_v or s_actual != s_v:
+            crossings.append({"dir": "ca", "k": k, "slot": min(s_nominal, s_actual, s_v),
                               "wall_ms": receipts_w[k] / 1e6, "virtual_ms": arrivals_v[k] / 1e6})
     # A measurement reaches the base station in the slot of its arrival.
     for k in sorted(set(steps_w) & set(steps_v)):
