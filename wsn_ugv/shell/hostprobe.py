@@ -326,6 +326,10 @@ class HostProbe:
                 "n": n,
                 "p50": _percentile_us(hist, big, n, 0.50),
                 "p99": _percentile_us(hist, big, n, 0.99),
+                # For a product figure over few samples: the p99 of 30 actuations is about
+                # their maximum, which the host's p99 is exceeded by in a quarter of runs of
+                # the same distribution; its p99.9 in 3 %.
+                "p99_9": _percentile_us(hist, big, n, 0.999),
                 "max": r["max_ns"] / 1e3 if n else None,
             },
             "steal_percent": self._steal,

@@ -144,11 +144,19 @@ def test_ratio_and_host_limited():
 def test_the_processes_report_their_host_beside_their_own_timing(tmp_path, proc):
     """The sensor node alone for 3 s (its peer absent: UDP does not care) and the base
     station alone: each summary has the host probe of the same run; the actuator's lateness
-    p99 stays within 1.5x the host timer's p99 (+100 us for a p99 of 30 slots)."""
+    p99 stays within 1.5x the host timer's p99.9 (+100 us).
+
+    Why these two figures: the p99 of 30 slots is about their maximum, which a sample of the
+    host's own distribution exceeds the host's p99 with in a quarter of runs, its p99.9 in 3 %.
+    Why FIFO 20 when root: the suite runs its other wall-clock tests beside this one, and
+    their processes hold SCHED_FIFO 10 (the default) for as long as their work takes; at 10
+    the actuator waits behind them and its probe at 11 cannot see it (CI measured 304 us
+    against a host p99 of 122 us so). Above them, what is left is the host's and ours."""
     out = tmp_path / "run"
+    rt = ["--rt-priority", "20"] if proc == "sensor_node" and os.geteuid() == 0 else []
     r = subprocess.run(
         [sys.executable, "-m", proc, "--insecure", "--duration", "3", "--out", str(out),
-         "--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9"],
+         "--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9", *rt],
         cwd=ROOT, capture_output=True, text=True, timeout=90,
     )
     assert r.returncode == 0, r.stderr
@@ -160,16 +168,18 @@ def test_the_processes_report_their_host_beside_their_own_timing(tmp_path, proc)
     assert sorted(host["probe"]["per_cpu"]) == [str(c) for c in sorted(os.sched_getaffinity(0))]
     rt = s["realtime"]["rt_priority"]
     if proc == "sensor_node" and os.geteuid() == 0:
-        # SCHED_FIFO and mlockall by default where permitted; the probe one level up.
-        assert rt == 10 and s["realtime"]["mlockall"] is True
-        assert host["probe"]["policy"] == "fifo" and host["probe"]["priority"] == 11
+        # SCHED_FIFO and mlockall where permitted; the probe one level up.
+        assert rt == 20 and s["realtime"]["mlockall"] is True
+        assert host["probe"]["policy"] == "fifo" and host["probe"]["priority"] == 21
     if proc == "base_station":
         assert rt is None and host["probe"]["policy"] == "other"
         return
     lat_p99_us = s["lateness_ms"]["p99"] * 1e3
     hp99 = host["timer_wake_us"]["p99"]
-    print(f"lateness p99 {lat_p99_us:.1f} us, host p99 {hp99:.1f} us, steal "
-          f"{host['steal_percent']}")
+    hp999 = host["timer_wake_us"]["p99_9"]
+    print(f"lateness p99 {lat_p99_us:.1f} us, host p99 {hp99:.1f} us, p99.9 {hp999:.1f} us, "
+          f"steal {host['steal_percent']}")
+    assert hp99 <= hp999 <= host["timer_wake_us"]["max"]
     assert s["lateness_over_host_p99"] == pytest.approx(lat_p99_us / hp99)
-    assert lat_p99_us <= 1.5 * hp99 + 100.0
+    assert lat_p99_us <= 1.5 * hp999 + 100.0
     assert "host timer p99" in r.stderr
