@@ -2,6 +2,6 @@
 
 import sys
 
-from base_station.process import main
+from base_station.shell import main
 
 sys.exit(main())

@@ -32,8 +32,8 @@ from common.auth import AuthDecoder, ChannelAuth, ReplayWindow
 from common.config import load_config, resolve_scenario
 from common.system import build_system
 from common.wire import ControlPacket, Decoder, Measurement, decode, encode
+from wsn_io.files import write_json_atomic
 from wsn_ugv.app.sim import VirtualRunner
-from wsn_ugv.shell.files import write_json_atomic
 
 GOAL_US = 5.0
 

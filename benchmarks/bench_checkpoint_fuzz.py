@@ -17,7 +17,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from base_station import process
+from base_station import shell as process
 from base_station.station import BaseStation
 from common.config import load_config, resolve_scenario
 from common.system import build_system

@@ -3,7 +3,7 @@
 Runs `wsn-ugv demo` (scenario e) with the live view off (the baseline) and with Rerun
 saving (the default), over UDP and over Zenoh, and reports per run the actuation
 lateness p50/p99/max and the proxy's (or relay's) added error beside the host probe of
-each (wsn_ugv/shell/hostprobe.py: the wake-up lateness of a timer at the process's own
+each (wsn_io/hostprobe.py: the wake-up lateness of a timer at the process's own
 policy and CPUs, in the same run) and their ratios, the host stalls over 5 ms (reported
 separately: the VM's host sometimes stalls a process for 5-110 ms), steal, host_limited,
 and the RTT. Prints, and writes JSON
@@ -19,7 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from wsn_ugv.shell.files import write_json_atomic
+from wsn_io.files import write_json_atomic
 
 CASES = [("udp", "off"), ("udp", "save"), ("zenoh", "off"), ("zenoh", "save")]
 

@@ -7,7 +7,7 @@ also measures the end-to-end error: its one-way delay (kernel receive timestamp 
 minus the delay the proxy sampled (from the --trace CSV, joined by sequence number), which
 adds the loopback and socket-read latencies the proxy cannot see.
 
-Every run also reports the host probe of the proxy (wsn_ugv/shell/hostprobe.py): the wake-up
+Every run also reports the host probe of the proxy (wsn_io/hostprobe.py): the wake-up
 lateness of a timerfd at the proxy's own policy, priority and CPUs, in the same run, its
 steal time and stalls, and the ratio added error p99 / host timer p99 (the goal: <= 1.5).
 
@@ -47,9 +47,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from netem.probe import open_probe_socket, run_probe  # noqa: E402
-from wsn_ugv.shell.hostprobe import HostProbe, host_ratio  # noqa: E402
-from wsn_ugv.shell.rtclock import summarize_ns  # noqa: E402
+from netem.shell.probe import open_probe_socket, run_probe  # noqa: E402
+from wsn_io.hostprobe import HostProbe, host_ratio  # noqa: E402
+from wsn_io.rtclock import summarize_ns  # noqa: E402
 
 _OFF = ["--rt-priority", "off", "--release-spin", "0"]
 CONFIGS = {

@@ -20,8 +20,8 @@ import numpy as np
 
 from common.config import load_config, resolve_scenario
 from common.system import build_system
+from wsn_io.files import write_json_atomic
 from wsn_ugv.app.sim import VirtualRunner
-from wsn_ugv.shell.files import write_json_atomic
 
 
 def time_scenario(name: str, seeds: int) -> dict:

@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from wsn_ugv.shell.files import write_json_atomic
+from wsn_io.files import write_json_atomic
 
 LAP_S = 21.0  # a lap of the default square at v_ref (J3 of one lap is ~22 s)
 ROLES = {"netem": "netem", "base_station": "base", "sensor_node": "sensor"}

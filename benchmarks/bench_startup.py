@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from common.stats import percentile_summary
-from wsn_ugv.shell.files import write_json_atomic
+from wsn_io.files import write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -79,7 +79,7 @@ def ready_once(argv: list[str], word: str) -> float:
 SENSOR_IMPORTS = """
 import sys
 from wsn_ugv.app.cli import build_parser
-from sensor_node.process import SensorProcess
+from sensor_node.shell import SensorProcess
 SensorProcess(build_parser().parse_args(['sensor', '--insecure']))
 print(','.join(m for m in ('control', 'scipy.signal', 'matplotlib') if m in sys.modules))
 """
@@ -99,8 +99,8 @@ def main() -> int:
         "wsn-ugv --help": cli + ["--help"],
         "wsn-ugv simulate --help": cli + ["simulate", "--help"],
         "wsn-ugv sensor --help": cli + ["sensor", "--help"],
-        "import sensor_node.process": [PY, "-c", "import sensor_node.process"],
-        "import base_station.process": [PY, "-c", "import base_station.process"],
+        "import sensor_node.shell": [PY, "-c", "import sensor_node.shell"],
+        "import base_station.shell": [PY, "-c", "import base_station.shell"],
     }
     procs = {
         "wsn-ugv sensor to ready": "sensor",

@@ -1,4 +1,4 @@
-"""Benchmark the cost of RerunSink.log_slot on the caller's thread (wsn_ugv/shell/viz/sink.py).
+"""Benchmark the cost of RerunSink.log_slot on the caller's thread (wsn_io/viz/sink.py).
 
 The control loop calls ``log_slot`` every fast slot; it must only enqueue. This measures
 each call (perf_counter_ns around it) with the sink in ``save`` mode (a real .rrd written by
@@ -30,8 +30,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from wsn_ugv.shell import viz  # noqa: E402
-from wsn_ugv.shell.rtclock import summarize_ns  # noqa: E402
+from wsn_io import viz  # noqa: E402
+from wsn_io.rtclock import summarize_ns  # noqa: E402
 
 
 def slot_args(i, t0):

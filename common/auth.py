@@ -2,7 +2,7 @@
 
 Sans-IO, standard library only (``hmac``, ``hashlib``): this module turns message bytes into
 sealed datagrams and back, and keeps the receive-side replay state. It reads no file, clock
-or socket; the shells load the key (:mod:`wsn_ugv.shell.keyfiles`) and hand it over as bytes.
+or socket; the shells load the key (:mod:`wsn_io.keyfiles`) and hand it over as bytes.
 
 Datagram layout (issue 8, item 3)::
 

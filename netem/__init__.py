@@ -3,11 +3,12 @@
 * :mod:`netem.delay` -- eq. (2), shifted exponential delay (optionally truncated);
 * :mod:`netem.loss` -- eqs. (3)-(4), Bernoulli dropouts;
 * :mod:`netem.link` -- one direction, sans-IO (time in, releases out), seeded;
-* :mod:`netem.trace` -- CSV traces of the per-datagram fate;
+* :mod:`netem.shell.trace` -- CSV traces of the per-datagram fate;
 * :mod:`netem.engine` -- the links of one emulator and its control protocol, sans-IO;
-* :mod:`netem.service` -- the asyncio driver both ports share (timer, control, trace, stats);
-* :mod:`netem.proxy` / :mod:`netem.zenoh_relay` -- the UDP and Zenoh ports of the engine;
-* :mod:`netem.cli` / ``python -m netem`` -- both ports behind one set of flags;
-* :mod:`netem.ctl` / ``python -m netem.ctl`` -- live reconfiguration of a running proxy;
-* :mod:`netem.probe` -- a loopback load generator and delay meter (tests, benchmark).
+* :mod:`netem.shell.service` -- the asyncio driver both ports share (timer, control, trace, stats);
+* :mod:`netem.shell.proxy` / :mod:`netem.shell.zenoh_relay` -- the UDP and Zenoh ports of
+  the engine;
+* :mod:`netem.shell.cli` / ``python -m netem`` -- both ports behind one set of flags;
+* :mod:`netem.shell.ctl` / ``python -m netem.shell.ctl`` -- live reconfiguration of a running proxy;
+* :mod:`netem.shell.probe` -- a loopback load generator and delay meter (tests, benchmark).
 """

@@ -1,8 +1,8 @@
-"""``python -m netem``: the netem engine's UDP proxy or Zenoh relay (see :mod:`netem.cli`)."""
+"""``python -m netem``: the netem engine's UDP proxy or Zenoh relay (see :mod:`netem.shell.cli`)."""
 
 import sys
 
-from netem.cli import main
+from netem.shell.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

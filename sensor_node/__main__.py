@@ -2,6 +2,6 @@
 
 import sys
 
-from sensor_node.process import main
+from sensor_node.shell import main
 
 sys.exit(main())

@@ -6,7 +6,7 @@ inside a function, under ``if TYPE_CHECKING``. A module's layer comes from its n
 * floor: ``common`` and everything in it;
 * core: the sans-IO modules of ``sensor_node``, ``base_station`` and ``netem``;
 * shell: the I/O modules of those packages (:data:`SHELL_MODULES`), which drive a core;
-* kit: ``wsn_ugv.shell``, the I/O kit the shells share;
+* kit: ``wsn_io``, the I/O kit the shells share;
 * app: ``wsn_ugv`` itself and ``wsn_ugv.app``, the orchestration and the CLI.
 
 The contract: the floor imports nothing of the project but itself; a core imports the
@@ -23,24 +23,8 @@ import graphlib
 from dataclasses import dataclass
 from pathlib import Path
 
-PACKAGES = ("common", "sensor_node", "base_station", "netem", "wsn_ugv")
+PACKAGES = ("common", "sensor_node", "base_station", "netem", "wsn_io", "wsn_ugv")
 CORE_PACKAGES = ("sensor_node", "base_station", "netem")
-SHELL_MODULES = frozenset(
-    {
-        "sensor_node.process",
-        "sensor_node.__main__",
-        "base_station.process",
-        "base_station.__main__",
-        "netem.proxy",
-        "netem.zenoh_relay",
-        "netem.service",
-        "netem.cli",
-        "netem.ctl",
-        "netem.trace",
-        "netem.probe",
-        "netem.__main__",
-    }
-)
 # What "never reads a clock, sleeps or touches a socket" forbids in the floor and cores.
 IO_MODULES = frozenset(
     {"asyncio", "socket", "selectors", "select", "time", "threading", "subprocess", "signal"}
@@ -68,12 +52,14 @@ def module_name(root: Path, path: Path) -> str:
 
 
 def layer(mod: str) -> str:
-    top = mod.split(".")[0]
+    """The layer of a module, from its path alone (no hand list to drift)."""
+    parts = mod.split(".")
+    top = parts[0]
     if top == "common":
         return "floor"
     if top in CORE_PACKAGES:
-        return "shell" if mod in SHELL_MODULES else "core"
-    if mod == "wsn_ugv.shell" or mod.startswith("wsn_ugv.shell."):
+        return "shell" if len(parts) > 1 and parts[1] in ("shell", "__main__") else "core"
+    if top == "wsn_io":
         return "kit"
     return "app"
 

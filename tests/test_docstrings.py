@@ -27,11 +27,11 @@ MAX_MODULE_DOC_LINES = 20
 # Modules exempt for now, each with its reason. An exemption that is no longer needed (the
 # module is gone or passes) fails the test, so that none outlives its reason.
 EXEMPT = {
-    "netem.proxy": "being rewritten by engineer `netem` into one netem engine with a UDP and a "
-    "Zenoh port (issue 7, item 1); its 38-line module docstring and NetemProxy.configs are "
+    "netem.shell.proxy": "being rewritten by engineer `netem` into one netem engine with a UDP "
+    "and a Zenoh port (issue 7, item 1); its 38-line module docstring and NetemProxy.configs are "
     "made to pass by the lead after that merge",
-    "netem.zenoh_relay": "being rewritten by engineer `netem` (issue 7, item 1), as netem.proxy; "
-    "28-line module docstring, ZenohRelay.timer_backend",
+    "netem.shell.zenoh_relay": "being rewritten by engineer `netem` (issue 7, item 1), as "
+    "netem.shell.proxy; 28-line module docstring, ZenohRelay.timer_backend",
 }
 
 

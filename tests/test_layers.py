@@ -42,19 +42,19 @@ PLANTED = [
         "cores are independent of each other",
     ),
     # a core importing its own package's shell
-    ("sensor_node.node", "import sensor_node.process", "a core may not import the shell layer"),
+    ("sensor_node.node", "import sensor_node.shell", "a core may not import the shell layer"),
     # a core that reads the clock
     ("netem.link", "def _g():\n    import time", "sans-IO"),
     # the I/O kit importing a core
-    ("wsn_ugv.shell.files", "from netem.link import Link", "the I/O kit imports only"),
+    ("wsn_io.files", "from netem.link import Link", "the I/O kit imports only"),
     # a shell driving another package's core
     (
-        "sensor_node.process",
+        "sensor_node.shell",
         "from base_station.station import BaseStation",
         "a shell drives its own package's core only",
     ),
     # a shell importing the app
-    ("netem.ctl", "from wsn_ugv.app import cli", "a shell may not import the app"),
+    ("netem.shell.ctl", "from wsn_ugv.app import cli", "a shell may not import the app"),
     # a relative import from a core into another core
     ("netem.loss", "from ..sensor_node import plant", "cores are independent of each other"),
     # a dynamic import of the app from the floor
@@ -66,6 +66,25 @@ PLANTED = [
     # a cycle between two floor modules, through a function-level import
     ("common.path", "def _h():\n    from common.costs import cost_indexes", "import cycle"),
 ]
+
+
+def test_a_module_takes_its_layer_from_its_path():
+    """No hand list: a new file under ``<core>/shell/`` is a shell, any other file of a core
+    package a core, ``wsn_io`` the kit, ``wsn_ugv`` the app."""
+    from tests.layers import layer
+
+    assert layer("netem.shell.newthing") == "shell" and layer("netem.shell") == "shell"
+    assert layer("sensor_node.shell") == layer("base_station.__main__") == "shell"
+    assert layer("netem.shellfish") == layer("base_station.station") == "core"
+    assert layer("wsn_io.viz.sink") == "kit" and layer("wsn_ugv.app.demo") == "app"
+    assert layer("common.wire") == "floor"
+
+
+def test_a_new_shell_module_that_reads_the_clock_is_allowed_and_a_core_is_not(tree):
+    (tree / "netem" / "shell" / "newshell.py").write_text("import time\nimport netem.engine\n")
+    assert check(tree) == []
+    (tree / "netem" / "newcore.py").write_text("import time\n")
+    assert [v.rule for v in check(tree)] == ["the core is sans-IO and may not import time"]
 
 
 @pytest.mark.parametrize("module,code,rule", PLANTED, ids=[p[0] for p in PLANTED])
@@ -81,7 +100,7 @@ def test_the_sensor_node_never_imports_python_control():
     scipy.signal (1.3 s of imports) may be loaded, even once it has built its node."""
     code = (
         "import sys\n"
-        "import sensor_node.process  # noqa: F401\n"
+        "import sensor_node.shell  # noqa: F401\n"
         "from common.config import load_config, resolve_scenario\n"
         "from common.system import build_system\n"
         "from sensor_node.node import SensorNode\n"

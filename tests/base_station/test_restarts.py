@@ -17,13 +17,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from base_station.process import checkpoint_bytes, station_from_checkpoint
+from base_station.shell import checkpoint_bytes, station_from_checkpoint
 from base_station.station import BaseStation
 from common.auth import checkpoint_key, open_file, seal_file
 from common.wire import decode
 from sensor_node.node import SensorNode
 from tests.base_station.test_station import _system
-from wsn_ugv.shell.keyfiles import read_key_file, write_secret
+from wsn_io.keyfiles import read_key_file, write_secret
 
 KEY = bytes(range(1, 33))
 MS = 1_000_000

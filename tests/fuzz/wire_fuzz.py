@@ -650,7 +650,7 @@ def main(argv: list[str] | None = None) -> int:
             f"per-byte growth x{r['growth_per_byte']:.2f}"
         )
     if a.json:
-        from wsn_ugv.shell.files import write_json_atomic
+        from wsn_io.files import write_json_atomic
 
         write_json_atomic(a.json, {**res, "cpu_count": os.cpu_count()})
         print(f"wrote {a.json}")

@@ -76,7 +76,7 @@ def netem_proxy():
 
 def run_ctl(*args, timeout=30):
     return subprocess.run(
-        [sys.executable, "-m", "netem.ctl", *map(str, args)],
+        [sys.executable, "-m", "netem.shell.ctl", *map(str, args)],
         cwd=ROOT, capture_output=True, text=True, timeout=timeout,
         env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"},
     )

@@ -9,8 +9,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from netem.ctl import request
-from wsn_ugv.shell.keyfiles import authorize, control_token_for, write_secret
+from netem.shell.ctl import request
+from wsn_io.keyfiles import authorize, control_token_for, write_secret
 
 from .conftest import run_ctl
 

@@ -12,7 +12,7 @@ from netem.engine import NetemEngine
 from netem.gemodel import GilbertElliottLoss
 from netem.link import Link
 from netem.loss import BernoulliLoss
-from netem.trace import write_trace_csv
+from netem.shell.trace import write_trace_csv
 
 MS = 1_000_000
 

@@ -7,7 +7,7 @@ import scipy.stats
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link, PacketRecord
 from netem.loss import BernoulliLoss
-from netem.trace import TRACE_HEADER, TraceWriter, write_trace_csv
+from netem.shell.trace import TRACE_HEADER, TraceWriter, write_trace_csv
 
 MS = 1_000_000
 

@@ -16,10 +16,10 @@ import scipy.stats
 
 from common.limits import MAX_DATAGRAM
 from netem.__main__ import main as netem_main
-from netem.ctl import main as ctl_main
-from netem.ctl import request
-from netem.probe import open_probe_socket, run_probe
-from netem.trace import TRACE_HEADER
+from netem.shell.ctl import main as ctl_main
+from netem.shell.ctl import request
+from netem.shell.probe import open_probe_socket, run_probe
+from netem.shell.trace import TRACE_HEADER
 
 from .conftest import ROOT, run_ctl
 

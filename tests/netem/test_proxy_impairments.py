@@ -9,7 +9,7 @@ import struct
 
 import pytest
 
-from netem.probe import open_probe_socket, run_probe
+from netem.shell.probe import open_probe_socket, run_probe
 
 from .conftest import run_ctl
 

@@ -1,4 +1,4 @@
-"""netem.service: the added error set beside the host probe (no wall clock: fed by hand)."""
+"""netem.shell.service: the added error set beside the host probe (no wall clock: fed by hand)."""
 
 import asyncio
 
@@ -8,7 +8,7 @@ from netem.delay import ShiftedExponentialDelay
 from netem.engine import NetemEngine
 from netem.link import Link
 from netem.loss import BernoulliLoss
-from netem.service import NetemService
+from netem.shell.service import NetemService
 
 
 class FakeProbe:

@@ -1,4 +1,4 @@
-"""netem.zenoh_relay: the netem models between Zenoh keys, measured from the outside."""
+"""netem.shell.zenoh_relay: the netem models between Zenoh keys, measured from the outside."""
 
 import argparse
 import asyncio
@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from netem import cli, zenoh_relay
 from netem.delay import ShiftedExponentialDelay
-from netem.trace import TRACE_HEADER
+from netem.shell import cli, zenoh_relay
+from netem.shell.trace import TRACE_HEADER
 from tests.ports import mesh_ports
-from wsn_ugv.shell.transport import ZenohSettings, ZenohTransport
+from wsn_io.transport import ZenohSettings, ZenohTransport
 
 from .conftest import ROOT
 
@@ -42,7 +42,7 @@ async def wait_for(cond, timeout=10.0):
 
 class RelayProc:
     def __init__(self, args, timeout=30.0):
-        argv = [sys.executable, "-m", "netem.zenoh_relay", *map(str, args)]
+        argv = [sys.executable, "-m", "netem.shell.zenoh_relay", *map(str, args)]
         self.p = subprocess.Popen(argv, cwd=ROOT, stderr=subprocess.PIPE,
                                   stdout=subprocess.DEVNULL, text=True)
         deadline = time.monotonic() + timeout

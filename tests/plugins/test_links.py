@@ -10,10 +10,10 @@ import pytest
 
 from common.config import ConfigError, load_config, resolve_scenario
 from common.system import build_system
-from netem import cli
 from netem.engine import NetemEngine
 from netem.link_model import PaperLinkModel
-from netem.service import UsageError, link_from_args
+from netem.shell import cli
+from netem.shell.service import UsageError, link_from_args
 from wsn_ugv.app.sim import make_links, simulate
 
 MS = 1_000_000

@@ -26,8 +26,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     """``wsn-ugv simulate``: one seeded run in virtual time; prints J1-J4 (section 4)."""
     from common.config import load_config, resolve_scenario
     from common.stats import clean
+    from wsn_io.files import write_json_atomic
     from wsn_ugv.app.sim import simulate
-    from wsn_ugv.shell.files import write_json_atomic
 
     cfg = load_config(args.config)
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
@@ -227,7 +227,7 @@ def cmd_table1(args: argparse.Namespace) -> int:
     """``wsn-ugv table1``: Table 1 over R seeds per scenario, printed and optionally saved."""
     from tqdm import tqdm
 
-    from wsn_ugv.shell.files import write_json_atomic
+    from wsn_io.files import write_json_atomic
 
     scen = tuple(args.scenarios.split(",")) if args.scenarios else SCENARIOS
     bar = tqdm(
@@ -328,7 +328,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 def cmd_keygen(args: argparse.Namespace) -> int:
     """`wsn-ugv keygen FILE...`: a fresh 32-byte secret per file, as hex, mode 0600."""
-    from wsn_ugv.shell.keyfiles import write_secret
+    from wsn_io.keyfiles import write_secret
 
     for f in args.files:
         try:
@@ -403,14 +403,14 @@ MOUNTS: dict[str, tuple[str, str, str, str]] = {
         "summary.json of a run folder made by the processes",
     ),
     "netem": (
-        "netem.cli",
+        "netem.shell.cli",
         "add_arguments",
         "run",
         "the netem-style UDP proxy (delay and loss per direction)",
     ),
-    "netem-ctl": ("netem.ctl", "add_arguments", "run", "reconfigure a running netem proxy"),
-    "sensor": ("sensor_node.process", "add_arguments", "run", "the sensor node (wall clock)"),
-    "base": ("base_station.process", "add_arguments", "run", "the base station (wall clock)"),
+    "netem-ctl": ("netem.shell.ctl", "add_arguments", "run", "reconfigure a running netem proxy"),
+    "sensor": ("sensor_node.shell", "add_arguments", "run", "the sensor node (wall clock)"),
+    "base": ("base_station.shell", "add_arguments", "run", "the base station (wall clock)"),
     "demo": (
         "wsn_ugv.app.demo",
         "add_arguments",

@@ -36,14 +36,11 @@ import numpy as np
 from common.config import ConfigError, dump_toml, load_config, resolve_scenario, run_t_max, validate
 from common.energy import energy_brief, energy_summary, expand_sizes
 from common.system import build_system
-from wsn_ugv.app.attack import Attack, CaptureError
-from wsn_ugv.app.faults import Fault, FaultSpecError, Timeline, fault_effects, parse_faults
-from wsn_ugv.app.sim import RunData, index_fields, summarize_run
-from wsn_ugv.shell.files import write_json_atomic
-from wsn_ugv.shell.hostprobe import host_limited
-from wsn_ugv.shell.keyfiles import write_secret
-from wsn_ugv.shell.lifecycle import die_with_parent
-from wsn_ugv.shell.viz import (
+from wsn_io.files import write_json_atomic
+from wsn_io.hostprobe import host_limited
+from wsn_io.keyfiles import write_secret
+from wsn_io.lifecycle import die_with_parent
+from wsn_io.viz import (
     RerunArgError,
     RerunSink,
     add_rerun_arguments,
@@ -53,6 +50,9 @@ from wsn_ugv.shell.viz import (
     spawn_viewer,
     url_host,
 )
+from wsn_ugv.app.attack import Attack, CaptureError
+from wsn_ugv.app.faults import Fault, FaultSpecError, Timeline, fault_effects, parse_faults
+from wsn_ugv.app.sim import RunData, index_fields, summarize_run
 
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0

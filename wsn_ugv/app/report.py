@@ -21,7 +21,7 @@ import numpy as np
 
 from common.config import ConfigError, load_config, resolve_scenario
 from common.stats import interval
-from wsn_ugv.shell.files import write_json_atomic
+from wsn_io.files import write_json_atomic
 
 SCENARIOS = ("a", "b", "c", "c_net", "d", "e")
 FIGURES = {

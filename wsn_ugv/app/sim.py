@@ -333,7 +333,7 @@ class VirtualRunner:
             if self._base_faults and (
                 self._ckpt_ns is None or t - self._ckpt_ns >= self._period_ns
             ):
-                # As base_station/process.py: at most once per NT, after a measurement.
+                # As base_station/shell.py: at most once per NT, after a measurement.
                 self.checkpoint = station.snapshot()
                 self.checkpoints += 1
                 self._ckpt_ns = t

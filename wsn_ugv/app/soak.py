@@ -25,7 +25,7 @@ from typing import Any
 
 from common.config import ConfigError, dump_toml, load_config, resolve_scenario, with_overrides
 from common.stats import clean, interval
-from wsn_ugv.shell.files import write_json_atomic
+from wsn_io.files import write_json_atomic
 
 SHORTCUTS = ("delay_mean", "loss")
 # "No cap" for the delay_mean shortcut: the configuration wants a finite cap > eta, and a

@@ -20,8 +20,8 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from netem.trace import write_trace_csv
-from wsn_ugv.shell.files import flatten
+from netem.shell.trace import write_trace_csv
+from wsn_io.files import flatten
 
 
 def write_records(path: Path, records: list[Any], cls: type) -> None:

@@ -18,7 +18,7 @@ import pytest
 
 from common.auth import parse_key
 from tests.ports import free_ports
-from wsn_ugv.shell.keyfiles import KEY_ENV, write_secret
+from wsn_io.keyfiles import KEY_ENV, write_secret
 
 ROOT = Path(__file__).resolve().parents[3]
 

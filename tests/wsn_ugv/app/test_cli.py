@@ -175,9 +175,9 @@ def test_missing_subcommand_is_a_usage_error():
 
 # -- commands mounted from other modules -------------------------------------------------
 def _break_the_sensor_module(monkeypatch):
-    """sensor_node.process fails to import, as with a missing dependency: its import of
+    """sensor_node.shell fails to import, as with a missing dependency: its import of
     sensor_node.node raises ImportError."""
-    monkeypatch.delitem(sys.modules, "sensor_node.process", raising=False)
+    monkeypatch.delitem(sys.modules, "sensor_node.shell", raising=False)
     monkeypatch.setitem(sys.modules, "sensor_node.node", None)
 
 
@@ -194,7 +194,7 @@ def test_a_command_whose_module_fails_to_import_is_an_error_with_its_traceback(
     err = capsys.readouterr().err
     assert "Traceback (most recent call last)" in err
     assert "ModuleNotFoundError" in err and "sensor_node.node" in err  # the cause
-    assert "wsn-ugv sensor: error:" in err and "sensor_node.process" in err  # the command
+    assert "wsn-ugv sensor: error:" in err and "sensor_node.shell" in err  # the command
 
 
 def test_a_broken_command_leaves_the_help_and_the_others_working(monkeypatch, capsys):

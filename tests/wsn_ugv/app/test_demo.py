@@ -173,7 +173,7 @@ def test_demo_reports_timing_packets_energy_and_complete_traces(udp_demo):
 def test_demo_live_view_holds_every_series(udp_demo):
     # The live view, read back with rerun's own API: the trajectory and every series,
     # each with one sample per event that produced it.
-    from wsn_ugv.shell.viz import read_rrd
+    from wsn_io.viz import read_rrd
 
     s, run = udp_demo.summary, udp_demo.run
     sensor = json.loads((run / "sensor_summary.json").read_text())
@@ -251,7 +251,7 @@ def test_demo_keeps_timing_and_completes_under_malformed_input(tmp_path):
 @pytest.mark.parametrize("module", ["sensor_node", "base_station"])
 def test_process_exits_cleanly_on_sigterm(tmp_path, module):
     port = 47440 if module == "sensor_node" else 47442
-    from wsn_ugv.shell.keyfiles import write_secret
+    from wsn_io.keyfiles import write_secret
 
     write_secret(tmp_path / "auth.key")
     p = subprocess.Popen(
@@ -295,7 +295,7 @@ def test_bad_flags_give_a_clear_error():
 def test_sensor_and_netem_stop_when_the_base_summary_is_written(tmp_path):
     """`--stop-when FILE` (docker-compose.yml): a file left by an earlier run does not stop
     a new one; the file written during the run stops both, cleanly, within ~0.2 s."""
-    from wsn_ugv.shell.keyfiles import write_secret
+    from wsn_io.keyfiles import write_secret
 
     write_secret(tmp_path / "auth.key")
     flag = tmp_path / "base_summary.json"

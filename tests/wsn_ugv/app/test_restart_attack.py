@@ -28,7 +28,7 @@ from pathlib import Path
 import pytest
 
 from tests.ports import free_ports
-from wsn_ugv.shell.keyfiles import KEY_ENV, write_secret
+from wsn_io.keyfiles import KEY_ENV, write_secret
 
 ROOT = Path(__file__).resolve().parents[3]
 S = 1_000_000_000

@@ -11,8 +11,8 @@ import scipy.stats
 
 from common.config import ConfigError, load_config, resolve_scenario
 from common.system import build_system
-from netem import cli
-from netem.service import link_from_args
+from netem.shell import cli
+from netem.shell.service import link_from_args
 from wsn_ugv.app.sim import VirtualRunner, make_links, simulate
 
 MS = 1_000_000

@@ -225,7 +225,7 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
         sc = resolve_scenario(cfg, args.scenario)
         calls.append((args.seed, args.port_base, args.rerun, sc.cfg["network"]["sc"]["phi"]))
         s = {"J1": 620.0, "J2": 26.0, "J4": 99.0, "completed": True, "J1_true": 900.0,
-             # What the demo's summary.json says of the host (wsn_ugv.shell.hostprobe).
+             # What the demo's summary.json says of the host (wsn_io.hostprobe).
              "netem_added_error_us": {"p99": 120.0}, "lateness_ms": {"p99": 0.09},
              "host": {"netem": {"timer_wake_us": {"p99": 80.0}, "steal_percent": 0.5,
                                 "stalls": {"count": 1}},

@@ -1,11 +1,12 @@
 """``wsn-ugv netem`` / ``python -m netem``: both ports of the netem engine behind one set of
-flags, dispatched on ``--transport`` (udp: :mod:`netem.proxy`, zenoh: :mod:`netem.zenoh_relay`)."""
+flags, dispatched on ``--transport`` (udp: :mod:`netem.shell.proxy`, zenoh:
+:mod:`netem.shell.zenoh_relay`)."""
 
 from __future__ import annotations
 
 import argparse
 
-from netem import proxy, zenoh_relay
+from netem.shell import proxy, zenoh_relay
 
 __all__ = ["add_arguments", "run", "main"]
 
@@ -17,7 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     tr = parser.add_argument_group(
         "transport",
         "udp (default): the modes above. zenoh: relay wsn/ugv/<robot>/raw/{measurement,control}\n"
-        "to wsn/ugv/<robot>/{measurement,control} through the same models (netem/zenoh_relay.py).",
+        "to wsn/ugv/<robot>/{measurement,control} through the same models "
+        "(netem/shell/zenoh_relay.py).",
     )
     tr.add_argument("--transport", choices=("udp", "zenoh"), default="udp",
                     help="what to relay: UDP datagrams or Zenoh samples (default udp)")

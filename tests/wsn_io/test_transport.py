@@ -1,4 +1,4 @@
-"""wsn_ugv.shell.transport: UDP and Zenoh datagram transports, on loopback only."""
+"""wsn_io.transport: UDP and Zenoh datagram transports, on loopback only."""
 
 import argparse
 import asyncio
@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from tests.ports import mesh_ports
-from wsn_ugv.shell.hostprobe import HostProbe
-from wsn_ugv.shell.transport import (
+from wsn_io.hostprobe import HostProbe
+from wsn_io.transport import (
     DEFAULT_PORTS,
     KEY_PREFIX,
     UdpTransport,
@@ -356,7 +356,7 @@ def test_zenoh_raw_keys_bypass_receivers():
 _CHILD = r"""
 import asyncio, sys, threading, time
 sys.path.insert(0, {root!r})
-from wsn_ugv.shell.transport import ZenohSettings, ZenohTransport
+from wsn_io.transport import ZenohSettings, ZenohTransport
 ports = {ports!r}
 async def main():
     loop = asyncio.get_running_loop()
@@ -495,7 +495,7 @@ def test_udp_handler_failure_does_not_lose_the_rest_of_the_batch():
     import asyncio as _asyncio
     import socket as _socket
 
-    from wsn_ugv.shell.transport import UdpTransport
+    from wsn_io.transport import UdpTransport
 
     async def main():
         loop = _asyncio.get_running_loop()

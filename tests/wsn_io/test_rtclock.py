@@ -1,4 +1,4 @@
-"""wsn_ugv.shell.rtclock: absolute-deadline timers and the stall monitor (short wall-clock runs)."""
+"""wsn_io.rtclock: absolute-deadline timers and the stall monitor (short wall-clock runs)."""
 
 import asyncio
 import sys
@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from wsn_ugv.shell.hostprobe import HostProbe
-from wsn_ugv.shell.rtclock import (
+from wsn_io.hostprobe import HostProbe
+from wsn_io.rtclock import (
     AbsTimer,
     DeadlineTimer,
     StallMonitor,

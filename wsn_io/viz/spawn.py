@@ -8,7 +8,7 @@ import socket
 import sys
 from pathlib import Path
 
-from wsn_ugv.shell.viz.flags import DEFAULT_BIND, DEFAULT_VIEWER_PORT
+from wsn_io.viz.flags import DEFAULT_BIND, DEFAULT_VIEWER_PORT
 
 
 def url_host(bind: str) -> str:

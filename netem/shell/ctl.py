@@ -18,7 +18,7 @@ import sys
 from typing import Any
 
 from common.limits import MAX_UDP_PAYLOAD
-from wsn_ugv.shell.args import (
+from wsn_io.args import (
     cap_arg,
     delay_trace_arg,
     dest_addr_arg,
@@ -28,7 +28,7 @@ from wsn_ugv.shell.args import (
     seconds_arg,
     unit_prob_arg,
 )
-from wsn_ugv.shell.keyfiles import token_from_args
+from wsn_io.keyfiles import token_from_args
 
 __all__ = ["add_arguments", "run", "request"]
 
@@ -64,7 +64,8 @@ def request(
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the netem-ctl flags to ``parser`` (for ``python -m netem.ctl``/``wsn-ugv netem-ctl``)."""
+    """Add the netem-ctl flags to ``parser`` (``python -m netem.shell.ctl``, ``wsn-ugv
+    netem-ctl``)."""
     parser.description = (
         "Change a running netem proxy's delay (eq. (2)), loss (eqs. (3)-(4)), burst loss, "
         "duplication or delay trace without a restart, or print its statistics. Changes "
@@ -142,8 +143,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``python -m netem.ctl``."""
-    parser = argparse.ArgumentParser(prog="python -m netem.ctl")
+    """Entry point of ``python -m netem.shell.ctl``."""
+    parser = argparse.ArgumentParser(prog="python -m netem.shell.ctl")
     add_arguments(parser)
     return run(parser.parse_args(argv))
 

@@ -1,4 +1,4 @@
-"""wsn_ugv.shell.viz: the Rerun live view (argument parsing, the sink, .rrd round trips)."""
+"""wsn_io.viz: the Rerun live view (argument parsing, the sink, .rrd round trips)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wsn_ugv.shell import viz
+from wsn_io import viz
 
 N = 2
 N_SLOTS, N_SAMPLES, N_STEPS = 50, 25, 20

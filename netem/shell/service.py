@@ -2,10 +2,10 @@
 timer, the control endpoint, the trace and the statistics.
 
 :class:`NetemService` drives a sans-IO :class:`netem.engine.NetemEngine` on the running
-asyncio loop.  A port (:mod:`netem.proxy` for UDP, :mod:`netem.zenoh_relay` for Zenoh) hands
-it each arriving datagram with its arrival time and gives it one send function per
+asyncio loop.  A port (:mod:`netem.shell.proxy` for UDP, :mod:`netem.shell.zenoh_relay` for
+Zenoh) hands it each arriving datagram with its arrival time and gives it one send function per
 direction; the service does the rest.  One re-armed kernel timer (a timerfd with an absolute
-deadline, :class:`wsn_ugv.shell.rtclock.AbsTimer`) covers the earliest release of all links.
+deadline, :class:`wsn_io.rtclock.AbsTimer`) covers the earliest release of all links.
 It wakes ``--release-spin`` before the release and busy-waits the rest, sending in the same
 wake-up whatever comes due within the spin window, so the timer's wake-up jitter up to that
 window never reaches a datagram; the spin is bounded per wake-up (the loop must read) and in
@@ -13,7 +13,7 @@ its share of the time (at high rates there is no idle time to spin in).  A learn
 (``--timer-advance auto``) centres the added error (actual send time - scheduled release) on
 zero.  Where permitted the process runs under SCHED_FIFO with its memory locked.
 
-Beside it a :class:`wsn_ugv.shell.hostprobe.HostProbe` measures the host's own timer on the
+Beside it a :class:`wsn_io.hostprobe.HostProbe` measures the host's own timer on the
 same CPUs under the same policy, so the statistics give the added error beside the host's limit
 in the same run (``host``, ``added_error_over_host_p99``, ``host_limited``), and the sends that
 overlap a host stall apart.  A loop that cannot hold its arrival rate says so on one line and
@@ -45,8 +45,8 @@ from netem.duplicate import Duplication
 from netem.engine import NetemEngine
 from netem.gemodel import GilbertElliottLoss
 from netem.link import Link, PacketRecord, link_for
-from netem.trace import TraceWriter
-from wsn_ugv.shell.args import (
+from netem.shell.trace import TraceWriter
+from wsn_io.args import (
     MAX_ADVANCE_NS,
     advance_arg,
     bind_addr_arg,
@@ -64,10 +64,10 @@ from wsn_ugv.shell.args import (
     threshold_ms_arg,
     unit_prob_arg,
 )
-from wsn_ugv.shell.files import write_json_atomic
-from wsn_ugv.shell.hostprobe import HostProbe, host_limited, host_ratio
-from wsn_ugv.shell.keyfiles import authorize
-from wsn_ugv.shell.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
+from wsn_io.files import write_json_atomic
+from wsn_io.hostprobe import HostProbe, host_limited, host_ratio
+from wsn_io.keyfiles import authorize
+from wsn_io.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
 
 __all__ = [
     "STREAMS", "UsageError", "NetemService", "add_model_arguments", "add_output_arguments",
@@ -212,7 +212,7 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
                      help="pin the proxy (and its host probe) to these CPUs, e.g. '1' or '0,1'")
     out.add_argument("--host-probe", action=argparse.BooleanOptionalAction, default=True,
                      help="measure the host's own timer wake-up lateness beside the proxy, "
-                          "same policy and CPUs (wsn_ugv.shell.hostprobe; default on)")
+                          "same policy and CPUs (wsn_io.hostprobe; default on)")
     out.add_argument("--stall-monitor", action=argparse.BooleanOptionalAction, default=True,
                      help="detect process stalls > 5 ms and report them separately "
                           "(default on)")
@@ -221,12 +221,12 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
                           "(default 5)")
     out.add_argument("--duration", type=positive_seconds_arg, metavar="S",
                      help="exit cleanly after S seconds (default: run until SIGINT/SIGTERM)")
-    from wsn_ugv.shell.lifecycle import add_stop_when_argument
+    from wsn_io.lifecycle import add_stop_when_argument
 
     add_stop_when_argument(out, "checked every 0.2 s")
     out.add_argument("--quiet", action="store_true",
                      help="only the ready line and errors on stderr, no summary")
-    from wsn_ugv.shell.viz import add_rerun_arguments
+    from wsn_io.viz import add_rerun_arguments
 
     add_rerun_arguments(parser)
 
@@ -398,7 +398,7 @@ class NetemService:
             raise ValueError(f"advance must be 'auto' or 0..{MAX_ADVANCE_NS} ns, got {advance!r}")
         self.engine = engine
         self.senders = senders
-        # A RerunSink (wsn_ugv.shell.viz) for packet events; enqueueing costs about a microsecond.
+        # A RerunSink (wsn_io.viz) for packet events; enqueueing costs about a microsecond.
         self.sink = sink
         self.trace = trace
         self.control_sock = control_sock
@@ -464,7 +464,7 @@ class NetemService:
         self.send_errors = 0
         self.recv_errors = 0
         self.control_requests = 0
-        # With a token, control requests without it are refused (wsn_ugv.shell.keyfiles).
+        # With a token, control requests without it are refused (wsn_io.keyfiles).
         self.control_token = control_token
         self.control_refused = 0
         self.pending_at_exit = 0
@@ -934,7 +934,7 @@ async def wait_for_stop(
 ) -> None:
     """Until SIGINT/SIGTERM set ``stop``, ``duration`` seconds (--duration) have passed, or
     the ``--stop-when`` file is written."""
-    from wsn_ugv.shell.lifecycle import StopFile
+    from wsn_io.lifecycle import StopFile
 
     waits = [asyncio.ensure_future(stop.wait())]
     if stop_when is not None:

@@ -13,8 +13,8 @@ from base_station.station import BaseStation
 from common.auth import MIN_KEY_LEN
 from sensor_node.node import SensorNode
 from tests.base_station.test_station import _system
-from wsn_ugv.shell.files import next_boot_epoch
-from wsn_ugv.shell.keyfiles import add_key_arguments, key_from_args, read_key_file, write_secret
+from wsn_io.files import next_boot_epoch
+from wsn_io.keyfiles import add_key_arguments, key_from_args, read_key_file, write_secret
 
 HEX = bytes(range(1, 33)).hex()
 

@@ -1,4 +1,4 @@
-"""wsn_ugv.shell.hostprobe: the host's timer measured beside a process, in the same run."""
+"""wsn_io.hostprobe: the host's timer measured beside a process, in the same run."""
 
 import json
 import os
@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from wsn_ugv.shell.hostprobe import (
+from wsn_io.hostprobe import (
     HostProbe,
     _percentile_us,
     apply_realtime,
@@ -70,7 +70,7 @@ def test_probe_runs_on_the_callers_cpus_and_one_fifo_level_above():
     behind the caller's own work and report it as the host's)."""
     code = r"""
 import json, os, sys, time
-from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime
+from wsn_io.hostprobe import HostProbe, apply_realtime
 cpus = {sorted(os.sched_getaffinity(0))[-1]}
 got = apply_realtime("t", 5 if os.geteuid() == 0 else None, cpus, lock=False)
 p = HostProbe()

@@ -9,8 +9,8 @@ feeds it to the same sans-IO :class:`netem.link.Link` as the UDP proxy (eq. (2) 
 ``wsn/ugv/<id>/measurement`` or ``wsn/ugv/<id>/control``, the keys the receivers subscribe to.
 
 It is the Zenoh port of the same :class:`netem.engine.NetemEngine` as the UDP proxy, driven by
-the same :class:`netem.service.NetemService`: the one re-armed timerfd
-(:class:`~wsn_ugv.shell.rtclock.AbsTimer`) with the learnt ``--timer-advance``, the
+the same :class:`netem.shell.service.NetemService`: the one re-armed timerfd
+(:class:`~wsn_io.rtclock.AbsTimer`) with the learnt ``--timer-advance``, the
 added-error accounting (actual publish time - scheduled release), the stall monitor, the UDP
 ``--control`` endpoint (``netem-ctl`` works unchanged), the trace (header
 ``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate``) and the ``--stats`` JSON.  Only the
@@ -20,11 +20,11 @@ What the receivers see is the model's delay plus the relay's added error plus on
 (relay -> receiver, ~0.1-0.3 ms on loopback); the hop sender -> relay happens before
 ``t_in_ns`` and is not part of the emulated delay.
 
-``python -m netem.zenoh_relay --robot ugv1 --sc-eta 0.02 --sc-phi 0.01 --sc-loss 0.1 ...``, or
+``python -m netem.shell.zenoh_relay --robot ugv1 --sc-eta 0.02 --sc-phi 0.01 --sc-loss 0.1 ...``, or
 ``wsn-ugv netem --transport zenoh ...``.  It prints ``netem: ready {json}`` on stderr when it
 is ready; SIGINT/SIGTERM flush the trace, print and write the statistics, close the Zenoh
 session and exit 0.  Zenoh endpoints: see
-:mod:`wsn_ugv.shell.transport` (default: peer, listening on
+:mod:`wsn_io.transport` (default: peer, listening on
 tcp/127.0.0.1:47447, multicast scouting off).
 """
 
@@ -44,7 +44,7 @@ from netem.delay import ShiftedExponentialDelay
 from netem.engine import NetemEngine
 from netem.link import Link
 from netem.loss import BernoulliLoss
-from netem.service import (
+from netem.shell.service import (
     DEFAULT_SPIN_NS,
     STREAMS,
     NetemService,
@@ -60,10 +60,10 @@ from netem.service import (
     udp_socket,
     wait_for_stop,
 )
-from netem.trace import TraceWriter
-from wsn_ugv.shell.hostprobe import apply_realtime, undo_realtime
-from wsn_ugv.shell.keyfiles import control_token_for
-from wsn_ugv.shell.transport import (
+from netem.shell.trace import TraceWriter
+from wsn_io.hostprobe import apply_realtime, undo_realtime
+from wsn_io.keyfiles import control_token_for
+from wsn_io.transport import (
     ZenohSettings,
     ZenohTransport,
     add_zenoh_arguments,
@@ -76,7 +76,7 @@ from wsn_ugv.shell.transport import (
 
 __all__ = ["ZenohRelay", "add_arguments", "run", "main"]
 
-# Flags of netem/proxy.py's UDP modes, meaningless here (set only when both share a parser).
+# Flags of netem/shell/proxy.py's UDP modes, meaningless here (set only when both share a parser).
 _UDP_FLAGS = ("listen", "forward", "sensor_side", "base_side", "sensor", "base")
 
 
@@ -94,7 +94,7 @@ class ZenohRelay:
     ``models`` maps ``"sc"``/``"ca"`` to ``(delay, loss probability)`` or to a ready
     :class:`netem.link.Link`.  The session opens and the subscribers are declared at
     construction (samples wait until :meth:`start`); the other keyword arguments are those
-    of :class:`netem.service.NetemService`.
+    of :class:`netem.shell.service.NetemService`.
     """
 
     def __init__(
@@ -242,8 +242,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the relay's own flags, ``--robot`` and the ``--zenoh-*`` flags.
 
     The model, seed, trace, stats, control and timer flags are shared with the UDP proxy
-    (:mod:`netem.service`), with the same names and meanings; :mod:`netem.cli` mounts both
-    ports' flags for ``wsn-ugv netem`` / ``python -m netem --transport zenoh``.
+    (:mod:`netem.shell.service`), with the same names and meanings; :mod:`netem.shell.cli` mounts
+    both ports' flags for ``wsn-ugv netem`` / ``python -m netem --transport zenoh``.
     """
     parser.add_argument("--robot", type=_robot_arg, default="ugv1",
                         help="robot id: the keys wsn/ugv/<id>/... (default ugv1)")
@@ -259,7 +259,7 @@ def _robot_arg(text: str) -> str:
 
 async def _amain(args: argparse.Namespace, settings: ZenohSettings,
                  models: dict[str, Link]) -> int:
-    from wsn_ugv.shell.viz import sink_from_args
+    from wsn_io.viz import sink_from_args
 
     loop = asyncio.get_running_loop()
     control = None
@@ -343,9 +343,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m netem.zenoh_relay``: the shared netem flags and the relay's own."""
+    """``python -m netem.shell.zenoh_relay``: the shared netem flags and the relay's own."""
     parser = argparse.ArgumentParser(
-        prog="python -m netem.zenoh_relay",
+        prog="python -m netem.shell.zenoh_relay",
         description=(
             "Zenoh network emulator for one robot: subscribes to wsn/ugv/<id>/raw/{measurement,"
             "control}, applies the shifted-exponential delay (eq. (2)) and Bernoulli loss "

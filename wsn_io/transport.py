@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 from common.limits import validate_robot_id
-from wsn_ugv.shell.sockets import addr_str, drain, send, udp_socket
+from wsn_io.sockets import addr_str, drain, send, udp_socket
 
 _log = logging.getLogger("wsn_ugv.transport")
 

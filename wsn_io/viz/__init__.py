@@ -1,22 +1,22 @@
 """The live view of a wall-clock run in Rerun (rerun-sdk 0.41).
 
-* :mod:`~wsn_ugv.shell.viz.flags`: ``--rerun MODE [ARG]`` and the :class:`RerunSpec`;
-* :mod:`~wsn_ugv.shell.viz.spawn`: servers and a native viewer;
-* :mod:`~wsn_ugv.shell.viz.sink`: :class:`RerunSink`, the control loop's side (enqueue only)
+* :mod:`~wsn_io.viz.flags`: ``--rerun MODE [ARG]`` and the :class:`RerunSpec`;
+* :mod:`~wsn_io.viz.spawn`: servers and a native viewer;
+* :mod:`~wsn_io.viz.sink`: :class:`RerunSink`, the control loop's side (enqueue only)
   and the background thread that logs;
-* :mod:`~wsn_ugv.shell.viz.blueprint`: the entity paths, timelines, styles and the layout;
-* :mod:`~wsn_ugv.shell.viz.rrd`: reading .rrd files back.
+* :mod:`~wsn_io.viz.blueprint`: the entity paths, timelines, styles and the layout;
+* :mod:`~wsn_io.viz.rrd`: reading .rrd files back.
 
 The modes and the entity paths are described in the README ("The live view in Rerun").
 """
 
-from wsn_ugv.shell.viz.blueprint import (
+from wsn_io.viz.blueprint import (
     BLUEPRINT_ROLES,
     ENTITY_PATHS,
     TIMELINES,
     default_blueprint,
 )
-from wsn_ugv.shell.viz.flags import (
+from wsn_io.viz.flags import (
     APP_ID,
     DEFAULT_BIND,
     DEFAULT_CONNECT_URL,
@@ -33,8 +33,8 @@ from wsn_ugv.shell.viz.flags import (
     recording_id_from_args,
     spec_from_args,
 )
-from wsn_ugv.shell.viz.rrd import Row, open_hint, read_blueprint, read_rrd, rrd_stores
-from wsn_ugv.shell.viz.sink import (
+from wsn_io.viz.rrd import Row, open_hint, read_blueprint, read_rrd, rrd_stores
+from wsn_io.viz.sink import (
     COLUMNAR_MIN_ROWS,
     PACKET_DIRECTIONS,
     PACKET_EVENTS,
@@ -49,7 +49,7 @@ from wsn_ugv.shell.viz.sink import (
     StepRecord,
     sink_from_args,
 )
-from wsn_ugv.shell.viz.spawn import check_port_free, free_port, spawn_viewer, url_host
+from wsn_io.viz.spawn import check_port_free, free_port, spawn_viewer, url_host
 
 __all__ = [
     "APP_ID",

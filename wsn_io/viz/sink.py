@@ -22,15 +22,15 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from wsn_ugv.shell.viz.blueprint import BLUEPRINT_ROLES, STYLES, default_blueprint
-from wsn_ugv.shell.viz.flags import (
+from wsn_io.viz.blueprint import BLUEPRINT_ROLES, STYLES, default_blueprint
+from wsn_io.viz.flags import (
     APP_ID,
     ROLES,
     RerunSpec,
     recording_id_from_args,
     spec_from_args,
 )
-from wsn_ugv.shell.viz.spawn import check_port_free, free_port, spawn_viewer, url_host
+from wsn_io.viz.spawn import check_port_free, free_port, spawn_viewer, url_host
 
 PACKET_DIRECTIONS = ("sc", "ca")
 PACKET_EVENTS = {"sent": "DEBUG", "delivered": "INFO", "late": "WARN", "dropped": "WARN"}

@@ -11,10 +11,10 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from wsn_ugv.shell.args import bind_addr_arg, dest_addr_arg
-from wsn_ugv.shell.keyfiles import add_key_arguments
-from wsn_ugv.shell.transport import add_zenoh_arguments
-from wsn_ugv.shell.viz import add_rerun_arguments
+from wsn_io.args import bind_addr_arg, dest_addr_arg
+from wsn_io.keyfiles import add_key_arguments
+from wsn_io.transport import add_zenoh_arguments
+from wsn_io.viz import add_rerun_arguments
 
 # argparse types for an address to bind (port 0 allowed) and one to send to.
 bind_addr = bind_addr_arg
@@ -59,8 +59,8 @@ def add_process_arguments(
 
 
 def add_realtime_arguments(p: argparse.ArgumentParser, rt_default: int | None) -> None:
-    """``--rt-priority``, ``--cpus`` and ``--host-probe`` (wsn_ugv.shell.hostprobe)."""
-    from wsn_ugv.shell.args import cpus_arg, rt_priority_arg
+    """``--rt-priority``, ``--cpus`` and ``--host-probe`` (wsn_io.hostprobe)."""
+    from wsn_io.args import cpus_arg, rt_priority_arg
 
     p.add_argument(
         "--rt-priority",

@@ -38,18 +38,18 @@ from common.auth import auth_status, checkpoint_key, open_file, seal_file
 from common.config import load_config, resolve_scenario, run_t_max
 from common.stats import Reservoir, percentiles_ms
 from common.system import System, build_system
-from wsn_ugv.shell.files import (
+from wsn_io.files import (
     CsvStream,
     flatten,
     next_boot_epoch,
     write_bytes_atomic,
     write_json_atomic,
 )
-from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime, undo_realtime
-from wsn_ugv.shell.keyfiles import key_from_args
-from wsn_ugv.shell.lifecycle import add_process_arguments, run_process
-from wsn_ugv.shell.transport import Transport, make_transport
-from wsn_ugv.shell.viz import sink_from_args
+from wsn_io.hostprobe import HostProbe, apply_realtime, undo_realtime
+from wsn_io.keyfiles import key_from_args
+from wsn_io.lifecycle import add_process_arguments, run_process
+from wsn_io.transport import Transport, make_transport
+from wsn_io.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"

@@ -13,7 +13,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from wsn_ugv.shell.viz.blueprint import TIMELINES
+from wsn_io.viz.blueprint import TIMELINES
 
 
 class Row(NamedTuple):

@@ -4,7 +4,7 @@ Each datagram is timestamped with the kernel's receive time (``SO_TIMESTAMPNS``,
 CLOCK_MONOTONIC; the read's own time only if the stamp is missing or from a stepped clock),
 fed to the sans-IO :class:`netem.engine.NetemEngine` (eq. (2) delay, eqs. (3)-(4) Bernoulli
 loss, section 2.1 of the seed paper) and sent at its release time by
-:class:`netem.service.NetemService`: one re-armed timerfd, a short bounded release spin, a
+:class:`netem.shell.service.NetemService`: one re-armed timerfd, a short bounded release spin, a
 learnt timer advance (``--timer-advance auto``) that centres the added error on zero,
 SCHED_FIFO and mlockall where permitted (``--rt-priority``).  A release that comes due while
 a batch of arrivals is being read is sent from the read loop.  A datagram longer than
@@ -12,8 +12,8 @@ a batch of arrivals is being read is sent from the read loop.  A datagram longer
 
 The proxy's added error is actual send time - scheduled release (``t_in + delay``), recorded
 for every datagram and summarised (p50/p99/max, us) in the shutdown statistics, also with the
-sends that overlap a detected process stall (:class:`wsn_ugv.shell.rtclock.StallMonitor`) or a
-host stall (the host probe, :mod:`wsn_ugv.shell.hostprobe`) left out, beside the host probe's
+sends that overlap a detected process stall (:class:`wsn_io.rtclock.StallMonitor`) or a
+host stall (the host probe, :mod:`wsn_io.hostprobe`) left out, beside the host probe's
 own figures.
 
 Modes
@@ -60,7 +60,7 @@ from typing import Any
 from common.limits import MAX_DATAGRAM
 from netem.engine import NetemEngine
 from netem.link import Link
-from netem.service import (
+from netem.shell.service import (
     NetemService,
     UsageError,
     add_model_arguments,
@@ -75,15 +75,15 @@ from netem.service import (
     udp_socket,
     wait_for_stop,
 )
-from netem.trace import TraceWriter
-from wsn_ugv.shell.args import (
+from netem.shell.trace import TraceWriter
+from wsn_io.args import (
     bind_addr_arg,
     dest_addr_arg,
     name_arg,
     parse_addr,
 )
-from wsn_ugv.shell.hostprobe import apply_realtime, undo_realtime
-from wsn_ugv.shell.keyfiles import control_token_for
+from wsn_io.hostprobe import apply_realtime, undo_realtime
+from wsn_io.keyfiles import control_token_for
 
 __all__ = ["add_arguments", "run", "NetemProxy", "LinkSpec", "parse_addr"]
 
@@ -110,7 +110,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "  python -m netem --sensor-side :9000 --base-side :9010 --sensor :9001 --base :9011 \\\n"
         "      --sc-eta 0.02 --sc-phi 0.01 --sc-loss 0.1 --ca-eta 0.02 --ca-phi 0.01 \\\n"
         "      --ca-loss 0.3 --cap 0.19 --seed 1 --control :9100\n"
-        "  python -m netem.ctl --control :9100 --direction sc --loss 0.3 --eta 0.05\n"
+        "  python -m netem.shell.ctl --control :9100 --direction sc --loss 0.3 --eta 0.05\n"
     )
     single = parser.add_argument_group("single-link mode")
     single.add_argument("--listen", type=bind_addr_arg, metavar="HOST:PORT",
@@ -176,7 +176,7 @@ class NetemProxy:
     """The UDP port: reads each link's socket into a :class:`NetemService` on the running
     loop, which sends the released datagrams from the link's out socket.
 
-    The keyword arguments are those of :class:`netem.service.NetemService`.
+    The keyword arguments are those of :class:`netem.shell.service.NetemService`.
     """
 
     def __init__(self, links: list[LinkSpec], **kw: Any) -> None:
@@ -341,7 +341,7 @@ async def _amain(args: argparse.Namespace, plan: _Plan, links: dict[str, Link]) 
     realtime = apply_realtime("netem", args.rt_priority, args.cpus)
     rt = realtime["rt_priority"]
 
-    from wsn_ugv.shell.viz import sink_from_args
+    from wsn_io.viz import sink_from_args
 
     sink = sink_from_args(args, "netem")
     stop = asyncio.Event()

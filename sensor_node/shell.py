@@ -1,6 +1,6 @@
 """`wsn-ugv sensor`: the sensor node as an asyncio process on the wall clock.
 
-The shell owns the transport (a UDP socket or a Zenoh session, wsn_ugv/shell/transport.py)
+The shell owns the transport (a UDP socket or a Zenoh session, wsn_io/transport.py)
 and the clock; the :class:`SensorNode` owns everything else. Slot s is due at
 ``start + s T`` on CLOCK_MONOTONIC (absolute deadlines, so lateness never accumulates).
 The shell waits on a timerfd armed with the absolute deadline and spins the last
@@ -35,18 +35,18 @@ from common.config import load_config, resolve_scenario, run_t_max
 from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from sensor_node.node import SampleRecord, SensorNode, SlotRecord
-from wsn_ugv.shell.files import CsvStream, flatten, next_boot_epoch, write_json_atomic
-from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime, host_ratio, undo_realtime
-from wsn_ugv.shell.keyfiles import key_from_args
-from wsn_ugv.shell.lifecycle import (
+from wsn_io.files import CsvStream, flatten, next_boot_epoch, write_json_atomic
+from wsn_io.hostprobe import HostProbe, apply_realtime, host_ratio, undo_realtime
+from wsn_io.keyfiles import key_from_args
+from wsn_io.lifecycle import (
     StopFile,
     add_process_arguments,
     add_stop_when_argument,
     run_process,
 )
-from wsn_ugv.shell.rtclock import DeadlineTimer, StallMonitor
-from wsn_ugv.shell.transport import make_transport
-from wsn_ugv.shell.viz import sink_from_args
+from wsn_io.rtclock import DeadlineTimer, StallMonitor
+from wsn_io.transport import make_transport
+from wsn_io.viz import sink_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:47100"
 DEFAULT_PEER = "127.0.0.1:47101"
