@@ -21,6 +21,7 @@ COPY common ./common
 COPY sensor_node ./sensor_node
 COPY base_station ./base_station
 COPY netem ./netem
+COPY wsn_io ./wsn_io
 COPY wsn_ugv ./wsn_ugv
 COPY pyproject.toml wheelhouse/project/*.whl /wheelhouse/project/
 # The viewer collects anonymous usage data by default; a demo image should not.
