@@ -4,15 +4,25 @@ Prints the figures and writes them as JSON (default benchmarks/results/sim.json)
 The baseline, measured in the same run, is scenario b (the plain time-triggered
 loop with no filter and no network), so the cost of the TVDRKF, the planning and
 the network models shows as a ratio that does not depend on the machine's speed.
+
+``--against REV``: the same runs of this checkout and of revision REV (a temporary git
+worktree, imported ahead of the installed package), interleaved seed by seed in two
+long-lived worker processes so that host noise hits both alike; then ``table1 --runs 20``
+of each, alternately. Both are driven through what every revision has: the virtual
+runner (``VirtualRunner(system, seed).run()``) and ``python -m wsn_ugv table1``. Prints
+the medians and p99s per run and the ratio REV / this; JSON (default
+benchmarks/results/sim_against_REV.json).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -82,12 +92,188 @@ def time_codec(n: int = 20000) -> dict:
     }
 
 
+REPO = Path(__file__).resolve().parents[1]
+
+# A worker: one revision's tree first on sys.path; reads "scenario seed" lines, answers
+# with the run's wall time and its indexes (so that the two revisions can be compared).
+_WORKER = """
+import json, sys, time
+from common.config import load_config, resolve_scenario
+from common.system import build_system
+from wsn_ugv.app.sim import VirtualRunner
+import wsn_ugv.app.sim as sim
+systems = {}
+print(json.dumps({"sim": sim.__file__}), flush=True)
+for line in sys.stdin:
+    name, seed = line.split()
+    system = systems.get(name)
+    if system is None:
+        system = systems[name] = build_system(resolve_scenario(load_config(), name))
+        VirtualRunner(system, 0).run()  # warm the gain cache and imports
+    r = VirtualRunner(system, int(seed))
+    t = time.perf_counter()
+    res = r.run()
+    dt = time.perf_counter() - t
+    print(json.dumps({"s": dt, "J1": res.costs.J1, "J4": res.costs.J4}), flush=True)
+"""
+
+
+class _Worker:
+    """A long-lived interpreter importing one revision's tree."""
+
+    def __init__(self, tree: Path) -> None:
+        env = dict(os.environ, PYTHONPATH=str(tree))
+        self.p = subprocess.Popen(
+            [sys.executable, "-c", _WORKER], cwd=tree, env=env, text=True,
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        )
+        hello = json.loads(self._line())
+        if not Path(hello["sim"]).resolve().is_relative_to(tree.resolve()):
+            raise RuntimeError(f"worker for {tree} imported {hello['sim']}")
+
+    def _line(self) -> str:
+        assert self.p.stdout is not None
+        line = self.p.stdout.readline()
+        if not line:
+            raise RuntimeError("benchmark worker died")
+        return line
+
+    def run(self, name: str, seed: int) -> dict:
+        assert self.p.stdin is not None
+        self.p.stdin.write(f"{name} {seed}\n")
+        self.p.stdin.flush()
+        return json.loads(self._line())
+
+    def close(self) -> None:
+        assert self.p.stdin is not None
+        self.p.stdin.close()
+        self.p.wait(timeout=60)
+
+
+def _stats(ts: list[float]) -> dict:
+    return {
+        "median_ms": 1e3 * statistics.median(ts),
+        "p99_ms": 1e3 * float(np.percentile(ts, 99)),
+        "runs": len(ts),
+    }
+
+
+def _table1_s(tree: Path) -> float:
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    t = time.perf_counter()
+    subprocess.run(
+        [sys.executable, "-m", "wsn_ugv", "table1", "--runs", "20", "--quiet"],
+        cwd=tree, env=env, check=True, stdout=subprocess.DEVNULL,
+    )
+    return time.perf_counter() - t
+
+
+def against(rev: str, seeds: int, scenarios: list[str], table1_repeats: int, out_json: str) -> int:
+    """This checkout against ``rev``, interleaved (see the module docstring)."""
+    sha = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--short", rev], check=True, text=True,
+        capture_output=True,
+    ).stdout.strip()
+    head = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], check=True, text=True,
+        capture_output=True,
+    ).stdout.strip()
+    dirty = bool(subprocess.run(
+        ["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
+        check=True, text=True, capture_output=True,
+    ).stdout.strip())
+    tmp = Path(tempfile.mkdtemp(prefix=f"bench-{sha}-"))
+    base_tree = tmp / "tree"
+    subprocess.run(
+        ["git", "-C", str(REPO), "worktree", "add", "--detach", "--quiet", str(base_tree), sha],
+        check=True,
+    )
+    out: dict = {
+        "against": sha, "head": head + ("+dirty" if dirty else ""), "seeds": seeds,
+        "cpu_count": os.cpu_count(), "scenarios": {},
+    }
+    workers: dict[str, _Worker] = {}
+    try:
+        workers = {"base": _Worker(base_tree), "head": _Worker(REPO)}
+        for name in scenarios:
+            ts: dict[str, list[float]] = {"base": [], "head": []}
+            same = True
+            for seed in range(1, seeds + 1):
+                # Alternate which goes first, so neither always runs on a warmer cache.
+                order = ("base", "head") if seed % 2 else ("head", "base")
+                res = {w: workers[w].run(name, seed) for w in order}
+                for w in order:
+                    ts[w].append(res[w]["s"])
+                same &= all(
+                    _close(res["base"][k], res["head"][k]) for k in ("J1", "J4")
+                )
+            row = {w: _stats(v) for w, v in ts.items()}
+            row["speedup_median"] = row["base"]["median_ms"] / row["head"]["median_ms"]
+            row["speedup_p99"] = row["base"]["p99_ms"] / row["head"]["p99_ms"]
+            row["same_indexes"] = same
+            out["scenarios"][name] = row
+            print(
+                f"scenario {name:5s}: {sha} median {row['base']['median_ms']:6.1f} ms p99 "
+                f"{row['base']['p99_ms']:6.1f} ms | {head} median {row['head']['median_ms']:6.1f}"
+                f" ms p99 {row['head']['p99_ms']:6.1f} ms | {row['speedup_median']:.2f}x "
+                f"(p99 {row['speedup_p99']:.2f}x){'' if same else ', INDEXES DIFFER'}",
+                flush=True,
+            )
+        for w in workers.values():
+            w.close()
+        workers = {}
+        if table1_repeats > 0:
+            tt: dict[str, list[float]] = {"base": [], "head": []}
+            for i in range(table1_repeats):
+                order = ("base", "head") if i % 2 == 0 else ("head", "base")
+                for w in order:
+                    tt[w].append(_table1_s(base_tree if w == "base" else REPO))
+            t1 = {w: {"median_s": statistics.median(v), "all_s": v} for w, v in tt.items()}
+            t1["speedup"] = t1["base"]["median_s"] / t1["head"]["median_s"]
+            out["table1_runs20"] = t1
+            print(
+                f"table1 --runs 20 (wall, incl. start-up, median of {table1_repeats}): {sha} "
+                f"{t1['base']['median_s']:.2f} s | {head} {t1['head']['median_s']:.2f} s | "
+                f"{t1['speedup']:.2f}x",
+                flush=True,
+            )
+    finally:
+        for w in workers.values():
+            w.p.kill()
+        subprocess.run(
+            ["git", "-C", str(REPO), "worktree", "remove", "--force", str(base_tree)], check=False
+        )
+        subprocess.run(["rm", "-rf", str(tmp)], check=False)
+    out_json = out_json or f"benchmarks/results/sim_against_{sha}.json"
+    write_json_atomic(out_json, out)
+    print(f"wrote {out_json}")
+    return 0
+
+
+def _close(a: float | None, b: float | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return abs(a - b) <= 1e-9 * max(abs(a), abs(b), 1e-12)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=30)
-    ap.add_argument("--json", default="benchmarks/results/sim.json")
+    ap.add_argument("--json", default=None, help="default benchmarks/results/sim.json, or "
+                    "sim_against_REV.json with --against")
     ap.add_argument("--no-table1", action="store_true")
+    ap.add_argument("--against", metavar="REV", default=None,
+                    help="also run revision REV (a temporary worktree), interleaved")
+    ap.add_argument("--scenarios", default="b,a,c,c_net,d,e", help="with --against")
+    ap.add_argument("--table1-repeats", type=int, default=3,
+                    help="with --against: table1 --runs 20 of each revision, alternately")
     a = ap.parse_args()
+    if a.against:
+        return against(
+            a.against, a.seeds, a.scenarios.split(","),
+            0 if a.no_table1 else a.table1_repeats, a.json,
+        )
+    a.json = a.json or "benchmarks/results/sim.json"
     out: dict = {"scenarios": {}, "cpu_count": os.cpu_count()}
     for name in ("b", "a", "c", "c_net", "d", "e"):
         out["scenarios"][name] = r = time_scenario(name, a.seeds)
