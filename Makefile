@@ -29,7 +29,8 @@ $(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock \
 	$(PY) -m venv $(VENV) && \
 	$(BIN)/pip install -q --disable-pip-version-check --require-hashes \
 	    -r requirements-bootstrap.lock && \
-	$(UV) pip sync -q --python $(BIN)/python --require-hashes requirements.lock && \
+	$(UV) pip sync -q --python $(BIN)/python --require-hashes --compile-bytecode \
+	    requirements.lock && \
 	rm -rf *.egg-info examples/*/*.egg-info && \
 	$(UV) pip install -q --python $(BIN)/python --no-deps --no-build-isolation -e . && \
 	$(UV) pip install -q --python $(BIN)/python --no-deps --no-build-isolation \
