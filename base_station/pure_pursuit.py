@@ -36,15 +36,22 @@ def body_velocity(w_r: float, w_l: float, r: float, l: float) -> tuple[float, fl
 
 def odometry_step(pose: Pose, w_r: float, w_l: float, r: float, l: float, dt: float) -> Pose:
     """Eqs. (32)-(34), with the step dt (the paper's NT)."""
-    v, om = body_velocity(w_r, w_l, r, l)
+    # Plain floats (the speeds often come as numpy scalars, whose arithmetic is several
+    # times slower); the same operations as body_velocity, inline.
+    v_r, v_l = float(w_r) * r, float(w_l) * r
+    v, om = (v_r + v_l) / 2.0, (v_r - v_l) / l
     th = pose.theta + om * dt
     return Pose(pose.x + v * dt * math.cos(th), pose.y + v * dt * math.sin(th), th)
 
 
 def curvature(pose: Pose, target: np.ndarray) -> float:
     """Eq. (29): k-bar = 2 [(y_ref - y) cos(theta) - (x_ref - x) sin(theta)] / L^2."""
-    dx = float(target[0]) - pose.x
-    dy = float(target[1]) - pose.y
+    return _curvature_xy(pose, float(target[0]), float(target[1]))
+
+
+def _curvature_xy(pose: Pose, tx: float, ty: float) -> float:
+    dx = tx - pose.x
+    dy = ty - pose.y
     L2 = dx * dx + dy * dy
     if L2 <= 1e-18:
         return 0.0
@@ -128,12 +135,16 @@ class PurePursuit:
     def step(self, pose: Pose, progress: float) -> PursuitOutput:
         """From the odometry pose: the target at one LAD, k-bar (29), omega (30) and the
         wheel references (35); zero references once within goal_tolerance of the end."""
-        s = self.path.project(pose.xy(), progress, progress + self.lad + self.search_slack)
+        path = self.path
+        s = path.project((pose.x, pose.y), progress, progress + self.lad + self.search_slack)
         s = max(s, progress)
-        if s >= self.path.length - self.goal_tolerance:
-            return PursuitOutput(0.0, 0.0, s, self.path.end.copy(), True)
-        target = self.path.point_at(s + self.lad)
-        k = curvature(pose, target)
+        if s >= path.length - self.goal_tolerance:
+            return PursuitOutput(0.0, 0.0, s, path.end.copy(), True)
+        # The target as plain floats for (29) (the same arithmetic as point_at and
+        # curvature, without numpy's per-call cost on two numbers).
+        tx, ty = path.point_xy(s + self.lad)
+        target = np.array([tx, ty])
+        k = _curvature_xy(pose, tx, ty)
         if self.turn_when_behind:
             k = behind_curvature(pose, target, k)
         if self.max_curvature is not None:

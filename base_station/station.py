@@ -749,7 +749,7 @@ class BaseStation:
             k, y, pose, prev.progress, prev.ctrl, prev.done
         )
         self._last_y = y
-        plan = np.clip(actions, -self.u_max, self.u_max)
+        plan = np.minimum(np.maximum(actions, -self.u_max), self.u_max)
         self.committed = Committed(k, pose, progress, ctrl, None, done)
         self._record(k, pose, done)
         return (
@@ -910,7 +910,7 @@ class BaseStation:
         # The disturbance states evolve on their own, so d-hat needs no inputs:
         # d_pred[i] = C-bar A^i x, one product with rows precomputed at start-up.
         d_pred = self._d_rows @ x
-        first = np.clip(actions - d_pred[:N, None], -self.u_max, self.u_max)
+        first = np.minimum(np.maximum(actions - d_pred[:N, None], -self.u_max), self.u_max)
         D = min(self._start_slots(), N)
         if D:
             first[:D] = self._expected(k, D)
@@ -948,26 +948,32 @@ class BaseStation:
         expected = self._expected(k, D)
         plan = np.empty((h * N, 2))
         plan[:N] = first
-        u_first = np.clip(actions[0] - d_pred[0], -self.u_max, self.u_max)
+        u_max = self.u_max
+        u_first = np.minimum(np.maximum(actions[0] - d_pred[0], -u_max), u_max)
         pose, progress, ctrl, done = c.pose, c.progress, c.ctrl, c.done
         xp = c.x
+        d_col = d_pred[:, None]
+        predict, advance, track = kf.predict, self._advance, self._track
         for j in range(1, h):
             lo, hi = j * N, (j + 1) * N
             if j >= h - self.brake:
                 # The plan ends at rest: only the disturbance compensation, so that the
                 # wheels stop within a few motor time constants and a buffer that runs
                 # dry holds the robot still instead of driving it on.
-                plan[lo:] = np.clip(-d_pred[lo:, None], -self.u_max, self.u_max)
+                plan[lo:] = np.minimum(np.maximum(-d_col[lo:], -u_max), u_max)
                 break
-            xs_f = kf.predict(xp, plan[lo - N : lo])
+            xs_f = predict(xp, plan[lo - N : lo])
             xp = xs_f[-1]
-            pose, progress, ctrl, acts, _, done = self._advance(
+            pose, progress, ctrl, acts, _, done = advance(
                 k + j, xp[:2], pose, progress, ctrl, done, xs_f[1:, :2]
             )
-            plan[lo:hi] = np.clip(acts - d_pred[lo:hi, None], -self.u_max, self.u_max)
+            seg = plan[lo:hi]
+            np.subtract(acts, d_col[lo:hi], out=seg)
+            np.maximum(seg, -u_max, out=seg)
+            np.minimum(seg, u_max, out=seg)
             if lo < D:
                 plan[lo : min(hi, D)] = expected[lo : min(hi, D)]
-            ctrl = self._track(ctrl, acts, d_pred[lo:hi, None], plan[lo:hi])
+            ctrl = track(ctrl, acts, d_col[lo:hi], seg)
         return plan, u_first, float(d_pred[0])
 
     def _track(
@@ -984,14 +990,29 @@ class BaseStation:
         controller.windup_bound (the paper's loop keeps that wind-up and is tuned with
         it) and tracked beyond it.
         """
+        # The usual case, nothing to track, decided on plain floats: numpy's per-call
+        # overhead dwarfs the arithmetic on a few entries (the same operations, in the
+        # same order, as the array expressions below).
+        u_max, band, bound = self.u_max, self.track_band, self.windup_bound
+        d_full = np.broadcast_to(d, actions.shape) if d.shape != (actions.shape[0], 1) else d
+        for a_row, d_row, p_row in zip(
+            actions.tolist(), d_full.tolist(), played.tolist(), strict=True
+        ):
+            if len(d_row) == 1:
+                d_row = d_row * len(a_row)
+            if any(
+                abs(p - min(max(a - dd, -u_max), u_max)) - band > 0.0 or abs(a - dd) - bound > 0.0
+                for a, dd, p in zip(a_row, d_row, p_row, strict=True)
+            ):
+                break
+        else:
+            return ctrl
         want = actions - d
         # What was played against what this controller would have played: only the
         # excess over controller.track_band is tracked.
-        other = played - np.minimum(np.maximum(want, -self.u_max), self.u_max)
-        excess = np.abs(other) - self.track_band
-        big = np.abs(want) - self.windup_bound
-        if excess.max() <= 0.0 and big.max() <= 0.0:
-            return ctrl  # the usual case: nothing to track
+        other = played - np.minimum(np.maximum(want, -u_max), u_max)
+        excess = np.abs(other) - band
+        big = np.abs(want) - bound
         miss = np.sign(other) * np.maximum(excess, 0.0)
         # Clipping: wind-up is allowed up to controller.windup_bound.
         miss -= np.sign(want) * np.maximum(big, 0.0)

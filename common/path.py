@@ -35,7 +35,7 @@ class Path:
             raise ValueError("path has repeated consecutive points")
         return cls(points=p, s=np.concatenate([[0.0], np.cumsum(seg)]))
 
-    @property
+    @functools.cached_property
     def length(self) -> float:
         """Total arc length, metres."""
         return float(self.s[-1])
@@ -69,7 +69,27 @@ class Path:
         L = self.s[i + 1] - self.s[i]
         return a + (b - a) * ((s - self.s[i]) / L)
 
-    def project(self, p: np.ndarray, s_min: float = 0.0, s_max: float | None = None) -> float:
+    def point_xy(self, s: float) -> tuple[float, float]:
+        """:meth:`point_at` (extended past the end) as two floats: the same arithmetic,
+        without numpy's per-call cost, for Pure Pursuit's every planned step."""
+        s_list = self._s_list
+        if s <= 0:
+            i = 0
+        elif s >= self.length:
+            i = len(s_list) - 2
+        else:
+            i = bisect.bisect_right(s_list, s) - 1
+        s0, _, ax, ay, dx, dy = self._segments[i]
+        f = (s - s0) / (s_list[i + 1] - s0)
+        return ax + dx * f, ay + dy * f
+
+    @functools.cached_property
+    def _s_list(self) -> list[float]:
+        return [float(v) for v in self.s]
+
+    def project(
+        self, p: np.ndarray | tuple[float, float], s_min: float = 0.0, s_max: float | None = None
+    ) -> float:
         """Arc length of the point of the path nearest to p, searched within [s_min, s_max].
 
         The window keeps Pure Pursuit's progress monotone, so that the nearest point
