@@ -194,6 +194,8 @@ class DualRateController:
             self._Phi[:, j] = np.concatenate([nxt.g1[:, 0], nxt.g2[:, 0]])
             self._Psi[:, j] = out[:, 0]
         self._L = tracking_gain(self._Phi[:, : n1 + n2], self._Psi[:, : n1 + n2])
+        # step() takes both maps in one product.
+        self._PhiPsi = np.vstack([self._Phi, self._Psi])
 
     def track(self, nxt: ControllerState, miss: np.ndarray) -> ControllerState:
         """The state after a period whose N actions were changed by ``miss`` (N x n_ch).
@@ -232,8 +234,9 @@ class DualRateController:
         z[:n1] = state.g1
         z[n1 : n1 + n2] = state.g2
         z[n1 + n2] = e
-        nxt = self._Phi @ z
-        return self._Psi @ z, ControllerState(nxt[: self._n1], nxt[self._n1 :])
+        r = self._PhiPsi @ z
+        n = n1 + n2
+        return r[n:], ControllerState(r[:n1], r[n1:n])
 
 
 def tracking_gain(Phi: np.ndarray, Psi: np.ndarray, r: float = 1.0) -> np.ndarray:

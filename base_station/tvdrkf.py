@@ -74,6 +74,11 @@ class TVDRKF:
         store = {} if cache is None else cache.setdefault(key, {})
         self._gains: dict[int, np.ndarray] = store.setdefault("K", {})
         self._covs: dict[int, np.ndarray] = store.setdefault("M", {})
+        # The prediction's stacked maps per horizon length (see predict), shared like the
+        # gains; they depend on A and B only.
+        lifts = {} if cache is None else cache.setdefault(("predict", model.A.tobytes(),
+                                                            model.B.tobytes()), {})
+        self._lifts: dict[int, tuple[np.ndarray, np.ndarray]] = lifts
 
     def lifted_We(self, Nbar: int) -> np.ndarray:
         """W_e of (19) for the filter's W, plus the motor process noise over N-bar steps."""
@@ -147,11 +152,15 @@ class TVDRKF:
         """
         A, B = self.model.A, self.model.B
         u = np.asarray(u, dtype=float)
-        out = np.empty((u.shape[0] + 1, x.shape[0]))
+        L = u.shape[0]
+        out = np.empty((L + 1, x.shape[0]))
         out[0] = x
         if d_scale is None:
-            for i in range(u.shape[0]):
-                out[i + 1] = A @ out[i] + B @ u[i]
+            # All L states at once, x(k+l) = A^l x + sum_c A^(l-1-c) B u_c, from the
+            # stacked maps of :meth:`_lift`: two products instead of 2 L (the recursion's
+            # sum in another order: the last bits differ).
+            P, G = self._lift(L)
+            out[1:] = (P @ x + G @ u.reshape(-1)).reshape(L, -1)
             return out
         nw = self.model.C.shape[0]
         for i in range(u.shape[0]):
@@ -161,6 +170,27 @@ class TVDRKF:
                 Ai[:nw, nw:] *= d_scale[i]
             out[i + 1] = Ai @ out[i] + B @ u[i]
         return out
+
+    def _lift(self, L: int) -> tuple[np.ndarray, np.ndarray]:
+        """(P, G) with P = [A; A^2; ...; A^L] (L n x n) and G the block lower-triangular
+        (L n x L m) map of the inputs, G[l, c] = A^(l-c) B for c <= l: eq. (20) over L
+        steps as one linear map, cached per L."""
+        hit = self._lifts.get(L)
+        if hit is not None:
+            return hit
+        A, B = self.model.A, self.model.B
+        n, m = B.shape
+        powers = [np.eye(n)]
+        for _ in range(L):
+            powers.append(A @ powers[-1])
+        P = np.vstack(powers[1:])
+        AB = [p @ B for p in powers[:L]]
+        G = np.zeros((L * n, L * m))
+        for i in range(L):
+            for c in range(i + 1):
+                G[i * n : (i + 1) * n, c * m : (c + 1) * m] = AB[i - c]
+        self._lifts[L] = (P, G)
+        return P, G
 
     def output(self, x: np.ndarray) -> np.ndarray:
         """Eq. (21), first line: the estimated wheel speeds C x."""
