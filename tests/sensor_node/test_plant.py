@@ -163,3 +163,45 @@ def test_sample_reports_the_truth():
 def test_substeps_must_be_positive():
     with pytest.raises(ValueError):
         make(substeps=0)
+
+
+def _reference_step(w0, u, pose, substeps=20):
+    """One T by the definition: the exact speeds at the substep ends, their trapezoid mean,
+    the exact arc per substep and its small-angle limit below 1e-9 rad (plain floats)."""
+    a, b = motor_model(K, TAU, T).substep(T / substeps)
+    h = T / substeps
+    x, y, th = pose
+    ss = [b / (1.0 - a) * ui for ui in u]
+    ws = [[a**j * w + (1 - a**j) * s for w, s in zip(w0, ss, strict=True)]
+          for j in range(substeps + 1)]
+    for j in range(substeps):
+        wr, wl = ((p + q) / 2 for p, q in zip(ws[j], ws[j + 1], strict=True))
+        v, om = R * (wr + wl) / 2, R * (wr - wl) / L
+        dth = om * h
+        if abs(dth) < 1e-9:
+            x += v * h * math.cos(th + dth / 2)
+            y += v * h * math.sin(th + dth / 2)
+        else:
+            x += v * h * (math.sin(th + dth) - math.sin(th)) / dth
+            y -= v * h * (math.cos(th + dth) - math.cos(th)) / dth
+        th += dth
+    return x, y, th
+
+
+@pytest.mark.parametrize("om0, zero_at", [(1.0, 5), (-2.0, 12), (0.5, None), (0.0, None)])
+def test_a_turn_that_reverses_inside_T_is_the_definition(om0, zero_at):
+    # The turn rate goes from om0 to the steady one along the first-order response; with
+    # zero_at it crosses zero exactly in that substep (the small-angle limit there), else it
+    # keeps its sign or starts from a straight line.
+    a, _ = motor_model(K, TAU, T).substep(T / 20)
+    c = (a**zero_at + a ** (zero_at + 1)) / 2 if zero_at is not None else 0.5
+    om_ss = -c / (1 - c) * om0 if zero_at is not None else 3.0 * om0 + 0.4
+    w0 = (10.0 + om0 * L / R / 2, 10.0 - om0 * L / R / 2)
+    w_ss = (10.0 + om_ss * L / R / 2, 10.0 - om_ss * L / R / 2)
+    u = (w_ss[0] / K, w_ss[1] / K)
+    p = make(pose0=(0.5, -0.2, 0.7))
+    p.w = np.array(w0)
+    p.step(np.array(u))
+    want = _reference_step(w0, u, (0.5, -0.2, 0.7))
+    assert (p.x, p.y, p.theta) == pytest.approx(want, rel=0.0, abs=1e-12)
+    assert p.x != 0.5  # it moved
