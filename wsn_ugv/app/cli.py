@@ -134,6 +134,11 @@ def run_grid(
             if progress:
                 progress(done, len(work))
     else:
+        # The runs' modules (python-control and SciPy among them: over a second) are imported
+        # once here, before the workers fork, instead of once in each worker.
+        import base_station.dual_rate  # noqa: F401
+        import wsn_ugv.app.sim  # noqa: F401
+
         with ProcessPoolExecutor(max_workers=jobs) as ex:
             for job, r in zip(
                 work, ex.map(_one_run, work, chunksize=max(1, runs // 2)), strict=True
