@@ -23,4 +23,11 @@ class DualRatePI:
         """The scenario's :class:`base_station.dual_rate.DualRateController`."""
         from base_station.dual_rate import make_controller, system_design
 
-        return make_controller(system_design(system), system.scenario.control, system.N)
+        # One per system: the controller keeps no state of its own (the station holds its
+        # ControllerState), and folding it and its tracking gain (dlqe) costs milliseconds.
+        key = ("controller_obj", system.scenario.control, system.N)
+        hit = system.design_cache.get(key)
+        if hit is None:
+            hit = make_controller(system_design(system), system.scenario.control, system.N)
+            system.design_cache[key] = hit
+        return hit

@@ -15,6 +15,7 @@ the designs that need it live in ``base_station``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,8 +43,14 @@ class MotorModel:
 
     def substep(self, dt: float) -> tuple[float, float]:
         """Exact ZOH transition (a, b) over dt < T, for integrating the pose on a fine step."""
-        a, b = _zoh(np.array([[self.Ac]]), np.array([[self.Bc]]), dt)
-        return float(a[0, 0]), float(b[0, 0])
+        return _substep(self.Ac, self.Bc, dt)
+
+
+@functools.lru_cache(maxsize=64)
+def _substep(Ac: float, Bc: float, dt: float) -> tuple[float, float]:
+    # Cached: every run's plant asks for the same one (a matrix exponential each).
+    a, b = _zoh(np.array([[Ac]]), np.array([[Bc]]), dt)
+    return float(a[0, 0]), float(b[0, 0])
 
 
 def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -107,12 +114,19 @@ class DisturbanceModel:
     Cd: np.ndarray
     W: float  # variance of the broadband noise w~
     T: float
+    _cov_cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def stationary_cov(self) -> np.ndarray:
         """Stationary covariance of the scaled state (discrete Lyapunov equation)."""
-        return np.asarray(
-            scipy.linalg.solve_discrete_lyapunov(self.Ad, self.W * self.Bd @ self.Bd.T)
-        )
+        # Solved once per model (every run's plant draws its initial state from it).
+        P = self._cov_cache.get("P")
+        if P is None:
+            P = np.asarray(
+                scipy.linalg.solve_discrete_lyapunov(self.Ad, self.W * self.Bd @ self.Bd.T)
+            )
+            P.setflags(write=False)
+            self._cov_cache["P"] = P
+        return P
 
     def stationary_rms(self) -> float:
         """RMS of d under the stationary distribution, in volts."""

@@ -15,6 +15,7 @@ Sans-IO: nothing here reads a clock; randomness only comes from the Generator pa
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -68,12 +69,7 @@ class ShiftedExponentialDelay:
         self._dist = self._make_dist()
 
     def _make_dist(self):  # noqa: ANN202 - scipy frozen distributions have no public type
-        if self.phi_s == 0.0:
-            return None
-        if self.cap_s is None:
-            return scipy.stats.expon(loc=self.eta_s, scale=self.phi_s)
-        b = (self.cap_s - self.eta_s) / self.phi_s
-        return scipy.stats.truncexpon(b=b, loc=self.eta_s, scale=self.phi_s)
+        return _frozen_delay(self.eta_s, self.phi_s, self.cap_s)
 
     @property
     def dist(self):  # noqa: ANN201 - scipy frozen distributions have no public type
@@ -170,3 +166,16 @@ class ShiftedExponentialDelay:
 
     def __hash__(self) -> int:
         return hash((self.eta_s, self.phi_s, self.cap_s))
+
+
+@functools.lru_cache(maxsize=64)
+def _frozen_delay(eta: float, phi: float, cap: float | None):  # noqa: ANN202 - see dist
+    # Freezing a scipy distribution costs about a millisecond (it builds docstrings); one
+    # per parameter set serves every link of every run (only ppf, mean and var are used,
+    # none of which keeps state).
+    if phi == 0.0:
+        return None
+    if cap is None:
+        return scipy.stats.expon(loc=eta, scale=phi)
+    b = (cap - eta) / phi
+    return scipy.stats.truncexpon(b=b, loc=eta, scale=phi)

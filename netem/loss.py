@@ -7,6 +7,7 @@ from the Generator passed in.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -32,7 +33,7 @@ class BernoulliLoss:
             # p = 1 is excluded by eqs. (3)-(4): a link that never delivers is no network.
             raise ValueError(f"loss probability p must be in [0, 1) (eqs. (3)-(4)), got {p!r}")
         self.p: float = pf
-        self._dist = scipy.stats.bernoulli(pf)
+        self._dist = _frozen_bernoulli(pf)
 
     @property
     def dist(self):  # noqa: ANN201 - scipy frozen distributions have no public type
@@ -50,3 +51,10 @@ class BernoulliLoss:
 
     def __repr__(self) -> str:
         return f"BernoulliLoss(p={self.p!r})"
+
+
+@functools.lru_cache(maxsize=64)
+def _frozen_bernoulli(p: float):  # noqa: ANN202 - scipy frozen distributions have no type
+    # One frozen distribution per p serves every link of every run (ppf keeps no state);
+    # freezing costs about a millisecond.
+    return scipy.stats.bernoulli(p)
