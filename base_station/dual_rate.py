@@ -229,13 +229,9 @@ class DualRateController:
     def step(self, state: ControllerState, e: np.ndarray) -> tuple[np.ndarray, ControllerState]:
         """One NT period of Fig. 5 -- G1, the hold (36), G2 N times -- as one matrix product:
         the N x 2 fast-rate actions and the next state (equal to :meth:`step_reference`)."""
-        n1, n2 = self._n1, self._n2
-        z = np.empty((n1 + n2 + 1, state.g1.shape[1]))
-        z[:n1] = state.g1
-        z[n1 : n1 + n2] = state.g2
-        z[n1 + n2] = e
+        n1, n = self._n1, self._n1 + self._n2
+        z = np.concatenate((state.g1, state.g2, np.reshape(e, (1, -1))))
         r = self._PhiPsi @ z
-        n = n1 + n2
         return r[n:], ControllerState(r[:n1], r[n1:n])
 
 

@@ -994,15 +994,19 @@ class BaseStation:
         # overhead dwarfs the arithmetic on a few entries (the same operations, in the
         # same order, as the array expressions below).
         u_max, band, bound = self.u_max, self.track_band, self.windup_bound
-        d_full = np.broadcast_to(d, actions.shape) if d.shape != (actions.shape[0], 1) else d
-        for a_row, d_row, p_row in zip(
-            actions.tolist(), d_full.tolist(), played.tolist(), strict=True
-        ):
-            if len(d_row) == 1:
-                d_row = d_row * len(a_row)
-            if any(
-                abs(p - min(max(a - dd, -u_max), u_max)) - band > 0.0 or abs(a - dd) - bound > 0.0
-                for a, dd, p in zip(a_row, d_row, p_row, strict=True)
+        acts, play = actions.tolist(), played.tolist()
+        # d is one column (one value per slot) as the callers pass it, or anything that
+        # broadcasts to the actions.
+        col = d.shape == (len(acts), 1)
+        dd = d.tolist() if col else np.broadcast_to(d, actions.shape).tolist()
+        for (a0, a1), (p0, p1), dr in zip(acts, play, dd, strict=True):
+            d0, d1 = (dr[0], dr[0]) if col else dr
+            w0, w1 = a0 - d0, a1 - d1
+            if (
+                abs(p0 - min(max(w0, -u_max), u_max)) > band
+                or abs(p1 - min(max(w1, -u_max), u_max)) > band
+                or abs(w0) > bound
+                or abs(w1) > bound
             ):
                 break
         else:

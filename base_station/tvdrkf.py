@@ -78,7 +78,7 @@ class TVDRKF:
         # gains; they depend on A and B only.
         lifts = {} if cache is None else cache.setdefault(("predict", model.A.tobytes(),
                                                             model.B.tobytes()), {})
-        self._lifts: dict[int, tuple[np.ndarray, np.ndarray]] = lifts
+        self._lifts: dict[int, np.ndarray] = lifts
 
     def lifted_We(self, Nbar: int) -> np.ndarray:
         """W_e of (19) for the filter's W, plus the motor process noise over N-bar steps."""
@@ -153,15 +153,14 @@ class TVDRKF:
         A, B = self.model.A, self.model.B
         u = np.asarray(u, dtype=float)
         L = u.shape[0]
-        out = np.empty((L + 1, x.shape[0]))
-        out[0] = x
         if d_scale is None:
             # All L states at once, x(k+l) = A^l x + sum_c A^(l-1-c) B u_c, from the
-            # stacked maps of :meth:`_lift`: two products instead of 2 L (the recursion's
-            # sum in another order: the last bits differ).
-            P, G = self._lift(L)
-            out[1:] = (P @ x + G @ u.reshape(-1)).reshape(L, -1)
-            return out
+            # stacked map of :meth:`_lift` (one product instead of 2 L: the recursion's
+            # sum in another order, the last bits differ).
+            M = self._lift(L)
+            return (M @ np.concatenate((x, u.reshape(-1)))).reshape(L + 1, -1)
+        out = np.empty((L + 1, x.shape[0]))
+        out[0] = x
         nw = self.model.C.shape[0]
         for i in range(u.shape[0]):
             Ai = A
@@ -171,10 +170,9 @@ class TVDRKF:
             out[i + 1] = Ai @ out[i] + B @ u[i]
         return out
 
-    def _lift(self, L: int) -> tuple[np.ndarray, np.ndarray]:
-        """(P, G) with P = [A; A^2; ...; A^L] (L n x n) and G the block lower-triangular
-        (L n x L m) map of the inputs, G[l, c] = A^(l-c) B for c <= l: eq. (20) over L
-        steps as one linear map, cached per L."""
+    def _lift(self, L: int) -> np.ndarray:
+        """The map from [x; u_0; ...; u_(L-1)] to [x; x(k+1); ...; x(k+L)] of eq. (20):
+        block rows [I, 0] and [A^l, G_l] with G_l[c] = A^(l-1-c) B for c < l; cached per L."""
         hit = self._lifts.get(L)
         if hit is not None:
             return hit
@@ -183,14 +181,15 @@ class TVDRKF:
         powers = [np.eye(n)]
         for _ in range(L):
             powers.append(A @ powers[-1])
-        P = np.vstack(powers[1:])
         AB = [p @ B for p in powers[:L]]
-        G = np.zeros((L * n, L * m))
-        for i in range(L):
-            for c in range(i + 1):
-                G[i * n : (i + 1) * n, c * m : (c + 1) * m] = AB[i - c]
-        self._lifts[L] = (P, G)
-        return P, G
+        M = np.zeros(((L + 1) * n, n + L * m))
+        for i in range(L + 1):
+            M[i * n : (i + 1) * n, :n] = powers[i]
+            for c in range(i):
+                M[i * n : (i + 1) * n, n + c * m : n + (c + 1) * m] = AB[i - 1 - c]
+        M.setflags(write=False)
+        self._lifts[L] = M
+        return M
 
     def output(self, x: np.ndarray) -> np.ndarray:
         """Eq. (21), first line: the estimated wheel speeds C x."""
