@@ -46,16 +46,17 @@ def odometry_step(pose: Pose, w_r: float, w_l: float, r: float, l: float, dt: fl
 
 def curvature(pose: Pose, target: np.ndarray) -> float:
     """Eq. (29): k-bar = 2 [(y_ref - y) cos(theta) - (x_ref - x) sin(theta)] / L^2."""
-    return _curvature_xy(pose, float(target[0]), float(target[1]))
+    dx = float(target[0]) - pose.x
+    dy = float(target[1]) - pose.y
+    return _curvature(dx, dy, math.cos(pose.theta), math.sin(pose.theta))
 
 
-def _curvature_xy(pose: Pose, tx: float, ty: float) -> float:
-    dx = tx - pose.x
-    dy = ty - pose.y
+def _curvature(dx: float, dy: float, c: float, s: float) -> float:
+    """(29) for the target at (dx, dy) from the robot, heading cosine c and sine s."""
     L2 = dx * dx + dy * dy
     if L2 <= 1e-18:
         return 0.0
-    return 2.0 * (dy * math.cos(pose.theta) - dx * math.sin(pose.theta)) / L2
+    return 2.0 * (dy * c - dx * s) / L2
 
 
 def behind_curvature(pose: Pose, target: np.ndarray, k: float) -> float:
@@ -69,7 +70,11 @@ def behind_curvature(pose: Pose, target: np.ndarray, k: float) -> float:
     """
     dx = float(target[0]) - pose.x
     dy = float(target[1]) - pose.y
-    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    return _behind(dx, dy, math.cos(pose.theta), math.sin(pose.theta), k)
+
+
+def _behind(dx: float, dy: float, c: float, s: float, k: float) -> float:
+    """:func:`behind_curvature` for the target at (dx, dy), heading cosine c and sine s."""
     if dx * c + dy * s >= 0.0:
         return k
     lateral = dy * c - dx * s
@@ -144,9 +149,12 @@ class PurePursuit:
         # curvature, without numpy's per-call cost on two numbers).
         tx, ty = path.point_xy(s + self.lad)
         target = np.array([tx, ty])
-        k = _curvature_xy(pose, tx, ty)
+        # (29), then behind_curvature's rule, with the heading's cosine and sine taken once.
+        dx, dy = tx - pose.x, ty - pose.y
+        c, sn = math.cos(pose.theta), math.sin(pose.theta)
+        k = _curvature(dx, dy, c, sn)
         if self.turn_when_behind:
-            k = behind_curvature(pose, target, k)
+            k = _behind(dx, dy, c, sn, k)
         if self.max_curvature is not None:
             k = max(-self.max_curvature, min(self.max_curvature, k))
         omega = self.v_ref * k  # eq. (30)
