@@ -230,7 +230,10 @@ class DualRateController:
         """One NT period of Fig. 5 -- G1, the hold (36), G2 N times -- as one matrix product:
         the N x 2 fast-rate actions and the next state (equal to :meth:`step_reference`)."""
         n1, n = self._n1, self._n1 + self._n2
-        z = np.concatenate((state.g1, state.g2, np.reshape(e, (1, -1))))
+        z = np.empty((n + 1, state.g1.shape[1]))
+        z[:n1] = state.g1
+        z[n1:n] = state.g2
+        z[n] = e
         r = self._PhiPsi @ z
         return r[n:], ControllerState(r[:n1], r[n1:n])
 
