@@ -158,17 +158,30 @@ def radio_energy(
         raise ValueError("duration must be >= 0")
     t_tx = t_rx = 0.0
     frames_tx = frames_rx = on_air = 0
+    # The terms per frame size, worked out once per size (a run sends hundreds of
+    # datagrams of a few sizes); the sums run in the same order over the same values.
+    per_tx = radio.csma_s + radio.ack_s
+    ack_tx = radio.air_time(radio.ack_mpdu)
+    turn = radio.turnaround_symbols * radio.symbol_s
+    frames: dict[int, list[tuple[int, float]]] = {}
+
+    def framed(n: int) -> list[tuple[int, float]]:
+        hit = frames.get(n)
+        if hit is None:
+            hit = frames[n] = [(psdu, radio.air_time(psdu)) for psdu in radio.frames(n)]
+        return hit
+
     for n in sent:
-        for psdu in radio.frames(int(n)):
+        for psdu, air in framed(int(n)):
             frames_tx += 1
             on_air += radio.phy_header + psdu
-            t_rx += radio.csma_s + radio.ack_s
-            t_tx += radio.air_time(psdu)
+            t_rx += per_tx
+            t_tx += air
     for n in received:
-        for psdu in radio.frames(int(n)):
+        for _, air in framed(int(n)):
             frames_rx += 1
-            t_rx += radio.air_time(psdu) + radio.turnaround_symbols * radio.symbol_s
-            t_tx += radio.air_time(radio.ack_mpdu)
+            t_rx += air + turn
+            t_tx += ack_tx
     busy = t_tx + t_rx
     rest = max(0.0, duration_s - busy)
     if policy == "always_on":

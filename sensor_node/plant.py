@@ -131,7 +131,7 @@ class UGVPlant:
             # dx = (v/om)(sin th1 - sin th0), as one product over the substeps.
             th = self._th
             th[0] = 0.0
-            np.cumsum(dth, out=th[1:])
+            dth.cumsum(out=th[1:])
             th += self.theta
             sn, cs = np.sin(th), np.cos(th)
             q = ((v_ss * h) + c * ((v_0 - v_ss) * h)) / dth

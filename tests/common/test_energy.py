@@ -54,6 +54,22 @@ def test_one_datagram_costs_what_the_standard_says(radio):
     assert r.bytes_sent == 30 and r.bytes_on_air_sent == 53 and r.frames_sent == 1
 
 
+def test_one_received_datagram_costs_its_air_time_the_turnaround_and_the_ack(radio):
+    """Received: 30 bytes (53 on air) in RX, the turnaround, then our 11-byte ACK in TX; and
+    each of several datagrams of repeated sizes costs as much as when it comes alone."""
+    r = radio_energy(radio, [], [30], duration_s=1e-2, policy="duty_cycled")
+    assert r.t_rx == pytest.approx(53 * 32e-6 + 12 * 16e-6)
+    assert r.t_tx == pytest.approx(11 * 32e-6)
+    assert r.frames_received == 1 and r.frames_sent == 0
+    sizes_tx, sizes_rx = [30, 760, 30, 110, 760], [40, 30, 40, 760]
+    many = radio_energy(radio, sizes_tx, sizes_rx, 10.0, "duty_cycled")
+    alone = [radio_energy(radio, [n], [], 10.0, "duty_cycled") for n in sizes_tx] + [
+        radio_energy(radio, [], [n], 10.0, "duty_cycled") for n in sizes_rx
+    ]
+    for key in ("t_tx", "t_rx", "frames_sent", "frames_received", "bytes_on_air_sent"):
+        assert getattr(many, key) == pytest.approx(sum(getattr(a, key) for a in alone)), key
+
+
 def test_listening_dominates_an_always_on_radio(radio):
     r = radio_energy(radio, [40] * 100, [760] * 30, duration_s=20.0)
     listen_only = 18.8e-3 * 3.0 * 20.0 * 1e3
