@@ -194,6 +194,8 @@ class DualRateController:
             self._Phi[:, j] = np.concatenate([nxt.g1[:, 0], nxt.g2[:, 0]])
             self._Psi[:, j] = out[:, 0]
         self._L = tracking_gain(self._Phi[:, : n1 + n2], self._Psi[:, : n1 + n2])
+        # step() takes both maps in one product.
+        self._PhiPsi = np.vstack([self._Phi, self._Psi])
 
     def track(self, nxt: ControllerState, miss: np.ndarray) -> ControllerState:
         """The state after a period whose N actions were changed by ``miss`` (N x n_ch).
@@ -227,13 +229,13 @@ class DualRateController:
     def step(self, state: ControllerState, e: np.ndarray) -> tuple[np.ndarray, ControllerState]:
         """One NT period of Fig. 5 -- G1, the hold (36), G2 N times -- as one matrix product:
         the N x 2 fast-rate actions and the next state (equal to :meth:`step_reference`)."""
-        n1, n2 = self._n1, self._n2
-        z = np.empty((n1 + n2 + 1, state.g1.shape[1]))
+        n1, n = self._n1, self._n1 + self._n2
+        z = np.empty((n + 1, state.g1.shape[1]))
         z[:n1] = state.g1
-        z[n1 : n1 + n2] = state.g2
-        z[n1 + n2] = e
-        nxt = self._Phi @ z
-        return self._Psi @ z, ControllerState(nxt[: self._n1], nxt[self._n1 :])
+        z[n1:n] = state.g2
+        z[n] = e
+        r = self._PhiPsi @ z
+        return r[n:], ControllerState(r[:n1], r[n1:n])
 
 
 def tracking_gain(Phi: np.ndarray, Psi: np.ndarray, r: float = 1.0) -> np.ndarray:

@@ -36,7 +36,10 @@ def body_velocity(w_r: float, w_l: float, r: float, l: float) -> tuple[float, fl
 
 def odometry_step(pose: Pose, w_r: float, w_l: float, r: float, l: float, dt: float) -> Pose:
     """Eqs. (32)-(34), with the step dt (the paper's NT)."""
-    v, om = body_velocity(w_r, w_l, r, l)
+    # Plain floats (the speeds often come as numpy scalars, whose arithmetic is several
+    # times slower); the same operations as body_velocity, inline.
+    v_r, v_l = float(w_r) * r, float(w_l) * r
+    v, om = (v_r + v_l) / 2.0, (v_r - v_l) / l
     th = pose.theta + om * dt
     return Pose(pose.x + v * dt * math.cos(th), pose.y + v * dt * math.sin(th), th)
 
@@ -45,10 +48,15 @@ def curvature(pose: Pose, target: np.ndarray) -> float:
     """Eq. (29): k-bar = 2 [(y_ref - y) cos(theta) - (x_ref - x) sin(theta)] / L^2."""
     dx = float(target[0]) - pose.x
     dy = float(target[1]) - pose.y
+    return _curvature(dx, dy, math.cos(pose.theta), math.sin(pose.theta))
+
+
+def _curvature(dx: float, dy: float, c: float, s: float) -> float:
+    """(29) for the target at (dx, dy) from the robot, heading cosine c and sine s."""
     L2 = dx * dx + dy * dy
     if L2 <= 1e-18:
         return 0.0
-    return 2.0 * (dy * math.cos(pose.theta) - dx * math.sin(pose.theta)) / L2
+    return 2.0 * (dy * c - dx * s) / L2
 
 
 def behind_curvature(pose: Pose, target: np.ndarray, k: float) -> float:
@@ -62,7 +70,11 @@ def behind_curvature(pose: Pose, target: np.ndarray, k: float) -> float:
     """
     dx = float(target[0]) - pose.x
     dy = float(target[1]) - pose.y
-    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    return _behind(dx, dy, math.cos(pose.theta), math.sin(pose.theta), k)
+
+
+def _behind(dx: float, dy: float, c: float, s: float, k: float) -> float:
+    """:func:`behind_curvature` for the target at (dx, dy), heading cosine c and sine s."""
     if dx * c + dy * s >= 0.0:
         return k
     lateral = dy * c - dx * s
@@ -128,14 +140,21 @@ class PurePursuit:
     def step(self, pose: Pose, progress: float) -> PursuitOutput:
         """From the odometry pose: the target at one LAD, k-bar (29), omega (30) and the
         wheel references (35); zero references once within goal_tolerance of the end."""
-        s = self.path.project(pose.xy(), progress, progress + self.lad + self.search_slack)
+        path = self.path
+        s = path.project((pose.x, pose.y), progress, progress + self.lad + self.search_slack)
         s = max(s, progress)
-        if s >= self.path.length - self.goal_tolerance:
-            return PursuitOutput(0.0, 0.0, s, self.path.end.copy(), True)
-        target = self.path.point_at(s + self.lad)
-        k = curvature(pose, target)
+        if s >= path.length - self.goal_tolerance:
+            return PursuitOutput(0.0, 0.0, s, path.end.copy(), True)
+        # The target as plain floats for (29) (the same arithmetic as point_at and
+        # curvature, without numpy's per-call cost on two numbers).
+        tx, ty = path.point_xy(s + self.lad)
+        target = np.array([tx, ty])
+        # (29), then behind_curvature's rule, with the heading's cosine and sine taken once.
+        dx, dy = tx - pose.x, ty - pose.y
+        c, sn = math.cos(pose.theta), math.sin(pose.theta)
+        k = _curvature(dx, dy, c, sn)
         if self.turn_when_behind:
-            k = behind_curvature(pose, target, k)
+            k = _behind(dx, dy, c, sn, k)
         if self.max_curvature is not None:
             k = max(-self.max_curvature, min(self.max_curvature, k))
         omega = self.v_ref * k  # eq. (30)

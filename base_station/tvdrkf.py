@@ -74,6 +74,11 @@ class TVDRKF:
         store = {} if cache is None else cache.setdefault(key, {})
         self._gains: dict[int, np.ndarray] = store.setdefault("K", {})
         self._covs: dict[int, np.ndarray] = store.setdefault("M", {})
+        # The prediction's stacked maps per horizon length (see predict), shared like the
+        # gains; they depend on A and B only.
+        lifts = {} if cache is None else cache.setdefault(("predict", model.A.tobytes(),
+                                                            model.B.tobytes()), {})
+        self._lifts: dict[int, np.ndarray] = lifts
 
     def lifted_We(self, Nbar: int) -> np.ndarray:
         """W_e of (19) for the filter's W, plus the motor process noise over N-bar steps."""
@@ -147,12 +152,15 @@ class TVDRKF:
         """
         A, B = self.model.A, self.model.B
         u = np.asarray(u, dtype=float)
-        out = np.empty((u.shape[0] + 1, x.shape[0]))
-        out[0] = x
+        L = u.shape[0]
         if d_scale is None:
-            for i in range(u.shape[0]):
-                out[i + 1] = A @ out[i] + B @ u[i]
-            return out
+            # All L states at once, x(k+l) = A^l x + sum_c A^(l-1-c) B u_c, from the
+            # stacked map of :meth:`_lift` (one product instead of 2 L: the recursion's
+            # sum in another order, the last bits differ).
+            M = self._lift(L)
+            return (M @ np.concatenate((x, u.reshape(-1)))).reshape(L + 1, -1)
+        out = np.empty((L + 1, x.shape[0]))
+        out[0] = x
         nw = self.model.C.shape[0]
         for i in range(u.shape[0]):
             Ai = A
@@ -161,6 +169,27 @@ class TVDRKF:
                 Ai[:nw, nw:] *= d_scale[i]
             out[i + 1] = Ai @ out[i] + B @ u[i]
         return out
+
+    def _lift(self, L: int) -> np.ndarray:
+        """The map from [x; u_0; ...; u_(L-1)] to [x; x(k+1); ...; x(k+L)] of eq. (20):
+        block rows [I, 0] and [A^l, G_l] with G_l[c] = A^(l-1-c) B for c < l; cached per L."""
+        hit = self._lifts.get(L)
+        if hit is not None:
+            return hit
+        A, B = self.model.A, self.model.B
+        n, m = B.shape
+        powers = [np.eye(n)]
+        for _ in range(L):
+            powers.append(A @ powers[-1])
+        AB = [p @ B for p in powers[:L]]
+        M = np.zeros(((L + 1) * n, n + L * m))
+        for i in range(L + 1):
+            M[i * n : (i + 1) * n, :n] = powers[i]
+            for c in range(i):
+                M[i * n : (i + 1) * n, n + c * m : n + (c + 1) * m] = AB[i - 1 - c]
+        M.setflags(write=False)
+        self._lifts[L] = M
+        return M
 
     def output(self, x: np.ndarray) -> np.ndarray:
         """Eq. (21), first line: the estimated wheel speeds C x."""
