@@ -29,13 +29,13 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
 
 import msgpack
 
-from base_station.station import BaseStation, StepRecord
+from base_station.station import BaseStation
 from common.auth import auth_status, checkpoint_key, open_file, seal_file
 from common.config import load_config, resolve_scenario, run_t_max
+from common.events import DHatFinal, OdometryRecorded, StationStep
 from common.stats import Reservoir, percentiles_ms
 from common.system import System, build_system
 from wsn_ugv.shell.files import (
@@ -198,38 +198,30 @@ class BaseProcess:
         self._sends_csv: CsvStream | None = None
         self._odo_csv: CsvStream | None = None
         self._dhat_csv: CsvStream | None = None
-        # The station's records of one datagram wait here until its reply is sent.
-        self._pending: list[tuple[str, Any]] = []
-        self.station.steps.sinks.append(lambda rec: self._pending.append(("step", rec)))
-        self.station.odometry_sinks.append(
-            lambda k, p: self._pending.append(("odometry", (k, p)))
-        )
-        self.station.d_hat_sinks.append(lambda s, v: self._pending.append(("d_hat", (s, v))))
 
-    def _write_pending(self) -> None:
-        """The records of the last datagram to the traces and the live view."""
+    def _consume(self) -> bool:
+        """The station's events since the last call (a datagram's, after its reply went
+        out): to the traces and the live view. Whether a measurement was processed."""
         # A row's epoch is the mission's (the sensor boot served): the read-back keeps the
         # last mission's rows only, as the station itself does after a resync.
-        epoch = self.station.sensor_epoch
-        for kind, x in self._pending:
-            if kind == "step":
-                self._on_step(x)
-            elif kind == "odometry" and self._odo_csv is not None:
-                k, p = x
-                self._odo_csv.write({"k": k, "x": p[0], "y": p[1], "theta": p[2],
-                                     "epoch": epoch})
-            elif kind == "d_hat" and self._dhat_csv is not None:
-                self._dhat_csv.write({"slot": x[0], "d_hat": x[1], "epoch": epoch})
-        self._pending.clear()
-
-    def _on_step(self, rec: StepRecord) -> None:
-        self.sink.log_step(
-            rec.k, rec.t_ns, rec.y_hat, rec.y_ref, rec.d_hat, rec.pose, rec.sent, rec.m
-        )
-        if rec.sent:
-            self.sink.log_packet(rec.t_ns, "ca", "sent", self.station.seq - 1)
-        if self._steps_csv is not None:
-            self._steps_csv.write(flatten(rec))
+        st = self.station
+        epoch = st.sensor_epoch
+        stepped = False
+        for ev in iter(st.next_event, None):
+            self.sink.log(ev)
+            kind = type(ev)
+            if kind is StationStep:
+                stepped = True
+                if self._steps_csv is not None:
+                    self._steps_csv.write(flatten(ev))
+            elif kind is OdometryRecorded:
+                if self._odo_csv is not None:
+                    p = ev.pose
+                    self._odo_csv.write({"k": ev.k, "x": p[0], "y": p[1], "theta": p[2],
+                                         "epoch": epoch})
+            elif kind is DHatFinal and self._dhat_csv is not None:
+                self._dhat_csv.write({"slot": ev.slot, "d_hat": ev.d_hat, "epoch": epoch})
+        return stepped
 
     def _make_station(self, args: argparse.Namespace) -> BaseStation:
         """A fresh station, or (--resume) the one of the checkpoint; ValueError if unusable."""
@@ -288,7 +280,6 @@ class BaseProcess:
         traced."""
         st = self.station
         self._steps_csv = steps_csv
-        n = st.steps.count
         for data, _ in batch:
             self.sizes["received"][len(data)] += 1
         now = batch[-1][1]
@@ -301,10 +292,10 @@ class BaseProcess:
                 self._sends_csv.write({"t_ns": t})
         self.compute_ns.append(time.monotonic_ns() - now)
         # The traces after the reply, so that writing them never delays it.
-        self._write_pending()
+        stepped = self._consume()
         if st.done_k is not None and self.done_at is None:
             self.done_at = now
-        if st.steps.count > n:
+        if stepped:
             # After the reply went out: the checkpoint is off the control path.
             self._checkpoint(now)
         if now - self._refused_logged_ns >= REFUSED_EVERY_NS:
@@ -392,7 +383,7 @@ class BaseProcess:
             undo_realtime(self.realtime)
             self.sink.close()
             self.station.flush_records()
-            self._write_pending()
+            self._consume()
             for f in (steps_csv, self._odo_csv, self._dhat_csv, self._sends_csv):
                 if f:
                     f.close()
@@ -481,8 +472,8 @@ class BaseProcess:
         }
 
 
-def _blank_step() -> StepRecord:
-    return StepRecord(
+def _blank_step() -> StationStep:
+    return StationStep(
         k=0,
         t_ns=0,
         m=0,

@@ -29,16 +29,27 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
+from typing import NamedTuple, TypeAlias
 
 import msgpack
 import numpy as np
 
 from base_station.dual_rate import ControllerState
 from base_station.play_delay import PlayDelay
-from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
+from base_station.pure_pursuit import Pose, PurePursuit, PursuitOutput, odometry_step
 from common import plugins
 from common.auth import AUTH_REASONS, AuthDecoder, ChannelAuth
 from common.config import run_t_max
+from common.events import (
+    ControlSent,
+    DHatFinal,
+    EventQueue,
+    InputsRebuilt,
+    MissionRestarted,
+    OdometryRecorded,
+    Refused,
+    StationStep,
+)
 from common.plugins import Controller, ControllerTrigger, Estimator
 from common.records import RecordLog, RefusalLog
 from common.schedule import LOG_LEN, SafetyRule, applied_action, safe_action
@@ -60,24 +71,160 @@ class Committed:
     done: bool
 
 
-@dataclass
-class StepRecord:
-    """Per-measurement trace of the base station."""
+#: The events a :class:`BaseStation` emits (:meth:`BaseStation.next_event`).
+StationEvent: TypeAlias = (
+    StationStep | ControlSent | OdometryRecorded | DHatFinal | InputsRebuilt | MissionRestarted
+    | Refused
+)
 
-    k: int
-    t_ns: int  # arrival time
+
+class Aim(NamedTuple):
+    """Where Pure Pursuit (29)-(35) steers at one sample.
+
+    Attributes
+    ----------
+    pursuit : PursuitOutput or None
+        Its output (None once the path end is reached: the robot is held).
+    y_ref : numpy.ndarray
+        The reference wheel speeds (2,) for the controller.
+    """
+
+    pursuit: PursuitOutput | None
+    y_ref: np.ndarray
+
+
+class Period(NamedTuple):
+    """One sensing period at sample k (:meth:`BaseStation._advance`): odometry, Pure
+    Pursuit and the controller (Fig. 4, 5).
+
+    Attributes
+    ----------
+    pose : Pose
+        The odometry pose (31)-(34) at k.
+    progress : float
+        Pure Pursuit's progress along the path.
+    ctrl : ControllerState
+        The controller's state after the period.
+    actions : numpy.ndarray
+        The controller's N actions (N x 2), before the disturbance compensation.
+    aim : Aim
+        Pure Pursuit's output and the reference speeds.
+    done : bool
+        The path end is reached.
+    """
+
+    pose: Pose
+    progress: float
+    ctrl: ControllerState
+    actions: np.ndarray
+    aim: Aim
+    done: bool
+
+
+class FirstPeriod(NamedTuple):
+    """The plan's first period at a commit (:meth:`BaseStation._first_period`).
+
+    Attributes
+    ----------
+    d_pred : numpy.ndarray
+        d-hat (21) over the plan's hN slots.
+    first : numpy.ndarray
+        The N actions (N x 2) the plan for k plays first.
+    """
+
+    d_pred: np.ndarray
+    first: np.ndarray
+
+
+class Correction(NamedTuple):
+    """Steps 1-4 at sample k (:meth:`BaseStation._correct`).
+
+    Attributes
+    ----------
+    m : int
+        The multiplicity (16).
+    gap : bool
+        Some of the actuator's inputs over the gap could not be rebuilt.
+    aim : Aim
+        Pure Pursuit at k.
+    actions : numpy.ndarray
+        The controller's N actions for period k.
+    start : FirstPeriod
+        The plan's first period, which the plan starts with.
+    """
+
     m: int
-    y: tuple[float, float]
+    gap: bool
+    aim: Aim
+    actions: np.ndarray
+    start: FirstPeriod
+
+
+class AppliedInputs(NamedTuple):
+    """The actuator's inputs over slots s0..s1-1, rebuilt from the reports
+    (:meth:`BaseStation._applied_inputs`).
+
+    Attributes
+    ----------
+    inputs : numpy.ndarray
+        The inputs (slots x 2), V.
+    gap : bool
+        Some slot's packet is unknown (truncated report, or a packet no longer kept).
+    scales : numpy.ndarray
+        The watchdog's drive scale per slot (< 1: it held that slot).
+    open_loop : numpy.ndarray
+        Per slot: no command of this station drove it for the watchdog's open-loop time.
+    """
+
+    inputs: np.ndarray
+    gap: bool
+    scales: np.ndarray
+    open_loop: np.ndarray
+
+
+class StepInfo(NamedTuple):
+    """What a processed measurement adds to its :class:`common.events.StationStep`.
+
+    Attributes
+    ----------
+    m : int
+        The multiplicity (16).
+    y_hat : tuple of float
+        The estimated wheel speeds.
+    d_hat : float
+        d-hat at kN.
+    target : tuple of float
+        Pure Pursuit's look-ahead point (NaN once done).
+    y_ref : tuple of float
+        The reference wheel speeds.
+    gap : bool
+        An input gap.
+    """
+
+    m: int
     y_hat: tuple[float, float]
     d_hat: float
-    pose: tuple[float, float, float]
     target: tuple[float, float]
     y_ref: tuple[float, float]
-    u_first: tuple[float, float]
-    sent: bool
-    input_gap: bool
-    done: bool
-    epoch: int = 0  # the sensor node's boot epoch of sample k
+    gap: bool
+
+
+class Answer(NamedTuple):
+    """The plan made for a measurement (:meth:`BaseStation._step_filter`, ``_step_direct``).
+
+    Attributes
+    ----------
+    plan : numpy.ndarray
+        The hN actions (hN x 2) of the control packet.
+    u_first : numpy.ndarray
+        u-hat_k for the trigger (15).
+    info : StepInfo
+        The values the step's event records.
+    """
+
+    plan: np.ndarray
+    u_first: np.ndarray
+    info: StepInfo
 
 
 @dataclass
@@ -138,10 +285,12 @@ class BaseStation:
     key (common.auth); with it every control packet is sealed and only authenticated, fresh
     measurements are acted on. None: the plain wire format.
 
-    Records: every step goes to ``steps`` (a :class:`common.records.RecordLog`), every
-    final odometry pose and d-hat value to ``odometry_sinks`` and ``d_hat_sinks``. With
-    ``keep`` only that many steps and sensing periods stay in memory (``steps``,
-    ``odometry``, ``d_hat``, old ``sent`` packets), so a long run holds a fixed amount.
+    Events (:mod:`common.events`, :data:`StationEvent`), pulled with :meth:`next_event`
+    after each call: every step, packet sent, odometry pose, final d-hat value, rebuild of
+    the actuator's inputs, mission restart and refusal (with its reason). With ``keep`` only
+    that many steps and sensing periods stay in memory (``steps``, a
+    :class:`common.records.RecordLog`, ``odometry``, ``d_hat``, old ``sent`` packets), so a
+    long run holds a fixed amount.
 
     Plug-ins (common/plugins.py): the estimator and the controller trigger are those the
     configuration's ``[estimator]`` and ``[controller_trigger]`` select, unless the caller
@@ -207,14 +356,8 @@ class BaseStation:
         self.stats = StationStats()
         self._refusals = RefusalLog(_log)
         self.keep = keep
-        self.steps: RecordLog[StepRecord] = RecordLog(keep)
-        # Observers of every rebuild of the actuator's inputs over a gap (step 2 above):
-        # called with (first fast slot, inputs (L x 2), gap flag). Tests check them
-        # against what the actuator really played.
-        self.applied_sinks: list[Callable[[int, np.ndarray, bool], object]] = []
-        # Every final odometry pose and d-hat value also goes to these (the traces).
-        self.odometry_sinks: list[Callable[[int, tuple[float, float, float]], object]] = []
-        self.d_hat_sinks: list[Callable[[int, float], object]] = []
+        self.steps: RecordLog[StationStep] = RecordLog(keep)
+        self._events: EventQueue[StationEvent] = EventQueue()
         self._period_ns = system.N * system.T_ns
         self._k_max = math.ceil(run_t_max(cfg) / (system.N * system.T)) + self.h
         # No wheel of this plant turns faster than K (u_max + |d|) plus noise; 4 K u_max
@@ -269,6 +412,30 @@ class BaseStation:
         # The last processed measurements in k order, each with the commit it started
         # from, to fold in one that arrives late (filter.history of them).
         self._history: list[tuple[Measurement, Committed | None]] = []
+
+    # -- events -------------------------------------------------------------------
+    def next_event(self) -> StationEvent | None:
+        """The oldest event not yet pulled (:mod:`common.events`), or None."""
+        return self._events.pop()
+
+    @property
+    def events_dropped(self) -> int:
+        """Events lost because the queue filled before anyone pulled them."""
+        return self._events.dropped
+
+    def _refuse(self, reason: str, now_ns: int, detail: str) -> None:
+        self._refusals.refused(reason, now_ns, detail)
+        self._events.push(Refused(now_ns, reason, detail))
+
+    def _send(self, pkt: ControlPacket | None, now_ns: int) -> list[bytes]:
+        """The datagram of ``pkt`` (sealed with a key), announced as sent."""
+        if pkt is None:
+            return []
+        data = encode(pkt)
+        if self.auth is not None:
+            data = self.auth.seal(data)
+        self._events.push(ControlSent(now_ns, pkt.k, pkt.seq, len(data)))
+        return [data]
 
     def resync(self, sensor_epoch: int) -> None:
         """The sensor node rebooted (a new boot epoch): the robot is a new one at the path
@@ -483,13 +650,10 @@ class BaseStation:
         :meth:`handle_measurement`."""
         msg = self.decoder.decode(data, now_ns)
         if msg is None:
+            self._events.push(Refused(now_ns, self.decoder.last_rejected or "malformed"))
             return []
         assert isinstance(msg, Measurement)
-        pkt = self.handle_measurement(msg, now_ns)
-        if pkt is None:
-            return []
-        data = encode(pkt)
-        return [self.auth.seal(data) if self.auth is not None else data]
+        return self._send(self.handle_measurement(msg, now_ns), now_ns)
 
     def receive_batch(self, datagrams: list[tuple[bytes, int]]) -> list[bytes]:
         """Datagrams that were queued together, as ``(data, arrival_ns)`` (a backlog: this
@@ -501,21 +665,22 @@ class BaseStation:
         for data, t in datagrams:
             msg = self.decoder.decode(data, t)
             if msg is None:
+                self._events.push(Refused(t, self.decoder.last_rejected or "malformed"))
                 continue
             assert isinstance(msg, Measurement)
             if newest is None or (msg.epoch, msg.k) > (newest[0].epoch, newest[0].k):
                 if newest is not None:
-                    self.stats.superseded += 1
+                    self._supersede(newest[0], t)
                 newest = (msg, t)
             else:
-                self.stats.superseded += 1
+                self._supersede(msg, t)
         if newest is None:
             return []
-        pkt = self.handle_measurement(*newest)
-        if pkt is None:
-            return []
-        data = encode(pkt)
-        return [self.auth.seal(data) if self.auth is not None else data]
+        return self._send(self.handle_measurement(*newest), newest[1])
+
+    def _supersede(self, msg: Measurement, now_ns: int) -> None:
+        self.stats.superseded += 1
+        self._events.push(Refused(now_ns, "superseded", f"sample {msg.k} behind a newer one"))
 
     def refused(self) -> dict[str, int]:
         """Every datagram or measurement refused so far, by reason: the decoder's (malformed,
@@ -577,15 +742,16 @@ class BaseStation:
                 # Sent before the sensor node rebooted (delayed in the network): that robot
                 # is gone, nothing to learn, nothing to answer.
                 self.stats.old_epoch += 1
-                self._refusals.refused("old_epoch", now_ns, f"sample {msg.k} of sensor epoch "
+                self._refuse("old_epoch", now_ns, f"sample {msg.k} of sensor epoch "
                                        f"{msg.epoch} < {self.sensor_epoch}")
                 return None
             if msg.k > self._k_max:
                 self.stats.implausible += 1
-                self._refusals.refused("implausible", now_ns, f"sample {msg.k} > {self._k_max}")
+                self._refuse("implausible", now_ns, f"sample {msg.k} > {self._k_max}")
                 return None
             # Within this one measurement: answered from a fresh state, never from the old one.
             self.resync(msg.epoch)
+            self._events.push(MissionRestarted(now_ns, msg.epoch))
         k = msg.k
         late = self.committed is not None and k <= self.committed.k
         rerun_at = self._rerun_from(k) if late else None
@@ -593,11 +759,11 @@ class BaseStation:
             # Older than what is already committed and than the history (or a duplicate,
             # or no filter): nothing to learn.
             self.stats.stale += 1
-            self._refusals.refused("stale", now_ns, f"sample {k} <= committed {self.committed.k}")
+            self._refuse("stale", now_ns, f"sample {k} <= committed {self.committed.k}")
             return None
         if not self.plausible(msg, now_ns):
             self.stats.implausible += 1
-            self._refusals.refused(
+            self._refuse(
                 "implausible", now_ns, f"sample {k} at sensor time {msg.t_ns} (t0 {self._t0_ns}),"
                 f" speeds {msg.w}"
             )
@@ -640,36 +806,35 @@ class BaseStation:
             self.seq += 1
             self.stats.sent += 1
         self._prune(k)
-        self.steps.append(
-            StepRecord(
-                k=k,
-                t_ns=now_ns,
-                m=info["m"],
-                y=(float(y[0]), float(y[1])),
-                y_hat=info["y_hat"],
-                d_hat=info["d_hat"],
-                pose=(c.pose.x, c.pose.y, c.pose.theta),
-                target=info["target"],
-                y_ref=info["y_ref"],
-                u_first=(float(u_first[0]), float(u_first[1])),
-                sent=send,
-                input_gap=info["gap"],
-                done=c.done,
-                epoch=self.sensor_epoch,
-            )
+        rec = StationStep(
+            k=k,
+            t_ns=now_ns,
+            m=info.m,
+            y=(float(y[0]), float(y[1])),
+            y_hat=info.y_hat,
+            d_hat=info.d_hat,
+            pose=(c.pose.x, c.pose.y, c.pose.theta),
+            target=info.target,
+            y_ref=info.y_ref,
+            u_first=(float(u_first[0]), float(u_first[1])),
+            sent=send,
+            input_gap=info.gap,
+            done=c.done,
+            epoch=self.sensor_epoch,
         )
+        self.steps.append(rec)
+        self._events.push(rec)
         self._stream_d_hat(c.k * self.N)
         return pkt
 
     # -- records -------------------------------------------------------------------
     def _stream_d_hat(self, upto: int) -> None:
-        """Hand the d-hat of slots < upto to the sinks; forget old ones when bounded."""
-        if self.d_hat_sinks:
-            for s in range(self._d_hat_streamed, upto):
-                v = self.d_hat.get(s)
-                if v is not None:
-                    for sink in self.d_hat_sinks:
-                        sink(s, v)
+        """The d-hat of slots < upto is final (an event each); forget old ones when bounded."""
+        push, d_hat = self._events.push, self.d_hat
+        for s in range(self._d_hat_streamed, upto):
+            v = d_hat.get(s)
+            if v is not None:
+                push(DHatFinal(s, v))
         self._d_hat_streamed = max(self._d_hat_streamed, upto)
         if self.keep is not None:
             # Both dicts hold whole sensing periods up to the committed one; past
@@ -681,7 +846,7 @@ class BaseStation:
                 del self.d_hat[s]
 
     def flush_records(self) -> None:
-        """At the end of a run: the d-hat values not yet streamed go to the sinks."""
+        """At the end of a run: the d-hat values not yet final are (an event each)."""
         if self.d_hat:
             self._stream_d_hat(max(self.d_hat) + 1)
 
@@ -695,7 +860,7 @@ class BaseStation:
         ctrl: ControllerState,
         done: bool,
         fast_speeds: np.ndarray | None = None,
-    ) -> tuple[Pose, float, ControllerState, np.ndarray, object, bool]:
+    ) -> Period:
         """One sensing period at sample k: odometry, Pure Pursuit, controller (Fig. 4, 5)."""
         if k > 0:
             if fast_speeds is not None and self.fast_odometry:
@@ -713,7 +878,7 @@ class BaseStation:
             done = out.done
             y_ref = np.array([out.w_r_ref, out.w_l_ref])
         actions, ctrl = self.controller.step(ctrl, y_ref - y_hat)
-        return pose, progress, ctrl, actions, (out, y_ref), done
+        return Period(pose, progress, ctrl, actions, Aim(out, y_ref), done)
 
     def _initial(self) -> Committed:
         x0, y0, th0 = self.system.pose0
@@ -730,12 +895,11 @@ class BaseStation:
         """Sample k is final: its odometry pose, and the path end if first reached here."""
         p = (pose.x, pose.y, pose.theta)
         self.odometry[k] = p
-        for sink in self.odometry_sinks:
-            sink(k, p)
+        self._events.push(OdometryRecorded(k, p))
         if done and self.done_k is None:
             self.done_k = k
 
-    def _step_direct(self, k: int, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    def _step_direct(self, k: int, y: np.ndarray) -> Answer:
         """No filter: y-hat = y, the N actions of this period only, no replay."""
         prev = self.committed or self._initial()
         pose = prev.pose
@@ -745,45 +909,25 @@ class BaseStation:
             last = self._last_y
             for _ in range(k - prev.k - 1):
                 pose = odometry_step(pose, last[0], last[1], self.r, self.l, self.T * self.N)
-        pose, progress, ctrl, actions, (out, y_ref), done = self._advance(
+        pose, progress, ctrl, actions, aim, done = self._advance(
             k, y, pose, prev.progress, prev.ctrl, prev.done
         )
         self._last_y = y
         plan = np.clip(actions, -self.u_max, self.u_max)
         self.committed = Committed(k, pose, progress, ctrl, None, done)
         self._record(k, pose, done)
-        return (
-            plan,
-            plan[0],
-            self._info(k - prev.k if prev.k >= 0 else 0, y, 0.0, out, y_ref, False),
-        )
-
-    def _info(
-        self, m: int, y_hat: np.ndarray, d_hat: float, out: object, y_ref: np.ndarray, gap: bool
-    ) -> dict:
-        target = (
-            (float("nan"), float("nan"))
-            if out is None
-            else (float(out.target[0]), float(out.target[1]))
-        )
-        return {
-            "m": m,
-            "y_hat": (float(y_hat[0]), float(y_hat[1])),
-            "d_hat": float(d_hat),
-            "target": target,
-            "y_ref": (float(y_ref[0]), float(y_ref[1])),
-            "gap": gap,
-        }
+        return Answer(plan, plan[0], _info(k - prev.k if prev.k >= 0 else 0, y, 0.0, aim, False))
 
     def _applied_inputs(
         self, s0: int, s1: int, truncated: bool
-    ) -> tuple[np.ndarray, bool, np.ndarray, np.ndarray]:
+    ) -> AppliedInputs:
         """The actuator's inputs at slots s0..s1-1, rebuilt from the reports.
 
-        Returns (inputs, gap, scale, open_loop). ``gap`` is True when some slot's packet
-        is unknown: the report was truncated (its log is bounded) or names a packet this
-        station no longer has. Such slots use the station's best guess, the newest packet it
-        sent for an earlier sample. Slots before any known switch had no packet: 0 V.
+        Returns :class:`AppliedInputs` (inputs, gap, scale, open_loop). ``gap`` is True when
+        some slot's packet is unknown: the report was truncated (its log is bounded) or names
+        a packet this station no longer has. Such slots use the station's best guess, the
+        newest packet it sent for an earlier sample. Slots before any known switch had no
+        packet: 0 V.
         ``scale[i]`` < 1: the actuator's safety watchdog held slot s0 + i with that drive
         scale (the same rule as the actuator's, from the packet in force and the slot it
         started at). ``open_loop[i]``: no command of this station drove that slot for the
@@ -811,26 +955,26 @@ class BaseStation:
             # No packet has played yet: from slot open_slots on, the loop has been open as long
             # as the watchdog allows.
             open_loop |= np.arange(s0, s1) >= rule.open_slots
-        return out, gap, scales, open_loop
+        return AppliedInputs(out, gap, scales, open_loop)
 
     def _step_filter(
         self, k: int, y: np.ndarray, msg: Measurement
-    ) -> tuple[np.ndarray, np.ndarray, dict]:
+    ) -> Answer:
         before = self.committed
-        m, gap, out, y_ref, actions, (d_pred, first) = self._correct(k, y, msg)
+        cor = self._correct(k, y, msg)
         self._remember(msg, before)
-        plan, u_first, d0 = self._plan(actions, d_pred, first)
+        plan, u_first, d0 = self._plan(cor.actions, cor.start.d_pred, cor.start.first)
         assert self.kf is not None and self.committed is not None
         y_hat = self.kf.output(self.committed.x)
-        return plan, u_first, self._info(m, y_hat, d0, out, y_ref, gap)
+        return Answer(plan, u_first, _info(cor.m, y_hat, d0, cor.aim, cor.gap))
 
     def _correct(
         self, k: int, y: np.ndarray, msg: Measurement, count: bool = True
-    ) -> tuple[int, bool, object, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    ) -> Correction:
         """Steps 1-4: the TVDRKF from the last commit to sample k, the replay, the commit.
 
-        Returns (m, gap, Pure Pursuit output at k, y_ref at k, the controller's N actions
-        for period k, :meth:`_first_period` at the commit, which the plan starts with).
+        Returns the :class:`Correction`: m, gap, Pure Pursuit at k, the controller's N
+        actions for period k, and :meth:`_first_period` at the commit (the plan's start).
         ``count`` is False when a late measurement makes this re-run a
         correction already counted.
         """
@@ -846,7 +990,7 @@ class BaseStation:
             x = np.zeros(kf.model.n)
             x[:2] = y
             m = 0
-            pose, progress, ctrl, actions, (out, y_ref), done = self._advance(
+            pose, progress, ctrl, actions, aim, done = self._advance(
                 0, y, base.pose, base.progress, base.ctrl, base.done
             )
         else:
@@ -855,8 +999,7 @@ class BaseStation:
             # A full log whose oldest switch is after the gap's start may have lost some.
             truncated = len(msg.log) >= LOG_LEN and msg.log[0][1] > prev.k * N
             u_app, gap, scales, open_loop = self._applied_inputs(prev.k * N, k * N, truncated)
-            for sink in self.applied_sinks:
-                sink(prev.k * N, u_app, gap)
+            self._events.push(InputsRebuilt(prev.k * N, u_app, gap))
             safe = bool((scales < 1.0).any())
             # Eq. (20) with the applied inputs (and, under the watchdog, its drive scale).
             xs = kf.predict(prev.x, u_app, scales if safe else None)
@@ -885,7 +1028,7 @@ class BaseStation:
                     # command has reached it yet): the controller must not integrate the error
                     # of a loop it does not close. It restarts from rest, as at the start.
                     ctrl = self.controller.initial_state()
-                pose, progress, ctrl, actions, (out, y_ref), done = self._advance(
+                pose, progress, ctrl, actions, aim, done = self._advance(
                     j, speeds[i], pose, progress, ctrl, done, speeds[i - N + 1 : i + 1]
                 )
                 if j < k:
@@ -897,14 +1040,14 @@ class BaseStation:
         # expected slots of an older packet, then its own), as the plan itself does:
         # the committed controller stays the one of the plan that will be played. (With
         # what was really played, known from the next report, J1 is ~5 % worse past NT.)
-        d_pred, first = self._first_period(k, x, actions)
-        ctrl = self._track(ctrl, actions, d_pred[:N, None], first)
+        start = self._first_period(k, x, actions)
+        ctrl = self._track(ctrl, actions, start.d_pred[:N, None], start.first)
         self.committed = Committed(k, pose, progress, ctrl.copy(), x.copy(), done)
-        return m, gap, out, y_ref, actions, (d_pred, first)
+        return Correction(m, gap, aim, actions, start)
 
     def _first_period(
         self, k: int, x: np.ndarray, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> FirstPeriod:
         """d-hat over the plan's slots, and the N actions the plan for k plays first."""
         N = self.N
         # The disturbance states evolve on their own, so d-hat needs no inputs:
@@ -914,7 +1057,7 @@ class BaseStation:
         D = min(self._start_slots(), N)
         if D:
             first[:D] = self._expected(k, D)
-        return d_pred, first
+        return FirstPeriod(d_pred, first)
 
     def _start_slots(self) -> int:
         """D: the slots the plan leaves to the packet the actuator plays until it arrives."""
@@ -1069,6 +1212,20 @@ class BaseStation:
             return
         for q in [q for q in self.sent if q < keep]:
             del self.sent[q]
+
+
+def _info(m: int, y_hat: np.ndarray, d_hat: float, aim: Aim, gap: bool) -> StepInfo:
+    """The values of a step's event, as plain floats."""
+    out, y_ref = aim
+    target = (
+        (float("nan"), float("nan"))
+        if out is None
+        else (float(out.target[0]), float(out.target[1]))
+    )
+    return StepInfo(
+        m, (float(y_hat[0]), float(y_hat[1])), float(d_hat), target,
+        (float(y_ref[0]), float(y_ref[1])), gap,
+    )
 
 
 def _commit_state(c: Committed | None) -> dict | None:

@@ -1,38 +1,35 @@
-"""Per-slot and per-sample records of the cores, streamed out instead of piling up.
+"""The newest per-slot and per-sample records of a core, in memory.
 
-A core appends every record it makes to a :class:`RecordLog`. The log hands each one to
-its sinks at once (a shell streams them to its CSV traces, the virtual runner keeps the
-few numbers the cost indexes need) and keeps only the newest ``keep`` in memory, so a
-run of any length holds a fixed number of records. ``keep=None`` keeps them all: a
-one-lap virtual run does, so that tests and ``simulate --trace`` can read them back.
+A core appends every record it makes to a :class:`RecordLog`, which keeps only the newest
+``keep``, so a run of any length holds a fixed number of records; every record also goes
+out as an event (:mod:`common.events`), which is what the shells and the virtual runner
+stream. ``keep=None`` keeps them all: a one-lap virtual run does, so that tests and
+``simulate --trace`` can read them back.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any, Generic, TypeVar
 
 R = TypeVar("R")
 
 
 class RecordLog(Generic[R]):
-    """The newest ``keep`` records (all with ``None``), each passed to ``sinks`` when made."""
+    """The newest ``keep`` records (all with ``None``) and how many were made."""
 
     def __init__(self, keep: int | None = None) -> None:
         if keep is not None and keep < 1:
             raise ValueError(f"keep must be >= 1 or None, got {keep}")
         self.keep = keep
         self._items: deque[R] = deque(maxlen=keep)
-        self.sinks: list[Callable[[R], object]] = []
         self.count = 0  # records made so far (kept or not)
 
     def append(self, rec: R) -> None:
-        """A new record: keep it (dropping the oldest past ``keep``) and stream it."""
+        """A new record: keep it (dropping the oldest past ``keep``)."""
         self._items.append(rec)
         self.count += 1
-        for sink in self.sinks:
-            sink(rec)
 
     def __len__(self) -> int:
         """How many records are in memory (``count`` is how many were made)."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -97,6 +98,28 @@ class SafetyRule:
         return max(0, self.ramp_slots - (slot - trigger + 1)) / self.ramp_slots
 
 
+class SafeAction(NamedTuple):
+    """The action at one slot under the watchdog (:func:`safe_action`).
+
+    Attributes
+    ----------
+    u : numpy.ndarray
+        The voltages (2,) to play.
+    entry : int or None
+        The packet's entry for the slot (None: no packet).
+    dry : bool
+        The packet had no entry left for the slot.
+    scale : float
+        1 when the packet plays; < 1 when the watchdog is in control (``u`` is then the
+        action of the slot before it took over, times ``scale``; 0 is the braked robot).
+    """
+
+    u: np.ndarray
+    entry: int | None
+    dry: bool
+    scale: float
+
+
 def safe_action(
     actions: np.ndarray | None,
     kp: int | None,
@@ -105,8 +128,8 @@ def safe_action(
     N: int,
     dry_policy: str,
     rule: SafetyRule | None,
-) -> tuple[np.ndarray, int | None, bool, float]:
-    """:func:`applied_action` under the watchdog: ``(u, entry, dry, scale)``.
+) -> SafeAction:
+    """:func:`applied_action` under the watchdog, as a :class:`SafeAction`.
 
     ``scale`` < 1 means the watchdog is in control: ``u`` is then the action of the slot
     before it took over, times ``scale``, and the plant's whole drive (the input-referred
@@ -115,10 +138,10 @@ def safe_action(
     """
     u, entry, dry = applied_action(actions, kp, slot, N, dry_policy)
     if rule is None or actions is None or kp is None or first_slot is None:
-        return u, entry, dry, 1.0
+        return SafeAction(u, entry, dry, 1.0)
     trigger = rule.trigger_slot(kp, first_slot, actions.shape[0], N)
     if slot < trigger:
-        return u, entry, dry, 1.0
+        return SafeAction(u, entry, dry, 1.0)
     u0, _, _ = applied_action(actions, kp, trigger - 1, N, dry_policy)
     s = rule.scale(slot, trigger)
-    return u0 * s, entry, dry, s
+    return SafeAction(u0 * s, entry, dry, s)

@@ -617,6 +617,8 @@ class Decoder:
         self.robot = robot
         self.rejected: collections.Counter[str] = collections.Counter()
         self.accepted: int = 0
+        # The reason of the latest rejection: the core that called decode() reports it.
+        self.last_rejected: str | None = None
         self._last_log_ns: dict[str, int] = {}
         self._suppressed: collections.Counter[str] = collections.Counter()
 
@@ -642,6 +644,7 @@ class Decoder:
 
     def _reject(self, reason: str, exc: Exception, data: object, now_ns: int) -> None:
         self.rejected[reason] += 1
+        self.last_rejected = reason
         try:
             last = self._last_log_ns.get(reason)
             # Also log when the clock went backwards (e.g. a different time base).

@@ -24,11 +24,22 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field, replace
+from typing import TypeAlias
 
 import numpy as np
 
 from common import plugins
 from common.auth import AuthDecoder, ChannelAuth
+from common.events import (
+    ControlReceived,
+    EventQueue,
+    MeasurementSent,
+    Refused,
+    RoundTrip,
+    SafeStop,
+    SampleTaken,
+    SlotPlayed,
+)
 from common.plugins import SensorTrigger
 from common.records import RecordLog, RefusalLog
 from common.schedule import SafetyRule
@@ -42,32 +53,11 @@ from sensor_node.watchdog import SafetyWatchdog
 _log = logging.getLogger("wsn_ugv.sensor_node")
 
 
-@dataclass
-class SlotRecord:
-    """Per-slot trace of the sensor node."""
-
-    slot: int
-    t_ns: int  # nominal slot time
-    now_ns: int  # when the shell actually ran it (lateness = now - t)
-    u: tuple[float, float]
-    kp: int | None
-    entry: int | None
-    dry: bool
-    w: tuple[float, float]  # true wheel speeds at the slot start
-    d: float
-    pose: tuple[float, float, float]
-    safe_stop: bool = False  # the safety watchdog held the actuator (ramping or braked)
-
-
-@dataclass
-class SampleRecord:
-    """Per-sample trace: y_k at kNT and whether the trigger (13) sent it."""
-
-    k: int
-    t_ns: int
-    y: tuple[float, float]
-    sent: bool
-    seq: int | None
+#: The events a :class:`SensorNode` emits (:meth:`SensorNode.next_event`).
+SensorEvent: TypeAlias = (
+    SlotPlayed | SampleTaken | MeasurementSent | ControlReceived | RoundTrip | SafeStop
+    | Refused
+)
 
 
 @dataclass
@@ -97,10 +87,13 @@ class SensorNode:
     ``epoch`` is this boot's epoch, on every measurement. ``key``: the pre-shared key
     (common.auth); with it every measurement is sealed and only authenticated, fresh control
     packets are acted on. None: the plain wire format.
-    The per-slot and per-sample records go to ``slots`` and ``samples``
-    (:class:`common.records.RecordLog`): a shell adds a sink that streams them to its
-    traces, and ``keep`` bounds how many stay in memory (all by default); the round-trip
-    times (1) are a bounded :class:`common.stats.Reservoir`.
+    Events (:mod:`common.events`, :data:`SensorEvent`), pulled with :meth:`next_event` after
+    each call: a slot played, a sample taken, a measurement sent, a control packet received
+    (buffered or why not), a round trip, a safe stop or resume, a refusal with its reason.
+    The newest ``keep`` slots and samples
+    also stay in memory in ``slots`` and ``samples`` (:class:`common.records.RecordLog`,
+    all by default), and the round-trip times (1) in a bounded
+    :class:`common.stats.Reservoir`.
     """
 
     def __init__(
@@ -163,9 +156,24 @@ class SensorNode:
         self.stats = SensorStats()
         self._refusals = RefusalLog(_log)
         # The newest `keep` records (all with None); sinks see every one.
-        self.slots: RecordLog[SlotRecord] = RecordLog(keep)
-        self.samples: RecordLog[SampleRecord] = RecordLog(keep)
+        self.slots: RecordLog[SlotPlayed] = RecordLog(keep)
+        self.samples: RecordLog[SampleTaken] = RecordLog(keep)
+        self._events: EventQueue[SensorEvent] = EventQueue()
         self._t_start_ns: int | None = None
+
+    # -- events -------------------------------------------------------------------
+    def next_event(self) -> SensorEvent | None:
+        """The oldest event not yet pulled (:mod:`common.events`), or None."""
+        return self._events.pop()
+
+    @property
+    def events_dropped(self) -> int:
+        """Events lost because the queue filled before anyone pulled them."""
+        return self._events.dropped
+
+    def _refuse(self, reason: str, now_ns: int, detail: str) -> None:
+        self._refusals.refused(reason, now_ns, detail)
+        self._events.push(Refused(now_ns, reason, detail))
 
     # -- timing ---------------------------------------------------------------
     def slot_time(self, slot: int) -> int:
@@ -221,9 +229,11 @@ class SensorNode:
                 data = self.auth.seal(data)
             self._send_time[k] = now_ns
             self.stats.sent += 1
-        self.samples.append(
-            SampleRecord(k, self.slot_time(self.slot), (float(y[0]), float(y[1])), send, seq)
-        )
+        rec = SampleTaken(k, self.slot_time(self.slot), (float(y[0]), float(y[1])), send, seq)
+        self.samples.append(rec)
+        self._events.push(rec)
+        if data is not None:
+            self._events.push(MeasurementSent(now_ns, k, seq, len(data)))
         return data
 
     def actuate(self, now_ns: int) -> Applied:
@@ -242,29 +252,38 @@ class SensorNode:
             raise RuntimeError(f"slot {self.slot} already acted; call advance() first")
         applied = self.buffer.act(self.slot)
         buf = self.buffer
-        u, _, _, scale = self.watchdog.apply(
+        wd_events = self.watchdog.events
+        n_wd = len(wd_events)
+        safe = self.watchdog.apply(
             buf.actions, buf.kp, self.slot, self.slot_time(self.slot), buf.dry_policy
         )
-        if scale < 1.0:
-            applied = replace(applied, u=u, scale=scale, safe=True)
+        if safe.scale < 1.0:
+            applied = replace(applied, u=safe.u, scale=safe.scale, safe=True)
         truth = self.plant.sample()
         if self._t_start_ns is None and applied.kp is not None:
             self._t_start_ns = self.slot_time(self.slot)
-        self.slots.append(
-            SlotRecord(
-                slot=self.slot,
-                t_ns=self.slot_time(self.slot),
-                now_ns=now_ns,
-                u=(float(applied.u[0]), float(applied.u[1])),
-                kp=applied.kp,
-                entry=applied.entry,
-                dry=applied.dry,
-                w=(float(truth.w[0]), float(truth.w[1])),
-                d=truth.d,
-                pose=truth.pose,
-                safe_stop=applied.safe,
-            )
+        depth = 0
+        if applied.kp is not None and buf.actions is not None and applied.entry is not None:
+            depth = max(0, buf.actions.shape[0] - 1 - applied.entry)
+        rec = SlotPlayed(
+            slot=self.slot,
+            t_ns=self.slot_time(self.slot),
+            now_ns=now_ns,
+            u=(float(applied.u[0]), float(applied.u[1])),
+            kp=applied.kp,
+            entry=applied.entry,
+            dry=applied.dry,
+            w=(float(truth.w[0]), float(truth.w[1])),
+            d=truth.d,
+            pose=truth.pose,
+            safe_stop=applied.safe,
+            buffer_depth=depth,
         )
+        self.slots.append(rec)
+        events = self._events
+        for ev in wd_events[n_wd:]:
+            events.push(SafeStop(ev.t_ns, ev.slot, ev.kind, ev.reason))
+        events.push(rec)
         self._acted = applied
         return applied
 
@@ -288,6 +307,7 @@ class SensorNode:
         as undecodable or implausible)."""
         msg = self.decoder.decode(data, now_ns)
         if msg is None:
+            self._events.push(Refused(now_ns, self.decoder.last_rejected or "malformed"))
             return None
         assert isinstance(msg, ControlPacket)
         self.stats.control_received += 1
@@ -295,7 +315,7 @@ class SensorNode:
         # samples) must never play: the base station answers the new epoch from a fresh state.
         if msg.sensor_epoch < self.epoch:
             self.stats.control_old_epoch += 1
-            self._refusals.refused("control_old_epoch", now_ns, f"packet for sensor epoch "
+            self._refuse("control_old_epoch", now_ns, f"packet for sensor epoch "
                                    f"{msg.sensor_epoch} < {self.epoch}")
             return None
         # A packet can only answer a sample already taken (of this epoch), and must have this
@@ -304,7 +324,7 @@ class SensorNode:
         if (msg.sensor_epoch != self.epoch or msg.k > self.k_sampled or msg.N != self.N
                 or len(msg.u) != self.L):
             self.stats.control_implausible += 1
-            self._refusals.refused("control_implausible", now_ns, f"packet for sample {msg.k} "
+            self._refuse("control_implausible", now_ns, f"packet for sample {msg.k} "
                                    f"(taken: {self.k_sampled}), N {msg.N}, {len(msg.u)} actions")
             return None
         actions = msg.array()
@@ -313,7 +333,7 @@ class SensorNode:
         # plan, and none of it plays; clipping it would drive the robot at full voltage.
         if float(np.max(np.abs(actions))) > self.buffer.u_max * (1 + 1e-9):
             self.stats.control_implausible += 1
-            self._refusals.refused("control_implausible", now_ns, f"packet for sample {msg.k}"
+            self._refuse("control_implausible", now_ns, f"packet for sample {msg.k}"
                                    " with a voltage beyond u_max")
             return None
         self.stats.round_trips += 1
@@ -325,8 +345,9 @@ class SensorNode:
         if self.watchdog.rule.stop_when_dry and msg.k * self.N + self.L <= next_slot:
             # Its whole plan is in the past: not a command (the watchdog would stop at once).
             self.stats.control_expired += 1
-            self._refusals.refused("control_expired", now_ns, f"packet for sample {msg.k} "
+            self._refuse("control_expired", now_ns, f"packet for sample {msg.k} "
                                    f"at slot {next_slot}")
+            self._events.push(ControlReceived(now_ns, msg.k, msg.seq, "expired"))
             return msg
         stop = self.watchdog.stopped_at
         if stop is not None and msg.k * self.N < stop:
@@ -336,19 +357,24 @@ class SensorNode:
             # robot (after a stall, a jump to full voltage). Only a plan answering a sample
             # taken since the stop began plays.
             self.stats.control_outdated += 1
-            self._refusals.refused("control_outdated", now_ns, f"packet for sample {msg.k}, "
+            self._refuse("control_outdated", now_ns, f"packet for sample {msg.k}, "
                                    f"the watchdog stopped the robot at slot {stop}")
+            self._events.push(ControlReceived(now_ns, msg.k, msg.seq, "outdated"))
             return msg
         if not self.buffer.offer(msg.k, actions):
             self.stats.control_stale += 1
+            self._events.push(Refused(now_ns, "control_stale", f"packet for sample {msg.k}"))
+            self._events.push(ControlReceived(now_ns, msg.k, msg.seq, "stale"))
             return msg
         # Only a packet the buffer took is fresh: it restarts the watchdog's timer.
         self.watchdog.feed(next_slot, now_ns)
         self.ack = max(self.ack, msg.k)
+        self._events.push(ControlReceived(now_ns, msg.k, msg.seq, "buffered"))
         # Round-trip delay (1), measured on the node's own clock (section 2.1).
         t_sent = self._send_time.pop(msg.k, None)
         if t_sent is not None:
             self.stats.rtt_ns.append(now_ns - t_sent)
+            self._events.push(RoundTrip(now_ns, msg.k, now_ns - t_sent))
         for old in [k for k in self._send_time if k < msg.k]:
             del self._send_time[old]
         return msg

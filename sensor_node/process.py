@@ -32,9 +32,10 @@ from pathlib import Path
 
 from common.auth import auth_status
 from common.config import load_config, resolve_scenario, run_t_max
+from common.events import ControlReceived, MeasurementSent, SafeStop, SampleTaken, SlotPlayed
 from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
-from sensor_node.node import SampleRecord, SensorNode, SlotRecord
+from sensor_node.node import SensorNode
 from wsn_ugv.shell.files import CsvStream, flatten, next_boot_epoch, write_json_atomic
 from wsn_ugv.shell.hostprobe import HostProbe, apply_realtime, host_ratio, undo_realtime
 from wsn_ugv.shell.keyfiles import key_from_args
@@ -170,9 +171,9 @@ class SensorProcess:
         spin_ns = int(args.spin_ms * 1e6)
         slots_csv = samples_csv = sends_csv = None
         if self.out:
-            slots_csv = CsvStream(self.out / "sensor_slots.csv", list(flatten(_blank(SlotRecord))))
+            slots_csv = CsvStream(self.out / "sensor_slots.csv", list(flatten(_blank(SlotPlayed))))
             samples_csv = CsvStream(
-                self.out / "sensor_samples.csv", list(flatten(_blank(SampleRecord)))
+                self.out / "sensor_samples.csv", list(flatten(_blank(SampleTaken)))
             )
             sends_csv = CsvStream(self.out / "sensor_sends.csv", ["t_ns"])
             # When each control packet reached the robot: with the proxy's and the base
@@ -191,9 +192,8 @@ class SensorProcess:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal)
-        # A sample's record waits until the slot's time-critical work is done.
-        new_samples: list[SampleRecord] = []
-        node.samples.sinks.append(new_samples.append)
+        self._csv = {k: f for k, f in ((SlotPlayed, slots_csv), (SampleTaken, samples_csv)) if f}
+        self._sends_csv = sends_csv
         transport.start(loop, self._receive)
         self.realtime = apply_realtime("sensor", args.rt_priority, args.cpus)
         timer = DeadlineTimer(loop)
@@ -215,7 +215,6 @@ class SensorProcess:
             "epoch": self.epoch,
         }
         print("sensor: ready " + json.dumps(ready), file=sys.stderr, flush=True)
-        n_events = 0
         try:
             while not stop.is_set():
                 deadline = node.get_timer()
@@ -248,46 +247,11 @@ class SensorProcess:
                 if data is not None:
                     transport.send(data)
                     self.sizes["sent"][len(data)] += 1
-                    if sends_csv:
-                        sends_csv.write({"t_ns": now})
-                    sink.log_packet(now, "sc", "sent", node.seq - 1)
                 node.advance()
                 for d, t_arrival in later:
                     self._receive(d, t_arrival)
-                rec = node.slots[-1]
-                self.lateness_ns.append(rec.now_ns - rec.t_ns)
-                depth = 0
-                if rec.kp is not None and node.buffer.actions is not None:
-                    depth = max(0, node.buffer.actions.shape[0] - 1 - rec.entry)
-                sink.log_slot(
-                    rec.slot,
-                    rec.t_ns,
-                    rec.u,
-                    rec.w,
-                    rec.d,
-                    rec.pose,
-                    depth,
-                    rec.dry,
-                    t_act - rec.t_ns,
-                    rec.safe_stop,
-                )
-                events = node.watchdog.events
-                while n_events < len(events):
-                    ev = events[n_events]
-                    sink.log_safe_stop(node.slot_time(ev.slot), ev.slot, ev.kind, ev.reason)
-                    print(
-                        f"sensor: watchdog {ev.kind} ({ev.reason}) at t = "
-                        f"{ev.slot * node.T_ns / 1e9:.1f} s",
-                        file=sys.stderr,
-                    )
-                    n_events += 1
-                if slots_csv:
-                    slots_csv.write(flatten(rec))
-                for smp in new_samples:
-                    sink.log_sample(smp.k, smp.t_ns, smp.y, smp.sent)
-                    if samples_csv:
-                        samples_csv.write(flatten(smp))
-                new_samples.clear()
+                # The slot's events (the datagrams are out): traces and the live view.
+                self._consume()
                 if stop_file.due(t_act):
                     print(f"sensor: {args.stop_when} written: stopping", file=sys.stderr)
                     break
@@ -299,6 +263,7 @@ class SensorProcess:
             undo_realtime(self.realtime)
             timer.close()
             transport.close()
+            self._consume()  # what came in after the last slot
             sink.close()
             for f in (slots_csv, samples_csv, sends_csv, self._receipts_csv):
                 if f:
@@ -324,29 +289,40 @@ class SensorProcess:
         )
         return 0
 
+    def _consume(self) -> None:
+        """The node's events since the last call: to the traces and the live view."""
+        node, sink, csvs = self.node, self.sink, self._csv
+        for ev in iter(node.next_event, None):
+            sink.log(ev)
+            kind = type(ev)
+            out = csvs.get(kind)
+            if out is not None:
+                out.write(flatten(ev))
+            if kind is SlotPlayed:
+                self.lateness_ns.append(ev.now_ns - ev.t_ns)
+            elif kind is MeasurementSent and self._sends_csv:
+                self._sends_csv.write({"t_ns": ev.t_ns})
+            elif kind is ControlReceived and self._receipts_csv:
+                # When each control packet reached the robot, played or not.
+                self._receipts_csv.write({"t_ns": ev.t_ns, "k": ev.k, "seq": ev.seq})
+            elif kind is SafeStop:
+                print(
+                    f"sensor: watchdog {ev.kind} ({ev.reason}) at t = "
+                    f"{ev.slot * node.T_ns / 1e9:.1f} s",
+                    file=sys.stderr,
+                )
+
     def _receive(self, data: bytes, now: int) -> None:
-        """A datagram arrived: hand it to the node; log the packet event and the RTT."""
+        """A datagram arrived: hand it to the node (its events go out with the slot's)."""
         node = self.node
-        st = node.stats
         # Every datagram that reached the radio costs its reception, whatever it holds.
         self.sizes["received"][len(data)] += 1
-        n_rtt, n_late = len(st.rtt_ns), st.control_stale + st.control_expired
-        n_outdated = st.control_outdated
-        msg = node.receive_datagram(data, now)
+        node.receive_datagram(data, now)
         if now - self._refused_logged_ns >= REFUSED_EVERY_NS:
             refused = node.refused()
             if refused != self._refused_last:
                 self._refused_logged_ns, self._refused_last = now, refused
                 self.sink.log_refused(now, refused)
-        if msg is None:
-            return
-        if self._receipts_csv:
-            self._receipts_csv.write({"t_ns": now, "k": msg.k, "seq": msg.seq})
-        late = st.control_stale + st.control_expired > n_late
-        late = late or st.control_outdated > n_outdated  # a plan made before a stop: not played
-        self.sink.log_packet(now, "ca", "late" if late else "delivered", msg.seq)
-        if len(node.stats.rtt_ns) > n_rtt:
-            self.sink.log_rtt(now, msg.k, node.stats.rtt_ns.last)
 
     def summary(self, start: int, monitor: StallMonitor) -> dict:
         """The content of sensor_summary.json: timing, packets, RTT (1) and the true path."""

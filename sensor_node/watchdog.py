@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.schedule import SafetyRule, safe_action
+from common.schedule import SafeAction, SafetyRule, safe_action
 
 
 @dataclass(frozen=True)
@@ -76,13 +76,12 @@ class SafetyWatchdog:
         slot: int,
         t_ns: int,
         dry_policy: str,
-    ) -> tuple[np.ndarray, int | None, bool, float]:
-        """The action at ``slot`` of packet ``(kp, actions)`` under the watchdog:
-        ``(u, entry, dry, scale)``, see :func:`common.schedule.safe_action`."""
-        u, entry, dry, scale = safe_action(
-            actions, kp, self.fresh_slot, slot, self.N, dry_policy, self.rule
-        )
-        on = scale < 1.0
+    ) -> SafeAction:
+        """The action at ``slot`` of packet ``(kp, actions)`` under the watchdog (a
+        :class:`common.schedule.SafeAction`, see :func:`common.schedule.safe_action`)."""
+        act = safe_action(actions, kp, self.fresh_slot, slot, self.N, dry_policy, self.rule)
+        dry = act.dry
+        on = act.scale < 1.0
         if on and not self.active:
             self.safe_stops += 1
             # Which limit it was: the buffer ran dry first, or the open-loop time.
@@ -93,7 +92,7 @@ class SafetyWatchdog:
         self.active = on
         if on:
             self.safe_stop_slots += 1
-        return u, entry, dry, scale
+        return act
 
     def summary(self) -> dict:
         """Counts and events for the summaries (times in s from the node's slot 0)."""

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from base_station.station import BaseStation
+from common.events import InputsRebuilt
 from common.system import T_NS_PER_S, System
 from common.wire import Decoder, Measurement
 from netem.link import Link
@@ -78,7 +79,6 @@ class Loop:
         self.ca_sent: list[tuple[int, bytes]] = []
         self.ca_delivered: list[tuple[int, bytes]] = []
         self.rebuilds: list[Rebuild] = []
-        self.station.applied_sinks.append(self._on_rebuild)
         self._decoder = Decoder(Measurement)
         self._q: list[tuple[int, int, int, Callable[[int], None]]] = []
         self._n = 0
@@ -101,15 +101,21 @@ class Loop:
 
     def to_station(self, data: bytes, now_ns: int) -> list[bytes]:
         """Hand the station a datagram of the test's own; its answers are not sent on."""
-        return self.station.receive_datagram(data, now_ns)
+        out = self.station.receive_datagram(data, now_ns)
+        self._take()
+        return out
 
     # -- the wiring (the order of wsn_ugv.app.sim.VirtualRunner) -------------------
     def _at(self, t: int, prio: int, fn: Callable[[int], None]) -> None:
         heapq.heappush(self._q, (t, prio, self._n, fn))
         self._n += 1
 
-    def _on_rebuild(self, s0: int, u: np.ndarray, gap: bool) -> None:
-        self.rebuilds.append(Rebuild(s0, s0 + len(u), np.array(u, copy=True), gap))
+    def _take(self) -> None:
+        """The station's events after a call: its rebuilds of the actuator's inputs."""
+        for ev in iter(self.station.next_event, None):
+            if isinstance(ev, InputsRebuilt):
+                s0, u = ev.first_slot, ev.inputs
+                self.rebuilds.append(Rebuild(s0, s0 + len(u), np.array(u, copy=True), ev.gap))
 
     def _slot(self, t: int) -> None:
         data = self.node.sample(t)
@@ -129,7 +135,9 @@ class Loop:
     def _release_sc(self, t: int) -> None:
         for _, data in self.sc.handle_timer(t):
             self.sc_delivered.append((t, data))
-            for out in self.station.receive_datagram(data, t):
+            answers = self.station.receive_datagram(data, t)
+            self._take()
+            for out in answers:
                 self._at(t + self.compute_ns, PRIO_NET, lambda tt, out=out: self._send_ca(tt, out))
 
     def _send_ca(self, t: int, data: bytes) -> None:

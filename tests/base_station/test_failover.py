@@ -22,8 +22,8 @@ def _meas(k: int, epoch: int, seq: int | None = None, w=(0.0, 0.0), t_ns: int | 
 # What a station is built from (the same System on both sides) or does not checkpoint on
 # purpose: its own boot epoch, the per-measurement trace (streamed by the shell), observers,
 # the pacing of its log lines.
-_NOT_STATE = {"system", "pursuit", "controller", "kf", "steps", "epoch", "applied_sinks",
-              "odometry_sinks", "d_hat_sinks", "_refusals"}
+_NOT_STATE = {"system", "pursuit", "controller", "kf", "steps", "epoch", "_events",
+              "_refusals"}
 
 
 def _same(a, b, where: str) -> None:

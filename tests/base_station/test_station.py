@@ -16,6 +16,7 @@ import pytest
 
 from base_station.station import BaseStation
 from common.config import load_config, resolve_scenario
+from common.events import InputsRebuilt
 from common.system import build_system
 from common.wire import ControlPacket, Decoder, Measurement, encode
 from netem.delay import ShiftedExponentialDelay
@@ -124,8 +125,6 @@ def test_reconstruction_survives_reordering_in_both_directions():
 
 def test_first_packet_played_after_the_next_sample_is_reconstructed():
     st = BaseStation(_system("d"))
-    calls = []
-    st.applied_sinks.append(lambda s0, u, gap: calls.append((s0, s0 + len(u), u.copy(), gap)))
     N = st.N
     # k = 0: the answer, packet 0, is sent.
     (d0,) = st.receive_datagram(encode(Measurement("ugv1", 0, 0, 0, (0.0, 0.0))), 10**7)
@@ -138,6 +137,9 @@ def test_first_packet_played_after_the_next_sample_is_reconstructed():
         encode(Measurement("ugv1", 2, 2, 4 * 10**8, (0.1, 0.1), ack=0, log=((0, 2),))),
         4 * 10**8,
     )
+    # The station's events say what it rebuilt of the actuator's inputs.
+    calls = [(e.first_slot, e.first_slot + len(e.inputs), e.inputs, e.gap)
+             for e in iter(st.next_event, None) if isinstance(e, InputsRebuilt)]
     s0, s1, out, gap = calls[-1]
     assert (s0, s1) == (1 * N, 2 * N)
     assert not gap and st.stats.input_gaps == 0

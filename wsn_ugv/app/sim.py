@@ -31,6 +31,7 @@ from common.auth import virtual_key
 from common.config import ConfigError, Scenario, run_t_max
 from common.costs import Costs, cost_indexes
 from common.energy import energy_summary, expand_sizes
+from common.events import DHatFinal, MeasurementSent, OdometryRecorded, SlotPlayed
 from common.system import T_NS_PER_S, System, build_system
 from netem.delay_trace import TraceDelay
 from netem.duplicate import Duplication
@@ -160,13 +161,13 @@ def index_fields(costs: Costs, costs_true: Costs) -> dict[str, Any]:
 class _Recorder:
     """What :func:`summarize_run` needs from a run, streamed into compact arrays.
 
-    The node's slot records and the station's final odometry and d-hat arrive through
-    their sinks; only numbers are kept (no record objects), so a run of many laps costs
+    The node's slots and the station's odometry and final d-hat arrive as the cores'
+    events (:meth:`take`); only numbers are kept (no record objects), so a run of many laps costs
     about 90 bytes per fast slot, and :meth:`data` rebuilds the very arrays
     :meth:`RunData.from_objects` would.
     """
 
-    def __init__(self, node: SensorNode, station: BaseStation) -> None:
+    def __init__(self) -> None:
         self.slot = array("q")
         self.pose = array("d")
         self.d = array("d")
@@ -176,11 +177,16 @@ class _Recorder:
         self.odo_p = array("d")
         self.dh_s = array("q")
         self.dh_v = array("d")
-        node.slots.sinks.append(self._slot)
-        station.odometry_sinks.append(self._odometry)
-        station.d_hat_sinks.append(self._d_hat)
+        self._take = {SlotPlayed: self._slot, OdometryRecorded: self._odometry,
+                      DHatFinal: self._d_hat}
 
-    def _slot(self, rec: Any) -> None:
+    def take(self, ev: object) -> None:
+        """One event of the node or the station (the others are not needed here)."""
+        f = self._take.get(type(ev))
+        if f is not None:
+            f(ev)
+
+    def _slot(self, rec: SlotPlayed) -> None:
         self.slot.append(rec.slot)
         self.pose.extend(rec.pose)
         self.d.append(rec.d)
@@ -193,13 +199,13 @@ class _Recorder:
         w = np.frombuffer(self.w, dtype=float).reshape(-1, 2).copy()
         return u, w, np.array(self.d, dtype=float)
 
-    def _odometry(self, k: int, pose: tuple[float, float, float]) -> None:
-        self.odo_k.append(k)
-        self.odo_p.extend(pose)
+    def _odometry(self, ev: OdometryRecorded) -> None:
+        self.odo_k.append(ev.k)
+        self.odo_p.extend(ev.pose)
 
-    def _d_hat(self, s: int, v: float) -> None:
-        self.dh_s.append(s)
-        self.dh_v.append(v)
+    def _d_hat(self, ev: DHatFinal) -> None:
+        self.dh_s.append(ev.slot)
+        self.dh_v.append(ev.d_hat)
 
     def data(
         self,
@@ -210,6 +216,8 @@ class _Recorder:
         t_end_ns: int,
     ) -> RunData:
         station.flush_records()
+        for ev in iter(station.next_event, None):
+            self.take(ev)
         poses = np.frombuffer(self.odo_p, dtype=float).reshape(-1, 3)
         odometry = {int(k): tuple(map(float, p)) for k, p in zip(self.odo_k, poses, strict=True)}
         d_hat = {int(s): float(v) for s, v in zip(self.dh_s, self.dh_v, strict=True)}
@@ -259,7 +267,7 @@ class VirtualRunner:
         keep = None if keep_records else RING
         self.node = SensorNode(system, seed, robot, key=self.key, keep=keep)
         self.station = BaseStation(system, robot, key=self.key, keep=keep)
-        self.recorder = None if keep_records else _Recorder(self.node, self.station)
+        self.recorder = None if keep_records else _Recorder()
         self.sc_link, self.ca_link = make_links(system, seed, keep_records=keep_records)
         self.compute_ns = (
             round(system.cfg["network"]["compute_delay"] * T_NS_PER_S)
@@ -290,6 +298,15 @@ class VirtualRunner:
         heapq.heappush(self._q, (t, prio, self._n, fn))
         self._n += 1
 
+    def _take(self, core: SensorNode | BaseStation) -> None:
+        """A core's events after a call: the send times, and the recorder's numbers."""
+        rec = self.recorder
+        for ev in iter(core.next_event, None):
+            if type(ev) is MeasurementSent:
+                self.sc_sends.append(ev.t_ns)
+            elif rec is not None:
+                rec.take(ev)
+
     # -- the wiring ---------------------------------------------------------------
     # Each event is bound to the boot of the process (node, station) or the links it
     # belongs to: after a kill it finds another object (or none) and does nothing.
@@ -298,8 +315,8 @@ class VirtualRunner:
         if node is not self.node or not self.alive["sensor"]:
             return
         data = node.sample(t)
+        self._take(node)
         if data is not None:
-            self.sc_sends.append(t)
             self.sizes["sc_sent"][len(data)] += 1
             if self.alive["netem"]:
                 link = self.sc_link
@@ -314,6 +331,7 @@ class VirtualRunner:
         if node is not self.node or not self.alive["sensor"]:
             return
         node.actuate(t)
+        self._take(node)
         self._at(node.get_timer(), PRIO_SAMPLE, lambda tt, nd=node: self._slot(tt, nd))
 
     def _release_sc(self, t: int, link: Link) -> None:
@@ -324,7 +342,9 @@ class VirtualRunner:
             if not self.alive["base"]:
                 continue  # nobody listens
             station = self.station
-            for out in station.receive_datagram(data, t):
+            answers = station.receive_datagram(data, t)
+            self._take(station)
+            for out in answers:
                 self._at(
                     t + self.compute_ns,
                     PRIO_NET,
@@ -357,6 +377,7 @@ class VirtualRunner:
             self.sizes["ca_delivered"][len(data)] += 1
             if self.alive["sensor"]:
                 self.node.receive_datagram(data, t)
+                self._take(self.node)
 
     # -- faults -----------------------------------------------------------------------
     def _fault(self, t: int, f: Fault) -> None:

@@ -20,6 +20,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+from common.events import SampleTaken, SlotPlayed, StationStep
 from netem.trace import write_trace_csv
 from wsn_ugv.shell.files import flatten
 
@@ -30,7 +31,8 @@ def write_records(path: Path, records: list[Any], cls: type) -> None:
     if rows:
         header = list(rows[0])
     else:
-        header = [f.name for f in fields(cls)]
+        skip = getattr(cls, "CSV_SKIP", ())
+        header = [f.name for f in fields(cls) if f.name not in skip]
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=header)
         w.writeheader()
@@ -39,15 +41,12 @@ def write_records(path: Path, records: list[Any], cls: type) -> None:
 
 def write_run_traces(result: Any, folder: str | Path) -> Path:
     """The CSV traces of a virtual-time run into ``folder`` (the same files as the processes)."""
-    from base_station.station import StepRecord
-    from sensor_node.node import SampleRecord, SlotRecord
-
     d = Path(folder)
     d.mkdir(parents=True, exist_ok=True)
     node, station = result.node, result.station
-    write_records(d / "sensor_slots.csv", node.slots, SlotRecord)
-    write_records(d / "sensor_samples.csv", node.samples, SampleRecord)
-    write_records(d / "base_steps.csv", station.steps, StepRecord)
+    write_records(d / "sensor_slots.csv", node.slots, SlotPlayed)
+    write_records(d / "sensor_samples.csv", node.samples, SampleTaken)
+    write_records(d / "base_steps.csv", station.steps, StationStep)
     with open(d / "odometry.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["k", "x", "y", "theta"])

@@ -42,9 +42,13 @@ class CsvStream:
 
 
 def flatten(rec: Any) -> dict[str, Any]:
-    """A dataclass record as a flat CSV row (tuples become _r/_l or _x/_y/_theta columns)."""
+    """A dataclass record as a flat CSV row (tuples become _r/_l or _x/_y/_theta columns);
+    the fields its class names in ``CSV_SKIP`` are not part of the trace format."""
     out: dict[str, Any] = {}
+    skip = getattr(type(rec), "CSV_SKIP", ())
     for k, v in asdict(rec).items():
+        if k in skip:
+            continue
         if isinstance(v, tuple):
             names = {"pose": ("x", "y", "theta"), "target": ("x", "y")}.get(k)
             for i, x in enumerate(v):

@@ -16,6 +16,7 @@ import pytest
 
 from base_station.station import BaseStation
 from common.config import ConfigError, load_config, resolve_scenario
+from common.events import EVENT_QUEUE_LEN, DHatFinal, OdometryRecorded, SlotPlayed
 from common.path import make_path
 from common.records import RecordLog
 from common.system import build_system
@@ -53,10 +54,15 @@ def _ideal_slot(node, base, due: dict[int, list[bytes]], slot: int, T: int) -> N
             due.setdefault(slot + 1, []).append(pkt)
 
 
-def _closed_loop(keep, slots, marks=()):
+def _drain(*cores) -> int:
+    """Pull every event of the cores, as a shell does after each call; how many."""
+    return sum(1 for c in cores for _ in iter(c.next_event, None))
+
+
+def _closed_loop(keep, slots, marks=(), drain=True):
     """The sans-IO node and station on an ideal one-slot network, on a long path (never
     done); the traced memory at each slot count of ``marks`` (tracemalloc is slow, so it
-    runs from the first mark on only)."""
+    runs from the first mark on only). ``drain``: the events are pulled after each slot."""
     system = _system(laps=40)
     T = system.T_ns
     node, base = SensorNode(system, 3, keep=keep), BaseStation(system, keep=keep)
@@ -72,9 +78,25 @@ def _closed_loop(keep, slots, marks=()):
             if slot == slots:
                 break
             _ideal_slot(node, base, due, slot, T)
+            if drain:
+                _drain(node, base)
     finally:
         tracemalloc.stop()
     return node, base, mem
+
+
+def test_events_nobody_pulls_stay_bounded_and_are_counted():
+    """A shell that never pulls the events (a stalled consumer, a bug) cannot make a core
+    grow: each keeps the newest EVENT_QUEUE_LEN and counts the ones it dropped."""
+    node, base, _ = _closed_loop(8, EVENT_QUEUE_LEN + 600, drain=False)
+    assert len(node._events) == EVENT_QUEUE_LEN and node.events_dropped > 0
+    made = node.slots.count + node.samples.count  # a slot and a sample event each...
+    assert node.events_dropped + EVENT_QUEUE_LEN >= made  # ... plus the sends and receipts
+    # The newest are the ones kept: the last event is the last slot played.
+    last = list(node._events._q)[-1]
+    assert isinstance(last, SlotPlayed) and last.slot == node.slot - 1
+    assert len(base._events) <= EVENT_QUEUE_LEN
+    assert _drain(node) == EVENT_QUEUE_LEN and node.next_event() is None
 
 
 def _sizes(node, base):
@@ -109,46 +131,45 @@ def test_the_cores_records_stay_bounded_as_the_run_grows():
     assert grown < 16_000, f"{grown} bytes more after {2 * n} more slots"
 
 
-def test_sinks_get_every_record_once_in_order():
-    """What streams out of a bounded station is what an unbounded one keeps."""
+def test_events_carry_every_record_once_in_order():
+    """What streams out of a bounded station as events is what an unbounded one keeps."""
     full_node, full, _ = _closed_loop(None, 400)
     got_odo, got_dh = {}, {}
     order = []
+    slots = []
 
     system = _system(laps=40)
     node, base = SensorNode(system, 3, keep=8), BaseStation(system, keep=8)
 
-    def odo(k, p):
-        assert k not in got_odo
-        order.append(k)
-        got_odo[k] = p
+    def take() -> None:
+        for ev in iter(base.next_event, None):
+            if isinstance(ev, OdometryRecorded):
+                assert ev.k not in got_odo
+                order.append(ev.k)
+                got_odo[ev.k] = ev.pose
+            elif isinstance(ev, DHatFinal):
+                assert ev.slot not in got_dh
+                got_dh[ev.slot] = ev.d_hat
+        slots.extend(ev for ev in iter(node.next_event, None) if isinstance(ev, SlotPlayed))
 
-    def dh(s, v):
-        assert s not in got_dh
-        got_dh[s] = v
-
-    base.odometry_sinks.append(odo)
-    base.d_hat_sinks.append(dh)
-    slots = []
-    node.slots.sinks.append(slots.append)
     due: dict[int, list[bytes]] = {}
     for slot in range(400):
         _ideal_slot(node, base, due, slot, system.T_ns)
+        take()
     base.flush_records()
+    take()
     assert got_odo == full.odometry and order == sorted(order)
     assert got_dh == full.d_hat
     assert [s.pose for s in slots] == [s.pose for s in full_node.slots]
     assert node.t_start_ns == full_node.t_start_ns
+    assert node.events_dropped == base.events_dropped == 0
 
 
 def test_record_log_keeps_the_newest():
     log: RecordLog[int] = RecordLog(keep=3)
-    seen = []
-    log.sinks.append(seen.append)
     for i in range(10):
         log.append(i)
     assert list(log) == [7, 8, 9] and log.last == 9 and log.count == 10 and len(log) == 3
-    assert seen == list(range(10))
     with pytest.raises(ValueError):
         RecordLog(keep=0)
 

@@ -13,6 +13,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.events import (
+    ControlReceived,
+    ControlSent,
+    MeasurementSent,
+    PacketFate,
+    PacketReleased,
+    RoundTrip,
+    SafeStop,
+    SampleTaken,
+    SlotPlayed,
+    StationStep,
+)
 from wsn_ugv.shell import viz
 
 N = 2
@@ -24,7 +36,7 @@ PACKETS = [
     ("ca", "sent", 0),
     ("ca", "dropped", 0),
     ("sc", "sent", 1),
-    ("sc", "late", 1),
+    ("ca", "late", 1),
     ("ca", "sent", 1),
 ]
 N_RTT = 7
@@ -56,22 +68,43 @@ def slot_row(i: int, t0: int) -> tuple:
     )
 
 
+def slot_event(slot, t_ns, u, w, d, pose, depth, dry, lateness_ns, safe) -> SlotPlayed:
+    """The core's event of a slot with these values (what the sink reads of it)."""
+    return SlotPlayed(slot, t_ns, t_ns + lateness_ns, u, 0, 0, dry, w, d, pose, safe, depth)
+
+
+def step_event(k, t_ns, y_hat, y_ref, d_hat, pose, sent, m) -> StationStep:
+    return StationStep(k, t_ns, m, y_hat, y_hat, d_hat, pose, (0.0, 0.0), y_ref, (0.0, 0.0),
+                       sent, False, False)
+
+
+def packet_event(t_ns, direction, event, seq):
+    """The core's event that the sink shows as ``event`` on ``direction``."""
+    if event == "sent":
+        return (MeasurementSent if direction == "sc" else ControlSent)(t_ns, seq, seq, 40)
+    if event in ("delivered", "late") and direction == "ca":
+        return ControlReceived(t_ns, seq, seq, "buffered" if event == "delivered" else "stale")
+    if event == "delivered":
+        return PacketReleased(PacketFate(direction, seq, t_ns - 5, t_ns, 5, False), t_ns)
+    return PacketFate(direction, seq, t_ns, None, None, True)
+
+
 def log_synthetic_run(sensor: viz.RerunSink, base: viz.RerunSink, t0: int) -> dict:
     slots = [slot_row(i, t0) for i in range(N_SLOTS)]
     for r in slots:
-        sensor.log_slot(*r)
-    sensor.log_safe_stop(t0 + 10 * 100_000_000, 10, "stop", "open_loop")
-    sensor.log_safe_stop(t0 + 15 * 100_000_000, 15, "resume", "fresh_packet")
+        sensor.log(slot_event(*r))
+    sensor.log(SafeStop(t0 + 10 * 100_000_000, 10, "stop", "open_loop"))
+    sensor.log(SafeStop(t0 + 15 * 100_000_000, 15, "resume", "fresh_packet"))
     sent_samples = 0
     for k in range(N_SAMPLES):
         sent = k % 3 == 0
         sent_samples += sent
-        sensor.log_sample(k, t0 + k * N * 100_000_000, (0.8 + 0.01 * k, 0.7), sent)
+        sensor.log(SampleTaken(k, t0 + k * N * 100_000_000, (0.8 + 0.01 * k, 0.7), sent, None))
     sent_steps = 0
     for k in range(N_STEPS):
         sent = k % 2 == 0
         sent_steps += sent
-        base.log_step(
+        base.log(step_event(
             k,
             t0 + k * N * 100_000_000 + 3_000_000,
             (0.8, 0.7),
@@ -80,11 +113,11 @@ def log_synthetic_run(sensor: viz.RerunSink, base: viz.RerunSink, t0: int) -> di
             (0.02 * k, -0.01 * k, 0.1),
             sent,
             1 + k % 3,
-        )
+        ))
     for j, (direction, event, seq) in enumerate(PACKETS):
-        base.log_packet(t0 + j * 1_000_000, direction, event, seq)
+        base.log(packet_event(t0 + j * 1_000_000, direction, event, seq))
     for k in range(N_RTT):
-        base.log_rtt(t0 + k * 200_000_000 + 50_000_000, k, 30_000_000 + k * 1_000_000)
+        base.log(RoundTrip(t0 + k * 200_000_000 + 50_000_000, k, 30_000_000 + k * 1_000_000))
     return {"slots": slots, "sent_samples": sent_samples, "sent_steps": sent_steps}
 
 
@@ -289,8 +322,8 @@ def test_synthetic_run_round_trip(tmp_path, emit_path):
         atol=1e-6,
     )
     texts = d["events/packet/ca"]["values"]["TextLog:text"]
-    assert texts == ["sent seq=0", "dropped seq=0", "sent seq=1"]
-    assert d["events/packet/ca"]["values"]["TextLog:level"] == ["DEBUG", "WARN", "DEBUG"]
+    assert texts == ["sent seq=0", "dropped seq=0", "late seq=1", "sent seq=1"]
+    assert d["events/packet/ca"]["values"]["TextLog:level"] == ["DEBUG", "WARN", "WARN", "DEBUG"]
 
     # styles are static and do not count as samples
     assert d["speed/right/true"]["static"]["SeriesLines:names"] == "right true"
@@ -319,7 +352,7 @@ def test_synthetic_run_round_trip(tmp_path, emit_path):
 def test_blueprint_only_from_base_or_demo(tmp_path, role, send, expected):
     f = tmp_path / f"{role}.rrd"
     s = viz.RerunSink(viz.parse_rerun(["save", str(f)]), role, "rid", send_blueprint=send)
-    s.log_rtt(time.monotonic_ns(), 1, 1_000_000)
+    s.log(RoundTrip(time.monotonic_ns(), 1, 1_000_000))
     s.close()
     assert s.blueprint_sent == bool(expected)
     assert sum(st["kind"] == "blueprint" for st in viz.rrd_stores(f)) == expected
@@ -330,8 +363,8 @@ def test_bad_packet_direction_is_counted_not_fatal(tmp_path):
     f = tmp_path / "x.rrd"
     s = viz.RerunSink(viz.parse_rerun(["save", str(f)]), "netem", "rid")
     t = time.monotonic_ns()
-    s.log_packet(t, "sideways", "sent", 1)
-    s.log_packet(t, "sc", "sent", 2)
+    s.log(PacketFate("sideways", 1, t, None, None, True))  # a link of another name
+    s.log(packet_event(t, "sc", "sent", 2))
     s.close()
     assert s.stats["errors"] == 1 and "sideways" in s.stats["last_error"]
     assert viz.read_rrd(f)["events/packet/sc"]["values"]["TextLog:text"] == ["sent seq=2"]
@@ -349,12 +382,12 @@ def test_off_logs_nothing_and_costs_nothing():
     costs = []
     for i in range(5000):
         a = time.perf_counter_ns()
-        s.log_slot(*slot_row(i, t0))
+        s.log(slot_event(*slot_row(i, t0)))
         costs.append(time.perf_counter_ns() - a)
-        s.log_sample(i, t0, (0.0, 0.0), True)
-        s.log_step(i, t0, (0, 0), (0, 0), 0.0, (0, 0, 0), True, 1)
-        s.log_packet(t0, "sc", "sent", i)
-        s.log_rtt(t0, i, 1)
+        s.log(SampleTaken(i, t0, (0.0, 0.0), True, None))
+        s.log(step_event(i, t0, (0, 0), (0, 0), 0.0, (0, 0, 0), True, 1))
+        s.log(packet_event(t0, "sc", "sent", i))
+        s.log(RoundTrip(t0, i, 1))
     assert statistics.median(costs) < 5_000  # ns; a call that returns at once
     assert s.stats["enqueued"] == s.stats["logged"] == 0
     s.close()
@@ -371,7 +404,7 @@ def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
     t0 = time.monotonic_ns()
     start = time.perf_counter()
     for i in range(1000):
-        s.log_slot(*slot_row(i, t0))
+        s.log(slot_event(*slot_row(i, t0)))
     elapsed = time.perf_counter() - start
     assert elapsed < 0.5
     assert s.stats["enqueued"] == 10 and s.stats["dropped_queue_full"] == 990
@@ -384,12 +417,12 @@ def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
 def test_close_is_idempotent_and_leaves_no_thread(tmp_path):
     s = viz.RerunSink(viz.parse_rerun(["save", str(tmp_path / "c.rrd")]), "base", "rid")
     assert len(sink_threads()) == 1
-    s.log_rtt(time.monotonic_ns(), 0, 5_000_000)
+    s.log(RoundTrip(time.monotonic_ns(), 0, 5_000_000))
     s.close()
     assert not sink_threads()
     s.close()
     s.close(timeout=0.0)
-    s.log_rtt(time.monotonic_ns(), 1, 5_000_000)  # after close: counted, ignored
+    s.log(RoundTrip(time.monotonic_ns(), 1, 5_000_000))  # after close: counted, ignored
     assert s.stats["dropped_closed"] == 1 and s.stats["logged"] == 1
     with viz.RerunSink(viz.parse_rerun(["save", str(tmp_path / "d.rrd")]), "demo", "rid"):
         assert len(sink_threads()) == 1
@@ -438,10 +471,10 @@ def test_serve_binds_loopback_only(tmp_path):
         assert wait_for(lambda: any(p == port for _, p in tcp_listeners()))
         on_port = {a for a, p in tcp_listeners() if p == port}
         assert on_port == {"127.0.0.1"}, on_port
-        s.log_rtt(time.monotonic_ns(), 0, 1_000_000)
+        s.log(RoundTrip(time.monotonic_ns(), 0, 1_000_000))
         # an SDK can stream into it: a second process's sink would use "connect URL"
         c = viz.RerunSink(viz.parse_rerun(["connect", s.url]), "sensor", "rid")
-        c.log_sample(0, time.monotonic_ns(), (0.1, 0.2), True)
+        c.log(SampleTaken(0, time.monotonic_ns(), (0.1, 0.2), True, None))
         c.close(timeout=2.0)
         assert c.stats["logged"] == 1 and c.stats["errors"] == 0, c.stats
     finally:
@@ -485,7 +518,7 @@ def test_spawn_reuses_a_listening_viewer(monkeypatch):
         port = server.serve_port
         s = viz.RerunSink(viz.parse_rerun(["spawn", str(port)]), "demo", "rid")
         assert s.viewer_pid is None and s.url == f"rerun+http://127.0.0.1:{port}/proxy"
-        s.log_rtt(time.monotonic_ns(), 0, 2_000_000)
+        s.log(RoundTrip(time.monotonic_ns(), 0, 2_000_000))
         s.close(timeout=2.0)
         assert s.stats["logged"] == 1 and s.stats["errors"] == 0, s.stats
     finally:
@@ -552,7 +585,7 @@ def test_the_blueprint_is_sent_active_not_only_default(tmp_path, mode):
         values = ["connect", f"rerun+http://127.0.0.1:{port}/proxy"]
     try:
         s = viz.RerunSink(viz.parse_rerun(values), "base", "rid", path_xy=PATH_XY)
-        s.log_rtt(time.monotonic_ns(), 1, 1_000_000)
+        s.log(RoundTrip(time.monotonic_ns(), 1, 1_000_000))
         s.close()
     finally:
         if viewer is not None:

@@ -1,8 +1,9 @@
 """The Rerun sink of a wall-clock process: the control loop enqueues, a thread logs.
 
-``log_*`` only appends a named record (:class:`SlotRecord` ...) to a bounded queue; a
-background thread drains it every ``flush_interval`` and logs it (a burst of rows with one
-``send_columns`` per entity), yielding the GIL between calls. A full queue drops and counts,
+``log(event)`` only appends a core's event (:mod:`common.events`: the very objects the
+cores emit, :class:`~common.events.SlotPlayed` ...) to a bounded queue; a background thread
+drains it every ``flush_interval`` and logs it (a burst of rows with one ``send_columns``
+per entity), yielding the GIL between calls. A full queue drops and counts,
 never blocks. Each sink has its own ``rerun.RecordingStream`` (never the global one) with the
 application id ``"wsn-ugv"`` and the run's recording id, so a viewer merges the processes.
 """
@@ -22,6 +23,18 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from common.events import (
+    ControlReceived,
+    ControlSent,
+    MeasurementSent,
+    PacketFate,
+    PacketReleased,
+    RoundTrip,
+    SafeStop,
+    SampleTaken,
+    SlotPlayed,
+    StationStep,
+)
 from wsn_ugv.shell.viz.blueprint import BLUEPRINT_ROLES, STYLES, default_blueprint
 from wsn_ugv.shell.viz.flags import (
     APP_ID,
@@ -40,69 +53,6 @@ LIVE_FLUSH_S = 1.0  # ... and for a viewer or server (connect, spawn, serve)
 ROBOT_ARROW_M = 0.06
 
 
-class SlotRecord(NamedTuple):
-    """One fast slot at the sensor node (:meth:`RerunSink.log_slot`)."""
-
-    slot: int
-    t_ns: int
-    u: tuple[float, float]
-    w_true: tuple[float, float]
-    d: float
-    pose: tuple[float, float, float]
-    buffer_depth: int
-    dry: bool
-    lateness_ns: int
-    safe_stop: bool = False
-
-
-class SafeStopRecord(NamedTuple):
-    """A change of the actuator watchdog's state (:meth:`RerunSink.log_safe_stop`)."""
-
-    t_ns: int
-    slot: int
-    event: str  # "stop" | "resume"
-    reason: str
-
-
-class SampleRecord(NamedTuple):
-    """One sample kNT at the sensor node (:meth:`RerunSink.log_sample`)."""
-
-    k: int
-    t_ns: int
-    y: tuple[float, float]
-    sent: bool
-
-
-class StepRecord(NamedTuple):
-    """One processed measurement at the base station (:meth:`RerunSink.log_step`)."""
-
-    k: int
-    t_ns: int
-    y_hat: tuple[float, float]
-    y_ref: tuple[float, float]
-    d_hat: float
-    pose: tuple[float, float, float]
-    sent: bool
-    m: int
-
-
-class PacketRecord(NamedTuple):
-    """One packet event (:meth:`RerunSink.log_packet`)."""
-
-    t_ns: int
-    direction: str
-    event: str
-    seq: int
-
-
-class RttRecord(NamedTuple):
-    """One round-trip time (:meth:`RerunSink.log_rtt`)."""
-
-    t_ns: int
-    k: int
-    rtt_ns: int
-
-
 class RefusedRecord(NamedTuple):
     """Refusal counts by reason, so far (:meth:`RerunSink.log_refused`)."""
 
@@ -110,10 +60,34 @@ class RefusedRecord(NamedTuple):
     counts: tuple[tuple[str, int], ...]
 
 
-Record = (
-    SlotRecord | SampleRecord | StepRecord | PacketRecord | RttRecord | SafeStopRecord
-    | RefusedRecord
+#: What the live view shows of the cores' events, each kind as one group of rows.
+LOGGED = frozenset({SlotPlayed, SampleTaken, StationStep, SafeStop, RoundTrip})
+#: The events shown as packet events (``events/packet/<direction>``).
+PACKET_KINDS = frozenset(
+    {MeasurementSent, ControlReceived, ControlSent, PacketFate, PacketReleased}
 )
+
+Record = (
+    SlotPlayed | SampleTaken | StationStep | SafeStop | RoundTrip | MeasurementSent
+    | ControlReceived | ControlSent | PacketFate | PacketReleased | RefusedRecord
+)
+
+
+def packet_row(ev: Any) -> tuple[int, str, str, int]:
+    """(t_ns, direction, event, seq) of a packet event: a measurement sent (``sc``), a
+    control packet sent or received (``ca``: delivered, or late when not played), a datagram
+    dropped or released by netem (its link's direction)."""
+    kind = type(ev)
+    if kind is MeasurementSent:
+        return ev.t_ns, "sc", "sent", ev.seq
+    if kind is ControlSent:
+        return ev.t_ns, "ca", "sent", ev.seq
+    if kind is ControlReceived:
+        return ev.t_ns, "ca", "delivered" if ev.played else "late", ev.seq
+    if kind is PacketReleased:
+        f = ev.fate
+        return (ev.t_ns if f.t_out_ns is None else f.t_out_ns), f.direction, "delivered", f.seq
+    return ev.t_in_ns, ev.direction, "dropped" if ev.dropped else "sent", ev.seq
 
 
 def _close_weak(ref: weakref.ReferenceType[RerunSink]) -> None:
@@ -274,63 +248,20 @@ class RerunSink:
         if dt > st["max_enqueue_ns"]:
             st["max_enqueue_ns"] = dt
 
-    def log_slot(
-        self,
-        slot: int,
-        t_ns: int,
-        u: tuple[float, float],
-        w_true: tuple[float, float],
-        d: float,
-        pose: tuple[float, float, float],
-        buffer_depth: int,
-        dry: bool,
-        lateness_ns: int,
-        safe_stop: bool = False,
-    ) -> None:
-        """Sensor node, every fast slot: true position and pose, true wheel speeds, actions,
-        disturbance, actuator buffer depth, dry flag, actuation lateness and whether the
-        safety watchdog held the actuator."""
+    def log(self, ev: Any) -> None:  # noqa: ANN401 - any core event
+        """A core's event (:mod:`common.events`), as the core emitted it: a slot (true pose,
+        wheel speeds, actions, disturbance, buffer depth, dry flag, actuation lateness, the
+        watchdog's hold), a sample (a trigger event if sent), a base-station step (odometry,
+        estimated and reference speeds, d-hat, m, a controller trigger event if sent), a safe
+        stop or resume (``events/safe_stop``), a round trip, or a packet event (a datagram
+        sent, delivered, late or dropped). Events the view does not show (a netem datagram
+        scheduled, odometry and d-hat finals, refusals, which :meth:`log_refused` counts) are
+        ignored here."""
         if self._off:
             return
-        self._put(
-            SlotRecord(slot, t_ns, u, w_true, d, pose, buffer_depth, dry, lateness_ns, safe_stop)
-        )
-
-    def log_safe_stop(self, t_ns: int, slot: int, event: str, reason: str) -> None:
-        """Sensor node, when the safety watchdog takes over (``event="stop"``, ``reason``
-        open_loop or dry) or hands back (``"resume"``): a line in ``events/safe_stop``."""
-        if self._off:
-            return
-        self._put(SafeStopRecord(t_ns, slot, event, reason))
-
-    def log_sample(self, k: int, t_ns: int, y: tuple[float, float], sent: bool) -> None:
-        """Sensor node, every sample kNT: the measured wheel speeds; a trigger event if sent."""
-        if self._off:
-            return
-        self._put(SampleRecord(k, t_ns, y, sent))
-
-    def log_step(
-        self,
-        k: int,
-        t_ns: int,
-        y_hat: tuple[float, float],
-        y_ref: tuple[float, float],
-        d_hat: float,
-        pose: tuple[float, float, float],
-        sent: bool,
-        m: int,
-    ) -> None:
-        """Base station, per processed measurement: odometry pose, estimated and reference
-        wheel speeds, disturbance estimate, m, and a controller trigger event if sent."""
-        if self._off:
-            return
-        self._put(StepRecord(k, t_ns, y_hat, y_ref, d_hat, pose, sent, m))
-
-    def log_packet(self, t_ns: int, direction: str, event: str, seq: int) -> None:
-        """A packet event: direction ``sc``/``ca``, event sent/dropped/late/delivered."""
-        if self._off:
-            return
-        self._put(PacketRecord(t_ns, direction, event, seq))
+        kind = type(ev)
+        if kind in LOGGED or (kind in PACKET_KINDS and (kind is not PacketFate or ev.dropped)):
+            self._put(ev)
 
     def log_refused(self, t_ns: int, counts: dict[str, int]) -> None:
         """The datagrams refused so far by reason (malformed, MAC, replay, implausible, old
@@ -339,12 +270,6 @@ class RerunSink:
         if self._off:
             return
         self._put(RefusedRecord(t_ns, tuple(sorted((str(r), int(n)) for r, n in counts.items()))))
-
-    def log_rtt(self, t_ns: int, k: int, rtt_ns: int) -> None:
-        """A round-trip time (sample k sent, its answer applied/received), in ns."""
-        if self._off:
-            return
-        self._put(RttRecord(t_ns, k, rtt_ns))
 
     # ---- the background thread
 
@@ -369,7 +294,9 @@ class RerunSink:
             return
         groups: dict[type, list[Any]] = {}
         for it in items:
-            groups.setdefault(type(it), []).append(it)
+            kind = type(it)
+            # Every packet event goes to one group: they share the packet entities.
+            groups.setdefault(PacketFate if kind in PACKET_KINDS else kind, []).append(it)
         for kind, rows in groups.items():
             try:
                 self._emit_kind(kind, rows)
@@ -382,13 +309,23 @@ class RerunSink:
         import rerun as rr
 
         n, off = self.n, self._offset_ns
+        if kind is PacketFate:
+            packets = [packet_row(r) for r in rows]
+            for direction in PACKET_DIRECTIONS:
+                sel = [p for p in packets if p[1] == direction]
+                if sel:
+                    self._emit_packets(direction, sel)
+            bad = [p for p in packets if p[1] not in PACKET_DIRECTIONS]
+            if bad:
+                raise ValueError(f"packet event: unknown direction {bad[0][1]!r}")
+            return
         wall = np.array([r.t_ns for r in rows], np.int64) + off
         ones = np.ones(len(rows))
-        if kind is SlotRecord:
+        if kind is SlotPlayed:
             slot = np.array([r.slot for r in rows], np.int64)
             times = {"wall": wall, "slot": slot, "sample": slot // n}
             u = np.array([r.u for r in rows], float).reshape(-1, 2)
-            w = np.array([r.w_true for r in rows], float).reshape(-1, 2)
+            w = np.array([r.w for r in rows], float).reshape(-1, 2)
             pose = np.array([r.pose for r in rows], float).reshape(-1, 3)
             xy, th = pose[:, :2], pose[:, 2]
             vec = ROBOT_ARROW_M * np.column_stack((np.cos(th), np.sin(th)))
@@ -397,6 +334,8 @@ class RerunSink:
 
             def col(name: str, scale: float = 1.0) -> np.ndarray:
                 return np.array([getattr(r, name) for r in rows], float) * scale
+
+            lateness = np.array([r.now_ns - r.t_ns for r in rows], float) * 1e-6
 
             series = [
                 ("world/true", rr.Points2D, {"positions": xy}, None),
@@ -409,9 +348,9 @@ class RerunSink:
                 ("actuator/buffer_depth", rr.Scalars, {"scalars": col("buffer_depth")}, None),
                 ("actuator/dry", rr.Scalars, {"scalars": dry}, None),
                 ("actuator/safe_stop", rr.Scalars, {"scalars": safe}, None),
-                ("timing/lateness_ms", rr.Scalars, {"scalars": col("lateness_ns", 1e-6)}, None),
+                ("timing/lateness_ms", rr.Scalars, {"scalars": lateness}, None),
             ]
-        elif kind is SampleRecord:
+        elif kind is SampleTaken:
             k = np.array([r.k for r in rows], np.int64)
             times = {"wall": wall, "sample": k, "slot": k * n}
             y = np.array([r.y for r in rows], float).reshape(-1, 2)
@@ -421,7 +360,7 @@ class RerunSink:
                 ("speed/left/measured", rr.Scalars, {"scalars": y[:, 1]}, None),
                 ("events/sensor_trigger", rr.Scalars, {"scalars": ones}, sent),
             ]
-        elif kind is StepRecord:
+        elif kind is StationStep:
             k = np.array([r.k for r in rows], np.int64)
             times = {"wall": wall, "sample": k, "slot": k * n}
             y_hat = np.array([r.y_hat for r in rows], float).reshape(-1, 2)
@@ -440,11 +379,11 @@ class RerunSink:
                 ("network/gap_m", rr.Scalars, {"scalars": m}, None),
                 ("events/controller_trigger", rr.Scalars, {"scalars": ones}, sent),
             ]
-        elif kind is SafeStopRecord:
+        elif kind is SafeStop:
             slot = np.array([r.slot for r in rows], np.int64)
             times = {"wall": wall, "slot": slot, "sample": slot // n}
-            text = np.array([f"{r.event} ({r.reason}) at slot {r.slot}" for r in rows], object)
-            level = np.array(["WARN" if r.event == "stop" else "INFO" for r in rows], object)
+            text = np.array([f"{r.kind} ({r.reason}) at slot {r.slot}" for r in rows], object)
+            level = np.array(["WARN" if r.kind == "stop" else "INFO" for r in rows], object)
             series = [("events/safe_stop", rr.TextLog, {"text": text, "level": level}, None)]
         elif kind is RefusedRecord:
             for r in rows:
@@ -453,30 +392,21 @@ class RerunSink:
                                 {"scalars": np.array([float(n)])}, None)
                                for reason, n in r.counts])
             return
-        elif kind is RttRecord:
+        elif kind is RoundTrip:
             k = np.array([r.k for r in rows], np.int64)
             times = {"wall": wall, "sample": k, "slot": k * n}
             rtt = np.array([r.rtt_ns for r in rows], dtype=float) * 1e-6
             series = [("network/rtt_ms", rr.Scalars, {"scalars": rtt}, None)]
-        elif kind is PacketRecord:
-            for direction in PACKET_DIRECTIONS:
-                sel = [r for r in rows if r.direction == direction]
-                if sel:
-                    self._emit_packets(direction, sel)
-            bad = [r for r in rows if r.direction not in PACKET_DIRECTIONS]
-            if bad:
-                raise ValueError(f"log_packet: unknown direction {bad[0].direction!r}")
-            return
         else:  # pragma: no cover
             raise ValueError(f"unknown record type {kind}")
         self._emit(times, series)
 
-    def _emit_packets(self, direction: str, rows: list[PacketRecord]) -> None:
+    def _emit_packets(self, direction: str, rows: list[tuple[int, str, str, int]]) -> None:
         import rerun as rr
 
-        times = {"wall": np.array([r.t_ns for r in rows], np.int64) + self._offset_ns}
-        text = np.array([f"{r.event} seq={int(r.seq)}" for r in rows], dtype=object)
-        level = np.array([PACKET_EVENTS.get(r.event, "ERROR") for r in rows], dtype=object)
+        times = {"wall": np.array([r[0] for r in rows], np.int64) + self._offset_ns}
+        text = np.array([f"{r[2]} seq={int(r[3])}" for r in rows], dtype=object)
+        level = np.array([PACKET_EVENTS.get(r[2], "ERROR") for r in rows], dtype=object)
         self._emit(
             times,
             [(f"events/packet/{direction}", rr.TextLog, {"text": text, "level": level}, None)],
