@@ -5,6 +5,9 @@ or one named link) and is what the UDP proxy and the Zenoh relay drive: datagram
 their arrival time (:meth:`~NetemEngine.receive_datagram`), the earliest release comes out of
 :meth:`~NetemEngine.get_timer`, the due datagrams out of :meth:`~NetemEngine.handle_timer`,
 and the live reconfiguration of ``netem-ctl`` goes through :meth:`~NetemEngine.handle_command`.
+What became of each datagram comes out as typed events (:mod:`common.events`:
+:class:`~common.events.PacketFate` at arrival, :class:`~common.events.PacketReleased`,
+:class:`~common.events.Oversize`), pulled with :meth:`~NetemEngine.next_event`.
 It never reads a clock or touches a socket; the ports pass time and bytes in.
 """
 
@@ -13,18 +16,22 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
+from common.events import EventQueue, Oversize, PacketFate, PacketReleased
 from common.limits import MAX_DATAGRAM, MAX_SECONDS
 from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import MODES, TraceDelay
 from netem.duplicate import Duplication
 from netem.gemodel import GilbertElliottLoss
-from netem.link import Link, PacketRecord
+from netem.link import Link
 from netem.loss import BernoulliLoss
 
-__all__ = ["NetemEngine", "Release", "SET_FIELDS"]
+__all__ = ["NetemEngine", "NetemEvent", "Release", "SET_FIELDS"]
 
 #: One released datagram: its direction, its bytes and its record (t_out_ns = scheduled).
-Release = tuple[str, bytes, PacketRecord]
+Release = tuple[str, bytes, PacketFate]
+
+#: The events a :class:`NetemEngine` emits (:meth:`NetemEngine.next_event`).
+NetemEvent = PacketFate | PacketReleased | Oversize
 
 #: The fields a ``set`` request may carry (besides ``cmd`` and ``direction``).
 SET_FIELDS = ("eta", "phi", "cap", "loss", "gemodel", "duplicate", "delay_trace",
@@ -52,20 +59,38 @@ class NetemEngine:
         if not self.links:
             raise ValueError("an engine needs at least one link")
         self.oversize: dict[str, int] = dict.fromkeys(self.links, 0)
+        self._events: EventQueue[NetemEvent] = EventQueue()
+
+    # -- events ---------------------------------------------------------------------------
+
+    def next_event(self) -> NetemEvent | None:
+        """The oldest event not yet pulled (:mod:`common.events`), or None."""
+        return self._events.pop()
+
+    @property
+    def events_dropped(self) -> int:
+        """Events lost because the queue filled before anyone pulled them."""
+        return self._events.dropped
 
     # -- data path ------------------------------------------------------------------------
 
-    def receive_datagram(self, direction: str, data: bytes, now_ns: int) -> list[PacketRecord]:
+    def receive_datagram(self, direction: str, data: bytes, now_ns: int) -> list[PacketFate]:
         """Accept one datagram of ``direction`` arriving at ``now_ns``.
 
         Returns the records it produced (empty for an oversize datagram): a dropped record
-        is final at once, the others are released later by :meth:`handle_timer`.
+        is final at once, the others are released later by :meth:`handle_timer`. Each is
+        also an event, and so is an oversize datagram (:class:`common.events.Oversize`).
         """
         link = self.links[direction]
         if len(data) > MAX_DATAGRAM:
             self.oversize[direction] += 1
+            self._events.push(Oversize(direction, now_ns, len(data)))
             return []
-        return link.receive(data, now_ns)
+        recs = link.receive(data, now_ns)
+        push = self._events.push
+        for rec in recs:
+            push(rec)
+        return recs
 
     def get_timer(self) -> int | None:
         """The earliest pending release of all links, ns, or None if nothing is pending."""
@@ -88,9 +113,13 @@ class NetemEngine:
         ]
         if len(due) > 1:
             due.sort(key=lambda x: x[:3])
-        return [x[3] for x in due]
+        out = [x[3] for x in due]
+        push = self._events.push
+        for _, _, rec in out:
+            push(PacketReleased(rec, now_ns))
+        return out
 
-    def pending(self) -> list[PacketRecord]:
+    def pending(self) -> list[PacketFate]:
         """The records not yet released, each link's in release order (shutdown accounting)."""
         return [rec for link in self.links.values() for rec, _ in link.pending()]
 

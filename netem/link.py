@@ -14,11 +14,11 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from common.events import PacketFate
 from common.stats import Reservoir
 from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import MODES, TraceDelay
@@ -27,7 +27,7 @@ from netem.gemodel import GilbertElliottLoss
 from netem.link_model import PaperLinkModel
 from netem.loss import BernoulliLoss
 
-__all__ = ["PacketRecord", "Link", "PaperLinkModel", "link_for"]
+__all__ = ["PacketFate", "PacketRecord", "Link", "PaperLinkModel", "link_for"]
 
 # Uniforms are drawn in blocks because a scipy call per datagram costs ~20 us; a Generator's
 # block of doubles is the same sequence as single draws, so the block size is unobservable.
@@ -38,23 +38,9 @@ _LOSS, _DELAY, _GE, _DUP, _COPY_DELAY = range(5)
 _KEEP: Any = ...  # "leave unchanged" in reconfigure (None means "off" there)
 
 
-@dataclass(frozen=True)
-class PacketRecord:
-    """The fate of one datagram on one link.
-
-    ``t_out_ns`` is the scheduled release time for the sans-IO link (shells may replace it with
-    the actual send time); ``delay_ns`` is the sampled delay (eq. (2), or the delay trace).
-    Both are ``None`` for a dropped datagram.  ``duplicate`` marks the extra copy that a
-    duplication made; it has the original's ``seq`` and ``t_in_ns`` and a delay of its own.
-    """
-
-    direction: str
-    seq: int
-    t_in_ns: int
-    t_out_ns: int | None
-    delay_ns: int | None
-    dropped: bool
-    duplicate: bool = False
+#: The record of a datagram's fate on a link: the event :class:`common.events.PacketFate`
+#: (one class, under its older name too).
+PacketRecord = PacketFate
 
 
 def link_for(model: Any, direction: str, seed: int, stream: int = 0,  # noqa: ANN401
@@ -120,7 +106,7 @@ class Link:
         self.seed: int = int(seed)
         self.stream: int = int(stream)
         self.keep_records: bool = keep_records
-        self.records: list[PacketRecord] = []
+        self.records: list[PacketFate] = []
         self._rngs = [_rng(self.seed, self.stream, i) for i in range(5)]
         self._u: list[np.ndarray] = []
         self._pos = _BLOCK  # the first datagram draws the first blocks
@@ -128,7 +114,7 @@ class Link:
         self._delay_block = np.empty(0, dtype=np.int64)
         self._dup_block = np.empty(0, dtype=bool)
         self._copy_delay_block = np.empty(0, dtype=np.int64)
-        self._heap: list[tuple[int, int, int, PacketRecord, bytes]] = []
+        self._heap: list[tuple[int, int, int, PacketFate, bytes]] = []
         self._seq = 0
         self._delivered = 0
         self._dropped = 0
@@ -177,7 +163,7 @@ class Link:
 
     # -- sans-IO interface ------------------------------------------------------------------
 
-    def receive(self, data: bytes, now_ns: int) -> list[PacketRecord]:
+    def receive(self, data: bytes, now_ns: int) -> list[PacketFate]:
         """Accept one datagram arriving at ``now_ns``; return the records of its fate: the
         datagram's own, then its copy's if it was duplicated."""
         now_ns = int(now_ns)
@@ -196,19 +182,19 @@ class Link:
                 self._burst_dropped += 1
                 dropped = True
         if dropped:
-            rec = PacketRecord(self.direction, seq, now_ns, None, None, True)
+            rec = PacketFate(self.direction, seq, now_ns, None, None, True)
             self._dropped += 1
             out = [rec]
         else:
             replay = self.delay_trace is not None and self.delay_trace.mode == "replay"
             delay_ns = self.delay_trace.next_ns() if replay else int(self._delay_block[k])
-            out = [PacketRecord(self.direction, seq, now_ns, now_ns + delay_ns, delay_ns, False)]
+            out = [PacketFate(self.direction, seq, now_ns, now_ns + delay_ns, delay_ns, False)]
             if self._dup_block[k]:
                 copy_ns = (
                     self.delay_trace.next_ns() if replay  # type: ignore[union-attr]
                     else int(self._copy_delay_block[k])
                 )
-                out.append(PacketRecord(self.direction, seq, now_ns, now_ns + copy_ns, copy_ns,
+                out.append(PacketFate(self.direction, seq, now_ns, now_ns + copy_ns, copy_ns,
                                         False, True))
                 self._duplicated += 1
             # Released before an earlier-received datagram: ties go by seq, so not reordered
@@ -227,7 +213,7 @@ class Link:
             self.records.extend(out)
         return out
 
-    def receive_datagram(self, data: bytes, now_ns: int) -> PacketRecord:
+    def receive_datagram(self, data: bytes, now_ns: int) -> PacketFate:
         """Accept one datagram arriving at ``now_ns``; return its own (scheduled) fate.
 
         A copy made by duplication is scheduled too (see :meth:`receive` for its record).
@@ -238,9 +224,9 @@ class Link:
         """The earliest pending release time in ns, or None if nothing is pending."""
         return self._heap[0][0] if self._heap else None
 
-    def pop_due(self, now_ns: int) -> list[tuple[PacketRecord, bytes]]:
+    def pop_due(self, now_ns: int) -> list[tuple[PacketFate, bytes]]:
         """Like :meth:`handle_timer` but returns the records (shells need seq and schedule)."""
-        out: list[tuple[PacketRecord, bytes]] = []
+        out: list[tuple[PacketFate, bytes]] = []
         heap = self._heap
         while heap and heap[0][0] <= now_ns:
             _, _, _, rec, data = heapq.heappop(heap)
@@ -252,7 +238,7 @@ class Link:
         """Release all datagrams due at ``now_ns``, ordered by (release_ns, seq)."""
         return [(rec.t_out_ns, data) for rec, data in self.pop_due(now_ns)]  # type: ignore[misc]
 
-    def pending(self) -> Iterable[tuple[PacketRecord, bytes]]:
+    def pending(self) -> Iterable[tuple[PacketFate, bytes]]:
         """The datagrams not yet released, in release order (for shutdown accounting)."""
         return [(rec, data) for _, _, _, rec, data in sorted(self._heap)]
 

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from common.events import PacketFate, PacketReleased
 from common.limits import MAX_UDP_PAYLOAD
 from common.stats import Reservoir, clean
 from netem.delay import ShiftedExponentialDelay
@@ -44,7 +45,7 @@ from netem.delay_trace import MODES, TraceDelay
 from netem.duplicate import Duplication
 from netem.engine import NetemEngine
 from netem.gemodel import GilbertElliottLoss
-from netem.link import Link, PacketRecord, link_for
+from netem.link import Link, link_for
 from netem.trace import TraceWriter
 from wsn_ugv.shell.args import (
     MAX_ADVANCE_NS,
@@ -469,7 +470,6 @@ class NetemService:
         self.control_refused = 0
         self.pending_at_exit = 0
         self.wakeups = 0
-        self._arrived_dropped: list[PacketRecord] = []
         self._readers: list[int] = []
         self._closed = False
         self.started_ns = time.monotonic_ns()
@@ -522,25 +522,45 @@ class NetemService:
                 self.refused[direction] = self.refused.get(direction, 0) + 1
                 return
             self._rate_tokens = tokens - 1.0
-        for rec in self.engine.receive_datagram(direction, data, t_ns):
-            if rec.dropped:
-                self._arrived_dropped.append(rec)
+        self.engine.receive_datagram(direction, data, t_ns)
 
     def arrivals_done(self) -> None:
         """After a batch of arrivals: re-arm the release timer, trace the dropped ones."""
         self._rearm()
         if self.arrived - self._load_n0 >= LOAD_MIN_DATAGRAMS:
             self._check_load()
-        recs, self._arrived_dropped = self._arrived_dropped, []
-        if not recs:
+        self._consume()
+
+    def _consume(self, first_sent: int | None = None) -> None:
+        """The engine's events since the last call: a datagram dropped or released goes to
+        the live view and the trace, a released one with its actual send time (that of the
+        i-th release of this call is ``actual_ns[first_sent + i]``)."""
+        sink, trace, events = self.sink, self.trace, self.engine.next_event
+        if sink is None and trace is None:
+            while events() is not None:
+                pass
             return
-        if self.sink is not None:
-            for rec in recs:
-                self.sink.log_packet(rec.t_in_ns, rec.direction, "dropped", rec.seq)
-        if self.trace is not None:
-            for rec in recs:
-                self.trace.write(rec)
-            self.trace.flush()
+        sent = self.actual_ns
+        i = 0 if first_sent is None else first_sent
+        wrote = False
+        for ev in iter(events, None):
+            kind = type(ev)
+            if kind is PacketReleased:
+                if first_sent is not None and i < len(sent):
+                    ev = PacketReleased(replace(ev.fate, t_out_ns=sent[i]), ev.t_ns)
+                i += 1
+                rec = ev.fate
+            elif kind is PacketFate and ev.dropped:
+                rec = ev
+            else:
+                continue  # scheduled (traced when released), or oversize (counted)
+            if sink is not None:
+                sink.log(ev)
+            if trace is not None:
+                trace.write(rec)
+                wrote = True
+        if wrote:
+            trace.flush()
 
     def feed(self, direction: str, data: bytes, t_ns: int) -> None:
         """One datagram that arrived at ``t_ns`` (on the loop thread, in arrival order)."""
@@ -659,8 +679,6 @@ class NetemService:
         sched_append, actual_append = self.sched_ns.append, self.actual_ns.append
         advance, spin = self.advance_ns, self.spin_ns
         first: str | None = None
-        keep = self.sink is not None or self.trace is not None
-        released: list[PacketRecord] = []
         # Loop: sending takes time, so more releases may have come due meanwhile; what is due
         # within the spin window is waited for here rather than through another timer wake-up.
         while True:
@@ -695,24 +713,12 @@ class NetemService:
                     self.send_errors += 1
                 sched_append(rec.t_out_ns)  # type: ignore[arg-type]
                 actual_append(mono())
-                if keep:
-                    released.append(rec)
         self._learn_advance(n_before, first)
         if self._timer.deadline_ns is None or not from_timer:
             self._armed_ns = None
             self._rearm()
-        if not released:
-            return
-        # Records, Rerun and trace after sending, so none of it delays a release in the batch.
-        actual = self.actual_ns
-        recs = [replace(rec, t_out_ns=actual[n_before + i]) for i, rec in enumerate(released)]
-        if self.sink is not None:
-            for rec in recs:
-                self.sink.log_packet(rec.t_out_ns, rec.direction, "delivered", rec.seq)
-        if self.trace is not None:
-            for rec in recs:
-                self.trace.write(rec)
-            self.trace.flush()
+        # Rerun and trace after sending, so none of it delays a release in the batch.
+        self._consume(n_before)
 
     # -- control ----------------------------------------------------------------------------
 

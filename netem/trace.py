@@ -1,4 +1,4 @@
-"""CSV traces of :class:`netem.link.PacketRecord` (one row per datagram, and one per copy).
+"""CSV traces of :class:`common.events.PacketFate` (one row per datagram, and one per copy).
 
 ``duplicate`` (the last column) is 1 on the row of a copy that duplication made: it has the
 original's ``seq`` and ``t_in_ns`` and its own ``t_out_ns`` and ``delay_ns``.
@@ -10,14 +10,14 @@ import os
 from collections.abc import Iterable
 from typing import IO
 
-from netem.link import PacketRecord
+from common.events import PacketFate
 
 __all__ = ["TRACE_HEADER", "write_trace_csv", "TraceWriter", "format_record"]
 
 TRACE_HEADER = "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
 
 
-def format_record(rec: PacketRecord) -> str:
+def format_record(rec: PacketFate) -> str:
     """One CSV line (no newline): empty t_out_ns/delay_ns when unknown, dropped and
     duplicate as 0/1."""
     t_out = "" if rec.t_out_ns is None else str(rec.t_out_ns)
@@ -29,7 +29,7 @@ def format_record(rec: PacketRecord) -> str:
             f"{int(rec.duplicate)}")
 
 
-def write_trace_csv(path: str | os.PathLike[str], records: Iterable[PacketRecord]) -> None:
+def write_trace_csv(path: str | os.PathLike[str], records: Iterable[PacketFate]) -> None:
     """Write ``records`` to ``path`` under the header :data:`TRACE_HEADER`."""
     with open(path, "w", encoding="ascii", newline="") as f:
         f.write(TRACE_HEADER + "\n")
@@ -56,7 +56,7 @@ class TraceWriter:
         self._f.write(TRACE_HEADER + "\n")
         self._f.flush()
 
-    def write(self, record: PacketRecord) -> None:
+    def write(self, record: PacketFate) -> None:
         """Append one row."""
         if self._f is None:
             raise ValueError("TraceWriter is closed")
