@@ -617,3 +617,53 @@ def test_refusals_by_reason_reach_the_live_view(tmp_path):
     assert d["refused/implausible"]["values"]["Scalars:scalars"] == [3.0, 5.0]
     assert d["refused/stale"]["values"]["Scalars:scalars"] == [2.0]
     assert d["refused/replay"]["n"] == 2
+
+
+def test_the_sinks_show_the_cores_own_events(tmp_path):
+    """The live view reads the very events the cores emit (no copy of their fields): a
+    short closed loop of the sans-IO node and station, every event handed to the sinks as
+    the shells do, and the recording holds one row per slot, sample, step and round trip."""
+    from base_station.station import BaseStation
+    from common.config import load_config, resolve_scenario
+    from common.system import build_system
+    from sensor_node.node import SensorNode
+
+    system = build_system(resolve_scenario(load_config(), "e"))
+    node, station = SensorNode(system, 2), BaseStation(system)
+    rid = viz.new_recording_id()
+    f_s, f_b = tmp_path / "sensor.rrd", tmp_path / "base.rrd"
+    sensor = viz.RerunSink(viz.parse_rerun(["save", str(f_s)]), "sensor", rid, n=system.N)
+    base = viz.RerunSink(viz.parse_rerun(["save", str(f_b)]), "base", rid, n=system.N)
+    seen: dict[type, list] = {}
+    T = system.T_ns
+    due: dict[int, list[bytes]] = {}
+    for slot in range(60):
+        t = slot * T
+        for pkt in due.pop(slot, []):
+            node.receive_datagram(pkt, t - 1)
+        data = node.sample(t)
+        node.actuate(t + 1000)
+        if data is not None:
+            for pkt in station.receive_datagram(data, t + 2000):
+                due.setdefault(slot + 1, []).append(pkt)
+        for core, sink in ((node, sensor), (station, base)):
+            for ev in iter(core.next_event, None):
+                seen.setdefault(type(ev), []).append(ev)
+                sink.log(ev)
+    sensor.close()
+    base.close()
+    assert sensor.stats["errors"] == base.stats["errors"] == 0
+    d = viz.read_rrd([f_s, f_b])
+    assert d["world/true"]["n"] == len(seen[SlotPlayed]) == 60
+    assert d["speed/right/measured"]["n"] == len(seen[SampleTaken])
+    assert d["world/odometry"]["n"] == len(seen[StationStep])
+    assert d["network/rtt_ms"]["n"] == len(seen[RoundTrip]) > 5
+    assert d["events/packet/sc"]["n"] == len(seen[MeasurementSent])
+    assert d["events/packet/ca"]["n"] == len(seen[ControlSent]) + len(seen[ControlReceived])
+    np.testing.assert_allclose(
+        d["timing/lateness_ms"]["values"]["Scalars:scalars"], [1000 / 1e6] * 60
+    )
+    np.testing.assert_allclose(
+        d["actuator/buffer_depth"]["values"]["Scalars:scalars"],
+        [e.buffer_depth for e in seen[SlotPlayed]],
+    )
