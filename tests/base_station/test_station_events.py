@@ -157,3 +157,14 @@ def test_a_restored_station_starts_a_fresh_event_stream_and_keeps_refusing_repla
     evs = _loop(back, node, 10, first=30)
     assert any(isinstance(e, ControlSent) for e in evs)
     assert np.isfinite([e.d_hat for e in evs if isinstance(e, StationStep)]).all()
+
+
+def test_the_size_sent_is_the_sealed_datagram_s():
+    """The radio energy is computed from the sizes on the wire: with a key, the MAC's."""
+    system = _system("e")
+    st = BaseStation(system, epoch=2, key=KEY)
+    seal = ChannelAuth(KEY, "sensor").seal
+    (data,) = st.receive_datagram(seal(encode(Measurement("ugv1", 0, 0, 0, (0.0, 0.0)))), MS)
+    (sent,) = [e for e in _drain(st) if isinstance(e, ControlSent)]
+    body = ChannelAuth(KEY, "sensor").verify(data)  # the control packet as encoded
+    assert sent.size == len(data) > len(body)
