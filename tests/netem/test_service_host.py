@@ -62,3 +62,35 @@ def test_sends_in_host_stalls_are_set_apart_and_the_ratio_uses_the_whole_run():
     assert st["host_limited"] is False
     assert st["host_noise_share"] == pytest.approx(100e-6 / 0.03)
     assert st["host"]["steal_percent"] == 1.0
+
+
+def test_the_trace_has_each_datagram_s_actual_send_time_and_its_drops(tmp_path):
+    """The service writes its trace from the engine's events: a dropped datagram once, at
+    arrival; a released one with the time it was really sent, not the scheduled one."""
+    import csv
+    import time
+
+    from netem.trace import TraceWriter
+
+    async def main():
+        link = Link("sc", ShiftedExponentialDelay(0.0, 0.0), BernoulliLoss(0.3), 4, 0)
+        sent_at = []
+        svc = NetemService(NetemEngine([link]), {"sc": lambda d: sent_at.append(
+            time.monotonic_ns())}, trace=TraceWriter(tmp_path / "t.csv"), stall_monitor=False,
+            host_probe=False)
+        t_in = time.monotonic_ns() - 1_000_000  # arrived 1 ms ago: due at once
+        for i in range(40):
+            svc.arrive("sc", bytes([i]), t_in + i)
+        svc.arrivals_done()
+        svc.release_due()
+        svc.close()
+        return svc, sent_at
+
+    svc, sent_at = asyncio.run(main())
+    with open(tmp_path / "t.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    dropped = [r for r in rows if r["dropped"] == "1"]
+    out = [int(r["t_out_ns"]) for r in rows if r["dropped"] == "0"]
+    assert len(rows) == 40 and dropped and len(out) == len(sent_at) == 40 - len(dropped)
+    assert out == list(svc.actual_ns)
+    assert all(o >= s for o, s in zip(out, sent_at, strict=True))
