@@ -587,16 +587,14 @@ def run_wall(
         runs = []
         for seed in range(1, min(WALL_SEEDS, seeds) + 1):
             run_dir = folder / f"seed{seed}"
-            p_args = argparse.ArgumentParser(prog="wsn-ugv demo")
-            demo.add_arguments(p_args)
-            args = p_args.parse_args(
-                ["--scenario", scenario, "--config", str(cfg_file), "--seed", str(seed),
-                 "--out", str(run_dir), "--port-base", str(port_base), "--rerun", "off"]
+            opts = demo.DemoOptions(
+                scenario=scenario, config=str(cfg_file), seed=seed, out=str(run_dir),
+                port_base=port_base, rerun=["off"],
             )
             s: dict[str, Any] = {}
             for _attempt in range(2):
                 # A process that did not start in time (a loaded machine) gets one retry.
-                rc = demo.run(args)
+                rc = demo.run_demo(opts)
                 try:
                     s = json.loads((run_dir / "summary.json").read_text())
                 except (OSError, json.JSONDecodeError):

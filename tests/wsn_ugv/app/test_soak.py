@@ -221,6 +221,7 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
     calls = []
 
     def fake_run(args):
+        assert isinstance(args, demo.DemoOptions)  # called directly, no argv round-trip
         cfg = load_config(args.config)
         sc = resolve_scenario(cfg, args.scenario)
         calls.append((args.seed, args.port_base, args.rerun, sc.cfg["network"]["sc"]["phi"]))
@@ -238,7 +239,7 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
         (out / "summary.json").write_text(json.dumps(s))
         return 0
 
-    monkeypatch.setattr(demo, "run", fake_run)
+    monkeypatch.setattr(demo, "run_demo", fake_run)
     axes = [Axis("delay_mean", (0.04, 0.2, 0.3))]
     rows = [
         {"delay_mean": v, "seed": s, "J1": 600.0 + 10 * s, "J2": 25.0 + s, "J3": 22.0,
