@@ -1,6 +1,7 @@
-"""Benchmark the cost of RerunSink.log_slot on the caller's thread (wsn_ugv/shell/viz/sink.py).
+"""Benchmark the cost of RerunSink.log on the caller's thread (wsn_ugv/shell/viz/sink.py).
 
-The control loop calls ``log_slot`` every fast slot; it must only enqueue. This measures
+The control loop hands the sink the node's SlotPlayed event every fast slot; it must only
+enqueue. This measures
 each call (perf_counter_ns around it) with the sink in ``save`` mode (a real .rrd written by
 the background thread at the same time) against mode ``off`` (the baseline: a call that
 returns at once), in the same run:
@@ -30,23 +31,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from common.events import SlotPlayed  # noqa: E402
 from wsn_ugv.shell import viz  # noqa: E402
 from wsn_ugv.shell.rtclock import summarize_ns  # noqa: E402
 
 
-def slot_args(i, t0):
+def slot_event(i, t0):
+    """The event a sensor node emits for slot i (played 25 us late)."""
     th = 0.01 * i
-    return (
-        i,
-        t0 + i * 100_000_000,
-        (6.0, 5.9),
-        (0.8, 0.79),
-        0.1 * math.sin(0.01 * i),
-        (0.001 * i, 0.0005 * i, th),
-        40 - i % 20,
-        False,
-        25_000,
-    )
+    t = t0 + i * 100_000_000
+    return SlotPlayed(i, t, t + 25_000, (6.0, 5.9), 0, i % 20, False, (0.8, 0.79),
+                      0.1 * math.sin(0.01 * i), (0.001 * i, 0.0005 * i, th), False, 40 - i % 20)
 
 
 def run(mode, calls, paced_hz, tmp, tag):
@@ -56,9 +51,9 @@ def run(mode, calls, paced_hz, tmp, tag):
     sink = viz.RerunSink(spec, "sensor", viz.new_recording_id(), n=2)
     open_s = time.perf_counter() - t_open
     t0 = time.monotonic_ns()
-    args = [slot_args(i, t0) for i in range(calls)]  # built outside the timed region
+    events = [slot_event(i, t0) for i in range(calls)]  # built outside the timed region
     costs = [0] * calls
-    log_slot = sink.log_slot
+    log = sink.log
     clock = time.perf_counter_ns
     period = 1e9 / paced_hz if paced_hz else 0.0
     start = clock()
@@ -68,7 +63,7 @@ def run(mode, calls, paced_hz, tmp, tag):
             if wait > 0:
                 time.sleep(wait * 1e-9)
         a = clock()
-        log_slot(*args[i])
+        log(events[i])
         costs[i] = clock() - a
     t_close = time.perf_counter()
     sink.close(timeout=60.0)
