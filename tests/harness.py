@@ -5,7 +5,7 @@ with no socket and no clock, so a test can drive a run to any instant, look at e
 datagram that crossed each link, inject its own datagrams and carry on. It uses only
 public interfaces: ``SensorNode`` and ``BaseStation`` (``receive_datagram``,
 ``sample``, ``actuate``, ``get_timer``), ``netem.Link`` and the station's
-``applied_sinks``.
+``InputsRebuilt`` events (``next_event``).
 
 The event order at one instant is the virtual-time runner's (``wsn_ugv.app.sim``):
 sensing, then network releases and base-station sends, then actuation; ``tests/wsn_ugv/

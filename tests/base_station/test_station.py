@@ -2,7 +2,7 @@
 
 The runs use the shared in-memory loop of ``tests/harness.py`` (the virtual-time
 runner's wiring), which records every datagram on each link and every rebuild the
-station makes of the actuator's inputs (``BaseStation.applied_sinks``), so a test can
+station makes of the actuator's inputs (its ``InputsRebuilt`` events), so a test can
 check each rebuild against what the actuator really played, and inject stale and
 garbage datagrams.
 """
