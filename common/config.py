@@ -124,17 +124,33 @@ def _check_scenarios(cfg: dict[str, Any], source: str) -> None:
             raise ConfigError(f"{source}: scenarios.{name}.control must be single_rate|dual_rate")
 
 
-def load_config(path: str | Path | None = None) -> dict[str, Any]:
-    """Defaults merged with the TOML file at ``path`` (if given), validated."""
+def read_config_text(path: str | Path | None) -> str | None:
+    """The text of the configuration file at ``path`` (None for none): what a run on
+    another machine receives instead of a path it may not have (wsn_ugv/app/execution.py)."""
+    if path is None:
+        return None
+    try:
+        return Path(path).read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+
+
+def load_config(
+    path: str | Path | None = None, *, text: str | None = None, source: str | None = None
+) -> dict[str, Any]:
+    """Defaults merged with the TOML file at ``path`` (or the TOML ``text`` of one, named
+    ``source`` in errors), validated."""
     cfg = load_defaults()
-    source = "defaults.toml"
     if path is not None:
-        p = Path(path)
-        source = str(p)
+        text = read_config_text(path)
+        source = str(path)
+    if text is None:
+        source = "defaults.toml"
+        _fill_plugin_params(cfg, {})
+    else:
+        p = source = source or "config"
         try:
-            user = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file not found: {p}") from None
+            user = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{p}: not valid TOML: {e}") from None
         user_sc = user.pop("scenarios", {})
@@ -156,8 +172,6 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
                 cfg["scenarios"][name].update(sc)
             else:
                 cfg["scenarios"][name] = sc
-    else:
-        _fill_plugin_params(cfg, {})
     _check_scenarios(cfg, source)
     validate(cfg, source)
     return cfg

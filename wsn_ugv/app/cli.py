@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 
 TYPE_CHECKING = False  # typing itself costs start-up time (see the module docstring)
@@ -92,17 +91,19 @@ _SYSTEMS: dict[tuple[str | None, str], Any] = {}
 
 
 def _one_run(job: tuple[str | None, str, int]) -> dict[str, Any]:
+    """One seed of one scenario (where the execution backend runs it); its summary."""
     from common.config import load_config, resolve_scenario
     from common.system import build_system
     from wsn_ugv.app.sim import VirtualRunner
 
-    config, name, seed = job
+    config_text, name, seed = job
     # Each worker builds a scenario's models, designs and Riccati gains once, not per seed:
     # they depend on the configuration only.
-    system = _SYSTEMS.get((config, name))
+    system = _SYSTEMS.get((config_text, name))
     if system is None:
-        system = build_system(resolve_scenario(load_config(config), name))
-        _SYSTEMS[(config, name)] = system
+        cfg = load_config(text=config_text, source="--config")
+        system = build_system(resolve_scenario(cfg, name))
+        _SYSTEMS[(config_text, name)] = system
     return VirtualRunner(system, seed).run().summary()
 
 
@@ -113,35 +114,31 @@ def run_grid(
     seed0: int = 1,
     jobs: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, list[dict[str, Any]]]:
-    """The summaries of R seeds (seed0, seed0 + 1, ...) of every scenario, in parallel."""
-    from concurrent.futures import ProcessPoolExecutor
+    """The summaries of R seeds (seed0, seed0 + 1, ...) of every scenario, in seed order;
+    run by :mod:`wsn_ugv.app.execution` (local processes, or the Dask cluster at
+    ``scheduler``: the same numbers either way)."""
+    from common.config import load_config, read_config_text, resolve_scenario
+    from wsn_ugv.app.execution import Backend, in_order
 
-    from common.config import load_config, resolve_scenario
-
-    cfg = load_config(config)
+    text = read_config_text(config)
+    cfg = load_config(text=text, source=config)
     for s in scenarios:
         resolve_scenario(cfg, s)  # fail early on an unknown name
-    work = [(config, s, seed0 + i) for s in scenarios for i in range(runs)]
-    results: dict[str, list[dict[str, Any]]] = {s: [] for s in scenarios}
-    jobs = jobs or min(len(work), os.cpu_count() or 1)
-    done = 0
-    if jobs <= 1:
-        it = map(_one_run, work)
-        for job, r in zip(work, it, strict=True):
-            results[job[1]].append(r)
-            done += 1
+    work = [(text, s, seed0 + i) for s in scenarios for i in range(runs)]
+
+    def counted(it: Any) -> Any:
+        for done, item in enumerate(it, 1):
             if progress:
                 progress(done, len(work))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            for job, r in zip(
-                work, ex.map(_one_run, work, chunksize=max(1, runs // 2)), strict=True
-            ):
-                results[job[1]].append(r)
-                done += 1
-                if progress:
-                    progress(done, len(work))
+            yield item
+
+    with Backend(scheduler, jobs) as backend:
+        summaries = in_order(counted(backend.map_unordered(_one_run, work)), len(work))
+    results: dict[str, list[dict[str, Any]]] = {s: [] for s in scenarios}
+    for job, r in zip(work, summaries, strict=True):
+        results[job[1]].append(r)
     return results
 
 
@@ -177,9 +174,12 @@ def table1(
     seed0: int = 1,
     jobs: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """R seeds per scenario; the means and 95% intervals of every index."""
-    return aggregate(run_grid(config, runs, scenarios, seed0, jobs, progress), runs, seed0)
+    return aggregate(
+        run_grid(config, runs, scenarios, seed0, jobs, progress, scheduler), runs, seed0
+    )
 
 
 def render_table(t: dict[str, Any], markdown: bool = False) -> str:
@@ -237,7 +237,7 @@ def cmd_table1(args: argparse.Namespace) -> int:
     def progress(done: int, total: int) -> None:
         bar.update(done - bar.n)
 
-    t = table1(args.config, args.runs, scen, args.seed, args.jobs, progress)
+    t = table1(args.config, args.runs, scen, args.seed, args.jobs, progress, args.scheduler)
     bar.close()
     from wsn_ugv.app.provenance import environment
 
@@ -470,6 +470,8 @@ class CommandParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``wsn-ugv`` parser; the mounted commands' flags are added when they are parsed."""
+    from wsn_ugv.app.execution import add_scheduler_argument
+
     p = argparse.ArgumentParser(
         prog="wsn-ugv",
         description="Energy-efficient UGV control over a WSN: virtual-time simulation and "
@@ -507,6 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--json", default=None, metavar="OUT")
     t.add_argument("--markdown", default=None, metavar="OUT")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_scheduler_argument(t)
     t.set_defaults(fn=cmd_table1)
 
     d = sub.add_parser("design", help="controller and filter design beside (46)-(49)")
@@ -543,12 +546,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from common.config import ConfigError
     from common.plugins import PluginError
+    from wsn_ugv.app.execution import ExecutionError
 
     try:
         rc = args.fn(args)
     except (ConfigError, PluginError) as e:
         print(f"wsn-ugv: configuration error: {e}", file=sys.stderr)
         return 2
+    except ExecutionError as e:
+        print(f"wsn-ugv {args.cmd}: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
     return int(rc or 0)

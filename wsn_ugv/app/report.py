@@ -21,6 +21,7 @@ import numpy as np
 
 from common.config import ConfigError, load_config, resolve_scenario
 from common.stats import interval
+from wsn_ugv.app.execution import add_scheduler_argument
 from wsn_ugv.shell.files import write_json_atomic
 
 SCENARIOS = ("a", "b", "c", "c_net", "d", "e")
@@ -44,6 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="TOML file merged over the defaults")
     p.add_argument("--jobs", type=int, default=None, help="parallel workers (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_scheduler_argument(p)
 
 
 # -- traces of the representative runs ---------------------------------------------------
@@ -404,7 +406,7 @@ def run(args: argparse.Namespace) -> int:
         bar.update(done - last[0])
         last[0] = done
 
-    results = run_grid(args.config, args.runs, scen, 1, args.jobs, progress)
+    results = run_grid(args.config, args.runs, scen, 1, args.jobs, progress, args.scheduler)
     for rs in results.values():
         for i, r in enumerate(rs):
             r.setdefault("seed", 1 + i)

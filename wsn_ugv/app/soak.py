@@ -15,6 +15,7 @@ import itertools
 import json
 import math
 import os
+import shlex
 import sys
 import time
 import tomllib
@@ -25,6 +26,7 @@ from typing import Any
 
 from common.config import ConfigError, dump_toml, load_config, resolve_scenario, with_overrides
 from common.stats import clean, interval
+from wsn_ugv.app.execution import ExecutionError, add_scheduler_argument
 from wsn_ugv.shell.files import write_json_atomic
 
 SHORTCUTS = ("delay_mean", "loss")
@@ -151,17 +153,29 @@ def grid(axes: list[Axis]) -> list[tuple[Any, ...]]:
 # -- the virtual runs ------------------------------------------------------------------
 _SYSTEMS: dict[tuple[Any, ...], Any] = {}
 
+#: The columns of soak.csv after the axes, in order (:func:`run_row`).
+ROW_FIELDS = (
+    "seed", *INDEXES, "completed", "max_path_error_m", "safe_stops", "dry_slots",
+    "sc_dropped", "sc_duplicated", "sc_reordered", "ca_dropped", "ca_duplicated",
+    "ca_reordered", "late_fraction",
+)
+FLOAT_FIELDS = frozenset((*INDEXES, "max_path_error_m", "late_fraction"))
+BOOL_FIELDS = frozenset(("completed",))
+
 
 def _one_run(job: tuple[str | None, str, tuple[tuple[str, Any], ...], int]) -> dict[str, Any]:
-    """One seed of one grid point in virtual time (a worker process); the run's summary."""
+    """One seed of one grid point in virtual time (where the execution backend runs it);
+    the run's summary. The configuration comes as its TOML text (a worker on another
+    machine has no file of ours)."""
     from common.system import build_system
     from wsn_ugv.app.sim import VirtualRunner
 
-    config, scenario, over, seed = job
-    key = (config, scenario, over)
+    config_text, scenario, over, seed = job
+    key = (config_text, scenario, over)
     system = _SYSTEMS.get(key)
     if system is None:
-        cfg = with_overrides(load_config(config), scenario, dict(over))
+        cfg = with_overrides(load_config(text=config_text, source="--config"), scenario,
+                             dict(over))
         system = build_system(resolve_scenario(cfg, scenario))
         _SYSTEMS[key] = system
     # Rings, not every record: a soak point may be a long run (run.laps).
@@ -187,6 +201,33 @@ def run_row(axes: list[Axis], values: tuple[Any, ...], summary: dict[str, Any]) 
     return row
 
 
+@dataclass(frozen=True)
+class Run:
+    """One run of the sweep: its grid point (index and values), seed and backend job."""
+
+    point: int
+    values: tuple[Any, ...]
+    seed: int
+    job: tuple[Any, ...]
+
+
+def plan(
+    config: str | None, scenario: str, axes: list[Axis], seeds: int
+) -> list[Run]:
+    """Every grid point x seeds 1..R, in grid order (the first axis slowest, then seed)."""
+    from common.config import read_config_text
+
+    text = read_config_text(config)
+    cfg = load_config(text=text, source=config)
+    check_axes(cfg, scenario, axes)
+    runs = []
+    for p, vals in enumerate(grid(axes)):
+        over = tuple(sorted(point_overrides(cfg, scenario, axes, vals).items()))
+        for seed in range(1, seeds + 1):
+            runs.append(Run(p, vals, seed, (text, scenario, over, seed)))
+    return runs
+
+
 def run_grid(
     config: str | None,
     scenario: str,
@@ -194,35 +235,212 @@ def run_grid(
     seeds: int,
     jobs: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    scheduler: str | None = None,
+    skip: frozenset[tuple[str, ...]] = frozenset(),
+    on_row: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Every grid point x seeds 1..R in virtual time, in parallel; the soak.csv rows."""
-    from concurrent.futures import ProcessPoolExecutor
+    """The runs of the grid not in ``skip`` (their :func:`run_key`), through the execution
+    backend (local processes, or the Dask cluster at ``scheduler``); ``on_row`` gets each
+    soak.csv row as its run finishes. Returns the new rows in grid order."""
+    from wsn_ugv.app.execution import Backend
 
-    cfg = load_config(config)
-    check_axes(cfg, scenario, axes)
-    points = grid(axes)
-    work = []
-    for vals in points:
-        over = tuple(sorted(point_overrides(cfg, scenario, axes, vals).items()))
-        for seed in range(1, seeds + 1):
-            work.append((vals, (config, scenario, over, seed)))
-    jobs = jobs or min(len(work), os.cpu_count() or 1)
-    rows = []
-    if jobs <= 1:
-        results = map(_one_run, (w for _, w in work))
-        for i, ((vals, _), r) in enumerate(zip(work, results, strict=True)):
-            rows.append(run_row(axes, vals, r))
+    todo = [r for r in plan(config, scenario, axes, seeds)
+            if run_key(axes, r.values, r.seed) not in skip]
+    got: dict[int, dict[str, Any]] = {}
+    with Backend(scheduler, jobs) as backend:
+        for done, (i, summary) in enumerate(
+            backend.map_unordered(_one_run, [r.job for r in todo]), 1
+        ):
+            row = run_row(axes, todo[i].values, summary)
+            got[i] = row
+            if on_row:
+                on_row(row)
             if progress:
-                progress(i + 1, len(work))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            chunk = max(1, seeds // 2)  # a worker builds a point's system once per chunk
-            results = ex.map(_one_run, [w for _, w in work], chunksize=chunk)
-            for i, ((vals, _), r) in enumerate(zip(work, results, strict=True)):
-                rows.append(run_row(axes, vals, r))
-                if progress:
-                    progress(i + 1, len(work))
-    return rows
+                progress(done, len(todo))
+    return [got[i] for i in sorted(got)]
+
+
+# -- soak.csv: streamed, resumed ------------------------------------------------------------
+def csv_text(v: Any) -> str:
+    """A soak.csv cell: None as empty, floats in their shortest exact form (read back to
+    the same bits), everything else as str()."""
+    return "" if v is None else str(v)
+
+
+def run_key(axes: list[Axis], values: tuple[Any, ...], seed: int) -> tuple[str, ...]:
+    """A run's identity in soak.csv: its axis values and seed, as the file writes them."""
+    return (*(csv_text(v) for v in values), str(seed))
+
+
+def csv_header(axes: list[Axis]) -> list[str]:
+    """The columns of soak.csv: the axes, then :data:`ROW_FIELDS`."""
+    return [a.key for a in axes] + list(ROW_FIELDS)
+
+
+def csv_line(row: dict[str, Any], header: list[str]) -> str:
+    """One row as a CSV line, with its line end."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    csv.writer(buf).writerow([csv_text(row[k]) for k in header])
+    return buf.getvalue()
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    """soak.csv: one row per run, all at once and atomically (the finished sweep)."""
+    from wsn_ugv.shell.files import write_bytes_atomic
+
+    header = list(rows[0])
+    text = csv_line({k: k for k in header}, header) + "".join(csv_line(r, header) for r in rows)
+    write_bytes_atomic(path, text.encode())
+
+
+class RowStream:
+    """soak.csv as the runs finish: each row one write, flushed to the OS at once, so a
+    process killed at any moment leaves whole rows (a host crash may leave a torn last
+    line: :func:`read_resume` drops it)."""
+
+    def __init__(self, path: Path, header: list[str], append: bool) -> None:
+        self.header = header
+        self._f = open(path, "a" if append else "w", newline="")  # noqa: SIM115
+        if not append:
+            self.write({k: k for k in header})
+
+    def write(self, row: dict[str, Any]) -> None:
+        """Append one row."""
+        self._f.write(csv_line(row, self.header))
+        self._f.flush()
+
+    def close(self) -> None:
+        """Flush to the disk and close."""
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+
+
+class ResumeError(ConfigError):
+    """A soak.csv that --resume cannot continue; the message says where and why."""
+
+
+def _parse_cell(name: str, text: str, where: str) -> Any:
+    if text == "":
+        return None
+    if name in BOOL_FIELDS:
+        if text not in ("True", "False"):
+            raise ResumeError(f"{where}, column {name}: {text!r} is not True or False")
+        return text == "True"
+    try:
+        return float(text) if name in FLOAT_FIELDS else int(text)
+    except ValueError:
+        raise ResumeError(f"{where}, column {name}: {text!r} is not a number") from None
+
+
+def read_resume(
+    path: Path, axes: list[Axis], seeds: int
+) -> tuple[dict[tuple[str, ...], dict[str, Any]], int, list[str]]:
+    """The rows of an interrupted soak.csv, checked against this sweep's grid: every row
+    has the columns of :func:`csv_header`, axis values on the grid, a seed in 1..R,
+    numbers where numbers belong, and is the only row of its run. Returns the rows by
+    :func:`run_key`, the byte length of the file's whole lines (a torn last line, with
+    no line end, is not kept: its run runs again) and notes for the user. A violation
+    is a :class:`ResumeError` naming the line."""
+    import csv
+
+    data = path.read_bytes()
+    notes = []
+    keep = len(data)
+    if data and not data.endswith(b"\n"):
+        keep = data.rfind(b"\n") + 1
+        notes.append(f"{path}: dropped a torn last line ({len(data) - keep} bytes without a "
+                     "line end); its run runs again")
+    lines = data[:keep].decode().splitlines(keepends=True)
+    header = csv_header(axes)
+    if not lines:
+        return {}, 0, notes
+    got = next(csv.reader([lines[0]]))
+    if got != header:
+        raise ResumeError(f"{path}: its columns are {','.join(got)}; this sweep writes "
+                          f"{','.join(header)}")
+    on_grid = [{csv_text(v): v for v in a.values} for a in axes]
+    rows: dict[tuple[str, ...], dict[str, Any]] = {}
+    first_line: dict[tuple[str, ...], int] = {}
+    for n, fields in enumerate(csv.reader(lines[1:]), start=2):
+        where = f"{path} line {n}"
+        if len(fields) != len(header):
+            raise ResumeError(f"{where}: {len(fields)} fields, expected {len(header)}")
+        row: dict[str, Any] = {}
+        for a, text, vals in zip(axes, fields, on_grid, strict=False):
+            if text not in vals:
+                raise ResumeError(f"{where}: {a.key}={text} is not on this sweep's axis "
+                                  f"({','.join(vals)})")
+            row[a.key] = vals[text]
+        for name, text in zip(header[len(axes):], fields[len(axes):], strict=True):
+            row[name] = _parse_cell(name, text, where)
+        if row["seed"] is None or not 1 <= row["seed"] <= seeds:
+            raise ResumeError(f"{where}: seed {fields[len(axes)]!r} is not in 1..{seeds}")
+        key = tuple(fields[: len(axes) + 1])
+        if key in rows:
+            raise ResumeError(f"{where} repeats the run of line {first_line[key]} ("
+                              + ", ".join(f"{k}={v}" for k, v in zip(header, key,
+                                                                     strict=False)) + ")")
+        rows[key] = row
+        first_line[key] = n
+    return rows, keep, notes
+
+
+def sweep_identity(
+    config: str | None, scenario: str, axes: list[Axis], seeds: int
+) -> dict[str, Any]:
+    """What makes a soak.csv's rows this sweep's (soak.sweep.json beside it): the
+    scenario, the axes, the seeds, the merged configuration's digest and the build that
+    computes the runs (:func:`wsn_ugv.app.execution.fingerprint`)."""
+    from wsn_ugv.app.execution import digest, fingerprint
+
+    return {
+        "scenario": scenario,
+        "axes": [{"key": a.key, "values": [csv_text(v) for v in a.values]} for a in axes],
+        "seeds": seeds,
+        "columns": csv_header(axes),
+        "config_sha256": digest(load_config(config)),
+        "build_sha256": digest(fingerprint()),
+    }
+
+
+IDENTITY_WHAT = {
+    "scenario": "the scenario",
+    "axes": "the axes",
+    "seeds": "the seeds per point",
+    "columns": "the columns",
+    "config_sha256": "the configuration (--config, merged over the defaults)",
+    "build_sha256": "the build of wsn-ugv or its numerical environment",
+}
+
+
+def check_identity(side: Path, want: dict[str, Any]) -> None:
+    """A ResumeError unless soak.sweep.json says the rows are this sweep's."""
+    try:
+        have = json.loads(side.read_text())
+    except FileNotFoundError:
+        raise ResumeError(f"{side} is missing: nothing says which sweep made the soak.csv "
+                          "beside it; choose another --out") from None
+    except json.JSONDecodeError as e:
+        raise ResumeError(f"{side}: not valid JSON ({e})") from None
+    diff = [k for k in IDENTITY_WHAT if have.get(k) != want[k]]
+    if diff:
+        detail = "; ".join(
+            f"{IDENTITY_WHAT[k]}: there {_brief(have.get(k))}, here {_brief(want[k])}"
+            for k in diff)
+        raise ResumeError(f"{side.parent / 'soak.csv'} was made by another sweep ({detail}); "
+                          "its rows would be mixed with this one's: choose another --out")
+
+
+def _brief(v: Any) -> str:
+    if isinstance(v, str) and len(v) == 64:
+        return v[:12]
+    if isinstance(v, list) and v and isinstance(v[0], dict):
+        return " ".join(f"{a.get('key')}={','.join(a.get('values', []))}" for a in v)
+    return json.dumps(v)
 
 
 # -- the statistics -------------------------------------------------------------------------
@@ -310,17 +528,6 @@ def limits(axes: list[Axis], points: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 # -- the reports ---------------------------------------------------------------------------
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    """soak.csv: one row per run."""
-    import csv
-
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: "" if v is None else v for k, v in r.items()})
-
-
 def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None:
     """soak.png: J1_true (mean, 95 % band, every run) and the completion against one axis;
     with two axes a heat map of the J1_true mean, each cell with its completion."""
@@ -711,6 +918,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port-base", type=int, default=47100, metavar="N",
                    help="ports N..N+4 on 127.0.0.1 for --wall (default 47100)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the sweep whose soak.csv is in --out: run only the rows "
+                   "not there yet (the grid, seeds and configuration must be the same)")
+    add_scheduler_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -721,6 +932,9 @@ def run(args: argparse.Namespace) -> int:
         axes = [parse_axis(a) for a in (args.axis or [DEFAULT_AXIS])]
         if args.seeds < 1:
             raise ConfigError("--seeds must be >= 1")
+        if args.scheduler is not None and args.jobs is not None:
+            raise ConfigError("--jobs is for local runs: with --scheduler the cluster's "
+                              "workers run them")
         cfg = load_config(args.config)
         resolve_scenario(cfg, args.scenario)
         check_axes(cfg, args.scenario, axes)
@@ -732,20 +946,73 @@ def run(args: argparse.Namespace) -> int:
         if args.out
         else Path("runs") / f"soak-{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}"
     )
+    csv_path, side = out / "soak.csv", out / "soak.sweep.json"
+    resume_cmd = shlex.join([
+        "wsn-ugv", "soak", "--scenario", args.scenario,
+        *itertools.chain.from_iterable(("--axis", a) for a in (args.axis or [DEFAULT_AXIS])),
+        "--seeds", str(args.seeds), *(["--config", args.config] if args.config else []),
+        "--out", str(out), *(["--scheduler", args.scheduler] if args.scheduler else []),
+        "--resume"])
+    try:
+        ident = sweep_identity(args.config, args.scenario, axes, args.seeds)
+        kept: dict[tuple[str, ...], dict[str, Any]] = {}
+        if csv_path.exists():
+            if not args.resume:
+                raise ResumeError(f"{csv_path} exists: --resume continues that sweep (or "
+                                  "rewrites the reports of a finished one); or choose "
+                                  "another --out")
+            check_identity(side, ident)
+            kept, whole, notes = read_resume(csv_path, axes, args.seeds)
+            for note in notes:
+                print(f"soak: {note}", file=sys.stderr)
+            with open(csv_path, "r+b") as f:
+                f.truncate(whole)
+        append = bool(kept) or (csv_path.exists() and csv_path.stat().st_size > 0)
+    except ConfigError as e:
+        print(f"soak: error: {e}", file=sys.stderr)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(side, ident)
     n = len(grid(axes)) * args.seeds
-    bar = tqdm(total=n, desc="soak", unit="run", file=sys.stderr, disable=args.quiet)
+    if kept:
+        print(f"soak: resuming {csv_path}: {len(kept)} of {n} runs there, "
+              f"{n - len(kept)} to run", file=sys.stderr)
+    bar = tqdm(total=n, initial=len(kept), desc="soak", unit="run", file=sys.stderr,
+               disable=args.quiet)
     t0 = time.monotonic()
-    rows = run_grid(args.config, args.scenario, axes, args.seeds, args.jobs,
-                    lambda done, total: bar.update(done - bar.n))
+    stream = RowStream(csv_path, csv_header(axes), append=append)
+    new: list[dict[str, Any]] = []
+
+    def on_row(row: dict[str, Any]) -> None:
+        stream.write(row)
+        new.append(row)
+        bar.update(1)
+
+    try:
+        run_grid(args.config, args.scenario, axes, args.seeds, args.jobs, None,
+                 args.scheduler, frozenset(kept), on_row)
+    except (KeyboardInterrupt, ExecutionError) as e:
+        bar.close()
+        why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"error: {e}"
+        print(f"soak: {why}\nsoak: {len(kept) + len(new)} of {n} runs are in {csv_path}; "
+              f"this continues the sweep:\n  {resume_cmd}", file=sys.stderr)
+        return 130 if isinstance(e, KeyboardInterrupt) else 1
+    finally:
+        stream.close()
     bar.close()
+    by_key = dict(kept)
+    for r in new:
+        by_key[run_key(axes, tuple(r[a.key] for a in axes), r["seed"])] = r
+    rows = [by_key[run_key(axes, r.values, r.seed)]
+            for r in plan(args.config, args.scenario, axes, args.seeds)]
+    # The finished file in grid order: the same bytes however the runs were spread.
+    write_csv(csv_path, rows)
     result = aggregate(axes, rows, args.scenario, args.seeds)
     result["time_s"] = time.monotonic() - t0
     result["command"] = "wsn-ugv soak " + " ".join(
         [f"--scenario {args.scenario}", *(f"--axis {a}" for a in (args.axis or [DEFAULT_AXIS])),
          f"--seeds {args.seeds}"]
     )
-    write_csv(out / "soak.csv", rows)
     if args.wall > 0:
         result["wall"] = clean(
             run_wall(args.config, args.scenario, axes, result, args.wall, args.seeds, out,
