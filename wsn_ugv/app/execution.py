@@ -188,9 +188,13 @@ class Backend:
 
         from distributed import Client
 
-        # distributed logs each failed connection attempt; the error below says it once.
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        # distributed logs each failed connection attempt and the traceback of a lost
+        # scheduler; the ExecutionError says it once, with what to do.
+        for name in ["distributed", *logging.root.manager.loggerDict]:
+            if name.startswith("distributed"):
+                logging.getLogger(name).setLevel(logging.CRITICAL)
         addr = self.scheduler
+        self._reachable(addr)
         try:
             self._client = Client(addr, timeout=self.connect_timeout_s, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as e:
@@ -208,6 +212,35 @@ class Backend:
                 f"start some with `dask worker {addr} --nthreads 1`"
             ) from None
         self._check_workers()
+
+    def _reachable(self, addr: str) -> None:
+        """A clear error at once for an address that cannot be a scheduler's: another
+        scheme, no port, an unknown host, nothing listening (Dask itself would retry a
+        refused connection until its timeout)."""
+        import socket
+
+        from distributed.comm.addressing import parse_address, parse_host_port
+
+        try:
+            scheme, loc = parse_address(addr)
+            if scheme not in ("tcp", "tls"):
+                raise ValueError(f"the scheme is {scheme}://, expected tcp:// (or tls://)")
+            host, port = parse_host_port(loc)
+        except (ValueError, TypeError) as e:
+            raise ExecutionError(f"--scheduler {addr!r} is not a scheduler address "
+                                 f"tcp://HOST:PORT ({e})") from None
+        try:
+            socket.create_connection((host, port), timeout=self.connect_timeout_s).close()
+        except socket.gaierror as e:
+            raise ExecutionError(f"cannot resolve the scheduler's host {host!r} ({e})") from None
+        except ConnectionRefusedError:
+            raise ExecutionError(
+                f"nothing listens at {addr} (connection refused): is `dask scheduler` "
+                "running there, on that port?"
+            ) from None
+        except OSError as e:  # a time-out, an unreachable network
+            raise ExecutionError(f"cannot reach the Dask scheduler at {addr} within "
+                                 f"{self.connect_timeout_s:g} s ({e})") from None
 
     def _check_workers(self) -> None:
         """Dask's version check, then every connected worker's fingerprint."""
@@ -287,7 +320,7 @@ class Backend:
         pending = set(index)
         done = 0
         try:
-            for f in as_completed(futures):
+            for f in as_completed(futures, loop=self._client.loop):
                 if f.status == "cancelled" or self._client.status != "running":
                     raise self._lost(done, len(jobs), None)
                 try:

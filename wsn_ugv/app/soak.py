@@ -26,7 +26,7 @@ from typing import Any
 
 from common.config import ConfigError, dump_toml, load_config, resolve_scenario, with_overrides
 from common.stats import clean, interval
-from wsn_ugv.app.execution import ExecutionError, add_scheduler_argument
+from wsn_ugv.app.execution import Backend, ExecutionError, add_scheduler_argument
 from wsn_ugv.shell.files import write_json_atomic
 
 SHORTCUTS = ("delay_mean", "loss")
@@ -238,16 +238,20 @@ def run_grid(
     scheduler: str | None = None,
     skip: frozenset[tuple[str, ...]] = frozenset(),
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    backend: Any = None,
 ) -> list[dict[str, Any]]:
     """The runs of the grid not in ``skip`` (their :func:`run_key`), through the execution
-    backend (local processes, or the Dask cluster at ``scheduler``); ``on_row`` gets each
-    soak.csv row as its run finishes. Returns the new rows in grid order."""
+    backend (an open ``backend``, or one made of ``jobs`` and ``scheduler``: local
+    processes or the Dask cluster there); ``on_row`` gets each soak.csv row as its run
+    finishes. Returns the new rows in grid order."""
+    from contextlib import nullcontext
+
     from wsn_ugv.app.execution import Backend
 
     todo = [r for r in plan(config, scenario, axes, seeds)
             if run_key(axes, r.values, r.seed) not in skip]
     got: dict[int, dict[str, Any]] = {}
-    with Backend(scheduler, jobs) as backend:
+    with nullcontext(backend) if backend is not None else Backend(scheduler, jobs) as backend:
         for done, (i, summary) in enumerate(
             backend.map_unordered(_one_run, [r.job for r in todo]), 1
         ):
@@ -926,7 +930,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``wsn-ugv soak``: the grid in virtual time, its reports, and the wall-clock check."""
-    from tqdm import tqdm
 
     try:
         axes = [parse_axis(a) for a in (args.axis or [DEFAULT_AXIS])]
@@ -971,6 +974,32 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"soak: error: {e}", file=sys.stderr)
         return 2
+    try:
+        # Connected (and the workers checked) before anything is written.
+        backend = Backend(args.scheduler, args.jobs).__enter__()
+    except ExecutionError as e:
+        print(f"soak: error: {e}", file=sys.stderr)
+        return 1
+    try:
+        return _sweep(args, axes, out, ident, kept, append, resume_cmd, backend)
+    finally:
+        backend.close()
+
+
+def _sweep(
+    args: argparse.Namespace,
+    axes: list[Axis],
+    out: Path,
+    ident: dict[str, Any],
+    kept: dict[tuple[str, ...], dict[str, Any]],
+    append: bool,
+    resume_cmd: str,
+    backend: Any,
+) -> int:
+    """The runs not in ``kept``, streamed to soak.csv; then the finished sweep's reports."""
+    from tqdm import tqdm
+
+    csv_path, side = out / "soak.csv", out / "soak.sweep.json"
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(side, ident)
     n = len(grid(axes)) * args.seeds
@@ -989,8 +1018,8 @@ def run(args: argparse.Namespace) -> int:
         bar.update(1)
 
     try:
-        run_grid(args.config, args.scenario, axes, args.seeds, args.jobs, None,
-                 args.scheduler, frozenset(kept), on_row)
+        run_grid(args.config, args.scenario, axes, args.seeds, None, None, None,
+                 frozenset(kept), on_row, backend)
     except (KeyboardInterrupt, ExecutionError) as e:
         bar.close()
         why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"error: {e}"
