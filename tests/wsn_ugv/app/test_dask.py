@@ -21,76 +21,13 @@ from pathlib import Path
 
 import pytest
 
+from tests.dask_cluster import Cluster
 from wsn_ugv.app.cli import main, run_grid
 
 pytestmark = pytest.mark.wallclock
 
-DASK = Path(sys.executable).with_name("dask")
 GRID = ["--axis", "loss=0.1,0.3", "--axis", "timing.N=4,5,6", "--seeds", "2"]  # 12 runs
 RUNS = 12
-
-
-class Cluster:
-    """A scheduler and workers as separate processes, every socket on 127.0.0.1."""
-
-    def __init__(self, folder: Path) -> None:
-        self.folder = folder
-        self.procs: dict[str, subprocess.Popen] = {}
-        folder.mkdir(parents=True, exist_ok=True)
-        info = folder / "scheduler.json"
-        self.procs["scheduler"] = self._spawn(
-            "scheduler", [DASK, "scheduler", "--host", "127.0.0.1", "--port", "0",
-                          "--no-dashboard", "--scheduler-file", str(info)])
-        deadline = time.monotonic() + 60
-        while not info.exists() or not info.read_text().strip():
-            assert time.monotonic() < deadline, self.log("scheduler")
-            assert self.procs["scheduler"].poll() is None, self.log("scheduler")
-            time.sleep(0.05)
-        self.address = json.loads(info.read_text())["address"]
-        assert self.address.startswith("tcp://127.0.0.1:")
-
-    def _spawn(self, name: str, argv: list) -> subprocess.Popen:
-        log = open(self.folder / f"{name}.log", "w")  # noqa: SIM115 - the process keeps it
-        return subprocess.Popen([str(a) for a in argv], stdout=log, stderr=subprocess.STDOUT,
-                                cwd=self.folder)
-
-    def log(self, name: str) -> str:
-        return (self.folder / f"{name}.log").read_text()[-3000:]
-
-    def worker(self, name: str, *extra: str) -> None:
-        self.procs[name] = self._spawn(
-            name, [DASK, "worker", self.address, "--name", name, "--nthreads", "1",
-                   "--no-nanny", "--no-dashboard", "--host", "127.0.0.1",
-                   "--local-directory", self.folder / name, *extra])
-
-    def wait_workers(self, n: int, timeout: float = 90) -> dict[str, str]:
-        """Worker address -> name, once n workers are connected."""
-        from distributed import Client
-
-        with Client(self.address, timeout=30, set_as_default=False) as c:
-            c.wait_for_workers(n, timeout=timeout)
-            return {a: w["name"] for a, w in c.scheduler_info()["workers"].items()}
-
-    def processing(self) -> dict[str, int]:
-        """Worker name -> the runs the scheduler has it working on."""
-        from distributed import Client
-
-        with Client(self.address, timeout=30, set_as_default=False) as c:
-            names = {a: w["name"] for a, w in c.scheduler_info()["workers"].items()}
-            return {names[a]: len(ks) for a, ks in c.processing().items() if a in names}
-
-    def kill(self, name: str) -> None:
-        self.procs[name].send_signal(signal.SIGKILL)
-        self.procs[name].wait(30)
-
-    def stop(self) -> None:
-        # A test's cluster holds nothing to keep: a worker told to stop politely waits
-        # for its scheduler's goodbye for many seconds.
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.kill()
-        for p in self.procs.values():
-            p.wait(20)
 
 
 @pytest.fixture(scope="module")
@@ -171,6 +108,43 @@ def test_the_clusters_runs_are_the_local_runs_bit_for_bit(cluster, reference, tm
     print(f"soak on the cluster: {RUNS} runs in {time.monotonic() - t0:.1f} s")
     assert (out / "soak.csv").read_bytes() == (reference / "soak.csv").read_bytes()
     assert _json(out) == _json(reference)
+
+
+def test_the_configuration_reaches_the_workers_as_text(cluster, tmp_path, monkeypatch):
+    """--config by a relative path, which the workers (another working folder, as on
+    another machine) cannot open: the cluster's rows are this process's, and differ from
+    the defaults' (the file was applied, not lost)."""
+    monkeypatch.chdir(tmp_path)
+    Path("c.toml").write_text("[network.sc]\neta = 0.016\n")
+    grid = ["--axis", "loss=0.1,0.3", "--seeds", "2", "--quiet"]
+    for name, extra in (("here", ["--jobs", "1"]), ("there", ["--scheduler", cluster.address]),
+                        ("defaults", ["--jobs", "1"])):
+        cfg = [] if name == "defaults" else ["--config", "c.toml"]
+        assert main(["soak", *grid, *cfg, *extra, "--out", name]) == 0
+    here, there = (Path(n, "soak.csv").read_bytes() for n in ("here", "there"))
+    assert here == there
+    assert here != Path("defaults", "soak.csv").read_bytes()
+
+
+def test_a_killed_sweep_leaves_whole_rows_and_resume_finishes_it(reference, tmp_path):
+    """kill -9 of the soak process itself (a crash, an OOM kill) between or during row
+    writes: what is in soak.csv is whole rows, and --resume ends with the bytes of the
+    uninterrupted sweep."""
+    out = tmp_path / "soak"
+    proc = _soak_process(out, "--jobs", "1")
+    try:
+        _wait_rows(out, 3, proc)
+        proc.kill()
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    kept = _rows(out)
+    print(f"\nkill -9 of soak at >= 3 rows: {kept} rows kept")
+    assert len(_whole_rows(out)) == kept + 1 and kept < RUNS
+    assert main(["soak", *GRID, "--jobs", "1", "--out", str(out), "--quiet",
+                 "--resume"]) == 0
+    assert (out / "soak.csv").read_bytes() == (reference / "soak.csv").read_bytes()
 
 
 def test_a_worker_killed_mid_sweep_loses_nothing(cluster, reference, tmp_path):
