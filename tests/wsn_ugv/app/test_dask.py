@@ -110,6 +110,18 @@ def test_the_clusters_runs_are_the_local_runs_bit_for_bit(cluster, reference, tm
     assert _json(out) == _json(reference)
 
 
+def test_one_connection_serves_batch_after_batch(cluster):
+    """A tuner's use: batches one after the other on one Backend; each batch gets its own
+    results (its tasks are its own, not an earlier batch's of the same position)."""
+    from wsn_ugv.app.execution import Backend, in_order
+
+    with Backend(cluster.address) as b:
+        assert "2 workers" in b.describe()
+        for k in range(1, 6):
+            jobs = [-(10 * k + i) for i in range(4)]
+            assert in_order(b.map_unordered(abs, jobs), 4) == [-j for j in jobs]
+
+
 def test_the_configuration_reaches_the_workers_as_text(cluster, tmp_path, monkeypatch):
     """--config by a relative path, which the workers (another working folder, as on
     another machine) cannot open: the cluster's rows are this process's, and differ from

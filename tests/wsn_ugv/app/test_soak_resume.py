@@ -99,15 +99,29 @@ def _partial(reference, out, rows):
 
 
 def test_resume_drops_a_torn_last_line_and_runs_it_again(tmp_path, reference, count_runs,
-                                                         capsys):
+                                                         capsys, monkeypatch):
     """Rows in another order than the grid (as they finished), then a line cut short by
-    a crash: the torn run and the missing ones run, nothing else."""
+    a crash: the torn run and the missing ones run, nothing else. The resumed rows start
+    on a line of their own: interrupted again, the file is whole rows."""
     out = tmp_path / "soak"
     lines = _partial(reference, out, [5, 2, 7])
     with open(out / "soak.csv", "a") as f:
         f.write(lines[4][:30])  # no line end
-    assert _soak(out, "--resume") == 0
+    counted = soak._one_run
+
+    def once_then_stop(job):
+        if count_runs:
+            raise KeyboardInterrupt
+        return counted(job)
+
+    monkeypatch.setattr(soak, "_one_run", once_then_stop)
+    assert _soak(out, "--resume") == 130
     assert "dropped a torn last line" in capsys.readouterr().err
+    axes = [soak.parse_axis("loss=0.1,0.3"), soak.parse_axis("timing.N=4,5")]
+    rows, whole, notes = soak.read_resume(out / "soak.csv", axes, 2)
+    assert len(rows) == 4 and notes == []
+    monkeypatch.setattr(soak, "_one_run", counted)
+    assert _soak(out, "--resume") == 0
     assert len(count_runs) == 5  # rows 1, 3, 4 (the torn one), 6, 8
     assert (out / "soak.csv").read_bytes() == (reference / "soak.csv").read_bytes()
     assert _json(out) == _json(reference)
