@@ -1,44 +1,19 @@
 """Where batches of virtual-time runs execute: local processes, or a Dask cluster (issue 19).
 
 ``soak``, ``table1`` and ``report`` hand their runs to this module, and so will any other
-command that runs a batch (a tuner): one way to run many seeded runs, whatever runs them.
-
-The API::
+command that runs batches (a tuner): one way to run many seeded runs, whatever runs them.
+The API (:class:`Backend` says more)::
 
     with Backend(scheduler=None, jobs=None) as backend:   # or scheduler="tcp://host:8786"
         for index, result in backend.map_unordered(fn, jobs):
             ...                                            # each job exactly once, as it ends
 
-* ``fn`` is a module-level function of the project (workers import it by name, so a
-  worker must have the same wsn-ugv installed) and each job a picklable value (tuples of
-  strings and numbers; a configuration travels as its TOML text, never as a path, which
-  a worker on another machine may not have). ``fn(job)`` must depend on the job alone:
-  that is what makes the result the same bit for bit wherever it runs.
-* ``map_unordered`` yields ``(index into jobs, fn(job))`` in the order the runs finish;
-  a caller that aggregates puts them back in job order first (a sum in another order
-  changes the last bits). One ``Backend`` serves many batches (a tuner's) on the same
-  processes or the same cluster connection.
-* ``scheduler=None``: local. ``jobs=1`` runs in this process, one after the other;
-  otherwise a pool of ``jobs`` processes (default: the cores). A pool, not a Dask
-  ``LocalCluster``: ``benchmarks/bench_scale.py`` measures the start-up of both, and a
-  pool is ready in a tenth of a second where a LocalCluster takes seconds, longer than a
-  whole small batch.
-* ``scheduler="tcp://host:port"``: the Dask scheduler there, and the workers it has
-  (``dask scheduler``, ``dask worker tcp://...``; README, "Sweeps on a Dask cluster").
-  On entering, the backend connects (:data:`CONNECT_TIMEOUT_S`), waits for a first
-  worker (:data:`WORKER_WAIT_S`) and checks that every worker has this process's
-  dask, distributed and Python (Dask's own check) and this process's
-  :func:`fingerprint`: the same wsn-ugv source, numeric packages, BLAS kernels and
-  plug-ins; every result carries its worker's fingerprint too, so that a worker that
-  joins later with another build is refused as well, before its result is used.
-  A worker that dies (kill -9, a lost machine) loses nothing: the scheduler runs its
-  tasks again elsewhere, and each job's result is yielded once.
-
-Errors: :class:`ExecutionError` (its message says what to do) for an unreachable
-scheduler, no worker, a worker of another build and a scheduler lost mid-batch (the runs
-already yielded stay yielded: a caller that stored them resumes from there). An
-exception raised by ``fn`` itself reaches the caller as it is, locally and on a cluster.
-KeyboardInterrupt cancels the batch's outstanding runs and propagates.
+``fn`` is a module-level function of the project and each job a picklable value that
+alone decides the result (a configuration travels as its TOML text, never as a path):
+so the result is the same bit for bit in this process, in a local pool or on any
+worker. Results come in completion order with their index (:func:`in_order` puts them
+back in job order, as a caller that sums them must). Errors the operator can act on are
+:class:`ExecutionError`; an exception of ``fn`` reaches the caller as it is.
 """
 
 from __future__ import annotations
@@ -129,7 +104,33 @@ def _ignore_sigint() -> None:
 
 
 class Backend:
-    """Local processes or a Dask cluster, for batches of runs (see the module docstring)."""
+    """Local processes or a Dask cluster, for batches of runs; one ``Backend`` serves many
+    batches (a tuner's) on the same processes or the same cluster connection.
+
+    ``scheduler=None``: local. ``jobs=1`` runs in this process, one run after the other;
+    otherwise a pool of ``jobs`` processes (default: the cores). A pool, not a Dask
+    ``LocalCluster``: ``benchmarks/bench_scale.py`` measures the start-up of both, and a
+    pool is ready in hundredths of a second where a LocalCluster takes seconds, longer
+    than a whole small batch.
+
+    ``scheduler="tcp://host:port"``: the Dask scheduler there and its workers (``dask
+    scheduler``, ``dask worker tcp://...``; README, "Sweeps on a Dask cluster"). Entering
+    checks the address at once (scheme, port, host, something listening), connects
+    (:data:`CONNECT_TIMEOUT_S`), waits for a first worker (:data:`WORKER_WAIT_S`), runs
+    Dask's version check (dask, distributed, Python, ...) and compares every worker's
+    :func:`fingerprint` with this process's (the wsn-ugv source, numeric packages, BLAS
+    kernels, plug-ins). Every result carries its worker's fingerprint too, so a worker
+    that joins later with another build is refused before its result is used. A worker
+    that dies (kill -9, a lost machine) loses nothing: the scheduler runs its tasks again
+    elsewhere, and each job's result is yielded once. Each batch's tasks have keys of
+    their own, so batches never see each other's results.
+
+    :class:`ExecutionError` (the message says what to do): an unreachable scheduler, no
+    worker, a worker of another build, a scheduler lost mid-batch (the results already
+    yielded stay yielded: a caller that stored them resumes from there), a run that
+    killed every worker that tried it. KeyboardInterrupt cancels the batch's outstanding
+    runs and propagates; the pool's processes ignore SIGINT (the parent decides).
+    """
 
     def __init__(
         self,
