@@ -94,16 +94,14 @@ def _one_run(job: tuple[str | None, str, int]) -> dict[str, Any]:
     """One seed of one scenario (where the execution backend runs it); its summary."""
     from common.config import load_config, resolve_scenario
     from common.system import build_system
+    from wsn_ugv.app.execution import kept
     from wsn_ugv.app.sim import VirtualRunner
 
     config_text, name, seed = job
     # Each worker builds a scenario's models, designs and Riccati gains once, not per seed:
     # they depend on the configuration only.
-    system = _SYSTEMS.get((config_text, name))
-    if system is None:
-        cfg = load_config(text=config_text, source="--config")
-        system = build_system(resolve_scenario(cfg, name))
-        _SYSTEMS[(config_text, name)] = system
+    system = kept(_SYSTEMS, (config_text, name), lambda: build_system(
+        resolve_scenario(load_config(text=config_text, source="--config"), name)))
     return VirtualRunner(system, seed).run().summary()
 
 

@@ -356,6 +356,22 @@ class Backend:
         )
 
 
+#: Systems a worker process keeps built (:func:`kept`): a long-lived Dask worker serves
+#: sweep after sweep, and a tuner's configurations are many.
+KEEP_SYSTEMS = 32
+
+
+def kept(cache: dict[Any, Any], key: Any, make: Callable[[], Any]) -> Any:
+    """``cache[key]``, made by ``make()`` when missing; the oldest of more than
+    :data:`KEEP_SYSTEMS` entries is dropped, so that a worker's memory stays bounded."""
+    hit = cache.get(key)
+    if hit is None:
+        hit = cache[key] = make()
+        while len(cache) > KEEP_SYSTEMS:
+            cache.pop(next(iter(cache)))
+    return hit
+
+
 def add_scheduler_argument(p: Any) -> None:
     """The ``--scheduler ADDRESS`` flag of a command that runs batches (argparse)."""
     p.add_argument(

@@ -168,16 +168,17 @@ def _one_run(job: tuple[str | None, str, tuple[tuple[str, Any], ...], int]) -> d
     the run's summary. The configuration comes as its TOML text (a worker on another
     machine has no file of ours)."""
     from common.system import build_system
+    from wsn_ugv.app.execution import kept
     from wsn_ugv.app.sim import VirtualRunner
 
     config_text, scenario, over, seed = job
-    key = (config_text, scenario, over)
-    system = _SYSTEMS.get(key)
-    if system is None:
+
+    def make() -> Any:
         cfg = with_overrides(load_config(text=config_text, source="--config"), scenario,
                              dict(over))
-        system = build_system(resolve_scenario(cfg, scenario))
-        _SYSTEMS[key] = system
+        return build_system(resolve_scenario(cfg, scenario))
+
+    system = kept(_SYSTEMS, (config_text, scenario, over), make)
     # Rings, not every record: a soak point may be a long run (run.laps).
     return VirtualRunner(system, seed, keep_records=False).run().summary()
 

@@ -64,12 +64,14 @@ def test_jobs_and_a_scheduler_together_are_refused():
     ("127.0.0.1", ["not a scheduler address", "port"]),
     ("tcp://127.0.0.1:{free}", ["nothing listens at", "connection refused"]),
 ])
-def test_an_unreachable_scheduler_is_a_clear_error_at_once(address, words, capsys):
+def test_an_unreachable_scheduler_is_a_clear_error_at_once(address, words, capsys, tmp_path):
     """No retry until a time-out for an address that cannot work: the error in well under
-    the connect time-out (10 s), from table1 and soak alike, exit 1, nothing written."""
+    the connect time-out (10 s), from table1 and report alike, exit 1."""
     address = address.format(free=free_ports(1)[0])
     t0 = time.monotonic()
     rc = main(["table1", "--runs", "1", "--scenarios", "e", "--quiet", "--scheduler", address])
+    assert main(["report", "--runs", "1", "--scenarios", "e", "--quiet", "--out",
+                 str(tmp_path / "r"), "--scheduler", address]) == 1
     took = time.monotonic() - t0
     err = capsys.readouterr().err
     print(f"{address}: error after {took:.2f} s")
@@ -116,3 +118,15 @@ def test_the_fingerprint_follows_the_source(tmp_path, monkeypatch):
     assert edited["wsn_ugv_source_sha256"] != fp["wsn_ugv_source_sha256"]
     assert [d.split(":")[0] for d in execution.differences(fp, edited)] == [
         "wsn_ugv_source_sha256"]
+
+
+def test_a_worker_keeps_a_bounded_number_of_systems():
+    """Sweep after sweep on a long-lived worker: the oldest built systems are dropped."""
+    cache, made = {}, []
+    for k in range(execution.KEEP_SYSTEMS + 5):
+        assert execution.kept(cache, k, lambda k=k: made.append(k) or f"system {k}") == (
+            f"system {k}")
+    assert len(cache) == execution.KEEP_SYSTEMS and 0 not in cache
+    assert execution.kept(cache, execution.KEEP_SYSTEMS + 4, lambda: "again") == (
+        f"system {execution.KEEP_SYSTEMS + 4}")  # a kept one is not made again
+    assert len(made) == execution.KEEP_SYSTEMS + 5
