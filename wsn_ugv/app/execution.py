@@ -18,14 +18,12 @@ back in job order, as a caller that sums them must). Errors the operator can act
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-import signal
-import uuid
-from collections.abc import Callable, Iterator, Sequence
-from pathlib import Path
-from typing import Any
+
+TYPE_CHECKING = False  # the CLI imports this module to build its parser: typing costs time
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterator, Sequence
+    from typing import Any
 
 #: How long to try to reach the scheduler before saying it is unreachable (s).
 CONNECT_TIMEOUT_S = 10.0
@@ -51,7 +49,9 @@ def fingerprint() -> dict[str, Any]:
     per process: a worker upgraded in place must be restarted."""
     global _FINGERPRINT
     if _FINGERPRINT is None:
+        import hashlib
         from importlib import metadata, util
+        from pathlib import Path
 
         from common.plugins import installed
         from wsn_ugv.app.provenance import environment
@@ -98,6 +98,8 @@ def _task(fn: Callable[[Any], Any], job: Any) -> tuple[dict[str, Any], str, Any]
 
 
 def _ignore_sigint() -> None:
+    import signal
+
     # Ctrl-C reaches the whole process group: the parent cancels the batch; a pool
     # process that raised KeyboardInterrupt mid-run would only print a traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -306,6 +308,7 @@ class Backend:
                 f.cancel()
 
     def _dask(self, fn: Callable[[Any], Any], jobs: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        import uuid
         from concurrent.futures import CancelledError
 
         from distributed import KilledWorker, as_completed
@@ -406,4 +409,7 @@ def in_order(results: Iterator[tuple[int, Any]], n: int) -> list[Any]:
 
 def digest(obj: Any) -> str:
     """A stable digest of a JSON-able value (a configuration, a grid)."""
+    import hashlib
+    import json
+
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
