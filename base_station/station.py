@@ -39,7 +39,7 @@ from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from common import plugins
 from common.auth import AUTH_REASONS, AuthDecoder, ChannelAuth
 from common.config import run_t_max
-from common.plugins import Controller, ControllerTrigger, Estimator
+from common.plugins import Controller, ControllerTrigger, Estimator, SilentAwareEstimator
 from common.records import RecordLog, RefusalLog
 from common.schedule import LOG_LEN, SafetyRule, applied_action, safe_action
 from common.system import System
@@ -195,6 +195,9 @@ class BaseStation:
         self.kf: Estimator | None = None
         if self.use_filter:
             self.kf = plugins.build("estimator", system) if estimator is None else estimator
+        # An estimator that reads the silent samples (common.plugins.SilentAwareEstimator)
+        # is handed each interval whole; the paper's gets (20) and (17).
+        self._reads_silence = isinstance(self.kf, SilentAwareEstimator)
         self._controller_trigger = controller_trigger
         self.safety = SafetyRule.from_config(cfg, system.T, packet_based=sc.filter)
         self.auth = ChannelAuth(key, "base") if key is not None else None
@@ -858,8 +861,6 @@ class BaseStation:
             for sink in self.applied_sinks:
                 sink(prev.k * N, u_app, gap)
             safe = bool((scales < 1.0).any())
-            # Eq. (20) with the applied inputs (and, under the watchdog, its drive scale).
-            xs = kf.predict(prev.x, u_app, scales if safe else None)
             mask = None
             if gap or safe:
                 # Unknown inputs must not be read as disturbance: correct only the motors.
@@ -871,8 +872,18 @@ class BaseStation:
                     self.stats.input_gaps += 1
                 if safe and count:
                     self.stats.watchdog_gaps += 1
-            x = kf.correct(xs[-1], y, Nbar, mask)  # eq. (17)
-            xs[-1] = x
+            if self._reads_silence:
+                # The samples between were silent, not lost, when the sequence numbers are
+                # consecutive: their set-valued information (13) is corrected in too.
+                xs = kf.correct_gap(
+                    prev.x, u_app, scales if safe else None, y, N, self._silent_ref(msg), mask
+                )
+                x = xs[-1]
+            else:
+                # Eq. (20) with the applied inputs (and, under the watchdog, its drive scale).
+                xs = kf.predict(prev.x, u_app, scales if safe else None)
+                x = kf.correct(xs[-1], y, Nbar, mask)  # eq. (17)
+                xs[-1] = x
             d_gap = kf.disturbance(xs)
             for i in range(Nbar + 1):
                 self.d_hat[prev.k * N + i] = float(d_gap[0, i])
@@ -1018,6 +1029,19 @@ class BaseStation:
         self._history.append((msg, before))
         if len(self._history) > self.history_len:
             del self._history[0]
+
+    def _silent_ref(self, msg: Measurement) -> np.ndarray | None:
+        """y-bar (12) of the samples between the last committed measurement and ``msg`` when
+        they were all silent: the sensor numbered ``msg`` right after that measurement (same
+        sensor epoch), so it sent nothing between. None when some were sent and lost (which
+        ones is unknown: no information), or the previous one is not in the history."""
+        if not self._history:
+            return None
+        last = self._history[-1][0]
+        c = self.committed
+        if c is None or last.k != c.k or last.epoch != msg.epoch or msg.seq != last.seq + 1:
+            return None
+        return np.asarray(last.w, dtype=float)
 
     def _rerun_from(self, k: int) -> int | None:
         """Index in the history from which a late measurement of sample k is re-run, or

@@ -340,8 +340,12 @@ def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
         )
     sc = cfg["scenarios"][name]
     eff = copy.deepcopy(cfg)
-    for key, v in sc.items():
-        if "." in key:
+    # A plug-in's parameters (e.g. "estimator.params.set_scale") apply after its kind: a
+    # scenario that picks another kind sets that plug-in's parameters.
+    dotted = [(k, v) for k, v in sc.items() if "." in k]
+    later = [(k, v) for k, v in dotted if _plugin_param(k)]
+    for key, v in dotted:
+        if not _plugin_param(key):
             node, leaf = _get_dotted(eff, key)
             node[leaf] = _check_value(f"scenarios.{name}.{key}", node[leaf], v)
     # A scenario that picks another kind gets that plug-in's default parameters.
@@ -352,12 +356,28 @@ def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
             _fill_plugin_params(eff, kept)
         except ConfigError as e:
             raise ConfigError(f"scenarios.{name}: {e}") from None
+    for key, v in later:
+        try:
+            node, leaf = _get_dotted(eff, key)
+        except ConfigError:
+            section = key.split(".", 1)[0]
+            raise ConfigError(
+                f"scenarios.{name}.{key}: {section}.kind = {eff[section]['kind']!r} has no "
+                f"such parameter (it takes: {', '.join(eff[section]['params']) or 'none'})"
+            ) from None
+        node[leaf] = _check_value(f"scenarios.{name}.{key}", node[leaf], v)
     validate(eff, f"scenario {name}", packet_based=sc["filter"])
     return Scenario(
         name=name,
         cfg=eff,
         **{k: sc[k] for k in SCENARIO_KEYS},
     )
+
+
+def _plugin_param(key: str) -> bool:
+    """Whether a dotted key is a plug-in's parameter (``<section>.params.<name>``)."""
+    parts = key.split(".")
+    return len(parts) >= 3 and parts[0] in PLUGIN_SECTIONS and parts[1] == "params"
 
 
 def with_overrides(
@@ -378,6 +398,10 @@ def with_overrides(
     for key, v in overrides.items():
         if key in SCENARIO_KEYS or "." not in key:
             raise ConfigError(f"'{key}' is not a dotted configuration key (e.g. network.sc.loss)")
+        if _plugin_param(key):
+            # Checked by resolve_scenario, against the parameters of the kind it selects.
+            out["scenarios"][name][key] = v
+            continue
         try:
             node, leaf = _get_dotted(out, key)
         except ConfigError:

@@ -38,6 +38,7 @@ __all__ = [
     "SensorTrigger",
     "ControllerTrigger",
     "Estimator",
+    "SilentAwareEstimator",
     "Controller",
     "LinkModel",
     "PluginClass",
@@ -170,6 +171,33 @@ class Estimator(Protocol):
 
     def disturbance(self, x: np.ndarray) -> np.ndarray:
         """(21), second line: the estimated disturbance C-bar x, V (one per row of ``x``)."""
+        ...
+
+
+@runtime_checkable
+class SilentAwareEstimator(Estimator, Protocol):
+    """An :class:`Estimator` that also uses the samples the sensor did not send: the
+    station hands it each interval between two measurements whole, with y-bar (12) when
+    the sequence numbers show that the samples between were silent (none sent, so none
+    lost). The shipped one is ``kind = "silent_kf"`` (:class:`base_station.silent_kf.SilentSlotKF`).
+    """
+
+    def correct_gap(
+        self,
+        x0: np.ndarray,
+        u: np.ndarray,
+        d_scale: np.ndarray | None,
+        y: np.ndarray,
+        N: int,
+        y_bar: np.ndarray | None,
+        mask: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The states over the interval ((L+1) x n for the L = len(u) fast inputs ``u``,
+        ``d_scale`` as for :meth:`Estimator.predict`), from the last commit ``x0`` to the
+        corrected state at the arriving measurement ``y`` (the last row). ``y_bar``: the
+        last sent measurement, which every sample at N, 2N, ... before the end was within
+        the trigger's set (13) of; None when nothing is known of them (a loss); ``mask``
+        as for :meth:`Estimator.correct`."""
         ...
 
 

@@ -196,33 +196,51 @@ def run_grid(
     progress: Callable[[int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Every grid point x seeds 1..R in virtual time, in parallel; the soak.csv rows."""
-    from concurrent.futures import ProcessPoolExecutor
-
     cfg = load_config(config)
     check_axes(cfg, scenario, axes)
     points = grid(axes)
-    work = []
+    work: list[tuple[tuple[Any, ...], dict[str, Any], int]] = []
     for vals in points:
-        over = tuple(sorted(point_overrides(cfg, scenario, axes, vals).items()))
+        over = point_overrides(cfg, scenario, axes, vals)
         for seed in range(1, seeds + 1):
-            work.append((vals, (config, scenario, over, seed)))
-    jobs = jobs or min(len(work), os.cpu_count() or 1)
-    rows = []
-    if jobs <= 1:
-        results = map(_one_run, (w for _, w in work))
-        for i, ((vals, _), r) in enumerate(zip(work, results, strict=True)):
-            rows.append(run_row(axes, vals, r))
+            work.append((vals, over, seed))
+    results = run_jobs(
+        config, scenario, [(o, s) for _, o, s in work], jobs, progress, chunk=max(1, seeds // 2)
+    )
+    return [run_row(axes, vals, r) for (vals, _, _), r in zip(work, results, strict=True)]
+
+
+def run_jobs(
+    config: str | None,
+    scenario: str,
+    jobs: list[tuple[dict[str, Any], int]],
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    chunk: int = 1,
+) -> list[dict[str, Any]]:
+    """The run summaries of ``(overrides, seed)`` jobs of one scenario in virtual time, in
+    order: the one evaluation path of soak, ``soak --find-limit`` and ``tune`` (a local
+    process pool of ``workers``, default one per core; 1: in this process). ``chunk`` jobs
+    go to a worker at a time (it builds a configuration's system once per chunk)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    work = [(config, scenario, tuple(sorted(over.items())), seed) for over, seed in jobs]
+    if not work:
+        return []
+    workers = workers or min(len(work), os.cpu_count() or 1)
+    out: list[dict[str, Any]] = []
+    if workers <= 1:
+        for r in map(_one_run, work):
+            out.append(r)
             if progress:
-                progress(i + 1, len(work))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            chunk = max(1, seeds // 2)  # a worker builds a point's system once per chunk
-            results = ex.map(_one_run, [w for _, w in work], chunksize=chunk)
-            for i, ((vals, _), r) in enumerate(zip(work, results, strict=True)):
-                rows.append(run_row(axes, vals, r))
-                if progress:
-                    progress(i + 1, len(work))
-    return rows
+                progress(len(out), len(work))
+        return out
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        for r in ex.map(_one_run, work, chunksize=chunk):
+            out.append(r)
+            if progress:
+                progress(len(out), len(work))
+    return out
 
 
 # -- the statistics -------------------------------------------------------------------------
