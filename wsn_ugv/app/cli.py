@@ -423,6 +423,12 @@ MOUNTS: dict[str, tuple[str, str, str, str]] = {
         "run",
         "packet-disorder limits: a grid of delays/losses/any key, seeds in virtual time",
     ),
+    "tune": (
+        "wsn_ugv.app.tune",
+        "add_arguments",
+        "run",
+        "the energy-accuracy front: a multi-objective search over config keys (optuna)",
+    ),
     "report": (
         "wsn_ugv.app.report",
         "add_arguments",

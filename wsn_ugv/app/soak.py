@@ -217,18 +217,26 @@ def run_jobs(
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     chunk: int = 1,
+    executor: Any = None,  # noqa: ANN401 - a concurrent.futures.Executor
 ) -> list[dict[str, Any]]:
     """The run summaries of ``(overrides, seed)`` jobs of one scenario in virtual time, in
     order: the one evaluation path of soak, ``soak --find-limit`` and ``tune`` (a local
     process pool of ``workers``, default one per core; 1: in this process). ``chunk`` jobs
-    go to a worker at a time (it builds a configuration's system once per chunk)."""
+    go to a worker at a time (it builds a configuration's system once per chunk). A caller
+    that evaluates many batches hands in its own ``executor`` (kept across batches)."""
     from concurrent.futures import ProcessPoolExecutor
 
     work = [(config, scenario, tuple(sorted(over.items())), seed) for over, seed in jobs]
     if not work:
         return []
-    workers = workers or min(len(work), os.cpu_count() or 1)
     out: list[dict[str, Any]] = []
+    if executor is not None:
+        for r in executor.map(_one_run, work, chunksize=chunk):
+            out.append(r)
+            if progress:
+                progress(len(out), len(work))
+        return out
+    workers = workers or min(len(work), os.cpu_count() or 1)
     if workers <= 1:
         for r in map(_one_run, work):
             out.append(r)
