@@ -737,12 +737,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port-base", type=int, default=47100, metavar="N",
                    help="ports N..N+4 on 127.0.0.1 for --wall (default 47100)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = p.add_argument_group("--find-limit (search one axis instead of a grid)")
+    g.add_argument("--find-limit", default=None, metavar="KEY",
+                   help="expand then bisect along KEY (delta_mean, loss or a dotted key) for "
+                   "the first value that fails the criterion; find_limit.json and .md")
+    g.add_argument("--from", dest="start", default=None, metavar="V",
+                   help="the first point (default: the scenario's own value)")
+    g.add_argument("--step", type=float, default=None,
+                   help="the first expansion step, doubled each time (delta_mean 0.2, loss 0.1)")
+    g.add_argument("--upper", type=float, default=None,
+                   help="the largest value tried (delta_mean 20, loss 0.95; else none)")
+    g.add_argument("--tol", type=float, default=None,
+                   help="bisect until the bracket is this narrow (default step / 8)")
 
 
 def run(args: argparse.Namespace) -> int:
     """``wsn-ugv soak``: the grid in virtual time, its reports, and the wall-clock check."""
     from tqdm import tqdm
 
+    if args.find_limit is not None:
+        return run_find_limit_command(args)
     try:
         axes = [parse_axis(a) for a in (args.axis or [DEFAULT_AXIS])]
         if args.seeds < 1:
@@ -784,4 +798,54 @@ def run(args: argparse.Namespace) -> int:
     (out / "soak.md").write_text(render_md(result))
     print(render_md(result))
     print(f"soak: {n} runs in {result['time_s']:.0f} s; outputs in {out}", file=sys.stderr)
+    return 0
+
+
+def run_find_limit_command(args: argparse.Namespace) -> int:
+    """``wsn-ugv soak --find-limit KEY``: the search, find_limit.json and find_limit.md."""
+    from tqdm import tqdm
+
+    from wsn_ugv.app import find_limit as fl
+
+    try:
+        if args.axis:
+            raise ConfigError("--find-limit searches one axis: give it no --axis")
+        if args.wall:
+            raise ConfigError("--find-limit has no --wall check")
+        if args.seeds < 1:
+            raise ConfigError("--seeds must be >= 1")
+        cfg = load_config(args.config)
+        resolve_scenario(cfg, args.scenario)
+        start = None if args.start is None else parse_value(args.start)
+        if start is not None and (isinstance(start, bool) or not isinstance(start, int | float)):
+            raise ConfigError(f"--from {args.start!r} is not a number")
+        for name in ("step", "upper", "tol"):
+            v = getattr(args, name)
+            if v is not None and not math.isfinite(v):
+                raise ConfigError(f"--{name} must be finite")
+        key = args.find_limit
+        fl.start_value(cfg, args.scenario, key)  # an unknown or non-numeric key, early
+        out = (Path(args.out) if args.out else Path("runs") /
+               f"limit-{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}-{key}")
+        bar = tqdm(desc="find-limit", unit="point", file=sys.stderr, disable=args.quiet)
+        t0 = time.monotonic()
+        res = fl.run_find_limit(args.config, cfg, args.scenario, key, args.seeds, start,
+                                args.step, args.upper, args.tol, args.jobs,
+                                lambda n: bar.update(n - bar.n))
+        bar.close()
+    except ConfigError as e:
+        print(f"soak: error: {e}", file=sys.stderr)
+        return 2
+    res["time_s"] = time.monotonic() - t0
+    res["command"] = (f"wsn-ugv soak --scenario {args.scenario} --find-limit {key} "
+                      f"--seeds {args.seeds}")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "find_limit.json", res)
+    if args.json:
+        write_json_atomic(args.json, res)
+    md = fl.render_md(res)
+    (out / "find_limit.md").write_text(md)
+    print(md)
+    print(f"soak: {len(res['points'])} points in {res['time_s']:.0f} s; outputs in {out}",
+          file=sys.stderr)
     return 0
