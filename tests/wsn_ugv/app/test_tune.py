@@ -1,0 +1,181 @@
+"""`wsn-ugv tune` (issue 18): the search finds a known front, the study survives Ctrl-C and
+takes a second process, the --best preset is a config that runs, and bad input is named."""
+
+from __future__ import annotations
+
+import multiprocessing
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.config import load_config, resolve_scenario
+from wsn_ugv.app import tune
+from wsn_ugv.app.cli import main
+
+OBJS = [tune.Objective("f1"), tune.Objective("f2")]
+SPACE = [tune.Param("x", 0.0, 1.0), tune.Param("y", 0.0, 1.0)]
+
+
+def toy(cands):
+    """ZDT1-like: f1 = x, f2 = 1 - sqrt(x) + 2 y; the front is y = 0, f2 = 1 - sqrt(f1)."""
+    return [{"f1": c["x"], "f2": 1.0 - np.sqrt(c["x"]) + 2.0 * c["y"], "completed": 1.0}
+            for c in cands]
+
+
+def _study(storage, trials, name="toy", evaluator=toy, sampler="nsga2", batch=4):
+    return tune.run_study(None, "e", SPACE, OBJS, trials, [1], storage, name,
+                          sampler=sampler, batch=batch, evaluator=evaluator)
+
+
+@pytest.mark.parametrize("sampler", ["nsga2", "tpe"])
+def test_a_small_budget_finds_the_known_front(tmp_path, sampler):
+    study = _study(f"sqlite:///{tmp_path}/t.db", 80, sampler=sampler)
+    pts = tune.study_points(study, 1.0)
+    assert len(pts) == 80
+    front = tune.pareto(pts, OBJS)
+    f1 = np.array([p["values"][0] for p in front])
+    f2 = np.array([p["values"][1] for p in front])
+    gap = f2 - (1.0 - np.sqrt(f1))  # >= 0; 0 on the true front
+    assert len(front) >= 5
+    assert np.median(gap) < 0.1, gap
+    assert f1.max() - f1.min() > 0.5  # it spans the front, not one end of it
+    # Non-dominated among themselves, and sorted along the first objective.
+    assert np.all(np.diff(f1) > 0) and np.all(np.diff(f2) < 0)
+
+
+def test_pareto_and_best_point():
+    pts = [{"number": i, "values": v, "figures": {"f1": v[0], "f2": v[1]}, "params": {}}
+           for i, v in enumerate([[1, 5], [2, 3], [3, 4], [4, 1], [2, 3]])]
+    assert [p["number"] for p in tune.pareto(pts, OBJS)] == [0, 1, 3]
+    assert tune.best_point(pts, OBJS, [("f1", "<=", 2.5)])["number"] == 1
+    assert tune.best_point(pts, OBJS, [("f2", "<=", 4)])["number"] == 1
+    assert tune.best_point(pts, OBJS, [("f1", "<", 1)]) is None
+    # Maximizing f2: (1, 5) dominates the others; (0.5, 2) is smaller on f1.
+    pts.append({"number": 5, "values": [0.5, 2], "figures": {}, "params": {}})
+    mx = [tune.Objective("f1"), tune.Objective("f2", maximize=True)]
+    assert [p["number"] for p in tune.pareto(pts, mx)] == [5, 0]
+
+
+def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
+    storage = f"sqlite:///{tmp_path}/t.db"
+    calls = []
+
+    def stops(cands):
+        calls.append(len(cands))
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return toy(cands)
+
+    with pytest.raises(KeyboardInterrupt):
+        _study(storage, 20, evaluator=stops)
+    import optuna
+
+    study = optuna.load_study(study_name="toy", storage=storage)
+    states = [t.state.name for t in study.trials]
+    assert states.count("COMPLETE") == 8 and states.count("FAIL") == 4  # none left RUNNING
+    study = _study(storage, 20)
+    assert len(tune.study_points(study, 1.0)) == 20
+
+
+def _join(storage: str) -> None:
+    _study(storage, 24, batch=2)
+
+
+def test_a_second_process_joins_the_study(tmp_path):
+    storage = f"sqlite:///{tmp_path}/t.db"
+    tune.storage_for(storage)
+    _study(storage, 2)  # the study exists before both join it
+    ctx = multiprocessing.get_context("spawn")
+    procs = [ctx.Process(target=_join, args=(storage,)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+        assert p.exitcode == 0
+    study = _study(storage, 0)
+    n = len(tune.study_points(study, 1.0))
+    # Both worked towards the same total; each stops once the study holds it.
+    assert 24 <= n <= 24 + 2
+
+
+def test_infeasible_candidates_are_off_the_front(tmp_path):
+    def half(cands):
+        out = toy(cands)
+        for c, f in zip(cands, out, strict=True):
+            f["completed"] = 0.5 if c["x"] < 0.5 else 1.0
+        return out
+
+    study = _study(f"sqlite:///{tmp_path}/t.db", 24, evaluator=half)
+    pts = tune.study_points(study, 1.0)
+    assert any(not p["feasible"] for p in pts)
+    front = tune.pareto([p for p in pts if p["feasible"]], OBJS)
+    assert all(p["params"]["x"] >= 0.5 for p in front)
+
+
+def test_parse_param_and_space(tmp_path):
+    assert tune.parse_param("trigger.delta_s=0.01:1:log") == tune.Param(
+        "trigger.delta_s", 0.01, 1.0, log=True)
+    assert tune.parse_param("trigger.max_silent=3:8:int").integer
+    assert tune.parse_param("pure_pursuit.odometry_step=T,NT").choices == ("T", "NT")
+    f = tmp_path / "s.toml"
+    f.write_text('[tune.space]\n"trigger.delta_s" = {low = 0.01, high = 1.0, log = true}\n'
+                 '"pure_pursuit.odometry_step" = ["T", "NT"]\n')
+    sp = tune.space_from_toml(str(f))
+    assert [p.key for p in sp] == ["trigger.delta_s", "pure_pursuit.odometry_step"]
+    assert sp[0].log and sp[1].choices == ("T", "NT")
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--param", "trigger.delta_s=1:0.1"], ["trigger.delta_s", "empty range"]),
+    (["--param", "trigger.delta_s=0:1:log"], ["log", "LO > 0"]),
+    (["--param", "trigger.delta_z=0.1:1"], ["trigger.delta_z"]),
+    (["--param", "trigger.delta_s=-1:1"], ["trigger.delta_s", "-1"]),
+    (["--param", "trigger.max_silent=1.5:3:int"], ["whole"]),
+    (["--param", "nonsense"], ["KEY=LO:HI"]),
+    ([], ["no search space"]),
+    (["--param", "trigger.delta_s=0.1:1", "--objectives", "J4"], ["two"]),
+    (["--param", "trigger.delta_s=0.1:1", "--best", "J4=<13"], ["--best", "KEY<=V"]),
+    (["--param", "trigger.delta_s=0.1:1", "--scenario", "zz"], ["zz", "unknown scenario"]),
+    (["--param", "trigger.delta_s=0.1:1", "--seeds", "0"], ["--seeds"]),
+    (["--param", "trigger.delta_s=0.1:1", "--storage", "nosuchdb://x"], ["--storage"]),
+    (["--param", "estimator.params.set_scale=0.5:2"], ["set_scale", "tvdrkf"]),
+    (["--space", "/nonexistent.toml"], ["--space", "nonexistent"]),
+])
+def test_bad_input_is_a_clear_error_and_runs_nothing(argv, words, tmp_path, capsys):
+    out = tmp_path / "o"
+    rc = main(["tune", "--out", str(out), "--storage", f"sqlite:///{tmp_path}/t.db",
+               "--quiet", "--trials", "1", *argv])
+    assert rc == 2
+    err = capsys.readouterr().err
+    for w in words:
+        assert w in err, err
+    assert not out.exists()
+
+
+def test_tune_end_to_end_and_best_is_a_config_that_runs(tmp_path, capsys):
+    """Two real candidates on one seed: the outputs, and the --best preset loaded back
+    with --config gives the trial's configuration."""
+    out = tmp_path / "o"
+    argv = ["tune", "--scenario", "e", "--param", "trigger.delta_s=0.02:0.2:log",
+            "--param", "estimator.kind=silent_kf", "--trials", "2", "--seeds", "1",
+            "--batch", "2", "--jobs", "2", "--storage", f"sqlite:///{tmp_path}/t.db",
+            "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    for f in ("pareto.csv", "pareto.png", "trials.csv", "tune.md"):
+        assert (out / f).stat().st_size > 0, f
+    md = (out / "tune.md").read_text()
+    assert "paper e" in md and "paper b" in md
+    capsys.readouterr()
+    assert main([*argv[:-1], "--trials", "0", "--best", "J4<=100", "--name", "e_best",
+                 "--quiet"]) == 0
+    text = capsys.readouterr().out
+    preset = tomllib.loads(text)["scenarios"]["e_best"]
+    cfg_file = Path(tmp_path / "best.toml")
+    cfg_file.write_text(text)
+    sc = resolve_scenario(load_config(str(cfg_file)), "e_best")
+    assert sc.cfg["estimator"]["kind"] == "silent_kf"
+    assert sc.cfg["trigger"]["delta_s"] == preset["trigger.delta_s"]
+    assert 0.02 <= preset["trigger.delta_s"] <= 0.2
+    assert sc.event_triggered and sc.filter
