@@ -102,6 +102,7 @@ def search(
         return {"found": True, "limit": start, "bracket": [None, start], "points": seen,
                 "note": "the first point fails"}
     lo, hi = start, None
+    hi_invalid = False  # the upper end of the bracket is a value the configuration refuses
     d = step
     while hi is None:
         v = lo + d
@@ -110,9 +111,9 @@ def search(
         v = norm(v)
         try:
             good = ok(v)
-        except _Invalid as e:
-            return {"found": False, "limit": None, "bracket": [lo, None], "points": seen,
-                    "note": f"{v!r} is not a valid value ({e}); every value up to {lo} passes"}
+        except _Invalid:
+            hi, hi_invalid = v, True
+            break
         if good:
             lo = v
             if upper is not None and v >= upper:
@@ -121,14 +122,23 @@ def search(
             d *= 2
         else:
             hi = v
+    # Bisect; past the end of the valid range, also for that end.
     while hi - lo > tol:
         mid = norm((lo + hi) / 2) if not integer else (lo + hi) // 2
         if mid in (lo, hi):
             break
-        if ok(mid):
+        try:
+            good = ok(mid)
+        except _Invalid:
+            hi, hi_invalid = mid, True
+            continue
+        if good:
             lo = mid
         else:
-            hi = mid
+            hi, hi_invalid = mid, False
+    if hi_invalid:
+        return {"found": False, "limit": None, "bracket": [lo, None], "points": seen,
+                "note": f"every valid value up to {lo} passes ({hi} is not a valid value)"}
     return {"found": True, "limit": hi, "bracket": [lo, hi], "points": seen}
 
 
