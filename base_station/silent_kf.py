@@ -1,28 +1,16 @@
-"""The TVDRKF that also reads silence: the set-valued information of a slot in which the
-sensor's trigger (13) did not fire (docs/paper-map.md, "Silent slots").
+"""The TVDRKF that also reads silence: the set-valued information of a sample the
+sensor's trigger (13) did not send (docs/paper-map.md, "the silent slots").
 
-A measurement y_j that the sensor did not send satisfies, by (13),
-
-    ||y_j - y-bar||^2 <= sigma_s ||y_j||^2 + delta_s,      y-bar: the last sent y (12),
-
-so a silent sample is a set-valued measurement: y_j lies in a disc of radius
-r, r^2 = delta_s + sigma_s ||y-bar||^2 (sigma_s ||y_j||^2 approximated at y-bar), around
-y-bar (Sijs and Lazar, Automatica 48(5), 2012). As they do, the uniform distribution on
-the set is approximated by a Gaussian with its mean and covariance: y-bar = C x_j + v_j +
-e_j, e_j ~ N(0, s r^2 / (d + 2) I) (d = 2 wheel speeds: the covariance of a uniform disc is
-r^2 / 4 I; ``set_scale`` s = 1), white and independent of v_j.
-
-What the base station knows: the sensor numbers its sent measurements (``seq``). When the
-next measurement that arrives has the sequence number right after the previous one, every
-sample between them was silent, with y-bar = the previous measurement. With a gap in the
-numbers some were lost, and which ones is unknown: no silent-slot information, the TVDRKF's
-correction (17) with K(N-bar) alone. A late measurement that fills the gap re-runs the
-corrections (base_station/station.py ``_rerun``), and then the silent slots count.
-
-Gains: for an interval of m sensing periods with its m - 1 silent samples, the gains are
-those of the periodic fixed point of the Riccati recursion over the pattern
-(m - 1 silent pseudo-measurements with V + R_s, then one real with V), repeated: the
-counterpart of the TVDRKF's stationary K(N-bar) for a constant N-bar (18).
+A silent y_j satisfies ||y_j - y-bar||^2 <= sigma_s ||y_j||^2 + delta_s, y-bar the last
+sent y (12): a set-valued measurement (Sijs and Lazar, Automatica 48(5), 2012), folded
+in as they do with a Gaussian of the set's moments: y-bar = C x_j + v_j + e_j,
+e_j ~ N(0, s r^2 / (d + 2) I), the covariance of a uniform disc of radius r (d = 2).
+The station gives y-bar only when the sequence numbers show that the samples between
+two measurements were silent, not lost (a loss gives no information: the TVDRKF's
+(20) and (17)); a late measurement that fills a gap re-runs the corrections and brings
+the silence in then. The gains of an interval of m periods are the periodic fixed
+point of the Riccati recursion over its pattern (m - 1 silent pseudo-measurements,
+then one real), the counterpart of the TVDRKF's stationary K(N-bar) (18).
 """
 
 from __future__ import annotations

@@ -109,6 +109,8 @@ def _check_scenarios(cfg: dict[str, Any], source: str) -> None:
             if key in SCENARIO_KEYS:
                 if not isinstance(v, SCENARIO_KEYS[key]):
                     raise ConfigError(f"{where}: expected {SCENARIO_KEYS[key].__name__}")
+            elif _plugin_param(key):
+                pass  # checked against the kind the scenario selects: load_config resolves it
             elif "." in key:
                 node, leaf = _get_dotted(cfg, key)
                 _check_value(where, node[leaf], v)
@@ -160,6 +162,12 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
         _fill_plugin_params(cfg, {})
     _check_scenarios(cfg, source)
     validate(cfg, source)
+    for name, sc in cfg["scenarios"].items():
+        if any(_plugin_param(k) for k in sc):
+            try:
+                resolve_scenario(cfg, name)
+            except ConfigError as e:
+                raise ConfigError(f"{source}: {e}") from None
     return cfg
 
 

@@ -220,7 +220,7 @@ def test_a_late_measurement_brings_the_silence_in_retroactively():
     lp.run(25.0)
     assert lp.station.stats.out_of_order >= 3
     by_y = {}
-    for m, y_bar, y in calls:
+    for _, y_bar, y in calls:
         by_y.setdefault(y, []).append(y_bar is not None)
     # A measurement first corrected with no y-bar and again (re-run) with one.
     retro = [y for y, seq in by_y.items() if len(seq) >= 2 and not seq[0] and any(seq[1:])]

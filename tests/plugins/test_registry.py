@@ -62,7 +62,7 @@ def test_the_papers_parts_are_registered_by_this_distribution():
          "sensor_trigger.params: sensor_trigger.kind = 'petc' takes no parameters"),
         ('[estimator]\nkind = "tvdrk"\n',
          "estimator.kind = 'tvdrk': no such plug-in in entry-point group 'wsn_ugv.estimators' "
-         "(installed: steady_kf, tvdrkf"),
+         "(installed: silent_kf, steady_kf, tvdrkf"),
         ('[estimator]\nkind = 3\n', "estimator.kind: expected a string"),
         # A kind is an entry-point name, never an import path.
         ('[estimator]\nkind = "os:system"\n', "estimator.kind = 'os:system': no such plug-in"),

@@ -9,7 +9,8 @@ value found, with its bracketing interval [last pass, first fail]; if every valu
 ``--upper`` passes, the interval is open ([upper, none]). Bisection assumes one crossing:
 where the criterion passes again past a failure, the limit found is one of the crossings.
 
-DIR receives ``find_limit.json`` and ``find_limit.md``.
+DIR receives ``find_limit.json`` and ``find_limit.md``. The runs are soak's
+(:func:`wsn_ugv.app.soak.run_find_limit`); this module is the search and its report.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from common.config import ConfigError, resolve_scenario, with_overrides
-from common.stats import clean, interval
+from common.config import ConfigError, resolve_scenario
+from common.stats import interval
 
 #: Defaults per shortcut: first step, upper end.
 DEFAULTS: dict[str, tuple[float, float]] = {"delta_mean": (0.2, 20.0), "loss": (0.1, 0.95)}
@@ -50,6 +51,7 @@ def start_value(cfg: dict[str, Any], scenario: str, key: str) -> Any:  # noqa: A
 
 def search(
     point: Callable[[Any], dict[str, Any]],
+    passes: Callable[[dict[str, Any], float | None], bool],
     start: float,
     step: float,
     upper: float | None,
@@ -59,10 +61,10 @@ def search(
 ) -> dict[str, Any]:
     """Expand then bisect along one axis. ``point(v)`` gives a point with ``completed``
     and ``indexes.J1_true.mean`` (soak.json's shape), or raises ConfigError when ``v`` is
-    not a valid value (the search stops expanding there). Returns the limit, its bracket,
-    whether it was found, and every point evaluated in order."""
-    from wsn_ugv.app.soak import passes
-
+    not a valid value (the search then bisects for the end of the valid range);
+    ``passes(point, first point's J1_true mean)`` is the criterion (soak's
+    :func:`wsn_ugv.app.soak.passes`). Returns the limit, its bracket, whether it was
+    found, and every point evaluated in order."""
     if not step > 0 or not tol > 0:
         raise ConfigError(f"--step and --tol must be > 0 (got {step}, {tol})")
     if upper is not None and not upper > start:
@@ -153,68 +155,6 @@ def point_stats(runs: list[dict[str, Any]], keys: tuple[str, ...]) -> dict[str, 
 
 def _num(v: Any) -> float:  # noqa: ANN401
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
-
-
-def run_find_limit(
-    config: str | None,
-    cfg: dict[str, Any],
-    scenario: str,
-    key: str,
-    seeds: int,
-    start: Any | None,  # noqa: ANN401
-    step: float | None,
-    upper: float | None,
-    tol: float | None,
-    workers: int | None = None,
-    progress: Callable[[int], None] | None = None,
-) -> dict[str, Any]:
-    """The search on the virtual runs (seeds 1..R per point, soak's run_jobs with one pool
-    for the whole search); find_limit.json's content."""
-    from concurrent.futures import ProcessPoolExecutor
-
-    from wsn_ugv.app import soak
-
-    x0 = start_value(cfg, scenario, key) if start is None else start
-    integer = isinstance(x0, int) and not isinstance(x0, bool)
-    d_step, d_upper = DEFAULTS.get(key, (None, None))
-    step = step if step is not None else d_step
-    if step is None:
-        raise ConfigError(f"--find-limit {key}: give --step (no default for this key)")
-    upper = upper if upper is not None else d_upper
-    tol = tol if tol is not None else step / 8
-    keys = soak.INDEXES + ("max_path_error_m", "late_fraction")
-    pool = ProcessPoolExecutor(max_workers=workers) if (workers or 2) > 1 else None
-    done = [0]
-
-    def point(v: Any) -> dict[str, Any]:  # noqa: ANN401
-        over = soak.axis_overrides(cfg, scenario, key, v)
-        with_overrides(cfg, scenario, over)  # a ConfigError for an invalid value
-        runs = soak.run_jobs(config, scenario, [(over, s) for s in range(1, seeds + 1)],
-                             workers, chunk=max(1, seeds // 2), executor=pool)
-        done[0] += 1
-        if progress:
-            progress(done[0])
-        return point_stats(runs, keys)
-
-    try:
-        res = search(point, x0, step, upper, tol, integer)
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
-    res.update({
-        "scenario": scenario,
-        "key": key,
-        "seeds": [1, seeds],
-        "start": x0,
-        "step": step,
-        "upper": upper,
-        "tol": tol,
-        "criteria": {
-            "completion_at_least": soak.COMPLETION_LIMIT,
-            "J1_true_mean_at_most_times_first_point": soak.J1_LIMIT,
-        },
-    })
-    return clean(res)
 
 
 def render_md(res: dict[str, Any]) -> str:

@@ -801,6 +801,68 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_find_limit(
+    config: str | None,
+    cfg: dict[str, Any],
+    scenario: str,
+    key: str,
+    seeds: int,
+    start: Any | None,  # noqa: ANN401
+    step: float | None,
+    upper: float | None,
+    tol: float | None,
+    workers: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """The search on the virtual runs (seeds 1..R per point, soak's run_jobs with one pool
+    for the whole search); find_limit.json's content."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from wsn_ugv.app import find_limit as fl
+
+    x0 = fl.start_value(cfg, scenario, key) if start is None else start
+    integer = isinstance(x0, int) and not isinstance(x0, bool)
+    d_step, d_upper = fl.DEFAULTS.get(key, (None, None))
+    step = step if step is not None else d_step
+    if step is None:
+        raise ConfigError(f"--find-limit {key}: give --step (no default for this key)")
+    upper = upper if upper is not None else d_upper
+    tol = tol if tol is not None else step / 8
+    keys = INDEXES + ("max_path_error_m", "late_fraction")
+    pool = ProcessPoolExecutor(max_workers=workers) if (workers or 2) > 1 else None
+    done = [0]
+
+    def point(v: Any) -> dict[str, Any]:  # noqa: ANN401
+        over = axis_overrides(cfg, scenario, key, v)
+        with_overrides(cfg, scenario, over)  # a ConfigError for an invalid value
+        runs = run_jobs(config, scenario, [(over, s) for s in range(1, seeds + 1)],
+                             workers, chunk=max(1, seeds // 2), executor=pool)
+        done[0] += 1
+        if progress:
+            progress(done[0])
+        return fl.point_stats(runs, keys)
+
+    try:
+        res = fl.search(point, passes, x0, step, upper, tol, integer)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    res.update({
+        "scenario": scenario,
+        "key": key,
+        "seeds": [1, seeds],
+        "start": x0,
+        "step": step,
+        "upper": upper,
+        "tol": tol,
+        "criteria": {
+            "completion_at_least": COMPLETION_LIMIT,
+            "J1_true_mean_at_most_times_first_point": J1_LIMIT,
+        },
+    })
+    return clean(res)
+
+
 def run_find_limit_command(args: argparse.Namespace) -> int:
     """``wsn-ugv soak --find-limit KEY``: the search, find_limit.json and find_limit.md."""
     from tqdm import tqdm
@@ -829,7 +891,7 @@ def run_find_limit_command(args: argparse.Namespace) -> int:
                f"limit-{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}-{key}")
         bar = tqdm(desc="find-limit", unit="point", file=sys.stderr, disable=args.quiet)
         t0 = time.monotonic()
-        res = fl.run_find_limit(args.config, cfg, args.scenario, key, args.seeds, start,
+        res = run_find_limit(args.config, cfg, args.scenario, key, args.seeds, start,
                                 args.step, args.upper, args.tol, args.jobs,
                                 lambda n: bar.update(n - bar.n))
         bar.close()

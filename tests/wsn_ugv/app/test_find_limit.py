@@ -30,7 +30,7 @@ def synthetic(limit_j1=None, limit_completion=None, calls=None):
 
 @pytest.mark.parametrize("limit", [0.137, 0.5, 0.61, 0.93])
 def test_the_limit_found_brackets_the_known_one(limit):
-    res = fl.search(synthetic(limit_j1=limit), 0.0, 0.1, None, 0.01)
+    res = fl.search(synthetic(limit_j1=limit), soak.passes, 0.0, 0.1, None, 0.01)
     lo, hi = res["bracket"]
     assert res["found"] and res["limit"] == hi
     assert lo <= limit < hi and hi - lo <= 0.01
@@ -38,29 +38,29 @@ def test_the_limit_found_brackets_the_known_one(limit):
 
 
 def test_completion_fails_as_well_as_j1():
-    res = fl.search(synthetic(limit_completion=0.42), 0.0, 0.1, None, 0.005)
+    res = fl.search(synthetic(limit_completion=0.42), soak.passes, 0.0, 0.1, None, 0.005)
     lo, hi = res["bracket"]
     assert lo <= 0.42 < hi and hi - lo <= 0.005
 
 
 def test_the_search_expands_geometrically_then_bisects():
     calls = []
-    fl.search(synthetic(limit_j1=0.61, calls=calls), 0.0, 0.1, None, 0.05)
+    fl.search(synthetic(limit_j1=0.61, calls=calls), soak.passes, 0.0, 0.1, None, 0.05)
     assert calls[:5] == [0.0, 0.1, 0.3, 0.7, 0.5]  # steps 0.1, 0.2, 0.4; then the midpoint
 
 
 def test_no_limit_up_to_upper_or_the_end_of_the_valid_range():
-    res = fl.search(synthetic(), 0.0, 0.1, 0.8, 0.01)
+    res = fl.search(synthetic(), soak.passes, 0.0, 0.1, 0.8, 0.01)
     assert not res["found"] and res["bracket"] == [0.8, None]
     # 0.0, 0.3, 0.9, then 2.1: invalid; the bisection finds the end of the valid range.
-    res = fl.search(synthetic(), 0.0, 0.3, None, 0.01)
+    res = fl.search(synthetic(), soak.passes, 0.0, 0.3, None, 0.01)
     lo, _ = res["bracket"]
     assert not res["found"] and 0.99 <= lo <= 1.0 and "not a valid" in res["note"]
 
 
 def test_a_failing_first_point_is_its_own_limit():
     res = fl.search(lambda v: {"completed": 0.5, "indexes": {"J1_true": {"mean": 1.0}}},
-                    0.0, 0.1, None, 0.01)
+                    soak.passes, 0.0, 0.1, None, 0.01)
     assert res["found"] and res["bracket"] == [None, 0.0]
 
 
@@ -69,7 +69,7 @@ def test_an_integer_axis_stays_integer():
         assert isinstance(v, int)
         return {"completed": 1.0 if v <= 13 else 0.5, "indexes": {"J1_true": {"mean": 1.0}}}
 
-    res = fl.search(point, 2, 1, None, 1, integer=True)
+    res = fl.search(point, soak.passes, 2, 1, None, 1, integer=True)
     assert res["bracket"] == [13, 14]
 
 
