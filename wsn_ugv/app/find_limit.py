@@ -23,7 +23,7 @@ from common.config import ConfigError, resolve_scenario
 from common.stats import interval
 
 #: Defaults per shortcut: first step, upper end.
-DEFAULTS: dict[str, tuple[float, float]] = {"delta_mean": (0.2, 20.0), "loss": (0.1, 0.95)}
+DEFAULTS: dict[str, tuple[float, float]] = {"delay_mean": (0.2, 20.0), "loss": (0.1, 0.95)}
 MAX_POINTS = 40
 
 
@@ -32,10 +32,10 @@ class _Invalid(Exception):
 
 
 def start_value(cfg: dict[str, Any], scenario: str, key: str) -> Any:  # noqa: ANN401
-    """The scenario's own value of ``key``: for ``delta_mean`` the sensor->controller mean
+    """The scenario's own value of ``key``: for ``delay_mean`` the sensor->controller mean
     delay eta + phi, for ``loss`` network.sc.loss, else the dotted key's value."""
     eff = resolve_scenario(cfg, scenario).cfg
-    if key == "delta_mean":
+    if key == "delay_mean":
         return float(eff["network"]["sc"]["eta"] + eff["network"]["sc"]["phi"])
     if key == "loss":
         return float(eff["network"]["sc"]["loss"])

@@ -739,14 +739,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     g = p.add_argument_group("--find-limit (search one axis instead of a grid)")
     g.add_argument("--find-limit", default=None, metavar="KEY",
-                   help="expand then bisect along KEY (delta_mean, loss or a dotted key) for "
+                   help="expand then bisect along KEY (delay_mean, loss or a dotted key) for "
                    "the first value that fails the criterion; find_limit.json and .md")
     g.add_argument("--from", dest="start", default=None, metavar="V",
                    help="the first point (default: the scenario's own value)")
     g.add_argument("--step", type=float, default=None,
-                   help="the first expansion step, doubled each time (delta_mean 0.2, loss 0.1)")
+                   help="the first expansion step, doubled each time (delay_mean 0.2, loss 0.1)")
     g.add_argument("--upper", type=float, default=None,
-                   help="the largest value tried (delta_mean 20, loss 0.95; else none)")
+                   help="the largest value tried (delay_mean 20, loss 0.95; else none)")
     g.add_argument("--tol", type=float, default=None,
                    help="bisect until the bracket is this narrow (default step / 8)")
 

@@ -103,6 +103,18 @@ def test_find_limit_cli_writes_json_and_md(tmp_path, monkeypatch, capsys):
     assert md in capsys.readouterr().out
 
 
+def test_the_first_point_is_the_scenarios_own_value():
+    from common.config import load_config
+
+    cfg = load_config()
+    assert fl.start_value(cfg, "e", "delay_mean") == pytest.approx(0.04)  # eta + phi of sc
+    assert fl.start_value(cfg, "e", "loss") == 0.1
+    assert fl.start_value(cfg, "e", "trigger.max_silent") == 3
+    assert fl.start_value(cfg, "b", "timing.N") == 1  # the scenario's override
+    for key in ("delay_mean", "loss"):
+        assert key in fl.DEFAULTS  # a step and an upper end of their own
+
+
 @pytest.mark.parametrize("argv, words", [
     (["--find-limit", "network.sc.lose"], ["network.sc.lose", "unknown"]),
     (["--find-limit", "packet.dry_policy"], ["packet.dry_policy", "not a number"]),
