@@ -59,7 +59,7 @@ def _assert_same_state(restored: BaseStation, orig: BaseStation) -> None:
         _same(getattr(restored, name), getattr(orig, name), name)
 
 
-@pytest.mark.parametrize("name", ["e", "d", "c_net"])
+@pytest.mark.parametrize("name", ["e", "d", "c_net", "e_half"])
 def test_a_checkpoint_holds_the_whole_state_at_every_instant(name):
     lp = Loop(_system(name), 6)
     for t in np.arange(0.5, 14.0, 0.7):
@@ -69,7 +69,7 @@ def test_a_checkpoint_holds_the_whole_state_at_every_instant(name):
         assert st.epoch == 9
 
 
-@pytest.mark.parametrize("name, at_s", [("e", 6.0), ("d", 11.3), ("c_net", 7.0)])
+@pytest.mark.parametrize("name, at_s", [("e", 6.0), ("d", 11.3), ("c_net", 7.0), ("e_half", 3.0)])
 def test_a_restored_station_continues_bit_for_bit(name, at_s):
     # Record what the station received in a run; snapshot it part-way; a station restored
     # from the snapshot, fed the rest, must answer exactly what the original answered.
