@@ -179,3 +179,28 @@ def test_tune_end_to_end_and_best_is_a_config_that_runs(tmp_path, capsys):
     assert sc.cfg["trigger"]["delta_s"] == preset["trigger.delta_s"]
     assert 0.02 <= preset["trigger.delta_s"] <= 0.2
     assert sc.event_triggered and sc.filter
+
+
+def test_every_candidate_runs_the_same_seeds(tmp_path, monkeypatch):
+    """Common random numbers: the study's own evaluation gives every candidate seeds 1..R,
+    through soak's run_jobs, as one list of (overrides, seed) jobs per batch."""
+    from wsn_ugv.app import soak
+
+    batches = []
+
+    def fake(config, scenario, jobs, workers=None, progress=None, chunk=1, executor=None):
+        batches.append(list(jobs))
+        return [{"J4": o["trigger.delta_s"] * 100, "J1_true": 1.0 / o["trigger.delta_s"],
+                 "J3": 22.0, "completed": True} for o, _ in jobs]
+
+    monkeypatch.setattr(soak, "run_jobs", fake)
+    space = [tune.Param("trigger.delta_s", 0.01, 1.0, log=True)]
+    objs = [tune.Objective("J4"), tune.Objective("J1_true")]
+    tune.run_study(None, "e", space, objs, 6, [1, 2, 3], f"sqlite:///{tmp_path}/t.db", "crn",
+                   batch=3, workers=1)
+    assert len(batches) == 2
+    for jobs in batches:
+        per = {}
+        for over, seed in jobs:
+            per.setdefault(over["trigger.delta_s"], []).append(seed)
+        assert len(per) == 3 and all(s == [1, 2, 3] for s in per.values())
