@@ -204,3 +204,49 @@ def test_every_candidate_runs_the_same_seeds(tmp_path, monkeypatch):
         for over, seed in jobs:
             per.setdefault(over["trigger.delta_s"], []).append(seed)
         assert len(per) == 3 and all(s == [1, 2, 3] for s in per.values())
+
+
+def test_ctrl_c_of_the_process_group_leaves_a_study_that_resumes(tmp_path):
+    """A terminal's Ctrl-C (SIGINT to the whole group, the pool's workers too): exit 130,
+    no trial left RUNNING, the finished ones kept; the same command resumes to the
+    total."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import optuna
+
+    db = f"sqlite:///{tmp_path}/t.db"
+    argv = [sys.executable, "-m", "wsn_ugv.app.cli", "tune", "--scenario", "e",
+            "--param", "trigger.delta_s=0.01:0.5:log", "--seeds", "1", "--batch", "2",
+            "--jobs", "2", "--storage", db, "--study", "c", "--out", str(tmp_path / "o"),
+            "--quiet"]
+
+    def states():
+        try:
+            st = optuna.load_study(study_name="c", storage=db)
+        except KeyError:
+            return []
+        return [t.state.name for t in st.trials]
+
+    def restore_sigint():  # a shell's background job would have it ignored
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        os.setsid()
+
+    p = subprocess.Popen([*argv, "--trials", "500"], preexec_fn=restore_sigint,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while states().count("COMPLETE") < 4:
+        assert p.poll() is None and time.monotonic() - t0 < 120, p.stderr.read()
+        time.sleep(0.2)
+    os.killpg(p.pid, signal.SIGINT)
+    err = p.communicate(timeout=60)[1]
+    assert p.returncode == 130, err
+    assert "resume" in err
+    s = states()
+    assert "RUNNING" not in s and 4 <= s.count("COMPLETE") < 500
+    n = s.count("COMPLETE") + 2
+    assert subprocess.run([*argv, "--trials", str(n)], capture_output=True).returncode == 0
+    assert states().count("COMPLETE") == n
