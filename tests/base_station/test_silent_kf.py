@@ -225,3 +225,23 @@ def test_a_late_measurement_brings_the_silence_in_retroactively():
     # A measurement first corrected with no y-bar and again (re-run) with one.
     retro = [y for y, seq in by_y.items() if len(seq) >= 2 and not seq[0] and any(seq[1:])]
     assert len(retro) >= 3, by_y
+
+
+def test_e_half_is_e_with_silent_kf_and_sends_about_half_as_much():
+    """The shipped scenario: e's network, noise and disturbance, the new estimator, and on
+    the same seeds about half e's traffic with all runs completed (docs/table1.json's a-e
+    do not include it; the README's Table 1 has its 20-seed column)."""
+    from wsn_ugv.app.soak import run_jobs
+
+    cfg = load_config()
+    e, h = resolve_scenario(cfg, "e"), resolve_scenario(cfg, "e_half")
+    assert h.cfg["estimator"]["kind"] == "silent_kf" and e.cfg["estimator"]["kind"] == "tvdrkf"
+    assert h.cfg["network"] == e.cfg["network"] and h.cfg["noise"] == e.cfg["noise"]
+    assert h.cfg["disturbance"] == e.cfg["disturbance"]
+    assert (h.event_triggered, h.filter, h.network, h.noise, h.disturbance) == (True,) * 5
+    jobs = [({}, s) for s in (1, 2, 3)]
+    re_, rh = run_jobs(None, "e", jobs, 1), run_jobs(None, "e_half", jobs, 1)
+    assert all(r["completed"] for r in re_ + rh)
+    j4e = sum(r["J4"] for r in re_) / 3
+    j4h = sum(r["J4"] for r in rh) / 3
+    assert j4h < 0.6 * j4e, (j4h, j4e)
