@@ -21,7 +21,7 @@ PYTEST_ARGS ?=
 # on its own worker (tests/conftest.py), the rest beside them (they mostly wait on time).
 XDIST := -n 3 --dist loadgroup
 
-.PHONY: run test check setup lock lint bench table1 live-deps test-latest clean
+.PHONY: lock-upgrade run test check setup lock lint bench table1 live-deps test-latest clean
 
 $(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock \
     examples/wsn-ugv-plugins-example/pyproject.toml
@@ -40,7 +40,15 @@ $(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock \
 
 setup: $(STAMP)
 
+# lock: the pins of pyproject.toml's requirements, keeping every pin the lock already has
+# (a new dependency adds its packages and moves nothing else); lock-upgrade: the newest.
 lock: $(STAMP)
+	$(UV) pip compile -q --universal --python-version 3.11 --generate-hashes \
+	    pyproject.toml --extra dev requirements-tools.in -o requirements.lock
+	echo "uv==$$($(UV) --version | cut -d' ' -f2)" | $(UV) pip compile -q --universal \
+	    --python-version 3.11 --generate-hashes - -o requirements-bootstrap.lock
+
+lock-upgrade: $(STAMP)
 	$(UV) pip compile -q --universal --python-version 3.11 --generate-hashes --upgrade \
 	    pyproject.toml --extra dev requirements-tools.in -o requirements.lock
 	echo "uv==$$($(UV) --version | cut -d' ' -f2)" | $(UV) pip compile -q --universal \

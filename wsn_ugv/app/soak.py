@@ -448,6 +448,39 @@ def _brief(v: Any) -> str:
     return json.dumps(v)
 
 
+def run_jobs(
+    config: str | None,
+    scenario: str,
+    jobs: list[tuple[dict[str, Any], int]],
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    backend: Any = None,  # noqa: ANN401 - an open wsn_ugv.app.execution.Backend
+    scheduler: str | None = None,
+) -> list[dict[str, Any]]:
+    """The run summaries of ``(overrides, seed)`` jobs of one scenario in virtual time, in
+    job order: the one evaluation path of ``soak --find-limit`` and ``tune``, through the
+    execution backend (an open ``backend``, kept across a caller's batches so its workers
+    keep the systems they built; or one made of ``workers`` and ``scheduler``)."""
+    from contextlib import nullcontext
+
+    from common.config import read_config_text
+    from wsn_ugv.app.execution import Backend, in_order
+
+    text = read_config_text(config)
+    work = [(text, scenario, tuple(sorted(over.items())), seed) for over, seed in jobs]
+    if not work:
+        return []
+
+    def counted(it: Any) -> Any:
+        for done, item in enumerate(it, 1):
+            if progress:
+                progress(done, len(work))
+            yield item
+
+    with nullcontext(backend) if backend is not None else Backend(scheduler, workers) as b:
+        return in_order(counted(b.map_unordered(_one_run, work)), len(work))
+
+
 # -- the statistics -------------------------------------------------------------------------
 def aggregate(
     axes: list[Axis], rows: list[dict[str, Any]], scenario: str, seeds: int
@@ -929,11 +962,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "or --resume, an existing soak.csv is an error: its rows may be hours of "
                    "runs)")
     add_scheduler_argument(p)
+    g = p.add_argument_group("--find-limit (search one axis instead of a grid)")
+    g.add_argument("--find-limit", default=None, metavar="KEY",
+                   help="expand then bisect along KEY (delay_mean, loss or a dotted key) for "
+                   "the first value that fails the criterion; find_limit.json and .md")
+    g.add_argument("--from", dest="start", default=None, metavar="V",
+                   help="the first point (default: the scenario's own value)")
+    g.add_argument("--step", type=float, default=None,
+                   help="the first expansion step, doubled each time (delay_mean 0.2, loss 0.1)")
+    g.add_argument("--upper", type=float, default=None,
+                   help="the largest value tried (delay_mean 20, loss 0.95; else none)")
+    g.add_argument("--tol", type=float, default=None,
+                   help="bisect until the bracket is this narrow (default step / 8)")
 
 
 def run(args: argparse.Namespace) -> int:
     """``wsn-ugv soak``: the grid in virtual time, its reports, and the wall-clock check."""
 
+    if args.find_limit is not None:
+        return run_find_limit_command(args)
     try:
         axes = [parse_axis(a) for a in (args.axis or [DEFAULT_AXIS])]
         if args.seeds < 1:
@@ -1063,4 +1110,119 @@ def _sweep(
     (out / "soak.md").write_text(render_md(result))
     print(render_md(result))
     print(f"soak: {n} runs in {result['time_s']:.0f} s; outputs in {out}", file=sys.stderr)
+    return 0
+
+
+def run_find_limit(
+    config: str | None,
+    cfg: dict[str, Any],
+    scenario: str,
+    key: str,
+    seeds: int,
+    start: Any | None,  # noqa: ANN401
+    step: float | None,
+    upper: float | None,
+    tol: float | None,
+    workers: int | None = None,
+    progress: Callable[[int], None] | None = None,
+    scheduler: str | None = None,
+) -> dict[str, Any]:
+    """The search on the virtual runs (seeds 1..R per point, soak's run_jobs on one
+    execution backend for the whole search: local processes or the Dask cluster at
+    ``scheduler``); find_limit.json's content."""
+    from wsn_ugv.app import find_limit as fl
+    from wsn_ugv.app.execution import Backend
+
+    x0 = fl.start_value(cfg, scenario, key) if start is None else start
+    integer = isinstance(x0, int) and not isinstance(x0, bool)
+    d_step, d_upper = fl.DEFAULTS.get(key, (None, None))
+    step = step if step is not None else d_step
+    if step is None:
+        raise ConfigError(f"--find-limit {key}: give --step (no default for this key)")
+    upper = upper if upper is not None else d_upper
+    tol = tol if tol is not None else step / 8
+    keys = INDEXES + ("max_path_error_m", "late_fraction")
+    done = [0]
+    backend = Backend(scheduler, workers).__enter__()
+
+    def point(v: Any) -> dict[str, Any]:  # noqa: ANN401
+        over = axis_overrides(cfg, scenario, key, v)
+        with_overrides(cfg, scenario, over)  # a ConfigError for an invalid value
+        runs = run_jobs(config, scenario, [(over, s) for s in range(1, seeds + 1)],
+                        backend=backend)
+        done[0] += 1
+        if progress:
+            progress(done[0])
+        return fl.point_stats(runs, keys)
+
+    try:
+        res = fl.search(point, passes, x0, step, upper, tol, integer)
+    finally:
+        backend.close()
+    res.update({
+        "scenario": scenario,
+        "key": key,
+        "seeds": [1, seeds],
+        "start": x0,
+        "step": step,
+        "upper": upper,
+        "tol": tol,
+        "criteria": {
+            "completion_at_least": COMPLETION_LIMIT,
+            "J1_true_mean_at_most_times_first_point": J1_LIMIT,
+        },
+    })
+    return clean(res)
+
+
+def run_find_limit_command(args: argparse.Namespace) -> int:
+    """``wsn-ugv soak --find-limit KEY``: the search, find_limit.json and find_limit.md."""
+    from tqdm import tqdm
+
+    from wsn_ugv.app import find_limit as fl
+
+    try:
+        if args.axis:
+            raise ConfigError("--find-limit searches one axis: give it no --axis")
+        if args.wall:
+            raise ConfigError("--find-limit has no --wall check")
+        if args.seeds < 1:
+            raise ConfigError("--seeds must be >= 1")
+        cfg = load_config(args.config)
+        resolve_scenario(cfg, args.scenario)
+        start = None if args.start is None else parse_value(args.start)
+        if start is not None and (isinstance(start, bool) or not isinstance(start, int | float)):
+            raise ConfigError(f"--from {args.start!r} is not a number")
+        for name in ("step", "upper", "tol"):
+            v = getattr(args, name)
+            if v is not None and not math.isfinite(v):
+                raise ConfigError(f"--{name} must be finite")
+        key = args.find_limit
+        fl.start_value(cfg, args.scenario, key)  # an unknown or non-numeric key, early
+        out = (Path(args.out) if args.out else Path("runs") /
+               f"limit-{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}-{key}")
+        bar = tqdm(desc="find-limit", unit="point", file=sys.stderr, disable=args.quiet)
+        t0 = time.monotonic()
+        res = run_find_limit(args.config, cfg, args.scenario, key, args.seeds, start,
+                             args.step, args.upper, args.tol, args.jobs,
+                             lambda n: bar.update(n - bar.n), args.scheduler)
+        bar.close()
+    except ConfigError as e:
+        print(f"soak: error: {e}", file=sys.stderr)
+        return 2
+    except ExecutionError as e:
+        print(f"soak: error: {e}", file=sys.stderr)
+        return 1
+    res["time_s"] = time.monotonic() - t0
+    res["command"] = (f"wsn-ugv soak --scenario {args.scenario} --find-limit {key} "
+                      f"--seeds {args.seeds}")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "find_limit.json", res)
+    if args.json:
+        write_json_atomic(args.json, res)
+    md = fl.render_md(res)
+    (out / "find_limit.md").write_text(md)
+    print(md)
+    print(f"soak: {len(res['points'])} points in {res['time_s']:.0f} s; outputs in {out}",
+          file=sys.stderr)
     return 0
