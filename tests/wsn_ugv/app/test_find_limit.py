@@ -78,8 +78,8 @@ def test_find_limit_cli_writes_json_and_md(tmp_path, monkeypatch, capsys):
     every point gets the same seeds and soak's overrides; find_limit.json and .md."""
     seen = []
 
-    def fake_run_jobs(config, scenario, jobs, workers=None, progress=None, chunk=1,
-                      executor=None):
+    def fake_run_jobs(config, scenario, jobs, workers=None, progress=None, backend=None,
+                      scheduler=None):
         over = jobs[0][0]
         seen.append((scenario, over, [s for _, s in jobs]))
         v = over["network.sc.loss"]

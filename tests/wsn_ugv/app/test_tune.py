@@ -188,7 +188,8 @@ def test_every_candidate_runs_the_same_seeds(tmp_path, monkeypatch):
 
     batches = []
 
-    def fake(config, scenario, jobs, workers=None, progress=None, chunk=1, executor=None):
+    def fake(config, scenario, jobs, workers=None, progress=None, backend=None,
+             scheduler=None):
         batches.append(list(jobs))
         return [{"J4": o["trigger.delta_s"] * 100, "J1_true": 1.0 / o["trigger.delta_s"],
                  "J3": 22.0, "completed": True} for o, _ in jobs]
