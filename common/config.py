@@ -16,6 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from common.link_params import DIRECTIONS, LinkParamError, LinkParams
+
 SCENARIO_KEYS = {
     "description": str,
     "control": str,
@@ -235,26 +237,12 @@ def validate(cfg: dict[str, Any], source: str = "config", packet_based: bool = T
         cfg["controller"]["windup_bound"] >= cfg["plant"]["u_max"],
         f"{source}: controller.windup_bound must be >= plant.u_max",
     )
-    for d in ("sc", "ca"):
-        n = cfg["network"][d]
-        _require(0 <= n["loss"] < 1, f"{source}: network.{d}.loss must be in [0, 1) (eqs. 3-4)")
-        _require(n["eta"] >= 0 and n["phi"] >= 0, f"{source}: network.{d}.eta/phi must be >= 0")
-        _require(n["cap"] > n["eta"], f"{source}: network.{d}.cap must be > eta")
-        for k in ("ge_p", "ge_r", "ge_1h", "ge_1k", "duplicate"):
-            _require(0 <= n[k] <= 1, f"{source}: network.{d}.{k} must be in [0, 1]")
-        _require(
-            not (n["ge_p"] > 0 and n["ge_r"] == 0 and n["ge_1h"] == 1),
-            f"{source}: network.{d}.ge_r must be > 0 (with ge_1h = 1 the bad state would "
-            "lose everything forever)",
-        )
-        _require(
-            not (n["ge_1k"] == 1 and (n["ge_p"] == 0 or n["ge_1h"] == 1)),
-            f"{source}: network.{d}.ge_1k = 1: the link would never deliver",
-        )
-        _require(
-            n["delay_trace_mode"] in ("replay", "sample"),
-            f"{source}: network.{d}.delay_trace_mode must be replay|sample",
-        )
+    for d in DIRECTIONS:
+        # The one definition of a link's parameters and their errors (common.link_params).
+        try:
+            LinkParams.from_toml(cfg["network"][d])
+        except LinkParamError as e:
+            raise ConfigError(f"{source}: network.{d}.{e.key}: {e}") from None
     tr = cfg["trigger"]
     for k in ("delta_s", "sigma_s", "delta_c", "sigma_c"):
         _require(tr[k] >= 0, f"{source}: trigger.{k} must be >= 0")

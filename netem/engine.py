@@ -17,13 +17,10 @@ from collections.abc import Iterable
 from typing import Any
 
 from common.events import EventQueue, Oversize, PacketFate, PacketReleased
-from common.limits import MAX_DATAGRAM, MAX_SECONDS
-from netem.delay import ShiftedExponentialDelay
-from netem.delay_trace import MODES, TraceDelay
-from netem.duplicate import Duplication
-from netem.gemodel import GilbertElliottLoss
+from common.limits import MAX_DATAGRAM
+from common.link_params import SET_FIELDS, LinkParamError, LinkParams
+from netem.delay_trace import TraceDelay
 from netem.link import Link
-from netem.loss import BernoulliLoss
 
 __all__ = ["NetemEngine", "NetemEvent", "Release", "SET_FIELDS"]
 
@@ -33,9 +30,8 @@ Release = tuple[str, bytes, PacketFate]
 #: The events a :class:`NetemEngine` emits (:meth:`NetemEngine.next_event`).
 NetemEvent = PacketFate | PacketReleased | Oversize
 
-#: The fields a ``set`` request may carry (besides ``cmd`` and ``direction``).
-SET_FIELDS = ("eta", "phi", "cap", "loss", "gemodel", "duplicate", "delay_trace",
-              "delay_trace_mode")
+#: The paper's parameters, which a plug-in link model replaces.
+PAPER_FIELDS = frozenset(n for n, p in LinkParams.params().items() if p.paper)
 
 
 def _error(msg: str) -> dict[str, Any]:
@@ -156,76 +152,47 @@ class NetemEngine:
         unknown = set(req) - {"cmd", "direction", *SET_FIELDS}
         if unknown:
             return _error(f"unknown fields {sorted(unknown)}")
-        kw: dict[str, Any] = {}
-        for key, arg in (("eta", "eta_s"), ("phi", "phi_s"), ("loss", "loss")):
-            if key in req:
-                v = req[key]
-                if isinstance(v, bool) or not isinstance(v, int | float):
-                    return _error(f"{key} must be a number, got {v!r}")
-                if key != "loss" and not 0 <= v <= MAX_SECONDS:
-                    return _error(f"{key} must be in [0, {MAX_SECONDS:g}] s")
-                kw[arg] = float(v)
-        if "cap" in req:
-            v = req["cap"]
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
-                return _error(f"cap must be a number or null, got {v!r}")
-            kw["cap_s"] = None if v is None else float(v)
-        if "gemodel" in req:
-            v = req["gemodel"]
-            if v is not None and (not isinstance(v, list) or not all(
-                    isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
-                return _error(f"gemodel must be a list of 1 to 4 numbers or null, got {v!r}")
-            try:
-                kw["gemodel"] = None if v is None else GilbertElliottLoss.from_params(v).params
-            except ValueError as e:
-                return _error(str(e))
-        if "duplicate" in req:
-            v = req["duplicate"]
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                return _error(f"duplicate must be a number, got {v!r}")
-            try:
-                kw["duplicate"] = Duplication(v).p
-            except ValueError as e:
-                return _error(str(e))
-        mode = req.get("delay_trace_mode")
-        if "delay_trace_mode" in req and mode not in MODES:
-            return _error(f"delay_trace_mode must be one of {', '.join(MODES)}, got {mode!r}")
-        trace_path = req.get("delay_trace")
-        if trace_path is not None and not isinstance(trace_path, str):
-            return _error(f"delay_trace must be a file name or null, got {trace_path!r}")
-        # Validate against every target before changing any, so a set is all or nothing.
+        # Each field is checked by the one validator of the flags and the config
+        # (common.link_params), then against every target before changing any, so a set is
+        # all or nothing.
+        try:
+            changes = LinkParams.changes_from_json(req)
+        except LinkParamError as e:
+            return _error(str(e))
         traces: dict[str, TraceDelay | None] = {}
         try:
             for link in targets:
                 cfg = link.config()
                 if "model" in cfg:  # a plug-in's delay and loss (common.plugins.LinkModel)
-                    if {"eta_s", "phi_s", "cap_s", "loss"} & kw.keys():
+                    if PAPER_FIELDS & changes.keys():
                         raise ValueError(f"{link.direction}: the link model is the plug-in "
                                          f"{cfg['model']}: eta, phi, cap and loss cannot be set")
-                else:
-                    ShiftedExponentialDelay(
-                        kw.get("eta_s", cfg["eta"]),
-                        kw.get("phi_s", cfg["phi"]),
-                        kw.get("cap_s", cfg["cap"]),
-                    )
-                if "loss" in kw:
-                    BernoulliLoss(kw["loss"])
-                link_mode = mode or cfg["delay_trace_mode"] or "replay"
-                if "delay_trace" in req:
-                    traces[link.direction] = None if trace_path is None else TraceDelay.from_file(
-                        trace_path, link.direction, link_mode)
-                elif mode is not None and link.delay_trace is None:
+                    cfg = {k: v for k, v in cfg.items() if k not in PAPER_FIELDS}
+                try:
+                    new = LinkParams.from_json(cfg).changed(**changes)
+                except LinkParamError as e:
+                    raise ValueError(f"{link.direction}: {e}") from None
+                if "delay_trace" in changes:
+                    traces[link.direction] = None if new.delay_trace is None else (
+                        TraceDelay.from_file(new.delay_trace, link.direction,
+                                             new.delay_trace_mode))
+                elif "delay_trace_mode" in changes and link.delay_trace is None:
                     raise ValueError(f"{link.direction}: no delay trace to set the mode of "
                                      "(give delay_trace too)")
         except ValueError as e:
             return _error(str(e))
+        kw: dict[str, Any] = {
+            arg: changes[key] for key, arg in (("eta", "eta_s"), ("phi", "phi_s"),
+                                               ("cap", "cap_s"), ("loss", "loss"),
+                                               ("gemodel", "gemodel"), ("duplicate", "duplicate"),
+                                               ("delay_trace_mode", "delay_trace_mode"))
+            if key in changes
+        }
         from_seq = {}
         for link in targets:
             extra: dict[str, Any] = {}
             if link.direction in traces:
                 extra["delay_trace"] = traces[link.direction]
-            if mode is not None:
-                extra["delay_trace_mode"] = mode
             link.reconfigure(**kw, **extra)
             from_seq[link.direction] = link.stats()["received"]
         return {

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from common.events import PacketFate
+from common.link_params import LinkParams
 from common.stats import Reservoir
 from netem.delay import ShiftedExponentialDelay
 from netem.delay_trace import MODES, TraceDelay
@@ -27,7 +28,8 @@ from netem.gemodel import GilbertElliottLoss
 from netem.link_model import PaperLinkModel
 from netem.loss import BernoulliLoss
 
-__all__ = ["PacketFate", "PacketRecord", "Link", "PaperLinkModel", "link_for"]
+__all__ = ["PacketFate", "PacketRecord", "Link", "PaperLinkModel", "link_for",
+           "link_from_params"]
 
 # Uniforms are drawn in blocks because a scipy call per datagram costs ~20 us; a Generator's
 # block of doubles is the same sequence as single draws, so the block size is unobservable.
@@ -50,6 +52,33 @@ def link_for(model: Any, direction: str, seed: int, stream: int = 0,  # noqa: AN
     if isinstance(model, PaperLinkModel):
         return Link(direction, model.delay, model.loss, seed, stream, **kwargs)
     return Link(direction, model, model, seed, stream, **kwargs)
+
+
+def link_from_params(
+    params: LinkParams,
+    direction: str,
+    seed: int,
+    stream: int = 0,
+    *,
+    model: Any = None,  # noqa: ANN401 - a common.plugins.LinkModel
+    keep_records: bool = True,
+) -> Link:
+    """The :class:`Link` of one direction whose parameters are ``params`` (the one
+    definition the flags, the config and netem-ctl share): eq. (2) and eqs. (3)-(4), or the
+    delay and loss of ``model`` (a :class:`common.plugins.LinkModel`), with the impairments
+    ``params`` turns on. The delay trace is read now (ValueError if it cannot be)."""
+    if model is None:
+        model = PaperLinkModel(ShiftedExponentialDelay(params.eta, params.phi, params.cap),
+                               BernoulliLoss(params.loss))
+    ge = params.gemodel
+    trace = params.delay_trace
+    return link_for(
+        model, direction, seed, stream, keep_records=keep_records,
+        gemodel=None if ge is None else GilbertElliottLoss(*ge),
+        duplicate=Duplication(params.duplicate) if params.duplicate else None,
+        delay_trace=(None if trace is None
+                     else TraceDelay.from_file(trace, direction, params.delay_trace_mode)),
+    )
 
 
 def _rng(seed: int, stream: int, sub: int) -> np.random.Generator:

@@ -1,4 +1,5 @@
-"""Argument types and limits shared by ``netem`` and ``netem-ctl``.
+"""Argument types and limits shared by ``netem`` and ``netem-ctl`` (the link parameters'
+own are derived from :class:`common.link_params.LinkParams`).
 
 Standard library only, so that ``netem-ctl`` starts fast (the proxy itself needs scipy).
 """
@@ -18,10 +19,10 @@ from common.limits import MAX_SECONDS
 
 __all__ = [
     "parse_addr", "DEFAULT_HOST", "MAX_SECONDS", "MAX_ADVANCE_NS",
-    "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "cap_arg",
-    "prob_arg", "seed_arg", "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
+    "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "seed_arg",
+    "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
     "spin_us_arg", "cpus_arg", "positive_float_arg",
-    "use_rt_priority", "unit_prob_arg", "gemodel_arg", "delay_trace_arg",
+    "use_rt_priority",
 ]
 
 DEFAULT_HOST = "127.0.0.1"
@@ -127,29 +128,6 @@ def seconds_arg(text: str) -> float:
     return v
 
 
-def cap_arg(text: str) -> float | str:
-    """argparse type: the delay cap of (2), seconds > 0, or 'none' (no cap)."""
-    if text.strip().lower() in ("none", "off", ""):
-        return "none"
-    v = seconds_arg(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: the cap must be > 0 seconds (or 'none')")
-    return v
-
-
-def prob_arg(text: str) -> float:
-    """argparse type: a loss probability p in [0, 1), (3)-(4)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a probability") from None
-    if not math.isfinite(v) or not 0.0 <= v < 1.0:
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: loss probability must be in [0, 1) (eqs. (3)-(4))"
-        )
-    return v
-
-
 def seed_arg(text: str) -> int:
     """argparse type: a random seed >= 0."""
     try:
@@ -251,48 +229,3 @@ def positive_seconds_arg(text: str) -> float:
     if v <= 0:
         raise argparse.ArgumentTypeError(f"{text!r}: must be > 0 seconds")
     return v
-
-
-
-
-def _unit_prob(text: str, what: str) -> float:
-    t = text.strip()
-    scale = 1.0
-    if t.endswith("%"):
-        t, scale = t[:-1], 0.01
-    try:
-        v = float(t) * scale
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a probability") from None
-    if not math.isfinite(v) or not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r}: {what} must be in [0, 1] (or 0-100%)")
-    return v
-
-
-def unit_prob_arg(text: str) -> float:
-    """A probability in [0, 1], or a percentage such as ``5%``."""
-    return _unit_prob(text, "the probability")
-
-
-def gemodel_arg(text: str) -> list[float] | str:
-    """``P[,R[,1-H[,1-K]]]`` (tc netem's ``loss gemodel``, as probabilities or with ``%``),
-    or ``none``/``off``."""
-    if text.strip().lower() in ("none", "off"):
-        return "none"
-    parts = [x for x in text.replace(" ", ",").split(",") if x]
-    if not 1 <= len(parts) <= 4:
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: gemodel is P[,R[,1-H[,1-K]]] (1 to 4 probabilities) or 'none'"
-        )
-    names = ("p", "r", "1-h", "1-k")
-    return [_unit_prob(x, f"gemodel {n}") for x, n in zip(parts, names, strict=False)]
-
-
-def delay_trace_arg(text: str) -> str:
-    """A delay-trace CSV file that exists (its path made absolute), or ``none``."""
-    if text.strip().lower() in ("none", "off"):
-        return "none"
-    path = os.path.abspath(text)
-    if not os.path.isfile(path):
-        raise argparse.ArgumentTypeError(f"{text!r}: no such delay-trace file")
-    return path

@@ -18,16 +18,8 @@ import sys
 from typing import Any
 
 from common.limits import MAX_UDP_PAYLOAD
-from wsn_io.args import (
-    cap_arg,
-    delay_trace_arg,
-    dest_addr_arg,
-    gemodel_arg,
-    positive_seconds_arg,
-    prob_arg,
-    seconds_arg,
-    unit_prob_arg,
-)
+from common.link_params import LinkParams
+from wsn_io.args import dest_addr_arg, positive_seconds_arg
 from wsn_io.keyfiles import token_from_args
 
 __all__ = ["add_arguments", "run", "request"]
@@ -75,21 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the proxy's --control address")
     parser.add_argument("--direction", default="both", metavar="sc|ca|both",
                         help="link to change (default both = every link of the proxy)")
-    parser.add_argument("--eta", type=seconds_arg, metavar="S", help="new eta, seconds")
-    parser.add_argument("--phi", type=seconds_arg, metavar="S", help="new phi, seconds")
-    parser.add_argument("--cap", type=cap_arg, metavar="S",
-                        help="new cap, seconds, or 'none' to remove it")
-    parser.add_argument("--loss", type=prob_arg, metavar="P", help="new loss probability")
-    parser.add_argument("--gemodel", type=gemodel_arg, metavar="P[,R[,1-H[,1-K]]]",
-                        help="new Gilbert-Elliott burst loss (tc netem's 'loss gemodel', as "
-                             "probabilities), or 'none' to turn it off")
-    parser.add_argument("--duplicate", type=unit_prob_arg, metavar="P",
-                        help="new duplication probability (0 turns it off)")
-    parser.add_argument("--delay-trace", type=delay_trace_arg, metavar="FILE",
-                        help="replace eq. (2) by this delay trace (read by the proxy, which "
-                             "must see the same file system), or 'none' to go back to eq. (2)")
-    parser.add_argument("--delay-trace-mode", choices=("replay", "sample"),
-                        help="replay the trace in order (wrapping) or sample it")
+    # Every field of the one definition, under the proxy's flag names and checked alike.
+    LinkParams.add_arguments(parser, help_prefix="new: ")
     parser.add_argument("--stats", action="store_true",
                         help="print the proxy's statistics (after any change)")
     parser.add_argument("--token-file", metavar="FILE",
@@ -107,20 +86,8 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"netem-ctl: error: {e}", file=sys.stderr)
         return 2
-    req: dict[str, Any] = {"cmd": "set", "direction": args.direction}
-    for key in ("eta", "phi", "loss"):
-        if getattr(args, key) is not None:
-            req[key] = getattr(args, key)
-    if args.cap is not None:
-        req["cap"] = None if args.cap == "none" else args.cap
-    if args.gemodel is not None:
-        req["gemodel"] = None if args.gemodel == "none" else args.gemodel
-    if args.duplicate is not None:
-        req["duplicate"] = args.duplicate
-    if args.delay_trace is not None:
-        req["delay_trace"] = None if args.delay_trace == "none" else args.delay_trace
-    if args.delay_trace_mode is not None:
-        req["delay_trace_mode"] = args.delay_trace_mode
+    req: dict[str, Any] = {"cmd": "set", "direction": args.direction,
+                           **LinkParams.given(args)}
     reqs = []
     if len(req) > 2:
         reqs.append(req)

@@ -39,31 +39,22 @@ import numpy as np
 
 from common.events import PacketFate, PacketReleased
 from common.limits import MAX_UDP_PAYLOAD
+from common.link_params import LinkParamError, LinkParams
 from common.stats import Reservoir, clean
-from netem.delay import ShiftedExponentialDelay
-from netem.delay_trace import MODES, TraceDelay
-from netem.duplicate import Duplication
 from netem.engine import NetemEngine
-from netem.gemodel import GilbertElliottLoss
-from netem.link import Link, link_for
+from netem.link import Link, link_from_params
 from netem.shell.trace import TraceWriter
 from wsn_io.args import (
     MAX_ADVANCE_NS,
     advance_arg,
     bind_addr_arg,
-    cap_arg,
     cpus_arg,
-    delay_trace_arg,
-    gemodel_arg,
     positive_float_arg,
     positive_seconds_arg,
-    prob_arg,
     rt_priority_arg,
-    seconds_arg,
     seed_arg,
     spin_us_arg,
     threshold_ms_arg,
-    unit_prob_arg,
 )
 from wsn_io.files import write_json_atomic
 from wsn_io.hostprobe import HostProbe, host_limited, host_ratio
@@ -72,7 +63,7 @@ from wsn_io.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
 
 __all__ = [
     "STREAMS", "UsageError", "NetemService", "add_model_arguments", "add_output_arguments",
-    "model_from_args", "link_from_args", "udp_socket", "addr_str", "check_stats_dir",
+    "params_from_args", "link_from_args", "udp_socket", "addr_str", "check_stats_dir",
     "summary_lines", "report_stats", "wait_for_stop", "fail",
 ]
 
@@ -107,8 +98,7 @@ SPIN_BUCKET_NS = 20_000_000
 #: The random stream of each direction: SeedSequence([seed, stream, ...]).
 STREAMS = {"sc": 0, "ca": 1}
 #: Per-direction model flags (``--sc-eta`` ...), also accepted without the prefix.
-MODEL_FLAGS = ("eta", "phi", "cap", "loss", "gemodel", "duplicate", "delay_trace",
-               "delay_trace_mode")
+MODEL_FLAGS = LinkParams.names()
 
 
 class UsageError(Exception):
@@ -119,25 +109,15 @@ class UsageError(Exception):
 
 
 def add_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """The network-model flags (section 2.1 of the paper) and ``--seed``."""
+    """The network-model flags (section 2.1 of the paper), derived from
+    :class:`common.link_params.LinkParams`, and ``--seed`` and ``--link``."""
     model = parser.add_argument_group(
         "network model (section 2.1 of the paper)",
         "--eta/--phi/--cap/--loss apply to every link; in two-direction mode the --sc-* and\n"
         "--ca-* flags override them per direction. Defaults: no delay, no cap, no loss.",
     )
-    model.add_argument("--eta", type=seconds_arg, metavar="S",
-                       help="minimum delay eta of eq. (2), seconds")
-    model.add_argument("--phi", type=seconds_arg, metavar="S",
-                       help="exponential scale phi of eq. (2), seconds (mean delay eta+phi)")
-    model.add_argument("--cap", type=cap_arg, metavar="S",
-                       help="truncate the delay at S seconds (conditioned, not clamped), "
-                            "or 'none'")
-    model.add_argument("--loss", type=prob_arg, metavar="P", help="dropout probability in [0, 1)")
-    for d in STREAMS:
-        model.add_argument(f"--{d}-eta", type=seconds_arg, metavar="S", help=f"eta for {d}")
-        model.add_argument(f"--{d}-phi", type=seconds_arg, metavar="S", help=f"phi for {d}")
-        model.add_argument(f"--{d}-cap", type=cap_arg, metavar="S", help=f"cap for {d}")
-        model.add_argument(f"--{d}-loss", type=prob_arg, metavar="P", help=f"loss for {d}")
+    params = LinkParams.params()
+    LinkParams.add_arguments(model, [n for n, p in params.items() if p.paper], STREAMS)
     model.add_argument("--seed", type=seed_arg, default=0,
                        help="seed of all random decisions (default 0); links use "
                             "SeedSequence([seed, stream, i]), stream 0 = sc, 1 = ca; i = 0 "
@@ -153,25 +133,7 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
         "As for the model above, the plain flags apply to every link and the --sc-*/--ca-*\n"
         "ones override them per direction in two-direction mode.",
     )
-    gem = ("Gilbert-Elliott burst loss, tc netem's 'loss gemodel p r 1-h 1-k' as "
-           "probabilities (or N%%): p good->bad, r bad->good (default 1-p), 1-h loss in bad "
-           "(default 1), 1-k loss in good (default 0); mean burst 1/r; on top of --loss")
-    dup = "duplicate each delivered datagram with probability P; the copy has its own delay"
-    trc = ("replace eq. (2) by the one-way delays of a CSV (delay_ns, delay_ms or delay_s "
-           "column; a netem.csv of an earlier run works: dropped rows skipped, seq order)")
-    mode = "replay the trace in order, wrapping (default), or sample it uniformly (seeded)"
-    imp.add_argument("--gemodel", type=gemodel_arg, metavar="P[,R[,1-H[,1-K]]]", help=gem)
-    imp.add_argument("--duplicate", type=unit_prob_arg, metavar="P", help=dup)
-    imp.add_argument("--delay-trace", type=delay_trace_arg, metavar="FILE", help=trc)
-    imp.add_argument("--delay-trace-mode", choices=MODES, help=mode)
-    for d in STREAMS:
-        imp.add_argument(f"--{d}-gemodel", type=gemodel_arg, metavar="P[,R[,1-H[,1-K]]]",
-                         help=f"burst loss for {d}")
-        imp.add_argument(f"--{d}-duplicate", type=unit_prob_arg, metavar="P",
-                         help=f"duplication for {d}")
-        imp.add_argument(f"--{d}-delay-trace", type=delay_trace_arg, metavar="FILE",
-                         help=f"delay trace for {d} (its {d} rows if it has a direction column)")
-        imp.add_argument(f"--{d}-delay-trace-mode", choices=MODES, help=f"trace mode for {d}")
+    LinkParams.add_arguments(imp, [n for n, p in params.items() if not p.paper], STREAMS)
 
 
 def add_output_arguments(parser: argparse.ArgumentParser) -> None:
@@ -240,54 +202,30 @@ def per_direction_flags(args: argparse.Namespace) -> list[str]:
     ]
 
 
-def _pick(args: argparse.Namespace, prefix: str | None, name: str) -> Any:
-    if prefix is not None:
-        v = getattr(args, f"{prefix}_{name}", None)
-        if v is not None:
-            return v
-    return getattr(args, name, None)
-
-
-def model_from_args(
-    args: argparse.Namespace, prefix: str | None
-) -> tuple[ShiftedExponentialDelay, float]:
-    """The delay (eq. (2)) and loss probability (eqs. (3)-(4)) of one direction: the
-    ``--<prefix>-*`` flags, else the unprefixed ones, else no delay and no loss."""
-    eta, phi, cap, loss = (_pick(args, prefix, n) for n in ("eta", "phi", "cap", "loss"))
-    cap_s = None if cap in (None, "none") else float(cap)
-    label = f"{prefix} " if prefix else ""
+def params_from_args(args: argparse.Namespace, prefix: str | None) -> LinkParams:
+    """The :class:`~common.link_params.LinkParams` of one direction: the ``--<prefix>-*``
+    flags, else the unprefixed ones, else the defaults (UsageError between fields, such as
+    a cap not above eta)."""
     try:
-        delay = ShiftedExponentialDelay(eta or 0.0, phi or 0.0, cap_s)
-    except ValueError as e:
-        raise UsageError(f"{label}delay: {e}") from None
-    return delay, loss or 0.0
+        return LinkParams.from_args(args, prefix)
+    except LinkParamError as e:
+        raise UsageError(f"{prefix} {e}" if prefix else str(e)) from None
 
 
 def link_from_args(args: argparse.Namespace, direction: str, prefix: str | None) -> Link:
     """The Link of one direction from the flags, on its documented random streams; the
     delay trace, if any, is read now (UsageError if it cannot be)."""
-    delay, loss = model_from_args(args, prefix)
-    label = f"{prefix} " if prefix else ""
-    model = _link_model(args, direction, delay, loss)
-    ge = _pick(args, prefix, "gemodel")
-    dup = _pick(args, prefix, "duplicate")
-    trace = _pick(args, prefix, "delay_trace")
-    mode = _pick(args, prefix, "delay_trace_mode") or "replay"
+    params = params_from_args(args, prefix)
+    model = _link_model(args, direction, params)
     try:
-        gemodel = None if ge in (None, "none") else GilbertElliottLoss.from_params(ge)
-        duplicate = Duplication(dup) if dup else None
-        delay_trace = (
-            None if trace in (None, "none") else TraceDelay.from_file(trace, direction, mode)
-        )
+        return link_from_params(params, direction, args.seed, STREAMS.get(direction, 0),
+                                model=model, keep_records=False)
     except ValueError as e:
-        raise UsageError(f"{label}{e}") from None
-    return link_for(model, direction, args.seed, STREAMS.get(direction, 0),
-                    keep_records=False, gemodel=gemodel, duplicate=duplicate,
-                    delay_trace=delay_trace)
+        raise UsageError(f"{prefix} {e}" if prefix else str(e)) from None
 
 
-def _link_model(args: argparse.Namespace, direction: str, delay: ShiftedExponentialDelay,
-                loss: float) -> Any:  # noqa: ANN401 - a common.plugins.LinkModel
+def _link_model(args: argparse.Namespace, direction: str,
+                link: LinkParams) -> Any:  # noqa: ANN401 - a common.plugins.LinkModel
     """The --link plug-in for one direction, built as the simulator builds it from [link]."""
     from common import plugins
     from common.config import ConfigError, plugin_params
@@ -296,7 +234,7 @@ def _link_model(args: argparse.Namespace, direction: str, delay: ShiftedExponent
     try:
         over = json.loads(getattr(args, "link_params", None) or "{}")
         params = plugin_params("link", kind, over)
-        network = {"eta": delay.eta_s, "phi": delay.phi_s, "cap": delay.cap_s, "loss": loss}
+        network = {"eta": link.eta, "phi": link.phi, "cap": link.cap, "loss": link.loss}
         return plugins.build_link(kind, params, direction, network)
     except json.JSONDecodeError as e:
         raise UsageError(f"--link-params: not a JSON object: {e}") from None

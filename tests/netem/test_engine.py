@@ -107,7 +107,7 @@ def test_set_applies_from_the_next_datagram_and_reports_it():
         ({"cmd": "set", "loss": 1.0}, "[0, 1)"),
         ({"cmd": "set", "cap": "x"}, "number or null"),
         # Valid for sc (eta 5 ms) but not for ca (eta 12 ms): all or nothing.
-        ({"cmd": "set", "cap": 0.01}, "cap_s must be greater than eta_s"),
+        ({"cmd": "set", "cap": 0.01}, "ca: cap must be greater than eta"),
     ],
 )
 def test_a_bad_request_is_refused_and_changes_nothing(req, message):

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from common.config import dump_toml, run_t_max
+from common.link_params import DIRECTIONS, LinkParams
 from wsn_io.lifecycle import die_with_parent
 from wsn_io.viz import (
     RerunArgError,
@@ -410,19 +411,13 @@ def process_argvs(
         Path(config_file).write_text(dump_toml(cfg) + "\n")
     common_args = ["--scenario", sc.name] + (["--config", config_file] if config_file else [])
     model = []
-    for d in ("sc", "ca"):
-        c = net[d]
-        for key in ("eta", "phi", "cap", "loss"):
-            model += [f"--{d}-{key}", repr(c[key])]
-        # The impairments beyond the paper, only when on (so a default run's argv is as before).
-        ge = [c["ge_p"], c["ge_r"], c["ge_1h"], c["ge_1k"]]
-        if ge[0] > 0 or ge[3] > 0:
-            model += [f"--{d}-gemodel", ",".join(map(repr, ge))]
-        if c["duplicate"] > 0:
-            model += [f"--{d}-duplicate", repr(c["duplicate"])]
-        if c["delay_trace"]:
-            model += [f"--{d}-delay-trace", os.path.abspath(c["delay_trace"]),
-                      f"--{d}-delay-trace-mode", c["delay_trace_mode"]]
+    for d in DIRECTIONS:
+        # The proxy's flags of the one definition (common.link_params): the paper's always,
+        # the impairments only when on (so a default run's argv is as before).
+        params = LinkParams.from_toml(net[d])
+        if params.delay_trace is not None:  # the proxy may start in another directory
+            params = params.changed(delay_trace=os.path.abspath(params.delay_trace))
+        model += params.to_argv(d)
     # The [link] plug-in, only when it is not the paper's (so a default run's argv is as
     # before): the proxy builds its links from the same plug-in as the simulator.
     link = system.cfg["link"]

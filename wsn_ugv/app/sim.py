@@ -32,11 +32,9 @@ from common.config import ConfigError, Scenario, run_t_max
 from common.costs import Costs, cost_indexes
 from common.energy import energy_summary, expand_sizes
 from common.events import DHatFinal, MeasurementSent, OdometryRecorded, SlotPlayed
+from common.link_params import LinkParams
 from common.system import T_NS_PER_S, System, build_system
-from netem.delay_trace import TraceDelay
-from netem.duplicate import Duplication
-from netem.gemodel import GilbertElliottLoss
-from netem.link import Link, link_for
+from netem.link import Link, link_from_params
 from sensor_node.node import SensorNode
 from wsn_ugv.app.faults import Fault, Timeline, fault_effects
 
@@ -61,31 +59,17 @@ def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Li
                 Link(d, None, None, seed=seed, stream=stream, keep_records=keep_records)
             )
             continue
-        c = net[d]
-        ge = (c["ge_p"], c["ge_r"], c["ge_1h"], c["ge_1k"])
         try:
-            gemodel = GilbertElliottLoss(*ge) if ge[0] > 0 or ge[3] > 0 else None
-            trace = (
-                TraceDelay.from_file(c["delay_trace"], d, c["delay_trace_mode"])
-                if c["delay_trace"] else None
-            )
+            params = LinkParams.from_toml(net[d])
             # The delay and loss laws: the plug-in [link] selects (the paper's (2), (3)-(4)
             # by default), built by the same call as the proxy's.
             model = plugins.build_link(lk["kind"], lk["params"], d, {
-                k: c[k] for k in ("eta", "phi", "cap", "loss")
+                k: getattr(params, k) for k in ("eta", "phi", "cap", "loss")
             })
+            links.append(link_from_params(params, d, seed=seed, stream=stream, model=model,
+                                          keep_records=keep_records))
         except ValueError as e:
             raise ConfigError(f"network.{d}: {e}") from None
-        links.append(link_for(
-            model,
-            d,
-            seed=seed,
-            stream=stream,
-            gemodel=gemodel,
-            duplicate=Duplication(c["duplicate"]) if c["duplicate"] > 0 else None,
-            delay_trace=trace,
-            keep_records=keep_records,
-        ))
     return links[0], links[1]
 
 

@@ -110,10 +110,12 @@ delay_trace = "{trace}"
 
 @pytest.mark.parametrize(
     "body, message",
-    [("[network.sc]\nge_p = 1.5\n", "network.sc.ge_p must be in [0, 1]"),
-     ("[network.ca]\nge_p = 0.1\nge_r = 0.0\n", "network.ca.ge_r must be > 0"),
-     ("[network.sc]\nduplicate = -0.1\n", "duplicate must be in"),
-     ("[network.sc]\ndelay_trace_mode = \"shuffle\"\n", "replay|sample")],
+    [("[network.sc]\nge_p = 1.5\n", "network.sc.ge_p: gemodel p must be a probability in [0, 1]"),
+     ("[network.ca]\nge_p = 0.1\nge_r = 0.0\n", "network.ca.ge_r: gemodel r = 0 with 1-h = 1"),
+     ("[network.sc]\nduplicate = -0.1\n",
+      "network.sc.duplicate: duplication probability must be in [0, 1]"),
+     ("[network.sc]\ndelay_trace_mode = \"shuffle\"\n",
+      "network.sc.delay_trace_mode: delay_trace_mode must be one of replay, sample")],
 )
 def test_bad_impairment_config(tmp_path, body, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("|", r"\|")):
