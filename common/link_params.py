@@ -14,10 +14,8 @@ from it:
 * the proxy flags the demo re-emits from a configuration (:meth:`LinkParams.to_argv`);
 * the simulator's links (``netem.link.link_from_params``).
 
-So a new impairment is one field here (plus its behaviour in :class:`netem.link.Link` and its
-default in ``defaults.toml``), with the same error text on the command line, in a config file
-and over the control endpoint. The cores' model classes keep their own guards as invariants.
-
+A new impairment is one field here (plus its behaviour in :class:`netem.link.Link` and its
+default in ``defaults.toml``), with the same error text everywhere (docs/modules.md).
 Standard library only: ``netem-ctl`` imports it and must start fast.
 """
 
@@ -33,7 +31,7 @@ from typing import Any, ClassVar
 from common.limits import MAX_SECONDS
 
 __all__ = [
-    "LinkParams", "LinkParamError", "Param", "OFF", "MODES", "SET_FIELDS", "DIRECTIONS",
+    "LinkParams", "LinkParamError", "Param", "param", "OFF", "MODES", "SET_FIELDS", "DIRECTIONS",
 ]
 
 #: What a flag takes to turn an optional part off (``--cap none``); ``null`` in JSON.
@@ -59,6 +57,8 @@ class LinkParamError(ValueError):
 
 
 def _number(name: str, label: str, v: Any) -> float:  # noqa: ANN401 - any decoded value
+    # The value is shown as a float in range errors (1 and 1.0 alike), so JSON's 1, TOML's
+    # 1.0 and the flag's "1" give the same text.
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise LinkParamError(name, f"{label} must be a number, got {v!r}")
     return float(v)
@@ -69,7 +69,7 @@ def _seconds(name: str) -> Callable[[Any], float]:
         f = _number(name, name, v)
         if not (math.isfinite(f) and 0.0 <= f <= MAX_SECONDS):
             raise LinkParamError(name, f"{name} must be in [0, {MAX_SECONDS:g}] s (eq. (2)), "
-                                       f"got {v!r}")
+                                       f"got {f!r}")
         return f
     return check
 
@@ -83,7 +83,7 @@ def _check_cap(v: Any) -> float | None:  # noqa: ANN401
     f = float(v)
     if not (math.isfinite(f) and 0.0 < f <= MAX_SECONDS):
         raise LinkParamError("cap", f"cap must be in (0, {MAX_SECONDS:g}] s (eq. (2), "
-                                    f"truncated) or null, got {v!r}")
+                                    f"truncated) or null, got {f!r}")
     return f
 
 
@@ -92,7 +92,7 @@ def _check_loss(v: Any) -> float:  # noqa: ANN401
     # p = 1 is excluded by eqs. (3)-(4): a link that never delivers is no network.
     if not (math.isfinite(f) and 0.0 <= f < 1.0):
         raise LinkParamError("loss", f"loss probability must be in [0, 1) (eqs. (3)-(4)), "
-                                     f"got {v!r}")
+                                     f"got {f!r}")
     return f
 
 
@@ -100,7 +100,7 @@ def _check_duplicate(v: Any) -> float:  # noqa: ANN401
     f = _number("duplicate", "duplication probability", v)
     if not (math.isfinite(f) and 0.0 <= f <= 1.0):
         raise LinkParamError("duplicate", f"duplication probability must be in [0, 1], "
-                                          f"got {v!r}")
+                                          f"got {f!r}")
     return f
 
 
@@ -122,7 +122,7 @@ def _check_gemodel(v: Any) -> tuple[float, float, float, float] | None:  # noqa:
             raise LinkParamError("gemodel", f"gemodel {n} must be a number, got {x!r}", key)
         if not (math.isfinite(x) and 0.0 <= x <= 1.0):
             raise LinkParamError("gemodel", f"gemodel {n} must be a probability in [0, 1], "
-                                            f"got {x!r}", key)
+                                            f"got {float(x)!r}", key)
         vals.append(float(x))
     p = vals[0]
     r = vals[1] if len(vals) > 1 else 1.0 - p
@@ -215,7 +215,9 @@ class Param:
     """Re-emit only while this other field is on (the trace's mode with the trace)."""
 
 
-def _meta(default: Any, **kw: Any) -> Any:  # noqa: ANN401 - a dataclass field
+def param(default: Any, **kw: Any) -> Any:  # noqa: ANN401 - a dataclass field
+    """A :class:`LinkParams` field: its ``default`` and its :class:`Param` (``kw``). A new
+    impairment is one more ``name: type = param(...)`` (in a subclass, or here)."""
     return field(default=default, metadata={"param": Param(**kw)})
 
 
@@ -253,41 +255,41 @@ class LinkParams:
         ``replay`` the trace in order (wrapping) or ``sample`` it uniformly (seeded).
     """
 
-    eta: float = _meta(0.0, unit="s", range=f"[0, {MAX_SECONDS:g}]", check=_seconds("eta"),
+    eta: float = param(0.0, unit="s", range=f"[0, {MAX_SECONDS:g}]", check=_seconds("eta"),
                        parse=lambda t: _float_text("eta", "eta", t), metavar="S", paper=True,
                        meaning="minimum delay eta of eq. (2), seconds")
-    phi: float = _meta(0.0, unit="s", range=f"[0, {MAX_SECONDS:g}]", check=_seconds("phi"),
+    phi: float = param(0.0, unit="s", range=f"[0, {MAX_SECONDS:g}]", check=_seconds("phi"),
                        parse=lambda t: _float_text("phi", "phi", t), metavar="S", paper=True,
                        meaning="exponential scale phi of eq. (2), seconds (mean delay "
                                "eta+phi)")
-    cap: float | None = _meta(None, unit="s", range=f"(eta, {MAX_SECONDS:g}] or none",
+    cap: float | None = param(None, unit="s", range=f"(eta, {MAX_SECONDS:g}] or none",
                               check=_check_cap, parse=_parse_cap, metavar="S", paper=True,
                               meaning="truncate the delay of eq. (2) at S seconds "
                                       "(conditioned, not clamped), or 'none'")
-    loss: float = _meta(0.0, unit="probability", range="[0, 1)", check=_check_loss,
+    loss: float = param(0.0, unit="probability", range="[0, 1)", check=_check_loss,
                         parse=lambda t: _float_text("loss probability", "loss", t),
                         metavar="P", paper=True,
                         meaning="dropout probability of eqs. (3)-(4), in [0, 1)")
-    gemodel: tuple[float, float, float, float] | None = _meta(
+    gemodel: tuple[float, float, float, float] | None = param(
         None, unit="probabilities", range="each in [0, 1], or none", check=_check_gemodel,
         parse=_parse_gemodel, metavar="P[,R[,1-H[,1-K]]]",
         meaning="Gilbert-Elliott burst loss, tc netem's 'loss gemodel p r 1-h 1-k' as "
                 "probabilities (or N%%): p good->bad, r bad->good (default 1-p), 1-h loss in "
                 "bad (default 1), 1-k loss in good (default 0); mean burst 1/r; on top of "
                 "--loss; 'none' turns it off")
-    duplicate: float = _meta(
+    duplicate: float = param(
         0.0, unit="probability", range="[0, 1]", check=_check_duplicate,
         parse=lambda t: _float_text("duplication probability", "duplicate", t, percent=True),
         metavar="P",
         meaning="duplicate each delivered datagram with probability P (or N%%); the copy has "
                 "its own delay; 0 turns it off")
-    delay_trace: str | None = _meta(
+    delay_trace: str | None = param(
         None, unit="file", range="a CSV file, or none", check=_check_delay_trace,
         parse=_parse_delay_trace, metavar="FILE",
         meaning="replace eq. (2) by the one-way delays of a CSV (delay_ns, delay_ms or "
                 "delay_s column; a netem.csv of an earlier run works: dropped rows skipped, "
                 "seq order), or 'none' to go back to eq. (2)")
-    delay_trace_mode: str = _meta(
+    delay_trace_mode: str = param(
         "replay", unit="", range="|".join(MODES), check=_check_mode, parse=str.strip,
         metavar="|".join(MODES), emit_with="delay_trace",
         meaning="replay the trace in order, wrapping (default), or sample it uniformly "
