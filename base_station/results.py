@@ -1,10 +1,11 @@
-"""The base station's named results: what each step of :class:`base_station.station.BaseStation`
-hands the next (odometry and Pure Pursuit over a period, the correction, the rebuilt inputs,
-the plan and the values of its event), instead of positional tuples.
+"""The base station's named results: what each part of :class:`base_station.station.BaseStation`
+hands the next (the commit, odometry and Pure Pursuit over a period, the correction, the
+rebuilt inputs, the plan and the values of its event), instead of positional tuples.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -12,7 +13,57 @@ import numpy as np
 from base_station.dual_rate import ControllerState
 from base_station.pure_pursuit import Pose, PursuitOutput
 
-__all__ = ["Aim", "Answer", "AppliedInputs", "Correction", "FirstPeriod", "Period", "StepInfo"]
+__all__ = [
+    "Aim", "Answer", "AppliedInputs", "Committed", "Correction", "Direct", "FirstPeriod",
+    "Period", "Plan", "Sample", "StationStats", "StepInfo",
+]
+
+
+@dataclass
+class StationStats:
+    """Counters of the station: measurements received, stale, implausible, packets sent, and
+    the gaps where the applied inputs could not be rebuilt."""
+
+    received: int = 0
+    stale: int = 0
+    implausible: int = 0  # sample index too far ahead to be real (see plausible)
+    sent: int = 0
+    input_gaps: int = 0
+    watchdog_gaps: int = 0  # measurements whose gap had slots under the actuator's watchdog
+    old_epoch: int = 0  # measurements of an earlier sensor boot epoch, ignored
+    resyncs: int = 0  # new sensor boot epochs: the mission restarted from a fresh state
+    out_of_order: int = 0  # older than the newest processed, folded in by a re-run
+    superseded: int = 0  # queued behind a newer one in one batch (a backlog): not answered
+
+
+@dataclass
+class Committed:
+    """What is final at sample k: the odometry pose, Pure Pursuit progress, controller state."""
+
+    k: int
+    pose: Pose
+    progress: float
+    ctrl: ControllerState
+    x: np.ndarray | None  # filter state x(k|k) (fast slot kN)
+    done: bool
+
+
+class Sample(NamedTuple):
+    """A sample made final by a commit (its odometry is recorded).
+
+    Attributes
+    ----------
+    k : int
+        The sample index.
+    pose : Pose
+        The odometry pose (31)-(34) at k.
+    done : bool
+        The path end is reached by k.
+    """
+
+    k: int
+    pose: Pose
+    done: bool
 
 
 class Aim(NamedTuple):
@@ -31,8 +82,8 @@ class Aim(NamedTuple):
 
 
 class Period(NamedTuple):
-    """One sensing period at sample k (:meth:`BaseStation._advance`): odometry, Pure
-    Pursuit and the controller (Fig. 4, 5).
+    """One sensing period at sample k (:meth:`base_station.planning.Planner.advance`):
+    odometry, Pure Pursuit and the controller (Fig. 4, 5).
 
     Attributes
     ----------
@@ -59,7 +110,7 @@ class Period(NamedTuple):
 
 
 class FirstPeriod(NamedTuple):
-    """The plan's first period at a commit (:meth:`BaseStation._first_period`).
+    """The plan's first period at a commit (:meth:`base_station.planning.Planner.first_period`).
 
     Attributes
     ----------
@@ -74,7 +125,7 @@ class FirstPeriod(NamedTuple):
 
 
 class Correction(NamedTuple):
-    """Steps 1-4 at sample k (:meth:`BaseStation._correct`).
+    """Steps 1-4 at sample k (:meth:`base_station.planning.Planner.correct`).
 
     Attributes
     ----------
@@ -88,6 +139,14 @@ class Correction(NamedTuple):
         The controller's N actions for period k.
     start : FirstPeriod
         The plan's first period, which the plan starts with.
+    committed : Committed
+        The new commit at k.
+    samples : list of Sample
+        The samples made final, k_ls + 1..k in order (the replay's, then k's).
+    d_first : int
+        The first slot of ``d_gap``: k_ls N.
+    d_gap : numpy.ndarray or None
+        d-hat (21) at the slots k_ls N..kN as estimated now (None at the first measurement).
     """
 
     m: int
@@ -95,11 +154,15 @@ class Correction(NamedTuple):
     aim: Aim
     actions: np.ndarray
     start: FirstPeriod
+    committed: Committed
+    samples: list[Sample]
+    d_first: int
+    d_gap: np.ndarray | None
 
 
 class AppliedInputs(NamedTuple):
     """The actuator's inputs over slots s0..s1-1, rebuilt from the reports
-    (:meth:`BaseStation._applied_inputs`).
+    (:meth:`base_station.inputs.ActuatorLedger.applied`).
 
     Attributes
     ----------
@@ -147,7 +210,7 @@ class StepInfo(NamedTuple):
 
 
 class Answer(NamedTuple):
-    """The plan made for a measurement (:meth:`BaseStation._step_filter`, ``_step_direct``).
+    """The plan made for a measurement (``BaseStation._step_filter``, ``_step_direct``).
 
     Attributes
     ----------
@@ -162,3 +225,39 @@ class Answer(NamedTuple):
     plan: np.ndarray
     u_first: np.ndarray
     info: StepInfo
+
+
+class Plan(NamedTuple):
+    """Step 5 from a commit (:meth:`base_station.planning.Planner.plan`).
+
+    Attributes
+    ----------
+    actions : numpy.ndarray
+        The hN actions (hN x 2) of the control packet.
+    u_first : numpy.ndarray
+        u-hat_k for the trigger (15).
+    d_hat : float
+        d-hat at kN.
+    """
+
+    actions: np.ndarray
+    u_first: np.ndarray
+    d_hat: float
+
+
+class Direct(NamedTuple):
+    """A measurement without the filter (:meth:`base_station.planning.Planner.direct`).
+
+    Attributes
+    ----------
+    answer : Answer
+        The plan (one period) and its event's values.
+    committed : Committed
+        The new commit at k.
+    sample : Sample
+        Sample k, made final.
+    """
+
+    answer: Answer
+    committed: Committed
+    sample: Sample

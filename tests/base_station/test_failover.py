@@ -21,8 +21,9 @@ def _meas(k: int, epoch: int, seq: int | None = None, w=(0.0, 0.0), t_ns: int | 
 
 # What a station is built from (the same System on both sides) or does not checkpoint on
 # purpose: its own boot epoch, the per-measurement trace (streamed by the shell), observers,
-# the pacing of its log lines.
-_NOT_STATE = {"system", "pursuit", "controller", "kf", "steps", "epoch", "_events",
+# the pacing of its log lines; the planner (base_station/planning.py) is built from the
+# System and keeps nothing between measurements.
+_NOT_STATE = {"system", "planner", "controller", "kf", "steps", "epoch", "_events",
               "_refusals"}
 
 

@@ -1,6 +1,6 @@
-"""The station's anti-windup tracking (_track) is its definition on arrays.
+"""The planner's anti-windup tracking (Planner.track) is its definition on arrays.
 
-_track decides on plain floats whether anything is to be tracked (the planner calls it for
+Planner.track decides on plain floats whether anything is to be tracked (it is called for
 every planned period); these tests hold that decision, and the state it returns, to the
 array expression of the definition: the excess of |played - clip(actions - d)| over
 controller.track_band and of |actions - d| over controller.windup_bound.
@@ -18,7 +18,7 @@ from common.system import build_system
 
 @pytest.fixture(scope="module")
 def station():
-    return BaseStation(build_system(resolve_scenario(load_config(), "e")))
+    return BaseStation(build_system(resolve_scenario(load_config(), "e"))).planner
 
 
 def _definition(st, ctrl, actions, d, played):
@@ -55,7 +55,7 @@ def test_tracking_is_the_definition(station, seed):
         (seed // 2) % 4
     ]
     tracked, want = _definition(st, ctrl, actions, d, played)
-    got = st._track(ctrl, actions, d, played)
+    got = st.track(ctrl, actions, d, played)
     assert (got is ctrl) == (not tracked)
     np.testing.assert_array_equal(got.g1, want.g1)
     np.testing.assert_array_equal(got.g2, want.g2)
@@ -68,11 +68,11 @@ def test_a_difference_on_either_wheel_alone_is_tracked(station, wheel):
     actions = np.full((st.N, 2), 2.0)
     d = np.full((st.N, 1), 0.5)
     played = actions - d
-    assert st._track(ctrl, actions, d, played) is ctrl
+    assert st.track(ctrl, actions, d, played) is ctrl
     played[-1, wheel] += 2 * st.track_band
-    got = st._track(ctrl, actions, d, played)
+    got = st.track(ctrl, actions, d, played)
     assert got is not ctrl and not np.array_equal(got.g1, ctrl.g1)
     # Beyond the wind-up bound on one wheel only: tracked too.
     actions[0, wheel] = st.windup_bound + 5.0
     played = np.clip(actions - d, -st.u_max, st.u_max)
-    assert st._track(ctrl, actions, d, played) is not ctrl
+    assert st.track(ctrl, actions, d, played) is not ctrl
