@@ -44,7 +44,7 @@ def test_a_late_measurement_counts_its_own_gap_once_and_no_other():
     # its re-run counts its own gap, not sample 30's again.
     system = _system("e")
     st = BaseStation(system)
-    N, P = system.N, system.N * system.T_ns
+    P = system.N * system.T_ns
 
     def m(seq, k, log=()):
         return encode(Measurement("ugv1", seq, k, k * P, (0.5, 0.5), log=log))
@@ -56,3 +56,23 @@ def test_a_late_measurement_counts_its_own_gap_once_and_no_other():
     st.receive_datagram(m(3, 20, ((0, 1),)), 30 * P + 2)
     assert st.stats.out_of_order == 1
     assert st.stats.watchdog_gaps == 2 and st.stats.input_gaps == 0
+
+
+def test_a_bounded_station_keeps_every_packet_that_can_still_start_playing():
+    # With keep the station forgets old packets, but not one sent less than h + keep periods
+    # ago: a packet that travelled long (or sat behind lost ones) can still start playing
+    # then, and the filter must know what it played.
+    system = _system("d")
+    st = BaseStation(system, keep=1)
+    N, P = system.N, system.N * system.T_ns
+
+    def m(seq, k, log):
+        return encode(Measurement("ugv1", seq, k, k * P, (0.5, 0.5), log=log))
+
+    st.receive_datagram(m(0, 0, ()), 1)
+    for k in range(1, 41):
+        st.receive_datagram(m(k, k, ((0, 1),)), k * P + 1)
+    assert 25 in st.sent
+    played = 40 * N + 1
+    st.receive_datagram(m(41, 41, ((0, 1), (25, played))), 41 * P + 1)
+    assert st.stats.input_gaps == 0
