@@ -376,27 +376,64 @@ def _loop(
     # Candidates whose figures cannot be had (e.g. a summary figure that does not exist)
     # fail; as many failures as trials asked end the study rather than loop.
     while (left := trials - finished()) > 0 and failed < trials:
-        pending = [study.ask() for _ in range(min(batch, left))]
+        pending: list[Any] = []
+        told: set[int] = set()
         try:
+            for _ in range(min(batch, left)):
+                # A Ctrl-C inside ask() would leave its trial RUNNING in the storage with
+                # nobody to tell it: it is held until the trial is ours to fail.
+                with _sigint_deferred():
+                    pending.append(study.ask())
             cands = [{p.key: p.suggest(t) for p in space} for t in pending]
             figs = evaluator(cands)
+            for t, f in zip(pending, figs, strict=True):
+                vals = [f.get(k) for k in keys]
+                comp = f.get("completed")
+                with _sigint_deferred():
+                    t.set_user_attr("figures", {k: v for k, v in f.items() if v is not None})
+                    # Feasible (<= 0) when the completion reaches the minimum: both
+                    # samplers read it.
+                    t.set_constraint("completion", float(min_completion - (comp or 0.0)))
+                    if any(v is None or not math.isfinite(v) for v in vals):
+                        study.tell(t, state=TrialState.FAIL)
+                        failed += 1
+                    else:
+                        study.tell(t, vals)
+                    told.add(t.number)
         except BaseException:
-            for t in pending:
-                study.tell(t, state=TrialState.FAIL)
+            with _sigint_deferred():
+                for t in pending:
+                    if t.number not in told:
+                        study.tell(t, state=TrialState.FAIL)
             raise
-        for t, f in zip(pending, figs, strict=True):
-            vals = [f.get(k) for k in keys]
-            comp = f.get("completed")
-            t.set_user_attr("figures", {k: v for k, v in f.items() if v is not None})
-            # Feasible (<= 0) when the completion reaches the minimum: both samplers read it.
-            t.set_constraint("completion", float(min_completion - (comp or 0.0)))
-            if any(v is None or not math.isfinite(v) for v in vals):
-                study.tell(t, state=TrialState.FAIL)
-                failed += 1
-            else:
-                study.tell(t, vals)
         if progress:
             progress(finished())
+
+
+class _sigint_deferred:  # noqa: N801 - used as a context manager, like contextlib's
+    """Hold a SIGINT (Ctrl-C) that arrives inside the block until its end, then raise it
+    there: a storage write is never cut in half. A no-op outside the main thread."""
+
+    def __enter__(self) -> None:
+        import signal
+        import threading
+
+        self._got = False
+        self._old: Any = None
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            def hold(signum: int, frame: Any) -> None:  # noqa: ANN401
+                self._got = True
+
+            self._old = signal.signal(signal.SIGINT, hold)
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            if self._got and exc[0] is None:
+                raise KeyboardInterrupt
 
 
 def study_points(study: Any, min_completion: float) -> list[dict[str, Any]]:  # noqa: ANN401

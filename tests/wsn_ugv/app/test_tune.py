@@ -79,6 +79,39 @@ def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
     assert len(tune.study_points(study, 1.0)) == 20
 
 
+@pytest.mark.parametrize("write", ["create_new_trial", "set_trial_state_values"])
+def test_a_ctrl_c_inside_a_storage_write_leaves_no_trial_running(tmp_path, monkeypatch, write):
+    """The window the process-group test found by chance: a SIGINT that lands inside
+    optuna's ask() once the trial is in the storage but not yet in our hands, or inside a
+    tell() once the state is written. It is held to the end of the write, then the
+    trials of the batch not told are failed: none stays RUNNING, and the study resumes."""
+    import os
+    import signal
+
+    import optuna
+    from optuna.storages._cached_storage import _CachedStorage  # what ask() and tell() call
+
+    storage = f"sqlite:///{tmp_path}/t.db"
+    calls = {"n": 0}
+    real = getattr(_CachedStorage, write)
+
+    def interrupted(self, *a, **kw):
+        out = real(self, *a, **kw)
+        calls["n"] += 1
+        if calls["n"] == 6:
+            os.kill(os.getpid(), signal.SIGINT)  # after the write, before its caller has it
+        return out
+
+    monkeypatch.setattr(_CachedStorage, write, interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _study(storage, 20)
+    monkeypatch.setattr(_CachedStorage, write, real)
+    assert calls["n"] >= 6
+    states = [t.state.name for t in optuna.load_study(study_name="toy", storage=storage).trials]
+    assert "RUNNING" not in states and states.count("COMPLETE") >= 4, states
+    assert len(tune.study_points(_study(storage, 20), 1.0)) == 20
+
+
 def _join(storage: str) -> None:
     _study(storage, 24, batch=2)
 
