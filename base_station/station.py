@@ -39,6 +39,7 @@ from common.events import (
     ControlSent,
     DHatFinal,
     EventQueue,
+    EventSource,
     InputsRebuilt,
     MissionRestarted,
     OdometryRecorded,
@@ -63,7 +64,7 @@ StationEvent: TypeAlias = (
 )
 
 
-class BaseStation:
+class BaseStation(EventSource[StationEvent]):
     """The controller's side of Fig. 1 as a sans-IO object: TVDRKF (16)-(21), odometry
     (31)-(34), Pure Pursuit (29)-(35), the dual-rate controller (36)-(39) of Fig. 5 and the
     controller trigger (15), for one robot. See the module docstring for the steps.
@@ -191,15 +192,6 @@ class BaseStation:
         return self.inputs.play_delay
 
     # -- events -------------------------------------------------------------------
-    def next_event(self) -> StationEvent | None:
-        """The oldest event not yet pulled (:mod:`common.events`), or None."""
-        return self._events.pop()
-
-    @property
-    def events_dropped(self) -> int:
-        """Events lost because the queue filled before anyone pulled them."""
-        return self._events.dropped
-
     def _refuse(self, reason: str, now_ns: int, detail: str) -> None:
         self._refusals.refused(reason, now_ns, detail)
         self._events.push(Refused(now_ns, reason, detail))

@@ -28,6 +28,7 @@ __all__ = [
     "ControlSent",
     "DHatFinal",
     "EventQueue",
+    "EventSource",
     "InputsRebuilt",
     "MeasurementSent",
     "MissionRestarted",
@@ -75,6 +76,23 @@ class EventQueue(Generic[E]):
 
     def __len__(self) -> int:
         return len(self._q)
+
+
+class EventSource(Generic[E]):
+    """The event half of a core's contract, shared by the three cores: the core pushes to
+    ``self._events`` (an :class:`EventQueue` it makes in its constructor), a shell or the
+    virtual runner pulls with :meth:`next_event`."""
+
+    _events: EventQueue[E]
+
+    def next_event(self) -> E | None:
+        """The oldest event not yet pulled (:mod:`common.events`), or None."""
+        return self._events.pop()
+
+    @property
+    def events_dropped(self) -> int:
+        """Events lost because the queue filled before anyone pulled them."""
+        return self._events.dropped
 
 
 # -- the sensor node ------------------------------------------------------------------------

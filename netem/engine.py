@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-from common.events import EventQueue, Oversize, PacketFate, PacketReleased
+from common.events import EventQueue, EventSource, Oversize, PacketFate, PacketReleased
 from common.limits import MAX_DATAGRAM
 from common.link_params import SET_FIELDS, LinkParamError, LinkParams
 from netem.delay_trace import TraceDelay
@@ -38,7 +38,7 @@ def _error(msg: str) -> dict[str, Any]:
     return {"ok": False, "error": msg}
 
 
-class NetemEngine:
+class NetemEngine(EventSource[NetemEvent]):
     """The links of one emulator, keyed by direction, with the control protocol.
 
     Datagrams longer than :data:`common.limits.MAX_DATAGRAM` never reach a link: they are
@@ -58,15 +58,6 @@ class NetemEngine:
         self._events: EventQueue[NetemEvent] = EventQueue()
 
     # -- events ---------------------------------------------------------------------------
-
-    def next_event(self) -> NetemEvent | None:
-        """The oldest event not yet pulled (:mod:`common.events`), or None."""
-        return self._events.pop()
-
-    @property
-    def events_dropped(self) -> int:
-        """Events lost because the queue filled before anyone pulled them."""
-        return self._events.dropped
 
     # -- data path ------------------------------------------------------------------------
 

@@ -33,6 +33,7 @@ from common.auth import AuthDecoder, ChannelAuth
 from common.events import (
     ControlReceived,
     EventQueue,
+    EventSource,
     MeasurementSent,
     Refused,
     RoundTrip,
@@ -79,7 +80,7 @@ class SensorStats:
     late_round_trips: int = 0
 
 
-class SensorNode:
+class SensorNode(EventSource[SensorEvent]):
     """The robot's side of Fig. 1 as a sans-IO object: the plant (5)-(7), (22)-(25), the
     sensor trigger (13) at every kNT and the actuator buffer that plays the packets (ZOH).
 
@@ -162,15 +163,6 @@ class SensorNode:
         self._t_start_ns: int | None = None
 
     # -- events -------------------------------------------------------------------
-    def next_event(self) -> SensorEvent | None:
-        """The oldest event not yet pulled (:mod:`common.events`), or None."""
-        return self._events.pop()
-
-    @property
-    def events_dropped(self) -> int:
-        """Events lost because the queue filled before anyone pulled them."""
-        return self._events.dropped
-
     def _refuse(self, reason: str, now_ns: int, detail: str) -> None:
         self._refusals.refused(reason, now_ns, detail)
         self._events.push(Refused(now_ns, reason, detail))
