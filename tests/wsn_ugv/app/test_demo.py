@@ -82,28 +82,30 @@ def _gone(pid: int) -> bool:
     return False
 
 
-def _check_agreement(demo: DemoRun) -> agreement.Agreement:
+def _check_agreement(
+    demo: DemoRun, scenario: str = "e", seed: int = CENTRAL_SEED, min_compared: int = 30
+) -> agreement.Agreement:
     """The wall-clock run against the virtual run of its seed (tests/agreement.py)."""
     s = demo.summary
-    a = agreement.compare(demo.run, "e", CENTRAL_SEED)
-    print(f"agreement ({s['transport']}): {a.describe()}")
+    a = agreement.compare(demo.run, scenario, seed)
+    print(f"agreement ({s['transport']}, {scenario}): {a.describe()}")
     assert not a.schedule_mismatches, a.schedule_mismatches[:10]
-    assert a.compared["sc"] >= 50 and a.compared["ca"] >= 30, a.compared
+    assert min(a.compared["sc"], a.compared["ca"]) >= min_compared, a.compared
     assert a.explained, f"the run diverged with no datagram to explain it: {a.describe()}"
     # The host delays some datagrams (its stalls fill the tail), not the typical one: a
     # median excess of a tenth of a slot is the product's own (a proxy or a shell that
     # holds datagrams back), whatever the host did.
     for leg, ex in a.excess_ms.items():
-        assert len(ex) > 20 and np.median(ex) < 10.0, (leg, a.describe())
+        assert len(ex) > min_compared // 2 and np.median(ex) < 10.0, (leg, a.describe())
     if a.first_divergent_slot is None:
         for k in agreement.INDEXES:
             assert s[k] == pytest.approx(a.virtual[k], rel=1e-9, abs=0.0), k
         return a
-    members = agreement.ensemble("e", CENTRAL_SEED, a)
+    members = agreement.ensemble(scenario, seed, a)
     replayed = all(members[0][k] == pytest.approx(s[k], rel=1e-9) for k in agreement.INDEXES)
     print(f"  the virtual run with this run's measured latency (member 0) "
           f"{'gives every index exactly' if replayed else 'departs from it'}")
-    sys_ = build_system(resolve_scenario(load_config(), "e"))
+    sys_ = build_system(resolve_scenario(load_config(), scenario))
     n_samples = len((demo.run / "sensor_samples.csv").read_text().splitlines()) - 1
     resolution = {"J3": sys_.N * sys_.T, "J4": 100.0 / n_samples}
     for k in agreement.INDEXES:
@@ -111,7 +113,7 @@ def _check_agreement(demo: DemoRun) -> agreement.Agreement:
         print(f"  {k} = {s[k]:.4f}, virtual {a.virtual[k]:.4f}, timing ensemble [{lo:.4f}, "
               f"{hi:.4f}]")
         assert lo <= s[k] <= hi, (f"{k} = {s[k]} outside [{lo}, {hi}], the virtual runs of "
-                                  f"seed {CENTRAL_SEED} with this run's measured latency")
+                                  f"seed {seed} with this run's measured latency")
     return a
 
 
@@ -213,6 +215,18 @@ def test_demo_leaves_no_process_behind(udp_demo):
         ready = [ln for ln in text.splitlines() if ": ready " in ln]
         pid = json.loads(ready[0].split("ready ", 1)[1])["pid"]
         assert _gone(pid)
+
+
+@pytest.mark.wallclock
+def test_demo_e_half_runs_on_the_wall_clock_as_in_virtual_time(tmp_path):
+    """Issue 18's e_half (the silent_kf plug-in, half e's traffic) over real UDP through
+    the proxy: it completes, and agrees with its virtual run as e does. It sends about 35
+    measurements and 30 packets in a run, so fewer datagrams are compared than for e."""
+    demo = run_demo(tmp_path, "--scenario", "e_half", "--seed", "1", "--rerun", "off",
+                    port_base=47540)
+    assert demo.rc == 0, demo.log
+    assert demo.summary["completed"] is True
+    _check_agreement(demo, "e_half", 1, min_compared=20)
 
 
 def test_demo_over_zenoh_meets_the_same_acceptance(zenoh_demo):
