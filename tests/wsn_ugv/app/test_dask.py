@@ -110,6 +110,48 @@ def test_the_clusters_runs_are_the_local_runs_bit_for_bit(cluster, reference, tm
     assert _json(out) == _json(reference)
 
 
+def test_tune_and_find_limit_on_the_cluster_are_the_local_ones(cluster, tmp_path):
+    """The two searches of issue 18 run their batches through the same backend: with
+    --scheduler, the same trials (same sampler seed, same seeds) and the same limit."""
+    def tune(where, *extra, rc=0):
+        out = tmp_path / f"tune-{where}"
+        argv = ["tune", "--scenario", "e", "--param", "trigger.delta_s=0.05:0.2",
+                "--trials", "4", "--batch", "2", "--seeds", "2", "--storage",
+                f"sqlite:///{tmp_path}/{where}.db", "--out", str(out), "--quiet", *extra]
+        assert main(argv) == rc
+        return (out / "trials.csv").read_text() if rc == 0 else None
+
+    # The flag reaches the study's backend: a scheduler that is not there is an error
+    # before any trial runs (none runs here instead).
+    import optuna
+
+    nowhere = ("--scheduler", "tcp://127.0.0.1:1")
+    tune("nowhere", *nowhere, rc=1)
+    try:
+        ran = optuna.load_study(study_name="tune-e", storage=f"sqlite:///{tmp_path}/nowhere.db")
+    except KeyError:
+        ran = None
+    assert ran is None or not [t for t in ran.trials if t.state.name == "COMPLETE"]
+    assert tune("cluster", "--scheduler", cluster.address) == tune("here", "--jobs", "1")
+
+    def limit(where, *extra, rc=0):
+        out = tmp_path / f"limit-{where}"
+        argv = ["soak", "--scenario", "e", "--find-limit", "loss", "--from", "0.5",
+                "--step", "0.2", "--tol", "0.1", "--seeds", "2", "--out", str(out),
+                "--quiet", *extra]
+        assert main(argv) == rc
+        if rc:
+            return None
+        res = json.loads((out / "find_limit.json").read_text())
+        res.pop("time_s")
+        return res
+
+    limit("nowhere", *nowhere, rc=1)
+    here = limit("here", "--jobs", "1")
+    assert limit("cluster", "--scheduler", cluster.address) == here
+    assert here["points"], here
+
+
 def test_one_connection_serves_batch_after_batch(cluster):
     """A tuner's use: batches one after the other on one Backend; each batch gets its own
     results (its tasks are its own, not an earlier batch's of the same position)."""
