@@ -19,6 +19,7 @@ from netem.__main__ import main as netem_main
 from netem.shell.ctl import main as ctl_main
 from netem.shell.ctl import request
 from netem.shell.probe import open_probe_socket, run_probe
+from netem.shell.service import RATE_BUCKET_S
 from netem.shell.trace import TRACE_HEADER
 
 from .conftest import ROOT, run_ctl
@@ -343,10 +344,37 @@ def test_ctl_timeout_is_an_error(capsys):
     assert "no reply" in capsys.readouterr().err
 
 
+def bucket_refusals(t_ns: np.ndarray, rate_hz: float, bucket_s: float) -> int:
+    """How many of the datagrams sent at ``t_ns`` a token bucket of ``rate_hz`` holding
+    ``bucket_s`` of tokens (full at the start) refuses: what --max-rate must refuse of
+    what the sender really did, bursts after its own stalls included."""
+    full = rate_hz * bucket_s
+    tokens, t_prev, refused = full, None, 0
+    for t in np.sort(t_ns):
+        if t_prev is not None:
+            tokens = min(tokens + (t - t_prev) * rate_hz / 1e9, full)
+        t_prev = t
+        if tokens < 1.0:
+            refused += 1
+        else:
+            tokens -= 1.0
+    return refused
+
+
+def test_bucket_refusals_counts_a_bucket():
+    steady = np.arange(2000) * 500_000  # 2000/s for 1 s
+    assert bucket_refusals(steady, 500, 0.05) == pytest.approx(2000 - 25 - 500, abs=2)
+    burst = np.concatenate([steady[:1000], np.full(1000, steady[999])])  # half at once
+    assert bucket_refusals(burst, 500, 0.05) > bucket_refusals(steady, 500, 0.05)
+
+
 @pytest.mark.wallclock
 def test_max_rate_refuses_the_excess_and_counts_it(netem_proxy, tmp_path):
-    """--max-rate 500 against 2000 datagrams/s: three quarters refused (a 50 ms bucket of
-    tolerance), counted as 'refused', neither traced nor relayed; the rest on time."""
+    """--max-rate 500 against 2000 datagrams/s: about three quarters refused (a 50 ms
+    bucket of tolerance), counted as 'refused', neither traced nor relayed; the rest on
+    time. How many exactly depends on how evenly the host let the sender send: the count
+    is the bucket's over the measured send times (a sender stalled and catching up sends
+    a burst, which CI saw as 1606 refused where an even 2000/s gives about 1475)."""
     sock = open_probe_socket()
     trace, stats = tmp_path / "trace.csv", tmp_path / "stats.json"
     pp = netem_proxy("--listen", ":0", "--forward", hp(sock.getsockname()), "--eta", 0.005,
@@ -356,7 +384,11 @@ def test_max_rate_refuses_the_excess_and_counts_it(netem_proxy, tmp_path):
     assert pp.stop() == 0
     st = json.loads(stats.read_text())
     refused = st["refused"]["sc"]
-    assert 1400 <= refused <= 1560, refused
+    want = bucket_refusals(res.send_ns[res.send_ns >= 0], 500, RATE_BUCKET_S)
+    print(f"refused {refused}, the bucket over the measured send times {want}, "
+          f"sent over {(res.send_ns.max() - res.send_ns.min()) / 1e6:.0f} ms")
+    # The proxy stamps arrivals with the kernel's receive time, a few us after the send.
+    assert abs(refused - want) <= 20, (refused, want, st["max_rate_hz"], pp.stderr_tail)
     link = st["links"]["sc"]
     assert link["received"] + refused == 2000 and link["dropped"] == 0
     assert res.received.sum() == link["delivered"] == link["received"]
