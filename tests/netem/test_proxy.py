@@ -374,7 +374,8 @@ def test_max_rate_refuses_the_excess_and_counts_it(netem_proxy, tmp_path):
     bucket of tolerance), counted as 'refused', neither traced nor relayed; the rest on
     time. How many exactly depends on how evenly the host let the sender send: the count
     is the bucket's over the measured send times (a sender stalled and catching up sends
-    a burst, which CI saw as 1606 refused where an even 2000/s gives about 1475)."""
+    a burst). A fixed band of 1400-1560 failed once with 1606 refused, cause unknown; an
+    even 2000/s gives about 1475."""
     sock = open_probe_socket()
     trace, stats = tmp_path / "trace.csv", tmp_path / "stats.json"
     pp = netem_proxy("--listen", ":0", "--forward", hp(sock.getsockname()), "--eta", 0.005,

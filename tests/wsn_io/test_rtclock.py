@@ -48,6 +48,8 @@ def test_deadline_timer_fires_in_order_and_records_lateness(backend):
     probe = HostProbe(period_s=0.001)
     probe.start()
 
+    ref: list[int] = []
+
     async def main():
         t = DeadlineTimer(backend=backend)
         assert t.backend == backend
@@ -64,12 +66,18 @@ def test_deadline_timer_fires_in_order_and_records_lateness(backend):
         res = await asyncio.gather(*(sleeper(i, base + o * MS) for i, o in enumerate(offsets)))
         assert order == sorted(range(len(offsets)), key=lambda i: offsets[i])
         assert all(woke >= deadline for woke, deadline in res)
-        # Sequential absolute deadlines (the periodic use), with and without a final spin.
+        # Sequential absolute deadlines (the periodic use), with and without a final spin;
+        # between them, a plain blocking sleep of this process as the reference of what the
+        # host lets this process have at that moment.
         d = time.monotonic_ns()
         for k in range(20):
             d += 3 * MS
             woke = await t.sleep_until(d, spin_ns=1 * MS if k % 2 else 0)
             assert woke >= d
+            r = time.monotonic_ns() + 3 * MS
+            time.sleep(3e-3)
+            ref.append(time.monotonic_ns() - r)
+            d = time.monotonic_ns()
         # A deadline in the past returns at once.
         assert await t.sleep_until(0) >= 0
         assert len(t.lateness_ns) == 27
@@ -80,11 +88,16 @@ def test_deadline_timer_fires_in_order_and_records_lateness(backend):
 
     s = asyncio.run(main())
     host = host_p99_us(probe)
-    print(f"{backend}: lateness us {s}, host timer p99 {host:.1f} us")
-    # The typical wake-up is no later than the host's own timer lets one be (p99 of the
-    # probe in the same run), plus the backend's rounding: catches a timer that is late by
-    # design (a relative deadline, a lost absolute flag, ms rounding in the timerfd path).
-    assert s["p50"] <= host + ROUNDING_US[backend] + 200.0
+    own = summarize_ns(ref)["p50"]
+    print(f"{backend}: lateness us {s}, host timer p99 {host:.1f} us, this process's own "
+          f"sleep p50 {own:.1f} us")
+    # The typical wake-up is no later than the host lets one be (the p99 of the probe in
+    # the same run, or, when the suite's other processes starve this one more than the
+    # probe's, the median of this process's own sleeps between), plus the backend's
+    # rounding: catches a timer that is late by design (a relative deadline, a lost
+    # absolute flag, ms rounding in the timerfd path). CI once saw a p50 of 30.7 ms
+    # against a probe p99 of 4.1 ms, with nothing wrong in the timer.
+    assert s["p50"] <= max(host, own) + ROUNDING_US[backend] + 200.0
 
 
 @pytest.mark.wallclock
