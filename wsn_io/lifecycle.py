@@ -58,10 +58,21 @@ def add_process_arguments(
     add_realtime_arguments(p, rt_default)
 
 
+#: The environment variable that replaces a process's default ``--rt-priority`` (N or
+#: "off"), e.g. for every child of a demo: ``WSN_UGV_RT_PRIORITY=off wsn-ugv demo``.
+RT_PRIORITY_ENV = "WSN_UGV_RT_PRIORITY"
+
+
 def add_realtime_arguments(p: argparse.ArgumentParser, rt_default: int | None) -> None:
     """``--rt-priority``, ``--cpus`` and ``--host-probe`` (wsn_io.hostprobe)."""
     from wsn_io.args import cpus_arg, rt_priority_arg
 
+    env = os.environ.get(RT_PRIORITY_ENV)
+    if env is not None:
+        try:
+            rt_default = rt_priority_arg(env)
+        except argparse.ArgumentTypeError as e:
+            p.error(f"{RT_PRIORITY_ENV}: {e}")
     p.add_argument(
         "--rt-priority",
         type=rt_priority_arg,

@@ -183,3 +183,26 @@ def test_the_processes_report_their_host_beside_their_own_timing(tmp_path, proc)
     assert s["lateness_over_host_p99"] == pytest.approx(lat_p99_us / hp99)
     assert lat_p99_us <= 1.5 * hp999 + 100.0
     assert "host timer p99" in r.stderr
+
+
+def test_the_rt_priority_default_comes_from_the_environment(monkeypatch, capsys):
+    """WSN_UGV_RT_PRIORITY replaces a process's default (a demo's children inherit it);
+    a flag still wins, and a bad value is the flag's own error."""
+    import argparse
+
+    from wsn_io.lifecycle import RT_PRIORITY_ENV, add_realtime_arguments
+
+    def parse(*argv):
+        p = argparse.ArgumentParser(prog="x")
+        add_realtime_arguments(p, 10)
+        return p.parse_args(list(argv)).rt_priority
+
+    assert parse() == 10
+    monkeypatch.setenv(RT_PRIORITY_ENV, "off")
+    assert parse() is None and parse("--rt-priority", "20") == 20
+    monkeypatch.setenv(RT_PRIORITY_ENV, "30")
+    assert parse() == 30
+    monkeypatch.setenv(RT_PRIORITY_ENV, "100")
+    with pytest.raises(SystemExit):
+        parse()
+    assert "WSN_UGV_RT_PRIORITY: '100': SCHED_FIFO priorities are 1..99" in capsys.readouterr().err
