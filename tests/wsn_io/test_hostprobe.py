@@ -43,9 +43,18 @@ def test_probe_measures_the_timer_and_sees_a_stall_of_its_process():
         h = probe.stop()
     print(json.dumps(h)[:600])
     tw = h["timer_wake_us"]
-    # ~0.86 s at 2 ms on each CPU minus the stop: every period, late only a little.
+    # One wake-up per 2 ms period on each CPU, except in the periods the host held a child
+    # off (a late child skips the periods it missed), which the probe reports as stalls:
+    # the count is judged against the probe's own uptime and stall time, not a fixed band
+    # (a fresh-clone run had its children held off 961 ms beside the test's 60 ms stop).
     ncpu = min(len(os.sched_getaffinity(0)), 4)
-    assert 300 * ncpu <= tw["n"] <= 440 * ncpu
+    period_s = h["probe"]["period_us"] / 1e6
+    full = ncpu * h["probe"]["uptime_s"] / period_s
+    held = h["stalls"]["total_ms"] / 1e3 / period_s
+    print(f"wake-ups {tw['n']}, at most {full:.0f}, at least {0.8 * (full - held):.0f} "
+          f"(held off {h['stalls']['total_ms']:.0f} ms)")
+    assert 0.8 * (full - held) <= tw["n"] <= full + ncpu
+    assert 300 * ncpu <= full + ncpu  # the run lasted as long as it should
     assert sorted(h["probe"]["per_cpu"]) == [str(c) for c in sorted(os.sched_getaffinity(0))[:4]]
     assert 0 <= tw["p50"] <= tw["p99"] <= tw["max"]
     assert tw["max"] >= 50_000  # the 60 ms stop
