@@ -126,12 +126,6 @@ def run_grid(
         resolve_scenario(cfg, s)  # fail early on an unknown name
     work = [(text, s, seed0 + i) for s in scenarios for i in range(runs)]
 
-    def counted(it: Any) -> Any:
-        for done, item in enumerate(it, 1):
-            if progress:
-                progress(done, len(work))
-            yield item
-
     if scheduler is None:
         # The runs' modules (python-control and SciPy among them: over a second) are imported
         # once here, before the local workers fork, instead of once in each worker.
@@ -139,7 +133,7 @@ def run_grid(
         import wsn_ugv.app.sim  # noqa: F401
 
     with Backend(scheduler, jobs) as backend:
-        summaries = in_order(counted(backend.map_unordered(_one_run, work)), len(work))
+        summaries = in_order(backend.map_unordered(_one_run, work), len(work), progress)
     results: dict[str, list[dict[str, Any]]] = {s: [] for s in scenarios}
     for job, r in zip(work, summaries, strict=True):
         results[job[1]].append(r)

@@ -395,12 +395,19 @@ def run_jobs(
         yield from b.map_unordered(fn, jobs)
 
 
-def in_order(results: Iterator[tuple[int, Any]], n: int) -> list[Any]:
-    """The results of :meth:`Backend.map_unordered` in job order (all ``n`` of them)."""
+def in_order(
+    results: Iterator[tuple[int, Any]],
+    n: int,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[Any]:
+    """The results of :meth:`Backend.map_unordered` in job order (all ``n`` of them);
+    ``progress(done, n)`` after each one as it arrives."""
     out: list[Any] = [None] * n
     seen = [False] * n
-    for i, r in results:
+    for done, (i, r) in enumerate(results, 1):
         out[i], seen[i] = r, True
+        if progress:
+            progress(done, n)
     missing = [i for i, s in enumerate(seen) if not s]
     if missing:
         raise ExecutionError(f"{len(missing)} of {n} runs gave no result")

@@ -471,14 +471,8 @@ def run_jobs(
     if not work:
         return []
 
-    def counted(it: Any) -> Any:
-        for done, item in enumerate(it, 1):
-            if progress:
-                progress(done, len(work))
-            yield item
-
     with nullcontext(backend) if backend is not None else Backend(scheduler, workers) as b:
-        return in_order(counted(b.map_unordered(_one_run, work)), len(work))
+        return in_order(b.map_unordered(_one_run, work), len(work), progress)
 
 
 # -- the statistics -------------------------------------------------------------------------

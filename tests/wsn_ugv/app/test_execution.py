@@ -130,3 +130,12 @@ def test_a_worker_keeps_a_bounded_number_of_systems():
     assert execution.kept(cache, execution.KEEP_SYSTEMS + 4, lambda: "again") == (
         f"system {execution.KEEP_SYSTEMS + 4}")  # a kept one is not made again
     assert len(made) == execution.KEEP_SYSTEMS + 5
+
+
+def test_in_order_reports_progress_as_results_arrive():
+    """The progress bars of table1, report, soak --find-limit and tune count through it."""
+    from wsn_ugv.app.execution import in_order
+
+    seen = []
+    got = in_order(iter([(2, "c"), (0, "a"), (1, "b")]), 3, lambda d, n: seen.append((d, n)))
+    assert got == ["a", "b", "c"] and seen == [(1, 3), (2, 3), (3, 3)]
