@@ -338,7 +338,8 @@ class NetemService:
         self.engine = engine
         self.senders = senders
         # A RerunSink (wsn_io.viz) for packet events; enqueueing costs about a microsecond.
-        self.sink = sink
+        # A disabled one is no sink at all: the release path then skips every event.
+        self.sink = sink if sink is not None and getattr(sink, "enabled", True) else None
         self.trace = trace
         self.control_sock = control_sock
         self.timer_choice = timer
@@ -485,7 +486,9 @@ class NetemService:
             kind = type(ev)
             if kind is PacketReleased:
                 if first_sent is not None and i < len(sent):
-                    ev = PacketReleased(replace(ev.fate, t_out_ns=sent[i]), ev.t_ns)
+                    f = ev.fate  # the actual send time for the scheduled one
+                    ev = PacketReleased(PacketFate(f.direction, f.seq, f.t_in_ns, sent[i],
+                                                   f.delay_ns, f.dropped, f.duplicate), ev.t_ns)
                 i += 1
                 rec = ev.fate
             elif kind is PacketFate and ev.dropped:

@@ -1,6 +1,7 @@
 """netem.shell.service: the added error set beside the host probe (no wall clock: fed by hand)."""
 
 import asyncio
+import time
 
 import pytest
 
@@ -94,3 +95,53 @@ def test_the_trace_has_each_datagram_s_actual_send_time_and_its_drops(tmp_path):
     assert len(rows) == 40 and dropped and len(out) == len(sent_at) == 40 - len(dropped)
     assert out == list(svc.actual_ns)
     assert all(o >= s for o, s in zip(out, sent_at, strict=True))
+
+
+class RecordingSink:
+    """A live view's sink: what the service hands it, or (disabled) a sink that must not be
+    called on the release path at all."""
+
+    def __init__(self, enabled):
+        self.enabled = enabled
+        self.logged = []
+
+    def log(self, ev):
+        if not self.enabled:
+            raise AssertionError("a disabled sink was called on the release path")
+        self.logged.append(ev)
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_the_live_view_gets_each_release_with_its_actual_send_time(enabled):
+    from common.events import PacketFate, PacketReleased
+
+    async def main():
+        link = Link("sc", ShiftedExponentialDelay(0.0, 0.0), BernoulliLoss(0.3), 4, 0)
+        sink = RecordingSink(enabled)
+        svc = NetemService(NetemEngine([link]), {"sc": lambda d: None}, sink=sink,
+                           stall_monitor=False, host_probe=False)
+        t_in = time.monotonic_ns() - 1_000_000
+        for i in range(40):
+            svc.arrive("sc", bytes([i]), t_in + i)
+        svc.arrivals_done()
+        svc.release_due()
+        svc.close()
+        return svc, sink
+
+    svc, sink = asyncio.run(main())
+    if not enabled:
+        assert sink.logged == []
+        return
+    released = [ev for ev in sink.logged if type(ev) is PacketReleased]
+    dropped = [ev for ev in sink.logged if type(ev) is PacketFate]
+    assert dropped and all(ev.dropped for ev in dropped)
+    assert len(released) + len(dropped) == 40
+    # Each released record carries the time it was really sent, the rest of its fate intact.
+    assert [ev.fate.t_out_ns for ev in released] == list(svc.actual_ns)
+    assert all(ev.fate.t_out_ns >= ev.fate.t_in_ns + ev.fate.delay_ns for ev in released)
+    assert all(not ev.fate.dropped and ev.fate.direction == "sc" for ev in released)
+    assert sorted(ev.fate.seq for ev in released + [PacketReleased(d, 0) for d in dropped]) \
+        == list(range(40))
