@@ -25,6 +25,10 @@ probe, at the policy the configuration asks of the proxy, on all CPUs), so that 
 another version (``--proxy-root DIR --legacy``: the configurations before the release spin,
 without the flags it does not know) is measured against the host in the same way.
 
+With two or more rates, the proxy's CPU per relayed datagram (the slope of its CPU time over
+the datagrams) and the rate at which it takes one core, per configuration (key
+``marginal_cost``).
+
 Usage: .venv/bin/python benchmarks/bench_netem.py [--rates 200,2000,10000] [--duration 5]
        [--json benchmarks/results/netem.json] [--proxy-root DIR --legacy]
 """
@@ -227,6 +231,11 @@ def main():
                       f"{_p99((r['host'] or {}).get('timer_wake_us')):8.1f} "
                       f"{r['added_error_over_host_p99'] or float('nan'):5.2f}",
                       flush=True)
+    cost = marginal_cost(results)
+    for config, c in cost.items():
+        print(f"{config:>15}: {c['cpu_us_per_datagram']:.1f} us of proxy CPU per relayed datagram"
+              f" (the slope over {c['rates']} rates): one core saturates at "
+              f"{c['saturation_rate_hz']:.0f} datagrams/s here", flush=True)
     out = {
         "benchmark": "netem proxy added error (actual - scheduled send), loopback",
         "units": "us",
@@ -238,11 +247,35 @@ def main():
         "proxy_root": str(PROXY_ROOT[0]),
         "legacy": LEGACY_MODE[0],
         "results": results,
+        "marginal_cost": cost,
     }
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(out, indent=1))
     print(f"wrote {a.json}")
     return 0
+
+
+def marginal_cost(results: list[dict]) -> dict[str, dict]:
+    """Per configuration with two or more rates: the proxy's CPU per relayed datagram, the
+    least-squares slope of its CPU time over the datagrams it received (the fixed cost of
+    its timers, probe and start-up falls in the intercept), and so the rate that takes one
+    core. With a release spin the slope includes the spin, which is bounded to a share of
+    the time rather than per datagram: the ``timerfd`` configuration is the one without."""
+    out: dict[str, dict] = {}
+    for config in dict.fromkeys(r["config"] for r in results):
+        rows = [r for r in results if r["config"] == config and r["proxy_cpu_s"] is not None]
+        if len({r["rate_hz"] for r in rows}) < 2:
+            continue
+        n = np.array([r["n_received"] for r in rows], dtype=float)
+        cpu = np.array([r["proxy_cpu_s"] for r in rows], dtype=float)
+        slope, intercept = np.polyfit(n, cpu, 1)
+        out[config] = {
+            "cpu_us_per_datagram": 1e6 * slope,
+            "fixed_cpu_s": intercept,
+            "saturation_rate_hz": 1.0 / slope if slope > 0 else None,
+            "rates": len(rows),
+        }
+    return out
 
 
 if __name__ == "__main__":

@@ -12,6 +12,11 @@ of each, alternately. Both are driven through what every revision has: the virtu
 runner (``VirtualRunner(system, seed).run()``) and ``python -m wsn_ugv table1``. Prints
 the medians and p99s per run and the ratio REV / this; JSON (default
 benchmarks/results/sim_against_REV.json).
+
+Every run also splits this checkout's run time into the numerics (the station's planner and
+the plant's motion: what a compiled kernel could take over) and the rest (wire codec, MACs,
+link models, events, the runner), and with ``--against`` prints the Amdahl bound: the
+speed-up against REV if the numerics cost nothing (key ``breakdown``).
 """
 
 from __future__ import annotations
@@ -49,6 +54,80 @@ def time_scenario(name: str, seeds: int) -> dict:
         "p99_ms": 1e3 * float(np.percentile(ts, 99)),
         "runs": seeds,
     }
+
+
+#: The numerical work of a run: the station's planner (filter, Pure Pursuit, controller and the
+#: horizon of (20)) and the plant's motion. What a compiled kernel could take over; the rest
+#: of a run (wire codec, MACs, link models, events, the runner) stays Python.
+NUMERICS = (
+    ("base_station.planning", "Planner",
+     ("plan", "correct", "direct", "filter_gap", "first_period", "advance", "track")),
+    ("sensor_node.plant", "UGVPlant", ("step",)),
+)
+
+
+def time_breakdown(name: str, seeds: int) -> dict:
+    """One run's time split into the numerics (:data:`NUMERICS`, outermost calls only) and the
+    rest, per seed, medians; and so the Amdahl bound of a faster numerical kernel: with the
+    numerics free, a run still takes the rest."""
+    import importlib
+
+    acc = [0.0]
+    depth = [0]
+    pc = time.perf_counter
+    saved = []
+
+    def timed(f):
+        def w(*a, **k):
+            if depth[0]:
+                return f(*a, **k)
+            depth[0] = 1
+            t = pc()
+            try:
+                return f(*a, **k)
+            finally:
+                acc[0] += pc() - t
+                depth[0] = 0
+        return w
+
+    for mod, cls_name, methods in NUMERICS:
+        cls = getattr(importlib.import_module(mod), cls_name)
+        for m in methods:
+            saved.append((cls, m, getattr(cls, m)))
+            setattr(cls, m, timed(getattr(cls, m)))
+    try:
+        system = build_system(resolve_scenario(load_config(), name))
+        VirtualRunner(system, 0).run()
+        total, numeric = [], []
+        for seed in range(1, seeds + 1):
+            r = VirtualRunner(system, seed)
+            acc[0] = 0.0
+            t = pc()
+            r.run()
+            total.append(pc() - t)
+            numeric.append(acc[0])
+    finally:
+        for cls, m, f in saved:
+            setattr(cls, m, f)
+    rest = [a - b for a, b in zip(total, numeric, strict=True)]
+    return {
+        "run_median_ms": 1e3 * statistics.median(total),
+        "numerics_median_ms": 1e3 * statistics.median(numeric),
+        "rest_median_ms": 1e3 * statistics.median(rest),
+        "numerics_share": sum(numeric) / sum(total),
+        "runs": seeds,
+    }
+
+
+def _print_breakdown(name: str, b: dict, base_ms: float | None = None, rev: str = "") -> None:
+    line = (
+        f"scenario {name:5s}: of {b['run_median_ms']:.1f} ms, {b['numerics_median_ms']:.1f} ms "
+        f"in the planner and the plant ({b['numerics_share']:.0%}), {b['rest_median_ms']:.1f} ms "
+        "in the rest (wire codec, MACs, link models, events, runner)"
+    )
+    if base_ms is not None:
+        line += f"; with the numerics free, at most {base_ms / b['rest_median_ms']:.1f}x {rev}"
+    print(line, flush=True)
 
 
 def time_codec(n: int = 20000) -> dict:
@@ -222,6 +301,11 @@ def against(rev: str, seeds: int, scenarios: list[str], table1_repeats: int, out
         for w in workers.values():
             w.close()
         workers = {}
+        for name in scenarios:
+            row = out["scenarios"][name]
+            row["breakdown"] = b = time_breakdown(name, seeds)
+            b["bound_speedup_numerics_free"] = row["base"]["median_ms"] / b["rest_median_ms"]
+            _print_breakdown(name, b, row["base"]["median_ms"], f"against {sha}")
         if table1_repeats > 0:
             tt: dict[str, list[float]] = {"base": [], "head": []}
             for i in range(table1_repeats):
@@ -281,6 +365,9 @@ def main() -> int:
             f"scenario {name:5s}: one run median {r['median_ms']:6.1f} ms, "
             f"p99 {r['p99_ms']:6.1f} ms"
         )
+    for name in ("b", "e"):
+        out["scenarios"][name]["breakdown"] = b = time_breakdown(name, a.seeds)
+        _print_breakdown(name, b)
     base = out["scenarios"]["b"]["median_ms"]
     for r in out["scenarios"].values():
         r["vs_b"] = r["median_ms"] / base
