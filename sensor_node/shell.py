@@ -4,9 +4,10 @@ The shell owns the transport (a UDP socket or a Zenoh session, wsn_io/transport.
 and the clock; the :class:`SensorNode` owns everything else. Slot s is due at
 ``start + s T`` on CLOCK_MONOTONIC (absolute deadlines, so lateness never accumulates).
 The shell waits on a timerfd armed with the absolute deadline and spins the last
-``--spin-ms`` (the default loop wakes ~1 ms late); just before each actuation it drains
-the transport, so a packet that arrived before the instant is in the buffer when the
-instant comes.
+``--spin-ms`` (the default loop wakes ~1 ms late), reading the transport every 100 us
+of the spin, and once more at the instant, so that a packet that arrived before the
+instant is in the buffer when the instant comes (and the read at the instant is a warm,
+empty one).
 
 Traces stream to ``--out`` (one flushed CSV row per slot, per sample and per
 measurement sent), and a summary JSON is written on exit (SIGINT/SIGTERM,
@@ -45,7 +46,7 @@ from wsn_io.lifecycle import (
     add_stop_when_argument,
     run_process,
 )
-from wsn_io.rtclock import DeadlineTimer, StallMonitor
+from wsn_io.rtclock import DeadlineTimer, StallMonitor, set_gil_switch_interval
 from wsn_io.transport import make_transport
 from wsn_io.viz import sink_from_args
 
@@ -54,6 +55,9 @@ DEFAULT_PEER = "127.0.0.1:47101"
 EPOCH_NAME = "sensor_boot_epoch"
 REFUSED_EVERY_NS = 500_000_000  # the live view's refusal counts, at most this often
 RING = 64  # records the node keeps in memory (the traces get every one)
+# A datagram read during the spin is handed to the node at once only while the deadline is
+# at least this far: its decode, MAC check and buffer update must not delay the actuation.
+EARLY_RECEIVE_GUARD_NS = 500_000
 # The actuator's SCHED_FIFO priority where permitted: its spin is short (--spin-ms per slot).
 DEFAULT_RT_PRIORITY = 10
 
@@ -196,6 +200,7 @@ class SensorProcess:
         self._sends_csv = sends_csv
         transport.start(loop, self._receive)
         self.realtime = apply_realtime("sensor", args.rt_priority, args.cpus)
+        set_gil_switch_interval()
         timer = DeadlineTimer(loop)
         # The summary lists the first 100 stalls and counts them all; keep no more.
         monitor = StallMonitor(period_s=0.01, threshold_ms=5.0, max_stalls=100)
@@ -223,18 +228,30 @@ class SensorProcess:
                 # Awaited inline (not through asyncio.wait): when the spin ends, this code
                 # runs at once instead of one loop iteration (~0.1 ms) later.
                 self._sleeping = True
+                early: list[tuple[bytes, int]] = []
+
+                def poll(now: int, deadline: int = deadline,
+                         early: list[tuple[bytes, int]] = early) -> None:
+                    # The loop is blocked while spinning: read what arrives meanwhile with
+                    # its time, and hand it to the node at once while the deadline is far
+                    # enough for its cost; nearer, it waits for the actuation instant.
+                    for item in transport.drain():
+                        if deadline - now > EARLY_RECEIVE_GUARD_NS and not early:
+                            self._receive(*item)
+                        else:
+                            early.append(item)
+
                 try:
-                    now = await timer.sleep_until(deadline, spin_ns)
+                    now = await timer.sleep_until(deadline, spin_ns, poll)
                 except asyncio.CancelledError:
                     break
                 finally:
                     self._sleeping = False
                 # The actuation instant first: packets that arrived before it must be in
-                # the buffer (the loop was blocked while spinning, so the transport still
-                # holds them); one that arrived after it is for the next slot, as in
+                # the buffer; one that arrived after it is for the next slot, as in
                 # virtual time.
                 later = []
-                for d, t_arrival in transport.drain():
+                for d, t_arrival in early + transport.drain():
                     if t_arrival <= deadline:
                         self._receive(d, t_arrival)
                     else:

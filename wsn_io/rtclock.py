@@ -36,6 +36,7 @@ __all__ = [
     "DeadlineTimer",
     "Stall",
     "StallMonitor",
+    "set_gil_switch_interval",
     "set_timer_slack",
     "timerfd_available",
     "summarize_ns",
@@ -48,6 +49,10 @@ _TFD_NONBLOCK = os.O_NONBLOCK
 _TFD_CLOEXEC = os.O_CLOEXEC
 _TFD_TIMER_ABSTIME = 1
 _PR_SET_TIMERSLACK = 29
+#: How often DeadlineTimer.sleep_until calls its ``poll`` during a spin.
+POLL_EVERY_NS = 100_000
+#: The GIL switch interval of the wall-clock processes (Python's default is 5 ms).
+GIL_SWITCH_INTERVAL_S = 0.0002
 
 
 class _Timespec(ctypes.Structure):
@@ -102,6 +107,14 @@ def set_timer_slack(ns: int = 1) -> bool:
     if _LIBC is None:
         return False
     return _LIBC.prctl(_PR_SET_TIMERSLACK, max(1, int(ns)), 0, 0, 0) == 0
+
+
+def set_gil_switch_interval() -> None:
+    """Set :data:`GIL_SWITCH_INTERVAL_S` for the whole process. Another thread (zenoh's
+    callbacks, the Rerun sink, the stall monitor) holding the GIL makes a woken loop wait up
+    to the switch interval before it runs; the other way round, a loop spinning before a
+    deadline lets a zenoh callback stamp its sample within the interval, not after it."""
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
 
 
 def summarize_ns(values: Any, scale: float = 1e-3) -> dict[str, float | int | None]:
@@ -246,10 +259,26 @@ class DeadlineTimer:
         self.record = record
         self.lateness_ns = Reservoir()
 
-    async def sleep_until(self, deadline_ns: int, spin_ns: int = 0) -> int:
-        """Wait until ``deadline_ns`` (monotonic ns); return the actual wake time in ns."""
+    async def sleep_until(
+        self,
+        deadline_ns: int,
+        spin_ns: int = 0,
+        poll: Callable[[int], object] | None = None,
+        poll_every_ns: int = POLL_EVERY_NS,
+    ) -> int:
+        """Wait until ``deadline_ns`` (monotonic ns); return the actual wake time in ns.
+
+        ``poll(now_ns)`` is called about every ``poll_every_ns`` during the spin (the loop is
+        blocked then): a shell reads its transport there, so that what arrives meanwhile is
+        taken with its time before the deadline rather than after it, and the socket path
+        the read at the deadline goes through stays warm. Measured on this machine kind: the
+        first socket read after a 100 ms sleep and a 1.5 ms pure-Python spin took about
+        65 us at the median, against 4 us with a read every 100-200 us of the spin.
+        """
         if spin_ns < 0:
             raise ValueError(f"spin_ns must be >= 0, got {spin_ns}")
+        if poll_every_ns <= 0:
+            raise ValueError(f"poll_every_ns must be > 0, got {poll_every_ns}")
         deadline_ns = int(deadline_ns)
         target = deadline_ns - int(spin_ns)
         while time.monotonic_ns() < target:
@@ -264,8 +293,16 @@ class DeadlineTimer:
                 self._discard(entry)
                 raise
         if spin_ns:
-            while time.monotonic_ns() < deadline_ns:
-                pass
+            mono = time.monotonic_ns
+            if poll is None:
+                while mono() < deadline_ns:
+                    pass
+            else:
+                next_poll = 0
+                while (now := mono()) < deadline_ns:
+                    if now >= next_poll:
+                        poll(now)
+                        next_poll = now + poll_every_ns
         now = time.monotonic_ns()
         if self.record:
             self.lateness_ns.append(now - deadline_ns)

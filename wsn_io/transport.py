@@ -67,8 +67,8 @@ DROP_WAIT_US = 5000
 # Samples queued for the loop beyond this are dropped (and counted), as a full socket buffer
 # would drop them: a flood while the loop is blocked must not exhaust the memory.
 MAX_QUEUE = 65536
-# drain() yields the GIL up to this many times, this long, so that a sample zenoh's thread
-# holds is queued first (see ZenohTransport.drain).
+# drain() yields the GIL up to this many times, this long, so that a sample zenoh's callback
+# has stamped but not queued yet is queued first (see ZenohTransport.drain).
 DRAIN_YIELDS = 3
 _DRAIN_YIELD_S = 20e-6
 
@@ -515,6 +515,7 @@ class ZenohTransport(Transport):
         self._on_datagram: OnDatagram | None = None
         self._wake_pending = False
         self._closed = False
+        self._inflight = 0
         self.drain_yields = DRAIN_YIELDS
         # Express: no batching (lower latency); DROP: a full queue loses the sample, as a full
         # socket buffer would, instead of blocking the shell.
@@ -533,23 +534,31 @@ class ZenohTransport(Transport):
     # zenoh's thread ------------------------------------------------------------------------------
 
     def _on_sample(self, sample: Any) -> None:
-        t = time.monotonic_ns()
-        try:
-            data = sample.payload.to_bytes()
-        except Exception:  # noqa: BLE001 - never let zenoh's thread see an exception
-            return
+        # In flight from before its arrival time is taken until it is queued (or dropped):
+        # drain() waits for such a sample, which has its time but may not be queued yet.
         with self._lock:
-            if self._closed:
+            self._inflight += 1
+        try:
+            t = time.monotonic_ns()
+            try:
+                data = sample.payload.to_bytes()
+            except Exception:  # noqa: BLE001 - never let zenoh's thread see an exception
                 return
-            self.stats["received"] += 1
-            if len(self._queue) >= MAX_QUEUE:
-                self.stats["queue_drops"] += 1
-                return
-            self._queue.append((data, t))
-            loop = self._loop
-            wake = loop is not None and not self._wake_pending
-            if wake:
-                self._wake_pending = True
+            with self._lock:
+                if self._closed:
+                    return
+                self.stats["received"] += 1
+                if len(self._queue) >= MAX_QUEUE:
+                    self.stats["queue_drops"] += 1
+                    return
+                self._queue.append((data, t))
+                loop = self._loop
+                wake = loop is not None and not self._wake_pending
+                if wake:
+                    self._wake_pending = True
+        finally:
+            with self._lock:
+                self._inflight -= 1
         if wake:
             try:
                 loop.call_soon_threadsafe(self._deliver)  # type: ignore[union-attr]
@@ -593,23 +602,23 @@ class ZenohTransport(Transport):
                     self._loop.call_soon(self._deliver)
 
     def drain(self) -> list[tuple[bytes, int]]:
-        """Everything queued now, as (data, arrival_ns), after briefly yielding the GIL.
+        """Everything queued now, as (data, arrival_ns); never waits for a sample that has
+        not taken its arrival time yet.
 
-        A sample zenoh has received while this thread held the GIL (the sensor node spins
-        before each actuation) waits on zenoh's callback thread for the GIL; a 0-timeout
-        release rarely hands it over, so this sleeps up to ``drain_yields`` x 20 us, stopping
-        as soon as something new is queued.  Measured on 2 cores after a 1.5 ms spin: 0-20 %
-        of such samples caught without, 88-100 % with; the cost is ~0.2-0.3 ms per call when
-        nothing is pending, and the sensor shell pays it just before each actuation (Zenoh's
-        actuation lateness is p50 ~0.2 ms against ~0.07 ms over UDP).  Samples
-        that arrive during the call are included, with their own (later) arrival times.
+        A sample's arrival time is taken on zenoh's callback thread once it holds the GIL,
+        so a sample still waiting for the GIL has a later time than this call and is not
+        this call's to return: waiting for it (as an earlier version did, 0.2-0.3 ms before
+        every actuation of the sensor node) only delays what the caller does with the rest.
+        Only a sample that has its time but is not queued yet (its callback in flight) is
+        waited for, up to ``drain_yields`` x 20 us. The sensor node reads the queue through
+        its spin before each actuation (``DeadlineTimer.sleep_until``'s ``poll``), while
+        the GIL switch interval lets zenoh's thread in.
         """
         q = self._queue
-        n0 = len(q)
         for _ in range(self.drain_yields):
-            time.sleep(_DRAIN_YIELD_S)
-            if len(q) > n0:
+            if not self._inflight:
                 break
+            time.sleep(_DRAIN_YIELD_S)
         out: list[tuple[bytes, int]] = []
         while q:
             out.append(q.popleft())

@@ -59,7 +59,13 @@ from wsn_io.args import (
 from wsn_io.files import write_json_atomic
 from wsn_io.hostprobe import HostProbe, host_limited, host_ratio
 from wsn_io.keyfiles import authorize
-from wsn_io.rtclock import AbsTimer, StallMonitor, set_timer_slack, summarize_ns
+from wsn_io.rtclock import (
+    AbsTimer,
+    StallMonitor,
+    set_gil_switch_interval,
+    set_timer_slack,
+    summarize_ns,
+)
 
 __all__ = [
     "STREAMS", "UsageError", "NetemService", "add_model_arguments", "add_output_arguments",
@@ -83,7 +89,6 @@ MAX_BURST_NS = 1_000_000
 # saved): at high rates the releases come faster than a spin each, and spinning for all of them
 # would take the whole core and let the queue drift; there the timer and the advance remain.
 SPIN_SHARE = 0.2
-SWITCH_INTERVAL_S = 0.0002
 # Saturation (NetemService._check_load): over a LOAD_WINDOW_S window of at least
 # LOAD_MIN_DATAGRAMS arrivals, the loop thread busy SATURATED_BUSY of the time while the
 # releases run SATURATED_LATE_NS late at the median; it then holds HOLD_SHARE of the rate its
@@ -348,7 +353,7 @@ class NetemService:
         self.timer_slack_set = set_timer_slack(1)
         # Another thread (zenoh's callbacks, the Rerun sink) holding the GIL makes a woken loop
         # wait up to the switch interval (5 ms by default) before it may release anything.
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        set_gil_switch_interval()
         self._timer = AbsTimer(
             self._on_timer, self._loop, "auto" if timer == "timerfd" else "asyncio"
         )

@@ -462,33 +462,65 @@ def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
             await wait_for(lambda: len(got) == 205)
             assert got[5:] == [b"burst%d" % i for i in range(200)]
             burst_wakeups = wakeups[0]
-            # drain() right after a pure-Python spin (as the sensor node does before an
-            # actuation) usually gets the sample zenoh's thread was holding for the GIL.
+            # The sensor node's spin before an actuation: with the process's GIL switch
+            # interval, zenoh's callback stamps a sample sent at the start of the spin while
+            # the loop spins, and the spin's reads of the queue take it before the deadline.
+            from wsn_io.rtclock import DeadlineTimer, set_gil_switch_interval
+
+            set_gil_switch_interval()
+            timer = DeadlineTimer(loop, record=False)
             tries = []
-            for _ in range(20):
+            for i in range(20):
+                taken: list[tuple[bytes, int]] = []
                 t0 = time.monotonic_ns()
-                sensor.send(b"spin")
-                t_end = time.monotonic_ns() + 2_000_000
-                while time.monotonic_ns() < t_end:
-                    pass
-                tries.append((t0, time.monotonic_ns(), len(base.drain())))
+                deadline = t0 + 3_000_000
+                sensor.send(b"spin%d" % i)
+                await timer.sleep_until(deadline, 3_000_000,
+                                        lambda now, taken=taken: taken.extend(base.drain()))
+                late = base.drain()  # stamped after the deadline: the next slot's
+                tries.append((t0, time.monotonic_ns(), taken, late))
                 await asyncio.sleep(0.01)
-            return burst_wakeups, tries
+            timer.close()
+            await wait_for(lambda: sum(len(t) + len(lt) for *_, t, lt in tries)
+                           + len(got) - 205 >= 20)
+            # drain() never waits for a sample that has not taken its arrival time: with
+            # none in flight it returns at once; with one in flight it yields until queued.
+            sleeps = []
+            real_sleep = time.sleep
+            try:
+                time.sleep = lambda s: sleeps.append(s)
+                assert base.drain() == []
+                assert sleeps == []
+                base._inflight += 1
+                base.drain()
+                assert len(sleeps) == base.drain_yields
+            finally:
+                base._inflight -= 1
+                time.sleep = real_sleep
+            return burst_wakeups, tries, got[205:]
         finally:
             sensor.close()
             base.close()
 
-    burst_wakeups, tries = asyncio.run(main())
+    burst_wakeups, tries, delivered = asyncio.run(main())
     probe.stop()
     windows = probe.stall_windows()
     _host_stall_ms(probe)
     # The burst costs one wake-up (a few if the host held zenoh's thread back meanwhile).
     assert burst_wakeups <= 3 + len(windows)
-    # Only the tries the host did not stall count: the others say nothing about drain().
-    clean = [n for a, b, n in tries if not any(w0 <= b and a <= w1 for w0, w1 in windows)]
-    print(f"drain after a 2 ms spin caught {sum(clean)}/{len(clean)} of the tries outside "
-          f"host stalls ({len(tries) - len(clean)} in one)")
-    assert len(clean) >= 10 and sum(clean) >= len(clean) // 4
+    # Only the tries the host did not stall count: the others say nothing about the spin.
+    clean = [(a, taken, late) for a, b, taken, late in tries
+             if not any(w0 <= b and a <= w1 for w0, w1 in windows)]
+    caught = [taken for _, taken, _ in clean if len(taken) == 1]
+    print(f"the spin's reads took the sample in {len(caught)}/{len(clean)} of the tries "
+          f"outside host stalls ({len(tries) - len(clean)} in one)")
+    assert len(clean) >= 10 and len(caught) >= len(clean) // 4
+    # Whatever the spin took was stamped during it, before the deadline.
+    for a, taken, _ in clean:
+        assert all(a < t < a + 3_000_000 for _, t in taken)
+    # Every sample was taken once: in its spin, right after it, or later through the loop.
+    seen = [d for *_, taken, late in tries for d, _ in taken + late] + delivered
+    assert sorted(seen) == sorted(b"spin%d" % i for i in range(20))
 
 
 def test_udp_handler_failure_does_not_lose_the_rest_of_the_batch():

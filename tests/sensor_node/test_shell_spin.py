@@ -1,0 +1,152 @@
+"""The sensor node's shell on the wall clock: a control packet that arrives while the shell
+spins before an actuation instant is in the buffer at that instant, as in virtual time.
+
+A real base station and sensor node (UDP) with a relay between them that holds each
+control packet and sends it a set time before one of the sensor's slot deadlines: 0.8 ms
+(handed to the node during the spin) or 0.3 ms (nearer than the early-receive guard: kept
+for the instant). The shell used to take what arrived during its spin only after the
+spin, stamped after the deadline, so the slot played the previous packet. About 15 s.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import selectors
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.ports import free_ports
+from wsn_io.keyfiles import KEY_ENV, write_secret
+
+ROOT = Path(__file__).resolve().parents[2]
+T_NS = 100_000_000  # the slot period T of the default configuration
+SPIN_NS = 1_500_000  # the shell's default --spin-ms
+LEADS_NS = (800_000, 300_000)
+
+
+class HoldingRelay(threading.Thread):
+    """sensor -> base at once; base -> sensor held until ``lead`` before a slot deadline
+    of the sensor (at least 5 ms ahead), sent with a final spin; records (sent, deadline)."""
+
+    def __init__(self, sc: tuple[int, int], ca: tuple[int, int]) -> None:
+        super().__init__(daemon=True)
+        self.sel = selectors.DefaultSelector()
+        self.routes = {}
+        for listen, to in (sc, ca):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", listen))
+            s.setblocking(False)
+            self.sel.register(s, selectors.EVENT_READ)
+            self.routes[s] = ("127.0.0.1", to)
+        self.ca_sock = s
+        self.t0: int | None = None  # the sensor's start_ns: slot s is due at t0 + s T
+        self.sent: list[tuple[int, int, int]] = []  # (send time, deadline, lead)
+        self.halt = threading.Event()
+
+    def run(self) -> None:
+        n = 0
+        while not self.halt.is_set():
+            for key, _ in self.sel.select(0.05):
+                s = key.fileobj
+                while True:
+                    try:
+                        data = s.recv(65536)
+                    except BlockingIOError:
+                        break
+                    if s is not self.ca_sock or self.t0 is None:
+                        s.sendto(data, self.routes[s])
+                        continue
+                    lead = LEADS_NS[n % len(LEADS_NS)]
+                    n += 1
+                    now = time.monotonic_ns()
+                    slot = -(-(now + lead + 5_000_000 - self.t0) // T_NS)
+                    deadline = self.t0 + slot * T_NS
+                    at = deadline - lead
+                    time.sleep(max(0.0, (at - now - 2_000_000) / 1e9))
+                    while time.monotonic_ns() < at:
+                        pass
+                    s.sendto(data, self.routes[s])
+                    self.sent.append((time.monotonic_ns(), deadline, lead))
+
+    def stop(self) -> None:
+        self.halt.set()
+        self.join(5)
+        for s in self.routes:
+            s.close()
+
+
+def _ready(proc: subprocess.Popen, name: str, log: list[str]) -> dict:
+    for line in proc.stderr:
+        log.append(line)
+        if line.startswith(f"{name}: ready "):
+            threading.Thread(target=lambda: log.extend(proc.stderr), daemon=True).start()
+            return json.loads(line.split(" ready ", 1)[1])
+    raise AssertionError(f"{name} never got ready:\n{''.join(log)}")
+
+
+@pytest.mark.wallclock
+def test_a_packet_arriving_during_the_spin_is_played_at_that_instant(tmp_path):
+    key = tmp_path / "auth.key"
+    write_secret(key)
+    out = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k != KEY_ENV}
+    p_sensor, p_base, r_sc, r_ca = free_ports(4)
+    relay = HoldingRelay((r_sc, p_base), (r_ca, p_sensor))
+    relay.start()
+    logs: dict[str, list[str]] = {"base": [], "sensor": []}
+    base = subprocess.Popen(
+        [sys.executable, "-m", "base_station", "--listen", f"127.0.0.1:{p_base}",
+         "--peer", f"127.0.0.1:{r_ca}", "--out", str(out), "--key-file", str(key),
+         "--duration", "60", "--linger", "60", "--rerun", "off"],
+        stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
+    )
+    procs = [base]
+    try:
+        _ready(base, "base", logs["base"])
+        sensor = subprocess.Popen(
+            [sys.executable, "-m", "sensor_node", "--listen", f"127.0.0.1:{p_sensor}",
+             "--peer", f"127.0.0.1:{r_sc}", "--out", str(out), "--key-file", str(key),
+             "--duration", "8", "--start-delay", "0.5", "--rerun", "off"],
+            stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
+        )
+        procs.append(sensor)
+        relay.t0 = _ready(sensor, "sensor", logs["sensor"])["start_ns"]
+        assert sensor.wait(60) == 0, "".join(logs["sensor"])
+        base.terminate()
+        assert base.wait(30) == 0, "".join(logs["base"])
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
+        relay.stop()
+
+    with open(out / "sensor_receipts.csv", newline="") as f:
+        receipts = [(int(r["t_ns"]), int(r["k"])) for r in csv.DictReader(f)]
+    with open(out / "sensor_slots.csv", newline="") as f:
+        kp_at = {int(r["t_ns"]): r["kp"] for r in csv.DictReader(f)}
+    # Judged: the packets the relay really sent inside the spin, with room for loopback
+    # (a late wake-up of the relay's own thread puts a packet outside; it is not judged).
+    judged = []
+    for sent, deadline, lead in relay.sent:
+        if deadline - SPIN_NS + 100_000 <= sent <= deadline - 150_000:
+            got = [(t, k) for t, k in receipts if sent <= t <= deadline + 5_000_000]
+            judged.append((deadline, lead, got))
+    print(f"{len(relay.sent)} packets held, {len(judged)} sent inside a spin; leads "
+          f"{sorted({lead for _, lead, _ in judged})}")
+    assert len(judged) >= 10 and {lead for _, lead, _ in judged} == set(LEADS_NS)
+    for deadline, lead, got in judged:
+        assert len(got) == 1, (lead, got)
+        (t, k), = got
+        # Taken before the instant, with the time it was read in the spin ...
+        assert deadline - SPIN_NS < t < deadline, (lead, (deadline - t) / 1e3)
+        # ... and played from it at that very instant.
+        assert kp_at[deadline] == str(k), (lead, kp_at[deadline], k)
