@@ -56,8 +56,10 @@ EPOCH_NAME = "sensor_boot_epoch"
 REFUSED_EVERY_NS = 500_000_000  # the live view's refusal counts, at most this often
 RING = 64  # records the node keeps in memory (the traces get every one)
 # A datagram read during the spin is handed to the node at once only while the deadline is
-# at least this far: its decode, MAC check and buffer update must not delay the actuation.
-EARLY_RECEIVE_GUARD_NS = 500_000
+# at least this far: its decode, MAC check and buffer update must not delay the actuation
+# (a control packet of the default plan took 0.3-0.6 ms here, its code cold after the idle
+# slot, against well under 0.1 ms in a virtual run's hot loop).
+EARLY_RECEIVE_GUARD_NS = 800_000
 # The actuator's SCHED_FIFO priority where permitted: its spin is short (--spin-ms per slot).
 DEFAULT_RT_PRIORITY = 10
 
@@ -218,6 +220,7 @@ class SensorProcess:
             "pid": os.getpid(),
             "timer": timer.backend,
             "epoch": self.epoch,
+            "gil_switch_interval_s": sys.getswitchinterval(),
         }
         print("sensor: ready " + json.dumps(ready), file=sys.stderr, flush=True)
         try:

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import socket
+import struct
+import time
+from collections.abc import Iterable
 
 from common.limits import MAX_DATAGRAM
 
@@ -31,6 +34,53 @@ def udp_socket(addr: tuple[str, int]) -> socket.socket:
 # frees n bytes per call, about 40 us after an idle period, on the actuation path.
 _RECV_BUF = bytearray(MAX_DATAGRAM)
 _RECV_VIEW = memoryview(_RECV_BUF)
+
+
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@qq")
+_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def enable_timestamps(sock: socket.socket) -> None:
+    """Ask the kernel to stamp every datagram with its receive time (``SO_TIMESTAMPNS``)."""
+    sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+
+
+def realtime_offset_ns() -> int:
+    """CLOCK_REALTIME minus CLOCK_MONOTONIC now, for :func:`kernel_time_ns`; NTP slews it by
+    parts per million, so once per batch of reads is plenty."""
+    return time.time_ns() - time.monotonic_ns()
+
+
+def kernel_time_ns(anc: Iterable[tuple[int, int, bytes]], now_ns: int, off_ns: int) -> int:
+    """A datagram's arrival on CLOCK_MONOTONIC: the kernel's receive stamp from ``recvmsg``'s
+    ancillary data (CLOCK_REALTIME, less ``off_ns``), so that a datagram read late still has
+    the time it arrived; ``now_ns`` (the read's own time) if the stamp is missing or from a
+    stepped clock (not in [now - 1 s, now])."""
+    for level, kind, payload in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(payload) >= 16:
+            sec, nsec = _TIMESPEC.unpack_from(payload)
+            t = sec * 1_000_000_000 + nsec - off_ns
+            if now_ns - 1_000_000_000 <= t <= now_ns:
+                return t
+    return now_ns
+
+
+def drain_stamped(sock: socket.socket, limit: int = 1024) -> list[tuple[bytes, int]]:
+    """Every datagram queued on the socket now, with its arrival time (:func:`kernel_time_ns`;
+    call :func:`enable_timestamps` once on the socket first); bounded like :func:`drain`."""
+    out = []
+    off = realtime_offset_ns()
+    mono = time.monotonic_ns
+    for _ in range(limit):
+        try:
+            n, anc, _, _ = sock.recvmsg_into((_RECV_VIEW,), _ANC_SIZE)
+        except (BlockingIOError, InterruptedError):
+            break
+        except OSError:
+            continue
+        out.append((bytes(_RECV_VIEW[:n]), kernel_time_ns(anc, mono(), off)))
+    return out
 
 
 def drain(sock: socket.socket, limit: int = 1024) -> list[bytes]:

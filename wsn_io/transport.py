@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 from common.limits import validate_robot_id
-from wsn_io.sockets import addr_str, drain, send, udp_socket
+from wsn_io.sockets import addr_str, drain_stamped, enable_timestamps, send, udp_socket
 
 _log = logging.getLogger("wsn_ugv.transport")
 
@@ -157,12 +157,14 @@ class UdpTransport(Transport):
     """A non-blocking UDP socket bound to ``listen`` that sends to ``peer``.
 
     The socket is bound at construction (so ``local`` has the actual port).  On readiness the
-    socket is drained completely; every datagram of one read is stamped with the time taken
-    just before the read.
+    socket is drained completely; every datagram carries the kernel's receive time
+    (``SO_TIMESTAMPNS``, on CLOCK_MONOTONIC), so one read late (the loop busy, the process
+    held off) still has the time it arrived; the read's own time if the stamp is missing.
     """
 
     def __init__(self, listen: tuple[str, int], peer: tuple[str, int]) -> None:
         self.sock: socket.socket | None = udp_socket(listen)
+        enable_timestamps(self.sock)
         self.peer = peer
         self.local = addr_str(self.sock.getsockname())
         self.stats = {"sent": 0, "received": 0, "send_errors": 0}
@@ -184,10 +186,9 @@ class UdpTransport(Transport):
         if self.sock is None:
             return out
         while True:
-            now = time.monotonic_ns()
-            batch = drain(self.sock)
-            out.extend((d, now) for d in batch)
-            if len(batch) < 1024:  # drain()'s bound: below it, the queue is empty
+            batch = drain_stamped(self.sock)
+            out.extend(batch)
+            if len(batch) < 1024:  # drain_stamped()'s bound: below it, the queue is empty
                 break
         self.stats["received"] += len(out)
         return out

@@ -51,7 +51,6 @@ import json
 import os
 import signal
 import socket
-import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -84,13 +83,12 @@ from wsn_io.args import (
 )
 from wsn_io.hostprobe import apply_realtime, undo_realtime
 from wsn_io.keyfiles import control_token_for
+from wsn_io.sockets import enable_timestamps, kernel_time_ns, realtime_offset_ns
 
 __all__ = ["add_arguments", "run", "NetemProxy", "LinkSpec", "parse_addr"]
 
 # Reading is bounded per readiness so a flood cannot starve the release timer.
 MAX_DRAIN = 512
-_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
-_TIMESPEC = struct.Struct("@qq")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -197,7 +195,7 @@ class NetemProxy:
     def start(self) -> None:
         """Register the sockets with the loop, serve the control endpoint, start the monitor."""
         for spec in self.links:
-            spec.in_sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            enable_timestamps(spec.in_sock)
         for spec in self.links:
             self.service.add_reader(spec.in_sock.fileno(), self._on_readable, spec)
         self.service.start()
@@ -207,10 +205,7 @@ class NetemProxy:
         direction = spec.link.direction
         recvmsg = spec.in_sock.recvmsg
         mono = time.monotonic_ns
-        unpack = _TIMESPEC.unpack_from
-        # Realtime minus monotonic, for the kernel's receive timestamps (CLOCK_REALTIME);
-        # NTP slews it by ppm, so once per batch is plenty.
-        off = time.time_ns() - mono()
+        off = realtime_offset_ns()
         for _ in range(MAX_DRAIN):
             try:
                 # One byte more than the limit, so that a longer datagram shows as oversize.
@@ -222,17 +217,10 @@ class NetemProxy:
                 svc.recv_errors += 1
                 break
             now = mono()
-            t = now
             # The datagram's arrival is when the kernel received it (SO_TIMESTAMPNS), not
             # when this loop got to it: the delay of eq. (2) runs from the real arrival, and
             # a loop that reads late shows (read_lag_us) instead of shifting every delay.
-            # A stamp from a stepped clock (not in [now - 1 s, now]) falls back to now.
-            for level, kind, payload in anc:
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
-                    sec, nsec = unpack(payload)
-                    k = sec * 1_000_000_000 + nsec - off
-                    if now - 1_000_000_000 <= k <= now:
-                        t = k
+            t = kernel_time_ns(anc, now, off)
             svc.arrive(direction, data, t, now - t)
             if now >= svc.release_due_ns:
                 svc.release_due()

@@ -136,7 +136,9 @@ def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
     sent = [r for r in rows if r["dropped"] == "0"]
     sampled = np.array([int(r["delay_ns"]) for r in sent]) / 1e9
     added = np.array([int(r["t_out_ns"]) - int(r["t_in_ns"]) - int(r["delay_ns"]) for r in sent])
-    assert np.percentile(added, 50) == pytest.approx(err["p50"] * 1e3, abs=5e3)
+    # The trace holds every send: the same figure as the whole run's, to the ns (``err`` sets
+    # the sends in host stalls apart: a failed run here had 10 us between the two medians).
+    assert np.percentile(added, 50) == pytest.approx(st["added_error_us"]["p50"] * 1e3, abs=1.0)
     assert scipy.stats.kstest(sampled, dist.cdf).pvalue >= 0.01
     # Seed-independent view of the proxy's distortion: measured vs sampled delays.
     assert scipy.stats.ks_2samp(d, sampled).pvalue >= 0.01

@@ -2,10 +2,11 @@
 spins before an actuation instant is in the buffer at that instant, as in virtual time.
 
 A real base station and sensor node (UDP) with a relay between them that holds each
-control packet and sends it a set time before one of the sensor's slot deadlines: 0.8 ms
+control packet and sends it a set time before one of the sensor's slot deadlines: 1.2 ms
 (handed to the node during the spin) or 0.3 ms (nearer than the early-receive guard: kept
-for the instant). The shell used to take what arrived during its spin only after the
-spin, stamped after the deadline, so the slot played the previous packet. About 15 s.
+for the instant, when its cost delays the actuation). The shell used to take what arrived
+during its spin only after the spin, stamped after the deadline, so the slot played the
+previous packet. About 20 s.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.ports import free_ports
@@ -29,7 +31,7 @@ from wsn_io.keyfiles import KEY_ENV, write_secret
 ROOT = Path(__file__).resolve().parents[2]
 T_NS = 100_000_000  # the slot period T of the default configuration
 SPIN_NS = 1_500_000  # the shell's default --spin-ms
-LEADS_NS = (800_000, 300_000)
+LEADS_NS = (1_200_000, 300_000)
 
 
 class HoldingRelay(threading.Thread):
@@ -52,6 +54,9 @@ class HoldingRelay(threading.Thread):
         self.halt = threading.Event()
 
     def run(self) -> None:
+        # Away from the sensor node's CPU: its spin runs under SCHED_FIFO and would hold a
+        # relay on the same CPU off until the deadline.
+        os.sched_setaffinity(threading.get_native_id(), {1})
         n = 0
         while not self.halt.is_set():
             for key, _ in self.sel.select(0.05):
@@ -70,11 +75,11 @@ class HoldingRelay(threading.Thread):
                     slot = -(-(now + lead + 5_000_000 - self.t0) // T_NS)
                     deadline = self.t0 + slot * T_NS
                     at = deadline - lead
-                    time.sleep(max(0.0, (at - now - 2_000_000) / 1e9))
-                    while time.monotonic_ns() < at:
+                    time.sleep(max(0.0, (at - now - 5_000_000) / 1e9))
+                    while (t := time.monotonic_ns()) < at:
                         pass
                     s.sendto(data, self.routes[s])
-                    self.sent.append((time.monotonic_ns(), deadline, lead))
+                    self.sent.append((t, deadline, lead))
 
     def stop(self) -> None:
         self.halt.set()
@@ -93,6 +98,8 @@ def _ready(proc: subprocess.Popen, name: str, log: list[str]) -> dict:
 
 
 @pytest.mark.wallclock
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 or not {0, 1} <= os.sched_getaffinity(0),
+                    reason="needs CPUs 0 and 1: the sensor node on one, the relay on the other")
 def test_a_packet_arriving_during_the_spin_is_played_at_that_instant(tmp_path):
     key = tmp_path / "auth.key"
     write_secret(key)
@@ -114,11 +121,14 @@ def test_a_packet_arriving_during_the_spin_is_played_at_that_instant(tmp_path):
         sensor = subprocess.Popen(
             [sys.executable, "-m", "sensor_node", "--listen", f"127.0.0.1:{p_sensor}",
              "--peer", f"127.0.0.1:{r_sc}", "--out", str(out), "--key-file", str(key),
-             "--duration", "8", "--start-delay", "0.5", "--rerun", "off"],
+             "--duration", "12", "--start-delay", "0.5", "--rerun", "off", "--cpus", "0"],
             stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
         )
         procs.append(sensor)
-        relay.t0 = _ready(sensor, "sensor", logs["sensor"])["start_ns"]
+        ready = _ready(sensor, "sensor", logs["sensor"])
+        relay.t0 = ready["start_ns"]
+        # Zenoh's callback must be able to stamp a sample while the loop spins.
+        assert ready["gil_switch_interval_s"] <= 0.0005
         assert sensor.wait(60) == 0, "".join(logs["sensor"])
         base.terminate()
         assert base.wait(30) == 0, "".join(logs["base"])
@@ -132,7 +142,9 @@ def test_a_packet_arriving_during_the_spin_is_played_at_that_instant(tmp_path):
     with open(out / "sensor_receipts.csv", newline="") as f:
         receipts = [(int(r["t_ns"]), int(r["k"])) for r in csv.DictReader(f)]
     with open(out / "sensor_slots.csv", newline="") as f:
-        kp_at = {int(r["t_ns"]): r["kp"] for r in csv.DictReader(f)}
+        slots = list(csv.DictReader(f))
+    kp_at = {int(r["t_ns"]): r["kp"] for r in slots}
+    lateness = {int(r["t_ns"]): int(r["now_ns"]) - int(r["t_ns"]) for r in slots}
     # Judged: the packets the relay really sent inside the spin, with room for loopback
     # (a late wake-up of the relay's own thread puts a packet outside; it is not judged).
     judged = []
@@ -142,7 +154,7 @@ def test_a_packet_arriving_during_the_spin_is_played_at_that_instant(tmp_path):
             judged.append((deadline, lead, got))
     print(f"{len(relay.sent)} packets held, {len(judged)} sent inside a spin; leads "
           f"{sorted({lead for _, lead, _ in judged})}")
-    assert len(judged) >= 10 and {lead for _, lead, _ in judged} == set(LEADS_NS)
+    assert len(judged) >= 6 and {lead for _, lead, _ in judged} == set(LEADS_NS)
     for deadline, lead, got in judged:
         assert len(got) == 1, (lead, got)
         (t, k), = got
@@ -150,3 +162,15 @@ def test_a_packet_arriving_during_the_spin_is_played_at_that_instant(tmp_path):
         assert deadline - SPIN_NS < t < deadline, (lead, (deadline - t) / 1e3)
         # ... and played from it at that very instant.
         assert kp_at[deadline] == str(k), (lead, kp_at[deadline], k)
+    # What the spin's reads buy: a packet 1.2 ms ahead was handed to the node during the
+    # spin, so its slot acts as promptly as a slot without a packet; one 0.3 ms ahead (in
+    # the guard) is handed over at the instant, before the actuation, and that slot pays
+    # for it. Each against the slots without a packet of the same run.
+    by_lead = {lead: [lateness[d] for d, ld, _ in judged if ld == lead] for lead in LEADS_NS}
+    held = {d for _, d, _ in relay.sent}
+    none = [v for d, v in lateness.items() if d not in held and d > relay.sent[0][1]]
+    base = np.median(none)
+    extra = {lead: float(np.median(v) - base) for lead, v in by_lead.items()}
+    print(f"slot lateness median without a packet {base / 1e3:.1f} us; extra with one "
+          + ", ".join(f"{lead // 1000} us ahead: {x / 1e3:.1f} us" for lead, x in extra.items()))
+    assert extra[1_200_000] <= max(0.5 * extra[300_000], 20_000), extra

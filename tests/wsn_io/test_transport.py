@@ -184,12 +184,21 @@ def test_udp_round_trip_and_drain():
         ts = [t for _, t in got_b]
         assert ts == sorted(ts) and t0 <= ts[0] <= time.monotonic_ns()
         # drain(): with the loop blocked, the datagrams wait in the socket; drain takes them all
-        # and the reader then has nothing more to deliver.
+        # and the reader then has nothing more to deliver. Each has the kernel's receive time
+        # (loopback receives within the send), not the time of the late read.
+        sent_at = []
         for i in range(5):
+            t_before = time.monotonic_ns()
             a.send(b"late%d" % i)
+            sent_at.append((t_before, time.monotonic_ns()))
         time.sleep(0.05)
+        t_read = time.monotonic_ns()
         drained = b.drain()
         assert [d for d, _ in drained] == [b"late%d" % i for i in range(5)]
+        # (The stamp may come from the receive softirq just after the send returns, and the
+        # realtime-to-monotonic offset is read in two calls: some us either way.)
+        for (_, t), (t_before, t_after) in zip(drained, sent_at, strict=True):
+            assert t_before - 50_000 <= t <= t_after + 1_000_000 < t_read
         await asyncio.sleep(0.05)
         assert len(got_b) == 20
         assert a.stats == {"sent": 25, "received": 20, "send_errors": 0}
