@@ -209,6 +209,11 @@ def test_relay_delay_loss_trace_stats(tmp_path):
     # README gives 1.7-5.1 for that ratio, which issue 15's goal wants at 1.5).
     assert err["p99"] <= 1.5 * host["timer_wake_us"]["p99_9"] + 100.0
     assert abs(err["p50"]) <= 50.0
+    # ... because the releases went out of the release spin, not the timer's bare wake-up
+    # (which the bound above lets through: a p99 of 363 us against a bound of 1,029 us,
+    # with the spin taken out). At 200/s each way the spin's budget covers nearly every release; a
+    # wake-up later than the spin's 200 us (the host's doing) has nothing left to spin for.
+    assert st["release_spin_us"] > 0 and st["spun"] >= 0.5 * err["n"], (st["spun"], err["n"])
 
     header, rows = _read_trace(trace)
     assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
