@@ -65,6 +65,25 @@ def test_sends_in_host_stalls_are_set_apart_and_the_ratio_uses_the_whole_run():
     assert st["host"]["steal_percent"] == 1.0
 
 
+def _forty_due_at_once(send, **kw):
+    """A service on one link (no delay, 30 % loss, seed 4) fed 40 datagrams that arrived 1 ms
+    ago, so due at once: the batch, the release from the read loop, the close."""
+
+    async def main():
+        link = Link("sc", ShiftedExponentialDelay(0.0, 0.0), BernoulliLoss(0.3), 4, 0)
+        svc = NetemService(NetemEngine([link]), {"sc": send}, stall_monitor=False,
+                           host_probe=False, **kw)
+        t_in = time.monotonic_ns() - 1_000_000
+        for i in range(40):
+            svc.arrive("sc", bytes([i]), t_in + i)
+        svc.arrivals_done()
+        svc.release_due()
+        svc.close()
+        return svc
+
+    return asyncio.run(main())
+
+
 def test_the_trace_has_each_datagram_s_actual_send_time_and_its_drops(tmp_path):
     """The service writes its trace from the engine's events: a dropped datagram once, at
     arrival; a released one with the time it was really sent, not the scheduled one."""
@@ -73,21 +92,9 @@ def test_the_trace_has_each_datagram_s_actual_send_time_and_its_drops(tmp_path):
 
     from netem.shell.trace import TraceWriter
 
-    async def main():
-        link = Link("sc", ShiftedExponentialDelay(0.0, 0.0), BernoulliLoss(0.3), 4, 0)
-        sent_at = []
-        svc = NetemService(NetemEngine([link]), {"sc": lambda d: sent_at.append(
-            time.monotonic_ns())}, trace=TraceWriter(tmp_path / "t.csv"), stall_monitor=False,
-            host_probe=False)
-        t_in = time.monotonic_ns() - 1_000_000  # arrived 1 ms ago: due at once
-        for i in range(40):
-            svc.arrive("sc", bytes([i]), t_in + i)
-        svc.arrivals_done()
-        svc.release_due()
-        svc.close()
-        return svc, sent_at
-
-    svc, sent_at = asyncio.run(main())
+    sent_at = []
+    svc = _forty_due_at_once(lambda d: sent_at.append(time.monotonic_ns()),
+                             trace=TraceWriter(tmp_path / "t.csv"))
     with open(tmp_path / "t.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     dropped = [r for r in rows if r["dropped"] == "1"]
@@ -118,20 +125,8 @@ class RecordingSink:
 def test_the_live_view_gets_each_release_with_its_actual_send_time(enabled):
     from common.events import PacketFate, PacketReleased
 
-    async def main():
-        link = Link("sc", ShiftedExponentialDelay(0.0, 0.0), BernoulliLoss(0.3), 4, 0)
-        sink = RecordingSink(enabled)
-        svc = NetemService(NetemEngine([link]), {"sc": lambda d: None}, sink=sink,
-                           stall_monitor=False, host_probe=False)
-        t_in = time.monotonic_ns() - 1_000_000
-        for i in range(40):
-            svc.arrive("sc", bytes([i]), t_in + i)
-        svc.arrivals_done()
-        svc.release_due()
-        svc.close()
-        return svc, sink
-
-    svc, sink = asyncio.run(main())
+    sink = RecordingSink(enabled)
+    svc = _forty_due_at_once(lambda d: None, sink=sink)
     if not enabled:
         assert sink.logged == []
         return

@@ -12,12 +12,9 @@ previous packet. About 20 s.
 from __future__ import annotations
 
 import csv
-import json
 import os
 import selectors
 import socket
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -26,7 +23,8 @@ import numpy as np
 import pytest
 
 from tests.ports import free_ports
-from wsn_io.keyfiles import KEY_ENV, write_secret
+from tests.processes import kill_all, node_argv, ready, spawn
+from wsn_io.keyfiles import write_secret
 
 ROOT = Path(__file__).resolve().parents[2]
 T_NS = 100_000_000  # the slot period T of the default configuration
@@ -88,14 +86,6 @@ class HoldingRelay(threading.Thread):
             s.close()
 
 
-def _ready(proc: subprocess.Popen, name: str, log: list[str]) -> dict:
-    for line in proc.stderr:
-        log.append(line)
-        if line.startswith(f"{name}: ready "):
-            threading.Thread(target=lambda: log.extend(proc.stderr), daemon=True).start()
-            return json.loads(line.split(" ready ", 1)[1])
-    raise AssertionError(f"{name} never got ready:\n{''.join(log)}")
-
 
 @pytest.mark.wallclock
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 or not {0, 1} <= os.sched_getaffinity(0),
@@ -104,39 +94,27 @@ def test_a_packet_arriving_during_the_spin_is_played_at_that_instant(tmp_path):
     key = tmp_path / "auth.key"
     write_secret(key)
     out = tmp_path / "run"
-    env = {k: v for k, v in os.environ.items() if k != KEY_ENV}
     p_sensor, p_base, r_sc, r_ca = free_ports(4)
     relay = HoldingRelay((r_sc, p_base), (r_ca, p_sensor))
     relay.start()
     logs: dict[str, list[str]] = {"base": [], "sensor": []}
-    base = subprocess.Popen(
-        [sys.executable, "-m", "base_station", "--listen", f"127.0.0.1:{p_base}",
-         "--peer", f"127.0.0.1:{r_ca}", "--out", str(out), "--key-file", str(key),
-         "--duration", "60", "--linger", "60", "--rerun", "off"],
-        stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
-    )
+    base = spawn(node_argv("base_station", p_base, r_ca, out, key,
+                           "--duration", "60", "--linger", "60"))
     procs = [base]
     try:
-        _ready(base, "base", logs["base"])
-        sensor = subprocess.Popen(
-            [sys.executable, "-m", "sensor_node", "--listen", f"127.0.0.1:{p_sensor}",
-             "--peer", f"127.0.0.1:{r_sc}", "--out", str(out), "--key-file", str(key),
-             "--duration", "12", "--start-delay", "0.5", "--rerun", "off", "--cpus", "0"],
-            stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
-        )
+        ready(base, "base", logs["base"])
+        sensor = spawn(node_argv("sensor_node", p_sensor, r_sc, out, key, "--duration", "12",
+                                 "--start-delay", "0.5", "--cpus", "0"))
         procs.append(sensor)
-        ready = _ready(sensor, "sensor", logs["sensor"])
-        relay.t0 = ready["start_ns"]
+        line = ready(sensor, "sensor", logs["sensor"])
+        relay.t0 = line["start_ns"]
         # Zenoh's callback must be able to stamp a sample while the loop spins.
-        assert ready["gil_switch_interval_s"] <= 0.0005
+        assert line["gil_switch_interval_s"] <= 0.0005
         assert sensor.wait(60) == 0, "".join(logs["sensor"])
         base.terminate()
         assert base.wait(30) == 0, "".join(logs["base"])
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(10)
+        kill_all(procs)
         relay.stop()
 
     with open(out / "sensor_receipts.csv", newline="") as f:

@@ -15,12 +15,9 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import selectors
 import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -28,7 +25,8 @@ from pathlib import Path
 import pytest
 
 from tests.ports import free_ports
-from wsn_io.keyfiles import KEY_ENV, write_secret
+from tests.processes import kill_all, node_argv, ready, spawn
+from wsn_io.keyfiles import write_secret
 
 ROOT = Path(__file__).resolve().parents[3]
 S = 1_000_000_000
@@ -74,17 +72,6 @@ class Relay(threading.Thread):
             s.close()
 
 
-def _env() -> dict[str, str]:
-    return {k: v for k, v in os.environ.items() if k != KEY_ENV}
-
-
-def _ready(proc: subprocess.Popen, name: str, log: list[str]) -> dict:
-    for line in proc.stderr:
-        log.append(line)
-        if line.startswith(f"{name}: ready "):
-            threading.Thread(target=lambda: log.extend(proc.stderr), daemon=True).start()
-            return json.loads(line.split(" ready ", 1)[1])
-    raise AssertionError(f"{name} never got ready:\n{''.join(log)}")
 
 
 def _sleep_until(t_ns: int) -> None:
@@ -99,23 +86,17 @@ def test_replays_around_a_stall_and_a_kill_9_never_lock_the_robot_out(tmp_path):
     p_sensor, p_base, r_sc, r_ca = free_ports(4)
     relay = Relay((r_sc, p_base), (r_ca, p_sensor))
     relay.start()
-    base_cmd = [sys.executable, "-m", "base_station", "--listen", f"127.0.0.1:{p_base}",
-                "--peer", f"127.0.0.1:{r_ca}", "--out", str(out), "--key-file", str(key),
-                "--duration", "300", "--linger", "300", "--rerun", "off"]
+    base_cmd = node_argv("base_station", p_base, r_ca, out, key,
+                         "--duration", "300", "--linger", "300")
     logs: dict[str, list[str]] = {"base": [], "base2": [], "sensor": []}
-    base = subprocess.Popen(base_cmd, stderr=subprocess.PIPE, text=True, env=_env(), cwd=ROOT)
+    base = spawn(base_cmd)
     procs = [base]
     try:
-        _ready(base, "base", logs["base"])
-        sensor = subprocess.Popen(
-            [sys.executable, "-m", "sensor_node", "--listen", f"127.0.0.1:{p_sensor}",
-             "--peer", f"127.0.0.1:{r_sc}", "--out", str(out), "--key-file", str(key),
-             "--duration", "300", "--start-delay", "0.5", "--rerun", "off",
-             "--stop-when", str(tmp_path / "stop")],
-            stderr=subprocess.PIPE, text=True, env=_env(), cwd=ROOT,
-        )
+        ready(base, "base", logs["base"])
+        sensor = spawn(node_argv("sensor_node", p_sensor, r_sc, out, key, "--duration", "300",
+                                 "--start-delay", "0.5", "--stop-when", str(tmp_path / "stop")))
         procs.append(sensor)
-        t0 = _ready(sensor, "sensor", logs["sensor"])["start_ns"]
+        t0 = ready(sensor, "sensor", logs["sensor"])["start_ns"]
         # A stall: the base is stopped for 6 s (the watchdog brakes the robot meanwhile).
         _sleep_until(t0 + 4 * S)
         base.send_signal(signal.SIGSTOP)
@@ -132,10 +113,9 @@ def test_replays_around_a_stall_and_a_kill_9_never_lock_the_robot_out(tmp_path):
         # down 6 s or more, longer than the plausibility check's slack (h + 2 periods).
         relay.drop_sc = True
         time.sleep(4.0)
-        base2 = subprocess.Popen(base_cmd + ["--resume"], stderr=subprocess.PIPE, text=True,
-                                 env=_env(), cwd=ROOT)
+        base2 = spawn(base_cmd + ["--resume"])
         procs.append(base2)
-        _ready(base2, "base", logs["base2"])
+        ready(base2, "base", logs["base2"])
         t_up = time.monotonic_ns()
         # The attacker replays authentic measurements straight to the base's port: the oldest
         # sent while the base was down and one of the first seconds; then it lets the live
@@ -156,10 +136,7 @@ def test_replays_around_a_stall_and_a_kill_9_never_lock_the_robot_out(tmp_path):
         base2.send_signal(signal.SIGTERM)
         assert base2.wait(30) == 0, "".join(logs["base2"])
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(10)
+        kill_all(procs)
         relay.stop()
 
     with open(out / "sensor_slots.csv", newline="") as f:
