@@ -53,7 +53,13 @@ def test_probe_measures_the_timer_and_sees_a_stall_of_its_process():
     held = h["stalls"]["total_ms"] / 1e3 / period_s
     print(f"wake-ups {tw['n']}, at most {full:.0f}, at least {0.8 * (full - held):.0f} "
           f"(held off {h['stalls']['total_ms']:.0f} ms)")
-    assert 0.8 * (full - held) <= tw["n"] <= full + ncpu
+    # The lower bound has room for the periods skipped by wake-ups late by less than the stall
+    # threshold, which the probe does not count as held (a fresh-clone run: 922 wake-ups
+    # against 1,196 periods not held, with the host's timer p99 at 6 ms); a probe that lost
+    # one CPU's child or every other wake-up still fails it, per CPU.
+    assert 0.6 * (full - held) <= tw["n"] <= full + ncpu
+    per_cpu_n = [c["n"] for c in h["probe"]["per_cpu"].values()]
+    assert all(n >= 0.6 * (full - held) / ncpu / 2 for n in per_cpu_n), per_cpu_n
     assert 300 * ncpu <= full + ncpu  # the run lasted as long as it should
     assert sorted(h["probe"]["per_cpu"]) == [str(c) for c in sorted(os.sched_getaffinity(0))[:4]]
     assert 0 <= tw["p50"] <= tw["p99"] <= tw["max"]

@@ -103,37 +103,42 @@ def test_deadline_timer_fires_in_order_and_records_lateness(backend):
 @pytest.mark.wallclock
 def test_the_spin_polls_before_the_deadline_and_only_during_the_spin():
     """The sensor node reads its transport through sleep_until's poll: every call falls in
-    the spin (never before it, never at or after the deadline), the first at its start, and
-    they come at about the period asked (a spin of 2 ms polled every 200 us: 10 calls, fewer
-    only if the host held the process during it)."""
+    the spin (never before it, never at or after the deadline), and they come at the period
+    asked (a spin of 2 ms polled every 200 us: 10 calls, fewer only by the time the host held
+    the process during it). A timer the host woke after the deadline has no spin and no
+    call: such tries are counted and printed, and the test waits for five that spun."""
 
     async def main():
         t = DeadlineTimer(record=False)
         calls: list[int] = []
-        out = []
-        for _ in range(5):
+        out, late = [], 0
+        while len(out) < 5 and late < 50:
             calls.clear()
             deadline = time.monotonic_ns() + 5 * MS
             woke = await t.sleep_until(deadline, 2 * MS, calls.append, 200_000)
-            out.append((deadline, woke, list(calls)))
+            assert woke >= deadline
+            if calls:
+                out.append((deadline, list(calls)))
+            else:
+                late += 1
         calls.clear()
         await t.sleep_until(time.monotonic_ns() + 2 * MS, 0, calls.append)
         no_spin = list(calls)
         with pytest.raises(ValueError):
             await t.sleep_until(0, MS, calls.append, 0)
         t.close()
-        return out, no_spin
+        return out, no_spin, late
 
-    out, no_spin = asyncio.run(main())
+    out, no_spin, late = asyncio.run(main())
+    print(f"{late} tries woke after their deadline (the host's doing): no spin, no poll")
     assert no_spin == []  # no spin, no poll
-    for deadline, woke, calls in out:
-        assert woke >= deadline and calls
+    assert len(out) == 5
+    for deadline, calls in out:
         assert all(deadline - 2 * MS <= c < deadline for c in calls)
-        assert calls == sorted(calls)
         gaps = [b - a for a, b in zip(calls, calls[1:], strict=False)]
         assert all(g >= 200_000 for g in gaps)
         # Never more calls than the period allows; fewer only with the time accounted for
-        # by a gap (the host holding the process) longer than the period.
+        # by a gap (the host holding the process) longer than the period, or a late start.
         assert len(calls) <= 10
         held = sum(g - 200_000 for g in gaps) + max(0, calls[0] - (deadline - 2 * MS))
         assert len(calls) >= 10 - held // 200_000 - 1
