@@ -104,28 +104,35 @@ def test_deadline_timer_fires_in_order_and_records_lateness(backend):
 def test_the_spin_polls_before_the_deadline_and_only_during_the_spin():
     """The sensor node reads its transport through sleep_until's poll: every call falls in
     the spin (never before it, never at or after the deadline), and they come at the period
-    asked (a spin of 2 ms polled every 200 us: 10 calls, fewer only by the time the host held
-    the process during it). A timer the host woke after the deadline has no spin and no
-    call: such tries are counted and printed, and the test waits for five that spun."""
+    asked (a spin of 2 ms polled every 200 us: 10 calls), fewer only by the time this thread
+    was off its CPU meanwhile (wall time less thread CPU time: another process's turn, or
+    the hypervisor's, whose steal this kernel leaves out of a thread's CPU time). A timer the
+    host woke after the deadline has no spin and no call: such tries are counted and
+    printed, and the test waits for five that spun."""
 
     async def main():
         t = DeadlineTimer(record=False)
-        calls: list[int] = []
+        calls: list[tuple[int, int]] = []
+
+        def poll(now: int) -> None:
+            calls.append((now, time.thread_time_ns()))
+
         out, late = [], 0
         while len(out) < 5 and late < 50:
             calls.clear()
             deadline = time.monotonic_ns() + 5 * MS
-            woke = await t.sleep_until(deadline, 2 * MS, calls.append, 200_000)
+            woke = await t.sleep_until(deadline, 2 * MS, poll, 200_000)
+            end = (time.monotonic_ns(), time.thread_time_ns())
             assert woke >= deadline
             if calls:
-                out.append((deadline, list(calls)))
+                out.append((deadline, list(calls), end))
             else:
                 late += 1
         calls.clear()
-        await t.sleep_until(time.monotonic_ns() + 2 * MS, 0, calls.append)
+        await t.sleep_until(time.monotonic_ns() + 2 * MS, 0, poll)
         no_spin = list(calls)
         with pytest.raises(ValueError):
-            await t.sleep_until(0, MS, calls.append, 0)
+            await t.sleep_until(0, MS, poll, 0)
         t.close()
         return out, no_spin, late
 
@@ -133,15 +140,16 @@ def test_the_spin_polls_before_the_deadline_and_only_during_the_spin():
     print(f"{late} tries woke after their deadline (the host's doing): no spin, no poll")
     assert no_spin == []  # no spin, no poll
     assert len(out) == 5
-    for deadline, calls in out:
-        assert all(deadline - 2 * MS <= c < deadline for c in calls)
-        gaps = [b - a for a, b in zip(calls, calls[1:], strict=False)]
+    for deadline, calls, (wall_end, cpu_end) in out:
+        times = [c for c, _ in calls]
+        assert all(deadline - 2 * MS <= c < deadline for c in times)
+        gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
         assert all(g >= 200_000 for g in gaps)
-        # Never more calls than the period allows; fewer only with the time accounted for
-        # by a gap (the host holding the process) longer than the period, or a late start.
         assert len(calls) <= 10
-        held = sum(g - 200_000 for g in gaps) + max(0, calls[0] - (deadline - 2 * MS))
-        assert len(calls) >= 10 - held // 200_000 - 1
+        # From the first call to the return: the time this thread was not running.
+        off_cpu = (wall_end - times[0]) - (cpu_end - calls[0][1])
+        expected = (deadline - times[0] - max(off_cpu, 0)) // 200_000
+        assert len(calls) >= expected, (len(calls), expected, off_cpu)
 
 
 @pytest.mark.wallclock
