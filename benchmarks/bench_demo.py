@@ -73,8 +73,13 @@ def main() -> int:
     cases = [tuple(c.split("/")) for c in a.cases.split(",")]
     if any(len(c) != 2 or c not in CASES for c in cases):
         ap.error(f"--cases: each one of {', '.join(f'{t}/{r}' for t, r in CASES)}")
-    seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else [a.seed]
+    try:
+        seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else [a.seed]
+    except ValueError:
+        ap.error(f"--seeds: comma-separated integers, got {a.seeds!r}")
     root = Path(a.root).resolve() if a.root else None
+    if root is not None and not (root / "sensor_node" / "shell.py").is_file():
+        ap.error(f"--root: {root} is not a source tree of this project")
     results = []
     for i, ((tr, rr), seed) in enumerate((c, sd) for sd in seeds for c in cases):
         r = run_case(tr, rr, seed, 47600 + 10 * (i % 40), root)
