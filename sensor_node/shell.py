@@ -60,6 +60,9 @@ RING = 64  # records the node keeps in memory (the traces get every one)
 # (a control packet of the default plan took 0.3-0.6 ms here, its code cold after the idle
 # slot, against well under 0.1 ms in a virtual run's hot loop).
 EARLY_RECEIVE_GUARD_NS = 800_000
+# At most this many datagrams are handed to the node between the deadline and the actuation
+# (the rest right after it): a stream of control packets brings about one per period.
+MAX_BEFORE_ACT = 8
 # The actuator's SCHED_FIFO priority where permitted: its spin is short (--spin-ms per slot).
 DEFAULT_RT_PRIORITY = 10
 
@@ -108,6 +111,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=1.5,
         help="busy-wait the last this many ms before each slot (default 1.5)",
     )
+
+
+def split_at_instant(
+    items: list[tuple[bytes, int]], deadline_ns: int, most: int = MAX_BEFORE_ACT
+) -> tuple[list[tuple[bytes, int]], list[tuple[bytes, int]]]:
+    """The datagrams read at an actuation instant, in arrival order: those the node gets
+    before it acts (arrived by the deadline, as in virtual time) and those after. At most
+    ``most`` go before: a flood that arrived during the spin is handled after the
+    actuation, so it costs the flood's slots their lateness bound, not the actuation."""
+    before: list[tuple[bytes, int]] = []
+    for i, item in enumerate(items):
+        if item[1] > deadline_ns or len(before) >= most:
+            return before, items[i:]
+        before.append(item)
+    return before, []
 
 
 class SensorProcess:
@@ -239,7 +257,8 @@ class SensorProcess:
                     # its time, and hand it to the node at once while the deadline is far
                     # enough for its cost; nearer, it waits for the actuation instant.
                     for item in transport.drain():
-                        if deadline - now > EARLY_RECEIVE_GUARD_NS and not early:
+                        if not early and (deadline - time.monotonic_ns()
+                                          > EARLY_RECEIVE_GUARD_NS):
                             self._receive(*item)
                         else:
                             early.append(item)
@@ -253,12 +272,9 @@ class SensorProcess:
                 # The actuation instant first: packets that arrived before it must be in
                 # the buffer; one that arrived after it is for the next slot, as in
                 # virtual time.
-                later = []
-                for d, t_arrival in early + transport.drain():
-                    if t_arrival <= deadline:
-                        self._receive(d, t_arrival)
-                    else:
-                        later.append((d, t_arrival))
+                before, later = split_at_instant(early + transport.drain(), deadline)
+                for d, t_arrival in before:
+                    self._receive(d, t_arrival)
                 t_act = time.monotonic_ns()
                 node.act(t_act)
                 # Then the sample of the same instant (the plant is still at the slot
