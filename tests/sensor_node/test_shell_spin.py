@@ -48,7 +48,8 @@ class HoldingRelay(threading.Thread):
             self.routes[s] = ("127.0.0.1", to)
         self.ca_sock = s
         self.t0: int | None = None  # the sensor's start_ns: slot s is due at t0 + s T
-        self.sent: list[tuple[int, int, int]] = []  # (send time, deadline, lead)
+        # (before the send, after it, the deadline, the lead)
+        self.sent: list[tuple[int, int, int, int]] = []
         self.halt = threading.Event()
 
     def run(self) -> None:
@@ -77,7 +78,7 @@ class HoldingRelay(threading.Thread):
                     while (t := time.monotonic_ns()) < at:
                         pass
                     s.sendto(data, self.routes[s])
-                    self.sent.append((t, deadline, lead))
+                    self.sent.append((t, time.monotonic_ns(), deadline, lead))
 
     def stop(self) -> None:
         self.halt.set()
@@ -123,12 +124,14 @@ def test_a_packet_arriving_during_the_spin_is_played_at_that_instant(tmp_path):
         slots = list(csv.DictReader(f))
     kp_at = {int(r["t_ns"]): r["kp"] for r in slots}
     lateness = {int(r["t_ns"]): int(r["now_ns"]) - int(r["t_ns"]) for r in slots}
-    # Judged: the packets the relay really sent inside the spin, with room for loopback
-    # (a late wake-up of the relay's own thread puts a packet outside; it is not judged).
+    # Judged: the packets the relay really sent inside the spin, the whole send call in it
+    # (loopback delivers within the call): a late wake-up of the relay's thread, or the
+    # thread held off between its clock and the send (a fresh-clone run: the packet's
+    # kernel stamp 5.4 ms after the relay's clock), puts a packet outside; it is not judged.
     judged = []
-    for sent, deadline, lead in relay.sent:
-        if deadline - SPIN_NS + 100_000 <= sent <= deadline - 150_000:
-            got = [(t, k) for t, k in receipts if sent <= t <= deadline + 5_000_000]
+    for before, after, deadline, lead in relay.sent:
+        if deadline - SPIN_NS + 100_000 <= before and after <= deadline - 150_000:
+            got = [(t, k) for t, k in receipts if before - 50_000 <= t <= deadline + 5_000_000]
             judged.append((deadline, lead, got))
     print(f"{len(relay.sent)} packets held, {len(judged)} sent inside a spin; leads "
           f"{sorted({lead for _, lead, _ in judged})}")
@@ -145,8 +148,8 @@ def test_a_packet_arriving_during_the_spin_is_played_at_that_instant(tmp_path):
     # the guard) is handed over at the instant, before the actuation, and that slot pays
     # for it. Each against the slots without a packet of the same run.
     by_lead = {lead: [lateness[d] for d, ld, _ in judged if ld == lead] for lead in LEADS_NS}
-    held = {d for _, d, _ in relay.sent}
-    none = [v for d, v in lateness.items() if d not in held and d > relay.sent[0][1]]
+    held = {d for *_, d, _ in relay.sent}
+    none = [v for d, v in lateness.items() if d not in held and d > relay.sent[0][2]]
     base = np.median(none)
     extra = {lead: float(np.median(v) - base) for lead, v in by_lead.items()}
     print(f"slot lateness median without a packet {base / 1e3:.1f} us; extra with one "
