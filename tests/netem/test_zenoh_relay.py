@@ -32,12 +32,12 @@ N, RATE_HZ = 400, 200.0
 
 
 
-async def wait_for(cond, timeout=10.0):
+async def wait_for(cond, timeout=10.0, every=0.005):
     t_end = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > t_end:
             raise TimeoutError("condition not met")
-        await asyncio.sleep(0.005)
+        await asyncio.sleep(every)
 
 
 class RelayProc:
@@ -81,8 +81,21 @@ def _read_trace(path):
     return header, rows
 
 
-def _exchange(ports, robot):
-    """Sensor and base (raw=True) in this process: N datagrams each way at RATE_HZ."""
+def _relay_received(control: str) -> dict[str, int]:
+    """How many datagrams each direction of the relay has received, from its control port."""
+    host, port = control.rsplit(":", 1)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as c:
+        c.settimeout(5)
+        c.sendto(b'{"cmd": "stats"}', (host, int(port)))
+        links = json.loads(c.recv(65535))["stats"]["links"]
+    return {d: link["received"] for d, link in links.items()}
+
+
+def _exchange(ports, robot, control):
+    """Sensor and base (raw=True) in this process: N datagrams each way at RATE_HZ; the
+    sessions close once the relay has all 2 N (a session closed sooner drops what its zenoh
+    has not sent yet: a fresh-clone run beside the suite's demos lost the last 8 of one
+    direction 0.4 s after they were published)."""
 
     async def main():
         loop = asyncio.get_running_loop()
@@ -106,6 +119,16 @@ def _exchange(ports, robot):
                     t = time.monotonic_ns()
                     assert tr.send(i.to_bytes(4, "little") + t.to_bytes(8, "little") + b"p" * 60)
             await asyncio.sleep(0.4)  # the tail of the delay distribution
+            # Asked rarely: a stats request costs the relay's loop time while it releases.
+            n_asked = [0]
+
+            def relay_has_all() -> bool:
+                n_asked[0] += 1
+                return _relay_received(control) == {"sc": N, "ca": N}
+
+            await wait_for(relay_has_all, 10.0, 0.2)
+            if n_asked[0] > 1:  # the last ones came in late: their delays run from then
+                await asyncio.sleep(0.4)
         finally:
             sensor.close()
             base.close()
@@ -142,7 +165,7 @@ def _relay_run(tmp_path, attempt):
         assert ready["links"]["ca"]["out"] == f"wsn/ugv/{robot}/control"
         assert ready["links"]["ca"]["stream"] == 1 and ready["links"]["sc"]["stream"] == 0
         assert ready["zenoh"]["listen"] == [f"tcp/127.0.0.1:{ports['relay']}"]
-        res = _exchange(ports, robot)
+        res = _exchange(ports, robot, ready["control"])
         # The UDP control endpoint works as with the UDP proxy (netem-ctl).
         host, port = ready["control"].rsplit(":", 1)
         c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
