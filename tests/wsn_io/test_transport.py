@@ -518,15 +518,17 @@ def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
     # The burst costs one wake-up (a few if the host held zenoh's thread back meanwhile).
     assert burst_wakeups <= 3 + len(windows)
     # Only the tries the host did not stall count: the others say nothing about the spin.
-    clean = [(a, taken, late) for a, b, taken, late in tries
+    clean = [(i, a, taken, late) for i, (a, b, taken, late) in enumerate(tries)
              if not any(w0 <= b and a <= w1 for w0, w1 in windows)]
-    caught = [taken for _, taken, _ in clean if len(taken) == 1]
+    caught = [i for i, _, taken, _ in clean if b"spin%d" % i in {d for d, _ in taken}]
     print(f"the spin's reads took the sample in {len(caught)}/{len(clean)} of the tries "
           f"outside host stalls ({len(tries) - len(clean)} in one)")
     assert len(clean) >= 10 and len(caught) >= len(clean) // 4
-    # Whatever the spin took was stamped during it, before the deadline.
-    for a, taken, _ in clean:
-        assert all(a < t < a + 3_000_000 for _, t in taken)
+    # Whatever the spin took was stamped before the deadline: its own sample during the
+    # spin, an earlier try's straggler (a fresh-clone run had one) before the try began.
+    for i, a, taken, _ in clean:
+        for d, t in taken:
+            assert (a < t if d == b"spin%d" % i else t <= a) and t < a + 3_000_000, (i, d)
     # Every sample was taken once: in its spin, right after it, or later through the loop.
     seen = [d for *_, taken, late in tries for d, _ in taken + late] + delivered
     assert sorted(seen) == sorted(b"spin%d" % i for i in range(20))
