@@ -53,6 +53,11 @@ def _fidelity_run(netem_proxy, tmp_path):
         # The host probe's stall windows from 1 ms on: the KS is over the datagrams the host
         # did not hold back by a millisecond or more.
         "--stall-threshold-ms", 1,
+        # Above the suite's other wall-clock processes (SCHED_FIFO 10 by default), as the
+        # sensor's host test runs its node: at their priority the proxy waited behind them
+        # and its probe, one level up, did not (a fresh-clone run: p99 193 us against a
+        # bound of 177 us from a host p99 of 84.5 us).
+        "--rt-priority", 20,
     )
     res = run_probe(sock, pp.addr(), n=2000, rate_hz=200, linger_s=1.0)
     sock.close()
