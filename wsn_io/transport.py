@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 from common.limits import validate_robot_id
-from wsn_io.sockets import addr_str, drain_stamped, enable_timestamps, send, udp_socket
+from wsn_io.sockets import addr_str, drain, drain_stamped, enable_timestamps, send, udp_socket
 
 _log = logging.getLogger("wsn_ugv.transport")
 
@@ -157,14 +157,20 @@ class UdpTransport(Transport):
     """A non-blocking UDP socket bound to ``listen`` that sends to ``peer``.
 
     The socket is bound at construction (so ``local`` has the actual port).  On readiness the
-    socket is drained completely; every datagram carries the kernel's receive time
-    (``SO_TIMESTAMPNS``, on CLOCK_MONOTONIC), so one read late (the loop busy, the process
-    held off) still has the time it arrived; the read's own time if the stamp is missing.
+    socket is drained completely. With ``kernel_stamps`` (the sensor node's) every datagram
+    carries the kernel's receive time (``SO_TIMESTAMPNS``, on CLOCK_MONOTONIC), so one read
+    late (the node woke late) still has the time it arrived, before its actuation instant;
+    the read's own time if the stamp is missing. Without (the base station's) a datagram has
+    the time it was read: a station held off (a stall) judges a backlog by when it gets to
+    it, which its staleness checks against replays after a stall rely on.
     """
 
-    def __init__(self, listen: tuple[str, int], peer: tuple[str, int]) -> None:
+    def __init__(self, listen: tuple[str, int], peer: tuple[str, int],
+                 kernel_stamps: bool = False) -> None:
         self.sock: socket.socket | None = udp_socket(listen)
-        enable_timestamps(self.sock)
+        self.kernel_stamps = kernel_stamps
+        if kernel_stamps:
+            enable_timestamps(self.sock)
         self.peer = peer
         self.local = addr_str(self.sock.getsockname())
         self.stats = {"sent": 0, "received": 0, "send_errors": 0}
@@ -186,9 +192,13 @@ class UdpTransport(Transport):
         if self.sock is None:
             return out
         while True:
-            batch = drain_stamped(self.sock)
+            if self.kernel_stamps:
+                batch = drain_stamped(self.sock)
+            else:
+                now = time.monotonic_ns()
+                batch = [(d, now) for d in drain(self.sock)]
             out.extend(batch)
-            if len(batch) < 1024:  # drain_stamped()'s bound: below it, the queue is empty
+            if len(batch) < 1024:  # the drains' bound: below it, the queue is empty
                 break
         self.stats["received"] += len(out)
         return out
@@ -448,7 +458,7 @@ def make_transport(args: argparse.Namespace, role: Literal["sensor", "base"]) ->
     ``args.listen``/``args.peer``, or Zenoh from ``args.robot`` and the ``--zenoh-*`` flags."""
     kind = getattr(args, "transport", "udp")
     if kind == "udp":
-        return UdpTransport(args.listen, args.peer)
+        return UdpTransport(args.listen, args.peer, kernel_stamps=role == "sensor")
     if kind == "zenoh":
         raw = bool(getattr(args, "zenoh_raw", False))
         return ZenohTransport(args.robot, role, settings_from_args(args, role, relay=raw), raw)

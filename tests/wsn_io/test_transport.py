@@ -170,7 +170,8 @@ def test_udp_round_trip_and_drain():
     async def main():
         loop = asyncio.get_running_loop()
         a = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", 9))
-        b = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", int(a.local.rsplit(":", 1)[1])))
+        b = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", int(a.local.rsplit(":", 1)[1])),
+                         kernel_stamps=True)
         a.peer = ("127.0.0.1", int(b.local.rsplit(":", 1)[1]))
         got_a, got_b = [], []
         a.start(loop, lambda d, t: got_a.append((d, t)))
