@@ -491,9 +491,7 @@ class NetemService:
             kind = type(ev)
             if kind is PacketReleased:
                 if first_sent is not None and i < len(sent):
-                    f = ev.fate  # the actual send time for the scheduled one
-                    ev = PacketReleased(PacketFate(f.direction, f.seq, f.t_in_ns, sent[i],
-                                                   f.delay_ns, f.dropped, f.duplicate), ev.t_ns)
+                    ev = PacketReleased(replace(ev.fate, t_out_ns=sent[i]), ev.t_ns)
                 i += 1
                 rec = ev.fate
             elif kind is PacketFate and ev.dropped:
