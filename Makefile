@@ -87,6 +87,7 @@ test-latest: $(STAMP) live-deps
 	$(LATEST)/bin/pytest -q $(XDIST) --durations=15 $(PYTEST_ARGS)
 
 bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_report.py --out runs/bench
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_netem.py
 	$(BIN)/python benchmarks/bench_startup.py

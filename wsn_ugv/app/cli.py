@@ -427,6 +427,12 @@ MOUNTS: dict[str, tuple[str, str, str, str]] = {
         "run",
         "the energy-accuracy front: a multi-objective search over config keys (optuna)",
     ),
+    "selftest": (
+        "wsn_ugv.app.selftest",
+        "add_arguments",
+        "run",
+        "how well this host emulates the delays and keeps the deadlines (one table, < 1 min)",
+    ),
     "report": (
         "wsn_ugv.app.report",
         "add_arguments",
