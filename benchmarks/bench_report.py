@@ -12,17 +12,18 @@ import sys
 import tempfile
 from pathlib import Path
 
-from wsn_ugv.app.selftest import SECTIONS, _names, measure
+from wsn_ugv.app.selftest import _names, default_sections, measure
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="runs/bench", help="folder of report.json and report.md")
-    p.add_argument("--sections", type=_names, default=list(SECTIONS))
+    p.add_argument("--sections", type=_names, default=None)
     p.add_argument("--short", action="store_true", help="the selftest budget (quick look)")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-report-") as d:
-        report = measure(args.sections, "short" if args.short else "long", Path(d),
+        budget = "short" if args.short else "long"
+        report = measure(args.sections or default_sections(budget), budget, Path(d),
                          progress=True)
     j, md = report.write(Path(args.out))
     print(report.table())

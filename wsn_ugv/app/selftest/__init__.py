@@ -24,7 +24,8 @@ from typing import Literal
 
 from wsn_ugv.app.selftest.report import Report, Section
 
-__all__ = ["Context", "SECTIONS", "BUDGETS", "measure", "add_arguments", "run"]
+__all__ = ["Context", "SECTIONS", "BUDGETS", "default_sections", "measure", "add_arguments",
+           "run"]
 
 Budget = Literal["short", "long"]
 
@@ -32,11 +33,25 @@ Budget = Literal["short", "long"]
 #: ``wsn-ugv selftest`` under a minute, the long one gives the report's tails their samples.
 BUDGETS: dict[str, float] = {"short": 1.0, "long": 6.0}
 
-#: Every section, in the order of the report: name -> (module, title). A module of this
-#: package defines ``measure(ctx) -> Section``. The first, ``host``, is the baseline.
-SECTIONS: dict[str, tuple[str, str]] = {
-    "host": ("wsn_ugv.app.selftest.host", "The host alone: timer wake-up lateness"),
+#: Every section, in the order of the report: name -> (module, title, in the short
+#: budget). A module of this package defines ``measure(ctx) -> Section``. The first,
+#: ``host``, is the baseline; a section too long for selftest's minute runs in the long
+#: budget only (``wsn-ugv selftest --long``, ``make bench``).
+SECTIONS: dict[str, tuple[str, str, bool]] = {
+    "host": ("wsn_ugv.app.selftest.host", "The host alone: timer wake-up lateness", True),
+    "proxy": ("wsn_ugv.app.selftest.proxy",
+              "The netem proxy: added error and delay fidelity per rate", True),
+    "relay": ("wsn_ugv.app.selftest.relay", "The Zenoh relay: added error", True),
+    "actuation": ("wsn_ugv.app.selftest.actuation",
+                  "The sensor node: actuation lateness and the spin's reads", True),
+    "agreement": ("wsn_ugv.app.selftest.agreement",
+                  "A demo against virtual time: the indexes in the timing ensemble", False),
 }
+
+
+def default_sections(budget: Budget) -> list[str]:
+    """The sections a budget runs when none are named."""
+    return [n for n, (_, _, short) in SECTIONS.items() if short or budget == "long"]
 
 
 @dataclass(frozen=True)
@@ -63,7 +78,7 @@ def measure(names: list[str], budget: Budget, workdir: Path,
     """
     report = Report(budget)
     for name in [n for n in SECTIONS if n in names]:
-        module, title = SECTIONS[name]
+        module, title, _ = SECTIONS[name]
         sub = workdir / name
         sub.mkdir(parents=True, exist_ok=True)
         t0 = time.monotonic()
@@ -93,8 +108,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.description = ("Measure how well this host emulates the network and keeps the "
                      "actuation deadlines, beside the host's own timer measured in the "
                      "same run; prints one table (short budget: under a minute).")
-    p.add_argument("--sections", type=_names, default=list(SECTIONS),
-                   help=f"comma-separated subset of {', '.join(SECTIONS)} (default all)")
+    p.add_argument("--sections", type=_names, default=None,
+                   help=f"comma-separated subset of {', '.join(SECTIONS)} (default: all "
+                   "of the budget's)")
     p.add_argument("--long", action="store_true",
                    help="the long budget of `make bench` (several minutes)")
     p.add_argument("--out", default=None, metavar="DIR",
@@ -106,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
     """``wsn-ugv selftest``: measure, print the table, write the files asked for."""
     budget: Budget = "long" if args.long else "short"
     with tempfile.TemporaryDirectory(prefix="wsn-ugv-selftest-") as d:
-        report = measure(args.sections, budget, Path(d), progress=True)
+        report = measure(args.sections or default_sections(budget), budget, Path(d),
+                         progress=True)
     print(report.table())
     if args.out:
         j, md = report.write(Path(args.out))
