@@ -17,11 +17,17 @@ STAMP := $(VENV)/.installed
 UV := $(BIN)/uv
 LATEST := .venv-latest
 PYTEST_ARGS ?=
-# Three workers on two cores: the wall-clock tests in two groups, each one after the other
-# on its own worker (tests/conftest.py), the rest beside them (they mostly wait on time).
+# The suite in two tiers: the parallel tier (every test but the wall-clock ones) on xdist
+# workers, then the wall-clock tier one test at a time with nothing else of the suite
+# beside it, so that the suite does not load the host whose timing its tests measure.
 XDIST := -n 3 --dist loadgroup
+WALLCLOCK := -p no:xdist -m wallclock
+# make flake-check: rounds of the wall-clock tier and stress-ng --cpu workers beside it.
+K ?= 10
+HOG ?= 2
 
-.PHONY: lock-upgrade run test check setup lock lint bench table1 live-deps test-latest clean
+.PHONY: lock-upgrade run test check setup lock lint bench table1 live-deps test-latest clean \
+    flake-check
 
 $(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock \
     examples/wsn-ugv-plugins-example/pyproject.toml
@@ -65,9 +71,14 @@ lint: $(STAMP)
 live-deps:
 	@bash .ci/install-live-deps
 
+# Both tiers run whatever the first gives, and the command fails if either did.
 test: $(STAMP) live-deps
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q $(XDIST) --durations=15 $(PYTEST_ARGS)
+	@rc=0; \
+	$(BIN)/pytest -q $(XDIST) --durations=15 -m "not wallclock" $(PYTEST_ARGS) || rc=$$?; \
+	echo "== the wall-clock tier, one test at a time =="; \
+	$(BIN)/pytest -q $(WALLCLOCK) --durations=15 $(PYTEST_ARGS) || rc=$$?; \
+	exit $$rc
 
 check: $(STAMP)
 	$(BIN)/ruff check .
@@ -84,7 +95,14 @@ test-latest: $(STAMP) live-deps
 	$(LATEST)/bin/python -m pip --version >/dev/null 2>&1 || \
 	    $(UV) pip install -q --python $(LATEST)/bin/python pip
 	$(BIN)/ruff check .
-	$(LATEST)/bin/pytest -q $(XDIST) --durations=15 $(PYTEST_ARGS)
+	@rc=0; \
+	$(LATEST)/bin/pytest -q $(XDIST) --durations=15 -m "not wallclock" $(PYTEST_ARGS) || rc=$$?; \
+	$(LATEST)/bin/pytest -q $(WALLCLOCK) --durations=15 $(PYTEST_ARGS) || rc=$$?; \
+	exit $$rc
+
+# Proof that the wall-clock tier does not cry wolf: K rounds with stress-ng beside it.
+flake-check: $(STAMP) live-deps
+	$(BIN)/python benchmarks/flake_check.py --rounds $(K) --hog $(HOG)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_report.py --out runs/bench

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import os
 from typing import Any
 
 import pytest
@@ -19,22 +19,20 @@ settings.register_profile("wsn-ugv", deadline=None, derandomize=True, print_blob
 settings.load_profile("wsn-ugv")
 
 
-# Wall-clock tests of whole deployments (compose, process faults): a second group beside
-# the proxy, transport and demo tests, so that `make test` fits its time on two cores.
-FAULT_MODULES = frozenset({"test_compose.py", "test_demo_faults.py", "test_restart_attack.py"})
-
-
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under ``pytest -n 3 --dist loadgroup`` (make test): the wall-clock tests run in two
-    groups, each one after the other on its own worker (every such test measures the host
-    beside itself, so what the other group does is host noise it sees and allows for); the
-    tests reading the shared Table 1 run share one worker, so that the run is made once."""
+    """Under ``pytest -n 3 --dist loadgroup`` (the parallel tier of make test): the tests
+    reading the shared Table 1 run share one worker, so that the run is made once. The
+    wall-clock tests never run beside others: `make test` runs them after the parallel
+    tier, one at a time (``-p no:xdist -m wallclock``); a wall-clock test collected on an
+    xdist worker is refused rather than run beside the rest of the suite."""
+    on_worker = "PYTEST_XDIST_WORKER" in os.environ
     for item in items:
         if item.get_closest_marker("wallclock"):
-            group = ("wallclock-faults" if Path(item.path).name in FAULT_MODULES
-                     else "wallclock")
-            item.add_marker(pytest.mark.xdist_group(group))
+            if on_worker:
+                item.add_marker(pytest.mark.skip(
+                    reason="a wall-clock test runs alone: pytest -p no:xdist -m wallclock "
+                           "(make test runs that tier after the parallel one)"))
         elif "table1_runs" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("table1"))
 
