@@ -25,6 +25,7 @@ WALLCLOCK := -p no:xdist -m wallclock
 # make flake-check: rounds of the wall-clock tier and stress-ng --cpu workers beside it.
 K ?= 10
 HOG ?= 2
+NETNS ?=
 
 .PHONY: lock-upgrade run test check setup lock lint bench table1 live-deps test-latest clean \
     flake-check
@@ -102,7 +103,8 @@ test-latest: $(STAMP) live-deps
 
 # Proof that the wall-clock tier does not cry wolf: K rounds with stress-ng beside it.
 flake-check: $(STAMP) live-deps
-	$(BIN)/python benchmarks/flake_check.py --rounds $(K) --hog $(HOG)
+	$(BIN)/python benchmarks/flake_check.py --rounds $(K) --hog $(HOG) \
+	    $(if $(NETNS),--netns $(NETNS))
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_report.py --out runs/bench

@@ -8,6 +8,10 @@ build or browser start, and what they add to the tier is not timing). Prints the
 failures per test and writes them to ``runs/flake/flake.json``; exits 1 on any failure.
 
     make flake-check K=10 HOG=2     # or: python benchmarks/flake_check.py --rounds 10
+
+``--netns NAME`` (root) runs the tier in a network namespace of its own, made with its
+loopback up and removed at the end: its fixed test ports are then apart from anything
+else on the machine (e.g. another checkout's `make test` at the same time).
 """
 
 from __future__ import annotations
@@ -48,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hog", type=int, default=2,
                    help="stress-ng --cpu workers beside the tier (default 2; 0: none)")
     p.add_argument("--out", default="runs/flake", help="folder of flake.json")
+    p.add_argument("--netns", default=None, metavar="NAME",
+                   help="run the tier in this network namespace (made if missing; root)")
     p.add_argument("pytest_args", nargs="*", help="more pytest arguments (after --)")
     args = p.parse_args(argv)
     if args.rounds < 1 or args.hog < 0:
@@ -57,6 +63,18 @@ def main(argv: list[str] | None = None) -> int:
                 "or --hog 0 to run without a hog")
     out = ROOT / args.out
     out.mkdir(parents=True, exist_ok=True)
+    prefix: list[str] = []
+    made_ns = False
+    if args.netns:
+        if shutil.which("ip") is None or os.geteuid() != 0:
+            p.error("--netns needs root and iproute2's `ip`")
+        have = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        if args.netns not in have.split():
+            subprocess.run(["ip", "netns", "add", args.netns], check=True)
+            made_ns = True
+        subprocess.run(["ip", "netns", "exec", args.netns, "ip", "link", "set", "lo", "up"],
+                       check=True)
+        prefix = ["ip", "netns", "exec", args.netns]
     hog = None
     if args.hog:
         hog = subprocess.Popen(["stress-ng", "--cpu", str(args.hog), "--quiet"],
@@ -66,8 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for r in range(1, args.rounds + 1):
             junit = out / f"round{r}.xml"
-            cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:xdist", "-m", "wallclock",
-                   f"--junitxml={junit}", "-p", "no:cacheprovider", *args.pytest_args]
+            cmd = [*prefix, sys.executable, "-m", "pytest", "-q", "-p", "no:xdist", "-m",
+                   "wallclock", f"--junitxml={junit}", "-p", "no:cacheprovider",
+                   *args.pytest_args]
             if r > 1:
                 cmd += [f"--ignore={t}" for t in ONCE]
             t0 = time.monotonic()
@@ -91,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
         if hog is not None:
             os.killpg(hog.pid, signal.SIGTERM)
             hog.wait()
+        if made_ns:
+            subprocess.run(["ip", "netns", "delete", args.netns], check=False)
     per_test = Counter(f for r in rounds for f in r["failed"])
     with (out / "flake.json").open("w") as f:
         json.dump({"rounds": rounds, "hog_cpus": args.hog,
