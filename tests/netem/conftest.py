@@ -1,4 +1,5 @@
-"""Helpers to run the netem proxy as a subprocess on loopback."""
+"""Helpers to run the netem proxy as a subprocess on loopback, and the seeded model's
+fates that its trace must hold datagram by datagram."""
 
 import json
 import os
@@ -9,9 +10,41 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from common.link_params import LinkParams
+from netem.link import link_from_params
+from netem.shell.service import MAX_AUTO_ADVANCE_NS, STREAMS
+
 ROOT = Path(__file__).resolve().parents[2]
+
+#: Gross guard on a median of the wall clock's part of a delay (a proxy's added error, a
+#: probe's measured delay less the drawn one), in ns: far beyond what the product reaches
+#: on a loaded 2-core host (the selftest's proxy section measures it, beside stress-ng too),
+#: so it fails only on a gross fault: a loop that sleeps, a release that waits for
+#: something else. The quality itself is the timing report's (wsn-ugv selftest).
+GROSS_MEDIAN_NS = 2_000_000
+#: How early a datagram may leave: the learnt timer advance, clipped by the service.
+EARLY_NS = MAX_AUTO_ADVANCE_NS
+
+
+def model_fates(n, *, seed, direction="sc", eta=0.0, phi=0.0, loss=0.0):
+    """What the seeded link decides for datagrams 0..n-1 of ``direction``: (dropped, delay
+    ns with -1 where dropped). Datagram k uses the k-th uniforms of each stream whatever
+    came before it (netem.link.Link), so this is the proxy's decision for its k-th arrival
+    however the host scheduled the run, and the same on every run."""
+    link = link_from_params(LinkParams(eta=eta, phi=phi, loss=loss), direction, seed,
+                            STREAMS.get(direction, 0))
+    dropped = np.zeros(n, dtype=bool)
+    delay = np.full(n, -1, dtype=np.int64)
+    for k in range(n):
+        rec = link.receive_datagram(b"", 0)
+        assert rec.seq == k
+        dropped[k] = rec.dropped
+        if not rec.dropped:
+            delay[k] = rec.delay_ns
+    return dropped, delay
 
 
 class ProxyProc:
