@@ -20,11 +20,16 @@ from netem.shell.service import MAX_AUTO_ADVANCE_NS, STREAMS
 ROOT = Path(__file__).resolve().parents[2]
 
 #: Gross guard on a median of the wall clock's part of a delay (a proxy's added error, a
-#: probe's measured delay less the drawn one), in ns: far beyond what the product reaches
-#: on a loaded 2-core host (the selftest's proxy section measures it, beside stress-ng too),
-#: so it fails only on a gross fault: a loop that sleeps, a release that waits for
-#: something else. The quality itself is the timing report's (wsn-ugv selftest).
-GROSS_MEDIAN_NS = 2_000_000
+#: probe's measured delay less the drawn one), in ns: more than ten times what the product
+#: reaches beside stress-ng --cpu 2 on this 2-core host, also where it gets no SCHED_FIFO
+#: (a user without CAP_SYS_NICE; the timer's wake-ups then wait behind the load), so it
+#: fails only on a gross fault: a loop that sleeps, a release that waits for something
+#: else. The quality itself is the timing report's (wsn-ugv selftest, section proxy).
+GROSS_MEDIAN_NS = 25_000_000
+#: The share of releases that must have come from the release spin: the spin is in use at
+#: all (without SCHED_FIFO under load most wake-ups come too late to spin; the share itself
+#: is the timing report's).
+MIN_SPUN_SHARE = 0.01
 #: How early a datagram may leave: the learnt timer advance, clipped by the service.
 EARLY_NS = MAX_AUTO_ADVANCE_NS
 

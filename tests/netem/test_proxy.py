@@ -23,7 +23,7 @@ from netem.shell.service import RATE_BUCKET_S
 from netem.shell.trace import TRACE_HEADER
 from wsn_io.sockets import enable_timestamps, kernel_time_ns, realtime_offset_ns
 
-from .conftest import EARLY_NS, GROSS_MEDIAN_NS, ROOT, model_fates, run_ctl
+from .conftest import EARLY_NS, GROSS_MEDIAN_NS, MIN_SPUN_SHARE, ROOT, model_fates, run_ctl
 
 # The link of section 2.1; with seed 1 the 2000 sampled delays give KS p = 0.97 against
 # eq. (2) (the seed's draws, the same on every run and host).
@@ -127,7 +127,7 @@ def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
     # Gross guards only: centred by the learnt advance, released from the spin.
     assert abs(e["p50"]) * 1e3 < GROSS_MEDIAN_NS
     assert np.median(measured - delay) < GROSS_MEDIAN_NS
-    assert st["release_spin_us"] > 0 and st["spun"] >= 0.05 * len(sent), st["spun"]
+    assert st["release_spin_us"] > 0 and st["spun"] >= MIN_SPUN_SHARE * len(sent), st["spun"]
 
 
 @pytest.mark.wallclock

@@ -23,14 +23,15 @@ from netem.shell.trace import TRACE_HEADER
 from tests.ports import mesh_ports
 from wsn_io.transport import ZenohSettings, ZenohTransport
 
-from .conftest import EARLY_NS, GROSS_MEDIAN_NS, ROOT, model_fates
+from .conftest import EARLY_NS, GROSS_MEDIAN_NS, MIN_SPUN_SHARE, ROOT, model_fates
 
 ETA, PHI, SEED = 0.02, 0.01, 1
 LOSS = {"sc": 0.1, "ca": 0.3}
 N, RATE_HZ = 400, 200.0
 #: Gross guard on the median of what a receiver sees beyond the drawn delay (two Zenoh hops
-#: through this test process's sessions, at the normal policy, and the relay's error): far
-#: beyond it under load (the selftest's relay section measures it).
+#: through this test process's sessions, at the normal policy, and the relay's error): more
+#: than ten times what it reaches beside stress-ng --cpu 2, with or without SCHED_FIFO for
+#: the relay (the selftest's relay section measures it).
 GROSS_HOPS_S = 0.05
 
 
@@ -248,7 +249,7 @@ def test_relay_delay_loss_trace_stats(tmp_path):
     print("added error us", e, "host", st["host"]["timer_wake_us"], "spun", st["spun"])
     # Gross guards: centred by the learnt advance; the release spin used at all.
     assert abs(e["p50"]) * 1e3 < GROSS_MEDIAN_NS
-    assert st["release_spin_us"] > 0 and st["spun"] >= 0.05 * e["n"], (st["spun"], e["n"])
+    assert st["release_spin_us"] > 0 and st["spun"] >= MIN_SPUN_SHARE * e["n"], (st["spun"], e["n"])
 
 
 @pytest.mark.wallclock
