@@ -212,6 +212,15 @@ def test_live_reconfiguration_control_and_shutdown(netem_proxy, tmp_path):
     s = request(ctl_addr, {"cmd": "stats"})["stats"]["links"]["sc"]
     assert s["oversize"] == 2 and s["received"] == 503
 
+    # Sparse arrivals, 50 ms apart through 5 ms: each release waits for its own timer, not
+    # for the next arrival's read (a timer armed late hides behind a dense stream).
+    assert request(ctl_addr, {"cmd": "set", "eta": 0.005})["ok"]
+    sock.setblocking(False)
+    sparse = run_probe(sock, pp.addr(), n=10, rate_hz=20, linger_s=0.3)
+    assert sparse.lost == 0
+    assert sparse.delays_s.min() >= 0.005 - early_s
+    assert np.median(sparse.delays_s) - 0.005 < GROSS_MEDIAN_NS / 1e9
+
     # Pending datagrams at shutdown: SIGINT exits 0 at once and traces them as unsent.
     assert request(ctl_addr, {"cmd": "set", "eta": 30})["ok"]
     for i in range(5):
@@ -222,11 +231,11 @@ def test_live_reconfiguration_control_and_shutdown(netem_proxy, tmp_path):
     assert time.monotonic() - t0 < 10
     sock.close()
     header, rows = _read_trace(trace)
-    assert header == TRACE_HEADER and len(rows) == 508
+    assert header == TRACE_HEADER and len(rows) == 518
     pending = [r for r in rows if r["t_out_ns"] == "" and r["dropped"] == "0"]
     assert len(pending) == 5 and all(r["delay_ns"] == "30000000000" for r in pending)
     st = json.loads(stats.read_text())
-    assert st["pending_at_exit"] == 5 and st["links"]["sc"]["received"] == 508
+    assert st["pending_at_exit"] == 5 and st["links"]["sc"]["received"] == 518
     assert st["links"]["sc"]["oversize"] == 2
 
 
