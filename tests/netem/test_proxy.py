@@ -25,8 +25,8 @@ from wsn_io.sockets import enable_timestamps, kernel_time_ns, realtime_offset_ns
 
 from .conftest import EARLY_NS, GROSS_MEDIAN_NS, MIN_SPUN_SHARE, ROOT, model_fates, run_ctl
 
-# The link of section 2.1; with seed 1 the 2000 sampled delays give KS p = 0.97 against
-# eq. (2) (the seed's draws, the same on every run and host).
+# The link of section 2.1; with seed 1 the delays drawn for the datagrams of 2000 it keeps
+# give KS p = 0.97 against eq. (2) (the seed's draws, the same on every run and host).
 ETA, PHI, LOSS, SEED = 0.02, 0.01, 0.1, 1
 N_FIDELITY, RATE_FIDELITY = 2000, 500
 
