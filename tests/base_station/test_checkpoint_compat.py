@@ -6,23 +6,37 @@ The file is the shell's (format version 2, sealed with the checkpoint MAC) of a 
 scenario-e station mid-run; beside it, the configuration it was made with, the measurements
 delivered after it with the control datagrams the restored station answered to each, and the
 digest of the state at the end.
+
+The answers carry floats, whose last bits depend on the numerical environment (tests/
+goldens.py). The recording records none (it was written before environments were
+recorded), so it is compared by the fields of each datagram, within the tolerance. Beside
+it, ``witnesses``: what the writer's code (the commit that added the file, run by
+``make_base_checkpoint_v2.py --witness``) answered from the same checkpoint in other
+environments, with each environment and the end state; in a witness's environment the
+answers and the end state are compared bit for bit, elsewhere field by field.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
+from typing import Any
 
 import msgpack
+import numpy as np
 import pytest
 
 from base_station.shell import station_from_checkpoint
-from common.auth import checkpoint_key, open_file
+from common.auth import checkpoint_key, direction_key, open_file, seal, verify
 from common.config import resolve_scenario
 from common.system import build_system
+from common.wire import ControlPacket, WireError, decode, encode
+from tests.goldens import Golden, drift, fields_of, here
 
 DATA = Path(__file__).resolve().parents[1] / "data"
+SIDE = "tests/data/base_checkpoint_v2.json"
 
 
 @pytest.fixture(scope="module")
@@ -41,9 +55,69 @@ def _restore(written):
     return station
 
 
+def _replay(written) -> tuple[list[list[bytes]], bytes]:
+    """The restored station's answers to the recorded measurements, and its end state."""
+    station = _restore(written)
+    assert station.committed is not None
+    answers = [station.receive_datagram(bytes.fromhex(data), t)
+               for t, data, _ in written[0]["after"]]
+    return answers, station.snapshot()
+
+
+def _opener(side: dict):
+    """A control datagram's fields: its MAC checked, then the wire codec's decode."""
+    key = direction_key(bytes.fromhex(side["key"]), "ctrl")
+    return lambda data: decode(verify(key, data))
+
+
+def _state(snapshot: bytes) -> Any:
+    """A station's state (base_station.checkpoint's msgpack) as plain values: its arrays
+    ([shape, little-endian float64 bytes]) as nested lists of floats, the wire messages it
+    holds as their decoded fields, so that each float can be compared within a tolerance."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if (isinstance(v, list) and len(v) == 2 and isinstance(v[0], list)
+                and all(type(n) is int for n in v[0]) and isinstance(v[1], bytes)
+                and len(v[1]) == 8 * math.prod(v[0])):
+            return np.frombuffer(v[1], "<f8").reshape(v[0]).tolist()
+        if isinstance(v, list):
+            return [plain(x) for x in v]
+        if isinstance(v, bytes):
+            try:
+                return fields_of(decode(v))
+            except WireError:
+                return v
+        return v
+
+    return plain(msgpack.unpackb(snapshot, raw=False, strict_map_key=False))
+
+
+def _differences(golden: Golden, answers: list[list[bytes]], want: list[list[str]],
+                 open_: Any) -> list[str]:
+    out = [] if len(answers) == len(want) else [f"{len(answers)} answers != {len(want)}"]
+    for i, (got, w) in enumerate(zip(answers, want, strict=False)):
+        out += golden.datagram_differences(got, [bytes.fromhex(x) for x in w], open_,
+                                           f"measurement {i} after the checkpoint")
+    return out
+
+
+def _end_differences(golden: Golden, end: bytes, sha256: str, snapshot_hex: str | None
+                     ) -> list[str]:
+    """The end state against a golden's: its digest in the golden's environment, field by
+    field elsewhere (where the golden holds the snapshot itself)."""
+    if golden.exact:
+        return ([] if hashlib.sha256(end).hexdigest() == sha256
+                else ["the end state's digest differs"])
+    if snapshot_hex is None:
+        return []
+    return golden.differences(_state(end), _state(bytes.fromhex(snapshot_hex)), "end state")
+
+
 def test_an_old_checkpoint_snapshots_back_to_the_same_bytes(written):
     # Every field restored and written again as it was: a field the restore forgets or
-    # reads into the wrong place comes back different.
+    # reads into the wrong place comes back different. No arithmetic: exact anywhere.
     side, _, raw = written
     inner = msgpack.unpackb(open_file(checkpoint_key(bytes.fromhex(side["key"])), raw),
                             raw=False)["station"]
@@ -52,11 +126,68 @@ def test_an_old_checkpoint_snapshots_back_to_the_same_bytes(written):
 
 def test_an_old_checkpoint_answers_what_it_answered_then(written):
     # The restored station gets the measurements the old one got after the checkpoint and
-    # sends the same control datagrams, byte for byte, and ends in the same state.
+    # sends the same control datagrams and ends in the same state: bit for bit in the
+    # environment of the recording or of a witness, field by field within the tolerance
+    # elsewhere (tests/goldens.py).
     side = written[0]
-    station = _restore(written)
-    assert len(side["after"]) >= 10 and station.committed is not None
-    for i, (t, data, want) in enumerate(side["after"]):
-        got = station.receive_datagram(bytes.fromhex(data), t)
-        assert [g.hex() for g in got] == want, f"measurement {i} after the checkpoint"
-    assert hashlib.sha256(station.snapshot()).hexdigest() == side["end_snapshot_sha256"]
+    assert len(side["after"]) >= 10
+    answers, end = _replay(written)
+    open_ = _opener(side)
+    recording = Golden(SIDE, side.get("environment"))
+    print(f"the recording: {recording.describe()}")
+    diff = _differences(recording, answers, [w for _, _, w in side["after"]], open_)
+    diff += _end_differences(recording, end, side["end_snapshot_sha256"],
+                             side.get("end_snapshot"))
+    if not recording.exact and "end_snapshot" not in side:
+        print("the recording holds only the end state's digest, which has no tolerance: "
+              "the end state is compared with the witnesses'")
+    assert side.get("witnesses"), "no witness: the end state would go unchecked"
+    for n, w in enumerate(side["witnesses"]):
+        witness = Golden(f"{SIDE} witness {n} ({w['code'][:12]})", w["environment"])
+        print(f"witness {n}: {witness.describe()}")
+        diff += [f"witness {n}: {d}" for d in _differences(witness, answers, w["answers"], open_)]
+        diff += [f"witness {n}: {d}" for d in _end_differences(
+            witness, end, w["end_snapshot_sha256"], w["end_snapshot"])]
+    assert not diff, "\n".join(diff[:20])
+
+
+def test_the_witnesses_are_the_writers_code_and_agree_with_the_recording(written):
+    # A witness is only as good as its provenance: the code of the commit that added the
+    # checkpoint, its end state the one its digest names, and its answers the recording's
+    # within the tolerance (the recording was made by the same code on another CPU).
+    side = written[0]
+    recording = Golden(SIDE, side.get("environment"))
+    for w in side["witnesses"]:
+        assert hashlib.sha256(bytes.fromhex(w["end_snapshot"])).hexdigest() == \
+            w["end_snapshot_sha256"]
+        answers = [[bytes.fromhex(a) for a in ans] for ans in w["answers"]]
+        assert not _differences(Golden(SIDE, None), answers,
+                                [x for _, _, x in side["after"]], _opener(side))
+        assert not recording.exact or w["environment"] != side.get("environment")
+
+
+def test_a_moved_answer_fails_outside_the_environment_and_a_last_bit_only_inside(written):
+    # The tolerance is the stated one and no looser: a control voltage moved by 1e-6
+    # relative (what a changed gain does, at the least) fails anywhere; one moved in its
+    # last bit passes only where the comparison is not exact.
+    side = written[0]
+    open_ = _opener(side)
+    key = direction_key(bytes.fromhex(side["key"]), "ctrl")
+    want = next(bytes.fromhex(w[0]) for _, _, w in side["after"] if w)
+    msg = open_(want)
+
+    def moved(to) -> bytes:
+        u = ((to(msg.u[0][0]), msg.u[0][1]), *msg.u[1:])
+        return seal(key, encode(ControlPacket(msg.robot, msg.seq, msg.k, msg.t_ns, u, msg.N,
+                                              msg.epoch, msg.sensor_epoch)))
+
+    nudged, far = moved(lambda x: math.nextafter(x, math.inf)), moved(lambda x: x * (1 + 1e-6))
+    assert nudged != want and far != want
+    unknown, this_one = Golden(SIDE, None), Golden(SIDE, here())
+    assert not unknown.datagram_differences([nudged], [want], open_)
+    assert unknown.datagram_differences([far], [want], open_)
+    assert unknown.datagram_differences([], [want], open_)
+    # Here as the writer's environment: exact, when the venv is the lock's.
+    assert this_one.exact == (drift() == {})
+    if this_one.exact:
+        assert this_one.datagram_differences([nudged], [want], open_)
