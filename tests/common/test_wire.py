@@ -321,6 +321,8 @@ def test_nested_header_bombs_cost_little_time_and_memory():
     for data in datagrams * 20:
         assert len(data) <= MAX_DATAGRAM
         _reason(data)
+    # A gross guard (over 30x above a loaded host); the bound that matters, that no
+    # container is materialised, is the memory's below.
     assert time.perf_counter() - t0 < 0.5
     tracemalloc.start()
     try:
@@ -342,7 +344,10 @@ def test_garbage_flood_is_cheap():
     t0 = time.perf_counter()
     for i, data in enumerate(junk):
         assert dec.decode(data, now_ns=i * 1000) is None
-    assert time.perf_counter() - t0 < 2.0
+    # A gross guard, over 10x above a loaded 2-core host (0.3 s): a decoder that sleeps or
+    # goes quadratic per datagram. That each rejection costs no log line is
+    # test_decoder_logs_at_most_once_per_reason_per_second's.
+    assert time.perf_counter() - t0 < 5.0
     assert dec.total_rejected == 10_000 and dec.accepted == 0
 
 

@@ -6,6 +6,7 @@ import argparse
 import math
 import socket
 import statistics
+import sys
 import threading
 import time
 from pathlib import Path
@@ -373,11 +374,26 @@ def test_bad_packet_direction_is_counted_not_fatal(tmp_path):
 # ------------------------------------------------------------------------ the caller's side
 
 
-def test_off_logs_nothing_and_costs_nothing():
+def test_off_logs_nothing_and_costs_nothing(monkeypatch):
+    # --rerun off: no thread, no Rerun, and every log call returns before it enqueues
+    # anything (no _put, nothing queued or counted). Rerun is a tripwire here: any use of it
+    # (an import inside log, a recording opened) is seen. What a call costs is measured by
+    # benchmarks/bench_viz.py (mode off, the baseline of its save mode).
+    touched: list[str] = []
+
+    class Tripwire:
+        def __getattr__(self, name: str) -> None:
+            touched.append(name)
+            raise AssertionError(f"--rerun off touched rerun.{name}")
+
+    monkeypatch.setitem(sys.modules, "rerun", Tripwire())
+    puts = []
+    monkeypatch.setattr(viz.RerunSink, "_put", lambda self, item: puts.append(item))
     before = threading.active_count()
     s = viz.RerunSink(viz.parse_rerun(None), "sensor", "rid")
     assert not s.enabled and s._rec is None and s._thread is None
     assert threading.active_count() == before
+    stats0 = dict(s.stats)
     t0 = time.monotonic_ns()
     costs = []
     for i in range(5000):
@@ -387,12 +403,17 @@ def test_off_logs_nothing_and_costs_nothing():
         s.log(SampleTaken(i, t0, (0.0, 0.0), True, None))
         s.log(step_event(i, t0, (0, 0), (0, 0), 0.0, (0, 0, 0), True, 1))
         s.log(packet_event(t0, "sc", "sent", i))
+        s.log(packet_event(t0, "sc", "dropped", i))
         s.log(RoundTrip(t0, i, 1))
-    assert statistics.median(costs) < 5_000  # ns; a call that returns at once
-    assert s.stats["enqueued"] == s.stats["logged"] == 0
+        s.log_refused(t0, {"bad_mac": i})
+    assert puts == [] and touched == [] and len(s._q) == 0
+    assert s.stats == stats0 and all(not v for v in stats0.values()), s.stats
+    # A gross guard only, 10x and more above a loaded host's median (a few us): it catches
+    # an off path that does the work of an on one (formats a record, imports Rerun per call).
+    assert statistics.median(costs) < 100_000, statistics.median(costs)  # ns
     s.close()
     s.close()
-    assert threading.active_count() == before
+    assert threading.active_count() == before and touched == []
 
 
 def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
@@ -406,9 +427,11 @@ def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
     for i in range(1000):
         s.log(slot_event(*slot_row(i, t0)))
     elapsed = time.perf_counter() - start
+    # Gross guards: a put that waited for the thread would wait its 60 s; 1000 calls take a
+    # few ms even on a loaded host, and one call's worst is a preemption, well under 1 s.
     assert elapsed < 0.5
     assert s.stats["enqueued"] == 10 and s.stats["dropped_queue_full"] == 990
-    assert s.stats["max_enqueue_ns"] < 50_000_000
+    assert s.stats["max_enqueue_ns"] < 1_000_000_000
     s.close()  # wakes the thread, which logs the 10 queued items
     assert s.stats["logged"] == 10
     assert viz.read_rrd(f)["world/true"]["times"]["slot"] == list(range(10))

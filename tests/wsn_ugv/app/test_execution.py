@@ -68,6 +68,10 @@ def test_an_unreachable_scheduler_is_a_clear_error_at_once(address, words, capsy
     """No retry until a time-out for an address that cannot work: the error in well under
     the connect time-out (10 s), from table1 and report alike, exit 1."""
     address = address.format(free=free_ports(1)[0])
+    # Dask's import (seconds on a loaded host) is not the wait this test is about: a retry
+    # until the connect time-out, twice (table1 and report) if it happened.
+    import distributed  # noqa: F401
+
     t0 = time.monotonic()
     rc = main(["table1", "--runs", "1", "--scenarios", "e", "--quiet", "--scheduler", address])
     assert main(["report", "--runs", "1", "--scenarios", "e", "--quiet", "--out",
