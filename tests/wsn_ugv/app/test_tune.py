@@ -79,16 +79,34 @@ def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
     assert len(tune.study_points(study, 1.0)) == 20
 
 
+@pytest.fixture
+def default_sigint():
+    """Python's own SIGINT handler (KeyboardInterrupt) for the test's duration, whatever
+    disposition pytest inherited; the previous one back after."""
+    import signal
+
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
 @pytest.mark.parametrize("write", ["create_new_trial", "set_trial_state_values"])
-def test_a_ctrl_c_inside_a_storage_write_leaves_no_trial_running(tmp_path, monkeypatch, write):
+def test_a_ctrl_c_inside_a_storage_write_leaves_no_trial_running(tmp_path, monkeypatch, write,
+                                                                  default_sigint):
     """The window the process-group test found by chance: a SIGINT that lands inside
     optuna's ask() once the trial is in the storage but not yet in our hands, or inside a
     tell() once the state is written. It is held to the end of the write, then the
-    trials of the batch not told are failed: none stays RUNNING, and the study resumes."""
+    trials of the batch not told are failed: none stays RUNNING, and the study resumes.
+
+    The SIGINT is this process's own, so it must get Python's handler (KeyboardInterrupt),
+    the one a terminal's process has: a pytest started with SIGINT ignored (``cmd &`` in a
+    script, some CI runners) inherits SIG_IGN, and Python then installs no handler."""
     import os
     import signal
 
     import optuna
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     from optuna.storages._cached_storage import _CachedStorage  # what ask() and tell() call
 
     storage = f"sqlite:///{tmp_path}/t.db"
