@@ -372,6 +372,25 @@ def _loop(
         return len(study.get_trials(deepcopy=False,
                                     states=(TrialState.COMPLETE, TrialState.PRUNED)))
 
+    with _sigint_remembered() as ctrl_c:
+        _batches(study, space, keys, trials, batch, evaluator, min_completion, progress,
+                 finished, ctrl_c)
+
+
+def _batches(
+    study: Any,  # noqa: ANN401 - an optuna Study
+    space: list[Param],
+    keys: list[str],
+    trials: int,
+    batch: int,
+    evaluator: Callable[[list[dict[str, Any]]], list[dict[str, Any]]],
+    min_completion: float,
+    progress: Callable[[int], None] | None,
+    finished: Callable[[], int],
+    ctrl_c: _sigint_remembered,
+) -> None:
+    from optuna.trial import TrialState
+
     failed = 0
     # Candidates whose figures cannot be had (e.g. a summary figure that does not exist)
     # fail; as many failures as trials asked end the study rather than loop.
@@ -379,6 +398,7 @@ def _loop(
         pending: list[Any] = []
         told: set[int] = set()
         try:
+            ctrl_c.check()
             for _ in range(min(batch, left)):
                 # A Ctrl-C inside ask() would leave its trial RUNNING in the storage with
                 # nobody to tell it: it is held until the trial is ours to fail.
@@ -386,6 +406,7 @@ def _loop(
                     pending.append(study.ask())
             cands = [{p.key: p.suggest(t) for p in space} for t in pending]
             figs = evaluator(cands)
+            ctrl_c.check()
             for t, f in zip(pending, figs, strict=True):
                 vals = [f.get(k) for k in keys]
                 comp = f.get("completed")
@@ -410,9 +431,47 @@ def _loop(
             progress(finished())
 
 
+class _sigint_remembered:  # noqa: N801 - used as a context manager, like contextlib's
+    """Python's Ctrl-C, remembered for the block: SIGINT raises KeyboardInterrupt as
+    Python's handler does, and is recorded, so that :meth:`check` raises it again at the
+    loop's next step. Python raises it in whatever the main thread runs, and one raised
+    inside a weakref callback or a finalizer (SQLAlchemy's ``_collection_gced``, run by the
+    garbage collector inside an optuna call) is printed as "Exception ignored" and lost: the
+    study went on to its end. A no-op outside the main thread, or where SIGINT is not
+    Python's handler (ignored, as in a shell's background job, or the caller's own)."""
+
+    def __enter__(self) -> _sigint_remembered:
+        import signal
+        import threading
+
+        self.got = False
+        self._old: Any = None
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            def remember(signum: int, frame: Any) -> None:  # noqa: ANN401
+                self.got = True
+                signal.default_int_handler(signum, frame)
+
+            remember.raises_keyboard_interrupt = True  # type: ignore[attr-defined]
+            self._old = signal.signal(signal.SIGINT, remember)
+        return self
+
+    def check(self) -> None:
+        """Raise the Ctrl-C that came, if one did (whether or not it was lost)."""
+        if self.got:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
 class _sigint_deferred:  # noqa: N801 - used as a context manager, like contextlib's
-    """Hold a SIGINT (Ctrl-C) that arrives inside the block until its end, then raise it
-    there: a storage write is never cut in half. A no-op outside the main thread."""
+    """Hold a SIGINT (Ctrl-C) that arrives inside the block until its end, then hand it to
+    the handler it came for (Python's, or :class:`_sigint_remembered`'s): a storage write is
+    never cut in half. A no-op outside the main thread or where SIGINT is not one of those."""
 
     def __enter__(self) -> None:
         import signal
@@ -420,8 +479,10 @@ class _sigint_deferred:  # noqa: N801 - used as a context manager, like contextl
 
         self._got = False
         self._old: Any = None
+        current = signal.getsignal(signal.SIGINT)
         if (threading.current_thread() is threading.main_thread()
-                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+                and (current is signal.default_int_handler
+                     or getattr(current, "raises_keyboard_interrupt", False))):
             def hold(signum: int, frame: Any) -> None:  # noqa: ANN401
                 self._got = True
 
@@ -433,7 +494,7 @@ class _sigint_deferred:  # noqa: N801 - used as a context manager, like contextl
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
             if self._got and exc[0] is None:
-                raise KeyboardInterrupt
+                self._old(signal.SIGINT, None)  # raises KeyboardInterrupt
 
 
 def study_points(study: Any, min_completion: float) -> list[dict[str, Any]]:  # noqa: ANN401

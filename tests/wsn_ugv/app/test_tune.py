@@ -4,6 +4,8 @@ takes a second process, the --best preset is a config that runs, and bad input i
 from __future__ import annotations
 
 import multiprocessing
+import os
+import tempfile
 import tomllib
 from pathlib import Path
 
@@ -18,6 +20,18 @@ OBJS = [tune.Objective("f1"), tune.Objective("f2")]
 SPACE = [tune.Param("x", 0.0, 1.0), tune.Param("y", 0.0, 1.0)]
 
 
+@pytest.fixture
+def db(tmp_path):
+    """A SQLite URL for a study, in a tmpfs folder where there is one (/dev/shm): the same
+    SQLite, without a disk's fsync per commit (seconds per test on a busy disk)."""
+    shm = Path("/dev/shm")
+    if not (shm.is_dir() and os.access(shm, os.W_OK)):
+        yield f"sqlite:///{tmp_path}/t.db"
+        return
+    with tempfile.TemporaryDirectory(dir=shm, prefix="wsn-ugv-tune-") as d:
+        yield f"sqlite:///{d}/t.db"
+
+
 def toy(cands):
     """ZDT1-like: f1 = x, f2 = 1 - sqrt(x) + 2 y; the front is y = 0, f2 = 1 - sqrt(f1)."""
     return [{"f1": c["x"], "f2": 1.0 - np.sqrt(c["x"]) + 2.0 * c["y"], "completed": 1.0}
@@ -30,8 +44,10 @@ def _study(storage, trials, name="toy", evaluator=toy, sampler="nsga2", batch=4)
 
 
 @pytest.mark.parametrize("sampler", ["nsga2", "tpe"])
-def test_a_small_budget_finds_the_known_front(tmp_path, sampler):
-    study = _study(f"sqlite:///{tmp_path}/t.db", 80, sampler=sampler)
+def test_a_small_budget_finds_the_known_front(sampler):
+    # The sampler's search, in optuna's in-memory storage (the same trials as in a SQLite
+    # file, 100x cheaper); the storage's own part is the resume, join and Ctrl-C tests'.
+    study = _study(None, 80, sampler=sampler)
     pts = tune.study_points(study, 1.0)
     assert len(pts) == 80
     front = tune.pareto(pts, OBJS)
@@ -58,8 +74,8 @@ def test_pareto_and_best_point():
     assert [p["number"] for p in tune.pareto(pts, mx)] == [5, 0]
 
 
-def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
-    storage = f"sqlite:///{tmp_path}/t.db"
+def test_an_interrupted_study_resumes_where_it_stopped(db):
+    storage = db
     calls = []
 
     def stops(cands):
@@ -91,7 +107,7 @@ def default_sigint():
 
 
 @pytest.mark.parametrize("write", ["create_new_trial", "set_trial_state_values"])
-def test_a_ctrl_c_inside_a_storage_write_leaves_no_trial_running(tmp_path, monkeypatch, write,
+def test_a_ctrl_c_inside_a_storage_write_leaves_no_trial_running(db, monkeypatch, write,
                                                                   default_sigint):
     """The window the process-group test found by chance: a SIGINT that lands inside
     optuna's ask() once the trial is in the storage but not yet in our hands, or inside a
@@ -109,7 +125,7 @@ def test_a_ctrl_c_inside_a_storage_write_leaves_no_trial_running(tmp_path, monke
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     from optuna.storages._cached_storage import _CachedStorage  # what ask() and tell() call
 
-    storage = f"sqlite:///{tmp_path}/t.db"
+    storage = db
     calls = {"n": 0}
     real = getattr(_CachedStorage, write)
 
@@ -130,12 +146,52 @@ def test_a_ctrl_c_inside_a_storage_write_leaves_no_trial_running(tmp_path, monke
     assert len(tune.study_points(_study(storage, 20), 1.0)) == 20
 
 
+# The KeyboardInterrupt lost in the callback is reported as unraisable: that is the bug's
+# trace, expected here.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_ctrl_c_that_lands_in_a_garbage_collector_callback_still_stops_the_study(
+        db, default_sigint):
+    """Python raises a SIGINT's KeyboardInterrupt in whatever the main thread runs; inside a
+    weakref callback (SQLAlchemy's ``_collection_gced``: the process-group test's
+    "Exception ignored in") it is printed and lost. Here the SIGINT's handler runs inside
+    such a callback during the second batch: the study still stops at its next step, with
+    no trial left RUNNING."""
+    import gc
+    import signal
+    import weakref
+
+    import optuna
+
+    batches = []
+
+    def evaluator(cands):
+        batches.append(len(cands))
+        if len(batches) == 2:
+            class Held:
+                pass
+
+            def collected(_ref):  # what the garbage collector runs, where SIGINT landed
+                signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
+
+            held = Held()
+            ref = weakref.ref(held, collected)  # noqa: F841 - the callback needs it alive
+            del held
+            gc.collect()
+        return toy(cands)
+
+    with pytest.raises(KeyboardInterrupt):
+        _study(db, 40, evaluator=evaluator)
+    assert len(batches) == 2
+    states = [t.state.name for t in optuna.load_study(study_name="toy", storage=db).trials]
+    assert "RUNNING" not in states and states.count("COMPLETE") == 4, states
+
+
 def _join(storage: str) -> None:
     _study(storage, 24, batch=2)
 
 
-def test_a_second_process_joins_the_study(tmp_path):
-    storage = f"sqlite:///{tmp_path}/t.db"
+def test_a_second_process_joins_the_study(db):
+    storage = db
     tune.storage_for(storage)
     _study(storage, 2)  # the study exists before both join it
     ctx = multiprocessing.get_context("spawn")
@@ -151,14 +207,14 @@ def test_a_second_process_joins_the_study(tmp_path):
     assert 24 <= n <= 24 + 2
 
 
-def test_infeasible_candidates_are_off_the_front(tmp_path):
+def test_infeasible_candidates_are_off_the_front():
     def half(cands):
         out = toy(cands)
         for c, f in zip(cands, out, strict=True):
             f["completed"] = 0.5 if c["x"] < 0.5 else 1.0
         return out
 
-    study = _study(f"sqlite:///{tmp_path}/t.db", 24, evaluator=half)
+    study = _study(None, 24, evaluator=half)
     pts = tune.study_points(study, 1.0)
     assert any(not p["feasible"] for p in pts)
     front = tune.pareto([p for p in pts if p["feasible"]], OBJS)
@@ -194,9 +250,9 @@ def test_parse_param_and_space(tmp_path):
     (["--param", "estimator.params.set_scale=0.5:2"], ["set_scale", "tvdrkf"]),
     (["--space", "/nonexistent.toml"], ["--space", "nonexistent"]),
 ])
-def test_bad_input_is_a_clear_error_and_runs_nothing(argv, words, tmp_path, capsys):
+def test_bad_input_is_a_clear_error_and_runs_nothing(argv, words, tmp_path, db, capsys):
     out = tmp_path / "o"
-    rc = main(["tune", "--out", str(out), "--storage", f"sqlite:///{tmp_path}/t.db",
+    rc = main(["tune", "--out", str(out), "--storage", db,
                "--quiet", "--trials", "1", *argv])
     assert rc == 2
     err = capsys.readouterr().err
@@ -205,13 +261,13 @@ def test_bad_input_is_a_clear_error_and_runs_nothing(argv, words, tmp_path, caps
     assert not out.exists()
 
 
-def test_tune_end_to_end_and_best_is_a_config_that_runs(tmp_path, capsys):
+def test_tune_end_to_end_and_best_is_a_config_that_runs(tmp_path, db, capsys):
     """Two real candidates on one seed: the outputs, and the --best preset loaded back
     with --config gives the trial's configuration."""
     out = tmp_path / "o"
     argv = ["tune", "--scenario", "e", "--param", "trigger.delta_s=0.02:0.2:log",
             "--param", "estimator.kind=silent_kf", "--trials", "2", "--seeds", "1",
-            "--batch", "2", "--jobs", "2", "--storage", f"sqlite:///{tmp_path}/t.db",
+            "--batch", "2", "--jobs", "2", "--storage", db,
             "--out", str(out), "--quiet"]
     assert main(argv) == 0
     for f in ("pareto.csv", "pareto.png", "trials.csv", "tune.md"):
@@ -232,7 +288,7 @@ def test_tune_end_to_end_and_best_is_a_config_that_runs(tmp_path, capsys):
     assert sc.event_triggered and sc.filter
 
 
-def test_every_candidate_runs_the_same_seeds(tmp_path, monkeypatch):
+def test_every_candidate_runs_the_same_seeds(db, monkeypatch):
     """Common random numbers: the study's own evaluation gives every candidate seeds 1..R,
     through soak's run_jobs, as one list of (overrides, seed) jobs per batch."""
     from wsn_ugv.app import soak
@@ -248,7 +304,7 @@ def test_every_candidate_runs_the_same_seeds(tmp_path, monkeypatch):
     monkeypatch.setattr(soak, "run_jobs", fake)
     space = [tune.Param("trigger.delta_s", 0.01, 1.0, log=True)]
     objs = [tune.Objective("J4"), tune.Objective("J1_true")]
-    tune.run_study(None, "e", space, objs, 6, [1, 2, 3], f"sqlite:///{tmp_path}/t.db", "crn",
+    tune.run_study(None, "e", space, objs, 6, [1, 2, 3], db, "crn",
                    batch=3, workers=1)
     assert len(batches) == 2
     for jobs in batches:
@@ -258,7 +314,7 @@ def test_every_candidate_runs_the_same_seeds(tmp_path, monkeypatch):
         assert len(per) == 3 and all(s == [1, 2, 3] for s in per.values())
 
 
-def test_ctrl_c_of_the_process_group_leaves_a_study_that_resumes(tmp_path):
+def test_ctrl_c_of_the_process_group_leaves_a_study_that_resumes(tmp_path, db):
     """A terminal's Ctrl-C (SIGINT to the whole group, the pool's workers too): exit 130,
     no trial left RUNNING, the finished ones kept; the same command resumes to the
     total."""
@@ -270,7 +326,6 @@ def test_ctrl_c_of_the_process_group_leaves_a_study_that_resumes(tmp_path):
 
     import optuna
 
-    db = f"sqlite:///{tmp_path}/t.db"
     argv = [sys.executable, "-m", "wsn_ugv.app.cli", "tune", "--scenario", "e",
             "--param", "trigger.delta_s=0.01:0.5:log", "--seeds", "1", "--batch", "2",
             "--jobs", "2", "--storage", db, "--study", "c", "--out", str(tmp_path / "o"),
