@@ -8,7 +8,11 @@ import re
 import pytest
 
 from wsn_ugv.app import report
-from wsn_ugv.app.cli import main, table1
+from wsn_ugv.app.cli import aggregate, main
+
+# Beside the shared Table 1 runs (tests/conftest.py), on their worker: the report is made
+# once, and its table is checked against those runs rather than six more.
+pytestmark = pytest.mark.xdist_group("table1")
 
 
 @pytest.fixture(scope="module")
@@ -19,9 +23,12 @@ def rep(tmp_path_factory):
     return out
 
 
-def test_the_report_holds_table1_as_the_table1_command_computes_it(rep):
+def test_the_report_holds_table1_as_the_table1_command_computes_it(rep, table1_runs):
+    # `wsn-ugv table1 --runs 2` is aggregate() of seeds 1-2, the first two of the shared
+    # runs (each run is its seed's, whatever else runs: test_execution.py).
     j = json.loads((rep / "report.json").read_text())
-    assert j["table1"]["scenarios"] == table1(None, 2, ("b", "d", "e"), jobs=2)["scenarios"]
+    want = aggregate({s: table1_runs[s][:2] for s in ("b", "d", "e")}, 2)
+    assert j["table1"]["scenarios"] == want["scenarios"]
     md = (rep / "report.md").read_text()
     assert "(paper 26.13)" in md and "## Relations" in md
 
