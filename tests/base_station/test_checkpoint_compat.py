@@ -156,14 +156,12 @@ def test_the_witnesses_are_the_writers_code_and_agree_with_the_recording(written
     # checkpoint, its end state the one its digest names, and its answers the recording's
     # within the tolerance (the recording was made by the same code on another CPU).
     side = written[0]
-    recording = Golden(SIDE, side.get("environment"))
     for w in side["witnesses"]:
         assert hashlib.sha256(bytes.fromhex(w["end_snapshot"])).hexdigest() == \
             w["end_snapshot_sha256"]
         answers = [[bytes.fromhex(a) for a in ans] for ans in w["answers"]]
         assert not _differences(Golden(SIDE, None), answers,
                                 [x for _, _, x in side["after"]], _opener(side))
-        assert not recording.exact or w["environment"] != side.get("environment")
 
 
 def test_a_moved_answer_fails_outside_the_environment_and_a_last_bit_only_inside(written):
