@@ -603,6 +603,9 @@ def test_the_blueprint_is_sent_active_not_only_default(tmp_path, mode):
              str(port), "--save", str(f)],
             stdout=subprocess.DEVNULL, stderr=open(tmp_path / "rerun.log", "w"),
             start_new_session=True, env=browser.quiet_rerun_env(tmp_path / "home"),
+            # Ctrl-C stops it below: not ignored, even if this pytest was started with
+            # SIGINT ignored (cmd & in a script), which a child would inherit.
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )
         assert wait_for(lambda: any(p == port for _, p in tcp_listeners()), 30)
         values = ["connect", f"rerun+http://127.0.0.1:{port}/proxy"]
