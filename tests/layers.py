@@ -21,6 +21,7 @@ from __future__ import annotations
 import ast
 import graphlib
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 PACKAGES = ("common", "sensor_node", "base_station", "netem", "wsn_io", "wsn_ugv")
@@ -64,30 +65,18 @@ def layer(mod: str) -> str:
     return "app"
 
 
-def _imports(tree: ast.AST, known: set[str], module: str, is_pkg: bool) -> list[tuple[str, int]]:
-    """(module, line) of every import in the tree, resolved to the longest known module:
-    ``import``, ``from ... import`` (relative ones resolved against ``module``), and the
-    dynamic ``importlib.import_module("...")`` / ``__import__("...")`` with a literal name."""
-
-    def resolve(name: str) -> str:
-        while name and name not in known and "." in name:
-            name = name.rsplit(".", 1)[0]
-        return name
-
-    package = module if is_pkg else module.rpartition(".")[0]
-    out: list[tuple[str, int]] = []
-    for node in ast.walk(tree):
+@cache
+def _import_nodes(text: str) -> tuple[tuple[str, str, int, tuple[str, ...], int], ...]:
+    """The import statements of a module's source, parsed once per distinct source text
+    (the planted-violation tests copy the tree many times): (kind, name, level, names,
+    line) with kind ``import``, ``from`` or ``dynamic``."""
+    out: list[tuple[str, str, int, tuple[str, ...], int]] = []
+    for node in ast.walk(ast.parse(text)):
         if isinstance(node, ast.Import):
-            out.extend((resolve(a.name), node.lineno) for a in node.names)
+            out.extend(("import", a.name, 0, (), node.lineno) for a in node.names)
         elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                parts = package.split(".")
-                up = parts[: len(parts) - (node.level - 1)] if node.level > 1 else parts
-                base = ".".join(up + ([base] if base else []))
-            for a in node.names:
-                sub = f"{base}.{a.name}"
-                out.append((sub if sub in known else resolve(base), node.lineno))
+            out.append(("from", node.module or "", node.level,
+                        tuple(a.name for a in node.names), node.lineno))
         elif (
             isinstance(node, ast.Call)
             and node.args
@@ -99,7 +88,34 @@ def _imports(tree: ast.AST, known: set[str], module: str, is_pkg: bool) -> list[
                                                                          "import_module"))
             )
         ):
-            out.append((resolve(node.args[0].value), node.lineno))
+            out.append(("dynamic", node.args[0].value, 0, (), node.lineno))
+    return tuple(out)
+
+
+def _imports(text: str, known: set[str], module: str, is_pkg: bool) -> list[tuple[str, int]]:
+    """(module, line) of every import in the source, resolved to the longest known module:
+    ``import``, ``from ... import`` (relative ones resolved against ``module``), and the
+    dynamic ``importlib.import_module("...")`` / ``__import__("...")`` with a literal name."""
+
+    def resolve(name: str) -> str:
+        while name and name not in known and "." in name:
+            name = name.rsplit(".", 1)[0]
+        return name
+
+    package = module if is_pkg else module.rpartition(".")[0]
+    out: list[tuple[str, int]] = []
+    for kind, name, level, names, line in _import_nodes(text):
+        if kind != "from":
+            out.append((resolve(name), line))
+            continue
+        base = name
+        if level:
+            parts = package.split(".")
+            up = parts[: len(parts) - (level - 1)] if level > 1 else parts
+            base = ".".join(up + ([base] if base else []))
+        for a in names:
+            sub = f"{base}.{a}"
+            out.append((sub if sub in known else resolve(base), line))
     return out
 
 
@@ -113,7 +129,7 @@ def import_graph(root: Path) -> dict[str, list[tuple[str, int]]]:
     }
     known = set(files)
     return {
-        m: _imports(ast.parse(p.read_text(), str(p)), known, m, p.name == "__init__.py")
+        m: _imports(p.read_text(), known, m, p.name == "__init__.py")
         for m, p in files.items()
     }
 
