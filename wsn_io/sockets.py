@@ -46,10 +46,30 @@ def enable_timestamps(sock: socket.socket) -> None:
     sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
 
 
-def realtime_offset_ns() -> int:
+#: A CLOCK_REALTIME read between two CLOCK_MONOTONIC reads this close is taken at once.
+OFFSET_SPAN_NS = 2_000
+
+
+def realtime_offset_ns(tries: int = 3) -> int:
     """CLOCK_REALTIME minus CLOCK_MONOTONIC now, for :func:`kernel_time_ns`; NTP slews it by
-    parts per million, so once per batch of reads is plenty."""
-    return time.time_ns() - time.monotonic_ns()
+    parts per million, so once per batch of reads is plenty.
+
+    The realtime clock is read between two monotonic reads and set against their midpoint,
+    the tightest pair of ``tries``: a process preempted between two plain reads (a loaded
+    host, a node without SCHED_FIFO) would shift every stamp of the batch by the time it
+    was off the CPU, and a packet that arrived before a deadline would be stamped after it.
+    """
+    mono, real = time.monotonic_ns, time.time_ns
+    best_span, best = -1, 0
+    for _ in range(max(1, tries)):
+        a = mono()
+        r = real()
+        b = mono()
+        if best_span < 0 or b - a < best_span:
+            best_span, best = b - a, r - (a + b) // 2
+        if best_span <= OFFSET_SPAN_NS:
+            break
+    return best
 
 
 def kernel_time_ns(anc: Iterable[tuple[int, int, bytes]], now_ns: int, off_ns: int) -> int:

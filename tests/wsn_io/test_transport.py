@@ -567,3 +567,38 @@ def test_udp_handler_failure_does_not_lose_the_rest_of_the_batch():
     got, stats = asyncio.run(main())
     assert got == [b"a", b"b"]
     assert stats["callback_errors"] == 1
+
+
+def test_the_receive_stamps_offset_survives_a_preemption_between_the_clock_reads(monkeypatch):
+    """A kernel stamp (CLOCK_REALTIME) is moved onto CLOCK_MONOTONIC with an offset read in
+    user space; a process preempted between its two clock reads must not shift the stamps
+    of the batch by the time it was off the CPU (5 ms here: a packet that arrived before a
+    deadline would be stamped after it and play one slot late)."""
+    from wsn_io import sockets
+
+    true_off = 1_700_000_000_000_000_000
+    clock = {"t": 10_000_000_000, "preempt": True}
+    reads = []
+
+    def mono():
+        clock["t"] += 100
+        reads.append("m")
+        return clock["t"]
+
+    def real():
+        clock["t"] += 100
+        reads.append("r")
+        r = clock["t"] + true_off
+        if clock["preempt"]:
+            clock["t"] += 5_000_000  # preempted right after the first realtime read
+            clock["preempt"] = False
+        return r
+
+    monkeypatch.setattr(sockets.time, "monotonic_ns", mono)
+    monkeypatch.setattr(sockets.time, "time_ns", real)
+    off = sockets.realtime_offset_ns()
+    assert abs(off - true_off) <= 200, off - true_off
+    # Without a preemption, one bracketed read is enough.
+    reads.clear()
+    assert abs(sockets.realtime_offset_ns() - true_off) <= 200
+    assert reads == ["m", "r", "m"]
