@@ -37,7 +37,9 @@ def test_probe_measures_the_timer_and_sees_a_stall_of_its_process():
         assert [os.sched_getaffinity(p) for p in probe.pids] == [{c} for c in cpus]
         pid = probe.pids[0]
         os.kill(pid, signal.SIGSTOP)
-        t0 = time.monotonic_ns()  # the stop is pending: the child records no wake-up after
+        # The stop is pending: the child records no wake-up after (but for one it was in
+        # the midst of, on its CPU, until the signal's interrupt: microseconds).
+        t0 = time.monotonic_ns()
         time.sleep(0.06)
         t1 = time.monotonic_ns()  # nor before the SIGCONT
         os.kill(pid, signal.SIGCONT)
@@ -68,7 +70,7 @@ def test_probe_measures_the_timer_and_sees_a_stall_of_its_process():
     assert st["count"] >= 1 and st["max_ms"] >= 50
     # The window (the child's wake-ups either side) covers the stop, whatever the host
     # did to this process between its clock reads and its signals.
-    assert any(a <= t0 and b >= t1 for a, b in st["windows_ns"])
+    assert any(a <= t0 + 1_000_000 and b >= t1 for a, b in st["windows_ns"])
     assert probe.stall_windows() == [tuple(w) for w in st["windows_ns"]]
     # The share of the run in stalls: the 60 ms stop's at least, whatever else the host did.
     assert 0 < st["share"] <= 1
