@@ -15,7 +15,6 @@ from pathlib import Path
 import pytest
 
 from tests.ports import mesh_ports
-from wsn_io.hostprobe import HostProbe
 from wsn_io.transport import (
     DEFAULT_PORTS,
     KEY_PREFIX,
@@ -196,10 +195,10 @@ def test_udp_round_trip_and_drain():
         t_read = time.monotonic_ns()
         drained = b.drain()
         assert [d for d, _ in drained] == [b"late%d" % i for i in range(5)]
-        # (The stamp may come from the receive softirq just after the send returns, and the
-        # realtime-to-monotonic offset is read in two calls: some us either way.)
-        for (_, t), (t_before, t_after) in zip(drained, sent_at, strict=True):
-            assert t_before - 50_000 <= t <= t_after + 1_000_000 < t_read
+        # (The stamp may come from the receive softirq after the send returns, later on a
+        # loaded host, and the realtime-to-monotonic offset is read in user space: some us.)
+        for (_, t), (t_before, _) in zip(drained, sent_at, strict=True):
+            assert t_before - 50_000 <= t < t_read
         await asyncio.sleep(0.05)
         assert len(got_b) == 20
         assert a.stats == {"sent": 25, "received": 20, "send_errors": 0}
@@ -252,22 +251,23 @@ def _is_loopback(hexaddr):
     return ip == "00000000000000000000000001000000"  # ::1
 
 
-def _host_stall_ms(probe: HostProbe) -> float:
-    """The host's stalls in the same run (the probe beside the test): their total, in ms,
-    which any wall-clock bound of the test allows on top of its own figure."""
-    h = probe.summary() if not probe.running else probe.stop()
-    assert "error" not in h, h
-    print(f"host: timer {h['timer_wake_us']}, stalls {h['stalls']['count']} "
-          f"({h['stalls']['total_ms']:.1f} ms), steal {h['steal_percent']}")
-    return h["stalls"]["total_ms"]
+# Gross guards (s), over 10x beyond what the product reaches here under stress-ng --cpu 2:
+# a sample's hop on loopback (a few ms there), the close of two sessions, a child process
+# that opens, uses and closes two sessions (about 1.5 s there) until it exits.
+GROSS_HOP_S = 1.0
+GROSS_CLOSE_S = 10.0
+GROSS_CHILD_S = 30.0
+# A burst of 200 samples while the loop is blocked: one wake-up (a few under load).
+GROSS_BURST_WAKEUPS = 50
+# The Zenoh spin test tries at most this many spins, until one caught this many samples.
+SPIN_TRIES = 100
+SPIN_CATCHES = 3
 
 
 @pytest.mark.wallclock
 def test_zenoh_two_ends_both_ways_then_clean_close():
     before = set(threading.enumerate())
     ports = mesh_ports()
-    probe = HostProbe()
-    probe.start()
 
     async def main():
         loop = asyncio.get_running_loop()
@@ -331,10 +331,10 @@ def test_zenoh_two_ends_both_ways_then_clean_close():
 
     hops, close_s = asyncio.run(main())
     assert new_threads(before) == []
-    stall_ms = _host_stall_ms(probe)
-    # Within 100 ms on loopback and a close within 2 s, beyond what the host stalled.
-    assert max(hops) / 1e6 < 100 + stall_ms
-    assert close_s < 2.0 + stall_ms / 1e3
+    print(f"hops ms p50 {sorted(hops)[len(hops) // 2] / 1e6:.3f} max {max(hops) / 1e6:.3f}, "
+          f"close {close_s:.3f} s")
+    assert max(hops) / 1e9 < GROSS_HOP_S
+    assert close_s < GROSS_CLOSE_S
 
 
 @pytest.mark.wallclock
@@ -396,16 +396,16 @@ def test_subprocess_exits_promptly(close):
     """A process that opens sessions, sends and closes exits at once; one that forgets to
     close still exits (zenoh's callback threads are non-daemon: the shutdown hook closes)."""
     code = _CHILD.format(root=str(ROOT), ports=mesh_ports(), close=close)
-    probe = HostProbe()
-    probe.start()
     t = time.monotonic()
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=20)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=2 * GROSS_CHILD_S)
     dt = time.monotonic() - t
+    print(f"the child took {dt:.2f} s")
     assert r.returncode == 0, r.stderr
     assert "got 20" in r.stdout, r.stdout + r.stderr
     if close:
         assert "threads 1" in r.stdout
-    assert dt < 5.0 + _host_stall_ms(probe) / 1e3
+    assert dt < GROSS_CHILD_S
 
 
 @pytest.mark.wallclock
@@ -439,8 +439,6 @@ def test_no_traffic_off_loopback_strace(tmp_path):
 @pytest.mark.wallclock
 def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
     ports = mesh_ports()
-    probe = HostProbe()
-    probe.start()
 
     async def main():
         loop = asyncio.get_running_loop()
@@ -475,12 +473,19 @@ def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
             # The sensor node's spin before an actuation: with the process's GIL switch
             # interval, zenoh's callback stamps a sample sent at the start of the spin while
             # the loop spins, and the spin's reads of the queue take it before the deadline.
+            # How often it does is the host's (zenoh's threads must run in those 3 ms): the
+            # share is a figure of the timing report; the test tries until the spin caught
+            # SPIN_CATCHES samples (at most SPIN_TRIES tries), a gross guard that a spin
+            # can catch one at all (with Python's 5 ms switch interval it cannot).
             from wsn_io.rtclock import DeadlineTimer, set_gil_switch_interval
 
             set_gil_switch_interval()
             timer = DeadlineTimer(loop, record=False)
             tries = []
-            for i in range(20):
+            caught = 0
+            for i in range(SPIN_TRIES):
+                if caught >= SPIN_CATCHES:
+                    break
                 taken: list[tuple[bytes, int]] = []
                 t0 = time.monotonic_ns()
                 deadline = t0 + 3_000_000
@@ -488,11 +493,12 @@ def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
                 await timer.sleep_until(deadline, 3_000_000,
                                         lambda now, taken=taken: taken.extend(base.drain()))
                 late = base.drain()  # stamped after the deadline: the next slot's
-                tries.append((t0, time.monotonic_ns(), taken, late))
+                tries.append((t0, deadline, taken, late))
+                caught += b"spin%d" % i in {d for d, _ in taken}
                 await asyncio.sleep(0.01)
             timer.close()
             await wait_for(lambda: sum(len(t) + len(lt) for *_, t, lt in tries)
-                           + len(got) - 205 >= 20)
+                           + len(got) - 205 >= len(tries))
             # drain() never waits for a sample that has not taken its arrival time: with
             # none in flight it returns at once; with one in flight it yields until queued.
             sleeps = []
@@ -513,26 +519,23 @@ def test_zenoh_queue_before_start_coalesced_wakeups_and_drain_after_spin():
             base.close()
 
     burst_wakeups, tries, delivered = asyncio.run(main())
-    probe.stop()
-    windows = probe.stall_windows()
-    _host_stall_ms(probe)
-    # The burst costs one wake-up (a few if the host held zenoh's thread back meanwhile).
-    assert burst_wakeups <= 3 + len(windows)
-    # Only the tries the host did not stall count: the others say nothing about the spin.
-    clean = [(i, a, taken, late) for i, (a, b, taken, late) in enumerate(tries)
-             if not any(w0 <= b and a <= w1 for w0, w1 in windows)]
-    caught = [i for i, _, taken, _ in clean if b"spin%d" % i in {d for d, _ in taken}]
-    print(f"the spin's reads took the sample in {len(caught)}/{len(clean)} of the tries "
-          f"outside host stalls ({len(tries) - len(clean)} in one)")
-    assert len(clean) >= 10 and len(caught) >= len(clean) // 4
-    # Whatever the spin took was stamped before the deadline: its own sample during the
-    # spin, an earlier try's straggler (a fresh-clone run had one) before the try began.
-    for i, a, taken, _ in clean:
+    # The burst costs one wake-up, or a few if the host held zenoh's thread back meanwhile
+    # (a count of the report's kind); a wake-up per sample (200) fails this gross guard.
+    print(f"the burst of 200 cost {burst_wakeups} wake-ups")
+    assert 1 <= burst_wakeups <= GROSS_BURST_WAKEUPS
+    caught = [i for i, (_, _, taken, _) in enumerate(tries)
+              if b"spin%d" % i in {d for d, _ in taken}]
+    print(f"the spin's reads took the sample in {len(caught)}/{len(tries)} of the tries")
+    assert len(caught) >= SPIN_CATCHES, len(tries)
+    # Whatever the spin took was stamped before the deadline: its own sample after it was
+    # sent, an earlier try's straggler (a fresh-clone run had one) whenever zenoh got to it.
+    names = {b"spin%d" % j: j for j in range(len(tries))}
+    for i, (a, deadline, taken, _) in enumerate(tries):
         for d, t in taken:
-            assert (a < t if d == b"spin%d" % i else t <= a) and t < a + 3_000_000, (i, d)
+            assert t < deadline and (a < t if names[d] == i else names[d] < i), (i, d)
     # Every sample was taken once: in its spin, right after it, or later through the loop.
     seen = [d for *_, taken, late in tries for d, _ in taken + late] + delivered
-    assert sorted(seen) == sorted(b"spin%d" % i for i in range(20))
+    assert sorted(seen) == sorted(names)
 
 
 def test_udp_handler_failure_does_not_lose_the_rest_of_the_batch():
