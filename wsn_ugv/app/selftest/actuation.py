@@ -10,20 +10,26 @@ per-slot lateness comes from sensor_slots.csv; the split is read from the summar
 percentiles, as benchmarks/bench_demo.py reads it.
 
 The long budget adds what the suite's wall-clock tests measured before they became gross
-guards (docs/testing.md): the DeadlineTimer's lateness and the spin's poll count beside a
-probe in the same process (tests/wsn_io/test_rtclock.py), and the share of a sample the
-Zenoh spin reads catch (tests/wsn_io/test_transport.py).
+guards (docs/testing.md): what the spin's reads buy, the slots a control packet reached in
+the spin against those none did, with a relay that holds each packet until just before a
+deadline (tests/sensor_node/test_shell_spin.py); the DeadlineTimer's lateness and the
+spin's poll count beside a probe in the same process (tests/wsn_io/test_rtclock.py); and
+the share of samples the Zenoh spin reads catch (tests/wsn_io/test_transport.py).
 """
 
 from __future__ import annotations
 
 import asyncio
+import bisect
 import csv
 import json
+import os
+import selectors
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -57,15 +63,80 @@ def free_udp_ports(n: int) -> list[int]:
             s.close()
 
 
-def run_pair(workdir: Path, seconds: float) -> dict[str, Any]:
-    """The sensor node and the base station for ``seconds`` of slots; the sensor's summary
-    and its per-slot lateness (ns, from sensor_slots.csv)."""
+class HoldingRelay(threading.Thread):
+    """Between the two: measurements pass at once; each control packet is held until
+    ``lead`` before one of the sensor's slot deadlines (1.2 ms: read in the spin, ahead of
+    the early-receive guard; 0.3 ms: inside the guard), alternately, so that the report
+    can set the slots a packet reached in the spin against those none did."""
+
+    LEADS_NS = (1_200_000, 300_000)
+    T_NS = 100_000_000
+
+    def __init__(self, sc: tuple[int, int], ca: tuple[int, int]) -> None:
+        super().__init__(daemon=True)
+        self.sel = selectors.DefaultSelector()
+        self.routes: dict[socket.socket, tuple[str, int]] = {}
+        for listen, to in (sc, ca):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", listen))
+            s.setblocking(False)
+            self.sel.register(s, selectors.EVENT_READ)
+            self.routes[s] = ("127.0.0.1", to)
+        self.ca_sock = s
+        self.t0: int | None = None
+        self.halt = threading.Event()
+
+    def run(self) -> None:
+        tid = threading.get_native_id()
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) > 1:  # off the sensor's CPU (cpus[0]): its spin would hold it off
+            os.sched_setaffinity(tid, set(cpus[1:]))
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(10))
+        except OSError:
+            pass
+        n = 0
+        while not self.halt.is_set():
+            for key, _ in self.sel.select(0.05):
+                s = key.fileobj
+                assert isinstance(s, socket.socket)
+                while True:
+                    try:
+                        data = s.recv(65536)
+                    except (BlockingIOError, ConnectionRefusedError):
+                        break
+                    if s is not self.ca_sock or self.t0 is None:
+                        s.sendto(data, self.routes[s])
+                        continue
+                    lead = self.LEADS_NS[n % 2]
+                    n += 1
+                    now = time.monotonic_ns()
+                    slot = -(-(now + lead + 5_000_000 - self.t0) // self.T_NS)
+                    at = self.t0 + slot * self.T_NS - lead
+                    time.sleep(max(0.0, (at - now - 5_000_000) / 1e9))
+                    while time.monotonic_ns() < at:
+                        pass
+                    s.sendto(data, self.routes[s])
+
+    def stop(self) -> None:
+        self.halt.set()
+        self.join(5)
+        for s in self.routes:
+            s.close()
+
+
+def run_pair(workdir: Path, seconds: float, relay: bool = False) -> dict[str, Any]:
+    """The sensor node and the base station for ``seconds`` of slots (with ``relay``, a
+    :class:`HoldingRelay` between them); the sensor's summary, its per-slot lateness (ns,
+    from sensor_slots.csv) and its receipts' stamps."""
     from wsn_io.keyfiles import write_secret
 
     key = workdir / "auth.key"
     write_secret(key, overwrite=True)
-    out = workdir / "run"
-    p_sensor, p_base = free_udp_ports(2)
+    out = workdir / ("relay" if relay else "run")
+    p_sensor, p_base, r_sc, r_ca = free_udp_ports(4)
+    hold = HoldingRelay((r_sc, p_base), (r_ca, p_sensor)) if relay else None
+    to_base, to_sensor = (r_sc, r_ca) if relay else (p_base, p_sensor)
 
     def argv(module: str, listen: int, peer: int, *extra: str) -> list[str]:
         return [sys.executable, "-m", module, "--listen", f"127.0.0.1:{listen}",
@@ -73,15 +144,23 @@ def run_pair(workdir: Path, seconds: float) -> dict[str, Any]:
                 "--rerun", "off", *extra]
 
     logs = {n: tempfile.TemporaryFile("w+") for n in ("base", "sensor")}
-    base = subprocess.Popen(argv("base_station", p_base, p_sensor, "--duration",
+    # The sensor's slot 0 at a time given, so that the relay knows its deadlines.
+    start_ns = time.monotonic_ns() + 3_000_000_000
+    extra = ["--start-ns", str(start_ns), "--cpus", "0"] if relay else ["--start-delay", "0.5"]
+    if hold is not None:
+        hold.t0 = start_ns
+        hold.start()
+    base = subprocess.Popen(argv("base_station", p_base, to_sensor, "--duration",
                                  str(seconds + 60), "--linger", str(seconds + 60)),
                             stderr=logs["base"], stdout=subprocess.DEVNULL, cwd=ROOT)
     try:
-        sensor = subprocess.run(argv("sensor_node", p_sensor, p_base, "--duration",
-                                     str(seconds), "--start-delay", "0.5"),
+        sensor = subprocess.run(argv("sensor_node", p_sensor, to_base, "--duration",
+                                     str(seconds), *extra),
                                 stderr=logs["sensor"], stdout=subprocess.DEVNULL, cwd=ROOT,
                                 timeout=seconds + 120)
     finally:
+        if hold is not None:
+            hold.stop()
         base.terminate()
         try:
             base.wait(30)
@@ -94,10 +173,46 @@ def run_pair(workdir: Path, seconds: float) -> dict[str, Any]:
                            f"{logs['sensor'].read()[-500:]}")
     summary = json.loads((out / "sensor_summary.json").read_text())
     with open(out / "sensor_slots.csv", newline="") as f:
-        lateness = [int(r["now_ns"]) - int(r["t_ns"]) for r in csv.DictReader(f)]
+        slots = [(int(r["t_ns"]), int(r["now_ns"])) for r in csv.DictReader(f)]
+    with open(out / "sensor_receipts.csv", newline="") as f:
+        stamps = [int(r["t_ns"]) for r in csv.DictReader(f)]
     for f in logs.values():
         f.close()
-    return {"summary": summary, "lateness_ns": lateness}
+    return {"summary": summary, "lateness_ns": [b - a for a, b in slots],
+            "deadlines": [a for a, _ in slots], "stamps": stamps}
+
+
+def held_packet_figures(run: dict[str, Any]) -> list[Figure]:
+    """The lateness of the slots a control packet reached in the spin, ahead of the
+    early-receive guard (handed to the node in the spin: costs nothing) or inside it (kept
+    for the instant: its cost comes before the actuation), against the slots none did,
+    each slot judged on the packet's kernel stamp."""
+    from sensor_node.shell import EARLY_RECEIVE_GUARD_NS
+
+    spin_ns = 1_500_000
+    deadlines, lateness = run["deadlines"], dict(zip(run["deadlines"], run["lateness_ns"],
+                                                      strict=True))
+    parts: dict[str, list[int]] = {"in the spin": [], "in the guard": []}
+    hit = set()
+    for t in run["stamps"]:
+        i = bisect.bisect_left(deadlines, t)
+        if i < len(deadlines):
+            d = deadlines[i]
+            hit.add(d)
+            if d - t < spin_ns:
+                parts["in the spin" if d - t > EARLY_RECEIVE_GUARD_NS
+                      else "in the guard"].append(d)
+    none = [v / 1e3 for d, v in lateness.items() if d not in hit]
+    base = Figure.of("lateness_no_packet", "us", none, baseline="-",
+                     context={"relay": "holding"}, note="slots no control packet was due at")
+    out = [base]
+    for part, ds in parts.items():
+        out.append(Figure.of(f"lateness_packet_{part.replace(' ', '_')}", "us",
+                             [lateness[d] / 1e3 for d in ds],
+                             baseline="slots without a packet", base_p50=base.p50,
+                             base_p99=base.p99, context={"relay": "holding"},
+                             note=f"slots a control packet reached {part} (kernel stamp)"))
+    return out
 
 
 def _ms_figure(name: str, p: dict[str, Any], host: dict | None, note: str,
@@ -251,11 +366,14 @@ def free_tcp_ports(n: int) -> list[int]:
 
 def measure(ctx: Context) -> Section:
     """The sensor node with a base station for ``SECONDS * ctx.scale`` s; in the long
-    budget also the DeadlineTimer, the spin's polls and the Zenoh spin reads."""
+    budget also the held-packet slots, the DeadlineTimer, the spin's polls and the Zenoh
+    spin reads."""
     run = run_pair(ctx.workdir, SECONDS * ctx.scale)
     figs, facts = actuation_figures(run)
     section = Section(NAME, TITLE, figs, host=run["summary"].get("host"), facts=facts)
     if ctx.budget == "long":
+        held = run_pair(ctx.workdir, SECONDS * ctx.scale, relay=True)
+        section.figures += held_packet_figures(held)
         tf, tfacts = timer_figures(int(TIMER_TRIES * ctx.scale))
         section.figures += tf
         th = tfacts["timer host"]
