@@ -18,7 +18,9 @@ from wsn_io.hostprobe import (
     host_ratio,
 )
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+# The project root (tests/wsn_io/ is two levels down), so that the children run this
+# checkout even where another one is installed.
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # Gross guard on an actuator's median lateness and wake-up (ms), over 10x beyond the few ms
 # the sensor node reaches under stress-ng --cpu 2 without SCHED_FIFO.
 GROSS_P50_MS = 50.0
