@@ -120,7 +120,8 @@ class HoldingRelay(threading.Thread):
 
     def stop(self) -> None:
         self.halt.set()
-        self.join(5)
+        if self.ident is not None:  # started (once the sensor was ready)
+            self.join(5)
         for s in self.routes:
             s.close()
 
@@ -143,21 +144,27 @@ def run_pair(workdir: Path, seconds: float, relay: bool = False) -> dict[str, An
                 "--peer", f"127.0.0.1:{peer}", "--out", str(out), "--key-file", str(key),
                 "--rerun", "off", *extra]
 
-    logs = {n: tempfile.TemporaryFile("w+") for n in ("base", "sensor")}
-    # The sensor's slot 0 at a time given, so that the relay knows its deadlines.
-    start_ns = time.monotonic_ns() + 3_000_000_000
-    extra = ["--start-ns", str(start_ns), "--cpus", "0"] if relay else ["--start-delay", "0.5"]
-    if hold is not None:
-        hold.t0 = start_ns
-        hold.start()
+    logs = {n: tempfile.TemporaryFile("w+") for n in ("base",)}
+    sensor_log: list[str] = []
     base = subprocess.Popen(argv("base_station", p_base, to_sensor, "--duration",
                                  str(seconds + 60), "--linger", str(seconds + 60)),
                             stderr=logs["base"], stdout=subprocess.DEVNULL, cwd=ROOT)
+    extra = ["--cpus", "0"] if relay else []
     try:
-        sensor = subprocess.run(argv("sensor_node", p_sensor, to_base, "--duration",
-                                     str(seconds), *extra),
-                                stderr=logs["sensor"], stdout=subprocess.DEVNULL, cwd=ROOT,
-                                timeout=seconds + 120)
+        sensor = subprocess.Popen(argv("sensor_node", p_sensor, to_base, "--duration",
+                                       str(seconds), "--start-delay", "0.5", *extra),
+                                  stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                  text=True, cwd=ROOT)
+        assert sensor.stderr is not None
+        for line in sensor.stderr:
+            sensor_log.append(line)
+            if line.startswith("sensor: ready ") and hold is not None:
+                # Slot 0's time, so that the relay knows the sensor's deadlines.
+                hold.t0 = json.loads(line.split(" ready ", 1)[1])["start_ns"]
+                hold.start()
+                break
+        sensor_log.extend(sensor.stderr)
+        rc = sensor.wait(seconds + 120)
     finally:
         if hold is not None:
             hold.stop()
@@ -167,10 +174,8 @@ def run_pair(workdir: Path, seconds: float, relay: bool = False) -> dict[str, An
         except subprocess.TimeoutExpired:
             base.kill()
             base.wait(10)
-    if sensor.returncode != 0:
-        logs["sensor"].seek(0)
-        raise RuntimeError(f"the sensor node exited {sensor.returncode}: "
-                           f"{logs['sensor'].read()[-500:]}")
+    if rc != 0:
+        raise RuntimeError(f"the sensor node exited {rc}: {''.join(sensor_log)[-500:]}")
     summary = json.loads((out / "sensor_summary.json").read_text())
     with open(out / "sensor_slots.csv", newline="") as f:
         slots = [(int(r["t_ns"]), int(r["now_ns"])) for r in csv.DictReader(f)]
