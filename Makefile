@@ -20,7 +20,7 @@ PYTEST_ARGS ?=
 # The suite in two tiers: the parallel tier (every test but the wall-clock ones) on xdist
 # workers, then the wall-clock tier one test at a time with nothing else of the suite
 # beside it, so that the suite does not load the host whose timing its tests measure.
-XDIST := -n 3 --dist loadgroup
+XDIST := -n 2 --dist loadgroup
 WALLCLOCK := -p no:xdist -m wallclock
 # make flake-check: rounds of the wall-clock tier and stress-ng --cpu workers beside it.
 K ?= 10

@@ -119,6 +119,7 @@ class HoldingRelay(threading.Thread):
                     s.sendto(data, self.routes[s])
 
     def stop(self) -> None:
+        """Stop holding and sending, and wait for the thread if it ran."""
         self.halt.set()
         if self.ident is not None:  # started (once the sensor was ready)
             self.join(5)

@@ -5,22 +5,16 @@ advance and release spin) on free loopback ports, driven by the loopback probe
 (:func:`netem.shell.probe.run_probe`) at each of :data:`RATES` through the paper's link
 (section 2.1: eta = 20 ms, phi = 10 ms of eq. (2), p = 0.1 of eqs. (3)-(4)). Per rate:
 
-- ``added_error``: the proxy's own error, actual send - scheduled release (its statistics,
-  ``added_error_us``), beside the host timer's wake-up lateness that the proxy's own host
-  probe measured on its CPUs and policy in the same run;
-- ``applied_minus_sampled``: per datagram, the one-way delay the probe measured (kernel
-  receive stamp - send) less the delay the proxy drew for it (its trace): the added error
-  plus the two loopback hops and the proxy's read, i.e. what an application sees beyond the
-  model;
-- ``one_way_delay``: the probe's one-way delays against eq. (2), with the Kolmogorov-Smirnov
-  statistic of the applied delays against the model's CDF beside that of the delays the
-  proxy sampled (seeded: the part of D that is the seed's, not the host's);
-- ``read_lag``: from the kernel's receive stamp to the proxy's read;
-- ``loss``: the share that never came back against the configured p, with what the proxy
-  refused as beyond the rate it can hold and what the kernel dropped.
+- ``added_error``: actual send - scheduled release (the proxy's ``added_error_us``), beside
+  the host timer's lateness that the proxy's own probe measured in the same run;
+- ``applied_minus_sampled``: the one-way delay the probe measured less the delay the proxy
+  drew for the datagram: what an application sees beyond the model;
+- ``one_way_delay``: the applied delays against eq. (2), their Kolmogorov-Smirnov statistic
+  beside that of the sampled (seeded) delays;
+- ``read_lag``: kernel receive stamp to the proxy's read;
+- ``loss``: the share that never came back against p, with refusals and kernel drops.
 
-Nothing here is a pass/fail (docs/testing.md): the tests assert the counts and identities
-(tests/netem/test_proxy.py), the figures are read here.
+Nothing here is a pass/fail (docs/testing.md); tests/netem/test_proxy.py asserts the counts.
 """
 
 from __future__ import annotations
