@@ -140,6 +140,7 @@ class SensorProcess:
         self.args = args
         self.out = Path(args.out) if args.out else None
         self._receipts_csv: CsvStream | None = None
+        self._read_ns: dict[tuple[int, int], int] = {}  # (k, seq) -> read, until traced
         # Before any socket: no key (and no --insecure) is a usage error, exit 2.
         self.key = key_from_args(args, "sensor")
         self.lateness_ns = Reservoir()
@@ -200,10 +201,12 @@ class SensorProcess:
                 self.out / "sensor_samples.csv", list(flatten(_blank(SampleTaken)))
             )
             sends_csv = CsvStream(self.out / "sensor_sends.csv", ["t_ns"])
-            # When each control packet reached the robot: with the proxy's and the base
-            # station's timestamps, this explains every slot of a wall-clock run.
+            # When each control packet reached the robot (t_ns: the kernel's receive stamp)
+            # and when the shell handed it to the node (read_ns: the slot it plays from is
+            # the first actuation after it): with the proxy's and the base station's
+            # timestamps, this explains every slot of a wall-clock run.
             self._receipts_csv = CsvStream(self.out / "sensor_receipts.csv",
-                                           ["t_ns", "k", "seq"])
+                                           ["t_ns", "k", "seq", "read_ns"])
         stop = asyncio.Event()
         stop_file = StopFile(args.stop_when)
         me = asyncio.current_task()
@@ -340,7 +343,9 @@ class SensorProcess:
                 self._sends_csv.write({"t_ns": ev.t_ns})
             elif kind is ControlReceived and self._receipts_csv:
                 # When each control packet reached the robot, played or not.
-                self._receipts_csv.write({"t_ns": ev.t_ns, "k": ev.k, "seq": ev.seq})
+                read = self._read_ns.pop((ev.k, ev.seq), ev.t_ns)
+                self._receipts_csv.write({"t_ns": ev.t_ns, "k": ev.k, "seq": ev.seq,
+                                          "read_ns": read})
             elif kind is SafeStop:
                 print(
                     f"sensor: watchdog {ev.kind} ({ev.reason}) at t = "
@@ -353,7 +358,12 @@ class SensorProcess:
         node = self.node
         # Every datagram that reached the radio costs its reception, whatever it holds.
         self.sizes["received"][len(data)] += 1
-        node.receive_datagram(data, now)
+        read_ns = time.monotonic_ns()
+        msg = node.receive_datagram(data, now)
+        if msg is not None and self._receipts_csv is not None:
+            # A stamp before the instant does not make a packet read before it (the kernel
+            # stamps it before its receive path runs, which a loaded host may defer).
+            self._read_ns[(msg.k, msg.seq)] = read_ns
         if now - self._refused_logged_ns >= REFUSED_EVERY_NS:
             refused = node.refused()
             if refused != self._refused_last:

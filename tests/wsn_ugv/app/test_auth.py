@@ -136,7 +136,8 @@ def test_the_key_in_an_environment_variable_works(tmp_path):
     sensor = json.loads((out / "sensor_summary.json").read_text())
     assert base["received"] >= 10 and sensor["control_received"] >= 10
     assert base["rejected"] == {} and sensor["rejected"] == {}
-    assert base["auth"]["key_mismatch"] is False and base["auth"]["accepted"] == base["received"]
+    assert base["auth"]["key_mismatch"] is False
+    _check_counted_once(base, sensor)
 
 
 @pytest.mark.wallclock
@@ -197,12 +198,26 @@ def test_an_attacker_without_the_key_gets_nothing_acted_on_during_a_demo(tmp_pat
     sensor = json.loads((out / "sensor_summary.json").read_text())
     base = json.loads((out / "base_summary.json").read_text())
     assert sensor["control_received"] == s["packets"]["ca"]["delivered"]
-    assert base["received"] <= s["packets"]["sc"]["delivered"]
-    assert base["auth"]["accepted"] == base["received"]
+    assert base["auth"]["accepted"] <= s["packets"]["sc"]["delivered"]
+    _check_counted_once(base, sensor)
     assert not s["auth"]["key_mismatch"]
     # The run's secrets are private to the user.
     for f in ("auth.key", "control.token"):
         assert stat.S_IMODE((out / f).stat().st_mode) == 0o600
+
+
+def _check_counted_once(base: dict, sensor: dict) -> None:
+    """Every datagram a process read is counted once, under one reason, however the processes
+    were scheduled: accepted (MAC and decoder) or rejected by reason; at the base station an
+    accepted measurement was handled or, read in one backlog behind a newer one, superseded
+    (BaseStation.receive_batch), and at the sensor node every accepted packet is counted as
+    received (then buffered or refused by reason)."""
+    for name, p in (("base", base), ("sensor", sensor)):
+        read = sum(p["datagram_bytes"]["received"].values())
+        assert read == p["auth"]["accepted"] + sum(p["rejected"].values()), (name, p)
+    assert base["auth"]["accepted"] == base["received"] + base["superseded"], base
+    assert base["refused"]["superseded"] == base["superseded"]
+    assert sensor["auth"]["accepted"] == sensor["control_received"], sensor
 
 
 def _attack_report(sent: dict, rejected: dict, restarted=()) -> dict:

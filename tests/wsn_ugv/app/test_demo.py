@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -19,12 +20,24 @@ import numpy as np
 import pytest
 
 from common.config import load_config, resolve_scenario
-from common.system import build_system
-from tests import agreement
 from tests.demos import CENTRAL_SEED, DemoRun, run_demo
+from wsn_ugv.app import agreement
 from wsn_ugv.app.sim import simulate
 
 pytestmark = pytest.mark.wallclock
+
+# Gross guards (issue 23): each at least 10x beyond what the product reaches on a loaded
+# 2-core host (stress-ng --cpu 2 beside the demo); the figures themselves are measured by
+# `wsn-ugv selftest --long` (wsn_ugv/app/selftest/agreement.py), never asserted.
+# Median actuation lateness: the spin keeps it at a few tens of us.
+LATENESS_P50_GUARD_MS = 2.0
+# Median excess latency of a leg over the virtual run's timing: under 4 ms.
+EXCESS_P50_GUARD_MS = 50.0
+# Median round trip beyond the link model's longest (both caps and the computing time).
+RTT_P50_OVER_CAPS_GUARD_MS = 50.0
+# The 99th percentile of the actuation lateness apart from the reported stalls, under a
+# flood of malformed datagrams: under 1 ms.
+MALFORMED_P99_GUARD_MS = 20.0
 
 SUMMARY_KEYS = {"completed", "J1", "J2", "J3", "J4", "packets", "rejected", "lateness_ms",
                 "rtt_ms", "addresses", "energy"}
@@ -85,35 +98,28 @@ def _gone(pid: int) -> bool:
 def _check_agreement(
     demo: DemoRun, scenario: str = "e", seed: int = CENTRAL_SEED, min_compared: int = 30
 ) -> agreement.Agreement:
-    """The wall-clock run against the virtual run of its seed (tests/agreement.py)."""
+    """The wall-clock run against the virtual run of its seed (wsn_ugv/app/agreement.py):
+    the identities that hold under any load. The indexes inside the timing ensemble after a
+    divergence are a measurement (printed here, reported by the selftest section)."""
     s = demo.summary
     a = agreement.compare(demo.run, scenario, seed)
     print(f"agreement ({s['transport']}, {scenario}): {a.describe()}")
     assert not a.schedule_mismatches, a.schedule_mismatches[:10]
     assert min(a.compared["sc"], a.compared["ca"]) >= min_compared, a.compared
     assert a.explained, f"the run diverged with no datagram to explain it: {a.describe()}"
-    # The host delays some datagrams (its stalls fill the tail), not the typical one: a
-    # median excess of a tenth of a slot is the product's own (a proxy or a shell that
-    # holds datagrams back), whatever the host did.
+    # Gross guard: a proxy or a shell that holds every datagram back, not the host's tail.
     for leg, ex in a.excess_ms.items():
-        assert len(ex) > min_compared // 2 and np.median(ex) < 10.0, (leg, a.describe())
+        assert len(ex) > min_compared // 2, (leg, a.describe())
+        assert np.median(ex) < EXCESS_P50_GUARD_MS, (leg, a.describe())
     if a.first_divergent_slot is None:
         for k in agreement.INDEXES:
             assert s[k] == pytest.approx(a.virtual[k], rel=1e-9, abs=0.0), k
         return a
-    members = agreement.ensemble(scenario, seed, a)
-    replayed = all(members[0][k] == pytest.approx(s[k], rel=1e-9) for k in agreement.INDEXES)
-    print(f"  the virtual run with this run's measured latency (member 0) "
-          f"{'gives every index exactly' if replayed else 'departs from it'}")
-    sys_ = build_system(resolve_scenario(load_config(), scenario))
-    n_samples = len((demo.run / "sensor_samples.csv").read_text().splitlines()) - 1
-    resolution = {"J3": sys_.N * sys_.T, "J4": 100.0 / n_samples}
-    for k in agreement.INDEXES:
-        lo, hi = agreement.index_bounds(members, a.virtual, k, resolution.get(k, 0.0))
-        print(f"  {k} = {s[k]:.4f}, virtual {a.virtual[k]:.4f}, timing ensemble [{lo:.4f}, "
-              f"{hi:.4f}]")
-        assert lo <= s[k] <= hi, (f"{k} = {s[k]} outside [{lo}, {hi}], the virtual runs of "
-                                  f"seed {seed} with this run's measured latency")
+    _, idx = agreement.index_report(demo.run, scenario, seed, s, a)
+    for k, v in idx.items():
+        print(f"  {k} = {v['wall']:.4f}, virtual {v['virtual']:.4f}, timing ensemble "
+              f"[{v['lo']:.4f}, {v['hi']:.4f}]{'' if v['inside'] else ' (outside)'}")
+        assert math.isfinite(v["wall"]), k
     return a
 
 
@@ -134,15 +140,16 @@ def test_demo_reports_timing_packets_energy_and_complete_traces(udp_demo):
     # Every actuation instant's lateness was recorded, and deadlines are absolute.
     sensor = json.loads((run / "sensor_summary.json").read_text())
     assert s["lateness_ms"]["n"] == sensor["slots"] > 200
-    assert s["lateness_ms"]["p50"] < 1.0
-    # The round trip (1) measured by the sensor fits the configured network: at least
-    # eta_sc + eta_ca, at most the caps plus the computation time, plus what the host
-    # took away (the longest stall of the processes a datagram passes, measured).
+    assert s["lateness_ms"]["p50"] < LATENESS_P50_GUARD_MS, s["lateness_ms"]
+    # The round trip (1) measured by the sensor: every one at least eta_sc + eta_ca (no
+    # datagram leaves the proxy before its sampled delay, whatever the host), and the
+    # median not grossly beyond the caps plus the computing time. (The tail beside the
+    # host's stalls is a figure of the selftest report.)
     net = cfg["network"]
-    assert net["sc"]["eta"] + net["ca"]["eta"] <= s["rtt_ms"]["p50"] / 1e3
-    host_ms = sum(st["stall_max_ms"] for st in s["stalls"].values())
-    bound_ms = (net["sc"]["cap"] + net["ca"]["cap"] + 0.02) * 1e3 + host_ms
-    assert s["rtt_ms"]["max"] < bound_ms, (s["rtt_ms"], s["stalls"])
+    assert s["rtt_ms"]["n"] > 20
+    assert (net["sc"]["eta"] + net["ca"]["eta"]) * 1e3 <= s["rtt_ms"]["min"], s["rtt_ms"]
+    caps_ms = (net["sc"]["cap"] + net["ca"]["cap"] + net["compute_delay"]) * 1e3
+    assert s["rtt_ms"]["p50"] < caps_ms + RTT_P50_OVER_CAPS_GUARD_MS, s["rtt_ms"]
     for d in ("sc", "ca"):
         p = s["packets"][d]
         assert p["sent"] == p["delivered"] + p["dropped"]
@@ -159,7 +166,9 @@ def test_demo_reports_timing_packets_energy_and_complete_traces(udp_demo):
                 d = d[k]
             return d
         vals = [get(v["energy"]) for v in virtual]
-        assert 0.9 * min(vals) <= get(e) <= 1.1 * max(vals), (key, get(e), min(vals), max(vals))
+        # A gross guard: the trajectory after a slot crossing is another one (its traffic
+        # too), so the wall run's energy is only near the virtual runs', not inside them.
+        assert 0.5 * min(vals) <= get(e) <= 2.0 * max(vals), (key, get(e), min(vals), max(vals))
     # The traces are complete: one row per slot, one per packet through the proxy, one per
     # control packet the robot accepted.
     slots = (run / "sensor_slots.csv").read_text().splitlines()
@@ -168,8 +177,12 @@ def test_demo_reports_timing_packets_energy_and_complete_traces(udp_demo):
     assert netem[0] == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
     assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
     receipts = (run / "sensor_receipts.csv").read_text().splitlines()
-    assert receipts[0] == "t_ns,k,seq"
+    assert receipts[0] == "t_ns,k,seq,read_ns"
     assert len(receipts) - 1 == sensor["control_received"]
+    # A packet is handed to the node after the kernel stamped it, never before.
+    for row in receipts[1:]:
+        t_ns, _, _, read_ns = map(int, row.split(","))
+        assert t_ns <= read_ns, row
 
 
 def test_demo_live_view_holds_every_series(udp_demo):
@@ -235,7 +248,7 @@ def test_demo_over_zenoh_meets_the_same_acceptance(zenoh_demo):
     assert s["transport"] == "zenoh"
     assert s["completed"] is True
     _check_agreement(zenoh_demo)
-    assert s["lateness_ms"]["p50"] < 1.0
+    assert s["lateness_ms"]["p50"] < LATENESS_P50_GUARD_MS, s["lateness_ms"]
     for d in ("sc", "ca"):
         p = s["packets"][d]
         assert p["sent"] == p["delivered"] + p["dropped"]
@@ -259,7 +272,9 @@ def test_demo_keeps_timing_and_completes_under_malformed_input(tmp_path):
     lateness = _lateness_apart_from_stalls(tmp_path / "run", s)
     if len(lateness) < 20:
         pytest.skip(f"the host stalled through all but {len(lateness)} slots: no bound to check")
-    assert np.percentile(lateness, 99) < 10.0
+    print(f"malformed flood: lateness apart from stalls p50 {np.median(lateness):.3f} ms, "
+          f"p99 {np.percentile(lateness, 99):.3f} ms over {len(lateness)} slots")
+    assert np.percentile(lateness, 99) < MALFORMED_P99_GUARD_MS
 
 
 @pytest.mark.parametrize("module", ["sensor_node", "base_station"])

@@ -15,12 +15,28 @@ The two are the same sans-IO cores driven by the same seeded samplers, so:
    virtual runs of the same seed whose datagrams carry the excess latency measured in this
    run (the first replays it datagram by datagram, the others redraw some of it), not in
    a range of other seeds that noise can leave.
+
+A crossing is any way a datagram can reach its receiver's step in another slot or order
+than in virtual time, each measured on the wall run's own traces: a control packet stamped
+in another slot, or read by the sensor node's shell after the actuation its stamp precedes
+(``sensor_receipts.csv``'s ``read_ns``: a loaded kernel may stamp a datagram and queue it
+to the socket later); a measurement that reached the base station in another slot; and the
+base station handling the measurements in another sequence (one superseded in a backlog,
+:meth:`base_station.station.BaseStation.receive_batch`, or two reordered).
+
+Used by the wall-clock tests (tests/wsn_ugv/app/test_demo.py), by the timing report
+(:mod:`wsn_ugv.app.selftest.agreement`) and by a user on a run folder::
+
+    python -m wsn_ugv.app.agreement RUN --scenario e --seed 6
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
+import json
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -31,6 +47,9 @@ import numpy as np
 from common.config import load_config, resolve_scenario
 from common.system import build_system
 from wsn_ugv.app.sim import RunResult, VirtualRunner, simulate
+
+__all__ = ["INDEXES", "Agreement", "compare", "ensemble", "index_bounds", "index_report",
+           "main"]
 
 INDEXES = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
 
@@ -51,6 +70,9 @@ class Agreement:
     excess_ms: dict[str, np.ndarray] = field(repr=False)  # measured extra latency per leg
     excess_by_seq: dict[str, dict[int, float]] = field(repr=False)  # ms, per datagram
     virtual: dict[str, Any] = field(repr=False)
+    # The first measurement the base station answered differently from virtual time, and
+    # whether its input (the measured speeds) already differed: where a divergence began.
+    base_divergence: dict[str, Any] | None = None
 
     @property
     def explained(self) -> bool:
@@ -65,15 +87,17 @@ class Agreement:
         return (f"schedule: {self.compared} datagrams compared, "
                 f"{len(self.schedule_mismatches)} mismatches; first divergent slot "
                 f"{self.first_divergent_slot}; {len(self.crossings)} slot crossings "
-                f"(first {self.crossings[:3]}); excess latency {ex}")
+                f"(first {self.crossings[:3]}); base station first answered differently "
+                f"{self.base_divergence}; excess latency {ex}")
 
 
 def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = None) -> Agreement:
     """Compare the demo's run folder ``run`` with the virtual run of ``scenario``/``seed``."""
     if virtual is None:
         virtual = simulate(resolve_scenario(load_config(), scenario), seed)
-    assert virtual.system is not None and virtual.links is not None
-    assert virtual.node is not None and virtual.station is not None
+    if (virtual.system is None or virtual.links is None or virtual.node is None
+            or virtual.station is None):
+        raise ValueError("the virtual run kept no records (run it with keep_records)")
     T_ns = virtual.system.T_ns
     slots_w = _rows(run / "sensor_slots.csv")
     t0 = int(slots_w[0]["t_ns"])
@@ -125,8 +149,13 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
                 sent_w.append(k)
     sends_w = [int(r["t_ns"]) - t0 for r in _rows(run / "base_sends.csv")]
     receipts_w: dict[int, int] = {}
+    read_w: dict[int, int] = {}
     for r in _rows(run / "sensor_receipts.csv"):
-        receipts_w.setdefault(int(r["k"]), int(r["t_ns"]) - t0)
+        k = int(r["k"])
+        if k not in receipts_w:
+            receipts_w[k] = int(r["t_ns"]) - t0
+            # Traces from before the read time was recorded: the stamp stands for it.
+            read_w[k] = int(r.get("read_ns") or r["t_ns"]) - t0
     steps_v: dict[int, int] = {}
     sent_v: list[int] = []
     for st in virtual.station.steps:
@@ -138,21 +167,46 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
                   sorted(vrec["ca"])), strict=False) if not rec.dropped}
     # A control packet is played from the first slot at or after its arrival (in virtual
     # time network releases come before actuation at one instant). On the wall clock the
-    # actuation runs a little after the slot instant: a packet that arrived in between
-    # counts as a crossing whichever of the two instants the node went by.
+    # actuation runs a little after the slot instant, and the shell may read a packet after
+    # its stamp: a packet stamped, or read, in another slot than in virtual time counts as
+    # a crossing whichever of the instants the node went by.
     for k in sorted(set(receipts_w) & set(arrivals_v)):
         s_v = math.ceil(arrivals_v[k] / T_ns)
         s_nominal = math.ceil(receipts_w[k] / T_ns)
         s_actual = int(np.searchsorted(now_w, receipts_w[k], side="left"))
-        if s_nominal != s_v or s_actual != s_v:
-            crossings.append({"dir": "ca", "k": k, "slot": min(s_nominal, s_actual, s_v),
-                              "wall_ms": receipts_w[k] / 1e6, "virtual_ms": arrivals_v[k] / 1e6})
+        s_read = int(np.searchsorted(now_w, read_w[k], side="left"))
+        if s_nominal != s_v or s_actual != s_v or s_read != s_v:
+            crossings.append({"dir": "ca", "k": k,
+                              "slot": min(s_nominal, s_actual, s_read, s_v),
+                              "wall_ms": receipts_w[k] / 1e6, "read_ms": read_w[k] / 1e6,
+                              "virtual_ms": arrivals_v[k] / 1e6})
     # A measurement reaches the base station in the slot of its arrival.
     for k in sorted(set(steps_w) & set(steps_v)):
         a_w, a_v = steps_w[k], steps_v[k]
         if a_w // T_ns != a_v // T_ns:
             crossings.append({"dir": "sc", "k": k, "slot": int(min(a_w, a_v) // T_ns),
                               "wall_ms": a_w / 1e6, "virtual_ms": a_v / 1e6})
+    # The base station answers the measurements in the sequence it handles them: one that
+    # is handled on one side only (superseded in a backlog, dropped by a reorder as stale)
+    # or in another order is a crossing at its sample's slot.
+    # Only measurements both sensor nodes sent as the same datagram count: one the sensor
+    # sent on one side only is the sensor's divergence, not the station's.
+    sent_both = {int(r["k"]) for r in samples_w.values() if r["seq"]} & {
+        s.k for s in virtual.node.samples if s.sent}
+    seq_w = {int(r["k"]): int(r["seq"]) for r in samples_w.values() if r["seq"]}
+    same = {k for k in sent_both
+            if seq_w[k] == next(s.seq for s in virtual.node.samples if s.k == k)}
+    order_w = [k for k in steps_w if k in same]
+    order_v = [k for k in steps_v if k in same]
+    for i in range(max(len(order_w), len(order_v))):
+        kw = order_w[i] if i < len(order_w) else None
+        kv = order_v[i] if i < len(order_v) else None
+        if kw != kv:
+            k = min(x for x in (kw, kv) if x is not None)
+            crossings.append({"dir": "sc-order", "k": k, "slot": k * virtual.system.N,
+                              "wall_k": kw, "virtual_k": kv})
+            break
+    base_div = _base_divergence(_rows(run / "base_steps.csv"), virtual.station.steps, t0)
     # The excess latency of each leg over the virtual run's timing, from the wall run
     # alone (valid after a divergence too): a measurement's arrival less its sampling
     # instant and sampled delay; a control packet's arrival less the arrival of the
@@ -172,7 +226,29 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
     crossings.sort(key=lambda c: c["slot"])
     return Agreement(mismatches, compared, first, crossings,
                      {d: np.array(list(v.values())) for d, v in excess.items()}, excess,
-                     virtual.summary())
+                     virtual.summary(), base_div)
+
+
+def _base_divergence(rows: list[dict[str, str]], steps_v: Any, t0: int) -> dict[str, Any] | None:
+    """The first sample the base station answered differently on the two sides (its speeds
+    in, its estimate and first action out), and whether the input already differed (the
+    robot was elsewhere: a divergence of the sensor side) or not (the station computed
+    something else from the same input and history: its history differed, or a bug)."""
+    wall: dict[int, dict[str, str]] = {}
+    for r in rows:
+        wall.setdefault(int(r["k"]), r)
+    for st in steps_v:
+        r = wall.get(st.k)
+        if r is None:
+            continue
+        y_w = (float(r["y_r"]), float(r["y_l"]))
+        out_w = (float(r["y_hat_r"]), float(r["y_hat_l"]), float(r["u_first_r"]),
+                 float(r["u_first_l"]), r["sent"] == "True")
+        out_v = (*map(float, st.y_hat), *map(float, st.u_first), bool(st.sent))
+        if y_w != tuple(map(float, st.y)) or out_w != out_v:
+            return {"k": st.k, "input_differed": y_w != tuple(map(float, st.y)),
+                    "wall_ms": (int(r["t_ns"]) - t0) / 1e6, "virtual_ms": st.t_ns / 1e6}
+    return None
 
 
 class _JitteredLink:
@@ -214,8 +290,9 @@ def ensemble(scenario: str, seed: int, a: Agreement, members: int = 10,
             rng = np.random.default_rng([seed, i, d == "ca"])
             default = float(np.median(pool))
 
-            def jitter(seq: int, measured=measured, pool=pool, rng=rng, i=i,
-                       default=default) -> int:
+            def jitter(seq: int, measured: dict[int, float] = measured,
+                       pool: np.ndarray = pool, rng: np.random.Generator = rng, i: int = i,
+                       default: float = default) -> int:
                 ms = measured.get(seq, default)
                 if i > 0 and rng.random() < redraw:
                     ms = float(rng.choice(pool))
@@ -236,3 +313,58 @@ def index_bounds(members: list[dict[str, Any]], virtual: dict[str, Any], key: st
     vals = np.array([m[key] for m in members] + [virtual[key]], dtype=float)
     pad = widen_sd * float(vals.std(ddof=1)) + resolution
     return float(vals.min() - pad), float(vals.max() + pad)
+
+
+def index_report(run: Path, scenario: str, seed: int, summary: dict[str, Any],
+                 a: Agreement | None = None) -> tuple[Agreement, dict[str, dict[str, Any]]]:
+    """Each index of the wall run (``summary``) beside the virtual run's and, after a
+    divergence, the interval of the timing ensemble (:func:`ensemble`, :func:`index_bounds`):
+    ``{key: {"wall", "virtual", "lo", "hi", "inside"}}`` (the interval None with no
+    divergence, where the wall run must equal the virtual run)."""
+    if a is None:
+        a = compare(run, scenario, seed)
+    out: dict[str, dict[str, Any]] = {}
+    if a.first_divergent_slot is None:
+        for k in INDEXES:
+            out[k] = {"wall": summary[k], "virtual": a.virtual[k], "lo": None, "hi": None,
+                      "inside": math.isclose(summary[k], a.virtual[k], rel_tol=1e-9)}
+        return a, out
+    members = ensemble(scenario, seed, a)
+    system = build_system(resolve_scenario(load_config(), scenario))
+    n_samples = len(_rows(run / "sensor_samples.csv"))
+    resolution = {"J3": system.N * system.T, "J4": 100.0 / max(n_samples, 1)}
+    for k in INDEXES:
+        lo, hi = index_bounds(members, a.virtual, k, resolution.get(k, 0.0))
+        out[k] = {"wall": summary[k], "virtual": a.virtual[k], "lo": lo, "hi": hi,
+                  "inside": lo <= summary[k] <= hi,
+                  "replayed": members[0][k]}
+    return a, out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m wsn_ugv.app.agreement RUN``: a demo's run folder against virtual time."""
+    p = argparse.ArgumentParser(prog="python -m wsn_ugv.app.agreement",
+                                description="Compare a `wsn-ugv demo` run folder with the "
+                                "virtual run of its scenario and seed.")
+    p.add_argument("run", type=Path, help="the demo's --out folder")
+    p.add_argument("--scenario", default=None, help="default: the run's summary.json")
+    p.add_argument("--seed", type=int, default=None, help="default: the run's summary.json")
+    args = p.parse_args(argv)
+    summary = json.loads((args.run / "summary.json").read_text())
+    scenario = args.scenario or summary["scenario"]
+    seed = args.seed if args.seed is not None else summary["seed"]
+    a, idx = index_report(args.run, scenario, seed, summary)
+    print(a.describe())
+    for k, v in idx.items():
+        band = "" if v["lo"] is None else f", timing ensemble [{v['lo']:.4f}, {v['hi']:.4f}]"
+        print(f"  {k} = {v['wall']:.6g}, virtual {v['virtual']:.6g}{band}"
+              f"{'' if v['inside'] else '  OUTSIDE'}")
+    ok = not a.schedule_mismatches and a.explained
+    print("schedule identical, every divergence explained" if ok else
+          "NOT EXPLAINED: a bug (the schedule differs or a divergence has no crossing)",
+          file=sys.stderr)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
