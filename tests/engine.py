@@ -14,7 +14,13 @@ The images are made here, without a registry:
   the key being a hash of what built it;
 * the project's: the real ``Dockerfile`` with ``--build-arg BASE=<that image>`` and
   ``--network none``, installing wheels built on the host with ``pip wheel`` (the
-  third-party ones kept in :data:`CACHE`, keyed by the versions of this venv).
+  third-party ones kept in :data:`CACHE`, keyed by the versions of this venv), tagged
+  ``wsn-ugv:build-<key>`` with a key of everything that goes into it (the Dockerfile, the
+  base, the wheels, the project's files): a run whose inputs are those of an earlier one
+  reuses its image and builds nothing.
+
+The debootstrapped tree is also kept as a tarball in :data:`CACHE` under its key, so an
+engine data root that was wiped imports it again instead of bootstrapping.
 """
 
 from __future__ import annotations
@@ -207,17 +213,23 @@ def base_image(engine: Engine, log=print) -> str:
     tag = f"local/debian:{SUITE}-py311-{_key(SUITE, 'minbase', INCLUDE, mirror)}"
     if engine.docker("image", "inspect", tag, check=False).returncode == 0:
         return tag
-    rootfs = CACHE / f"rootfs-{tag.rsplit('-', 1)[1]}"
-    shutil.rmtree(rootfs, ignore_errors=True)
+    key = tag.rsplit("-", 1)[1]
+    tarball = CACHE / f"rootfs-{key}.tar"
     t0 = time.monotonic()
-    sh("debootstrap", "--variant=minbase", f"--include={INCLUDE}", SUITE, str(rootfs), mirror,
-       timeout=1800)
-    tar = subprocess.Popen(["tar", "-C", str(rootfs), "-c", "."], stdout=subprocess.PIPE)
-    subprocess.run(["docker", "import", "-", tag], stdin=tar.stdout, env=engine.env,
-                   check=True, capture_output=True)
-    tar.wait()
-    shutil.rmtree(rootfs, ignore_errors=True)
-    log(f"compose: built {tag} with debootstrap from {mirror} in {time.monotonic() - t0:.0f} s")
+    if not tarball.exists():
+        rootfs = CACHE / f"rootfs-{key}"
+        shutil.rmtree(rootfs, ignore_errors=True)
+        sh("debootstrap", "--variant=minbase", f"--include={INCLUDE}", SUITE, str(rootfs),
+           mirror, timeout=1800)
+        partial = tarball.with_name(tarball.name + ".tmp")
+        sh("tar", "-C", str(rootfs), "-cf", str(partial), ".", timeout=600)
+        partial.rename(tarball)
+        shutil.rmtree(rootfs, ignore_errors=True)
+        log(f"compose: debootstrap from {mirror} in {time.monotonic() - t0:.0f} s")
+    with tarball.open("rb") as f:
+        subprocess.run(["docker", "import", "-", tag], stdin=f, env=engine.env, check=True,
+                       capture_output=True)
+    log(f"compose: imported {tag} in {time.monotonic() - t0:.0f} s")
     return tag
 
 
@@ -243,24 +255,66 @@ def wheelhouse(log=print) -> Path:
     return out
 
 
+# What the Dockerfile copies from the project (its COPY lines), and what it builds on.
+IMAGE_INPUTS = ("Dockerfile", ".dockerignore", "pyproject.toml", "README.md", "common",
+                "sensor_node", "base_station", "netem", "wsn_io", "wsn_ugv")
+
+
+def image_key(base: str, wheels: list[Path]) -> str:
+    """A key of everything the project's image is built from: the base image, the
+    third-party wheels (by name: a wheel's name pins its version and build), and the bytes
+    of the files the Dockerfile copies (caches and bytecode left out)."""
+    h = hashlib.sha256()
+    h.update(base.encode() + b"\0")
+    for w in sorted(p.name for p in wheels):
+        h.update(w.encode() + b"\0")
+    for name in IMAGE_INPUTS:
+        top = ROOT / name
+        files = [top] if top.is_file() else sorted(
+            f for f in top.rglob("*") if f.is_file() and "__pycache__" not in f.parts
+            and not f.name.endswith((".pyc", ".rrd")) and ".egg-info" not in str(f))
+        for f in files:
+            h.update(str(f.relative_to(ROOT)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def build_image(engine: Engine, base: str, ctx: Path, log=print) -> float:
-    """Build the project's image from the real Dockerfile on ``base``, offline; seconds."""
+    """The project's image from the real Dockerfile on ``base``, offline, tagged
+    :data:`IMAGE`: the one an earlier run built from the same inputs (:func:`image_key`) if
+    the engine has it, else built now; the seconds it took."""
+    t0 = time.monotonic()
+    wheels = sorted(wheelhouse(log).glob("*.whl"))
+    keyed = f"wsn-ugv:build-{image_key(base, wheels)}"
+    if engine.docker("image", "inspect", keyed, check=False).returncode == 0:
+        engine.docker("tag", keyed, IMAGE)
+        log(f"compose: reused {keyed} (same Dockerfile, base, wheels and sources)")
+        return time.monotonic() - t0
     ignore = shutil.ignore_patterns(".git", ".venv", "runs", "__pycache__", "*.rrd", "build",
                                     "*.egg-info", "wheelhouse", ".pytest_cache", ".ruff_cache")
     shutil.copytree(ROOT, ctx, ignore=ignore)
     wh = ctx / "wheelhouse"
     (wh / "project").mkdir(parents=True)
-    for w in wheelhouse(log).glob("*.whl"):
+    for w in wheels:
         os.link(w, wh / w.name) if w.stat().st_dev == wh.stat().st_dev else shutil.copy(w, wh)
-    t0 = time.monotonic()
-    sh(sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wh / "project"),
-       str(ctx), timeout=900)
+    t1 = time.monotonic()
+    # This venv's setuptools (the Makefile's editable install uses it too): an isolated
+    # build would first install a build environment (a minute on a loaded machine).
+    sh(sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w",
+       str(wh / "project"), str(ctx), timeout=900)
     shutil.rmtree(ctx / "build", ignore_errors=True)
-    log(f"compose: project wheel in {time.monotonic() - t0:.0f} s")
+    log(f"compose: project wheel in {time.monotonic() - t1:.0f} s")
     r = engine.docker("build", "--network", "none", "--build-arg", f"BASE={base}", "-t",
-                      IMAGE, str(ctx), check=False, timeout=1800)
+                      IMAGE, "-t", keyed, str(ctx), check=False, timeout=1800)
     (ctx.parent / "docker-build.log").write_text(r.stdout + r.stderr)
     if r.returncode != 0:
         raise RuntimeError(f"docker build failed:\n{(r.stdout + r.stderr)[-3000:]}")
-    log(f"compose: docker build: {r.stdout.count('Using cache')} steps from the cache")
+    log(f"compose: docker build of {keyed}: {r.stdout.count('Using cache')} steps from the "
+        "cache")
+    # The images of earlier sources: only their top layers are their own (the wheels' layer
+    # is shared), but they would pile up run after run.
+    tags = engine.docker("images", "wsn-ugv", "--format", "{{.Tag}}", check=False).stdout
+    old = [f"wsn-ugv:{x}" for x in tags.split() if x.startswith("build-")
+           and f"wsn-ugv:{x}" != keyed]
+    if old:
+        engine.docker("rmi", *old, check=False)
     return time.monotonic() - t0

@@ -45,6 +45,10 @@ SUBNET = "10.231.77"  # addresses exist only inside the namespaces this test cre
 
 pytestmark = pytest.mark.wallclock
 
+# Gross guard (issue 23): the sensor node and the proxy stop within this of the base
+# station's summary (--stop-when; they took under a second on a loaded 2-core host).
+STOP_GUARD_S = 10.0
+
 
 def interpolate(text: str, env: dict[str, str]) -> str:
     """Compose variable interpolation: ${VAR}, ${VAR:-default}, ${VAR-default}, $VAR, $$."""
@@ -200,9 +204,9 @@ def run_in_namespaces(tmp_path: Path) -> None:
         procs["base_station"].wait(timeout=90)
         t_base = time.monotonic()
         for name in ("sensor_node", "netem"):
-            procs[name].wait(timeout=10)
+            procs[name].wait(timeout=STOP_GUARD_S + 5)
         after_base = time.monotonic() - t_base
-        assert after_base < 3.0, f"the sensor node and netem ran on {after_base:.1f} s"
+        assert after_base < STOP_GUARD_S, f"the sensor node and netem ran on {after_base:.1f} s"
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -360,19 +364,23 @@ def run_on_engine(eng: engine.Engine, tmp_path: Path, t_engine: float,
         for s in ("base_station", "sensor_node", "netem"):
             status, code = c.state(cids[s])
             assert code == 0, f"{s} exited {code}:\n" + c("logs", s).stdout[-3000:]
+        # The viewer stops on SIGTERM (the init forwards it), not on the SIGKILL the engine
+        # sends when the grace period (10 s) is out: exit 137 would be that kill.
+        t_stop, _ = timed(c, "stop", "rerun", timeout=120)
+        viewer_exit = c.state(cids["rerun"])[1]
         t_down, _ = timed(c, "down", timeout=120)
     finally:
         c("down", "-t", "1", check=False)
     log(f"compose: up {t_up:.1f} s, run {t_run:.1f} s (base start to its exit), "
         f"sensor stopped {stops['sensor_node']:.1f} s after the base, netem "
-        f"{stops['netem']:.1f} s, "
+        f"{stops['netem']:.1f} s, viewer stopped in {t_stop:.1f} s (exit {viewer_exit}), "
         f"down {t_down:.1f} s (of which the CLI's own start-up {t_cli:.1f} s)")
     summary = check_run(runs, r.stdout + r.stderr)
     log(f"compose: dry slots {summary['dry_slots']}, lateness {summary['lateness_ms']}")
-    # The sensor node and the proxy follow the base station at once; the viewer stops on
-    # SIGTERM at once (`down` does not wait out the engine's 10 s grace period).
-    assert max(stops.values()) < 3.0, stops
-    assert t_down - t_cli < 3.0, (t_down, t_cli)
+    # The sensor node and the proxy follow the base station (--stop-when, polled every
+    # slot: well under a second even here, polled through the engine), a gross guard.
+    assert max(stops.values()) < STOP_GUARD_S, stops
+    assert viewer_exit != 137, f"the viewer ignored SIGTERM (killed after {t_stop:.1f} s)"
     if shot is not None:
         assert not lay.problems(trajectory=False), f"{shot}: {lay.problems(False)}"
 

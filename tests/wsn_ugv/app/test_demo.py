@@ -296,7 +296,9 @@ def test_process_exits_cleanly_on_sigterm(tmp_path, module):
         if ": ready " in line:
             break
     assert ": ready " in line
-    time.sleep(1.2)
+    # About 15 slots from here (the default start delay is 0.5 s); at least 5 must be done
+    # and traced whatever the host (a gross guard).
+    time.sleep(2.0)
     p.send_signal(signal.SIGTERM)
     assert p.wait(10) == 0
     name = "sensor_summary.json" if module == "sensor_node" else "base_summary.json"
@@ -364,3 +366,26 @@ def test_sensor_and_netem_stop_when_the_base_summary_is_written(tmp_path):
                 p.wait()
     summary = json.loads((tmp_path / "s" / "sensor_summary.json").read_text())
     assert summary["slots"] >= 10
+
+
+def test_the_agreement_section_reports_the_shared_demo(udp_demo):
+    """`wsn-ugv selftest --long`'s agreement section (wsn_ugv/app/selftest/agreement.py) on
+    the shared demo run: the excess latency per leg, the lateness and the round trip beside
+    the host measured in the same run, and every index beside the virtual run's (and the
+    timing ensemble's interval after a divergence)."""
+    from wsn_ugv.app.selftest.agreement import figures_of
+
+    figs, facts = figures_of(udp_demo.run, udp_demo.summary, "udp")
+    by = {f.name: f for f in figs}
+    lat = udp_demo.summary["lateness_ms"]
+    assert by["actuation_lateness"].n == lat["n"]
+    assert by["actuation_lateness"].max == pytest.approx(lat["max"])
+    assert by["round_trip"].p50 == udp_demo.summary["rtt_ms"]["p50"]
+    for leg in ("sc", "ca"):
+        assert by[f"excess_latency_{leg}"].n > 15
+        assert by[f"excess_latency_{leg}"].base_p99 is not None  # the same run's host
+    for k in agreement.INDEXES:
+        assert by[k].p50 == udp_demo.summary[k] and by[k].baseline == "virtual run"
+    assert facts["udp: every divergence explained"] is True
+    diverged = facts["udp: first divergent slot"] is not None
+    assert all(("ensemble_lo" in by[k].context) == diverged for k in agreement.INDEXES)

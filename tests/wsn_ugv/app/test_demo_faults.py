@@ -16,8 +16,11 @@ import pytest
 
 pytestmark = pytest.mark.wallclock
 
-# h N T + 0.5 s, plus a slot of slack for the wall clock's actuation instants.
+# h N T + 0.5 s, plus a slot of slack for the wall clock's actuation instants: the
+# fail-safe bound the design promises (docs/design.md, "Failure semantics").
 STOP_BOUND_S = 4.0 + 0.5 + 0.1
+# Gross guard (issue 23): a fault is done this long after its time at most.
+FAULT_LATE_GUARD_S = 0.5
 
 
 def _demo(tmp_path: Path, spec: str, port_base: int) -> tuple[int, dict, str, Path]:
@@ -42,8 +45,15 @@ def test_demo_survives_kill_9_of_the_base_and_of_the_proxy(tmp_path):
     assert rc == 0, log
     assert s["completed"] is True and s["ok"] is True
     kill_b, restart_b, kill_n, restart_n = s["faults"]
+    print("faults: done late by", [round(r["done_at"] - at, 3) for r, at in
+                                   zip(s["faults"], (4, 5, 10, 11), strict=True)], "s; at rest",
+          [r["at_rest_after_last_command_s"] for r in (kill_b, kill_n)], "s after the last "
+          "command; resumed after", [r["commands_resume_after_s"] for r in (restart_b,
+                                                                             restart_n)], "s")
+    # Each fault is done at its time, never before it (the supervisor waits for it), and
+    # not grossly after it (a gross guard: the supervisor's timer).
     for rec, at in zip(s["faults"], (4, 5, 10, 11), strict=True):
-        assert abs(rec["done_at"] - at) < 0.5, rec
+        assert at <= rec["done_at"] < at + FAULT_LATE_GUARD_S, rec
     assert kill_b["exit"] == -9 and kill_n["exit"] == -9
     # The base station came back from its checkpoint (not afresh) and commands flowed again.
     base = json.loads((out / "base_summary.json").read_text())
