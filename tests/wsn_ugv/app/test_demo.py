@@ -100,7 +100,7 @@ def _check_agreement(
 ) -> agreement.Agreement:
     """The wall-clock run against the virtual run of its seed (wsn_ugv/app/agreement.py):
     the identities that hold under any load. The indexes inside the timing ensemble after a
-    divergence are a measurement (printed here, reported by the selftest section)."""
+    divergence are a measurement (the selftest section reports them)."""
     s = demo.summary
     a = agreement.compare(demo.run, scenario, seed)
     print(f"agreement ({s['transport']}, {scenario}): {a.describe()}")
@@ -115,11 +115,11 @@ def _check_agreement(
         for k in agreement.INDEXES:
             assert s[k] == pytest.approx(a.virtual[k], rel=1e-9, abs=0.0), k
         return a
-    _, idx = agreement.index_report(demo.run, scenario, seed, s, a)
-    for k, v in idx.items():
-        print(f"  {k} = {v['wall']:.4f}, virtual {v['virtual']:.4f}, timing ensemble "
-              f"[{v['lo']:.4f}, {v['hi']:.4f}]{'' if v['inside'] else ' (outside)'}")
-        assert math.isfinite(v["wall"]), k
+    # After a crossing the trajectory is another one: its indexes against the timing
+    # ensemble are the selftest section's figures (and the shared run's, in the test of
+    # that section below), not a pass/fail.
+    for k in agreement.INDEXES:
+        assert math.isfinite(s[k]), k
     return a
 
 

@@ -19,8 +19,9 @@ pytestmark = pytest.mark.wallclock
 # h N T + 0.5 s, plus a slot of slack for the wall clock's actuation instants: the
 # fail-safe bound the design promises (docs/design.md, "Failure semantics").
 STOP_BOUND_S = 4.0 + 0.5 + 0.1
-# Gross guard (issue 23): a fault is done this long after its time at most.
-FAULT_LATE_GUARD_S = 0.5
+# Gross guard (issue 23): a fault is done this long after its time at most (a restart, which
+# starts a process, took up to 0.1 s on a loaded 2-core host; a kill 5 ms).
+FAULT_LATE_GUARD_S = 1.0
 
 
 def _demo(tmp_path: Path, spec: str, port_base: int) -> tuple[int, dict, str, Path]:

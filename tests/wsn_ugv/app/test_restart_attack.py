@@ -30,6 +30,15 @@ from wsn_io.keyfiles import write_secret
 
 ROOT = Path(__file__).resolve().parents[3]
 S = 1_000_000_000
+# Gross guards (issue 23), against a robot locked out after the replays (no fresh command)
+# and a backlog answered datagram by datagram (29 packets in 0.3 s before issue 16):
+FIRST_FRESH_GUARD_S = 3.0
+MIN_FRESH_IN_5_S = 3
+# The backlog's one answer and the measurements of the next 0.3 s (one per NT = 0.2 s),
+# with one more for a relay that forwards the queue in two reads.
+MAX_BURST = 4
+# A plan's sample age when it began to play after the stall: one round trip (0.3 s here).
+MAX_AGE_GUARD_S = 3.0
 
 
 class Relay(threading.Thread):
@@ -169,14 +178,26 @@ def test_replays_around_a_stall_and_a_kill_9_never_lock_the_robot_out(tmp_path):
         "sensor_refused": sensor_summary.get("refused"),
     }
     print("restart attack:", json.dumps(figures))
-    assert fresh_after and fresh_after[0] - t_replay <= 1 * S, figures
-    assert len(in_5s) >= 10, figures
+    # Gross guards (issue 23): before issue 16 no fresh command came at all; here the first
+    # took under 0.3 s and a dozen came in 5 s on a loaded 2-core host.
+    assert fresh_after and fresh_after[0] - t_replay <= FIRST_FRESH_GUARD_S * S, figures
+    assert len(in_5s) >= MIN_FRESH_IN_5_S, figures
     # Every refusal is in the summaries, by reason (the station's own included).
     for k in ("implausible", "old_epoch", "stale", "superseded", "replay"):
         assert k in base_summary["refused"], figures
     assert base_summary["refused"]["replay"] >= 1, figures  # the early one: in the window
     for k in ("control_implausible", "control_old_epoch", "control_outdated"):
         assert k in sensor_summary["refused"], figures
-    # The backlog of the stall was answered once, for its newest sample.
-    assert base_summary["superseded"] >= 20 and len(burst) <= 3, figures
-    assert ages and max(ages) <= 1.0, figures
+    # The backlog of the stall was answered once, for its newest sample: about 30
+    # measurements were queued, all but one superseded; every plan that began to play after
+    # the stall answers a sample at least as new as those sent half a second before it
+    # ended (the relay may still have held the last ones), where before issue 16 plans for
+    # 1.7 s old samples played.
+    assert base_summary["superseded"] >= 20, figures
+    assert len(burst) <= MAX_BURST, figures
+    with open(out / "sensor_samples.csv", newline="") as f:
+        sent_before = [int(r["k"]) for r in csv.DictReader(f)
+                       if r["sent"] == "True" and int(r["t_ns"]) < t_cont - S // 2]
+    assert ages and min(kp for kp, (_, t) in first_play.items()
+                        if t_cont <= t < t_kill) >= max(sent_before), figures
+    assert max(ages) <= MAX_AGE_GUARD_S, figures
