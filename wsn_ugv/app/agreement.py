@@ -1,31 +1,17 @@
-"""What a wall-clock demo and the virtual run of the same seed must share, and why.
+"""A wall-clock demo against the virtual run of its seed: what they share, and why.
 
-The two are the same sans-IO cores driven by the same seeded samplers, so:
+Both are the same sans-IO cores driven by the same seeded samplers, so (1) the packet
+schedule is the same: datagram k of each direction gets the same sampled delay and drop
+decision (``netem.csv`` against the virtual links' records), whatever the host; (2) the
+runs are the same slot by slot until a datagram reaches its receiver's step in another slot
+or order than in virtual time (a *crossing*, measured on the run's own traces: see
+:func:`compare`); every divergence must be explained by one; (3) with no crossing J1-J4
+equal the virtual run's (1e-9 relative). After a crossing the trajectory is another one,
+and its indexes are read against the virtual runs of the same seed whose datagrams carry
+the excess latency measured in this run (:func:`ensemble`, :func:`index_bounds`).
 
-1. **The packet schedule is the same**: datagram k of each direction gets the same sampled
-   delay and the same drop decision (``netem.csv`` against the virtual run's link
-   records). The host cannot change these numbers; any difference is a bug.
-2. **The runs are the same slot by slot** until a datagram, on the wall clock, reaches its
-   receiver in another slot than in virtual time: the host adds latency (loopback, the
-   proxy's own error, the base station's computing, Zenoh's routing, stalls). Every
-   divergence must be explained by such a crossing, measured on the datagram's own
-   timestamps; one that is not is a bug.
-3. **The indexes**: with no crossing, J1-J4 equal the virtual run's (to 1e-9 relative).
-   After a crossing the trajectory is another one, and the J's must lie in the spread of
-   virtual runs of the same seed whose datagrams carry the excess latency measured in this
-   run (the first replays it datagram by datagram, the others redraw some of it), not in
-   a range of other seeds that noise can leave.
-
-A crossing is any way a datagram can reach its receiver's step in another slot or order
-than in virtual time, each measured on the wall run's own traces: a control packet stamped
-in another slot, or read by the sensor node's shell after the actuation its stamp precedes
-(``sensor_receipts.csv``'s ``read_ns``: a loaded kernel may stamp a datagram and queue it
-to the socket later); a measurement that reached the base station in another slot; and the
-base station handling the measurements in another sequence (one superseded in a backlog,
-:meth:`base_station.station.BaseStation.receive_batch`, or two reordered).
-
-Used by the wall-clock tests (tests/wsn_ugv/app/test_demo.py), by the timing report
-(:mod:`wsn_ugv.app.selftest.agreement`) and by a user on a run folder::
+The wall-clock tests assert (1)-(3) (tests/wsn_ugv/app/test_demo.py); the timing report
+measures the rest (:mod:`wsn_ugv.app.selftest.agreement`); on a run folder::
 
     python -m wsn_ugv.app.agreement RUN --scenario e --seed 6
 """
@@ -82,6 +68,7 @@ class Agreement:
         return any(c["slot"] <= self.first_divergent_slot for c in self.crossings)
 
     def describe(self) -> str:
+        """One paragraph: the schedule, the divergence, the crossings, the excess latency."""
         ex = {k: (f"p50 {np.median(v):.2f} p99 {np.percentile(v, 99):.2f} ms" if len(v) else "-")
               for k, v in self.excess_ms.items()}
         return (f"schedule: {self.compared} datagrams compared, "
@@ -92,7 +79,15 @@ class Agreement:
 
 
 def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = None) -> Agreement:
-    """Compare the demo's run folder ``run`` with the virtual run of ``scenario``/``seed``."""
+    """Compare the demo's run folder ``run`` with the virtual run of ``scenario``/``seed``.
+
+    The crossings: a control packet stamped, or read by the sensor node's shell
+    (``sensor_receipts.csv``'s ``read_ns``: a loaded kernel may stamp a datagram and queue it
+    to the socket later), in another slot than it arrived in virtual time; a measurement
+    that reached the base station in another slot; and the base station handling the
+    measurements both sensor nodes sent in another sequence (one superseded in a backlog,
+    :meth:`base_station.station.BaseStation.receive_batch`, or two reordered).
+    """
     if virtual is None:
         virtual = simulate(resolve_scenario(load_config(), scenario), seed)
     if (virtual.system is None or virtual.links is None or virtual.node is None

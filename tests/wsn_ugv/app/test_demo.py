@@ -179,10 +179,11 @@ def test_demo_reports_timing_packets_energy_and_complete_traces(udp_demo):
     receipts = (run / "sensor_receipts.csv").read_text().splitlines()
     assert receipts[0] == "t_ns,k,seq,read_ns"
     assert len(receipts) - 1 == sensor["control_received"]
-    # A packet is handed to the node after the kernel stamped it, never before.
+    # A packet is handed to the node after the kernel stamped it (the read's clock is read
+    # once recvmsg has returned: strictly later), never at or before.
     for row in receipts[1:]:
         t_ns, _, _, read_ns = map(int, row.split(","))
-        assert t_ns <= read_ns, row
+        assert t_ns < read_ns, row
 
 
 def test_demo_live_view_holds_every_series(udp_demo):
