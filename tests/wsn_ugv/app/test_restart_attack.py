@@ -198,6 +198,9 @@ def test_replays_around_a_stall_and_a_kill_9_never_lock_the_robot_out(tmp_path):
     with open(out / "sensor_samples.csv", newline="") as f:
         sent_before = [int(r["k"]) for r in csv.DictReader(f)
                        if r["sent"] == "True" and int(r["t_ns"]) < t_cont - S // 2]
+    with open(out / "base_steps.csv", newline="") as f:
+        answered = [int(r["k"]) for r in csv.DictReader(f) if int(r["t_ns"]) >= t_cont]
+    assert answered and answered[0] >= max(sent_before), (answered[:3], max(sent_before))
     assert ages and min(kp for kp, (_, t) in first_play.items()
                         if t_cont <= t < t_kill) >= max(sent_before), figures
     assert max(ages) <= MAX_AGE_GUARD_S, figures
