@@ -300,15 +300,22 @@ def test_a_worker_of_another_build_is_refused_before_it_runs(tmp_path, capsys):
     assert not out.exists()
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_of_a_local_sweep_leaves_whole_rows_and_resume_finishes_it(reference,
                                                                           tmp_path):
     """SIGINT to the process group, as a terminal's Ctrl-C (the pool's processes get it
     too): exit 130, no traceback, whole rows; --resume completes the same bytes."""
     out = tmp_path / "soak"
+    # As a terminal starts it: SIGINT at its default. A pytest started in the background of
+    # a script (`cmd &`) ignores SIGINT, and an ignored signal stays ignored across exec:
+    # the sweep would never see the Ctrl-C.
     proc = subprocess.Popen(
         [sys.executable, "-m", "wsn_ugv", "soak", *GRID, "--jobs", "2", "--out", str(out),
          "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True)
+        start_new_session=True, preexec_fn=_default_sigint)
     try:
         _wait_rows(out, 2, proc)
         os.killpg(proc.pid, signal.SIGINT)
