@@ -10,21 +10,6 @@ import pytest
 
 from tests.demos import CENTRAL_SEED, DemoRun, run_demo
 
-# The wall-clock tests run in two xdist groups side by side (tests/conftest.py). These
-# modules' processes measure no timing, yet under SCHED_FIFO (the default) their work held
-# the CPUs from the other group's timing tests, whose probes could not see it (fresh-clone
-# runs: a probe child stalled 575 ms, a timer's median 30.7 ms late): here they run under
-# the normal policy.
-NO_RT_MODULES = ("test_demo_faults", "test_restart_attack")
-
-
-@pytest.fixture(autouse=True)
-def _no_rt_where_timing_is_not_measured(request, monkeypatch):
-    if request.module.__name__.rsplit(".", 1)[-1] in NO_RT_MODULES:
-        from wsn_io.lifecycle import RT_PRIORITY_ENV
-
-        monkeypatch.setenv(RT_PRIORITY_ENV, "off")
-
 
 @pytest.fixture(scope="session")
 def udp_demo(tmp_path_factory) -> DemoRun:
