@@ -41,6 +41,7 @@ from common.events import PacketFate, PacketReleased
 from common.limits import MAX_UDP_PAYLOAD
 from common.link_params import LinkParamError, LinkParams
 from common.stats import Reservoir, clean
+from netem.bucket import TokenBucket
 from netem.engine import NetemEngine
 from netem.link import Link, link_from_params
 from netem.shell.trace import TraceWriter
@@ -370,8 +371,7 @@ class NetemService:
         self.spin_ns = int(spin_ns)
         self.spun = 0
         self.spin_skipped = 0
-        self._spin_tokens = float(SPIN_BUCKET_NS)
-        self._spin_t = time.monotonic_ns()
+        self._spin_bucket = TokenBucket(SPIN_SHARE * 1e9, SPIN_BUCKET_NS, time.monotonic_ns())
         # Timer advance: release this much before the scheduled time, so the fixed cost from
         # the wake-up (or the end of the spin) to the send is not added to every delay.
         # "auto" learns it: the advance moves by the median added error of the last
@@ -401,8 +401,10 @@ class NetemService:
         # saturated (the host, not the proxy's own load): said once, counted always.
         self.drift_windows = 0
         self.drift_late_ms_max = 0.0
-        self._rate_tokens = 0.0 if max_rate_hz is None else max_rate_hz * RATE_BUCKET_S
-        self._rate_t = time.monotonic_ns()
+        self._rate_bucket: TokenBucket | None = None
+        if max_rate_hz is not None:
+            self._rate_bucket = TokenBucket(
+                max_rate_hz, max_rate_hz * RATE_BUCKET_S, time.monotonic_ns())
         self._load_t0, self._load_cpu0 = time.monotonic_ns(), time.thread_time_ns()
         self._load_n0 = self._load_i0 = 0
         self.actual_ns = array("q")
@@ -456,16 +458,11 @@ class NetemService:
         if lag_ns is not None:
             self.read_lag_ns.append(lag_ns)
             self._win_lag.append(lag_ns)
-        if self.max_rate_hz is not None:
+        bucket = self._rate_bucket
+        if bucket is not None and not bucket.take(t_ns):
             # Refusal (see _check_load): a token bucket at the rate the proxy can hold.
-            tokens = min(self._rate_tokens + (t_ns - self._rate_t) * self.max_rate_hz / 1e9,
-                         self.max_rate_hz * RATE_BUCKET_S)
-            self._rate_t = t_ns
-            if tokens < 1.0:
-                self._rate_tokens = tokens
-                self.refused[direction] = self.refused.get(direction, 0) + 1
-                return
-            self._rate_tokens = tokens - 1.0
+            self.refused[direction] = self.refused.get(direction, 0) + 1
+            return
         self.engine.receive_datagram(direction, data, t_ns)
 
     def arrivals_done(self) -> None:
@@ -587,7 +584,7 @@ class NetemService:
             cap = HOLD_SHARE * per_cpu_s
             if self.max_rate_hz is None or cap < self.max_rate_hz:
                 self.max_rate_hz = cap
-                self._rate_tokens, self._rate_t = cap * RATE_BUCKET_S, now
+                self._rate_bucket = TokenBucket(cap, cap * RATE_BUCKET_S, now)
                 print(f"netem: error: cannot hold {n / dt * 1e9:.0f} datagrams/s here: the "
                       f"loop was busy {busy:.0%} of a core and datagrams "
                       f"{late / 1e6:.1f} ms late (median, read or release); refusing what "
@@ -633,16 +630,11 @@ class NetemService:
             if target > now:
                 if target - now > spin or now - woke > MAX_BURST_NS:
                     break
-                tokens = min(self._spin_tokens + (now - self._spin_t) * SPIN_SHARE,
-                             SPIN_BUCKET_NS)
-                self._spin_t = now
-                if tokens < target - now:
+                if not self._spin_bucket.take(now, target - now):
                     # Out of spin budget: wait for this one on the timer instead.
-                    self._spin_tokens = tokens
                     self.spin_skipped += 1
                     self._rearm_at(target)
                     break
-                self._spin_tokens = tokens - (target - now)
                 self.spun += 1
                 while mono() < target:
                     pass

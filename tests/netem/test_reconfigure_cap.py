@@ -1,0 +1,76 @@
+"""A live reconfiguration of eta or phi keeps the delay cap (netem/link.py
+``Link.reconfigure``, netem/engine.py ``handle_command``): the cap is the emulated network's
+guarantee tau <= tau_max (section 2.1, the paper's tau_max < NT), so a ``netem-ctl set`` of
+another parameter must not lift it. Checked on the parameters reported and on every delay
+sampled afterwards, in virtual time."""
+
+from __future__ import annotations
+
+import pytest
+
+from netem.delay import ShiftedExponentialDelay
+from netem.engine import NetemEngine
+from netem.link import Link
+from netem.loss import BernoulliLoss
+
+MS = 1_000_000
+CAP = 0.05
+
+
+def _link(direction: str = "sc", stream: int = 0) -> Link:
+    return Link(direction, ShiftedExponentialDelay(0.01, 0.02, CAP), BernoulliLoss(0.0), 3,
+                stream)
+
+
+def _delays(link: Link, n: int = 2000, t0: int = 0) -> list[int]:
+    return [link.receive(b"x", t0 + i * MS)[0].delay_ns for i in range(n)]
+
+
+@pytest.mark.parametrize("change", [
+    {"eta_s": 0.02}, {"phi_s": 0.2}, {"eta_s": 0.015, "phi_s": 0.5}, {"loss": 0.1},
+    {"duplicate": 0.1},
+])
+def test_a_link_reconfigured_live_keeps_its_cap(change):
+    link = _link()
+    before = _delays(link)
+    assert max(before) <= CAP * 1e9
+    link.reconfigure(**change)
+    assert link.delay.cap_s == CAP and link.config()["cap"] == CAP
+    after = [d for d in _delays(link, t0=10**10) if d is not None]
+    assert max(after) <= CAP * 1e9
+    if "phi_s" in change:
+        # A long tail beyond the cap would reach it often: the cap is what bounds them.
+        assert sum(d > 0.045e9 for d in after) > 10
+
+
+def test_the_cap_changes_only_when_set():
+    link = _link()
+    link.reconfigure(cap_s=0.08)
+    assert link.delay.cap_s == 0.08
+    link.reconfigure(eta_s=0.03)
+    assert (link.delay.eta_s, link.delay.phi_s, link.delay.cap_s) == (0.03, 0.02, 0.08)
+    link.reconfigure(cap_s=None)
+    assert link.delay.cap_s is None and link.delay.eta_s == 0.03
+
+
+@pytest.mark.parametrize("req", [
+    {"cmd": "set", "eta": 0.02}, {"cmd": "set", "phi": 0.3},
+    {"cmd": "set", "direction": "sc", "eta": 0.02, "phi": 0.3},
+])
+def test_a_netem_ctl_set_of_eta_or_phi_keeps_the_cap(req):
+    engine = NetemEngine([_link("sc", 0), _link("ca", 1)])
+    reply = engine.handle_command(req, 0)
+    assert reply["ok"], reply
+    for d, cfg in reply["config"].items():
+        assert cfg["cap"] == CAP, (d, cfg)
+        link = engine.links[d]
+        assert max(_delays(link, 1000)) <= CAP * 1e9
+    changed = engine.links["sc"].config()
+    assert changed["eta"] == req.get("eta", 0.01) and changed["phi"] == req.get("phi", 0.02)
+
+
+def test_a_netem_ctl_set_of_the_cap_reaches_the_delays():
+    engine = NetemEngine([_link("sc", 0)])
+    reply = engine.handle_command({"cmd": "set", "phi": 0.5, "cap": 0.03}, 0)
+    assert reply["ok"] and reply["config"]["sc"]["cap"] == 0.03
+    assert max(_delays(engine.links["sc"])) <= 0.03e9
