@@ -192,14 +192,14 @@ MUTANTS: list[Mutant] = [
         "        if self._t0_ns is None or t0 < self._t0_ns:",
         "        if self._t0_ns is None or t0 > self._t0_ns:",
         "the time reference t0 raised by a later measurement instead of lowered",
-        ("tests/base_station/test_station.py", "tests/base_station/test_checkpoint_fields.py"),
+        ("tests/base_station/test_station_edges.py",),
     ),
     Mutant(
         "station-lead-same-sample", "base_station/station.py",
         "if lead is not None and k > lead[1] and abs(cand - lead[0]) <= slack:",
         "if lead is not None and k >= lead[1] and abs(cand - lead[0]) <= slack:",
         "the same far-ahead sample twice taken for a second one on its timeline",
-        ("tests/base_station/test_station.py", "tests/base_station/test_checkpoint_fields.py"),
+        ("tests/base_station/test_station_edges.py",),
     ),
     Mutant(
         "station-superseded-not-counted", "base_station/station.py",
@@ -220,7 +220,7 @@ MUTANTS: list[Mutant] = [
         "        if len(self._history) > self.history_len:\n            del self._history[0]",
         "        if len(self._history) >= self.history_len:\n            del self._history[0]",
         "the disorder history keeps one measurement fewer than filter.history",
-        ("tests/base_station/test_station.py",),
+        ("tests/base_station/test_station_edges.py",),
     ),
     Mutant(
         "ledger-switch-at-sample-refused", "base_station/inputs.py",
@@ -234,7 +234,7 @@ MUTANTS: list[Mutant] = [
         "        older = [q for q in self.sent if q < k]\n        if not older or D <= 0:",
         "        older = [q for q in self.sent if q <= k]\n        if not older or D <= 0:",
         "the inputs expected until sample k's packet arrives taken from that packet itself",
-        ("tests/base_station/test_inputs.py", "tests/base_station/test_planning.py"),
+        ("tests/base_station/test_station_edges.py",),
     ),
     Mutant(
         "ledger-prune-in-force", "base_station/inputs.py",
@@ -276,8 +276,7 @@ MUTANTS: list[Mutant] = [
         "        next_slot = self.slot + (1 if self._acted is not None else 0)",
         "        next_slot = self.slot",
         "a packet arriving between act() and advance() taken for the slot already acted",
-        ("tests/sensor_node/test_node.py", "tests/sensor_node/test_node_events.py",
-         "tests/sensor_node/test_watchdog.py"),
+        ("tests/sensor_node/test_packet_between_act_and_advance.py",),
     ),
     Mutant(
         "buffer-equal-kp-accepted", "sensor_node/actuator_buffer.py",
@@ -383,7 +382,7 @@ MUTANTS: list[Mutant] = [
         "    starts[1:] &= ~tl.safe[:-1] | (tl.boot[1:] != tl.boot[:-1])",
         "    starts[1:] &= ~tl.safe[:-1]",
         "a safe stop in a new sensor boot right after one in the old boot not counted",
-        ("tests/wsn_ugv/app/test_demo_faults.py", "tests/wsn_ugv/app/test_faults.py"),
+        ("tests/wsn_ugv/app/test_demo_summary_counts.py",),
     ),
     Mutant(
         "tune-pareto-equal-dominates", "wsn_ugv/app/tune.py",

@@ -47,18 +47,23 @@ def demo_timeline(out: Path, n_boots: int, t0_ns: int, T: float) -> Timeline:
     for b, path in enumerate(files):
         for r in _read_csv(path):
             try:
-                t.append((int(r["t_ns"]) - t0_ns) / 1e9)
-                kp.append(int(r["kp"]) if r["kp"] not in ("", None) else -1)
-                w.append((float(r["w_r"]), float(r["w_l"])))
-                safe.append(r.get("safe_stop") in ("True", "1", "true"))
-                boot.append(b)
-            except (KeyError, ValueError):
-                continue  # a row cut short by a kill -9
+                row = ((int(r["t_ns"]) - t0_ns) / 1e9,
+                       int(r["kp"]) if r["kp"] not in ("", None) else -1,
+                       (float(r["w_r"]), float(r["w_l"])))
+            except (KeyError, ValueError, TypeError):
+                # A row cut short by a kill -9 (csv gives None for its missing fields): left
+                # out whole, so the columns stay aligned.
+                continue
+            t.append(row[0])
+            kp.append(row[1])
+            w.append(row[2])
+            safe.append(r.get("safe_stop") in ("True", "1", "true"))
+            boot.append(b)
     meas = []
     for r in _read_csv(out / "base_steps.csv"):
         try:
             meas.append((int(r["t_ns"]) - t0_ns) / 1e9)
-        except (KeyError, ValueError):
+        except (KeyError, ValueError, TypeError):
             continue
     return Timeline(
         t=np.array(t, dtype=float),
