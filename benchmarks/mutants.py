@@ -15,10 +15,17 @@ exactly once is refused before anything runs, so the list cannot rot silently
     .venv/bin/python benchmarks/mutants.py --only a-repeated-switch-slot,f-t-dof
     .venv/bin/python benchmarks/mutants.py --check        # only that each one applies
 
+Before the first mutant of each stage, the same tests run on the unmutated copy: a test
+red there cannot tell a mutant from the tree, so it is deselected from every run, named on
+the last line and in the report, and the audit does not pass until it is fixed (found so:
+the byte golden of tests/base_station/test_checkpoint_compat.py, red on this CPU kind,
+would otherwise have "killed" every mutant that reached the fast tier).
+
 Prints one line per mutant and the kill rate, and writes ``runs/mutants/report.json``
-(``--out``): per mutant killed / survived / error, the stage (targeted or full) and the
-test that killed it. Exit status 0 when the kill rate reaches ``--goal`` (0.95) and no
-mutant errored, 1 otherwise, 2 for a list that does not apply or a baseline that fails.
+(``--out``): per mutant killed / survived / error, the stage (targeted or fast tier) and the
+test that killed it. Exit status 0 when the kill rate reaches ``--goal`` (0.95), no mutant
+errored and no test was red on the unmutated copy; 1 otherwise; 2 for a list that does not
+apply or a baseline that could not run.
 """
 
 from __future__ import annotations
@@ -163,7 +170,7 @@ MUTANTS: list[Mutant] = [
         "                cur.cap_s if cap_s is _KEEP else cap_s,",
         "                None if cap_s is _KEEP else cap_s,",
         "a live reconfiguration of eta or phi drops the delay cap",
-        ("tests/netem/test_reconfigure_cap.py",),
+        ("tests/netem/test_reconfigure_keeps.py",),
     ),
     # -- planted across the newest code ----------------------------------------------------
     Mutant(
@@ -391,6 +398,78 @@ MUTANTS: list[Mutant] = [
         "a point dominated by itself: the front is empty",
         ("tests/wsn_ugv/app/test_tune.py",),
     ),
+    Mutant(
+        "split-deadline-arrival-after", "sensor_node/shell.py",
+        "        if item[1] > deadline_ns or len(before) >= most:",
+        "        if item[1] >= deadline_ns or len(before) >= most:",
+        "a datagram that arrived exactly at the actuation instant handed over after it",
+        ("tests/sensor_node/test_shell_split.py",),
+    ),
+    Mutant(
+        "split-one-too-many", "sensor_node/shell.py",
+        "        if item[1] > deadline_ns or len(before) >= most:",
+        "        if item[1] > deadline_ns or len(before) > most:",
+        "one datagram more than MAX_BEFORE_ACT handled before the actuation",
+        ("tests/sensor_node/test_shell_split.py",),
+    ),
+    Mutant(
+        "in-order-progress-index", "wsn_ugv/app/execution.py",
+        "            progress(done, n)",
+        "            progress(i, n)",
+        "the progress callback given the job's index, not how many are done",
+        ("tests/wsn_ugv/app/test_execution.py",),
+    ),
+    Mutant(
+        "events-dropped-not-counted", "common/events.py",
+        "            q.popleft()\n            self.dropped += 1",
+        "            q.popleft()",
+        "an event dropped from a full queue not counted",
+        ("tests/common/test_event_queue.py",),
+    ),
+    Mutant(
+        "checkpoint-sent-unbounded", "base_station/checkpoint.py",
+        '''            arr, f"sent[{i}]", (None, 2), bound=u_max * (1 + 1e-9)''',
+        '''            arr, f"sent[{i}]", (None, 2)''',
+        "a restored checkpoint's packets beyond u_max accepted (a validator loosened)",
+        ("tests/base_station/test_checkpoint_validation.py",),
+    ),
+    Mutant(
+        "trigger-max-silent-off-by-one", "sensor_node/trigger.py",
+        "        elif self.max_silent is not None and k - self.k_last >= self.max_silent:",
+        "        elif self.max_silent is not None and k - self.k_last > self.max_silent:",
+        "the sensor stays silent one period longer than trigger.max_silent",
+        ("tests/sensor_node/test_trigger.py", "tests/sensor_node/test_node.py"),
+    ),
+    Mutant(
+        "trigger-k-last-forgotten", "sensor_node/trigger.py",
+        "            self.y_bar = y.copy()\n            self.k_last = k",
+        "            self.y_bar = y.copy()",
+        "the trigger forgets when it last sent (a forgotten state update)",
+        ("tests/sensor_node/test_trigger.py", "tests/sensor_node/test_node.py"),
+    ),
+    Mutant(
+        "gemodel-default-r", "netem/gemodel.py",
+        "        self.r: float = 1.0 - self.p if r is None else _prob(\"r\", r)",
+        "        self.r: float = self.p if r is None else _prob(\"r\", r)",
+        "the Gilbert-Elliott r defaults to p instead of tc's 1 - p",
+        ("tests/netem/test_impairments.py", "tests/netem/test_models.py"),
+    ),
+    Mutant(
+        "gemodel-bad-state-swapped", "netem/gemodel.py",
+        "            lost = u_loss < self.one_minus_h",
+        "            lost = u_loss < self.one_minus_k",
+        "the bad state loses with the good state's probability (swapped)",
+        ("tests/netem/test_impairments.py", "tests/netem/test_models.py"),
+    ),
+    Mutant(
+        "reconfigure-gemodel-state-lost", "netem/link.py",
+        "            if new_ge is not None and self.gemodel is not None:\n"
+        "                new_ge.bad = self.gemodel.bad",
+        "            if new_ge is not None and self.gemodel is not None:\n"
+        "                pass",
+        "a live change of the gemodel resets the chain to the good state",
+        ("tests/netem/test_reconfigure_keeps.py",),
+    ),
 ]
 
 
@@ -441,30 +520,68 @@ def _verdict(rc: int | None, out: str) -> tuple[str, str | None]:
     return "error", f"pytest exit status {rc}"
 
 
-def audit(
-    mutants: list[Mutant], tree: Path, workers: int, full: bool, timeout_s: float,
-    progress: bool = True,
-) -> list[dict]:
-    """Each mutant planted in ``tree`` (a scratch copy), its targeted tests, then the fast
-    tier if they let it live; the file put back after each."""
-    results = []
-    for i, m in enumerate(mutants, 1):
-        path = tree / m.file
+def failing(out: str) -> list[str]:
+    """The node ids pytest's short summary (``-ra``) names as failed or in error."""
+    return sorted({m.group(2) for m in _FAILED.finditer(out)})
+
+
+class Audit:
+    """The runs on one scratch copy ``tree``. Tests already red on the unmutated copy (a
+    baseline, taken once per stage before the first mutant that needs it) cannot tell a
+    mutant from the tree: they are deselected from every run and reported (``red``), and
+    the audit does not pass while there are any (a red test is a bug to fix first)."""
+
+    def __init__(self, tree: Path, workers: int, timeout_s: float) -> None:
+        self.tree = tree
+        self.workers = workers
+        self.timeout_s = timeout_s
+        self.red: dict[str, list[str]] = {}
+        self._full_baseline = False
+
+    def _args(self, *extra: str) -> list[str]:
+        deselect = [a for t in sorted({t for ts in self.red.values() for t in ts})
+                    for a in ("--deselect", t)]
+        return [*BASE_ARGS, *FAST, *deselect, *extra]
+
+    def _xdist(self) -> list[str]:
+        return ["-n", str(self.workers)] if self.workers > 1 else []
+
+    def baseline(self, stage: str, tests: list[str]) -> tuple[int | None, float]:
+        """Run ``tests`` (the fast tier if empty) on the unmutated copy, without ``-x``;
+        what fails there is red."""
+        args = [a for a in self._args(*(tests or self._xdist())) if a != "-x"]
+        rc, out, dt = run_pytest(self.tree, args, self.timeout_s * (3 if tests else 6))
+        red = failing(out)
+        if rc not in (0, 1) or (rc == 1 and not red):
+            raise RuntimeError(f"the {stage} baseline did not run (exit {rc}):\n{out[-3000:]}")
+        if red:
+            self.red[stage] = red
+        return rc, dt
+
+    def run(self, m: Mutant, full: bool) -> dict:
+        """``m`` planted, its targeted tests, then the fast tier if they let it live; the
+        file put back."""
+        path = self.tree / m.file
         original = path.read_text()
-        path.write_text(apply(m, original))
         res = {**asdict(m), "tests": list(m.tests), "status": None, "stage": None,
                "killed_by": None, "seconds": 0.0}
+        if full and not m.tests:
+            self._ensure_full_baseline()
+        path.write_text(apply(m, original))
         try:
             if m.tests:
-                rc, out, dt = run_pytest(tree, [*BASE_ARGS, *FAST, *m.tests], timeout_s)
+                rc, out, dt = run_pytest(self.tree, self._args(*m.tests), self.timeout_s)
                 res["seconds"] += dt
                 res["status"], res["killed_by"] = _verdict(rc, out)
                 res["stage"] = "targeted"
                 if res["status"] == "error":
                     res["output"] = out[-2000:]
             if full and res["status"] in (None, "survived"):
-                xdist = ["-n", str(workers)] if workers > 1 else []
-                rc, out, dt = run_pytest(tree, [*BASE_ARGS, *FAST, *xdist], timeout_s * 3)
+                path.write_text(original)
+                self._ensure_full_baseline()
+                path.write_text(apply(m, original))
+                rc, out, dt = run_pytest(self.tree, self._args(*self._xdist()),
+                                         self.timeout_s * 6)
                 res["seconds"] += dt
                 res["status"], res["killed_by"] = _verdict(rc, out)
                 res["stage"] = "fast tier"
@@ -472,11 +589,15 @@ def audit(
                     res["output"] = out[-2000:]
         finally:
             path.write_text(original)
-        results.append(res)
-        if progress:
-            print(f"[{i}/{len(mutants)}] {res['status']:8} {m.id:34} {res['stage'] or '':9} "
-                  f"{res['seconds']:6.1f} s  {res['killed_by'] or ''}", flush=True)
-    return results
+        return res
+
+    def _ensure_full_baseline(self) -> None:
+        if not self._full_baseline:
+            self._full_baseline = True
+            rc, dt = self.baseline("fast tier", [])
+            print(f"baseline: the fast tier on the unmutated copy, {dt:.0f} s"
+                  + (f"; red there, deselected: {', '.join(self.red['fast tier'])}"
+                     if "fast tier" in self.red else ", green"), flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -488,11 +609,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-full", action="store_true",
                    help="targeted tests only (a survivor is not run against the fast tier)")
     p.add_argument("--no-baseline", action="store_true",
-                   help="skip the run of the targeted tests on the unmutated copy")
+                   help="skip the run of the targeted tests on the unmutated copy (the fast "
+                   "tier's baseline still runs before the first fast-tier run)")
     p.add_argument("--workers", type=int, default=2,
                    help="xdist workers for the fast-tier runs (default 2; 1: none)")
     p.add_argument("--timeout", type=float, default=300.0,
-                   help="seconds per targeted run (the fast tier gets 3x)")
+                   help="seconds per targeted run (the fast tier gets 6x)")
     p.add_argument("--goal", type=float, default=0.95, help="the kill rate to reach")
     p.add_argument("--out", default=str(ROOT / "runs" / "mutants" / "report.json"))
     args = p.parse_args(argv)
@@ -520,25 +642,33 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     t0 = time.monotonic()
+    results = []
     with tempfile.TemporaryDirectory(prefix="wsn-ugv-mutants-") as d:
-        tree = scratch_copy(ROOT, Path(d))
-        if not args.no_baseline:
-            targeted = sorted({t for m in chosen for t in m.tests})
-            rc, out, dt = run_pytest(tree, [*BASE_ARGS, *FAST, *targeted], args.timeout * 3)
-            if rc != 0:
-                print(f"mutants: the targeted tests fail on the unmutated tree (exit {rc}, "
-                      f"{dt:.0f} s): fix that first\n{out[-3000:]}", file=sys.stderr)
-                return 2
-            print(f"baseline: the targeted tests pass on the unmutated copy ({dt:.0f} s)",
-                  flush=True)
-        results = audit(chosen, tree, args.workers, not args.no_full, args.timeout)
+        audit = Audit(scratch_copy(ROOT, Path(d)), args.workers, args.timeout)
+        try:
+            if not args.no_baseline:
+                targeted = sorted({t for m in chosen for t in m.tests})
+                _, dt = audit.baseline("targeted", targeted)
+                print(f"baseline: the targeted tests on the unmutated copy, {dt:.0f} s"
+                      + (f"; red there, deselected: {', '.join(audit.red['targeted'])}"
+                         if "targeted" in audit.red else ", green"), flush=True)
+            for i, m in enumerate(chosen, 1):
+                res = audit.run(m, not args.no_full)
+                results.append(res)
+                print(f"[{i}/{len(chosen)}] {res['status']:8} {m.id:34} {res['stage'] or '':9}"
+                      f" {res['seconds']:6.1f} s  {res['killed_by'] or ''}", flush=True)
+        except RuntimeError as e:
+            print(f"mutants: {e}", file=sys.stderr)
+            return 2
     killed = sum(r["status"] == "killed" for r in results)
     errors = [r["id"] for r in results if r["status"] == "error"]
     survived = [r["id"] for r in results if r["status"] == "survived"]
     rate = killed / len(results) if results else 0.0
+    red = sorted({t for ts in audit.red.values() for t in ts})
     report = {
         "mutants": len(results), "killed": killed, "survived": survived, "errors": errors,
-        "kill_rate": rate, "goal": args.goal, "seconds": round(time.monotonic() - t0, 1),
+        "kill_rate": rate, "goal": args.goal, "red_on_the_unmutated_tree": red,
+        "seconds": round(time.monotonic() - t0, 1),
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "results": results,
     }
@@ -547,8 +677,10 @@ def main(argv: list[str] | None = None) -> int:
     out.write_text(json.dumps(report, indent=1) + "\n")
     print(f"mutants: {killed}/{len(results)} killed ({rate:.0%}; goal {args.goal:.0%}), "
           f"survived: {', '.join(survived) or 'none'}"
-          + (f", errors: {', '.join(errors)}" if errors else "") + f"; wrote {out}")
-    return 0 if rate >= args.goal and not errors else 1
+          + (f", errors: {', '.join(errors)}" if errors else "")
+          + (f"; red on the unmutated tree (deselected, fix them): {', '.join(red)}"
+             if red else "") + f"; wrote {out}")
+    return 0 if rate >= args.goal and not errors and not red else 1
 
 
 if __name__ == "__main__":

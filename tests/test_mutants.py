@@ -57,3 +57,11 @@ def test_the_verdict_reads_pytests_exit_status(mutants):
     assert v(None, "") == ("killed", "time-out")
     assert v(5, "no tests ran")[0] == "error"  # nothing collected kills nothing
     assert v(4, "")[0] == "error"
+
+
+def test_the_red_tests_of_a_baseline_are_read_from_the_summary(mutants):
+    out = ("F.\n=== short test summary info ===\n"
+           "FAILED tests/a.py::test_b[x-1] - AssertionError\n"
+           "ERROR tests/c.py - ImportError: boom\nFAILED tests/a.py::test_b[x-1] - again\n")
+    assert mutants.failing(out) == ["tests/a.py::test_b[x-1]", "tests/c.py"]
+    assert mutants.failing("2 passed\n") == []

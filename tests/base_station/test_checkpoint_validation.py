@@ -8,6 +8,7 @@ slot replaces it rather than adding a second one."""
 from __future__ import annotations
 
 import msgpack
+import numpy as np
 import pytest
 
 from base_station.inputs import Switches
@@ -79,3 +80,22 @@ def test_pruning_keeps_the_switch_in_force():
     assert sw.slots == [20, 30]
     sw.prune(5)  # before the first switch: nothing to drop
     assert sw.slots == [20, 30]
+
+
+@pytest.mark.parametrize("v", [1.5, 1.0 + 1e-6, float("nan")])
+def test_a_checkpoint_packet_beyond_the_supply_is_refused(snap, v):
+    # The station never sends beyond u_max (the sensor refuses such a packet): one in a
+    # checkpoint's `sent` is corruption, and a rebuild over a gap would use it.
+    system, st = snap
+    u_max = system.cfg["plant"]["u_max"]
+    sent = [list(item) for item in st["sent"]]
+    assert sent
+    k, (shape, raw) = sent[0]
+    a = np.frombuffer(raw, dtype="<f8").reshape(shape).copy()
+    a[0, 1] = v * u_max
+    sent[0] = [k, [shape, a.astype("<f8").tobytes()]]
+    with pytest.raises(ValueError, match=r"sent\[0\]: values not finite or out of range"):
+        _restore(system, dict(st, sent=sent))
+    a[0, 1] = -u_max  # at the supply: a packet the station could have sent
+    sent[0] = [k, [shape, a.astype("<f8").tobytes()]]
+    _restore(system, dict(st, sent=sent))

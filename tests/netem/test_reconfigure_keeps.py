@@ -1,8 +1,8 @@
-"""A live reconfiguration of eta or phi keeps the delay cap (netem/link.py
-``Link.reconfigure``, netem/engine.py ``handle_command``): the cap is the emulated network's
-guarantee tau <= tau_max (section 2.1, the paper's tau_max < NT), so a ``netem-ctl set`` of
-another parameter must not lift it. Checked on the parameters reported and on every delay
-sampled afterwards, in virtual time."""
+"""A live reconfiguration keeps what it does not change (netem/link.py ``Link.reconfigure``,
+netem/engine.py ``handle_command``): a set of eta or phi keeps the delay cap, the emulated
+network's guarantee tau <= tau_max (section 2.1, the paper's tau_max < NT), checked on the
+parameters reported and on every delay sampled afterwards; a changed Gilbert-Elliott model
+keeps the chain's state (a burst in progress goes on). In virtual time."""
 
 from __future__ import annotations
 
@@ -74,3 +74,24 @@ def test_a_netem_ctl_set_of_the_cap_reaches_the_delays():
     reply = engine.handle_command({"cmd": "set", "phi": 0.5, "cap": 0.03}, 0)
     assert reply["ok"] and reply["config"]["sc"]["cap"] == 0.03
     assert max(_delays(engine.links["sc"])) <= 0.03e9
+
+
+def test_a_changed_gemodel_keeps_the_chains_state():
+    # p = r = 1, 1-h = 1: the chain alternates, losing every datagram sent in the bad state.
+    engine = NetemEngine([_link("ca", 1)])
+    link = engine.links["ca"]
+
+    def send(n):
+        return [link.receive(b"x", i)[0].dropped for i in range(n)]
+
+    assert engine.handle_command({"cmd": "set", "gemodel": [1, 1, 1, 0]}, 0)["ok"]
+    assert send(3) == [False, True, False]  # now in the bad state
+    assert link.gemodel.bad
+    old = link.gemodel
+    # A set of the gemodel (the same values here, so the next fates are known) is a new
+    # chain, which starts where the old one was.
+    assert engine.handle_command({"cmd": "set", "gemodel": [1, 1, 1, 0]}, 0)["ok"]
+    assert link.gemodel is not old
+    assert link.gemodel.bad and send(2) == [True, False]
+    link.reconfigure(loss=0.0)  # not the gemodel: the chain untouched
+    assert link.gemodel.bad
