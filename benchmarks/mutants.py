@@ -76,9 +76,11 @@ def apply(m: Mutant, text: str) -> str:
     return text.replace(m.old, m.new)
 
 
-def check_all(root: Path = ROOT, mutants: list[Mutant] | None = None) -> list[str]:
+def check_all(
+    root: Path = ROOT, mutants: list[Mutant] | None = None, targeted: bool = True
+) -> list[str]:
     """What is wrong with the list against the tree at ``root`` (empty: every mutant
-    applies, its ids are unique and its targeted test files exist)."""
+    applies, its ids are unique and, with ``targeted``, its targeted test files exist)."""
     problems = []
     seen = set()
     for m in MUTANTS if mutants is None else mutants:
@@ -99,7 +101,7 @@ def check_all(root: Path = ROOT, mutants: list[Mutant] | None = None) -> list[st
                 compile(mutated, m.file, "exec")
             except SyntaxError as e:
                 problems.append(f"{m.id}: the mutant does not compile ({e})")
-        for t in m.tests:
+        for t in m.tests if targeted else ():
             if not (root / t.split("::")[0]).exists():
                 problems.append(f"{m.id}: no test file {t}")
     return problems
@@ -558,19 +560,20 @@ class Audit:
             self.red[stage] = red
         return rc, dt
 
-    def run(self, m: Mutant, full: bool) -> dict:
+    def run(self, m: Mutant, full: bool, targeted: bool = True) -> dict:
         """``m`` planted, its targeted tests, then the fast tier if they let it live; the
         file put back."""
         path = self.tree / m.file
         original = path.read_text()
         res = {**asdict(m), "tests": list(m.tests), "status": None, "stage": None,
                "killed_by": None, "seconds": 0.0}
-        if full and not m.tests:
+        tests = m.tests if targeted else ()
+        if full and not tests:
             self._ensure_full_baseline()
         path.write_text(apply(m, original))
         try:
-            if m.tests:
-                rc, out, dt = run_pytest(self.tree, self._args(*m.tests), self.timeout_s)
+            if tests:
+                rc, out, dt = run_pytest(self.tree, self._args(*tests), self.timeout_s)
                 res["seconds"] += dt
                 res["status"], res["killed_by"] = _verdict(rc, out)
                 res["stage"] = "targeted"
@@ -617,13 +620,14 @@ def main(argv: list[str] | None = None) -> int:
                    help="seconds per targeted run (the fast tier gets 6x)")
     p.add_argument("--goal", type=float, default=0.95, help="the kill rate to reach")
     p.add_argument("--out", default=str(ROOT / "runs" / "mutants" / "report.json"))
+    p.add_argument("--tree", default=str(ROOT),
+                   help="the source tree to copy and mutate (default this one; another "
+                   "checkout, e.g. an older commit, asks what its own suite catches)")
+    p.add_argument("--no-targeted", action="store_true",
+                   help="straight to the fast tier (for a --tree without the targeted tests)")
     args = p.parse_args(argv)
 
-    problems = check_all(ROOT)
-    if problems:
-        print("mutants: the list does not apply to this tree:\n  " + "\n  ".join(problems),
-              file=sys.stderr)
-        return 2
+    root = Path(args.tree).resolve()
     chosen = MUTANTS
     if args.only:
         want = [s.strip() for s in args.only.split(",") if s.strip()]
@@ -633,6 +637,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"mutants: unknown ids {unknown}", file=sys.stderr)
             return 2
         chosen = [known[w] for w in want]
+    # The whole list must apply here; with --only on another tree, the mutants chosen.
+    problems = check_all(root, MUTANTS if root == ROOT else chosen,
+                         targeted=not args.no_targeted)
+    if problems:
+        print("mutants: the list does not apply to this tree:\n  " + "\n  ".join(problems),
+              file=sys.stderr)
+        return 2
     if args.list:
         for m in chosen:
             print(f"{m.id:34} {m.file:32} {m.what}")
@@ -644,16 +655,16 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     results = []
     with tempfile.TemporaryDirectory(prefix="wsn-ugv-mutants-") as d:
-        audit = Audit(scratch_copy(ROOT, Path(d)), args.workers, args.timeout)
+        audit = Audit(scratch_copy(root, Path(d)), args.workers, args.timeout)
         try:
-            if not args.no_baseline:
+            if not args.no_baseline and not args.no_targeted:
                 targeted = sorted({t for m in chosen for t in m.tests})
                 _, dt = audit.baseline("targeted", targeted)
                 print(f"baseline: the targeted tests on the unmutated copy, {dt:.0f} s"
                       + (f"; red there, deselected: {', '.join(audit.red['targeted'])}"
                          if "targeted" in audit.red else ", green"), flush=True)
             for i, m in enumerate(chosen, 1):
-                res = audit.run(m, not args.no_full)
+                res = audit.run(m, not args.no_full, not args.no_targeted)
                 results.append(res)
                 print(f"[{i}/{len(chosen)}] {res['status']:8} {m.id:34} {res['stage'] or '':9}"
                       f" {res['seconds']:6.1f} s  {res['killed_by'] or ''}", flush=True)
