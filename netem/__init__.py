@@ -5,6 +5,7 @@
 * :mod:`netem.link` -- one direction, sans-IO (time in, releases out), seeded;
 * :mod:`netem.shell.trace` -- CSV traces of the per-datagram fate;
 * :mod:`netem.engine` -- the links of one emulator and its control protocol, sans-IO;
+* :mod:`netem.bucket` -- the token bucket of ``--max-rate`` and of the release spin, sans-IO;
 * :mod:`netem.shell.service` -- the asyncio driver both ports share (timer, control, trace, stats);
 * :mod:`netem.shell.proxy` / :mod:`netem.shell.zenoh_relay` -- the UDP and Zenoh ports of
   the engine;
