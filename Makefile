@@ -28,7 +28,7 @@ HOG ?= 2
 NETNS ?=
 
 .PHONY: lock-upgrade run test check setup lock lint bench table1 live-deps test-latest clean \
-    flake-check
+    flake-check mutants
 
 $(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock \
     examples/wsn-ugv-plugins-example/pyproject.toml
@@ -100,6 +100,12 @@ test-latest: $(STAMP) live-deps
 	$(LATEST)/bin/pytest -q $(XDIST) --durations=15 -m "not wallclock" $(PYTEST_ARGS) || rc=$$?; \
 	$(LATEST)/bin/pytest -q $(WALLCLOCK) --durations=15 $(PYTEST_ARGS) || rc=$$?; \
 	exit $$rc
+
+# Proof that the fast tier catches the bugs it exists for: realistic one-line bugs, each
+# planted alone in a scratch copy, must each make it fail (runs/mutants/report.json).
+MUTANTS_ARGS ?=
+mutants: $(STAMP)
+	$(BIN)/python benchmarks/mutants.py $(MUTANTS_ARGS)
 
 # Proof that the wall-clock tier does not cry wolf: K rounds with stress-ng beside it.
 flake-check: $(STAMP) live-deps
