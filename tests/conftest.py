@@ -37,7 +37,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.xdist_group("table1"))
 
 
-ENABLE_LIVE = "make live-deps (as root: Debian's docker.io, docker-compose, debootstrap, chromium)"
+ENABLE_LIVE = ("make live-deps (as root: Debian's docker.io, docker-compose, debootstrap, "
+               "chromium, stress-ng)")
 
 
 @pytest.fixture
