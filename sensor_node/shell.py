@@ -54,6 +54,9 @@ DEFAULT_LISTEN = "127.0.0.1:47100"
 DEFAULT_PEER = "127.0.0.1:47101"
 EPOCH_NAME = "sensor_boot_epoch"
 REFUSED_EVERY_NS = 500_000_000  # the live view's refusal counts, at most this often
+#: Read times of control packets kept until their ControlReceived event is traced: an event
+#: the core's bounded queue dropped leaves its entry, and the oldest goes past this many.
+READ_NS_KEPT = 256
 RING = 64  # records the node keeps in memory (the traces get every one)
 # A datagram read during the spin is handed to the node at once only while the deadline is
 # at least this far: its decode, MAC check and buffer update must not delay the actuation
@@ -364,6 +367,8 @@ class SensorProcess:
             # A stamp before the instant does not make a packet read before it (the kernel
             # stamps it before its receive path runs, which a loaded host may defer).
             self._read_ns[(msg.k, msg.seq)] = read_ns
+            if len(self._read_ns) > READ_NS_KEPT:  # an event the bounded queue dropped
+                del self._read_ns[next(iter(self._read_ns))]
         if now - self._refused_logged_ns >= REFUSED_EVERY_NS:
             refused = node.refused()
             if refused != self._refused_last:
