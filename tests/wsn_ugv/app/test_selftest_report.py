@@ -105,3 +105,11 @@ def test_report_json_holds_every_section_and_is_checked_for_its_layout(tmp_path)
     j.write_text(json.dumps({**d, "version": REPORT_VERSION + 1}))
     with pytest.raises(ValueError, match="re-run `make bench`"):
         load(j)
+
+
+def test_a_figure_measured_at_several_rates_has_its_note_once():
+    figs = [Figure.of("added_error", "us", [1.0, 2.0], context={"rate_per_s": r},
+                      note="actual send - scheduled release") for r in (200, 2000)]
+    md = Report("short", [Section("proxy", "The proxy", figs)]).markdown()
+    assert md.count("- added_error: actual send - scheduled release") == 1
+    assert md.count("| added_error (us) |") == 2

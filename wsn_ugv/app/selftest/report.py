@@ -233,7 +233,8 @@ class Report:
                            f"{_fmt(f.p99)} | {_fmt(f.max)} | {f.baseline} | "
                            f"{_fmt(f.base_p50)} | {_fmt(f.base_p99)} | "
                            f"{_fmt(f.p99_over_base, 2)} |")
-            notes = [f"- {f.name}: {f.note}" for f in s.figures if f.note]
+            # A figure measured at several rates or on several legs has its note once.
+            notes = list(dict.fromkeys(f"- {f.name}: {f.note}" for f in s.figures if f.note))
             out += ["", *notes, ""] if notes else [""]
         return "\n".join(out)
 
