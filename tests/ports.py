@@ -2,20 +2,9 @@
 
 from __future__ import annotations
 
-import socket
+from wsn_io.sockets import free_ports
 
-
-def free_ports(n: int) -> list[int]:
-    """n distinct ports that were free on 127.0.0.1 a moment ago."""
-    socks = []
-    for _ in range(n):
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
+__all__ = ["free_ports", "mesh_ports"]
 
 
 def mesh_ports() -> dict[str, int]:

@@ -125,3 +125,20 @@ def send(sock: socket.socket, data: bytes, addr: tuple[str, int]) -> bool:
         return True
     except OSError:
         return False
+
+
+def free_ports(n: int, kind: socket.SocketKind = socket.SOCK_STREAM,
+               host: str = "127.0.0.1") -> list[int]:
+    """``n`` distinct ports of ``kind`` (TCP by default, ``socket.SOCK_DGRAM`` for UDP) that
+    the kernel had free on ``host`` a moment ago: each bound to port 0 together, then
+    closed, so that a measurement or a test never takes a fixed port another run holds."""
+    socks: list[socket.socket] = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, kind)
+            s.bind((host, 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()

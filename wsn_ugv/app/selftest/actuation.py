@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from wsn_io.hostprobe import HostProbe
+from wsn_io.sockets import free_ports
 from wsn_ugv.app.selftest import Context
 from wsn_ugv.app.selftest.report import Figure, Section, host_figures
 
@@ -47,20 +48,6 @@ TIMER_TRIES = 100
 #: The Zenoh spin tries (times the scale), long budget only.
 ZENOH_TRIES = 20
 ROOT = Path(__file__).resolve().parents[3]
-
-
-def free_udp_ports(n: int) -> list[int]:
-    """``n`` distinct UDP ports the kernel had free on 127.0.0.1 a moment ago (port 0)."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 class HoldingRelay(threading.Thread):
@@ -136,7 +123,7 @@ def run_pair(workdir: Path, seconds: float, relay: bool = False) -> dict[str, An
     key = workdir / "auth.key"
     write_secret(key, overwrite=True)
     out = workdir / ("relay" if relay else "run")
-    p_sensor, p_base, r_sc, r_ca = free_udp_ports(4)
+    p_sensor, p_base, r_sc, r_ca = free_ports(4, socket.SOCK_DGRAM)
     hold = HoldingRelay((r_sc, p_base), (r_ca, p_sensor)) if relay else None
     to_base, to_sensor = (r_sc, r_ca) if relay else (p_base, p_sensor)
 
@@ -322,7 +309,7 @@ def zenoh_spin_share(tries: int) -> tuple[int, int] | None:
         return None
     from wsn_io.rtclock import DeadlineTimer, set_gil_switch_interval
 
-    p = free_tcp_ports(3)
+    p = free_ports(3)
     ports = {"sensor": p[0], "base": p[1], "relay": p[2]}
 
     async def main() -> tuple[int, int]:
@@ -354,20 +341,6 @@ def zenoh_spin_share(tries: int) -> tuple[int, int] | None:
             base.close()
 
     return asyncio.run(main())
-
-
-def free_tcp_ports(n: int) -> list[int]:
-    """``n`` distinct TCP ports the kernel had free on 127.0.0.1 a moment ago (port 0)."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket()
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def measure(ctx: Context) -> Section:

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from wsn_io.sockets import free_ports
 from wsn_ugv.app.selftest import Context
 from wsn_ugv.app.selftest.proxy import (
     ETA_S,
@@ -53,19 +54,6 @@ RATE_HZ = 200.0
 SECONDS = 3.0
 #: The paper's loss per direction (the relay test's).
 LOSS = {"sc": 0.1, "ca": 0.3}
-
-
-def free_ports(n: int) -> list[int]:
-    """``n`` distinct loopback TCP ports the kernel had free a moment ago (bound to port 0)."""
-    socks = []
-    for _ in range(n):
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
 
 
 async def _until(cond: Callable[[], bool], timeout: float, every: float, what: str) -> None:
