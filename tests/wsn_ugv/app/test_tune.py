@@ -331,6 +331,12 @@ def test_ctrl_c_of_the_process_group_leaves_a_study_that_resumes(tmp_path, db):
             "--jobs", "2", "--storage", db, "--study", "c", "--out", str(tmp_path / "o"),
             "--quiet"]
 
+    # The storage's schema is made here, before tune starts: this test polls it from its
+    # own process, and two processes creating a new SQLite storage at once race on its
+    # schema version (a fresh-clone run failed in the poll with alembic's UNIQUE
+    # constraint, the poll's doing, not tune's).
+    optuna.storages.RDBStorage(db)
+
     def states():
         try:
             st = optuna.load_study(study_name="c", storage=db)
