@@ -22,8 +22,11 @@ from typing import ClassVar, Generic, TypeVar
 
 import numpy as np
 
+from common.core import Event
+
 __all__ = [
     "EVENT_QUEUE_LEN",
+    "Event",
     "ControlReceived",
     "ControlSent",
     "DHatFinal",
@@ -99,7 +102,7 @@ class EventSource(Generic[E]):
 
 
 @dataclass(frozen=True, slots=True)
-class SlotPlayed:
+class SlotPlayed(Event):
     """A fast slot at the actuator: the action played under ZOH and the plant's truth.
 
     Attributes
@@ -148,7 +151,7 @@ class SlotPlayed:
 
 
 @dataclass(frozen=True, slots=True)
-class SampleTaken:
+class SampleTaken(Event):
     """A sample y_k at kNT and the sensor trigger's (13) decision.
 
     Attributes
@@ -173,7 +176,7 @@ class SampleTaken:
 
 
 @dataclass(frozen=True, slots=True)
-class MeasurementSent:
+class MeasurementSent(Event):
     """A measurement datagram left the sensor node (the caller sends the bytes).
 
     Attributes
@@ -195,7 +198,7 @@ class MeasurementSent:
 
 
 @dataclass(frozen=True, slots=True)
-class ControlReceived:
+class ControlReceived(Event):
     """A plausible control packet reached the actuator, and what became of it.
 
     Attributes
@@ -224,7 +227,7 @@ class ControlReceived:
 
 
 @dataclass(frozen=True, slots=True)
-class RoundTrip:
+class RoundTrip(Event):
     """A round-trip delay (1): sample k sent, the packet answering it buffered.
 
     Attributes
@@ -243,7 +246,7 @@ class RoundTrip:
 
 
 @dataclass(frozen=True, slots=True)
-class SafeStop:
+class SafeStop(Event):
     """The actuator's safety watchdog took over or handed back.
 
     Attributes
@@ -268,7 +271,7 @@ class SafeStop:
 
 
 @dataclass(frozen=True, slots=True)
-class Refused:
+class Refused(Event):
     """A datagram or a message refused, with its reason (the same reasons ``refused()``
     counts: the decoder's ``malformed``, ``bad_mac``, ``replay`` ..., the node's
     ``control_*``, the station's ``implausible``, ``old_epoch``, ``stale``, ``superseded``).
@@ -292,7 +295,7 @@ class Refused:
 
 
 @dataclass(frozen=True, slots=True)
-class StationStep:
+class StationStep(Event):
     """A measurement processed by the base station (steps 1-6 of base_station/station.py).
 
     Attributes
@@ -344,7 +347,7 @@ class StationStep:
 
 
 @dataclass(frozen=True, slots=True)
-class ControlSent:
+class ControlSent(Event):
     """A control packet of hN actions left the base station (the caller sends the bytes).
 
     Attributes
@@ -366,7 +369,7 @@ class ControlSent:
 
 
 @dataclass(frozen=True, slots=True)
-class OdometryRecorded:
+class OdometryRecorded(Event):
     """The odometry pose (31)-(34) at sample k, committed or replayed over a gap; a later one
     for the same k (a late measurement re-run, section "Degradation past NT") replaces it.
 
@@ -383,7 +386,7 @@ class OdometryRecorded:
 
 
 @dataclass(frozen=True, slots=True)
-class DHatFinal:
+class DHatFinal(Event):
     """The disturbance estimate (21) at a fast slot is final.
 
     Attributes
@@ -399,7 +402,7 @@ class DHatFinal:
 
 
 @dataclass(frozen=True, slots=True)
-class InputsRebuilt:
+class InputsRebuilt(Event):
     """The station rebuilt what the actuator played over a gap (step 2).
 
     Attributes
@@ -418,7 +421,7 @@ class InputsRebuilt:
 
 
 @dataclass(frozen=True, slots=True)
-class MissionRestarted:
+class MissionRestarted(Event):
     """A new sensor boot epoch: the station restarted the mission from a fresh state.
 
     Attributes
@@ -437,7 +440,7 @@ class MissionRestarted:
 
 
 @dataclass(frozen=True, slots=True)
-class PacketFate:
+class PacketFate(Event):
     """The fate of one datagram on one link, decided when it arrives.
 
     Attributes
@@ -469,7 +472,7 @@ class PacketFate:
 
 
 @dataclass(frozen=True, slots=True)
-class PacketReleased:
+class PacketReleased(Event):
     """A datagram left its link (the caller sends the bytes the call returned).
 
     Attributes
@@ -485,7 +488,7 @@ class PacketReleased:
 
 
 @dataclass(frozen=True, slots=True)
-class Oversize:
+class Oversize(Event):
     """A datagram longer than :data:`common.limits.MAX_DATAGRAM` never reached its link.
 
     Attributes
