@@ -97,6 +97,15 @@ def _task(fn: Callable[[Any], Any], job: Any) -> tuple[dict[str, Any], str, Any]
     return fingerprint(), where, fn(job)
 
 
+def _preload() -> None:
+    """Import the runs' modules (python-control and SciPy among them: over a second of CPU)
+    in this process before a local pool forks its workers, so that they inherit them instead
+    of each importing them anew at its first job: a batch of short runs (tune's reference
+    points, a find-limit step) otherwise costs more in imports than in running."""
+    import base_station.dual_rate  # noqa: F401
+    import wsn_ugv.app.sim  # noqa: F401
+
+
 def _ignore_sigint() -> None:
     import signal
 
@@ -296,6 +305,7 @@ class Backend:
 
         if self._pool is None:
             n = min(len(jobs), self.jobs or os.cpu_count() or 1)
+            _preload()
             self._pool = ProcessPoolExecutor(max_workers=n, initializer=_ignore_sigint)
         futures = {self._pool.submit(_task, fn, job): i for i, job in enumerate(jobs)}
         try:
