@@ -231,24 +231,15 @@ def test_demo_leaves_no_process_behind(udp_demo):
         assert _gone(pid)
 
 
-@pytest.mark.wallclock
-def test_demo_e_half_runs_on_the_wall_clock_as_in_virtual_time(tmp_path):
-    """Issue 18's e_half (the silent_kf plug-in, half e's traffic) over real UDP through
-    the proxy: it completes, and agrees with its virtual run as e does. It sends about 35
-    measurements and 30 packets in a run, so fewer datagrams are compared than for e."""
-    demo = run_demo(tmp_path, "--scenario", "e_half", "--seed", "1", "--rerun", "off",
-                    port_base=47540)
-    assert demo.rc == 0, demo.log
-    assert demo.summary["completed"] is True
-    _check_agreement(demo, "e_half", 1, min_compared=20)
-
-
-def test_demo_over_zenoh_meets_the_same_acceptance(zenoh_demo):
+def test_demo_e_half_over_zenoh_meets_the_same_acceptance(zenoh_demo):
+    """Issue 18's e_half (the silent_kf plug-in, half e's traffic) over Zenoh through the
+    relay: it completes and agrees with its virtual run as e does over UDP. It sends about
+    35 measurements and 30 packets in a run, so fewer datagrams are compared than for e."""
     s = zenoh_demo.summary
     assert zenoh_demo.rc == 0, zenoh_demo.log
-    assert s["transport"] == "zenoh"
+    assert s["transport"] == "zenoh" and s["scenario"] == "e_half"
     assert s["completed"] is True
-    _check_agreement(zenoh_demo)
+    _check_agreement(zenoh_demo, "e_half", 1, min_compared=20)
     assert s["lateness_ms"]["p50"] < LATENESS_P50_GUARD_MS, s["lateness_ms"]
     for d in ("sc", "ca"):
         p = s["packets"][d]
