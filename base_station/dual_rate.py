@@ -20,11 +20,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control as ct
 import numpy as np
 
 from common.models import MotorModel
 from common.system import System
+
+# python-control (and the SciPy and Matplotlib it imports: over a second of CPU) is imported
+# where a design is derived, not with this module: a process that refuses its arguments, its
+# key or its checkpoint answers before paying for it.
+TYPE_CHECKING = False
+if TYPE_CHECKING:
+    import control as ct
 
 
 @dataclass(frozen=True)
@@ -44,6 +50,8 @@ class ControllerDesign:
 
 def _monic(sys: ct.TransferFunction) -> ct.TransferFunction:
     """Cancel common factors and scale so the denominator's leading coefficient is 1."""
+    import control as ct
+
     sys = ct.minreal(sys, tol=1e-9, verbose=False)
     num = np.atleast_1d(np.squeeze(sys.num[0][0]))
     den = np.atleast_1d(np.squeeze(sys.den[0][0]))
@@ -61,6 +69,8 @@ def tf_coeffs(sys: ct.TransferFunction) -> dict[str, list[float]]:
 
 def motor_tf(motor: MotorModel) -> ct.TransferFunction:
     """G_p(s) = K / (tau s + 1), eq. (44)."""
+    import control as ct
+
     return ct.tf([motor.K], [motor.tau, 1.0])
 
 
@@ -78,6 +88,8 @@ def design_controller(
     motor: MotorModel, Kp: float, Ti: float, N: int, g2_design: str = "eq39"
 ) -> ControllerDesign:
     """Derive (46)-(49) from G_p(s) and the PI (45): u = Kp (e + 1/Ti int e)."""
+    import control as ct
+
     if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
         raise ValueError(f"N must be an integer >= 1 (got {N!r})")
     if Kp <= 0 or Ti <= 0:
@@ -125,6 +137,8 @@ class DiscreteFilter:
             self.C = np.zeros((1, 0))
             self.D = float(sys)
         else:
+            import control as ct
+
             ss = ct.tf2ss(sys)
             self.A = np.asarray(ss.A, dtype=float)
             self.B = np.asarray(ss.B, dtype=float)
@@ -250,6 +264,8 @@ def tracking_gain(Phi: np.ndarray, Psi: np.ndarray, r: float = 1.0) -> np.ndarra
     n, m = Phi.shape[0], Psi.shape[0]
     if n == 0:
         return np.zeros((0, m))
+    import control as ct
+
     Lf, _, _ = ct.dlqe(Phi, np.eye(n), Psi, np.eye(n), r * np.eye(m))
     return Phi @ np.asarray(Lf)
 
