@@ -1,7 +1,7 @@
 """kill -9 and restart of the processes on the wall clock: `wsn-ugv demo --fault SPEC`.
 
-Two demo runs (about 30 s each, longer on a loaded machine: a restarted base station first
-imports python-control). The virtual-time versions, with the exact bounds, are in
+One demo run with three faults (about 35 s, longer on a loaded machine: a restarted base
+station first imports python-control). The virtual-time versions, with the exact bounds, are in
 tests/wsn_ugv/app/test_faults.py.
 """
 
@@ -39,36 +39,44 @@ def _ready_pids(log: Path) -> list[int]:
     return [json.loads(ln.split("ready ", 1)[1])["pid"] for ln in lines]
 
 
-def test_demo_survives_kill_9_of_the_base_and_of_the_proxy(tmp_path):
+def test_demo_survives_kill_9_of_the_base_and_the_proxy_and_a_sensor_reboot(tmp_path):
+    """One run, three faults in turn: kill -9 of the base station (restarted from its
+    checkpoint), of the proxy (restarted afresh), then a reboot of the sensor node (a new
+    boot epoch: the mission runs again from the path start)."""
+    times = (4, 5, 9, 10, 14, 15)
     rc, s, log, out = _demo(
-        tmp_path, "kill:base@4,restart:base@5,kill:netem@10,restart:netem@11", 47480
+        tmp_path, "kill:base@4,restart:base@5,kill:netem@9,restart:netem@10,"
+        "kill:sensor@14,restart:sensor@15", 47480
     )
     assert rc == 0, log
     assert s["completed"] is True and s["ok"] is True
-    kill_b, restart_b, kill_n, restart_n = s["faults"]
+    kill_b, restart_b, kill_n, restart_n, kill_s, restart_s = s["faults"]
     print("faults: done late by", [round(r["done_at"] - at, 3) for r, at in
-                                   zip(s["faults"], (4, 5, 10, 11), strict=True)], "s; at rest",
+                                   zip(s["faults"], times, strict=True)], "s; at rest",
           [r["at_rest_after_last_command_s"] for r in (kill_b, kill_n)], "s after the last "
           "command; resumed after", [r["commands_resume_after_s"] for r in (restart_b,
                                                                              restart_n)], "s")
     # Each fault is done at its time, never before it (the supervisor waits for it), and
     # not grossly after it (a gross guard: the supervisor's timer).
-    for rec, at in zip(s["faults"], (4, 5, 10, 11), strict=True):
+    for rec, at in zip(s["faults"], times, strict=True):
         assert at <= rec["done_at"] < at + FAULT_LATE_GUARD_S, rec
     assert kill_b["exit"] == -9 and kill_n["exit"] == -9
-    # The base station came back from its checkpoint (not afresh) and commands flowed again.
     base = json.loads((out / "base_summary.json").read_text())
+    sensor = json.loads((out / "sensor_summary.json").read_text())
+    # The base station came back from its checkpoint (not afresh) and commands flowed again.
     assert base["resumed"] is not None and base["resumed"]["k"] > 0
-    assert base["resyncs"] == 0 and base["checkpoints"] > 10
+    assert base["checkpoints"] > 10
     assert restart_b["ready_after_s"] > 0
     assert restart_b["commands_resume_after_s"] is not None
     assert restart_b["measurements_resume_after_s"] is not None
-    # The proxy came back, traffic resumed, and neither end was restarted for it.
+    # The proxy came back and traffic resumed, and no other process restarted for it: each
+    # process was started once more than its own restarts.
     assert restart_n["commands_resume_after_s"] is not None
     assert restart_n["measurements_resume_after_s"] is not None
-    assert len(_ready_pids(out / "sensor.log")) == 1
+    assert len(_ready_pids(out / "base.log")) == 2
     assert _ready_pids(out / "base.log")[-1] == restart_b["pid"]
     assert len(_ready_pids(out / "netem.log")) == 2
+    assert len(_ready_pids(out / "sensor.log")) == 2
     assert (out / "netem.boot0.csv").exists()
     # Whenever the commands stopped long enough, the watchdog brought the robot to rest in
     # time (an outage that begins while the robot is stopped by another counts that stop too).
@@ -76,29 +84,19 @@ def test_demo_survives_kill_9_of_the_base_and_of_the_proxy(tmp_path):
         if rec["at_rest_after_last_command_s"] is not None:
             assert rec["at_rest_after_last_command_s"] <= STOP_BOUND_S, rec
     assert s["safe_stops"] >= max(r["safe_stops"] for r in (kill_b, kill_n))
-    # It never drove off.
-    assert s["J2_true"] < 100.0
-
-
-def test_demo_survives_a_sensor_reboot(tmp_path):
-    rc, s, log, out = _demo(tmp_path, "kill:sensor@4,restart:sensor@5", 47500)
-    assert rc == 0, log
-    assert s["completed"] is True
-    kill, restart = s["faults"]
-    assert kill["robot_lost"] is True
-    assert restart["commands_resume_after_s"] is not None
-    # The base station resynchronised with the new boot epoch, and the mission ran again
-    # from the path start: the summary's indexes are the new boot's.
-    base = json.loads((out / "base_summary.json").read_text())
-    sensor = json.loads((out / "sensor_summary.json").read_text())
+    # The sensor's reboot: the robot was lost, then the base station resynchronised with
+    # the new boot epoch, and the mission ran again from the path start: the summary's
+    # indexes are the new boot's.
+    assert kill_s["robot_lost"] is True
+    assert restart_s["commands_resume_after_s"] is not None
     assert base["resyncs"] == 1 and base["sensor_epoch"] == sensor["epoch"]
-    assert len(_ready_pids(out / "base.log")) == 1
     assert (out / "sensor_slots.boot0.csv").exists()
     from common.config import load_config, resolve_scenario
     from common.system import build_system
 
     start = build_system(resolve_scenario(load_config(), "e")).pose0
     assert sensor["truth"]["pose"][0] == list(start)
+    # It never drove off.
     assert s["t_done"] is not None and s["J2_true"] < 100.0
 
 
