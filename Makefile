@@ -2,7 +2,7 @@
 #   make run    - set up, then run the main job
 #   make test   - set up, then lint and run the whole test suite
 # and, for the edit-test loop:
-#   make check  - lint and the fast tier (no wall-clock test), about 2 minutes
+#   make check  - lint and the fast tier (in-process: no wall clock, no process started)
 #
 # The environment is locked: requirements.lock pins every package with its hashes
 # (universal: markers for other Pythons and platforms), and setup installs exactly
@@ -17,12 +17,14 @@ STAMP := $(VENV)/.installed
 UV := $(BIN)/uv
 LATEST := .venv-latest
 PYTEST_ARGS ?=
-# The suite in two tiers: the parallel tier (every test but the wall-clock ones) on xdist
-# workers, then the wall-clock tier one test at a time with nothing else of the suite
-# beside it, so that the suite does not load the host whose timing its tests measure.
+# The suite in two tiers: the parallel tier (every test but the wall-clock ones: the fast
+# in-process tests, which are make check, and the live ones, which start real processes
+# but measure no time) on xdist workers, then the wall-clock tier one test at a time with
+# nothing else of the suite beside it, so that the suite does not load the host whose
+# timing its tests measure.
 XDIST := -n 2 --dist loadgroup
 WALLCLOCK := -p no:xdist -m wallclock
-# make flake-check: rounds of the wall-clock tier and stress-ng --cpu workers beside it.
+# make flake-check: rounds of the wall-clock and live tests, stress-ng --cpu workers beside.
 K ?= 10
 HOG ?= 2
 NETNS ?=
@@ -83,7 +85,7 @@ test: $(STAMP) live-deps
 
 check: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q $(XDIST) --durations=15 -m "not wallclock" $(PYTEST_ARGS)
+	$(BIN)/pytest -q $(XDIST) --durations=15 -m "not wallclock and not live" $(PYTEST_ARGS)
 
 # The suite on the newest releases the project's ranges admit (not in CI): Table 1 must
 # stay within 1e-9 relative of docs/table1.json there too.
@@ -107,7 +109,7 @@ MUTANTS_ARGS ?=
 mutants: $(STAMP)
 	$(BIN)/python benchmarks/mutants.py $(MUTANTS_ARGS)
 
-# Proof that the wall-clock tier does not cry wolf: K rounds with stress-ng beside it.
+# Proof that the wall-clock and live tests do not cry wolf: K rounds, stress-ng beside them.
 flake-check: $(STAMP) live-deps
 	$(BIN)/python benchmarks/flake_check.py --rounds $(K) --hog $(HOG) \
 	    $(if $(NETNS),--netns $(NETNS))

@@ -1,8 +1,9 @@
-"""`make flake-check`: the wall-clock tier K times in a row with a CPU hog beside it.
+"""`make flake-check`: the wall-clock and live tests K times in a row with a CPU hog beside.
 
-Proof that the suite does not cry wolf (issue 23): every wall-clock test asserts only
-what the product guarantees under any load, so K rounds of ``pytest -m wallclock``, one
-test at a time, with ``stress-ng --cpu N`` running beside them, must give no failure.
+Proof that the suite does not cry wolf (issue 23): every wall-clock and live test (the
+ones that start real processes) asserts only what the product guarantees under any load,
+so K rounds of ``pytest -m "wallclock or live"``, one test at a time, with
+``stress-ng --cpu N`` running beside them, must give no failure.
 The compose and browser tests run in the first round only (each is minutes of image
 build or browser start, and what they add to the tier is not timing). Prints the
 failures per test and writes them to ``runs/flake/flake.json``; exits 1 on any failure.
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in range(1, args.rounds + 1):
             junit = out / f"round{r}.xml"
             cmd = [*prefix, sys.executable, "-m", "pytest", "-q", "-p", "no:xdist", "-m",
-                   "wallclock", f"--junitxml={junit}", "-p", "no:cacheprovider",
+                   "wallclock or live", f"--junitxml={junit}", "-p", "no:cacheprovider",
                    *args.pytest_args]
             if r > 1:
                 cmd += [f"--ignore={t}" for t in ONCE]

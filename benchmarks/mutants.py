@@ -6,9 +6,10 @@ file, the exact text it replaces, the new text, what kind of bug it is, and the 
 should kill it quickly). For each, the audit copies the project's files (``git ls-files``,
 tracked and new) to a scratch folder once, plants the mutant there (never in the tree it
 runs from), runs its targeted tests with ``-x`` and, if they pass, the whole fast tier
-(``-m "not wallclock" -x -p no:randomly``), with ``PYTHONPATH`` at the scratch copy and this
-interpreter (the venv's), then puts the file back. A mutant whose old text is not found
-exactly once is refused before anything runs, so the list cannot rot silently
+(make check's: ``-m "not wallclock and not live" -x -p no:randomly``), with ``PYTHONPATH``
+at the scratch copy and this interpreter (the venv's), then puts the file back. A mutant
+whose old text is not found exactly once is refused before anything runs, so the list
+cannot rot silently
 (tests/test_mutants.py checks that every one still applies, in the fast tier).
 
     .venv/bin/python benchmarks/mutants.py                # every mutant
@@ -43,7 +44,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FAST = ["-m", "not wallclock"]
+FAST = ["-m", "not wallclock and not live"]
 BASE_ARGS = ["-q", "-x", "-p", "no:randomly", "-p", "no:cacheprovider"]
 
 

@@ -61,6 +61,7 @@ def test_a_control_endpoint_off_loopback_needs_a_token(tmp_path):
     assert control_token_for(args) == token.read_bytes().strip()
 
 
+@pytest.mark.live
 def test_the_proxy_refuses_to_open_an_unauthenticated_remote_endpoint():
     import subprocess
 

@@ -367,6 +367,7 @@ def test_ctl_bad_flags_exit_2(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.live
 def test_bad_flags_exit_code_of_the_process():
     r = subprocess.run(
         [sys.executable, "-m", "netem", "--listen", ":9000", "--forward", ":9001", "--loss",

@@ -112,6 +112,7 @@ def _cli(*args, env=None):
                           env=env, timeout=120)
 
 
+@pytest.mark.live
 def test_wsn_ugv_plugins_lists_what_is_installed():
     out = _cli("plugins", "--json")
     assert out.returncode == 0, out.stderr
@@ -125,6 +126,7 @@ def test_wsn_ugv_plugins_lists_what_is_installed():
     assert "wsn_ugv.estimators" in text.stdout and "steady_kf" in text.stdout
 
 
+@pytest.mark.live
 def test_a_broken_plugin_is_a_clear_error_in_the_cli(fakeplug, tmp_path):
     env = dict(os.environ, PYTHONPATH=str(fakeplug))
     listing = _cli("plugins", env=env)
@@ -140,6 +142,7 @@ def test_a_broken_plugin_is_a_clear_error_in_the_cli(fakeplug, tmp_path):
     assert "Traceback" not in run.stderr
 
 
+@pytest.mark.live
 @pytest.mark.parametrize("kind", ["nope"])
 def test_simulate_with_an_unknown_kind_says_what_is_installed(tmp_path, kind):
     cfg = tmp_path / "bad.toml"
@@ -149,6 +152,7 @@ def test_simulate_with_an_unknown_kind_says_what_is_installed(tmp_path, kind):
     assert "installed: petc, send_on_delta" in run.stderr
 
 
+@pytest.mark.live
 def test_a_process_whose_plugin_fails_to_build_exits_2_naming_it(fakeplug, tmp_path):
     """`python -m sensor_node` (as the demo and compose start it) builds its node after
     its socket: a plug-in that raises there is a usage error, not a traceback."""

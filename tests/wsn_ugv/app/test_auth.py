@@ -36,6 +36,7 @@ def _cli(*args: str, env: dict | None = None, timeout: float = 60) -> subprocess
     )
 
 
+@pytest.mark.live
 def test_keygen_makes_a_private_key_and_never_overwrites_by_accident(tmp_path):
     f = tmp_path / "k" / "auth.key"
     r = _cli("keygen", str(f))
@@ -53,6 +54,7 @@ def test_keygen_makes_a_private_key_and_never_overwrites_by_accident(tmp_path):
     assert stat.S_IMODE(f.stat().st_mode) == 0o600
 
 
+@pytest.mark.live
 @pytest.mark.parametrize("cmd", ["sensor", "base"])
 def test_a_process_without_a_key_refuses_to_start_and_says_how_to_fix_it(cmd):
     port = free_ports(1)[0]

@@ -62,6 +62,7 @@ def test_simulate_b_has_no_disturbance_ratio(tmp_path):
     assert s["packets"]["sc"]["dropped"] == 0
 
 
+@pytest.mark.live
 def test_simulate_as_a_subprocess(tmp_path):
     out = tmp_path / "e.json"
     cp = subprocess.run(
@@ -240,3 +241,15 @@ def test_the_help_loads_no_numerics(argv):
                         capture_output=True, text=True, timeout=60)
     assert cp.returncode == 0, cp.stderr
     assert cp.stdout.strip().splitlines()[-1] == "[]", cp.stdout
+
+
+@pytest.mark.live
+def test_bad_flags_give_a_clear_error():
+    p = subprocess.run([sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--port-base", "80"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert "port-base" in p.stderr
+    p = subprocess.run([sys.executable, "-m", "sensor_node", "--listen", "nowhere:1"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert "invalid address" in p.stderr

@@ -24,7 +24,9 @@ import pytest
 from tests.dask_cluster import Cluster
 from wsn_ugv.app.cli import main, run_grid
 
-pytestmark = pytest.mark.wallclock
+# Real processes (a scheduler, workers) but no timing figure: the parallel tier, on one xdist
+# worker (the module's cluster is made once).
+pytestmark = [pytest.mark.live, pytest.mark.xdist_group("dask")]
 
 GRID = ["--axis", "loss=0.1,0.3", "--axis", "timing.N=4,5,6", "--seeds", "2"]  # 12 runs
 RUNS = 12

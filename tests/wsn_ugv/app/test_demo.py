@@ -304,17 +304,6 @@ def test_process_exits_cleanly_on_sigterm(tmp_path, module):
         assert summary["reason"] == "signal"
 
 
-def test_bad_flags_give_a_clear_error():
-    p = subprocess.run([sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--port-base", "80"],
-                       capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2
-    assert "port-base" in p.stderr
-    p = subprocess.run([sys.executable, "-m", "sensor_node", "--listen", "nowhere:1"],
-                       capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2
-    assert "invalid address" in p.stderr
-
-
 def test_sensor_and_netem_stop_when_the_base_summary_is_written(tmp_path):
     """`--stop-when FILE` (docker-compose.yml): a file left by an earlier run does not stop
     a new one; the file written during the run stops both, cleanly, within ~0.2 s."""

@@ -1,4 +1,6 @@
-"""kill -9 and restart of the processes on the wall clock: `wsn-ugv demo --fault SPEC`.
+"""kill -9 and restart of the processes on the wall clock: `wsn-ugv demo --fault SPEC`
+(the wall-clock tier), and how a demo that dies or a bad checkpoint ends (live processes,
+no timing figure: the parallel tier).
 
 One demo run with three faults (about 35 s, longer on a loaded machine: a restarted base
 station first imports python-control). The virtual-time versions, with the exact bounds, are in
@@ -13,8 +15,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
-pytestmark = pytest.mark.wallclock
 
 # h N T + 0.5 s, plus a slot of slack for the wall clock's actuation instants: the
 # fail-safe bound the design promises (docs/design.md, "Failure semantics").
@@ -39,6 +39,7 @@ def _ready_pids(log: Path) -> list[int]:
     return [json.loads(ln.split("ready ", 1)[1])["pid"] for ln in lines]
 
 
+@pytest.mark.wallclock
 def test_demo_survives_kill_9_of_the_base_and_the_proxy_and_a_sensor_reboot(tmp_path):
     """One run, three faults in turn: kill -9 of the base station (restarted from its
     checkpoint), of the proxy (restarted afresh), then a reboot of the sensor node (a new
@@ -100,6 +101,7 @@ def test_demo_survives_kill_9_of_the_base_and_the_proxy_and_a_sensor_reboot(tmp_
     assert s["t_done"] is not None and s["J2_true"] < 100.0
 
 
+@pytest.mark.live
 def test_base_resume_refuses_a_corrupt_checkpoint(tmp_path):
     (tmp_path / "base_checkpoint.msgpack").write_bytes(b"\x81\xa4kind\xa3bad")
     p = subprocess.run(
@@ -119,6 +121,8 @@ def _alive(pid: int) -> bool:
         return False
 
 
+# Real processes, no timing figure: the parallel tier.
+@pytest.mark.live
 @pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
 def test_a_demo_that_dies_leaves_no_child_behind(tmp_path, sig):
     """The demo killed mid-run, after it restarted the proxy: every process it started, the

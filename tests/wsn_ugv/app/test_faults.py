@@ -63,6 +63,7 @@ def test_bad_specs_say_what_is_wrong(spec, says):
         parse_faults(spec)
 
 
+@pytest.mark.live
 def test_demo_rejects_a_bad_spec_with_exit_2_before_starting_anything(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "wsn_ugv.app.cli", "demo", "--out", str(tmp_path / "run"),

@@ -190,6 +190,7 @@ def _join(storage: str) -> None:
     _study(storage, 24, batch=2)
 
 
+@pytest.mark.live
 def test_a_second_process_joins_the_study(db):
     storage = db
     tune.storage_for(storage)
@@ -314,6 +315,7 @@ def test_every_candidate_runs_the_same_seeds(db, monkeypatch):
         assert len(per) == 3 and all(s == [1, 2, 3] for s in per.values())
 
 
+@pytest.mark.live
 def test_ctrl_c_of_the_process_group_leaves_a_study_that_resumes(tmp_path, db):
     """A terminal's Ctrl-C (SIGINT to the whole group, the pool's workers too): exit 130,
     no trial left RUNNING, the finished ones kept; the same command resumes to the
