@@ -1,9 +1,11 @@
 """`wsn-ugv base`: the base station as an asyncio process on the wall clock.
 
 Event-driven: it waits for measurements (it has no deadlines of its own, so it needs no
-precise timer), feeds each to the :class:`BaseStation` with its arrival time and sends the
-control packet the station returns at once. It stops by itself ``run.t_after_done`` seconds
-after the path end (or on SIGINT/SIGTERM, or after ``--duration``), writing
+precise timer), feeds each to the :class:`BaseStation` with its arrival time (a backlog
+read at once as one batch) and sends the control packet the station has to send
+(``datagrams_to_send``, the :class:`common.core.Core` pull) at once. It stops by itself
+``run.t_after_done`` seconds after the path end (or on SIGINT/SIGTERM, or after
+``--duration``), writing
 ``base_summary.json``. The per-measurement trace, the final odometry poses, the d-hat values
 and the send times stream to ``base_steps.csv``, ``base_odometry.csv``, ``base_d_hat.csv``
 and ``base_sends.csv``; the station keeps rings, so memory stays bounded however long the run.
@@ -156,7 +158,7 @@ def station_from_checkpoint(
 
 class BaseProcess:
     """The base station's shell: each measurement goes to :class:`BaseStation` with its
-    arrival time, and the control packet it returns (trigger (15)) is sent at once."""
+    arrival time, and the control packet it has to send (trigger (15)) is sent at once."""
 
     def __init__(self, args: argparse.Namespace) -> None:
         cfg = load_config(args.config)
@@ -283,8 +285,8 @@ class BaseProcess:
         for data, _ in batch:
             self.sizes["received"][len(data)] += 1
         now = batch[-1][1]
-        out = st.receive_batch(batch)
-        for pkt in out:
+        st.receive_batch(batch)
+        for pkt, _ in st.datagrams_to_send(now):
             transport.send(pkt)
             self.sizes["sent"][len(pkt)] += 1
             t = time.monotonic_ns()

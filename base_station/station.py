@@ -1,7 +1,10 @@
 """The base station as a sans-IO protocol object (Fig. 1, right; section 2.2 (i)-(vii)).
 
-``receive_datagram(data, now_ns)`` takes a measurement datagram and returns the control
-datagrams to send (zero or one); it never reads a clock or a socket. On a measurement y_k
+A :class:`common.core.Core`: ``receive_datagram(data, now_ns)`` takes a measurement
+datagram, ``datagrams_to_send(now_ns)`` gives the control datagram it answered with (zero or
+one per measurement, for the robot), ``next_event()`` what happened; it has no timer of its
+own (``get_timer()`` is None) and never reads a clock or a socket. ``receive_batch`` takes
+a backlog at once (only its newest measurement is answered). On a measurement y_k
 with report (which packet the actuator played since when):
 
 1. the multiplicity m = k - k_ls (16), N-bar = m N;
@@ -35,19 +38,23 @@ from base_station.results import Answer, Committed, Correction, Sample, StationS
 from common import plugins
 from common.auth import AuthDecoder, ChannelAuth
 from common.config import run_t_max
+from common.core import Outgoing
 from common.events import (
     ControlSent,
     DHatFinal,
+    DHatRevised,
     EventQueue,
     EventSource,
     InputsRebuilt,
     MissionRestarted,
     OdometryRecorded,
     Refused,
+    StationRefusal,
     StationStep,
 )
+from common.outbox import Outbox
 from common.plugins import Controller, ControllerTrigger, Estimator
-from common.records import RecordLog, RefusalLog
+from common.records import RefusalLog
 from common.schedule import LOG_LEN, SafetyRule
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
@@ -59,8 +66,8 @@ _log = logging.getLogger("wsn_ugv.base_station")
 
 #: The events a :class:`BaseStation` emits (:meth:`BaseStation.next_event`).
 StationEvent: TypeAlias = (
-    StationStep | ControlSent | OdometryRecorded | DHatFinal | InputsRebuilt | MissionRestarted
-    | Refused
+    StationStep | ControlSent | OdometryRecorded | DHatFinal | DHatRevised | InputsRebuilt
+    | MissionRestarted | Refused
 )
 
 
@@ -74,11 +81,11 @@ class BaseStation(EventSource[StationEvent]):
     measurements are acted on. None: the plain wire format.
 
     Events (:mod:`common.events`, :data:`StationEvent`), pulled with :meth:`next_event`
-    after each call: every step, packet sent, odometry pose, final d-hat value, rebuild of
-    the actuator's inputs, mission restart and refusal (with its reason). With ``keep`` only
-    that many steps and sensing periods stay in memory (``steps``, a
-    :class:`common.records.RecordLog`, ``odometry``, ``d_hat``, old ``sent`` packets), so a
-    long run holds a fixed amount.
+    after each call: every step, packet sent, odometry pose, final d-hat value (and its
+    revision by a re-run), rebuild of the actuator's inputs, mission restart and refusal
+    (with its reason); they are the station's only record of its steps. With ``keep`` only
+    that many sensing periods stay in memory (``odometry``, ``d_hat``, old ``sent``
+    packets: the state a checkpoint holds), so a long run holds a fixed amount.
 
     Plug-ins (common/plugins.py): the estimator and the controller trigger are those the
     configuration's ``[estimator]`` and ``[controller_trigger]`` select, unless the caller
@@ -134,8 +141,8 @@ class BaseStation(EventSource[StationEvent]):
         self.stats = StationStats()
         self._refusals = RefusalLog(_log)
         self.keep = keep
-        self.steps: RecordLog[StationStep] = RecordLog(keep)
         self._events: EventQueue[StationEvent] = EventQueue()
+        self._outbox = Outbox()
         self._period_ns = system.N * system.T_ns
         self._k_max = math.ceil(run_t_max(cfg) / (system.N * system.T)) + self.h
         # No wheel of this plant turns faster than K (u_max + |d|) plus noise; 4 K u_max
@@ -192,19 +199,48 @@ class BaseStation(EventSource[StationEvent]):
         return self.inputs.play_delay
 
     # -- events -------------------------------------------------------------------
-    def _refuse(self, reason: str, now_ns: int, detail: str) -> None:
+    def _refuse(self, reason: StationRefusal, now_ns: int, detail: str) -> None:
         self._refusals.refused(reason, now_ns, detail)
         self._events.push(Refused(now_ns, reason, detail))
 
-    def _send(self, pkt: ControlPacket | None, now_ns: int) -> list[bytes]:
-        """The datagram of ``pkt`` (sealed with a key), announced as sent."""
+    def _send(self, pkt: ControlPacket | None, now_ns: int) -> None:
+        """The datagram of ``pkt`` (sealed with a key) to the outbox, announced as sent."""
         if pkt is None:
-            return []
+            return
         data = encode(pkt)
         if self.auth is not None:
             data = self.auth.seal(data)
+        self._outbox.push(data, self.robot, now_ns)
         self._events.push(ControlSent(now_ns, pkt.k, pkt.seq, len(data)))
-        return [data]
+
+    # -- the pull side of the contract (common/core.py) ---------------------------
+    def datagrams_to_send(self, now_ns: int) -> list[Outgoing]:
+        """The control packets made by ``now_ns`` and not pulled yet, each for the robot.
+
+        Parameters
+        ----------
+        now_ns : int
+            The caller's time (ns, the station's clock).
+
+        Returns
+        -------
+        list of (bytes, str)
+            ``(datagram, robot)`` pairs in send order (at most one per measurement).
+        """
+        return self._outbox.pop_due(now_ns)
+
+    @property
+    def datagrams_dropped(self) -> int:
+        """Control packets lost because no driver pulled them."""
+        return self._outbox.dropped
+
+    def get_timer(self) -> None:
+        """None: the station has no deadline of its own, it answers measurements."""
+        return None
+
+    def handle_timer(self, now_ns: int) -> None:
+        """Nothing to do: :meth:`get_timer` never asks for a call (part of the contract, so
+        that a driver may treat every core alike)."""
 
     def resync(self, sensor_epoch: int) -> None:
         """The sensor node rebooted (a new boot epoch): the robot is a new one at the path
@@ -252,23 +288,35 @@ class BaseStation(EventSource[StationEvent]):
         return station
 
     # -- the receive path --------------------------------------------------------
-    def receive_datagram(self, data: bytes, now_ns: int) -> list[bytes]:
-        """A datagram arrived at ``now_ns``: the control datagrams to send (zero or one).
-        Undecodable ones are counted and dropped; a measurement goes to
-        :meth:`handle_measurement`."""
+    def receive_datagram(self, data: bytes, now_ns: int, source: str | None = None) -> None:
+        """A datagram arrived at ``now_ns``: steps 1-6 of the module docstring for a
+        measurement; the answer (zero or one control packet) goes to
+        :meth:`datagrams_to_send`, due at ``now_ns``. Undecodable ones are counted, refused
+        (a :class:`common.events.Refused` event) and dropped.
+
+        Parameters
+        ----------
+        data : bytes
+            The datagram.
+        now_ns : int
+            Its arrival (ns, the station's clock).
+        source : str or None
+            Unused: the station has one source (its robot's sensor node).
+        """
         msg = self.decoder.decode(data, now_ns)
         if msg is None:
             self._events.push(Refused(now_ns, self.decoder.last_rejected or "malformed"))
-            return []
+            return
         assert isinstance(msg, Measurement)
-        return self._send(self.handle_measurement(msg, now_ns), now_ns)
+        self._send(self._handle_measurement(msg, now_ns), now_ns)
 
-    def receive_batch(self, datagrams: list[tuple[bytes, int]]) -> list[bytes]:
+    def receive_batch(self, datagrams: list[tuple[bytes, int]]) -> None:
         """Datagrams that were queued together, as ``(data, arrival_ns)`` (a backlog: this
         process was stalled or busy): every one goes through the decoder (MAC, replay window,
         counted), but only the newest measurement is answered; the older ones are counted as
         ``superseded``. Answering each would send a burst of plans for samples up to the
-        stall's length old. The control datagrams to send (zero or one)."""
+        stall's length old. The answer (zero or one) goes to :meth:`datagrams_to_send`, due
+        at the newest measurement's arrival."""
         newest: tuple[Measurement, int] | None = None
         for data, t in datagrams:
             msg = self.decoder.decode(data, t)
@@ -282,13 +330,14 @@ class BaseStation(EventSource[StationEvent]):
                 newest = (msg, t)
             else:
                 self._supersede(msg, t)
-        if newest is None:
-            return []
-        return self._send(self.handle_measurement(*newest), newest[1])
+        if newest is not None:
+            self._send(self._handle_measurement(*newest), newest[1])
 
     def _supersede(self, msg: Measurement, now_ns: int) -> None:
         self.stats.superseded += 1
-        self._events.push(Refused(now_ns, "superseded", f"sample {msg.k} behind a newer one"))
+        self._events.push(
+            Refused(now_ns, StationRefusal.SUPERSEDED, f"sample {msg.k} behind a newer one")
+        )
 
     def refused(self) -> dict[str, int]:
         """Every datagram or measurement refused so far, by reason: the decoder's (malformed,
@@ -337,7 +386,7 @@ class BaseStation(EventSource[StationEvent]):
         self._t0_lead = (cand, k)
         return False
 
-    def handle_measurement(self, msg: Measurement, now_ns: int) -> ControlPacket | None:
+    def _handle_measurement(self, msg: Measurement, now_ns: int) -> ControlPacket | None:
         """Steps 1-6 of the module docstring for y_k: multiplicity (16), correction (17) with
         K(N-bar) (18)-(19), replay, the plan over hN slots with the prediction (20) and
         d-hat (21), and the trigger (15). The packet to send, or None (stale, implausible
@@ -350,12 +399,14 @@ class BaseStation(EventSource[StationEvent]):
                 # Sent before the sensor node rebooted (delayed in the network): that robot
                 # is gone, nothing to learn, nothing to answer.
                 self.stats.old_epoch += 1
-                self._refuse("old_epoch", now_ns, f"sample {msg.k} of sensor epoch "
+                self._refuse(StationRefusal.OLD_EPOCH, now_ns, f"sample {msg.k} of sensor epoch "
                                        f"{msg.epoch} < {self.sensor_epoch}")
                 return None
             if msg.k > self._k_max:
                 self.stats.implausible += 1
-                self._refuse("implausible", now_ns, f"sample {msg.k} > {self._k_max}")
+                self._refuse(
+                    StationRefusal.IMPLAUSIBLE, now_ns, f"sample {msg.k} > {self._k_max}"
+                )
                 return None
             # Within this one measurement: answered from a fresh state, never from the old one.
             self.resync(msg.epoch)
@@ -367,13 +418,15 @@ class BaseStation(EventSource[StationEvent]):
             # Older than what is already committed and than the history (or a duplicate,
             # or no filter): nothing to learn.
             self.stats.stale += 1
-            self._refuse("stale", now_ns, f"sample {k} <= committed {self.committed.k}")
+            self._refuse(
+                StationRefusal.STALE, now_ns, f"sample {k} <= committed {self.committed.k}"
+            )
             return None
         if not self.plausible(msg, now_ns):
             self.stats.implausible += 1
             self._refuse(
-                "implausible", now_ns, f"sample {k} at sensor time {msg.t_ns} (t0 {self._t0_ns}),"
-                f" speeds {msg.w}"
+                StationRefusal.IMPLAUSIBLE, now_ns,
+                f"sample {k} at sensor time {msg.t_ns} (t0 {self._t0_ns}), speeds {msg.w}",
             )
             return None
         t0 = msg.t_ns - k * self._period_ns
@@ -424,7 +477,6 @@ class BaseStation(EventSource[StationEvent]):
             done=c.done,
             epoch=self.sensor_epoch,
         )
-        self.steps.append(rec)
         self._events.push(rec)
         self._stream_d_hat(c.k * self.N)
         return pkt
@@ -511,8 +563,15 @@ class BaseStation(EventSource[StationEvent]):
         cor = self.planner.correct(prev, k, y, applied, expected, silent)
         if cor.d_gap is not None:
             d_hat, s0 = self.d_hat, cor.d_first
+            # A re-run starts from a commit before the newest: the slots below the newest
+            # commit were reported final already, and a driver that keeps the last value of
+            # each slot (as this dict does) must hear of the new one.
+            final = self._d_hat_streamed
+            push = self._events.push
             for i, v in enumerate(cor.d_gap.tolist()):
                 d_hat[s0 + i] = v
+                if s0 + i < final:
+                    push(DHatRevised(s0 + i, v))
         self._commit(cor.committed, cor.samples)
         return cor
 

@@ -78,7 +78,7 @@ def _one(job: tuple[tuple, int]) -> dict[str, Any]:
         "J4": r.costs.J4,
         "completed": r.completed,
         "max_path_error_m": r.max_path_error_m,
-        "stopped": bool(np.abs(r.node.slots[-1].w).max() < 0.2),
+        "stopped": bool(np.abs(r.records.slots[-1].w).max() < 0.2),
     }
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import ClassVar, Generic, TypeVar
 
 import numpy as np
@@ -27,9 +28,11 @@ from common.core import Event
 __all__ = [
     "EVENT_QUEUE_LEN",
     "Event",
+    "ControlOutcome",
     "ControlReceived",
     "ControlSent",
     "DHatFinal",
+    "DHatRevised",
     "EventQueue",
     "EventSource",
     "InputsRebuilt",
@@ -43,8 +46,12 @@ __all__ = [
     "RoundTrip",
     "SafeStop",
     "SampleTaken",
+    "SensorRefusal",
     "SlotPlayed",
+    "StationRefusal",
     "StationStep",
+    "WatchdogKind",
+    "WatchdogReason",
 ]
 
 #: Events a core keeps until they are pulled (a slot makes at most a handful).
@@ -96,6 +103,54 @@ class EventSource(Generic[E]):
     def events_dropped(self) -> int:
         """Events lost because the queue filled before anyone pulled them."""
         return self._events.dropped
+
+
+# -- the closed sets of states and reasons (a StrEnum: its members are the strings the CSV,
+# JSON and logs always spelled, so every file format stays as it was) -----------------------
+
+
+class ControlOutcome(StrEnum):
+    """What became of a plausible control packet at the actuator (:class:`ControlReceived`)."""
+
+    BUFFERED = "buffered"  # it plays from the next slot
+    STALE = "stale"  # a newer one is in the buffer
+    EXPIRED = "expired"  # its whole plan is already in the past
+    OUTDATED = "outdated"  # made before the watchdog's current stop
+
+
+class WatchdogKind(StrEnum):
+    """A change of the actuator's safety watchdog (:class:`SafeStop`)."""
+
+    STOP = "stop"
+    RESUME = "resume"
+
+
+class WatchdogReason(StrEnum):
+    """Why the watchdog changed: a stop's limit, or a resume's fresh packet."""
+
+    OPEN_LOOP = "open_loop"  # no fresh packet for safety.max_open_loop
+    DRY = "dry"  # the buffer ran dry first (packet-based control)
+    FRESH_PACKET = "fresh_packet"  # a resume
+
+
+class SensorRefusal(StrEnum):
+    """The sensor node's own reasons to refuse a decoded control packet (:class:`Refused`;
+    the decoder's are :data:`common.wire.REASONS` and :data:`common.auth.AUTH_REASONS`)."""
+
+    CONTROL_IMPLAUSIBLE = "control_implausible"  # a sample not taken yet, or the wrong shape
+    CONTROL_OLD_EPOCH = "control_old_epoch"  # answers a sample of an earlier boot
+    CONTROL_EXPIRED = "control_expired"  # its whole plan is already in the past
+    CONTROL_OUTDATED = "control_outdated"  # answers a sample before the watchdog's stop
+    CONTROL_STALE = "control_stale"  # a newer packet is in the buffer
+
+
+class StationRefusal(StrEnum):
+    """The base station's own reasons to refuse a decoded measurement (:class:`Refused`)."""
+
+    IMPLAUSIBLE = "implausible"  # its k or its speeds cannot be a real sample
+    OLD_EPOCH = "old_epoch"  # sent by an earlier boot of the sensor node
+    STALE = "stale"  # older than what is committed and than the history
+    SUPERSEDED = "superseded"  # behind a newer one in a backlog
 
 
 # -- the sensor node ------------------------------------------------------------------------
@@ -209,7 +264,7 @@ class ControlReceived(Event):
         The sample it answers.
     seq : int
         The base station's sequence number.
-    outcome : str
+    outcome : ControlOutcome
         ``"buffered"`` (it plays from the next slot), ``"stale"`` (a newer one is in the
         buffer), ``"expired"`` (its whole plan is past) or ``"outdated"`` (made before the
         watchdog's current stop).
@@ -218,12 +273,12 @@ class ControlReceived(Event):
     t_ns: int
     k: int
     seq: int
-    outcome: str
+    outcome: ControlOutcome
 
     @property
     def played(self) -> bool:
         """Whether the buffer took it."""
-        return self.outcome == "buffered"
+        return self.outcome is ControlOutcome.BUFFERED
 
 
 @dataclass(frozen=True, slots=True)
@@ -255,16 +310,16 @@ class SafeStop(Event):
         The slot's nominal time (ns, the node's clock).
     slot : int
         The fast slot.
-    kind : str
+    kind : WatchdogKind
         ``"stop"`` or ``"resume"``.
-    reason : str
+    reason : WatchdogReason
         ``"open_loop"`` or ``"dry"`` for a stop, ``"fresh_packet"`` for a resume.
     """
 
     t_ns: int
     slot: int
-    kind: str
-    reason: str
+    kind: WatchdogKind
+    reason: WatchdogReason
 
 
 # -- both endpoints -------------------------------------------------------------------------
@@ -281,7 +336,9 @@ class Refused(Event):
     t_ns : int
         When (ns, the caller's clock).
     reason : str
-        The reason code.
+        The reason code: one of :data:`common.wire.REASONS`, :data:`common.auth.AUTH_REASONS`
+        or ``"malformed"`` (the decoder's), a :class:`SensorRefusal` or a
+        :class:`StationRefusal` (the cores' own; each a ``str``).
     detail : str
         What was refused, for a person (may be empty).
     """
@@ -388,6 +445,23 @@ class OdometryRecorded(Event):
 @dataclass(frozen=True, slots=True)
 class DHatFinal(Event):
     """The disturbance estimate (21) at a fast slot is final.
+
+    Attributes
+    ----------
+    slot : int
+        The fast slot.
+    d_hat : float
+        The estimate, V.
+    """
+
+    slot: int
+    d_hat: float
+
+
+@dataclass(frozen=True, slots=True)
+class DHatRevised(Event):
+    """A late measurement's re-run (section "Degradation past NT") changed the disturbance
+    estimate of a slot already reported by a :class:`DHatFinal`: this value replaces it.
 
     Attributes
     ----------

@@ -1,23 +1,29 @@
 """The sensor node as a sans-IO protocol object (Fig. 1, left).
 
-It owns the true plant, the sensor trigger and the actuator buffer, and is
-driven from outside with the time passed in:
+It owns the true plant, the sensor trigger and the actuator buffer, and is a
+:class:`common.core.Core`, driven from outside with the time passed in:
 
 * ``get_timer()`` -- the next slot deadline (ns, on the node's own clock, slot s at
-  ``t0_ns + s T``);
-* ``sample(now_ns)`` -- at a slot that starts a sensing period, take y_k, run the
-  trigger (13) and return the measurement datagram (or None);
-* ``actuate(now_ns)`` -- play the actuator buffer's action for the slot (ZOH) and
-  advance the plant one T;
-* ``receive_datagram(data, now_ns)`` -- a control packet arrived.
+  ``t0_ns + s T``); ``handle_timer(now_ns)`` -- that slot: ``sample`` then ``actuate``;
+* ``receive_datagram(data, now_ns)`` -- a control packet arrived (what became of it is a
+  :class:`common.events.ControlReceived` or :class:`common.events.Refused` event);
+* ``datagrams_to_send(now_ns)`` -- the measurement to send (to ``"base"``), if any;
+* ``next_event()`` -- what happened, one event at a time.
+
+A shell with timing of its own splits the slot (the time-critical part first):
+``act(now_ns)`` plays the actuator buffer's action for the slot (ZOH), ``sample(now_ns)``
+takes y_k at a slot that starts a sensing period and runs the trigger (13) (a measurement
+sent goes to ``datagrams_to_send``), ``advance()`` steps the plant one T; ``actuate`` is
+``act`` then ``advance``.
 
 The safety watchdog (:mod:`sensor_node.watchdog`) sits between the buffer and the motors:
 when the commands stop coming it ramps the drive down and brakes. Every datagram carries the
 node's boot ``epoch`` (a new one at every start, chosen by the shell); a control packet
 answering another epoch's sample is rejected (``control_old_epoch``).
 
-``handle_timer(now_ns)`` does ``sample`` then ``actuate``, for shells with no
-zero-delay network. The node never reads a clock or touches a socket.
+``handle_timer(now_ns)`` does ``sample`` then ``actuate``, for drivers with no
+zero-delay network (the virtual runner answers a measurement before the actuation of the
+same instant, so it calls the two itself). The node never reads a clock or touches a socket.
 """
 
 from __future__ import annotations
@@ -30,7 +36,9 @@ import numpy as np
 
 from common import plugins
 from common.auth import AuthDecoder, ChannelAuth
+from common.core import Outgoing
 from common.events import (
+    ControlOutcome,
     ControlReceived,
     EventQueue,
     EventSource,
@@ -39,10 +47,12 @@ from common.events import (
     RoundTrip,
     SafeStop,
     SampleTaken,
+    SensorRefusal,
     SlotPlayed,
 )
+from common.outbox import Outbox
 from common.plugins import SensorTrigger
-from common.records import RecordLog, RefusalLog
+from common.records import RefusalLog
 from common.schedule import SafetyRule
 from common.stats import Reservoir
 from common.system import System
@@ -51,7 +61,12 @@ from sensor_node.actuator_buffer import ActuatorBuffer, Applied
 from sensor_node.plant import UGVPlant
 from sensor_node.watchdog import SafetyWatchdog
 
+__all__ = ["BASE", "SensorEvent", "SensorNode", "SensorStats"]
+
 _log = logging.getLogger("wsn_ugv.sensor_node")
+
+#: The destination of every datagram the node sends (:meth:`SensorNode.datagrams_to_send`).
+BASE = "base"
 
 
 #: The events a :class:`SensorNode` emits (:meth:`SensorNode.next_event`).
@@ -84,17 +99,16 @@ class SensorNode(EventSource[SensorEvent]):
     """The robot's side of Fig. 1 as a sans-IO object: the plant (5)-(7), (22)-(25), the
     sensor trigger (13) at every kNT and the actuator buffer that plays the packets (ZOH).
 
-    Time is passed in (``now_ns``); see the module docstring for the calls a shell makes.
-    ``epoch`` is this boot's epoch, on every measurement. ``key``: the pre-shared key
-    (common.auth); with it every measurement is sealed and only authenticated, fresh control
-    packets are acted on. None: the plain wire format.
+    A :class:`common.core.Core`: time is passed in (``now_ns``); see the module docstring
+    for the calls a shell makes. ``epoch`` is this boot's epoch, on every measurement.
+    ``key``: the pre-shared key (common.auth); with it every measurement is sealed and only
+    authenticated, fresh control packets are acted on. None: the plain wire format.
     Events (:mod:`common.events`, :data:`SensorEvent`), pulled with :meth:`next_event` after
     each call: a slot played, a sample taken, a measurement sent, a control packet received
     (buffered or why not), a round trip, a safe stop or resume, a refusal with its reason.
-    The newest ``keep`` slots and samples
-    also stay in memory in ``slots`` and ``samples`` (:class:`common.records.RecordLog`,
-    all by default), and the round-trip times (1) in a bounded
-    :class:`common.stats.Reservoir`.
+    They are the node's only record of its slots and samples (a driver that wants them
+    keeps them), so a run of any length holds a fixed amount; the round-trip times (1) stay
+    in a bounded :class:`common.stats.Reservoir`.
     """
 
     def __init__(
@@ -105,7 +119,6 @@ class SensorNode(EventSource[SensorEvent]):
         t0_ns: int = 0,
         epoch: int = 0,
         key: bytes | None = None,
-        keep: int | None = None,
         trigger: SensorTrigger | None = None,
     ) -> None:
         sc = system.scenario
@@ -156,16 +169,17 @@ class SensorNode(EventSource[SensorEvent]):
         self._send_time: dict[int, int] = {}
         self.stats = SensorStats()
         self._refusals = RefusalLog(_log)
-        # The newest `keep` records (all with None); sinks see every one.
-        self.slots: RecordLog[SlotPlayed] = RecordLog(keep)
-        self.samples: RecordLog[SampleTaken] = RecordLog(keep)
         self._events: EventQueue[SensorEvent] = EventQueue()
+        self._outbox = Outbox()
         self._t_start_ns: int | None = None
 
     # -- events -------------------------------------------------------------------
-    def _refuse(self, reason: str, now_ns: int, detail: str) -> None:
+    def _refuse(self, reason: SensorRefusal, now_ns: int, detail: str) -> None:
         self._refusals.refused(reason, now_ns, detail)
         self._events.push(Refused(now_ns, reason, detail))
+
+    def _received(self, now_ns: int, msg: ControlPacket, outcome: ControlOutcome) -> None:
+        self._events.push(ControlReceived(now_ns, msg.k, msg.seq, outcome))
 
     # -- timing ---------------------------------------------------------------
     def slot_time(self, slot: int) -> int:
@@ -173,19 +187,48 @@ class SensorNode(EventSource[SensorEvent]):
         return self.t0_ns + slot * self.T_ns
 
     def get_timer(self) -> int:
-        """The deadline of the next slot (ns): when the shell must call the node again."""
+        """The deadline of the next slot (ns): when the shell must call the node again.
+
+        Returns
+        -------
+        int
+            ``t0 + s T`` for the slot s not played yet (never None: the node always waits
+            for its next slot).
+        """
         return self.slot_time(self.slot)
+
+    def datagrams_to_send(self, now_ns: int) -> list[Outgoing]:
+        """The measurements made by ``now_ns`` and not pulled yet, each for ``"base"``.
+
+        Parameters
+        ----------
+        now_ns : int
+            The caller's time (ns, the node's clock).
+
+        Returns
+        -------
+        list of (bytes, str)
+            ``(datagram, "base")`` pairs in send order (at most one per sensing period).
+        """
+        return self._outbox.pop_due(now_ns)
+
+    @property
+    def datagrams_dropped(self) -> int:
+        """Measurements lost because no driver pulled them (:class:`common.outbox.Outbox`)."""
+        return self._outbox.dropped
 
     @property
     def sampling_slot(self) -> bool:
         """Whether the current slot starts a sensing period (slot = kN)."""
         return self.slot % self.N == 0
 
-    # -- events -----------------------------------------------------------------
-    def sample(self, now_ns: int) -> bytes | None:
-        """Sensing at kNT: y_k, the trigger (13) and, if it fires, the measurement."""
+    # -- the slot, in its parts ---------------------------------------------------
+    def sample(self, now_ns: int) -> None:
+        """Sensing at kNT: y_k, the trigger (13) and, if it fires, the measurement (to
+        :meth:`datagrams_to_send`, due at ``now_ns``). Nothing at a slot that does not start
+        a sensing period."""
         if not self.sampling_slot:
-            return None
+            return
         k = self.slot // self.N
         self.k_sampled = k
         y = self.plant.measure()
@@ -221,21 +264,21 @@ class SensorNode(EventSource[SensorEvent]):
                 data = self.auth.seal(data)
             self._send_time[k] = now_ns
             self.stats.sent += 1
-        rec = SampleTaken(k, self.slot_time(self.slot), (float(y[0]), float(y[1])), send, seq)
-        self.samples.append(rec)
-        self._events.push(rec)
+        self._events.push(
+            SampleTaken(k, self.slot_time(self.slot), (float(y[0]), float(y[1])), send, seq)
+        )
         if data is not None:
+            self._outbox.push(data, BASE, now_ns)
             self._events.push(MeasurementSent(now_ns, k, seq, len(data)))
-        return data
 
-    def actuate(self, now_ns: int) -> Applied:
+    def actuate(self, now_ns: int) -> None:
         """Play this slot's action under ZOH and advance the plant one T."""
-        applied = self.act(now_ns)
+        self.act(now_ns)
         self.advance()
-        return applied
 
-    def act(self, now_ns: int) -> Applied:
-        """The actuation instant: choose this slot's action from the buffer and record it.
+    def act(self, now_ns: int) -> None:
+        """The actuation instant: choose this slot's action from the buffer and report it
+        (a :class:`common.events.SlotPlayed`).
 
         The plant keeps its state at the slot start until :meth:`advance`, so a shell may
         act first (the time-critical part) and take the sample of this instant after.
@@ -271,13 +314,11 @@ class SensorNode(EventSource[SensorEvent]):
             safe_stop=applied.safe,
             buffer_depth=depth,
         )
-        self.slots.append(rec)
         events = self._events
         for ev in wd_events[n_wd:]:
             events.push(SafeStop(ev.t_ns, ev.slot, ev.kind, ev.reason))
         events.push(rec)
         self._acted = applied
-        return applied
 
     def advance(self) -> None:
         """Hold the chosen action over T: step the plant to the next slot."""
@@ -287,47 +328,66 @@ class SensorNode(EventSource[SensorEvent]):
         self._acted = None
         self.slot += 1
 
-    def handle_timer(self, now_ns: int) -> list[bytes]:
-        """:meth:`sample` then :meth:`actuate`; the measurement datagrams to send (0 or 1)."""
-        data = self.sample(now_ns)
-        self.actuate(now_ns)
-        return [data] if data is not None else []
+    def handle_timer(self, now_ns: int) -> None:
+        """The slot of :meth:`get_timer` is due: :meth:`sample` then :meth:`actuate` (the
+        measurement, if one is sent, goes to :meth:`datagrams_to_send`).
 
-    def receive_datagram(self, data: bytes, now_ns: int) -> ControlPacket | None:
+        Parameters
+        ----------
+        now_ns : int
+            The time of the call (ns, the node's clock), at or after the deadline.
+        """
+        self.sample(now_ns)
+        self.actuate(now_ns)
+
+    def receive_datagram(self, data: bytes, now_ns: int, source: str | None = None) -> None:
         """A control packet of hN actions arrived: buffer it unless stale or implausible,
-        and measure the round-trip delay (1). Returns the decoded packet (None if refused
-        as undecodable or implausible)."""
+        and measure the round-trip delay (1).
+
+        What became of it is an event: a :class:`common.events.Refused` when undecodable or
+        implausible (its reason), else a :class:`common.events.ControlReceived` with the
+        outcome (``buffered``, or ``stale``, ``expired``, ``outdated`` beside a Refused).
+
+        Parameters
+        ----------
+        data : bytes
+            The datagram.
+        now_ns : int
+            Its arrival (ns, the node's clock).
+        source : str or None
+            Unused: the node has one source (the base station, through the network).
+        """
         msg = self.decoder.decode(data, now_ns)
         if msg is None:
             self._events.push(Refused(now_ns, self.decoder.last_rejected or "malformed"))
-            return None
+            return
         assert isinstance(msg, ControlPacket)
         self.stats.control_received += 1
         # A packet computed for an earlier boot of this node (its k counts another run's
         # samples) must never play: the base station answers the new epoch from a fresh state.
         if msg.sensor_epoch < self.epoch:
             self.stats.control_old_epoch += 1
-            self._refuse("control_old_epoch", now_ns, f"packet for sensor epoch "
-                                   f"{msg.sensor_epoch} < {self.epoch}")
-            return None
+            self._refuse(SensorRefusal.CONTROL_OLD_EPOCH, now_ns, f"packet for sensor epoch "
+                         f"{msg.sensor_epoch} < {self.epoch}")
+            return
         # A packet can only answer a sample already taken (of this epoch), and must have this
         # loop's shape (hN actions, N per period); a forged kp far ahead would otherwise lock
         # out every real packet as stale.
         if (msg.sensor_epoch != self.epoch or msg.k > self.k_sampled or msg.N != self.N
                 or len(msg.u) != self.L):
             self.stats.control_implausible += 1
-            self._refuse("control_implausible", now_ns, f"packet for sample {msg.k} "
-                                   f"(taken: {self.k_sampled}), N {msg.N}, {len(msg.u)} actions")
-            return None
+            self._refuse(SensorRefusal.CONTROL_IMPLAUSIBLE, now_ns, f"packet for sample "
+                         f"{msg.k} (taken: {self.k_sampled}), N {msg.N}, {len(msg.u)} actions")
+            return
         actions = msg.array()
         # The base station clips every plan to the motor supply (u_max): a voltage beyond it
         # (a corrupted datagram with --insecure, a float field sent as a huge int) is not a
         # plan, and none of it plays; clipping it would drive the robot at full voltage.
         if float(np.max(np.abs(actions))) > self.buffer.u_max * (1 + 1e-9):
             self.stats.control_implausible += 1
-            self._refuse("control_implausible", now_ns, f"packet for sample {msg.k}"
-                                   " with a voltage beyond u_max")
-            return None
+            self._refuse(SensorRefusal.CONTROL_IMPLAUSIBLE, now_ns, f"packet for sample "
+                         f"{msg.k} with a voltage beyond u_max")
+            return
         self.stats.round_trips += 1
         if now_ns - self.slot_time(msg.k * self.N) > self.N * self.T_ns:
             self.stats.late_round_trips += 1
@@ -337,10 +397,10 @@ class SensorNode(EventSource[SensorEvent]):
         if self.watchdog.rule.stop_when_dry and msg.k * self.N + self.L <= next_slot:
             # Its whole plan is in the past: not a command (the watchdog would stop at once).
             self.stats.control_expired += 1
-            self._refuse("control_expired", now_ns, f"packet for sample {msg.k} "
-                                   f"at slot {next_slot}")
-            self._events.push(ControlReceived(now_ns, msg.k, msg.seq, "expired"))
-            return msg
+            self._refuse(SensorRefusal.CONTROL_EXPIRED, now_ns, f"packet for sample {msg.k} "
+                         f"at slot {next_slot}")
+            self._received(now_ns, msg, ControlOutcome.EXPIRED)
+            return
         stop = self.watchdog.stopped_at
         if stop is not None and msg.k * self.N < stop:
             # The watchdog has stopped the robot since this packet's sample: its plan was made
@@ -349,19 +409,22 @@ class SensorNode(EventSource[SensorEvent]):
             # robot (after a stall, a jump to full voltage). Only a plan answering a sample
             # taken since the stop began plays.
             self.stats.control_outdated += 1
-            self._refuse("control_outdated", now_ns, f"packet for sample {msg.k}, "
-                                   f"the watchdog stopped the robot at slot {stop}")
-            self._events.push(ControlReceived(now_ns, msg.k, msg.seq, "outdated"))
-            return msg
+            self._refuse(SensorRefusal.CONTROL_OUTDATED, now_ns, f"packet for sample {msg.k}, "
+                         f"the watchdog stopped the robot at slot {stop}")
+            self._received(now_ns, msg, ControlOutcome.OUTDATED)
+            return
         if not self.buffer.offer(msg.k, actions):
             self.stats.control_stale += 1
-            self._events.push(Refused(now_ns, "control_stale", f"packet for sample {msg.k}"))
-            self._events.push(ControlReceived(now_ns, msg.k, msg.seq, "stale"))
-            return msg
+            # Not logged: a stale packet is routine (reordering, a duplicate).
+            self._events.push(
+                Refused(now_ns, SensorRefusal.CONTROL_STALE, f"packet for sample {msg.k}")
+            )
+            self._received(now_ns, msg, ControlOutcome.STALE)
+            return
         # Only a packet the buffer took is fresh: it restarts the watchdog's timer.
         self.watchdog.feed(next_slot, now_ns)
         self.ack = max(self.ack, msg.k)
-        self._events.push(ControlReceived(now_ns, msg.k, msg.seq, "buffered"))
+        self._received(now_ns, msg, ControlOutcome.BUFFERED)
         # Round-trip delay (1), measured on the node's own clock (section 2.1).
         t_sent = self._send_time.pop(msg.k, None)
         if t_sent is not None:
@@ -369,7 +432,6 @@ class SensorNode(EventSource[SensorEvent]):
             self._events.push(RoundTrip(now_ns, msg.k, now_ns - t_sent))
         for old in [k for k in self._send_time if k < msg.k]:
             del self._send_time[old]
-        return msg
 
     def refused(self) -> dict[str, int]:
         """Every datagram or control packet refused so far, by reason: the decoder's

@@ -14,6 +14,10 @@ measurement sent), and a summary JSON is written on exit (SIGINT/SIGTERM,
 ``--duration`` or ``--stop-when FILE``). Memory stays bounded however long the run: the node
 keeps rings of its records, the percentiles come from bounded reservoirs, and the
 summary's per-slot truth and send times are read back from the traces at exit.
+
+The shell drives the node through its :class:`common.core.Core` contract (``get_timer``,
+``receive_datagram``, ``datagrams_to_send``, ``next_event``), with the slot split in the
+node's three parts so that the actuation comes first: ``act``, ``sample``, ``advance``.
 """
 
 from __future__ import annotations
@@ -27,13 +31,20 @@ import os
 import signal
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import fields
 from pathlib import Path
 
 from common.auth import auth_status
 from common.config import load_config, resolve_scenario, run_t_max
-from common.events import ControlReceived, MeasurementSent, SafeStop, SampleTaken, SlotPlayed
+from common.events import (
+    EVENT_QUEUE_LEN,
+    ControlReceived,
+    MeasurementSent,
+    SafeStop,
+    SampleTaken,
+    SlotPlayed,
+)
 from common.stats import Reservoir, percentiles_ms
 from common.system import build_system
 from sensor_node.node import SensorNode
@@ -54,10 +65,6 @@ DEFAULT_LISTEN = "127.0.0.1:47100"
 DEFAULT_PEER = "127.0.0.1:47101"
 EPOCH_NAME = "sensor_boot_epoch"
 REFUSED_EVERY_NS = 500_000_000  # the live view's refusal counts, at most this often
-#: Read times of control packets kept until their ControlReceived event is traced: an event
-#: the core's bounded queue dropped leaves its entry, and the oldest goes past this many.
-READ_NS_KEPT = 256
-RING = 64  # records the node keeps in memory (the traces get every one)
 # A datagram read during the spin is handed to the node at once only while the deadline is
 # at least this far: its decode, MAC check and buffer update must not delay the actuation
 # (a control packet of the default plan took 0.3-0.6 ms here, its code cold after the idle
@@ -143,7 +150,11 @@ class SensorProcess:
         self.args = args
         self.out = Path(args.out) if args.out else None
         self._receipts_csv: CsvStream | None = None
-        self._read_ns: dict[tuple[int, int], int] = {}  # (k, seq) -> read, until traced
+        # The events of the datagrams received since the last slot's tracing, each with the
+        # time the shell read its datagram (bounded as the node's own queue).
+        self._received: deque[tuple[object, int]] = deque(maxlen=EVENT_QUEUE_LEN)
+        self.slots = 0  # slots played (the node keeps none: its events say each one)
+        self.watchdog: list[dict] = []  # the watchdog's stops and resumes, from its events
         # Before any socket: no key (and no --insecure) is a usage error, exit 2.
         self.key = key_from_args(args, "sensor")
         self.lateness_ns = Reservoir()
@@ -187,10 +198,8 @@ class SensorProcess:
             sink.close()
             transport.close()
             return 2
-        node = SensorNode(
-            self.system, self.seed, args.robot, t0_ns=start, epoch=self.epoch, key=self.key,
-            keep=RING,
-        )
+        node = SensorNode(self.system, self.seed, args.robot, t0_ns=start, epoch=self.epoch,
+                          key=self.key)
         self.node = node
         duration = (
             args.duration if args.duration is not None else (run_t_max(self.system.cfg) + 5.0)
@@ -285,8 +294,8 @@ class SensorProcess:
                 node.act(t_act)
                 # Then the sample of the same instant (the plant is still at the slot
                 # start) and the rest of the slot's work.
-                data = node.sample(now)
-                if data is not None:
+                node.sample(now)
+                for data, _ in node.datagrams_to_send(now):
                     transport.send(data)
                     self.sizes["sent"][len(data)] += 1
                 node.advance()
@@ -322,7 +331,7 @@ class SensorProcess:
                 file=sys.stderr,
             )
         print(
-            f"sensor: {node.slots.count} slots, lateness p50 {lat['p50']:.3f} ms "
+            f"sensor: {self.slots} slots, lateness p50 {lat['p50']:.3f} ms "
             f"p99 {lat['p99']:.3f} ms max {lat['max']:.3f} ms; "
             f"{summary['stalls']['stalls']} host stalls > 5 ms; "
             f"{_host_line(summary['host'], summary['lateness_over_host_p99'])}; "
@@ -332,29 +341,35 @@ class SensorProcess:
         return 0
 
     def _consume(self) -> None:
-        """The node's events since the last call: to the traces and the live view."""
-        node, sink, csvs = self.node, self.sink, self._csv
-        for ev in iter(node.next_event, None):
-            sink.log(ev)
-            kind = type(ev)
-            out = csvs.get(kind)
-            if out is not None:
-                out.write(flatten(ev))
-            if kind is SlotPlayed:
-                self.lateness_ns.append(ev.now_ns - ev.t_ns)
-            elif kind is MeasurementSent and self._sends_csv:
-                self._sends_csv.write({"t_ns": ev.t_ns})
-            elif kind is ControlReceived and self._receipts_csv:
-                # When each control packet reached the robot, played or not.
-                read = self._read_ns.pop((ev.k, ev.seq), ev.t_ns)
-                self._receipts_csv.write({"t_ns": ev.t_ns, "k": ev.k, "seq": ev.seq,
-                                          "read_ns": read})
-            elif kind is SafeStop:
-                print(
-                    f"sensor: watchdog {ev.kind} ({ev.reason}) at t = "
-                    f"{ev.slot * node.T_ns / 1e9:.1f} s",
-                    file=sys.stderr,
-                )
+        """The node's events since the last call: to the traces and the live view (those
+        of the datagrams received first, in the order the node made them)."""
+        received = self._received
+        while received:
+            self._trace(*received.popleft())
+        for ev in iter(self.node.next_event, None):
+            self._trace(ev, None)
+
+    def _trace(self, ev: object, read_ns: int | None) -> None:
+        """One event of the node; ``read_ns``: when the shell read the datagram it is of."""
+        self.sink.log(ev)
+        kind = type(ev)
+        out = self._csv.get(kind)
+        if out is not None:
+            out.write(flatten(ev))
+        if kind is SlotPlayed:
+            self.slots += 1
+            self.lateness_ns.append(ev.now_ns - ev.t_ns)
+        elif kind is MeasurementSent and self._sends_csv:
+            self._sends_csv.write({"t_ns": ev.t_ns})
+        elif kind is ControlReceived and self._receipts_csv:
+            # When each control packet reached the robot, played or not.
+            read = ev.t_ns if read_ns is None else read_ns
+            self._receipts_csv.write({"t_ns": ev.t_ns, "k": ev.k, "seq": ev.seq,
+                                      "read_ns": read})
+        elif kind is SafeStop:
+            t = ev.slot * self.node.T_ns / 1e9
+            self.watchdog.append({"slot": ev.slot, "t": t, "kind": ev.kind, "reason": ev.reason})
+            print(f"sensor: watchdog {ev.kind} ({ev.reason}) at t = {t:.1f} s", file=sys.stderr)
 
     def _receive(self, data: bytes, now: int) -> None:
         """A datagram arrived: hand it to the node (its events go out with the slot's)."""
@@ -362,13 +377,12 @@ class SensorProcess:
         # Every datagram that reached the radio costs its reception, whatever it holds.
         self.sizes["received"][len(data)] += 1
         read_ns = time.monotonic_ns()
-        msg = node.receive_datagram(data, now)
-        if msg is not None and self._receipts_csv is not None:
-            # A stamp before the instant does not make a packet read before it (the kernel
-            # stamps it before its receive path runs, which a loaded host may defer).
-            self._read_ns[(msg.k, msg.seq)] = read_ns
-            if len(self._read_ns) > READ_NS_KEPT:  # an event the bounded queue dropped
-                del self._read_ns[next(iter(self._read_ns))]
+        node.receive_datagram(data, now)
+        # Its events now, with the time it was read (for sensor_receipts.csv); they are
+        # traced with the slot's. A stamp before the instant does not make a packet read
+        # before it (the kernel stamps it before its receive path runs, which a loaded host
+        # may defer).
+        self._received.extend((ev, read_ns) for ev in iter(node.next_event, None))
         if now - self._refused_logged_ns >= REFUSED_EVERY_NS:
             refused = node.refused()
             if refused != self._refused_last:
@@ -386,7 +400,7 @@ class SensorProcess:
             "seed": self.seed,
             "robot": node.robot,
             "start_ns": start,
-            "slots": node.slots.count,
+            "slots": self.slots,
             "lateness_ms": percentiles_ms(self.lateness_ns),
             # The timer's own part of it: from the deadline to the end of the wait.
             "wake_lateness_ms": percentiles_ms(self._wake_late),
@@ -412,7 +426,7 @@ class SensorProcess:
             "epoch": node.epoch,
             "safe_stops": node.watchdog.safe_stops,
             "safe_stop_s": node.watchdog.safe_stop_s,
-            "watchdog": node.watchdog.summary()["events"],
+            "watchdog": self.watchdog,
             "dry_slots": node.buffer.dry_slots,
             "superseded": node.buffer.superseded,
             "rejected": dict(node.decoder.rejected),

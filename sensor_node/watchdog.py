@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.events import WatchdogKind, WatchdogReason
 from common.schedule import SafeAction, SafetyRule, safe_action
 
 
@@ -31,8 +32,8 @@ class WatchdogEvent:
 
     slot: int
     t_ns: int
-    kind: str  # "stop" | "resume"
-    reason: str  # "open_loop" | "dry" for a stop, "fresh_packet" for a resume
+    kind: WatchdogKind
+    reason: WatchdogReason  # open_loop | dry for a stop, fresh_packet for a resume
     fresh_ns: int | None = None  # when the last fresh packet before it arrived
 
 
@@ -60,7 +61,7 @@ class SafetyWatchdog:
     @property
     def stopped_at(self) -> int | None:
         """The slot at which the current stop began (None: the watchdog is not acting)."""
-        if not self.active or not self.events or self.events[-1].kind != "stop":
+        if not self.active or not self.events or self.events[-1].kind is not WatchdogKind.STOP:
             return None
         return self.events[-1].slot
 
@@ -85,10 +86,14 @@ class SafetyWatchdog:
         if on and not self.active:
             self.safe_stops += 1
             # Which limit it was: the buffer ran dry first, or the open-loop time.
-            reason = "dry" if dry else "open_loop"
-            self.events.append(WatchdogEvent(slot, t_ns, "stop", reason, self.fresh_ns))
+            reason = WatchdogReason.DRY if dry else WatchdogReason.OPEN_LOOP
+            self.events.append(
+                WatchdogEvent(slot, t_ns, WatchdogKind.STOP, reason, self.fresh_ns)
+            )
         elif self.active and not on:
-            self.events.append(WatchdogEvent(slot, t_ns, "resume", "fresh_packet", self.fresh_ns))
+            self.events.append(WatchdogEvent(
+                slot, t_ns, WatchdogKind.RESUME, WatchdogReason.FRESH_PACKET, self.fresh_ns
+            ))
         self.active = on
         if on:
             self.safe_stop_slots += 1

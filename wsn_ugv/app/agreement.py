@@ -90,8 +90,8 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
     """
     if virtual is None:
         virtual = simulate(resolve_scenario(load_config(), scenario), seed)
-    if (virtual.system is None or virtual.links is None or virtual.node is None
-            or virtual.station is None):
+    if (virtual.system is None or virtual.links is None or virtual.records is None
+            or not virtual.records.full):
         raise ValueError("the virtual run kept no records (run it with keep_records)")
     T_ns = virtual.system.T_ns
     slots_w = _rows(run / "sensor_slots.csv")
@@ -118,7 +118,7 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
                                   f"{(v.dropped, v.delay_ns)}")
 
     # 2. Slot by slot, and the datagrams that crossed a slot boundary.
-    slots_v = virtual.node.slots
+    slots_v = virtual.records.slots
     first = None
     for s, (w, v) in enumerate(zip(slots_w, slots_v, strict=False)):
         same = (w["kp"] == ("" if v.kp is None else str(v.kp))
@@ -153,7 +153,7 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
             read_w[k] = int(r.get("read_ns") or r["t_ns"]) - t0
     steps_v: dict[int, int] = {}
     sent_v: list[int] = []
-    for st in virtual.station.steps:
+    for st in virtual.records.steps:
         if st.k not in steps_v:
             steps_v[st.k] = st.t_ns
             if st.sent:
@@ -187,10 +187,10 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
     # Only measurements both sensor nodes sent as the same datagram count: one the sensor
     # sent on one side only is the sensor's divergence, not the station's.
     sent_both = {int(r["k"]) for r in samples_w.values() if r["seq"]} & {
-        s.k for s in virtual.node.samples if s.sent}
+        s.k for s in virtual.records.samples if s.sent}
     seq_w = {int(r["k"]): int(r["seq"]) for r in samples_w.values() if r["seq"]}
     same = {k for k in sent_both
-            if seq_w[k] == next(s.seq for s in virtual.node.samples if s.k == k)}
+            if seq_w[k] == next(s.seq for s in virtual.records.samples if s.k == k)}
     order_w = [k for k in steps_w if k in same]
     order_v = [k for k in steps_v if k in same]
     for i in range(max(len(order_w), len(order_v))):
@@ -201,7 +201,7 @@ def compare(run: Path, scenario: str, seed: int, virtual: RunResult | None = Non
             crossings.append({"dir": "sc-order", "k": k, "slot": k * virtual.system.N,
                               "wall_k": kw, "virtual_k": kv})
             break
-    base_div = _base_divergence(_rows(run / "base_steps.csv"), virtual.station.steps, t0)
+    base_div = _base_divergence(_rows(run / "base_steps.csv"), virtual.records.steps, t0)
     # The excess latency of each leg over the virtual run's timing, from the wall run
     # alone (valid after a divergence too): a measurement's arrival less its sampling
     # instant and sampled delay; a control packet's arrival less the arrival of the

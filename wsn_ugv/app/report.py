@@ -81,8 +81,8 @@ def _trace_run(config: str | None, name: str, seed: int, folder: Path) -> dict[s
     with open(folder / "disturbance.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["slot", "t", "d", "d_hat"])
-        for x in res.node.slots:
-            dh = res.station.d_hat.get(x.slot)
+        for x in res.records.slots:
+            dh = res.records.d_hat.get(x.slot)
             w.writerow([x.slot, x.t_ns / 1e9, x.d, "" if dh is None else dh])
     np.savetxt(folder / "path.csv", system.path.points, delimiter=",", header="x,y", comments="")
     return res.summary()

@@ -8,10 +8,15 @@ at kNT is answered before the actuation at kNT, as the paper's delay-free loops 
 is integer nanoseconds, so a run is bit-for-bit deterministic.
 
 ``faults=`` (:mod:`wsn_ugv.app.faults`) kills and restarts the emulated processes, as
-``demo --fault`` does on the wall clock (docs/design.md, "Failure semantics"). Memory: a
-one-lap run keeps every record of the cores (tests and ``--trace`` read them); a run of
-several laps keeps rings, and what the indexes need streams into compact arrays
-(:class:`_Recorder`), from which :func:`summarize_run` computes the same numbers.
+``demo --fault`` does on the wall clock (docs/design.md, "Failure semantics").
+
+The node and the station are driven through their :class:`common.core.Core` contract
+(``receive_datagram``, ``datagrams_to_send``, ``next_event``; the node's slot in its two
+halves, ``sample`` and ``actuate``, for the order above), and everything the run reports
+comes from their events, never their lists: :class:`RunRecords` keeps them. Memory: a
+one-lap run keeps every record (tests and ``--trace`` read them); a run of several laps
+keeps rings, and what the indexes need streams into compact arrays, from which
+:func:`summarize_run` computes the same numbers.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from __future__ import annotations
 import heapq
 from array import array
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,8 +36,18 @@ from common.auth import virtual_key
 from common.config import ConfigError, Scenario, run_t_max
 from common.costs import Costs, cost_indexes
 from common.energy import energy_summary, expand_sizes
-from common.events import DHatFinal, MeasurementSent, OdometryRecorded, SlotPlayed
+from common.events import (
+    DHatFinal,
+    DHatRevised,
+    MeasurementSent,
+    MissionRestarted,
+    OdometryRecorded,
+    SampleTaken,
+    SlotPlayed,
+    StationStep,
+)
 from common.link_params import LinkParams
+from common.records import RecordLog
 from common.system import T_NS_PER_S, System, build_system
 from netem.link import Link, link_from_params
 from sensor_node.node import SensorNode
@@ -93,6 +108,8 @@ class RunResult:
     lateness_ns: list[int] = field(default_factory=list)
     node: SensorNode | None = None
     station: BaseStation | None = None
+    #: What the cores reported (their events): the traces and the report read these.
+    records: RunRecords | None = None
     links: tuple[Link, Link] | None = None
     system: System | None = None
     energy: dict[str, Any] | None = None
@@ -142,16 +159,32 @@ def index_fields(costs: Costs, costs_true: Costs) -> dict[str, Any]:
     }
 
 
-class _Recorder:
-    """What :func:`summarize_run` needs from a run, streamed into compact arrays.
+class RunRecords:
+    """What the cores of a virtual run said, kept from their events (never their lists).
 
-    The node's slots and the station's odometry and final d-hat arrive as the cores'
-    events (:meth:`take`); only numbers are kept (no record objects), so a run of many laps costs
-    about 90 bytes per fast slot, and :meth:`data` rebuilds the very arrays
-    :meth:`RunData.from_objects` would.
+    ``full`` (a one-lap run, or one with faults): every record, as the objects the events
+    are: ``slots`` and ``samples`` of the last sensor boot (``boot_slots`` of each boot),
+    ``steps`` of the last station (``station_steps`` of each), and the last mission's
+    ``odometry`` (sample k -> pose) and ``d_hat`` (fast slot -> V) with every later value of
+    a k or a slot replacing the earlier one, as the station's own dicts hold them. Otherwise
+    rings of the newest :data:`RING` slots, samples and steps, and what
+    :func:`summarize_run` needs as compact arrays (about 90 bytes per fast slot, no record
+    objects); there a d-hat value is the one reported final (a re-run's revision is not
+    applied, as in the wall-clock traces), and one recorder follows every boot.
+
+    The runner feeds it with :meth:`take_node` and :meth:`take_station` after each call,
+    and tells it of a new boot (:meth:`new_node`, :meth:`new_station`, with the station's
+    view of a checkpoint restored from :meth:`station_view`).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, full: bool) -> None:
+        self.full = full
+        self._keep = None if full else RING
+        self.boot_slots: list[RecordLog[SlotPlayed]] = []
+        self.station_steps: list[RecordLog[StationStep]] = []
+        self.samples: RecordLog[SampleTaken] = RecordLog(self._keep)
+        self.odometry: dict[int, tuple[float, float, float]] = {}
+        self.d_hat: dict[int, float] = {}
         self.slot = array("q")
         self.pose = array("d")
         self.d = array("d")
@@ -161,35 +194,93 @@ class _Recorder:
         self.odo_p = array("d")
         self.dh_s = array("q")
         self.dh_v = array("d")
-        self._take = {SlotPlayed: self._slot, OdometryRecorded: self._odometry,
-                      DHatFinal: self._d_hat}
+        self.new_node()
+        self.new_station()
 
-    def take(self, ev: object) -> None:
-        """One event of the node or the station (the others are not needed here)."""
-        f = self._take.get(type(ev))
-        if f is not None:
-            f(ev)
+    # -- boots ------------------------------------------------------------------------
+    def new_node(self) -> None:
+        """A sensor boot: its slots and samples from now on are the last boot's."""
+        self.boot_slots.append(RecordLog(self._keep))
+        self.samples = RecordLog(self._keep)
 
-    def _slot(self, rec: SlotPlayed) -> None:
-        self.slot.append(rec.slot)
-        self.pose.extend(rec.pose)
-        self.d.append(rec.d)
-        self.u.extend(rec.u)
-        self.w.extend(rec.w)
+    def new_station(
+        self, view: tuple[dict[int, tuple[float, float, float]], dict[int, float]] | None = None
+    ) -> None:
+        """A station boot: its mission's results start from ``view`` (those of the checkpoint
+        it restored, from :meth:`station_view` then) or afresh."""
+        self.station_steps.append(RecordLog(self._keep))
+        if self.full:
+            odometry, d_hat = view if view is not None else ({}, {})
+            self.odometry, self.d_hat = dict(odometry), dict(d_hat)
+
+    def station_view(self) -> tuple[dict[int, tuple[float, float, float]], dict[int, float]]:
+        """The mission's odometry and d-hat as the events said so far (a copy)."""
+        return dict(self.odometry), dict(self.d_hat)
+
+    # -- events -----------------------------------------------------------------------
+    def take_node(self, events: Iterator[object]) -> Iterator[object]:
+        """Keep the node's events; each is passed on (for the runner's own counts)."""
+        full = self.full
+        for ev in events:
+            kind = type(ev)
+            if kind is SlotPlayed:
+                self.boot_slots[-1].append(ev)
+                if not full:
+                    self.slot.append(ev.slot)
+                    self.pose.extend(ev.pose)
+                    self.d.append(ev.d)
+                    self.u.extend(ev.u)
+                    self.w.extend(ev.w)
+            elif kind is SampleTaken:
+                self.samples.append(ev)
+            yield ev
+
+    def take_station(self, events: Iterator[object]) -> None:
+        """Keep the station's events."""
+        full = self.full
+        for ev in events:
+            kind = type(ev)
+            if kind is StationStep:
+                self.station_steps[-1].append(ev)
+            elif kind is OdometryRecorded:
+                if full:
+                    self.odometry[ev.k] = ev.pose
+                else:
+                    self.odo_k.append(ev.k)
+                    self.odo_p.extend(ev.pose)
+            elif kind is DHatFinal or (kind is DHatRevised and full):
+                if full:
+                    self.d_hat[ev.slot] = ev.d_hat
+                else:
+                    self.dh_s.append(ev.slot)
+                    self.dh_v.append(ev.d_hat)
+            elif kind is MissionRestarted and full:
+                # The station restarted its mission from a fresh state (a sensor reboot).
+                self.odometry, self.d_hat = {}, {}
+
+    # -- what the run reports ---------------------------------------------------------
+    @property
+    def slots(self) -> RecordLog[SlotPlayed]:
+        """The last sensor boot's slots (all, or the newest :data:`RING`)."""
+        return self.boot_slots[-1]
+
+    @property
+    def steps(self) -> RecordLog[StationStep]:
+        """The last station's steps (all, or the newest :data:`RING`)."""
+        return self.station_steps[-1]
 
     def motor_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The applied voltages, true wheel speeds and disturbance per slot (the energy)."""
+        """The applied voltages, true wheel speeds and disturbance per slot (the energy):
+        the last boot's, or (compact) every slot made."""
+        if self.full:
+            slots = self.slots
+            if not slots:
+                return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
+            return (np.array([x.u for x in slots]), np.array([x.w for x in slots]),
+                    np.array([x.d for x in slots]))
         u = np.frombuffer(self.u, dtype=float).reshape(-1, 2).copy()
         w = np.frombuffer(self.w, dtype=float).reshape(-1, 2).copy()
         return u, w, np.array(self.d, dtype=float)
-
-    def _odometry(self, ev: OdometryRecorded) -> None:
-        self.odo_k.append(ev.k)
-        self.odo_p.extend(ev.pose)
-
-    def _d_hat(self, ev: DHatFinal) -> None:
-        self.dh_s.append(ev.slot)
-        self.dh_v.append(ev.d_hat)
 
     def data(
         self,
@@ -199,20 +290,32 @@ class _Recorder:
         ca_sends: Any,
         t_end_ns: int,
     ) -> RunData:
+        """The run as plain data for :func:`summarize_run`; first the station reports its
+        d-hat values not final yet (the end of the run makes them so)."""
         station.flush_records()
-        for ev in iter(station.next_event, None):
-            self.take(ev)
-        poses = np.frombuffer(self.odo_p, dtype=float).reshape(-1, 3)
-        odometry = {int(k): tuple(map(float, p)) for k, p in zip(self.odo_k, poses, strict=True)}
-        d_hat = {int(s): float(v) for s, v in zip(self.dh_s, self.dh_v, strict=True)}
+        self.take_station(iter(station.next_event, None))
+        if self.full:
+            slots = self.slots
+            odometry, d_hat = dict(self.odometry), dict(self.d_hat)
+            slot = np.array([x.slot for x in slots], dtype=int)
+            true_pose = np.array([x.pose for x in slots]) if slots else np.zeros((0, 3))
+            true_d = np.array([x.d for x in slots])
+        else:
+            poses = np.frombuffer(self.odo_p, dtype=float).reshape(-1, 3)
+            odometry = {int(k): tuple(map(float, p))
+                        for k, p in zip(self.odo_k, poses, strict=True)}
+            d_hat = {int(s): float(v) for s, v in zip(self.dh_s, self.dh_v, strict=True)}
+            slot = np.array(self.slot, dtype=int)
+            true_pose = np.frombuffer(self.pose, dtype=float).reshape(-1, 3).copy()
+            true_d = np.array(self.d, dtype=float)
         ts = node.t_start_ns
         return RunData(
             odometry=odometry,
             done_k=station.done_k,
             d_hat=d_hat,
-            slot=np.array(self.slot, dtype=int),
-            true_pose=np.frombuffer(self.pose, dtype=float).reshape(-1, 3).copy(),
-            true_d=np.array(self.d, dtype=float),
+            slot=slot,
+            true_pose=true_pose,
+            true_d=true_d,
             final_xy=tuple(node.truth()[:2]),
             t_start=None if ts is None else (ts - node.t0_ns) / T_NS_PER_S,
             sc_sends=np.array(sc_sends, dtype=float) / T_NS_PER_S,
@@ -226,9 +329,9 @@ class VirtualRunner:
 
     The datagrams are authenticated as on the wall clock (common.auth), with a key derived
     from the seed (:func:`common.auth.virtual_key`); ``auth=False`` runs the plain format.
-    ``keep_records``: keep every record of the cores in memory (the default for a
-    one-lap run or a run with faults), or only rings of them (the default with
-    ``run.laps`` > 1).
+    ``keep_records``: keep every record the cores report in memory (:class:`RunRecords`;
+    the default for a one-lap run or a run with faults), or only rings of them (the
+    default with ``run.laps`` > 1).
     """
 
     def __init__(
@@ -248,10 +351,12 @@ class VirtualRunner:
             # The recorder follows one node and one station: a run with restarts keeps all.
             keep_records = system.cfg["run"]["laps"] == 1 or bool(faults)
         self.keep_records = keep_records
-        keep = None if keep_records else RING
-        self.node = SensorNode(system, seed, robot, key=self.key, keep=keep)
-        self.station = BaseStation(system, robot, key=self.key, keep=keep)
-        self.recorder = None if keep_records else _Recorder()
+        self.node = SensorNode(system, seed, robot, key=self.key)
+        self.station = BaseStation(
+            system, robot, key=self.key, keep=None if keep_records else RING
+        )
+        self.records = RunRecords(full=keep_records)
+        self._ckpt_view: tuple[dict, dict] | None = None
         self.sc_link, self.ca_link = make_links(system, seed, keep_records=keep_records)
         self.compute_ns = (
             round(system.cfg["network"]["compute_delay"] * T_NS_PER_S)
@@ -282,14 +387,16 @@ class VirtualRunner:
         heapq.heappush(self._q, (t, prio, self._n, fn))
         self._n += 1
 
-    def _take(self, core: SensorNode | BaseStation) -> None:
-        """A core's events after a call: the send times, and the recorder's numbers."""
-        rec = self.recorder
-        for ev in iter(core.next_event, None):
+    def _take_node(self, node: SensorNode) -> None:
+        """The node's events after a call: the records, and the measurements' send times."""
+        sends = self.sc_sends
+        for ev in self.records.take_node(iter(node.next_event, None)):
             if type(ev) is MeasurementSent:
-                self.sc_sends.append(ev.t_ns)
-            elif rec is not None:
-                rec.take(ev)
+                sends.append(ev.t_ns)
+
+    def _take_station(self, station: BaseStation) -> None:
+        """The station's events after a call, to the records."""
+        self.records.take_station(iter(station.next_event, None))
 
     # -- the wiring ---------------------------------------------------------------
     # Each event is bound to the boot of the process (node, station) or the links it
@@ -298,9 +405,9 @@ class VirtualRunner:
         node = node or self.node
         if node is not self.node or not self.alive["sensor"]:
             return
-        data = node.sample(t)
-        self._take(node)
-        if data is not None:
+        node.sample(t)
+        self._take_node(node)
+        for data, _ in node.datagrams_to_send(t):
             self.sizes["sc_sent"][len(data)] += 1
             if self.alive["netem"]:
                 link = self.sc_link
@@ -315,7 +422,7 @@ class VirtualRunner:
         if node is not self.node or not self.alive["sensor"]:
             return
         node.actuate(t)
-        self._take(node)
+        self._take_node(node)
         self._at(node.get_timer(), PRIO_SAMPLE, lambda tt, nd=node: self._slot(tt, nd))
 
     def _release_sc(self, t: int, link: Link) -> None:
@@ -326,9 +433,9 @@ class VirtualRunner:
             if not self.alive["base"]:
                 continue  # nobody listens
             station = self.station
-            answers = station.receive_datagram(data, t)
-            self._take(station)
-            for out in answers:
+            station.receive_datagram(data, t)
+            self._take_station(station)
+            for out, _ in station.datagrams_to_send(t):
                 self._at(
                     t + self.compute_ns,
                     PRIO_NET,
@@ -339,6 +446,9 @@ class VirtualRunner:
             ):
                 # As base_station/shell.py: at most once per NT, after a measurement.
                 self.checkpoint = station.snapshot()
+                # What a station restored from it reports from: the mission's results as
+                # the events said them up to this instant.
+                self._ckpt_view = self.records.station_view()
                 self.checkpoints += 1
                 self._ckpt_ns = t
 
@@ -361,7 +471,7 @@ class VirtualRunner:
             self.sizes["ca_delivered"][len(data)] += 1
             if self.alive["sensor"]:
                 self.node.receive_datagram(data, t)
-                self._take(self.node)
+                self._take_node(self.node)
 
     # -- faults -----------------------------------------------------------------------
     def _fault(self, t: int, f: Fault) -> None:
@@ -376,10 +486,12 @@ class VirtualRunner:
             boot = len(self.stations)
             if self.checkpoint is None:
                 st = BaseStation(self.system, self.robot, epoch=boot, key=self.key)
+                self.records.new_station()
             else:
                 st = BaseStation.restore(
                     self.system, self.checkpoint, self.robot, epoch=boot, key=self.key
                 )
+                self.records.new_station(self._ckpt_view)
             self.station = st
             self.stations.append(st)
         elif f.proc == "sensor":
@@ -389,6 +501,7 @@ class VirtualRunner:
             )
             self.node = node
             self.nodes.append(node)
+            self.records.new_node()
             self._at(t, PRIO_SAMPLE, lambda tt, nd=node: self._slot(tt, nd))
         else:  # netem: a new proxy, its links afresh
             self.sc_link, self.ca_link = make_links(self.system, self.seed)
@@ -427,8 +540,8 @@ class VirtualRunner:
             sc_sends,
             ca_sends,
             self.now - t0,
+            self.records,
             sizes=self.sizes,
-            recorder=self.recorder,
         )
         res.safe_stops = sum(n.watchdog.safe_stops for n in self.nodes)
         res.safe_stop_s = sum(n.watchdog.safe_stop_s for n in self.nodes)
@@ -438,7 +551,8 @@ class VirtualRunner:
 
     def timeline(self) -> Timeline:
         """Every boot's slots and every station's measurements, for fault_effects."""
-        rows = [(s, b) for b, n in enumerate(self.nodes) for s in n.slots]
+        rec = self.records
+        rows = [(s, b) for b, slots in enumerate(rec.boot_slots) for s in slots]
         return Timeline(
             t=np.array([s.t_ns / T_NS_PER_S for s, _ in rows]),
             boot=np.array([b for _, b in rows], dtype=int),
@@ -446,7 +560,7 @@ class VirtualRunner:
             w=np.array([s.w for s, _ in rows]).reshape(-1, 2),
             safe=np.array([s.safe_stop for s, _ in rows], dtype=bool),
             meas_t=np.array(
-                sorted(r.t_ns / T_NS_PER_S for st in self.stations for r in st.steps)
+                sorted(r.t_ns / T_NS_PER_S for steps in rec.station_steps for r in steps)
             ),
             T=self.system.T,
         )
@@ -469,8 +583,8 @@ def _packets(link: Link, sent: int) -> dict[str, int]:
 class RunData:
     """What one run leaves behind, as plain data, whichever shell ran it.
 
-    The virtual runner builds it from the sans-IO objects; the wall-clock demo
-    builds it from the processes' summaries. :func:`summarize_run` turns it into
+    The virtual runner builds it from the cores' events (:meth:`RunRecords.data`); the
+    wall-clock demo builds it from the processes' summaries. :func:`summarize_run` turns it into
     the indexes, so both modes compute them with the same code. Times are seconds
     on the sensor node's timeline (slot 0 at t = 0).
     """
@@ -486,32 +600,6 @@ class RunData:
     sc_sends: np.ndarray  # measurement send times
     ca_sends: np.ndarray  # control send times
     t_end: float
-
-    @classmethod
-    def from_objects(
-        cls,
-        node: SensorNode,
-        station: BaseStation,
-        sc_sends: list[int],
-        ca_sends: list[int],
-        t_end_ns: int,
-    ) -> RunData:
-        """What a run left in a node and a station (and the send times), as plain data."""
-        slots = node.slots
-        ts = node.t_start_ns
-        return cls(
-            odometry=dict(station.odometry),
-            done_k=station.done_k,
-            d_hat=dict(station.d_hat),
-            slot=np.array([x.slot for x in slots], dtype=int),
-            true_pose=np.array([x.pose for x in slots]) if slots else np.zeros((0, 3)),
-            true_d=np.array([x.d for x in slots]),
-            final_xy=tuple(node.truth()[:2]),
-            t_start=None if ts is None else (ts - node.t0_ns) / T_NS_PER_S,
-            sc_sends=np.array(sc_sends, dtype=float) / T_NS_PER_S,
-            ca_sends=np.array(ca_sends, dtype=float) / T_NS_PER_S,
-            t_end=t_end_ns / T_NS_PER_S,
-        )
 
 
 @dataclass(frozen=True)
@@ -567,19 +655,17 @@ def collect(
     sc_sends: Any,
     ca_sends: Any,
     t_end_ns: int,
+    records: RunRecords,
     sizes: dict[str, Counter[int]] | None = None,
-    recorder: _Recorder | None = None,
 ) -> RunResult:
-    """The virtual runner's result: the shared statistics plus the objects for traces."""
-    if recorder is None:
-        data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
-    else:
-        data = recorder.data(node, station, sc_sends, ca_sends, t_end_ns)
+    """The virtual runner's result: the shared statistics, the ``records`` it kept of the
+    events of ``node`` and ``station`` (for the traces), and the objects."""
+    data = records.data(node, station, sc_sends, ca_sends, t_end_ns)
     st = summarize_run(system, data)
     rt = node.stats.round_trips
     energy = None
     if sizes is not None:
-        energy = run_energy(system, sizes, node, t_end_ns / T_NS_PER_S, recorder)
+        energy = run_energy(system, sizes, t_end_ns / T_NS_PER_S, records)
     return RunResult(
         scenario=system.scenario.name,
         seed=seed,
@@ -594,9 +680,10 @@ def collect(
         max_path_error_m=st.max_path_error_m,
         dry_slots=node.buffer.dry_slots,
         late_fraction=node.stats.late_round_trips / rt if rt else None,
-        lateness_ns=[x.now_ns - x.t_ns for x in node.slots],
+        lateness_ns=[x.now_ns - x.t_ns for x in records.slots],
         node=node,
         station=station,
+        records=records,
         links=links,
         system=system,
         energy=energy,
@@ -606,19 +693,12 @@ def collect(
 def run_energy(
     system: System,
     sizes: dict[str, Counter[int]],
-    node: SensorNode,
     duration_s: float,
-    recorder: _Recorder | None = None,
+    records: RunRecords,
 ) -> dict[str, Any]:
     """The ``energy`` section of a run: the radios from the datagram sizes, the motors from
-    the per-slot truth (common/energy.py), from the records or the compact recorder."""
-    if recorder is not None:
-        u, w, d = recorder.motor_arrays()
-    else:
-        slots = node.slots
-        u = np.array([x.u for x in slots]) if slots else np.zeros((0, 2))
-        w = np.array([x.w for x in slots]) if slots else np.zeros((0, 2))
-        d = np.array([x.d for x in slots]) if slots else np.zeros(0)
+    the per-slot truth (common/energy.py) in the run's records."""
+    u, w, d = records.motor_arrays()
     return energy_summary(
         system.cfg,
         expand_sizes(sizes["sc_sent"]),

@@ -40,18 +40,19 @@ def write_records(path: Path, records: list[Any], cls: type) -> None:
 
 
 def write_run_traces(result: Any, folder: str | Path) -> Path:
-    """The CSV traces of a virtual-time run into ``folder`` (the same files as the processes)."""
+    """The CSV traces of a virtual-time run into ``folder`` (the same files as the processes),
+    from what its cores reported (``result.records``, :class:`wsn_ugv.app.sim.RunRecords`)."""
     d = Path(folder)
     d.mkdir(parents=True, exist_ok=True)
-    node, station = result.node, result.station
-    write_records(d / "sensor_slots.csv", node.slots, SlotPlayed)
-    write_records(d / "sensor_samples.csv", node.samples, SampleTaken)
-    write_records(d / "base_steps.csv", station.steps, StationStep)
+    rec = result.records
+    write_records(d / "sensor_slots.csv", list(rec.slots), SlotPlayed)
+    write_records(d / "sensor_samples.csv", list(rec.samples), SampleTaken)
+    write_records(d / "base_steps.csv", list(rec.steps), StationStep)
     with open(d / "odometry.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["k", "x", "y", "theta"])
-        for k in sorted(station.odometry):
-            w.writerow([k, *station.odometry[k]])
+        for k in sorted(rec.odometry):
+            w.writerow([k, *rec.odometry[k]])
     if result.links is not None:
         for link in result.links:
             write_trace_csv(d / f"netem_{link.direction}.csv", link.records)
