@@ -3,9 +3,11 @@
 Like h11's ``ConnectionPair``, :class:`Loop` wires the two sans-IO endpoints together
 with no socket and no clock, so a test can drive a run to any instant, look at every
 datagram that crossed each link, inject its own datagrams and carry on. It uses only
-public interfaces: ``SensorNode`` and ``BaseStation`` (``receive_datagram``,
-``sample``, ``actuate``, ``get_timer``), ``netem.Link`` and the station's
-``InputsRebuilt`` events (``next_event``).
+public interfaces: ``SensorNode`` and ``BaseStation`` through their contract
+(``receive_datagram``, ``datagrams_to_send``, ``get_timer``, ``next_event``; the node's
+``sample`` and ``actuate``), ``netem.Link``, the station's ``InputsRebuilt`` events and the
+node's ``SlotPlayed`` and ``SampleTaken`` and the station's ``StationStep`` events
+(``slots``, ``samples``, ``steps``).
 
 The event order at one instant is the virtual-time runner's (``wsn_ugv.app.sim``):
 sensing, then network releases and base-station sends, then actuation; ``tests/wsn_ugv/
@@ -22,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from base_station.station import BaseStation
-from common.events import InputsRebuilt
+from common.events import InputsRebuilt, SampleTaken, SlotPlayed, StationStep
 from common.system import T_NS_PER_S, System
 from common.wire import Decoder, Measurement
 from netem.link import Link
@@ -79,6 +81,9 @@ class Loop:
         self.ca_sent: list[tuple[int, bytes]] = []
         self.ca_delivered: list[tuple[int, bytes]] = []
         self.rebuilds: list[Rebuild] = []
+        self.slots: list[SlotPlayed] = []  # every slot the node played
+        self.samples: list[SampleTaken] = []  # every sample it took
+        self.steps: list[StationStep] = []  # every step of the station
         self._decoder = Decoder(Measurement)
         self._q: list[tuple[int, int, int, Callable[[int], None]]] = []
         self._n = 0
@@ -101,9 +106,9 @@ class Loop:
 
     def to_station(self, data: bytes, now_ns: int) -> list[bytes]:
         """Hand the station a datagram of the test's own; its answers are not sent on."""
-        out = self.station.receive_datagram(data, now_ns)
+        self.station.receive_datagram(data, now_ns)
         self._take()
-        return out
+        return [d for d, _ in self.station.datagrams_to_send(now_ns)]
 
     # -- the wiring (the order of wsn_ugv.app.sim.VirtualRunner) -------------------
     def _at(self, t: int, prio: int, fn: Callable[[int], None]) -> None:
@@ -111,15 +116,27 @@ class Loop:
         self._n += 1
 
     def _take(self) -> None:
-        """The station's events after a call: its rebuilds of the actuator's inputs."""
+        """The station's events after a call: its steps and rebuilds of the actuator's
+        inputs."""
         for ev in iter(self.station.next_event, None):
-            if isinstance(ev, InputsRebuilt):
+            if type(ev) is StationStep:
+                self.steps.append(ev)
+            elif isinstance(ev, InputsRebuilt):
                 s0, u = ev.first_slot, ev.inputs
                 self.rebuilds.append(Rebuild(s0, s0 + len(u), np.array(u, copy=True), ev.gap))
 
+    def _take_node(self) -> None:
+        """The node's events after a call: the slots it played and the samples it took."""
+        for ev in iter(self.node.next_event, None):
+            if type(ev) is SlotPlayed:
+                self.slots.append(ev)
+            elif type(ev) is SampleTaken:
+                self.samples.append(ev)
+
     def _slot(self, t: int) -> None:
-        data = self.node.sample(t)
-        if data is not None:
+        self.node.sample(t)
+        self._take_node()
+        for data, _ in self.node.datagrams_to_send(t):
             self.sc_sent.append((t, data))
             lost = self.lose_sample is not None and self.lose_sample(self.node.k_sampled)
             if not lost:
@@ -130,14 +147,15 @@ class Loop:
 
     def _actuate(self, t: int) -> None:
         self.node.actuate(t)
+        self._take_node()
         self._at(self.node.get_timer(), PRIO_SAMPLE, self._slot)
 
     def _release_sc(self, t: int) -> None:
         for _, data in self.sc.handle_timer(t):
             self.sc_delivered.append((t, data))
-            answers = self.station.receive_datagram(data, t)
+            self.station.receive_datagram(data, t)
             self._take()
-            for out in answers:
+            for out, _ in self.station.datagrams_to_send(t):
                 self._at(t + self.compute_ns, PRIO_NET, lambda tt, out=out: self._send_ca(tt, out))
 
     def _send_ca(self, t: int, data: bytes) -> None:
@@ -150,3 +168,4 @@ class Loop:
         for _, data in self.ca.handle_timer(t):
             self.ca_delivered.append((t, data))
             self.node.receive_datagram(data, t)
+            self._take_node()

@@ -11,6 +11,7 @@ import pytest
 from base_station.station import BaseStation
 from common.wire import ControlPacket, Measurement, decode, encode
 from tests.base_station.test_station import _system
+from tests.cores import Tap, answer_batch
 
 
 def _m(k: int, epoch: int, seq: int) -> bytes:
@@ -21,7 +22,7 @@ def _m(k: int, epoch: int, seq: int) -> bytes:
 @pytest.fixture
 def station() -> BaseStation:
     """A station serving boot epoch 1 of the sensor, up to sample 40."""
-    st = BaseStation(_system("e"))
+    st = Tap(BaseStation(_system("e")))
     for k in range(0, 41, 5):
         st.receive_datagram(_m(k, 1, k), k)
     assert st.sensor_epoch == 1 and st.committed.k == 40
@@ -33,7 +34,7 @@ def test_the_newest_of_a_backlog_across_a_reboot_is_the_new_boots(station, order
     old = [_m(k, 1, 100 + k) for k in (45, 50)]  # the old boot's last, high k
     new = [_m(k, 2, k) for k in (0, 1)]  # the rebooted sensor's first two
     batch = old + new if order == "old_boot_first" else new + old
-    out = station.receive_batch([(d, 10**9 + i) for i, d in enumerate(batch)])
+    out = answer_batch(station, [(d, 10**9 + i) for i, d in enumerate(batch)])
     assert len(out) == 1
     pkt = decode(out[0])
     assert isinstance(pkt, ControlPacket)
@@ -46,12 +47,12 @@ def test_the_newest_of_a_backlog_across_a_reboot_is_the_new_boots(station, order
 
 def test_within_one_boot_the_highest_sample_is_the_newest(station):
     batch = [_m(k, 1, k) for k in (47, 52, 44, 49)]
-    out = station.receive_batch([(d, 10**9 + i) for i, d in enumerate(batch)])
+    out = answer_batch(station, [(d, 10**9 + i) for i, d in enumerate(batch)])
     assert [decode(d).k for d in out] == [52]
     assert station.stats.superseded == 3
 
 
 def test_a_backlog_of_nothing_decodable_answers_nothing(station):
     before = station.stats.received
-    assert station.receive_batch([(b"junk", 1), (b"\x00", 2)]) == []
+    assert answer_batch(station, [(b"junk", 1), (b"\x00", 2)]) == []
     assert station.stats.received == before and station.stats.superseded == 0

@@ -33,6 +33,7 @@ from common.auth import checkpoint_key, direction_key, open_file, seal, verify
 from common.config import resolve_scenario
 from common.system import build_system
 from common.wire import ControlPacket, WireError, decode, encode
+from tests.cores import Tap
 from tests.goldens import Golden, drift, fields_of, here
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -57,9 +58,9 @@ def _restore(written):
 
 def _replay(written) -> tuple[list[list[bytes]], bytes]:
     """The restored station's answers to the recorded measurements, and its end state."""
-    station = _restore(written)
+    station = Tap(_restore(written))
     assert station.committed is not None
-    answers = [station.receive_datagram(bytes.fromhex(data), t)
+    answers = [station.answer(bytes.fromhex(data), t)
                for t, data, _ in written[0]["after"]]
     return answers, station.snapshot()
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 from base_station.station import BaseStation
 from common.wire import Measurement, encode
 from tests.base_station.test_station import _system
+from tests.cores import Tap
 from tests.harness import Loop
 
 
@@ -17,17 +18,17 @@ def test_a_restart_between_two_measurements_of_a_new_timeline_keeps_the_first():
     # refused, it is kept as the lead of a new timeline, and the second on that timeline is
     # accepted. The station restarts in between, from its checkpoint.
     system = _system("d")
-    st = BaseStation(system)
+    st = Tap(BaseStation(system))
     P = system.N * system.T_ns
-    assert st.receive_datagram(encode(Measurement("ugv1", 0, 0, 50 * P, (0.0, 0.0))), 1)
-    assert st.receive_datagram(encode(Measurement("ugv1", 1, 60, 60 * P, (0.1, 0.1))), 2) == []
-    assert st.receive_datagram(b"garbage", 3) == []
+    assert st.answer(encode(Measurement("ugv1", 0, 0, 50 * P, (0.0, 0.0))), 1)
+    assert st.answer(encode(Measurement("ugv1", 1, 60, 60 * P, (0.1, 0.1))), 2) == []
+    assert st.answer(b"garbage", 3) == []
     assert st.stats.implausible == 1 and st.refused()["not_map"] == 1
     snap = st.snapshot()
-    back = BaseStation.restore(system, snap, epoch=2)
+    back = Tap(BaseStation.restore(system, snap, epoch=2))
     assert back.snapshot() == snap
     assert back.refused() == st.refused()
-    assert back.receive_datagram(encode(Measurement("ugv1", 2, 61, 61 * P, (0.1, 0.1))), 4)
+    assert back.answer(encode(Measurement("ugv1", 2, 61, 61 * P, (0.1, 0.1))), 4)
     assert back.stats.implausible == 1 and back.committed.k == 61
 
 
@@ -36,5 +37,5 @@ def test_a_restart_past_the_path_end_keeps_it():
     st = lp.station
     assert st.done_k is not None
     snap = st.snapshot()
-    back = BaseStation.restore(lp.system, snap, epoch=2)
+    back = Tap(BaseStation.restore(lp.system, snap, epoch=2))
     assert back.snapshot() == snap and back.done_k == st.done_k

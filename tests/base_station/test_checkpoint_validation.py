@@ -14,6 +14,7 @@ import pytest
 from base_station.inputs import Switches
 from base_station.station import BaseStation
 from tests.base_station.test_station import _system
+from tests.cores import Tap
 from tests.harness import Loop
 
 
@@ -27,7 +28,7 @@ def snap() -> tuple[object, dict]:
 
 
 def _restore(system: object, st: dict) -> BaseStation:
-    return BaseStation.restore(system, msgpack.packb(st, use_bin_type=True))
+    return Tap(BaseStation.restore(system, msgpack.packb(st, use_bin_type=True)))
 
 
 def test_the_checkpoint_as_taken_restores_with_its_switches(snap):

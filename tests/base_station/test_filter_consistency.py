@@ -38,14 +38,14 @@ def _nees_after_long_gaps(seed: int) -> list[float]:
     kf, N = lp.station.kf, system.N
     C = kf.model.C
     out, prev = [], None
-    for step in lp.station.steps:
+    for step in lp.steps:
         m = None if prev is None else step.k - prev
         prev = step.k
         if m is None or m < EVERY or step.input_gap:
             continue
         Nbar = m * N  # (16), from the samples the station committed
         P = (np.eye(kf.model.n) - kf.gain(Nbar) @ C) @ kf.prior_cov(Nbar)
-        e = np.asarray(lp.node.slots[step.k * N].w) - np.asarray(step.y_hat)
+        e = np.asarray(lp.slots[step.k * N].w) - np.asarray(step.y_hat)
         out.append(float(e @ np.linalg.solve(C @ P @ C.T, e)))
     return out
 

@@ -11,13 +11,14 @@ from base_station.results import AppliedInputs
 from base_station.station import BaseStation
 from common.wire import Measurement, encode
 from tests.base_station.test_station import _system
+from tests.cores import Tap
 
 
 @pytest.mark.parametrize("gap, watchdog", [(True, False), (False, True), (False, False)])
 def test_a_gap_of_unknown_or_watchdog_inputs_corrects_only_the_motors(gap, watchdog):
     # Unknown inputs (or the watchdog's ramp) must not be read as disturbance: the
     # correction (17) then leaves the disturbance states as predicted (20).
-    planner = BaseStation(_system("e")).planner
+    planner = Tap(BaseStation(_system("e"))).planner
     kf, N = planner.kf, planner.N
     rng = np.random.default_rng(5)
     x = rng.normal(0.0, 1.0, kf.model.n)
@@ -43,13 +44,13 @@ def test_a_late_measurement_counts_its_own_gap_once_and_no_other():
     # over. Sample 30 (its gap under the watchdog) is counted; then sample 20 arrives late:
     # its re-run counts its own gap, not sample 30's again.
     system = _system("e")
-    st = BaseStation(system)
+    st = Tap(BaseStation(system))
     P = system.N * system.T_ns
 
     def m(seq, k, log=()):
         return encode(Measurement("ugv1", seq, k, k * P, (0.5, 0.5), log=log))
 
-    assert st.receive_datagram(m(0, 0), 1)
+    assert st.answer(m(0, 0), 1)
     st.receive_datagram(m(1, 1, ((0, 1),)), P + 1)
     st.receive_datagram(m(2, 30, ((0, 1),)), 30 * P + 1)
     assert st.stats.watchdog_gaps == 1 and st.committed.k == 30
@@ -63,7 +64,7 @@ def test_a_bounded_station_keeps_every_packet_that_can_still_start_playing():
     # ago: a packet that travelled long (or sat behind lost ones) can still start playing
     # then, and the filter must know what it played.
     system = _system("d")
-    st = BaseStation(system, keep=1)
+    st = Tap(BaseStation(system, keep=1))
     N, P = system.N, system.N * system.T_ns
 
     def m(seq, k, log):

@@ -15,6 +15,7 @@ from base_station.station import BaseStation
 from common.config import load_config, resolve_scenario
 from common.system import build_system
 from common.wire import ControlPacket, Decoder, Measurement, encode
+from tests.cores import Tap
 
 PERIOD_NS = 200_000_000
 
@@ -75,10 +76,10 @@ def test_past_nt_the_plan_starts_at_the_measured_play_delay(D):
     """Packet 0 is reported to have started playing D slots after its sample. The plan for
     sample 4 then repeats, for its first D slots, what packet 0 plays there (the actuator
     plays it until the new packet arrives), and is its own from slot 4N + D on."""
-    st = BaseStation(_system())
+    st = Tap(BaseStation(_system()))
     N = st.N
-    pkt0 = _packet(st.receive_datagram(_meas(0, w=(0.0, 0.0)), 1))
-    out = st.receive_datagram(_meas(4, log=((0, D),), ack=0), 4 * PERIOD_NS + 1)
+    pkt0 = _packet(st.answer(_meas(0, w=(0.0, 0.0)), 1))
+    out = st.answer(_meas(4, log=((0, D),), ack=0), 4 * PERIOD_NS + 1)
     assert st.play_delay.slots() == D and st.past_nt()
     plan = _packet(out)
     np.testing.assert_array_equal(plan[:D], pkt0[4 * N : 4 * N + D])
@@ -89,9 +90,9 @@ def test_past_nt_the_plan_starts_at_the_measured_play_delay(D):
 def test_within_nt_or_with_plan_start_never_the_plan_starts_at_the_sample():
     N = 2
     for system, D in ((_system(), 2), (_system(packet__plan_start="never"), 5)):
-        st = BaseStation(system)
-        pkt0 = _packet(st.receive_datagram(_meas(0, w=(0.0, 0.0)), 1))
-        plan = _packet(st.receive_datagram(_meas(4, log=((0, D),), ack=0), 4 * PERIOD_NS + 1))
+        st = Tap(BaseStation(system))
+        pkt0 = _packet(st.answer(_meas(0, w=(0.0, 0.0)), 1))
+        plan = _packet(st.answer(_meas(4, log=((0, D),), ack=0), 4 * PERIOD_NS + 1))
         assert not np.array_equal(plan[:D], pkt0[4 * N : 4 * N + D])
 
 
@@ -110,7 +111,7 @@ def _feed(st: BaseStation, order: list[int]) -> None:
 def test_a_late_measurement_gives_the_estimate_of_the_in_order_run():
     """Sample 4 arrives after sample 5: re-running the corrections from the commit at 3
     gives exactly what the station would have had with the two in order."""
-    in_order, late, dropped = (BaseStation(_system()) for _ in range(3))
+    in_order, late, dropped = (Tap(BaseStation(_system())) for _ in range(3))
     dropped.history_len = 0
     _feed(in_order, [0, 1, 2, 3, 4, 5])
     _feed(late, [0, 1, 2, 3, 5, 4])
@@ -130,7 +131,7 @@ def test_a_late_measurement_gives_the_estimate_of_the_in_order_run():
 
 
 def test_too_old_or_duplicate_measurements_are_still_stale():
-    st = BaseStation(_system())
+    st = Tap(BaseStation(_system()))
     st.history_len = 2
     _feed(st, [0, 1, 2, 3, 4, 5, 6])
     x = st.committed.x.copy()
@@ -141,13 +142,13 @@ def test_too_old_or_duplicate_measurements_are_still_stale():
 
 
 def test_without_the_filter_a_late_measurement_is_stale():
-    st = BaseStation(_system("c_net"))
+    st = Tap(BaseStation(_system("c_net")))
     _feed(st, [0, 1, 3, 2])
     assert st.stats.stale == 1 and st.stats.out_of_order == 0
 
 
 def test_the_rerun_does_not_change_the_history_it_replays():
-    st = BaseStation(_system())
+    st = Tap(BaseStation(_system()))
     _feed(st, [0, 1, 2, 3, 5])
     kept = copy.deepcopy([(m.k, b.k if b else None) for m, b in st._history])
     _feed(st, [4])

@@ -23,6 +23,7 @@ from common.auth import checkpoint_key, open_file, seal_file
 from common.wire import decode
 from sensor_node.node import SensorNode
 from tests.base_station.test_station import _system
+from tests.cores import Tap, answer_batch
 from wsn_io.keyfiles import read_key_file, write_secret
 
 KEY = bytes(range(1, 33))
@@ -38,9 +39,9 @@ class Run:
         self.system = _system(name)
         # The robot's clock reads sensor_clock_s at slot 0; the base host's clock reads 0.
         self.sensor_clock = int(sensor_clock_s * S)
-        self.node = SensorNode(self.system, seed, t0_ns=self.sensor_clock, epoch=1, key=KEY)
+        self.node = Tap(SensorNode(self.system, seed, t0_ns=self.sensor_clock, epoch=1, key=KEY))
         self.late_ns = 0  # the robot's process runs this late (a stalled sensor node)
-        self.base: BaseStation | None = BaseStation(self.system, epoch=1, key=KEY)
+        self.base: BaseStation | None = Tap(BaseStation(self.system, epoch=1, key=KEY))
         self.boots = 1
         self.slot = 0
         self.sent: list[tuple[int, bytes]] = []  # every measurement the robot sent
@@ -60,7 +61,7 @@ class Run:
                 self.sent.append((t, data))
                 if self.base is not None:
                     at = t + late + 40 * MS + self.clock_offset
-                    for pkt in self.base.receive_datagram(data, at):
+                    for pkt in self.base.answer(data, at):
                         self.to_node(pkt, robot + 80 * MS)
                     self.snap = checkpoint_bytes(self.base, t + self.clock_offset, KEY)
             self.slot += 1
@@ -81,16 +82,17 @@ class Run:
         self.boots += 1
         if resume:
             assert self.snap is not None
-            self.base, _ = station_from_checkpoint(
+            station, _ = station_from_checkpoint(
                 self.snap, self.system, "ugv1", self.boots, KEY, keep=64
             )
+            self.base = Tap(station)
         else:
-            self.base = BaseStation(self.system, epoch=self.boots, key=KEY)
+            self.base = Tap(BaseStation(self.system, epoch=self.boots, key=KEY))
 
     def replay(self, datagrams: list[bytes], t: int) -> None:
         assert self.base is not None
         for d in datagrams:
-            for pkt in self.base.receive_datagram(d, t + self.clock_offset):
+            for pkt in self.base.answer(d, t + self.clock_offset):
                 self.to_node(pkt, self.sensor_clock + t + 40 * MS)
 
     def now(self) -> int:
@@ -347,7 +349,7 @@ def test_a_station_that_wakes_up_with_a_backlog_answers_the_newest_only():
     assert len(queued) >= 25
     # The network may have reordered them: the newest is not necessarily the last.
     queued = [queued[i] for i in np.random.default_rng(2).permutation(len(queued))]
-    out = base.receive_batch(queued)
+    out = answer_batch(base, queued)
     assert len(out) == 1
     newest = max(decode(d[:-18]).k for d, _ in queued)
     assert decode(out[0][:-18]).k == newest
@@ -366,12 +368,12 @@ def test_the_robot_does_not_play_a_plan_made_before_the_watchdog_stopped_it():
     before = [d for t, d in run.sent if 5 * S <= t < stop * run.system.T_ns]
     after = [d for t, d in run.sent if t > stop * run.system.T_ns]
     # The old station answers a sample of before the stop: refused, the robot stays braked.
-    (pkt,) = base.receive_datagram(before[-1], run.now())
+    (pkt,) = base.answer(before[-1], run.now())
     run.to_node(pkt, run.now())
     assert node.stats.control_outdated == 1 and node.watchdog.active
     assert node.refused()["control_outdated"] == 1
     # One answering a sample taken since the stop is a command again.
-    (pkt,) = base.receive_datagram(after[-1], run.now())
+    (pkt,) = base.answer(after[-1], run.now())
     n = len(run.fresh)
     run.to_node(pkt, run.now())
     assert len(run.fresh) == n + 1
@@ -420,7 +422,7 @@ def test_base_resume_refuses_a_damaged_checkpoint_with_one_line_and_exit_2(
 def test_refusals_are_logged_at_most_once_a_second_per_reason(caplog):
     from common.wire import Measurement, encode
 
-    st_ = BaseStation(_system("e"))
+    st_ = Tap(BaseStation(_system("e")))
     P = 200 * MS
     for k in range(5):
         st_.receive_datagram(encode(Measurement("ugv1", k, k, k * P, (0.1, 0.1), epoch=1)), k * P)
@@ -441,7 +443,7 @@ def test_corrupted_sample_indexes_far_ahead_stay_refused_and_do_not_correct_the_
     from common.wire import Measurement, encode
 
     system = _system("e")
-    st_ = BaseStation(system)
+    st_ = Tap(BaseStation(system))
     P = 200 * MS
 
     def meas(seq, k, t):
@@ -452,7 +454,7 @@ def test_corrupted_sample_indexes_far_ahead_stay_refused_and_do_not_correct_the_
     # Flipped bits of k (within run.t_max's bound: that check alone would refuse the rest).
     for seq, (k, t) in enumerate([(20 ^ 2**7, 20 * P), (21 ^ 2**8, 21 * P),
                                   (22 ^ 2**6, 22 * P)], start=20):
-        assert st_.receive_datagram(meas(seq, k, t), t + 40 * MS) == []
+        assert st_.answer(meas(seq, k, t), t + 40 * MS) == []
     assert st_.stats.implausible == 3
-    assert st_.receive_datagram(meas(30, 23, 23 * P), 23 * P + 40 * MS)  # answered
+    assert st_.answer(meas(30, 23, 23 * P), 23 * P + 40 * MS)  # answered
     assert st_.committed.k == 23

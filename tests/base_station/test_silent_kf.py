@@ -183,7 +183,7 @@ def test_the_station_reads_silence_only_where_nothing_was_lost():
     lost = {k for k in range(5, 120) if k % 7 == 0}
     lp, calls = _recording_loop(1, {"network.sc.loss": 0.0}, lambda k: k in lost)
     lp.run(20.0)
-    samples = {s.k: s for s in lp.node.samples}
+    samples = {s.k: s for s in lp.samples}
     sent = sorted(k for k, s in samples.items() if s.sent)
     assert calls
     by_y = {}

@@ -22,6 +22,7 @@ from common.wire import ControlPacket, Decoder, Measurement, encode
 from netem.delay import ShiftedExponentialDelay
 from netem.link import Link
 from netem.loss import BernoulliLoss
+from tests.cores import Tap
 from tests.harness import Loop
 
 
@@ -43,7 +44,7 @@ def _check_reconstruction(lp):
 
     Returns (slots rebuilt, longest rebuild).
     """
-    slots = lp.node.slots
+    slots = lp.slots
     assert lp.rebuilds, "the station never rebuilt the applied inputs"
     n_slots, longest = 0, 0
     ends = {lp.rebuilds[0].s0}
@@ -81,10 +82,10 @@ def test_reconstruction_equals_what_the_actuator_applied(name, seed, net):
     assert longest >= 3 * N  # measurements were lost: the gaps span several periods
     assert n_slots > 150
     # The actuator really switched packets and played more than one entry of some.
-    kps = {s.kp for s in h.node.slots if s.kp is not None}
+    kps = {s.kp for s in h.slots if s.kp is not None}
     assert len(kps) > 10
-    assert max(s.entry for s in h.node.slots if s.entry is not None) >= 2 * N
-    assert any(np.any(np.asarray(s.u) != 0.0) for s in h.node.slots)
+    assert max(s.entry for s in h.slots if s.entry is not None) >= 2 * N
+    assert any(np.any(np.asarray(s.u) != 0.0) for s in h.slots)
 
 
 def test_reconstruction_survives_reordering_in_both_directions():
@@ -113,21 +114,21 @@ def test_reconstruction_survives_reordering_in_both_directions():
     assert st.out_of_order > 0
     assert st.stale + st.out_of_order == expect_late
     assert st.received == len(delivered_k)
-    assert len(h.station.steps) == len(delivered_k) - expect_late
+    assert len(h.steps) == len(delivered_k) - expect_late
     # The committed samples only ever advance.
-    ks = [st.k for st in h.station.steps]
+    ks = [st.k for st in h.steps]
     assert ks == sorted(ks) and len(set(ks)) == len(ks)
     # And the actuator never rolled back to an older packet.
-    kp_seq = [s.kp for s in h.node.slots if s.kp is not None]
+    kp_seq = [s.kp for s in h.slots if s.kp is not None]
     assert kp_seq == sorted(kp_seq)
     assert h.node.buffer.stale > 0
 
 
 def test_first_packet_played_after_the_next_sample_is_reconstructed():
-    st = BaseStation(_system("d"))
+    st = Tap(BaseStation(_system("d")))
     N = st.N
     # k = 0: the answer, packet 0, is sent.
-    (d0,) = st.receive_datagram(encode(Measurement("ugv1", 0, 0, 0, (0.0, 0.0))), 10**7)
+    (d0,) = st.answer(encode(Measurement("ugv1", 0, 0, 0, (0.0, 0.0))), 10**7)
     pkt0 = Decoder(ControlPacket).decode(d0).array()
     # k = 1: packet 0 arrived between slots 1 and 2, so at the sample (slot 2, before the
     # actuation) it is still pending: acknowledged, but not yet in the switch log.
@@ -139,7 +140,7 @@ def test_first_packet_played_after_the_next_sample_is_reconstructed():
     )
     # The station's events say what it rebuilt of the actuator's inputs.
     calls = [(e.first_slot, e.first_slot + len(e.inputs), e.inputs, e.gap)
-             for e in iter(st.next_event, None) if isinstance(e, InputsRebuilt)]
+             for e in st.events if isinstance(e, InputsRebuilt)]
     s0, s1, out, gap = calls[-1]
     assert (s0, s1) == (1 * N, 2 * N)
     assert not gap and st.stats.input_gaps == 0
@@ -151,7 +152,7 @@ def test_default_scenario_d_seed_10_rebuilds_the_first_packet_played():
     actuator plays (answering sample 1) starts in the middle of the next period. The
     station must still hold that packet when the report of it arrives, and rebuild it."""
     h = Loop(_system("d"), 10).run(20.0)
-    first = next(s for s in h.node.slots if s.kp is not None)
+    first = next(s for s in h.slots if s.kp is not None)
     assert (first.slot, first.kp, first.entry) == (4, 1, 2)
     assert np.any(np.asarray(first.u) != 0.0)
     assert h.delivered_k()[0] == 1  # sample 0 never reached the station
@@ -166,13 +167,13 @@ def test_default_scenario_d_seed_10_rebuilds_the_first_packet_played():
 
 def test_a_replayed_old_measurement_is_ignored():
     h = Loop(_system("d"), 1).run(6.0)
-    st = h.station
+    st = Tap(h.station)
     committed = st.committed
-    n_steps, stale, sent = len(st.steps), st.stats.stale, st.stats.sent
+    n_steps, stale, sent = len(h.steps), st.stats.stale, st.stats.sent
     odo = dict(st.odometry)
-    assert st.receive_datagram(h.sc_delivered[3][1], 10**10) == []
+    assert st.answer(h.sc_delivered[3][1], 10**10) == []
     assert st.stats.stale == stale + 1
-    assert st.committed is committed and len(st.steps) == n_steps and st.stats.sent == sent
+    assert st.committed is committed and len(h.steps) == n_steps and st.stats.sent == sent
     assert st.odometry == odo
 
 
@@ -189,18 +190,18 @@ def test_a_replayed_old_measurement_is_ignored():
 )
 def test_garbage_datagrams_are_rejected_without_raising(data):
     h = Loop(_system("d"), 1).run(2.0)
-    st = h.station
-    received, rejected, n_steps = st.stats.received, st.decoder.total_rejected, len(st.steps)
-    assert st.receive_datagram(data, 3 * 10**9) == []
+    st = Tap(h.station)
+    received, rejected, n_steps = st.stats.received, st.decoder.total_rejected, len(h.steps)
+    assert st.answer(data, 3 * 10**9) == []
     assert st.decoder.total_rejected == rejected + 1
-    assert st.stats.received == received and len(st.steps) == n_steps
+    assert st.stats.received == received and len(h.steps) == n_steps
     # A truncated valid datagram too.
     good = encode(Measurement("ugv1", 10**6, 11, 0, (0.5, 0.5), ack=-1, log=()))
-    assert st.receive_datagram(good[:-3], 3 * 10**9) == []
+    assert st.answer(good[:-3], 3 * 10**9) == []
     assert st.decoder.total_rejected == rejected + 2
     # The station still works afterwards.
     h.run(4.0)
-    assert len(st.steps) > n_steps
+    assert len(h.steps) > n_steps
 
 
 def test_a_forged_sample_index_far_ahead_is_ignored():
@@ -208,23 +209,23 @@ def test_a_forged_sample_index_far_ahead_is_ignored():
     from common.wire import Measurement, encode
 
     system = _system("d")
-    st = BaseStation(system)
+    st = Tap(BaseStation(system))
     period = system.N * system.T_ns
     m0 = Measurement("ugv1", 0, 0, 0, (0.0, 0.0))
-    assert st.receive_datagram(encode(m0), 1)
+    assert st.answer(encode(m0), 1)
     for k in (10**12, 2**62, 5000):
         forged = Measurement("ugv1", 1, k, 0, (1.0, 1.0))
-        assert st.receive_datagram(encode(forged), period) == []
+        assert st.answer(encode(forged), period) == []
     assert st.stats.implausible == 3
     real = Measurement("ugv1", 2, 1, period, (0.1, 0.1))
-    assert st.receive_datagram(encode(real), period + 1)
+    assert st.answer(encode(real), period + 1)
     assert st.committed.k == 1
     # A wheel speed no motor of this plant reaches (a corrupted float) is refused too.
     w_top = system.cfg["plant"]["K"] * system.cfg["plant"]["u_max"]
     for w in ((4.6e18, 0.1), (0.1, -5 * w_top)):
         bad = Measurement("ugv1", 3, 2, 2 * period, w)
-        assert st.receive_datagram(encode(bad), 2 * period + 1) == []
+        assert st.answer(encode(bad), 2 * period + 1) == []
     assert st.stats.implausible == 5 and st.committed.k == 1
     ok = Measurement("ugv1", 4, 2, 2 * period, (1.2 * w_top, 0.1))
-    assert st.receive_datagram(encode(ok), 2 * period + 2)
+    assert st.answer(encode(ok), 2 * period + 2)
     assert st.committed.k == 2

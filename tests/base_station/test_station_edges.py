@@ -15,13 +15,14 @@ from base_station.station import BaseStation
 from common.schedule import SafetyRule, applied_action
 from common.wire import Measurement, encode
 from tests.base_station.test_station import _system
+from tests.cores import Tap
 
 S = 1_000_000_000
 
 
 @pytest.fixture
 def station() -> BaseStation:
-    return BaseStation(_system("d"))
+    return Tap(BaseStation(_system("d")))
 
 
 def _m(st: BaseStation, k: int, t_ns: int | None = None, seq: int | None = None) -> bytes:
@@ -36,9 +37,9 @@ def test_a_sample_taken_late_leaves_the_time_reference_where_it_was(station):
     # the on-time sample is plausible.
     st = station
     P = st.N * st.system.T_ns
-    assert st.receive_datagram(_m(st, 0), 1)
-    assert st.receive_datagram(_m(st, 1, P + 10 * S), 2)
-    assert st.receive_datagram(_m(st, 60), 3)
+    assert st.answer(_m(st, 0), 1)
+    assert st.answer(_m(st, 1, P + 10 * S), 2)
+    assert st.answer(_m(st, 60), 3)
     assert st.stats.implausible == 0 and st.committed.k == 60
 
 
@@ -47,13 +48,13 @@ def test_one_far_ahead_measurement_twice_is_not_a_timeline(station):
     # a corrupted k that arrives twice is the same measurement, not a second one on its
     # timeline, so it is refused both times and the time reference is not loosened.
     st = station
-    assert st.receive_datagram(_m(st, 0), 1)
+    assert st.answer(_m(st, 0), 1)
     ahead = _m(st, 300, 1 * S, seq=1)
-    assert st.receive_datagram(ahead, 2) == []
-    assert st.receive_datagram(ahead, 3) == []
+    assert st.answer(ahead, 2) == []
+    assert st.answer(ahead, 3) == []
     assert st.stats.implausible == 2 and st.committed.k == 0
     # Live traffic goes on, judged against the old reference.
-    assert st.receive_datagram(_m(st, 2), 4)
+    assert st.answer(_m(st, 2), 4)
     assert st.stats.implausible == 2 and st.committed.k == 2
 
 
@@ -67,7 +68,7 @@ def test_a_late_measurement_is_re_run_back_to_exactly_filter_history(station, af
     st.receive_datagram(_m(st, 0), 0)
     for k in range(2, 2 + after):
         st.receive_datagram(_m(st, k), k)
-    assert st.receive_datagram(_m(st, 1), 99) == []
+    assert st.answer(_m(st, 1), 99) == []
     assert (st.stats.out_of_order, st.stats.stale) == ((1, 0) if rerun else (0, 1))
 
 

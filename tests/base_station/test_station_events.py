@@ -25,6 +25,7 @@ from common.events import (
 from common.wire import ControlPacket, Decoder, Measurement, encode
 from sensor_node.node import SensorNode
 from tests.base_station.test_station import _system
+from tests.cores import answer, sample
 
 KEY = bytes(range(1, 33))
 MS = 1_000_000
@@ -42,12 +43,12 @@ def _loop(station: BaseStation, node: SensorNode, slots: int, first: int = 0,
     out = []
     for slot in range(first, first + slots):
         t = slot * T
-        data = node.sample(t)
+        data = sample(node, t)
         node.actuate(t)
         if data is not None:
             if sent is not None:
                 sent.append(data)
-            for pkt in station.receive_datagram(data, t + 40 * MS):
+            for pkt in answer(station, data, t + 40 * MS):
                 node.receive_datagram(pkt, t + 80 * MS)
         out += _drain(station)
     return out
@@ -57,21 +58,21 @@ def test_a_measurement_is_a_step_and_a_packet_sent_with_its_bytes():
     system = _system("e")
     st = BaseStation(system, epoch=2)
     meas = Measurement("ugv1", 0, 0, 0, (0.0, 0.0), epoch=5)
-    (data,) = st.receive_datagram(encode(meas), 40 * MS)
+    (data,) = answer(st, encode(meas), 40 * MS)
     evs = _drain(st)
     kinds = [type(e) for e in evs]
     assert StationStep in kinds and kinds[-1] is ControlSent
     step = next(e for e in evs if isinstance(e, StationStep))
     sent = evs[-1]
     pkt = Decoder(ControlPacket).decode(data)
-    assert step is st.steps[-1] and step.k == 0 and step.sent and step.epoch == 5
+    assert step.k == 0 and step.sent and step.epoch == 5
     assert (sent.k, sent.seq, sent.size, sent.t_ns) == (pkt.k, pkt.seq, len(data), 40 * MS)
     assert step.pose == st.odometry[0]
     assert [e for e in evs if isinstance(e, OdometryRecorded)] == [OdometryRecorded(0, step.pose)]
 
 
 def test_the_events_rebuild_what_the_station_keeps():
-    """Odometry, final d-hat, steps: the stream is the station's own record, once each."""
+    """Odometry, final d-hat, steps: the stream is the station's record, once each."""
     system = _system("e")
     node, st = SensorNode(system, 3), BaseStation(system)
     evs = _loop(st, node, 200)
@@ -82,7 +83,8 @@ def test_the_events_rebuild_what_the_station_keeps():
     steps = [e for e in evs if isinstance(e, StationStep)]
     assert odo == st.odometry
     assert {e.slot: e.d_hat for e in dh} == st.d_hat and len(dh) == len(st.d_hat)
-    assert steps == list(st.steps)
+    # One step per measurement (an ideal network: none refused), in sample order.
+    assert len(steps) == st.stats.received and [s.k for s in steps] == sorted({s.k for s in steps})
     sent = [e for e in evs if isinstance(e, ControlSent)]
     assert [e.k for e in sent] == [s.k for s in steps if s.sent]
     assert len(sent) == st.stats.sent
@@ -149,7 +151,7 @@ def test_a_restored_station_starts_a_fresh_event_stream_and_keeps_refusing_repla
     back = BaseStation.restore(system, snap, epoch=2, key=KEY)
     assert back.next_event() is None
     # The last measurement the old boot answered, replayed to the new one: refused.
-    assert back.receive_datagram(sent[-1], 31 * node.T_ns) == []
+    assert answer(back, sent[-1], 31 * node.T_ns) == []
     evs = _drain(back)
     assert [e.reason for e in evs if isinstance(e, Refused)] == ["replay"]
     assert not any(isinstance(e, StationStep | ControlSent) for e in evs)
@@ -164,7 +166,7 @@ def test_the_size_sent_is_the_sealed_datagram_s():
     system = _system("e")
     st = BaseStation(system, epoch=2, key=KEY)
     seal = ChannelAuth(KEY, "sensor").seal
-    (data,) = st.receive_datagram(seal(encode(Measurement("ugv1", 0, 0, 0, (0.0, 0.0)))), MS)
+    (data,) = answer(st, seal(encode(Measurement("ugv1", 0, 0, 0, (0.0, 0.0)))), MS)
     (sent,) = [e for e in _drain(st) if isinstance(e, ControlSent)]
     body = ChannelAuth(KEY, "sensor").verify(data)  # the control packet as encoded
     assert sent.size == len(data) > len(body)

@@ -13,6 +13,7 @@ from common.config import load_config, resolve_scenario
 from common.system import build_system
 from common.wire import ControlPacket, encode
 from sensor_node.node import SensorNode
+from tests.cores import Tap
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +22,7 @@ def system():
 
 
 def _node(system) -> SensorNode:
-    node = SensorNode(system, 1, epoch=3)
+    node = Tap(SensorNode(system, 1, epoch=3))
     node.sample(0)
     node.actuate(0)
     return node
@@ -39,7 +40,7 @@ def test_a_plan_beyond_u_max_by_any_margin_plays_none_of_it(system, factor, sign
     plan = _plan(system, 1.0)
     plan[3, 0] = sign * factor * u_max  # one action only
     pkt = ControlPacket.from_array("ugv1", 0, 0, 0, plan, system.N, sensor_epoch=3)
-    assert node.receive_datagram(encode(pkt), 1) is None
+    assert node.receive(encode(pkt), 1) is None
     assert node.stats.control_implausible == 1 and node.refused()["control_implausible"] == 1
     assert node.buffer.actions is None and node.buffer.newest_kp is None
     assert node.stats.round_trips == 0
@@ -51,9 +52,9 @@ def test_a_plan_within_u_max_plays(system, factor):
     node = _node(system)
     plan = _plan(system, factor * u_max)
     pkt = ControlPacket.from_array("ugv1", 0, 0, 0, plan, system.N, sensor_epoch=3)
-    assert node.receive_datagram(encode(pkt), 1) is not None
+    assert node.receive(encode(pkt), 1) is not None
     assert node.stats.control_implausible == 0
-    assert node.actuate(system.T_ns).u.tolist() == [factor * u_max] * 2
+    assert list(node.play(system.T_ns).u) == [factor * u_max] * 2
 
 
 def test_packets_of_another_shape_boot_or_sample_are_implausible(system):
@@ -70,10 +71,10 @@ def test_packets_of_another_shape_boot_or_sample_are_implausible(system):
                                  sensor_epoch=3),  # one period short
     ]
     for i, pkt in enumerate(bad, 1):
-        assert node.receive_datagram(encode(pkt), i) is None
+        assert node.receive(encode(pkt), i) is None
         assert node.stats.control_implausible == i
     old = ControlPacket.from_array("ugv1", 9, 0, 0, _plan(system, 1.0), system.N,
                                    sensor_epoch=2)
-    assert node.receive_datagram(encode(old), 9) is None
+    assert node.receive(encode(old), 9) is None
     assert node.stats.control_old_epoch == 1 and node.stats.control_implausible == 4
     assert node.stats.control_received == 5 and node.buffer.newest_kp is None

@@ -16,13 +16,14 @@ from base_station.station import BaseStation
 from common.config import load_config, resolve_scenario
 from common.system import build_system
 from sensor_node.node import SensorNode
+from tests.cores import Tap
 
 
 def test_act_first_and_sample_first_send_the_same_bytes():
     system = build_system(resolve_scenario(load_config(), "e"))
     N, T = system.N, system.T_ns
-    a, b = SensorNode(system, 3), SensorNode(system, 3)
-    base = BaseStation(system)
+    a, b = Tap(SensorNode(system, 3)), Tap(SensorNode(system, 3))
+    base = Tap(BaseStation(system))
     rng = np.random.default_rng(0)
     due: dict[int, list[bytes]] = defaultdict(list)  # slot -> packets delivered before it
     switched_on_sampling_slot = 0
@@ -40,7 +41,7 @@ def test_act_first_and_sample_first_send_the_same_bytes():
         if a.buffer.log and a.buffer.log[-1][1] == slot and slot % N == 0:
             switched_on_sampling_slot += 1
         if da is not None:
-            for pkt in base.receive_datagram(da, t + 1):
+            for pkt in base.answer(da, t + 1):
                 # Packets land before the next slot or the one after (a sampling slot).
                 due[slot + int(rng.integers(1, 3))].append(pkt)
     # The case that matters happened: a packet started playing at a sampling instant.
@@ -50,7 +51,7 @@ def test_act_first_and_sample_first_send_the_same_bytes():
 
 def test_act_and_advance_must_alternate():
     system = build_system(resolve_scenario(load_config(), "e"))
-    node = SensorNode(system, 1)
+    node = Tap(SensorNode(system, 1))
     with pytest.raises(RuntimeError):
         node.advance()
     node.act(0)
@@ -62,18 +63,18 @@ def test_forged_control_packets_cannot_lock_out_the_real_ones():
     from common.wire import ControlPacket, encode
 
     system = build_system(resolve_scenario(load_config(), "e"))
-    node = SensorNode(system, 1)
+    node = Tap(SensorNode(system, 1))
     hN = system.h * system.N
     node.sample(0)
     node.actuate(0)
     ahead = ControlPacket.from_array("ugv1", 0, 10**9, 0, np.ones((hN, 2)), system.N)
     short = ControlPacket.from_array("ugv1", 1, 0, 0, np.ones((2, 2)), 1)
     for pkt in (ahead, short):
-        assert node.receive_datagram(encode(pkt), 1) is None
+        assert node.receive(encode(pkt), 1) is None
     assert node.stats.control_implausible == 2
     real = ControlPacket.from_array("ugv1", 2, 0, 0, np.full((hN, 2), 3.0), system.N)
-    assert node.receive_datagram(encode(real), 2) is not None
-    assert node.actuate(system.T_ns).u.tolist() == [3.0, 3.0]
+    assert node.receive(encode(real), 2) is not None
+    assert list(node.play(system.T_ns).u) == [3.0, 3.0]
 
 
 def test_a_plan_with_a_voltage_beyond_the_supply_is_refused_whole():
@@ -84,20 +85,20 @@ def test_a_plan_with_a_voltage_beyond_the_supply_is_refused_whole():
 
     system = build_system(resolve_scenario(load_config(), "e"))
     u_max = system.cfg["plant"]["u_max"]
-    node = SensorNode(system, 1)
+    node = Tap(SensorNode(system, 1))
     hN = system.h * system.N
     node.sample(0)
     node.actuate(0)
     bad = np.full((hN, 2), 2.0)
     bad[5, 1] = 4.6e18
     pkt = ControlPacket.from_array("ugv1", 1, 0, 0, bad, system.N)
-    assert node.receive_datagram(encode(pkt), 1) is None
+    assert node.receive(encode(pkt), 1) is None
     assert node.stats.control_implausible == 1
     assert node.buffer.actions is None
     edge = np.full((hN, 2), -u_max)
     pkt = ControlPacket.from_array("ugv1", 2, 0, 0, edge, system.N)
-    assert node.receive_datagram(encode(pkt), 2) is not None
-    assert node.actuate(system.T_ns).u.tolist() == [-u_max, -u_max]
+    assert node.receive(encode(pkt), 2) is not None
+    assert list(node.play(system.T_ns).u) == [-u_max, -u_max]
 
 
 @pytest.mark.parametrize(
@@ -115,7 +116,7 @@ def test_the_sensor_sends_every_period_while_its_packet_is_old(refresh_age, sent
     cfg["trigger"]["refresh_age"] = refresh_age
     sc = dataclasses.replace(resolve_scenario(cfg, "e"), noise=False, disturbance=False)
     system = build_system(sc)
-    node = SensorNode(system, 1)
+    node = Tap(SensorNode(system, 1))
     hN, T = system.h * system.N, system.T_ns
     ks = []
     for slot in range(0, 2 * 12 + 1):

@@ -47,7 +47,9 @@ def test_a_slot_and_a_sample_are_told_as_they_happened():
     system = _system()
     node = SensorNode(system, seed=1, epoch=3)
     t = node.get_timer()
-    data = node.sample(t)
+    node.sample(t)
+    ((data, dest),) = node.datagrams_to_send(t)
+    assert dest == "base" and node.datagrams_to_send(t) == []  # pulled once
     node.actuate(t + 250_000)
     evs = _drain(node)
     kinds = [type(e) for e in evs]
@@ -57,8 +59,8 @@ def test_a_slot_and_a_sample_are_told_as_they_happened():
     msg = Decoder(Measurement).decode(data)
     assert smp.sent and smp.seq == msg.seq == sent.seq and smp.k == msg.k == sent.k == 0
     assert smp.y == msg.w and sent.size == len(data) and sent.t_ns == t
-    # The slot event is the record the node keeps, with the lateness the shell had.
-    assert slot is node.slots[-1] and slot.now_ns - slot.t_ns == 250_000
+    # The slot event is the node's only record of it, with the lateness the shell had.
+    assert slot.slot == 0 and node.slot == 1 and slot.now_ns - slot.t_ns == 250_000
     assert slot.kp is None and slot.u == (0.0, 0.0) and slot.pose == tuple(system.pose0)
     assert node.next_event() is None
 

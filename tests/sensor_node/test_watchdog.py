@@ -19,6 +19,7 @@ from common.schedule import SafetyRule, safe_action
 from common.system import build_system
 from common.wire import ControlPacket, encode
 from sensor_node.node import SensorNode
+from tests.cores import Tap
 from wsn_ugv.app.faults import REST_SPEED, parse_faults
 from wsn_ugv.app.sim import VirtualRunner
 
@@ -34,9 +35,9 @@ def _hNT(system) -> float:
     return system.h * system.N * system.T
 
 
-def _rest_after(node: SensorNode, t_from_ns: int) -> float | None:
+def _rest_after(played: list, t_from_ns: int) -> float | None:
     """Seconds from t_from_ns until both true wheel speeds are (and stay) < 0.05 rad/s."""
-    slots = [s for s in node.slots if s.t_ns >= t_from_ns]
+    slots = [s for s in played if s.t_ns >= t_from_ns]
     for i, s in enumerate(slots):
         if all(max(abs(x.w[0]), abs(x.w[1])) < REST_SPEED for x in slots[i:]):
             return (s.t_ns - t_from_ns) / 1e9
@@ -97,12 +98,12 @@ def test_max_open_loop_beyond_the_packet_plan_is_a_config_error(tmp_path):
 
 def _node_with_one_packet(system, first_slot_time_ns: int = 0):
     """A node that has sampled k = 0 and got one fresh packet (7 V and 5 V) for it."""
-    node = SensorNode(system, seed=1, epoch=7)
+    node = Tap(SensorNode(system, seed=1, epoch=7))
     node.sample(0)
     pkt = ControlPacket.from_array(
         node.robot, 0, 0, 0, np.tile([[7.0, 5.0]], (node.L, 1)), node.N, sensor_epoch=7
     )
-    assert node.receive_datagram(encode(pkt), first_slot_time_ns) is not None
+    assert node.receive(encode(pkt), first_slot_time_ns) is not None
     return node, pkt
 
 
@@ -153,7 +154,7 @@ def test_a_fresh_packet_resumes_and_the_robot_was_braked_meanwhile():
 def test_a_dry_buffer_stops_the_robot_when_the_plan_ends_first():
     # A packet that took 1.5 s to arrive: its plan ends (slot 40) before the open-loop limit.
     system = _system()
-    node = SensorNode(system, seed=1)
+    node = Tap(SensorNode(system, seed=1))
     for _ in range(15):
         t = node.get_timer()
         node.sample(t)
@@ -179,10 +180,11 @@ def test_with_the_base_silenced_the_robot_stops_within_the_bound(seed):
     assert wd.safe_stops == 1 and wd.events[0].reason == "open_loop"
     last_ns = wd.events[0].fresh_ns
     assert last_ns is not None and last_ns <= 8e9
-    t_rest = _rest_after(node, last_ns)
+    slots = list(res.records.slots)
+    t_rest = _rest_after(slots, last_ns)
     assert t_rest is not None and t_rest <= _hNT(system) + 0.5, t_rest
     # It stays at rest: braked, 0 V, to the end of the run.
-    after = [s for s in node.slots if s.t_ns >= last_ns + (_hNT(system) + 0.5) * 1e9]
+    after = [s for s in slots if s.t_ns >= last_ns + (_hNT(system) + 0.5) * 1e9]
     assert after and all(s.safe_stop and s.u == (0.0, 0.0) for s in after)
     assert max(max(abs(s.w[0]), abs(s.w[1])) for s in after) < REST_SPEED
     assert max(max(abs(s.w[0]), abs(s.w[1])) for s in after[10:]) < 1e-4  # and decays to 0
@@ -191,8 +193,8 @@ def test_with_the_base_silenced_the_robot_stops_within_the_bound(seed):
     cfg = system.cfg
     bound = cfg["plant"]["K"] * (cfg["plant"]["u_max"] + 3 * cfg["disturbance"]["rms"])
     bound /= cfg["safety"]["ramp_time"]
-    w = np.array([s.w for s in node.slots])
-    safe = np.array([s.safe_stop for s in node.slots])
+    w = np.array([s.w for s in slots])
+    safe = np.array([s.safe_stop for s in slots])
     decel = -np.diff(w, axis=0)[safe[:-1]] / system.T
     assert decel.max() <= bound, (decel.max(), bound)
     summary = res.summary()
@@ -209,25 +211,25 @@ def test_heavy_loss_no_longer_drives_off(tmp_path):
     system = _system("e", str(cfg))
     for seed in (1, 2, 3):
         res = VirtualRunner(system, seed).run()
-        xy = np.array([s.pose[:2] for s in res.node.slots])
+        xy = np.array([s.pose[:2] for s in res.records.slots])
         far = float(system.path.distance(xy).max())
         assert far < 0.1, (seed, far)
         assert res.safe_stops >= 1
         # Every stop met the bound (from the last fresh packet before it), unless a fresh
         # packet resumed the robot before the bound was up.
-        _check_every_stop(res.node, _hNT(system) + 0.5)
+        _check_every_stop(res.node, list(res.records.slots), _hNT(system) + 0.5)
 
 
-def _check_every_stop(node: SensorNode, bound_s: float) -> int:
+def _check_every_stop(node: SensorNode, slots: list, bound_s: float) -> int:
     events = node.watchdog.events
     n = 0
     for i, ev in enumerate(events):
         if ev.kind != "stop":
             continue
-        end = events[i + 1].slot if i + 1 < len(events) else len(node.slots)
+        end = events[i + 1].slot if i + 1 < len(events) else len(slots)
         deadline = ev.fresh_ns + bound_s * 1e9
-        window = node.slots[ev.slot : end]
-        if window and window[-1].t_ns < deadline and end < len(node.slots):
+        window = slots[ev.slot : end]
+        if window and window[-1].t_ns < deadline and end < len(slots):
             continue  # resumed in time
         rest = [
             s for s in window if s.t_ns <= deadline and max(abs(s.w[0]), abs(s.w[1])) < REST_SPEED
