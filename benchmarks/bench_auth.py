@@ -44,21 +44,18 @@ def real_datagrams() -> dict[str, list[bytes]]:
     r = VirtualRunner(system, 1, auth=False)
     seen: dict[str, list[bytes]] = {"ctrl": [], "meas": []}
     # Recorded where they are made: every measurement sampled, every packet the station sends.
-    sample, receive = r.node.sample, r.station.receive_datagram
+    pull = {"meas": r.node.datagrams_to_send, "ctrl": r.station.datagrams_to_send}
 
-    def rec_sample(now_ns: int):  # noqa: ANN202
-        data = sample(now_ns)
-        if data is not None:
-            seen["meas"].append(data)
-        return data
+    def recording(kind: str):  # noqa: ANN202
+        def rec(now_ns: int) -> list[tuple[bytes, str]]:
+            out = pull[kind](now_ns)
+            seen[kind].extend(d for d, _ in out)
+            return out
 
-    def rec_receive(data: bytes, now_ns: int):  # noqa: ANN202
-        out = receive(data, now_ns)
-        seen["ctrl"].extend(out)
-        return out
+        return rec
 
-    r.node.sample = rec_sample  # type: ignore[method-assign]
-    r.station.receive_datagram = rec_receive  # type: ignore[method-assign]
+    r.node.datagrams_to_send = recording("meas")  # type: ignore[method-assign]
+    r.station.datagrams_to_send = recording("ctrl")  # type: ignore[method-assign]
     r.run()
     rows = {len(decode(d).u) for d in seen["ctrl"]}
     assert rows == {system.h * system.N}, rows

@@ -36,10 +36,11 @@ def main() -> None:
     node, base = SensorNode(system, 1, epoch=1, key=KEY), BaseStation(system, epoch=1, key=KEY)
     for slot in range(80):
         t = slot * system.T_ns
-        d = node.sample(t)
+        node.sample(t)
         node.actuate(t)
-        if d is not None:
-            for pkt in base.receive_datagram(d, t + 40_000_000):
+        for d, _ in node.datagrams_to_send(t):
+            base.receive_datagram(d, t + 40_000_000)
+            for pkt, _ in base.datagrams_to_send(t + 40_000_000):
                 node.receive_datagram(pkt, t + 80_000_000)
     new = hasattr(process, "checkpoint_bytes")
     if new:

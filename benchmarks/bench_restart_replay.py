@@ -60,13 +60,15 @@ def run(scenario: str, kill_s: float, down_s: float, window_s: float, restart: s
                 pick = [d for ts, d in sent if (t_kill <= ts < t_up if replay == "down"
                                                 else ts < 2e9)]
                 base.receive_datagram(pick[len(pick) // 2], t)
+                base.datagrams_to_send(t)  # what it answers to a replay is not sent
                 replayed = True
-        data = node.sample(t)
+        node.sample(t)
         node.actuate(t)
-        if data is not None:
+        for data, _ in node.datagrams_to_send(t):
             sent.append((t, data))
             if base is not None:
-                for pkt in base.receive_datagram(data, t + 40 * MS):
+                base.receive_datagram(data, t + 40 * MS)
+                for pkt, _ in base.datagrams_to_send(t + 40 * MS):
                     node.receive_datagram(pkt, t + 80 * MS)
                 if hasattr(base, "snapshot") and t < t_kill:
                     snap = base.snapshot() if restart == "resume" else None

@@ -30,6 +30,7 @@ from common.auth import (
     verify,
 )
 from common.wire import ControlPacket, Decoder, Measurement, WireError, decode, encode
+from tests.cores import Tap
 
 PSK = bytes(range(32))
 
@@ -365,30 +366,32 @@ def test_a_forged_control_packet_with_a_current_k_is_not_played(system_e):
     from base_station.station import BaseStation
     from sensor_node.node import SensorNode
 
-    node = SensorNode(system_e, 1, key=PSK)
-    station = BaseStation(system_e, key=PSK)
-    (m,) = node.handle_timer(0)
-    (genuine,) = station.receive_datagram(m, 1)
+    node = Tap(SensorNode(system_e, 1, key=PSK))
+    station = Tap(BaseStation(system_e, key=PSK))
+    node.handle_timer(0)
+    (m,) = node.last_sent
+    (genuine,) = station.answer(m, 1)
     n = system_e.h * system_e.N
     evil = ControlPacket.from_array("ugv1", 0, 0, 2, np.full((n, 2), 12.0), system_e.N)
     raw = encode(evil)
     for d in (raw, raw + b"\xc4\x10" + os.urandom(TAG_LEN)):
-        assert node.receive_datagram(d, 2) is None
+        assert node.receive(d, 2) is None
     assert node.buffer.newest_kp is None and node.stats.control_received == 0
-    assert node.receive_datagram(genuine, 3) is not None
-    assert node.receive_datagram(genuine, 4) is None  # the replay
+    assert node.receive(genuine, 3) is not None
+    assert node.receive(genuine, 4) is None  # the replay
     assert node.stats.control_received == 1
     assert dict(node.decoder.rejected) == {"unauthenticated": 1, "bad_mac": 1, "replay": 1}
     # The station, for its part, never acts on a replayed measurement.
-    assert station.receive_datagram(m, 5) == []
+    assert station.answer(m, 5) == []
     assert station.stats.received == 1 and dict(station.decoder.rejected) == {"replay": 1}
 
 
 def test_the_cores_without_a_key_speak_the_plain_format(system_e):
     from sensor_node.node import SensorNode
 
-    node = SensorNode(system_e, 1)
-    (m,) = node.handle_timer(0)
+    node = Tap(SensorNode(system_e, 1))
+    node.handle_timer(0)
+    (m,) = node.last_sent
     assert decode(m) == decode(m, Measurement)
 
 

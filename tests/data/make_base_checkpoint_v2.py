@@ -57,8 +57,12 @@ raw = open(sys.argv[2], "rb").read()
 system = build_system(resolve_scenario(side["config"], side["scenario"]))
 st, _ = station_from_checkpoint(raw, system, side["robot"], side["restored_epoch"],
                                 bytes.fromhex(side["key"]), keep=side["keep"])
-answers = [[g.hex() for g in st.receive_datagram(bytes.fromhex(d), t)]
-           for t, d, _ in side["after"]]
+def answer(d, t):
+    out = st.receive_datagram(d, t)
+    if out is None:  # the Core contract (issue 24): the answers are pulled
+        out = [g for g, _ in st.datagrams_to_send(t)]
+    return out
+answers = [[g.hex() for g in answer(bytes.fromhex(d), t)] for t, d, _ in side["after"]]
 print(json.dumps({"answers": answers, "end_snapshot": st.snapshot().hex()}))
 """
 
@@ -84,14 +88,20 @@ def main() -> None:
     # The continuation: a station restored as a new boot answers the same measurements.
     lp.station, _ = station_from_checkpoint(ckpt, system, "ugv1", RESTORED_EPOCH, KEY, keep=64)
     answers: list[list] = []
-    orig = lp.station.receive_datagram
+    orig, orig_pull = lp.station.receive_datagram, lp.station.datagrams_to_send
 
-    def recording(data: bytes, now_ns: int) -> list[bytes]:
-        out = orig(data, now_ns)
-        answers.append([now_ns, data.hex(), [o.hex() for o in out]])
+    def recording(data: bytes, now_ns: int) -> None:
+        answers.append([now_ns, data.hex(), []])
+        orig(data, now_ns)
+
+    def pulled(now_ns: int) -> list[tuple[bytes, str]]:
+        # The loop pulls the answers right after each measurement.
+        out = orig_pull(now_ns)
+        answers[-1][2] = [o.hex() for o, _ in out]
         return out
 
     lp.station.receive_datagram = recording  # type: ignore[method-assign]
+    lp.station.datagrams_to_send = pulled  # type: ignore[method-assign]
     lp.run(T_END_S)
     assert len(answers) == len(lp.sc_delivered) - n0
     end = lp.station.snapshot()

@@ -13,6 +13,7 @@ from base_station.station import BaseStation
 from common.auth import MIN_KEY_LEN
 from sensor_node.node import SensorNode
 from tests.base_station.test_station import _system
+from tests.cores import Tap
 from wsn_io.files import next_boot_epoch
 from wsn_io.keyfiles import add_key_arguments, key_from_args, read_key_file, write_secret
 
@@ -141,21 +142,23 @@ def test_a_process_restarted_after_a_clock_step_back_is_served_and_old_boots_are
     key = bytes(range(1, 33))
     files = {p: tmp_path / p for p in ("sensor", "base")}
     t = 1_700_000_000 * 10**9
-    base = BaseStation(system, epoch=next_boot_epoch(files["base"], t), key=key)
-    node = SensorNode(system, 1, epoch=next_boot_epoch(files["sensor"], t), key=key)
+    base = Tap(BaseStation(system, epoch=next_boot_epoch(files["base"], t), key=key))
+    node = Tap(SensorNode(system, 1, epoch=next_boot_epoch(files["sensor"], t), key=key))
     old_node = node
     for reboot in ("sensor", "base"):
         stepped = t - 600 * 10**9  # ten minutes back
         if reboot == "sensor":
-            node = SensorNode(system, 1, epoch=next_boot_epoch(files["sensor"], stepped), key=key)
+            node = Tap(SensorNode(system, 1, epoch=next_boot_epoch(files["sensor"], stepped),
+                                  key=key))
         else:
-            base = BaseStation(system, epoch=next_boot_epoch(files["base"], stepped), key=key)
+            base = Tap(BaseStation(system, epoch=next_boot_epoch(files["base"], stepped),
+                                   key=key))
         for slot in range(40):
             now = slot * system.T_ns
             data = node.sample(now)
             node.actuate(now)
             if data is not None:
-                for pkt in base.receive_datagram(data, now + 10**7):
+                for pkt in base.answer(data, now + 10**7):
                     node.receive_datagram(pkt, now + 2 * 10**7)
         assert base.stats.old_epoch == 0 and node.decoder.rejected["replay"] == 0, reboot
         assert node.buffer.newest_kp is not None and node.buffer.newest_kp >= 15, reboot
@@ -163,7 +166,7 @@ def test_a_process_restarted_after_a_clock_step_back_is_served_and_old_boots_are
     assert old_node.sampling_slot
     stale = old_node.sample(old_node.get_timer())
     received = base.stats.received
-    assert base.receive_datagram(stale, 10**9) == []
+    assert base.answer(stale, 10**9) == []
     assert base.refused()["replay"] == 1 and base.stats.received == received
 
 

@@ -26,6 +26,7 @@ from common.events import (
     SlotPlayed,
     StationStep,
 )
+from tests.cores import answer, sample
 from wsn_io import viz
 
 N = 2
@@ -667,10 +668,10 @@ def test_the_sinks_show_the_cores_own_events(tmp_path):
         t = slot * T
         for pkt in due.pop(slot, []):
             node.receive_datagram(pkt, t - 1)
-        data = node.sample(t)
+        data = sample(node, t)
         node.actuate(t + 1000)
         if data is not None:
-            for pkt in station.receive_datagram(data, t + 2000):
+            for pkt in answer(station, data, t + 2000):
                 due.setdefault(slot + 1, []).append(pkt)
         for core, sink in ((node, sensor), (station, base)):
             for ev in iter(core.next_event, None):

@@ -57,17 +57,17 @@ def _folder(out: Path, r: RunResult, late_ns: int = 0, stamp_late: bool = True,
     """The run ``r`` in the demo's trace format, its packet LATE_SEQ ``late_ns`` late (its
     stamp too, or only its read time)."""
     out.mkdir()
-    _write(out / "sensor_slots.csv", [flatten(s) for s in r.node.slots])
-    _write(out / "sensor_samples.csv", [flatten(s) for s in r.node.samples])
-    _write(out / "base_steps.csv", [flatten(s) for s in r.station.steps])
-    _write(out / "base_sends.csv", [{"t_ns": st.t_ns} for st in r.station.steps if st.sent])
+    _write(out / "sensor_slots.csv", [flatten(s) for s in r.records.slots])
+    _write(out / "sensor_samples.csv", [flatten(s) for s in r.records.samples])
+    _write(out / "base_steps.csv", [flatten(s) for s in r.records.steps])
+    _write(out / "base_sends.csv", [{"t_ns": st.t_ns} for st in r.records.steps if st.sent])
     net = [{"direction": d, "seq": x.seq, "t_in_ns": x.t_in_ns, "t_out_ns": x.t_out_ns or "",
             "delay_ns": "" if x.delay_ns is None else x.delay_ns, "dropped": int(x.dropped),
             "duplicate": int(x.duplicate)} for d, link in zip(("sc", "ca"), r.links,
                                                                 strict=True)
            for x in link.records]
     _write(out / "netem.csv", net)
-    sent = [st.k for st in r.station.steps if st.sent]
+    sent = [st.k for st in r.records.steps if st.sent]
     ca = [x for x in r.links[1].records if not x.duplicate]
     rows = []
     for k, x in zip(sent, ca, strict=False):

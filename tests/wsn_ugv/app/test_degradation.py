@@ -71,7 +71,7 @@ def test_past_nt_tracking_degrades_gracefully(eta, phi, cap, bound):
 def test_beyond_the_limit_the_robot_does_not_drive_off(over):
     for seed in (1, 2, 3):
         r = _run(over, seed)
-        w_end = np.abs(r.node.slots[-1].w).max()
+        w_end = np.abs(r.records.slots[-1].w).max()
         assert r.completed or w_end < 0.2, f"seed {seed}: neither done nor stopped"
         assert r.max_path_error_m <= 0.25, f"seed {seed}"
 
@@ -87,9 +87,9 @@ def test_a_robot_whose_packets_stop_coming_stops_at_the_plan_end(brake):
     send = runner._send_ca
     runner._send_ca = lambda t, data, *a: send(t, data, *a) if t < 6 * 10**9 else None
     r = runner.run()
-    last_packet = max(s.kp for s in r.node.slots if s.kp is not None)
+    last_packet = max(s.kp for s in r.records.slots if s.kp is not None)
     assert last_packet < 6 / (system.N * system.T)
-    slots = [s for s in r.node.slots if s.kp == last_packet]
+    slots = [s for s in r.records.slots if s.kp == last_packet]
     n = system.cfg["packet"]["h"] * system.N
     # The plan's last two periods (the default brake), before the watchdog takes over.
     tail = [s for s in slots if s.entry >= n - 2 * system.N and not s.safe_stop]
@@ -103,5 +103,5 @@ def test_a_robot_whose_packets_stop_coming_stops_at_the_plan_end(brake):
         assert drive > 3.0, drive
     # Either way the robot ends at rest (with packet-based control the watchdog brakes a
     # dry buffer).
-    w_end = np.abs([s.w for s in r.node.slots[-10:]]).max()
+    w_end = np.abs([s.w for s in r.records.slots[-10:]]).max()
     assert w_end < 0.2

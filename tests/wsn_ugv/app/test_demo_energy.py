@@ -23,7 +23,7 @@ def test_demo_energy_equals_the_simulators_on_the_same_traffic():
     runner = VirtualRunner(system, 3, keep_records=True)
     res = runner.run()
     sz = runner.sizes
-    slots = list(res.node.slots)
+    slots = list(res.records.slots)
     sensor = {
         "slots": len(slots),
         "datagram_bytes": {"sent": _as_json(sz["sc_sent"]),

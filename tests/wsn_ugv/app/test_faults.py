@@ -99,8 +99,8 @@ def _stop_bound_held(vr: VirtualRunner, bound_s: float) -> None:
     a fresh packet came back before that."""
     from tests.sensor_node.test_watchdog import _check_every_stop
 
-    for node in vr.nodes:
-        _check_every_stop(node, bound_s)
+    for node, slots in zip(vr.nodes, vr.records.boot_slots, strict=True):
+        _check_every_stop(node, list(slots), bound_s)
 
 
 def test_kill_9_of_the_base_and_a_restart_1_s_later_in_5_seeded_runs():
@@ -155,10 +155,10 @@ def test_a_sensor_reboot_restarts_the_mission_and_old_commands_never_play():
     assert res.completed
     # The new robot started at the path start, and its first command came within a round
     # trip or two of its first measurement.
-    assert new.slots[0].pose == system.pose0
+    assert res.records.slots[0].pose == system.pose0  # the last boot's
     assert res.faults[1]["commands_resume_after_s"] < 1.0
     # Every packet the new boot played answers its own samples: played k <= sampled k.
-    played = {s.kp for s in new.slots if s.kp is not None}
+    played = {s.kp for s in res.records.slots if s.kp is not None}
     assert played and max(played) <= new.k_sampled
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gc
 import tracemalloc
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -16,11 +17,12 @@ import pytest
 
 from base_station.station import BaseStation
 from common.config import ConfigError, load_config, resolve_scenario
-from common.events import EVENT_QUEUE_LEN, DHatFinal, OdometryRecorded, SlotPlayed
+from common.events import EVENT_QUEUE_LEN, DHatFinal, OdometryRecorded, SampleTaken, SlotPlayed
 from common.path import make_path
 from common.records import RecordLog
 from common.system import build_system
 from sensor_node.node import SensorNode
+from tests.cores import answer, sample
 from wsn_ugv.app.sim import RING, VirtualRunner
 
 
@@ -47,10 +49,10 @@ def _ideal_slot(node, base, due: dict[int, list[bytes]], slot: int, T: int) -> N
     t = slot * T
     for pkt in due.pop(slot, []):
         node.receive_datagram(pkt, t - 1)
-    d = node.sample(t)
+    d = sample(node, t)
     node.actuate(t)
     if d is not None:
-        for pkt in base.receive_datagram(d, t + 1):
+        for pkt in answer(base, d, t + 1):
             due.setdefault(slot + 1, []).append(pkt)
 
 
@@ -59,13 +61,17 @@ def _drain(*cores) -> int:
     return sum(1 for c in cores for _ in iter(c.next_event, None))
 
 
-def _closed_loop(keep, slots, marks=(), drain=True):
+def _closed_loop(keep, slots, marks=(), drain=True, keep_slots=False):
     """The sans-IO node and station on an ideal one-slot network, on a long path (never
     done); the traced memory at each slot count of ``marks`` (tracemalloc is slow, so it
-    runs from the first mark on only). ``drain``: the events are pulled after each slot."""
+    runs from the first mark on only). ``drain``: the events are pulled after each slot
+    (and counted by kind in the node's ``pulled``; with ``keep_slots`` the slots kept in
+    its ``played``: the memory a driver that keeps them pays, not the cores)."""
     system = _system(laps=40)
     T = system.T_ns
-    node, base = SensorNode(system, 3, keep=keep), BaseStation(system, keep=keep)
+    node, base = SensorNode(system, 3), BaseStation(system, keep=keep)
+    node.pulled = Counter()
+    node.played = []
     due: dict[int, list[bytes]] = {}
     mem = []
     try:
@@ -79,7 +85,11 @@ def _closed_loop(keep, slots, marks=(), drain=True):
                 break
             _ideal_slot(node, base, due, slot, T)
             if drain:
-                _drain(node, base)
+                for ev in iter(node.next_event, None):
+                    node.pulled[type(ev)] += 1
+                    if keep_slots and type(ev) is SlotPlayed:
+                        node.played.append(ev)
+                _drain(base)
     finally:
         tracemalloc.stop()
     return node, base, mem
@@ -90,7 +100,7 @@ def test_events_nobody_pulls_stay_bounded_and_are_counted():
     grow: each keeps the newest EVENT_QUEUE_LEN and counts the ones it dropped."""
     node, base, _ = _closed_loop(8, EVENT_QUEUE_LEN + 600, drain=False)
     assert len(node._events) == EVENT_QUEUE_LEN and node.events_dropped > 0
-    made = node.slots.count + node.samples.count  # a slot and a sample event each...
+    made = node.slot + node.slot // node.N  # a slot and a sample event each...
     assert node.events_dropped + EVENT_QUEUE_LEN >= made  # ... plus the sends and receipts
     # The newest are the ones kept: the last event is the last slot played.
     last = list(node._events._q)[-1]
@@ -100,10 +110,10 @@ def test_events_nobody_pulls_stay_bounded_and_are_counted():
 
 
 def _sizes(node, base):
+    # The cores keep no per-slot, per-sample or per-step record (their events are): only
+    # the station's state, bounded by keep, and the node's send times.
+    assert not hasattr(node, "slots") and not hasattr(base, "steps")
     return {
-        "slots": len(node.slots),
-        "samples": len(node.samples),
-        "steps": len(base.steps),
         "odometry": len(base.odometry),
         "d_hat": len(base.d_hat),
         "sent": len(base.sent),
@@ -121,8 +131,8 @@ def test_the_cores_records_stay_bounded_as_the_run_grows():
     assert s1 == s4, (s1, s4)
     assert max(s4.values()) <= 2 * keep + 1
     # ... while every record was made (and went to the sinks).
-    assert node4.slots.count == 4 * n and node4.samples.count == 2 * n
-    assert base4.steps.count >= n
+    assert node4.pulled[SlotPlayed] == 4 * n and node4.pulled[SampleTaken] == 2 * n
+    assert base4.stats.received >= n
     # The round-trip reservoir counts every one and keeps a fixed buffer.
     assert len(node4.stats.rtt_ns) == node4.stats.round_trips > n // 2
     # Once the rings are full, 2N more slots add (almost) nothing: kept records would
@@ -133,13 +143,14 @@ def test_the_cores_records_stay_bounded_as_the_run_grows():
 
 def test_events_carry_every_record_once_in_order():
     """What streams out of a bounded station as events is what an unbounded one keeps."""
-    full_node, full, _ = _closed_loop(None, 400)
+    full_node, full, _ = _closed_loop(None, 400, keep_slots=True)
+    full_slots = full_node.played
     got_odo, got_dh = {}, {}
     order = []
     slots = []
 
     system = _system(laps=40)
-    node, base = SensorNode(system, 3, keep=8), BaseStation(system, keep=8)
+    node, base = SensorNode(system, 3), BaseStation(system, keep=8)
 
     def take() -> None:
         for ev in iter(base.next_event, None):
@@ -160,7 +171,7 @@ def test_events_carry_every_record_once_in_order():
     take()
     assert got_odo == full.odometry and order == sorted(order)
     assert got_dh == full.d_hat
-    assert [s.pose for s in slots] == [s.pose for s in full_node.slots]
+    assert [s.pose for s in slots] == [s.pose for s in full_slots]
     assert node.t_start_ns == full_node.t_start_ns
     assert node.events_dropped == base.events_dropped == 0
 
@@ -181,7 +192,7 @@ def test_a_bounded_virtual_run_gives_the_same_summary():
         full = VirtualRunner(system, seed, keep_records=True).run()
         ring = VirtualRunner(system, seed, keep_records=False).run()
         assert full.summary() == ring.summary()
-        assert len(ring.node.slots) == RING < len(full.node.slots)
+        assert len(ring.records.slots) == RING < len(full.records.slots)
 
 
 def test_laps_drive_the_square_again_and_the_costs_cover_the_whole_run():
@@ -193,7 +204,7 @@ def test_laps_drive_the_square_again_and_the_costs_cover_the_whole_run():
     assert 2.4 * one.costs_true.J1 < three.costs_true.J1 < 3.6 * one.costs_true.J1
     # The run ends where it started, after the last lap; a long run keeps rings only.
     assert np.hypot(*three.node.truth()[:2]) < 0.1
-    assert len(three.node.slots) == RING
+    assert len(three.records.slots) == RING
 
 
 def test_one_lap_is_the_path_it_always_was():

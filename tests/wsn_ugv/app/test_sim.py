@@ -94,11 +94,11 @@ def test_disturbance_is_honest_against_the_measurement_noise():
     """In d the disturbance's effect on the wheel speed, K d, is at least the noise std."""
     r = run("d", 1)
     cfg = r.system.cfg
-    d = np.array([s.d for s in r.node.slots])
+    d = np.array([s.d for s in r.records.slots])
     assert math.sqrt(np.mean((cfg["plant"]["K"] * d) ** 2)) >= cfg["noise"]["std"]
     # ... and the measurements really carry noise of that size.
-    y = np.array([smp.y for smp in r.node.samples])
-    w = np.array([r.node.slots[smp.k * r.system.N].w for smp in r.node.samples])
+    y = np.array([smp.y for smp in r.records.samples])
+    w = np.array([r.records.slots[smp.k * r.system.N].w for smp in r.records.samples])
     assert np.std(y - w) == pytest.approx(cfg["noise"]["std"], rel=0.15)
 
 
@@ -110,11 +110,11 @@ def test_summary_is_consistent_with_the_run():
     assert s["J3"] == pytest.approx(s["l"] * 0.2)
     sc, ca = s["packets"]["sc"], s["packets"]["ca"]
     # Sensor to controller: what the sensor's trace says it sent, what the station got.
-    assert sc["sent"] == sum(1 for smp in r.node.samples if smp.sent) == r.node.stats.sent
+    assert sc["sent"] == sum(1 for smp in r.records.samples if smp.sent) == r.node.stats.sent
     assert sc["delivered"] == r.station.stats.received
     assert sc["dropped"] == sc["sent"] - r.station.stats.received - r.links[0].stats()["pending"]
     # Controller to actuator: what the station's trace says it sent, what the node got.
-    assert ca["sent"] == sum(1 for st in r.station.steps if st.sent) == r.station.stats.sent
+    assert ca["sent"] == sum(1 for st in r.records.steps if st.sent) == r.station.stats.sent
     assert ca["delivered"] == r.node.stats.control_received
     assert ca["dropped"] == ca["sent"] - r.node.stats.control_received - r.links[1].stats()[
         "pending"]
@@ -131,11 +131,11 @@ def test_J4_counts_every_datagram_put_on_the_network(name):
     system = r.system
     T, NT = system.T, system.N * system.T
     compute = system.cfg["network"]["compute_delay"]
-    t_first = next(x.t_ns for x in r.node.slots if x.kp is not None) / 1e9
+    t_first = next(x.t_ns for x in r.records.slots if x.kp is not None) / 1e9
     t0 = np.floor(t_first / NT + 1e-9) * NT  # the sensing period of the first command
     t1 = t0 + r.costs.J3
-    measurements = [smp.t_ns / 1e9 for smp in r.node.samples if smp.sent]
-    controls = [st.t_ns / 1e9 + compute for st in r.station.steps if st.sent]
+    measurements = [smp.t_ns / 1e9 for smp in r.records.samples if smp.sent]
+    controls = [st.t_ns / 1e9 + compute for st in r.records.steps if st.sent]
     n = sum(1 for t in measurements + controls if t0 - 1e-9 <= t < t1 - 1e-9)
     # Some were lost, so a count of the delivered ones would differ.
     assert r.packets["sc"]["dropped"] > 0 and r.packets["ca"]["dropped"] > 0
@@ -157,11 +157,11 @@ def test_the_test_loop_is_the_virtual_runner():
     """tests/harness.py's Loop wires the endpoints exactly as the simulator does."""
     r = run("d", 1)
     lp = Loop(r.system, 1).run(10.0)
-    n = len(lp.node.slots)
+    n = len(lp.slots)
     assert n == 100
-    assert list(lp.node.slots) == r.node.slots[:n]
-    assert list(lp.node.samples) == r.node.samples[: len(lp.node.samples)]
-    assert list(lp.station.steps) == r.station.steps[: len(lp.station.steps)]
+    assert lp.slots == r.records.slots[:n]
+    assert lp.samples == r.records.samples[: len(lp.samples)]
+    assert lp.steps == r.records.steps[: len(lp.steps)]
     for mine, theirs in ((lp.sc, r.links[0]), (lp.ca, r.links[1])):
         assert len(mine.records) > 40
         assert mine.records == theirs.records[: len(mine.records)]

@@ -202,7 +202,7 @@ def test_late_fraction_and_path_error_come_from_the_run():
     r = VirtualRunner(build_system(resolve_scenario(cfg, "e")), 1).run()
     s = r.summary()
     assert s["late_fraction"] == 0.0 and r.node.stats.round_trips > 20
-    xy = np.array([x.pose for x in r.node.slots])[:, :2]
+    xy = np.array([x.pose for x in r.records.slots])[:, :2]
     assert s["max_path_error_m"] == pytest.approx(float(r.system.path.distance(xy).max()))
     assert s["max_path_error_m"] * 1000 >= s["J2_true"] - 1e-9  # J2 samples the same error
     slow = VirtualRunner(build_system(_resolved({"network.sc.eta": 0.12, "network.ca.eta": 0.12,
