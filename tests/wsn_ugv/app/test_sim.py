@@ -165,3 +165,29 @@ def test_the_test_loop_is_the_virtual_runner():
     for mine, theirs in ((lp.sc, r.links[0]), (lp.ca, r.links[1])):
         assert len(mine.records) > 40
         assert mine.records == theirs.records[: len(mine.records)]
+
+
+def _disorder_system():
+    """Scenario e with delays past NT both ways: packets overtake each other, and late
+    measurements re-run the station's corrections."""
+    cfg = load_config()
+    for d in ("sc", "ca"):
+        cfg["network"][d].update(eta=0.02, phi=0.12, cap=0.45)
+    return build_system(resolve_scenario(cfg, "e"))
+
+
+@pytest.mark.parametrize("faults", ["", "kill:base@5,restart:base@6"])
+def test_the_records_of_the_events_are_the_stations_own_results(faults):
+    """The runner reads events, never the cores' lists: what it keeps of them is what the
+    last station holds at the end (odometry, and d-hat as re-runs revised it), with a
+    station restored from a checkpoint too (its results up to the checkpoint included)."""
+    from wsn_ugv.app.faults import parse_faults
+
+    vr = VirtualRunner(_disorder_system(), 1, faults=parse_faults(faults) if faults else ())
+    res = vr.run()
+    st = res.station
+    assert st.stats.out_of_order > 0  # re-runs happened
+    assert res.records.odometry == st.odometry and len(st.odometry) > 100
+    assert res.records.d_hat == st.d_hat and len(st.d_hat) > 100
+    assert len(vr.records.station_steps) == (2 if faults else 1)
+    assert res.records.slots[-1].slot == res.node.slot - 1
