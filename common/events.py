@@ -2,10 +2,11 @@
 
 Every core (:class:`sensor_node.node.SensorNode`, :class:`base_station.station.BaseStation`,
 :class:`netem.engine.NetemEngine` and its :class:`netem.link.Link`) has one contract:
-datagrams and timers go in with the time (``receive_datagram(data, now_ns)``,
-``handle_timer(now_ns)``), datagrams and the next deadline come out (the calls' return
-values, ``get_timer()``), and what happened comes out as the events of this module, pulled
-with ``next_event()`` (None when there is none) after each call. The shells (the wall-clock
+:class:`common.core.Core`: datagrams and timers go in with the time
+(``receive_datagram(data, now_ns, source)``, ``handle_timer(now_ns)``), datagrams and the
+next deadline are pulled (``datagrams_to_send(now_ns)``, ``get_timer()``), and what
+happened comes out as the events of this module, pulled with ``next_event()`` (None when
+there is none) after each call. The shells (the wall-clock
 processes, the netem service), the CSV traces, the Rerun sink and the virtual runner all read
 the same events; none polls a core's lists or diffs its counters.
 

@@ -1,10 +1,11 @@
-"""The newest per-slot and per-sample records of a core, in memory.
+"""Records kept in memory, and the refusal log of a core.
 
-A core appends every record it makes to a :class:`RecordLog`, which keeps only the newest
-``keep``, so a run of any length holds a fixed number of records; every record also goes
-out as an event (:mod:`common.events`), which is what the shells and the virtual runner
-stream. ``keep=None`` keeps them all: a one-lap virtual run does, so that tests and
-``simulate --trace`` can read them back.
+The cores keep no record of their slots, samples or steps: each is an event
+(:mod:`common.events`). A driver that keeps them (the virtual runner's
+:class:`wsn_ugv.app.sim.RunRecords`) appends them to a :class:`RecordLog`, which keeps only
+the newest ``keep``, so a run of any length holds a fixed number of records; ``keep=None``
+keeps them all: a one-lap virtual run does, so that tests and ``simulate --trace`` can read
+them back. :class:`RefusalLog` rate-limits a core's log lines about refused datagrams.
 """
 
 from __future__ import annotations
