@@ -1,11 +1,10 @@
 """The base station as a sans-IO protocol object (Fig. 1, right; section 2.2 (i)-(vii)).
 
-A :class:`common.core.Core`: ``receive_datagram(data, now_ns)`` takes a measurement
-datagram, ``datagrams_to_send(now_ns)`` gives the control datagram it answered with (zero or
-one per measurement, for the robot), ``next_event()`` what happened; it has no timer of its
-own (``get_timer()`` is None) and never reads a clock or a socket. ``receive_batch`` takes
-a backlog at once (only its newest measurement is answered). On a measurement y_k
-with report (which packet the actuator played since when):
+A :class:`common.core.Core`: ``receive_datagram(data, now_ns)`` takes a measurement,
+``datagrams_to_send(now_ns)`` gives its answer (zero or one control packet, for the robot),
+``next_event()`` what happened; no timer (``get_timer()`` is None), no clock, no socket.
+``receive_batch`` takes a backlog (only its newest measurement is answered). On y_k with
+its report (which packet the actuator played since when):
 
 1. the multiplicity m = k - k_ls (16), N-bar = m N;
 2. the inputs the actuator applied over the gap, rebuilt (:mod:`base_station.inputs`);

@@ -1,29 +1,23 @@
 """The sensor node as a sans-IO protocol object (Fig. 1, left).
 
 It owns the true plant, the sensor trigger and the actuator buffer, and is a
-:class:`common.core.Core`, driven from outside with the time passed in:
-
-* ``get_timer()`` -- the next slot deadline (ns, on the node's own clock, slot s at
-  ``t0_ns + s T``); ``handle_timer(now_ns)`` -- that slot: ``sample`` then ``actuate``;
-* ``receive_datagram(data, now_ns)`` -- a control packet arrived (what became of it is a
-  :class:`common.events.ControlReceived` or :class:`common.events.Refused` event);
-* ``datagrams_to_send(now_ns)`` -- the measurement to send (to ``"base"``), if any;
-* ``next_event()`` -- what happened, one event at a time.
-
-A shell with timing of its own splits the slot (the time-critical part first):
-``act(now_ns)`` plays the actuator buffer's action for the slot (ZOH), ``sample(now_ns)``
-takes y_k at a slot that starts a sensing period and runs the trigger (13) (a measurement
-sent goes to ``datagrams_to_send``), ``advance()`` steps the plant one T; ``actuate`` is
-``act`` then ``advance``.
+:class:`common.core.Core`, driven with the time passed in: ``get_timer()`` is the next slot's
+deadline (slot s at ``t0_ns + s T`` on the node's clock) and ``handle_timer(now_ns)`` plays
+it; ``receive_datagram(data, now_ns)`` takes a control packet (what became of it is a
+:class:`common.events.ControlReceived` or :class:`common.events.Refused` event);
+``datagrams_to_send(now_ns)`` gives the measurement to send (to ``"base"``), if any;
+``next_event()`` what happened. A driver with timing of its own splits the slot:
+``act(now_ns)`` plays the buffer's action (ZOH), ``sample(now_ns)`` takes y_k at a slot
+that starts a sensing period and runs the trigger (13), ``advance()`` steps the plant one
+T (``actuate`` is ``act`` then ``advance``; ``handle_timer`` is ``sample`` then
+``actuate``). The wall-clock shell acts first; the virtual runner samples first and answers
+the measurement before the actuation of the same instant.
 
 The safety watchdog (:mod:`sensor_node.watchdog`) sits between the buffer and the motors:
 when the commands stop coming it ramps the drive down and brakes. Every datagram carries the
 node's boot ``epoch`` (a new one at every start, chosen by the shell); a control packet
-answering another epoch's sample is rejected (``control_old_epoch``).
-
-``handle_timer(now_ns)`` does ``sample`` then ``actuate``, for drivers with no
-zero-delay network (the virtual runner answers a measurement before the actuation of the
-same instant, so it calls the two itself). The node never reads a clock or touches a socket.
+answering another epoch's sample is rejected (``control_old_epoch``). The node never reads a
+clock or touches a socket.
 """
 
 from __future__ import annotations

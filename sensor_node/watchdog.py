@@ -98,14 +98,3 @@ class SafetyWatchdog:
         if on:
             self.safe_stop_slots += 1
         return act
-
-    def summary(self) -> dict:
-        """Counts and events for the summaries (times in s from the node's slot 0)."""
-        return {
-            "safe_stops": self.safe_stops,
-            "safe_stop_s": self.safe_stop_s,
-            "events": [
-                {"slot": e.slot, "t": e.slot * self.T_ns / 1e9, "kind": e.kind, "reason": e.reason}
-                for e in self.events
-            ],
-        }

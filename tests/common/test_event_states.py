@@ -58,5 +58,4 @@ def test_a_watchdog_stop_is_told_and_summarised_in_the_old_words():
     assert ev.kind is WatchdogKind.STOP and ev.reason is WatchdogReason.OPEN_LOOP
     row = flatten(SafeStop(ev.t_ns, ev.slot, ev.kind, ev.reason))
     assert (row["kind"], row["reason"]) == ("stop", "open_loop")
-    assert json.loads(json.dumps(wd.summary()))["events"][0]["kind"] == "stop"
     assert wd.stopped_at == ev.slot
