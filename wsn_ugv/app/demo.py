@@ -49,8 +49,8 @@ from wsn_ugv.app.demo_supervisor import (
     Child,
     Faults,
     Malformed,
-    _interrupt,
-    _on_sigterm,
+    interrupt,
+    on_sigterm,
     process_argvs,
     rerun_plan,
     transport_plan,
@@ -153,7 +153,7 @@ def run_demo(opts: DemoOptions) -> int:
             return 2
     # SIGTERM (a supervisor, `timeout`, a test) interrupts like Ctrl-C, so that the clean-up
     # below stops every child, the restarted ones too.
-    old_term = _on_sigterm(_interrupt)
+    old_term = on_sigterm(interrupt)
     try:
         for name, argv in (("netem", netem_argv), ("base", base_argv)):
             ch = Child(name, argv, out / f"{name}.log")
@@ -211,7 +211,7 @@ def run_demo(opts: DemoOptions) -> int:
             if rr_host is not None:
                 rr_host.close()
             if old_term is not None:
-                _on_sigterm(old_term)
+                on_sigterm(old_term)
     for name, code in codes.items():
         if code not in (0, None):
             failures.append(f"{name} exited with {code} (see {out / (name + '.log')})")

@@ -373,14 +373,31 @@ def cpu_plan(pin: bool) -> dict[str, str]:
     return {"netem": str(cpus[-1]), "sensor": rest, "base": rest}
 
 
-def _interrupt(signum: int, frame: Any) -> None:
+def interrupt(signum: int, frame: Any) -> None:  # noqa: ANN401 - a signal handler's frame
+    """A SIGTERM handler that interrupts as Ctrl-C does (KeyboardInterrupt), once.
+
+    Parameters
+    ----------
+    signum, frame
+        What :func:`signal.signal` passes to a handler (unused).
+    """
     # Once: a second SIGTERM must not cut the clean-up short.
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise KeyboardInterrupt
 
 
-def _on_sigterm(handler: Any) -> Any:
-    """Install a SIGTERM handler from the main thread (elsewhere Python refuses: None)."""
+def on_sigterm(handler: Any) -> Any:  # noqa: ANN401 - a signal handler or SIG_DFL/SIG_IGN
+    """Install a SIGTERM handler from the main thread (elsewhere Python refuses: None).
+
+    Parameters
+    ----------
+    handler
+        The new handler (:func:`interrupt`, or the one a previous call returned).
+
+    Returns
+    -------
+    The handler it replaced, or None off the main thread (nothing installed).
+    """
     if threading.current_thread() is not threading.main_thread():
         return None
     return signal.signal(signal.SIGTERM, handler)
