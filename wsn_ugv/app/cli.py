@@ -27,6 +27,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from common.stats import clean
     from wsn_io.files import write_json_atomic
     from wsn_ugv.app.sim import simulate
+    from wsn_ugv.app.summary import printed_line
 
     cfg = load_config(args.config)
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
@@ -57,6 +58,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     print(f"  J1 = {_fmt(s['J1'])} mm   J2 = {_fmt(s['J2'])} mm   (odometry pose, as the paper)")
     print(f"  J1_true = {_fmt(s['J1_true'])} mm   J2_true = {_fmt(s['J2_true'])} mm   (true pose)")
     print(f"  J3 = {_fmt(s['J3'])} s   J4 = {_fmt(s['J4'])} %   (NoT {s['NoT']} of {s['NoT_TTC']})")
+    print("  " + printed_line(s))
     for d, name in (("sc", "sensor->controller"), ("ca", "controller->actuator")):
         p = s["packets"][d]
         dup = f"  duplicated {p['duplicated']}" if p.get("duplicated") else ""

@@ -1,5 +1,6 @@
 """The demo's summary: ``summary.json`` of a run folder from the processes' summaries and
-traces (the indexes by the same :func:`wsn_ugv.app.sim.summarize_run` as in virtual time),
+traces (the figures of :mod:`wsn_ugv.app.summary`, computed by the same
+:func:`~wsn_ugv.app.summary.summarize_run` as in virtual time),
 the timeline of the boots, the energy and the printed lines; ``wsn-ugv summarize``.
 """
 
@@ -24,7 +25,7 @@ from wsn_io.files import write_json_atomic
 from wsn_io.hostprobe import host_limited
 from wsn_ugv.app.attack import Attack
 from wsn_ugv.app.faults import Timeline
-from wsn_ugv.app.sim import RunData, index_fields, summarize_run
+from wsn_ugv.app.summary import RunData, figure_values, printed_line, summarize_run, units
 
 if TYPE_CHECKING:
     from wsn_ugv.app.demo_supervisor import Malformed
@@ -160,15 +161,21 @@ def build_summary(
         t_end=sensor["slots"] * system.T,
     )
     st = summarize_run(system, data)
+    packets = _packets(netem, sensor, base)
+    counts = {
+        "dry_slots": sensor.get("dry_slots"),
+        "round_trips": sensor.get("round_trips"),
+        "late_round_trips": sensor.get("late_round_trips"),
+        # The last boot's; the demo recounts them over every boot from the traces.
+        "safe_stops": sensor.get("safe_stops"),
+        "safe_stop_s": sensor.get("safe_stop_s"),
+        "packets": packets,
+    }
     summary.update(
         {
-            "completed": st.completed,
-            "reached_end": st.reached,
-            "t_start": data.t_start,
-            "t_done": st.t_done,
-            **index_fields(st.costs, st.costs_true),
-            "disturbance_rms_error_ratio": st.disturbance_rms_error_ratio,
-            "packets": _packets(netem, sensor, base),
+            **figure_values(st, counts),
+            "units": units(),
+            "packets": packets,
             "rejected": {
                 "sensor": sum(sensor["rejected"].values()),
                 "base": sum(base["rejected"].values()),
@@ -194,18 +201,8 @@ def build_summary(
             "netem_added_error_us": (netem or {}).get("added_error_us"),
             **_host_fields(sensor, base, netem),
             "base_compute_ms": base.get("compute_ms"),
-            "dry_slots": sensor.get("dry_slots"),
-            # The last boot's; the demo recounts them over every boot from the traces.
-            "safe_stops": sensor.get("safe_stops"),
-            "safe_stop_s": sensor.get("safe_stop_s"),
             "resyncs": base.get("resyncs"),
             "old_epoch": {"sensor": sensor.get("old_epoch"), "base": base.get("old_epoch")},
-            "max_path_error_m": st.max_path_error_m,
-            "late_fraction": (
-                sensor["late_round_trips"] / sensor["round_trips"]
-                if sensor.get("round_trips")
-                else None
-            ),
         }
     )
     summary["energy"] = demo_energy(system, sensor, base)
@@ -340,6 +337,7 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
             f"J4 = {f(s['J4'])} %   (true pose: J1 = {f(s['J1_true'])}, "
             f"J2 = {f(s['J2_true'])} mm)"
         )
+        print("  " + printed_line(s))
         lat, rtt = s["lateness_ms"], s["rtt_ms"]
         print(
             f"  actuation lateness p50 {f(lat['p50'], 3)} p99 {f(lat['p99'], 3)} "

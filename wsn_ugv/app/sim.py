@@ -29,7 +29,7 @@ from base_station.station import BaseStation
 from common import plugins
 from common.auth import virtual_key
 from common.config import ConfigError, Scenario, run_t_max
-from common.costs import Costs, cost_indexes
+from common.costs import Costs
 from common.energy import energy_summary, expand_sizes
 from common.events import DHatFinal, MeasurementSent, OdometryRecorded, SlotPlayed
 from common.link_params import LinkParams
@@ -37,6 +37,7 @@ from common.system import T_NS_PER_S, System, build_system
 from netem.link import Link, link_from_params
 from sensor_node.node import SensorNode
 from wsn_ugv.app.faults import Fault, Timeline, fault_effects
+from wsn_ugv.app.summary import RunData, RunStats, figure_values, summarize_run, units
 
 PRIO_FAULT, PRIO_SAMPLE, PRIO_NET, PRIO_ACT = -1, 0, 1, 2
 
@@ -75,21 +76,17 @@ def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Li
 
 @dataclass
 class RunResult:
-    """One virtual-time run: its indexes, packets and the node and station it ran."""
+    """One virtual-time run: its figures (:mod:`wsn_ugv.app.summary`), the counters behind
+    the ``"counts"`` ones, and the node, station and links it ran (for traces and tests)."""
 
     scenario: str
     seed: int
-    completed: bool
-    reached: bool  # the base station declared the path end
-    t_done: float | None
+    stats: RunStats  # the "run" figures and the costs behind them
     t_start: float | None  # first command applied (the start-up wait over the network)
-    costs: Costs
-    costs_true: Costs
     packets: dict[str, dict[str, int]]
-    disturbance_rms_error_ratio: float | None
-    max_path_error_m: float | None = None
     dry_slots: int = 0
-    late_fraction: float | None = None
+    round_trips: int = 0  # the actuator's, and those that came too late for their slot
+    late_round_trips: int = 0
     lateness_ns: list[int] = field(default_factory=list)
     node: SensorNode | None = None
     station: BaseStation | None = None
@@ -100,9 +97,56 @@ class RunResult:
     safe_stop_s: float = 0.0  # time under the watchdog, s
     faults: list[dict[str, Any]] | None = None  # fault_effects, when faults were injected
 
+    @property
+    def costs(self) -> Costs:
+        """J1-J4 (40)-(43) on the odometry pose."""
+        return self.stats.costs
+
+    @property
+    def costs_true(self) -> Costs:
+        """J1-J4 on the true pose."""
+        return self.stats.costs_true
+
+    @property
+    def completed(self) -> bool:
+        """Reached the path end within run.end_tolerance."""
+        return self.stats.completed
+
+    @property
+    def reached(self) -> bool:
+        """The base station declared the path end."""
+        return self.stats.reached
+
+    @property
+    def t_done(self) -> float | None:
+        """When the base station declared the path end, s."""
+        return self.stats.t_done
+
+    @property
+    def disturbance_rms_error_ratio(self) -> float | None:
+        """RMS(d-hat - d) / RMS(d) after 2 s, or None."""
+        return self.stats.disturbance_rms_error_ratio
+
+    @property
+    def max_path_error_m(self) -> float | None:
+        """The true robot's largest distance from the path, m."""
+        return self.stats.max_path_error_m
+
+    def counts(self) -> dict[str, Any]:
+        """The counters of the ``"counts"`` figures (:data:`wsn_ugv.app.summary.COUNTS`)."""
+        return {
+            "dry_slots": self.dry_slots,
+            "round_trips": self.round_trips,
+            "late_round_trips": self.late_round_trips,
+            "safe_stops": self.safe_stops,
+            "safe_stop_s": self.safe_stop_s,
+            "packets": self.packets,
+        }
+
     def summary(self) -> dict[str, Any]:
-        """The JSON of `wsn-ugv simulate --json` (keys as documented in the README)."""
-        extra: dict[str, Any] = {"safe_stops": self.safe_stops, "safe_stop_s": self.safe_stop_s}
+        """The JSON of `wsn-ugv simulate --json`: every summary figure, then the sections
+        (keys as documented in the README)."""
+        extra: dict[str, Any] = {}
         if self.faults is not None:
             extra["faults"] = self.faults
         if self.node is not None and self.station is not None:
@@ -111,35 +155,12 @@ class RunResult:
         return {
             "scenario": self.scenario,
             "seed": self.seed,
-            **index_fields(self.costs, self.costs_true),
-            "completed": self.completed,
-            "reached_end": self.reached,
-            "t_done": self.t_done,
-            "t_start": self.t_start,
+            **figure_values(self.stats, self.counts()),
+            "units": units(),
             "packets": self.packets,
-            "disturbance_rms_error_ratio": self.disturbance_rms_error_ratio,
-            "max_path_error_m": self.max_path_error_m,
-            "dry_slots": self.dry_slots,
-            "late_fraction": self.late_fraction,
             "energy": self.energy,
             **extra,
         }
-
-
-def index_fields(costs: Costs, costs_true: Costs) -> dict[str, Any]:
-    """The cost-index keys of every summary, virtual or wall clock (one place, one spelling)."""
-    return {
-        "J1": costs.J1,
-        "J2": costs.J2,
-        "J3": costs.J3,
-        "J4": costs.J4,
-        "J1_true": costs_true.J1,
-        "J2_true": costs_true.J2,
-        "l": costs.l,
-        "NoT": costs.NoT,
-        "NoT_TTC": costs.NoT_TTC,
-        "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%"},
-    }
 
 
 class _Recorder:
@@ -148,7 +169,7 @@ class _Recorder:
     The node's slots and the station's odometry and final d-hat arrive as the cores'
     events (:meth:`take`); only numbers are kept (no record objects), so a run of many laps costs
     about 90 bytes per fast slot, and :meth:`data` rebuilds the very arrays
-    :meth:`RunData.from_objects` would.
+    :func:`_data_from_objects` would.
     """
 
     def __init__(self) -> None:
@@ -465,97 +486,29 @@ def _packets(link: Link, sent: int) -> dict[str, int]:
     }
 
 
-@dataclass
-class RunData:
-    """What one run leaves behind, as plain data, whichever shell ran it.
-
-    The virtual runner builds it from the sans-IO objects; the wall-clock demo
-    builds it from the processes' summaries. :func:`summarize_run` turns it into
-    the indexes, so both modes compute them with the same code. Times are seconds
-    on the sensor node's timeline (slot 0 at t = 0).
-    """
-
-    odometry: dict[int, tuple[float, float, float]]  # base station's final pose per sample k
-    done_k: int | None  # sample at which the base station reached the path end
-    d_hat: dict[int, float]  # final disturbance estimate per fast slot
-    slot: np.ndarray  # fast-slot indices of the truth trace
-    true_pose: np.ndarray  # (S, 3) true pose at each slot start
-    true_d: np.ndarray  # (S,) true disturbance at each slot
-    final_xy: tuple[float, float]  # true position when the run ended
-    t_start: float | None  # first command applied
-    sc_sends: np.ndarray  # measurement send times
-    ca_sends: np.ndarray  # control send times
-    t_end: float
-
-    @classmethod
-    def from_objects(
-        cls,
-        node: SensorNode,
-        station: BaseStation,
-        sc_sends: list[int],
-        ca_sends: list[int],
-        t_end_ns: int,
-    ) -> RunData:
-        """What a run left in a node and a station (and the send times), as plain data."""
-        slots = node.slots
-        ts = node.t_start_ns
-        return cls(
-            odometry=dict(station.odometry),
-            done_k=station.done_k,
-            d_hat=dict(station.d_hat),
-            slot=np.array([x.slot for x in slots], dtype=int),
-            true_pose=np.array([x.pose for x in slots]) if slots else np.zeros((0, 3)),
-            true_d=np.array([x.d for x in slots]),
-            final_xy=tuple(node.truth()[:2]),
-            t_start=None if ts is None else (ts - node.t0_ns) / T_NS_PER_S,
-            sc_sends=np.array(sc_sends, dtype=float) / T_NS_PER_S,
-            ca_sends=np.array(ca_sends, dtype=float) / T_NS_PER_S,
-            t_end=t_end_ns / T_NS_PER_S,
-        )
-
-
-@dataclass(frozen=True)
-class RunStats:
-    """J1-J4 (40)-(43) on the odometry and on the true pose, completion, the d-hat metric."""
-
-    costs: Costs
-    costs_true: Costs
-    completed: bool
-    reached: bool
-    t_done: float | None
-    disturbance_rms_error_ratio: float | None
-    max_path_error_m: float | None = None  # the true robot's largest distance from the path
-
-
-def summarize_run(system: System, data: RunData) -> RunStats:
-    """J1-J4 on both poses, completion and the disturbance metric, for any shell."""
-    cfg = system.cfg
-    period = cfg["run"]["cost_period"]
-    Tk = system.T * system.N
-    t_done = None if data.done_k is None else data.done_k * Tk
-    odo_k = sorted(data.odometry)
-    if odo_k:
-        odo_t = np.array([k * Tk for k in odo_k])
-        odo_p = np.array([data.odometry[k] for k in odo_k])
-    else:
-        odo_t, odo_p = np.zeros(1), np.array([system.pose0])
-    true_t = data.slot * system.T
-    send_t = np.concatenate([data.sc_sends, data.ca_sends])
-    args = (t_done, period, send_t, system.T, data.t_end, data.t_start)
-    costs = cost_indexes(system.path, odo_t, odo_p, *args)
-    costs_true = cost_indexes(system.path, true_t, data.true_pose, *args)
-    reached = t_done is not None
-    err = float(np.hypot(*(np.asarray(data.final_xy) - system.path.end)))
-    completed = reached and err <= cfg["run"]["end_tolerance"]
-    ratio = None
-    if system.scenario.filter and system.scenario.disturbance:
-        ratio = disturbance_error_ratio(data, system, t_skip=2.0)
-    max_err = (
-        float(np.max(system.path.distance(data.true_pose[:, :2])))
-        if len(data.true_pose)
-        else None
+def _data_from_objects(
+    node: SensorNode,
+    station: BaseStation,
+    sc_sends: list[int],
+    ca_sends: list[int],
+    t_end_ns: int,
+) -> RunData:
+    """What a run left in a node and a station (and the send times), as plain data."""
+    slots = node.slots
+    ts = node.t_start_ns
+    return RunData(
+        odometry=dict(station.odometry),
+        done_k=station.done_k,
+        d_hat=dict(station.d_hat),
+        slot=np.array([x.slot for x in slots], dtype=int),
+        true_pose=np.array([x.pose for x in slots]) if slots else np.zeros((0, 3)),
+        true_d=np.array([x.d for x in slots]),
+        final_xy=tuple(node.truth()[:2]),
+        t_start=None if ts is None else (ts - node.t0_ns) / T_NS_PER_S,
+        sc_sends=np.array(sc_sends, dtype=float) / T_NS_PER_S,
+        ca_sends=np.array(ca_sends, dtype=float) / T_NS_PER_S,
+        t_end=t_end_ns / T_NS_PER_S,
     )
-    return RunStats(costs, costs_true, completed, reached, t_done, ratio, max_err)
 
 
 def collect(
@@ -572,28 +525,22 @@ def collect(
 ) -> RunResult:
     """The virtual runner's result: the shared statistics plus the objects for traces."""
     if recorder is None:
-        data = RunData.from_objects(node, station, sc_sends, ca_sends, t_end_ns)
+        data = _data_from_objects(node, station, sc_sends, ca_sends, t_end_ns)
     else:
         data = recorder.data(node, station, sc_sends, ca_sends, t_end_ns)
     st = summarize_run(system, data)
-    rt = node.stats.round_trips
     energy = None
     if sizes is not None:
         energy = run_energy(system, sizes, node, t_end_ns / T_NS_PER_S, recorder)
     return RunResult(
         scenario=system.scenario.name,
         seed=seed,
-        completed=st.completed,
-        reached=st.reached,
-        t_done=st.t_done,
+        stats=st,
         t_start=data.t_start,
-        costs=st.costs,
-        costs_true=st.costs_true,
         packets={"sc": _packets(links[0], len(sc_sends)), "ca": _packets(links[1], len(ca_sends))},
-        disturbance_rms_error_ratio=st.disturbance_rms_error_ratio,
-        max_path_error_m=st.max_path_error_m,
         dry_slots=node.buffer.dry_slots,
-        late_fraction=node.stats.late_round_trips / rt if rt else None,
+        round_trips=node.stats.round_trips,
+        late_round_trips=node.stats.late_round_trips,
         lateness_ns=[x.now_ns - x.t_ns for x in node.slots],
         node=node,
         station=station,
@@ -631,21 +578,6 @@ def run_energy(
         w,
         d,
     )
-
-
-def disturbance_error_ratio(data: RunData, system: System, t_skip: float) -> float | None:
-    """RMS(d-hat - d) / RMS(d) over the fast slots after t_skip, d-hat as finally estimated."""
-    skip = round(t_skip / system.T)
-    d_true = {int(s): float(d) for s, d in zip(data.slot, data.true_d, strict=True) if s >= skip}
-    common = [s for s in sorted(data.d_hat) if s in d_true]
-    if not common:
-        return None
-    d = np.array([d_true[s] for s in common])
-    dh = np.array([data.d_hat[s] for s in common])
-    rms_d = float(np.sqrt(np.mean(d * d)))
-    if rms_d == 0:
-        return None
-    return float(np.sqrt(np.mean((dh - d) ** 2)) / rms_d)
 
 
 def simulate(
