@@ -70,7 +70,7 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
 def table1_runs() -> dict[str, list[dict[str, Any]]]:
     """The per-run summaries behind ``wsn-ugv table1 --runs 20``: every scenario, seeds
     1-20, made once for every test that only reads them."""
-    from wsn_ugv.app.cli import run_grid
+    from wsn_ugv.app.table1 import run_grid
 
     print(f"\n{locked.describe()}")
     return run_grid(None, 20, jobs=2)

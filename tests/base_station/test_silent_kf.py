@@ -212,7 +212,7 @@ def test_a_late_measurement_brings_the_silence_in_retroactively():
     goes without y-bar (its number is missing), and the re-run when it arrives corrects
     the same samples again with y-bar."""
     cfg = load_config()
-    from wsn_ugv.app.soak import axis_overrides
+    from wsn_ugv.app.soak.grid import axis_overrides
 
     over = axis_overrides(cfg, "e", "delay_mean", 0.4)
     over["network.sc.loss"] = 0.0
@@ -231,7 +231,7 @@ def test_e_half_is_e_with_silent_kf_and_sends_about_half_as_much():
     """The shipped scenario: e's network, noise and disturbance, the new estimator, and on
     the same seeds about half e's traffic with all runs completed (docs/table1.json's a-e
     do not include it; the README's Table 1 has its 20-seed column)."""
-    from wsn_ugv.app.soak import run_jobs
+    from wsn_ugv.app.batch import run_jobs
 
     cfg = load_config()
     e, h = resolve_scenario(cfg, "e"), resolve_scenario(cfg, "e_half")

@@ -23,8 +23,8 @@ from common.config import ConfigError, load_config, resolve_scenario
 from common.stats import interval
 from wsn_io.files import write_json_atomic
 from wsn_ugv.app.execution import add_scheduler_argument
+from wsn_ugv.app.table1 import SCENARIOS, aggregate, render_table, run_grid
 
-SCENARIOS = ("a", "b", "c", "c_net", "d", "e")
 FIGURES = {
     "a": "Fig. 6: single rate at NT (scenario a)",
     "b": "Fig. 7: single rate at T (scenario b)",
@@ -381,8 +381,6 @@ def _md_to_html(body: str, images: dict[str, Path]) -> str:
 def run(args: argparse.Namespace) -> int:
     """``wsn-ugv report``: exit 0 when written, 2 on bad input."""
     from tqdm import tqdm
-
-    from wsn_ugv.app.cli import aggregate, render_table, run_grid
 
     t0 = time.monotonic()
     scen = tuple(s for s in args.scenarios.split(",") if s)

@@ -4,7 +4,7 @@ Any dotted configuration keys are the search space (``--param KEY=LO:HI[:log|:in
 ``KEY=A,B,...``, or a ``[tune.space]`` table in ``--space FILE``); two summary figures are
 the objectives (``--objectives J4,J1_true`` by default, each minimized; ``max:KEY``
 maximizes). Every candidate runs the same seeds 1..R (common random numbers), in virtual
-time, through soak's process pool (:func:`wsn_ugv.app.soak.run_jobs`), a batch of
+time, through the virtual-run batches (:func:`wsn_ugv.app.batch.run_jobs`), a batch of
 candidates at a time. The study lives in an optuna RDB storage (``--storage``, SQLite by
 default): a run stopped with Ctrl-C resumes where it stopped, and a second process given
 the same storage and study joins it. DIR receives ``pareto.csv``, ``trials.csv``,
@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from common.config import ConfigError, load_config, resolve_scenario, with_overrides
-from wsn_ugv.app import soak
+from wsn_ugv.app import batch
 from wsn_ugv.app.execution import ExecutionError, add_scheduler_argument
 
 DEFAULT_OBJECTIVES = "J4,J1_true"
@@ -87,9 +87,9 @@ def parse_param(text: str) -> Param:
         flags = set(parts[2:])
         if len(parts) < 2 or not flags <= {"log", "int"}:
             raise ConfigError(f"--param {key}: expected LO:HI[:log][:int] (got {spec!r})")
-        lo, hi = soak.parse_value(parts[0]), soak.parse_value(parts[1])
+        lo, hi = batch.parse_value(parts[0]), batch.parse_value(parts[1])
         return _range_param(key, lo, hi, "log" in flags, "int" in flags)
-    choices = tuple(soak.parse_value(v) for v in spec.split(","))
+    choices = tuple(batch.parse_value(v) for v in spec.split(","))
     return Param(key, choices=choices)
 
 
@@ -196,9 +196,9 @@ def evaluate(
     backend: Any = None,  # noqa: ANN401 - an open wsn_ugv.app.execution.Backend
 ) -> list[list[dict[str, Any]]]:
     """The run summaries of every candidate (its dotted overrides) on the same ``seeds``:
-    one list of (overrides, seed) jobs through :func:`wsn_ugv.app.soak.run_jobs`."""
+    one list of (overrides, seed) jobs through :func:`wsn_ugv.app.batch.run_jobs`."""
     jobs = [(dict(c), s) for c in candidates for s in seeds]
-    flat = soak.run_jobs(config, scenario, jobs, workers, progress, backend=backend)
+    flat = batch.run_jobs(config, scenario, jobs, workers, progress, backend=backend)
     n = len(seeds)
     return [flat[i * n : (i + 1) * n] for i in range(len(candidates))]
 
@@ -689,7 +689,7 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     keys = [o.key for o in objs]
     refs = {
-        name: figures(soak.run_jobs(args.config, name, [({}, s) for s in seeds], args.jobs,
+        name: figures(batch.run_jobs(args.config, name, [({}, s) for s in seeds], args.jobs,
                                     scheduler=args.scheduler),
                       keys + ["J1_true", "J3", "J4"])
         for name in REFERENCES

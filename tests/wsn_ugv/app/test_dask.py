@@ -22,7 +22,8 @@ from pathlib import Path
 import pytest
 
 from tests.dask_cluster import Cluster
-from wsn_ugv.app.cli import main, run_grid
+from wsn_ugv.app.cli import main
+from wsn_ugv.app.table1 import run_grid
 
 pytestmark = pytest.mark.wallclock
 

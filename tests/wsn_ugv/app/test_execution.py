@@ -9,8 +9,9 @@ import pytest
 
 from tests.ports import free_ports
 from wsn_ugv.app import execution
-from wsn_ugv.app.cli import _one_run, main
+from wsn_ugv.app.cli import main
 from wsn_ugv.app.execution import Backend, ExecutionError, in_order
+from wsn_ugv.app.table1 import _one_run
 
 
 def _square(x):

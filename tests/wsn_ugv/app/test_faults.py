@@ -15,9 +15,9 @@ import pytest
 from common.config import load_config, resolve_scenario
 from common.system import build_system
 from tests import locked
-from wsn_ugv.app.cli import aggregate
 from wsn_ugv.app.faults import Fault, FaultSpecError, parse_faults
 from wsn_ugv.app.sim import VirtualRunner
+from wsn_ugv.app.table1 import aggregate
 
 ROOT = Path(__file__).resolve().parents[3]
 

@@ -9,9 +9,10 @@ import json
 import pytest
 
 from common.config import ConfigError
+from wsn_ugv.app import batch
 from wsn_ugv.app import find_limit as fl
-from wsn_ugv.app import soak
 from wsn_ugv.app.cli import main
+from wsn_ugv.app.soak import limits
 
 
 def synthetic(limit_j1=None, limit_completion=None, calls=None):
@@ -30,7 +31,7 @@ def synthetic(limit_j1=None, limit_completion=None, calls=None):
 
 @pytest.mark.parametrize("limit", [0.137, 0.5, 0.61, 0.93])
 def test_the_limit_found_brackets_the_known_one(limit):
-    res = fl.search(synthetic(limit_j1=limit), soak.passes, 0.0, 0.1, None, 0.01)
+    res = fl.search(synthetic(limit_j1=limit), limits.passes, 0.0, 0.1, None, 0.01)
     lo, hi = res["bracket"]
     assert res["found"] and res["limit"] == hi
     assert lo <= limit < hi and hi - lo <= 0.01
@@ -38,29 +39,29 @@ def test_the_limit_found_brackets_the_known_one(limit):
 
 
 def test_completion_fails_as_well_as_j1():
-    res = fl.search(synthetic(limit_completion=0.42), soak.passes, 0.0, 0.1, None, 0.005)
+    res = fl.search(synthetic(limit_completion=0.42), limits.passes, 0.0, 0.1, None, 0.005)
     lo, hi = res["bracket"]
     assert lo <= 0.42 < hi and hi - lo <= 0.005
 
 
 def test_the_search_expands_geometrically_then_bisects():
     calls = []
-    fl.search(synthetic(limit_j1=0.61, calls=calls), soak.passes, 0.0, 0.1, None, 0.05)
+    fl.search(synthetic(limit_j1=0.61, calls=calls), limits.passes, 0.0, 0.1, None, 0.05)
     assert calls[:5] == [0.0, 0.1, 0.3, 0.7, 0.5]  # steps 0.1, 0.2, 0.4; then the midpoint
 
 
 def test_no_limit_up_to_upper_or_the_end_of_the_valid_range():
-    res = fl.search(synthetic(), soak.passes, 0.0, 0.1, 0.8, 0.01)
+    res = fl.search(synthetic(), limits.passes, 0.0, 0.1, 0.8, 0.01)
     assert not res["found"] and res["bracket"] == [0.8, None]
     # 0.0, 0.3, 0.9, then 2.1: invalid; the bisection finds the end of the valid range.
-    res = fl.search(synthetic(), soak.passes, 0.0, 0.3, None, 0.01)
+    res = fl.search(synthetic(), limits.passes, 0.0, 0.3, None, 0.01)
     lo, _ = res["bracket"]
     assert not res["found"] and 0.99 <= lo <= 1.0 and "not a valid" in res["note"]
 
 
 def test_a_failing_first_point_is_its_own_limit():
     res = fl.search(lambda v: {"completed": 0.5, "indexes": {"J1_true": {"mean": 1.0}}},
-                    soak.passes, 0.0, 0.1, None, 0.01)
+                    limits.passes, 0.0, 0.1, None, 0.01)
     assert res["found"] and res["bracket"] == [None, 0.0]
 
 
@@ -69,7 +70,7 @@ def test_an_integer_axis_stays_integer():
         assert isinstance(v, int)
         return {"completed": 1.0 if v <= 13 else 0.5, "indexes": {"J1_true": {"mean": 1.0}}}
 
-    res = fl.search(point, soak.passes, 2, 1, None, 1, integer=True)
+    res = fl.search(point, limits.passes, 2, 1, None, 1, integer=True)
     assert res["bracket"] == [13, 14]
 
 
@@ -88,7 +89,7 @@ def test_find_limit_cli_writes_json_and_md(tmp_path, monkeypatch, capsys):
                  "J1": 1.0, "J2": 1.0, "J3": 22.0, "J4": 25.0, "J2_true": 1.0,
                  "max_path_error_m": 0.01, "late_fraction": 0.0} for _ in jobs]
 
-    monkeypatch.setattr(soak, "run_jobs", fake_run_jobs)
+    monkeypatch.setattr(batch, "run_jobs", fake_run_jobs)
     out = tmp_path / "o"
     rc = main(["soak", "--scenario", "e", "--find-limit", "loss", "--seeds", "3",
                "--tol", "0.02", "--out", str(out), "--quiet"])
@@ -130,7 +131,7 @@ def test_the_first_point_is_the_scenarios_own_value():
 ])
 def test_bad_input_is_a_clear_error_and_writes_nothing(argv, words, tmp_path, capsys,
                                                         monkeypatch):
-    monkeypatch.setattr(soak, "run_jobs", lambda *a, **k: pytest.fail("ran"))
+    monkeypatch.setattr(batch, "run_jobs", lambda *a, **k: pytest.fail("ran"))
     out = tmp_path / "o"
     assert main(["soak", "--out", str(out), "--quiet", *argv]) == 2
     err = capsys.readouterr().err

@@ -8,7 +8,8 @@ import re
 import pytest
 
 from wsn_ugv.app import report
-from wsn_ugv.app.cli import aggregate, main
+from wsn_ugv.app.cli import main
+from wsn_ugv.app.table1 import aggregate
 
 # Beside the shared Table 1 runs (tests/conftest.py), on their worker: the report is made
 # once, and its table is checked against those runs rather than six more.

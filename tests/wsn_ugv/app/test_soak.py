@@ -13,15 +13,9 @@ from common.system import build_system
 from netem.delay import ShiftedExponentialDelay
 from wsn_ugv.app.cli import main
 from wsn_ugv.app.sim import VirtualRunner, make_links
-from wsn_ugv.app.soak import (
-    NO_CAP_S,
-    Axis,
-    axis_overrides,
-    limits,
-    parse_axis,
-    point_overrides,
-    wall_points,
-)
+from wsn_ugv.app.soak.grid import NO_CAP_S, Axis, axis_overrides, parse_axis, point_overrides
+from wsn_ugv.app.soak.limits import limits
+from wsn_ugv.app.soak.wall import wall_points
 
 
 def _resolved(over, scenario="e"):
@@ -215,13 +209,15 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
     """--wall: each chosen point's configuration goes to the demo as a file the processes
     read, with the seed and ports; the wall-clock J1, J2, J4 are checked against the
     virtual range there (the demo itself is replaced: this is the wiring, not the clock)."""
-    import wsn_ugv.app.demo as demo
-    from wsn_ugv.app.soak import aggregate, run_wall
+    import wsn_ugv.app.demo_run as demo_run
+    from wsn_ugv.app.demo_options import DemoOptions
+    from wsn_ugv.app.soak.limits import aggregate_sweep as aggregate
+    from wsn_ugv.app.soak.wall import run_wall
 
     calls = []
 
     def fake_run(args):
-        assert isinstance(args, demo.DemoOptions)  # called directly, no argv round-trip
+        assert isinstance(args, DemoOptions)  # called directly, no argv round-trip
         cfg = load_config(args.config)
         sc = resolve_scenario(cfg, args.scenario)
         calls.append((args.seed, args.port_base, args.rerun, sc.cfg["network"]["sc"]["phi"]))
@@ -239,7 +235,7 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
         (out / "summary.json").write_text(json.dumps(s))
         return 0
 
-    monkeypatch.setattr(demo, "run_demo", fake_run)
+    monkeypatch.setattr(demo_run, "run_demo", fake_run)
     axes = [Axis("delay_mean", (0.04, 0.2, 0.3))]
     rows = [
         {"delay_mean": v, "seed": s, "J1": 600.0 + 10 * s, "J2": 25.0 + s, "J3": 22.0,
@@ -267,7 +263,7 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
     assert wall["host_limited_runs"] == 2
     # Seed 1 is outside (J4) and not host-limited: that stays the emulator's.
     assert wall["all_inside_or_host_limited"] is False
-    from wsn_ugv.app.soak import plot, render_md
+    from wsn_ugv.app.soak.reports import plot, render_md
 
     result["wall"] = wall
     md = render_md(result)

@@ -12,8 +12,9 @@ import shutil
 
 import pytest
 
-from wsn_ugv.app import soak
+from wsn_ugv.app import batch
 from wsn_ugv.app.cli import main
+from wsn_ugv.app.soak import grid, resume
 
 GRID = ["--axis", "loss=0.1,0.3", "--axis", "timing.N=4,5", "--seeds", "2"]  # 8 runs
 
@@ -42,15 +43,15 @@ def _rows(path):
 
 @pytest.fixture
 def count_runs(monkeypatch):
-    """The runs this process executes (the jobs reach soak._one_run by name)."""
+    """The runs this process executes (the jobs reach batch.run_summary by name)."""
     calls = []
-    real = soak._one_run
+    real = batch.run_summary
 
     def counted(job):
         calls.append(job[2:])
         return real(job)
 
-    monkeypatch.setattr(soak, "_one_run", counted)
+    monkeypatch.setattr(batch, "run_summary", counted)
     return calls
 
 
@@ -61,7 +62,7 @@ def test_an_interrupted_sweep_keeps_whole_rows_and_resume_finishes_it_the_same(
     others only and ends with the bytes of the uninterrupted sweep's soak.csv and the
     same soak.json."""
     out = tmp_path / "soak"
-    real = soak._one_run
+    real = batch.run_summary
     calls = []
 
     def interrupted(job):
@@ -70,18 +71,18 @@ def test_an_interrupted_sweep_keeps_whole_rows_and_resume_finishes_it_the_same(
         calls.append(job)
         return real(job)
 
-    monkeypatch.setattr(soak, "_one_run", interrupted)
+    monkeypatch.setattr(batch, "run_summary", interrupted)
     assert _soak(out) == 130
     err = capsys.readouterr().err
     assert "3 of 8 runs are in" in err and "--resume" in err
     rows = _rows(out / "soak.csv")
-    assert rows[0] == soak.csv_header([soak.Axis("loss", ()), soak.Axis("timing.N", ())])
+    assert rows[0] == grid.csv_header([grid.Axis("loss", ()), grid.Axis("timing.N", ())])
     assert len(rows) == 4 and all(len(r) == len(rows[0]) for r in rows)
     assert (out / "soak.csv").read_bytes().endswith(b"\n")
     assert not (out / "soak.json").exists()  # the reports wait for the whole grid
 
     resumed = []
-    monkeypatch.setattr(soak, "_one_run", lambda job: (resumed.append(job), real(job))[1])
+    monkeypatch.setattr(batch, "run_summary", lambda job: (resumed.append(job), real(job))[1])
     assert _soak(out, "--resume") == 0
     assert "resuming" in capsys.readouterr().err
     assert len(resumed) == 5 and not {j[2:] for j in resumed} & {j[2:] for j in calls}
@@ -107,20 +108,20 @@ def test_resume_drops_a_torn_last_line_and_runs_it_again(tmp_path, reference, co
     lines = _partial(reference, out, [5, 2, 7])
     with open(out / "soak.csv", "a") as f:
         f.write(lines[4][:30])  # no line end
-    counted = soak._one_run
+    counted = batch.run_summary
 
     def once_then_stop(job):
         if count_runs:
             raise KeyboardInterrupt
         return counted(job)
 
-    monkeypatch.setattr(soak, "_one_run", once_then_stop)
+    monkeypatch.setattr(batch, "run_summary", once_then_stop)
     assert _soak(out, "--resume") == 130
     assert "dropped a torn last line" in capsys.readouterr().err
-    axes = [soak.parse_axis("loss=0.1,0.3"), soak.parse_axis("timing.N=4,5")]
-    rows, whole, notes = soak.read_resume(out / "soak.csv", axes, 2)
+    axes = [grid.parse_axis("loss=0.1,0.3"), grid.parse_axis("timing.N=4,5")]
+    rows, whole, notes = resume.read_resume(out / "soak.csv", axes, 2)
     assert len(rows) == 4 and notes == []
-    monkeypatch.setattr(soak, "_one_run", counted)
+    monkeypatch.setattr(batch, "run_summary", counted)
     assert _soak(out, "--resume") == 0
     assert len(count_runs) == 5  # rows 1, 3, 4 (the torn one), 6, 8
     assert (out / "soak.csv").read_bytes() == (reference / "soak.csv").read_bytes()
@@ -235,11 +236,11 @@ def test_resume_with_nothing_to_resume_runs_the_sweep(tmp_path, reference):
 def test_the_rows_read_back_are_the_rows_written(reference):
     """Every cell of soak.csv reads back to the value written, bit for bit (floats in
     their shortest exact form): a resumed sweep aggregates the same numbers."""
-    axes = [soak.parse_axis("loss=0.1,0.3"), soak.parse_axis("timing.N=4,5")]
-    rows, whole, notes = soak.read_resume(reference / "soak.csv", axes, 2)
+    axes = [grid.parse_axis("loss=0.1,0.3"), grid.parse_axis("timing.N=4,5")]
+    rows, whole, notes = resume.read_resume(reference / "soak.csv", axes, 2)
     assert notes == [] and whole == (reference / "soak.csv").stat().st_size
-    header = soak.csv_header(axes)
-    text = "".join(soak.csv_line(r, header) for r in rows.values())
+    header = grid.csv_header(axes)
+    text = "".join(resume.csv_line(r, header) for r in rows.values())
     assert text.encode() == (reference / "soak.csv").read_bytes().split(b"\n", 1)[1]
     assert all(isinstance(r["timing.N"], int) and isinstance(r["completed"], bool)
                for r in rows.values())

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from tests import locked
-from wsn_ugv.app.cli import aggregate
+from wsn_ugv.app.table1 import aggregate
 
 ROOT = Path(__file__).resolve().parents[3]
 

@@ -1,14 +1,14 @@
 """`wsn-ugv tune`'s evaluation (wsn_ugv/app/tune.py) groups the runs of one flat batch back
 to their candidates: with several candidates and several seeds, each candidate's figures are
 the mean over its own runs on seeds 1..R (common random numbers), never a neighbour's.
-soak's run_jobs is a stand-in that returns each job's own identity, in job order, as the
+batch's run_jobs is a stand-in that returns each job's own identity, in job order, as the
 real one does."""
 
 from __future__ import annotations
 
 import pytest
 
-from wsn_ugv.app import soak, tune
+from wsn_ugv.app import batch, tune
 
 
 @pytest.fixture
@@ -22,7 +22,7 @@ def echo(monkeypatch):
         return [{"x": o["x"], "seed": s, "J4": 10.0 * o["x"] + s, "J1_true": o["x"] - s,
                  "completed": s != 2 or o["x"] != 3.0} for o, s in jobs]
 
-    monkeypatch.setattr(soak, "run_jobs", fake)
+    monkeypatch.setattr(batch, "run_jobs", fake)
     return calls
 
 
