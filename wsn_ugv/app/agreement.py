@@ -33,11 +33,13 @@ import numpy as np
 from common.config import load_config, resolve_scenario
 from common.system import build_system
 from wsn_ugv.app.sim import RunResult, VirtualRunner, simulate
+from wsn_ugv.app.summary import TABLE1_FIGURES
 
 __all__ = ["INDEXES", "Agreement", "compare", "ensemble", "index_bounds", "index_report",
            "main"]
 
-INDEXES = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
+#: The indexes compared between the virtual and the wall-clock runs: Table 1's.
+INDEXES = TABLE1_FIGURES
 
 
 def _rows(path: Path) -> list[dict[str, str]]:

@@ -20,9 +20,10 @@ from typing import Any
 import numpy as np
 
 from common.config import ConfigError, load_config, resolve_scenario
-from common.stats import interval
+from common.stats import clean, interval
 from wsn_io.files import write_json_atomic
 from wsn_ugv.app.execution import add_scheduler_argument
+from wsn_ugv.app.summary import figures_for
 from wsn_ugv.app.table1 import SCENARIOS, aggregate, render_table, run_grid
 
 FIGURES = {
@@ -301,6 +302,37 @@ def energy_rows(results: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]
     return rows
 
 
+def figure_rows(results: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:
+    """Per figure of the report (:func:`wsn_ugv.app.summary.figures_for` ``("report")``), per
+    scenario: the mean and 95 % interval over its runs (a flag: the share of runs that have
+    it)."""
+    out: dict[str, dict[str, Any]] = {}
+    for f in figures_for("report"):
+        out[f.name] = {
+            name: interval([None if r.get(f.name) is None else float(r[f.name]) for r in rs])
+            for name, rs in results.items()
+        }
+    return out
+
+
+def _figures_md(rows: dict[str, dict[str, Any]]) -> str:
+    names = list(next(iter(rows.values()))) if rows else []
+    lines = ["| figure | unit | " + " | ".join(names) + " |", "|" + "---|" * (len(names) + 2)]
+    for f in figures_for("report"):
+        cells = []
+        for name in names:
+            iv = rows[f.name][name]
+            nd = f.digits if f.kind == "float" else 2
+            cells.append("n/a" if iv["mean"] is None else
+                         f"{iv['mean']:.{nd}f} [{iv['lo']:.{nd}f}, {iv['hi']:.{nd}f}]")
+        unit = f.unit or ("share of runs" if f.kind == "bool" else "")
+        lines.append(f"| {f.name} | {unit} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("Every figure of a run's summary (wsn_ugv/app/summary.py): the mean over the "
+                 "seeds with its 95 % t-interval.")
+    return "\n".join(lines)
+
+
 def _energy_md(rows: list[dict[str, Any]], battery: str) -> str:
     head = ("| scenario | J4 (%) | bytes sent sc / ca | frames sc | robot radio mJ always-on / "
             "duty-cycled | battery h (radio only) | motors mJ | radio share |\n"
@@ -437,6 +469,7 @@ def run(args: argparse.Namespace) -> int:
         figs[p.name] = p
     rel = relations(table)
     erows = energy_rows(results)
+    frows = figure_rows(results)
     p = out / "j4.png"
     _j4_figure(table, erows, p)
     figs[p.name] = p
@@ -448,13 +481,15 @@ def run(args: argparse.Namespace) -> int:
         ) + "\n\nRepresentative seeds (median J1_true): "
             + ", ".join(f"{k} {v}" for k, v in reps.items()) + "."),
         ("Energy", _energy_md(erows, cfg["energy"]["battery"]) if erows else "no energy data"),
+        ("Run figures", _figures_md(frows)),
     ]
     md = "# wsn-ugv report\n\n" + "\n\n".join(f"## {t}\n\n{b}" for t, b in sections) + "\n"
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(_html(sections, figs))
     write_json_atomic(out / "report.json", {
         "table1": table, "relations": [{"holds": ok, "text": t} for ok, t in rel],
-        "energy": erows, "representative_seeds": reps, "figures": sorted(figs),
+        "energy": erows, "run_figures": clean(frows), "representative_seeds": reps,
+        "figures": sorted(figs),
         "elapsed_s": time.monotonic() - t0,
     })
     print(f"report: {out / 'report.html'} and report.md ({time.monotonic() - t0:.1f} s)")

@@ -31,6 +31,7 @@ from typing import Any
 from common.config import ConfigError, load_config, resolve_scenario, with_overrides
 from wsn_ugv.app import batch
 from wsn_ugv.app.execution import ExecutionError, add_scheduler_argument
+from wsn_ugv.app.summary import by_name, figures_for
 
 DEFAULT_OBJECTIVES = "J4,J1_true"
 DEFAULT_STORAGE = "sqlite:///runs/tune.db"
@@ -143,10 +144,28 @@ def parse_objectives(text: str) -> list[Objective]:
         key = part[4:] if mx else part
         if not key:
             raise ConfigError(f"--objectives {text!r}: an empty name")
+        _check_figure(key, "--objectives")
         objs.append(Objective(key, mx))
     if len(objs) != 2 or objs[0].key == objs[1].key:
         raise ConfigError(f"--objectives {text!r}: expected two different summary figures")
     return objs
+
+
+def objective_figures() -> tuple[str, ...]:
+    """The figures an objective or a bound may name: every number of a run's summary
+    (:mod:`wsn_ugv.app.summary`)."""
+    return tuple(f.name for f in figures_for("summary") if f.kind != "bool")
+
+
+def _check_figure(key: str, flag: str) -> None:
+    if key not in objective_figures():
+        raise ConfigError(f"{flag}: {key!r} is not a number of a run's summary; use one of "
+                          f"{', '.join(objective_figures())}")
+
+
+def _label(o: Objective) -> str:
+    unit = by_name(o.key).unit
+    return o.key + (f" ({unit})" if unit else "") + (" (max)" if o.maximize else "")
 
 
 def parse_bounds(text: str) -> list[tuple[str, str, float]]:
@@ -156,6 +175,7 @@ def parse_bounds(text: str) -> list[tuple[str, str, float]]:
         m = _BOUND.match(part)
         if m is None or m.group(1):
             raise ConfigError(f"--best {text!r}: expected KEY<=V, KEY>=V, KEY<V or KEY>V")
+        _check_figure(m.group(2), "--best")
         out.append((m.group(2), m.group(3), float(m.group(4))))
     return out
 
@@ -551,8 +571,8 @@ def plot(path: Path, points: list[dict[str, Any]], front: list[dict[str, Any]],
         if x is not None and y is not None:
             ax.scatter([x], [y], marker=mk, s=80, color="tab:red", zorder=5)
             ax.annotate(f"paper {name}", (x, y), textcoords="offset points", xytext=(6, 6))
-    ax.set_xlabel(objs[0].key + (" (max)" if objs[0].maximize else ""))
-    ax.set_ylabel(objs[1].key + (" (max)" if objs[1].maximize else ""))
+    ax.set_xlabel(_label(objs[0]))
+    ax.set_ylabel(_label(objs[1]))
     ax.set_title(title, fontsize=9)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)

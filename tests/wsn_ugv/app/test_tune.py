@@ -290,8 +290,8 @@ def test_tune_end_to_end_and_best_is_a_config_that_runs(tmp_path, db, capsys):
 
 def test_every_candidate_runs_the_same_seeds(db, monkeypatch):
     """Common random numbers: the study's own evaluation gives every candidate seeds 1..R,
-    through soak's run_jobs, as one list of (overrides, seed) jobs per batch."""
-    from wsn_ugv.app import soak
+    through batch.run_jobs, as one list of (overrides, seed) jobs per batch."""
+    from wsn_ugv.app import batch
 
     batches = []
 
@@ -301,7 +301,7 @@ def test_every_candidate_runs_the_same_seeds(db, monkeypatch):
         return [{"J4": o["trigger.delta_s"] * 100, "J1_true": 1.0 / o["trigger.delta_s"],
                  "J3": 22.0, "completed": True} for o, _ in jobs]
 
-    monkeypatch.setattr(soak, "run_jobs", fake)
+    monkeypatch.setattr(batch, "run_jobs", fake)
     space = [tune.Param("trigger.delta_s", 0.01, 1.0, log=True)]
     objs = [tune.Objective("J4"), tune.Objective("J1_true")]
     tune.run_study(None, "e", space, objs, 6, [1, 2, 3], db, "crn",

@@ -15,6 +15,7 @@ from typing import Any
 from common.config import ConfigError, load_config, resolve_scenario, with_overrides
 from wsn_ugv.app import batch
 from wsn_ugv.app.batch import parse_value
+from wsn_ugv.app.summary import figures_for
 
 __all__ = [
     "BOOL_FIELDS", "DEFAULT_AXIS", "FLOAT_FIELDS", "NO_CAP_S", "ROW_FIELDS", "SHORTCUTS",
@@ -27,16 +28,12 @@ SHORTCUTS = ("delay_mean", "loss")
 # cap of 1000 s truncates nothing (P[tau > 1000 s] = exp(-1000 / phi) = 0 for any phi here).
 NO_CAP_S = 1000.0
 DEFAULT_AXIS = "delay_mean=0.04,0.12,0.2,0.28,0.36,0.44,0.52,0.6"  # 0.04 to 0.6 s, 8 steps
-INDEXES = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
-
-#: The columns of soak.csv after the axes, in order (:func:`run_row`).
-ROW_FIELDS = (
-    "seed", *INDEXES, "completed", "max_path_error_m", "safe_stops", "dry_slots",
-    "sc_dropped", "sc_duplicated", "sc_reordered", "ca_dropped", "ca_duplicated",
-    "ca_reordered", "late_fraction",
-)
-FLOAT_FIELDS = frozenset((*INDEXES, "max_path_error_m", "late_fraction"))
-BOOL_FIELDS = frozenset(("completed",))
+#: The columns of soak.csv after the axes, in order (:func:`run_row`): the seed, then every
+#: figure of the summary that soak shows.
+ROW_FIELDS = ("seed", *(f.name for f in figures_for("soak")))
+#: How :func:`wsn_ugv.app.soak.resume.read_resume` reads a column back (else an integer).
+FLOAT_FIELDS = frozenset(f.name for f in figures_for("soak") if f.kind == "float")
+BOOL_FIELDS = frozenset(f.name for f in figures_for("soak") if f.kind == "bool")
 
 
 @dataclass(frozen=True)
@@ -140,21 +137,14 @@ def grid_points(axes: list[Axis]) -> list[tuple[Any, ...]]:
 
 
 def run_row(axes: list[Axis], values: tuple[Any, ...], summary: dict[str, Any]) -> dict[str, Any]:
-    """The soak.csv row of one run; fields a branch may not have yet read as 0."""
+    """The soak.csv row of one run: the axes, the seed and every soak figure, from the run's
+    summary (a figure the summary does not carry, as the per-direction packet counts, from
+    its counters there)."""
     row: dict[str, Any] = {a.key: v for a, v in zip(axes, values, strict=True)}
     row["seed"] = summary["seed"]
-    for k in INDEXES:
-        row[k] = summary.get(k)
-    row["completed"] = bool(summary.get("completed"))
-    row["max_path_error_m"] = summary.get("max_path_error_m")
-    row["safe_stops"] = summary.get("safe_stops", 0)
-    row["dry_slots"] = summary.get("dry_slots", 0)
-    packets = summary.get("packets", {})
-    for d in ("sc", "ca"):
-        p = packets.get(d, {})
-        for k in ("dropped", "duplicated", "reordered"):
-            row[f"{d}_{k}"] = p.get(k, 0)
-    row["late_fraction"] = summary.get("late_fraction")
+    for f in figures_for("soak"):
+        v = summary.get(f.name) if "summary" in f.outputs else f.compute(summary)
+        row[f.name] = bool(v) if f.kind == "bool" else v
     return row
 
 

@@ -11,11 +11,12 @@ from typing import Any
 
 from common.stats import clean, interval
 from wsn_ugv.app.soak.grid import Axis, grid_points
+from wsn_ugv.app.summary import TABLE1_FIGURES, figures_for, units
 
 __all__ = ["COMPLETION_LIMIT", "J1_LIMIT", "aggregate_sweep", "limit_along", "limits", "passes"]
 
-INDEXES = ("J1", "J2", "J3", "J4", "J1_true", "J2_true")
-EXTRA = ("max_path_error_m", "late_fraction", "dry_slots", "safe_stops")
+#: The figures soak.json has a mean and interval of, per point: every number soak shows.
+INDEXES = tuple(f.name for f in figures_for("soak") if f.kind != "bool")
 COMPLETION_LIMIT = 0.95  # a point passes with at least this completion fraction ...
 J1_LIMIT = 2.0  # ... and a J1_true mean at most this times the first point's
 
@@ -33,14 +34,14 @@ def aggregate_sweep(
             "runs": len(rs),
             "completed": sum(r["completed"] for r in rs) / len(rs) if rs else None,
         }
-        pt["indexes"] = {k: interval([r[k] for r in rs]) for k in INDEXES + EXTRA}
-        pt["range"] = {k: _range([r[k] for r in rs]) for k in INDEXES}
+        pt["indexes"] = {k: interval([r.get(k) for r in rs]) for k in INDEXES}
+        pt["range"] = {k: _range([r[k] for r in rs]) for k in TABLE1_FIGURES}
         points.append(pt)
     out = {
         "scenario": scenario,
         "seeds": [1, seeds],
         "axes": [{"key": a.key, "values": list(a.values)} for a in axes],
-        "units": {"J1": "mm", "J2": "mm", "J3": "s", "J4": "%", "max_path_error_m": "m"},
+        "units": units("soak"),
         "criteria": {
             "completion_at_least": COMPLETION_LIMIT,
             "J1_true_mean_at_most_times_first_point": J1_LIMIT,
