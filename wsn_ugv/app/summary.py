@@ -230,6 +230,8 @@ FIGURES: tuple[Figure, ...] = (
          _late_fraction, source="counts"),
     _fig("safe_stop_s", "s", "time under the watchdog (every boot)",
          lambda c: c.get("safe_stop_s", 0.0), source="counts", outputs={"summary", "report"}),
+    _fig("path_error_p95", "m", "95th percentile of the true robot's distance from the path",
+         lambda f: float(np.percentile(f.path_error_m, 95)) if len(f.path_error_m) else None),
 )
 
 _BY_NAME = {f.name: f for f in FIGURES}

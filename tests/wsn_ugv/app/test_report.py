@@ -59,6 +59,22 @@ def test_the_energy_section_counts_bytes_frames_and_battery(rep):
         assert 0 < r["radio_share_always_on"] < 1
 
 
+def test_every_figure_of_the_summary_is_in_the_report_per_scenario(rep, table1_runs):
+    """The report's "Run figures": every report figure of wsn_ugv/app/summary.py, per
+    scenario, the mean over the seeds (path_error_p95, added in that one file, among them)."""
+    from wsn_ugv.app.summary import figures_for
+
+    j = json.loads((rep / "report.json").read_text())
+    figs = j["run_figures"]
+    assert set(figs) == {f.name for f in figures_for("report")}
+    for name in ("b", "d", "e"):
+        p95 = [r["path_error_p95"] for r in table1_runs[name][:2]]
+        assert figs["path_error_p95"][name]["mean"] == pytest.approx(sum(p95) / 2, rel=1e-12)
+        assert 0 < figs["path_error_p95"][name]["mean"] < figs["max_path_error_m"][name]["mean"]
+    md = (rep / "report.md").read_text()
+    assert "## Run figures" in md and "| path_error_p95 | m |" in md
+
+
 def test_the_representative_seed_is_the_median_run():
     rs = [{"seed": s, "J1_true": v} for s, v in [(1, 900.0), (2, 700.0), (3, 5000.0),
                                                   (4, 800.0), (5, 850.0)]]
