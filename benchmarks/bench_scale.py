@@ -38,8 +38,9 @@ sys.path.insert(0, str(ROOT))
 
 from tests.dask_cluster import Cluster  # noqa: E402
 from wsn_io.files import write_json_atomic  # noqa: E402
-from wsn_ugv.app import soak  # noqa: E402
+from wsn_ugv.app.batch import run_summary  # noqa: E402
 from wsn_ugv.app.execution import Backend, in_order  # noqa: E402
+from wsn_ugv.app.soak import grid  # noqa: E402
 
 GRID_RUNS = 2000
 AXES = ["loss=0,0.2", "delay_mean=0.04,0.2"]
@@ -47,7 +48,7 @@ AXES = ["loss=0,0.2", "delay_mean=0.04,0.2"]
 
 def batch(seeds: int, first_seed: int = 1) -> list[tuple]:
     """The jobs of the grid, seeds first_seed.. first_seed + seeds - 1."""
-    runs = soak.plan(None, "e", [soak.parse_axis(a) for a in AXES], first_seed + seeds - 1)
+    runs = grid.plan(None, "e", [grid.parse_axis(a) for a in AXES], first_seed + seeds - 1)
     return [r.job for r in runs if r.seed >= first_seed]
 
 
@@ -106,7 +107,7 @@ def timed(backend: Backend, jobs: list, cpu) -> tuple[float, float, list]:
     results in job order."""
     c0 = cpu()
     t = time.perf_counter()
-    results = in_order(backend.map_unordered(soak._one_run, jobs), len(jobs))
+    results = in_order(backend.map_unordered(run_summary, jobs), len(jobs))
     return time.perf_counter() - t, cpu() - c0, results
 
 
@@ -148,7 +149,7 @@ def main() -> int:
         out["startup"]["dask_connect_and_check_s"] = time.perf_counter() - t
         try:
             for b in backends.values():
-                in_order(b.map_unordered(soak._one_run, warm), len(warm))
+                in_order(b.map_unordered(run_summary, warm), len(warm))
             cpu = {
                 "local_1": time.process_time,
                 "local_2": lambda: proc_cpu_s(list(backends["local_2"]._pool._processes)),

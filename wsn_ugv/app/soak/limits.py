@@ -13,10 +13,11 @@ from common.stats import clean, interval
 from wsn_ugv.app.soak.grid import Axis, grid_points
 from wsn_ugv.app.summary import TABLE1_FIGURES, figures_for, units
 
-__all__ = ["COMPLETION_LIMIT", "J1_LIMIT", "aggregate_sweep", "limit_along", "limits", "passes"]
+__all__ = ["COMPLETION_LIMIT", "J1_LIMIT", "POINT_FIGURES", "aggregate_sweep", "limit_along",
+           "limits", "passes"]
 
 #: The figures soak.json has a mean and interval of, per point: every number soak shows.
-INDEXES = tuple(f.name for f in figures_for("soak") if f.kind != "bool")
+POINT_FIGURES = tuple(f.name for f in figures_for("soak") if f.kind != "bool")
 COMPLETION_LIMIT = 0.95  # a point passes with at least this completion fraction ...
 J1_LIMIT = 2.0  # ... and a J1_true mean at most this times the first point's
 
@@ -34,7 +35,7 @@ def aggregate_sweep(
             "runs": len(rs),
             "completed": sum(r["completed"] for r in rs) / len(rs) if rs else None,
         }
-        pt["indexes"] = {k: interval([r.get(k) for r in rs]) for k in INDEXES}
+        pt["indexes"] = {k: interval([r.get(k) for r in rs]) for k in POINT_FIGURES}
         pt["range"] = {k: _range([r[k] for r in rs]) for k in TABLE1_FIGURES}
         points.append(pt)
     out = {

@@ -20,7 +20,7 @@ from wsn_ugv.app import batch
 from wsn_ugv.app.batch import parse_value
 from wsn_ugv.app.execution import ExecutionError
 from wsn_ugv.app.soak.grid import axis_overrides
-from wsn_ugv.app.soak.limits import COMPLETION_LIMIT, INDEXES, J1_LIMIT, passes
+from wsn_ugv.app.soak.limits import COMPLETION_LIMIT, J1_LIMIT, POINT_FIGURES, passes
 from wsn_ugv.app.summary import by_name
 
 __all__ = ["run_find_limit", "run_find_limit_command"]
@@ -55,7 +55,7 @@ def run_find_limit(
     upper = upper if upper is not None else d_upper
     tol = tol if tol is not None else step / 8
     # The figures of a run's summary that soak shows (the packet counts live in "packets").
-    keys = tuple(k for k in INDEXES if "summary" in by_name(k).outputs)
+    keys = tuple(k for k in POINT_FIGURES if "summary" in by_name(k).outputs)
     done = [0]
     backend = Backend(scheduler, workers).__enter__()
 
