@@ -335,7 +335,9 @@ def test_synthetic_run_round_trip(tmp_path, emit_path):
     assert viz.read_blueprint(f_sensor) == []
     views = viz.read_blueprint(f_base)
     classes = sorted(v["class"] for v in views)
-    assert classes == ["2D", "TextLog"] + ["TimeSeries"] * 6
+    # The text document shows the demo's summary figures (RerunSink.log_summary).
+    assert classes == ["2D", "TextDocument", "TextLog"] + ["TimeSeries"] * 6
+    assert {v["origin"] for v in views if v["class"] == "TextDocument"} == {viz.SUMMARY_PATH}
     origins = {v["origin"] for v in views if v["class"] == "TimeSeries"}
     assert {"speed/right", "speed/left", "disturbance", "voltage"} <= origins
 

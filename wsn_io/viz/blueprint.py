@@ -31,6 +31,8 @@ from typing import Any
 #   events/safe_stop (S, only when the watchdog acts): TextLog "stop (open_loop|dry) at slot
 #                         <s>" WARN, "resume (fresh_packet) ..." INFO
 #   network/rtt_ms (any), network/gap_m (B, m = k - k_ls of (16)), timing/lateness_ms (S)
+#   summary (the demo, once the run is over): TextDocument, static: the run's summary
+#                         figures (RerunSink.log_summary; not in ENTITY_PATHS: no core logs it)
 ENTITY_PATHS = (
     "world/reference",
     "world/true",
@@ -100,6 +102,8 @@ def default_blueprint() -> Any:
         },
     )
     packets = rrb.TextLogView(name="packets", origin="events/packet")
+    # The demo's summary figures (RerunSink.log_summary), once the run is over.
+    summary = rrb.TextDocumentView(name="run summary", origin="summary")
     series = [
         rrb.TimeSeriesView(name="right wheel speed (rad/s)", origin="speed/right"),
         rrb.TimeSeriesView(name="left wheel speed (rad/s)", origin="speed/left"),
@@ -124,7 +128,7 @@ def default_blueprint() -> Any:
     ]
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(world, packets, row_shares=[4, 1]),
+            rrb.Vertical(world, packets, summary, row_shares=[4, 1, 1]),
             rrb.Vertical(*series),
             column_shares=[1, 1],
         ),

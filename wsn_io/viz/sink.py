@@ -60,6 +60,8 @@ class RefusedRecord(NamedTuple):
     counts: tuple[tuple[str, int], ...]
 
 
+#: Where :meth:`RerunSink.log_summary` puts a run's summary figures (the demo's recording).
+SUMMARY_PATH = "summary"
 #: What the live view shows of the cores' events, each kind as one group of rows.
 LOGGED = frozenset({SlotPlayed, SampleTaken, StationStep, SafeStop, RoundTrip})
 #: The events shown as packet events (``events/packet/<direction>``).
@@ -262,6 +264,33 @@ class RerunSink:
         kind = type(ev)
         if kind in LOGGED or (kind in PACKET_KINDS and (kind is not PacketFate or ev.dropped)):
             self._put(ev)
+
+    def log_summary(self, rows: Sequence[tuple[str, str]], title: str = "run summary") -> None:
+        """A run's summary figures, once the run is over: one static markdown table at
+        :data:`SUMMARY_PATH`.
+
+        Parameters
+        ----------
+        rows
+            ``(figure, value as text)`` pairs in order; the app names and formats them
+            (the kit knows no figure).
+        title
+            The table's heading.
+        """
+        if self._off or self._rec is None:
+            return
+        import rerun as rr
+
+        table = "| figure | value |\n|---|---|\n" + "".join(f"| {n} | {v} |\n" for n, v in rows)
+        try:
+            # From the caller's thread: a RecordingStream takes logs from any thread, and the
+            # run (and with it the queue's traffic) is over.
+            self._rec.log(SUMMARY_PATH, rr.TextDocument(f"# {title}\n\n{table}",
+                                                        media_type=rr.MediaType.MARKDOWN),
+                          static=True)
+        except Exception as e:  # the view is never the run's failure
+            self.stats["errors"] += 1
+            self.stats["last_error"] = f"log_summary: {type(e).__name__}: {e}"
 
     def log_refused(self, t_ns: int, counts: dict[str, int]) -> None:
         """The datagrams refused so far by reason (malformed, MAC, replay, implausible, old

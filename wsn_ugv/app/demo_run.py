@@ -26,6 +26,7 @@ from wsn_ugv.app.demo_summary import (
     demo_timeline,
     print_summary,
     safe_stop_counts,
+    summary_rows,
 )
 from wsn_ugv.app.demo_supervisor import (
     READY_TIMEOUT_S,
@@ -36,6 +37,7 @@ from wsn_ugv.app.demo_supervisor import (
     on_sigterm,
     process_argvs,
     rerun_plan,
+    summary_sink,
     transport_plan,
 )
 from wsn_ugv.app.faults import Fault, FaultSpecError, fault_effects, parse_faults
@@ -89,7 +91,7 @@ def run_demo(opts: DemoOptions) -> int:
     write_secret(token_file, overwrite=True)
     recording_id = opts.rerun_recording_id or new_recording_id()
     try:
-        rr_flags, rr_host, rr_files, rr_hint = rerun_plan(
+        rr_flags, rr_host, rr_files, rr_hint, rr_own = rerun_plan(
             opts.rerun, opts.rerun_bind, out, recording_id
         )
     except (RerunArgError, OSError) as e:
@@ -178,8 +180,8 @@ def run_demo(opts: DemoOptions) -> int:
                 code = ch.stop()
                 if current.get(ch.name) is ch:
                     codes[ch.name] = code
-            if rr_host is not None:
-                rr_host.close()
+            if rr_host is not None and sys.exc_info()[1] is not None:
+                rr_host.close()  # an error on its way out: no summary will follow
             if old_term is not None:
                 on_sigterm(old_term)
     for name, code in codes.items():
@@ -210,6 +212,19 @@ def run_demo(opts: DemoOptions) -> int:
         "files": [str(f) for f in rr_files],
         "hint": rr_hint,
     }
+    # The summary figures in the live view too, then the view closed (a hosted server
+    # stays up until now so that its viewers get them).
+    try:
+        sink = summary_sink(rr_host, rr_own, recording_id)
+        if sink is not None:
+            sink.log_summary(summary_rows(summary), f"run summary: scenario {sc.name}")
+            if sink is not rr_host:
+                sink.close()
+    except Exception as e:  # the view is never the run's failure
+        summary["rerun"]["summary_error"] = f"{type(e).__name__}: {e}"
+    finally:
+        if rr_host is not None:
+            rr_host.close()
     write_json_atomic(out / "summary.json", summary)
     if opts.json:
         write_json_atomic(opts.json, summary)

@@ -25,7 +25,14 @@ from wsn_io.files import write_json_atomic
 from wsn_io.hostprobe import host_limited
 from wsn_ugv.app.attack import Attack
 from wsn_ugv.app.faults import Timeline
-from wsn_ugv.app.summary import RunData, figure_values, printed_line, summarize_run, units
+from wsn_ugv.app.summary import (
+    RunData,
+    figure_values,
+    figures_for,
+    printed_line,
+    summarize_run,
+    units,
+)
 
 if TYPE_CHECKING:
     from wsn_ugv.app.demo_supervisor import Malformed
@@ -226,6 +233,12 @@ def build_summary(
     summary["failures"] = failures
     summary["ok"] = not failures
     return summary
+
+
+def summary_rows(s: dict[str, Any]) -> list[tuple[str, str]]:
+    """Every figure of a summary as (name, value with its unit), in order: what the demo
+    shows in the live view (:meth:`wsn_io.viz.RerunSink.log_summary`)."""
+    return [(f.name, f.format(s.get(f.name))) for f in figures_for("summary")]
 
 
 def demo_energy(system: Any, sensor: dict, base: dict) -> dict[str, Any] | None:

@@ -30,6 +30,7 @@ from wsn_io.lifecycle import die_with_parent
 from wsn_io.viz import (
     RerunArgError,
     RerunSink,
+    RerunSpec,
     open_hint,
     parse_rerun,
     spawn_viewer,
@@ -49,13 +50,15 @@ ROLES = ("netem", "base", "sensor")
 
 def rerun_plan(
     values: list[str] | None, bind: str, out: Path, recording_id: str
-) -> tuple[dict[str, list[str]], RerunSink | None, list[Path], str]:
-    """The --rerun flags of each child for the demo's --rerun, and what the demo itself hosts.
+) -> tuple[dict[str, list[str]], RerunSink | None, list[Path], str, RerunSpec | None]:
+    """The --rerun flags of each child for the demo's --rerun, what the demo itself hosts,
+    the files, the hint, and where the demo's own summary goes (:func:`summary_sink`).
 
-    save (the default): every process saves OUT/<role>.rrd; connect URL: every process
-    streams to URL; spawn: the demo starts a viewer on 127.0.0.1 and every process streams
-    to it; serve: the demo hosts a gRPC server on 127.0.0.1 (and sends the blueprint) and
-    every process streams to it; off: nothing.
+    save (the default): every process saves OUT/<role>.rrd (the demo its summary in
+    OUT/demo.rrd); connect URL: every process streams to URL; spawn: the demo starts a
+    viewer on 127.0.0.1 and every process streams to it; serve: the demo hosts a gRPC
+    server on 127.0.0.1 (and sends the blueprint) and every process streams to it (the
+    summary goes to the hosted server); off: nothing.
     """
     values = list(values or ["save"])
     rid = ["--rerun-recording-id", recording_id]
@@ -67,10 +70,12 @@ def rerun_plan(
         folder = Path(values[1]) if len(values) == 2 else out
         files = [folder / f"{r}.rrd" for r in ROLES]
         flags = {r: ["--rerun", "save", str(folder / f"{r}.rrd")] + rid for r in ROLES}
-        return flags, None, files, f"open the recording with: {open_hint(files)}"
+        own = folder / "demo.rrd"
+        return (flags, None, [*files, own], f"open the recording with: "
+                f"{open_hint([*files, own])}", parse_rerun(["save", str(own)], bind))
     spec = parse_rerun(values, bind)
     if spec.mode == "off":
-        return {r: ["--rerun", "off"] for r in ROLES}, None, [], "live view off"
+        return {r: ["--rerun", "off"] for r in ROLES}, None, [], "live view off", None
     if spec.mode == "connect":
         url = spec.url
     elif spec.mode == "spawn":
@@ -81,7 +86,21 @@ def rerun_plan(
         host = RerunSink(spec, "demo", recording_id)
         url = host.url
     flags = {r: ["--rerun", "connect", url] + rid for r in ROLES}
-    return flags, host, [], f"live view: rerun {url}"
+    own = None if host is not None else parse_rerun(["connect", url], bind)
+    return flags, host, [], f"live view: rerun {url}", own
+
+
+def summary_sink(
+    host: RerunSink | None, spec: RerunSpec | None, recording_id: str
+) -> RerunSink | None:
+    """Where the demo logs the run's summary (:meth:`RerunSink.log_summary`): the server it
+    hosts, else a sink of its own to ``spec`` (:func:`rerun_plan`), in the children's
+    recording; None with the view off. The caller closes a sink it did not host."""
+    if host is not None:
+        return host
+    if spec is None:
+        return None
+    return RerunSink(spec, "demo", recording_id, send_blueprint=False)
 
 
 def transport_plan(transport: str, N: int) -> tuple[dict[str, str], dict[str, list[str]]]:

@@ -194,8 +194,14 @@ def test_demo_live_view_holds_every_series(udp_demo):
     s, run = udp_demo.summary, udp_demo.run
     sensor = json.loads((run / "sensor_summary.json").read_text())
     files = [Path(f) for f in s["rerun"]["files"]]
-    assert {f.name for f in files} == {"sensor.rrd", "base.rrd", "netem.rrd"}
+    assert {f.name for f in files} == {"sensor.rrd", "base.rrd", "netem.rrd", "demo.rrd"}
     rrd = read_rrd(files)
+    # The demo's own recording: the summary's figures as one table (wsn_ugv/app/summary.py).
+    from wsn_ugv.app.demo_summary import summary_rows
+
+    table = rrd["summary"]["static"]["TextDocument:text"]
+    assert all(f"| {n} | {v} |" in table for n, v in summary_rows(s))
+    assert "| path_error_p95 |" in table and "summary_error" not in s["rerun"]
     base = json.loads((run / "base_summary.json").read_text())
     n_slots, n_samples = sensor["slots"], len(
         (run / "sensor_samples.csv").read_text().splitlines()) - 1

@@ -164,3 +164,33 @@ def test_table1_shows_its_own_figures_only():
     t = aggregate({"e": rs}, 2)
     assert set(t["scenarios"]["e"]) == {*summary.TABLE1_FIGURES, "completed",
                                         "disturbance_rms_error_ratio"}
+
+
+def test_the_live_view_gets_every_figure_of_the_summary(run_e, tmp_path):
+    """The Rerun view: the demo logs the summary's figures (names, values, units from
+    wsn_ugv/app/summary.py) as one table in its own recording, demo.rrd beside the
+    processes' (here a virtual run's summary, written and read back with rerun)."""
+    from wsn_io import viz
+    from wsn_ugv.app.demo_summary import summary_rows
+    from wsn_ugv.app.demo_supervisor import rerun_plan, summary_sink
+
+    _, res = run_e
+    s = res.summary()
+    rows = summary_rows(s)
+    assert [n for n, _ in rows] == [f.name for f in summary.figures_for("summary")]
+    assert ("path_error_p95", f"{s['path_error_p95']:.3f} m") in rows
+    _, host, files, _, own = rerun_plan(["save"], "127.0.0.1", tmp_path, "rid")
+    assert host is None and files[-1] == tmp_path / "demo.rrd"
+    sink = summary_sink(host, own, "rid")
+    sink.log_summary(rows, "run summary: scenario e")
+    sink.close()
+    assert sink.stats["errors"] == 0, sink.stats
+    doc = viz.read_rrd(tmp_path / "demo.rrd")[viz.SUMMARY_PATH]
+    text = doc["static"]["TextDocument:text"]
+    assert doc["static_rows"] >= 1 and text.startswith("# run summary: scenario e")
+    for name, value in rows:
+        assert f"| {name} | {value} |" in text
+    # With the view off there is nowhere to log; with a URL the demo connects there.
+    assert rerun_plan(["off"], "127.0.0.1", tmp_path, "rid")[4] is None
+    url = "rerun+http://127.0.0.1:9/proxy"
+    assert rerun_plan(["connect", url], "127.0.0.1", tmp_path, "rid")[4].mode == "connect"
