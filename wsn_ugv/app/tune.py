@@ -4,7 +4,7 @@ Any dotted configuration keys are the search space (``--param KEY=LO:HI[:log|:in
 ``KEY=A,B,...``, or a ``[tune.space]`` table in ``--space FILE``); two summary figures are
 the objectives (``--objectives J4,J1_true`` by default, each minimized; ``max:KEY``
 maximizes). Every candidate runs the same seeds 1..R (common random numbers), in virtual
-time, through soak's process pool (:func:`wsn_ugv.app.soak.run_jobs`), a batch of
+time, through the virtual-run batches (:func:`wsn_ugv.app.batch.run_jobs`), a batch of
 candidates at a time. The study lives in an optuna RDB storage (``--storage``, SQLite by
 default): a run stopped with Ctrl-C resumes where it stopped, and a second process given
 the same storage and study joins it. DIR receives ``pareto.csv``, ``trials.csv``,
@@ -29,8 +29,9 @@ from pathlib import Path
 from typing import Any
 
 from common.config import ConfigError, load_config, resolve_scenario, with_overrides
-from wsn_ugv.app import soak
+from wsn_ugv.app import batch
 from wsn_ugv.app.execution import ExecutionError, add_scheduler_argument
+from wsn_ugv.app.summary import by_name, figures_for
 
 DEFAULT_OBJECTIVES = "J4,J1_true"
 DEFAULT_STORAGE = "sqlite:///runs/tune.db"
@@ -87,9 +88,9 @@ def parse_param(text: str) -> Param:
         flags = set(parts[2:])
         if len(parts) < 2 or not flags <= {"log", "int"}:
             raise ConfigError(f"--param {key}: expected LO:HI[:log][:int] (got {spec!r})")
-        lo, hi = soak.parse_value(parts[0]), soak.parse_value(parts[1])
+        lo, hi = batch.parse_value(parts[0]), batch.parse_value(parts[1])
         return _range_param(key, lo, hi, "log" in flags, "int" in flags)
-    choices = tuple(soak.parse_value(v) for v in spec.split(","))
+    choices = tuple(batch.parse_value(v) for v in spec.split(","))
     return Param(key, choices=choices)
 
 
@@ -143,10 +144,28 @@ def parse_objectives(text: str) -> list[Objective]:
         key = part[4:] if mx else part
         if not key:
             raise ConfigError(f"--objectives {text!r}: an empty name")
+        _check_figure(key, "--objectives")
         objs.append(Objective(key, mx))
     if len(objs) != 2 or objs[0].key == objs[1].key:
         raise ConfigError(f"--objectives {text!r}: expected two different summary figures")
     return objs
+
+
+def objective_figures() -> tuple[str, ...]:
+    """The figures an objective or a bound may name: every number of a run's summary
+    (:mod:`wsn_ugv.app.summary`)."""
+    return tuple(f.name for f in figures_for("summary") if f.kind != "bool")
+
+
+def _check_figure(key: str, flag: str) -> None:
+    if key not in objective_figures():
+        raise ConfigError(f"{flag}: {key!r} is not a number of a run's summary; use one of "
+                          f"{', '.join(objective_figures())}")
+
+
+def _label(o: Objective) -> str:
+    unit = by_name(o.key).unit
+    return o.key + (f" ({unit})" if unit else "") + (" (max)" if o.maximize else "")
 
 
 def parse_bounds(text: str) -> list[tuple[str, str, float]]:
@@ -156,6 +175,7 @@ def parse_bounds(text: str) -> list[tuple[str, str, float]]:
         m = _BOUND.match(part)
         if m is None or m.group(1):
             raise ConfigError(f"--best {text!r}: expected KEY<=V, KEY>=V, KEY<V or KEY>V")
+        _check_figure(m.group(2), "--best")
         out.append((m.group(2), m.group(3), float(m.group(4))))
     return out
 
@@ -196,9 +216,9 @@ def evaluate(
     backend: Any = None,  # noqa: ANN401 - an open wsn_ugv.app.execution.Backend
 ) -> list[list[dict[str, Any]]]:
     """The run summaries of every candidate (its dotted overrides) on the same ``seeds``:
-    one list of (overrides, seed) jobs through :func:`wsn_ugv.app.soak.run_jobs`."""
+    one list of (overrides, seed) jobs through :func:`wsn_ugv.app.batch.run_jobs`."""
     jobs = [(dict(c), s) for c in candidates for s in seeds]
-    flat = soak.run_jobs(config, scenario, jobs, workers, progress, backend=backend)
+    flat = batch.run_jobs(config, scenario, jobs, workers, progress, backend=backend)
     n = len(seeds)
     return [flat[i * n : (i + 1) * n] for i in range(len(candidates))]
 
@@ -551,8 +571,8 @@ def plot(path: Path, points: list[dict[str, Any]], front: list[dict[str, Any]],
         if x is not None and y is not None:
             ax.scatter([x], [y], marker=mk, s=80, color="tab:red", zorder=5)
             ax.annotate(f"paper {name}", (x, y), textcoords="offset points", xytext=(6, 6))
-    ax.set_xlabel(objs[0].key + (" (max)" if objs[0].maximize else ""))
-    ax.set_ylabel(objs[1].key + (" (max)" if objs[1].maximize else ""))
+    ax.set_xlabel(_label(objs[0]))
+    ax.set_ylabel(_label(objs[1]))
     ax.set_title(title, fontsize=9)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
@@ -689,7 +709,7 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     keys = [o.key for o in objs]
     refs = {
-        name: figures(soak.run_jobs(args.config, name, [({}, s) for s in seeds], args.jobs,
+        name: figures(batch.run_jobs(args.config, name, [({}, s) for s in seeds], args.jobs,
                                     scheduler=args.scheduler),
                       keys + ["J1_true", "J3", "J4"])
         for name in REFERENCES

@@ -8,7 +8,8 @@ import re
 import pytest
 
 from wsn_ugv.app import report
-from wsn_ugv.app.cli import aggregate, main
+from wsn_ugv.app.cli import main
+from wsn_ugv.app.table1 import aggregate
 
 # Beside the shared Table 1 runs (tests/conftest.py), on their worker: the report is made
 # once, and its table is checked against those runs rather than six more.
@@ -56,6 +57,22 @@ def test_the_energy_section_counts_bytes_frames_and_battery(rep):
     assert rows["d"]["bytes_sent_ca"] / rows["d"]["frames_sent_sc"] > 127
     for r in rows.values():
         assert 0 < r["radio_share_always_on"] < 1
+
+
+def test_every_figure_of_the_summary_is_in_the_report_per_scenario(rep, table1_runs):
+    """The report's "Run figures": every report figure of wsn_ugv/app/summary.py, per
+    scenario, the mean over the seeds (path_error_p95, added in that one file, among them)."""
+    from wsn_ugv.app.summary import figures_for
+
+    j = json.loads((rep / "report.json").read_text())
+    figs = j["run_figures"]
+    assert set(figs) == {f.name for f in figures_for("report")}
+    for name in ("b", "d", "e"):
+        p95 = [r["path_error_p95"] for r in table1_runs[name][:2]]
+        assert figs["path_error_p95"][name]["mean"] == pytest.approx(sum(p95) / 2, rel=1e-12)
+        assert 0 < figs["path_error_p95"][name]["mean"] < figs["max_path_error_m"][name]["mean"]
+    md = (rep / "report.md").read_text()
+    assert "## Run figures" in md and "| path_error_p95 | m |" in md
 
 
 def test_the_representative_seed_is_the_median_run():

@@ -13,15 +13,9 @@ from common.system import build_system
 from netem.delay import ShiftedExponentialDelay
 from wsn_ugv.app.cli import main
 from wsn_ugv.app.sim import VirtualRunner, make_links
-from wsn_ugv.app.soak import (
-    NO_CAP_S,
-    Axis,
-    axis_overrides,
-    limits,
-    parse_axis,
-    point_overrides,
-    wall_points,
-)
+from wsn_ugv.app.soak.grid import NO_CAP_S, Axis, axis_overrides, parse_axis, point_overrides
+from wsn_ugv.app.soak.limits import limits
+from wsn_ugv.app.soak.wall import wall_points
 
 
 def _resolved(over, scenario="e"):
@@ -140,7 +134,10 @@ def test_soak_writes_its_four_outputs_and_each_run_is_the_virtual_run(tmp_path, 
         "loss", "delay_mean", "seed", "J1", "J2", "J3", "J4", "J1_true", "J2_true", "completed",
         "max_path_error_m", "safe_stops", "dry_slots", "sc_dropped", "sc_duplicated",
         "sc_reordered", "ca_dropped", "ca_duplicated", "ca_reordered", "late_fraction",
+        # A figure added to wsn_ugv/app/summary.py comes after the columns before it.
+        *list(rows[0])[20:],
     ]
+    assert "path_error_p95" in list(rows[0])[20:]
     s = json.loads((out / "soak.json").read_text())
     assert json.loads(js.read_text()) == s
     assert [a["key"] for a in s["axes"]] == ["loss", "delay_mean"]
@@ -215,13 +212,15 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
     """--wall: each chosen point's configuration goes to the demo as a file the processes
     read, with the seed and ports; the wall-clock J1, J2, J4 are checked against the
     virtual range there (the demo itself is replaced: this is the wiring, not the clock)."""
-    import wsn_ugv.app.demo as demo
-    from wsn_ugv.app.soak import aggregate, run_wall
+    import wsn_ugv.app.demo_run as demo_run
+    from wsn_ugv.app.demo_options import DemoOptions
+    from wsn_ugv.app.soak.limits import aggregate_sweep as aggregate
+    from wsn_ugv.app.soak.wall import run_wall
 
     calls = []
 
     def fake_run(args):
-        assert isinstance(args, demo.DemoOptions)  # called directly, no argv round-trip
+        assert isinstance(args, DemoOptions)  # called directly, no argv round-trip
         cfg = load_config(args.config)
         sc = resolve_scenario(cfg, args.scenario)
         calls.append((args.seed, args.port_base, args.rerun, sc.cfg["network"]["sc"]["phi"]))
@@ -239,7 +238,7 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
         (out / "summary.json").write_text(json.dumps(s))
         return 0
 
-    monkeypatch.setattr(demo, "run_demo", fake_run)
+    monkeypatch.setattr(demo_run, "run_demo", fake_run)
     axes = [Axis("delay_mean", (0.04, 0.2, 0.3))]
     rows = [
         {"delay_mean": v, "seed": s, "J1": 600.0 + 10 * s, "J2": 25.0 + s, "J3": 22.0,
@@ -267,7 +266,7 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
     assert wall["host_limited_runs"] == 2
     # Seed 1 is outside (J4) and not host-limited: that stays the emulator's.
     assert wall["all_inside_or_host_limited"] is False
-    from wsn_ugv.app.soak import plot, render_md
+    from wsn_ugv.app.soak.reports import plot, render_md
 
     result["wall"] = wall
     md = render_md(result)
