@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import ClassVar, Generic, TypeVar
+from typing import ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
 
@@ -30,6 +30,7 @@ __all__ = [
     "ControlReceived",
     "ControlSent",
     "DHatFinal",
+    "DropReason",
     "EventQueue",
     "EventSource",
     "InputsRebuilt",
@@ -438,6 +439,10 @@ class MissionRestarted(Event):
 
 # -- netem ----------------------------------------------------------------------------------
 
+#: Why a link dropped a datagram: the Bernoulli loss of eqs. (3)-(4), the Gilbert-Elliott
+#: burst loss, or the rate stage's full queue (a tail drop).
+DropReason = Literal["loss", "burst", "queue"]
+
 
 @dataclass(frozen=True, slots=True)
 class PacketFate(Event):
@@ -457,9 +462,14 @@ class PacketFate(Event):
     delay_ns : int or None
         The sampled delay (eq. (2), or the delay trace); None when dropped.
     dropped : bool
-        Lost (eqs. (3)-(4), or the burst loss).
+        Lost (eqs. (3)-(4), the burst loss, or the rate stage's tail drop).
     duplicate : bool
         The extra copy a duplication made (the original's seq and arrival, its own delay).
+    drop_reason : DropReason or None
+        Why it was dropped (None when it was not).
+    queue_ns : int
+        Its time in the rate stage, waiting and serialised (``t_out_ns = t_in_ns + delay_ns
+        + queue_ns``); 0 without a rate limit.
     """
 
     direction: str
@@ -469,6 +479,8 @@ class PacketFate(Event):
     delay_ns: int | None
     dropped: bool
     duplicate: bool = False
+    drop_reason: DropReason | None = None
+    queue_ns: int = 0
 
 
 @dataclass(frozen=True, slots=True)

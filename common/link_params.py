@@ -14,8 +14,8 @@ from it:
 * the proxy flags the demo re-emits from a configuration (:meth:`LinkParams.to_argv`);
 * the simulator's links (``netem.link.link_from_params``).
 
-A new impairment is one field here (plus its behaviour in :class:`netem.link.Link` and its
-default in ``defaults.toml``), with the same error text everywhere (docs/modules.md).
+A new impairment is one field here (plus the stage of :mod:`netem.stages` that declares it and
+its default in ``defaults.toml``), with the same error text everywhere (docs/modules.md).
 Standard library only: ``netem-ctl`` imports it and must start fast.
 """
 
@@ -138,6 +138,36 @@ def _check_gemodel(v: Any) -> tuple[float, float, float, float] | None:  # noqa:
     return (p, r, h, k)
 
 
+#: The largest rate of the rate stage, kbit/s (100 Gbit/s: beyond any link this emulates).
+MAX_RATE_KBIT = 1e8
+#: The largest queue of the rate stage, datagrams.
+MAX_QUEUE_PACKETS = 1_000_000
+
+
+def _check_rate(v: Any) -> float | None:  # noqa: ANN401
+    if v is None:
+        return None
+    f = _number("rate_kbit", "rate_kbit", v)
+    if not (math.isfinite(f) and 0.0 < f <= MAX_RATE_KBIT):
+        raise LinkParamError("rate_kbit", f"rate_kbit must be in (0, {MAX_RATE_KBIT:g}] kbit/s "
+                                          f"or null ({OFF} on the command line), got {f!r}")
+    return f
+
+
+def _check_queue(v: Any) -> int | None:  # noqa: ANN401
+    if v is None:
+        return None
+    # A whole number of datagrams: 10 and 10.0 alike (TOML and JSON may spell it either way).
+    if isinstance(v, bool) or not isinstance(v, int | float) or not float(v).is_integer():
+        raise LinkParamError("queue_packets", f"queue_packets must be a whole number of "
+                                              f"datagrams or null, got {v!r}")
+    n = int(v)
+    if not 1 <= n <= MAX_QUEUE_PACKETS:
+        raise LinkParamError("queue_packets", f"queue_packets must be in [1, "
+                                              f"{MAX_QUEUE_PACKETS}] datagrams or null, got {n}")
+    return n
+
+
 def _check_delay_trace(v: Any) -> str | None:  # noqa: ANN401
     if v is not None and (not isinstance(v, str) or not v):
         raise LinkParamError("delay_trace", f"delay_trace must be a file name or null, "
@@ -168,6 +198,12 @@ def _float_text(label: str, name: str, text: str, percent: bool = False) -> floa
 
 def _parse_cap(text: str) -> float | str:
     return OFF if text.strip().lower() in _OFF_WORDS else _float_text("cap", "cap", text)
+
+
+def _parse_off_or(label: str, name: str) -> Callable[[str], float | str]:
+    def parse(text: str) -> float | str:
+        return OFF if text.strip().lower() in _OFF_WORDS else _float_text(label, name, text)
+    return parse
 
 
 def _parse_gemodel(text: str) -> list[float] | str:
@@ -213,6 +249,8 @@ class Param:
     re-emitted by :meth:`LinkParams.to_argv`."""
     emit_with: str | None = None
     """Re-emit only while this other field is on (the trace's mode with the trace)."""
+    toml_off: Any = None
+    """The TOML value that means None (TOML has no null): ``""`` for a file, 0 for a rate."""
 
 
 def param(default: Any, **kw: Any) -> Any:  # noqa: ANN401 - a dataclass field
@@ -253,6 +291,13 @@ class LinkParams:
         CSV of one-way delays replacing eq. (2) (:mod:`netem.delay_trace`); None: eq. (2).
     delay_trace_mode : str
         ``replay`` the trace in order (wrapping) or ``sample`` it uniformly (seeded).
+    rate_kbit : float or None
+        The rate stage's serialisation rate, tc netem's ``rate``: a datagram of ``size``
+        bytes occupies the link ``size * 8 / rate`` after its delay, in arrival order
+        (:class:`netem.stages.RateStage`); kbit/s in (0, 1e8], None: no rate limit.
+    queue_packets : int or None
+        tc netem's ``limit``: a datagram arriving while the rate stage holds this many is
+        tail-dropped; datagrams in [1, 1e6], None: unbounded.
     """
 
     eta: float = param(0.0, unit="s", range=f"[0, {MAX_SECONDS:g}]", check=_seconds("eta"),
@@ -285,7 +330,7 @@ class LinkParams:
                 "its own delay; 0 turns it off")
     delay_trace: str | None = param(
         None, unit="file", range="a CSV file, or none", check=_check_delay_trace,
-        parse=_parse_delay_trace, metavar="FILE",
+        parse=_parse_delay_trace, metavar="FILE", toml_off="",
         meaning="replace eq. (2) by the one-way delays of a CSV (delay_ns, delay_ms or "
                 "delay_s column; a netem.csv of an earlier run works: dropped rows skipped, "
                 "seq order), or 'none' to go back to eq. (2)")
@@ -294,6 +339,17 @@ class LinkParams:
         metavar="|".join(MODES), emit_with="delay_trace",
         meaning="replay the trace in order, wrapping (default), or sample it uniformly "
                 "(seeded)")
+    rate_kbit: float | None = param(
+        None, unit="kbit/s", range=f"(0, {MAX_RATE_KBIT:g}] or none", check=_check_rate,
+        parse=_parse_off_or("rate_kbit", "rate_kbit"), metavar="KBIT", toml_off=0.0,
+        meaning="limit the link to KBIT kbit/s, tc netem's 'rate': each datagram then takes "
+                "size*8/rate after its delay, in arrival order (no reordering); 'none' (or "
+                "0 in the config) turns it off")
+    queue_packets: int | None = param(
+        None, unit="datagrams", range=f"[1, {MAX_QUEUE_PACKETS}] or none", check=_check_queue,
+        parse=_parse_off_or("queue_packets", "queue_packets"), metavar="N", toml_off=0,
+        meaning="tc netem's 'limit': tail-drop a datagram that arrives while the link holds N "
+                "(delayed or queued for the rate); 'none' (or 0 in the config) is unbounded")
 
     #: TOML keys that are not the field's name (one field, several keys).
     TOML_KEYS: ClassVar[dict[str, tuple[str, ...]]] = {"gemodel": _GE_KEYS}
@@ -338,7 +394,8 @@ class LinkParams:
     def from_toml(cls, table: dict[str, Any]) -> LinkParams:
         """From a ``[network.<d>]`` table (types already checked against the defaults):
         ``cap`` a number, ``ge_p`` ... ``ge_1k`` for ``gemodel`` (off while ge_p = 0 and
-        ge_1k = 0), ``delay_trace = ""`` for none. Keys that are not link parameters are
+        ge_1k = 0), a field's :attr:`Param.toml_off` for None (``delay_trace = ""``,
+        ``rate_kbit = 0``). Keys that are not link parameters are
         ignored."""
         kw: dict[str, Any] = {}
         for name in cls.names():
@@ -351,10 +408,10 @@ class LinkParams:
                 cls.check(name, ge)  # the error names its key (ge_r ...) before "off" hides it
                 if ge[0] == 0 and ge[3] == 0:
                     kw[name] = None
-            elif name == "delay_trace":
-                kw[name] = table[name] or None
             else:
-                kw[name] = table[name]
+                off = cls.params()[name].toml_off
+                v = table[name]
+                kw[name] = None if off is not None and v == off else v
         return cls(**kw)
 
     def to_toml(self) -> dict[str, Any]:
@@ -365,10 +422,9 @@ class LinkParams:
             if name == "gemodel":
                 out.update(zip(_GE_KEYS, v if v is not None else (0.0, 1.0, 1.0, 0.0),
                                strict=True))
-            elif name == "delay_trace":
-                out[name] = v or ""
             else:
-                out[name] = v
+                off = self.params()[name].toml_off
+                out[name] = off if v is None and off is not None else v
         return out
 
     # -- JSON (netem-ctl's set request, a link's config) -------------------------------------

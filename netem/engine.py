@@ -1,14 +1,16 @@
 """The netem engine: the emulated network of one proxy or relay, sans-IO.
 
 A :class:`NetemEngine` holds the :class:`netem.link.Link` of each direction (``sc``, ``ca``,
-or one named link) and is what the UDP proxy and the Zenoh relay drive: datagrams go in with
-their arrival time (:meth:`~NetemEngine.receive_datagram`), the earliest release comes out of
-:meth:`~NetemEngine.get_timer`, the due datagrams out of :meth:`~NetemEngine.handle_timer`,
-and the live reconfiguration of ``netem-ctl`` goes through :meth:`~NetemEngine.handle_command`.
-What became of each datagram comes out as typed events (:mod:`common.events`:
-:class:`~common.events.PacketFate` at arrival, :class:`~common.events.PacketReleased`,
-:class:`~common.events.Oversize`), pulled with :meth:`~NetemEngine.next_event`.
-It never reads a clock or touches a socket; the ports pass time and bytes in.
+or one named link) and is what the UDP proxy and the Zenoh relay drive, as a
+:class:`common.core.Core` whose source is the direction: datagrams go in with their arrival
+time (:meth:`~NetemEngine.receive_datagram`), the earliest release comes out of
+:meth:`~NetemEngine.get_timer`, the due datagrams out of
+:meth:`~NetemEngine.datagrams_to_send`, and the live reconfiguration of ``netem-ctl`` goes
+through :meth:`~NetemEngine.handle_command`. What became of each datagram comes out as typed
+events (:mod:`common.events`: :class:`~common.events.PacketFate` at arrival,
+:class:`~common.events.PacketReleased`, :class:`~common.events.Oversize`), pulled with
+:meth:`~NetemEngine.next_event`. It never reads a clock or touches a socket; the ports pass
+time and bytes in.
 """
 
 from __future__ import annotations
@@ -19,19 +21,12 @@ from typing import Any
 from common.events import EventQueue, EventSource, Oversize, PacketFate, PacketReleased
 from common.limits import MAX_DATAGRAM
 from common.link_params import SET_FIELDS, LinkParamError, LinkParams
-from netem.delay_trace import TraceDelay
 from netem.link import Link
 
-__all__ = ["NetemEngine", "NetemEvent", "Release", "SET_FIELDS"]
-
-#: One released datagram: its direction, its bytes and its record (t_out_ns = scheduled).
-Release = tuple[str, bytes, PacketFate]
+__all__ = ["NetemEngine", "NetemEvent", "SET_FIELDS"]
 
 #: The events a :class:`NetemEngine` emits (:meth:`NetemEngine.next_event`).
 NetemEvent = PacketFate | PacketReleased | Oversize
-
-#: The paper's parameters, which a plug-in link model replaces.
-PAPER_FIELDS = frozenset(n for n, p in LinkParams.params().items() if p.paper)
 
 
 def _error(msg: str) -> dict[str, Any]:
@@ -56,31 +51,42 @@ class NetemEngine(EventSource[NetemEvent]):
             raise ValueError("an engine needs at least one link")
         self.oversize: dict[str, int] = dict.fromkeys(self.links, 0)
         self._events: EventQueue[NetemEvent] = EventQueue()
-
-    # -- events ---------------------------------------------------------------------------
+        self._outbox: list[tuple[bytes, str]] = []
 
     # -- data path ------------------------------------------------------------------------
 
-    def receive_datagram(self, direction: str, data: bytes, now_ns: int) -> list[PacketFate]:
-        """Accept one datagram of ``direction`` arriving at ``now_ns``.
+    def _link(self, source: str | None) -> Link:
+        if source is None:
+            if len(self.links) != 1:
+                raise ValueError(f"an engine of {len(self.links)} links needs the datagram's "
+                                 f"direction, one of {sorted(self.links)}")
+            return next(iter(self.links.values()))
+        return self.links[source]
 
-        Returns the records it produced (empty for an oversize datagram): a dropped record
-        is final at once, the others are released later by :meth:`handle_timer`. Each is
-        also an event, and so is an oversize datagram (:class:`common.events.Oversize`).
-        """
-        link = self.links[direction]
+    def receive_datagram(self, data: bytes, now_ns: int, source: str | None = None) -> None:
+        """Accept one datagram of direction ``source`` (None: the only link) arriving at
+        ``now_ns``. Its fate is an event at once (:class:`~common.events.PacketFate`, then
+        its copy's; :class:`~common.events.Oversize` for an oversize datagram, which never
+        reaches the link); the ones not dropped leave through :meth:`datagrams_to_send`.
+        KeyError for an unknown direction."""
+        link = self._link(source)
         if len(data) > MAX_DATAGRAM:
-            self.oversize[direction] += 1
-            self._events.push(Oversize(direction, now_ns, len(data)))
-            return []
-        recs = link.receive(data, now_ns)
+            self.oversize[link.direction] += 1
+            self._events.push(Oversize(link.direction, now_ns, len(data)))
+            return
+        link.receive_datagram(data, now_ns)
         push = self._events.push
-        for rec in recs:
-            push(rec)
-        return recs
+        for ev in iter(link.next_event, None):
+            push(ev)
+
+    def set_lead(self, direction: str, lead_ns: int) -> None:
+        """Release ``direction``'s datagrams ``lead_ns`` before their scheduled time (a
+        shell releasing early by its own send cost; :meth:`Link.set_lead`)."""
+        self.links[direction].set_lead(lead_ns)
 
     def get_timer(self) -> int | None:
-        """The earliest pending release of all links, ns, or None if nothing is pending."""
+        """When the earliest pending release of all links is due (less its link's lead),
+        ns, or None if nothing is pending."""
         t: int | None = None
         for link in self.links.values():
             lt = link.get_timer()
@@ -88,22 +94,32 @@ class NetemEngine(EventSource[NetemEvent]):
                 t = lt
         return t
 
-    def handle_timer(self, now_ns: int, lead_ns: dict[str, int] | None = None) -> list[Release]:
-        """Every datagram due by ``now_ns`` (by ``now_ns + lead_ns[direction]`` for the
-        directions in ``lead_ns``: a shell releasing early by its own send cost), in (release
-        time, direction order, seq) order."""
-        lead = lead_ns or {}
-        due = [
-            (rec.t_out_ns, i, rec.seq, (rec.direction, data, rec))
-            for i, (d, link) in enumerate(self.links.items())
-            for rec, data in link.pop_due(now_ns + lead.get(d, 0))
-        ]
+    def handle_timer(self, now_ns: int) -> None:
+        """Release every datagram due by ``now_ns`` (plus its link's lead) into what
+        :meth:`datagrams_to_send` returns, in (release time, direction order, seq) order,
+        each a :class:`~common.events.PacketReleased` event in that order."""
+        due: list[tuple[int, int, int, PacketReleased, tuple[bytes, str]]] = []
+        for i, link in enumerate(self.links.values()):
+            out = link.datagrams_to_send(now_ns)
+            if not out:
+                continue
+            evs = [ev for ev in iter(link.next_event, None) if type(ev) is PacketReleased]
+            due += [(ev.fate.t_out_ns, i, ev.fate.seq, ev, o)  # type: ignore[misc]
+                    for ev, o in zip(evs, out, strict=True)]
+        if not due:
+            return
         if len(due) > 1:
             due.sort(key=lambda x: x[:3])
-        out = [x[3] for x in due]
-        push = self._events.push
-        for _, _, rec in out:
-            push(PacketReleased(rec, now_ns))
+        push, outbox = self._events.push, self._outbox
+        for *_, ev, o in due:
+            push(ev)
+            outbox.append(o)
+
+    def datagrams_to_send(self, now_ns: int) -> list[tuple[bytes, str]]:
+        """Every datagram due by ``now_ns`` (plus its link's lead), as ``(data,
+        direction)``, in (release time, direction order, seq) order."""
+        self.handle_timer(now_ns)
+        out, self._outbox = self._outbox, []
         return out
 
     def pending(self) -> list[PacketFate]:
@@ -112,17 +128,20 @@ class NetemEngine(EventSource[NetemEvent]):
 
     # -- control --------------------------------------------------------------------------
 
-    def handle_command(self, req: Any, now_ns: int) -> dict[str, Any]:
+    def handle_command(self, req: Any, now_ns: int) -> dict[str, Any]:  # noqa: ANN401
         """Apply one control request (a decoded JSON object) at ``now_ns``; return the reply.
 
         ``{"cmd": "set", "direction": D, "eta": .., "phi": .., "cap": .., "loss": ..}``
         changes the named link (or all, when ``direction`` is omitted, ``both`` or ``all``)
         for the datagrams that arrive afterwards, all or nothing; ``{"cmd": "config"}``
         returns the configuration; ``{"cmd": "stats"}`` the engine's statistics.  Beyond
-        the paper, ``set`` also takes ``"gemodel": [p, r, 1-h, 1-k]`` (1 to 4 values, tc's
-        defaults; null = off), ``"duplicate": P``, ``"delay_trace": FILE`` (read now, each
-        link keeping its own direction's rows; null = back to eq. (2)) and
-        ``"delay_trace_mode": "replay" | "sample"``.
+        the paper, ``set`` takes every other :class:`~common.link_params.LinkParams` field
+        under its name: ``"gemodel": [p, r, 1-h, 1-k]`` (1 to 4 values, tc's defaults;
+        null = off), ``"duplicate": P``, ``"delay_trace": FILE`` (read now, each link
+        keeping its own direction's rows; null = back to eq. (2)),
+        ``"delay_trace_mode": "replay" | "sample"``, ``"rate_kbit": R`` and
+        ``"queue_packets": N`` (null = off). Each field goes to the stage of each link that
+        declares it (:mod:`netem.stages`).
         """
         if not isinstance(req, dict):
             return _error("request must be a JSON object")
@@ -144,52 +163,28 @@ class NetemEngine(EventSource[NetemEvent]):
         if unknown:
             return _error(f"unknown fields {sorted(unknown)}")
         # Each field is checked by the one validator of the flags and the config
-        # (common.link_params), then against every target before changing any, so a set is
-        # all or nothing.
+        # (common.link_params), then by every target's stages before changing any, so a set
+        # is all or nothing.
         try:
             changes = LinkParams.changes_from_json(req)
         except LinkParamError as e:
             return _error(str(e))
-        traces: dict[str, TraceDelay | None] = {}
+        commits = []
         try:
             for link in targets:
-                cfg = link.config()
-                if "model" in cfg:  # a plug-in's delay and loss (common.plugins.LinkModel)
-                    if PAPER_FIELDS & changes.keys():
-                        raise ValueError(f"{link.direction}: the link model is the plug-in "
-                                         f"{cfg['model']}: eta, phi, cap and loss cannot be set")
-                    cfg = {k: v for k, v in cfg.items() if k not in PAPER_FIELDS}
                 try:
-                    new = LinkParams.from_json(cfg).changed(**changes)
+                    new = link.params().changed(**changes)
                 except LinkParamError as e:
                     raise ValueError(f"{link.direction}: {e}") from None
-                if "delay_trace" in changes:
-                    traces[link.direction] = None if new.delay_trace is None else (
-                        TraceDelay.from_file(new.delay_trace, link.direction,
-                                             new.delay_trace_mode))
-                elif "delay_trace_mode" in changes and link.delay_trace is None:
-                    raise ValueError(f"{link.direction}: no delay trace to set the mode of "
-                                     "(give delay_trace too)")
+                commits.append(link.prepare(new, changes))
         except ValueError as e:
             return _error(str(e))
-        kw: dict[str, Any] = {
-            arg: changes[key] for key, arg in (("eta", "eta_s"), ("phi", "phi_s"),
-                                               ("cap", "cap_s"), ("loss", "loss"),
-                                               ("gemodel", "gemodel"), ("duplicate", "duplicate"),
-                                               ("delay_trace_mode", "delay_trace_mode"))
-            if key in changes
-        }
-        from_seq = {}
-        for link in targets:
-            extra: dict[str, Any] = {}
-            if link.direction in traces:
-                extra["delay_trace"] = traces[link.direction]
-            link.reconfigure(**kw, **extra)
-            from_seq[link.direction] = link.stats()["received"]
+        for commit in commits:
+            commit()
         return {
             "ok": True,
             "cmd": "set",
-            "from_seq": from_seq,
+            "from_seq": {link.direction: link.received for link in targets},
             "t_ns": int(now_ns),
             "config": self.configs(),
         }

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from base_station.station import BaseStation
-from common.events import InputsRebuilt
+from common.events import InputsRebuilt, PacketFate
 from common.system import T_NS_PER_S, System
 from common.wire import Decoder, Measurement
 from netem.link import Link
@@ -30,6 +30,11 @@ from sensor_node.node import SensorNode
 from wsn_ugv.app.sim import make_links
 
 PRIO_SAMPLE, PRIO_NET, PRIO_ACT = 0, 1, 2
+
+
+def _fate(link: Link) -> PacketFate:
+    """The fate of the datagram ``link`` just received (its first PacketFate event)."""
+    return next(ev for ev in iter(link.next_event, None) if type(ev) is PacketFate)
 
 
 @dataclass(frozen=True)
@@ -123,7 +128,8 @@ class Loop:
             self.sc_sent.append((t, data))
             lost = self.lose_sample is not None and self.lose_sample(self.node.k_sampled)
             if not lost:
-                rec = self.sc.receive_datagram(data, t)
+                self.sc.receive_datagram(data, t)
+                rec = _fate(self.sc)
                 if not rec.dropped:
                     self._at(rec.t_out_ns, PRIO_NET, self._release_sc)
         self._at(t, PRIO_ACT, self._actuate)
@@ -133,7 +139,7 @@ class Loop:
         self._at(self.node.get_timer(), PRIO_SAMPLE, self._slot)
 
     def _release_sc(self, t: int) -> None:
-        for _, data in self.sc.handle_timer(t):
+        for data, _ in self.sc.datagrams_to_send(t):
             self.sc_delivered.append((t, data))
             answers = self.station.receive_datagram(data, t)
             self._take()
@@ -142,11 +148,12 @@ class Loop:
 
     def _send_ca(self, t: int, data: bytes) -> None:
         self.ca_sent.append((t, data))
-        rec = self.ca.receive_datagram(data, t)
+        self.ca.receive_datagram(data, t)
+        rec = _fate(self.ca)
         if not rec.dropped:
             self._at(rec.t_out_ns, PRIO_NET, self._release_ca)
 
     def _release_ca(self, t: int) -> None:
-        for _, data in self.ca.handle_timer(t):
+        for data, _ in self.ca.datagrams_to_send(t):
             self.ca_delivered.append((t, data))
             self.node.receive_datagram(data, t)

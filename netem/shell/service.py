@@ -381,6 +381,10 @@ class NetemService:
         # wakes the receiver, which is another process on another CPU for each direction).
         first = 0 if advance == "auto" else int(advance)
         self.advance_ns: dict[str, int] = {d: first for d in engine.links}
+        for d, adv in self.advance_ns.items():
+            engine.set_lead(d, adv)
+        # The engine's events pulled by a send loop, for the trace and the live view after it.
+        self._pulled: list[Any] = []
         self._recent_err: dict[str, deque[int]] = {
             d: deque(maxlen=ADVANCE_WINDOW) for d in engine.links}
         self._advance_updates = dict.fromkeys(engine.links, 0)
@@ -463,7 +467,7 @@ class NetemService:
             # Refusal (see _check_load): a token bucket at the rate the proxy can hold.
             self.refused[direction] = self.refused.get(direction, 0) + 1
             return
-        self.engine.receive_datagram(direction, data, t_ns)
+        self.engine.receive_datagram(data, t_ns, direction)
 
     def arrivals_done(self) -> None:
         """After a batch of arrivals: re-arm the release timer, trace the dropped ones."""
@@ -476,15 +480,15 @@ class NetemService:
         """The engine's events since the last call: a datagram dropped or released goes to
         the live view and the trace, a released one with its actual send time (that of the
         i-th release of this call is ``actual_ns[first_sent + i]``)."""
-        sink, trace, events = self.sink, self.trace, self.engine.next_event
+        self._pull()
+        pulled, self._pulled = self._pulled, []
+        sink, trace = self.sink, self.trace
         if sink is None and trace is None:
-            while events() is not None:
-                pass
             return
         sent = self.actual_ns
         i = 0 if first_sent is None else first_sent
         wrote = False
-        for ev in iter(events, None):
+        for ev in pulled:
             kind = type(ev)
             if kind is PacketReleased:
                 if first_sent is not None and i < len(sent):
@@ -503,6 +507,14 @@ class NetemService:
         if wrote:
             trace.flush()
 
+    def _pull(self) -> None:
+        """Take the engine's events (the scheduled time of each release, in send order)."""
+        pulled, sched_append = self._pulled, self.sched_ns.append
+        for ev in iter(self.engine.next_event, None):
+            if type(ev) is PacketReleased:
+                sched_append(ev.fate.t_out_ns)
+            pulled.append(ev)
+
     def feed(self, direction: str, data: bytes, t_ns: int) -> None:
         """One datagram that arrived at ``t_ns`` (on the loop thread, in arrival order)."""
         if self._closed:
@@ -512,13 +524,7 @@ class NetemService:
 
     def _next_target(self) -> int | None:
         """The earliest release less its direction's advance: when to send next."""
-        best: int | None = None
-        adv = self.advance_ns
-        for d, link in self.engine.links.items():
-            t = link.get_timer()
-            if t is not None and (best is None or t - adv[d] < best):
-                best = t - adv[d]
-        return best
+        return self.engine.get_timer()
 
     def _rearm(self) -> None:
         t = self._next_target()
@@ -553,8 +559,9 @@ class NetemService:
             self._advance_updates[direction] = learnt + 1
             med = int(np.median(np.fromiter(recent, dtype=np.int64)))
             # Clipping keeps a burst of stalls from making the proxy send far too early.
-            adv = self.advance_ns[direction] + med
-            self.advance_ns[direction] = min(max(adv, 0), MAX_AUTO_ADVANCE_NS)
+            adv = min(max(self.advance_ns[direction] + med, 0), MAX_AUTO_ADVANCE_NS)
+            self.advance_ns[direction] = adv
+            self.engine.set_lead(direction, adv)
             recent.clear()
 
     def _check_load(self) -> None:
@@ -617,8 +624,8 @@ class NetemService:
         n_before = len(self.actual_ns)
         engine = self.engine
         senders = self.senders
-        sched_append, actual_append = self.sched_ns.append, self.actual_ns.append
-        advance, spin = self.advance_ns, self.spin_ns
+        actual_append, pull = self.actual_ns.append, self._pull
+        spin = self.spin_ns
         first: str | None = None
         # Loop: sending takes time, so more releases may have come due meanwhile; what is due
         # within the spin window is waited for here rather than through another timer wake-up.
@@ -639,7 +646,7 @@ class NetemService:
                 while mono() < target:
                     pass
                 now = target
-            for direction, data, rec in engine.handle_timer(now, advance):
+            for data, direction in engine.datagrams_to_send(now):
                 if first is None:
                     first = direction
                 try:
@@ -647,8 +654,9 @@ class NetemService:
                 except OSError:
                     # Full send buffer, unreachable, a failed put: counted, never fatal.
                     self.send_errors += 1
-                sched_append(rec.t_out_ns)  # type: ignore[arg-type]
                 actual_append(mono())
+            # The releases' scheduled times (sched_ns), in the order they were sent.
+            pull()
         self._learn_advance(n_before, first)
         if self._timer.deadline_ns is None or not from_timer:
             self._armed_ns = None

@@ -39,6 +39,8 @@ GOOD = {
     "duplicate": ("0.3", 0.3),
     "delay_trace": (None, None),  # a file: written by the tests that need one
     "delay_trace_mode": ("sample", "sample"),
+    "rate_kbit": ("250", 250.0),
+    "queue_packets": ("12", 12),
 }
 
 #: A bad value of each field in the three spellings: flags, TOML, the JSON of ``set``.
@@ -52,6 +54,9 @@ BAD = {
     "duplicate": (["--duplicate", "1.5"], {"duplicate": 1.5}, {"duplicate": 1.5}),
     "delay_trace_mode": (["--delay-trace-mode", "shuffle"], {"delay_trace_mode": "shuffle"},
                          {"delay_trace_mode": "shuffle"}),
+    "rate_kbit": (["--rate-kbit", "-5"], {"rate_kbit": -5.0}, {"rate_kbit": -5}),
+    "queue_packets": (["--queue-packets", "-3"], {"queue_packets": -3},
+                      {"queue_packets": -3}),
 }
 #: A delay trace's errors are the file's (missing, malformed), found where each door reads
 #: it: they are not the definition's (see test_a_missing_trace_is_refused_at_every_door).
@@ -221,6 +226,12 @@ def test_to_argv_and_from_args_are_inverse_for_every_field(name):
     ("gemodel", [0.1, 0.5, 0.5, 1.0], True), ("gemodel", [True], False),
     ("delay_trace", None, True), ("delay_trace", "", False), ("delay_trace", 5, False),
     ("delay_trace_mode", "replay", True), ("delay_trace_mode", None, False),
+    ("rate_kbit", None, True), ("rate_kbit", 1e-3, True), ("rate_kbit", 1e8, True),
+    ("rate_kbit", 0.0, False), ("rate_kbit", 1.1e8, False), ("rate_kbit", math.inf, False),
+    ("rate_kbit", True, False), ("queue_packets", None, True), ("queue_packets", 1, True),
+    ("queue_packets", 10.0, True), ("queue_packets", 1_000_000, True),
+    ("queue_packets", 0, False), ("queue_packets", 1_000_001, False),
+    ("queue_packets", 2.5, False), ("queue_packets", True, False),
 ])
 def test_the_ranges_at_their_bounds(name, value, ok):
     """The units and ranges the definition documents, at their edges (all doors use it)."""

@@ -44,7 +44,8 @@ def model_fates(n, *, seed, direction="sc", eta=0.0, phi=0.0, loss=0.0):
     dropped = np.zeros(n, dtype=bool)
     delay = np.full(n, -1, dtype=np.int64)
     for k in range(n):
-        rec = link.receive_datagram(b"", 0)
+        link.receive_datagram(b"", 0)
+        rec = link.next_event()
         assert rec.seq == k
         dropped[k] = rec.dropped
         if not rec.dropped:

@@ -35,26 +35,31 @@ def _drain(engine: NetemEngine) -> list:
 def test_each_datagram_has_one_fate_and_each_one_not_dropped_one_release():
     eng = _engine(dup=0.2)
     fates, releases, sent = [], [], []
+    names: dict[tuple[str, int], bytes] = {}
     t = 0
     for i in range(400):
         d = ("sc", "ca")[i % 2]
-        recs = eng.receive_datagram(d, f"{d}{i}".encode(), t)
+        data = f"{d}{i}".encode()
+        eng.receive_datagram(data, t, d)
         evs = _drain(eng)
-        # The arrival's events are the records it returned, nothing else.
-        assert evs == recs and all(isinstance(e, PacketFate) for e in evs)
+        names[(d, evs[0].seq)] = data
+        # The arrival's events are its fates (its copy's after its own), nothing else.
+        assert evs and all(isinstance(e, PacketFate) and e.seq == evs[0].seq for e in evs)
+        assert [e.duplicate for e in evs] == [False, True][:len(evs)]
         fates += evs
         t += MS // 2
-        out = eng.handle_timer(t)
+        out = eng.datagrams_to_send(t)
         evs = _drain(eng)
-        assert [e.fate for e in evs] == [rec for _, _, rec in out]
+        # One release event per datagram sent, in the same order.
+        assert [names[(e.fate.direction, e.fate.seq)] for e in evs] == [x for x, _ in out]
         assert all(isinstance(e, PacketReleased) and e.t_ns == t for e in evs)
         releases += evs
-        sent += [data for _, data, _ in out]
+        sent += [data for data, _ in out]
     while eng.get_timer() is not None:
         t = eng.get_timer()
-        out = eng.handle_timer(t)
+        out = eng.datagrams_to_send(t)
         releases += _drain(eng)
-        sent += [data for _, data, _ in out]
+        sent += [data for data, _ in out]
     dropped = [f for f in fates if f.dropped]
     kept = [f for f in fates if not f.dropped]
     assert dropped and any(f.duplicate for f in kept)
@@ -72,19 +77,21 @@ def test_each_datagram_has_one_fate_and_each_one_not_dropped_one_release():
 
 def test_an_oversize_datagram_is_an_event_not_a_loss():
     eng = _engine()
-    eng.receive_datagram("sc", b"x" * (MAX_DATAGRAM + 1), 5 * MS)
+    eng.receive_datagram(b"x" * (MAX_DATAGRAM + 1), 5 * MS, "sc")
     assert _drain(eng) == [Oversize("sc", 5 * MS, MAX_DATAGRAM + 1)]
     # It took no sequence number: the next datagram is seq 0.
-    (rec,) = eng.receive_datagram("sc", b"ok", 6 * MS)
-    assert rec.seq == 0 and _drain(eng) == [rec]
+    eng.receive_datagram(b"ok", 6 * MS, "sc")
+    (rec,) = _drain(eng)
+    assert rec.seq == 0
 
 
 def test_a_clock_that_steps_back_releases_nothing_early():
     eng = _engine(seed=11)
-    recs = [r for i in range(20) for r in eng.receive_datagram("ca", bytes([i]), 100 * MS)]
-    _drain(eng)
+    for i in range(20):
+        eng.receive_datagram(bytes([i]), 100 * MS, "ca")
+    recs = _drain(eng)
     first = min(r.t_out_ns for r in recs if not r.dropped)
     # The shell's clock jumped back before the arrivals: nothing is due, nothing told.
-    assert eng.handle_timer(50 * MS) == [] and _drain(eng) == []
-    out = eng.handle_timer(first)
-    assert out and [e.fate for e in _drain(eng)] == [rec for _, _, rec in out]
+    assert eng.datagrams_to_send(50 * MS) == [] and _drain(eng) == []
+    out = eng.datagrams_to_send(first)
+    assert out and [e.fate.seq for e in _drain(eng)] == [data[0] for data, _ in out]

@@ -13,12 +13,13 @@ from netem.gemodel import GilbertElliottLoss
 from netem.link import Link
 from netem.loss import BernoulliLoss
 from netem.shell.trace import write_trace_csv
+from tests.links import receive, release
 
 MS = 1_000_000
 
 
 def _feed(link, n, spacing_ns=10 * MS):
-    return [rec for i in range(n) for rec in link.receive(b"%d" % i, i * spacing_ns)]
+    return [rec for i in range(n) for rec in receive(link, b"%d" % i, i * spacing_ns)]
 
 
 def _runs(lost):
@@ -136,7 +137,7 @@ def test_duplication_rate_and_the_copy_has_its_own_delay():
     assert abs(scipy.stats.pearsonr(d_orig, d_copy).statistic) < 0.06
     assert scipy.stats.kstest(d_copy, model.dist.cdf).pvalue > 0.001
     # Both copies are released, with the same bytes; the counters add up.
-    out = link.handle_timer(10**15)
+    out = link.datagrams_to_send(10**15)
     assert len(out) == len(kept) + len(copies)
     st = link.stats()
     assert (st["duplicated"], st["delivered"]) == (len(copies), len(kept) + len(copies))
@@ -147,9 +148,9 @@ def test_duplicate_bytes_and_release_order():
     link = Link("sc", ShiftedExponentialDelay(0.01, 0.02), None, seed=1,
                 duplicate=Duplication(1.0))
     for i in range(50):
-        link.receive(b"x%d" % i, i * MS)
+        receive(link, b"x%d" % i, i * MS)
     got = {}
-    for rec, data in link.pop_due(10**12):
+    for rec, data in release(link, 10**12):
         got.setdefault(rec.seq, []).append((rec.duplicate, data))
     assert all(sorted(v) == [(False, b"x%d" % s), (True, b"x%d" % s)] for s, v in got.items())
     assert len(got) == 50
@@ -252,7 +253,7 @@ def test_each_impairment_changes_live_through_the_engine(tmp_path):
                           Link("ca", ShiftedExponentialDelay(0.001, 0.0), None, 1, 1)])
 
     def send(n, d="sc"):
-        return [r for i in range(n) for r in engine.receive_datagram(d, b"%d" % i, 0)]
+        return [r for i in range(n) for r in receive(engine, b"%d" % i, 0, d)]
 
     assert [r.delay_ns for r in send(2)] == [MS, MS]
     rep = engine.handle_command({"cmd": "set", "delay_trace": str(f)}, 0)

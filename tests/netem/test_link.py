@@ -4,16 +4,18 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from common.events import PacketFate
 from netem.delay import ShiftedExponentialDelay
-from netem.link import Link, PacketRecord
+from netem.link import Link
 from netem.loss import BernoulliLoss
 from netem.shell.trace import TRACE_HEADER, TraceWriter, write_trace_csv
+from tests.links import receive, release
 
 MS = 1_000_000
 
 
 def _feed(link, n, spacing_ns=10 * MS, t0=0):
-    return [link.receive_datagram(b"%d" % i, t0 + i * spacing_ns) for i in range(n)]
+    return [receive(link, b"%d" % i, t0 + i * spacing_ns)[0] for i in range(n)]
 
 
 def _link(p=0.1, seed=42, stream=0, eta=0.02, phi=0.01, cap=None):
@@ -26,7 +28,7 @@ def test_records_fields_and_seq():
     assert [r.seq for r in recs] == list(range(50))
     assert link.records == recs
     for r in recs:
-        assert isinstance(r, PacketRecord) and r.direction == "sc"
+        assert isinstance(r, PacketFate) and r.direction == "sc"
         if r.dropped:
             assert r.t_out_ns is None and r.delay_ns is None
         else:
@@ -89,15 +91,15 @@ def test_zero_delay_no_loss():
     recs = _feed(link, 10)
     assert all(r.delay_ns == 0 and not r.dropped for r in recs)
     assert link.get_timer() == 0
-    assert [d for _, d in link.handle_timer(9 * 10 * MS)] == [b"%d" % i for i in range(10)]
+    assert [d for d, _ in link.datagrams_to_send(9 * 10 * MS)] == [b"%d" % i for i in range(10)]
 
 
 def test_reordering_when_delays_exceed_spacing():
     # Spacing 1 ms << phi = 10 ms: many datagrams overtake earlier ones.
     link = _link(p=0.0)
     _feed(link, 500, spacing_ns=1 * MS)
-    out = link.handle_timer(10**12)
-    seqs = [int(d) for _, d in out]
+    out = link.datagrams_to_send(10**12)
+    seqs = [int(d) for d, _ in out]
     assert seqs != sorted(seqs)
     # Released before some earlier-received datagram = a smaller seq is still to come.
     inversions = sum(1 for i, s in enumerate(seqs) if s > min(seqs[i:]))
@@ -105,24 +107,24 @@ def test_reordering_when_delays_exceed_spacing():
     # Spacing 1 s >> any plausible delay, or capped below the spacing: no reordering.
     for link in (_link(p=0.0), _link(p=0.0, cap=0.05)):
         _feed(link, 500, spacing_ns=1000 * MS if link.delay.cap_s is None else 40 * MS)
-        seqs = [int(d) for _, d in link.handle_timer(10**13)]
+        seqs = [int(d) for d, _ in link.datagrams_to_send(10**13)]
         assert seqs == sorted(seqs) and link.stats()["reordered"] == 0
 
 
 def test_handle_timer_order_and_get_timer():
     link = Link("sc", None, None, seed=0)
-    link.delay = None
     # Force equal and out-of-order release times via constant delays.
-    link.reconfigure(eta_s=0.005, phi_s=0.0)
+    link.reconfigure(eta=0.005, phi=0.0)
     link.receive_datagram(b"a", 10 * MS)  # release 15 ms
-    link.reconfigure(eta_s=0.001)
+    link.reconfigure(eta=0.001)
     link.receive_datagram(b"b", 12 * MS)  # release 13 ms
     link.receive_datagram(b"c", 14 * MS)  # release 15 ms, after "a" (seq order on ties)
     assert link.get_timer() == 13 * MS
-    assert link.handle_timer(13 * MS - 1) == []
-    assert link.handle_timer(13 * MS) == [(13 * MS, b"b")]
+    assert link.datagrams_to_send(13 * MS - 1) == []
+    assert [(r.t_out_ns, d) for r, d in release(link, 13 * MS)] == [(13 * MS, b"b")]
     assert link.get_timer() == 15 * MS
-    assert link.handle_timer(20 * MS) == [(15 * MS, b"a"), (15 * MS, b"c")]
+    assert [(r.t_out_ns, d) for r, d in release(link, 20 * MS)] == [(15 * MS, b"a"),
+                                                                    (15 * MS, b"c")]
     assert link.get_timer() is None
     s = link.stats()
     assert (s["received"], s["delivered"], s["pending"], s["reordered"]) == (3, 3, 0, 1)
@@ -131,23 +133,23 @@ def test_handle_timer_order_and_get_timer():
 def test_reconfigure_affects_following_datagrams_only():
     link = _link(p=0.0)
     before = _feed(link, 100)
-    link.reconfigure(eta_s=0.2, phi_s=0.0, loss=0.5)
+    link.reconfigure(eta=0.2, phi=0.0, loss=0.5)
     after = _feed(link, 1000, t0=10**10)
     assert all(r.delay_ns < 200 * MS for r in before)  # P(Exp > 180 ms at phi=10 ms) ~ 1e-8
     kept = [r for r in after if not r.dropped]
     assert all(r.delay_ns == 200 * MS for r in kept)
     assert 400 < len(kept) < 600
     assert link.delay.cap_s is None
-    link.reconfigure(cap_s=0.3)
+    link.reconfigure(cap=0.3)
     assert link.delay.cap_s == 0.3 and link.delay.eta_s == 0.2
-    link.reconfigure(cap_s=None)
+    link.reconfigure(cap=None)
     assert link.delay.cap_s is None
     # A bad value changes nothing.
     with pytest.raises(ValueError):
-        link.reconfigure(eta_s=0.5, loss=2.0)
+        link.reconfigure(eta=0.5, loss=2.0)
     assert link.delay.eta_s == 0.2 and link.loss.p == 0.5
     with pytest.raises(ValueError):
-        link.reconfigure(cap_s=0.1)  # below eta
+        link.reconfigure(cap=0.1)  # below eta
 
 
 def test_reconfigure_does_not_shift_streams():
@@ -155,8 +157,8 @@ def test_reconfigure_does_not_shift_streams():
     a, b = _link(p=0.0), _link(p=0.0)
     _feed(a, 10)
     _feed(b, 10)
-    b.reconfigure(eta_s=0.05)
-    b.reconfigure(eta_s=0.02)
+    b.reconfigure(eta=0.05)
+    b.reconfigure(eta=0.02)
     assert _feed(a, 10, t0=10**9) == _feed(b, 10, t0=10**9)
 
 
@@ -229,4 +231,4 @@ def test_a_long_run_keeps_a_fixed_delay_summary_with_the_exact_mean_and_max():
     assert s["max"] == pytest.approx(delays.max(), rel=1e-12)
     assert s["p50"] == pytest.approx(np.median(delays), rel=0.03)
     assert s["p99"] == pytest.approx(np.percentile(delays, 99), rel=0.05)
-    assert len(kept._delays_ns.sample()) == kept._delays_ns.capacity == 8192
+    assert len(kept.delay_stage.delays_ns.sample()) == kept.delay_stage.delays_ns.capacity == 8192

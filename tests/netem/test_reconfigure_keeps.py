@@ -12,6 +12,7 @@ from netem.delay import ShiftedExponentialDelay
 from netem.engine import NetemEngine
 from netem.link import Link
 from netem.loss import BernoulliLoss
+from tests.links import receive
 
 MS = 1_000_000
 CAP = 0.05
@@ -23,11 +24,11 @@ def _link(direction: str = "sc", stream: int = 0) -> Link:
 
 
 def _delays(link: Link, n: int = 2000, t0: int = 0) -> list[int]:
-    return [link.receive(b"x", t0 + i * MS)[0].delay_ns for i in range(n)]
+    return [receive(link, b"x", t0 + i * MS)[0].delay_ns for i in range(n)]
 
 
 @pytest.mark.parametrize("change", [
-    {"eta_s": 0.02}, {"phi_s": 0.2}, {"eta_s": 0.015, "phi_s": 0.5}, {"loss": 0.1},
+    {"eta": 0.02}, {"phi": 0.2}, {"eta": 0.015, "phi": 0.5}, {"loss": 0.1},
     {"duplicate": 0.1},
 ])
 def test_a_link_reconfigured_live_keeps_its_cap(change):
@@ -45,11 +46,11 @@ def test_a_link_reconfigured_live_keeps_its_cap(change):
 
 def test_the_cap_changes_only_when_set():
     link = _link()
-    link.reconfigure(cap_s=0.08)
+    link.reconfigure(cap=0.08)
     assert link.delay.cap_s == 0.08
-    link.reconfigure(eta_s=0.03)
+    link.reconfigure(eta=0.03)
     assert (link.delay.eta_s, link.delay.phi_s, link.delay.cap_s) == (0.03, 0.02, 0.08)
-    link.reconfigure(cap_s=None)
+    link.reconfigure(cap=None)
     assert link.delay.cap_s is None and link.delay.eta_s == 0.03
 
 
@@ -82,7 +83,7 @@ def test_a_changed_gemodel_keeps_the_chains_state():
     link = engine.links["ca"]
 
     def send(n):
-        return [link.receive(b"x", i)[0].dropped for i in range(n)]
+        return [receive(link, b"x", i)[0].dropped for i in range(n)]
 
     assert engine.handle_command({"cmd": "set", "gemodel": [1, 1, 1, 0]}, 0)["ok"]
     assert send(3) == [False, True, False]  # now in the bad state

@@ -10,6 +10,7 @@ from netem.engine import NetemEngine
 from netem.link import Link
 from netem.loss import BernoulliLoss
 from netem.shell.service import NetemService
+from tests.links import receive, release
 
 
 class FakeProbe:
@@ -47,8 +48,8 @@ def test_sends_in_host_stalls_are_set_apart_and_the_ratio_uses_the_whole_run():
         svc.sched_ns.append(990_000)
         svc.actual_ns.append(1_100_000)
         svc.host_probe = FakeProbe([[1_000_000, 2_000_000]])
-        link.receive(b"x", 0)  # a mean delay of 30 ms for host_limited
-        link.pop_due(1 << 60)
+        receive(link, b"x", 0)  # a mean delay of 30 ms for host_limited
+        release(link, 1 << 60)
         svc.close()
         return svc.stats()
 

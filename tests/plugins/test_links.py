@@ -14,6 +14,7 @@ from netem.engine import NetemEngine
 from netem.link_model import PaperLinkModel
 from netem.shell import cli
 from netem.shell.service import UsageError, link_from_args
+from tests.links import receive
 from wsn_ugv.app.sim import make_links, simulate
 
 MS = 1_000_000
@@ -55,9 +56,9 @@ def test_the_simulator_and_the_proxy_build_the_same_plugin_link(tmp_path):
         proxy_link = link_from_args(args, d, d)
         assert proxy_link.config() == sim_link.config()
         assert "LogNormalLink(median=0.02, sigma=0.6, cap=0.095" in sim_link.config()["model"]
-        a = [r for i in range(2000) for r in sim_link.receive(b"%d" % i, i * 5 * MS)]
-        b = [r for i in range(2000) for r in proxy_link.receive(b"%d" % i, i * 5 * MS)]
-        c = [r for i in range(2000) for r in paper.receive(b"%d" % i, i * 5 * MS)]
+        a = [r for i in range(2000) for r in receive(sim_link, b"%d" % i, i * 5 * MS)]
+        b = [r for i in range(2000) for r in receive(proxy_link, b"%d" % i, i * 5 * MS)]
+        c = [r for i in range(2000) for r in receive(paper, b"%d" % i, i * 5 * MS)]
         assert a == b
         delays = np.array([r.delay_ns for r in a if not r.dropped]) / 1e9
         assert delays.max() <= 0.095 and abs(np.median(delays) - 0.02) < 0.003
@@ -106,5 +107,5 @@ def test_netem_ctl_cannot_set_the_papers_parameters_on_a_plugin_link():
     # What the link does own still changes live.
     r = engine.handle_command({"cmd": "set", "direction": "sc", "duplicate": 0.2}, 0)
     assert r["ok"] and engine.links["sc"].config()["duplicate"] == 0.2
-    with pytest.raises(ValueError, match="cannot be set live"):
-        engine.links["ca"].reconfigure(eta_s=0.01)
+    with pytest.raises(ValueError, match="eta, phi, cap and loss cannot be set"):
+        engine.links["ca"].reconfigure(eta=0.01)

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from common.config import load_config, resolve_scenario
+from common.events import PacketFate
 from common.system import build_system
 from wsn_ugv.app.sim import RunResult, VirtualRunner, simulate
 
@@ -251,16 +252,15 @@ class _JitteredLink:
     its sampled delay: the same schedule (drops, draws), the host's extra latency on top."""
 
     def __init__(self, link: Any, jitter_ns: Callable[[int], int]) -> None:
-        self._link, self._jitter, self._seq = link, jitter_ns, 0
+        self._link, self._jitter = link, jitter_ns
 
-    def receive(self, data: bytes, t: int) -> list[Any]:
-        out = []
-        for rec in self._link.receive(data, t):
-            if not rec.dropped and not rec.duplicate:
-                rec = replace(rec, t_out_ns=rec.t_out_ns + max(0, self._jitter(self._seq)))
-            out.append(rec)
-        self._seq += 1
-        return out
+    def next_event(self) -> Any:
+        """The link's next event, a datagram's own fate late by its jitter (the runner
+        schedules its release from the fate)."""
+        ev = self._link.next_event()
+        if type(ev) is PacketFate and not ev.dropped and not ev.duplicate:
+            ev = replace(ev, t_out_ns=ev.t_out_ns + max(0, self._jitter(ev.seq)))
+        return ev
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._link, name)

@@ -31,7 +31,7 @@ from common.auth import virtual_key
 from common.config import ConfigError, Scenario, run_t_max
 from common.costs import Costs, cost_indexes
 from common.energy import energy_summary, expand_sizes
-from common.events import DHatFinal, MeasurementSent, OdometryRecorded, SlotPlayed
+from common.events import DHatFinal, MeasurementSent, OdometryRecorded, PacketFate, SlotPlayed
 from common.link_params import LinkParams
 from common.system import T_NS_PER_S, System, build_system
 from netem.link import Link, link_from_params
@@ -71,6 +71,12 @@ def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Li
         except ValueError as e:
             raise ConfigError(f"network.{d}: {e}") from None
     return links[0], links[1]
+
+
+def _fates(link: Link) -> list[PacketFate]:
+    """The fates of the datagram a link just received (its events: the releases of earlier
+    calls are there too, and need nothing here)."""
+    return [ev for ev in iter(link.next_event, None) if type(ev) is PacketFate]
 
 
 @dataclass
@@ -304,7 +310,8 @@ class VirtualRunner:
             self.sizes["sc_sent"][len(data)] += 1
             if self.alive["netem"]:
                 link = self.sc_link
-                for rec in link.receive(data, t):  # a copy, if duplicated, has its own
+                link.receive_datagram(data, t)
+                for rec in _fates(link):  # a copy, if duplicated, has its own
                     if not rec.dropped:
                         self._at(
                             rec.t_out_ns, PRIO_NET, lambda tt, ln=link: self._release_sc(tt, ln)
@@ -321,7 +328,7 @@ class VirtualRunner:
     def _release_sc(self, t: int, link: Link) -> None:
         if link is not self.sc_link:
             return  # the proxy that held it was killed
-        for _, data in link.handle_timer(t):
+        for data, _ in link.datagrams_to_send(t):
             self.sizes["sc_delivered"][len(data)] += 1
             if not self.alive["base"]:
                 continue  # nobody listens
@@ -350,14 +357,15 @@ class VirtualRunner:
         if not self.alive["netem"]:
             return
         link = self.ca_link
-        for rec in link.receive(data, t):
+        link.receive_datagram(data, t)
+        for rec in _fates(link):
             if not rec.dropped:
                 self._at(rec.t_out_ns, PRIO_NET, lambda tt, ln=link: self._release_ca(tt, ln))
 
     def _release_ca(self, t: int, link: Link) -> None:
         if link is not self.ca_link:
             return
-        for _, data in link.handle_timer(t):
+        for data, _ in link.datagrams_to_send(t):
             self.sizes["ca_delivered"][len(data)] += 1
             if self.alive["sensor"]:
                 self.node.receive_datagram(data, t)

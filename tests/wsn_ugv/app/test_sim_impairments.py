@@ -13,6 +13,7 @@ from common.config import ConfigError, load_config, resolve_scenario
 from common.system import build_system
 from netem.shell import cli
 from netem.shell.service import link_from_args
+from tests.links import receive
 from wsn_ugv.app.sim import VirtualRunner, make_links, simulate
 
 MS = 1_000_000
@@ -56,8 +57,8 @@ duplicate = 0.5
         proxy_link = link_from_args(args, d, d)
         assert proxy_link.config() == {**sim_link.config(), "delay_trace": str(trace)
                                        if d == "sc" else None}
-        a = [r for i in range(3000) for r in sim_link.receive(b"%d" % i, i * 5 * MS)]
-        b = [r for i in range(3000) for r in proxy_link.receive(b"%d" % i, i * 5 * MS)]
+        a = [r for i in range(3000) for r in receive(sim_link, b"%d" % i, i * 5 * MS)]
+        b = [r for i in range(3000) for r in receive(proxy_link, b"%d" % i, i * 5 * MS)]
         assert a == b
         assert any(r.duplicate for r in a)
     assert sim_link.stats()["burst_dropped"] == 0  # ca: no burst loss
