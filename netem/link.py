@@ -270,10 +270,15 @@ class Link(EventSource[LinkEvent]):
         :class:`LinkParams`, so validated as a whole), each by the stage that declares it;
         ValueError and nothing changed if any stage refuses. The returned call applies
         them all: the engine prepares every target link before it changes any."""
-        unknown = set(changed) - set(LinkParams.names())
+        changed = set(changed)
+        # The stages' declarations are the dispatch: a field no stage declares is refused
+        # here, never validated and then silently not applied.
+        unknown = changed.difference(*(s.FIELDS for s in self.stages))
         if unknown:
-            raise ValueError(f"{self.direction}: not link parameters: {sorted(unknown)}")
-        commits = [stage.prepare(params, changed, self.direction) for stage in self.stages]
+            raise ValueError(f"{self.direction}: no stage of this link takes "
+                             f"{sorted(unknown)}")
+        commits = [stage.prepare(params, changed & set(stage.FIELDS), self.direction)
+                   for stage in self.stages if changed & set(stage.FIELDS)]
 
         def commit() -> None:
             for c in commits:

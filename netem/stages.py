@@ -125,8 +125,9 @@ class Stage:
         """``t`` left the pipeline undropped (for the statistics)."""
 
     def prepare(self, params: LinkParams, changed: Collection[str], direction: str) -> Commit:
-        """Validate the change of this stage's fields in ``changed`` to their values in
-        ``params`` (ValueError, nothing changed); the returned call applies it."""
+        """Validate the change of the fields ``changed`` (this stage's own, never empty: the
+        link hands each stage the fields it declares) to their values in ``params``
+        (ValueError, nothing changed); the returned call applies it."""
         return _no_change
 
     def config(self) -> dict[str, Any]:
@@ -167,8 +168,6 @@ class LossStage(Stage):
             batch[0].drop_reason = "loss"
 
     def prepare(self, params: LinkParams, changed: Collection[str], direction: str) -> Commit:
-        if "loss" not in changed:
-            return _no_change
         if self.plugged:
             raise ValueError(_plugged(direction, self.law))
         law = BernoulliLoss(params.loss)
@@ -212,8 +211,6 @@ class BurstLossStage(Stage):
                     first.drop_reason = "burst"
 
     def prepare(self, params: LinkParams, changed: Collection[str], direction: str) -> Commit:
-        if "gemodel" not in changed:
-            return _no_change
         ge = None if params.gemodel is None else GilbertElliottLoss.from_params(params.gemodel)
 
         def commit() -> None:
@@ -256,8 +253,6 @@ class DuplicateStage(Stage):
             self.duplicated += 1
 
     def prepare(self, params: LinkParams, changed: Collection[str], direction: str) -> Commit:
-        if "duplicate" not in changed:
-            return _no_change
         law = Duplication(params.duplicate) if params.duplicate else None
 
         def commit() -> None:
@@ -329,9 +324,7 @@ class DelayStage(Stage):
         self.delays_ns.append(t.delay_ns)
 
     def prepare(self, params: LinkParams, changed: Collection[str], direction: str) -> Commit:
-        mine = set(changed) & set(self.FIELDS)
-        if not mine:
-            return _no_change
+        mine = set(changed)
         if self.plugged and mine & PAPER_FIELDS:
             raise ValueError(_plugged(direction, self.law))
         law = self.law
@@ -447,8 +440,6 @@ class RateStage(Stage):
             self.queue_ns.append(t.queue_ns)
 
     def prepare(self, params: LinkParams, changed: Collection[str], direction: str) -> Commit:
-        if not set(changed) & set(self.FIELDS):
-            return _no_change
         rate = params.rate_kbit if "rate_kbit" in changed else self.rate_kbit
         limit = params.queue_packets if "queue_packets" in changed else self.queue_packets
 

@@ -1,7 +1,10 @@
 """CSV traces of :class:`common.events.PacketFate` (one row per datagram, and one per copy).
 
-``duplicate`` (the last column) is 1 on the row of a copy that duplication made: it has the
-original's ``seq`` and ``t_in_ns`` and its own ``t_out_ns`` and ``delay_ns``.
+``duplicate`` is 1 on the row of a copy that duplication made: it has the original's ``seq``
+and ``t_in_ns`` and its own ``t_out_ns`` and ``delay_ns``. The last two columns came with the
+rate stage (:class:`netem.stages.RateStage`; the columns before them are as they were):
+``queue_ns``, the datagram's time in the rate stage (0 without a rate limit, empty when
+dropped), and ``drop_reason`` (``loss``, ``burst`` or ``queue``; empty when not dropped).
 """
 
 from __future__ import annotations
@@ -14,19 +17,20 @@ from common.events import PacketFate
 
 __all__ = ["TRACE_HEADER", "write_trace_csv", "TraceWriter", "format_record"]
 
-TRACE_HEADER = "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
+TRACE_HEADER = "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate,queue_ns,drop_reason"
 
 
 def format_record(rec: PacketFate) -> str:
     """One CSV line (no newline): empty t_out_ns/delay_ns when unknown, dropped and
-    duplicate as 0/1."""
+    duplicate as 0/1, empty queue_ns when dropped and drop_reason when not."""
     t_out = "" if rec.t_out_ns is None else str(rec.t_out_ns)
     delay = "" if rec.delay_ns is None else str(rec.delay_ns)
     # Directions are our own short names ("sc", "ca"); no quoting needed, but refuse commas.
     if "," in rec.direction or "\n" in rec.direction:
         raise ValueError(f"direction {rec.direction!r} cannot be written to a CSV trace")
+    queue = "" if rec.dropped else str(rec.queue_ns)
     return (f"{rec.direction},{rec.seq},{rec.t_in_ns},{t_out},{delay},{int(rec.dropped)},"
-            f"{int(rec.duplicate)}")
+            f"{int(rec.duplicate)},{queue},{rec.drop_reason or ''}")
 
 
 def write_trace_csv(path: str | os.PathLike[str], records: Iterable[PacketFate]) -> None:

@@ -13,7 +13,8 @@ the same :class:`netem.shell.service.NetemService`: the one re-armed timerfd
 (:class:`~wsn_io.rtclock.AbsTimer`) with the learnt ``--timer-advance``, the
 added-error accounting (actual publish time - scheduled release), the stall monitor, the UDP
 ``--control`` endpoint (``netem-ctl`` works unchanged), the trace (header
-``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate``) and the ``--stats`` JSON.  Only the
+``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate,queue_ns,drop_reason``) and the
+``--stats`` JSON.  Only the
 ports differ: a Zenoh subscriber in and a Zenoh publisher (express, drop on congestion) out.
 
 What the receivers see is the model's delay plus the relay's added error plus one Zenoh hop

@@ -188,15 +188,17 @@ def test_trace_csv_header_and_rows(tmp_path):
     p = tmp_path / "t.csv"
     write_trace_csv(p, recs)
     lines = p.read_text().splitlines()
-    assert lines[0] == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
+    assert lines[0] == TRACE_HEADER == ("direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate,"
+                                      "queue_ns,drop_reason")
     assert len(lines) == 201
     for rec, line in zip(recs, lines[1:], strict=True):
         f = line.split(",")
         assert f[0] == "sc" and int(f[1]) == rec.seq and int(f[2]) == rec.t_in_ns
         if rec.dropped:
-            assert f[3:] == ["", "", "1", "0"]
+            assert f[3:] == ["", "", "1", "0", "", "loss"]
         else:
-            assert (int(f[3]), int(f[4]), f[5:]) == (rec.t_out_ns, rec.delay_ns, ["0", "0"])
+            assert (int(f[3]), int(f[4]), f[5:]) == (rec.t_out_ns, rec.delay_ns,
+                                                     ["0", "0", "0", ""])
 
 
 def test_trace_writer_streams(tmp_path):

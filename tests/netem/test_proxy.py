@@ -91,7 +91,8 @@ def test_delay_fidelity_trace_and_sigterm(netem_proxy, tmp_path):
 
     # Trace: exact header, one row per datagram, each datagram's row the model's decision.
     header, rows = _read_trace(trace)
-    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
+    assert header == TRACE_HEADER == ("direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate,"
+                                      "queue_ns,drop_reason")
     assert sorted(int(r["seq"]) for r in rows) == list(range(n))
     assert all(r["direction"] == "sc" and r["duplicate"] == "0" for r in rows)
     dropped = [r for r in rows if r["dropped"] == "1"]

@@ -198,7 +198,8 @@ def test_relay_delay_loss_trace_stats(tmp_path):
     dist = scipy.stats.expon(loc=ETA, scale=PHI)
     res, st, trace = _relay_run(tmp_path, 0)
     header, rows = _read_trace(trace)
-    assert header == TRACE_HEADER == "direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate"
+    assert header == TRACE_HEADER == ("direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate,"
+                                      "queue_ns,drop_reason")
     assert st["transport"] == "zenoh" and st["pending_at_exit"] == 0
     assert "error" not in st["host"] and st["host"]["timer_wake_us"]["n"] > 0
     e = st["added_error_us"]
