@@ -59,21 +59,23 @@ from typing import Any
 from common.limits import MAX_DATAGRAM
 from netem.engine import NetemEngine
 from netem.link import Link
-from netem.shell.service import (
-    NetemService,
+from netem.shell.flags import (
     UsageError,
     add_model_arguments,
     add_output_arguments,
-    addr_str,
-    check_stats_dir,
     fail,
     link_from_args,
-    open_trace,
     per_direction_flags,
+)
+from netem.shell.outputs import (
+    addr_str,
+    check_stats_dir,
+    open_trace,
     report_stats,
     udp_socket,
     wait_for_stop,
 )
+from netem.shell.service import NetemService
 from netem.shell.trace import TraceWriter
 from wsn_io.args import (
     bind_addr_arg,

@@ -1,5 +1,6 @@
-"""What the two ports of the netem engine share: the model and output flags, the release
-timer, the control endpoint, the trace and the statistics.
+"""The asyncio driver the two ports of the netem engine share: the release timer, the control
+endpoint, the trace and the statistics (the ports' flags are :mod:`netem.shell.flags`, their
+sockets, files and shutdown :mod:`netem.shell.outputs`).
 
 :class:`NetemService` drives a sans-IO :class:`netem.engine.NetemEngine` on the running
 asyncio loop.  A port (:mod:`netem.shell.proxy` for UDP, :mod:`netem.shell.zenoh_relay` for
@@ -22,10 +23,8 @@ refuses the excess (``refused``) instead of letting every delay drift.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
-import os
 import socket
 import sys
 import time
@@ -39,25 +38,13 @@ import numpy as np
 
 from common.events import PacketFate, PacketReleased
 from common.limits import MAX_UDP_PAYLOAD
-from common.link_params import LinkParamError, LinkParams
 from common.stats import Reservoir, clean
 from netem.bucket import TokenBucket
 from netem.engine import NetemEngine
-from netem.link import Link, link_from_params
+from netem.shell.flags import DEFAULT_SPIN_NS
+from netem.shell.procstat import delta_ms, schedstat_ns, steal_ns
 from netem.shell.trace import TraceWriter
-from wsn_io.args import (
-    MAX_ADVANCE_NS,
-    advance_arg,
-    bind_addr_arg,
-    cpus_arg,
-    positive_float_arg,
-    positive_seconds_arg,
-    rt_priority_arg,
-    seed_arg,
-    spin_us_arg,
-    threshold_ms_arg,
-)
-from wsn_io.files import write_json_atomic
+from wsn_io.args import MAX_ADVANCE_NS
 from wsn_io.hostprobe import HostProbe, host_limited, host_ratio
 from wsn_io.keyfiles import authorize
 from wsn_io.rtclock import (
@@ -68,22 +55,13 @@ from wsn_io.rtclock import (
     summarize_ns,
 )
 
-__all__ = [
-    "STREAMS", "UsageError", "NetemService", "add_model_arguments", "add_output_arguments",
-    "params_from_args", "link_from_args", "udp_socket", "addr_str", "check_stats_dir",
-    "summary_lines", "report_stats", "wait_for_stop", "fail",
-]
+__all__ = ["NetemService", "Sender"]
 
-# Enough to absorb ~100 ms host stalls at 10^4 datagrams/s without kernel drops.
-SOCKET_BUFFER = 4 * 1024 * 1024
 # Timer advance (see NetemService): learnt from the last ADVANCE_WINDOW genuine wake-ups.
 ADVANCE_WINDOW = 256
 ADVANCE_UPDATE_EVERY = 32
 ADVANCE_FIRST_UPDATE = 8
 MAX_AUTO_ADVANCE_NS = 500_000
-#: The release spin (see NetemService) and the SCHED_FIFO priority used where permitted.
-DEFAULT_SPIN_NS = 200_000
-DEFAULT_RT_PRIORITY = 10
 # One timer callback spins and sends at most this long before it lets the loop read arrivals.
 MAX_BURST_NS = 1_000_000
 # The spin may use at most this share of the wall time (a token bucket, up to SPIN_BUCKET_NS
@@ -101,202 +79,6 @@ SATURATED_LATE_NS = 1_000_000
 HOLD_SHARE = 0.8
 RATE_BUCKET_S = 0.05
 SPIN_BUCKET_NS = 20_000_000
-#: The random stream of each direction: SeedSequence([seed, stream, ...]).
-STREAMS = {"sc": 0, "ca": 1}
-#: Per-direction model flags (``--sc-eta`` ...), also accepted without the prefix.
-MODEL_FLAGS = LinkParams.names()
-
-
-class UsageError(Exception):
-    """A bad combination of flags; the ports report it like argparse (exit status 2)."""
-
-
-# -- flags --------------------------------------------------------------------------------------
-
-
-def add_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """The network-model flags (section 2.1 of the paper), derived from
-    :class:`common.link_params.LinkParams`, and ``--seed`` and ``--link``."""
-    model = parser.add_argument_group(
-        "network model (section 2.1 of the paper)",
-        "--eta/--phi/--cap/--loss apply to every link; in two-direction mode the --sc-* and\n"
-        "--ca-* flags override them per direction. Defaults: no delay, no cap, no loss.",
-    )
-    params = LinkParams.params()
-    LinkParams.add_arguments(model, [n for n, p in params.items() if p.paper], STREAMS)
-    model.add_argument("--seed", type=seed_arg, default=0,
-                       help="seed of all random decisions (default 0); links use "
-                            "SeedSequence([seed, stream, i]), stream 0 = sc, 1 = ca; i = 0 "
-                            "loss, 1 delay, 2 burst loss, 3 duplication, 4 the copy's delay")
-    model.add_argument("--link", default="shifted_exp_bernoulli", metavar="KIND",
-                       help="the delay and loss laws: a plug-in of entry-point group "
-                            "wsn_ugv.links (`wsn-ugv plugins`; docs/plugins.md), as the "
-                            "config's [link] kind; default the paper's (2), (3)-(4)")
-    model.add_argument("--link-params", default="{}", metavar="JSON",
-                       help="the plug-in's parameters as a JSON object, as [link.params]")
-    imp = parser.add_argument_group(
-        "impairments beyond the paper (docs/design.md, \"Impairments\"); all off by default",
-        "As for the model above, the plain flags apply to every link and the --sc-*/--ca-*\n"
-        "ones override them per direction in two-direction mode.",
-    )
-    LinkParams.add_arguments(imp, [n for n, p in params.items() if not p.paper], STREAMS)
-
-
-def add_output_arguments(parser: argparse.ArgumentParser) -> None:
-    """Trace, statistics, control endpoint, timer and life-cycle flags, and Rerun's."""
-    out = parser.add_argument_group("outputs and control")
-    out.add_argument("--trace", metavar="FILE",
-                     help="CSV trace, one row per datagram, flushed continuously")
-    out.add_argument("--stats", metavar="FILE", help="write shutdown statistics as JSON here")
-    out.add_argument("--control", type=bind_addr_arg, metavar="HOST:PORT",
-                     help="UDP control endpoint for live reconfiguration (JSON; see netem-ctl)")
-    out.add_argument("--control-token-file", metavar="FILE",
-                     help="refuse control requests without this token (netem-ctl --token-file;"
-                          " default $WSN_UGV_CONTROL_TOKEN_FILE); required for a --control "
-                          "address other than loopback")
-    out.add_argument("--timer", choices=("timerfd", "asyncio"), default="timerfd",
-                     help="release timer: one absolute timerfd (default; falls back to asyncio "
-                          "where unavailable) or asyncio loop.call_at (ms-granular, baseline)")
-    out.add_argument("--timer-advance", type=advance_arg, default="auto", metavar="auto|US",
-                     help="wake this many us before each release and send what is due by "
-                          "then; 'auto' (default) learns the median timer wake-up latency so "
-                          "the proxy's added error is centred on 0; 0 disables")
-    out.add_argument("--rt-priority", type=rt_priority_arg, default=DEFAULT_RT_PRIORITY,
-                     metavar="N|off",
-                     help=f"run the proxy under SCHED_FIFO priority N (1-99; default "
-                          f"{DEFAULT_RT_PRIORITY} where permitted: root or CAP_SYS_NICE, one "
-                          "line on stderr when not) with its memory locked (mlockall); 'off' "
-                          "keeps the normal policy. Cuts the run-queue waits behind the other "
-                          "processes on a small machine; the release spin is bounded per wake-up")
-    out.add_argument("--release-spin", type=spin_us_arg, default=DEFAULT_SPIN_NS, metavar="US",
-                     help=f"wake this many us before a release and busy-wait the rest, sending "
-                          f"in one wake-up whatever comes due within it (default "
-                          f"{DEFAULT_SPIN_NS // 1000}; 0: no spin, the timer alone)")
-    out.add_argument("--max-rate", type=positive_float_arg, metavar="HZ",
-                     help="refuse arrivals beyond HZ datagrams/s (all links), counted as "
-                          "'refused'; without it the proxy sets this itself, with one line on "
-                          "stderr, when it finds it cannot hold the rate (its loop saturated "
-                          "and its releases drifting late)")
-    out.add_argument("--cpus", type=cpus_arg, metavar="LIST",
-                     help="pin the proxy (and its host probe) to these CPUs, e.g. '1' or '0,1'")
-    out.add_argument("--host-probe", action=argparse.BooleanOptionalAction, default=True,
-                     help="measure the host's own timer wake-up lateness beside the proxy, "
-                          "same policy and CPUs (wsn_io.hostprobe; default on)")
-    out.add_argument("--stall-monitor", action=argparse.BooleanOptionalAction, default=True,
-                     help="detect process stalls > 5 ms and report them separately "
-                          "(default on)")
-    out.add_argument("--stall-threshold-ms", type=threshold_ms_arg, default=5.0, metavar="MS",
-                     help="lateness of the monitor's 10 ms tick that counts as a stall "
-                          "(default 5)")
-    out.add_argument("--duration", type=positive_seconds_arg, metavar="S",
-                     help="exit cleanly after S seconds (default: run until SIGINT/SIGTERM)")
-    from wsn_io.lifecycle import add_stop_when_argument
-
-    add_stop_when_argument(out, "checked every 0.2 s")
-    out.add_argument("--quiet", action="store_true",
-                     help="only the ready line and errors on stderr, no summary")
-    from wsn_io.viz import add_rerun_arguments
-
-    add_rerun_arguments(parser)
-
-
-def per_direction_flags(args: argparse.Namespace) -> list[str]:
-    """The ``--sc-*``/``--ca-*`` model flags that were given (names without dashes)."""
-    return [
-        f"{d}_{n}" for d in STREAMS for n in MODEL_FLAGS
-        if getattr(args, f"{d}_{n}", None) is not None
-    ]
-
-
-def params_from_args(args: argparse.Namespace, prefix: str | None) -> LinkParams:
-    """The :class:`~common.link_params.LinkParams` of one direction: the ``--<prefix>-*``
-    flags, else the unprefixed ones, else the defaults (UsageError between fields, such as
-    a cap not above eta)."""
-    try:
-        return LinkParams.from_args(args, prefix)
-    except LinkParamError as e:
-        raise UsageError(f"{prefix} {e}" if prefix else str(e)) from None
-
-
-def link_from_args(args: argparse.Namespace, direction: str, prefix: str | None) -> Link:
-    """The Link of one direction from the flags, on its documented random streams; the
-    delay trace, if any, is read now (UsageError if it cannot be)."""
-    params = params_from_args(args, prefix)
-    model = _link_model(args, direction, params)
-    try:
-        return link_from_params(params, direction, args.seed, STREAMS.get(direction, 0),
-                                model=model, keep_records=False)
-    except ValueError as e:
-        raise UsageError(f"{prefix} {e}" if prefix else str(e)) from None
-
-
-def _link_model(args: argparse.Namespace, direction: str,
-                link: LinkParams) -> Any:  # noqa: ANN401 - a common.plugins.LinkModel
-    """The --link plug-in for one direction, built as the simulator builds it from [link]."""
-    from common import plugins
-    from common.config import ConfigError, plugin_params
-
-    kind = getattr(args, "link", None) or "shifted_exp_bernoulli"
-    try:
-        over = json.loads(getattr(args, "link_params", None) or "{}")
-        params = plugin_params("link", kind, over)
-        network = {"eta": link.eta, "phi": link.phi, "cap": link.cap, "loss": link.loss}
-        return plugins.build_link(kind, params, direction, network)
-    except json.JSONDecodeError as e:
-        raise UsageError(f"--link-params: not a JSON object: {e}") from None
-    except (ConfigError, ValueError) as e:
-        raise UsageError(f"--link {kind}: {e}") from None
-
-
-def fail(args: argparse.Namespace, msg: str) -> int:
-    """Report a usage error like argparse does (status 2), through the command's parser."""
-    parser = getattr(args, "_netem_parser", None)
-    if isinstance(parser, argparse.ArgumentParser):
-        parser.error(msg)  # exits with status 2, like any other bad flag
-    print(f"netem: error: {msg}", file=sys.stderr)
-    return 2
-
-
-# -- sockets and files --------------------------------------------------------------------------
-
-
-def udp_socket(addr: tuple[str, int]) -> socket.socket:
-    """A non-blocking UDP socket bound to ``addr``, with 4 MiB buffers where allowed."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        for opt, force in (
-            (socket.SO_RCVBUF, getattr(socket, "SO_RCVBUFFORCE", 33)),
-            (socket.SO_SNDBUF, getattr(socket, "SO_SNDBUFFORCE", 32)),
-        ):
-            try:
-                # The *FORCE variants may exceed rmem_max/wmem_max when privileged.
-                s.setsockopt(socket.SOL_SOCKET, force, SOCKET_BUFFER)
-            except OSError:
-                s.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER)
-        s.bind(addr)
-        s.setblocking(False)
-    except OSError:
-        s.close()
-        raise
-    return s
-
-
-def addr_str(addr: tuple[str, Any]) -> str:
-    """``HOST:PORT`` of a socket address."""
-    return f"{addr[0]}:{addr[1]}"
-
-
-def check_stats_dir(path: str | None) -> None:
-    """Fail now (OSError), not after the whole run, if ``--stats`` cannot be written."""
-    if path:
-        stats_dir = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(stats_dir):
-            raise OSError(f"--stats {path}: directory {stats_dir} does not exist")
-
-
-def open_trace(path: str | None) -> TraceWriter | None:
-    """The ``--trace`` writer; the service flushes once per loop callback, not per row."""
-    return TraceWriter(path, flush_every=1 << 30) if path else None
 
 
 _NEVER = 1 << 62
@@ -424,8 +206,8 @@ class NetemService:
         self._closed = False
         self.started_ns = time.monotonic_ns()
         self._cpu0 = time.process_time()
-        self._sched0 = _schedstat()
-        self._steal0 = _steal_ns()
+        self._sched0 = schedstat_ns()
+        self._steal0 = steal_ns()
 
     @property
     def timer_backend(self) -> str:
@@ -723,8 +505,8 @@ class NetemService:
             "cpu_s": time.process_time() - self._cpu0,
             # Time the loop thread was runnable but not running (CPU contention), and the
             # machine's steal time (vCPUs not run by the host), over the run.
-            "runqueue_wait_ms": _delta_ms(_schedstat(), self._sched0),
-            "host_steal_ms": _delta_ms(_steal_ns(), self._steal0),
+            "runqueue_wait_ms": delta_ms(schedstat_ns(), self._sched0),
+            "host_steal_ms": delta_ms(steal_ns(), self._steal0),
             "added_error_us": summarize_ns(err),
             "advance_mode": self.advance_mode,
             "advance_us": {d: a / 1e3 for d, a in self.advance_ns.items()},
@@ -822,87 +604,3 @@ class NetemService:
                 self.trace.write(replace(rec, t_out_ns=None))
         if self.trace is not None:
             self.trace.close()
-
-
-def _schedstat() -> int | None:
-    try:
-        with open("/proc/thread-self/schedstat") as f:
-            return int(f.read().split()[1])
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def _steal_ns() -> int | None:
-    try:
-        with open("/proc/stat") as f:
-            fields = f.readline().split()
-        return int(fields[8]) * 1_000_000_000 // os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def _delta_ms(now: int | None, then: int | None) -> float | None:
-    return None if now is None or then is None else (now - then) / 1e6
-
-
-# -- shutdown -----------------------------------------------------------------------------------
-
-
-def summary_lines(st: dict[str, Any]) -> list[str]:
-    """The human summary of the shutdown statistics (stderr)."""
-    lines = []
-    for name, ls in st["links"].items():
-        d = ls["delay_ms"]
-        delay = (
-            f"delay ms mean {d['mean']:.3f} p50 {d['p50']:.3f} p99 {d['p99']:.3f} "
-            f"max {d['max']:.3f}" if d["mean"] is not None else "no delays"
-        )
-        extra = f" oversize {ls['oversize']}" if ls.get("oversize") else ""
-        lines.append(
-            f"netem: {name}: received {ls['received']} delivered {ls['delivered']} "
-            f"dropped {ls['dropped']} reordered {ls['reordered']} pending {ls['pending']}"
-            f"{extra}; " + delay
-        )
-    e = st["added_error_us"]
-    if e["n"]:
-        lines.append(
-            f"netem: added error us ({st['timer']}): p50 {e['p50']:.1f} p99 {e['p99']:.1f} "
-            f"max {e['max']:.1f} (n={e['n']})"
-        )
-    mon = st.get("stall_monitor")
-    if mon is not None:
-        lines.append(
-            f"netem: stalls > {mon['threshold_ms']:g} ms: {mon['stalls']} "
-            f"(max {mon['stall_max_ms']:.1f} ms, {mon['by_kind']}); "
-            f"sends during stalls {st['sends_in_stalls']}"
-        )
-    return lines
-
-
-async def wait_for_stop(
-    stop: asyncio.Event, duration: float | None, stop_when: str | None = None
-) -> None:
-    """Until SIGINT/SIGTERM set ``stop``, ``duration`` seconds (--duration) have passed, or
-    the ``--stop-when`` file is written."""
-    from wsn_io.lifecycle import StopFile
-
-    waits = [asyncio.ensure_future(stop.wait())]
-    if stop_when is not None:
-        waits.append(asyncio.ensure_future(StopFile(stop_when).wait()))
-    try:
-        await asyncio.wait(waits, timeout=duration, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        for w in waits:
-            w.cancel()
-
-
-def report_stats(args: argparse.Namespace, stats: dict[str, Any], rt: int | None) -> None:
-    """Shutdown statistics: a summary on stderr (unless --quiet) and --stats FILE (JSON)."""
-    st = clean(stats)
-    st["argv"] = sys.argv
-    st["rt_priority"] = rt
-    if not args.quiet:
-        for line in summary_lines(st):
-            print(line, file=sys.stderr)
-    if args.stats:
-        write_json_atomic(args.stats, st)  # readers never see a half-written file

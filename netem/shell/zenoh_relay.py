@@ -45,22 +45,24 @@ from netem.delay import ShiftedExponentialDelay
 from netem.engine import NetemEngine
 from netem.link import Link
 from netem.loss import BernoulliLoss
-from netem.shell.service import (
+from netem.shell.flags import (
     DEFAULT_SPIN_NS,
     STREAMS,
-    NetemService,
     UsageError,
     add_model_arguments,
     add_output_arguments,
-    addr_str,
-    check_stats_dir,
     fail,
     link_from_args,
+)
+from netem.shell.outputs import (
+    addr_str,
+    check_stats_dir,
     open_trace,
     report_stats,
     udp_socket,
     wait_for_stop,
 )
+from netem.shell.service import NetemService
 from netem.shell.trace import TraceWriter
 from wsn_io.hostprobe import apply_realtime, undo_realtime
 from wsn_io.keyfiles import control_token_for

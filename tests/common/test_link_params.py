@@ -22,7 +22,7 @@ from netem.engine import NetemEngine
 from netem.link import Link
 from netem.shell import cli as netem_cli
 from netem.shell import ctl
-from netem.shell.service import link_from_args
+from netem.shell.flags import link_from_args
 from wsn_ugv.app.demo_options import DemoOptions
 from wsn_ugv.app.demo_supervisor import process_argvs, transport_plan
 from wsn_ugv.app.sim import make_links

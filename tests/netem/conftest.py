@@ -15,7 +15,8 @@ import pytest
 
 from common.link_params import LinkParams
 from netem.link import link_from_params
-from netem.shell.service import MAX_AUTO_ADVANCE_NS, STREAMS
+from netem.shell.flags import STREAMS
+from netem.shell.service import MAX_AUTO_ADVANCE_NS
 
 ROOT = Path(__file__).resolve().parents[2]
 

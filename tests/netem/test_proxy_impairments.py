@@ -102,3 +102,33 @@ def test_replay_of_a_recorded_run_and_live_impairments(netem_proxy, tmp_path):
     assert len(tail) == 60 and set(tail) <= set(recorded) and len(set(tail)) > 20
     st = json.loads(b_stats.read_text())["links"]["sc"]
     assert (st["received"], st["duplicated"], st["burst_dropped"]) == (240, 10, 5)
+
+
+@pytest.mark.wallclock
+def test_the_rate_stage_through_the_proxy_and_live_with_netem_ctl(netem_proxy, tmp_path):
+    """The proxy's --rate-kbit/--queue-packets are the virtual links' stage: its trace gives
+    each datagram's queueing delay and tail drop, decided from the arrival times alone, and
+    netem-ctl changes them live."""
+    sock = open_probe_socket()
+    trace = tmp_path / "r.csv"
+    # 40 kbit/s: a probe datagram (~60 bytes) takes ~12 ms; the probe sends every 2.5 ms, so
+    # the queue of 5 fills and the rest are tail-dropped.
+    p = netem_proxy("--listen", ":0", "--forward", hp(sock.getsockname()), "--rate-kbit", 40,
+                    "--queue-packets", 5, "--control", "127.0.0.1:0", "--trace", trace)
+    assert (p.ready["links"]["sc"]["rate_kbit"], p.ready["links"]["sc"]["queue_packets"]) == (
+        40.0, 5)
+    res = _probe(sock, p.addr(), 60)
+    r = run_ctl("--control", hp(p.control), "--rate-kbit", "none", "--queue-packets", "none")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["config"]["sc"]["rate_kbit"] is None
+    after = _probe(sock, p.addr(), 20)
+    assert p.stop() == 0
+    rows = sorted(_rows(trace), key=lambda r: int(r["seq"]))
+    first = rows[:60]
+    drops = [r for r in first if r["dropped"] == "1"]
+    assert drops and all(r["drop_reason"] == "queue" for r in drops)
+    assert len(drops) == res.lost
+    kept = [r for r in first if r["dropped"] == "0"]
+    assert max(int(r["queue_ns"]) for r in kept) > 12_000_000
+    # Rate off: no queue, nothing lost.
+    assert after.lost == 0 and all(r["queue_ns"] == "0" for r in rows[60:])

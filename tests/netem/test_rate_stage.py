@@ -25,7 +25,7 @@ from netem.engine import NetemEngine
 from netem.link import Link, link_from_params
 from netem.loss import BernoulliLoss
 from netem.shell import cli
-from netem.shell.service import link_from_args
+from netem.shell.flags import link_from_args
 from netem.shell.trace import write_trace_csv
 from tests.links import receive, release
 from wsn_ugv.app.sim import make_links

@@ -13,7 +13,7 @@ from common.system import build_system
 from netem.engine import NetemEngine
 from netem.link_model import PaperLinkModel
 from netem.shell import cli
-from netem.shell.service import UsageError, link_from_args
+from netem.shell.flags import UsageError, link_from_args
 from tests.links import receive
 from wsn_ugv.app.sim import make_links, simulate
 

@@ -12,7 +12,7 @@ import scipy.stats
 from common.config import ConfigError, load_config, resolve_scenario
 from common.system import build_system
 from netem.shell import cli
-from netem.shell.service import link_from_args
+from netem.shell.flags import link_from_args
 from tests.links import receive
 from wsn_ugv.app.sim import VirtualRunner, make_links, simulate
 
