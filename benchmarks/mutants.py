@@ -168,9 +168,10 @@ MUTANTS: list[Mutant] = [
         ("tests/sensor_node/test_control_plausibility.py",),
     ),
     Mutant(
-        "h-reconfigure-drops-cap", "netem/link.py",
-        "                cur.cap_s if cap_s is _KEEP else cap_s,",
-        "                None if cap_s is _KEEP else cap_s,",
+        "h-reconfigure-drops-cap", "netem/stages.py",
+        "            law = ShiftedExponentialDelay(params.eta, params.phi, params.cap)",
+        "            law = ShiftedExponentialDelay(params.eta, params.phi,\n"
+        "                                          params.cap if 'cap' in mine else None)",
         "a live reconfiguration of eta or phi drops the delay cap",
         ("tests/netem/test_reconfigure_keeps.py",),
     ),
@@ -317,10 +318,32 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "link-due-now-held", "netem/link.py",
-        "        while heap and heap[0][0] <= now_ns:",
-        "        while heap and heap[0][0] < now_ns:",
+        "        while heap and heap[0][0] <= due:",
+        "        while heap and heap[0][0] < due:",
         "a datagram due exactly now held to the next timer (off by one)",
         ("tests/netem/test_link.py", "tests/netem/test_engine.py"),
+    ),
+    Mutant(
+        "rate-queue-off-by-one", "netem/stages.py",
+        "            if limit is not None and held >= limit:",
+        "            if limit is not None and held > limit:",
+        "the rate stage's queue holds one datagram more than queue_packets (off by one)",
+        ("tests/netem/test_rate_stage.py",),
+    ),
+    Mutant(
+        "rate-tail-not-updated", "netem/stages.py",
+        "            if self._tail_ns is None or out > self._tail_ns:\n"
+        "                self._tail_ns = out\n",
+        "",
+        "the rate stage forgets the queue's tail: datagrams overlap on the link",
+        ("tests/netem/test_rate_stage.py",),
+    ),
+    Mutant(
+        "stage-field-undeclared", "netem/stages.py",
+        '    FIELDS = ("gemodel",)',
+        "    FIELDS = ()",
+        "a LinkParams field no stage declares (validated, then not applied)",
+        ("tests/netem/test_stages.py",),
     ),
     Mutant(
         "bucket-backwards-credited", "netem/bucket.py",
@@ -464,10 +487,10 @@ MUTANTS: list[Mutant] = [
         ("tests/netem/test_impairments.py", "tests/netem/test_models.py"),
     ),
     Mutant(
-        "reconfigure-gemodel-state-lost", "netem/link.py",
-        "            if new_ge is not None and self.gemodel is not None:\n"
-        "                new_ge.bad = self.gemodel.bad",
-        "            if new_ge is not None and self.gemodel is not None:\n"
+        "reconfigure-gemodel-state-lost", "netem/stages.py",
+        "            if ge is not None and self.law is not None:\n"
+        "                ge.bad = self.law.bad",
+        "            if ge is not None and self.law is not None:\n"
         "                pass",
         "a live change of the gemodel resets the chain to the good state",
         ("tests/netem/test_reconfigure_keeps.py",),
