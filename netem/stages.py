@@ -2,32 +2,15 @@
 
 A :class:`netem.link.Link` passes every datagram through its stages in a fixed order
 (:data:`ORDER`): the Bernoulli loss of eqs. (3)-(4), the Gilbert-Elliott burst loss,
-duplication, the delay (eq. (2) or a delay trace), then the rate limit with its finite queue.
-Each stage owns
-
-- its :class:`common.link_params.LinkParams` fields (:attr:`Stage.FIELDS`): the link hands a
-  reconfiguration to the stage that declares the field, so a field cannot be validated and
-  then silently not applied (``tests/netem/test_stages.py`` checks that every field has
-  exactly one stage);
-- its random sub-streams ``SeedSequence([seed, stream, i])`` (:attr:`Stage.SUBSTREAMS`),
-  drawn in blocks of :data:`BLOCK` datagrams, ``DRAWS`` uniforms a datagram: datagram ``k``
-  always uses the ``k``-th uniforms of every stream, dropped or not, whatever is enabled, so
-  changing one law never shifts another's draws and old runs reproduce;
-- its statistics (:meth:`Stage.stats`) and its part of the link's configuration
-  (:meth:`Stage.config`).
-
-A datagram is a :class:`Transit` while it passes: a stage may drop it (``drop_reason``), add
-a copy, set its delay or its time in the queue. Nothing here reads a clock: the arrival time
-is the caller's ``now_ns``.
-
-The rate stage composes with the delay as tc netem's ``rate`` does: a datagram enters the
-rate stage when its delay is over (``t_in + delay``), in arrival order, and leaves when the
-link has serialised it, ``size * 8 / rate`` after the later of that instant and the previous
-datagram's departure (so datagrams leave in arrival order: the rate removes reordering, as
-in tc). ``queue_packets`` is tc's ``limit``: a datagram that arrives while the stage holds
-that many datagrams (accepted, not yet departed: in their delay or in the queue) is
-tail-dropped. Both are decided at arrival, so a datagram's fate is still one
-:class:`common.events.PacketFate` when it arrives, in virtual time and in the proxy alike.
+duplication, the delay (eq. (2) or a delay trace), then the rate limit with its finite queue
+(tc netem's ``rate`` and ``limit``: after the delay, in arrival order; see
+:class:`RateStage`). Each stage owns its :class:`common.link_params.LinkParams` fields
+(:attr:`Stage.FIELDS`: the link hands each change of a field to the stage that declares it),
+its random sub-streams ``SeedSequence([seed, stream, i])`` (:attr:`Stage.SUBSTREAMS`, drawn
+in blocks, datagram ``k`` always using the ``k``-th uniforms, dropped or not), its
+reconfiguration (:meth:`Stage.prepare`) and its statistics (:meth:`Stage.stats`). A datagram
+is a :class:`Transit` while it passes. Nothing here reads a clock (docs/design.md, "A link
+is a pipeline of stages").
 """
 
 from __future__ import annotations
@@ -368,9 +351,16 @@ class DelayStage(Stage):
 
 class RateStage(Stage):
     """tc netem's ``rate`` and ``limit``: serialisation at ``rate_kbit`` after the delay, in
-    arrival order, and a tail drop when the stage holds ``queue_packets`` datagrams (the
-    module doc gives the composition with the delay). No randomness. Both off (None): every
-    datagram passes unchanged.
+    arrival order, and a tail drop when the stage holds ``queue_packets`` datagrams. No
+    randomness. Both off (None): every datagram passes unchanged.
+
+    As in tc netem, a datagram enters the stage when its delay is over (``t_in + delay``)
+    and leaves ``size * 8 / rate`` after the later of that instant and the previous
+    datagram's departure, so datagrams leave in arrival order. ``queue_packets`` counts the
+    datagrams accepted and not yet departed (in their delay or in the queue; those due at
+    the arrival instant have gone), as tc's ``limit`` counts what netem holds. Both are
+    decided at arrival, so a datagram's fate is still one
+    :class:`common.events.PacketFate` when it arrives, in virtual time and in the proxy.
 
     A datagram of ``size`` bytes takes ``ceil(size * 8 / rate)`` ns (rounded up, so the
     link never sends above its rate); its ``queue_ns`` is the time from the end of its delay

@@ -9,6 +9,7 @@ __all__ = ["schedstat_ns", "steal_ns", "delta_ms"]
 
 
 def schedstat_ns() -> int | None:
+    """This thread's time waiting on a run queue so far, ns (None where unknown)."""
     try:
         with open("/proc/thread-self/schedstat") as f:
             return int(f.read().split()[1])
@@ -17,6 +18,7 @@ def schedstat_ns() -> int | None:
 
 
 def steal_ns() -> int | None:
+    """The host's steal time so far (vCPUs not run by the hypervisor), ns, or None."""
     try:
         with open("/proc/stat") as f:
             fields = f.readline().split()
@@ -26,4 +28,5 @@ def steal_ns() -> int | None:
 
 
 def delta_ms(now: int | None, then: int | None) -> float | None:
+    """``now - then`` in ms, None if either is unknown."""
     return None if now is None or then is None else (now - then) / 1e6

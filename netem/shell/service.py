@@ -1,6 +1,5 @@
-"""The asyncio driver the two ports of the netem engine share: the release timer, the control
-endpoint, the trace and the statistics (the ports' flags are :mod:`netem.shell.flags`, their
-sockets, files and shutdown :mod:`netem.shell.outputs`).
+"""The asyncio driver the two ports of the netem engine share: release timer, control, trace,
+statistics (their flags: :mod:`netem.shell.flags`; sockets, files: :mod:`netem.shell.outputs`).
 
 :class:`NetemService` drives a sans-IO :class:`netem.engine.NetemEngine` on the running
 asyncio loop.  A port (:mod:`netem.shell.proxy` for UDP, :mod:`netem.shell.zenoh_relay` for
