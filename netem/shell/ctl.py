@@ -60,8 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     netem-ctl``)."""
     parser.description = (
         "Change a running netem proxy's delay (eq. (2)), loss (eqs. (3)-(4)), burst loss, "
-        "duplication or delay trace without a restart, or print its statistics. Changes "
-        "apply to datagrams that arrive afterwards."
+        "duplication, delay trace or rate limit and queue without a restart, or print its "
+        "statistics. Changes apply to datagrams that arrive afterwards."
     )
     parser.add_argument("--control", type=dest_addr_arg, required=True, metavar="HOST:PORT",
                         help="the proxy's --control address")

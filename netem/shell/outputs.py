@@ -79,6 +79,8 @@ def summary_lines(st: dict[str, Any]) -> list[str]:
             f"max {d['max']:.3f}" if d["mean"] is not None else "no delays"
         )
         extra = f" oversize {ls['oversize']}" if ls.get("oversize") else ""
+        if ls.get("queue_dropped"):
+            extra += f" (queue-dropped {ls['queue_dropped']})"
         lines.append(
             f"netem: {name}: received {ls['received']} delivered {ls['delivered']} "
             f"dropped {ls['dropped']} reordered {ls['reordered']} pending {ls['pending']}"

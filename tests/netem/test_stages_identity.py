@@ -86,3 +86,15 @@ def test_the_stages_give_the_fates_releases_and_counters_of_the_old_link(name):
     assert new["fates"] == old["fates"]
     assert new["released"] == old["released"]
     assert _portable(new["stats"]) == _portable(old["stats"])
+
+
+def test_a_virtual_run_with_every_old_impairment_is_the_run_of_the_old_link(tmp_path):
+    """The same seed gives the same virtual run: both links' fates and the summary of scenario
+    e with burst loss, duplication and a sampled trace (and a netem kill), as recorded with the
+    code before the stages (tests/data/make_sim_fates.py at main 107ff19)."""
+    spec = importlib.util.spec_from_file_location("make_sim_fates", DATA / "make_sim_fates.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    old = json.loads((DATA / "sim_fates_v1.json").read_text())
+    new = json.loads(json.dumps(mod.run(tmp_path), default=str))
+    assert new == old
