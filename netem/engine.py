@@ -98,22 +98,19 @@ class NetemEngine(EventSource[NetemEvent]):
         """Release every datagram due by ``now_ns`` (plus its link's lead) into what
         :meth:`datagrams_to_send` returns, in (release time, direction order, seq) order,
         each a :class:`~common.events.PacketReleased` event in that order."""
-        due: list[tuple[int, int, int, PacketReleased, tuple[bytes, str]]] = []
-        for i, link in enumerate(self.links.values()):
-            out = link.datagrams_to_send(now_ns)
-            if not out:
-                continue
-            evs = [ev for ev in iter(link.next_event, None) if type(ev) is PacketReleased]
-            due += [(ev.fate.t_out_ns, i, ev.fate.seq, ev, o)  # type: ignore[misc]
-                    for ev, o in zip(evs, out, strict=True)]
+        due = [
+            (rec.t_out_ns, i, rec.seq, rec, data)
+            for i, link in enumerate(self.links.values())
+            for rec, data in link.pop_due(now_ns)
+        ]
         if not due:
             return
         if len(due) > 1:
-            due.sort(key=lambda x: x[:3])
+            due.sort(key=lambda x: x[:3])  # type: ignore[arg-type, return-value]
         push, outbox = self._events.push, self._outbox
-        for *_, ev, o in due:
-            push(ev)
-            outbox.append(o)
+        for *_, rec, data in due:
+            push(PacketReleased(rec, now_ns))
+            outbox.append((data, rec.direction))
 
     def datagrams_to_send(self, now_ns: int) -> list[tuple[bytes, str]]:
         """Every datagram due by ``now_ns`` (plus its link's lead), as ``(data,

@@ -226,22 +226,32 @@ class Link(EventSource[LinkEvent]):
         """When the earliest pending datagram is due, less the lead (ns), or None."""
         return self._heap[0][0] - self.lead_ns if self._heap else None
 
+    def pop_due(self, now_ns: int) -> list[tuple[PacketFate, bytes]]:
+        """Take every datagram due by ``now_ns`` (plus the lead), in (release time, seq)
+        order, with its fate, and report none of them: for a core that holds links and
+        reports their releases itself (:class:`netem.engine.NetemEngine`). A shell calls
+        :meth:`datagrams_to_send`."""
+        heap = self._heap
+        due = now_ns + self.lead_ns
+        if not heap or heap[0][0] > due:
+            return []
+        out = []
+        while heap and heap[0][0] <= due:
+            _, _, _, rec, data = heapq.heappop(heap)
+            out.append((rec, data))
+        self._delivered += len(out)
+        return out
+
     def handle_timer(self, now_ns: int) -> None:
         """Release every datagram due by ``now_ns`` (plus the lead), in (release time, seq)
         order, into what :meth:`datagrams_to_send` returns; each is a
         :class:`~common.events.PacketReleased` event."""
-        heap = self._heap
-        due = now_ns + self.lead_ns
-        if not heap or heap[0][0] > due:
-            return
-        push, out, direction = self._events.push, self._outbox, self.direction
-        n = 0
-        while heap and heap[0][0] <= due:
-            _, _, _, rec, data = heapq.heappop(heap)
-            out.append((data, direction))
-            push(PacketReleased(rec, now_ns))
-            n += 1
-        self._delivered += n
+        due = self.pop_due(now_ns)
+        if due:
+            push, out, direction = self._events.push, self._outbox, self.direction
+            for rec, data in due:
+                out.append((data, direction))
+                push(PacketReleased(rec, now_ns))
 
     def datagrams_to_send(self, now_ns: int) -> list[tuple[bytes, str]]:
         """The datagrams due by ``now_ns`` (plus the lead), as ``(data, direction)``, in

@@ -173,6 +173,7 @@ class NetemService:
         self._armed_ns: int | None = None
         self._armed_in_future = False
         self.sched_ns = array("q")
+        self.release_events_lost = 0
         self.release_due_ns = _NEVER
         # Load: the arrival rate the proxy holds, and what it refuses beyond it.
         self.arrived = 0
@@ -289,12 +290,25 @@ class NetemService:
             trace.flush()
 
     def _pull(self) -> None:
-        """Take the engine's events (the scheduled time of each release, in send order)."""
-        pulled, sched_append = self._pulled, self.sched_ns.append
+        """Take the engine's events: the scheduled time of each release (``sched_ns``, in
+        send order, beside ``actual_ns``), the rest for :meth:`_consume`."""
+        sched = self.sched_ns
+        start = len(sched)
+        pulled, sched_append = self._pulled, sched.append
         for ev in iter(self.engine.next_event, None):
             if type(ev) is PacketReleased:
                 sched_append(ev.fate.t_out_ns)
             pulled.append(ev)
+        lost = len(self.actual_ns) - len(sched)
+        if lost > 0:
+            # The engine's bounded queue dropped the oldest events of a huge burst: those
+            # releases' schedules are unknown, so they count as on time (and are counted),
+            # and every later send keeps its own schedule.
+            self.release_events_lost += lost
+            tail = sched[start:]
+            del sched[start:]
+            sched.extend(self.actual_ns[start:start + lost])
+            sched.extend(tail)
 
     def feed(self, direction: str, data: bytes, t_ns: int) -> None:
         """One datagram that arrived at ``t_ns`` (on the loop thread, in arrival order)."""
@@ -513,6 +527,7 @@ class NetemService:
             "timer_wake_latency_us": summarize_ns(self.wake_latency_ns),
             "wakeups": self.wakeups,
             "send_errors": self.send_errors,
+            "release_events_lost": self.release_events_lost,
             "recv_errors": self.recv_errors,
             "control_requests": self.control_requests,
             "control_refused": self.control_refused,

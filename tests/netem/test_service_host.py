@@ -141,3 +141,39 @@ def test_the_live_view_gets_each_release_with_its_actual_send_time(enabled):
     assert all(not ev.fate.dropped and ev.fate.direction == "sc" for ev in released)
     assert sorted(ev.fate.seq for ev in released + [PacketReleased(d, 0) for d in dropped]) \
         == list(range(40))
+
+
+def test_each_send_keeps_its_own_schedule_when_the_engine_s_queue_overflows():
+    """A burst larger than the engine's event queue: the oldest release events are lost (and
+    counted), their sends count as on time, and every later send keeps its own schedule."""
+    from common.events import EventQueue
+
+    svc = _forty_due_at_once(lambda d: None)
+    kept = len(svc.actual_ns)
+    assert svc.release_events_lost == 0 and kept > 20
+    assert len(svc.sched_ns) == kept
+
+    async def main():
+        link = Link("sc", ShiftedExponentialDelay(0.0, 0.0), BernoulliLoss(0.3), 4, 0)
+        engine = NetemEngine([link])
+        svc = NetemService(engine, {"sc": lambda d: None}, stall_monitor=False,
+                           host_probe=False)
+        engine._events = EventQueue(maxlen=8)  # what a day-long burst does to 4096
+        t_in = time.monotonic_ns() - 1_000_000
+        for i in range(40):
+            svc.arrive("sc", bytes([i]), t_in + i)
+        svc.release_due()
+        svc.close()
+        return svc, t_in
+
+    small, t_in = asyncio.run(main())
+    n = len(small.actual_ns)
+    assert n == kept and len(small.sched_ns) == n
+    assert small.release_events_lost == n - 8
+    # The last 8 sends have their scheduled times (their arrival: no delay), in order; the
+    # others count as sent on time.
+    sched, actual = list(small.sched_ns), list(small.actual_ns)
+    assert sched[:n - 8] == actual[:n - 8]
+    last = sched[n - 8:]
+    assert last == sorted(last) and all(t_in <= x <= t_in + 39 for x in last)
+    assert small.stats()["release_events_lost"] == n - 8
