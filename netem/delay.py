@@ -37,10 +37,10 @@ def _check_finite(name: str, value: float) -> float:
 class ShiftedExponentialDelay:
     """Eq. (2): generalized (shifted) exponential, tau = eta + Exp(scale=phi).
 
-    Without a cap, E[tau] = eta + phi and V[tau] = phi^2 (section 2.1).  With ``cap_s`` the
+    Without a cap, E[tau] = eta + phi and V[tau] = phi^2 (section 2.1).  With ``cap`` the
     distribution is ``scipy.stats.truncexpon`` (tau conditioned on tau <= cap): its mean and
     variance are then smaller than eta + phi and phi^2, and there is no atom at the cap.
-    ``phi_s == 0`` is the constant delay eta (``dist`` is then ``None``).
+    ``phi == 0`` is the constant delay eta (``dist`` is then ``None``).
 
     Sampling is by inversion of the scipy distribution (``dist.ppf`` of one uniform draw), so
     every sample consumes exactly one double from the Generator whatever the parameters: this
@@ -48,35 +48,36 @@ class ShiftedExponentialDelay:
     in blocks.
     """
 
-    def __init__(self, eta_s: float, phi_s: float, cap_s: float | None = None) -> None:
-        eta = _check_finite("eta_s", eta_s)
-        phi = _check_finite("phi_s", phi_s)
-        if eta < 0:
-            raise ValueError(f"eta_s (minimum delay, eq. (2)) must be >= 0, got {eta}")
-        if phi < 0:
-            raise ValueError(f"phi_s (exponential scale, eq. (2)) must be >= 0, got {phi}")
-        cap: float | None = None
-        if cap_s is not None:
-            cap = _check_finite("cap_s (use None for no cap)", cap_s)
-            if not cap > eta:
+    def __init__(self, eta: float, phi: float, cap: float | None = None) -> None:
+        eta_f = _check_finite("eta", eta)
+        phi_f = _check_finite("phi", phi)
+        if eta_f < 0:
+            raise ValueError(f"eta (minimum delay, eq. (2)) must be >= 0 s, got {eta_f}")
+        if phi_f < 0:
+            raise ValueError(f"phi (exponential scale, eq. (2)) must be >= 0 s, got {phi_f}")
+        cap_f: float | None = None
+        if cap is not None:
+            cap_f = _check_finite("cap (use None for no cap)", cap)
+            if not cap_f > eta_f:
                 raise ValueError(
-                    f"cap_s must be greater than eta_s (the support of eq. (2) starts at eta), "
-                    f"got cap_s={cap} <= eta_s={eta}"
+                    f"cap must be greater than eta (the support of eq. (2) starts at eta), "
+                    f"got cap={cap_f} <= eta={eta_f}"
                 )
-        self.eta_s: float = eta
-        self.phi_s: float = phi
-        self.cap_s: float | None = cap
+        #: eq. (2)'s parameters, seconds (the names of common.link_params.LinkParams).
+        self.eta: float = eta_f
+        self.phi: float = phi_f
+        self.cap: float | None = cap_f
         self._dist = self._make_dist()
 
     def _make_dist(self):  # noqa: ANN202 - scipy frozen distributions have no public type
-        return _frozen_delay(self.eta_s, self.phi_s, self.cap_s)
+        return _frozen_delay(self.eta, self.phi, self.cap)
 
     @property
     def dist(self):  # noqa: ANN201 - scipy frozen distributions have no public type
         """The frozen scipy.stats distribution of eq. (2) (truncated if capped).
 
         ``None`` when phi == 0: scipy has no continuous point mass; callers must treat the
-        delay as the constant ``eta_s``.
+        delay as the constant ``eta``.
         """
         return self._dist
 
@@ -84,8 +85,8 @@ class ShiftedExponentialDelay:
         """Inverse CDF of eq. (2) (vectorised); the constant eta when phi == 0."""
         if self._dist is None:
             if np.ndim(u) == 0:
-                return self.eta_s
-            return np.full(np.shape(u), self.eta_s)
+                return self.eta
+            return np.full(np.shape(u), self.eta)
         return self._dist.ppf(u)
 
     def sample(self, rng: np.random.Generator) -> float:
@@ -95,7 +96,7 @@ class ShiftedExponentialDelay:
     def mean(self) -> float:
         """E[tau] = eta + phi (section 2.1); the truncated mean when capped."""
         if self._dist is None:
-            return self.eta_s
+            return self.eta
         return float(self._dist.mean())
 
     def var(self) -> float:
@@ -107,8 +108,8 @@ class ShiftedExponentialDelay:
     def max(self) -> float:
         """The largest possible delay: the cap, or inf (eta when phi == 0)."""
         if self._dist is None:
-            return self.eta_s
-        return self.cap_s if self.cap_s is not None else math.inf
+            return self.eta
+        return self.cap if self.cap is not None else math.inf
 
     def quantile(self, q: float) -> float:
         """The q-quantile of eq. (2) (of the truncated law when capped)."""
@@ -122,7 +123,7 @@ class ShiftedExponentialDelay:
         cls,
         median_s: float,
         mean_s: float,
-        cap_s: float | None = None,
+        cap: float | None = None,
         *,
         exact: bool = False,
     ) -> ShiftedExponentialDelay:
@@ -150,22 +151,22 @@ class ShiftedExponentialDelay:
                     f"median_s={median} and mean_s={mean} imply eta = {eta} < 0 "
                     "(median too small for the mean)"
                 )
-            return cls(eta, phi, cap_s)
-        return cls(median, mean - median, cap_s)
+            return cls(eta, phi, cap)
+        return cls(median, mean - median, cap)
 
     def __repr__(self) -> str:
         return (
-            f"ShiftedExponentialDelay(eta_s={self.eta_s!r}, phi_s={self.phi_s!r}, "
-            f"cap_s={self.cap_s!r})"
+            f"ShiftedExponentialDelay(eta={self.eta!r}, phi={self.phi!r}, "
+            f"cap={self.cap!r})"
         )
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ShiftedExponentialDelay):
             return NotImplemented
-        return (self.eta_s, self.phi_s, self.cap_s) == (other.eta_s, other.phi_s, other.cap_s)
+        return (self.eta, self.phi, self.cap) == (other.eta, other.phi, other.cap)
 
     def __hash__(self) -> int:
-        return hash((self.eta_s, self.phi_s, self.cap_s))
+        return hash((self.eta, self.phi, self.cap))
 
 
 @functools.lru_cache(maxsize=64)

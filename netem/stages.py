@@ -338,8 +338,8 @@ class DelayStage(Stage):
         out: dict[str, Any] = {}
         if not self.plugged:
             d = self.law
-            out = {"eta": d.eta_s if d else 0.0, "phi": d.phi_s if d else 0.0,
-                   "cap": d.cap_s if d else None}
+            out = {"eta": d.eta if d else 0.0, "phi": d.phi if d else 0.0,
+                   "cap": d.cap if d else None}
         out["delay_trace"] = (tr.source or f"<{len(tr)} delays>") if tr else None
         out["delay_trace_mode"] = tr.mode if tr else None
         return out

@@ -106,7 +106,7 @@ def test_reordering_when_delays_exceed_spacing():
     assert link.stats()["reordered"] == inversions > 0
     # Spacing 1 s >> any plausible delay, or capped below the spacing: no reordering.
     for link in (_link(p=0.0), _link(p=0.0, cap=0.05)):
-        _feed(link, 500, spacing_ns=1000 * MS if link.delay.cap_s is None else 40 * MS)
+        _feed(link, 500, spacing_ns=1000 * MS if link.delay.cap is None else 40 * MS)
         seqs = [int(d) for d, _ in link.datagrams_to_send(10**13)]
         assert seqs == sorted(seqs) and link.stats()["reordered"] == 0
 
@@ -139,15 +139,15 @@ def test_reconfigure_affects_following_datagrams_only():
     kept = [r for r in after if not r.dropped]
     assert all(r.delay_ns == 200 * MS for r in kept)
     assert 400 < len(kept) < 600
-    assert link.delay.cap_s is None
+    assert link.delay.cap is None
     link.reconfigure(cap=0.3)
-    assert link.delay.cap_s == 0.3 and link.delay.eta_s == 0.2
+    assert link.delay.cap == 0.3 and link.delay.eta == 0.2
     link.reconfigure(cap=None)
-    assert link.delay.cap_s is None
+    assert link.delay.cap is None
     # A bad value changes nothing.
     with pytest.raises(ValueError):
         link.reconfigure(eta=0.5, loss=2.0)
-    assert link.delay.eta_s == 0.2 and link.loss.p == 0.5
+    assert link.delay.eta == 0.2 and link.loss.p == 0.5
     with pytest.raises(ValueError):
         link.reconfigure(cap=0.1)  # below eta
 

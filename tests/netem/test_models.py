@@ -37,7 +37,7 @@ def test_mean_variance_eq2():
 
 
 def test_sampler_matches_scipy_dist_capped_no_atom():
-    m = ShiftedExponentialDelay(0.02, 0.01, cap_s=0.035)
+    m = ShiftedExponentialDelay(0.02, 0.01, cap=0.035)
     assert m.max() == 0.035
     x = _samples(m, seed=3)
     assert x.max() <= 0.035
@@ -71,10 +71,10 @@ def test_quantile_and_max():
 
 def test_from_median_mean_paper_and_exact():
     m = ShiftedExponentialDelay.from_median_mean(0.03, 0.04)
-    assert (m.eta_s, m.phi_s, m.cap_s) == (0.03, pytest.approx(0.01), None)
-    e = ShiftedExponentialDelay.from_median_mean(0.03, 0.04, cap_s=0.2, exact=True)
-    assert e.cap_s == 0.2
-    u = ShiftedExponentialDelay(e.eta_s, e.phi_s)
+    assert (m.eta, m.phi, m.cap) == (0.03, pytest.approx(0.01), None)
+    e = ShiftedExponentialDelay.from_median_mean(0.03, 0.04, cap=0.2, exact=True)
+    assert e.cap == 0.2
+    u = ShiftedExponentialDelay(e.eta, e.phi)
     assert u.quantile(0.5) == pytest.approx(0.03)
     assert u.mean() == pytest.approx(0.04)
     with pytest.raises(ValueError, match="mean_s must be >= median_s"):
@@ -84,12 +84,12 @@ def test_from_median_mean_paper_and_exact():
 @pytest.mark.parametrize(
     "args, match",
     [
-        ((-0.01, 0.01), "eta_s"),
-        ((0.01, -0.01), "phi_s"),
+        ((-0.01, 0.01), "eta"),
+        ((0.01, -0.01), "phi"),
         ((math.nan, 0.01), "finite"),
         ((0.01, math.inf), "finite"),
-        ((0.02, 0.01, 0.02), "cap_s must be greater than eta_s"),
-        ((0.02, 0.01, 0.01), "cap_s must be greater than eta_s"),
+        ((0.02, 0.01, 0.02), "cap must be greater than eta"),
+        ((0.02, 0.01, 0.01), "cap must be greater than eta"),
         ((0.02, 0.01, math.inf), "finite"),
         (("x", 0.01), "number"),
     ],
@@ -122,6 +122,6 @@ def test_loss_validation(p):
 
 
 def test_models_deterministic_per_seed():
-    m = ShiftedExponentialDelay(0.01, 0.02, cap_s=0.1)
+    m = ShiftedExponentialDelay(0.01, 0.02, cap=0.1)
     assert np.array_equal(_samples(m, seed=5, n=100), _samples(m, seed=5, n=100))
     assert not np.array_equal(_samples(m, seed=5, n=100), _samples(m, seed=6, n=100))

@@ -36,7 +36,7 @@ def test_a_link_reconfigured_live_keeps_its_cap(change):
     before = _delays(link)
     assert max(before) <= CAP * 1e9
     link.reconfigure(**change)
-    assert link.delay.cap_s == CAP and link.config()["cap"] == CAP
+    assert link.delay.cap == CAP and link.config()["cap"] == CAP
     after = [d for d in _delays(link, t0=10**10) if d is not None]
     assert max(after) <= CAP * 1e9
     if "phi_s" in change:
@@ -47,11 +47,11 @@ def test_a_link_reconfigured_live_keeps_its_cap(change):
 def test_the_cap_changes_only_when_set():
     link = _link()
     link.reconfigure(cap=0.08)
-    assert link.delay.cap_s == 0.08
+    assert link.delay.cap == 0.08
     link.reconfigure(eta=0.03)
-    assert (link.delay.eta_s, link.delay.phi_s, link.delay.cap_s) == (0.03, 0.02, 0.08)
+    assert (link.delay.eta, link.delay.phi, link.delay.cap) == (0.03, 0.02, 0.08)
     link.reconfigure(cap=None)
-    assert link.delay.cap_s is None and link.delay.eta_s == 0.03
+    assert link.delay.cap is None and link.delay.eta == 0.03
 
 
 @pytest.mark.parametrize("req", [

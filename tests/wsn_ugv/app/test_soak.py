@@ -40,7 +40,7 @@ def test_delay_mean_is_the_mean_one_way_delay_in_both_directions(mean):
         assert net[d]["eta"] == cfg["network"][d]["eta"]  # eta untouched
         assert net[d]["phi"] + net[d]["eta"] == pytest.approx(mean)
         assert link.delay.mean() == pytest.approx(mean, rel=1e-9)  # the cap truncates nothing
-        assert link.delay.cap_s == NO_CAP_S
+        assert link.delay.cap == NO_CAP_S
         uncapped = ShiftedExponentialDelay(net[d]["eta"], net[d]["phi"])
         assert link.delay.quantile(0.999) == pytest.approx(uncapped.quantile(0.999))
 
