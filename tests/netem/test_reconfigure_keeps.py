@@ -39,7 +39,7 @@ def test_a_link_reconfigured_live_keeps_its_cap(change):
     assert link.delay.cap == CAP and link.config()["cap"] == CAP
     after = [d for d in _delays(link, t0=10**10) if d is not None]
     assert max(after) <= CAP * 1e9
-    if "phi_s" in change:
+    if "phi" in change:
         # A long tail beyond the cap would reach it often: the cap is what bounds them.
         assert sum(d > 0.045e9 for d in after) > 10
 
