@@ -31,13 +31,13 @@ from netem.gemodel import GilbertElliottLoss
 from netem.link_model import PaperLinkModel
 from netem.loss import BernoulliLoss
 from netem.stages import (
+    ORDER,
     PAPER_FIELDS,
     BurstLossStage,
     Commit,
     DelayStage,
     DuplicateStage,
     LossStage,
-    RateStage,
     Stage,
     Transit,
 )
@@ -90,9 +90,10 @@ class Link(EventSource[LinkEvent]):
     Beyond the paper, all off by default: ``gemodel`` drops on top of the Bernoulli loss (a
     datagram is lost if either model loses it); ``duplicate`` delivers a datagram that was not
     dropped a second time, after a delay sampled independently; ``delay_trace`` replaces eq. (2)
-    by a recorded delay sequence, replayed or sampled; ``rate_kbit`` and ``queue_packets`` are
-    tc netem's ``rate`` and ``limit`` (:class:`netem.stages.RateStage`, which says how they
-    compose with the delay).
+    by a recorded delay sequence, replayed or sampled; the parameters' ``rate_kbit`` and
+    ``queue_packets`` are tc netem's ``rate`` and ``limit`` (:class:`netem.stages.RateStage`,
+    which says how they compose with the delay), set by :func:`link_from_params` or
+    :meth:`reconfigure` like every field.
 
     Randomness: each stage owns its sub-streams ``SeedSequence([seed, stream, i])``
     (:mod:`netem.stages`): i = 0 for the loss, 1 for the delay (as before the impairments
@@ -120,8 +121,6 @@ class Link(EventSource[LinkEvent]):
         gemodel: GilbertElliottLoss | None = None,
         duplicate: Duplication | None = None,
         delay_trace: TraceDelay | None = None,
-        rate_kbit: float | None = None,
-        queue_packets: int | None = None,
     ) -> None:
         if not isinstance(seed, int | np.integer) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
@@ -132,16 +131,19 @@ class Link(EventSource[LinkEvent]):
         self.stream: int = int(stream)
         self.keep_records: bool = keep_records
         self.records: list[PacketFate] = []
-        seed, stream = self.seed, self.stream
-        self.loss_stage = LossStage(seed, stream, loss)
-        self.burst_stage = BurstLossStage(seed, stream, gemodel)
-        self.duplicate_stage = DuplicateStage(seed, stream, duplicate)
-        self.delay_stage = DelayStage(seed, stream, delay, delay_trace)
-        self.rate_stage = RateStage(seed, stream, rate_kbit, queue_packets)
-        #: The stages in the order a datagram meets them (netem.stages.ORDER).
-        self.stages: tuple[Stage, ...] = (self.loss_stage, self.burst_stage,
-                                          self.duplicate_stage, self.delay_stage,
-                                          self.rate_stage)
+        #: The stages in the order a datagram meets them, each off until its fields are
+        #: set (netem.stages.ORDER: a new stage is one class there).
+        self.stages: tuple[Stage, ...] = tuple(cls(self.seed, self.stream) for cls in ORDER)
+        by_type = {type(st): st for st in self.stages}
+        # The laws given here (the paper's, or a plug-in's delay and loss): the others come
+        # from the parameters (link_from_params, reconfigure).
+        self.loss_stage: LossStage = by_type[LossStage]  # type: ignore[assignment]
+        self.burst_stage: BurstLossStage = by_type[BurstLossStage]  # type: ignore[assignment]
+        self.duplicate_stage: DuplicateStage = by_type[DuplicateStage]  # type: ignore[assignment]
+        self.delay_stage: DelayStage = by_type[DelayStage]  # type: ignore[assignment]
+        self.loss_stage.law, self.burst_stage.law = loss, gemodel
+        self.duplicate_stage.law = duplicate
+        self.delay_stage.law, self.delay_stage.trace = delay, delay_trace
         self.lead_ns = 0
         self._events: EventQueue[LinkEvent] = EventQueue()
         self._heap: list[tuple[int, int, int, PacketFate, bytes]] = []

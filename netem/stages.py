@@ -369,12 +369,11 @@ class RateStage(Stage):
 
     FIELDS = ("rate_kbit", "queue_packets")
 
-    def __init__(self, seed: int, stream: int, rate_kbit: float | None = None,
-                 queue_packets: int | None = None) -> None:
+    def __init__(self, seed: int, stream: int) -> None:
         super().__init__(seed, stream)
-        self.rate_kbit = rate_kbit
-        self.queue_packets = queue_packets
-        self._rate = None if rate_kbit is None else Fraction(rate_kbit)
+        self.rate_kbit: float | None = None
+        self.queue_packets: int | None = None
+        self._rate: Fraction | None = None
         # The departures of the datagrams accepted and not yet gone (a min-heap: without a
         # rate they leave out of order), and the latest departure (the queue's tail).
         self._held: list[int] = []

@@ -33,6 +33,13 @@ from wsn_ugv.app.sim import make_links
 MS = 1_000_000
 
 
+def _rated(delay, loss, seed, stream=0, **rate) -> Link:  # noqa: ANN001
+    """A link with the rate stage's fields ``rate`` (set as any field is)."""
+    link = Link("ca" if stream else "sc", delay, loss, seed=seed, stream=stream)
+    link.reconfigure(**rate)
+    return link
+
+
 def _exact_ns(size: int, rate_kbit: float) -> Fraction:
     return Fraction(size * 8 * 10**6) / Fraction(rate_kbit)
 
@@ -62,7 +69,7 @@ def _run(link: Link, arrivals: list[tuple[int, int]]) -> tuple[list[PacketFate],
     (12.5, ShiftedExponentialDelay(0.002, 0.0)),
 ])
 def test_the_link_never_sends_above_its_rate(rate, delay):
-    link = Link("sc", delay, None, seed=3, rate_kbit=rate)
+    link = _rated(delay, None, 3, rate_kbit=rate)
     _, sent = _run(link, _arrivals(1500, 1, 5 * MS))
     t = [rec.t_out_ns for rec, _ in sent]
     bits = np.cumsum([0] + [len(d) * 8 for _, d in sent])
@@ -84,7 +91,7 @@ def test_datagrams_leave_in_arrival_order_whatever_their_delays():
     _, sent = _run(free, arrivals)
     assert [rec.seq for rec, _ in sent] != sorted(rec.seq for rec, _ in sent)
     # ... and not with one: FIFO, as tc netem's rate.
-    link = Link("sc", ShiftedExponentialDelay(0.01, 0.02), None, seed=4, rate_kbit=10_000.0)
+    link = _rated(ShiftedExponentialDelay(0.01, 0.02), None, 4, rate_kbit=10_000.0)
     fates, sent = _run(link, arrivals)
     assert [rec.seq for rec, _ in sent] == list(range(800))
     assert link.stats()["reordered"] == 0
@@ -101,7 +108,7 @@ def test_datagrams_leave_in_arrival_order_whatever_their_delays():
 
 def test_a_hand_worked_queue():
     """8 kbit/s: a byte a millisecond, so a 100-byte datagram takes 100 ms; a queue of 2."""
-    link = Link("sc", None, None, seed=0, rate_kbit=8.0, queue_packets=2)
+    link = _rated(None, None, 0, rate_kbit=8.0, queue_packets=2)
     got = [receive(link, bytes(100), t * MS)[0] for t in (0, 1, 2, 3, 100, 150, 200, 200)]
     assert [(f.t_out_ns // MS if f.t_out_ns else None, f.drop_reason) for f in got] == [
         (100, None), (200, None),        # the second waits for the first: 99 ms + 100 ms
@@ -122,8 +129,8 @@ def test_tail_drops_exactly_when_the_queue_is_full(limit):
     """Against a reference written from the definition: a datagram is dropped iff, at its
     arrival, `limit` accepted datagrams have not yet departed."""
     rate = 500.0
-    link = Link("ca", ShiftedExponentialDelay(0.005, 0.01), BernoulliLoss(0.1), seed=9,
-                stream=1, rate_kbit=rate, queue_packets=limit)
+    link = _rated(ShiftedExponentialDelay(0.005, 0.01), BernoulliLoss(0.1), 9, 1,
+                  rate_kbit=rate, queue_packets=limit)
     fates, sent = _run(link, _arrivals(3000, limit, 3 * MS))
     departures: list[int] = []
     queue_drops = 0
@@ -151,7 +158,7 @@ def test_a_copy_queues_behind_its_original_and_can_be_dropped():
 
 
 def test_the_queue_delay_and_the_drop_are_in_the_trace(tmp_path):
-    link = Link("sc", None, None, seed=0, rate_kbit=8.0, queue_packets=1)
+    link = _rated(None, None, 0, rate_kbit=8.0, queue_packets=1)
     recs = [f for t in (0, 5) for f in receive(link, bytes(50), t * MS)]
     write_trace_csv(tmp_path / "t.csv", recs)
     rows = (tmp_path / "t.csv").read_text().splitlines()
