@@ -50,10 +50,6 @@ def _rng(seed: int, stream: int, sub: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, stream, sub])))
 
 
-def _no_change() -> None:
-    return None
-
-
 @dataclass(slots=True)
 class Transit:
     """One datagram (or its copy) on its way through the stages."""
@@ -110,8 +106,10 @@ class Stage:
     def prepare(self, params: LinkParams, changed: Collection[str], direction: str) -> Commit:
         """Validate the change of the fields ``changed`` (this stage's own, never empty: the
         link hands each stage the fields it declares) to their values in ``params``
-        (ValueError, nothing changed); the returned call applies it."""
-        return _no_change
+        (ValueError, nothing changed); the returned call applies it. A stage that declares
+        fields must apply them: there is no default that would accept and ignore them."""
+        raise NotImplementedError(f"{type(self).__name__} declares {self.FIELDS} but does not "
+                                  "apply them")
 
     def config(self) -> dict[str, Any]:
         """This stage's fields and their current values."""
