@@ -189,7 +189,7 @@ def test_trace_csv_header_and_rows(tmp_path):
     write_trace_csv(p, recs)
     lines = p.read_text().splitlines()
     assert lines[0] == TRACE_HEADER == ("direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate,"
-                                      "queue_ns,drop_reason")
+                                        "queue_ns,drop_reason")
     assert len(lines) == 201
     for rec, line in zip(recs, lines[1:], strict=True):
         f = line.split(",")

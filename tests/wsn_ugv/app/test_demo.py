@@ -175,7 +175,7 @@ def test_demo_reports_timing_packets_energy_and_complete_traces(udp_demo):
     assert len(slots) == sensor["slots"] + 1
     netem = (run / "netem.csv").read_text().splitlines()
     assert netem[0] == ("direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate,"
-                                      "queue_ns,drop_reason")
+                        "queue_ns,drop_reason")
     assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
     receipts = (run / "sensor_receipts.csv").read_text().splitlines()
     assert receipts[0] == "t_ns,k,seq,read_ns"
@@ -256,7 +256,7 @@ def test_demo_over_zenoh_meets_the_same_acceptance(zenoh_demo):
         assert p["sent"] == p["delivered"] + p["dropped"]
     netem = (zenoh_demo.run / "netem.csv").read_text().splitlines()
     assert netem[0] == ("direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate,"
-                                      "queue_ns,drop_reason")
+                        "queue_ns,drop_reason")
     assert len(netem) - 1 == s["packets"]["sc"]["sent"] + s["packets"]["ca"]["sent"]
 
 
