@@ -13,7 +13,8 @@ the same :class:`netem.shell.service.NetemService`: the one re-armed timerfd
 (:class:`~wsn_io.rtclock.AbsTimer`) with the learnt ``--timer-advance``, the
 added-error accounting (actual publish time - scheduled release), the stall monitor, the UDP
 ``--control`` endpoint (``netem-ctl`` works unchanged), the trace (header
-``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate``) and the ``--stats`` JSON.  Only the
+``direction,seq,t_in_ns,t_out_ns,delay_ns,dropped,duplicate,queue_ns,drop_reason``) and the
+``--stats`` JSON.  Only the
 ports differ: a Zenoh subscriber in and a Zenoh publisher (express, drop on congestion) out.
 
 What the receivers see is the model's delay plus the relay's added error plus one Zenoh hop
@@ -44,22 +45,24 @@ from netem.delay import ShiftedExponentialDelay
 from netem.engine import NetemEngine
 from netem.link import Link
 from netem.loss import BernoulliLoss
-from netem.shell.service import (
+from netem.shell.flags import (
     DEFAULT_SPIN_NS,
     STREAMS,
-    NetemService,
     UsageError,
     add_model_arguments,
     add_output_arguments,
-    addr_str,
-    check_stats_dir,
     fail,
     link_from_args,
+)
+from netem.shell.outputs import (
+    addr_str,
+    check_stats_dir,
     open_trace,
     report_stats,
     udp_socket,
     wait_for_stop,
 )
+from netem.shell.service import NetemService
 from netem.shell.trace import TraceWriter
 from wsn_io.hostprobe import apply_realtime, undo_realtime
 from wsn_io.keyfiles import control_token_for

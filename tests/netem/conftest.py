@@ -15,7 +15,8 @@ import pytest
 
 from common.link_params import LinkParams
 from netem.link import link_from_params
-from netem.shell.service import MAX_AUTO_ADVANCE_NS, STREAMS
+from netem.shell.flags import STREAMS
+from netem.shell.service import MAX_AUTO_ADVANCE_NS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -44,7 +45,8 @@ def model_fates(n, *, seed, direction="sc", eta=0.0, phi=0.0, loss=0.0):
     dropped = np.zeros(n, dtype=bool)
     delay = np.full(n, -1, dtype=np.int64)
     for k in range(n):
-        rec = link.receive_datagram(b"", 0)
+        link.receive_datagram(b"", 0)
+        rec = link.next_event()
         assert rec.seq == k
         dropped[k] = rec.dropped
         if not rec.dropped:
