@@ -317,13 +317,15 @@ def test_nested_header_bombs_cost_little_time_and_memory():
             head + b"\xa2ts" + bomb,  # ... after valid fields
         )
     ]
-    t0 = time.perf_counter()
+    # The thread's CPU time, not the wall clock: time this test spends preempted by the rest
+    # of a loaded host is not the decoder's.
+    t0 = time.thread_time()
     for data in datagrams * 20:
         assert len(data) <= MAX_DATAGRAM
         _reason(data)
     # A gross guard (over 30x above a loaded host); the bound that matters, that no
     # container is materialised, is the memory's below.
-    assert time.perf_counter() - t0 < 0.5
+    assert time.thread_time() - t0 < 0.5
     tracemalloc.start()
     try:
         for data in datagrams:
@@ -341,13 +343,13 @@ def test_garbage_flood_is_cheap():
     rng = np.random.default_rng(7)
     junk = [rng.bytes(int(n)) for n in rng.integers(1, 1500, size=10_000)]
     dec = Decoder(expected=Measurement)
-    t0 = time.perf_counter()
+    t0 = time.thread_time()  # CPU time: a preempted test is not a slow decoder
     for i, data in enumerate(junk):
         assert dec.decode(data, now_ns=i * 1000) is None
-    # A gross guard, over 10x above a loaded 2-core host (0.3 s): a decoder that sleeps or
-    # goes quadratic per datagram. That each rejection costs no log line is
+    # A gross guard, over 10x above a loaded 2-core host (0.3 s): a decoder that goes
+    # quadratic per datagram. That each rejection costs no log line is
     # test_decoder_logs_at_most_once_per_reason_per_second's.
-    assert time.perf_counter() - t0 < 5.0
+    assert time.thread_time() - t0 < 5.0
     assert dec.total_rejected == 10_000 and dec.accepted == 0
 
 
