@@ -9,10 +9,10 @@ and the send times stream to ``base_steps.csv``, ``base_odometry.csv``, ``base_d
 and ``base_sends.csv``; the station keeps rings, so memory stays bounded however long the run.
 
 Checkpoints: with ``--out`` (or ``--checkpoint FILE``) the whole state of the station
-(:meth:`BaseStation.snapshot`) is written atomically after a measurement, at most once per
-NT, to ``OUT/base_checkpoint.msgpack``. ``--resume`` starts from it as a new boot epoch and
-appends to the traces: ``kill -9`` loses at most the last NT (docs/design.md, "Failure
-semantics").
+(:meth:`BaseStation.state`, in the file of :mod:`base_station.checkpoint`) is written
+atomically after a measurement, at most once per NT, to ``OUT/base_checkpoint.msgpack``.
+``--resume`` starts from it as a new boot epoch and appends to the traces: ``kill -9`` loses
+at most the last NT (docs/design.md, "Failure semantics").
 """
 
 from __future__ import annotations
@@ -30,10 +30,9 @@ import time
 from collections import Counter
 from pathlib import Path
 
-import msgpack
-
+from base_station import checkpoint
 from base_station.station import BaseStation
-from common.auth import auth_status, checkpoint_key, open_file, seal_file
+from common.auth import auth_status
 from common.config import load_config, resolve_scenario, run_t_max
 from common.events import DHatFinal, OdometryRecorded, StationStep
 from common.stats import Reservoir, percentiles_ms
@@ -54,8 +53,6 @@ from wsn_io.viz import sink_from_args
 DEFAULT_LISTEN = "127.0.0.1:47103"
 DEFAULT_PEER = "127.0.0.1:47102"
 CHECKPOINT_NAME = "base_checkpoint.msgpack"
-CHECKPOINT_KIND = "wsn-ugv/base-process"
-CHECKPOINT_VERSION = 2  # 2: authenticated (a MAC with a key derived from the PSK)
 EPOCH_NAME = "base_boot_epoch"
 REFUSED_EVERY_NS = 500_000_000  # the live view's refusal counts, at most this often
 RING = 64  # steps and sensing periods the station keeps in memory (the traces get all)
@@ -106,18 +103,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def checkpoint_bytes(station: BaseStation, now_ns: int, key: bytes | None) -> bytes:
-    """The checkpoint file of ``station`` at ``now_ns``: msgpack, then (with the pre-shared
-    ``key``) a MAC with the checkpoint key derived from it (:func:`common.auth.seal_file`)."""
-    data = msgpack.packb(
-        {
-            "kind": CHECKPOINT_KIND,
-            "v": CHECKPOINT_VERSION,
-            "t_ns": now_ns,
-            "station": station.snapshot(),
-        },
-        use_bin_type=True,
-    )
-    return data if key is None else seal_file(checkpoint_key(key), data)
+    """The checkpoint file of ``station`` at ``now_ns`` (:func:`base_station.checkpoint.write`:
+    with the pre-shared ``key``, sealed with the checkpoint key derived from it)."""
+    return checkpoint.write(station.state(), now_ns, key)
 
 
 def station_from_checkpoint(
@@ -127,31 +115,21 @@ def station_from_checkpoint(
     epoch: int,
     key: bytes | None,
     keep: int | None = RING,
-) -> tuple[BaseStation, int]:
-    """The station of a checkpoint file and the time it was written (informational: this
-    host's monotonic clock then). ValueError, with the reason, for any file that is not an
-    intact checkpoint of this configuration and robot, whatever its bytes: with a key, a MAC
-    that does not verify (any changed byte); then every field checked for type and range."""
+) -> tuple[BaseStation, int | None]:
+    """The station of a checkpoint file (any version :func:`base_station.checkpoint.read`
+    reads) and the time it was written (informational: the writer's monotonic clock then).
+    ValueError, with the reason, for any file that is not an intact checkpoint of this
+    configuration and robot, whatever its bytes: with a key, a MAC that does not verify (any
+    changed byte); then every field checked for type and range."""
     try:
-        if key is not None:
-            raw = open_file(checkpoint_key(key), raw)
-        ck = msgpack.unpackb(raw, raw=False)
-        if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
-            raise ValueError("not a base-process checkpoint")
-        if ck.get("v") != CHECKPOINT_VERSION:
-            raise ValueError(
-                f"checkpoint version {ck.get('v')!r:.20}, expected {CHECKPOINT_VERSION}"
-            )
-        if set(ck) != {"kind", "v", "t_ns", "station"} or type(ck["t_ns"]) is not int:
-            raise ValueError("not a base-process checkpoint (fields)")
-        if type(ck["station"]) is not bytes:
-            raise ValueError("not a base-process checkpoint (no station state)")
-        station = BaseStation.restore(system, ck["station"], robot, epoch, key, keep=keep)
+        ck = checkpoint.read(raw, key)
+        station = BaseStation(system, robot, epoch, key, keep=keep)
+        station.load_state(checkpoint.from_plain(ck.state, station))
     except ValueError:
         raise
     except Exception as e:  # whatever the bytes: one clear line and exit 2, no traceback
         raise ValueError(f"not a checkpoint: {type(e).__name__}: {e}") from None
-    return station, ck["t_ns"]
+    return station, ck.t_ns
 
 
 class BaseProcess:

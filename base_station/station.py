@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from typing import TypeAlias
 
 import numpy as np
@@ -90,9 +91,6 @@ class BaseStation(EventSource[StationEvent]):
     the packets ``sent``, the ``switches`` and the ``play_delay`` reported, the inputs
     rebuilt from them).
     """
-
-    CHECKPOINT_KIND = checkpoint.KIND
-    CHECKPOINT_VERSION = checkpoint.VERSION
 
     def __init__(
         self,
@@ -220,16 +218,95 @@ class BaseStation(EventSource[StationEvent]):
         a station of the same configuration."""
         return checkpoint.fingerprint(self.system)
 
-    def snapshot(self) -> bytes:
-        """The whole state as bytes (:mod:`base_station.checkpoint`, format version 2): the
-        filter state, odometry, path progress, controller, trigger, the packets and switches
-        the reconstruction may still need, the sensor epoch served, seq, counters and the
-        per-sample results (odometry, d-hat) that the summaries use, the replay window of the
-        measurements and the time reference of :meth:`plausible` (on the sensor's clock, so
-        it means the same after a reboot of this host or on another one). Not the
-        per-measurement trace (``steps``, streamed by the shell), nor this station's own boot
-        epoch (a restored station is a new boot)."""
-        return checkpoint.snapshot(self)
+    @property
+    def k_max(self) -> int:
+        """The largest sample index a run can reach (run.t_max, plus the plan's h periods):
+        the bound of :meth:`plausible` and of a checkpoint's sample indexes."""
+        return self._k_max
+
+    def state(self) -> checkpoint.StationState:
+        """Everything this station carries over to its next boot.
+
+        Returns
+        -------
+        checkpoint.StationState
+            A copy (later calls of this station do not change it); its fields are listed
+            and described in :class:`base_station.checkpoint.StationState`.
+        """
+        led = self.inputs
+        pd = led.play_delay
+        window = self.decoder.window.state() if isinstance(self.decoder, AuthDecoder) else None
+        return checkpoint.StationState(
+            config=checkpoint.fingerprint(self.system),
+            robot=self.robot,
+            sensor_epoch=self.sensor_epoch,
+            seq=self.seq,
+            committed=self.committed,  # commits are replaced, never changed in place
+            play_delay=(pd.samples, pd.last_kp),
+            history=tuple(self._history),
+            sent={k: v.copy() for k, v in led.sent.items()},
+            switches=Switches(list(led.switches.slots), list(led.switches.kps)),
+            u_bar=None if self.trigger.u_bar is None else self.trigger.u_bar.copy(),
+            odometry=dict(self.odometry),
+            d_hat=dict(self.d_hat),
+            d_hat_streamed=self._d_hat_streamed,
+            done_k=self.done_k,
+            t0_ns=self._t0_ns,
+            t0_lead=self._t0_lead,
+            window=window,
+            last_y=self._last_y.copy(),
+            stats=replace(self.stats),
+            rejected=dict(self.decoder.rejected),
+            accepted=self.decoder.accepted,
+        )
+
+    def load_state(self, state: checkpoint.StationState) -> None:
+        """Continue from ``state`` (of :meth:`state`, or a checkpoint's through
+        :func:`base_station.checkpoint.from_plain`, which checks every field).
+
+        Parameters
+        ----------
+        state : checkpoint.StationState
+            A state of a station of this configuration and robot. Its containers are
+            copied: the same state can go into several stations.
+
+        Raises
+        ------
+        ValueError
+            If the state is of another configuration or robot, or the replay window does
+            not match whether this station has a key.
+        """
+        checkpoint.check_fits(state.config, state.robot, self)
+        keyed = isinstance(self.decoder, AuthDecoder)
+        if keyed != (state.window is not None):
+            raise ValueError("a replay window, but this station has no key" if not keyed
+                             else "no replay window (a checkpoint of a station without a key)")
+        led = self.inputs
+        self.sensor_epoch = state.sensor_epoch
+        self.seq = state.seq
+        self.committed = state.committed
+        led.play_delay.restore(list(state.play_delay[0]), state.play_delay[1])
+        self._history = list(state.history)
+        led.sent = {k: v.copy() for k, v in state.sent.items()}
+        led.switches = Switches(list(state.switches.slots), list(state.switches.kps))
+        self.trigger.u_bar = None if state.u_bar is None else state.u_bar.copy()
+        self.odometry = dict(state.odometry)
+        self.d_hat = dict(state.d_hat)
+        self._d_hat_streamed = state.d_hat_streamed
+        self.done_k = state.done_k
+        self._t0_ns = state.t0_ns
+        self._t0_lead = state.t0_lead
+        if isinstance(self.decoder, AuthDecoder):
+            self.decoder.window.load(state.window)
+        self._last_y = state.last_y.copy()
+        self.stats = replace(state.stats)
+        self.decoder.rejected.update(state.rejected)
+        self.decoder.accepted = state.accepted
+
+    def snapshot(self, t_ns: int | None = None) -> bytes:
+        """The whole state (:meth:`state`) as an unsealed checkpoint file
+        (:func:`base_station.checkpoint.write`; ``t_ns``: when, informational)."""
+        return checkpoint.write(self.state(), t_ns)
 
     @classmethod
     def restore(
@@ -241,14 +318,15 @@ class BaseStation(EventSource[StationEvent]):
         key: bytes | None = None,
         keep: int | None = None,
     ) -> BaseStation:
-        """A station continuing from :meth:`snapshot` bytes, as a new boot ``epoch``.
+        """A station continuing from :meth:`snapshot` bytes (any version
+        :func:`base_station.checkpoint.read` reads, unsealed), as a new boot ``epoch``.
 
         Raises ValueError (with what is wrong) for bytes that are not a checkpoint of a
         station of this configuration and robot.
         """
-        st = checkpoint.parse(data)
+        ck = checkpoint.read(data)
         station = cls(system, robot, epoch, key, keep)
-        checkpoint.load(station, st)
+        station.load_state(checkpoint.from_plain(ck.state, station))
         return station
 
     # -- the receive path --------------------------------------------------------

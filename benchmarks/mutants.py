@@ -267,15 +267,15 @@ MUTANTS: list[Mutant] = [
         ("tests/base_station/test_play_delay.py", "tests/base_station/test_checkpoint_fields.py"),
     ),
     Mutant(
-        "checkpoint-drops-accepted", "base_station/checkpoint.py",
-        '    s.decoder.accepted = _int(st["accepted"], "accepted", 0, _I63)\n',
+        "checkpoint-drops-accepted", "base_station/station.py",
+        "        self.decoder.accepted = state.accepted\n",
         "",
         "a restore drops the decoder's accepted count (a dropped field)",
         ("tests/base_station/test_checkpoint_fields.py",),
     ),
     Mutant(
         "checkpoint-drops-t0-lead", "base_station/checkpoint.py",
-        '        "t0_lead": None if s._t0_lead is None else list(s._t0_lead),',
+        '        "t0_lead": None if s.t0_lead is None else list(s.t0_lead),',
         '        "t0_lead": None,',
         "a checkpoint drops the second timeline candidate (a dropped field in a copy)",
         ("tests/base_station/test_checkpoint_fields.py",),

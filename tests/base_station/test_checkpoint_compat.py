@@ -5,7 +5,10 @@ tests/data/make_base_checkpoint_v2.py before the station was split into its part
 The file is the shell's (format version 2, sealed with the checkpoint MAC) of a keyed
 scenario-e station mid-run; beside it, the configuration it was made with, the measurements
 delivered after it with the control datagrams the restored station answered to each, and the
-digest of the state at the end.
+digest of the state at the end. This code writes version 3 (base_station/checkpoint.py) and
+reads version 2 by migrating it: the v2 file loads, answers and ends as then, and a v3 file
+written from it reads back to the same station. The end state, written in v3, is compared
+with the recorded v2 one in v2's layout (:func:`_as_v2`: v3 holds v2's fields, encoded alike).
 
 The answers carry floats, whose last bits depend on the numerical environment (tests/
 goldens.py). The recording records none (it was written before environments were
@@ -28,8 +31,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from base_station.shell import station_from_checkpoint
-from common.auth import checkpoint_key, direction_key, open_file, seal, verify
+from base_station import checkpoint
+from base_station.shell import checkpoint_bytes, station_from_checkpoint
+from common.auth import checkpoint_key, direction_key, open_file, seal, seal_file, verify
 from common.config import resolve_scenario
 from common.system import build_system
 from common.wire import ControlPacket, WireError, decode, encode
@@ -55,13 +59,31 @@ def _restore(written):
     return station
 
 
-def _replay(written) -> tuple[list[list[bytes]], bytes]:
+def _replay(written, station=None) -> tuple[list[list[bytes]], bytes]:
     """The restored station's answers to the recorded measurements, and its end state."""
-    station = _restore(written)
+    station = _restore(written) if station is None else station
     assert station.committed is not None
     answers = [station.receive_datagram(bytes.fromhex(data), t)
                for t, data, _ in written[0]["after"]]
     return answers, station.snapshot()
+
+
+def _as_v2(snapshot: bytes) -> bytes:
+    """A snapshot of this code (version 3) as the station's bytes of version 2 (its fields,
+    in its order, after its own kind and version): what its digest was taken of."""
+    ck = msgpack.unpackb(snapshot, raw=False)
+    assert ck["v"] == checkpoint.VERSION == 3
+    return msgpack.packb({"kind": checkpoint.KIND, "v": 2, **ck["state"]}, use_bin_type=True)
+
+
+def _v2_body(side: dict, raw: bytes) -> dict:
+    """The station's fields in a v2 file, read as its format says (not by the migration)."""
+    outer = msgpack.unpackb(open_file(checkpoint_key(bytes.fromhex(side["key"])), raw),
+                            raw=False)
+    assert (outer["kind"], outer["v"]) == ("wsn-ugv/base-process", 2)
+    body = msgpack.unpackb(outer["station"], raw=False)
+    assert (body.pop("kind"), body.pop("v")) == (checkpoint.KIND, 2)
+    return body
 
 
 def _opener(side: dict):
@@ -107,6 +129,7 @@ def _end_differences(golden: Golden, end: bytes, sha256: str, snapshot_hex: str 
                      ) -> list[str]:
     """The end state against a golden's: its digest in the golden's environment, field by
     field elsewhere (where the golden holds the snapshot itself)."""
+    end = _as_v2(end)
     if golden.exact:
         return ([] if hashlib.sha256(end).hexdigest() == sha256
                 else ["the end state's digest differs"])
@@ -115,13 +138,48 @@ def _end_differences(golden: Golden, end: bytes, sha256: str, snapshot_hex: str 
     return golden.differences(_state(end), _state(bytes.fromhex(snapshot_hex)), "end state")
 
 
-def test_an_old_checkpoint_snapshots_back_to_the_same_bytes(written):
-    # Every field restored and written again as it was: a field the restore forgets or
-    # reads into the wrong place comes back different. No arithmetic: exact anywhere.
+def test_an_old_checkpoint_snapshots_back_to_the_same_fields(written):
+    # Every field of the v2 file migrated, restored and written again (v3) as it was: a
+    # field the migration or the restore forgets or reads into the wrong place comes back
+    # different. No arithmetic: exact anywhere. And in v2's layout, its bytes exactly.
     side, _, raw = written
+    assert checkpoint.read(raw, bytes.fromhex(side["key"])).version == 2
+    snap = _restore(written).snapshot()
+    ck = checkpoint.read(snap)
+    assert ck.version == checkpoint.VERSION and ck.t_ns is None
+    assert list(ck.state.items()) == list(_v2_body(side, raw).items())
     inner = msgpack.unpackb(open_file(checkpoint_key(bytes.fromhex(side["key"])), raw),
                             raw=False)["station"]
-    assert _restore(written).snapshot() == inner
+    assert _as_v2(snap) == inner
+
+
+def test_an_old_checkpoint_written_again_in_v3_answers_the_same(written):
+    # The v2 file restored, written as a v3 file (sealed) and read back: the same station,
+    # which answers the recorded measurements with the same bytes and ends the same.
+    side, system, raw = written
+    key = bytes.fromhex(side["key"])
+    t_ns = checkpoint.read(raw, key).t_ns
+    assert type(t_ns) is int
+    v3 = checkpoint_bytes(_restore(written), t_ns, key)
+    assert msgpack.unpackb(open_file(checkpoint_key(key), v3), raw=False)["v"] == 3
+    again, t_back = station_from_checkpoint(v3, system, side["robot"], side["restored_epoch"],
+                                            key, keep=side["keep"])
+    assert t_back == t_ns
+    assert again.snapshot() == _restore(written).snapshot()
+    assert _replay(written, again) == _replay(written)
+
+
+@pytest.mark.parametrize("v", [4, 2**40])
+def test_a_checkpoint_of_a_later_version_is_refused_with_what_to_do(written, v):
+    side, system, raw = written
+    key = bytes.fromhex(side["key"])
+    ck = msgpack.unpackb(open_file(checkpoint_key(key), checkpoint_bytes(_restore(written), 1,
+                                                                        key)), raw=False)
+    ck["v"] = v
+    later = seal_file(checkpoint_key(key), msgpack.packb(ck, use_bin_type=True))
+    with pytest.raises(ValueError, match=f"version {v} is newer .*without --resume") as e:
+        station_from_checkpoint(later, system, side["robot"], 2, key)
+    assert "\n" not in str(e.value)
 
 
 def test_an_old_checkpoint_answers_what_it_answered_then(written):

@@ -11,6 +11,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from base_station import checkpoint
 from base_station.inputs import Switches
 from base_station.station import BaseStation
 from tests.base_station.test_station import _system
@@ -21,13 +22,15 @@ from tests.harness import Loop
 def snap() -> tuple[object, dict]:
     """A mid-run checkpoint of scenario e that holds at least two switches."""
     lp = Loop(_system("e"), 1).run(3.0)
-    st = msgpack.unpackb(lp.station.snapshot(), raw=False)
+    st = msgpack.unpackb(lp.station.snapshot(), raw=False)["state"]
     assert len(st["switches"][0]) >= 2, st["switches"]
     return lp.system, st
 
 
 def _restore(system: object, st: dict) -> BaseStation:
-    return BaseStation.restore(system, msgpack.packb(st, use_bin_type=True))
+    """A station from a checkpoint (this version's file) holding the state ``st``."""
+    ck = {"kind": checkpoint.KIND, "v": checkpoint.VERSION, "t_ns": None, "state": st}
+    return BaseStation.restore(system, msgpack.packb(ck, use_bin_type=True))
 
 
 def test_the_checkpoint_as_taken_restores_with_its_switches(snap):

@@ -251,9 +251,7 @@ def _resealed(snap: bytes, change) -> bytes:
     """The checkpoint with its station state changed by ``change`` (a dict edit) and sealed
     again with the right key: what only validation can refuse."""
     outer = msgpack.unpackb(open_file(checkpoint_key(KEY), snap), raw=False)
-    state = msgpack.unpackb(outer["station"], raw=False)
-    change(state)
-    outer["station"] = msgpack.packb(state, use_bin_type=True)
+    change(outer["state"])
     return seal_file(checkpoint_key(KEY), msgpack.packb(outer, use_bin_type=True))
 
 
@@ -316,9 +314,7 @@ def test_a_checkpoint_with_any_field_replaced_loads_or_is_refused_never_a_traceb
     # station; with one, a checkpoint sealed by a buggy writer. ValueError or a working
     # station, never another exception, and a station that loaded answers a measurement.
     run, snap = checkpoint
-    state = msgpack.unpackb(
-        msgpack.unpackb(snap[:-18], raw=False)["station"], raw=False
-    )
+    state = msgpack.unpackb(snap[:-18], raw=False)["state"]
     field = data.draw(st.sampled_from(sorted(state)), label="field")
     value = data.draw(_values, label="value")
 
@@ -377,7 +373,37 @@ def test_the_robot_does_not_play_a_plan_made_before_the_watchdog_stopped_it():
     assert len(run.fresh) == n + 1
 
 
-@pytest.mark.parametrize("damage", ["byte", "unsealed", "other_key", "bad_field"])
+def _as_v2_file(good: bytes, key: bytes, change=lambda state: None) -> bytes:
+    """A v3 checkpoint file as version 2 wrote it (the shell's envelope around the station's
+    bytes, each with v = 2), its state changed by ``change``, sealed with ``key``."""
+    ck = msgpack.unpackb(open_file(checkpoint_key(key), good), raw=False)
+    change(ck["state"])
+    body = msgpack.packb({"kind": "wsn-ugv/base-station", "v": 2, **ck["state"]},
+                         use_bin_type=True)
+    outer = {"kind": "wsn-ugv/base-process", "v": 2, "t_ns": ck["t_ns"], "station": body}
+    return seal_file(checkpoint_key(key), msgpack.packb(outer, use_bin_type=True))
+
+
+def test_a_v2_file_of_this_station_loads_and_its_bad_fields_are_refused(checkpoint):
+    # The migration keeps every check: a v2 file is the station it was, and a v2 file with
+    # a bad field (sealed with the right key: a buggy writer) is refused as a v3 one is.
+    run, snap = checkpoint
+    station, t_ns = station_from_checkpoint(_as_v2_file(snap, KEY), run.system, "ugv1", 9, KEY)
+    again, _ = station_from_checkpoint(snap, run.system, "ugv1", 9, KEY)
+    assert station.snapshot() == again.snapshot() and t_ns == msgpack.unpackb(
+        open_file(checkpoint_key(KEY), snap), raw=False)["t_ns"]
+
+    def repeated(state):
+        state["switches"][0][1:2] = state["switches"][0][:1]
+
+    for change, message in ((lambda s: s.update(sensor_epoch="x"), "sensor_epoch"),
+                            (repeated, "increasing"), (lambda s: s.pop("t0_lead"), "t0_lead")):
+        with pytest.raises(ValueError, match=message):
+            station_from_checkpoint(_as_v2_file(snap, KEY, change), run.system, "ugv1", 9, KEY)
+
+
+@pytest.mark.parametrize("damage", ["byte", "unsealed", "other_key", "bad_field",
+                                    "repeated_switch", "later_version", "v2_bad_field"])
 def test_base_resume_refuses_a_damaged_checkpoint_with_one_line_and_exit_2(
     tmp_path, checkpoint, damage
 ):
@@ -394,11 +420,18 @@ def test_base_resume_refuses_a_damaged_checkpoint_with_one_line_and_exit_2(
         raw = open_file(checkpoint_key(key), good)  # as written without a key
     elif damage == "other_key":
         raw = checkpoint_bytes(run.base, 1, bytes(range(3, 35)))
-    else:  # sensor_epoch = "x", sealed with the right key (a buggy writer)
+    elif damage == "v2_bad_field":  # a v2 file, as its code wrote it, with a bad field
+        raw = _as_v2_file(good, key, lambda state: state.update(sensor_epoch="x"))
+    else:  # sealed with the right key (a buggy writer, or a later wsn-ugv)
         outer = msgpack.unpackb(open_file(checkpoint_key(key), good), raw=False)
-        state = msgpack.unpackb(outer["station"], raw=False)
-        state["sensor_epoch"] = "x"
-        outer["station"] = msgpack.packb(state, use_bin_type=True)
+        state = outer["state"]
+        if damage == "bad_field":
+            state["sensor_epoch"] = "x"
+        elif damage == "repeated_switch":
+            assert len(state["switches"][0]) >= 2
+            state["switches"][0][1] = state["switches"][0][0]
+        else:
+            outer["v"] = 4
         raw = seal_file(checkpoint_key(key), msgpack.packb(outer, use_bin_type=True))
     out = tmp_path / "run"
     out.mkdir()
@@ -413,7 +446,9 @@ def test_base_resume_refuses_a_damaged_checkpoint_with_one_line_and_exit_2(
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert "base_checkpoint.msgpack" in lines[0]
     want = {"byte": "does not verify", "unsealed": "not authenticated",
-            "other_key": "does not verify", "bad_field": "sensor_epoch"}[damage]
+            "other_key": "does not verify", "bad_field": "sensor_epoch",
+            "repeated_switch": "switches: slots not strictly increasing",
+            "later_version": "version 4 is newer", "v2_bad_field": "sensor_epoch"}[damage]
     assert want in lines[0], lines[0]
 
 
