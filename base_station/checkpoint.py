@@ -44,8 +44,8 @@ from common.system import System
 from common.wire import REASONS, Decoder, Measurement, decode, encode
 
 __all__ = [
-    "FIELDS", "KIND", "VERSION", "Checkpoint", "Restorable", "StationState", "check_fits",
-    "fingerprint", "from_plain", "read", "to_plain", "write",
+    "FIELDS", "KIND", "V2_FIELDS", "VERSION", "Checkpoint", "Restorable", "StationState",
+    "check_fits", "fingerprint", "from_plain", "read", "to_plain", "write",
 ]
 
 KIND = "wsn-ugv/base-station"
@@ -273,7 +273,8 @@ def _unpack(data: bytes, what: str) -> dict:
 # {kind: KIND, v: 2, and the fields below}.
 _V2_FILE_KIND = "wsn-ugv/base-process"
 _V2_FILE = frozenset({"kind", "v", "t_ns", "station"})
-_V2_STATE = (
+#: The fields of a version-2 station state, in the order its code wrote them.
+V2_FIELDS: tuple[str, ...] = (
     "config", "robot", "sensor_epoch", "seq", "committed", "play_delay", "history", "sent",
     "switches", "u_bar", "odometry", "d_hat", "d_hat_streamed", "done_k", "t0_ns", "t0_lead",
     "window", "last_y", "stats", "rejected", "accepted",
@@ -294,9 +295,9 @@ def _from_v2(ck: dict) -> Checkpoint:
         if ck.get("kind") != KIND or ck.get("v") != 2:
             raise ValueError(f"checkpoint version {ck.get('v')!r:.20} inside a version 2 file")
     body = {k: v for k, v in ck.items() if k not in ("kind", "v")}
-    if set(body) != set(_V2_STATE):
-        raise ValueError(_fields_error(body, _V2_STATE))
-    return Checkpoint({name: body[name] for name in _V2_STATE}, t_ns, 2)
+    if set(body) != set(V2_FIELDS):
+        raise ValueError(_fields_error(body, V2_FIELDS))
+    return Checkpoint({name: body[name] for name in V2_FIELDS}, t_ns, 2)
 
 
 def _fields_error(got: dict, want: tuple[str, ...]) -> str:

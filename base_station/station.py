@@ -273,14 +273,18 @@ class BaseStation(EventSource[StationEvent]):
         Raises
         ------
         ValueError
-            If the state is of another configuration or robot, or the replay window does
-            not match whether this station has a key.
+            If the state is of another configuration or robot, or its replay window does not
+            match whether this station has a key or is not one; the station is then
+            unchanged.
         """
         checkpoint.check_fits(state.config, state.robot, self)
         keyed = isinstance(self.decoder, AuthDecoder)
         if keyed != (state.window is not None):
             raise ValueError("a replay window, but this station has no key" if not keyed
                              else "no replay window (a checkpoint of a station without a key)")
+        if isinstance(self.decoder, AuthDecoder):
+            # First: the one part that checks its input, so a refusal changes nothing.
+            self.decoder.window.load(state.window)
         led = self.inputs
         self.sensor_epoch = state.sensor_epoch
         self.seq = state.seq
@@ -296,8 +300,6 @@ class BaseStation(EventSource[StationEvent]):
         self.done_k = state.done_k
         self._t0_ns = state.t0_ns
         self._t0_lead = state.t0_lead
-        if isinstance(self.decoder, AuthDecoder):
-            self.decoder.window.load(state.window)
         self._last_y = state.last_y.copy()
         self.stats = replace(state.stats)
         self.decoder.rejected.update(state.rejected)

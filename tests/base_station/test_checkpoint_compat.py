@@ -7,7 +7,8 @@ scenario-e station mid-run; beside it, the configuration it was made with, the m
 delivered after it with the control datagrams the restored station answered to each, and the
 digest of the state at the end. This code writes version 3 (base_station/checkpoint.py) and
 reads version 2 by migrating it: the v2 file loads, answers and ends as then, and a v3 file
-written from it reads back to the same station. The end state, written in v3, is compared
+written from it (and base_checkpoint_v3.msgpack, written so once) reads back to the same
+station. The end state, written in v3, is compared
 with the recorded v2 one in v2's layout (:func:`_as_v2`: v3 holds v2's fields, encoded alike).
 
 The answers carry floats, whose last bits depend on the numerical environment (tests/
@@ -69,11 +70,12 @@ def _replay(written, station=None) -> tuple[list[list[bytes]], bytes]:
 
 
 def _as_v2(snapshot: bytes) -> bytes:
-    """A snapshot of this code (version 3) as the station's bytes of version 2 (its fields,
-    in its order, after its own kind and version): what its digest was taken of."""
-    ck = msgpack.unpackb(snapshot, raw=False)
-    assert ck["v"] == checkpoint.VERSION == 3
-    return msgpack.packb({"kind": checkpoint.KIND, "v": 2, **ck["state"]}, use_bin_type=True)
+    """A snapshot of this code as the station's bytes of version 2 (v2's fields, in its
+    order, after its own kind and version): what the recorded digests were taken of."""
+    state = checkpoint.read(snapshot).state
+    return msgpack.packb({"kind": checkpoint.KIND, "v": 2,
+                          **{name: state[name] for name in checkpoint.V2_FIELDS}},
+                         use_bin_type=True)
 
 
 def _v2_body(side: dict, raw: bytes) -> dict:
@@ -147,7 +149,9 @@ def test_an_old_checkpoint_snapshots_back_to_the_same_fields(written):
     snap = _restore(written).snapshot()
     ck = checkpoint.read(snap)
     assert ck.version == checkpoint.VERSION and ck.t_ns is None
-    assert list(ck.state.items()) == list(_v2_body(side, raw).items())
+    v2 = _v2_body(side, raw)
+    assert tuple(v2) == checkpoint.V2_FIELDS
+    assert [(k, ck.state[k]) for k in v2] == list(v2.items())
     inner = msgpack.unpackb(open_file(checkpoint_key(bytes.fromhex(side["key"])), raw),
                             raw=False)["station"]
     assert _as_v2(snap) == inner
@@ -167,6 +171,21 @@ def test_an_old_checkpoint_written_again_in_v3_answers_the_same(written):
     assert t_back == t_ns
     assert again.snapshot() == _restore(written).snapshot()
     assert _replay(written, again) == _replay(written)
+
+
+def test_the_v3_file_reads_into_the_station_of_the_v2_file(written):
+    # tests/data/base_checkpoint_v3.msgpack: the v2 file's station written by the v3 code
+    # (make_base_checkpoint_v3.py). Whatever version this code writes, both files read into
+    # the same station.
+    side, system, raw = written
+    key = bytes.fromhex(side["key"])
+    v3 = (DATA / "base_checkpoint_v3.msgpack").read_bytes()
+    a, b = checkpoint.read(v3, key), checkpoint.read(raw, key)
+    assert (a.version, b.version) == (3, 2) and a.t_ns == b.t_ns
+    assert a.state == b.state
+    station, _ = station_from_checkpoint(v3, system, side["robot"], side["restored_epoch"],
+                                         key, keep=side["keep"])
+    assert station.snapshot() == _restore(written).snapshot()
 
 
 @pytest.mark.parametrize("v", [4, 2**40])

@@ -86,3 +86,12 @@ def test_load_state_refuses_a_state_of_another_robot_or_configuration():
     with pytest.raises(ValueError, match="replay window, but this station has no key"):
         BaseStation(_system("e")).load_state(
             BaseStation(_system("e"), key=bytes(range(1, 33))).state())
+
+
+def test_a_bad_replay_window_is_refused_when_the_state_is_read():
+    # from_plain hands load_state a state whose every field was checked, the window too.
+    key = bytes(range(1, 33))
+    plain = checkpoint.to_plain(BaseStation(_system("e"), key=key).state())
+    plain["window"] = {"epoch": 1, "top": 5, "bits": -1}
+    with pytest.raises(ValueError, match="bits"):
+        checkpoint.from_plain(plain, BaseStation(_system("e"), key=key))

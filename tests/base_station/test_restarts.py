@@ -17,6 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from base_station.checkpoint import V2_FIELDS
 from base_station.shell import checkpoint_bytes, station_from_checkpoint
 from base_station.station import BaseStation
 from common.auth import checkpoint_key, open_file, seal_file
@@ -377,9 +378,9 @@ def _as_v2_file(good: bytes, key: bytes, change=lambda state: None) -> bytes:
     """A v3 checkpoint file as version 2 wrote it (the shell's envelope around the station's
     bytes, each with v = 2), its state changed by ``change``, sealed with ``key``."""
     ck = msgpack.unpackb(open_file(checkpoint_key(key), good), raw=False)
-    change(ck["state"])
-    body = msgpack.packb({"kind": "wsn-ugv/base-station", "v": 2, **ck["state"]},
-                         use_bin_type=True)
+    state = {k: ck["state"][k] for k in V2_FIELDS}
+    change(state)
+    body = msgpack.packb({"kind": "wsn-ugv/base-station", "v": 2, **state}, use_bin_type=True)
     outer = {"kind": "wsn-ugv/base-process", "v": 2, "t_ns": ck["t_ns"], "station": body}
     return seal_file(checkpoint_key(key), msgpack.packb(outer, use_bin_type=True))
 

@@ -11,7 +11,9 @@ numerical environment all this was computed in (``wsn_ugv.app.provenance``: with
 answers are compared bit for bit, elsewhere within a tolerance, tests/goldens.py).
 
 Run once, by the code whose format is to be kept (tests/base_station/test_checkpoint_compat.py
-reads the files); running it again after a change of the format defeats the test.
+reads the files); running it again after a change of the format defeats the test. The code
+since writes version 3 (base_station/checkpoint.py, which reads these files by migrating
+them); ``--witness`` runs the writer's commit, so it still adds version-2 witnesses.
 
 ``--witness [COMMIT]`` adds to the sidecar what the code that wrote the files (COMMIT, by
 default the commit that added the checkpoint file, taken from git into a scratch directory)
