@@ -8,8 +8,7 @@ delivered after it with the control datagrams the restored station answered to e
 digest of the state at the end. This code writes version 3 (base_station/checkpoint.py) and
 reads version 2 by migrating it: the v2 file loads, answers and ends as then, and a v3 file
 written from it (and base_checkpoint_v3.msgpack, written so once) reads back to the same
-station. The end state, written in v3, is compared
-with the recorded v2 one in v2's layout (:func:`_as_v2`: v3 holds v2's fields, encoded alike).
+station. The end state is compared with the recorded (v2) one as this code reads both.
 
 The answers carry floats, whose last bits depend on the numerical environment (tests/
 goldens.py). The recording records none (it was written before environments were
@@ -95,7 +94,8 @@ def _opener(side: dict):
 
 
 def _state(snapshot: bytes) -> Any:
-    """A station's state (base_station.checkpoint's msgpack) as plain values: its arrays
+    """A snapshot's state (of any version: checkpoint.read migrates it) as plain values: its
+    arrays
     ([shape, little-endian float64 bytes]) as nested lists of floats, the wire messages it
     holds as their decoded fields, so that each float can be compared within a tolerance."""
 
@@ -115,7 +115,7 @@ def _state(snapshot: bytes) -> Any:
                 return v
         return v
 
-    return plain(msgpack.unpackb(snapshot, raw=False, strict_map_key=False))
+    return plain(checkpoint.read(snapshot).state)
 
 
 def _differences(golden: Golden, answers: list[list[bytes]], want: list[list[str]],
@@ -129,15 +129,20 @@ def _differences(golden: Golden, answers: list[list[bytes]], want: list[list[str
 
 def _end_differences(golden: Golden, end: bytes, sha256: str, snapshot_hex: str | None
                      ) -> list[str]:
-    """The end state against a golden's: its digest in the golden's environment, field by
-    field elsewhere (where the golden holds the snapshot itself)."""
-    end = _as_v2(end)
-    if golden.exact:
-        return ([] if hashlib.sha256(end).hexdigest() == sha256
-                else ["the end state's digest differs"])
+    """The end state against a golden's, both read by this code (a v2 one migrated): exactly
+    in the golden's environment, field by field elsewhere. A golden that holds only the
+    digest (of v2 bytes) is compared by it, on the end state in v2's layout."""
     if snapshot_hex is None:
-        return []
-    return golden.differences(_state(end), _state(bytes.fromhex(snapshot_hex)), "end state")
+        if not golden.exact or hashlib.sha256(_as_v2(end)).hexdigest() == sha256:
+            return []
+        return ["the end state's digest differs"]
+    want = bytes.fromhex(snapshot_hex)
+    if hashlib.sha256(want).hexdigest() != sha256:
+        return ["the golden's end state is not the one its digest names"]
+    if golden.exact:
+        same = checkpoint.read(end).state == checkpoint.read(want).state
+        return [] if same else ["the end state differs"]
+    return golden.differences(_state(end), _state(want), "end state")
 
 
 def test_an_old_checkpoint_snapshots_back_to_the_same_fields(written):
