@@ -162,15 +162,16 @@ def test_an_old_checkpoint_snapshots_back_to_the_same_fields(written):
     assert _as_v2(snap) == inner
 
 
-def test_an_old_checkpoint_written_again_in_v3_answers_the_same(written):
-    # The v2 file restored, written as a v3 file (sealed) and read back: the same station,
-    # which answers the recorded measurements with the same bytes and ends the same.
+def test_an_old_checkpoint_written_again_answers_the_same(written):
+    # The v2 file restored, written in this version (sealed) and read back: the same
+    # station, which answers the recorded measurements with the same bytes and ends the same.
     side, system, raw = written
     key = bytes.fromhex(side["key"])
     t_ns = checkpoint.read(raw, key).t_ns
     assert type(t_ns) is int
     v3 = checkpoint_bytes(_restore(written), t_ns, key)
-    assert msgpack.unpackb(open_file(checkpoint_key(key), v3), raw=False)["v"] == 3
+    assert msgpack.unpackb(open_file(checkpoint_key(key), v3), raw=False)["v"] == \
+        checkpoint.VERSION
     again, t_back = station_from_checkpoint(v3, system, side["robot"], side["restored_epoch"],
                                             key, keep=side["keep"])
     assert t_back == t_ns
@@ -193,7 +194,7 @@ def test_the_v3_file_reads_into_the_station_of_the_v2_file(written):
     assert station.snapshot() == _restore(written).snapshot()
 
 
-@pytest.mark.parametrize("v", [4, 2**40])
+@pytest.mark.parametrize("v", [checkpoint.VERSION + 1, 2**40])
 def test_a_checkpoint_of_a_later_version_is_refused_with_what_to_do(written, v):
     side, system, raw = written
     key = bytes.fromhex(side["key"])

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from base_station.checkpoint import V2_FIELDS
+from base_station.checkpoint import V2_FIELDS, VERSION
 from base_station.shell import checkpoint_bytes, station_from_checkpoint
 from base_station.station import BaseStation
 from common.auth import checkpoint_key, open_file, seal_file
@@ -432,7 +432,7 @@ def test_base_resume_refuses_a_damaged_checkpoint_with_one_line_and_exit_2(
             assert len(state["switches"][0]) >= 2
             state["switches"][0][1] = state["switches"][0][0]
         else:
-            outer["v"] = 4
+            outer["v"] = VERSION + 1
         raw = seal_file(checkpoint_key(key), msgpack.packb(outer, use_bin_type=True))
     out = tmp_path / "run"
     out.mkdir()
@@ -449,7 +449,8 @@ def test_base_resume_refuses_a_damaged_checkpoint_with_one_line_and_exit_2(
     want = {"byte": "does not verify", "unsealed": "not authenticated",
             "other_key": "does not verify", "bad_field": "sensor_epoch",
             "repeated_switch": "switches: slots not strictly increasing",
-            "later_version": "version 4 is newer", "v2_bad_field": "sensor_epoch"}[damage]
+            "later_version": f"version {VERSION + 1} is newer",
+            "v2_bad_field": "sensor_epoch"}[damage]
     assert want in lines[0], lines[0]
 
 
