@@ -5,7 +5,10 @@ tests/data/make_base_checkpoint_v2.py before the station was split into its part
 The file is the shell's (format version 2, sealed with the checkpoint MAC) of a keyed
 scenario-e station mid-run; beside it, the configuration it was made with, the measurements
 delivered after it with the control datagrams the restored station answered to each, and the
-digest of the state at the end.
+digest of the state at the end. This code writes version 3 (base_station/checkpoint.py) and
+reads version 2 by migrating it: the v2 file loads, answers and ends as then, and a v3 file
+written from it (and base_checkpoint_v3.msgpack, written so once) reads back to the same
+station. The end state is compared with the recorded (v2) one as this code reads both.
 
 The answers carry floats, whose last bits depend on the numerical environment (tests/
 goldens.py). The recording records none (it was written before environments were
@@ -28,8 +31,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from base_station.shell import station_from_checkpoint
-from common.auth import checkpoint_key, direction_key, open_file, seal, verify
+from base_station import checkpoint
+from base_station.shell import checkpoint_bytes, station_from_checkpoint
+from common.auth import checkpoint_key, direction_key, open_file, seal, seal_file, verify
 from common.config import resolve_scenario
 from common.system import build_system
 from common.wire import ControlPacket, WireError, decode, encode
@@ -56,13 +60,33 @@ def _restore(written):
     return station
 
 
-def _replay(written) -> tuple[list[list[bytes]], bytes]:
+def _replay(written, station=None) -> tuple[list[list[bytes]], bytes]:
     """The restored station's answers to the recorded measurements, and its end state."""
-    station = Tap(_restore(written))
+    station = _restore(written) if station is None else station
+    station = station if isinstance(station, Tap) else Tap(station)
     assert station.committed is not None
     answers = [station.answer(bytes.fromhex(data), t)
                for t, data, _ in written[0]["after"]]
     return answers, station.snapshot()
+
+
+def _as_v2(snapshot: bytes) -> bytes:
+    """A snapshot of this code as the station's bytes of version 2 (v2's fields, in its
+    order, after its own kind and version): what the recorded digests were taken of."""
+    state = checkpoint.read(snapshot).state
+    return msgpack.packb({"kind": checkpoint.KIND, "v": 2,
+                          **{name: state[name] for name in checkpoint.V2_FIELDS}},
+                         use_bin_type=True)
+
+
+def _v2_body(side: dict, raw: bytes) -> dict:
+    """The station's fields in a v2 file, read as its format says (not by the migration)."""
+    outer = msgpack.unpackb(open_file(checkpoint_key(bytes.fromhex(side["key"])), raw),
+                            raw=False)
+    assert (outer["kind"], outer["v"]) == ("wsn-ugv/base-process", 2)
+    body = msgpack.unpackb(outer["station"], raw=False)
+    assert (body.pop("kind"), body.pop("v")) == (checkpoint.KIND, 2)
+    return body
 
 
 def _opener(side: dict):
@@ -72,7 +96,8 @@ def _opener(side: dict):
 
 
 def _state(snapshot: bytes) -> Any:
-    """A station's state (base_station.checkpoint's msgpack) as plain values: its arrays
+    """A snapshot's state (of any version: checkpoint.read migrates it) as plain values: its
+    arrays
     ([shape, little-endian float64 bytes]) as nested lists of floats, the wire messages it
     holds as their decoded fields, so that each float can be compared within a tolerance."""
 
@@ -92,7 +117,7 @@ def _state(snapshot: bytes) -> Any:
                 return v
         return v
 
-    return plain(msgpack.unpackb(snapshot, raw=False, strict_map_key=False))
+    return plain(checkpoint.read(snapshot).state)
 
 
 def _differences(golden: Golden, answers: list[list[bytes]], want: list[list[str]],
@@ -106,23 +131,82 @@ def _differences(golden: Golden, answers: list[list[bytes]], want: list[list[str
 
 def _end_differences(golden: Golden, end: bytes, sha256: str, snapshot_hex: str | None
                      ) -> list[str]:
-    """The end state against a golden's: its digest in the golden's environment, field by
-    field elsewhere (where the golden holds the snapshot itself)."""
-    if golden.exact:
-        return ([] if hashlib.sha256(end).hexdigest() == sha256
-                else ["the end state's digest differs"])
+    """The end state against a golden's, both read by this code (a v2 one migrated): exactly
+    in the golden's environment, field by field elsewhere. A golden that holds only the
+    digest (of v2 bytes) is compared by it, on the end state in v2's layout."""
     if snapshot_hex is None:
-        return []
-    return golden.differences(_state(end), _state(bytes.fromhex(snapshot_hex)), "end state")
+        if not golden.exact or hashlib.sha256(_as_v2(end)).hexdigest() == sha256:
+            return []
+        return ["the end state's digest differs"]
+    want = bytes.fromhex(snapshot_hex)
+    if hashlib.sha256(want).hexdigest() != sha256:
+        return ["the golden's end state is not the one its digest names"]
+    if golden.exact:
+        same = checkpoint.read(end).state == checkpoint.read(want).state
+        return [] if same else ["the end state differs"]
+    return golden.differences(_state(end), _state(want), "end state")
 
 
-def test_an_old_checkpoint_snapshots_back_to_the_same_bytes(written):
-    # Every field restored and written again as it was: a field the restore forgets or
-    # reads into the wrong place comes back different. No arithmetic: exact anywhere.
+def test_an_old_checkpoint_snapshots_back_to_the_same_fields(written):
+    # Every field of the v2 file migrated, restored and written again (v3) as it was: a
+    # field the migration or the restore forgets or reads into the wrong place comes back
+    # different. No arithmetic: exact anywhere. And in v2's layout, its bytes exactly.
     side, _, raw = written
+    assert checkpoint.read(raw, bytes.fromhex(side["key"])).version == 2
+    snap = _restore(written).snapshot()
+    ck = checkpoint.read(snap)
+    assert ck.version == checkpoint.VERSION and ck.t_ns is None
+    v2 = _v2_body(side, raw)
+    assert tuple(v2) == checkpoint.V2_FIELDS
+    assert [(k, ck.state[k]) for k in v2] == list(v2.items())
     inner = msgpack.unpackb(open_file(checkpoint_key(bytes.fromhex(side["key"])), raw),
                             raw=False)["station"]
-    assert _restore(written).snapshot() == inner
+    assert _as_v2(snap) == inner
+
+
+def test_an_old_checkpoint_written_again_answers_the_same(written):
+    # The v2 file restored, written in this version (sealed) and read back: the same
+    # station, which answers the recorded measurements with the same bytes and ends the same.
+    side, system, raw = written
+    key = bytes.fromhex(side["key"])
+    t_ns = checkpoint.read(raw, key).t_ns
+    assert type(t_ns) is int
+    v3 = checkpoint_bytes(_restore(written), t_ns, key)
+    assert msgpack.unpackb(open_file(checkpoint_key(key), v3), raw=False)["v"] == \
+        checkpoint.VERSION
+    again, t_back = station_from_checkpoint(v3, system, side["robot"], side["restored_epoch"],
+                                            key, keep=side["keep"])
+    assert t_back == t_ns
+    assert again.snapshot() == _restore(written).snapshot()
+    assert _replay(written, again) == _replay(written)
+
+
+def test_the_v3_file_reads_into_the_station_of_the_v2_file(written):
+    # tests/data/base_checkpoint_v3.msgpack: the v2 file's station written by the v3 code
+    # (make_base_checkpoint_v3.py). Whatever version this code writes, both files read into
+    # the same station.
+    side, system, raw = written
+    key = bytes.fromhex(side["key"])
+    v3 = (DATA / "base_checkpoint_v3.msgpack").read_bytes()
+    a, b = checkpoint.read(v3, key), checkpoint.read(raw, key)
+    assert (a.version, b.version) == (3, 2) and a.t_ns == b.t_ns
+    assert a.state == b.state
+    station, _ = station_from_checkpoint(v3, system, side["robot"], side["restored_epoch"],
+                                         key, keep=side["keep"])
+    assert station.snapshot() == _restore(written).snapshot()
+
+
+@pytest.mark.parametrize("v", [checkpoint.VERSION + 1, 2**40])
+def test_a_checkpoint_of_a_later_version_is_refused_with_what_to_do(written, v):
+    side, system, raw = written
+    key = bytes.fromhex(side["key"])
+    ck = msgpack.unpackb(open_file(checkpoint_key(key), checkpoint_bytes(_restore(written), 1,
+                                                                        key)), raw=False)
+    ck["v"] = v
+    later = seal_file(checkpoint_key(key), msgpack.packb(ck, use_bin_type=True))
+    with pytest.raises(ValueError, match=f"version {v} is newer .*without --resume") as e:
+        station_from_checkpoint(later, system, side["robot"], 2, key)
+    assert "\n" not in str(e.value)
 
 
 def test_an_old_checkpoint_answers_what_it_answered_then(written):
