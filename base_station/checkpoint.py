@@ -5,13 +5,11 @@ Format version 3, one version for the whole file::
 
     msgpack {"kind": KIND, "v": 3, "t_ns": int | None, "state": {field: value, ...}}
 
-followed, when written with the pre-shared key, by the checkpoint MAC of
-:func:`common.auth.seal_file` under :func:`common.auth.checkpoint_key` (a changed byte, a
-file written without a key or with another one is refused before anything is decoded).
-``t_ns`` is when the file was written on the writer's clock (informational: nothing of the
-station depends on it; None for an in-memory :meth:`BaseStation.snapshot`). ``state`` holds
-exactly the fields of :class:`StationState`, the one list of what a checkpoint keeps, each
-encoded as :func:`to_plain` says (arrays exact: [shape, little-endian float64 bytes]).
+followed, with the pre-shared key, by the MAC of :func:`common.auth.seal_file` (a changed
+byte, a file written without a key or with another one is refused before anything is
+decoded). ``t_ns`` is when it was written (informational; None for an in-memory
+:meth:`BaseStation.snapshot`). ``state`` holds exactly the fields of :class:`StationState`,
+the one list of what a checkpoint keeps, each encoded as :func:`to_plain` says.
 
 Reading (:func:`read`) takes every version this code has written: 3, and 2 (the shell's
 envelope ``wsn-ugv/base-process`` around the station's own ``wsn-ugv/base-station`` bytes,
@@ -156,7 +154,9 @@ class Restorable(Protocol):
     inputs: ActuatorLedger
 
     @property
-    def k_max(self) -> int: ...
+    def k_max(self) -> int:
+        """The largest sample index a checkpoint of this station may hold."""
+        ...
 
 
 class Checkpoint(NamedTuple):
