@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -128,26 +129,75 @@ def _check_scenarios(cfg: dict[str, Any], source: str) -> None:
             raise ConfigError(f"{source}: scenarios.{name}.control must be single_rate|dual_rate")
 
 
-def read_config_text(path: str | Path | None) -> str | None:
-    """The text of the configuration file at ``path`` (None for none): what a run on
-    another machine receives instead of a path it may not have (wsn_ugv/app/execution.py)."""
+#: What ``--config`` gives: None, one file, or several (the flag is repeatable).
+ConfigPaths = str | Path | Sequence[str | Path] | None
+
+
+def config_paths(path: ConfigPaths) -> list[str]:
+    """The configuration files named by ``path`` (a path, a sequence of them, or None), in
+    order."""
     if path is None:
+        return []
+    if isinstance(path, (str, Path)):
+        return [str(path)]
+    return [str(p) for p in path]
+
+
+def read_config_text(path: ConfigPaths) -> str | None:
+    """The text of the configuration at ``path`` (None for none): what a run on another
+    machine receives instead of a path it may not have (wsn_ugv/app/execution.py).
+
+    Several files (``--config A --config B``) are merged key by key, a later file's value
+    replacing an earlier one's (:func:`overlay`), into one TOML text; one file is its own
+    text, unchanged.
+    """
+    paths = config_paths(path)
+    if not paths:
         return None
-    try:
-        return Path(path).read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {path}") from None
+    texts = []
+    for p in paths:
+        try:
+            texts.append(Path(p).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file not found: {p}") from None
+    if len(texts) == 1:
+        return texts[0]
+    merged: dict[str, Any] = {}
+    for p, text in zip(paths, texts, strict=True):
+        try:
+            overlay(merged, tomllib.loads(text))
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    return dump_toml(merged)
+
+
+def overlay(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over``'s keys merged into ``base`` (in place, and returned), table by table: a
+    later configuration file overriding an earlier one key by key. A plug-in point whose
+    ``kind`` changes takes the later file's table whole: the earlier ``params`` belong to
+    the earlier kind."""
+    for k, v in over.items():
+        old = base.get(k)
+        if isinstance(v, dict) and isinstance(old, dict):
+            if k in PLUGIN_SECTIONS and "kind" in v and v["kind"] != old.get("kind"):
+                base[k] = copy.deepcopy(v)
+            else:
+                overlay(old, v)
+        else:
+            base[k] = copy.deepcopy(v)
+    return base
 
 
 def load_config(
-    path: str | Path | None = None, *, text: str | None = None, source: str | None = None
+    path: ConfigPaths = None, *, text: str | None = None, source: str | None = None
 ) -> dict[str, Any]:
-    """Defaults merged with the TOML file at ``path`` (or the TOML ``text`` of one, named
-    ``source`` in errors), validated."""
+    """Defaults merged with the TOML file(s) at ``path`` (several: merged in order, see
+    :func:`read_config_text`; or the TOML ``text`` of one, named ``source`` in errors),
+    validated."""
     cfg = load_defaults()
-    if path is not None:
+    if path is not None and config_paths(path):
         text = read_config_text(path)
-        source = str(path)
+        source = " + ".join(config_paths(path))
     if text is None:
         source = "defaults.toml"
         _fill_plugin_params(cfg, {})

@@ -22,7 +22,7 @@ __all__ = [
     "bind_addr_arg", "dest_addr_arg", "seconds_arg", "positive_seconds_arg", "seed_arg",
     "name_arg", "advance_arg", "rt_priority_arg", "threshold_ms_arg",
     "spin_us_arg", "cpus_arg", "positive_float_arg",
-    "use_rt_priority",
+    "use_rt_priority", "add_config_argument", "config_flags",
 ]
 
 DEFAULT_HOST = "127.0.0.1"
@@ -229,3 +229,18 @@ def positive_seconds_arg(text: str) -> float:
     if v <= 0:
         raise argparse.ArgumentTypeError(f"{text!r}: must be > 0 seconds")
     return v
+
+
+def add_config_argument(p: argparse.ArgumentParser) -> None:
+    """``--config FILE``, repeatable: the one spelling of the flag for every command and
+    process (common.config.read_config_text merges several files in order)."""
+    p.add_argument("--config", action="append", default=None, metavar="FILE",
+                   help="TOML file merged over the defaults; repeatable: a later file "
+                        "overrides an earlier one key by key")
+
+
+def config_flags(config: str | list[str] | None) -> list[str]:
+    """The ``--config`` flags that pass ``config`` (None, a file or files) on to a child
+    process."""
+    paths = [config] if isinstance(config, str) else list(config or [])
+    return [a for c in paths for a in ("--config", str(c))]

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from wsn_io.args import bind_addr_arg, dest_addr_arg
+from wsn_io.args import add_config_argument, bind_addr_arg, dest_addr_arg
 from wsn_io.keyfiles import add_key_arguments
 from wsn_io.transport import add_zenoh_arguments
 from wsn_io.viz import add_rerun_arguments
@@ -43,7 +43,7 @@ def add_process_arguments(
         "--peer", type=dest_addr, default=dest_addr(peer), help=f"{peer_help} (default {peer})"
     )
     p.add_argument("--scenario", default="e", help="scenario preset (default e)")
-    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    add_config_argument(p)
     p.add_argument("--robot", default="ugv1", help="robot id (default ugv1)")
     p.add_argument("--out", default=None, help=out_help)
     p.add_argument(

@@ -11,6 +11,8 @@ import argparse
 import importlib
 import sys
 
+from wsn_io.args import add_config_argument
+
 TYPE_CHECKING = False  # typing itself costs start-up time (see the module docstring)
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -360,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="one run of a scenario in virtual time; prints J1-J4")
     s.add_argument("--scenario", required=True, help="a, b, c, c_net, d, e (or one of your config)")
     s.add_argument("--seed", type=int, default=None, help="random seed (default: run.seed)")
-    s.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    add_config_argument(s)
     s.add_argument("--json", default=None, metavar="OUT", help="write the summary as JSON")
     s.add_argument(
         "--trace",
@@ -380,7 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("table1", help="Table 1: R seeds per scenario, means and 95%% intervals")
     t.add_argument("--runs", type=int, default=20, help="seeds per scenario (default 20)")
     t.add_argument("--seed", type=int, default=1, help="first seed (default 1)")
-    t.add_argument("--config", default=None)
+    add_config_argument(t)
     t.add_argument("--scenarios", default=None, help="comma-separated subset (default all)")
     t.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
     t.add_argument("--json", default=None, metavar="OUT")
@@ -390,12 +392,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(fn=cmd_table1)
 
     d = sub.add_parser("design", help="controller and filter design beside (46)-(49)")
-    d.add_argument("--config", default=None)
+    add_config_argument(d)
     d.add_argument("--json", action="store_true", help="print the design as JSON")
     d.set_defaults(fn=cmd_design)
 
     c = sub.add_parser("config", help="print the merged configuration (defaults + --config)")
-    c.add_argument("--config", default=None)
+    add_config_argument(c)
     c.set_defaults(fn=cmd_config)
 
     k = sub.add_parser(

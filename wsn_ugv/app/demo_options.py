@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, fields
 
+from wsn_io.args import add_config_argument
 from wsn_io.viz import (
     DEFAULT_BIND,
     add_rerun_arguments,
@@ -29,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="ports N..N+4 on 127.0.0.1 (default 47100)",
     )
-    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    add_config_argument(p)
     p.add_argument("--seed", type=int, default=None, help="seed (default: run.seed)")
     p.add_argument(
         "--pin-cpus",

@@ -21,6 +21,7 @@ import numpy as np
 from common.config import ConfigError, load_config, resolve_scenario
 from common.energy import energy_brief, energy_summary, expand_sizes
 from common.system import build_system
+from wsn_io.args import add_config_argument
 from wsn_io.files import write_json_atomic
 from wsn_io.hostprobe import host_limited
 from wsn_ugv.app.attack import Attack
@@ -271,7 +272,7 @@ def add_summarize_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of `wsn-ugv summarize`."""
     p.add_argument("folder", help="a run folder with sensor_summary.json and base_summary.json")
     p.add_argument("--scenario", default="e")
-    p.add_argument("--config", default=None)
+    add_config_argument(p)
     p.add_argument("--json", default=None, metavar="FILE", help="also write the summary here")
 
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from common.config import dump_toml, run_t_max
+from common.config import config_paths, dump_toml, run_t_max
 from common.link_params import DIRECTIONS, LinkParams
 from wsn_io.lifecycle import die_with_parent
 from wsn_io.viz import (
@@ -440,9 +440,11 @@ def process_argvs(
     key_file, token_file = out / "auth.key", out / "control.token"
     net = system.cfg["network"]
     py = sys.executable
-    config_file = opts.config
-    if opts.laps is not None:
-        # The processes read the same merged configuration, laps included.
+    paths = config_paths(opts.config)
+    config_file = paths[0] if len(paths) == 1 else None
+    if opts.laps is not None or len(paths) > 1:
+        # The processes read the same merged configuration (laps included, or the files of
+        # several --config flags merged in order).
         config_file = str(out / "config.toml")
         Path(config_file).write_text(dump_toml(cfg) + "\n")
     common_args = ["--scenario", sc.name] + (["--config", config_file] if config_file else [])

@@ -21,6 +21,7 @@ import numpy as np
 
 from common.config import ConfigError, load_config, resolve_scenario
 from common.stats import clean, interval
+from wsn_io.args import add_config_argument
 from wsn_io.files import write_json_atomic
 from wsn_ugv.app.execution import add_scheduler_argument
 from wsn_ugv.app.summary import figures_for
@@ -43,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--scenarios", default=",".join(SCENARIOS), help="comma-separated (default all six)"
     )
     p.add_argument("--out", default=None, help="output folder (default runs/report-<time>)")
-    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    add_config_argument(p)
     p.add_argument("--jobs", type=int, default=None, help="parallel workers (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_scheduler_argument(p)

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from common.config import ConfigError, load_config, resolve_scenario, with_overrides
+from wsn_io.args import add_config_argument
 from wsn_ugv.app import batch
 from wsn_ugv.app.execution import ExecutionError, add_scheduler_argument
 from wsn_ugv.app.summary import by_name, figures_for
@@ -622,7 +623,7 @@ def _f(v: Any) -> str:  # noqa: ANN401
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of ``wsn-ugv tune``."""
     p.add_argument("--scenario", default="e", help="scenario (default e)")
-    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    add_config_argument(p)
     p.add_argument("--param", action="append", default=[], metavar="KEY=LO:HI[:log|:int]",
                    help="a dotted key and its range (or KEY=A,B,... choices); repeatable")
     p.add_argument("--space", default=None, metavar="FILE",

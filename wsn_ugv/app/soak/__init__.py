@@ -27,6 +27,7 @@ from typing import Any
 
 from common.config import ConfigError, load_config, resolve_scenario
 from common.stats import clean
+from wsn_io.args import add_config_argument, config_flags
 from wsn_io.files import write_json_atomic
 from wsn_ugv.app.execution import Backend, ExecutionError, add_scheduler_argument
 from wsn_ugv.app.soak.grid import (
@@ -73,7 +74,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
                    help=f"seeds 1..R per grid point (default {DEFAULT_SEEDS})")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
-    p.add_argument("--config", default=None, help="TOML file merged over the defaults")
+    add_config_argument(p)
     p.add_argument("--out", default=None, metavar="DIR",
                    help="output folder (default runs/soak-<time>-<scenario>)")
     p.add_argument("--json", default=None, metavar="FILE", help="also write soak.json here")
@@ -131,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     resume_cmd = shlex.join([
         "wsn-ugv", "soak", "--scenario", args.scenario,
         *itertools.chain.from_iterable(("--axis", a) for a in (args.axis or [DEFAULT_AXIS])),
-        "--seeds", str(args.seeds), *(["--config", args.config] if args.config else []),
+        "--seeds", str(args.seeds), *config_flags(args.config),
         "--out", str(out), *(["--scheduler", args.scheduler] if args.scheduler else []),
         "--resume"])
     try:
