@@ -285,13 +285,74 @@ def best_point(
 
 
 def preset_toml(cfg: dict[str, Any], scenario: str, name: str, params: dict[str, Any]) -> str:
-    """A scenario preset ``[scenarios.NAME]``: ``scenario``'s flags and overrides, then the
-    tuned keys (what ``--config`` takes)."""
-    from common.config import dump_toml
+    """A scenario preset ``[scenarios.NAME]`` that stands alone: ``scenario``'s flags, then
+    every key of the tuned candidate's resolved configuration that differs from the
+    defaults (the user's files, the scenario's overrides, the tuned keys; a plug-in point
+    whose kind differs with its kind and all its parameters), as dotted keys. Loaded by
+    ``--config`` on the defaults alone, it resolves to the configuration the study ran."""
+    from common.config import PLUGIN_SECTIONS, SCENARIO_KEYS, dump_toml
 
-    base = dict(cfg["scenarios"][scenario])
-    base.update(params)
-    return dump_toml({"scenarios": {name: base}})
+    eff = resolve_scenario(with_overrides(cfg, scenario, params), scenario).cfg
+    base = load_config()
+    keys: dict[str, Any] = {k: cfg["scenarios"][scenario][k] for k in SCENARIO_KEYS}
+
+    def walk(prefix: str, got: dict[str, Any], want: dict[str, Any]) -> None:
+        for k, v in got.items():
+            dotted = f"{prefix}{k}"
+            if isinstance(v, dict) and isinstance(want.get(k), dict):
+                walk(f"{dotted}.", v, want[k])
+            elif v != want.get(k):
+                keys[dotted] = v
+
+    for section, table in eff.items():
+        if section == "scenarios" or not isinstance(table, dict):
+            continue
+        if section in PLUGIN_SECTIONS and table["kind"] != base[section]["kind"]:
+            keys[f"{section}.kind"] = table["kind"]
+            keys.update({f"{section}.params.{k}": v for k, v in table["params"].items()})
+            continue
+        walk(f"{section}.", table, base[section])
+    return dump_toml({"scenarios": {name: keys}})
+
+
+def reference_config(config: str | list[str] | None, out: Path) -> str | None:
+    """The configuration of tune's reference points: the defaults with nothing of the
+    user's files but the network (``[network]``: the links the candidates ran over), written
+    to ``out/reference.toml`` (None when the files set no network)."""
+    from common.config import dump_toml, read_config_text
+
+    text = read_config_text(config)
+    network = tomllib.loads(text).get("network") if text else None
+    if not network:
+        return None
+    path = out / "reference.toml"
+    path.write_text(dump_toml({"network": network}))
+    return str(path)
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The ``wsn-ugv tune`` command that ``args`` are, every flag that differs from its
+    default, so that tune.md says how to run the study again."""
+    import shlex
+
+    p = argparse.ArgumentParser(add_help=False)
+    add_arguments(p)
+    words = ["wsn-ugv", "tune"]
+    for a in p._actions:  # the parser's own flags, in their order
+        if not a.option_strings:
+            continue
+        v = getattr(args, a.dest, a.default)
+        if v == a.default:
+            continue
+        flag = a.option_strings[-1]
+        if isinstance(a, argparse._StoreTrueAction):
+            words.append(flag)
+        elif isinstance(a, argparse._AppendAction):
+            for x in v:
+                words += [flag, str(x)]
+        else:
+            words += [flag, str(v)]
+    return shlex.join(words)
 
 
 # -- the study ---------------------------------------------------------------------------
@@ -596,7 +657,7 @@ def render_md(info: dict[str, Any], front: list[dict[str, Any]], objs: list[Obje
         f"numbers), sampler {info['sampler']}; feasible: completion >= "
         f"{info['min_completion'] * 100:.0f} %.",
         "",
-        "Reference points (default configuration, the same seeds):",
+        f"Reference points (the paper's scenarios: {info['references']}; the same seeds):",
         "",
         f"| scenario | {a} | {b} | completed |",
         "|---|---|---|---|",
@@ -709,8 +770,11 @@ def run(args: argparse.Namespace) -> int:
         return 130
     bar.close()
     keys = [o.key for o in objs]
+    # The paper's scenarios on the same seeds and network, nothing else of the user's: what
+    # the front is measured against.
+    ref_config = reference_config(args.config, out)
     refs = {
-        name: figures(batch.run_jobs(args.config, name, [({}, s) for s in seeds], args.jobs,
+        name: figures(batch.run_jobs(ref_config, name, [({}, s) for s in seeds], args.jobs,
                                     scheduler=args.scheduler),
                       keys + ["J1_true", "J3", "J4"])
         for name in REFERENCES
@@ -722,10 +786,9 @@ def run(args: argparse.Namespace) -> int:
         "scenario": args.scenario, "study": study_name, "storage": args.storage,
         "trials": len(points), "seeds": seeds, "sampler": args.sampler,
         "min_completion": args.min_completion,
-        "command": "wsn-ugv tune " + " ".join(
-            [f"--scenario {args.scenario}", *(f"--param {t}" for t in args.param),
-             f"--objectives {args.objectives}", f"--trials {args.trials}",
-             f"--seeds {args.seeds}", f"--sampler {args.sampler}"]),
+        "command": command_line(args),
+        "references": "the defaults" + (" with the network of " + " + ".join(
+            args.config) if ref_config else ""),
     }
     write_points_csv(out / "pareto.csv", front, space_keys)
     write_points_csv(out / "trials.csv", points, space_keys)

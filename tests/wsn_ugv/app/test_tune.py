@@ -266,7 +266,12 @@ def test_tune_end_to_end_and_best_is_a_config_that_runs(tmp_path, db, capsys):
     """Two real candidates on one seed: the outputs, and the --best preset loaded back
     with --config gives the trial's configuration."""
     out = tmp_path / "o"
-    argv = ["tune", "--scenario", "e", "--param", "trigger.delta_s=0.02:0.2:log",
+    # The user's own file (a controller-side key): the study runs with it, the references
+    # do not (they are the paper's scenarios on the defaults).
+    mine = tmp_path / "mine.toml"
+    mine.write_text("[trigger]\ndelta_c = 1.5\n")
+    argv = ["tune", "--scenario", "e", "--config", str(mine), "--param",
+            "trigger.delta_s=0.02:0.2:log",
             "--param", "estimator.kind=silent_kf", "--trials", "2", "--seeds", "1",
             "--batch", "2", "--jobs", "2", "--storage", db,
             "--out", str(out), "--quiet"]
@@ -274,7 +279,13 @@ def test_tune_end_to_end_and_best_is_a_config_that_runs(tmp_path, db, capsys):
     for f in ("pareto.csv", "pareto.png", "trials.csv", "tune.md"):
         assert (out / f).stat().st_size > 0, f
     md = (out / "tune.md").read_text()
-    assert "paper e" in md and "paper b" in md
+    assert f"--config {mine}" in md  # the whole command, --config included
+    from wsn_ugv.app import batch
+
+    for name in ("e", "b"):
+        (ref,) = batch.run_jobs(None, name, [({}, 1)], 1)
+        row = f"| paper {name} | {tune._f(ref['J4'])} | {tune._f(ref['J1_true'])} |"
+        assert row in md, (row, md)
     capsys.readouterr()
     assert main([*argv[:-1], "--trials", "0", "--best", "J4<=100", "--name", "e_best",
                  "--quiet"]) == 0
@@ -365,3 +376,57 @@ def test_ctrl_c_of_the_process_group_leaves_a_study_that_resumes(tmp_path, db):
     n = s.count("COMPLETE") + 2
     assert subprocess.run([*argv, "--trials", str(n)], capture_output=True).returncode == 0
     assert states().count("COMPLETE") == n
+
+
+# -- presets that stand alone, references on the defaults, the whole command (issue 25) -----
+
+
+def test_a_best_preset_loads_alone_into_the_configuration_the_study_ran(tmp_path):
+    """The user's file picks a plug-in (send_on_delta) and sets another key; the study tunes
+    the plug-in's parameter. The preset, loaded on the defaults alone, resolves to exactly
+    the candidate's configuration: the kind and every key it depends on are in it."""
+    from common.config import with_overrides
+
+    mine = tmp_path / "mine.toml"
+    mine.write_text('[sensor_trigger]\nkind = "send_on_delta"\n[sensor_trigger.params]\n'
+                    "max_silent = 7\n[run]\nend_tolerance = 0.2\n")
+    cfg = load_config(str(mine))
+    params = {"sensor_trigger.params.delta": 0.123}
+    want = resolve_scenario(with_overrides(cfg, "e", params), "e").cfg
+    text = tune.preset_toml(cfg, "e", "e_best", params)
+    preset = tomllib.loads(text)["scenarios"]["e_best"]
+    assert preset["sensor_trigger.kind"] == "send_on_delta"
+    alone = tmp_path / "preset.toml"
+    alone.write_text(text)
+    got = resolve_scenario(load_config(str(alone)), "e_best").cfg
+    assert {k: v for k, v in got.items() if k != "scenarios"} == \
+        {k: v for k, v in want.items() if k != "scenarios"}
+
+
+def test_the_references_take_nothing_of_the_users_files_but_the_network(tmp_path):
+    mine = tmp_path / "mine.toml"
+    mine.write_text('[sensor_trigger]\nkind = "send_on_delta"\n[network.sc]\nloss = 0.2\n')
+    ref = tune.reference_config([str(mine)], tmp_path)
+    ref_cfg = load_config(ref)
+    defaults = load_config()
+    assert ref_cfg["network"]["sc"]["loss"] == 0.2
+    assert ref_cfg["sensor_trigger"] == defaults["sensor_trigger"]
+    plain = tmp_path / "plain.toml"
+    plain.write_text('[sensor_trigger]\nkind = "send_on_delta"\n')
+    assert tune.reference_config([str(plain)], tmp_path / "x") is None  # the defaults
+
+
+def test_tune_md_gives_the_whole_command():
+    import shlex
+    from argparse import ArgumentParser
+
+    p = ArgumentParser()
+    tune.add_arguments(p)
+    argv = ["--scenario", "d", "--config", "a.toml", "--config", "b b.toml", "--param",
+            "trigger.delta_s=0.01:0.5:log", "--space", "s.toml", "--seeds", "3",
+            "--batch", "4", "--min-completion", "0.9", "--sampler-seed", "5", "--quiet"]
+    args = p.parse_args(argv)
+    line = tune.command_line(args)
+    words = shlex.split(line)
+    assert words[:2] == ["wsn-ugv", "tune"]
+    assert vars(p.parse_args(words[2:])) == vars(args)
