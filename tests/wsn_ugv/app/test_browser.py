@@ -45,7 +45,7 @@ def test_browser_shows_the_blueprint_and_the_trajectory(tmp_path, udp_demo, live
     run = udp_demo.run
     assert udp_demo.rc == 0, udp_demo.log
     files = sorted(run.glob("*.rrd"))
-    assert {f.name for f in files} == {"sensor.rrd", "base.rrd", "netem.rrd"}
+    assert {f.name for f in files} == {"sensor.rrd", "base.rrd", "netem.rrd", "demo.rrd"}
     # README, "The live view in Rerun": serve the saved run and open it in a browser.
     grpc, web = free_ports(2)
     rerun = Path(sys.executable).with_name("rerun")
