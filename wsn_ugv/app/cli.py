@@ -440,5 +440,37 @@ def main(argv: list[str] | None = None) -> int:
     return int(rc or 0)
 
 
+def _stdout_closed() -> bool:
+    """Whether the reader of this process's standard output has gone (a pipe whose read end
+    is closed polls as an error on its write end)."""
+    import select
+
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(ev & select.POLLERR for _, ev in poller.poll(0))
+    except (OSError, ValueError):
+        return False
+
+
+def entry() -> None:
+    """The ``wsn-ugv`` program: :func:`main`, and a reader that stops reading (``wsn-ugv
+    simulate ... | head -5``) ends it quietly with the status of a process killed by SIGPIPE,
+    as the Unix tools end, instead of a traceback. SIGPIPE itself stays ignored (as Python
+    has it): a broken socket is an error to report, not a reason to die silently."""
+    import os
+
+    try:
+        rc = main()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        if not _stdout_closed():
+            raise
+        # The interpreter flushes stdout once more at exit: point it at /dev/null first.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        rc = 128 + 13  # SIGPIPE's number, as a shell reports `yes | head`
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

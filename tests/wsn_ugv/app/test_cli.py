@@ -253,3 +253,27 @@ def test_bad_flags_give_a_clear_error():
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
     assert "invalid address" in p.stderr
+
+
+@pytest.mark.live
+@pytest.mark.parametrize("argv", [["config"], ["plugins", "--json"]])
+def test_a_reader_that_stops_reading_ends_the_command_quietly(argv):
+    """`wsn-ugv ... | head`: the pipe's reader has gone before the command writes; it ends
+    with SIGPIPE's status (141, as `yes | head` does) and no traceback."""
+    p = subprocess.Popen([sys.executable, "-m", "wsn_ugv", *argv], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(60) == 141, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+@pytest.mark.live
+def test_a_broken_pipe_that_is_not_stdout_is_still_an_error(tmp_path):
+    """Only a closed standard output is quiet: the same error from elsewhere is reported."""
+    code = ("import sys\nfrom wsn_ugv.app import cli\n"
+            "def boom(argv=None):\n    raise BrokenPipeError('a socket')\n"
+            "cli.main = boom\ncli.entry()\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 1 and "BrokenPipeError: a socket" in p.stderr
