@@ -171,3 +171,23 @@ def test_a_process_whose_plugin_fails_to_build_exits_2_naming_it(fakeplug, tmp_p
     assert ("sensor: error: sensor_trigger.kind = 'raises' (fakeplug_mod:Raises): "
             "from_config failed: RuntimeError: boom") in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_a_soak_whose_plugin_cannot_be_built_leaves_nothing_behind(fakeplug, tmp_path, capsys):
+    """The plug-in fails in its from_config, which only a run calls: soak says so in one
+    line of its own, exits 2 and leaves no soak.csv or soak.sweep.json behind, so the
+    corrected command runs instead of being refused as a sweep to --resume."""
+    from wsn_ugv.app.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[sensor_trigger]\nkind = "raises"\n')
+    out = tmp_path / "sweep"
+    argv = ["soak", "--scenario", "e", "--axis", "trigger.delta_c=0.5", "--seeds", "1",
+            "--jobs", "1", "--out", str(out), "--quiet"]
+    assert main([*argv, "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "soak: configuration error: sensor_trigger.kind = 'raises'" in err
+    assert err.splitlines()[-1].startswith("soak: configuration error")
+    assert not out.exists()
+    assert main(argv) == 0  # the corrected command: no "exists: --resume"
+    assert (out / "soak.csv").exists()

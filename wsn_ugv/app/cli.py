@@ -104,8 +104,10 @@ def cmd_table1(args: argparse.Namespace) -> int:
     def progress(done: int, total: int) -> None:
         bar.update(done - bar.n)
 
-    t = table1(args.config, args.runs, scen, args.seed, args.jobs, progress, args.scheduler)
-    bar.close()
+    try:
+        t = table1(args.config, args.runs, scen, args.seed, args.jobs, progress, args.scheduler)
+    finally:
+        bar.close()  # an error's message then starts a line of its own
     from wsn_ugv.app.provenance import environment
 
     t["environment"] = environment()

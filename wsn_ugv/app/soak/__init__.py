@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from common.config import ConfigError, load_config, resolve_scenario
+from common.plugins import PluginError
 from common.stats import clean
 from wsn_io.args import add_config_argument, config_flags
 from wsn_io.files import write_json_atomic
@@ -185,6 +186,7 @@ def _sweep(
     from tqdm import tqdm
 
     csv_path, side = out / "soak.csv", out / "soak.sweep.json"
+    made = [p for p in (out, side, csv_path) if not p.exists()]  # what this call creates
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(side, ident)
     n = len(grid_points(axes)) * args.seeds
@@ -205,6 +207,20 @@ def _sweep(
     try:
         run_sweep(args.config, args.scenario, axes, args.seeds, None, None, None,
                  frozenset(kept), on_row, backend)
+    except (ConfigError, PluginError) as e:
+        # A point's plug-in that cannot be built: nothing ran, so nothing of this call is
+        # left behind to refuse the corrected command ("exists: --resume ...").
+        bar.close()
+        stream.close()
+        if not new:
+            for p in reversed(made):
+                if p.is_dir():
+                    if not any(p.iterdir()):
+                        p.rmdir()
+                else:
+                    p.unlink(missing_ok=True)
+        print(f"soak: configuration error: {e}", file=sys.stderr)
+        return 2
     except (KeyboardInterrupt, ExecutionError) as e:
         bar.close()
         why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"error: {e}"

@@ -55,7 +55,9 @@ class RowStream:
         self._f.flush()
 
     def close(self) -> None:
-        """Flush to the disk and close."""
+        """Flush to the disk and close (again: nothing)."""
+        if self._f.closed:
+            return
         self._f.flush()
         os.fsync(self._f.fileno())
         self._f.close()
