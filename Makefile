@@ -3,6 +3,7 @@
 #   make test   - set up, then lint and run the whole test suite
 # and, for the edit-test loop:
 #   make check  - lint and the fast tier (in-process: no wall clock, no process started)
+#   make docs   - the manual, docs/ -> build/docs/index.html (warnings are errors)
 #
 # The environment is locked: requirements.lock pins every package with its hashes
 # (universal: markers for other Pythons and platforms), and setup installs exactly
@@ -30,7 +31,7 @@ HOG ?= 2
 NETNS ?=
 
 .PHONY: lock-upgrade run test check setup lock lint bench table1 live-deps test-latest clean \
-    flake-check mutants
+    flake-check mutants docs
 
 $(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock \
     examples/wsn-ugv-plugins-example/pyproject.toml
@@ -69,6 +70,15 @@ run: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# The manual (docs/index.md, "How this manual is built"): Sphinx with myst-parser and
+# numpydoc, offline, every page read afresh (-E: an incremental build would not repeat the
+# warnings of a page it skips), and any warning fails it: a broken link, a missing heading,
+# a docstring that does not parse.
+docs: $(STAMP)
+	@start=$$(date +%s%N); \
+	$(BIN)/sphinx-build -q -E -W --keep-going -b html docs build/docs && \
+	echo "docs: build/docs/index.html in $$(( ($$(date +%s%N) - start) / 1000000 )) ms"
+
 # The live tests' system packages (a Docker engine, compose v1, debootstrap, chromium),
 # installed where root and apt-get allow; elsewhere it says what is missing.
 live-deps:
@@ -77,6 +87,7 @@ live-deps:
 # Both tiers run whatever the first gives, and the command fails if either did.
 test: $(STAMP) live-deps
 	$(BIN)/ruff check .
+	@$(MAKE) --no-print-directory docs
 	@rc=0; \
 	$(BIN)/pytest -q $(XDIST) --durations=15 -m "not wallclock" $(PYTEST_ARGS) || rc=$$?; \
 	echo "== the wall-clock tier, one test at a time =="; \
