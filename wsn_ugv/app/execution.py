@@ -125,7 +125,7 @@ class Backend:
     than a whole small batch.
 
     ``scheduler="tcp://host:port"``: the Dask scheduler there and its workers (``dask
-    scheduler``, ``dask worker tcp://...``; README, "Sweeps on a Dask cluster"). Entering
+    scheduler``, ``dask worker tcp://...``; docs/cluster.md). Entering
     checks the address at once (scheme, port, host, something listening), connects
     (:data:`CONNECT_TIMEOUT_S`), waits for a first worker (:data:`WORKER_WAIT_S`), runs
     Dask's version check (dask, distributed, Python, ...) and compares every worker's
@@ -390,7 +390,7 @@ def add_scheduler_argument(p: Any) -> None:
     p.add_argument(
         "--scheduler", default=None, metavar="ADDRESS",
         help="run on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786; "
-        "README, 'Sweeps on a Dask cluster'); default: local processes (--jobs)",
+        "docs/cluster.md); default: local processes (--jobs)",
     )
 
 

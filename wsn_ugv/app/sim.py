@@ -169,7 +169,7 @@ class RunResult:
 
     def summary(self) -> dict[str, Any]:
         """The JSON of `wsn-ugv simulate --json`: every summary figure, then the sections
-        (keys as documented in the README)."""
+        (keys as documented in docs/usage.md, "Using it")."""
         extra: dict[str, Any] = {}
         if self.faults is not None:
             extra["faults"] = self.faults
