@@ -30,7 +30,6 @@ exclude_patterns = ["tune/*.md", "_build"]
 # Links to a heading of another page (`design.md#threat-model`) are checked: a missing
 # anchor is a warning, and so an error in make docs.
 myst_heading_anchors = 3
-myst_enable_extensions = ["dollarmath"]
 
 autodoc_member_order = "bysource"
 autodoc_typehints = "none"  # the numpydoc Parameters sections give the types
