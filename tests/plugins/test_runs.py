@@ -191,3 +191,23 @@ def test_a_soak_whose_plugin_cannot_be_built_leaves_nothing_behind(fakeplug, tmp
     assert not out.exists()
     assert main(argv) == 0  # the corrected command: no "exists: --resume"
     assert (out / "soak.csv").exists()
+
+
+@pytest.mark.parametrize("kind", ["raises", "nodecide"])
+def test_the_demo_checks_every_plugin_before_it_starts_a_process(fakeplug, tmp_path, capsys,
+                                                                  kind):
+    """A plug-in that cannot be built, or lacks a contract method: the demo refuses in its own
+    process with simulate's message and exit 2, before it starts any process or writes a
+    run folder (it used to say only "base did not start (see base.log)" 10 s later)."""
+    from wsn_ugv.app.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'[sensor_trigger]\nkind = "{kind}"\n')
+    assert main(["simulate", "--scenario", "e", "--config", str(bad)]) == 2
+    want = capsys.readouterr().err.strip()
+    out = tmp_path / "run"
+    assert main(["demo", "--scenario", "e", "--config", str(bad), "--out", str(out),
+                 "--rerun", "off"]) == 2
+    assert capsys.readouterr().err.strip() == want
+    assert f"sensor_trigger.kind = '{kind}'" in want
+    assert not out.exists()

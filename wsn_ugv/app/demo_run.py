@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from common.config import ConfigError, load_config, resolve_scenario, run_t_max, validate
-from common.system import build_system
+from common.system import System, build_system
 from wsn_io.files import write_json_atomic
 from wsn_io.keyfiles import write_secret
 from wsn_io.viz import (
@@ -42,7 +42,29 @@ from wsn_ugv.app.demo_supervisor import (
 )
 from wsn_ugv.app.faults import Fault, FaultSpecError, fault_effects, parse_faults
 
-__all__ = ["run_demo"]
+__all__ = ["check_plugins", "run_demo"]
+
+
+def check_plugins(system: System, seed: int) -> None:
+    """Build every plug-in of ``system`` here, as the processes will (the sensor node's
+    trigger; the base station's controller, estimator and trigger; both links' models):
+    one that cannot be built raises the :class:`common.plugins.PluginError` that
+    ``simulate`` gives, in this process and before any other starts.
+
+    Parameters
+    ----------
+    system : System
+        The scenario's system, as the processes build it.
+    seed : int
+        The run's seed (the links' streams).
+    """
+    from base_station.station import BaseStation
+    from sensor_node.node import SensorNode
+    from wsn_ugv.app.sim import make_links
+
+    SensorNode(system, seed)
+    BaseStation(system)
+    make_links(system, seed, keep_records=False)
 
 
 def run_demo(opts: DemoOptions) -> int:
@@ -66,6 +88,7 @@ def run_demo(opts: DemoOptions) -> int:
         return 2
     system = build_system(sc)
     seed = cfg["run"]["seed"] if opts.seed is None else opts.seed
+    check_plugins(system, seed)
     out = (
         Path(opts.out)
         if opts.out
