@@ -274,3 +274,32 @@ def test_wall_runs_the_demo_with_the_points_configuration(tmp_path, monkeypatch)
     assert "Host-limited runs (host timer p99 above its share of the mean delay): 2" in md
     plot(result, rows, tmp_path / "soak.png")
     assert (tmp_path / "soak.png").stat().st_size > 0
+
+
+def test_soak_png_draws_j4_beside_j1_true(tmp_path):
+    """J4, the figure a trigger changes, is on soak.png: one axis, its mean per point (on
+    the percent scale with the completion); two axes, in every cell with J1_true."""
+    from wsn_ugv.app.soak.reports import plot
+
+    one = tmp_path / "one"
+    assert main(["soak", "--scenario", "e", "--axis", "trigger.delta_s=0.01,0.2",
+                 "--seeds", "1", "--jobs", "1", "--out", str(one), "--quiet"]) == 0
+    result = json.loads((one / "soak.json").read_text())
+    with (one / "soak.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    drawn = plot(result, [{**r, "J1_true": float(r["J1_true"]),
+                           "completed": r["completed"] == "True",
+                           "trigger.delta_s": float(r["trigger.delta_s"])} for r in rows],
+                 tmp_path / "a.png")
+    want = [p["indexes"]["J4"]["mean"] for p in result["points"]]
+    assert drawn["J4 mean (%)"] == pytest.approx(want, rel=0, abs=0)
+    assert want[0] != want[1]  # the trigger's threshold moved it: a real line
+    two = tmp_path / "two"
+    assert main(["soak", "--scenario", "e", "--axis", "trigger.delta_s=0.01,0.2",
+                 "--axis", "trigger.delta_c=0.5,1.0", "--seeds", "1", "--jobs", "1",
+                 "--out", str(two), "--quiet"]) == 0
+    result = json.loads((two / "soak.json").read_text())
+    cells = plot(result, [], tmp_path / "b.png")
+    for p in result["points"]:
+        key = (p["values"]["trigger.delta_s"], p["values"]["trigger.delta_c"])
+        assert f"J4 {p['indexes']['J4']['mean']:.1f} %" in cells[key]

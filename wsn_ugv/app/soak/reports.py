@@ -15,9 +15,11 @@ from wsn_ugv.app.soak.wall import WALL_INDEXES
 __all__ = ["plot", "render_md"]
 
 
-def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None:
-    """soak.png: J1_true (mean, 95 % band, every run) and the completion against one axis;
-    with two axes a heat map of the J1_true mean, each cell with its completion."""
+def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> dict[str, Any]:
+    """soak.png: J1_true (mean, 95 % band, every run), J4 (the figure a trigger changes:
+    mean and band) and the completion against one axis; with two axes a heat map of the
+    J1_true mean, each cell with its J4 mean and completion. Returns what was drawn: each
+    line's label and values (one axis), or each cell's text (two)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -77,28 +79,41 @@ def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None
             ax.set_xticks(x, [f"{v:g}" for v in ax0.values])
         ax2 = ax.twinx()
         ax2.plot(x, comp, "s--", color="tab:green", label="completed (%)")
+        # J4 (%) shares the right-hand percent scale with the completion.
+        j4 = np.array([_nan(p["indexes"]["J4"]["mean"]) for p in pts])
+        j4_lo = np.array([_nan(p["indexes"]["J4"]["lo"]) for p in pts])
+        j4_hi = np.array([_nan(p["indexes"]["J4"]["hi"]) for p in pts])
+        ax2.fill_between(x, j4_lo, j4_hi, color="tab:orange", alpha=0.15,
+                         label="J4 95 % interval of the mean")
+        ax2.plot(x, j4, "D-", color="tab:orange", ms=4, label="J4 mean (%)")
         ax2.set_ylim(-5, 105)
-        ax2.set_ylabel("completed (%)", color="tab:green")
+        ax2.set_ylabel("completed, J4 (%)", color="tab:green")
         ax2.tick_params(axis="y", colors="tab:green")
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
         fig.legend(h1 + h2, l1 + l2, loc="lower center", ncol=3, fontsize=8, frameon=False)
         ax.set_title(title, fontsize=10)
         ax.grid(True, which="major", alpha=0.3)
+        drawn: dict[str, Any] = {ln.get_label(): [float(v) for v in ln.get_ydata()]
+                                 for a in (ax, ax2) for ln in a.get_lines()
+                                 if not ln.get_label().startswith("_")}
     else:
         a0, a1 = axes
         grid_m = np.full((len(a1.values), len(a0.values)), np.nan)
         grid_c = np.full_like(grid_m, np.nan)
+        grid_j4 = np.full_like(grid_m, np.nan)
         for p in pts:
             i = list(a0.values).index(p["values"][a0.key])
             j = list(a1.values).index(p["values"][a1.key])
             grid_m[j, i] = _nan(p["indexes"]["J1_true"]["mean"])
             grid_c[j, i] = _nan(p["completed"])
+            grid_j4[j, i] = _nan(p["indexes"]["J4"]["mean"])
         passing = dict(zip(
             [tuple(p["values"].values()) for p in pts], result["limit_detail"]["passing"],
             strict=True,
         ))
         fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
+        drawn = {}
         im = ax.imshow(np.log10(grid_m), origin="lower", cmap="viridis", aspect="auto")
         cb = fig.colorbar(im, ax=ax)
         cb.set_label("log10 J1_true mean (mm)")
@@ -109,9 +124,10 @@ def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None
                 # Dark text on the bright end of viridis, white on the dark end.
                 light = im.norm(np.log10(grid_m[j, i])) > 0.6
                 ok = passing[(a0.values[i], a1.values[j])]
-                ax.text(i, j, f"{grid_m[j, i]:.0f}\n{grid_c[j, i] * 100:.0f} %"
-                        + ("\npasses" if ok else ""),
-                        ha="center", va="center", fontsize=7,
+                cell = (f"{grid_m[j, i]:.0f}\nJ4 {grid_j4[j, i]:.1f} %\n"
+                        f"{grid_c[j, i] * 100:.0f} %" + ("\npasses" if ok else ""))
+                drawn[(a0.values[i], a1.values[j])] = cell
+                ax.text(i, j, cell, ha="center", va="center", fontsize=7,
                         color="k" if light else "w", fontweight="bold" if ok else "normal")
                 if ok:
                     ax.add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, fill=False,
@@ -122,12 +138,13 @@ def plot(result: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> None
                                               for v in a1.values])
         ax.set_xlabel(a0.label)
         ax.set_ylabel(a1.label)
-        ax.set_title(title + "\ncell: J1_true mean (mm), completed; framed: passes "
+        ax.set_title(title + "\ncell: J1_true mean (mm), J4 mean, completed; framed: passes "
                      f"(>= {COMPLETION_LIMIT * 100:.0f} % completed, J1_true <= "
                      f"{J1_LIMIT:g}x the first point)", fontsize=9)
     fig.tight_layout(rect=(0, 0.1 if len(axes) == 1 else 0, 1, 1))
     fig.savefig(path)
     plt.close(fig)
+    return drawn
 
 
 def _num(v: Any) -> bool:
