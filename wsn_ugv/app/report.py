@@ -91,6 +91,53 @@ def _trace_run(config: str | None, name: str, seed: int, folder: Path) -> dict[s
 
 
 # -- figures -------------------------------------------------------------------------------
+def _scenario_figures(
+    cfg: dict[str, Any], scen: tuple[str, ...] | list[str], reps: dict[str, int], out: Path
+) -> dict[str, Path]:
+    """The figures of every scenario the report ran, from its representative run's traces:
+    the paper's numbered ones for its own scenarios (Figs. 6-12 and e's packets), and for
+    any other (e_half, the user's) the same kinds under its name, each where the scenario
+    has what it shows (d-hat with a filter and a disturbance, the events with a trigger and
+    a network, the packets with a network)."""
+    figs: dict[str, Path] = {}
+
+    def add(p: Path) -> None:
+        figs[p.name] = p
+
+    for name in scen:
+        traces, seed = out / "traces" / name, reps[name]
+        if name in FIGURES:  # the paper's Figs. 6-12, as the paper has them
+            add(out / f"fig_{name}.png")
+            _trajectory_figure(traces, f"{FIGURES[name]}, seed {seed}", figs[f"fig_{name}.png"],
+                               odometry=name in ("c_net", "d"))
+            if name == "d":
+                add(out / "fig11_disturbance.png")
+                _disturbance_figure(traces, figs["fig11_disturbance.png"])
+            continue
+        if name == "e":
+            add(out / "fig12_events.png")
+            _events_figure(traces, figs["fig12_events.png"])
+            add(out / "packets.png")
+            _packet_figure(traces, figs["packets.png"])
+            continue
+        # Any other scenario: the same kinds of figure under its name, where it has what
+        # each shows.
+        sc = resolve_scenario(cfg, name)
+        add(out / f"fig_{name}.png")
+        _trajectory_figure(traces, f"scenario {name}, seed {seed}", figs[f"fig_{name}.png"],
+                           odometry=sc.network and not sc.filter)
+        if sc.filter and sc.disturbance:
+            add(out / f"disturbance_{name}.png")
+            _disturbance_figure(traces, figs[f"disturbance_{name}.png"])
+        if sc.network and sc.event_triggered:
+            add(out / f"events_{name}.png")
+            _events_figure(traces, figs[f"events_{name}.png"])
+        if sc.network:
+            add(out / f"packets_{name}.png")
+            _packet_figure(traces, figs[f"packets_{name}.png"])
+    return figs
+
+
 def _plt() -> Any:
     import matplotlib
 
@@ -450,24 +497,7 @@ def run(args: argparse.Namespace) -> int:
         bar.update(1)
     bar.close()
 
-    figs: dict[str, Path] = {}
-    for name, title in FIGURES.items():
-        if name in scen:
-            p = out / f"fig_{name}.png"
-            _trajectory_figure(out / "traces" / name, f"{title}, seed {reps[name]}", p,
-                               odometry=name in ("c_net", "d"))
-            figs[p.name] = p
-    if "d" in scen:
-        p = out / "fig11_disturbance.png"
-        _disturbance_figure(out / "traces" / "d", p)
-        figs[p.name] = p
-    if "e" in scen:
-        p = out / "fig12_events.png"
-        _events_figure(out / "traces" / "e", p)
-        figs[p.name] = p
-        p = out / "packets.png"
-        _packet_figure(out / "traces" / "e", p)
-        figs[p.name] = p
+    figs = _scenario_figures(cfg, scen, reps, out)
     rel = relations(table)
     erows = energy_rows(results)
     frows = figure_rows(results)

@@ -91,3 +91,17 @@ def test_a_relation_that_fails_is_reported_as_not_holding():
          "paper": {"e": {"J4": 26.13}}}
     rel = report.relations(t)
     assert [ok for ok, _ in rel] == [False, False, False]
+
+
+def test_a_scenario_beyond_the_papers_gets_its_figures_too(tmp_path):
+    """Issue 25: the report draws the trajectory, d-hat, events and packets figures for
+    every scenario it ran (here e_half, the silent_kf plug-in's), not the paper's only."""
+    from common.config import load_config
+    from wsn_ugv.app.report import _scenario_figures, _trace_run
+
+    _trace_run(None, "e_half", 1, tmp_path / "traces" / "e_half")
+    figs = _scenario_figures(load_config(), ["e_half"], {"e_half": 1}, tmp_path)
+    assert set(figs) == {"fig_e_half.png", "disturbance_e_half.png", "events_e_half.png",
+                         "packets_e_half.png"}
+    for p in figs.values():
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", p
