@@ -2,6 +2,10 @@
 
 import sys
 
-from base_station.shell import main
+from common.blas import one_blas_thread
+
+one_blas_thread()  # before the shell imports NumPy
+
+from base_station.shell import main  # noqa: E402
 
 sys.exit(main())

@@ -30,8 +30,8 @@ import numpy as np
 
 from base_station.dual_rate import ControllerState
 from base_station.inputs import ActuatorLedger, Switches
+from base_station.intermediates import Committed, StationStats
 from base_station.pure_pursuit import Pose
-from base_station.results import Committed, StationStats
 from common.auth import AUTH_REASONS, AuthDecoder
 from common.plugins import Controller, ControllerTrigger, Estimator
 from common.system import System

@@ -3,7 +3,7 @@
 
 The actuator plays the packets the station sent, each from the slot its switch log reports
 (a :class:`~common.wire.Measurement`'s ``log``), by the rule of
-:func:`common.schedule.safe_action` (dry policy, safety watchdog). :class:`ActuatorLedger`
+:func:`common.actuation.safe_action` (dry policy, safety watchdog). :class:`ActuatorLedger`
 keeps the packets sent, the switches reported and the play delays seen, and rebuilds from
 them the inputs applied over a gap (:meth:`ActuatorLedger.applied`, what the TVDRKF (20)
 predicts with) and those expected until a new packet arrives
@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from base_station.intermediates import AppliedInputs
 from base_station.play_delay import PlayDelay
-from base_station.results import AppliedInputs
-from common.schedule import SafetyRule, applied_action, safe_action
+from common.actuation import SafetyRule, applied_action, safe_action
 
 __all__ = ["ActuatorLedger", "Switches"]
 
@@ -62,7 +62,7 @@ class ActuatorLedger:
     """One mission's view of the actuator: the packets sent (``sent``: sample k -> its hN x 2
     actions), the switches the reports name (``switches``) and the sample-to-play delays
     they show (``play_delay``). ``N`` slots per sensing period; ``dry_policy`` and
-    ``safety`` are the actuator's own rules (common/schedule.py)."""
+    ``safety`` are the actuator's own rules (common/actuation.py)."""
 
     def __init__(
         self, N: int, dry_policy: str, safety: SafetyRule, arrival_quantile: float

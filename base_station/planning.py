@@ -19,8 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from base_station.dual_rate import ControllerState
-from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
-from base_station.results import (
+from base_station.intermediates import (
     Aim,
     Answer,
     AppliedInputs,
@@ -33,6 +32,7 @@ from base_station.results import (
     Sample,
     StepInfo,
 )
+from base_station.pure_pursuit import Pose, PurePursuit, odometry_step
 from common.plugins import Controller, Estimator, SilentAwareEstimator
 from common.system import System
 

@@ -38,6 +38,7 @@ from base_station.station import BaseStation
 from common.auth import auth_status, checkpoint_key, open_file, seal_file
 from common.config import load_config, resolve_scenario, run_t_max
 from common.events import DHatFinal, OdometryRecorded, StationStep
+from common.limits import RING
 from common.stats import Reservoir, percentiles_ms
 from common.system import System, build_system
 from wsn_io.files import (
@@ -60,7 +61,6 @@ CHECKPOINT_KIND = "wsn-ugv/base-process"
 CHECKPOINT_VERSION = 2  # 2: authenticated (a MAC with a key derived from the PSK)
 EPOCH_NAME = "base_boot_epoch"
 REFUSED_EVERY_NS = 500_000_000  # the live view's refusal counts, at most this often
-RING = 64  # steps and sensing periods the station keeps in memory (the traces get all)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -31,10 +31,11 @@ import numpy as np
 
 from base_station import checkpoint
 from base_station.inputs import ActuatorLedger, Switches
+from base_station.intermediates import Answer, Committed, Correction, Sample, StationStats
 from base_station.planning import Planner, step_info
 from base_station.play_delay import PlayDelay
-from base_station.results import Answer, Committed, Correction, Sample, StationStats
 from common import plugins
+from common.actuation import LOG_LEN, SafetyRule
 from common.auth import AuthDecoder, ChannelAuth
 from common.config import run_t_max
 from common.core import Outgoing
@@ -54,7 +55,6 @@ from common.events import (
 from common.outbox import Outbox
 from common.plugins import Controller, ControllerTrigger, Estimator
 from common.records import RefusalLog
-from common.schedule import LOG_LEN, SafetyRule
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 

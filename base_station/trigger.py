@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from common.system import System
 
 
-class ControllerTrigger:
+class ControlSignalTrigger:
     """Eqs. (14)-(15) plus a maximum packet age; ``enabled=False`` sends every time.
 
     The paper's :class:`common.plugins.ControllerTrigger`, entry point ``petc`` of
@@ -35,7 +35,7 @@ class ControllerTrigger:
     PARAMS: ClassVar[dict[str, Any]] = {}
 
     @classmethod
-    def from_config(cls, system: System, params: dict[str, Any]) -> ControllerTrigger:
+    def from_config(cls, system: System, params: dict[str, Any]) -> ControlSignalTrigger:
         """The trigger (15) with the scenario's [trigger] constants (time-triggered
         scenarios send every packet)."""
         tr = system.cfg["trigger"]

@@ -239,7 +239,7 @@ def main():
     out = {
         "benchmark": "netem proxy added error (actual - scheduled send), loopback",
         "units": "us",
-        "model": {"eta_s": a.eta, "phi_s": a.phi, "loss": 0.0, "seed": a.seed},
+        "model": {"eta": a.eta, "phi": a.phi, "loss": 0.0, "seed": a.seed},
         "duration_s_per_run": a.duration,
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                     "python": platform.python_version()},

@@ -316,12 +316,16 @@ class SafeStop(Event):
         ``"stop"`` or ``"resume"``.
     reason : WatchdogReason
         ``"open_loop"`` or ``"dry"`` for a stop, ``"fresh_packet"`` for a resume.
+    fresh_ns : int or None
+        When the last fresh packet before it arrived (ns, the node's clock); None before
+        the first.
     """
 
     t_ns: int
     slot: int
     kind: WatchdogKind
     reason: WatchdogReason
+    fresh_ns: int | None = None
 
 
 # -- both endpoints -------------------------------------------------------------------------

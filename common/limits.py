@@ -15,6 +15,9 @@ MAX_UDP_PAYLOAD: Final[int] = 65507
 MAX_SECONDS: Final[float] = 3600.0
 #: Entries in the actuator switch log that a measurement carries (and the actuator keeps).
 MAX_LOG: Final[int] = 64
+#: Slots, samples and sensing periods a long run keeps in memory (the station's ``keep``, the
+#: virtual runner's rings); the traces and the event sinks get every one.
+RING: Final[int] = 64
 #: The robot-id rule: 1-64 characters of [A-Za-z0-9_.-], starting with a letter or digit;
 #: also a safe Zenoh key chunk (no ``*``, ``$``, ``/``, ``#``, ``?``, ``@`` or whitespace).
 ROBOT_ID_RE: Final[re.Pattern[str]] = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")

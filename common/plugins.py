@@ -66,7 +66,7 @@ class PluginError(ValueError):
 class SensorTrigger(Protocol):
     """The sensor node's send decision, evaluated at every sensing instant kNT.
 
-    The paper's (``kind = "petc"``, :class:`sensor_node.trigger.SensorTrigger`) is the
+    The paper's (``kind = "petc"``, :class:`sensor_node.trigger.PeriodicOutputTrigger`) is the
     periodic event trigger (12)-(13) with a maximum silent interval.
     """
 
@@ -97,7 +97,7 @@ class ControllerTrigger(Protocol):
     """The base station's send decision for a new control packet, evaluated each time a
     measurement is processed.
 
-    The paper's (``kind = "petc"``, :class:`base_station.trigger.ControllerTrigger`) is
+    The paper's (``kind = "petc"``, :class:`base_station.trigger.ControlSignalTrigger`) is
     (14)-(15) with a maximum packet age.
 
     Attributes
@@ -206,7 +206,7 @@ class Controller(Protocol):
     """The base station's feedback law from the wheel-speed error to the fast-rate actions,
     one sensing period NT at a time (Pure Pursuit (29)-(35) gives the reference).
 
-    The paper's (``kind = "dual_rate_pi"``, :class:`base_station.controller.DualRatePI`) is
+    The paper's (``kind = "dual_rate_pi"``, :class:`base_station.controller_plugin.DualRatePI`) is
     the dual-rate PI of Fig. 5: G1 at NT, the hold (36), G2 at T, (37)-(39) (or the
     single-rate G_r of (46)-(47) in scenarios a and b). Its state is a
     :class:`base_station.dual_rate.ControllerState` (``g1``, ``g2``: two arrays of the

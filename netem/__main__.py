@@ -2,7 +2,11 @@
 
 import sys
 
-from netem.shell.cli import main
+from common.blas import one_blas_thread
+
+one_blas_thread()  # before the engine imports NumPy
+
+from netem.shell.cli import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main())

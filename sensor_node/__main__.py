@@ -2,6 +2,10 @@
 
 import sys
 
-from sensor_node.shell import main
+from common.blas import one_blas_thread
+
+one_blas_thread()  # before the shell imports NumPy
+
+from sensor_node.shell import main  # noqa: E402
 
 sys.exit(main())

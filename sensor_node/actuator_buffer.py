@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.schedule import LOG_LEN, applied_action
+from common.actuation import LOG_LEN, applied_action
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ from typing import TypeAlias
 import numpy as np
 
 from common import plugins
+from common.actuation import SafetyRule
 from common.auth import AuthDecoder, ChannelAuth
 from common.core import Outgoing
 from common.events import (
@@ -47,7 +48,6 @@ from common.events import (
 from common.outbox import Outbox
 from common.plugins import SensorTrigger
 from common.records import RefusalLog
-from common.schedule import SafetyRule
 from common.stats import Reservoir
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
@@ -310,7 +310,7 @@ class SensorNode(EventSource[SensorEvent]):
         )
         events = self._events
         for ev in wd_events[n_wd:]:
-            events.push(SafeStop(ev.t_ns, ev.slot, ev.kind, ev.reason))
+            events.push(ev)
         events.push(rec)
         self._acted = applied
 

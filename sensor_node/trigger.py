@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from common.system import System
 
 
-class SensorTrigger:
+class PeriodicOutputTrigger:
     """Eqs. (12)-(13) plus a maximum silent interval; ``enabled=False`` sends every sample.
 
     The paper's :class:`common.plugins.SensorTrigger`, entry point ``petc`` of
@@ -34,7 +34,7 @@ class SensorTrigger:
     PARAMS: ClassVar[dict[str, Any]] = {}
 
     @classmethod
-    def from_config(cls, system: System, params: dict[str, Any]) -> SensorTrigger:
+    def from_config(cls, system: System, params: dict[str, Any]) -> PeriodicOutputTrigger:
         """The trigger (13) with the scenario's [trigger] constants (time-triggered
         scenarios send every sample)."""
         tr = system.cfg["trigger"]

@@ -12,7 +12,7 @@ watchdog bounds how long:
   which plays from the next slot as usual.
 
 The node calls :meth:`SafetyWatchdog.feed` only for a packet the buffer accepted (stale,
-replayed or old-epoch ones never reset the timer). The rule, :func:`common.schedule.safe_action`,
+replayed or old-epoch ones never reset the timer). The rule, :func:`common.actuation.safe_action`,
 is shared with the base station, which rebuilds what the actuator applied. Sans-IO.
 """
 
@@ -22,24 +22,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.events import WatchdogKind, WatchdogReason
-from common.schedule import SafeAction, SafetyRule, safe_action
-
-
-@dataclass(frozen=True)
-class WatchdogEvent:
-    """A change of the watchdog's state at a slot: ``"stop"`` (with its reason) or ``"resume"``."""
-
-    slot: int
-    t_ns: int
-    kind: WatchdogKind
-    reason: WatchdogReason  # open_loop | dry for a stop, fresh_packet for a resume
-    fresh_ns: int | None = None  # when the last fresh packet before it arrived
+from common.actuation import SafeAction, SafetyRule, safe_action
+from common.events import SafeStop, WatchdogKind, WatchdogReason
 
 
 @dataclass
 class SafetyWatchdog:
-    """Bookkeeping around :func:`common.schedule.safe_action`: the fresh-packet timer, the
+    """Bookkeeping around :func:`common.actuation.safe_action`: the fresh-packet timer, the
     state (``active``: the watchdog holds the actuator), the counts and the events."""
 
     rule: SafetyRule
@@ -50,7 +39,7 @@ class SafetyWatchdog:
     active: bool = False
     safe_stops: int = 0  # times the watchdog took over
     safe_stop_slots: int = 0  # slots under the watchdog (ramping or braked)
-    events: list[WatchdogEvent] = field(default_factory=list)
+    events: list[SafeStop] = field(default_factory=list)  # its stops and resumes, in order
 
     def feed(self, next_slot: int, now_ns: int) -> None:
         """A fresh packet was accepted at ``now_ns``; it plays from ``next_slot``: restart the
@@ -79,7 +68,7 @@ class SafetyWatchdog:
         dry_policy: str,
     ) -> SafeAction:
         """The action at ``slot`` of packet ``(kp, actions)`` under the watchdog (a
-        :class:`common.schedule.SafeAction`, see :func:`common.schedule.safe_action`)."""
+        :class:`common.actuation.SafeAction`, see :func:`common.actuation.safe_action`)."""
         act = safe_action(actions, kp, self.fresh_slot, slot, self.N, dry_policy, self.rule)
         dry = act.dry
         on = act.scale < 1.0
@@ -88,11 +77,11 @@ class SafetyWatchdog:
             # Which limit it was: the buffer ran dry first, or the open-loop time.
             reason = WatchdogReason.DRY if dry else WatchdogReason.OPEN_LOOP
             self.events.append(
-                WatchdogEvent(slot, t_ns, WatchdogKind.STOP, reason, self.fresh_ns)
+                SafeStop(t_ns, slot, WatchdogKind.STOP, reason, self.fresh_ns)
             )
         elif self.active and not on:
-            self.events.append(WatchdogEvent(
-                slot, t_ns, WatchdogKind.RESUME, WatchdogReason.FRESH_PACKET, self.fresh_ns
+            self.events.append(SafeStop(
+                t_ns, slot, WatchdogKind.RESUME, WatchdogReason.FRESH_PACKET, self.fresh_ns
             ))
         self.active = on
         if on:

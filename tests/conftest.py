@@ -5,10 +5,14 @@ from __future__ import annotations
 import os
 from typing import Any
 
-import pytest
-from hypothesis import settings
+from common.blas import one_blas_thread
 
-from tests import locked
+one_blas_thread()  # as every process of the project, before the tests import NumPy
+
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+from tests import locked  # noqa: E402
 
 # Hypothesis's per-example deadline is a timed assert: on a loaded 2-core host an example
 # took 480 ms against its 200 ms and failed a decoder test that was right. The wire

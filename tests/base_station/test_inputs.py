@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from base_station.inputs import ActuatorLedger
-from common.schedule import SafetyRule, applied_action
+from common.actuation import SafetyRule, applied_action
 from tests.base_station.test_station import _system
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from base_station.results import AppliedInputs
+from base_station.intermediates import AppliedInputs
 from base_station.station import BaseStation
 from common.wire import Measurement, encode
 from tests.base_station.test_station import _system

@@ -20,7 +20,7 @@ from base_station.tvdrkf import TVDRKF
 from common import plugins
 from common.config import ConfigError, load_config, resolve_scenario, with_overrides
 from common.system import build_system
-from sensor_node.trigger import SensorTrigger
+from sensor_node.trigger import PeriodicOutputTrigger
 from tests.harness import Loop
 
 DELTA = 0.01
@@ -57,7 +57,7 @@ def _model_run(seed: int, kf: SilentSlotKF) -> dict[str, list[float]]:
         truth.append(x)
     truth = np.array(truth)
     y = [C @ truth[k * N] + Lv @ rng.standard_normal(2) for k in range(PERIODS)]
-    trig = SensorTrigger(DELTA, 0.0, MAX_SILENT)
+    trig = PeriodicOutputTrigger(DELTA, 0.0, MAX_SILENT)
     sent = [k for k in range(PERIODS) if trig.decide(k, y[k])]
     tv = TVDRKF(model, kf.V, kf.W, kf.q_motor)
     out: dict[str, list[float]] = {"silent": [], "final": [], "err": [], "err_tv": []}

@@ -12,7 +12,7 @@ import pytest
 
 from base_station.inputs import ActuatorLedger
 from base_station.station import BaseStation
-from common.schedule import SafetyRule, applied_action
+from common.actuation import SafetyRule, applied_action
 from common.wire import Measurement, encode
 from tests.base_station.test_station import _system
 from tests.cores import Tap

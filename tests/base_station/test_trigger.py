@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from base_station.trigger import ControllerTrigger
+from base_station.trigger import ControlSignalTrigger
 
 
 def u(a, b=0.0):
@@ -15,13 +15,13 @@ def u(a, b=0.0):
 
 
 def test_the_first_packet_is_always_sent():
-    tr = ControllerTrigger(delta=100.0, sigma=100.0)
+    tr = ControlSignalTrigger(delta=100.0, sigma=100.0)
     assert tr.decide(u(0.0), actuator_age=0) is True
     np.testing.assert_array_equal(tr.u_bar, [0.0, 0.0])
 
 
 def test_strictly_greater_than_the_threshold():
-    tr = ControllerTrigger(delta=0.5, sigma=0.0)
+    tr = ControlSignalTrigger(delta=0.5, sigma=0.0)
     tr.decide(u(1.0), 0)
     assert tr.decide(u(1.5, 0.5), 1) is False  # 0.25 + 0.25 = 0.5, not > 0.5
     assert tr.decide(u(1.0, -0.5), 1) is False  # 0.25 <= 0.5
@@ -29,7 +29,7 @@ def test_strictly_greater_than_the_threshold():
 
 
 def test_sigma_term():
-    tr = ControllerTrigger(delta=0.0, sigma=0.25)
+    tr = ControlSignalTrigger(delta=0.0, sigma=0.25)
     tr.decide(u(4.0), 0)
     assert tr.decide(u(6.0), 1) is False  # 4 <= 0.25 * 36
     assert tr.decide(u(2.0), 1) is True  # 4 > 0.25 * 4
@@ -37,7 +37,7 @@ def test_sigma_term():
 
 
 def test_u_bar_only_updates_when_sent():
-    tr = ControllerTrigger(delta=1.0, sigma=0.0)
+    tr = ControlSignalTrigger(delta=1.0, sigma=0.0)
     tr.decide(u(0.0), 0)
     sent = [tr.decide(u(0.4 * i), 1) for i in range(1, 6)]
     # |0.4 i - 0|^2 > 1 first at i = 3 (1.44); then from 1.2: 0.16, 0.64 -> not sent.
@@ -46,7 +46,7 @@ def test_u_bar_only_updates_when_sent():
 
 
 def test_max_age_forces_a_send():
-    tr = ControllerTrigger(delta=10.0, sigma=0.0, max_age=3)
+    tr = ControlSignalTrigger(delta=10.0, sigma=0.0, max_age=3)
     tr.decide(u(1.0), 0)
     assert tr.decide(u(1.0), 1) is False
     assert tr.decide(u(1.0), 2) is False
@@ -55,19 +55,19 @@ def test_max_age_forces_a_send():
 
 
 def test_without_max_age_an_old_packet_is_not_refreshed():
-    tr = ControllerTrigger(delta=10.0, sigma=0.0)
+    tr = ControlSignalTrigger(delta=10.0, sigma=0.0)
     tr.decide(u(1.0), 0)
     assert tr.decide(u(1.0), 1000) is False
 
 
 def test_no_packet_at_the_actuator_sends():
-    tr = ControllerTrigger(delta=10.0, sigma=0.0, max_age=3)
+    tr = ControlSignalTrigger(delta=10.0, sigma=0.0, max_age=3)
     tr.decide(u(1.0), 0)
     assert tr.decide(u(1.0), None) is True
 
 
 def test_disabled_trigger_always_sends():
-    tr = ControllerTrigger(delta=10.0, sigma=10.0, enabled=False)
+    tr = ControlSignalTrigger(delta=10.0, sigma=10.0, enabled=False)
     assert all(tr.decide(u(1.0), 0) for _ in range(10))
 
 
@@ -76,4 +76,4 @@ def test_disabled_trigger_always_sends():
                                 dict(delta=0.5, sigma=0.0, max_age=0)])
 def test_invalid_constants_raise(kw):
     with pytest.raises(ValueError):
-        ControllerTrigger(**kw)
+        ControlSignalTrigger(**kw)

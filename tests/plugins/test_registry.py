@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import pytest
 
-from base_station.trigger import ControllerTrigger as PaperControllerTrigger
+from base_station.trigger import ControlSignalTrigger
 from base_station.tvdrkf import TVDRKF
 from common import plugins
 from common.config import ConfigError, dump_toml, load_config, resolve_scenario
 from common.system import build_system
-from sensor_node.trigger import SensorTrigger as PaperSensorTrigger
+from sensor_node.trigger import PeriodicOutputTrigger
 
 
 def _cfg(tmp_path, text):
@@ -31,18 +31,18 @@ def test_the_defaults_select_the_papers_parts():
         "controller": "dual_rate_pi", "link": "shifted_exp_bernoulli",
     }
     system = _system(cfg)
-    assert type(plugins.build("sensor_trigger", system)) is PaperSensorTrigger
-    assert type(plugins.build("controller_trigger", system)) is PaperControllerTrigger
+    assert type(plugins.build("sensor_trigger", system)) is PeriodicOutputTrigger
+    assert type(plugins.build("controller_trigger", system)) is ControlSignalTrigger
     assert type(plugins.build("estimator", system)) is TVDRKF
 
 
 def test_the_papers_parts_are_registered_by_this_distribution():
     rows = {(r["group"], r["name"]): r for r in plugins.installed()}
     for group, name, obj in [
-        ("wsn_ugv.sensor_triggers", "petc", "sensor_node.trigger:SensorTrigger"),
-        ("wsn_ugv.controller_triggers", "petc", "base_station.trigger:ControllerTrigger"),
+        ("wsn_ugv.sensor_triggers", "petc", "sensor_node.trigger:PeriodicOutputTrigger"),
+        ("wsn_ugv.controller_triggers", "petc", "base_station.trigger:ControlSignalTrigger"),
         ("wsn_ugv.estimators", "tvdrkf", "base_station.tvdrkf:TVDRKF"),
-        ("wsn_ugv.controllers", "dual_rate_pi", "base_station.controller:DualRatePI"),
+        ("wsn_ugv.controllers", "dual_rate_pi", "base_station.controller_plugin:DualRatePI"),
         ("wsn_ugv.links", "shifted_exp_bernoulli", "netem.link_model:PaperLinkModel"),
     ]:
         r = rows[(group, name)]
@@ -146,7 +146,7 @@ def test_the_controller_trigger_contract_needs_u_bar_for_the_checkpoint():
             return True
 
     assert not isinstance(NoUBar(), plugins.ControllerTrigger)
-    assert isinstance(PaperControllerTrigger(0.5, 0.0), plugins.ControllerTrigger)
+    assert isinstance(ControlSignalTrigger(0.5, 0.0), plugins.ControllerTrigger)
 
 
 def test_a_soak_axis_may_be_a_plugin_parameter(tmp_path):

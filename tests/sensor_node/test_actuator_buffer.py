@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.schedule import applied_action
+from common.actuation import applied_action
 from sensor_node.actuator_buffer import ActuatorBuffer
 
 N = 2

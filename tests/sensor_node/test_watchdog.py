@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.actuation import SafetyRule, safe_action
 from common.config import ConfigError, load_config, resolve_scenario
-from common.schedule import SafetyRule, safe_action
 from common.system import build_system
 from common.wire import ControlPacket, encode
 from sensor_node.node import SensorNode

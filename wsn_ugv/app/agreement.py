@@ -36,11 +36,9 @@ from common.system import build_system
 from wsn_ugv.app.sim import RunResult, VirtualRunner, simulate
 from wsn_ugv.app.summary import TABLE1_FIGURES
 
-__all__ = ["INDEXES", "Agreement", "compare", "ensemble", "index_bounds", "index_report",
-           "main"]
-
-#: The indexes compared between the virtual and the wall-clock runs: Table 1's.
-INDEXES = TABLE1_FIGURES
+# The indexes compared between the virtual and the wall-clock runs are Table 1's
+# (wsn_ugv.app.summary.TABLE1_FIGURES).
+__all__ = ["Agreement", "compare", "ensemble", "index_bounds", "index_report", "main"]
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -322,7 +320,7 @@ def index_report(run: Path, scenario: str, seed: int, summary: dict[str, Any],
         a = compare(run, scenario, seed)
     out: dict[str, dict[str, Any]] = {}
     if a.first_divergent_slot is None:
-        for k in INDEXES:
+        for k in TABLE1_FIGURES:
             out[k] = {"wall": summary[k], "virtual": a.virtual[k], "lo": None, "hi": None,
                       "inside": math.isclose(summary[k], a.virtual[k], rel_tol=1e-9)}
         return a, out
@@ -330,7 +328,7 @@ def index_report(run: Path, scenario: str, seed: int, summary: dict[str, Any],
     system = build_system(resolve_scenario(load_config(), scenario))
     n_samples = len(_rows(run / "sensor_samples.csv"))
     resolution = {"J3": system.N * system.T, "J4": 100.0 / max(n_samples, 1)}
-    for k in INDEXES:
+    for k in TABLE1_FIGURES:
         lo, hi = index_bounds(members, a.virtual, k, resolution.get(k, 0.0))
         out[k] = {"wall": summary[k], "virtual": a.virtual[k], "lo": lo, "hi": hi,
                   "inside": lo <= summary[k] <= hi,

@@ -419,6 +419,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """The ``wsn-ugv`` entry point: parse, run the command, map a configuration error to 2."""
+    from common.blas import one_blas_thread
+
+    one_blas_thread()  # before a command's module imports NumPy; its processes inherit it
     parser = build_parser()
     args = parser.parse_args(argv)
     from common.config import ConfigError

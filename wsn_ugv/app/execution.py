@@ -87,6 +87,9 @@ def differences(mine: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
 
 def _task(fn: Callable[[Any], Any], job: Any) -> tuple[dict[str, Any], str, Any]:
     """One job where it runs: its worker's fingerprint, the worker's name, the result."""
+    from common.blas import one_blas_thread
+
+    one_blas_thread()  # a Dask worker started on its own did not go through the CLI
     where = f"pid {os.getpid()}"
     try:
         from distributed import get_worker

@@ -47,6 +47,7 @@ from common.events import (
     SlotPlayed,
     StationStep,
 )
+from common.limits import RING
 from common.link_params import LinkParams
 from common.records import RecordLog
 from common.system import T_NS_PER_S, System, build_system
@@ -56,11 +57,6 @@ from wsn_ugv.app.faults import Fault, Timeline, fault_effects
 from wsn_ugv.app.summary import RunData, RunStats, figure_values, summarize_run, units
 
 PRIO_FAULT, PRIO_SAMPLE, PRIO_NET, PRIO_ACT = -1, 0, 1, 2
-
-
-# Records kept in memory by a bounded run: the newest this many slots, samples, steps and
-# sensing periods of odometry and d-hat.
-RING = 64
 
 
 def make_links(system: System, seed: int, keep_records: bool = True) -> tuple[Link, Link]:

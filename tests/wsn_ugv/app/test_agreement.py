@@ -19,6 +19,7 @@ from common.system import build_system
 from wsn_io.files import flatten
 from wsn_ugv.app import agreement
 from wsn_ugv.app.sim import RunResult, VirtualRunner
+from wsn_ugv.app.summary import TABLE1_FIGURES
 
 SEED = 6
 # Scenario e, seed 6: control packet 4 (answering sample 11) reaches the robot 15.5 ms
@@ -119,5 +120,5 @@ def test_the_indexes_with_no_divergence_equal_the_virtual_run(tmp_path, virtual)
     run = _folder(tmp_path / "run", virtual)
     a = agreement.compare(run, "e", SEED, virtual)
     _, idx = agreement.index_report(run, "e", SEED, a.virtual, a)
-    assert set(idx) == set(agreement.INDEXES)
+    assert set(idx) == set(TABLE1_FIGURES)
     assert all(v["inside"] and v["lo"] is None for v in idx.values())

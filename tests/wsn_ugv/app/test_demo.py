@@ -23,6 +23,7 @@ from common.config import load_config, resolve_scenario
 from tests.demos import CENTRAL_SEED, DemoRun, run_demo
 from wsn_ugv.app import agreement
 from wsn_ugv.app.sim import simulate
+from wsn_ugv.app.summary import TABLE1_FIGURES
 
 pytestmark = pytest.mark.wallclock
 
@@ -112,13 +113,13 @@ def _check_agreement(
         assert len(ex) > min_compared // 2, (leg, a.describe())
         assert np.median(ex) < EXCESS_P50_GUARD_MS, (leg, a.describe())
     if a.first_divergent_slot is None:
-        for k in agreement.INDEXES:
+        for k in TABLE1_FIGURES:
             assert s[k] == pytest.approx(a.virtual[k], rel=1e-9, abs=0.0), k
         return a
     # After a crossing the trajectory is another one: its indexes against the timing
     # ensemble are the selftest section's figures (and the shared run's, in the test of
     # that section below), not a pass/fail.
-    for k in agreement.INDEXES:
+    for k in TABLE1_FIGURES:
         assert math.isfinite(s[k]), k
     return a
 
@@ -373,8 +374,8 @@ def test_the_agreement_section_reports_the_shared_demo(udp_demo):
     for leg in ("sc", "ca"):
         assert by[f"excess_latency_{leg}"].n > 15
         assert by[f"excess_latency_{leg}"].base_p99 is not None  # the same run's host
-    for k in agreement.INDEXES:
+    for k in TABLE1_FIGURES:
         assert by[k].p50 == udp_demo.summary[k] and by[k].baseline == "virtual run"
     assert facts["udp: every divergence explained"] is True
     diverged = facts["udp: first divergent slot"] is not None
-    assert all(("ensemble_lo" in by[k].context) == diverged for k in agreement.INDEXES)
+    assert all(("ensemble_lo" in by[k].context) == diverged for k in TABLE1_FIGURES)

@@ -18,12 +18,13 @@ import pytest
 from base_station.station import BaseStation
 from common.config import ConfigError, load_config, resolve_scenario
 from common.events import EVENT_QUEUE_LEN, DHatFinal, OdometryRecorded, SampleTaken, SlotPlayed
+from common.limits import RING
 from common.path import make_path
 from common.records import RecordLog
 from common.system import build_system
 from sensor_node.node import SensorNode
 from tests.cores import answer, sample
-from wsn_ugv.app.sim import RING, VirtualRunner
+from wsn_ugv.app.sim import VirtualRunner
 
 
 def _system(laps=1, scenario="e", **run):

@@ -10,7 +10,7 @@ from typing import Any
 
 from wsn_ugv.app.soak.grid import Axis
 from wsn_ugv.app.soak.limits import COMPLETION_LIMIT, J1_LIMIT
-from wsn_ugv.app.soak.wall import WALL_INDEXES
+from wsn_ugv.app.soak.wall import WALL_FIGURES
 
 __all__ = ["plot", "render_md"]
 
@@ -194,12 +194,12 @@ def render_md(result: dict[str, Any]) -> str:
         for w in wall["points"]:
             name = ", ".join(f"{k}={v}" for k, v in w["values"].items())
             for r in w["runs"]:
-                vals = [_fmt(r.get(k)) for k in WALL_INDEXES]
+                vals = [_fmt(r.get(k)) for k in WALL_FIGURES]
                 off = r.get("outside_by_percent", {})
                 ins = ", ".join(
                     f"{k} yes" if r["inside"].get(k)
                     else f"{k} NO" + (f" ({off[k]:+.1f} %)" if off.get(k) is not None else "")
-                    for k in WALL_INDEXES
+                    for k in WALL_FIGURES
                 )
                 ratio = r.get("netem_added_error_over_host_p99")
                 share = r.get("host_noise_share")

@@ -15,10 +15,10 @@ from wsn_ugv.app import demo_run
 from wsn_ugv.app.demo_options import DemoOptions
 from wsn_ugv.app.soak.grid import Axis, point_overrides
 
-__all__ = ["WALL_INDEXES", "WALL_SEEDS", "run_wall", "wall_host_fields", "wall_points"]
+__all__ = ["WALL_FIGURES", "WALL_SEEDS", "run_wall", "wall_host_fields", "wall_points"]
 
 WALL_SEEDS = 2  # seeds per wall-clock point (the issue says 1-3)
-WALL_INDEXES = ("J1", "J2", "J4")
+WALL_FIGURES = ("J1", "J2", "J4")
 
 
 def wall_points(n_points: int, k: int) -> list[int]:
@@ -79,18 +79,18 @@ def run_wall(
                     and rng.get(key) is not None
                     and rng[key][0] <= s[key] <= rng[key][1]
                 )
-                for key in WALL_INDEXES
+                for key in WALL_FIGURES
             }
             runs.append(
                 {
                     "seed": seed,
                     "exit_code": rc,
                     "completed": s.get("completed"),
-                    **{key: s.get(key) for key in WALL_INDEXES},
+                    **{key: s.get(key) for key in WALL_FIGURES},
                     "inside": inside,
                     # How far outside the range, in % of the nearer end (0 inside).
                     "outside_by_percent": {
-                        key: _outside(s.get(key), rng.get(key)) for key in WALL_INDEXES
+                        key: _outside(s.get(key), rng.get(key)) for key in WALL_FIGURES
                     },
                     "folder": str(run_dir),
                     "J1_true": s.get("J1_true"),
@@ -100,7 +100,7 @@ def run_wall(
         report.append(
             {
                 "values": p["values"],
-                "virtual_range": {key: p["range"][key] for key in WALL_INDEXES},
+                "virtual_range": {key: p["range"][key] for key in WALL_FIGURES},
                 "runs": runs,
                 "inside": all(all(r["inside"].values()) for r in runs),
                 # A run whose host noise exceeded its share of the mean delay says so; its

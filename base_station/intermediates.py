@@ -214,7 +214,7 @@ class Answer(NamedTuple):
 
     Attributes
     ----------
-    plan : numpy.ndarray
+    actions : numpy.ndarray
         The hN actions (hN x 2) of the control packet.
     u_first : numpy.ndarray
         u-hat_k for the trigger (15).
@@ -222,7 +222,7 @@ class Answer(NamedTuple):
         The values the step's event records.
     """
 
-    plan: np.ndarray
+    actions: np.ndarray
     u_first: np.ndarray
     info: StepInfo
 

@@ -1,4 +1,6 @@
-"""The applied-action schedule of packet-based control, section 2.2 item (vii).
+"""What reaches the motors: the applied-action schedule of packet-based control (section
+2.2 item (vii)) and the actuator's safety rule beyond the paper (:class:`SafetyRule`,
+:func:`safe_action`).
 
 A control packet answering sample kp carries actions for the fast slots kp*N, ...,
 kp*N + L - 1 (L = hN). :func:`applied_action` says what such a packet puts on the
