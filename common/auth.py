@@ -25,6 +25,7 @@ import logging
 import string
 from typing import Final, Literal
 
+from common.errors import CheckpointError, KeyFileError
 from common.limits import MAX_DATAGRAM
 from common.wire import ControlPacket, Decoder, Measurement, Message, WireError, decode
 
@@ -78,7 +79,8 @@ Role = Literal["sensor", "base"]
 
 
 def parse_key(data: bytes, raw: bool = False) -> bytes:
-    """The pre-shared key held by a key file's contents ``data``; ValueError (why) if unusable.
+    """The pre-shared key held by a key file's contents ``data``; KeyFileError (why) if
+    unusable.
 
     Key file format: the key in hexadecimal, 64 or more hex digits (at least 32 bytes), with
     whitespace at the ends only (what ``wsn-ugv keygen`` and ``openssl rand -hex 32`` write).
@@ -91,36 +93,42 @@ def parse_key(data: bytes, raw: bool = False) -> bytes:
         raise ValueError(f"key data must be bytes, not {type(data).__name__}")
     data = bytes(data)
     if len(data) > MAX_KEY_LEN:
-        raise ValueError(f"key file is {len(data)} bytes: not a key file (at most {MAX_KEY_LEN})")
+        raise KeyFileError(f"key file is {len(data)} bytes: not a key file (at most "
+                           f"{MAX_KEY_LEN}; make one with: wsn-ugv keygen FILE)")
     if raw:
         if len(data) < MIN_KEY_LEN:
-            raise ValueError(
-                f"raw key too short: {len(data)} bytes; need at least {MIN_KEY_LEN}"
+            raise KeyFileError(
+                f"raw key too short: {len(data)} bytes; need at least {MIN_KEY_LEN} (e.g. head -c "
+                f"{MIN_KEY_LEN} /dev/urandom > FILE)"
             )
         if len(set(data)) == 1:
-            raise ValueError(f"raw key is {len(data)} copies of one byte: not a random key")
+            raise KeyFileError(f"raw key is {len(data)} copies of one byte: not a random key "
+                               "(make one with: wsn-ugv keygen FILE)")
         return data
     text = data.strip(_WS)
     if not text:
-        raise ValueError("key file is empty (make one with: wsn-ugv keygen FILE)")
+        raise KeyFileError("key file is empty (make one with: wsn-ugv keygen FILE)")
     for i, c in enumerate(text):
         if c not in _HEX:
             what = "whitespace" if c in _WS else f"{chr(c)!r}" if 0x20 < c < 0x7F else f"0x{c:02x}"
-            raise ValueError(
+            raise KeyFileError(
                 f"not a hex key: {what} at offset {i + len(data) - len(data.lstrip(_WS))}; "
                 f"a key file holds {2 * MIN_KEY_LEN}+ hex digits on one line (wsn-ugv keygen "
                 "FILE), or raw bytes with --raw-key"
             )
     if len(text) % 2:
-        raise ValueError(f"hex key has an odd number of digits ({len(text)})")
+        raise KeyFileError(f"hex key has an odd number of digits ({len(text)}): a digit is "
+                           "missing or extra (make a new one with: wsn-ugv keygen FILE)")
     if len(text) < 2 * MIN_KEY_LEN:
-        raise ValueError(
+        raise KeyFileError(
             f"key too short: {len(text) // 2} bytes ({len(text)} hex digits); "
-            f"need at least {MIN_KEY_LEN} bytes ({2 * MIN_KEY_LEN} hex digits)"
+            f"need at least {MIN_KEY_LEN} bytes ({2 * MIN_KEY_LEN} hex digits; make one with: "
+            "wsn-ugv keygen FILE)"
         )
     key = bytes.fromhex(text.decode())
     if len(set(key)) == 1:
-        raise ValueError(f"hex key is {len(key)} copies of one byte: not a random key")
+        raise KeyFileError(f"hex key is {len(key)} copies of one byte: not a random key "
+                               "(make one with: wsn-ugv keygen FILE)")
     return key
 
 
@@ -147,12 +155,12 @@ def seal_file(key: bytes, body: bytes) -> bytes:
 
 
 def open_file(key: bytes, data: bytes) -> bytes:
-    """The body of :func:`seal_file` output; ValueError (why) if it does not verify."""
+    """The body of :func:`seal_file` output; CheckpointError (why) if it does not verify."""
     n = len(data)
     if n < OVERHEAD + 1 or data[n - OVERHEAD : n - TAG_LEN] != TRAILER:
-        raise ValueError("not authenticated (no MAC: written without a key, or truncated)")
+        raise CheckpointError("not authenticated (no MAC: written without a key, or truncated)")
     if not hmac.compare_digest(Mac(key).tag(data[: n - TAG_LEN]), data[n - TAG_LEN :]):
-        raise ValueError("the MAC does not verify (changed, truncated, or another key)")
+        raise CheckpointError("the MAC does not verify (changed, truncated, or another key)")
     return data[: n - OVERHEAD]
 
 

@@ -16,6 +16,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from common.errors import ConfigError
 from common.link_params import DIRECTIONS, LinkParamError, LinkParams
 
 SCENARIO_KEYS = {
@@ -31,10 +32,6 @@ SCENARIO_KEYS = {
 
 #: The plug-in points (common/plugins.py): a ``kind`` and the plug-in's ``params`` each.
 PLUGIN_SECTIONS = ("sensor_trigger", "controller_trigger", "estimator", "controller", "link")
-
-
-class ConfigError(ValueError):
-    """A configuration file or value is invalid; the message says where and why."""
 
 
 def load_defaults() -> dict[str, Any]:

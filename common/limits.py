@@ -6,6 +6,8 @@ from __future__ import annotations
 import re
 from typing import Final
 
+from common.errors import UsageError
+
 #: Largest datagram of the wire format (``common.wire``), and the receive buffer of every
 #: shell that carries it; a longer datagram is rejected as ``oversize``.
 MAX_DATAGRAM: Final[int] = 16384
@@ -24,9 +26,20 @@ ROBOT_ID_RE: Final[re.Pattern[str]] = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,6
 
 
 def validate_robot_id(robot: str) -> str:
-    """Return ``robot`` if it obeys :data:`ROBOT_ID_RE`, else raise ValueError."""
+    """Return ``robot`` if it obeys :data:`ROBOT_ID_RE`, else raise UsageError.
+
+    Parameters
+    ----------
+    robot : str
+        The robot id (``--robot``).
+
+    Returns
+    -------
+    str
+        ``robot`` itself.
+    """
     if not isinstance(robot, str) or ROBOT_ID_RE.fullmatch(robot) is None:
-        raise ValueError(
+        raise UsageError(
             f"invalid robot id {robot!r}: use 1-64 characters of [A-Za-z0-9_.-], "
             "starting with a letter or digit"
         )

@@ -28,6 +28,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar
 
+from common.errors import ConfigError
 from common.limits import MAX_SECONDS
 
 __all__ = [
@@ -43,7 +44,7 @@ DIRECTIONS = ("sc", "ca")
 _OFF_WORDS = ("none", "off", "")
 
 
-class LinkParamError(ValueError):
+class LinkParamError(ConfigError):
     """A bad link parameter; ``name`` is the :class:`LinkParams` field, ``key`` the TOML key
     the value came from (``ge_p`` for the first value of ``gemodel``)."""
 

@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
+from common.errors import PluginError
+
 if TYPE_CHECKING:
     from common.models import AugmentedModel
 
@@ -55,11 +57,6 @@ GROUPS: dict[str, str] = {
     "controller": "wsn_ugv.controllers",
     "link": "wsn_ugv.links",
 }
-
-
-class PluginError(ValueError):
-    """A plug-in is not installed, fails to load, or does not meet its contract; the
-    message names the section, the kind and the entry point."""
 
 
 @runtime_checkable

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import ConfigError
 from common.limits import MAX_SECONDS
 
 __all__ = ["TraceDelay", "MODES", "parse_delay_trace"]
@@ -52,12 +53,12 @@ def parse_delay_trace(
         if ln.strip() and not ln.lstrip().startswith("#")
     ]
     if not lines:
-        raise ValueError(f"{source}: empty (a header line with delay_ns, delay_ms or delay_s "
+        raise ConfigError(f"{source}: empty (a header line with delay_ns, delay_ms or delay_s "
                          "is needed)")
     header = [h.strip() for h in next(csv.reader([lines[0][1]]))]
     unit = next((c for c in _UNITS if c in header), None)
     if unit is None:
-        raise ValueError(f"{source}: no delay_ns, delay_ms or delay_s column in the header "
+        raise ConfigError(f"{source}: no delay_ns, delay_ms or delay_s column in the header "
                          f"{lines[0][1]!r}")
     col = header.index(unit)
     scale = _UNITS[unit]
@@ -68,7 +69,7 @@ def parse_delay_trace(
     vals: list[int] = []
     for (n, _), row in zip(lines[1:], csv.reader(ln for _, ln in lines[1:]), strict=True):
         if len(row) < len(header):
-            raise ValueError(f"{source}:{n}: {len(row)} fields, the header has {len(header)}")
+            raise ConfigError(f"{source}:{n}: {len(row)} fields, the header has {len(header)}")
         if "direction" in opt:
             d = row[opt["direction"]].strip()
             seen.add(d)
@@ -84,23 +85,23 @@ def parse_delay_trace(
         try:
             x = float(v) * scale
         except ValueError:
-            raise ValueError(f"{source}:{n}: {unit} {v!r} is not a number") from None
+            raise ConfigError(f"{source}:{n}: {unit} {v!r} is not a number") from None
         if not math.isfinite(x) or not 0 <= x <= _MAX_NS:
-            raise ValueError(f"{source}:{n}: {unit} {v!r} must be in [0, {MAX_SECONDS:g}] s")
+            raise ConfigError(f"{source}:{n}: {unit} {v!r} must be in [0, {MAX_SECONDS:g}] s")
         if "seq" in opt:
             try:
                 keys.append(int(row[opt["seq"]]))
             except ValueError:
-                raise ValueError(f"{source}:{n}: seq {row[opt['seq']]!r} is not an "
+                raise ConfigError(f"{source}:{n}: seq {row[opt['seq']]!r} is not an "
                                  "integer") from None
         vals.append(round(x))
     if "direction" in opt and direction is None and len(seen) > 1:
-        raise ValueError(f"{source}: rows of several directions ({', '.join(sorted(seen))}); "
+        raise ConfigError(f"{source}: rows of several directions ({', '.join(sorted(seen))}); "
                          "name the direction")
     if not vals:
         which = f" for direction {direction!r}" if direction and "direction" in opt else ""
         have = f" (the file has {', '.join(sorted(seen))})" if which and seen else ""
-        raise ValueError(f"{source}: no delays{which}{have}")
+        raise ConfigError(f"{source}: no delays{which}{have}")
     out = np.array(vals, dtype=np.int64)
     if keys:
         out = out[np.argsort(np.array(keys), kind="stable")]
@@ -116,13 +117,13 @@ class TraceDelay:
     ) -> None:
         arr = np.asarray(delays_ns)
         if arr.ndim != 1 or arr.size == 0:
-            raise ValueError("a delay trace needs at least one delay")
+            raise ConfigError("a delay trace needs at least one delay")
         if not np.issubdtype(arr.dtype, np.integer):
-            raise ValueError("delay trace values must be integer nanoseconds")
+            raise ConfigError("delay trace values must be integer nanoseconds")
         if arr.min() < 0 or arr.max() > _MAX_NS:
-            raise ValueError(f"delay trace values must be in [0, {MAX_SECONDS:g}] s")
+            raise ConfigError(f"delay trace values must be in [0, {MAX_SECONDS:g}] s")
         if mode not in MODES:
-            raise ValueError(f"delay trace mode must be one of {', '.join(MODES)}, got {mode!r}")
+            raise ConfigError(f"delay trace mode must be one of {', '.join(MODES)}, got {mode!r}")
         self.delays_ns: np.ndarray = arr.astype(np.int64)
         self._sorted = np.sort(self.delays_ns)
         self.mode: str = mode
@@ -135,12 +136,12 @@ class TraceDelay:
     ) -> TraceDelay:
         """Read a trace CSV; ``direction`` filters a file with a ``direction`` column."""
         if mode not in MODES:
-            raise ValueError(f"delay trace mode must be one of {', '.join(MODES)}, got {mode!r}")
+            raise ConfigError(f"delay trace mode must be one of {', '.join(MODES)}, got {mode!r}")
         p = Path(path)
         try:
             text = p.read_text()
         except (OSError, UnicodeDecodeError) as e:
-            raise ValueError(f"delay trace {p}: {e}") from None
+            raise ConfigError(f"delay trace {p}: {e}") from None
         return cls(parse_delay_trace(text, direction, str(p)), mode, str(p))
 
     def __len__(self) -> int:

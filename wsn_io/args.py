@@ -15,6 +15,7 @@ import socket
 import sys
 import time
 
+from common.errors import UsageError
 from common.limits import MAX_SECONDS
 
 __all__ = [
@@ -52,17 +53,17 @@ def parse_addr(text: str, *, allow_port0: bool = True) -> tuple[str, int]:
     try:
         port = int(port_s)
     except ValueError:
-        raise ValueError(f"invalid address {text!r}: port must be an integer") from None
+        raise UsageError(f"invalid address {text!r}: port must be an integer (HOST:PORT)") from None
     lo = 0 if allow_port0 else 1
     if not lo <= port <= 65535:
-        raise ValueError(f"invalid address {text!r}: port must be in {lo}..65535")
+        raise UsageError(f"invalid address {text!r}: port must be in {lo}..65535")
     try:
         ipaddress.IPv4Address(host)
     except ValueError:
         # An all-numeric name is a malformed IPv4 literal, not a host name (the
         # resolver would read "1.2.3" as 1.2.0.3).
         if not _HOST_RE.match(host) or host.replace(".", "").isdigit():
-            raise ValueError(
+            raise UsageError(
                 f"invalid address {text!r}: host must be an IPv4 address such as 127.0.0.1 "
                 "or a host name"
             ) from None
@@ -83,8 +84,9 @@ def _resolve(host: str, text: str) -> str:
             return socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
         except (socket.gaierror, UnicodeError, IndexError):
             if time.monotonic() >= deadline:
-                raise ValueError(
-                    f"invalid address {text!r}: cannot resolve host {host!r}"
+                raise UsageError(
+                    f"invalid address {text!r}: cannot resolve host {host!r} (give an IPv4 "
+                    "address, or set WSN_UGV_RESOLVE_TIMEOUT=S to wait for the name)"
                 ) from None
             time.sleep(0.25)
 

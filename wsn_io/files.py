@@ -10,6 +10,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from common.errors import CheckpointError
 from common.stats import clean
 
 
@@ -113,10 +114,11 @@ def next_boot_epoch(path: str | Path | None, clock_ns: int) -> int:
         pass
     else:
         if not stat.S_ISREG(mode):
-            raise ValueError(f"boot epoch file {p} is not a regular file")
+            raise CheckpointError(f"boot epoch file {p} is not a regular file: remove it (or give "
+                                  "another --out)")
         text = p.read_bytes()[:64].strip()
         if not text.isdigit() or not 0 <= int(text) < MAX_EPOCH:
-            raise ValueError(
+            raise CheckpointError(
                 f"boot epoch file {p}: {text[:20]!r} is not an epoch (a decimal integer below "
                 "2**62); remove it only if no datagram of an earlier boot can still arrive"
             )
@@ -128,5 +130,6 @@ def next_boot_epoch(path: str | Path | None, clock_ns: int) -> int:
         p.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(p, f"{epoch}\n".encode(), durable=True)
     except OSError as e:
-        raise ValueError(f"boot epoch file {p}: cannot write it: {e.strerror or e}") from None
+        raise CheckpointError(f"boot epoch file {p}: cannot write it: {e.strerror or e} (give a "
+                              "writable --out)") from None
     return epoch

@@ -26,6 +26,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from common.errors import KeyFileError, UsageError
+
 __all__ = [
     "KEY_ENV",
     "TOKEN_ENV",
@@ -58,21 +60,25 @@ def _read_secret(
     try:
         mode = os.stat(p).st_mode
     except OSError as e:
-        raise ValueError(f"cannot read {what} {p}: {e.strerror or e}") from None
+        raise KeyFileError(f"cannot read {what} {p}: {e.strerror or e} (check the path; make one "
+                           "with: wsn-ugv keygen FILE)") from None
     if not stat.S_ISREG(mode):
-        raise ValueError(f"{what} {p} is not a regular file ({_kind(mode)})")
+        raise KeyFileError(f"{what} {p} is not a regular file ({_kind(mode)}): give the path "
+                           "of the file itself")
     try:
         # O_NONBLOCK: should the path be swapped for a FIFO after the check, open never waits.
         fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
         with os.fdopen(fd, "rb") as f:
             mode = os.fstat(f.fileno()).st_mode
             if not stat.S_ISREG(mode):
-                raise ValueError(f"{what} {p} is not a regular file ({_kind(mode)})")
+                raise KeyFileError(f"{what} {p} is not a regular file ({_kind(mode)}): give "
+                                   "the path of the file itself")
             data = f.read(_MAX_READ)
     except OSError as e:
-        raise ValueError(f"cannot read {what} {p}: {e.strerror or e}") from None
+        raise KeyFileError(f"cannot read {what} {p}: {e.strerror or e} (check the path; make one "
+                           "with: wsn-ugv keygen FILE)") from None
     if refuse_readable and mode & stat.S_IROTH:
-        raise ValueError(
+        raise KeyFileError(
             f"{what} {p} is readable by everyone (mode {stat.S_IMODE(mode):04o}): chmod 600 "
             f"{p}, or give --allow-readable-key"
         )
@@ -100,7 +106,8 @@ def read_key_file(
     raw: bool = False,
     allow_readable: bool = False,
 ) -> bytes:
-    """The pre-shared key in ``path``; ValueError (with the reason) if it is not usable.
+    """The pre-shared key in ``path``; KeyFileError (with the reason and the fix) if
+    it is not usable.
 
     The format is :func:`common.auth.parse_key`'s (hex; raw bytes with ``raw``); a
     world-readable file is refused unless ``allow_readable``.
@@ -111,19 +118,20 @@ def read_key_file(
     try:
         return parse_key(data, raw=raw)
     except ValueError as e:
-        raise ValueError(f"key file {path}: {e}") from None
+        raise KeyFileError(f"key file {path}: {e}") from None
 
 
 def read_token_file(path: str | os.PathLike[str], name: str = "netem") -> bytes:
     """The control token in ``path`` (bytes, surrounding whitespace removed)."""
     data = _read_secret(path, "token file", name).strip()
     if not MIN_TOKEN_LEN <= len(data) <= MAX_TOKEN_LEN:
-        raise ValueError(
+        raise KeyFileError(
             f"token file {path}: the token is {len(data)} characters; "
             f"need {MIN_TOKEN_LEN}..{MAX_TOKEN_LEN} (e.g. wsn-ugv keygen {path})"
         )
     if not all(0x21 <= c <= 0x7E for c in data):
-        raise ValueError(f"token file {path}: the token must be printable ASCII without spaces")
+        raise KeyFileError(f"token file {path}: the token must be printable ASCII without "
+                           f"spaces (make one with: wsn-ugv keygen {path})")
     return data
 
 
@@ -180,7 +188,8 @@ def add_key_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def key_from_args(args: argparse.Namespace, name: str) -> bytes | None:
-    """The key of a process, or None with ``--insecure``; ValueError if there is none.
+    """The key of a process, or None with ``--insecure``; UsageError if there is none (or
+    the flags clash), KeyFileError if the file is unusable.
 
     ``--key-file`` wins over ``WSN_UGV_KEY_FILE``; ``--insecure`` ignores the variable but
     cannot be combined with ``--key-file``.
@@ -189,12 +198,12 @@ def key_from_args(args: argparse.Namespace, name: str) -> bytes | None:
     insecure = getattr(args, "insecure", False)
     if insecure:
         if key_file:
-            raise ValueError("--insecure and --key-file exclude each other")
+            raise UsageError("--insecure and --key-file exclude each other: give one of them")
         print(f"{name}: warning: --insecure: datagrams are not authenticated", file=sys.stderr)
         return None
     key_file = key_file or os.environ.get(KEY_ENV) or None
     if key_file is None:
-        raise ValueError(
+        raise UsageError(
             f"no key: give --key-file FILE (or set {KEY_ENV}); make one with "
             "`wsn-ugv keygen FILE` and give the same file to the sensor node and the base "
             "station; or run with --insecure (no authentication)"
@@ -216,14 +225,14 @@ def token_from_args(path: str | None, name: str) -> bytes | None:
 def control_token_for(args: argparse.Namespace, name: str = "netem") -> bytes | None:
     """The proxy's control token (``--control-token-file`` or the variable), or None.
 
-    ValueError if the file is unusable, or if ``--control`` binds an address other than
+    KeyFileError if the file is unusable, UsageError if ``--control`` binds an address other than
     loopback without a token: the endpoint reconfigures the network, so it is never open to
     other hosts.
     """
     token = token_from_args(getattr(args, "control_token_file", None), name)
     control = getattr(args, "control", None)
     if token is None and control is not None and not control[0].startswith("127."):
-        raise ValueError(
+        raise UsageError(
             f"--control {control[0]}:{control[1]} is not a loopback address: give "
             f"--control-token-file FILE (or set {TOKEN_ENV}); make one with wsn-ugv keygen FILE"
         )

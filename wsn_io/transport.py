@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
+from common.errors import ConfigError, UsageError
 from common.limits import validate_robot_id
 from wsn_io.sockets import addr_str, drain, drain_stamped, enable_timestamps, send, udp_socket
 
@@ -287,21 +288,21 @@ class ZenohSettings:
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
-            raise ValueError(f"zenoh mode must be 'peer' or 'client', got {self.mode!r}")
+            raise ConfigError(f"zenoh mode must be 'peer' or 'client', got {self.mode!r}")
         for name in ("listen", "connect"):
             eps = getattr(self, name)
             if eps is None:
                 continue
             if isinstance(eps, str):
-                raise ValueError(f"zenoh {name} must be a list of endpoints, not a string")
+                raise ConfigError(f"zenoh {name} must be a list of endpoints, not a string")
             object.__setattr__(self, name, [_check_endpoint(e) for e in eps])
         if self.mode == "client" and self.listen:
-            raise ValueError("zenoh client mode does not listen: drop the listen endpoints")
+            raise ConfigError("zenoh client mode does not listen: drop the listen endpoints")
 
     def resolve(self, role: Role, relay: bool = False) -> ZenohSettings:
         """Fill unset endpoints with the loopback defaults of ``role`` (relay: one in between)."""
         if role not in ("sensor", "base", "relay"):
-            raise ValueError(f"zenoh role must be sensor, base or relay, got {role!r}")
+            raise ConfigError(f"zenoh role must be sensor, base or relay, got {role!r}")
         if self.config_file is not None:
             return self
         listen, connect = self.listen, self.connect
@@ -330,7 +331,7 @@ class ZenohSettings:
                  "config_file", "ports"}
         unknown = set(m) - known
         if unknown:
-            raise ValueError(f"unknown zenoh settings {sorted(unknown)}")
+            raise ConfigError(f"unknown zenoh settings {sorted(unknown)}")
         kw = dict(m)
         if "ports" in kw:
             kw["ports"] = {**DEFAULT_PORTS, **{str(k): int(v) for k, v in kw["ports"].items()}}
@@ -343,7 +344,7 @@ class ZenohSettings:
 
 def _check_endpoint(e: str) -> str:
     if not isinstance(e, str) or not _ENDPOINT_RE.fullmatch(e.strip()):
-        raise ValueError(
+        raise ConfigError(
             f"invalid zenoh endpoint {e!r}: expected PROTOCOL/ADDRESS such as tcp/127.0.0.1:47448"
         )
     return e.strip()
@@ -462,7 +463,7 @@ def make_transport(args: argparse.Namespace, role: Literal["sensor", "base"]) ->
     if kind == "zenoh":
         raw = bool(getattr(args, "zenoh_raw", False))
         return ZenohTransport(args.robot, role, settings_from_args(args, role, relay=raw), raw)
-    raise ValueError(f"unknown transport {kind!r}")
+    raise UsageError(f"unknown transport {kind!r}: give --transport udp or zenoh")
 
 
 # -- Zenoh: the transport -------------------------------------------------------------------------

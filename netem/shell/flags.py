@@ -13,6 +13,7 @@ import json
 import sys
 from typing import Any
 
+from common.errors import UsageError
 from common.link_params import LinkParamError, LinkParams
 from netem.link import Link, link_from_params
 from wsn_io.args import (
@@ -40,10 +41,6 @@ DEFAULT_RT_PRIORITY = 10
 STREAMS = {"sc": 0, "ca": 1}
 #: Per-direction model flags (``--sc-eta`` ...), also accepted without the prefix.
 MODEL_FLAGS = LinkParams.names()
-
-
-class UsageError(Exception):
-    """A bad combination of flags; the ports report it like argparse (exit status 2)."""
 
 
 # -- flags --------------------------------------------------------------------------------------

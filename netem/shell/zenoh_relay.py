@@ -122,14 +122,14 @@ class ZenohRelay:
         keys = robot_keys(robot)
         unknown = set(models) - set(STREAMS)
         if unknown:
-            raise ValueError(f"unknown directions {sorted(unknown)}; use sc and ca")
+            raise UsageError(f"unknown directions {sorted(unknown)}; use sc and ca")
         self.robot = robot
         self.settings = zcfg.resolve("relay")
         self.links: dict[str, Link] = {}
         for d, m in models.items():
             if isinstance(m, Link):
                 if m.direction != d:
-                    raise ValueError(f"link {m.direction!r} given for direction {d!r}")
+                    raise UsageError(f"link {m.direction!r} given for direction {d!r}")
                 self.links[d] = m
             else:
                 delay, loss = m

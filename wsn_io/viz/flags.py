@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from common.errors import UsageError
+
 APP_ID = "wsn-ugv"
 MODES = ("off", "save", "connect", "spawn", "serve")
 ROLES = ("sensor", "base", "netem", "demo")
@@ -26,7 +28,7 @@ SERVE_PORTS = {"base": 9876, "demo": 9876, "sensor": 9877, "netem": 9878}
 URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 
 
-class RerunArgError(ValueError):
+class RerunArgError(UsageError):
     """A --rerun value that does not parse; the message says what is expected."""
 
 

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from common.auth import OVERHEAD, TAG_LEN, TRAILER
+from common.errors import WsnUgvError
 from common.wire import ControlPacket, Measurement, encode
 
 #: Expected rejection reason of each kind of datagram.
@@ -52,8 +53,9 @@ SO_ATTACH_FILTER = 26
 PACKET_OUTGOING = 4
 
 
-class CaptureError(OSError):
-    """The capture socket cannot be opened (no CAP_NET_RAW, no AF_PACKET)."""
+class CaptureError(WsnUgvError, OSError):
+    """The capture socket cannot be opened (no CAP_NET_RAW, no AF_PACKET): run as root or
+    give the interpreter CAP_NET_RAW."""
 
 
 def _bpf_udp_dst(ports: list[int]) -> bytes:

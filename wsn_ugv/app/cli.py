@@ -418,15 +418,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The ``wsn-ugv`` entry point: parse, run the command, map a configuration error to 2."""
+    """The ``wsn-ugv`` entry point: parse, run the command, report an operator's error.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status: the command's; 2 for any :class:`common.errors.WsnUgvError` (a
+        configuration, plug-in, key file, usage or checkpoint error, one line on stderr),
+        1 for an :class:`common.errors.ExecutionError` (a batch that could not run where it
+        was sent), 130 for Ctrl-C.
+    """
     from common.blas import one_blas_thread
 
     one_blas_thread()  # before a command's module imports NumPy; its processes inherit it
     parser = build_parser()
     args = parser.parse_args(argv)
-    from common.config import ConfigError
-    from common.plugins import PluginError
-    from wsn_ugv.app.execution import ExecutionError
+    from common.errors import ConfigError, ExecutionError, PluginError, WsnUgvError
 
     try:
         rc = args.fn(args)
@@ -436,6 +448,9 @@ def main(argv: list[str] | None = None) -> int:
     except ExecutionError as e:
         print(f"wsn-ugv {args.cmd}: error: {e}", file=sys.stderr)
         return 1
+    except WsnUgvError as e:
+        print(f"wsn-ugv {args.cmd}: error: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
     return int(rc or 0)

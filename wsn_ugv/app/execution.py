@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import os
 
+from common.errors import ExecutionError
+
 TYPE_CHECKING = False  # the CLI imports this module to build its parser: typing costs time
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterator, Sequence
@@ -31,11 +33,6 @@ CONNECT_TIMEOUT_S = 10.0
 WORKER_WAIT_S = 60.0
 #: The project's packages whose source decides a run's numbers.
 PROJECT_PACKAGES = ("common", "sensor_node", "base_station", "netem", "wsn_ugv")
-
-
-class ExecutionError(RuntimeError):
-    """The batch cannot run or go on where it was sent; the message says why and what
-    to do."""
 
 
 _FINGERPRINT: dict[str, Any] | None = None

@@ -24,13 +24,15 @@ from typing import Any
 
 import numpy as np
 
+from common.errors import UsageError
+
 PROCS = ("sensor", "base", "netem")
 KINDS = ("kill", "restart")
 #: "At rest": both true wheel speeds below this, rad/s (the watchdog's stop criterion).
 REST_SPEED = 0.05
 
 
-class FaultSpecError(ValueError):
+class FaultSpecError(UsageError):
     """A --fault SPEC that cannot be run; the message says which item and why."""
 
 
