@@ -239,12 +239,24 @@ class BaseStation(EventSource[StationEvent]):
 
     def handle_timer(self, now_ns: int) -> None:
         """Nothing to do: :meth:`get_timer` never asks for a call (part of the contract, so
-        that a driver may treat every core alike)."""
+        that a driver may treat every core alike).
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns.
+        """
 
     def resync(self, sensor_epoch: int) -> None:
         """The sensor node rebooted (a new boot epoch): the robot is a new one at the path
         start, so the mission restarts from a fresh state (filter, odometry, path progress,
-        controller, trigger, packets and switches). Counters, traces and seq go on."""
+        controller, trigger, packets and switches). Counters, traces and seq go on.
+
+        Parameters
+        ----------
+        sensor_epoch : int
+            The sensor node's new boot epoch.
+        """
         self._fresh_mission()
         self.sensor_epoch = int(sensor_epoch)
         self.stats.resyncs += 1
@@ -252,7 +264,13 @@ class BaseStation(EventSource[StationEvent]):
     # -- checkpoints (base_station/checkpoint.py) ----------------------------------
     def config_fingerprint(self) -> str:
         """A digest of the scenario's whole configuration: a checkpoint only restores into
-        a station of the same configuration."""
+        a station of the same configuration.
+
+        Returns
+        -------
+        str
+            A hex digest of the configuration.
+        """
         return checkpoint.fingerprint(self.system)
 
     def snapshot(self) -> bytes:
@@ -315,7 +333,13 @@ class BaseStation(EventSource[StationEvent]):
         counted), but only the newest measurement is answered; the older ones are counted as
         ``superseded``. Answering each would send a burst of plans for samples up to the
         stall's length old. The answer (zero or one) goes to :meth:`datagrams_to_send`, due
-        at the newest measurement's arrival."""
+        at the newest measurement's arrival.
+
+        Parameters
+        ----------
+        datagrams : list of tuple of (bytes, int)
+            The datagrams and their arrival times (ns), in arrival order.
+        """
         newest: tuple[Measurement, int] | None = None
         for data, t in datagrams:
             msg = self.decoder.decode(data, t)
@@ -341,7 +365,13 @@ class BaseStation(EventSource[StationEvent]):
     def refused(self) -> dict[str, int]:
         """Every datagram or measurement refused so far, by reason: the decoder's (malformed,
         MAC, replay) and the station's own (``implausible``, ``old_epoch``, ``stale``,
-        ``superseded``); what the summaries and the live view show."""
+        ``superseded``); what the summaries and the live view show.
+
+        Returns
+        -------
+        dict of str to int
+            Reason -> count (every reason, zeros included).
+        """
         out = {r: n for r, n in self.decoder.rejected.items() if n}
         st = self.stats
         out.update(implausible=st.implausible, old_epoch=st.old_epoch, stale=st.stale,
@@ -365,6 +395,18 @@ class BaseStation(EventSource[StationEvent]):
         lowers t0 (a corrupted k does not land on a timeline twice).
         A wheel speed beyond 4 K u_max (the plant (44) at full supply turns at K u_max) is
         a corrupted field, not a measurement: it would wreck the filter's estimate.
+
+        Parameters
+        ----------
+        msg : common.wire.Measurement
+            The measurement (its k and its timestamp).
+        now_ns : int
+            When it arrived, ns on this host's clock.
+
+        Returns
+        -------
+        bool
+            True if k is no further ahead than the sensor's clock allows.
         """
         k = msg.k
         if k > self._k_max:
@@ -583,7 +625,13 @@ class BaseStation(EventSource[StationEvent]):
 
     def past_nt(self) -> bool:
         """Whether packets now take longer than one sensing period to start playing (the
-        play-delay estimate exceeds N slots): the paper's tau_max < NT no longer holds."""
+        play-delay estimate exceeds N slots): the paper's tau_max < NT no longer holds.
+
+        Returns
+        -------
+        bool
+            True when the play delay exceeds one sensing period.
+        """
         return self.inputs.play_delay.slots() > self.N
 
     # -- packet disorder ----------------------------------------------------------

@@ -19,6 +19,12 @@ from typing import Any
 from common.errors import ConfigError
 from common.link_params import DIRECTIONS, LinkParamError, LinkParams
 
+__all__ = [
+    "PLUGIN_SECTIONS", "SCENARIO_KEYS", "ConfigError", "Scenario", "dump_toml", "load_config",
+    "load_defaults", "plugin_params", "read_config_text", "resolve_scenario", "run_t_max",
+    "validate", "with_overrides",
+]
+
 SCENARIO_KEYS = {
     "description": str,
     "control": str,
@@ -35,7 +41,13 @@ PLUGIN_SECTIONS = ("sensor_trigger", "controller_trigger", "estimator", "control
 
 
 def load_defaults() -> dict[str, Any]:
-    """The packaged ``common/defaults.toml``, parsed (no validation, no overrides)."""
+    """The packaged ``common/defaults.toml``, parsed (no validation, no overrides).
+
+    Returns
+    -------
+    dict
+        The default configuration, as parsed.
+    """
     text = resources.files("common").joinpath("defaults.toml").read_text()
     return tomllib.loads(text)
 
@@ -127,7 +139,18 @@ def _check_scenarios(cfg: dict[str, Any], source: str) -> None:
 
 def read_config_text(path: str | Path | None) -> str | None:
     """The text of the configuration file at ``path`` (None for none): what a run on
-    another machine receives instead of a path it may not have (wsn_ugv/app/execution.py)."""
+    another machine receives instead of a path it may not have (wsn_ugv/app/execution.py).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path or None
+        The configuration file, or None for the defaults alone.
+
+    Returns
+    -------
+    str or None
+        The file's text, or None when ``path`` is None.
+    """
     if path is None:
         return None
     try:
@@ -140,7 +163,23 @@ def load_config(
     path: str | Path | None = None, *, text: str | None = None, source: str | None = None
 ) -> dict[str, Any]:
     """Defaults merged with the TOML file at ``path`` (or the TOML ``text`` of one, named
-    ``source`` in errors), validated."""
+    ``source`` in errors), validated.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path or None
+        The TOML file (None: the defaults alone).
+    text : str or None
+        The TOML text of a file instead of ``path``.
+    source : str or None
+        The name the errors give to ``text`` (default: the path, or ``config``).
+
+    Returns
+    -------
+    dict
+        The merged, validated configuration. :class:`ConfigError` names the file, key and fix
+        otherwise.
+    """
     cfg = load_defaults()
     if path is not None:
         text = read_config_text(path)
@@ -196,7 +235,22 @@ def _fill_plugin_params(cfg: dict[str, Any], user_params: dict[str, Any]) -> Non
 def plugin_params(section: str, kind: str, over: Any) -> dict[str, Any]:  # noqa: ANN401
     """Plug-in ``kind``'s ``PARAMS`` of ``section`` with ``over`` merged over them, checked
     as a config file is (an unknown key or a wrong type is a :class:`ConfigError` naming
-    ``section.params.key``); also the proxy's ``--link-params``."""
+    ``section.params.key``); also the proxy's ``--link-params``.
+
+    Parameters
+    ----------
+    section : str
+        The config section (``estimator``, ``link`` ...).
+    kind : str
+        The plug-in's kind in that section.
+    over : Any
+        The user's ``[section.params]`` table (or None).
+
+    Returns
+    -------
+    dict
+        The plug-in's parameters, defaults first.
+    """
     from common.plugins import PluginError, load
 
     try:
@@ -225,6 +279,15 @@ def validate(cfg: dict[str, Any], source: str = "config", packet_based: bool = T
 
     ``packet_based``: whether the packets carry h periods of actions (scenarios with the
     filter; the defaults are checked as such), which bounds ``safety.max_open_loop``.
+
+    Parameters
+    ----------
+    cfg : dict
+        A merged configuration.
+    source : str
+        Where it came from, for the messages.
+    packet_based : bool
+        Whether the scenario's packets carry h periods of actions.
     """
     t, pl, rb = cfg["timing"], cfg["plant"], cfg["robot"]
     _require(t["T"] > 0, f"{source}: timing.T must be > 0")
@@ -319,7 +382,18 @@ def validate(cfg: dict[str, Any], source: str = "config", packet_based: bool = T
 
 
 def run_t_max(cfg: dict[str, Any]) -> float:
-    """The whole run's give-up time, s: run.t_max per lap, times run.laps."""
+    """The whole run's give-up time, s: run.t_max per lap, times run.laps.
+
+    Parameters
+    ----------
+    cfg : dict
+        A configuration.
+
+    Returns
+    -------
+    float
+        ``run.t_max * run.laps``, s.
+    """
     return cfg["run"]["t_max"] * cfg["run"]["laps"]
 
 
@@ -340,7 +414,20 @@ class Scenario:
 
 def resolve_scenario(cfg: dict[str, Any], name: str) -> Scenario:
     """Scenario ``name`` (a-e of section 5, or the user's) with its overrides applied and
-    the result validated; an unknown name raises :class:`ConfigError` listing the known."""
+    the result validated; an unknown name raises :class:`ConfigError` listing the known.
+
+    Parameters
+    ----------
+    cfg : dict
+        A configuration from :func:`load_config`.
+    name : str
+        The scenario's name (a key of ``[scenarios]``).
+
+    Returns
+    -------
+    Scenario
+        The scenario, its ``cfg`` with the overrides applied.
+    """
     if name not in cfg["scenarios"]:
         raise ConfigError(
             f"unknown scenario {name!r} (known: {', '.join(sorted(cfg['scenarios']))})"
@@ -396,6 +483,20 @@ def with_overrides(
     the same way in virtual time and in a config file written with :func:`dump_toml` for
     the wall-clock processes. Each key and value is checked here: an unknown key, a value
     of the wrong type or out of range is a :class:`ConfigError` that names it.
+
+    Parameters
+    ----------
+    cfg : dict
+        A configuration.
+    name : str
+        The scenario whose overrides grow.
+    overrides : dict
+        Dotted keys (``network.sc.loss``) and their values.
+
+    Returns
+    -------
+    dict
+        The new configuration (``cfg`` is left as it was).
     """
     if name not in cfg["scenarios"]:
         raise ConfigError(
@@ -424,7 +525,18 @@ def with_overrides(
 
 
 def dump_toml(cfg: dict[str, Any]) -> str:
-    """A TOML rendering of a configuration (for `wsn-ugv config`)."""
+    """A TOML rendering of a configuration (for `wsn-ugv config`).
+
+    Parameters
+    ----------
+    cfg : dict
+        A configuration.
+
+    Returns
+    -------
+    str
+        Its TOML text.
+    """
 
     def val(v: Any) -> str:
         if isinstance(v, bool):

@@ -44,21 +44,60 @@ class Core(Protocol[E_co]):
     """The contract of a sans-IO core (see the module's docstring)."""
 
     def receive_datagram(self, data: bytes, now_ns: int, source: str | None = None) -> None:
-        """A datagram ``data`` arrived at ``now_ns`` from ``source``."""
+        """A datagram ``data`` arrived at ``now_ns`` from ``source``.
+
+        Parameters
+        ----------
+        data : bytes
+            The datagram.
+        now_ns : int
+            When it arrived, ns on the core's clock.
+        source : str or None
+            Where it came from, for a core with several sources (the engine's direction).
+        """
         ...
 
     def datagrams_to_send(self, now_ns: int) -> list[Outgoing]:
-        """The datagrams due by ``now_ns``, each as ``(data, destination)``, in send order."""
+        """The datagrams due by ``now_ns``, each as ``(data, destination)``, in send order.
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns.
+
+        Returns
+        -------
+        list of Outgoing
+            ``(data, destination)`` pairs, in send order (empty if none is due).
+        """
         ...
 
     def get_timer(self) -> int | None:
-        """When to call :meth:`handle_timer` next (ns), or None."""
+        """When to call :meth:`handle_timer` next (ns), or None.
+
+        Returns
+        -------
+        int or None
+            The deadline, ns, or None when nothing is pending.
+        """
         ...
 
     def handle_timer(self, now_ns: int) -> None:
-        """The timer of :meth:`get_timer` expired at ``now_ns``."""
+        """The timer of :meth:`get_timer` expired at ``now_ns``.
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns (at or after :meth:`get_timer`'s deadline).
+        """
         ...
 
     def next_event(self) -> E_co | None:
-        """The oldest event not yet pulled, or None."""
+        """The oldest event not yet pulled, or None.
+
+        Returns
+        -------
+        Event or None
+            The oldest pending event, or None when there is none.
+        """
         ...

@@ -75,7 +75,13 @@ class EventQueue(Generic[E]):
         self.dropped = 0  # events lost because nobody pulled them
 
     def push(self, ev: E) -> None:
-        """A new event; the oldest is dropped (and counted) when the queue is full."""
+        """A new event; the oldest is dropped (and counted) when the queue is full.
+
+        Parameters
+        ----------
+        ev : Event
+            The event.
+        """
         q = self._q
         if len(q) >= self.maxlen:
             q.popleft()
@@ -83,7 +89,13 @@ class EventQueue(Generic[E]):
         q.append(ev)
 
     def pop(self) -> E | None:
-        """The oldest event, or None."""
+        """The oldest event, or None.
+
+        Returns
+        -------
+        Event or None
+            The oldest event, or None when the queue is empty.
+        """
         return self._q.popleft() if self._q else None
 
     def __len__(self) -> int:
@@ -98,7 +110,13 @@ class EventSource(Generic[E]):
     _events: EventQueue[E]
 
     def next_event(self) -> E | None:
-        """The oldest event not yet pulled (:mod:`common.events`), or None."""
+        """The oldest event not yet pulled (:mod:`common.events`), or None.
+
+        Returns
+        -------
+        Event or None
+            The oldest pending event, or None when there is none.
+        """
         return self._events.pop()
 
     @property

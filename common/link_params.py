@@ -256,7 +256,20 @@ class Param:
 
 def param(default: Any, **kw: Any) -> Any:  # noqa: ANN401 - a dataclass field
     """A :class:`LinkParams` field: its ``default`` and its :class:`Param` (``kw``). A new
-    impairment is one more ``name: type = param(...)`` (in a subclass, or here)."""
+    impairment is one more ``name: type = param(...)`` (in a subclass, or here).
+
+    Parameters
+    ----------
+    default : Any
+        The field's default value.
+    **kw : Any
+        The :class:`Param` attributes (unit, range, check, parse, meaning ...).
+
+    Returns
+    -------
+    dataclasses.Field
+        The dataclass field, its :class:`Param` in the metadata.
+    """
     return field(default=default, metadata={"param": Param(**kw)})
 
 
@@ -367,28 +380,75 @@ class LinkParams:
 
     @classmethod
     def params(cls) -> dict[str, Param]:
-        """Each field's :class:`Param`, in declaration order."""
+        """Each field's :class:`Param`, in declaration order.
+
+        Returns
+        -------
+        dict of str to Param
+            Field name -> its declaration.
+        """
         return {f.name: f.metadata["param"] for f in fields(cls)}
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
-        """The field names: also the JSON keys of ``set`` and of a link's config."""
+        """The field names: also the JSON keys of ``set`` and of a link's config.
+
+        Returns
+        -------
+        tuple of str
+            The field names, in declaration order.
+        """
         return tuple(f.name for f in fields(cls))
 
     @classmethod
     def check(cls, name: str, value: Any) -> Any:  # noqa: ANN401
-        """The one validator of field ``name``: its value, or :class:`LinkParamError`."""
+        """The one validator of field ``name``: its value, or :class:`LinkParamError`.
+
+        Parameters
+        ----------
+        name : str
+            A field name.
+        value : Any
+            The value to check.
+
+        Returns
+        -------
+        Any
+            The value, normalized (a float for a number ...).
+        """
         return cls.params()[name].check(value)
 
     def changed(self, **changes: Any) -> LinkParams:  # noqa: ANN401
-        """A copy with ``changes``, validated as a whole (cap > eta ...)."""
+        """A copy with ``changes``, validated as a whole (cap > eta ...).
+
+        Parameters
+        ----------
+        **changes : Any
+            Field names and their new values.
+
+        Returns
+        -------
+        LinkParams
+            The new parameters (this object is frozen and unchanged).
+        """
         return replace(self, **changes)
 
     # -- TOML ([network.sc], [network.ca]) --------------------------------------------------
 
     @classmethod
     def toml_keys(cls, name: str) -> tuple[str, ...]:
-        """The TOML keys of field ``name``."""
+        """The TOML keys of field ``name``.
+
+        Parameters
+        ----------
+        name : str
+            A field name.
+
+        Returns
+        -------
+        tuple of str
+            Its keys in a ``[network.<d>]`` table (several for ``gemodel``).
+        """
         return cls.TOML_KEYS.get(name, (name,))
 
     @classmethod
@@ -397,7 +457,18 @@ class LinkParams:
         ``cap`` a number, ``ge_p`` ... ``ge_1k`` for ``gemodel`` (off while ge_p = 0 and
         ge_1k = 0), a field's :attr:`Param.toml_off` for None (``delay_trace = ""``,
         ``rate_kbit = 0``). Keys that are not link parameters are
-        ignored."""
+        ignored.
+
+        Parameters
+        ----------
+        table : dict
+            A ``[network.<d>]`` table.
+
+        Returns
+        -------
+        LinkParams
+            The direction's parameters, validated (:class:`LinkParamError` names the key).
+        """
         kw: dict[str, Any] = {}
         for name in cls.names():
             keys = cls.toml_keys(name)
@@ -416,7 +487,13 @@ class LinkParams:
         return cls(**kw)
 
     def to_toml(self) -> dict[str, Any]:
-        """The ``[network.<d>]`` keys of these parameters (inverse of :meth:`from_toml`)."""
+        """The ``[network.<d>]`` keys of these parameters (inverse of :meth:`from_toml`).
+
+        Returns
+        -------
+        dict
+            The ``[network.<d>]`` keys and values.
+        """
         out: dict[str, Any] = {}
         for name in self.names():
             v = getattr(self, name)
@@ -433,7 +510,18 @@ class LinkParams:
     @classmethod
     def changes_from_json(cls, req: dict[str, Any]) -> dict[str, Any]:
         """The fields ``req`` sets, each checked alone (:meth:`check`); the request's other
-        keys are the caller's. ``null`` turns an optional part off."""
+        keys are the caller's. ``null`` turns an optional part off.
+
+        Parameters
+        ----------
+        req : dict
+            A control request (``set`` of ``netem-ctl``).
+
+        Returns
+        -------
+        dict
+            The checked field values it sets.
+        """
         out: dict[str, Any] = {}
         for name in cls.names():
             if name in req:
@@ -442,7 +530,18 @@ class LinkParams:
 
     @classmethod
     def from_json(cls, config: dict[str, Any]) -> LinkParams:
-        """From a link's config (``netem.link.Link.config``; keys it lacks take defaults)."""
+        """From a link's config (``netem.link.Link.config``; keys it lacks take defaults).
+
+        Parameters
+        ----------
+        config : dict
+            A link's config as JSON.
+
+        Returns
+        -------
+        LinkParams
+            The parameters, validated.
+        """
         kw = {n: config[n] for n in cls.names() if n in config}
         if kw.get("delay_trace_mode") is None:
             kw.pop("delay_trace_mode", None)
@@ -453,13 +552,37 @@ class LinkParams:
     @classmethod
     def flag(cls, name: str, prefix: str | None = None) -> str:
         """The flag of field ``name`` (``--delay-trace``; ``--sc-delay-trace`` with a
-        prefix)."""
+        prefix).
+
+        Parameters
+        ----------
+        name : str
+            A field name.
+        prefix : str or None
+            The direction's flag prefix (``sc``, ``ca``), or None.
+
+        Returns
+        -------
+        str
+            The flag, with its dashes.
+        """
         return "--" + (f"{prefix}-" if prefix else "") + name.replace("_", "-")
 
     @classmethod
     def arg_type(cls, name: str) -> Callable[[str], Any]:
         """The argparse type of field ``name``: its text, checked by :meth:`check` (the
-        error is argparse's, exit status 2); :data:`OFF` for 'none'."""
+        error is argparse's, exit status 2); :data:`OFF` for 'none'.
+
+        Parameters
+        ----------
+        name : str
+            A field name.
+
+        Returns
+        -------
+        callable
+            The ``type=`` of its argparse argument.
+        """
         p = cls.params()[name]
 
         def parse(text: str) -> Any:  # noqa: ANN401
@@ -484,7 +607,19 @@ class LinkParams:
     ) -> None:
         """Add the flags of ``names`` (default all fields) to ``group``: ``--<name>`` with
         the field's meaning as help, then ``--<prefix>-<name>`` for each of ``prefixes``.
-        Every flag defaults to None (not given)."""
+        Every flag defaults to None (not given).
+
+        Parameters
+        ----------
+        group : argparse._ArgumentGroup or argparse.ArgumentParser
+            Where the flags go.
+        names : sequence of str or None
+            The fields (None: all of them).
+        prefixes : sequence of str
+            The direction prefixes of the per-direction flags.
+        help_prefix : str
+            Text before each prefixed flag's help.
+        """
         for name in names if names is not None else cls.names():
             p = cls.params()[name]
             group.add_argument(cls.flag(name), type=cls.arg_type(name), metavar=p.metavar,
@@ -498,7 +633,20 @@ class LinkParams:
     @classmethod
     def given(cls, args: argparse.Namespace, prefix: str | None = None) -> dict[str, Any]:
         """The fields whose flags were given (``--<prefix>-<name>`` before ``--<name>``),
-        :data:`OFF` as None."""
+        :data:`OFF` as None.
+
+        Parameters
+        ----------
+        args : argparse.Namespace
+            The parsed flags.
+        prefix : str or None
+            The direction's prefix, or None for the plain flags alone.
+
+        Returns
+        -------
+        dict
+            The given fields and their values.
+        """
         out: dict[str, Any] = {}
         for name in cls.names():
             v = getattr(args, f"{prefix}_{name}", None) if prefix else None
@@ -511,13 +659,37 @@ class LinkParams:
     @classmethod
     def from_args(cls, args: argparse.Namespace, prefix: str | None = None) -> LinkParams:
         """One direction's parameters from the flags: the ``--<prefix>-*`` ones, else the
-        plain ones, else the defaults."""
+        plain ones, else the defaults.
+
+        Parameters
+        ----------
+        args : argparse.Namespace
+            The parsed flags.
+        prefix : str or None
+            The direction's prefix (``sc``, ``ca``), or None.
+
+        Returns
+        -------
+        LinkParams
+            The direction's parameters, validated as a whole.
+        """
         return cls(**cls.given(args, prefix))
 
     def to_argv(self, prefix: str | None = None) -> list[str]:
         """The flags that give these parameters to ``netem`` (:meth:`from_args` inverts it):
         the paper's always, the others only when they differ from the default (so a run
-        without impairments has the command line it had before they existed)."""
+        without impairments has the command line it had before they existed).
+
+        Parameters
+        ----------
+        prefix : str or None
+            The direction's prefix (``sc``, ``ca``), or None for the plain flags.
+
+        Returns
+        -------
+        list of str
+            The flags and their values.
+        """
         out: list[str] = []
         defaults = type(self)()
         for name, p in self.params().items():

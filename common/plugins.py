@@ -145,29 +145,94 @@ class Estimator(Protocol):
 
     def gain(self, Nbar: int) -> np.ndarray:
         """The correction gain for a measurement N-bar fast periods after the last, K(N-bar)
-        of (18). The station calls it once per N-bar at start-up (to warm a cache)."""
+        of (18). The station calls it once per N-bar at start-up (to warm a cache).
+
+        Parameters
+        ----------
+        Nbar : int
+            Fast periods since the last correction (N-bar of (16)), >= 1.
+
+        Returns
+        -------
+        numpy.ndarray
+            The gain K(N-bar), n x 2.
+        """
         ...
 
     def correct(
         self, x_prior: np.ndarray, y: np.ndarray, Nbar: int, mask: np.ndarray | None = None
     ) -> np.ndarray:
         """The correction (17): the a-posteriori state from the prior ``x_prior`` (n,), the
-        measurement ``y`` (2,) and N-bar (16); ``mask`` (0/1 per state) limits the update."""
+        measurement ``y`` (2,) and N-bar (16); ``mask`` (0/1 per state) limits the update.
+
+        Parameters
+        ----------
+        x_prior : numpy.ndarray
+            The a-priori state (n,).
+        y : numpy.ndarray
+            The measured wheel speeds (2,), rad/s.
+        Nbar : int
+            Fast periods since the last correction, (16).
+        mask : numpy.ndarray or None
+            0/1 per state: which states the correction may change (None: all).
+
+        Returns
+        -------
+        numpy.ndarray
+            The a-posteriori state (n,).
+        """
         ...
 
     def predict(
         self, x: np.ndarray, u: np.ndarray, d_scale: np.ndarray | None = None
     ) -> np.ndarray:
         """The prediction (20): states x(k+l|k), l = 0..L ((L+1) x n), for the fast inputs
-        ``u`` (L x 2); ``d_scale`` scales the disturbance's effect per step (the watchdog)."""
+        ``u`` (L x 2); ``d_scale`` scales the disturbance's effect per step (the watchdog).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            The state at the start (n,).
+        u : numpy.ndarray
+            The L fast-rate inputs (L x 2), V.
+        d_scale : numpy.ndarray or None
+            Per step, the factor on the disturbance's effect (None: 1).
+
+        Returns
+        -------
+        numpy.ndarray
+            The states x(k+l|k), l = 0..L, (L+1) x n.
+        """
         ...
 
     def output(self, x: np.ndarray) -> np.ndarray:
-        """(21), first line: the estimated wheel speeds C x."""
+        """(21), first line: the estimated wheel speeds C x.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            States, (n,) or (m x n).
+
+        Returns
+        -------
+        numpy.ndarray
+            The wheel speeds C x, rad/s, (2,) or (m x 2).
+        """
         ...
 
     def disturbance(self, x: np.ndarray) -> np.ndarray:
-        """(21), second line: the estimated disturbance C-bar x, V (one per row of ``x``)."""
+        """(21), second line: the estimated disturbance C-bar x, V (one per row of ``x``).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            States, (n,) or (m x n).
+
+        Returns
+        -------
+        numpy.ndarray
+            The disturbance C-bar x, V, one per row of ``x``.
+        """
         ...
 
 
@@ -194,7 +259,30 @@ class SilentAwareEstimator(Estimator, Protocol):
         corrected state at the arriving measurement ``y`` (the last row). ``y_bar``: the
         last sent measurement, which every sample at N, 2N, ... before the end was within
         the trigger's set (13) of; None when nothing is known of them (a loss); ``mask``
-        as for :meth:`Estimator.correct`."""
+        as for :meth:`Estimator.correct`.
+
+        Parameters
+        ----------
+        x0 : numpy.ndarray
+            The state of the last commit (n,).
+        u : numpy.ndarray
+            The L fast-rate inputs over the interval (L x 2), V.
+        d_scale : numpy.ndarray or None
+            As for :meth:`Estimator.predict`.
+        y : numpy.ndarray
+            The measurement that ends the interval (2,), rad/s.
+        N : int
+            Fast slots per sensing period.
+        y_bar : numpy.ndarray or None
+            The last measurement sent before it (the trigger's y-bar of (12)), None if unknown.
+        mask : numpy.ndarray or None
+            As for :meth:`Estimator.correct`.
+
+        Returns
+        -------
+        numpy.ndarray
+            The states over the interval, (L+1) x n.
+        """
         ...
 
 
@@ -212,19 +300,51 @@ class Controller(Protocol):
     """
 
     def initial_state(self) -> Any:  # noqa: ANN401 - a ControllerState
-        """The state at rest (a ``ControllerState``)."""
+        """The state at rest (a ``ControllerState``).
+
+        Returns
+        -------
+        Any
+            The controller's state at rest.
+        """
         ...
 
     def step(self, state: Any, e: np.ndarray) -> tuple[np.ndarray, Any]:  # noqa: ANN401
         """One NT period: the error ``e`` (2,) (reference minus estimated wheel speeds,
         rad/s) in, the N fast-rate actions (N x 2, V, before the disturbance
-        compensation) and the next state out; never changes ``state`` in place."""
+        compensation) and the next state out; never changes ``state`` in place.
+
+        Parameters
+        ----------
+        state : Any
+            The controller's state at the period's start.
+        e : numpy.ndarray
+            The error (2,), reference minus estimated wheel speeds, rad/s.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, Any)
+            The N fast-rate actions (N x 2, V) and the state at the next period.
+        """
         ...
 
     def track(self, state: Any, miss: np.ndarray) -> Any:  # noqa: ANN401
         """The state after a period whose N actions were changed by ``miss`` (N x 2: what
         the actuator played minus what :meth:`step` computed): anti-windup. Return
-        ``state`` to ignore it."""
+        ``state`` to ignore it.
+
+        Parameters
+        ----------
+        state : Any
+            The state :meth:`step` returned for the period.
+        miss : numpy.ndarray
+            What the actuator played minus what :meth:`step` computed (N x 2), V.
+
+        Returns
+        -------
+        Any
+            The state corrected for what was played.
+        """
         ...
 
 
@@ -253,12 +373,34 @@ class LinkModel(Protocol):
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
         """Delays in seconds (>= 0, finite) for the delay uniforms ``u`` in [0, 1): the
-        inverse CDF of the delay law, (2) for the paper's."""
+        inverse CDF of the delay law, (2) for the paper's.
+
+        Parameters
+        ----------
+        u : numpy.ndarray
+            Uniforms in [0, 1), one per datagram.
+
+        Returns
+        -------
+        numpy.ndarray
+            The delays, s (>= 0, finite), of the same shape.
+        """
         ...
 
     def drops(self, u: np.ndarray) -> np.ndarray:
         """True where dropped, for the loss uniforms ``u`` in [0, 1): (3)-(4) for the
-        paper's (u > 1 - p)."""
+        paper's (u > 1 - p).
+
+        Parameters
+        ----------
+        u : numpy.ndarray
+            Uniforms in [0, 1), one per datagram.
+
+        Returns
+        -------
+        numpy.ndarray
+            Booleans of the same shape: True where the datagram is lost.
+        """
         ...
 
 
@@ -280,7 +422,20 @@ class PluginClass(Protocol):
     @classmethod
     def from_config(cls, system: System, params: dict[str, Any]) -> Any:  # noqa: ANN401
         """The instance for ``system`` (the scenario's configuration and models, with
-        ``system.cfg`` and ``system.scenario``) and the validated ``params`` table."""
+        ``system.cfg`` and ``system.scenario``) and the validated ``params`` table.
+
+        Parameters
+        ----------
+        system : common.system.System
+            The scenario's configuration and models.
+        params : dict
+            The section's ``params`` table, validated against :attr:`PARAMS`.
+
+        Returns
+        -------
+        Any
+            The plug-in's instance (a :data:`CONTRACTS` protocol's).
+        """
         ...
 
 
@@ -291,7 +446,13 @@ def _entry_points(group: str) -> dict[str, metadata.EntryPoint]:
 
 def installed() -> list[dict[str, str]]:
     """Every installed plug-in: section, group, name, ``module:object``, distribution and
-    version, sorted (for ``wsn-ugv plugins``)."""
+    version, sorted (for ``wsn-ugv plugins``).
+
+    Returns
+    -------
+    list of dict
+        One dict per plug-in (keys section, group, name, value, dist, version).
+    """
     rows = []
     for section, group in GROUPS.items():
         for name, ep in sorted(_entry_points(group).items()):
@@ -314,7 +475,20 @@ def _where(section: str, kind: str, ep: metadata.EntryPoint | None = None) -> st
 
 def load(section: str, kind: str) -> type:
     """The plug-in class registered as ``kind`` for ``section``; :class:`PluginError` if
-    it is not installed, fails to import, or lacks ``PARAMS`` / ``from_config``."""
+    it is not installed, fails to import, or lacks ``PARAMS`` / ``from_config``.
+
+    Parameters
+    ----------
+    section : str
+        The config section (a key of :data:`GROUPS`).
+    kind : str
+        The entry-point name (``petc``, ``tvdrkf`` ...).
+
+    Returns
+    -------
+    type
+        The plug-in class.
+    """
     if section not in GROUPS:
         raise PluginError(f"unknown plug-in point {section!r} (known: {', '.join(GROUPS)})")
     eps = _entry_points(GROUPS[section])
@@ -342,7 +516,20 @@ def load(section: str, kind: str) -> type:
 
 def build(section: str, system: System) -> Any:  # noqa: ANN401 - the section's contract
     """The instance of the plug-in ``system.cfg[section]`` selects, built with its params
-    and checked against the section's contract (:data:`CONTRACTS`)."""
+    and checked against the section's contract (:data:`CONTRACTS`).
+
+    Parameters
+    ----------
+    section : str
+        The config section (a key of :data:`GROUPS`).
+    system : common.system.System
+        The scenario's system; ``system.cfg[section]`` names the kind and its params.
+
+    Returns
+    -------
+    Any
+        The plug-in's instance, satisfying the section's protocol.
+    """
     spec = system.cfg[section]
     return _build(section, spec["kind"], (system, dict(spec["params"])))
 

@@ -68,7 +68,17 @@ class NetemEngine(EventSource[NetemEvent]):
         ``now_ns``. Its fate is an event at once (:class:`~common.events.PacketFate`, then
         its copy's; :class:`~common.events.Oversize` for an oversize datagram, which never
         reaches the link); the ones not dropped leave through :meth:`datagrams_to_send`.
-        KeyError for an unknown direction."""
+        KeyError for an unknown direction.
+
+        Parameters
+        ----------
+        data : bytes
+            The datagram.
+        now_ns : int
+            When it arrived, ns.
+        source : str or None
+            Its direction (``sc``, ``ca``); None for an engine of one link.
+        """
         link = self._link(source)
         if len(data) > MAX_DATAGRAM:
             self.oversize[link.direction] += 1
@@ -81,12 +91,26 @@ class NetemEngine(EventSource[NetemEvent]):
 
     def set_lead(self, direction: str, lead_ns: int) -> None:
         """Release ``direction``'s datagrams ``lead_ns`` before their scheduled time (a
-        shell releasing early by its own send cost; :meth:`Link.set_lead`)."""
+        shell releasing early by its own send cost; :meth:`Link.set_lead`).
+
+        Parameters
+        ----------
+        direction : str
+            The link's direction.
+        lead_ns : int
+            How early to release, ns (>= 0).
+        """
         self.links[direction].set_lead(lead_ns)
 
     def get_timer(self) -> int | None:
         """When the earliest pending release of all links is due (less its link's lead),
-        ns, or None if nothing is pending."""
+        ns, or None if nothing is pending.
+
+        Returns
+        -------
+        int or None
+            The deadline, ns, or None when nothing is pending.
+        """
         t: int | None = None
         for link in self.links.values():
             lt = link.get_timer()
@@ -97,7 +121,13 @@ class NetemEngine(EventSource[NetemEvent]):
     def handle_timer(self, now_ns: int) -> None:
         """Release every datagram due by ``now_ns`` (plus its link's lead) into what
         :meth:`datagrams_to_send` returns, in (release time, direction order, seq) order,
-        each a :class:`~common.events.PacketReleased` event in that order."""
+        each a :class:`~common.events.PacketReleased` event in that order.
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns.
+        """
         due = [
             (rec.t_out_ns, i, rec.seq, rec, data)
             for i, link in enumerate(self.links.values())
@@ -114,13 +144,30 @@ class NetemEngine(EventSource[NetemEvent]):
 
     def datagrams_to_send(self, now_ns: int) -> list[tuple[bytes, str]]:
         """Every datagram due by ``now_ns`` (plus its link's lead), as ``(data,
-        direction)``, in (release time, direction order, seq) order."""
+        direction)``, in (release time, direction order, seq) order.
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns.
+
+        Returns
+        -------
+        list of tuple of (bytes, str)
+            The datagrams and their directions, in release order.
+        """
         self.handle_timer(now_ns)
         out, self._outbox = self._outbox, []
         return out
 
     def pending(self) -> list[PacketFate]:
-        """The records not yet released, each link's in release order (shutdown accounting)."""
+        """The records not yet released, each link's in release order (shutdown accounting).
+
+        Returns
+        -------
+        list of PacketFate
+            The fates of the datagrams still held.
+        """
         return [rec for link in self.links.values() for rec, _ in link.pending()]
 
     # -- control --------------------------------------------------------------------------
@@ -139,6 +186,18 @@ class NetemEngine(EventSource[NetemEvent]):
         ``"delay_trace_mode": "replay" | "sample"``, ``"rate_kbit": R`` and
         ``"queue_packets": N`` (null = off). Each field goes to the stage of each link that
         declares it (:mod:`netem.stages`).
+
+        Parameters
+        ----------
+        req : Any
+            The decoded request (refused with a reply if it is not an object).
+        now_ns : int
+            The time now, ns.
+
+        Returns
+        -------
+        dict
+            The reply (``ok`` true with the result, or false with the error).
         """
         if not isinstance(req, dict):
             return _error("request must be a JSON object")
@@ -187,13 +246,25 @@ class NetemEngine(EventSource[NetemEvent]):
         }
 
     def configs(self) -> dict[str, Any]:
-        """Each link's current model parameters, by direction."""
+        """Each link's current model parameters, by direction.
+
+        Returns
+        -------
+        dict
+            Direction -> :meth:`netem.link.Link.config`.
+        """
         return {d: link.config() for d, link in self.links.items()}
 
     # -- reporting ------------------------------------------------------------------------
 
     def stats(self) -> dict[str, Any]:
-        """``{"links": {direction: Link.stats() + oversize}}``."""
+        """``{"links": {direction: Link.stats() + oversize}}``.
+
+        Returns
+        -------
+        dict
+            ``{"links": {direction: stats}}``.
+        """
         out = {}
         for d, link in self.links.items():
             st = link.stats()

@@ -51,7 +51,26 @@ LinkEvent = PacketFate | PacketReleased
 def link_for(model: Any, direction: str, seed: int, stream: int = 0,  # noqa: ANN401
              **kwargs: Any) -> Link:
     """The :class:`Link` of one direction whose delay and loss are ``model`` (a
-    :class:`common.plugins.LinkModel`); the paper's keeps its live-reconfigurable parts."""
+    :class:`common.plugins.LinkModel`); the paper's keeps its live-reconfigurable parts.
+
+    Parameters
+    ----------
+    model : common.plugins.LinkModel
+        The delay and loss law.
+    direction : str
+        The link's direction (``sc``, ``ca``).
+    seed : int
+        The run's seed.
+    stream : int
+        Which of the seed's streams (two links of one seed draw apart).
+    **kwargs : Any
+        The other :class:`Link` arguments.
+
+    Returns
+    -------
+    Link
+        The link.
+    """
     if isinstance(model, PaperLinkModel):
         return Link(direction, model.delay, model.loss, seed, stream, **kwargs)
     return Link(direction, model, model, seed, stream, **kwargs)
@@ -70,7 +89,28 @@ def link_from_params(
     definition the flags, the config and netem-ctl share): eq. (2) and eqs. (3)-(4), or the
     delay and loss of ``model`` (a :class:`common.plugins.LinkModel`), with the impairments
     ``params`` turns on, each set by the stage that declares it. The delay trace is read now
-    (ValueError if it cannot be)."""
+    (ValueError if it cannot be).
+
+    Parameters
+    ----------
+    params : LinkParams
+        The link's parameters.
+    direction : str
+        The link's direction (``sc``, ``ca``).
+    seed : int
+        The run's seed.
+    stream : int
+        Which of the seed's streams.
+    model : common.plugins.LinkModel or None
+        A plug-in's delay and loss law instead of eq. (2)-(4) (None: the paper's).
+    keep_records : bool
+        Whether the link keeps every fate (a long run keeps none).
+
+    Returns
+    -------
+    Link
+        The link.
+    """
     if model is None:
         model = PaperLinkModel(ShiftedExponentialDelay(params.eta, params.phi, params.cap),
                                BernoulliLoss(params.loss))
@@ -180,7 +220,17 @@ class Link(EventSource[LinkEvent]):
 
     def receive_datagram(self, data: bytes, now_ns: int, source: str | None = None) -> None:
         """Accept one datagram arriving at ``now_ns``. Its fate is an event at once (then
-        its copy's, if duplication made one); a link has one source (``source`` unused)."""
+        its copy's, if duplication made one); a link has one source (``source`` unused).
+
+        Parameters
+        ----------
+        data : bytes
+            The datagram.
+        now_ns : int
+            When it arrived, ns.
+        source : str or None
+            Ignored (a link has one source).
+        """
         now_ns = int(now_ns)
         seq = self._seq
         self._seq += 1
@@ -218,21 +268,44 @@ class Link(EventSource[LinkEvent]):
 
     def set_lead(self, lead_ns: int) -> None:
         """Release each datagram ``lead_ns`` before its scheduled time from now on (a
-        shell's own send cost, learnt by the shell)."""
+        shell's own send cost, learnt by the shell).
+
+        Parameters
+        ----------
+        lead_ns : int
+            How early to release, ns (>= 0).
+        """
         if isinstance(lead_ns, bool) or not isinstance(lead_ns, int | np.integer) \
                 or lead_ns < 0:
             raise ValueError(f"lead_ns must be a non-negative integer, got {lead_ns!r}")
         self.lead_ns = int(lead_ns)
 
     def get_timer(self) -> int | None:
-        """When the earliest pending datagram is due, less the lead (ns), or None."""
+        """When the earliest pending datagram is due, less the lead (ns), or None.
+
+        Returns
+        -------
+        int or None
+            The deadline, ns, or None when nothing is pending.
+        """
         return self._heap[0][0] - self.lead_ns if self._heap else None
 
     def pop_due(self, now_ns: int) -> list[tuple[PacketFate, bytes]]:
         """Take every datagram due by ``now_ns`` (plus the lead), in (release time, seq)
         order, with its fate, and report none of them: for a core that holds links and
         reports their releases itself (:class:`netem.engine.NetemEngine`). A shell calls
-        :meth:`datagrams_to_send`."""
+        :meth:`datagrams_to_send`.
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns.
+
+        Returns
+        -------
+        list of tuple of (PacketFate, bytes)
+            The due datagrams with their fates, in release order.
+        """
         heap = self._heap
         due = now_ns + self.lead_ns
         if not heap or heap[0][0] > due:
@@ -247,7 +320,13 @@ class Link(EventSource[LinkEvent]):
     def handle_timer(self, now_ns: int) -> None:
         """Release every datagram due by ``now_ns`` (plus the lead), in (release time, seq)
         order, into what :meth:`datagrams_to_send` returns; each is a
-        :class:`~common.events.PacketReleased` event."""
+        :class:`~common.events.PacketReleased` event.
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns.
+        """
         due = self.pop_due(now_ns)
         if due:
             push, out, direction = self._events.push, self._outbox, self.direction
@@ -257,13 +336,30 @@ class Link(EventSource[LinkEvent]):
 
     def datagrams_to_send(self, now_ns: int) -> list[tuple[bytes, str]]:
         """The datagrams due by ``now_ns`` (plus the lead), as ``(data, direction)``, in
-        release order (:meth:`handle_timer` first)."""
+        release order (:meth:`handle_timer` first).
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns.
+
+        Returns
+        -------
+        list of tuple of (bytes, str)
+            The datagrams and the link's direction, in release order.
+        """
         self.handle_timer(now_ns)
         out, self._outbox = self._outbox, []
         return out
 
     def pending(self) -> list[tuple[PacketFate, bytes]]:
-        """The datagrams not yet released, in release order (for shutdown accounting)."""
+        """The datagrams not yet released, in release order (for shutdown accounting).
+
+        Returns
+        -------
+        list of tuple of (PacketFate, bytes)
+            The datagrams still held, with their fates.
+        """
         return [(rec, data) for _, _, _, rec, data in sorted(self._heap)]
 
     @property
@@ -274,14 +370,33 @@ class Link(EventSource[LinkEvent]):
     # -- reconfiguration -------------------------------------------------------------------
 
     def params(self) -> LinkParams:
-        """The current parameters (a plug-in's delay and loss as the defaults)."""
+        """The current parameters (a plug-in's delay and loss as the defaults).
+
+        Returns
+        -------
+        LinkParams
+            The link's parameters now.
+        """
         return LinkParams.from_json(self.config())
 
     def prepare(self, params: LinkParams, changed: Collection[str]) -> Commit:
         """Validate setting the fields ``changed`` to their values in ``params`` (a
         :class:`LinkParams`, so validated as a whole), each by the stage that declares it;
         ValueError and nothing changed if any stage refuses. The returned call applies
-        them all: the engine prepares every target link before it changes any."""
+        them all: the engine prepares every target link before it changes any.
+
+        Parameters
+        ----------
+        params : LinkParams
+            The parameters after the change.
+        changed : collection of str
+            The fields that change.
+
+        Returns
+        -------
+        Commit
+            What applies the change (nothing has changed before it is called).
+        """
         changed = set(changed)
         # The stages' declarations are the dispatch: a field no stage declares is refused
         # here, never validated and then silently not applied.
@@ -303,7 +418,13 @@ class Link(EventSource[LinkEvent]):
         (``cap=None`` removes the cap, ``gemodel=None`` the burst loss, ``delay_trace=None``
         the trace). A changed ``gemodel`` keeps the chain's current state; a datagram ``k``
         still uses its ``k``-th uniforms. Validation happens before anything changes, so a
-        bad value leaves the link as it was (ValueError)."""
+        bad value leaves the link as it was (ValueError).
+
+        Parameters
+        ----------
+        **changes : Any
+            :class:`LinkParams` field names and their new values.
+        """
         try:
             new = self.params().changed(**changes)
         except TypeError:
@@ -323,6 +444,11 @@ class Link(EventSource[LinkEvent]):
         Gilbert-Elliott model, ``queue_dropped`` by the rate stage's full queue),
         ``duplicated`` the copies made, ``reordered`` those released before a datagram
         received earlier; each stage adds its own (:meth:`netem.stages.Stage.stats`).
+
+        Returns
+        -------
+        dict
+            The counters and the delay summary.
         """
         received = self._seq
         out: dict[str, Any] = {
@@ -342,7 +468,13 @@ class Link(EventSource[LinkEvent]):
 
     def config(self) -> dict[str, Any]:
         """The current parameters (seconds, probabilities, kbit/s; the trace's file), by
-        :class:`LinkParams` name; a plug-in's delay and loss as ``model``."""
+        :class:`LinkParams` name; a plug-in's delay and loss as ``model``.
+
+        Returns
+        -------
+        dict
+            Field name -> value, JSON-ready.
+        """
         vals: dict[str, Any] = {}
         for stage in self.stages:
             vals.update(stage.config())

@@ -83,7 +83,18 @@ class Stage:
         self._block = -1
 
     def uniforms(self, k: int) -> int:
-        """Make the block of datagram ``k`` current; its index in the block."""
+        """Make the block of datagram ``k`` current; its index in the block.
+
+        Parameters
+        ----------
+        k : int
+            The datagram's number on the link (0, 1, ...).
+
+        Returns
+        -------
+        int
+            Its row in the stage's current block of uniforms.
+        """
         b = k // BLOCK
         if b != self._block:
             # Datagrams come one by one, so the next block is always the next draw.
@@ -97,26 +108,67 @@ class Stage:
         """Map the current blocks through the current laws (after a draw or a change)."""
 
     def process(self, k: int, batch: list[Transit]) -> None:
-        """Datagram number ``k`` (the original first in ``batch``, then any copy)."""
+        """Datagram number ``k`` (the original first in ``batch``, then any copy).
+
+        Parameters
+        ----------
+        k : int
+            The datagram's number on the link.
+        batch : list of Transit
+            The datagram and its copies in flight; a stage marks drops, adds delay or copies.
+        """
         raise NotImplementedError
 
     def delivered(self, t: Transit) -> None:
-        """``t`` left the pipeline undropped (for the statistics)."""
+        """``t`` left the pipeline undropped (for the statistics).
+
+        Parameters
+        ----------
+        t : Transit
+            The datagram, as it left the last stage.
+        """
 
     def prepare(self, params: LinkParams, changed: Collection[str], direction: str) -> Commit:
         """Validate the change of the fields ``changed`` (this stage's own, never empty: the
         link hands each stage the fields it declares) to their values in ``params``
         (ValueError, nothing changed); the returned call applies it. A stage that declares
-        fields must apply them: there is no default that would accept and ignore them."""
+        fields must apply them: there is no default that would accept and ignore them.
+
+        Parameters
+        ----------
+        params : LinkParams
+            The link's parameters after the change.
+        changed : collection of str
+            This stage's fields that change.
+        direction : str
+            The link's direction (for the messages).
+
+        Returns
+        -------
+        Commit
+            What applies the change; nothing has changed before it is called.
+        """
         raise NotImplementedError(f"{type(self).__name__} declares {self.FIELDS} but does not "
                                   "apply them")
 
     def config(self) -> dict[str, Any]:
-        """This stage's fields and their current values."""
+        """This stage's fields and their current values.
+
+        Returns
+        -------
+        dict
+            Field name -> value, JSON-ready.
+        """
         return {}
 
     def stats(self) -> dict[str, Any]:
-        """This stage's counters."""
+        """This stage's counters.
+
+        Returns
+        -------
+        dict
+            Counter name -> value.
+        """
         return {}
 
 
@@ -381,7 +433,18 @@ class RateStage(Stage):
         self.queue_ns = Reservoir(1 << 13)
 
     def serialisation_ns(self, size: int) -> int:
-        """``size * 8 / rate`` in whole ns, rounded up (0 without a rate)."""
+        """``size * 8 / rate`` in whole ns, rounded up (0 without a rate).
+
+        Parameters
+        ----------
+        size : int
+            The datagram's size, bytes.
+
+        Returns
+        -------
+        int
+            Its transmission time at the rate, ns.
+        """
         r = self._rate
         if r is None:
             return 0
@@ -390,7 +453,18 @@ class RateStage(Stage):
 
     def held(self, now_ns: int) -> int:
         """The datagrams accepted and not yet departed at ``now_ns`` (those due at
-        ``now_ns`` have gone)."""
+        ``now_ns`` have gone).
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns.
+
+        Returns
+        -------
+        int
+            The queue's length then, datagrams.
+        """
         held = self._held
         while held and held[0] <= now_ns:
             heapq.heappop(held)

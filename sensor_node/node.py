@@ -177,7 +177,18 @@ class SensorNode(EventSource[SensorEvent]):
 
     # -- timing ---------------------------------------------------------------
     def slot_time(self, slot: int) -> int:
-        """Nominal time of fast slot ``slot``: t0 + slot T, ns on the node's clock."""
+        """Nominal time of fast slot ``slot``: t0 + slot T, ns on the node's clock.
+
+        Parameters
+        ----------
+        slot : int
+            The fast slot.
+
+        Returns
+        -------
+        int
+            Its nominal time, ns.
+        """
         return self.t0_ns + slot * self.T_ns
 
     def get_timer(self) -> int:
@@ -220,7 +231,13 @@ class SensorNode(EventSource[SensorEvent]):
     def sample(self, now_ns: int) -> None:
         """Sensing at kNT: y_k, the trigger (13) and, if it fires, the measurement (to
         :meth:`datagrams_to_send`, due at ``now_ns``). Nothing at a slot that does not start
-        a sensing period."""
+        a sensing period.
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now (the sensing instant), ns on the node's clock.
+        """
         if not self.sampling_slot:
             return
         k = self.slot // self.N
@@ -266,7 +283,13 @@ class SensorNode(EventSource[SensorEvent]):
             self._events.push(MeasurementSent(now_ns, k, seq, len(data)))
 
     def actuate(self, now_ns: int) -> None:
-        """Play this slot's action under ZOH and advance the plant one T."""
+        """Play this slot's action under ZOH and advance the plant one T.
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now (the slot's instant), ns on the node's clock.
+        """
         self.act(now_ns)
         self.advance()
 
@@ -276,6 +299,11 @@ class SensorNode(EventSource[SensorEvent]):
 
         The plant keeps its state at the slot start until :meth:`advance`, so a shell may
         act first (the time-critical part) and take the sample of this instant after.
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now (the slot's instant), ns on the node's clock.
         """
         if self._acted is not None:
             raise RuntimeError(f"slot {self.slot} already acted; call advance() first")
@@ -430,7 +458,13 @@ class SensorNode(EventSource[SensorEvent]):
     def refused(self) -> dict[str, int]:
         """Every datagram or control packet refused so far, by reason: the decoder's
         (malformed, MAC, replay) and the node's own (``control_implausible``,
-        ``control_old_epoch``, ``control_expired``, ``control_outdated``, ``control_stale``)."""
+        ``control_old_epoch``, ``control_expired``, ``control_outdated``, ``control_stale``).
+
+        Returns
+        -------
+        dict of str to int
+            Reason -> count (every reason, zeros included).
+        """
         out = {r: n for r, n in self.decoder.rejected.items() if n}
         st = self.stats
         out.update(control_implausible=st.control_implausible,
@@ -445,5 +479,11 @@ class SensorNode(EventSource[SensorEvent]):
         return self._t_start_ns
 
     def truth(self) -> tuple[float, float, float]:
-        """The robot's true pose (x, y, theta) from the kinematics (22)-(25)."""
+        """The robot's true pose (x, y, theta) from the kinematics (22)-(25).
+
+        Returns
+        -------
+        tuple of float
+            x (m), y (m), theta (rad).
+        """
         return self.plant.x, self.plant.y, self.plant.theta

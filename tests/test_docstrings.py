@@ -6,7 +6,10 @@ each public class, function, method and property *defined in it* must have a non
 docstring (a method that overrides a documented one may inherit it, as ``help()`` shows).
 A module docstring says what the module is in at most :data:`MAX_MODULE_DOC_LINES` lines;
 manuals go to README.md and docs/ (e.g. docs/transport.md). ``__main__`` modules run on
-import, so they are read with :mod:`ast` instead.
+import, so they are read with :mod:`ast` instead. The public API that plug-ins and scripts
+use (:data:`API`) goes further, as python-control's: each module has ``__all__``, and each
+public function and method it exports has numpydoc ``Parameters`` (when it takes any) and
+``Returns`` (when it returns a value) sections.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ import ast
 import dataclasses
 import importlib
 import inspect
+import re
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -162,3 +167,150 @@ def test_the_checker_catches_a_missing_docstring_and_a_manual(tmp_path, monkeypa
         "planted_pkg.mod.bare", "planted_pkg.mod.Rec", "planted_pkg.mod.Thing.act",
         "planted_pkg.mod.Thing.size",
     }
+
+
+# -- the public API: numpydoc sections and __all__ ---------------------------------------------
+
+#: The modules plug-ins and scripts program against: the contracts, the floor's declarations,
+#: the cores' classes, the run summary and Table 1.
+API = (
+    "common.blas", "common.config", "common.core", "common.errors", "common.events",
+    "common.link_params", "common.plugins", "sensor_node.node", "base_station.station",
+    "netem.engine", "netem.link", "netem.stages", "wsn_ugv.app.summary", "wsn_ugv.app.table1",
+)
+
+#: Methods left for now, each with its reason (an exemption no longer needed fails).
+API_EXEMPT: dict[str, str] = {
+    "base_station.station.BaseStation.snapshot": "the checkpoint (issue 24 item 4) moves to "
+    "state()/load_state() on branch i24-checkpoint",
+    "base_station.station.BaseStation.restore": "as snapshot",
+}
+
+
+def numpydoc_sections(doc: str) -> set[str]:
+    """The numpydoc section titles of ``doc`` (a title line underlined with dashes)."""
+    lines = doc.splitlines()
+    return {a.strip() for a, b in zip(lines, lines[1:], strict=False)
+            if a.strip() and re.fullmatch(r"-{3,}", b.strip())
+            and len(b.strip()) >= len(a.strip())}
+
+
+def _returns_value(fn: object) -> bool:
+    ann = getattr(fn, "__annotations__", {}).get("return", inspect.Signature.empty)
+    if ann is not inspect.Signature.empty:
+        return ann not in ("None", None, "NoReturn")
+    # No annotation: a ``return <value>`` in its body says it returns one.
+    tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))  # type: ignore[arg-type]
+    return any(isinstance(n, ast.Return) and n.value is not None
+               and not (isinstance(n.value, ast.Constant) and n.value.value is None)
+               for n in ast.walk(tree.body[0]))
+
+
+def missing_sections(qual: str, fn: object) -> list[str]:
+    """``qual: no Parameters section`` / ``... Returns ...`` for each section ``fn`` lacks."""
+    have = numpydoc_sections(inspect.getdoc(fn) or "")
+    takes = [p for p in inspect.signature(fn).parameters if p not in ("self", "cls")]  # type: ignore[arg-type]
+    out = []
+    if takes and "Parameters" not in have:
+        out.append(f"{qual}: no Parameters section")
+    if _returns_value(fn) and not have & {"Returns", "Yields"}:
+        out.append(f"{qual}: no Returns section")
+    return out
+
+
+def api_problems(module: object) -> list[str]:
+    """What a module of the public API lacks: ``__all__``, or numpydoc sections on the
+    functions and on the methods of the classes it exports (defined in it)."""
+    name = module.__name__  # type: ignore[attr-defined]
+    if not hasattr(module, "__all__"):
+        return [f"{name} has no __all__"]
+    out: list[str] = []
+    for attr in module.__all__:  # type: ignore[attr-defined]
+        obj = getattr(module, attr)
+        if getattr(obj, "__module__", None) != name:
+            continue  # re-exported: checked where it is defined
+        if inspect.isfunction(obj):
+            out += missing_sections(f"{name}.{attr}", obj)
+        elif inspect.isclass(obj):
+            for m, member in obj.__dict__.items():
+                if m.startswith("_"):
+                    continue
+                if isinstance(member, (staticmethod, classmethod)):
+                    member = member.__func__
+                if inspect.isfunction(member):
+                    out += missing_sections(f"{name}.{attr}.{m}", getattr(obj, m))
+    return out
+
+
+@pytest.mark.parametrize("name", API)
+def test_the_public_api_has_all_and_numpydoc_sections(name):
+    found = [p for p in api_problems(importlib.import_module(name))
+             if p.split(":")[0] not in API_EXEMPT]
+    assert not found, "\n".join(found)
+
+
+def test_each_api_exemption_is_still_needed():
+    found = {p.split(":")[0] for name in API for p in api_problems(importlib.import_module(name))}
+    assert set(API_EXEMPT) <= found, set(API_EXEMPT) - found
+
+
+PLANTED_API = '''"""A module."""
+
+
+def bare(x: int) -> int:
+    """Twice x."""
+    return 2 * x
+
+
+def done(x: int) -> int:
+    """Twice x.
+
+    Parameters
+    ----------
+    x : int
+        A number.
+
+    Returns
+    -------
+    int
+        Twice it.
+    """
+    return 2 * x
+
+
+def tick() -> None:
+    """Nothing in, nothing out."""
+
+
+class Thing:
+    """A thing."""
+
+    def size(self, unit: str):
+        """Its size.
+
+        Parameters
+        ----------
+        unit : str
+            The unit.
+        """
+        return 1
+'''
+
+
+def test_the_api_checker_catches_missing_sections_and_all(tmp_path, monkeypatch):
+    """Planted: no __all__; a function with an argument and a value but no sections; a
+    method without Returns (no annotation: its ``return 1`` says it); a documented function
+    and a procedure of no arguments pass."""
+    pkg = tmp_path / "planted_api"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text('"""A package."""\n')
+    (pkg / "noall.py").write_text(PLANTED_API)
+    (pkg / "mod.py").write_text(PLANTED_API + '\n\n__all__ = ["Thing", "bare", "done", "tick"]\n')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert api_problems(importlib.import_module("planted_api.noall")) == [
+        "planted_api.noall has no __all__"]
+    assert api_problems(importlib.import_module("planted_api.mod")) == [
+        "planted_api.mod.Thing.size: no Returns section",
+        "planted_api.mod.bare: no Parameters section",
+        "planted_api.mod.bare: no Returns section",
+    ]

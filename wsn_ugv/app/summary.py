@@ -168,7 +168,18 @@ class Figure:
 
     def format(self, value: Any) -> str:  # noqa: ANN401 - the figure's value
         """The value as text: ``n/a`` for None, ``yes``/``no`` for a flag, else its digits
-        and unit."""
+        and unit.
+
+        Parameters
+        ----------
+        value : Any
+            The figure's value (None when not defined for the run).
+
+        Returns
+        -------
+        str
+            The text.
+        """
         if value is None:
             return "n/a"
         if self.kind == "bool":
@@ -242,7 +253,18 @@ TABLE1_FIGURES: tuple[str, ...] = tuple(f.name for f in FIGURES if "table1" in f
 
 
 def by_name(name: str) -> Figure:
-    """The figure called ``name``; a KeyError naming the known ones otherwise."""
+    """The figure called ``name``; a KeyError naming the known ones otherwise.
+
+    Parameters
+    ----------
+    name : str
+        A figure's name.
+
+    Returns
+    -------
+    Figure
+        Its definition.
+    """
     try:
         return _BY_NAME[name]
     except KeyError:
@@ -251,14 +273,36 @@ def by_name(name: str) -> Figure:
 
 
 def figures_for(output: str) -> tuple[Figure, ...]:
-    """The figures that appear in ``output`` (one of :data:`ALL_OUTPUTS`), in order."""
+    """The figures that appear in ``output`` (one of :data:`ALL_OUTPUTS`), in order.
+
+    Parameters
+    ----------
+    output : str
+        An output (``summary``, ``soak``, ``table1`` ...).
+
+    Returns
+    -------
+    tuple of Figure
+        Its figures.
+    """
     if output not in ALL_OUTPUTS:
         raise ValueError(f"unknown output {output!r} (known: {', '.join(sorted(ALL_OUTPUTS))})")
     return tuple(f for f in FIGURES if output in f.outputs)
 
 
 def units(output: str = "summary") -> dict[str, str]:
-    """Each figure of ``output`` that has a unit: name -> unit (the JSON's ``units``)."""
+    """Each figure of ``output`` that has a unit: name -> unit (the JSON's ``units``).
+
+    Parameters
+    ----------
+    output : str
+        An output (``summary``, ``soak``, ``table1`` ...).
+
+    Returns
+    -------
+    dict of str to str
+        Figure name -> unit.
+    """
     return {f.name: f.unit for f in figures_for(output) if f.unit}
 
 
@@ -357,13 +401,39 @@ def figure_values(
 
 
 def printed_line(summary: Mapping[str, Any]) -> str:
-    """The ``printed`` figures of a summary as one line (``name = value unit``, ...)."""
+    """The ``printed`` figures of a summary as one line (``name = value unit``, ...).
+
+    Parameters
+    ----------
+    summary : mapping
+        A run's summary.
+
+    Returns
+    -------
+    str
+        The line.
+    """
     return "   ".join(f"{f.name} = {f.format(summary.get(f.name))}"
                       for f in figures_for("printed"))
 
 
 def disturbance_error_ratio(data: RunData, system: System, t_skip: float) -> float | None:
-    """RMS(d-hat - d) / RMS(d) over the fast slots after t_skip, d-hat as finally estimated."""
+    """RMS(d-hat - d) / RMS(d) over the fast slots after t_skip, d-hat as finally estimated.
+
+    Parameters
+    ----------
+    data : RunData
+        What the run's events gave.
+    system : common.system.System
+        The run's system.
+    t_skip : float
+        The start-up time left out, s.
+
+    Returns
+    -------
+    float or None
+        The ratio, or None when the run has no disturbance.
+    """
     skip = round(t_skip / system.T)
     d_true = {int(s): float(d) for s, d in zip(data.slot, data.true_d, strict=True) if s >= skip}
     common = [s for s in sorted(data.d_hat) if s in d_true]

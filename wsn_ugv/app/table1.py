@@ -49,7 +49,30 @@ def run_grid(
 ) -> dict[str, list[dict[str, Any]]]:
     """The summaries of R seeds (seed0, seed0 + 1, ...) of every scenario, in seed order;
     run by :mod:`wsn_ugv.app.execution` (local processes, or the Dask cluster at
-    ``scheduler``: the same numbers either way)."""
+    ``scheduler``: the same numbers either way).
+
+    Parameters
+    ----------
+    config : str or None
+        The configuration's TOML text (None: the defaults).
+    runs : int
+        Seeds per scenario.
+    scenarios : tuple of str
+        The scenarios.
+    seed0 : int
+        The first seed.
+    jobs : int or None
+        Local processes (None: one per CPU).
+    progress : callable or None
+        Called with (done, total) as runs end.
+    scheduler : str or None
+        A Dask scheduler's address, or None for local processes.
+
+    Returns
+    -------
+    dict
+        Scenario -> the summaries of its runs, in seed order.
+    """
     from common.config import load_config, read_config_text, resolve_scenario
     from wsn_ugv.app.execution import Backend, in_order
 
@@ -76,7 +99,22 @@ def run_grid(
 def aggregate(
     results: dict[str, list[dict[str, Any]]], runs: int, seed0: int = 1
 ) -> dict[str, Any]:
-    """Table 1 from the per-run summaries: the means and 95% intervals of every index."""
+    """Table 1 from the per-run summaries: the means and 95% intervals of every index.
+
+    Parameters
+    ----------
+    results : dict
+        Scenario -> the summaries of its runs, in seed order.
+    runs : int
+        Seeds per scenario.
+    seed0 : int
+        The first seed.
+
+    Returns
+    -------
+    dict
+        Table 1 (``scenarios``: per scenario, each index's mean and interval).
+    """
     from common import paper
     from common.stats import clean, interval
 
@@ -107,14 +145,50 @@ def table1(
     progress: Callable[[int, int], None] | None = None,
     scheduler: str | None = None,
 ) -> dict[str, Any]:
-    """R seeds per scenario; the means and 95% intervals of every index."""
+    """R seeds per scenario; the means and 95% intervals of every index.
+
+    Parameters
+    ----------
+    config : str or None
+        The configuration's TOML text (None: the defaults).
+    runs : int
+        Seeds per scenario.
+    scenarios : tuple of str
+        The scenarios.
+    seed0 : int
+        The first seed.
+    jobs : int or None
+        Local processes (None: one per CPU).
+    progress : callable or None
+        Called with (done, total) as runs end.
+    scheduler : str or None
+        A Dask scheduler's address, or None for local processes.
+
+    Returns
+    -------
+    dict
+        Table 1, as :func:`aggregate` gives it.
+    """
     return aggregate(
         run_grid(config, runs, scenarios, seed0, jobs, progress, scheduler), runs, seed0
     )
 
 
 def render_table(t: dict[str, Any], markdown: bool = False) -> str:
-    """Table 1 as aligned text or Markdown, each cell beside the paper's value."""
+    """Table 1 as aligned text or Markdown, each cell beside the paper's value.
+
+    Parameters
+    ----------
+    t : dict
+        Table 1 from :func:`aggregate`.
+    markdown : bool
+        Markdown instead of aligned text.
+
+    Returns
+    -------
+    str
+        The table.
+    """
     sc = list(t["scenarios"])
     paper = t["paper"]
     lines = []
