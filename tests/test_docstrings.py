@@ -180,11 +180,7 @@ API = (
 )
 
 #: Methods left for now, each with its reason (an exemption no longer needed fails).
-API_EXEMPT: dict[str, str] = {
-    "base_station.station.BaseStation.snapshot": "the checkpoint (issue 24 item 4) moves to "
-    "state()/load_state() on branch i24-checkpoint",
-    "base_station.station.BaseStation.restore": "as snapshot",
-}
+API_EXEMPT: dict[str, str] = {}
 
 
 def numpydoc_sections(doc: str) -> set[str]:
