@@ -279,18 +279,18 @@ class ReplayWindow:
         return {"epoch": self.epoch, "top": self.top, "bits": self.bits}
 
     def load(self, state: object) -> None:
-        """Continue from :meth:`state` (a checkpoint's); ValueError if it is not one."""
+        """Continue from :meth:`state` (a checkpoint's); CheckpointError if it is not one."""
         if not isinstance(state, dict) or set(state) != {"epoch", "top", "bits"}:
-            raise ValueError(f"replay window: expected epoch, top, bits, got {state!r:.80}")
+            raise CheckpointError(f"replay window: expected epoch, top, bits, got {state!r:.80}")
         epoch, top, bits = state["epoch"], state["top"], state["bits"]
         if epoch is not None and (type(epoch) is not int or not 0 <= epoch < 2**63):
-            raise ValueError(f"replay window: epoch {epoch!r:.40} is not an int in [0, 2**63)")
+            raise CheckpointError(f"replay window: epoch {epoch!r:.40} is not an int in [0, 2**63)")
         if type(top) is not int or not -1 <= top < 2**63:
-            raise ValueError(f"replay window: top {top!r:.40} is not an int in [-1, 2**63)")
+            raise CheckpointError(f"replay window: top {top!r:.40} is not an int in [-1, 2**63)")
         if type(bits) is not int or not 0 <= bits < (1 << self.size):
-            raise ValueError(f"replay window: bits {bits!r:.40} out of range")
+            raise CheckpointError(f"replay window: bits {bits!r:.40} out of range")
         if epoch is None and (top != -1 or bits):
-            raise ValueError("replay window: no epoch but a top or bits")
+            raise CheckpointError("replay window: no epoch but a top or bits")
         self.epoch, self.top, self.bits = epoch, top, bits
 
 
