@@ -17,7 +17,7 @@ each with its own ``v = 2``, sealed the same way; or those station bytes alone, 
 ``BaseStation.snapshot`` returned them), migrated to 3 (:func:`_from_v2`). A newer version is
 refused with what to do. On load (:func:`from_plain`) every field is checked for its type and
 range before any is used: bytes that are not a checkpoint of a station of this configuration
-and robot raise ValueError with what is wrong, never another exception.
+and robot raise CheckpointError (a ValueError) with what is wrong, never another exception.
 """
 
 from __future__ import annotations
@@ -34,9 +34,10 @@ import numpy as np
 
 from base_station.dual_rate import ControllerState
 from base_station.inputs import ActuatorLedger, Switches
+from base_station.intermediates import Committed, StationStats
 from base_station.pure_pursuit import Pose
-from base_station.results import Committed, StationStats
 from common.auth import AUTH_REASONS, AuthDecoder, checkpoint_key, open_file, seal_file
+from common.errors import CheckpointError
 from common.plugins import Controller, Estimator
 from common.system import System
 from common.wire import REASONS, Decoder, Measurement, decode, encode
@@ -236,23 +237,23 @@ def read(raw: bytes, key: bytes | None = None) -> Checkpoint:
     ck = _unpack(raw, "not a base-station checkpoint")
     kind, v = ck.get("kind"), ck.get("v")
     if kind not in (KIND, _V2_FILE_KIND):
-        raise ValueError("not a base-station checkpoint")
+        raise CheckpointError("not a base-station checkpoint")
     if type(v) is int and v > VERSION:
-        raise ValueError(
+        raise CheckpointError(
             f"checkpoint version {v} is newer than this wsn-ugv reads (2 to {VERSION}): resume "
             "it with the version that wrote it, or start afresh without --resume"
         )
     if v == 2:
         return _from_v2(ck)
     if v != VERSION or kind != KIND:
-        raise ValueError(
+        raise CheckpointError(
             f"checkpoint version {v!r:.20} is not one this wsn-ugv reads (2 to {VERSION}): "
             "start afresh without --resume"
         )
     if set(ck) != _ENVELOPE or (ck["t_ns"] is not None and type(ck["t_ns"]) is not int):
-        raise ValueError("not a base-station checkpoint (fields)")
+        raise CheckpointError("not a base-station checkpoint (fields)")
     if not isinstance(ck["state"], dict):
-        raise ValueError("not a base-station checkpoint (no station state)")
+        raise CheckpointError("not a base-station checkpoint (no station state)")
     return Checkpoint(ck["state"], ck["t_ns"], VERSION)
 
 
@@ -260,9 +261,9 @@ def _unpack(data: bytes, what: str) -> dict:
     try:
         ck = msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:
-        raise ValueError(f"{what}: {exc}") from None
+        raise CheckpointError(f"{what}: {exc}") from None
     if not isinstance(ck, dict):
-        raise ValueError(what)
+        raise CheckpointError(what)
     return ck
 
 
@@ -287,16 +288,16 @@ def _from_v2(ck: dict) -> Checkpoint:
     t_ns = None
     if ck["kind"] == _V2_FILE_KIND:
         if set(ck) != _V2_FILE or type(ck["t_ns"]) is not int:
-            raise ValueError("not a base-process checkpoint (fields)")
+            raise CheckpointError("not a base-process checkpoint (fields)")
         if type(ck["station"]) is not bytes:
-            raise ValueError("not a base-process checkpoint (no station state)")
+            raise CheckpointError("not a base-process checkpoint (no station state)")
         t_ns = ck["t_ns"]
         ck = _unpack(ck["station"], "not a base-station checkpoint")
         if ck.get("kind") != KIND or ck.get("v") != 2:
-            raise ValueError(f"checkpoint version {ck.get('v')!r:.20} inside a version 2 file")
+            raise CheckpointError(f"checkpoint version {ck.get('v')!r:.20} inside a version 2 file")
     body = {k: v for k, v in ck.items() if k not in ("kind", "v")}
     if set(body) != set(V2_FIELDS):
-        raise ValueError(_fields_error(body, V2_FIELDS))
+        raise CheckpointError(_fields_error(body, V2_FIELDS))
     return Checkpoint({name: body[name] for name in V2_FIELDS}, t_ns, 2)
 
 
@@ -372,24 +373,24 @@ def from_plain(st: dict, station: Restorable) -> StationState:
     try:
         return _from_plain(st, station)
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
-        raise ValueError(f"corrupt base-station checkpoint: {exc}") from None
+        raise CheckpointError(f"corrupt base-station checkpoint: {exc}") from None
 
 
 def check_fits(config: object, robot: object, station: Restorable) -> None:
     """ValueError unless a state of ``config`` (a :func:`fingerprint`) and ``robot`` can go
     into ``station``."""
     if config != fingerprint(station.system):
-        raise ValueError(
+        raise CheckpointError(
             "the checkpoint was made with another configuration or scenario "
             f"(fingerprint {config}, this one {fingerprint(station.system)})"
         )
     if robot != station.robot:
-        raise ValueError(f"the checkpoint is robot {robot!r}'s, not {station.robot!r}'s")
+        raise CheckpointError(f"the checkpoint is robot {robot!r}'s, not {station.robot!r}'s")
 
 
 def _from_plain(st: dict, s: Restorable) -> StationState:
     if set(st) != set(FIELDS):
-        raise ValueError(_fields_error(st, FIELDS))
+        raise CheckpointError(_fields_error(st, FIELDS))
     k_max = s.k_max
     N = s.N
     seen, last_kp = _list(st["play_delay"], "play_delay", 2, 2)
@@ -400,7 +401,7 @@ def _from_plain(st: dict, s: Restorable) -> StationState:
     for i, item in enumerate(_list(st["history"], "history", 0, max(s.history_len, 0))):
         data, b = _list(item, f"history[{i}]", 2, 2)
         if type(data) is not bytes:
-            raise ValueError(f"history[{i}]: not a message")
+            raise CheckpointError(f"history[{i}]: not a message")
         m = decode(data, Measurement)
         assert isinstance(m, Measurement)
         hist.append((m, _commit_load(s, b, f"history[{i}] commit")))
@@ -415,7 +416,7 @@ def _from_plain(st: dict, s: Restorable) -> StationState:
     slots = [_int(v, "switch slot", 0, k_max * N) for v in _list(slots, "slots", 0, None)]
     kps = [_int(v, "switch kp", 0, k_max) for v in _list(kps, "kps", len(slots), len(slots))]
     if slots != sorted(slots) or len(set(slots)) != len(slots):
-        raise ValueError("switches: slots not strictly increasing")
+        raise CheckpointError("switches: slots not strictly increasing")
     odometry = {}
     for i, item in enumerate(_list(st["odometry"], "odometry", 0, None)):
         k, pose = _list(item, f"odometry[{i}]", 2, 2)
@@ -433,20 +434,20 @@ def _from_plain(st: dict, s: Restorable) -> StationState:
     window = st["window"]
     if isinstance(s.decoder, AuthDecoder):
         if window is None:
-            raise ValueError("no replay window (a checkpoint of a station without a key)")
+            raise CheckpointError("no replay window (a checkpoint of a station without a key)")
         type(s.decoder.window)(s.decoder.window.size).load(window)  # checked, not loaded
         window = dict(window)
     elif window is not None:
-        raise ValueError("a replay window, but this station has no key")
+        raise CheckpointError("a replay window, but this station has no key")
     stats = st["stats"]
     if not isinstance(stats, dict):
-        raise ValueError("stats: not a map")
+        raise CheckpointError("stats: not a map")
     known = {f.name for f in fields(StationStats)}
     if set(stats) != known:
-        raise ValueError(f"stats: fields {sorted(map(str, stats))}, expected {sorted(known)}")
+        raise CheckpointError(f"stats: fields {sorted(map(str, stats))}, expected {sorted(known)}")
     rejected = st["rejected"]
     if not isinstance(rejected, dict) or not set(rejected) <= REASONS | AUTH_REASONS:
-        raise ValueError("rejected: not a map of rejection reasons")
+        raise CheckpointError("rejected: not a map of rejection reasons")
     return StationState(
         config=st["config"],
         robot=st["robot"],
@@ -491,15 +492,15 @@ def _commit_load(s: Restorable, c: object, what: str) -> Committed | None:
     if c is None:
         return None
     if not isinstance(c, dict) or set(c) != {"k", "pose", "progress", "g1", "g2", "x", "done"}:
-        raise ValueError(f"{what}: not a commit")
+        raise CheckpointError(f"{what}: not a commit")
     zero = s.controller.initial_state()
     n = None if s.kf is None else s.kf.model.n
     x = c["x"]
     if (x is None) != (n is None):
-        raise ValueError(f"{what}: filter state {'missing' if x is None else 'unexpected'}")
+        raise CheckpointError(f"{what}: filter state {'missing' if x is None else 'unexpected'}")
     done = c["done"]
     if type(done) is not bool:
-        raise ValueError(f"{what}: done is not a bool")
+        raise CheckpointError(f"{what}: done is not a bool")
     return Committed(
         k=_int(c["k"], f"{what} k", 0, s.k_max),
         pose=Pose(*(_float(v, f"{what} pose") for v in _list(c["pose"], what, 3, 3))),
@@ -519,20 +520,20 @@ _I63 = 2**63
 def _int(v: object, what: str, lo: int, hi: int) -> int:
     """``v`` if it is an int in [lo, hi]; ValueError otherwise."""
     if type(v) is not int or not lo <= v <= hi:
-        raise ValueError(f"{what}: {v!r:.40} is not an int in [{lo}, {hi}]")
+        raise CheckpointError(f"{what}: {v!r:.40} is not an int in [{lo}, {hi}]")
     return v
 
 
 def _float(v: object, what: str, lo: float = -math.inf) -> float:
     """``v`` if it is a finite float (or int) >= lo; ValueError otherwise."""
     if type(v) not in (float, int) or not math.isfinite(v) or v < lo:
-        raise ValueError(f"{what}: {v!r:.40} is not a finite number >= {lo}")
+        raise CheckpointError(f"{what}: {v!r:.40} is not a finite number >= {lo}")
     return float(v)
 
 
 def _list(v: object, what: str, lo: int, hi: int | None) -> list:
     if not isinstance(v, list) or len(v) < lo or (hi is not None and len(v) > hi):
-        raise ValueError(f"{what}: not a list of {lo}..{hi if hi is not None else ''} items")
+        raise CheckpointError(f"{what}: not a list of {lo}..{hi if hi is not None else ''} items")
     return v
 
 
@@ -557,15 +558,15 @@ def _unarr(
     sh, raw = _list(v, what, 2, 2)
     sh = _list(sh, f"{what} shape", 1, 3)
     if any(type(d) is not int or d < 0 for d in sh) or type(raw) is not bytes:
-        raise ValueError(f"{what}: not an array")
+        raise CheckpointError(f"{what}: not an array")
     if shape is not None and (
         len(sh) != len(shape)
         or any(w is not None and d != w for d, w in zip(sh, shape, strict=True))
     ):
-        raise ValueError(f"{what}: shape {sh}, expected {list(shape)}")
+        raise CheckpointError(f"{what}: shape {sh}, expected {list(shape)}")
     if len(raw) != 8 * math.prod(sh):
-        raise ValueError(f"{what}: {len(raw)} bytes for shape {sh}")
+        raise CheckpointError(f"{what}: {len(raw)} bytes for shape {sh}")
     a = np.frombuffer(raw, dtype="<f8").reshape(sh).astype(np.float64)
     if not np.isfinite(a).all() or (bound is not None and np.abs(a).max(initial=0) > bound):
-        raise ValueError(f"{what}: values not finite or out of range")
+        raise CheckpointError(f"{what}: values not finite or out of range")
     return a

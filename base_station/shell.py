@@ -36,7 +36,9 @@ from base_station import checkpoint
 from base_station.station import BaseStation
 from common.auth import auth_status
 from common.config import load_config, resolve_scenario, run_t_max
+from common.errors import CheckpointError, UsageError
 from common.events import DHatFinal, OdometryRecorded, StationStep
+from common.limits import RING
 from common.stats import Reservoir, percentiles_ms
 from common.system import System, build_system
 from wsn_io.files import (
@@ -57,7 +59,6 @@ DEFAULT_PEER = "127.0.0.1:47102"
 CHECKPOINT_NAME = "base_checkpoint.msgpack"
 EPOCH_NAME = "base_boot_epoch"
 REFUSED_EVERY_NS = 500_000_000  # the live view's refusal counts, at most this often
-RING = 64  # steps and sensing periods the station keeps in memory (the traces get all)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -130,7 +131,7 @@ def station_from_checkpoint(
     except ValueError:
         raise
     except Exception as e:  # whatever the bytes: one clear line and exit 2, no traceback
-        raise ValueError(f"not a checkpoint: {type(e).__name__}: {e}") from None
+        raise CheckpointError(f"not a checkpoint: {type(e).__name__}: {e}") from None
     return station, ck.t_ns
 
 
@@ -209,23 +210,24 @@ class BaseProcess:
         if not args.resume:
             return BaseStation(self.system, args.robot, self.epoch, self.key, keep=RING)
         if path is None:
-            raise ValueError("--resume needs --out or --checkpoint FILE")
+            raise UsageError("--resume needs --out or --checkpoint FILE")
         try:
             if not stat.S_ISREG(os.stat(path).st_mode):  # a FIFO would block the start
-                raise ValueError(f"--resume: {path} is not a regular file")
+                raise CheckpointError(f"--resume: {path} is not a regular file")
             raw = path.read_bytes()
         except FileNotFoundError:
             print(f"base: warning: no checkpoint {path}: starting afresh", file=sys.stderr)
             return BaseStation(self.system, args.robot, self.epoch, self.key, keep=RING)
         except OSError as e:
-            raise ValueError(f"--resume: cannot read {path}: {e.strerror or e}") from None
+            raise CheckpointError(f"--resume: cannot read {path}: {e.strerror or e}") from None
         try:
             station, t_ns = station_from_checkpoint(
                 raw, self.system, args.robot, self.epoch, self.key, keep=RING
             )
         except ValueError as e:
             what = "authenticated" if self.key is not None else "unauthenticated: --insecure"
-            raise ValueError(f"--resume: {path} ({what}): {e}") from None
+            raise CheckpointError(f"--resume: {path} ({what}): {e}; start without --resume, or "
+                                  "with the key that wrote it") from None
         self.resumed_from = {
             "file": str(path),
             "checkpoint_ns": t_ns,

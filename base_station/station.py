@@ -32,13 +32,15 @@ import numpy as np
 
 from base_station import checkpoint
 from base_station.inputs import ActuatorLedger, Switches
+from base_station.intermediates import Answer, Committed, Correction, Sample, StationStats
 from base_station.planning import Planner, step_info
 from base_station.play_delay import PlayDelay
-from base_station.results import Answer, Committed, Correction, Sample, StationStats
 from common import plugins
+from common.actuation import LOG_LEN, SafetyRule
 from common.auth import AuthDecoder, ChannelAuth
 from common.config import run_t_max
 from common.core import Outgoing
+from common.errors import CheckpointError
 from common.events import (
     ControlSent,
     DHatFinal,
@@ -55,7 +57,6 @@ from common.events import (
 from common.outbox import Outbox
 from common.plugins import Controller, ControllerTrigger, Estimator
 from common.records import RefusalLog
-from common.schedule import LOG_LEN, SafetyRule
 from common.system import System
 from common.wire import ControlPacket, Decoder, Measurement, encode
 
@@ -237,12 +238,24 @@ class BaseStation(EventSource[StationEvent]):
 
     def handle_timer(self, now_ns: int) -> None:
         """Nothing to do: :meth:`get_timer` never asks for a call (part of the contract, so
-        that a driver may treat every core alike)."""
+        that a driver may treat every core alike).
+
+        Parameters
+        ----------
+        now_ns : int
+            The time now, ns.
+        """
 
     def resync(self, sensor_epoch: int) -> None:
         """The sensor node rebooted (a new boot epoch): the robot is a new one at the path
         start, so the mission restarts from a fresh state (filter, odometry, path progress,
-        controller, trigger, packets and switches). Counters, traces and seq go on."""
+        controller, trigger, packets and switches). Counters, traces and seq go on.
+
+        Parameters
+        ----------
+        sensor_epoch : int
+            The sensor node's new boot epoch.
+        """
         self._fresh_mission()
         self.sensor_epoch = int(sensor_epoch)
         self.stats.resyncs += 1
@@ -250,7 +263,13 @@ class BaseStation(EventSource[StationEvent]):
     # -- checkpoints (base_station/checkpoint.py) ----------------------------------
     def config_fingerprint(self) -> str:
         """A digest of the scenario's whole configuration: a checkpoint only restores into
-        a station of the same configuration."""
+        a station of the same configuration.
+
+        Returns
+        -------
+        str
+            A hex digest of the configuration.
+        """
         return checkpoint.fingerprint(self.system)
 
     @property
@@ -307,15 +326,15 @@ class BaseStation(EventSource[StationEvent]):
 
         Raises
         ------
-        ValueError
-            If the state is of another configuration or robot, or its replay window does not
-            match whether this station has a key or is not one; the station is then
-            unchanged.
+        common.errors.CheckpointError
+            (a ValueError) If the state is of another configuration or robot, or its replay
+            window does not match whether this station has a key or is not one; the station
+            is then unchanged.
         """
         checkpoint.check_fits(state.config, state.robot, self)
         keyed = isinstance(self.decoder, AuthDecoder)
         if keyed != (state.window is not None):
-            raise ValueError("a replay window, but this station has no key" if not keyed
+            raise CheckpointError("a replay window, but this station has no key" if not keyed
                              else "no replay window (a checkpoint of a station without a key)")
         if isinstance(self.decoder, AuthDecoder):
             # First: the one part that checks its input, so a refusal changes nothing.
@@ -342,7 +361,18 @@ class BaseStation(EventSource[StationEvent]):
 
     def snapshot(self, t_ns: int | None = None) -> bytes:
         """The whole state (:meth:`state`) as an unsealed checkpoint file
-        (:func:`base_station.checkpoint.write`; ``t_ns``: when, informational)."""
+        (:func:`base_station.checkpoint.write`; ``t_ns``: when, informational).
+
+        Parameters
+        ----------
+        t_ns : int or None
+            When it is taken, ns (kept in the file, informational).
+
+        Returns
+        -------
+        bytes
+            The checkpoint file's contents, unsealed.
+        """
         return checkpoint.write(self.state(), t_ns)
 
     @classmethod
@@ -358,8 +388,28 @@ class BaseStation(EventSource[StationEvent]):
         """A station continuing from :meth:`snapshot` bytes (any version
         :func:`base_station.checkpoint.read` reads, unsealed), as a new boot ``epoch``.
 
-        Raises ValueError (with what is wrong) for bytes that are not a checkpoint of a
-        station of this configuration and robot.
+        Raises :class:`common.errors.CheckpointError` (a ValueError, with what is wrong)
+        for bytes that are not a checkpoint of a station of this configuration and robot.
+
+        Parameters
+        ----------
+        system : common.system.System
+            The scenario's system (of the configuration the checkpoint was taken with).
+        data : bytes
+            The checkpoint, unsealed.
+        robot : str
+            The robot id (the checkpoint's own).
+        epoch : int
+            This boot's epoch.
+        key : bytes or None
+            The pre-shared key (None: an unauthenticated station).
+        keep : int or None
+            As for the constructor.
+
+        Returns
+        -------
+        BaseStation
+            The station, continuing from the checkpoint.
         """
         ck = checkpoint.read(data)
         station = cls(system, robot, epoch, key, keep)
@@ -395,7 +445,13 @@ class BaseStation(EventSource[StationEvent]):
         counted), but only the newest measurement is answered; the older ones are counted as
         ``superseded``. Answering each would send a burst of plans for samples up to the
         stall's length old. The answer (zero or one) goes to :meth:`datagrams_to_send`, due
-        at the newest measurement's arrival."""
+        at the newest measurement's arrival.
+
+        Parameters
+        ----------
+        datagrams : list of tuple of (bytes, int)
+            The datagrams and their arrival times (ns), in arrival order.
+        """
         newest: tuple[Measurement, int] | None = None
         for data, t in datagrams:
             msg = self.decoder.decode(data, t)
@@ -421,7 +477,13 @@ class BaseStation(EventSource[StationEvent]):
     def refused(self) -> dict[str, int]:
         """Every datagram or measurement refused so far, by reason: the decoder's (malformed,
         MAC, replay) and the station's own (``implausible``, ``old_epoch``, ``stale``,
-        ``superseded``); what the summaries and the live view show."""
+        ``superseded``); what the summaries and the live view show.
+
+        Returns
+        -------
+        dict of str to int
+            Reason -> count (every reason, zeros included).
+        """
         out = {r: n for r, n in self.decoder.rejected.items() if n}
         st = self.stats
         out.update(implausible=st.implausible, old_epoch=st.old_epoch, stale=st.stale,
@@ -445,6 +507,18 @@ class BaseStation(EventSource[StationEvent]):
         lowers t0 (a corrupted k does not land on a timeline twice).
         A wheel speed beyond 4 K u_max (the plant (44) at full supply turns at K u_max) is
         a corrupted field, not a measurement: it would wreck the filter's estimate.
+
+        Parameters
+        ----------
+        msg : common.wire.Measurement
+            The measurement (its k and its timestamp).
+        now_ns : int
+            When it arrived, ns on this host's clock.
+
+        Returns
+        -------
+        bool
+            True if k is no further ahead than the sensor's clock allows.
         """
         k = msg.k
         if k > self._k_max:
@@ -663,7 +737,13 @@ class BaseStation(EventSource[StationEvent]):
 
     def past_nt(self) -> bool:
         """Whether packets now take longer than one sensing period to start playing (the
-        play-delay estimate exceeds N slots): the paper's tau_max < NT no longer holds."""
+        play-delay estimate exceeds N slots): the paper's tau_max < NT no longer holds.
+
+        Returns
+        -------
+        bool
+            True when the play delay exceeds one sensing period.
+        """
         return self.inputs.play_delay.slots() > self.N
 
     # -- packet disorder ----------------------------------------------------------

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import os
 
+from common.errors import ExecutionError
+
 TYPE_CHECKING = False  # the CLI imports this module to build its parser: typing costs time
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterator, Sequence
@@ -31,11 +33,6 @@ CONNECT_TIMEOUT_S = 10.0
 WORKER_WAIT_S = 60.0
 #: The project's packages whose source decides a run's numbers.
 PROJECT_PACKAGES = ("common", "sensor_node", "base_station", "netem", "wsn_ugv")
-
-
-class ExecutionError(RuntimeError):
-    """The batch cannot run or go on where it was sent; the message says why and what
-    to do."""
 
 
 _FINGERPRINT: dict[str, Any] | None = None
@@ -87,6 +84,9 @@ def differences(mine: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
 
 def _task(fn: Callable[[Any], Any], job: Any) -> tuple[dict[str, Any], str, Any]:
     """One job where it runs: its worker's fingerprint, the worker's name, the result."""
+    from common.blas import one_blas_thread
+
+    one_blas_thread()  # a Dask worker started on its own did not go through the CLI
     where = f"pid {os.getpid()}"
     try:
         from distributed import get_worker
