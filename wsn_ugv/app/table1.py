@@ -39,7 +39,7 @@ def _one_run(job: tuple[str | None, str, int]) -> dict[str, Any]:
 
 
 def run_grid(
-    config: str | None,
+    config: str | list[str] | None,
     runs: int,
     scenarios: tuple[str, ...] = SCENARIOS,
     seed0: int = 1,
@@ -53,8 +53,8 @@ def run_grid(
 
     Parameters
     ----------
-    config : str or None
-        The configuration's TOML text (None: the defaults).
+    config : str or list of str or None
+        The configuration file or files (``--config``; None: the defaults).
     runs : int
         Seeds per scenario.
     scenarios : tuple of str
@@ -137,7 +137,7 @@ def aggregate(
 
 
 def table1(
-    config: str | None,
+    config: str | list[str] | None,
     runs: int,
     scenarios: tuple[str, ...] = SCENARIOS,
     seed0: int = 1,
@@ -149,8 +149,8 @@ def table1(
 
     Parameters
     ----------
-    config : str or None
-        The configuration's TOML text (None: the defaults).
+    config : str or list of str or None
+        The configuration file or files (``--config``; None: the defaults).
     runs : int
         Seeds per scenario.
     scenarios : tuple of str
