@@ -28,11 +28,10 @@ import numpy as np
 from common.errors import PluginError
 
 if TYPE_CHECKING:
+    # For the type only: common.system needs common.config, which asks this registry for
+    # the plug-ins' schemas, so it is not imported when the program runs.
     from common.models import AugmentedModel
-
-#: A :class:`common.system.System` (not imported: common.system needs common.config,
-#: which asks this registry for the plug-ins' schemas).
-System = Any
+    from common.system import System
 
 __all__ = [
     "GROUPS",

@@ -133,3 +133,19 @@ def test_relative_links_lead_to_files(doc):
         and not (doc.parent / target).exists()
     ]
     assert not broken, f"{doc.relative_to(ROOT)} links to files that are not there: {broken}"
+
+
+def test_the_plugin_guide_lists_every_attribute_of_system():
+    """docs/plugins.md, "What a plug-in may read from `system`": every field and property of
+    common.system.System (its two caches excepted) with its unit, so the table cannot fall
+    behind the class."""
+    import dataclasses
+    import inspect
+
+    from common.system import System
+
+    text = (ROOT / "docs" / "plugins.md").read_text()
+    names = {f.name for f in dataclasses.fields(System)} | {
+        n for n, v in inspect.getmembers(System) if isinstance(v, property)}
+    for name in sorted(names - {"gain_cache", "design_cache"}):
+        assert f"| `system.{name}` |" in text, name
