@@ -28,10 +28,36 @@ import numpy as np
 from common.errors import PluginError
 
 if TYPE_CHECKING:
-    # For the type only: common.system needs common.config, which asks this registry for
-    # the plug-ins' schemas, so it is not imported when the program runs.
-    from common.models import AugmentedModel
-    from common.system import System
+    import numpy as np
+
+    from common.models import AugmentedModel, DisturbanceModel, MotorModel
+    from common.path import Path
+
+
+class System(Protocol):
+    """What a plug-in may read of the scenario's :class:`common.system.System` (a frozen
+    object; docs/plugins.md gives each attribute's unit). A protocol, not the class: the
+    class needs common.config, which asks this registry for the plug-ins' schemas."""
+
+    T: float  #: the fast period T, s
+    T_ns: int  #: the same in ns
+    N: int  #: sensing every NT
+    h: int  #: the packet horizon, in sensing periods
+    scenario: Any  #: the scenario (common.config.Scenario): its name and flags
+    motor: MotorModel  #: one wheel's DC motor, eq. (44), and its ZOH at T, eq. (5)
+    disturbance: DisturbanceModel  #: the input disturbance, eq. (7)
+    model: AugmentedModel  #: the augmented model (8)-(10) of both wheels
+    path: Path  #: the reference path, m
+
+    @property
+    def cfg(self) -> dict[str, Any]:
+        """The scenario's effective configuration."""
+        ...
+
+    @property
+    def pose0(self) -> tuple[float, float, float]:
+        """The initial pose (x, y, theta), m and rad."""
+        ...
 
 __all__ = [
     "GROUPS",

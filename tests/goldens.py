@@ -3,7 +3,7 @@
 A virtual-time result is bit-for-bit deterministic for one numerical environment: the
 package versions (numpy's and scipy's kernels change the last bits of a sum between
 releases) and the kernels that OpenBLAS and numpy pick for the CPU at run time (a SkylakeX
-and a Haswell dgemm round differently; :mod:`wsn_ugv.app.provenance` records them). So a
+and a Haswell dgemm round differently; :mod:`wsn_ugv.app.environment` records them). So a
 golden file that holds floats records the environment that wrote it, and a test compares
 with it through a :class:`Golden`:
 
@@ -40,7 +40,7 @@ LOCK = ROOT / "requirements.lock"
 #: checkpoint's control datagrams from a SkylakeX to a Haswell kernel); a changed result
 #: moves far more.
 LATEST_RTOL = 1e-9
-#: The keys of :func:`wsn_ugv.app.provenance.environment` that decide the bits.
+#: The keys of :func:`wsn_ugv.app.environment.environment` that decide the bits.
 ENV_KEYS = ("python", "machine", "packages", "blas", "numpy_simd")
 
 
@@ -75,8 +75,8 @@ def drift() -> dict[str, tuple[str, str | None]]:
 
 @cache
 def here() -> dict[str, Any]:
-    """This process's numerical environment (:func:`wsn_ugv.app.provenance.environment`)."""
-    from wsn_ugv.app.provenance import environment
+    """This process's numerical environment (:func:`wsn_ugv.app.environment.environment`)."""
+    from wsn_ugv.app.environment import environment
 
     return environment()
 

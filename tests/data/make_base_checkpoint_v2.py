@@ -76,7 +76,7 @@ def main() -> None:
     from common.system import build_system
     from sensor_node.node import SensorNode
     from tests.harness import Loop
-    from wsn_ugv.app.provenance import environment
+    from wsn_ugv.app.environment import environment
 
     cfg = load_config()
     system = build_system(resolve_scenario(cfg, "e"))
@@ -134,7 +134,7 @@ def witness(commit: str | None) -> None:
     from common.auth import direction_key, verify
     from common.wire import decode
     from tests.goldens import Golden
-    from wsn_ugv.app.provenance import environment
+    from wsn_ugv.app.environment import environment
 
     def git(*args: str) -> bytes:
         return subprocess.run(["git", "-C", str(ROOT), *args], check=True,

@@ -80,7 +80,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         print("  " + energy_brief(e))
     if args.json:
-        write_json_atomic(args.json, s)
+        from wsn_ugv.app.provenance import provenance
+
+        write_json_atomic(args.json, {**s, "provenance": provenance({sc.name: sc.cfg})})
     return 0
 
 
@@ -108,9 +110,13 @@ def cmd_table1(args: argparse.Namespace) -> int:
         t = table1(args.config, args.runs, scen, args.seed, args.jobs, progress, args.scheduler)
     finally:
         bar.close()  # an error's message then starts a line of its own
-    from wsn_ugv.app.provenance import environment
+    from common.config import load_config, resolve_scenario
+    from wsn_ugv.app.environment import environment
+    from wsn_ugv.app.provenance import provenance
 
     t["environment"] = environment()
+    cfg = load_config(args.config)
+    t["provenance"] = provenance({s: resolve_scenario(cfg, s).cfg for s in scen})
     print(render_table(t))
     if args.json:
         write_json_atomic(args.json, t)

@@ -138,9 +138,12 @@ def build_summary(
     sensor = _load(out / "sensor_summary.json")
     base = _load(out / "base_summary.json")
     netem = _load(out / "netem_stats.json")
+    from wsn_ugv.app.provenance import provenance
+
     summary: dict[str, Any] = {
         "scenario": system.scenario.name,
         "seed": seed,
+        "provenance": provenance({system.scenario.name: system.cfg}),
         "transport": ((sensor or {}).get("transport") or {}).get("transport", "udp"),
         "addresses": addr,
         "exit_codes": codes,
@@ -345,6 +348,11 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
         return "n/a" if v is None else f"{v:.{nd}f}"
 
     print(f"demo: scenario {s['scenario']} {'completed' if s.get('completed') else 'FAILED'}")
+    if s.get("provenance"):
+        from wsn_ugv.app.provenance import describe
+
+        for line in describe(s["provenance"]):
+            print("  " + line)
     if "J1" in s:
         print(
             f"  J1 = {f(s['J1'])} mm  J2 = {f(s['J2'])} mm  J3 = {f(s['J3'])} s  "

@@ -41,7 +41,7 @@ _FINGERPRINT: dict[str, Any] | None = None
 def fingerprint() -> dict[str, Any]:
     """What decides a run's numbers besides its job, in this process: the digest of the
     project's source (``.py`` and ``.toml``, as installed), the wsn-ugv version, the
-    numerical environment (:func:`wsn_ugv.app.provenance.environment`: Python, numpy,
+    numerical environment (:func:`wsn_ugv.app.environment.environment`: Python, numpy,
     scipy, control, BLAS kernels, SIMD targets) and the installed plug-ins. Computed once
     per process: a worker upgraded in place must be restarted."""
     global _FINGERPRINT
@@ -51,7 +51,7 @@ def fingerprint() -> dict[str, Any]:
         from pathlib import Path
 
         from common.plugins import installed
-        from wsn_ugv.app.provenance import environment
+        from wsn_ugv.app.environment import environment
 
         h = hashlib.sha256()
         for pkg in PROJECT_PACKAGES:

@@ -24,6 +24,7 @@ from common.stats import clean, interval
 from wsn_io.args import add_config_argument
 from wsn_io.files import write_json_atomic
 from wsn_ugv.app.execution import add_scheduler_argument
+from wsn_ugv.app.provenance import describe, provenance
 from wsn_ugv.app.summary import figures_for
 from wsn_ugv.app.table1 import SCENARIOS, aggregate, render_table, run_grid
 
@@ -498,6 +499,7 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
 
     figs = _scenario_figures(cfg, scen, reps, out)
+    prov = provenance({name: resolve_scenario(cfg, name).cfg for name in scen})
     rel = relations(table)
     erows = energy_rows(results)
     frows = figure_rows(results)
@@ -513,6 +515,7 @@ def run(args: argparse.Namespace) -> int:
             + ", ".join(f"{k} {v}" for k, v in reps.items()) + "."),
         ("Energy", _energy_md(erows, cfg["energy"]["battery"]) if erows else "no energy data"),
         ("Run figures", _figures_md(frows)),
+        ("Provenance", "\n".join(f"- {line}" for line in describe(prov))),
     ]
     md = "# wsn-ugv report\n\n" + "\n\n".join(f"## {t}\n\n{b}" for t, b in sections) + "\n"
     (out / "report.md").write_text(md)
@@ -521,6 +524,7 @@ def run(args: argparse.Namespace) -> int:
         "table1": table, "relations": [{"holds": ok, "text": t} for ok, t in rel],
         "energy": erows, "run_figures": clean(frows), "representative_seeds": reps,
         "figures": sorted(figs),
+        "provenance": prov,
         "elapsed_s": time.monotonic() - t0,
     })
     print(f"report: {out / 'report.html'} and report.md ({time.monotonic() - t0:.1f} s)")

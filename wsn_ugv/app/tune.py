@@ -32,6 +32,7 @@ from common.config import ConfigError, load_config, resolve_scenario, with_overr
 from wsn_io.args import add_config_argument
 from wsn_ugv.app import batch
 from wsn_ugv.app.execution import ExecutionError, add_scheduler_argument
+from wsn_ugv.app.provenance import describe, provenance
 from wsn_ugv.app.summary import by_name, figures_for
 
 DEFAULT_OBJECTIVES = "J4,J1_true"
@@ -671,6 +672,9 @@ def render_md(info: dict[str, Any], front: list[dict[str, Any]], objs: list[Obje
     for p in front:
         lines.append(f"| {p['number']} | {_f(p['values'][0])} | {_f(p['values'][1])} | "
                      + " | ".join(_f(p["params"].get(k)) for k in space_keys) + " |")
+    if info.get("provenance"):
+        lines += ["", "Provenance (the study's configuration before the tuned keys):", "",
+                  *(f"- {line}" for line in describe(info["provenance"]))]
     return "\n".join(lines) + "\n"
 
 
@@ -789,6 +793,8 @@ def run(args: argparse.Namespace) -> int:
         "command": command_line(args),
         "references": "the defaults" + (" with the network of " + " + ".join(
             args.config) if ref_config else ""),
+        # What ran the study: the scenario's configuration before the tuned keys.
+        "provenance": provenance({args.scenario: resolve_scenario(cfg, args.scenario).cfg}),
     }
     write_points_csv(out / "pareto.csv", front, space_keys)
     write_points_csv(out / "trials.csv", points, space_keys)

@@ -16,7 +16,8 @@ SUMMARY_KEYS = {"J1", "J2", "J3", "J4", "J1_true", "J2_true", "completed", "pack
                 "disturbance_rms_error_ratio", "energy", "safe_stops", "safe_stop_s", "refused"}
 # Also in the summary (wsn_ugv/app/sim.py RunResult.summary): run identification and details.
 EXTRA_KEYS = {"scenario", "seed", "reached_end", "t_done", "t_start", "l", "NoT", "NoT_TTC",
-              "units", "max_path_error_m", "dry_slots", "late_fraction", "path_error_p95"}
+              "units", "max_path_error_m", "dry_slots", "late_fraction", "path_error_p95",
+              "provenance"}
 
 
 def _check_summary(s, scenario):

@@ -105,3 +105,14 @@ def test_a_scenario_beyond_the_papers_gets_its_figures_too(tmp_path):
                          "packets_e_half.png"}
     for p in figs.values():
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", p
+
+
+def test_the_report_records_and_prints_what_made_it(rep):
+    """Issue 25: report.json's provenance holds every scenario it ran, and the page prints
+    it (the build, each configuration's digest, each plug-in with its distribution)."""
+    j = json.loads((rep / "report.json").read_text())
+    assert set(j["provenance"]["scenarios"]) == {"b", "d", "e"}
+    md = (rep / "report.md").read_text()
+    assert "## Provenance" in md and "made by wsn-ugv" in md
+    assert "estimator tvdrkf (wsn-ugv" in md
+

@@ -121,6 +121,13 @@ def test_the_demo_summary_has_the_same_figures_from_the_same_data(run_e, tmp_pat
               "late_fraction"):
         assert s[k] == virtual[k], k
     assert s["units"] == virtual["units"]
+    # What made it (issue 25): the run's configuration and its plug-ins, as `summarize` and
+    # the demo print them.
+    from wsn_ugv.app.execution import digest
+
+    prov = s["provenance"]["scenarios"][res.system.scenario.name]
+    assert prov["config_sha256"] == digest(res.system.cfg)
+    assert prov["plugins"]["estimator"]["kind"] == res.system.cfg["estimator"]["kind"]
 
 
 def test_path_error_p95_is_in_soak_csv_and_json(tmp_path):

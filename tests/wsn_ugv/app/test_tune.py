@@ -280,6 +280,7 @@ def test_tune_end_to_end_and_best_is_a_config_that_runs(tmp_path, db, capsys):
         assert (out / f).stat().st_size > 0, f
     md = (out / "tune.md").read_text()
     assert f"--config {mine}" in md  # the whole command, --config included
+    assert "Provenance" in md and "made by wsn-ugv" in md
     from wsn_ugv.app import batch
 
     for name in ("e", "b"):

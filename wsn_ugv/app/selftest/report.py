@@ -165,7 +165,7 @@ class Report:
 
     def to_json(self) -> dict[str, Any]:
         """report.json (layout :data:`REPORT_VERSION`)."""
-        from wsn_ugv.app.provenance import environment
+        from wsn_ugv.app.environment import environment
 
         return {"version": REPORT_VERSION, "budget": self.budget,
                 "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.started)),

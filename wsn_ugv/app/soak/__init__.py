@@ -239,6 +239,7 @@ def _sweep(
     write_csv(csv_path, rows)
     result = aggregate_sweep(axes, rows, args.scenario, args.seeds)
     result["time_s"] = time.monotonic() - t0
+    result["provenance"] = ident["provenance"]
     result["command"] = "wsn-ugv soak " + " ".join(
         [f"--scenario {args.scenario}", *(f"--axis {a}" for a in (args.axis or [DEFAULT_AXIS])),
          f"--seeds {args.seeds}"]

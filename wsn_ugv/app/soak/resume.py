@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from common.config import ConfigError, load_config
+from common.config import ConfigError, load_config, resolve_scenario
 from wsn_ugv.app.soak.grid import BOOL_FIELDS, FLOAT_FIELDS, Axis, csv_header, csv_text
 
 __all__ = [
@@ -140,14 +140,18 @@ def sweep_identity(
     scenario, the axes, the seeds, the merged configuration's digest and the build that
     computes the runs (:func:`wsn_ugv.app.execution.fingerprint`)."""
     from wsn_ugv.app.execution import digest, fingerprint
+    from wsn_ugv.app.provenance import provenance
 
+    cfg = load_config(config)
     return {
         "scenario": scenario,
         "axes": [{"key": a.key, "values": [csv_text(v) for v in a.values]} for a in axes],
         "seeds": seeds,
         "columns": csv_header(axes),
-        "config_sha256": digest(load_config(config)),
+        "config_sha256": digest(cfg),
         "build_sha256": digest(fingerprint()),
+        # What made the rows (not compared on --resume: the two digests above are).
+        "provenance": provenance({scenario: resolve_scenario(cfg, scenario).cfg}),
     }
 
 
