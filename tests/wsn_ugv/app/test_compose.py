@@ -43,7 +43,10 @@ ROOT = Path(__file__).resolve().parents[3]
 COMPOSE = ROOT / "docker-compose.yml"
 SUBNET = "10.231.77"  # addresses exist only inside the namespaces this test creates
 
-pytestmark = pytest.mark.wallclock
+# Real processes in containers (or namespaces) on the wall clock, but nothing of the run is
+# measured: it asserts completion and a gross stop guard, which hold under any load. So it
+# runs in the parallel tier, the two tests on one worker, handed out first.
+pytestmark = [pytest.mark.live, pytest.mark.xdist_group("compose")]
 
 # Gross guard (issue 23): the sensor node and the proxy stop within this of the base
 # station's summary (--stop-when; they took under a second on a loaded 2-core host).
