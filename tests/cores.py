@@ -137,3 +137,19 @@ class Tap:
         assert len(out) <= 1 and all(dest == "base" for _, dest in out), out
         self.pull()
         return out[0][0] if out else None
+
+
+class SinkLog:
+    """A shell's event sink that keeps what it is given (``events``), for the tests that
+    drive a shell's receive path without Rerun or traces."""
+
+    def __init__(self) -> None:
+        self.events: list = []
+
+    def log(self, ev: object) -> None:
+        """Keep one event."""
+        self.events.append(ev)
+
+    def log_refused(self, now: int, refused: dict) -> None:
+        """The refusal counts: not kept."""
+

@@ -9,6 +9,7 @@ import argparse
 from base_station.shell import BaseProcess, add_arguments
 from common.events import StationStep
 from common.wire import ControlPacket, Measurement, decode, encode
+from tests.cores import SinkLog
 
 
 class _Transport:
@@ -19,22 +20,11 @@ class _Transport:
         self.sent.append(data)
 
 
-class _Sink:
-    def __init__(self) -> None:
-        self.events: list = []
-
-    def log(self, ev: object) -> None:
-        self.events.append(ev)
-
-    def log_refused(self, now: int, refused: dict) -> None:
-        pass
-
-
 def test_a_backlog_is_answered_once_and_the_answer_is_sent():
     p = argparse.ArgumentParser()
     add_arguments(p)
     proc = BaseProcess(p.parse_args(["--insecure"]))
-    proc.sink = _Sink()
+    proc.sink = SinkLog()
     P = proc.system.N * proc.system.T_ns
     batch = [(encode(Measurement("ugv1", k, k, k * P, (0.0, 0.0))), k * P + 10) for k in range(3)]
     tr = _Transport()

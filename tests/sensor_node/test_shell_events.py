@@ -22,18 +22,8 @@ from common.events import (
 from common.wire import ControlPacket, encode
 from sensor_node.node import SensorNode
 from sensor_node.shell import SensorProcess, add_arguments
+from tests.cores import SinkLog
 from wsn_io.files import CsvStream
-
-
-class _Sink:
-    def __init__(self) -> None:
-        self.events: list = []
-
-    def log(self, ev: object) -> None:
-        self.events.append(ev)
-
-    def log_refused(self, now: int, refused: dict) -> None:
-        pass
 
 
 def test_a_control_packet_is_traced_with_the_time_the_shell_read_it(tmp_path):
@@ -41,7 +31,7 @@ def test_a_control_packet_is_traced_with_the_time_the_shell_read_it(tmp_path):
     add_arguments(p)
     proc = SensorProcess(p.parse_args(["--insecure", "--out", str(tmp_path)]))
     node = proc.node = SensorNode(proc.system, 1)
-    proc.sink = _Sink()
+    proc.sink = SinkLog()
     proc._csv, proc._sends_csv = {}, None
     proc._receipts_csv = CsvStream(tmp_path / "r.csv", ["t_ns", "k", "seq", "read_ns"])
     T = node.T_ns
